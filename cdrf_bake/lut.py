@@ -1,0 +1,433 @@
+"""The 2D CDRF lookup table: bake, measure, size to a tolerance, write and read.
+
+Axes (documented for clients that read the EXR without our code):
+
+* a_u = (n.l + 1) / 2 maps n.l in [-1, 1] linearly to [0, 1], along the image
+  width W.  a_v = sigma / sigma_max (generic table, channel Y) or
+  |kappa| / kappa_max (material table, channels R, G, B), along the height H.
+* Texel centres sit at texture coordinates (i + 0.5) / W and (j + 0.5) / H.
+  The table is sampled so that its outermost texel centres are the ends of
+  each range: texel i holds f at a_u = i / (W - 1) (n.l = -1 + 2 i / (W - 1)),
+  row j holds a_v = j / (H - 1).  A shader therefore fetches at
+
+      s = (a_u * (W - 1) + 0.5) / W,   t = (a_v * (H - 1) + 0.5) / H
+
+  and bilinear sampling with clamp-to-edge reproduces f exactly at every
+  texel centre, including n.l = -1, n.l = 1, sigma = 0 (the Lambert row) and
+  sigma_max; between centres it interpolates.  (Holding the edge texels of a
+  table sampled at a = (i + 0.5) / W instead costs 8.6e-3 at n.l = -1 for a
+  256 x 256 table, three times the interior error: measured, see README.)
+* Image row 0 (the first scanline of the EXR) is a_v = 0.  It is uploaded as
+  texture row 0, which OpenGL and Direct3D both address as t near 0, so no
+  flip is needed in either API.  Past v_max the fetch clamps to the last row.
+
+The error left by interpolation and storage rounding is measured by
+:func:`measure_error`, which emulates the GPU's bilinear fetch on the stored
+(quantized) values.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable
+
+import numpy as np
+
+from . import __version__
+from .errors import InputError
+from .model import DOMAINS, Profile, reflectance, reflectance_ndl
+
+PRECISIONS = ("half", "float")
+STORAGES = ("float", "half", "unorm8")
+SIZE_LADDER = (16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 3072, 4096)
+MAX_SIZE = 8192
+# Largest rounding error of each storage for values in [0, 1].
+QUANTIZATION_ERROR = {"float": 2.0**-25, "half": 2.0**-12, "unorm8": 0.5 / 255}
+
+
+@dataclass(frozen=True)
+class LutOptions:
+    """Options of the LUT stage; the CLI reads its defaults from here.
+
+    width, height: texels along n.l and along sigma (or curvature).
+    sigma_max: top of the sigma axis, radians (generic table).
+    domain: "line" or "circle" (see cdrf_bake.model).
+    precision: "half" or "float" storage in the EXR.
+    tolerance: if set, choose the smallest size whose measured max error
+        (bilinear interpolation plus storage rounding) is at most this.
+    """
+
+    width: int = 256
+    height: int = 256
+    sigma_max: float = 3.0
+    domain: str = "line"
+    precision: str = "half"
+    tolerance: float | None = None
+
+    def validate(self) -> "LutOptions":
+        for name in ("width", "height"):
+            n = getattr(self, name)
+            if not (isinstance(n, (int, np.integer)) and 2 <= n <= MAX_SIZE):
+                raise InputError(f"LUT {name} must be an integer from 2 to {MAX_SIZE} (got {n})")
+        if not (np.isfinite(self.sigma_max) and self.sigma_max > 0):
+            raise InputError(f"--sigma-max must be a positive number (got {self.sigma_max})")
+        if self.domain not in DOMAINS:
+            raise InputError(f"--domain must be line or circle (got {self.domain!r})")
+        if self.precision not in PRECISIONS:
+            raise InputError(f"--precision must be half or float (got {self.precision!r})")
+        if self.tolerance is not None:
+            floor = QUANTIZATION_ERROR[self.precision]
+            if not (np.isfinite(self.tolerance) and self.tolerance > floor):
+                raise InputError(
+                    f"--tolerance must be above the {self.precision} storage floor {floor:.2g}"
+                    + (" (use --precision float)" if self.precision == "half" else "")
+                )
+        return self
+
+
+@dataclass(frozen=True)
+class Lut:
+    """A baked table and everything a shader or client needs to index it.
+
+    table: (H, W, C) float64, f at the texel centres (C = 1 for Y, 3 for RGB).
+    v_axis: "sigma" (generic, radians) or "curvature" (material, 1/m).
+    v_max: top of the v axis (sigma_max in radians, or kappa_max in 1/m),
+        rounded to float32 so the file, the shader constants and the table agree.
+    sigma0_m: per-channel sigma0 in metres (single-Gaussian material), or None.
+    profile: name of the diffusion profile (material tables), or None.
+    stats: measured errors and timings.
+    """
+
+    table: np.ndarray
+    v_axis: str
+    v_max: float
+    domain: str
+    precision: str
+    sigma0_m: tuple[float, ...] | None = None
+    profile: str | None = None
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def width(self) -> int:
+        return self.table.shape[1]
+
+    @property
+    def height(self) -> int:
+        return self.table.shape[0]
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        return ("Y",) if self.table.shape[2] == 1 else ("R", "G", "B")
+
+    def attributes(self) -> dict:
+        """The EXR header attributes (see the module docstring)."""
+        attrs = {
+            "cdrf:u_axis": "n_dot_l",
+            "cdrf:u_map": "texel i holds n_dot_l = -1 + 2 i / (W - 1); fetch at s = ((n_dot_l + 1) / 2 * (W - 1) + 0.5) / W",
+            "cdrf:v_axis": self.v_axis,
+            "cdrf:v_map": "row j holds "
+            + ("sigma" if self.v_axis == "sigma" else "|curvature|")
+            + " = v_max * j / (H - 1); fetch at t = (a * (H - 1) + 0.5) / H; row 0 is 0",
+            "cdrf:v_max": self.v_max,
+            "cdrf:v_units": "rad" if self.v_axis == "sigma" else "1/m",
+            "cdrf:domain": self.domain,
+            "cdrf:version": __version__,
+        }
+        if self.sigma0_m is not None:
+            attrs["cdrf:sigma0_m"] = list(self.sigma0_m)
+        if self.profile is not None:
+            attrs["cdrf:profile"] = self.profile
+        return attrs
+
+
+# --- axes and exact values -------------------------------------------------
+
+def nodes(n: int) -> np.ndarray:
+    """(n,) axis values a in [0, 1] held by the n texels: i / (n - 1)."""
+    return np.arange(n) / (n - 1)
+
+
+def to_texcoord(a: np.ndarray, n: int) -> np.ndarray:
+    """Texture coordinate at which to fetch axis value a from n texels."""
+    return (np.asarray(a, float) * (n - 1) + 0.5) / n
+
+
+def exact_fn(v_axis: str, v_max: float, domain: str, profile: Profile | None = None) -> Callable:
+    """f(a_u, a_v) -> (len(a_v), len(a_u), C) exact values on a grid of axis values."""
+    def generic(u, v):
+        return reflectance_ndl(2 * u[None, :] - 1, v[:, None] * v_max, domain)[..., None]
+
+    def material(u, v):
+        theta = np.arccos(np.clip(2 * u[None, :] - 1, -1, 1))
+        return profile.reflectance(theta, v[:, None] * v_max, domain)
+
+    return generic if v_axis == "sigma" else material
+
+
+def quantize(table: np.ndarray, storage: str) -> np.ndarray:
+    """The values a GPU reads back from ``storage`` (float, half or unorm8), as float64."""
+    if storage == "float":
+        return table.astype(np.float32).astype(np.float64)
+    if storage == "half":
+        return table.astype(np.float16).astype(np.float64)
+    if storage == "unorm8":
+        return np.round(np.clip(table, 0, 1) * 255) / 255
+    raise InputError(f"unknown storage {storage!r}")
+
+
+def sample_bilinear(table: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """GPU-style bilinear fetch with clamp-to-edge on the grid u (Nu,) x v (Nv,).
+
+    table: (H, W, C).  Returns (Nv, Nu, C).
+    """
+    H, W = table.shape[:2]
+
+    def weights(coord, n):
+        x = coord * n - 0.5
+        i0 = np.floor(x)
+        a = x - i0
+        i0 = i0.astype(np.int64)
+        return np.clip(i0, 0, n - 1), np.clip(i0 + 1, 0, n - 1), a
+
+    i0, i1, a = weights(np.asarray(u, float), W)
+    j0, j1, b = weights(np.asarray(v, float), H)
+    rows = table[:, i0] * (1 - a)[None, :, None] + table[:, i1] * a[None, :, None]
+    return rows[j0] * (1 - b)[:, None, None] + rows[j1] * b[:, None, None]
+
+
+def check_grid(n: int) -> np.ndarray:
+    """Axis values where errors are measured along an axis of n texels.
+
+    Every texel centre (both ends included), every midpoint between centres
+    and the quarter points: 4(n - 1) + 1 samples, 2(n - 1) + 1 above 1024
+    texels to bound the cost.
+    """
+    m = 4 * (n - 1) if n <= 1024 else 2 * (n - 1)
+    return np.arange(m + 1) / m
+
+
+def measure_error(table: np.ndarray, exact: Callable, storage: str) -> dict:
+    """Max and RMS abs error of the bilinear fetch of ``table`` stored as ``storage``."""
+    H, W = table.shape[:2]
+    a_u, a_v = check_grid(W), check_grid(H)
+    fetched = sample_bilinear(quantize(table, storage), to_texcoord(a_u, W), to_texcoord(a_v, H))
+    err = np.abs(fetched - exact(a_u, a_v))
+    return {"max_error": float(err.max()), "rms_error": float(np.sqrt(np.mean(err**2)))}
+
+
+# --- baking ---------------------------------------------------------------
+
+def _bake(width, height, v_axis, v_max, domain, precision, profile=None, sigma0_m=None, measure=True) -> Lut:
+    t0 = time.perf_counter()
+    exact = exact_fn(v_axis, v_max, domain, profile)
+    table = exact(nodes(width), nodes(height))
+    stats = {"bake_seconds": time.perf_counter() - t0}
+    if measure:
+        stats.update(measure_error(table, exact, precision))
+    return Lut(table, v_axis, v_max, domain, precision, sigma0_m, profile.name if profile else None, stats)
+
+
+def bake_generic(opts: LutOptions = LutOptions(), measure: bool = True) -> Lut:
+    """The material-independent table f(n.l, sigma), channel Y.
+
+    measure: also measure its error (stats max_error, rms_error).
+    """
+    opts.validate()
+    v_max = float(np.float32(opts.sigma_max))
+    if opts.tolerance is not None:
+        exact = exact_fn("sigma", v_max, opts.domain)
+        w, h, search = choose_size(exact, opts.tolerance, opts.precision)
+        opts = replace(opts, width=w, height=h)
+    lut = _bake(opts.width, opts.height, "sigma", v_max, opts.domain, opts.precision, measure=measure)
+    if opts.tolerance is not None:
+        lut.stats.update(tolerance=opts.tolerance, size_search=search)
+    return lut
+
+
+def bake_material(profile: Profile, kappa_max: float, opts: LutOptions = LutOptions(), measure: bool = True) -> Lut:
+    """The RGB table of one material, indexed by (n.l, |kappa| / kappa_max).
+
+    kappa_max: largest |curvature| the table covers, 1/m.
+    """
+    opts.validate()
+    if not (np.isfinite(kappa_max) and kappa_max > 0):
+        raise InputError(f"kappa_max must be a positive curvature in 1/m (got {kappa_max})")
+    v_max = float(np.float32(kappa_max))
+    single = np.asarray(profile.weights).shape == (3, 3) and np.array_equal(profile.weights, np.eye(3))
+    sigma0 = tuple(profile.sigmas_m) if single else None
+    if opts.tolerance is not None:
+        exact = exact_fn("curvature", v_max, opts.domain, profile)
+        w, h, search = choose_size(exact, opts.tolerance, opts.precision)
+        opts = replace(opts, width=w, height=h)
+    lut = _bake(opts.width, opts.height, "curvature", v_max, opts.domain, opts.precision, profile, sigma0, measure)
+    if opts.tolerance is not None:
+        lut.stats.update(tolerance=opts.tolerance, size_search=search)
+    return lut
+
+
+# --- sizing to a tolerance -------------------------------------------------
+
+def choose_size(exact: Callable, tolerance: float, precision: str) -> tuple[int, int, dict]:
+    """Least-area (W, H) from SIZE_LADDER whose measured max error is <= tolerance.
+
+    The one-axis errors (interpolating along u alone, or v alone) bound the
+    sizes from below: no width whose u-error exceeds the tolerance can pass.
+    From the smallest feasible width upwards, heights are tried in ascending
+    order with the full 2D measurement of :func:`measure_error` (the same one
+    reported for the result) until one passes or the area cannot beat the best
+    found.  The ladder is geometric, so the cost is a few times that of the
+    final measurement.  Returns (W, H, search record).
+    """
+    ladder = list(SIZE_LADDER)
+    floor = QUANTIZATION_ERROR[precision]
+    w_min = _smallest_passing(ladder, lambda n: _axis_error(exact, n, 0) + floor <= tolerance)
+    h_min = _smallest_passing(ladder, lambda n: _axis_error(exact, n, 1) + floor <= tolerance)
+    if w_min is None or h_min is None:
+        raise InputError(f"no LUT up to {ladder[-1]}x{ladder[-1]} reaches --tolerance {tolerance:g}; raise it")
+    tried: list[dict] = []
+    best = None  # (area, w, h)
+    for w in ladder[ladder.index(w_min):]:
+        if best is not None and w * h_min >= best[0]:
+            break
+        for h in ladder[ladder.index(h_min):]:
+            if best is not None and w * h >= best[0]:
+                break
+            err = measure_error(exact(nodes(w), nodes(h)), exact, precision)["max_error"]
+            tried.append({"size": f"{w}x{h}", "max_error": err})
+            if err <= tolerance:
+                best = (w * h, w, h)
+                break
+    if best is None:
+        raise InputError(f"no LUT up to {ladder[-1]}x{ladder[-1]} reaches --tolerance {tolerance:g}; raise it")
+    return best[1], best[2], {"tried": tried}
+
+
+def _smallest_passing(ladder: list[int], passes: Callable[[int], bool]) -> int | None:
+    for n in ladder:
+        if passes(n):
+            return n
+    return None
+
+
+def _axis_error(exact: Callable, n: int, axis: int) -> float:
+    """Max error of interpolating along one axis only, the other axis exact.
+
+    A lower bound on the 2D error of any table with n texels on that axis
+    (up to the sampling of the other axis, 257 values including both ends).
+    """
+    cross = check_grid(65)
+    grid, centres = check_grid(n), nodes(n)
+    if axis == 0:
+        approx = _interp_1d(exact(centres, cross), grid, axis=1)
+        ref = exact(grid, cross)
+    else:
+        approx = _interp_1d(exact(cross, centres), grid, axis=0)
+        ref = exact(cross, grid)
+    return float(np.abs(approx - ref).max())
+
+
+def _interp_1d(tab: np.ndarray, coords: np.ndarray, axis: int) -> np.ndarray:
+    """Linear interpolation of nodes i / (n - 1) along ``axis`` at axis values ``coords``."""
+    n = tab.shape[axis]
+    x = coords * (n - 1)
+    i0 = np.clip(np.floor(x).astype(np.int64), 0, n - 2)
+    a = x - i0
+    shape = [1] * tab.ndim
+    shape[axis] = -1
+    a = a.reshape(shape)
+    return np.take(tab, i0, axis=axis) * (1 - a) + np.take(tab, i0 + 1, axis=axis) * a
+
+
+# --- files -----------------------------------------------------------------
+
+def write_lut(path, lut: Lut) -> None:
+    """Write the table as a ZIP-compressed EXR with the cdrf:* attributes."""
+    from .export.exr import write_exr
+
+    channels = {name: lut.table[:, :, c] for c, name in enumerate(lut.channels)}
+    write_exr(path, channels, lut.attributes(), lut.precision)
+
+
+def read_lut(path) -> Lut:
+    """Read a LUT written by :func:`write_lut` (or any EXR with the cdrf:* attributes)."""
+    from .export.exr import read_exr
+
+    channels, header = read_exr(path)
+    missing = [k for k in ("cdrf:u_axis", "cdrf:v_axis", "cdrf:v_max", "cdrf:domain") if k not in header]
+    if missing:
+        raise InputError(f"{path} is not a cdrf LUT: header lacks {', '.join(missing)}")
+    names = ("Y",) if "Y" in channels else ("R", "G", "B")
+    if any(n not in channels for n in names):
+        raise InputError(f"{path} is not a cdrf LUT: needs channel Y or channels R, G, B")
+    table = np.stack([channels[n].astype(np.float64) for n in names], axis=-1)
+    precision = "half" if channels[names[0]].dtype == np.float16 else "float"
+    sigma0 = header.get("cdrf:sigma0_m")
+    return Lut(
+        table,
+        str(header["cdrf:v_axis"]),
+        float(header["cdrf:v_max"]),
+        str(header["cdrf:domain"]),
+        precision,
+        tuple(float(s) for s in sigma0) if sigma0 is not None else None,
+        header.get("cdrf:profile"),
+    )
+
+
+# --- the speed/accuracy report ----------------------------------------------
+
+REPORT_SIZES = (32, 64, 128, 256, 512, 1024)
+
+
+def report(opts: LutOptions = LutOptions(), profile: Profile | None = None, kappa_max: float | None = None,
+           sizes: tuple[int, ...] = REPORT_SIZES) -> list[dict]:
+    """Measure size x storage -> max/RMS error, file size and bake time.
+
+    One row per (square size, storage).  Errors are those of a bilinear fetch
+    of the stored table against the exact model (see measure_error); file
+    sizes are of the EXR as written (float, half), and of an 8-bit PNG for
+    unorm8; bake time is the time to evaluate the table.
+    """
+    import io
+    import tempfile
+    from pathlib import Path
+
+    from PIL import Image
+
+    rows = []
+    for n in sizes:
+        sized = replace(opts, width=n, height=n, tolerance=None)
+        as_float = replace(sized, precision="float")
+        lut = bake_generic(as_float, measure=False) if profile is None else \
+            bake_material(profile, kappa_max, as_float, measure=False)
+        bake_s = lut.stats["bake_seconds"]
+        exact = exact_fn(lut.v_axis, lut.v_max, lut.domain, profile)
+        for storage in STORAGES:
+            err = measure_error(lut.table, exact, storage)
+            if storage == "unorm8":
+                img = np.round(np.clip(lut.table, 0, 1) * 255).astype(np.uint8)
+                buf = io.BytesIO()
+                Image.fromarray(img[:, :, 0] if img.shape[2] == 1 else img).save(buf, "PNG")
+                nbytes = len(buf.getvalue())
+            else:
+                with tempfile.TemporaryDirectory() as d:
+                    path = Path(d) / "lut.exr"
+                    write_lut(path, replace(lut, precision=storage))
+                    nbytes = path.stat().st_size
+            rows.append({"size": f"{n}x{n}", "storage": storage, "max_error": err["max_error"],
+                         "rms_error": err["rms_error"], "file_bytes": nbytes, "bake_seconds": bake_s})
+    return rows
+
+
+def report_markdown(rows: list[dict], title: str) -> str:
+    lines = [f"# {title}", "", "| size | storage | max error | RMS error | file bytes | bake s |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {r['size']} | {r['storage']} | {r['max_error']:.3g} | {r['rms_error']:.3g} | "
+              f"{r['file_bytes']} | {r['bake_seconds']:.3f} |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def report_csv(rows: list[dict]) -> str:
+    keys = ["size", "storage", "max_error", "rms_error", "file_bytes", "bake_seconds"]
+    return "\n".join([",".join(keys)] + [",".join(f"{r[k]:.6g}" if isinstance(r[k], float) else str(r[k])
+                                                for k in keys) for r in rows]) + "\n"

@@ -1,0 +1,47 @@
+"""Lengths and curvatures given on the command line; everything inside is metres and 1/m."""
+
+from __future__ import annotations
+
+import math
+import re
+
+from .errors import InputError
+
+LENGTH_UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3, "um": 1e-6, "in": 0.0254}
+_NUMBER_UNIT = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([a-zA-Z]*)\s*$")
+
+
+def parse_length(text: str, what: str = "length") -> float:
+    """'2.2mm' -> 0.0022 (metres).  A unit is required: m, cm, mm, um or in."""
+    m = _NUMBER_UNIT.match(text)
+    if not m:
+        raise InputError(f"{what}: cannot read {text!r} as a length such as 2.2mm")
+    value, unit = float(m.group(1)), m.group(2).lower()
+    if not unit:
+        raise InputError(f"{what}: {text!r} needs a unit ({', '.join(LENGTH_UNITS)}), e.g. {text}mm")
+    if unit not in LENGTH_UNITS:
+        raise InputError(f"{what}: unknown unit {unit!r} in {text!r} (use {', '.join(LENGTH_UNITS)})")
+    metres = value * LENGTH_UNITS[unit]
+    if not math.isfinite(metres):
+        raise InputError(f"{what}: {text!r} is not finite")
+    return metres
+
+
+def parse_lengths(text: str, what: str, count: int = 3) -> tuple[float, ...]:
+    """'2.2mm,1.8mm,1.5mm' -> 3 lengths in metres; one value is repeated ``count`` times."""
+    parts = [p for p in text.split(",")]
+    if len(parts) not in (1, count):
+        raise InputError(f"{what}: give 1 or {count} comma-separated lengths (got {len(parts)})")
+    values = tuple(parse_length(p, what) for p in parts)
+    if any(v < 0 for v in values):
+        raise InputError(f"{what}: lengths must be >= 0 (got {text!r})")
+    return values * count if len(values) == 1 else values
+
+
+def parse_size(text: str, what: str = "--size") -> tuple[int, int]:
+    """'256x128' -> (256, 128); '256' -> (256, 256)."""
+    m = re.fullmatch(r"\s*(\d+)\s*(?:[xX]\s*(\d+))?\s*", text)
+    if not m:
+        raise InputError(f"{what}: expected WxH such as 256x256 (got {text!r})")
+    w = int(m.group(1))
+    return w, int(m.group(2) or w)

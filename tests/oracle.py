@@ -1,0 +1,38 @@
+"""High-precision quadrature (mpmath) of the CDRF definition: the independent oracle."""
+
+from __future__ import annotations
+
+import mpmath as mp
+
+
+def f_line(theta: float, sigma: float, dps: int = 30) -> float:
+    """int_{-pi/2}^{pi/2} cos t N(theta - t; sigma) dt, integrated in the Gaussian's variable."""
+    with mp.workdps(dps):
+        th, s = mp.mpf(theta), mp.mpf(sigma)
+        if s == 0:
+            return float(mp.cos(th)) if abs(th) <= mp.pi / 2 else 0.0
+        # t = theta + s*u; u in [(-pi/2 - th)/s, (pi/2 - th)/s], clipped to +-40 (exp(-800)).
+        lo = max((-mp.pi / 2 - th) / s, mp.mpf(-40))
+        hi = min((mp.pi / 2 - th) / s, mp.mpf(40))
+        if lo >= hi:
+            return 0.0
+        pts = [lo, hi]
+        if lo < 0 < hi:
+            pts = [lo, 0, hi]
+        g = lambda u: mp.cos(th + s * u) * mp.exp(-u * u / 2) / mp.sqrt(2 * mp.pi)
+        # subdivide long ranges so the oscillating cosine is resolved for huge sigma
+        fine = []
+        for a, b in zip(pts[:-1], pts[1:]):
+            n = int(mp.ceil(abs(b - a) * s / 0.5)) + 1
+            n = min(n, 200)
+            fine += [a + (b - a) * k / n for k in range(n)]
+        fine.append(pts[-1])
+        return float(mp.quad(g, fine))
+
+
+def f_circle(theta: float, sigma: float, dps: int = 30) -> float:
+    """sum_m f_line(theta + 2 pi m): the Gaussian wrapped around the circle."""
+    if sigma == 0:
+        return f_line(theta, 0.0)
+    m_max = int(40 * sigma / (2 * 3.141592653589793)) + 2
+    return sum(f_line(theta + 2 * mp.pi * m, sigma, dps) for m in range(-m_max, m_max + 1))
