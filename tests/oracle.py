@@ -5,7 +5,7 @@ from __future__ import annotations
 import mpmath as mp
 
 
-def f_line(theta: float, sigma: float, dps: int = 30) -> float:
+def f_line(theta: float, sigma: float, dps: int = 20) -> float:
     """int_{-pi/2}^{pi/2} cos t N(theta - t; sigma) dt, integrated in the Gaussian's variable."""
     with mp.workdps(dps):
         th, s = mp.mpf(theta), mp.mpf(sigma)
@@ -30,9 +30,18 @@ def f_line(theta: float, sigma: float, dps: int = 30) -> float:
         return float(mp.quad(g, fine))
 
 
-def f_circle(theta: float, sigma: float, dps: int = 30) -> float:
-    """sum_m f_line(theta + 2 pi m): the Gaussian wrapped around the circle."""
+def f_circle(theta: float, sigma: float, dps: int = 20) -> float:
+    """The Gaussian wrapped around the circle.
+
+    sigma < 1: sum of line images (|m| <= 3; the next is 5.5 pi away, below 1e-40).
+    sigma >= 1: quadrature of cos t times the wrapped-normal density, written
+    with Jacobi's theta function, WN(x) = theta_3(x/2, exp(-sigma^2/2)) / (2 pi).
+    """
     if sigma == 0:
         return f_line(theta, 0.0)
-    m_max = int(40 * sigma / (2 * 3.141592653589793)) + 2
-    return sum(f_line(theta + 2 * mp.pi * m, sigma, dps) for m in range(-m_max, m_max + 1))
+    if sigma < 1:
+        return sum(f_line(theta + 2 * mp.pi * m, sigma, dps) for m in range(-3, 4))
+    with mp.workdps(dps):
+        th, q = mp.mpf(theta), mp.exp(-mp.mpf(sigma) ** 2 / 2)
+        g = lambda t: mp.cos(t) * mp.jtheta(3, (th - t) / 2, q) / (2 * mp.pi)
+        return float(mp.quad(g, mp.linspace(-mp.pi / 2, mp.pi / 2, 5)))

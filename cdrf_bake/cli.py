@@ -1,0 +1,211 @@
+"""The ``cdrf-bake`` command line: a thin shell over the stages.
+
+Every error a user can cause ends as one line on stderr and an exit code from
+``cdrf_bake.errors`` (2 input, 3 missing dependency, 4 write error, 64 usage);
+no traceback unless CDRF_BAKE_DEBUG=1.  Heavy modules are imported inside the
+command functions so ``cdrf-bake --help`` starts instantly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from . import __version__
+from .errors import CdrfError, InputError
+
+EXIT_USAGE = 64
+EXIT_INTERNAL = 70
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line and exit code 64."""
+
+    def error(self, message: str) -> None:  # noqa: D102
+        sys.stderr.write(f"{self.prog}: error[E001]: {message} (see {self.prog} --help)\n")
+        sys.exit(EXIT_USAGE)
+
+
+def _emit(args, text: str, payload: dict) -> None:
+    """Human text, or one JSON object with --json."""
+    if getattr(args, "json", False):
+        print(json.dumps(payload, sort_keys=True))
+    elif text:
+        print(text)
+
+
+# --- lut ---------------------------------------------------------------------
+
+def _lut_options(args):
+    from .lut import LutOptions
+    from .units import parse_size
+
+    w, h = parse_size(args.size)
+    return LutOptions(width=w, height=h, sigma_max=args.sigma_max, domain=args.domain,
+                      precision=args.precision, tolerance=args.tolerance).validate()
+
+
+def _material(args):
+    """(profile, kappa_max) for a material table, or (None, None) for the generic one."""
+    from .model import DEON_SKIN, Profile
+    from .units import parse_length, parse_lengths
+
+    if args.sigma0 and args.profile:
+        raise InputError("give --sigma0 or --profile, not both")
+    if not (args.sigma0 or args.profile):
+        if args.kappa_max is not None or args.min_radius is not None:
+            raise InputError("--kappa-max/--min-radius index a material table: add --sigma0 or --profile")
+        return None, None
+    profiles = {DEON_SKIN.name: DEON_SKIN}
+    if args.profile:
+        if args.profile not in profiles:
+            raise InputError(f"unknown --profile {args.profile!r} (known: {', '.join(profiles)})")
+        profile = profiles[args.profile]
+    else:
+        profile = Profile.single(parse_lengths(args.sigma0, "--sigma0"))
+    if args.kappa_max is not None and args.min_radius is not None:
+        raise InputError("give --kappa-max or --min-radius, not both")
+    if args.min_radius is not None:
+        r = parse_length(args.min_radius, "--min-radius")
+        if r <= 0:
+            raise InputError("--min-radius must be > 0")
+        kappa_max = 1.0 / r
+    else:
+        from .export.shaders import DEFAULT_KAPPA_MAX
+        kappa_max = DEFAULT_KAPPA_MAX if args.kappa_max is None else args.kappa_max
+    return profile, kappa_max
+
+
+def cmd_lut(args) -> int:
+    from . import lut as L
+
+    opts = _lut_options(args)
+    profile, kappa_max = _material(args)
+    if args.report:
+        return _lut_report(args, opts, profile, kappa_max)
+    if not args.output:
+        raise InputError("lut needs -o FILE.exr (or --report DIR)")
+    table = L.bake_generic(opts) if profile is None else L.bake_material(profile, kappa_max, opts)
+    L.write_lut(args.output, table)
+    s = table.stats
+    payload = {"output": str(args.output), "width": table.width, "height": table.height,
+               "channels": list(table.channels), "v_axis": table.v_axis, "v_max": table.v_max,
+               "domain": table.domain, "precision": table.precision,
+               "max_error": s["max_error"], "rms_error": s["rms_error"]}
+    if "tolerance" in s:
+        payload["tolerance"] = s["tolerance"]
+    text = (f"wrote {args.output}: {table.width}x{table.height} {'/'.join(table.channels)} {table.precision}, "
+            f"{table.v_axis} in [0, {table.v_max:.6g}] {'rad' if table.v_axis == 'sigma' else '1/m'}, "
+            f"domain {table.domain}; bilinear max error {s['max_error']:.3g}, RMS {s['rms_error']:.3g}"
+            + (f" (smallest size within --tolerance {s['tolerance']:g})" if "tolerance" in s else ""))
+    _emit(args, text, payload)
+    return 0
+
+
+def _lut_report(args, opts, profile, kappa_max) -> int:
+    from pathlib import Path
+
+    from . import lut as L
+    from .errors import WriteError
+    from .files import write_text
+
+    out = Path(args.report)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise WriteError(f"cannot create report folder {out}: {e.strerror or e}") from None
+    sizes = L.REPORT_SIZES if not args.report_sizes else tuple(int(x) for x in args.report_sizes.split(","))
+    rows = L.report(opts, profile, kappa_max, sizes)
+    what = "generic" if profile is None else profile.name
+    title = f"CDRF LUT speed/accuracy ({what}, domain {opts.domain})"
+    md = L.report_markdown(rows, title)
+    write_text(out / "lut_report.md", md)
+    write_text(out / "lut_report.csv", L.report_csv(rows))
+    _emit(args, md.rstrip() + f"\n\nwrote {out / 'lut_report.md'} and {out / 'lut_report.csv'}",
+          {"rows": rows, "markdown": str(out / "lut_report.md"), "csv": str(out / "lut_report.csv")})
+    return 0
+
+
+# --- shader ------------------------------------------------------------------
+
+def cmd_shader(args) -> int:
+    from .export.shaders import ShaderOptions, generate
+    from .files import write_text
+    from .lut import read_lut
+
+    luts = tuple(read_lut(p) for p in (args.lut or []))
+    text = generate(ShaderOptions(lang=args.lang, uniforms=args.uniforms), luts)
+    if args.output == "-":
+        sys.stdout.write(text)
+        return 0
+    write_text(args.output, text)
+    _emit(args, f"wrote {args.output} ({args.lang}, {len(text.splitlines())} lines)",
+          {"output": str(args.output), "lang": args.lang, "luts": [str(p) for p in (args.lut or [])]})
+    return 0
+
+
+# --- parser ------------------------------------------------------------------
+
+def build_parser() -> argparse.ArgumentParser:
+    from .lut import LutOptions
+
+    d = LutOptions()
+    p = _Parser(prog="cdrf-bake", description="Curvature-dependent reflectance (Kubo et al. 2010) asset pipeline.")
+    p.add_argument("--version", action="version", version=f"cdrf-bake {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    q = sub.add_parser("lut", help="bake the (n.l, sigma) or (n.l, curvature) lookup table as OpenEXR",
+                       description="Bake the CDRF lookup table. Without --sigma0/--profile: the generic "
+                       "table Y(n.l, sigma). With them: an RGB material table indexed by (n.l, |curvature|).")
+    q.add_argument("-o", "--output", help="output .exr")
+    q.add_argument("--size", default=f"{d.width}x{d.height}", help="WxH texels (default %(default)s)")
+    q.add_argument("--sigma-max", type=float, default=d.sigma_max, help="top of the sigma axis, radians (default %(default)s)")
+    q.add_argument("--domain", choices=("line", "circle"), default=d.domain, help="blur domain (default %(default)s)")
+    q.add_argument("--precision", choices=("half", "float"), default=d.precision, help="storage (default %(default)s)")
+    q.add_argument("--tolerance", type=float, help="choose the smallest size whose max error is <= this")
+    q.add_argument("--sigma0", help="material: sigma0 per channel with units, e.g. 2.2mm,1.8mm,1.5mm (one value: grey)")
+    q.add_argument("--profile", help="material: a multi-Gaussian diffusion profile (deon-skin)")
+    q.add_argument("--kappa-max", type=float, help="material: largest |curvature| covered, 1/m (default 1000)")
+    q.add_argument("--min-radius", help="material: smallest radius covered, e.g. 1mm (sets --kappa-max)")
+    q.add_argument("--report", metavar="DIR", help="measure size x storage -> error, file size, time; write CSV and markdown")
+    q.add_argument("--report-sizes", help="comma-separated square sizes for --report (default 32,...,1024)")
+    q.add_argument("--json", action="store_true", help="print one JSON object")
+    q.set_defaults(func=cmd_lut)
+
+    s = sub.add_parser("shader", help="write the portable GLSL/HLSL CDRF snippet",
+                       description="Write the CDRF shader snippet (no #version line; include it).")
+    s.add_argument("--lang", choices=("glsl", "hlsl"), default="glsl", help="(default %(default)s)")
+    s.add_argument("--lut", action="append", metavar="LUT.exr",
+                   help="bake this LUT's ranges in as constants (a generic and/or a material table)")
+    s.add_argument("--uniforms", action="store_true", help="ranges as uniforms (GLSL) or a cbuffer (HLSL)")
+    s.add_argument("-o", "--output", required=True, help="output file, or - for stdout")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_shader)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return args.func(args)
+    except CdrfError as e:
+        sys.stderr.write(f"cdrf-bake: error[{e.code}]: {e}\n")
+        return e.exit_code
+    except KeyboardInterrupt:
+        sys.stderr.write("cdrf-bake: interrupted\n")
+        return 130
+    except Exception as e:  # a bug: still one line, unless debugging
+        if os.environ.get("CDRF_BAKE_DEBUG"):
+            raise
+        sys.stderr.write(f"cdrf-bake: internal error: {type(e).__name__}: {e} (set CDRF_BAKE_DEBUG=1 for details)\n")
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())
