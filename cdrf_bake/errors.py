@@ -29,3 +29,10 @@ class WriteError(CdrfError):
 
     exit_code = 4
     code = "E300"
+
+
+class ShaderError(CdrfError):
+    """A generated shader failed to compile or link; the message carries the compiler's log."""
+
+    exit_code = 5
+    code = "E400"

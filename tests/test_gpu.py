@@ -1,0 +1,165 @@
+"""The generated snippets run on a real GL driver (Mesa llvmpipe through EGL) against the model.
+
+Every render is compared with cdrf_bake.model.reflectance at the pixel's own
+(n.l, sigma) or (theta, curvature), so the shader text, its constants and the
+LUT upload conventions are all under test, not just their Python mirrors.
+HLSL goes through glslangValidator + spirv-cross and is held to the same bounds.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from cdrf_bake.errors import ShaderError
+from cdrf_bake import preview
+from cdrf_bake.export.shaders import ShaderOptions, generate
+from cdrf_bake.lut import LutOptions, bake_generic, bake_material, quantize, sample_bilinear, to_texcoord
+from cdrf_bake.model import DEON_SKIN, reflectance
+
+GRID = (512, 256)  # two pixels per texel along n.l, one per row along sigma
+LUT_TOL = 5e-3  # vs the exact model: the 256 x 256 half table measures 2.96e-3 (lut.stats)
+# vs the CPU emulation of the fetch (sample_bilinear on the half values):
+# llvmpipe filters float textures with float32 weights, measured 2.9e-8 here.
+# A GPU with 8-bit subtexel weights errs by at most 1/512 of one texel step of
+# f (at most 2/255 along n.l): 1.6e-5.  1e-4 holds on both and still catches
+# any offset of the fetch by a tenth of a texel.
+EMULATION_TOL = 1e-4
+ANALYTIC_TOL = 3e-3
+LIGHT = np.array([1.0, 0.0, 0.3]) / np.linalg.norm([1.0, 0.0, 0.3])
+
+HAVE_HLSL_TOOLS = shutil.which("glslangValidator") is not None and shutil.which("spirv-cross") is not None
+LANGS = ["glsl", pytest.param("hlsl", marks=pytest.mark.skipif(
+    not HAVE_HLSL_TOOLS, reason="glslangValidator/spirv-cross not installed"))]
+
+
+@pytest.fixture(scope="session")
+def lut():
+    return bake_generic(LutOptions(width=256, height=256, precision="half"))
+
+
+@pytest.fixture(scope="session")
+def skin_lut():
+    return bake_material(DEON_SKIN, kappa_max=1000.0)
+
+
+@pytest.fixture(scope="session")
+def snippets(lut, skin_lut):
+    """(lang, 'generic' | 'skin') -> snippet generated for that table."""
+    return {(lang, name): generate(ShaderOptions(lang), (table,))
+            for lang in ("glsl", "hlsl") for name, table in (("generic", lut), ("skin", skin_lut))}
+
+
+def _analytic_tol(domain: str = "line") -> float:
+    from cdrf_bake import analytic
+
+    stated = analytic.MAX_ERROR[domain]
+    assert stated <= ANALYTIC_TOL, f"analytic.MAX_ERROR {stated:g} exceeds the {ANALYTIC_TOL:g} budget"
+    return float(stated) + 1e-5  # float32 evaluation of the fit on the GPU
+
+
+@pytest.mark.parametrize("lang", LANGS)
+def test_eval_grid_matches_model_and_cpu_fetch(lang, lut, snippets):
+    g = preview.render_grid(snippets[lang, "generic"], lut, "eval", GRID, lang=lang)
+    assert g.image.shape == (GRID[1], GRID[0]) and g.image.dtype == np.float32
+    exact = reflectance(np.arccos(g.n_dot_l)[None, :], g.v[:, None], lut.domain)
+    assert np.abs(g.image - exact).max() <= LUT_TOL
+    fetched = sample_bilinear(quantize(lut.table, lut.precision),
+                              to_texcoord((g.n_dot_l + 1) / 2, lut.width), to_texcoord(g.v / lut.v_max, lut.height))
+    assert np.abs(g.image - fetched[..., 0]).max() <= EMULATION_TOL
+    # orientation: row 0 is sigma near 0 (Lambert), the last row is blurred past the terminator
+    assert g.image[0, 0] == pytest.approx(0.0, abs=1e-6) and g.image[-1, 0] > 0.05
+
+
+@pytest.mark.parametrize("func", ["eval", "analytic"])
+def test_sphere_matches_model(func, lut, snippets):
+    radius, sigma0 = 4e-3, 2e-3
+    tol = LUT_TOL if func == "eval" else _analytic_tol()
+    s = preview.render_sphere(snippets["glsl", "generic"], lut, radius, sigma0, LIGHT, (192, 192), func=func)
+    assert s.sigma == pytest.approx(0.5)
+    cpu_mask = ~np.isnan(preview.sphere_theta(LIGHT, (192, 192)))
+    assert np.count_nonzero(s.mask ^ cpu_mask) <= 8  # only silhouette pixels may round differently
+    assert s.mask.sum() == pytest.approx(np.pi * (192 / 2 / preview.SPHERE_MARGIN) ** 2, rel=0.01)
+    err = np.abs(s.image[s.mask] - reflectance(s.theta[s.mask], sigma0 / radius, lut.domain))
+    assert err.max() <= tol
+    assert np.all(s.image[~s.mask] == 0)
+
+
+@pytest.mark.parametrize("lang", LANGS)
+def test_analytic_grid_matches_model(lang, lut, snippets):
+    tol = _analytic_tol()
+    g = preview.render_grid(snippets[lang, "generic"], None, "analytic", GRID, lang=lang, v_max=3.0)
+    exact = reflectance(np.arccos(g.n_dot_l)[None, :], g.v[:, None], lut.domain)
+    assert np.abs(g.image - exact).max() <= tol
+
+
+def test_analytic_circle_grid_matches_model():
+    circle = bake_generic(LutOptions(width=64, height=64, domain="circle"), measure=False)
+    snippet = generate(ShaderOptions("glsl"), (circle,))
+    g = preview.render_grid(snippet, None, "analytic", GRID, v_max=3.0)
+    exact = reflectance(np.arccos(g.n_dot_l)[None, :], g.v[:, None], "circle")
+    assert np.abs(g.image - exact).max() <= _analytic_tol("circle")
+
+
+@pytest.mark.parametrize("lang", LANGS)
+def test_profile_grid_matches_skin(lang, skin_lut, snippets):
+    g = preview.render_grid(snippets[lang, "skin"], skin_lut, "profile", (512, 128), lang=lang)
+    assert g.image.shape == (128, 512, 3)
+    exact = DEON_SKIN.reflectance(np.arccos(g.n_dot_l)[None, :], g.v[:, None], skin_lut.domain)
+    assert np.all(np.abs(g.image - exact).max(axis=(0, 1)) <= LUT_TOL)
+
+
+# --- the snippets compile as shipped ----------------------------------------
+
+_GLSL_MAIN = """
+out vec4 frag;
+uniform sampler2D lut;
+uniform sampler2D lut_rgb;
+void main() {
+    float n = gl_FragCoord.x / 256.0 - 1.0;
+    frag = vec4(cdrf_eval(lut, n, 0.5), cdrf_eval_rgb(lut, n, vec3(0.1, 0.2, 0.3)).x,
+                cdrf_eval_profile(lut_rgb, n, 100.0).y, cdrf_analytic(n, 0.5));
+}
+"""
+_HLSL_MAIN = """
+Texture2D lut; SamplerState lut_sampler;
+Texture2D lut_rgb; SamplerState lut_rgb_sampler;
+float4 main(float4 p : SV_Position) : SV_Target
+{
+    float n = p.x / 256.0 - 1.0;
+    return float4(cdrf_eval(lut, lut_sampler, n, 0.5), cdrf_eval_rgb(lut, lut_sampler, n, float3(0.1, 0.2, 0.3)).x,
+                  cdrf_eval_profile(lut_rgb, lut_rgb_sampler, n, 100.0).y, cdrf_analytic(n, 0.5));
+}
+"""
+
+
+def _validate(tmp_path, name: str, source: str, *flags: str) -> None:
+    path = tmp_path / name
+    path.write_text(source)
+    proc = subprocess.run(["glslangValidator", *flags, str(path)], capture_output=True, text=True, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+@pytest.mark.skipif(shutil.which("glslangValidator") is None, reason="glslangValidator not installed")
+@pytest.mark.parametrize("uniforms", [False, True])
+@pytest.mark.parametrize("header", ["#version 330\n", "#version 300 es\nprecision highp float;\n"])
+def test_glsl_snippet_compiles(tmp_path, lut, skin_lut, header, uniforms):
+    snippet = generate(ShaderOptions("glsl", uniforms=uniforms), (lut, skin_lut))
+    _validate(tmp_path, "snippet.frag", header + snippet + _GLSL_MAIN, "-S", "frag")
+
+
+@pytest.mark.skipif(shutil.which("glslangValidator") is None, reason="glslangValidator not installed")
+@pytest.mark.parametrize("uniforms", [False, True])
+def test_hlsl_snippet_compiles(tmp_path, lut, skin_lut, uniforms):
+    snippet = generate(ShaderOptions("hlsl", uniforms=uniforms), (lut, skin_lut))
+    # glslang validates HLSL only while generating SPIR-V, hence -V
+    _validate(tmp_path, "snippet.hlsl", snippet + _HLSL_MAIN, "-D", "-V", "-e", "main", "-S", "frag", "-o", "out.spv")
+
+
+@pytest.mark.skipif(not HAVE_HLSL_TOOLS, reason="glslangValidator/spirv-cross not installed")
+def test_hlsl_compile_error_carries_log():
+    with pytest.raises(ShaderError, match="undeclared_thing"):
+        preview.hlsl_to_glsl("float4 main() : SV_Target { return undeclared_thing; }")
