@@ -73,7 +73,7 @@ def _material(args):
             raise InputError("--min-radius must be > 0")
         kappa_max = 1.0 / r
     else:
-        from .export.shaders import DEFAULT_KAPPA_MAX
+        from .lut import DEFAULT_KAPPA_MAX
         kappa_max = DEFAULT_KAPPA_MAX if args.kappa_max is None else args.kappa_max
     return profile, kappa_max
 

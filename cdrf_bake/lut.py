@@ -42,6 +42,7 @@ PRECISIONS = ("half", "float")
 STORAGES = ("float", "half", "unorm8")
 SIZE_LADDER = (16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 3072, 4096)
 MAX_SIZE = 8192
+DEFAULT_KAPPA_MAX = 1000.0  # 1/m, material tables: down to a 1 mm radius
 # Largest rounding error of each storage for values in [0, 1].
 QUANTIZATION_ERROR = {"float": 2.0**-25, "half": 2.0**-12, "unorm8": 0.5 / 255}
 
@@ -218,14 +219,23 @@ def measure_error(table: np.ndarray, exact: Callable, storage: str) -> dict:
 
 # --- baking ---------------------------------------------------------------
 
-def _bake(width, height, v_axis, v_max, domain, precision, profile=None, sigma0_m=None, measure=True) -> Lut:
+def _bake(opts: LutOptions, v_axis: str, v_max: float, profile: Profile | None, measure: bool) -> Lut:
+    """Evaluate the table (sized to opts.tolerance if set) and measure its error."""
+    exact = exact_fn(v_axis, v_max, opts.domain, profile)
+    search = None
+    if opts.tolerance is not None:
+        w, h, search = choose_size(exact, opts.tolerance, opts.precision)
+        opts = replace(opts, width=w, height=h)
     t0 = time.perf_counter()
-    exact = exact_fn(v_axis, v_max, domain, profile)
-    table = exact(nodes(width), nodes(height))
+    table = exact(nodes(opts.width), nodes(opts.height))
     stats = {"bake_seconds": time.perf_counter() - t0}
     if measure:
-        stats.update(measure_error(table, exact, precision))
-    return Lut(table, v_axis, v_max, domain, precision, sigma0_m, profile.name if profile else None, stats)
+        stats.update(measure_error(table, exact, opts.precision))
+    if search is not None:
+        stats.update(tolerance=opts.tolerance, size_search=search)
+    single = profile is not None and np.array_equal(profile.weights, np.eye(3))
+    return Lut(table, v_axis, v_max, opts.domain, opts.precision,
+               tuple(profile.sigmas_m) if single else None, profile.name if profile else None, stats)
 
 
 def bake_generic(opts: LutOptions = LutOptions(), measure: bool = True) -> Lut:
@@ -234,36 +244,19 @@ def bake_generic(opts: LutOptions = LutOptions(), measure: bool = True) -> Lut:
     measure: also measure its error (stats max_error, rms_error).
     """
     opts.validate()
-    v_max = float(np.float32(opts.sigma_max))
-    if opts.tolerance is not None:
-        exact = exact_fn("sigma", v_max, opts.domain)
-        w, h, search = choose_size(exact, opts.tolerance, opts.precision)
-        opts = replace(opts, width=w, height=h)
-    lut = _bake(opts.width, opts.height, "sigma", v_max, opts.domain, opts.precision, measure=measure)
-    if opts.tolerance is not None:
-        lut.stats.update(tolerance=opts.tolerance, size_search=search)
-    return lut
+    return _bake(opts, "sigma", float(np.float32(opts.sigma_max)), None, measure)
 
 
-def bake_material(profile: Profile, kappa_max: float, opts: LutOptions = LutOptions(), measure: bool = True) -> Lut:
+def bake_material(profile: Profile, kappa_max: float = DEFAULT_KAPPA_MAX, opts: LutOptions = LutOptions(),
+                  measure: bool = True) -> Lut:
     """The RGB table of one material, indexed by (n.l, |kappa| / kappa_max).
 
-    kappa_max: largest |curvature| the table covers, 1/m.
+    kappa_max: largest |curvature| the table covers, 1/m (default: a 1 mm radius).
     """
     opts.validate()
     if not (np.isfinite(kappa_max) and kappa_max > 0):
         raise InputError(f"kappa_max must be a positive curvature in 1/m (got {kappa_max})")
-    v_max = float(np.float32(kappa_max))
-    single = np.asarray(profile.weights).shape == (3, 3) and np.array_equal(profile.weights, np.eye(3))
-    sigma0 = tuple(profile.sigmas_m) if single else None
-    if opts.tolerance is not None:
-        exact = exact_fn("curvature", v_max, opts.domain, profile)
-        w, h, search = choose_size(exact, opts.tolerance, opts.precision)
-        opts = replace(opts, width=w, height=h)
-    lut = _bake(opts.width, opts.height, "curvature", v_max, opts.domain, opts.precision, profile, sigma0, measure)
-    if opts.tolerance is not None:
-        lut.stats.update(tolerance=opts.tolerance, size_search=search)
-    return lut
+    return _bake(opts, "curvature", float(np.float32(kappa_max)), profile, measure)
 
 
 # --- sizing to a tolerance -------------------------------------------------

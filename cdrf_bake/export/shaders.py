@@ -29,13 +29,10 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import InputError
-from ..lut import Lut, LutOptions
+from ..lut import DEFAULT_KAPPA_MAX, Lut, LutOptions
 
 LANGS = ("glsl", "hlsl")
 FUNCTIONS = ("cdrf_lut_uv", "cdrf_eval", "cdrf_eval_rgb", "cdrf_eval_profile", "cdrf_analytic")
-
-# Material-table defaults when no material LUT is named: those of `cdrf-bake lut --sigma0/--profile`.
-DEFAULT_KAPPA_MAX = 1000.0  # 1/m: a 1 mm radius
 
 _TOKENS = {
     "glsl": {"@vec2": "vec2", "@vec3": "vec3", "@const": "const"},
