@@ -6,11 +6,11 @@
 
 // Generic table (channel Y/R): texel i holds n_dot_l = -1 + 2 i / (W - 1), row j holds sigma = SIGMA_MAX j / (H - 1).
 static const float CDRF_SIGMA_MAX = 3.0;
-static const float CDRF_LUT_W = 256.0;
-static const float CDRF_LUT_H = 256.0;
+static const float CDRF_LUT_W = 512.0;
+static const float CDRF_LUT_H = 128.0;
 static const float CDRF_KAPPA_MAX = 1000.0;
-static const float CDRF_PROFILE_W = 256.0;
-static const float CDRF_PROFILE_H = 256.0;
+static const float CDRF_PROFILE_W = 512.0;
+static const float CDRF_PROFILE_H = 128.0;
 
 // Texture coordinate of axis values (a_u, a_v) in [0, 1]^2 on a table of `size` texels:
 // the outermost texel centres are the ends of each range, so bilinear clamp-to-edge is exact there.
