@@ -96,7 +96,7 @@ class Lut:
     v_max: top of the v axis (sigma_max in radians, or kappa_max in 1/m),
         rounded to float32 so the file, the shader constants and the table agree.
     sigma0_m: per-channel sigma0 in metres (single-Gaussian material), or None.
-    profile: name of the diffusion profile (material tables), or None.
+    profile: the diffusion profile of a material table, or None.
     stats: measured errors and timings.
     """
 
@@ -106,7 +106,7 @@ class Lut:
     domain: str
     precision: str
     sigma0_m: tuple[float, ...] | None = None
-    profile: str | None = None
+    profile: Profile | None = None
     stats: dict = field(default_factory=dict)
 
     @property
@@ -138,7 +138,10 @@ class Lut:
         if self.sigma0_m is not None:
             attrs["cdrf:sigma0_m"] = list(self.sigma0_m)
         if self.profile is not None:
-            attrs["cdrf:profile"] = self.profile
+            attrs["cdrf:profile"] = self.profile.name
+            attrs["cdrf:profile_sigmas_m"] = list(self.profile.sigmas_m)
+            for c, row in zip("rgb", self.profile.weights):
+                attrs[f"cdrf:profile_weights_{c}"] = list(row)
         return attrs
 
 
@@ -235,7 +238,7 @@ def _bake(opts: LutOptions, v_axis: str, v_max: float, profile: Profile | None, 
         stats.update(tolerance=opts.tolerance, size_search=search)
     single = profile is not None and np.array_equal(profile.weights, np.eye(3))
     return Lut(table, v_axis, v_max, opts.domain, opts.precision,
-               tuple(profile.sigmas_m) if single else None, profile.name if profile else None, stats)
+               tuple(profile.sigmas_m) if single else None, profile, stats)
 
 
 def bake_generic(opts: LutOptions = LutOptions(), measure: bool = True) -> Lut:
@@ -356,6 +359,11 @@ def read_lut(path) -> Lut:
     table = np.stack([channels[n].astype(np.float64) for n in names], axis=-1)
     precision = "half" if channels[names[0]].dtype == np.float16 else "float"
     sigma0 = header.get("cdrf:sigma0_m")
+    profile = None
+    if "cdrf:profile_sigmas_m" in header:
+        profile = Profile(str(header.get("cdrf:profile", "")),
+                          tuple(float(x) for x in header["cdrf:profile_sigmas_m"]),
+                          tuple(tuple(float(x) for x in header[f"cdrf:profile_weights_{c}"]) for c in "rgb"))
     return Lut(
         table,
         str(header["cdrf:v_axis"]),
@@ -363,7 +371,7 @@ def read_lut(path) -> Lut:
         str(header["cdrf:domain"]),
         precision,
         tuple(float(s) for s in sigma0) if sigma0 is not None else None,
-        header.get("cdrf:profile"),
+        profile,
     )
 
 

@@ -99,7 +99,7 @@ def test_material_table_is_indexed_by_curvature():
     theta = np.arccos(-1 + 2 * np.arange(17) / 16)
     np.testing.assert_allclose(t.table, prof.reflectance(theta[None, :], kappa[:, None]), atol=1e-15)
     skin = L.bake_material(DEON_SKIN, 1000.0, L.LutOptions(width=64, height=64))
-    assert skin.sigma0_m is None and skin.profile == "deon-skin"
+    assert skin.sigma0_m is None and skin.profile.name == "deon-skin"
 
 
 def test_exr_round_trip_with_attributes(tmp_path):
@@ -120,6 +120,15 @@ def test_exr_round_trip_with_attributes(tmp_path):
     back = L.read_lut(path)
     np.testing.assert_array_equal(back.table, t.table.astype(np.float16).astype(np.float64))
     assert (back.v_axis, back.v_max, back.domain, back.precision) == ("curvature", 500.0, "line", "half")
+
+
+def test_profile_table_carries_its_gaussians(tmp_path):
+    t = L.bake_material(DEON_SKIN, 1000.0, L.LutOptions(width=16, height=8))
+    L.write_lut(tmp_path / "skin.exr", t)
+    back = L.read_lut(tmp_path / "skin.exr").profile
+    assert back.name == "deon-skin"
+    np.testing.assert_allclose(back.sigmas_m, DEON_SKIN.sigmas_m, rtol=1e-6)
+    np.testing.assert_allclose(back.weights, DEON_SKIN.weights, rtol=1e-6)
 
 
 def test_exr_is_byte_identical_across_runs(tmp_path):
