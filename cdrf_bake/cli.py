@@ -192,6 +192,10 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return EXIT_USAGE
+    if getattr(args, "json", False):
+        from .progress import Progress
+
+        Progress.enabled = False
     try:
         return args.func(args)
     except CdrfError as e:

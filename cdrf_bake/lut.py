@@ -389,35 +389,39 @@ def report(opts: LutOptions = LutOptions(), profile: Profile | None = None, kapp
     sizes are of the EXR as written (float, half), and of an 8-bit PNG for
     unorm8; bake time is the time to evaluate the table.
     """
+    from .progress import Progress
+
+    rows = []
+    with Progress("LUT report", len(sizes)) as progress:
+        for n in sizes:
+            as_float = replace(opts, width=n, height=n, tolerance=None, precision="float")
+            lut = bake_generic(as_float, measure=False) if profile is None else \
+                bake_material(profile, kappa_max, as_float, measure=False)
+            exact = exact_fn(lut.v_axis, lut.v_max, lut.domain, profile)
+            for storage in STORAGES:
+                rows.append({"size": f"{n}x{n}", "storage": storage, **measure_error(lut.table, exact, storage),
+                             "file_bytes": _stored_bytes(lut, storage), "bake_seconds": lut.stats["bake_seconds"]})
+            progress.step(f"{n}x{n}")
+    return rows
+
+
+def _stored_bytes(lut: Lut, storage: str) -> int:
+    """Size of the table as an EXR (float, half) or an 8-bit PNG (unorm8)."""
     import io
     import tempfile
     from pathlib import Path
 
     from PIL import Image
 
-    rows = []
-    for n in sizes:
-        sized = replace(opts, width=n, height=n, tolerance=None)
-        as_float = replace(sized, precision="float")
-        lut = bake_generic(as_float, measure=False) if profile is None else \
-            bake_material(profile, kappa_max, as_float, measure=False)
-        bake_s = lut.stats["bake_seconds"]
-        exact = exact_fn(lut.v_axis, lut.v_max, lut.domain, profile)
-        for storage in STORAGES:
-            err = measure_error(lut.table, exact, storage)
-            if storage == "unorm8":
-                img = np.round(np.clip(lut.table, 0, 1) * 255).astype(np.uint8)
-                buf = io.BytesIO()
-                Image.fromarray(img[:, :, 0] if img.shape[2] == 1 else img).save(buf, "PNG")
-                nbytes = len(buf.getvalue())
-            else:
-                with tempfile.TemporaryDirectory() as d:
-                    path = Path(d) / "lut.exr"
-                    write_lut(path, replace(lut, precision=storage))
-                    nbytes = path.stat().st_size
-            rows.append({"size": f"{n}x{n}", "storage": storage, "max_error": err["max_error"],
-                         "rms_error": err["rms_error"], "file_bytes": nbytes, "bake_seconds": bake_s})
-    return rows
+    if storage == "unorm8":
+        img = np.round(np.clip(lut.table, 0, 1) * 255).astype(np.uint8)
+        buf = io.BytesIO()
+        Image.fromarray(img[:, :, 0] if img.shape[2] == 1 else img).save(buf, "PNG")
+        return len(buf.getvalue())
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "lut.exr"
+        write_lut(path, replace(lut, precision=storage))
+        return path.stat().st_size
 
 
 def report_markdown(rows: list[dict], title: str) -> str:

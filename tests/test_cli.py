@@ -126,3 +126,28 @@ def test_non_exr_lut_is_an_input_error(tmp_path):
     junk.write_text("hello")
     assert_one_line_error(run("shader", "-o", tmp_path / "s.glsl", "--lut", junk), 2)
     assert not (tmp_path / "s.glsl").exists()
+
+
+def test_progress_only_on_a_terminal():
+    import io
+
+    from cdrf_bake.progress import Progress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty, pipe = Tty(), io.StringIO()
+    for stream in (tty, pipe):
+        with Progress("work", 2, stream) as p:
+            p.step("a")
+            p.step("b")
+    assert "work: 2/2 b" in tty.getvalue() and pipe.getvalue() == ""
+    Progress.enabled = False
+    try:
+        quiet = Tty()
+        with Progress("work", 1, quiet) as p:
+            p.step()
+        assert quiet.getvalue() == ""
+    finally:
+        Progress.enabled = True
