@@ -391,6 +391,7 @@ def report(opts: LutOptions = LutOptions(), profile: Profile | None = None, kapp
     """
     from .progress import Progress
 
+    reflectance(0.0, 0.1)  # import scipy.special before the first timing
     rows = []
     with Progress("LUT report", len(sizes)) as progress:
         for n in sizes:
