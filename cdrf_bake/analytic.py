@@ -105,9 +105,10 @@ DOMAINS = ("line", "circle")
 
 
 def _lit(x: float) -> str:
-    """A float literal valid in GLSL and HLSL, exact to float32 (9 significant digits)."""
-    s = f"{float(x):.9g}"
-    return s if any(c in s for c in ".en") else s + ".0"
+    """A float literal valid in GLSL and HLSL, exact to float32 (see export.shaders.literal)."""
+    from .export.shaders import literal
+
+    return literal(x)
 
 
 def _arg(x: float) -> str:
