@@ -95,6 +95,7 @@ def _scaled_erf(x: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     """
     from scipy.special import wofz
 
+    x = np.clip(x, -40.0, 40.0)  # exp(-x^2) is 0 in float64 beyond: same result, no overflow
     y = sigma / _SQRT2
     damp = np.exp(-0.5 * sigma * sigma)
     phase = np.exp(-x * x + 1j * (_SQRT2 * sigma * x))

@@ -87,3 +87,23 @@ def test_deon_skin_profile_is_weighted_sum_against_quadrature():
         want = [sum(w[c, i] * f_line(theta, s * kappa) for i, s in enumerate(DEON_SKIN.sigmas_m)) for c in range(3)]
         np.testing.assert_allclose(got, want, atol=1e-9)
     assert abs(DEON_SKIN.max_sigma_m - np.sqrt(7.41) * 1e-3) < 1e-15
+
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+_theta = st.floats(-10, 10, allow_nan=False)
+_sigma = st.one_of(st.just(0.0), st.floats(1e-300, 1e4), st.floats(0, 5))
+
+
+@settings(max_examples=300, deadline=None)
+@given(_theta, _sigma)
+def test_property_bounded_even_and_ordered(theta, sigma):
+    line, circle = reflectance(theta, sigma, "line"), reflectance(theta, sigma, "circle")
+    assert 0 <= line <= 1 and 0 <= circle <= 1
+    assert reflectance(-theta, sigma) == line
+    # the circle adds the wrapped images, all >= 0, to the line's value (within rounding)
+    if abs(theta) <= np.pi:
+        assert circle >= line - 1e-12
+    # a blur never brightens the lobe's peak
+    assert line <= reflectance(0.0, sigma) + 1e-15
