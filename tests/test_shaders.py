@@ -68,6 +68,9 @@ def test_at_most_one_lut_of_each_kind():
         generate(ShaderOptions("glsl"), (t, t))
     with pytest.raises(InputError):
         generate(ShaderOptions("metal"))
+    circle = L.bake_material(DEON_SKIN, 100.0, L.LutOptions(width=16, height=16, domain="circle"), measure=False)
+    with pytest.raises(InputError, match="different domains"):
+        generate(ShaderOptions("glsl"), (t, circle))
 
 
 def test_template_tokens_nest():

@@ -123,7 +123,8 @@ def render_template(text: str, lang: str, values: dict | None = None) -> str:
     return text
 
 
-def _constants(generic: Lut | None, material: Lut | None, opts: ShaderOptions) -> tuple[str, dict]:
+def _constants(generic: Lut | None, material: Lut | None, opts: ShaderOptions) -> str:
+    """The block declaring the tables' ranges and sizes: constants, uniforms or a cbuffer."""
     d = LutOptions()
     values = {
         "CDRF_SIGMA_MAX": generic.v_max if generic else d.sigma_max,
@@ -140,7 +141,7 @@ def _constants(generic: Lut | None, material: Lut | None, opts: ShaderOptions) -
             block = "cbuffer CdrfParams\n{\n" + "\n".join(f"    float {k};" for k in values) + "\n};"
     else:
         block = "\n".join(f"@const float {k} = {literal(v)};" for k, v in values.items())
-    return block, values
+    return block
 
 
 def generate(opts: ShaderOptions = ShaderOptions(), luts: tuple[Lut, ...] = ()) -> str:
@@ -159,8 +160,11 @@ def generate(opts: ShaderOptions = ShaderOptions(), luts: tuple[Lut, ...] = ()) 
         raise InputError("name at most one generic (sigma) and one material (curvature) LUT")
     generic_lut = generic[0] if generic else None
     material_lut = material[0] if material else None
-    domain = generic_lut.domain if generic_lut else (material_lut.domain if material_lut else "line")
-    block, values = _constants(generic_lut, material_lut, opts)
+    domains = {t.domain for t in luts}
+    if len(domains) > 1:
+        raise InputError("the LUTs were baked for different domains (line and circle); bake them alike")
+    domain = domains.pop() if domains else "line"
+    block = _constants(generic_lut, material_lut, opts)
     folder = template_dir()
     parts = [
         ("header", {"version": __version__, "lang": opts.lang.upper(), "domain": domain,
