@@ -116,7 +116,10 @@ def _lut_report(args, opts, profile, kappa_max) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise WriteError(f"cannot create report folder {out}: {e.strerror or e}") from None
-    sizes = L.REPORT_SIZES if not args.report_sizes else tuple(int(x) for x in args.report_sizes.split(","))
+    try:
+        sizes = L.REPORT_SIZES if not args.report_sizes else tuple(int(x) for x in args.report_sizes.split(","))
+    except ValueError:
+        raise InputError(f"--report-sizes: expected comma-separated integers such as 64,128 (got {args.report_sizes!r})") from None
     rows = L.report(opts, profile, kappa_max, sizes)
     what = "generic" if profile is None else profile.name
     title = f"CDRF LUT speed/accuracy ({what}, domain {opts.domain})"

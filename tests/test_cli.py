@@ -97,6 +97,8 @@ def test_lut_is_byte_identical_across_runs(tmp_path):
     (["lut", "-o", "x.exr", "--tolerance", "1e-5"], 2),           # below half floor
     (["lut", "-o", "x.exr", "--kappa-max", "100"], 2),            # curvature without material
     (["lut"], 2),                                                 # no output
+    (["lut", "--report", "r", "--report-sizes", "a,b"], 2),
+    (["lut", "--report", "r", "--report-sizes", "1"], 2),
     (["lut", "-o", "x.exr", "--domain", "sphere"], 64),           # usage
     (["frobnicate"], 64),
     (["shader", "--lang", "glsl", "-o", "s.glsl", "--lut", "missing.exr"], 2),
