@@ -41,7 +41,7 @@ from .model import DOMAINS, Profile, reflectance, reflectance_ndl
 PRECISIONS = ("half", "float")
 STORAGES = ("float", "half", "unorm8")
 SIZE_LADDER = (16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 3072, 4096)
-MAX_SIZE = 8192
+MAX_SIZE = 4096  # the error measurement of larger tables needs gigabytes
 DEFAULT_KAPPA_MAX = 1000.0  # 1/m, material tables: down to a 1 mm radius
 # Largest rounding error of each storage for values in [0, 1].
 QUANTIZATION_ERROR = {"float": 2.0**-25, "half": 2.0**-12, "unorm8": 0.5 / 255}
