@@ -25,7 +25,7 @@ the blurred lit side).  Only the smooth, bounded profile ``H`` is approximated:
   ``H = (n00 + n10 s + t (n01 + n02 t)) /
   (1 + s (d10 + s (d20 + d30 s)) + t (d01 + t (d02 + d03 t)) + s t (d11 + d21 s))``
   with ``COEFFS = (n00, n01, n02, n10, d01, d02, d03, d10, d11, d20, d21, d30)``
-  (all denominator terms positive, so den >= 1; numerator > 0.97).
+  (all denominator coefficients positive, so den >= 1; numerator > 0.99).
 * sigma > 3.7: the two-pole (4-point Gauss-Hermite) approximant
   ``w(z) ~ (i/sqrt pi) z (z^2 - 5/2) / (z^4 - 3 z^2 + 3/4)``, exact through
   z^-7 of the asymptotic series, so f -> 2 N(theta; sigma) -> 0 correctly.
@@ -48,28 +48,33 @@ of n.l and exp(-2 k^2 sigma^2) by squaring exp(-sigma^2/2).
 
 Measured max abs error (float64 and float32 evaluation of the shader's exact
 expression sequence vs ``reflectance``; 2001 n.l x 601 sigma in [0, 3]
-including 0, 1e-7 .. 1e-3 dense near 0, a 20001-point sweep across the
-terminator, and sigma from 3 to 3e38):
+including 0, 1e-7 .. 1e-3 and dense near 0, 200001 n.l at the worst sigma, a
+20001-point sweep across the terminator, and sigma from 3 to 3e38):
 
-==========  =================  ================  ===========================
-domain      sigma in [0, 3]    float32           any sigma >= 0
-==========  =================  ================  ===========================
-line        2.0e-4             2.0e-4            4.3e-4 (at sigma ~ 3.7)
-circle      2.0e-4             2.0e-4            2.0e-4 (2e-6 above 0.4)
-==========  =================  ================  ===========================
+==========  ======================  =========================================
+domain      sigma in [0, 3]         any sigma >= 0
+==========  ======================  =========================================
+line        2.0e-4 (f64 and f32)    4.3e-4 (just above sigma = 3.7)
+circle      1.9e-4 (at sigma 1/3)   1.9e-4 (< 1e-7 above sigma 0.4)
+==========  ======================  =========================================
 
-Beyond 3 (line) the error is <= 4.2e-4 on (3, 3.7], 4.3e-4 at 3.7 and falls
-as sigma^-8 (1e-4 at 4, 2e-8 at 10).  sigma is clamped to [0, 1e4]
-(f < 8e-5 beyond, so the cap costs less than that); n.l to [-1, 1]; the
-result to [0, 1].  At sigma = 0 the result is exactly max(n.l, 0).
+MAX_ERROR / MAX_ERROR_ALL_SIGMA hold these rounded up (2.1e-4 / 4.4e-4 line,
+2.0e-4 circle).  The line error equi-ripples at 2.0e-4 over [0, 3]; at sigma
+= 0 the result is exactly max(n.l, 0) (float32: 3e-8).  Beyond 3 (line) it is
+<= 4.2e-4 on (3, 3.7], 4.3e-4 just above the switch to the asymptote, then
+falls like sigma^-8 (1.1e-4 at 4, 2e-8 at 10).  sigma is clamped to
+[0, 1e4] (f < 8e-5 beyond, so the cap costs less than that), n.l to [-1, 1]
+and the result to [0, 1].
 
 Cost (line): 3 exp, 1 sqrt, 3 divisions, about 50 multiply-adds, no loops,
 no tables; the circle adds one exp and ~25 multiply-adds (and skips the line
 part above sigma 0.4).  float32 safety: 1/sigma is guarded (sigma >= 1e-7),
 s is capped at 20 before squaring, sigma <= 1e4 keeps sigma^6 finite, and
-all summed terms are positive (no cancellation).  The error kink at the
-terminator (|u| in s1) is below the error bound: f is continuous there, its
-slope jump < 1e-3.
+all summed terms are positive (no cancellation).  Caveat: f is continuous
+at the terminator but, because H enters through |u|, its slope df/dn.l jumps
+there by up to 1.3e-2 (small sigma; 8e-3 near sigma = 1) where the exact f is
+smooth -- a 1% kink of the lit-side slope, far below visibility.  A fit that
+also penalized it reached a 3e-3 jump at 3e-4 max error; not used.
 
 One source of truth: the shader is the statement list ``_PROGRAM``;
 :func:`glsl_body` prints it and :func:`analytic` executes the same statements
@@ -97,9 +102,9 @@ SIGMA_CAP = 1e4  # sigma clamp: sigma^6 finite in float32; f < 8e-5 beyond
 S_CAP = 20.0  # exp(-s^2/2) = 0 in float32 beyond; keeps s^3 tiny
 SIGMA_FLOOR = 1e-7  # 1/sigma guard; the ramp terms carry a factor sigma, so sigma = 0 is exact
 
-# Measured (see the module docstring); max over float64 and float32.
-MAX_ERROR = {"line": 2.0e-4, "circle": 2.0e-4}
-MAX_ERROR_ALL_SIGMA = {"line": 4.3e-4, "circle": 2.0e-4}
+# Measured sup (module docstring) over float64 and float32, rounded up to 2 digits.
+MAX_ERROR = {"line": 2.1e-4, "circle": 2.0e-4}
+MAX_ERROR_ALL_SIGMA = {"line": 4.4e-4, "circle": 2.0e-4}
 
 DOMAINS = ("line", "circle")
 
