@@ -166,17 +166,15 @@ def _program(domain: str):
             ("ret", f"exp(-0.5 * t) * max(x, 0.0) + sg * {rsq2pi} * e"),
         ], "Line domain, x = n.l in [-1, 1], sg = sigma >= 0; u = asin(x) (cubic minimax, 4.5e-5 rad)."),
     ]
+    clamp_inputs = [
+        ("let", "x", "clamp(n_dot_l, -1.0, 1.0)"),
+        ("let", "sg", f"clamp(sigma, 0.0, {cap})"),
+    ]
     if domain == "line":
-        main = [
-            ("let", "x", "clamp(n_dot_l, -1.0, 1.0)"),
-            ("let", "sg", f"clamp(sigma, 0.0, {cap})"),
-            ("ret", "clamp(cdrf_line(x, sg), 0.0, 1.0)"),
-        ]
+        main = clamp_inputs + [("ret", "clamp(cdrf_line(x, sg), 0.0, 1.0)")]
     else:
         k = [_lit(2 / np.pi / (4 * j * j - 1)) for j in (1, 2, 3, 4)]
-        main = [
-            ("let", "x", "clamp(n_dot_l, -1.0, 1.0)"),
-            ("let", "sg", f"clamp(sigma, 0.0, {cap})"),
+        main = clamp_inputs + [
             ("ret_if", f"sg < {_lit(CIRCLE_SWITCH)}", "clamp(cdrf_line(x, sg), 0.0, 1.0)"),
             ("let", "e1", "exp(-0.5 * sg * sg)"),
             ("let", "e2", "e1 * e1"),

@@ -36,9 +36,9 @@ import numpy as np
 
 from . import __version__
 from .errors import InputError
+from .export.exr import PRECISIONS
 from .model import DOMAINS, Profile, reflectance, reflectance_ndl
 
-PRECISIONS = ("half", "float")
 STORAGES = ("float", "half", "unorm8")
 SIZE_LADDER = (16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 3072, 4096)
 MAX_SIZE = 4096  # the error measurement of larger tables needs gigabytes
@@ -232,10 +232,10 @@ def _bake(opts: LutOptions, v_axis: str, v_max: float, profile: Profile | None, 
     t0 = time.perf_counter()
     table = exact(nodes(opts.width), nodes(opts.height))
     stats = {"bake_seconds": time.perf_counter() - t0}
-    if measure:
-        stats.update(measure_error(table, exact, opts.precision))
     if search is not None:
-        stats.update(tolerance=opts.tolerance, size_search=search)
+        stats.update(search.pop("measured"), tolerance=opts.tolerance, size_search=search)
+    elif measure:
+        stats.update(measure_error(table, exact, opts.precision))
     single = profile is not None and np.array_equal(profile.weights, np.eye(3))
     return Lut(table, v_axis, v_max, opts.domain, opts.precision,
                tuple(profile.sigmas_m) if single else None, profile, stats)
@@ -273,7 +273,8 @@ def choose_size(exact: Callable, tolerance: float, precision: str) -> tuple[int,
     order with the full 2D measurement of :func:`measure_error` (the same one
     reported for the result) until one passes or the area cannot beat the best
     found.  The ladder is geometric, so the cost is a few times that of the
-    final measurement.  Returns (W, H, search record).
+    final measurement.  Returns (W, H, search record); the record's
+    "measured" holds the winner's measure_error, so it is not measured twice.
     """
     ladder = list(SIZE_LADDER)
     floor = QUANTIZATION_ERROR[precision]
@@ -282,21 +283,21 @@ def choose_size(exact: Callable, tolerance: float, precision: str) -> tuple[int,
     if w_min is None or h_min is None:
         raise InputError(f"no LUT up to {ladder[-1]}x{ladder[-1]} reaches --tolerance {tolerance:g}; raise it")
     tried: list[dict] = []
-    best = None  # (area, w, h)
+    best = None  # (area, w, h, measurement)
     for w in ladder[ladder.index(w_min):]:
         if best is not None and w * h_min >= best[0]:
             break
         for h in ladder[ladder.index(h_min):]:
             if best is not None and w * h >= best[0]:
                 break
-            err = measure_error(exact(nodes(w), nodes(h)), exact, precision)["max_error"]
-            tried.append({"size": f"{w}x{h}", "max_error": err})
-            if err <= tolerance:
-                best = (w * h, w, h)
+            measured = measure_error(exact(nodes(w), nodes(h)), exact, precision)
+            tried.append({"size": f"{w}x{h}", "max_error": measured["max_error"]})
+            if measured["max_error"] <= tolerance:
+                best = (w * h, w, h, measured)
                 break
     if best is None:
         raise InputError(f"no LUT up to {ladder[-1]}x{ladder[-1]} reaches --tolerance {tolerance:g}; raise it")
-    return best[1], best[2], {"tried": tried}
+    return best[1], best[2], {"tried": tried, "measured": best[3]}
 
 
 def _smallest_passing(ladder: list[int], passes: Callable[[int], bool]) -> int | None:
