@@ -36,3 +36,13 @@ class ShaderError(CdrfError):
 
     exit_code = 5
     code = "E400"
+
+
+class NativeCrash(CdrfError):
+    """A native library (pymeshlab, libigl, xatlas) crashed or aborted in an isolated worker.
+
+    The message names the stage and the signal; the parent process and its outputs are intact.
+    """
+
+    exit_code = 6
+    code = "E500"
