@@ -127,6 +127,14 @@ def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
+def _vertex_areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Barycentric vertex areas (a third of each adjacent face), normalised to mean 1, float32."""
+    fa = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    a = np.bincount(f.reshape(-1), np.repeat(fa / 3, 3), minlength=len(v))
+    mean = a.mean() if len(a) and a.mean() > 0 else 1.0
+    return (a / mean).astype(np.float32)
+
+
 # --- neighbourhoods (CSR: indptr, indices; the vertex itself excluded) --------
 
 def _adjacency(nv: int, f: np.ndarray) -> sp.csr_matrix:
@@ -238,9 +246,11 @@ def _shape(c: np.ndarray):
     return h, h + d, h - d, fx * fx + fy * fy
 
 
-def _fit(coords, all_n, ids, idx, cnt, start_n, ref_n, order, const, rho, refit=True):
+def _fit(coords, all_n, area, ids, idx, cnt, start_n, ref_n, order, const, rho, refit=True):
     """Fit one chunk.  coords: 3 contiguous (nv,) float64 columns; ids (m,) centre vertices;
-    all_n (nv, 3) float32 vertex normals; idx (m, K) neighbour ids padded with the centre;
+    all_n (nv, 3) float32 vertex normals and area (nv,) float32 vertex areas (ball fits weigh
+    each point by its area, so unevenly meshed CAD parts are not ruled by their dense strips);
+    idx (m, K) neighbour ids padded with the centre;
     cnt (m,) valid neighbours.
     Returns H, k1, k2 in 1/m and the fitted normals."""
     m, kk = idx.shape
@@ -264,7 +274,7 @@ def _fit(coords, all_n, ids, idx, cnt, start_n, ref_n, order, const, rho, refit=
     x, y, z = [d[0] * a[:, 0:1] + d[1] * a[:, 1:2] + d[2] * a[:, 2:3] for a in frame]
     w = valid.astype(np.float32)
     if rho is not None:  # a ball reaching the far side of a thin shell: that is not this surface
-        w *= (all_n[idx] @ n[:, :, None].astype(np.float32))[..., 0] > 0
+        w *= ((all_n[idx] @ n[:, :, None].astype(np.float32))[..., 0] > 0) * area[idx]
     phi = _monomials(x, y, order, const)
     pw = phi * w[:, None, :]
     a = (pw @ phi.transpose(0, 2, 1)).astype(np.float64)
@@ -278,7 +288,7 @@ def _fit(coords, all_n, ids, idx, cnt, start_n, ref_n, order, const, rho, refit=
     out = [hh / h, k1 / h, k2 / h, nf]
     redo = np.flatnonzero(g2 > _REFIT_GRAD2) if refit else ()
     if len(redo):
-        sub = _fit(coords, all_n, ids[redo], idx[redo], cnt[redo], nf[redo], ref_n[redo], order, const, rho, False)
+        sub = _fit(coords, all_n, area, ids[redo], idx[redo], cnt[redo], nf[redo], ref_n[redo], order, const, rho, False)
         for o, s in zip(out, sub):
             o[redo] = s
     return out
@@ -311,6 +321,7 @@ class CurvatureEstimator:
         self.coords = [np.ascontiguousarray(self.v[:, k]) for k in range(3)]
         self.n0 = vertex_normals(self.v, self.f)
         self.n32 = self.n0.astype(np.float32)
+        self.area = _vertex_areas(self.v, self.f)
         self._finest = None
 
     def _reference_normals(self, indptr, ind):
@@ -336,7 +347,7 @@ class CurvatureEstimator:
             pos = indptr[chunk][:, None] + (np.arange(kk)[None, :] * (total / cnt)[:, None]).astype(np.int64)
             valid = np.arange(kk)[None, :] < cnt[:, None]
             idx = np.where(valid, ind[np.minimum(pos, len(ind) - 1)], chunk[:, None])
-            res = _fit(self.coords, self.n32, chunk, idx, cnt, self.n0[chunk], ref[chunk],
+            res = _fit(self.coords, self.n32, self.area, chunk, idx, cnt, self.n0[chunk], ref[chunk],
                        order, const, rho)
             for o, r in zip(out, res):
                 o[chunk] = r
@@ -399,8 +410,8 @@ class CurvatureEstimator:
 
     max_neighbours = CurvatureOptions.max_neighbours
 
-    def evaluate(self, opts: CurvatureOptions) -> CurvatureResult:
-        """Every scale of opts, in the input vertex order."""
+    def evaluate(self, opts: CurvatureOptions, step=None) -> CurvatureResult:
+        """Every scale of opts, in the input vertex order; step(label) is called after each."""
         opts = opts.validate()
         self.max_neighbours = opts.max_neighbours
         if opts.rings != 3 and self._finest is None:
@@ -422,6 +433,8 @@ class CurvatureEstimator:
                                                                       np.percentile(h, (1, 5, 50, 95, 99)))}
             stats.append(st)
             warnings += _scale_warnings(st, nv)
+            if step is not None:
+                step(f"scale {rho:g} m")
         normals = self.finest()[3]
         back = self.inv
         return CurvatureResult(np.asarray(opts.scales, np.float64), hs[back], k1s[back], k2s[back],
@@ -441,13 +454,16 @@ def _scale_warnings(st: ScaleStats, nv: int) -> list[str]:
                    "finest-scale value (the mesh is coarser than the scale)")
     if st.large_scale > 0.01 * nv:
         out.append(f"curvature at {where}: {st.large_scale} of {nv} vertices have scale*|H| > "
-                   f"{_LARGE_RHO_KAPPA}: the scale is large against the shape and H is biased "
-                   "(about (scale*H)^2/4) upward")
+                   f"{_LARGE_RHO_KAPPA}: the scale is large against the shape there (or they sit on "
+                   "sharp edges); H is biased upward by about (scale*H)^2/4")
     return out
 
 
 def curvature(vertices: np.ndarray, faces: np.ndarray,
-              opts: CurvatureOptions = CurvatureOptions()) -> CurvatureResult:
-    """Multiscale curvature of a triangle mesh; see the module docstring."""
+              opts: CurvatureOptions = CurvatureOptions(), step=None) -> CurvatureResult:
+    """Multiscale curvature of a triangle mesh; see the module docstring.
+
+    vertices (n, 3) float64 metres, faces (m, 3) int; step(label) reports each finished scale.
+    """
     opts = opts.validate()
-    return CurvatureEstimator(vertices, faces, opts.chunk).evaluate(opts)
+    return CurvatureEstimator(vertices, faces, opts.chunk).evaluate(opts, step)

@@ -59,18 +59,20 @@ def sphere100k():
     return S.sphere(faces=100_000)
 
 
-@pytest.mark.parametrize("radius", [1e-3, 1.0, 100.0])
-def test_noisy_sphere_world_scale(sphere100k, radius):
-    """1 % normal noise at 100k faces, scale 0.1 r: median <= 2 %, p95 <= 6 %, same for any r."""
+def test_noisy_sphere_world_scale(sphere100k):
+    """1 % normal noise at 100k faces, scale 0.1 r: median <= 2 %, p95 <= 6 %, the same for any r."""
     v, f, *_ = sphere100k
-    noisy = S.normal_noise(v, f, 0.01) * radius
-    res = curvature(noisy, f, CurvatureOptions(scales=(0.0, 0.1 * radius)))
-    fine = S.relative_error(res.mean_curvature[:, 0], 1 / radius)
-    ball = S.relative_error(res.mean_curvature[:, 1], 1 / radius)
-    med, p95, _ = percentiles(ball)
-    assert med <= 0.02 and p95 <= 0.06, (med, p95)
-    assert np.median(fine) > 5 * med  # why the world scale exists: rings drown in the noise
-    np.testing.assert_allclose([med, p95], [0.00778, 0.02238], rtol=0.02)  # r-independent
+    got = {}
+    for radius in (1e-3, 1.0, 100.0):
+        noisy = S.normal_noise(v, f, 0.01) * radius
+        res = curvature(noisy, f, CurvatureOptions(scales=(0.0, 0.1 * radius)))
+        fine = S.relative_error(res.mean_curvature[:, 0], 1 / radius)
+        ball = S.relative_error(res.mean_curvature[:, 1], 1 / radius)
+        med, p95, _ = got[radius] = percentiles(ball)
+        assert med <= 0.02 and p95 <= 0.06, (radius, med, p95)
+        assert np.median(fine) > 5 * med  # why the world scale exists: rings drown in the noise
+    np.testing.assert_allclose(got[1e-3], got[1.0], rtol=1e-4)
+    np.testing.assert_allclose(got[100.0], got[1.0], rtol=1e-4)
 
 
 # --- signs, shapes, scales ----------------------------------------------------
