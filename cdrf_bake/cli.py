@@ -149,6 +149,141 @@ def cmd_shader(args) -> int:
     return 0
 
 
+
+# --- mesh front half: inspect, simplify, curvature ---------------------------
+
+def _warn(args, messages) -> None:
+    """Each warning once on stderr (with --json they travel in the JSON instead)."""
+    if getattr(args, "json", False):
+        return
+    for m in dict.fromkeys(messages):
+        sys.stderr.write(f"cdrf-bake: warning[W100]: {m}\n")
+
+
+def _parse_scales(text: str) -> tuple[float, ...]:
+    """'0,1mm,4mm' -> (0.0, 0.001, 0.004) metres; 0 (no unit) is the finest scale."""
+    from .units import parse_length
+
+    out = []
+    for part in text.split(","):
+        part = part.strip()
+        out.append(0.0 if part in ("0", "0.0", "finest") else parse_length(part, "--scales"))
+    if any(s < 0 for s in out):
+        raise InputError("--scales must be >= 0")
+    return tuple(out)
+
+
+def _load_repaired(args):
+    """(load result, repair result) of args.input with --units."""
+    from .mesh import LoadOptions, load_and_repair
+
+    loaded, repaired = load_and_repair(args.input, LoadOptions(units=args.units).validate())
+    _warn(args, loaded.info.warnings)
+    return loaded, repaired
+
+
+def _curvature_options(args):
+    from .curvature import CurvatureOptions
+
+    return CurvatureOptions(scales=_parse_scales(args.scales)).validate()
+
+
+def _curvature(args, mesh, opts):
+    from .curvature import curvature
+    from .progress import Progress
+
+    with Progress("curvature", len(opts.scales)) as bar:
+        res = curvature(mesh.vertices, mesh.faces, opts, bar.step)
+    _warn(args, res.warnings)
+    return res
+
+
+def _scale_name(s: float) -> str:
+    return "finest" if s == 0 else f"{s * 1e3:g} mm"
+
+
+def cmd_inspect(args) -> int:
+    import numpy as np
+
+    from .mesh import describe
+
+    copts = _curvature_options(args) if args.scales else None
+    loaded, repaired = _load_repaired(args)
+    info, before, rep = loaded.info, describe(loaded.mesh), repaired.report
+    payload = {"load": info.as_dict(), "as_loaded": before.as_dict(), "repair": rep.as_dict()}
+    lo, hi = np.asarray(before.bbox_min), np.asarray(before.bbox_max)
+    lines = [f"{args.input}",
+             f"  format            {info.format}, units {info.source_units} (x{info.unit_scale:g} to metres)",
+             f"  vertices / faces  {before.vertices} / {before.faces} triangles"
+             + (f" ({info.polygons_triangulated} polygons triangulated)" if info.polygons_triangulated else ""),
+             f"  bbox (m)          {_vec(lo)} .. {_vec(hi)}  size {_vec(hi - lo)}, diagonal {before.bbox_diagonal:.4g}",
+             f"  UVs               {'yes' if before.has_uv else 'no'}",
+             f"  components        {rep.components} ({rep.closed_components} closed) after repair",
+             f"  boundary edges    {rep.boundary_edges} after repair (as loaded {before.boundary_edges})",
+             f"  non-manifold edges {rep.non_manifold_edges} after repair (as loaded {before.non_manifold_edges})",
+             "  repair would:"]
+    actions = [(rep.welded_vertices, "weld vertices"), (rep.zero_area_faces_removed, "drop zero-area faces"),
+               (rep.duplicate_faces_removed, "drop duplicate faces"),
+               (rep.unreferenced_vertices_removed, "drop unreferenced vertices"),
+               (rep.faces_flipped_for_consistency, "flip faces for consistent winding"),
+               (rep.parts_reoriented_outward, "turn closed parts outward")]
+    lines += [f"    {n:>8}  {what}" for n, what in actions if n] or ["    nothing"]
+    if copts is not None:
+        res = _curvature(args, repaired.mesh, copts)
+        payload["curvature"] = res.as_dict()
+        lines.append("  mean curvature H (1/m) percentiles    p1        p5       p50       p95       p99")
+        for st in res.stats:
+            pc = st.H_percentiles
+            lines.append(f"    {_scale_name(st.scale_m):>12}" + "".join(f"{pc[k]:>10.4g}" for k in ("1", "5", "50", "95", "99")))
+    _emit(args, "\n".join(lines), payload)
+    return 0
+
+
+def _vec(x) -> str:
+    return "(" + ", ".join(f"{c:.4g}" for c in x) + ")"
+
+
+def cmd_simplify(args) -> int:
+    from .export.meshfile import FORMATS, write_mesh
+    from .files import check_output
+    from .simplify import SimplifyOptions, simplify
+
+    opts = SimplifyOptions(simplifier=args.simplifier, target_faces=args.target_faces,
+                           ratio=args.ratio).validate()
+    check_output(args.output, FORMATS)
+    loaded, repaired = _load_repaired(args)
+    res = simplify(repaired.mesh, opts)
+    _warn(args, res.stats.warnings)
+    write_mesh(args.output, res.mesh)
+    st = res.stats
+    _emit(args, f"wrote {args.output}: {st.simplifier} {st.faces_in} -> {st.faces_out} faces in {st.seconds:.2f} s; "
+          f"Hausdorff max {st.hausdorff_max_rel:.3g}, mean {st.hausdorff_mean_rel:.3g} of the bbox diagonal "
+          f"({st.hausdorff_max:.3g} m / {st.hausdorff_mean:.3g} m)",
+          {"output": str(args.output), "repair": repaired.report.as_dict(), "simplify": st.as_dict()})
+    return 0
+
+
+def cmd_curvature(args) -> int:
+    from .export.fields import FORMATS, write_fields
+    from .files import check_output
+
+    opts = _curvature_options(args)
+    check_output(args.output, FORMATS)
+    loaded, repaired = _load_repaired(args)
+    mesh = repaired.mesh
+    res = _curvature(args, mesh, opts)
+    write_fields(args.output, mesh.vertices, mesh.faces,
+                 {"mean_curvature": res.mean_curvature, "k1": res.k1, "k2": res.k2}, res.scales)
+    lines = [f"wrote {args.output}: {len(mesh.vertices)} vertices, {len(res.scales)} scale(s)"]
+    for st in res.stats:
+        lines.append(f"  {_scale_name(st.scale_m):>10}: H p5 {st.H_percentiles['5']:.4g}, p50 "
+                     f"{st.H_percentiles['50']:.4g}, p95 {st.H_percentiles['95']:.4g} 1/m; "
+                     f"{st.neighbours_median:.0f} neighbours, {st.seconds:.2f} s")
+    _emit(args, "\n".join(lines), {"output": str(args.output), "repair": repaired.report.as_dict(),
+                                    "curvature": res.as_dict()})
+    return 0
+
+
 # --- parser ------------------------------------------------------------------
 
 def build_parser() -> argparse.ArgumentParser:
@@ -186,6 +321,43 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", required=True, help="output file, or - for stdout")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_shader)
+
+    units = ("m", "cm", "mm", "in")
+    i = sub.add_parser("inspect", help="counts, bbox, units, topology, repair actions, curvature percentiles",
+                       description="Describe a mesh file: what load found, what repair would change and, "
+                       "with --scales, curvature percentiles per scale.")
+    i.add_argument("input", help="mesh file (obj, ply, stl, off, gltf, glb, usd/usda/usdc/usdz)")
+    i.add_argument("--units", choices=units, default="m", help="unit of OBJ/PLY/STL/OFF numbers (default %(default)s)")
+    i.add_argument("--scales", help="also show curvature percentiles at these scales, e.g. 0,1mm,4mm")
+    i.add_argument("--json", action="store_true", help="print one JSON object")
+    i.set_defaults(func=cmd_inspect)
+
+    from .simplify import SIMPLIFIERS, SimplifyOptions
+
+    so = SimplifyOptions()
+    m = sub.add_parser("simplify", help="repair and simplify a mesh; report the Hausdorff error",
+                       description="Load, repair and simplify a mesh; the achieved symmetric Hausdorff "
+                       "distance is measured by sampling both surfaces.")
+    m.add_argument("input", help="mesh file")
+    m.add_argument("-o", "--output", required=True, help="output mesh (.obj, .ply, .stl, .off, .glb)")
+    m.add_argument("--simplifier", choices=SIMPLIFIERS, default=so.simplifier, help="(default %(default)s)")
+    g = m.add_mutually_exclusive_group()
+    g.add_argument("--target-faces", type=int, help="face budget (default 20000)")
+    g.add_argument("--ratio", type=float, help="fraction of faces kept, 0 < R <= 1")
+    m.add_argument("--units", choices=units, default="m", help="unit of OBJ/PLY/STL/OFF numbers (default %(default)s)")
+    m.add_argument("--json", action="store_true", help="print one JSON object")
+    m.set_defaults(func=cmd_simplify)
+
+    c = sub.add_parser("curvature", help="per-vertex mean and principal curvature at several scales",
+                       description="Repair the mesh and estimate H, k1 >= k2 (1/m, convex positive) per "
+                       "vertex at each scale: 0 = the finest the mesh supports (3-ring quartic fit), a "
+                       "length = a world-space ball of that radius (quadric fit).")
+    c.add_argument("input", help="mesh file")
+    c.add_argument("-o", "--output", required=True, help="output .npz (arrays) or .ply (vertex properties)")
+    c.add_argument("--scales", default="0", help="comma-separated radii with units, 0 = finest (default %(default)s)")
+    c.add_argument("--units", choices=units, default="m", help="unit of OBJ/PLY/STL/OFF numbers (default %(default)s)")
+    c.add_argument("--json", action="store_true", help="print one JSON object")
+    c.set_defaults(func=cmd_curvature)
     return p
 
 
@@ -208,7 +380,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write("cdrf-bake: interrupted\n")
         return 130
     except Exception as e:  # a bug: still one line, unless debugging
-        if os.environ.get("CDRF_BAKE_DEBUG"):
+        if os.environ.get("CDRF_BAKE_DEBUG", "") not in ("", "0"):
             raise
         sys.stderr.write(f"cdrf-bake: internal error: {type(e).__name__}: {e} (set CDRF_BAKE_DEBUG=1 for details)\n")
         return EXIT_INTERNAL

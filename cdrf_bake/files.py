@@ -62,3 +62,21 @@ def sha256(path: str | os.PathLike) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def check_output(path: str | os.PathLike, suffixes: tuple[str, ...] | None = None) -> Path:
+    """Fail before any work if ``path`` cannot be written: wrong suffix (InputError),
+    missing or read-only folder (WriteError)."""
+    from .errors import InputError
+
+    dest = Path(path)
+    if suffixes and dest.suffix.lower() not in suffixes:
+        raise InputError(f"{dest}: output must end in {', '.join(suffixes)}")
+    folder = dest.parent if str(dest.parent) else Path(".")
+    if not folder.is_dir():
+        raise WriteError(f"cannot write {dest}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise WriteError(f"cannot write {dest}: folder {folder} is not writable")
+    if dest.is_dir():
+        raise WriteError(f"cannot write {dest}: it is a folder")
+    return dest

@@ -5,13 +5,46 @@ triangulated on load) with counter-clockwise winding seen from outside, so
 normals point outward on closed parts; UVs have their origin at the bottom left
 (OpenGL / OBJ convention) and are kept per face corner, so welding vertices by
 position never destroys a UV seam.
+
+Reading is done by libraries: trimesh for OBJ, PLY, STL, OFF and glTF/GLB (plus
+DracoPy, through trimesh, for Draco-compressed glTF), usd-core (pxr) for
+usda/usdc/usdz. What this module adds is the boundary around them: every
+failure becomes one ``InputError`` line naming the file; formats are checked by
+their magic bytes so a mislabelled or truncated file says so; glTF triangle
+fans, which trimesh skips, are decoded; scenes are flattened with their world
+transforms; lengths are converted to metres.
+
+UVs are per corner. A scene whose primitives have UVs on some parts only
+loads without UVs (with a warning): a partial UV set cannot be baked into, and
+the unwrap stage makes a complete one. glTF UVs are flipped to a bottom-left
+origin (by trimesh). trimesh reads glTF TEXCOORD_0 only on primitives that have
+a material.
+
+Repair (``repair``) is vectorized numpy/scipy end to end, because the library
+versions do not scale: trimesh.repair.fix_winding walks face pairs in Python
+(9 s for the 100k-face dragon here) and igl.orient_outward orients by the
+centroid, not by volume. Consistent winding is solved as connected components
+of the orientation double cover of the manifold-edge face graph, then every
+closed part is flipped to positive signed volume.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import contextlib
+import io
+import json
+import logging
+import re
+import struct
+import time
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
+
+from .errors import CdrfError, DependencyError, InputError
+from .units import LENGTH_UNITS
 
 
 @dataclass(frozen=True)
@@ -33,3 +66,1184 @@ class Mesh:
         if len(self.vertices) == 0:
             return 0.0
         return float(np.linalg.norm(self.vertices.max(0) - self.vertices.min(0)))
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """(2, 3) float64 bounding box [min, max], metres; zeros for an empty mesh."""
+        if len(self.vertices) == 0:
+            return np.zeros((2, 3))
+        return np.array([self.vertices.min(0), self.vertices.max(0)])
+
+    def signed_volume(self) -> float:
+        """Signed volume enclosed by the faces, m^3; positive for a closed outward mesh."""
+        v = self.vertices - self.bounds.mean(0)  # centring keeps the sum well conditioned
+        a, b, c = v[self.faces[:, 0]], v[self.faces[:, 1]], v[self.faces[:, 2]]
+        return float(np.einsum("ij,ij->", a, np.cross(b, c)) / 6.0)
+
+
+# --- formats -----------------------------------------------------------------
+
+#: extension -> format name; the CLI lists these in its help.
+FORMATS = {
+    ".obj": "obj", ".ply": "ply", ".stl": "stl", ".off": "off",
+    ".gltf": "gltf", ".glb": "glb",
+    ".usd": "usd", ".usda": "usd", ".usdc": "usd", ".usdz": "usd",
+}
+#: formats that carry no unit: LoadOptions.units applies to these only.
+UNITLESS_FORMATS = ("obj", "ply", "stl", "off")
+#: units a unitless file may be declared in (--units).
+LOAD_UNITS = ("m", "cm", "mm", "in")
+_UNIT_NAMES = {"m": "metres", "cm": "centimetres", "mm": "millimetres", "in": "inches"}
+# a largest bounding box side outside this range, in metres, is implausible for
+# an asset baked for subsurface scattering (1 mm .. 50 m)
+_PLAUSIBLE_EXTENT = (1e-3, 50.0)
+_TYPICAL_EXTENT = 0.3  # the unit suggested is the one that brings the extent nearest this
+
+_GL_TRIANGLES, _GL_TRIANGLE_STRIP, _GL_TRIANGLE_FAN = 4, 5, 6
+_FAN_EXTENSION = "CDRF_triangle_fan"  # private marker the fan decoder hooks into trimesh with
+_DRACO = "KHR_draco_mesh_compression"
+
+
+@dataclass(frozen=True)
+class LoadOptions:
+    """Options of the load stage; the CLI reads its defaults from here.
+
+    units: length unit of formats that carry none (OBJ, PLY, STL, OFF): m, cm,
+        mm or in. glTF is metres by definition and USD states metersPerUnit, so
+        for those this is ignored (with a warning if it is not "m").
+    """
+
+    units: str = "m"
+
+    def validate(self) -> "LoadOptions":
+        if self.units not in LOAD_UNITS:
+            raise InputError(f"--units must be one of {', '.join(LOAD_UNITS)} (got {self.units!r})")
+        return self
+
+
+@dataclass
+class LoadInfo:
+    """What load found, for the manifest and ``inspect``.
+
+    format: obj, ply, stl, off, gltf, glb or usd.
+    source_units: the unit the file's numbers were taken to be in ("mm", "m",
+        "metersPerUnit=0.01", ...); unit_scale: the factor applied to reach metres.
+    file_vertices / file_faces: counts as stored in the file (polygons, before
+        triangulation; vertex rows before any seam split), None where the reader
+        does not tell.
+    vertices / faces: counts of the loaded Mesh (faces are triangles).
+    polygons_triangulated: file faces with more than 3 corners (None if unknown).
+    primitives: geometry instances concatenated (glTF primitives x nodes, USD
+        mesh prims, OBJ material groups); nodes: scene nodes (glTF, USD prims).
+    has_uv: the Mesh has corner UVs.
+    warnings: each problem once, as a sentence.
+    """
+
+    path: str
+    format: str
+    source_units: str
+    unit_scale: float
+    vertices: int
+    faces: int
+    file_vertices: int | None = None
+    file_faces: int | None = None
+    polygons_triangulated: int | None = None
+    primitives: int = 1
+    nodes: int = 0
+    has_uv: bool = False
+    up_axis: str | None = None
+    bbox_min: list = field(default_factory=list)
+    bbox_max: list = field(default_factory=list)
+    seconds: float = 0.0
+    warnings: list = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class LoadResult:
+    mesh: Mesh
+    info: LoadInfo
+
+
+@dataclass
+class _Raw:
+    """What a reader returns: geometry in file units plus what it learned."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    corner_uv: np.ndarray | None
+    metres_per_unit: float | None = None  # None: unitless, LoadOptions.units decides
+    source_units: str | None = None
+    file_vertices: int | None = None
+    file_faces: int | None = None
+    polygons_triangulated: int | None = None
+    primitives: int = 1
+    nodes: int = 0
+    points_only: int = 0  # vertices in point-cloud geometry (to explain "no faces")
+    up_axis: str | None = None
+    warnings: list = field(default_factory=list)
+
+
+def load(path, opts: LoadOptions = LoadOptions()) -> LoadResult:
+    """Read a mesh file into a triangle Mesh in metres.
+
+    Supported: OBJ (triangles, quads, n-gons), PLY and STL (ASCII and binary),
+    OFF, glTF/GLB (every node and primitive, world transforms applied; strips,
+    fans and unindexed primitives; Draco with DracoPy installed) and USD
+    (usda/usdc/usdz; metersPerUnit, world transforms, n-gons, leftHanded,
+    primvars:st). Raises InputError, naming the file, for anything unreadable
+    or invalid; DependencyError if a decoder is missing.
+
+    UVs: corner_uv is set when every primitive has UVs. When only some do, the
+    UVs are dropped with a warning: a partial UV set cannot be baked into, and
+    the unwrap stage makes a complete one.
+    """
+    t0 = time.perf_counter()
+    opts.validate()
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: is a directory, not a mesh file")
+    fmt = _format_of(path)
+    head, size = _probe(path)
+    _check_signature(path, fmt, head, size)
+    raw = _READERS[fmt](path, head)
+    if raw.metres_per_unit is None:
+        scale, units = LENGTH_UNITS[opts.units], opts.units
+    else:
+        scale, units = raw.metres_per_unit, raw.source_units
+        if opts.units != "m":
+            raw.warnings.append(f"--units {opts.units} ignored: {fmt} states its own units ({units})")
+    mesh = _validated(path, raw)
+    if scale != 1.0:
+        mesh = Mesh(mesh.vertices * scale, mesh.faces, mesh.corner_uv)
+    warns = list(raw.warnings)
+    if raw.metres_per_unit is None:
+        warns += _unit_warnings(float(np.ptp(mesh.bounds, axis=0).max()), opts.units)
+    lo, hi = mesh.bounds
+    info = LoadInfo(
+        path=str(path), format=fmt, source_units=units, unit_scale=float(scale),
+        vertices=len(mesh.vertices), faces=len(mesh.faces),
+        file_vertices=raw.file_vertices, file_faces=raw.file_faces,
+        polygons_triangulated=raw.polygons_triangulated, primitives=raw.primitives,
+        nodes=raw.nodes, has_uv=mesh.corner_uv is not None, up_axis=raw.up_axis,
+        bbox_min=lo.tolist(), bbox_max=hi.tolist(),
+        seconds=time.perf_counter() - t0, warnings=_unique(warns),
+    )
+    return LoadResult(mesh, info)
+
+
+def _format_of(path: Path) -> str:
+    fmt = FORMATS.get(path.suffix.lower())
+    if fmt is None:
+        known = ", ".join(sorted(FORMATS))
+        what = f"extension {path.suffix!r}" if path.suffix else "no extension"
+        raise InputError(f"{path}: unsupported mesh format ({what}); supported: {known}")
+    return fmt
+
+
+def _probe(path: Path) -> tuple[bytes, int]:
+    """First bytes and size of a readable, non-empty file (InputError otherwise)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+            size = f.seek(0, io.SEEK_END)
+    except OSError as e:
+        raise InputError(f"{path}: cannot read: {e.strerror or e}") from None
+    if size == 0:
+        raise InputError(f"{path}: file is empty (0 bytes)")
+    return head, size
+
+
+def _sniff(head: bytes) -> str | None:
+    """The format a file's magic bytes prove, or None if they prove nothing."""
+    text = head.lstrip()
+    if head.startswith(b"glTF"):
+        return "glb"
+    if head.startswith(b"ply") and head[3:4] in (b"\n", b"\r"):
+        return "ply"
+    if head.startswith(b"PK\x03\x04"):
+        return "usdz"
+    if head.startswith(b"PXR-USDC"):
+        return "usdc"
+    if text.startswith(b"#usda"):
+        return "usda"
+    if text.startswith(b"{"):
+        return "json"
+    return None
+
+
+_SNIFF_NAMES = {"glb": ("binary glTF (GLB)", ".glb"), "ply": ("PLY", ".ply"),
+                "usdz": ("zip (USDZ?)", ".usdz"), "usdc": ("binary USD (usdc)", ".usdc"),
+                "usda": ("USD text (usda)", ".usda"), "json": ("JSON (glTF?)", ".gltf")}
+_ACCEPTS = {"obj": (), "ply": ("ply",), "stl": (), "off": (), "gltf": ("json",),
+            "glb": ("glb",), "usd": ("usdz", "usdc", "usda")}
+
+
+def _check_signature(path: Path, fmt: str, head: bytes, size: int) -> None:
+    """Refuse a file whose bytes say it is another format, or a broken STL/GLB container."""
+    sniffed = _sniff(head)
+    if sniffed is not None and sniffed not in _ACCEPTS[fmt]:
+        kind, ext = _SNIFF_NAMES[sniffed]
+        raise InputError(f"{path}: looks like a {kind} file, not {path.suffix}: "
+                         f"rename it to {path.with_suffix(ext).name}")
+    if fmt == "ply" and sniffed != "ply":
+        raise InputError(f"{path}: not a PLY file (it does not start with a 'ply' line)")
+    if fmt == "off" and not _OFF_HEADER.match(head):
+        raise InputError(f"{path}: not an OFF file (no 'OFF' header line)")
+    if fmt == "glb" and size < 20:
+        raise InputError(f"{path}: truncated GLB ({size} bytes, the header alone is 20)")
+    if fmt == "stl":
+        _check_stl(path, head, size)
+
+
+_OFF_HEADER = re.compile(rb"(?:\s*#[^\n]*\n)*\s*[A-Z0-9]*OFF(?:\s|$)")
+
+
+def _check_stl(path: Path, head: bytes, size: int) -> None:
+    """A binary STL's size is 84 + 50 n; anything else must be ASCII ('solid ...')."""
+    count = struct.unpack_from("<I", head, 80)[0] if len(head) >= 84 else None
+    if count is not None and size == 84 + 50 * count:
+        return
+    if head.lstrip()[:5].lower() == b"solid" and b"\0" not in head[:1024]:
+        return
+    if count is None:
+        raise InputError(f"{path}: not an STL file: too short for binary ({size} bytes) "
+                         "and not ASCII (no 'solid' line)")
+    raise InputError(f"{path}: truncated or invalid STL: not ASCII (no 'solid' line), and as binary "
+                     f"its header says {count} triangles = {84 + 50 * count} bytes, "
+                     f"but the file has {size}")
+
+
+def _validated(path: Path, raw: _Raw) -> Mesh:
+    """The Mesh of a reader's output, or InputError for anything that is not a surface."""
+    v = np.ascontiguousarray(raw.vertices, dtype=np.float64).reshape(-1, 3)
+    f = np.ascontiguousarray(raw.faces, dtype=np.int64).reshape(-1, 3)
+    if len(f) == 0:
+        if raw.points_only or len(v):
+            n = raw.points_only or len(v)
+            raise InputError(f"{path}: has {n} vertices but no faces (only points or lines): "
+                             "a surface mesh is needed")
+        raise InputError(f"{path}: no faces found (empty, or not a valid {path.suffix[1:].upper()} file)")
+    bad = ~np.isfinite(v).all(axis=1)
+    if bad.any():
+        raise InputError(f"{path}: {int(bad.sum())} of {len(v)} vertices have NaN or infinite coordinates")
+    out = (f < 0) | (f >= len(v))
+    if out.any():
+        raise InputError(f"{path}: {int(out.any(axis=1).sum())} faces have vertex indices outside "
+                         f"0..{len(v) - 1}")
+    uv = raw.corner_uv
+    if uv is not None:
+        uv = np.ascontiguousarray(uv, dtype=np.float64).reshape(len(f), 3, 2)
+        if not np.isfinite(uv).all():
+            raw.warnings.append("UVs contain NaN or infinite values: UVs dropped")
+            uv = None
+    return Mesh(v, f, uv)
+
+
+def _unit_warnings(extent_m: float, units: str) -> list[str]:
+    """One warning if the largest bounding box side, metres, is implausible for the declared unit."""
+    lo, hi = _PLAUSIBLE_EXTENT
+    if lo <= extent_m <= hi or extent_m == 0:
+        return []
+    in_file_units = extent_m / LENGTH_UNITS[units]
+    best = min(LOAD_UNITS, key=lambda u: abs(np.log(in_file_units * LENGTH_UNITS[u] / _TYPICAL_EXTENT)))
+    if best == units:
+        return []
+    return [f"extent {extent_m:.3g} m suggests {_UNIT_NAMES[best]}: pass --units {best}"]
+
+
+def _unique(items: list[str]) -> list[str]:
+    return list(dict.fromkeys(items))
+
+
+@contextlib.contextmanager
+def _library_errors(path: Path, fmt: str):
+    """Turn whatever a library raises into one InputError line naming the file."""
+    try:
+        yield
+    except CdrfError:
+        raise
+    except MemoryError:
+        raise InputError(f"{path}: out of memory reading it as {fmt.upper()} (corrupt counts?)") from None
+    except FileNotFoundError as e:
+        raise InputError(f"{path}: cannot read as {fmt.upper()}: a file it refers to is missing "
+                         f"({e.filename or e})") from None
+    except IndexError as e:
+        raise InputError(f"{path}: cannot read as {fmt.upper()}: an index is out of range ({_first_line(e)})") from None
+    except Exception as e:  # noqa: BLE001 - the libraries raise anything at all
+        why = _first_line(e)
+        if "bad_alloc" in why:
+            why = "it asks for more memory than the file can hold (corrupt array sizes?)"
+        raise InputError(f"{path}: cannot read as {fmt.upper()}: {why}") from None
+
+
+def _first_line(e: BaseException) -> str:
+    try:
+        text = str(e).strip()
+    except Exception:  # noqa: BLE001 - pxr fails to decode messages quoting binary garbage
+        text = "(the library's message is not readable text)"
+    # pxr wraps the useful sentence as "Error in 'fn' at line N in file F : 'message'"
+    if text.startswith("Error in ") and " : '" in text:
+        text = text.split("\n\tError in ")[0].split(" : '", 1)[1].rstrip().rstrip("'")
+        text = " ".join(text.split())
+    line = text.splitlines()[0] if text else ""
+    return f"{type(e).__name__}: {line}" if line else type(e).__name__
+
+
+class _Collect(logging.Handler):
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
+
+
+@contextlib.contextmanager
+def _captured(messages: list):
+    """Collect trimesh's log warnings and Python warnings into ``messages``."""
+    logger = logging.getLogger("trimesh")
+    handler = _Collect()
+    logger.addHandler(handler)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            yield
+    finally:
+        logger.removeHandler(handler)
+        messages += handler.messages + [str(w.message) for w in caught]
+
+
+# --- trimesh formats: OBJ, PLY, STL, OFF, glTF -------------------------------
+
+def _read_trimesh(path: Path, head: bytes) -> _Raw:
+    import trimesh
+
+    fmt = FORMATS[path.suffix.lower()]
+    notes: list[str] = []
+    kwargs = {"skip_materials": True} if fmt == "obj" else {}
+    with _library_errors(path, fmt), _captured(notes):
+        scene = trimesh.load_scene(str(path), file_type=fmt, process=False, **kwargs)
+    raw = _flatten_scene(path, scene)
+    raw.warnings += [f"trimesh: {n}" for n in notes]
+    raw.file_vertices, raw.file_faces, raw.polygons_triangulated = _file_counts(path, fmt, head, len(raw.faces))
+    raw.nodes = 0
+    return raw
+
+
+_OBJ_NGON = re.compile(rb"^f[ \t]+\S+[ \t]+\S+[ \t]+\S+[ \t]+[^\s#]", re.M)
+
+
+def _file_counts(path: Path, fmt: str, head: bytes, triangles: int):
+    """(vertices, polygons, polygons with > 3 corners) as the file states them, where cheap."""
+    if fmt == "obj":
+        data = b"\n" + path.read_bytes()
+        nv, nf = data.count(b"\nv ") + data.count(b"\nv\t"), data.count(b"\nf ") + data.count(b"\nf\t")
+        ngons = 0 if nf == triangles else len(_OBJ_NGON.findall(data))
+        return nv, nf, ngons
+    if fmt == "stl":  # a triangle soup: three vertices per triangle
+        return 3 * triangles, triangles, 0
+    counts = None
+    if fmt == "ply":
+        text = head.split(b"end_header")[0].decode("latin-1")
+        nv = re.search(r"element\s+vertex\s+(\d+)", text)
+        nf = re.search(r"element\s+face\s+(\d+)", text)
+        if nv and nf:
+            counts = int(nv.group(1)), int(nf.group(1))
+    elif fmt == "off":
+        lines = [ln.split("#")[0].split() for ln in head.decode("latin-1").splitlines()]
+        lines = [ln for ln in lines if ln]
+        if lines and lines[0][0].endswith("OFF"):
+            nums = lines[0][1:] if len(lines[0]) > 1 else (lines[1] if len(lines) > 1 else [])
+            if len(nums) >= 2 and all(n.isdigit() for n in nums[:2]):
+                counts = int(nums[0]), int(nums[1])
+    if counts is None:
+        return None, None, None
+    # all-triangle files triangulate to themselves; otherwise the count is unknown
+    return counts[0], counts[1], 0 if counts[1] == triangles else None
+
+
+def _flatten_scene(path: Path, scene) -> _Raw:
+    """Concatenate every mesh instance of a trimesh Scene with its world transform."""
+    import trimesh
+
+    verts, faces, uvs = [], [], []
+    points = skipped = offset = 0
+    for node in scene.graph.nodes_geometry:
+        transform, name = scene.graph[node]
+        g = scene.geometry[name]
+        if isinstance(g, trimesh.PointCloud):
+            points += len(g.vertices)
+            continue
+        if not isinstance(g, trimesh.Trimesh):
+            skipped += 1
+            continue
+        v = np.asarray(g.vertices, dtype=np.float64)
+        f = np.asarray(g.faces, dtype=np.int64).reshape(-1, 3)
+        if len(f) and (f.min() < 0 or f.max() >= len(v)):  # checked per part: offsets would hide it
+            raise InputError(f"{path}: {name}: faces index vertices outside 0..{len(v) - 1}")
+        t = np.asarray(transform, dtype=np.float64)
+        if not np.allclose(t, np.eye(4)):
+            v = v @ t[:3, :3].T + t[:3, 3]
+            if np.linalg.det(t[:3, :3]) < 0:
+                f = f[:, [0, 2, 1]]  # a mirroring transform turns the winding inside out
+        uv = getattr(g.visual, "uv", None) if g.visual is not None else None
+        uv = None if uv is None else np.asarray(uv, dtype=np.float64)
+        has_uv = uv is not None and uv.ndim == 2 and uv.shape[1] >= 2 and len(uv) == len(v) > 0
+        uvs.append(uv[:, :2][f] if has_uv else None)
+        verts.append(v)
+        faces.append(f + offset)
+        offset += len(v)
+    warns = []
+    if skipped:
+        warns.append(f"skipped {skipped} line or curve geometries (only surfaces are read)")
+    if points and faces:
+        warns.append(f"skipped {points} point-cloud vertices (only surfaces are read)")
+    corner_uv = _merge_uvs(uvs, faces, warns)
+    if not verts:
+        return _Raw(np.zeros((0, 3)), np.zeros((0, 3), np.int64), None, points_only=points, warnings=warns)
+    return _Raw(np.concatenate(verts), np.concatenate(faces), corner_uv,
+                primitives=len(verts), nodes=len(scene.graph.nodes), points_only=points, warnings=warns)
+
+
+def _merge_uvs(uvs: list, faces: list, warns: list) -> np.ndarray | None:
+    """Corner UVs of all parts, or None (with a warning) unless every part has them."""
+    have = [u is not None for u, f in zip(uvs, faces) if len(f)]
+    if not have or not any(have):
+        return None
+    if not all(have):
+        warns.append(f"only {sum(have)} of {len(have)} primitives have UVs: UVs dropped "
+                     "(the unwrap stage makes a complete set)")
+        return None
+    return np.concatenate([u for u, f in zip(uvs, faces) if len(f)])
+
+
+def _read_gltf(path: Path, head: bytes) -> _Raw:
+    """glTF/GLB through trimesh, after checking the container and decoders ourselves."""
+    import trimesh
+
+    fmt = FORMATS[path.suffix.lower()]
+    data = path.read_bytes()
+    tree, chunks = _gltf_json(path, fmt, data)
+    with _library_errors(path, fmt):  # a JSON tree of the wrong shape
+        modes, draco = _gltf_primitives(tree)
+    if draco:
+        _require_draco(path, draco)
+    notes: list[str] = []
+    resolver = trimesh.resolvers.FilePathResolver(str(path))
+    with _library_errors(path, fmt), _captured(notes):
+        if modes.get(_GL_TRIANGLE_FAN):
+            _register_fan_decoder()
+            source = _fans_marked(tree, fmt, chunks)
+            scene = trimesh.load_scene(io.BytesIO(source), file_type=fmt, resolver=resolver, process=False)
+        else:
+            scene = trimesh.load_scene(str(path), file_type=fmt, resolver=resolver, process=False)
+    undecoded = [n for n in notes if "didn't decode" in n or "failed to process extension" in n]
+    if undecoded:
+        raise InputError(f"{path}: {undecoded[0]}")
+    raw = _flatten_scene(path, scene)
+    raw.warnings += [f"trimesh: {n}" for n in notes]
+    skipped = sum(c for m, c in modes.items() if m not in (_GL_TRIANGLES, _GL_TRIANGLE_STRIP, _GL_TRIANGLE_FAN))
+    if skipped:
+        raw.warnings.append(f"skipped {skipped} point or line primitives (only triangles are read)")
+    raw.metres_per_unit, raw.source_units = 1.0, "m"
+    with contextlib.suppress(LookupError, TypeError):  # trimesh read it, so it is only a count
+        raw.file_vertices = sum(tree["accessors"][p["attributes"]["POSITION"]]["count"]
+                                for m in tree.get("meshes", []) for p in m.get("primitives", [])
+                                if "POSITION" in p.get("attributes", {}))
+    raw.file_faces, raw.polygons_triangulated = len(raw.faces), 0
+    raw.nodes, raw.up_axis = len(tree.get("nodes", [])), "Y"
+    return raw
+
+
+def _gltf_json(path: Path, fmt: str, data: bytes) -> tuple[dict, list[bytes]]:
+    """The glTF JSON and, for GLB, the raw chunks after it; InputError if the container is broken."""
+    if fmt == "gltf":
+        try:
+            return json.loads(data.decode("utf-8")), []
+        except (UnicodeDecodeError, ValueError) as e:
+            raise InputError(f"{path}: not valid glTF JSON ({_first_line(e)})") from None
+    hint = (" (it contains U+FFFD replacement bytes: it was re-encoded as UTF-8 text, "
+            "e.g. committed to git as text)") if b"\xef\xbf\xbd" in data else ""
+    magic, version, length = struct.unpack_from("<4sII", data, 0)
+    if magic != b"glTF":
+        raise InputError(f"{path}: not a GLB file (no glTF magic){hint}")
+    if version != 2:
+        raise InputError(f"{path}: GLB version {version} is not supported (glTF 2.0 only){hint}")
+    if length > len(data):
+        raise InputError(f"{path}: truncated or corrupt GLB: header says {length} bytes, "
+                         f"file has {len(data)}{hint}")
+    json_len, json_type = struct.unpack_from("<I4s", data, 12)
+    if json_type != b"JSON" or 20 + json_len > length:
+        raise InputError(f"{path}: corrupt GLB: the first chunk is not a JSON chunk{hint}")
+    try:
+        tree = json.loads(data[20:20 + json_len].decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as e:
+        raise InputError(f"{path}: corrupt GLB: its JSON chunk does not parse ({_first_line(e)}){hint}") from None
+    if not isinstance(tree, dict):
+        raise InputError(f"{path}: corrupt GLB: its JSON chunk is not an object{hint}")
+    return tree, [data[20 + json_len + ((4 - json_len % 4) % 4):length]]
+
+
+def _gltf_primitives(tree: dict) -> tuple[dict, int]:
+    """({mode: primitive count}, Draco-compressed primitives) of a glTF JSON tree."""
+    modes: dict[int, int] = {}
+    draco = 0
+    for m in tree.get("meshes", []):
+        for p in m.get("primitives", []):
+            mode = p.get("mode", _GL_TRIANGLES)
+            modes[mode] = modes.get(mode, 0) + 1
+            draco += _DRACO in p.get("extensions", {})
+    return modes, draco
+
+
+def _require_draco(path: Path, count: int) -> None:
+    try:
+        import DracoPy  # noqa: F401  (trimesh's decoder calls it)
+    except ImportError:
+        raise DependencyError(f"{path}: {count} primitives are Draco-compressed ({_DRACO}); "
+                              "install DracoPy (pip install DracoPy) to read them") from None
+
+
+def _register_fan_decoder() -> None:
+    """Teach trimesh triangle fans (glTF mode 6), which it otherwise skips.
+
+    Fan primitives are relabelled mode 4 and marked with a private extension;
+    this handler, run by trimesh before it reads the primitive, replaces their
+    indices by the fan's triangles (v0, v_i, v_i+1).
+    """
+    from trimesh.exchange.gltf.extensions import register_handler, unregistered
+
+    if not unregistered([_FAN_EXTENSION], "primitive_preprocess"):
+        return
+
+    @register_handler(_FAN_EXTENSION, scope="primitive_preprocess")
+    def _fan_to_triangles(context) -> None:
+        prim, access = context["primitive"], context["accessors"]
+        if "indices" in prim:
+            fan = np.asarray(access[prim["indices"]]).reshape(-1).astype(np.int64)
+        else:
+            fan = np.arange(len(access[prim["attributes"]["POSITION"]]), dtype=np.int64)
+        k = max(len(fan) - 2, 0)
+        tris = np.column_stack([np.repeat(fan[:1], k), fan[1:1 + k], fan[2:2 + k]])
+        access.append(tris.reshape(-1))
+        prim["indices"] = len(access) - 1
+
+
+def _fans_marked(tree: dict, fmt: str, chunks: list[bytes]) -> bytes:
+    """The file re-packed with fan primitives marked for the fan decoder."""
+    for m in tree.get("meshes", []):
+        for p in m.get("primitives", []):
+            if p.get("mode") == _GL_TRIANGLE_FAN:
+                p["mode"] = _GL_TRIANGLES
+                p.setdefault("extensions", {})[_FAN_EXTENSION] = {}
+    text = json.dumps(tree, separators=(",", ":")).encode("utf-8")
+    if fmt == "gltf":
+        return text
+    text += b" " * ((4 - len(text) % 4) % 4)
+    body = struct.pack("<I4s", len(text), b"JSON") + text + b"".join(chunks)
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
+
+
+# --- USD ---------------------------------------------------------------------
+
+def _read_usd(path: Path, head: bytes) -> _Raw:
+    """USD in an isolated worker: a corrupt file can crash usd-core or ask it for terabytes,
+    and the address-space cap that turns the latter into an error must not bind the parent."""
+    from .isolate import run_isolated
+
+    return run_isolated(_read_usd_here, path, head, stage="load", library="usd-core")
+
+
+def _read_usd_here(path: Path, head: bytes) -> _Raw:
+    try:
+        from pxr import Usd, UsdGeom
+    except ImportError:
+        raise DependencyError(f"{path}: reading USD needs usd-core (pip install usd-core)") from None
+    native: list[str] = []
+    budget = _usd_memory_budget(path)
+    with _library_errors(path, "usd"), _native_stderr(native), _address_space_limit(budget):
+        stage = Usd.Stage.Open(str(path))
+        if stage is None:
+            raise InputError(f"{path}: USD could not open the stage")
+        time_code = Usd.TimeCode.EarliestTime()
+        parts, warns, nodes = [], [], 0
+        for prim in stage.Traverse(Usd.TraverseInstanceProxies()):
+            nodes += 1
+            if prim.IsA(UsdGeom.PointInstancer):
+                warns.append("skipped PointInstancer prims (instanced geometry is not expanded)")
+            if not prim.IsA(UsdGeom.Mesh):
+                continue
+            img = UsdGeom.Imageable(prim)
+            if img.ComputeVisibility(time_code) == UsdGeom.Tokens.invisible:
+                continue
+            if img.ComputePurpose() in (UsdGeom.Tokens.proxy, UsdGeom.Tokens.guide):
+                continue
+            parts.append(_usd_mesh(path, UsdGeom.Mesh(prim), time_code, warns))
+        metres = float(UsdGeom.GetStageMetersPerUnit(stage))
+        authored = UsdGeom.StageHasAuthoredMetersPerUnit(stage)
+        up_axis = str(UsdGeom.GetStageUpAxis(stage))
+    warns += [f"usd: {line}" for line in native]
+    if not authored:
+        warns.append(f"metersPerUnit is not authored: using the USD fallback {metres:g}")
+    if not metres > 0:
+        raise InputError(f"{path}: metersPerUnit must be > 0 (got {metres})")
+    parts = [p for p in parts if p is not None]
+    if not parts:
+        return _Raw(np.zeros((0, 3)), np.zeros((0, 3), np.int64), None, nodes=nodes, warnings=warns)
+    offsets = np.cumsum([0] + [len(p[0]) for p in parts[:-1]])
+    corner_uv = _merge_uvs([p[2] for p in parts], [p[1] for p in parts], warns)
+    return _Raw(
+        np.concatenate([p[0] for p in parts]),
+        np.concatenate([p[1] + o for p, o in zip(parts, offsets)]),
+        corner_uv, metres_per_unit=metres, source_units=f"metersPerUnit={metres:g}",
+        file_vertices=sum(len(p[0]) for p in parts), file_faces=sum(p[3] for p in parts),
+        polygons_triangulated=sum(p[4] for p in parts), primitives=len(parts), nodes=nodes,
+        up_axis=up_axis, warnings=warns)
+
+
+def _usd_memory_budget(path: Path) -> int:
+    """Bytes of address space USD may add while reading ``path``: 2 GiB or 64x the file
+    (plus 128 MiB a core), at most the machine's memory. A corrupt usdc can ask for terabytes (it states array
+    sizes); with a limit USD reports std::bad_alloc instead of being killed for memory."""
+    import os
+
+    # plus thread stacks and malloc arenas, which USD's worker threads reserve per core
+    want = max(2 << 30, 64 * path.stat().st_size) + (128 << 20) * (os.cpu_count() or 1)
+    try:
+        return min(want, os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return want
+
+
+@contextlib.contextmanager
+def _address_space_limit(extra: int):
+    """Cap this process's address space at its current size plus ``extra`` bytes, for the block."""
+    import os
+
+    try:
+        import resource
+
+        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+        with open("/proc/self/statm") as f:
+            limit = int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE") + extra
+    except (ImportError, OSError, ValueError):  # not Linux: no cap
+        yield
+        return
+    if hard != resource.RLIM_INFINITY:
+        limit = min(limit, hard)
+    if soft != resource.RLIM_INFINITY and soft <= limit:  # already capped tighter
+        yield
+        return
+    resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+
+
+@contextlib.contextmanager
+def _native_stderr(lines: list):
+    """Collect what native code writes to file descriptor 2 (USD's diagnostics) into ``lines``."""
+    import os
+    import sys
+    import tempfile
+
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no usable descriptor 2: let it be
+        yield
+        return
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            text = tmp.read(1 << 16).decode("utf-8", "replace")
+            # "Warning: in _ReportErrors at line 3326 of .../stage.cpp -- In </m>: ..." -> "In </m>: ..."
+            text = re.sub(r"(?m)^(Warning|Error|Coding Error): in \S+ at line \d+ of \S+ -- ", "", text)
+            lines += _unique([" ".join(ln.split()) for ln in text.splitlines() if ln.strip()])[:5]
+
+
+def _usd_mesh(path: Path, mesh, time_code, warns: list):
+    """(world vertices, triangles, corner UVs or None, polygons, n-gons) of one UsdGeom.Mesh."""
+    from pxr import UsdGeom
+
+    points = mesh.GetPointsAttr().Get(time_code)
+    counts = mesh.GetFaceVertexCountsAttr().Get(time_code)
+    indices = mesh.GetFaceVertexIndicesAttr().Get(time_code)
+    if points is None or counts is None or indices is None or len(counts) == 0:
+        return None
+    v = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    counts = np.asarray(counts, dtype=np.int64)
+    indices = np.asarray(indices, dtype=np.int64)
+    name = mesh.GetPath()
+    if counts.sum() != len(indices) or (counts < 0).any():
+        raise InputError(f"{path}: faceVertexCounts of {name} sum to {counts.sum()}, "
+                         f"but it has {len(indices)} faceVertexIndices")
+    corners = _fan_corners(counts)  # (t, 3) positions into faceVertexIndices
+    if (counts < 3).any():
+        warns.append(f"{name}: skipped {int((counts < 3).sum())} faces with fewer than 3 vertices")
+    if len(indices) and (indices.min() < 0 or indices.max() >= len(v)):
+        raise InputError(f"{path}: faceVertexIndices of {name} are outside 0..{len(v) - 1}")
+    faces = indices[corners]
+    uv = _usd_uv(mesh, time_code, len(v), len(indices), corners, faces, warns)
+    world = np.array(mesh.ComputeLocalToWorldTransform(time_code), dtype=np.float64)
+    v = v @ world[:3, :3] + world[3, :3]  # Gf matrices act on row vectors
+    left = mesh.GetOrientationAttr().Get(time_code) == UsdGeom.Tokens.leftHanded
+    if left != (np.linalg.det(world[:3, :3]) < 0):
+        faces = faces[:, [0, 2, 1]]
+        uv = None if uv is None else uv[:, [0, 2, 1]]
+    return v, faces, uv, len(counts), int((counts > 3).sum())
+
+
+def _fan_corners(counts: np.ndarray) -> np.ndarray:
+    """(t, 3) face-vertex positions of the fan triangulation of polygons with these counts."""
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    ntri = np.maximum(counts - 2, 0)
+    poly = np.repeat(np.arange(len(counts)), ntri)
+    k = np.arange(ntri.sum()) - np.repeat(np.cumsum(ntri) - ntri, ntri)  # 0.. within a polygon
+    s = start[poly]
+    return np.column_stack([s, s + k + 1, s + k + 2])
+
+
+def _usd_uv(mesh, time_code, n_points, n_corners, corners, faces, warns):
+    """Corner UVs from primvars:st (or the first texCoord2f primvar), or None."""
+    from pxr import Sdf, UsdGeom
+
+    api = UsdGeom.PrimvarsAPI(mesh)
+    pv = api.GetPrimvar("st")
+    if not (pv and pv.HasValue()):
+        pv = next((p for p in api.GetPrimvarsWithValues()
+                   if p.GetTypeName() == Sdf.ValueTypeNames.TexCoord2fArray), None)
+    if not pv:
+        return None
+    values = pv.ComputeFlattened(time_code)
+    if values is None:
+        return None
+    st = np.asarray(values, dtype=np.float64)
+    interp = pv.GetInterpolation()
+    if st.ndim != 2 or st.shape[1] != 2:
+        warns.append(f"{mesh.GetPath()}: {pv.GetName()} is {pv.GetTypeName()}, not 2D: not used as UVs")
+        return None
+    if interp == UsdGeom.Tokens.faceVarying and len(st) == n_corners:
+        return st[corners]
+    if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(st) == n_points:
+        return st[faces]
+    warns.append(f"{mesh.GetPath()}: {pv.GetName()} has {interp} interpolation with {len(st)} values: "
+                 "not used as UVs")
+    return None
+
+
+_READERS = {"obj": _read_trimesh, "ply": _read_trimesh, "stl": _read_trimesh, "off": _read_trimesh,
+            "gltf": _read_gltf, "glb": _read_gltf, "usd": _read_usd}
+
+
+# --- topology ----------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _Topology:
+    """Undirected edges of a triangle mesh, built once with one sort of the 3m half-edges.
+
+    Half-edge h = 3 f + j runs from faces[f, j] to faces[f, (j + 1) % 3].
+    """
+
+    edge_of_half: np.ndarray     # (3m,) edge id of each half-edge
+    forward: np.ndarray          # (3m,) the half-edge runs from the lower to the higher index
+    edge_count: np.ndarray       # (e,) faces on each edge
+    edge_first: np.ndarray       # (e,) first half-edge of each edge (in sorted order)
+    half_sorted: np.ndarray      # (3m,) half-edges sorted by edge
+
+    @staticmethod
+    def of(faces: np.ndarray, n_vertices: int) -> "_Topology":
+        a = faces.reshape(-1)
+        b = faces[:, [1, 2, 0]].reshape(-1)
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        key = lo * np.int64(max(n_vertices, 1)) + hi
+        order = np.argsort(key, kind="stable")
+        sk = key[order]
+        new = np.ones(len(sk), dtype=bool)
+        new[1:] = sk[1:] != sk[:-1]
+        starts = np.flatnonzero(new)
+        edge_of_half = np.empty(len(sk), dtype=np.int64)
+        edge_of_half[order] = np.cumsum(new) - 1
+        count = np.diff(np.append(starts, len(sk)))
+        return _Topology(edge_of_half, a < b, count, starts, order)
+
+    @property
+    def boundary_edges(self) -> int:
+        return int((self.edge_count == 1).sum())
+
+    @property
+    def non_manifold_edges(self) -> int:
+        return int((self.edge_count > 2).sum())
+
+    def components(self, n_faces: int) -> tuple[int, np.ndarray]:
+        """(count, (m,) label) of the faces connected through shared edges (any number of faces)."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        if n_faces == 0:
+            return 0, np.zeros(0, dtype=np.int64)
+        face = np.arange(3 * n_faces) // 3
+        first_face = face[self.half_sorted[self.edge_first]][self.edge_of_half]
+        g = coo_matrix((np.ones(3 * n_faces, dtype=np.int8), (face, first_face)), shape=(n_faces, n_faces))
+        n, label = connected_components(g, directed=False)
+        return int(n), label.astype(np.int64)
+
+    def manifold_pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(f1, f2, consistent) for every edge with exactly two faces."""
+        two = np.flatnonzero(self.edge_count == 2)
+        h1 = self.half_sorted[self.edge_first[two]]
+        h2 = self.half_sorted[self.edge_first[two] + 1]
+        # neighbours agree when they run along the shared edge in opposite directions
+        return h1 // 3, h2 // 3, self.forward[h1] != self.forward[h2]
+
+
+@dataclass
+class MeshStats:
+    """What ``inspect`` shows of a mesh as it is (topology by vertex index, no welding)."""
+
+    vertices: int
+    faces: int
+    bbox_min: list
+    bbox_max: list
+    bbox_diagonal: float
+    components: int
+    boundary_edges: int
+    non_manifold_edges: int
+    has_uv: bool
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def describe(mesh: Mesh) -> MeshStats:
+    """Counts, bounding box (metres), edge-connected components, boundary and non-manifold edges.
+
+    Topology is taken by vertex index as the mesh is: a triangle soup (STL)
+    shows every edge as boundary until ``repair`` welds it. ``repair(mesh).report``
+    lists what repair would change.
+    """
+    _check_mesh(mesh)
+    topo = _Topology.of(mesh.faces, len(mesh.vertices))
+    lo, hi = mesh.bounds
+    return MeshStats(len(mesh.vertices), len(mesh.faces), lo.tolist(), hi.tolist(), mesh.bbox_diagonal,
+                     topo.components(len(mesh.faces))[0], topo.boundary_edges, topo.non_manifold_edges,
+                     mesh.corner_uv is not None)
+
+
+# --- repair ------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class RepairOptions:
+    """Options of the repair stage; the CLI reads its defaults from here.
+
+    weld_tolerance: vertices closer than this times the bounding box diagonal
+        (of the referenced vertices) are merged; a face narrower than this (height over its longest edge)
+        is zero-area. 0 welds exact duplicates only.
+    orient: make the winding consistent across each edge-connected patch.
+    outward: flip each closed part whose signed volume is negative. Parts are
+        judged one by one, so the inner shell of a hollow solid is turned
+        outward too; open parts keep the winding of their majority of faces.
+    """
+
+    weld_tolerance: float = 1e-7
+    orient: bool = True
+    outward: bool = True
+
+    def validate(self) -> "RepairOptions":
+        t = self.weld_tolerance
+        if not (isinstance(t, (int, float, np.floating)) and np.isfinite(t) and 0 <= t < 1e-2):
+            raise InputError(f"weld tolerance must be a number from 0 to 0.01 of the bbox diagonal (got {t})")
+        return self
+
+
+@dataclass
+class RepairReport:
+    """What repair did, and the topology of its result; ``as_dict()`` for JSON.
+
+    zero_area_faces_removed includes faces whose corners welded together;
+    duplicate_faces_removed counts faces on the same three vertices as an
+    earlier face, in either winding (of which duplicate_faces_opposite were
+    wound the other way: double-sided sheets). components are edge-connected;
+    closed_components have every edge on exactly two faces and are oriented
+    (watertight parts). non_orientable_patches (Moebius-like) keep their winding.
+    """
+
+    vertices_in: int
+    vertices_out: int
+    faces_in: int
+    faces_out: int
+    weld_distance_m: float
+    welded_vertices: int
+    zero_area_faces_removed: int
+    duplicate_faces_removed: int
+    duplicate_faces_opposite: int
+    unreferenced_vertices_removed: int
+    faces_flipped_for_consistency: int
+    parts_reoriented_outward: int
+    components: int
+    closed_components: int
+    boundary_edges: int
+    non_manifold_edges: int
+    non_orientable_patches: int
+    seconds: float = 0.0
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    @property
+    def changed(self) -> bool:
+        """Whether repair changed anything at all."""
+        return bool(self.welded_vertices or self.zero_area_faces_removed or self.duplicate_faces_removed
+                    or self.unreferenced_vertices_removed or self.faces_flipped_for_consistency
+                    or self.parts_reoriented_outward)
+
+
+@dataclass(frozen=True)
+class RepairResult:
+    """The repaired mesh, its report and the maps back to the input mesh.
+
+    to_input:      (n_out,) int64, an input vertex at the same position as each output vertex
+                   (the lowest-numbered one it was welded from): out.vertices[i] == in.vertices[to_input[i]]
+    from_input:    (n_in,) int64, the output vertex of each input vertex, -1 if it was dropped
+    face_to_input: (m_out,) int64, the input face each output face comes from (it may be re-wound)
+    """
+
+    mesh: Mesh
+    report: RepairReport
+    to_input: np.ndarray
+    from_input: np.ndarray
+    face_to_input: np.ndarray
+
+
+def repair(mesh: Mesh, opts: RepairOptions = RepairOptions()) -> RepairResult:
+    """Weld, drop degenerate/duplicate faces and unreferenced vertices, orient; never mutates ``mesh``.
+
+    Steps, in order: weld vertices within weld_tolerance x bbox diagonal; drop
+    faces that collapsed or have zero area; drop duplicate faces (same vertex
+    set, either winding; the first is kept); drop unreferenced vertices; make
+    winding consistent per patch (keeping the majority's winding); flip closed
+    parts with negative volume. Corner UVs follow their faces. Raises
+    InputError if ``mesh`` is invalid or nothing is left.
+    """
+    t0 = time.perf_counter()
+    opts.validate()
+    _check_mesh(mesh)
+    v, f = mesh.vertices, mesh.faces
+    n_in, m_in = len(v), len(f)
+    referenced = np.zeros(n_in, dtype=bool)
+    referenced[f.reshape(-1)] = True  # a stray unreferenced vertex must not widen the tolerance
+    distance = opts.weld_tolerance * Mesh(v[referenced], f[:0]).bbox_diagonal
+
+    rep = _weld(v, distance)                            # (n_in,) representative input vertex
+    fw = rep[f]
+    degenerate = _zero_area(v, fw, distance)
+    kept = np.flatnonzero(~degenerate)
+    unique, opposite = _first_unique_faces(fw[kept], n_in)
+    kept = kept[unique]
+    if len(kept) == 0:
+        raise InputError(f"repair: all {m_in} faces are degenerate (zero area): nothing is left")
+
+    used = np.zeros(n_in, dtype=bool)
+    used[fw[kept].reshape(-1)] = True
+    to_input = np.flatnonzero(used)
+    new_index = np.full(n_in, -1, dtype=np.int64)
+    new_index[to_input] = np.arange(len(to_input))
+    from_input = new_index[rep]
+    faces = new_index[fw[kept]]
+    vertices = v[to_input]
+
+    topo = _Topology.of(faces, len(vertices))
+    n_comp, comp = topo.components(len(faces))
+    flip, flipped, non_orientable, orientable = _consistent_winding(topo, len(faces), opts.orient)
+    closed = _closed_components(topo, comp, n_comp, orientable)
+    outward = np.zeros(n_comp, dtype=bool)
+    if opts.outward:
+        outward = closed & (_component_volumes(vertices, faces, flip, comp, n_comp) < 0)
+    flip ^= outward[comp]
+    faces = np.where(flip[:, None], faces[:, [0, 2, 1]], faces)
+    corner_uv = None
+    if mesh.corner_uv is not None:
+        uv = mesh.corner_uv[kept]
+        corner_uv = np.where(flip[:, None, None], uv[:, [0, 2, 1]], uv)
+
+    n_welded = int((rep != np.arange(n_in)).sum())
+    report = RepairReport(
+        vertices_in=n_in, vertices_out=len(vertices), faces_in=m_in, faces_out=len(faces),
+        weld_distance_m=float(distance), welded_vertices=int(n_welded),
+        zero_area_faces_removed=int(degenerate.sum()),
+        duplicate_faces_removed=int(m_in - degenerate.sum() - len(kept)),
+        duplicate_faces_opposite=int(opposite),
+        unreferenced_vertices_removed=int(n_in - n_welded - len(vertices)),
+        faces_flipped_for_consistency=int(flipped), parts_reoriented_outward=int(outward.sum()),
+        components=n_comp, closed_components=int(closed.sum()),
+        boundary_edges=topo.boundary_edges, non_manifold_edges=topo.non_manifold_edges,
+        non_orientable_patches=int(non_orientable), seconds=time.perf_counter() - t0,
+    )
+    return RepairResult(Mesh(vertices, faces, corner_uv), report, to_input, from_input, kept)
+
+
+def load_and_repair(path, load_opts: LoadOptions = LoadOptions(),
+                    repair_opts: RepairOptions = RepairOptions()) -> tuple[LoadResult, RepairResult]:
+    """``load`` then ``repair``; the repair maps refer to the loaded mesh's vertices."""
+    loaded = load(path, load_opts)
+    try:
+        return loaded, repair(loaded.mesh, repair_opts)
+    except InputError as e:
+        raise InputError(f"{path}: {e}") from None
+
+
+def _check_mesh(mesh: Mesh) -> None:
+    """InputError unless ``mesh`` honours the Mesh contract."""
+    v, f, uv = mesh.vertices, mesh.faces, mesh.corner_uv
+    if not (isinstance(v, np.ndarray) and v.ndim == 2 and v.shape[1] == 3 and v.dtype == np.float64):
+        raise InputError(f"mesh vertices must be an (n, 3) float64 array (got {getattr(v, 'shape', v)})")
+    if not (isinstance(f, np.ndarray) and f.ndim == 2 and f.shape[1] == 3 and np.issubdtype(f.dtype, np.integer)):
+        raise InputError(f"mesh faces must be an (m, 3) integer array (got {getattr(f, 'shape', f)})")
+    if len(f) == 0:
+        raise InputError("mesh has no faces")
+    if not np.isfinite(v).all():
+        raise InputError("mesh has NaN or infinite vertex coordinates")
+    if f.min() < 0 or f.max() >= len(v):
+        raise InputError(f"mesh faces index vertices outside 0..{len(v) - 1}")
+    if uv is not None and (not isinstance(uv, np.ndarray) or uv.shape != (len(f), 3, 2)):
+        raise InputError(f"mesh corner_uv must be ({len(f)}, 3, 2) (got {getattr(uv, 'shape', uv)})")
+
+
+def _weld(v: np.ndarray, distance: float) -> np.ndarray:
+    """(n,) int64: for each vertex, the lowest index of the vertices within ``distance`` of it
+    (transitively). Exact duplicates are grouped by a hash of their coordinates (one sort of
+    n integers); near ones by a k-d tree over the distinct positions only, so a triangle soup
+    costs little more than an indexed mesh."""
+    w = v + 0.0  # -0.0 -> 0.0, so signed zeros group together
+    group, lowest, distinct = _exact_groups(w)
+    if distance > 0 and len(distinct) > 1:
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+        from scipy.spatial import cKDTree
+
+        pairs = cKDTree(distinct).query_pairs(distance, output_type="ndarray")
+        if len(pairs):
+            n = len(distinct)
+            g = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+            n_clusters, cluster = connected_components(g, directed=False)
+            low = np.full(n_clusters, len(w), dtype=np.int64)
+            np.minimum.at(low, cluster, lowest)
+            group, lowest = cluster[group], low
+    return lowest[group]
+
+
+def _exact_groups(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(group of each row, lowest row index of each group, (g, 3) distinct rows) of equal rows."""
+    bits = w.view(np.uint64)
+    h = _mix(_mix(_mix(bits[:, 0]) + bits[:, 1]) + bits[:, 2])
+    order = np.argsort(h)
+    hs = h[order]
+    new = np.ones(len(hs), dtype=bool)
+    new[1:] = hs[1:] != hs[:-1]
+    starts = np.flatnonzero(new)
+    group = np.empty(len(hs), dtype=np.int64)
+    group[order] = np.cumsum(new) - 1
+    lowest = np.minimum.reduceat(order, starts) if len(order) else order
+    if not (w[lowest][group] == w).all():  # a hash collision (about 1 in 10^6 for 4M rows): sort rows
+        order = np.lexsort((w[:, 2], w[:, 1], w[:, 0]))
+        sw = w[order]
+        new[1:] = (sw[1:] != sw[:-1]).any(axis=1)
+        starts = np.flatnonzero(new)
+        group[order] = np.cumsum(new) - 1
+        lowest = np.minimum.reduceat(order, starts)
+    return group, lowest, w[lowest]
+
+
+def _mix(x: np.ndarray) -> np.ndarray:
+    """splitmix64 finalizer, elementwise on uint64 (wrapping arithmetic)."""
+    x = x ^ (x >> np.uint64(30))
+    x = x * np.uint64(0xBF58476D1CE4E5B9)
+    x = x ^ (x >> np.uint64(27))
+    x = x * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
+def _zero_area(v: np.ndarray, f: np.ndarray, distance: float) -> np.ndarray:
+    """(m,) bool: corners welded together, or height over the longest edge <= ``distance``."""
+    collapsed = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    twice_area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    longest = np.sqrt(np.maximum.reduce([((b - a) ** 2).sum(1), ((c - b) ** 2).sum(1), ((a - c) ** 2).sum(1)]))
+    return collapsed | (twice_area <= distance * longest)
+
+
+def _first_unique_faces(f: np.ndarray, n_vertices: int) -> tuple[np.ndarray, int]:
+    """(indices of the first face of each vertex set, in order; removed faces of opposite winding)."""
+    s = np.sort(f, axis=1)
+    if n_vertices < 2_000_000:  # the sorted triple packs into one int64 key
+        n = np.int64(n_vertices)
+        order = np.argsort((s[:, 0] * n + s[:, 1]) * n + s[:, 2], kind="stable")
+    else:
+        order = np.lexsort((s[:, 2], s[:, 1], s[:, 0]))
+    ss = s[order]  # stable sorts: the first face leads its group
+    new = np.ones(len(f), dtype=bool)
+    new[1:] = (ss[1:] != ss[:-1]).any(axis=1)
+    # winding parity relative to the sorted vertex order: two faces on one set agree iff equal
+    parity = ((f[:, 0] > f[:, 1]).astype(np.int8) + (f[:, 1] > f[:, 2]) + (f[:, 0] > f[:, 2])) % 2
+    leader = order[new][np.cumsum(new) - 1]          # the kept face of each sorted row
+    opposite = int((parity[order][~new] != parity[leader][~new]).sum())
+    return np.sort(order[new]), opposite
+
+
+def _consistent_winding(topo: _Topology, m: int, enabled: bool):
+    """(flip mask, faces flipped, non-orientable patches, orientable mask) making winding consistent.
+
+    A patch is a set of faces connected through manifold edges. On the
+    orientation double cover (face f as f+ and f-; consistent neighbours link
+    f+ with g+, inconsistent ones f+ with g-), f+ and f- fall in different
+    components exactly when the patch is orientable, and the component of f+
+    tells which of the two windings f belongs to. Each patch keeps the winding
+    of its majority of faces.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    f1, f2, same = topo.manifold_pairs()
+    a = np.concatenate([f1, f1 + m])
+    b = np.concatenate([np.where(same, f2, f2 + m), np.where(same, f2 + m, f2)])
+    g = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(2 * m, 2 * m))
+    _, label = connected_components(g, directed=False)
+    plus, minus = label[:m], label[m:]
+    orientable = plus != minus
+    patch = np.minimum(plus, minus)
+    is_low = plus == patch
+    n_patch = int(label.max()) + 1
+    low_count = np.bincount(patch, weights=is_low & orientable, minlength=n_patch)
+    size = np.bincount(patch, weights=orientable, minlength=n_patch)
+    keep_low = 2 * low_count >= size
+    flip = orientable & (is_low != keep_low[patch])
+    if not enabled:
+        flip[:] = False
+    non_orientable = len(np.unique(patch[~orientable]))
+    return flip, int(flip.sum()), non_orientable, orientable
+
+
+def _closed_components(topo: _Topology, comp: np.ndarray, n_comp: int, orientable: np.ndarray) -> np.ndarray:
+    """(c,) bool: every edge of the component is on exactly two faces, and it is orientable."""
+    m = len(comp)
+    face_ok = (topo.edge_count[topo.edge_of_half] == 2).reshape(m, 3).all(axis=1) & orientable
+    bad = np.bincount(comp, weights=~face_ok, minlength=n_comp)
+    return bad == 0
+
+
+def _component_volumes(v, faces, flip, comp, n_comp) -> np.ndarray:
+    """(c,) signed volume of each component with ``flip`` applied, m^3."""
+    c = v - (v.min(0) + v.max(0)) / 2  # centring keeps the sum well conditioned
+    a, b, d = c[faces[:, 0]], c[faces[:, 1]], c[faces[:, 2]]
+    vol = np.einsum("ij,ij->i", a, np.cross(b, d)) / 6.0
+    vol = np.where(flip, -vol, vol)
+    return np.bincount(comp, weights=vol, minlength=n_comp)
