@@ -93,6 +93,7 @@ class ScaleStats:
     finest_fallback: int = 0  # ball too small for its quadric: finest-scale value
     nonfinite: int = 0       # fits that produced inf/NaN, replaced by the fallback
     large_scale: int = 0     # scale * |H| > 0.5: the ball is large against the shape
+    min_ball_scale_m: float = 0.0  # radius at which a typical ball holds enough vertices to fit
     H_percentiles: dict = field(default_factory=dict)
 
 
@@ -405,10 +406,17 @@ class CurvatureEstimator:
         st.finest_fallback, st.nonfinite = int(small.sum()), int(bad.sum())
         st.neighbours_median = float(np.median(np.minimum(cnt, self.max_neighbours))) if nv else 0.0
         st.large_scale = int((rho * np.abs(h) > _LARGE_RHO_KAPPA).sum())
+        st.min_ball_scale_m = self.min_ball_scale(need)
         st.seconds = time.perf_counter() - t0
         return h, k1, k2, st
 
     max_neighbours = CurvatureOptions.max_neighbours
+
+    def min_ball_scale(self, points: int) -> float:
+        """Radius (metres) of a disc holding `points` vertices at the mesh's mean vertex density."""
+        v, f = self.v, self.f
+        area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum()
+        return float(np.sqrt(points * area / max(len(v), 1) / np.pi))
 
     def evaluate(self, opts: CurvatureOptions, step=None) -> CurvatureResult:
         """Every scale of opts, in the input vertex order; step(label) is called after each."""
@@ -450,8 +458,9 @@ def _scale_warnings(st: ScaleStats, nv: int) -> list[str]:
                    "neighbours for any fit (isolated or sliver) and were set to 0")
     if st.finest_fallback:
         out.append(f"curvature at {where}: {st.finest_fallback} of {nv} vertices have fewer than "
-                   f"{int(np.ceil(_MIN_RATIO * 6))} vertices within the scale; they take the "
-                   "finest-scale value (the mesh is coarser than the scale)")
+                   f"{int(np.ceil(_MIN_RATIO * 6))} vertices within the scale and take the finest-scale "
+                   f"value: the mesh is coarser than the scale (balls need about "
+                   f"{st.min_ball_scale_m * 1e3:.3g} mm or more here)")
     if st.large_scale > 0.01 * nv:
         out.append(f"curvature at {where}: {st.large_scale} of {nv} vertices have scale*|H| > "
                    f"{_LARGE_RHO_KAPPA}: the scale is large against the shape there (or they sit on "

@@ -200,3 +200,18 @@ def test_bad_arrays():
         curvature(np.array([[0, 0, np.nan], [1, 0, 0], [0, 1, 0]]), np.array([[0, 1, 2]]))
     with pytest.raises(InputError, match="indices"):
         curvature(np.eye(3), np.array([[0, 1, 3]]))
+
+
+@pytest.mark.parametrize("kind", ["regular icosphere", "random hull"])
+def test_regular_and_sliver_triangulations(kind):
+    """A regular subdivision and the hull of random points (slivers down to ~0.02 deg)."""
+    import trimesh
+
+    if kind == "regular icosphere":
+        ico = trimesh.creation.icosphere(subdivisions=5)
+        v, f = np.asarray(ico.vertices), np.asarray(ico.faces, np.int64)
+    else:
+        v, f, *_ = S.random_sphere(faces=20_000)
+    err = S.relative_error(curvature(v, f).mean_curvature[:, 0], 1.0)
+    med, p95, mx = percentiles(err)
+    assert med <= 1e-3 and p95 <= 5e-3 and mx <= 3e-2, (kind, med, p95, mx)
