@@ -12,7 +12,7 @@ import trimesh
 import surfaces as S
 from test_cli import assert_one_line_error, run
 
-CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
+from corpus import CORPUS  # noqa: E402
 
 
 @pytest.fixture(scope="module")

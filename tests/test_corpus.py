@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
+from corpus import CORPUS  # noqa: E402
 MESH_SUFFIXES = {".obj", ".ply", ".stl", ".off", ".gltf", ".glb", ".usd", ".usda", ".usdc", ".usdz"}
 
 pytestmark = pytest.mark.skipif(not CORPUS.is_dir(), reason="corpus not beside the checkout")

@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 from cdrf_bake import mesh as M
 from cdrf_bake.errors import DependencyError, InputError
 
-CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
+from corpus import CORPUS  # noqa: E402
 
 
 def corpus(name: str) -> Path:

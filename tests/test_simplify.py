@@ -267,7 +267,7 @@ def test_double_sided_sheets_survive(sphere, simplifier):
     assert r.stats.hausdorff_max < 0.05 * R
 
 
-CORPUS = Path(__file__).resolve().parents[2] / "shared" / "corpus"
+from corpus import CORPUS  # noqa: E402
 
 
 @pytest.mark.skipif(not (CORPUS / "trimesh_BoxTextured.glb").exists(), reason="no shared corpus")
