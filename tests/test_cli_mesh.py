@@ -88,6 +88,9 @@ def test_simplify_writes_mesh_and_measured_error(sphere_mm, tmp_path):
     # oracle: the simplified surface stays within its reported Hausdorff max of the true sphere
     dev = np.abs(np.linalg.norm(low.sample(20000, seed=1), axis=1) - 0.04).max()
     assert dev <= st["hausdorff_max"] * 1.5 + 1e-6
+    again = tmp_path / "again.glb"
+    assert run("simplify", sphere_mm, "--units", "mm", "--target-faces", "2000", "-o", again).returncode == 0
+    assert again.read_bytes() == out.read_bytes()
 
 
 @pytest.mark.parametrize("args,code", [
