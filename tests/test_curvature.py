@@ -215,3 +215,27 @@ def test_regular_and_sliver_triangulations(kind):
     err = S.relative_error(curvature(v, f).mean_curvature[:, 0], 1.0)
     med, p95, mx = percentiles(err)
     assert med <= 1e-3 and p95 <= 5e-3 and mx <= 3e-2, (kind, med, p95, mx)
+
+
+def test_random_degenerate_meshes_give_finite_values():
+    """Property: any small mesh, with repeated vertices, zero-area and repeated faces, isolated
+    vertices, fins and huge or tiny coordinates, gives finite curvature at every scale."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=60, deadline=None, derandomize=True)
+    @given(n=st.integers(3, 40), m=st.integers(1, 80), seed=st.integers(0, 2**31 - 1),
+           scale=st.sampled_from([1e-6, 1e-3, 1.0, 1e3]), rho=st.sampled_from([0.0, 0.05, 0.5, 5.0]))
+    def check(n, m, seed, scale, rho):
+        rng = np.random.default_rng(seed)
+        v = rng.normal(size=(n, 3))
+        v[rng.random(n) < 0.2] = v[0]  # coincident vertices
+        f = rng.integers(0, n, size=(m, 3))
+        collapse = rng.random(m) < 0.1
+        f[collapse, 1] = f[collapse, 0]  # faces with a repeated corner
+        res = curvature(v * scale, f, CurvatureOptions(scales=(0.0,) if rho == 0 else (0.0, rho * scale)))
+        for arr in (res.mean_curvature, res.k1, res.k2, res.normals):
+            assert np.isfinite(arr).all()
+        assert (res.k1 >= res.k2).all()
+
+    check()
