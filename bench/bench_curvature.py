@@ -83,7 +83,6 @@ def main() -> None:
     print(f"| **noisy sphere (1 % edge), {len(f)} faces, scale 0.1 r** | | | |")
     est = CurvatureEstimator(vn, f)
     est.finest()
-    est.max_neighbours = CurvatureOptions.max_neighbours
     t, res = timed(lambda: est.ball(0.1))
     mine = row("cdrf-bake quadric ball (scale only, set-up shared)", t, len(f), S.relative_error(res[0][est.inv], h))
     edge = np.linalg.norm(vn[f] - vn[np.roll(f, 1, 1)], axis=2).mean()
@@ -107,7 +106,6 @@ def main() -> None:
     hb, *_ = est.finest()
     t_fine = time.perf_counter() - t0
     row("cdrf-bake finest (incl. set-up)", t_fine, len(fb), np.abs(hb - 1))
-    est.max_neighbours = CurvatureOptions.max_neighbours
     t, res = timed(lambda: est.ball(0.02), 1)
     row("cdrf-bake ball 0.02 r", t, len(fb), S.relative_error(res[0], 1.0))
     print(f"\nper 1M faces: finest {t_fine * 1e6 / len(fb):.1f} s, ball {t * 1e6 / len(fb):.1f} s")

@@ -323,7 +323,8 @@ class CurvatureEstimator:
         self.n0 = vertex_normals(self.v, self.f)
         self.n32 = self.n0.astype(np.float32)
         self.area = _vertex_areas(self.v, self.f)
-        self._finest = None
+        self._finest = {}  # rings -> result of the finest fit (every ball falls back on it)
+        self._ref = {}     # rings -> ring-averaged normals, the orientation reference of every fit
 
     def _reference_normals(self, indptr, ind):
         """Neighbourhood-averaged normals: the orientation every fit is checked against."""
@@ -354,11 +355,11 @@ class CurvatureEstimator:
                 o[chunk] = r
         return out
 
-    def finest(self):
-        """(H, k1, k2, normals, stats) of the 3-ring quartic fit, in kd-tree order."""
-        if self._finest is None:
-            self._finest = self._finest_fit(3)
-        return self._finest
+    def finest(self, rings: int = CurvatureOptions.rings):
+        """(H, k1, k2, normals, stats) of the ring quartic fit, in kd-tree order (cached)."""
+        if rings not in self._finest:
+            self._finest[rings] = self._finest_fit(rings)
+        return self._finest[rings]
 
     def _finest_fit(self, rings):
         t0 = time.perf_counter()
@@ -368,13 +369,13 @@ class CurvatureEstimator:
         indptr, ind = _rings(nv, self.f, rings, need4)
         # orientation reference of every fit: normals averaged over the ring, which follows the
         # surface (a ball can straddle both sides of a thin shell and average to nothing)
-        self.ref_n = self._reference_normals(indptr, ind)
+        ref = self._ref[rings] = self._reference_normals(indptr, ind)
         cnt = np.diff(indptr)
         quartic = np.flatnonzero(cnt >= need4)
         quadric = np.flatnonzero((cnt < need4) & (cnt >= _UNKNOWNS[2]))
-        h, k1, k2, n = self._run(indptr, ind, quartic, 4, False, None, self.ref_n)
+        h, k1, k2, n = self._run(indptr, ind, quartic, 4, False, None, ref)
         if len(quadric):
-            low = self._run(indptr, ind, quadric, 2, False, None, self.ref_n)
+            low = self._run(indptr, ind, quadric, 2, False, None, ref)
             for o, r in zip((h, k1, k2, n), low):
                 o[quadric] = r[quadric]
         flat = cnt < _UNKNOWNS[2]
@@ -388,29 +389,29 @@ class CurvatureEstimator:
         st.seconds = time.perf_counter() - t0
         return h, k1, k2, n, st
 
-    def ball(self, rho: float):
-        """(H, k1, k2, stats) of the quadric ball fit at radius rho (metres), kd-tree order."""
+    def ball(self, rho: float, max_neighbours: int = CurvatureOptions.max_neighbours,
+             rings: int = CurvatureOptions.rings):
+        """(H, k1, k2, stats) of the quadric ball fit at radius rho (metres), kd-tree order;
+        where the ball is too small, the finest fit at `rings` fills in."""
         t0 = time.perf_counter()
-        fh, fk1, fk2, fn, _ = self.finest()
+        fh, fk1, fk2, fn, _ = self.finest(rings)
         nv = len(self.v)
         st = ScaleStats(scale_m=float(rho))
-        indptr, ind = _balls(self.tree, self.v, rho, self.max_neighbours)
+        indptr, ind = _balls(self.tree, self.v, rho, max_neighbours)
         cnt = np.diff(indptr)
         need = int(np.ceil(_MIN_RATIO * (_UNKNOWNS[2] + 1)))
         ok = np.flatnonzero(cnt >= need)
-        h, k1, k2, _ = self._run(indptr, ind, ok, 2, True, rho, self.ref_n, self.max_neighbours)
+        h, k1, k2, _ = self._run(indptr, ind, ok, 2, True, rho, self._ref[rings], max_neighbours)
         small = cnt < need
         bad = ~(np.isfinite(h) & np.isfinite(k1) & np.isfinite(k2)) & ~small
         use = small | bad
         h[use], k1[use], k2[use] = fh[use], fk1[use], fk2[use]
         st.finest_fallback, st.nonfinite = int(small.sum()), int(bad.sum())
-        st.neighbours_median = float(np.median(np.minimum(cnt, self.max_neighbours))) if nv else 0.0
+        st.neighbours_median = float(np.median(np.minimum(cnt, max_neighbours))) if nv else 0.0
         st.large_scale = int((rho * np.abs(h) > _LARGE_RHO_KAPPA).sum())
         st.min_ball_scale_m = self.min_ball_scale(need)
         st.seconds = time.perf_counter() - t0
         return h, k1, k2, st
-
-    max_neighbours = CurvatureOptions.max_neighbours
 
     def min_ball_scale(self, points: int) -> float:
         """Radius (metres) of a disc holding `points` vertices at the mesh's mean vertex density."""
@@ -421,9 +422,6 @@ class CurvatureEstimator:
     def evaluate(self, opts: CurvatureOptions, step=None) -> CurvatureResult:
         """Every scale of opts, in the input vertex order; step(label) is called after each."""
         opts = opts.validate()
-        self.max_neighbours = opts.max_neighbours
-        if opts.rings != 3 and self._finest is None:
-            self._finest = self._finest_fit(opts.rings)
         nv, ns = len(self.v), len(opts.scales)
         hs, k1s, k2s = (np.zeros((nv, ns)) for _ in range(3))
         if nv == 0:
@@ -432,9 +430,9 @@ class CurvatureEstimator:
         stats, warnings = [], []
         for j, rho in enumerate(opts.scales):
             if rho == 0:
-                h, k1, k2, _, st = self.finest()
+                h, k1, k2, _, st = self.finest(opts.rings)
             else:
-                h, k1, k2, st = self.ball(rho)
+                h, k1, k2, st = self.ball(rho, opts.max_neighbours, opts.rings)
             hs[:, j], k1s[:, j], k2s[:, j] = h, k1, k2
             if nv:
                 st.H_percentiles = {str(p): float(v) for p, v in zip((1, 5, 50, 95, 99),
@@ -443,7 +441,7 @@ class CurvatureEstimator:
             warnings += _scale_warnings(st, nv)
             if step is not None:
                 step(f"scale {rho:g} m")
-        normals = self.finest()[3]
+        normals = self.finest(opts.rings)[3]
         back = self.inv
         return CurvatureResult(np.asarray(opts.scales, np.float64), hs[back], k1s[back], k2s[back],
                                normals[back], stats, warnings)
