@@ -118,22 +118,19 @@ class CurvatureResult:
                 "per_scale": [asdict(s) for s in self.stats], "warnings": list(self.warnings)}
 
 
-def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (n, 3); 0 where no face has area."""
+def _surface(v: np.ndarray, f: np.ndarray):
+    """From one pass over the faces: area-weighted unit vertex normals (n, 3) (0 where no face
+    has area), barycentric vertex areas normalised to mean 1 (n,) float32, total area (m^2)."""
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     n = np.zeros_like(v)
     for k in range(3):
         np.add.at(n, f[:, k], fn)
     length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-
-
-def _vertex_areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Barycentric vertex areas (a third of each adjacent face), normalised to mean 1, float32."""
-    fa = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    normals = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+    fa = 0.5 * np.linalg.norm(fn, axis=1)
     a = np.bincount(f.reshape(-1), np.repeat(fa / 3, 3), minlength=len(v))
     mean = a.mean() if len(a) and a.mean() > 0 else 1.0
-    return (a / mean).astype(np.float32)
+    return normals, (a / mean).astype(np.float32), float(fa.sum())
 
 
 # --- neighbourhoods (CSR: indptr, indices; the vertex itself excluded) --------
@@ -320,9 +317,8 @@ class CurvatureEstimator:
         self.f = self.inv[f.reshape(-1, 3)]
         self.tree = cKDTree(self.v, leafsize=16) if len(v) else None
         self.coords = [np.ascontiguousarray(self.v[:, k]) for k in range(3)]
-        self.n0 = vertex_normals(self.v, self.f)
+        self.n0, self.area, self.total_area = _surface(self.v, self.f)
         self.n32 = self.n0.astype(np.float32)
-        self.area = _vertex_areas(self.v, self.f)
         self._finest = {}  # rings -> result of the finest fit (every ball falls back on it)
         self._ref = {}     # rings -> ring-averaged normals, the orientation reference of every fit
 
@@ -415,9 +411,7 @@ class CurvatureEstimator:
 
     def min_ball_scale(self, points: int) -> float:
         """Radius (metres) of a disc holding `points` vertices at the mesh's mean vertex density."""
-        v, f = self.v, self.f
-        area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum()
-        return float(np.sqrt(points * area / max(len(v), 1) / np.pi))
+        return float(np.sqrt(points * self.total_area / max(len(self.v), 1) / np.pi))
 
     def evaluate(self, opts: CurvatureOptions, step=None) -> CurvatureResult:
         """Every scale of opts, in the input vertex order; step(label) is called after each."""
