@@ -38,6 +38,7 @@ import re
 import signal
 import sys
 import tempfile
+import time
 import traceback
 import types
 from pathlib import Path
@@ -51,6 +52,7 @@ DEBUG_ENV = "CDRF_BAKE_DEBUG"
 # out: they load in the worker, and the server never holds state a crash could have corrupted.
 PRELOAD = ("numpy", "cdrf_bake.errors", "cdrf_bake.isolate")
 _OFF = ("0", "false", "no", "off")
+HEARTBEAT_S = 0.5  # seconds between heartbeat calls while waiting for a worker
 
 
 class WorkerError(RuntimeError):
@@ -69,7 +71,7 @@ class _RemoteTraceback(Exception):
 
 def run_isolated(fn: Callable[..., Any], /, *args: Any, stage: str, library: str = "a native library",
                  hint: str = "", timeout: float | None = None, isolate: bool | None = None,
-                 **kwargs: Any) -> Any:
+                 heartbeat: Callable[[float], None] | None = None, **kwargs: Any) -> Any:
     """``fn(*args, **kwargs)`` in a worker process; return its result.
 
     fn: a picklable top-level function (its module must be importable by the worker).
@@ -79,11 +81,14 @@ def run_isolated(fn: Callable[..., Any], /, *args: Any, stage: str, library: str
     timeout: seconds before the worker is killed and NativeCrash raised, naming the Python
         function it was stuck in (faulthandler dump); None waits forever.
     isolate: False runs in-process; None (default) reads CDRF_BAKE_ISOLATE (default on).
+    heartbeat: called with the seconds elapsed about every HEARTBEAT_S while the parent waits
+        for the worker, for progress display of calls that report none themselves (xatlas);
+        never called in-process.  An exception it raises stops the worker and propagates.
 
     Raises the CdrfError the worker raised (same class and message); WorkerError for any
     other exception in the worker; NativeCrash if the worker died by a signal, exited
-    without a result, or timed out.  The keywords stage, library, hint, timeout and isolate
-    are run_isolated's own: they are never passed on to ``fn``.
+    without a result, or timed out.  The keywords stage, library, hint, timeout, isolate and
+    heartbeat are run_isolated's own: they are never passed on to ``fn``.
     """
     method = _start_method(isolate)
     if method is None:
@@ -103,7 +108,7 @@ def run_isolated(fn: Callable[..., Any], /, *args: Any, stage: str, library: str
                                         name=f"cdrf-bake-{stage}")
         _start_without_main(proc)
         try:
-            proc.join(timeout)
+            _join(proc, timeout, heartbeat)
         finally:
             timed_out = proc.exitcode is None
             if timed_out:  # past the timeout, or the parent was interrupted
@@ -257,6 +262,23 @@ def _stuck_at(log: Path) -> str:
 
 
 # --- plumbing ------------------------------------------------------------------
+
+def _join(proc, timeout: float | None, heartbeat: Callable[[float], None] | None) -> None:
+    """``proc.join(timeout)``, calling ``heartbeat(elapsed)`` every HEARTBEAT_S meanwhile."""
+    if heartbeat is None:
+        proc.join(timeout)
+        return
+    t0 = time.monotonic()
+    while True:
+        elapsed = time.monotonic() - t0
+        left = None if timeout is None else timeout - elapsed
+        if left is not None and left <= 0:
+            return
+        proc.join(HEARTBEAT_S if left is None else min(HEARTBEAT_S, left))
+        if proc.exitcode is not None:
+            return
+        heartbeat(time.monotonic() - t0)
+
 
 def _start_without_main(proc) -> None:
     """Start ``proc`` without the worker re-importing the parent's ``__main__``.

@@ -1,0 +1,102 @@
+"""cdrf-bake's unwrap against xatlas called directly, same meshes, same run.
+
+    python bench/bench_unwrap.py [--repeat 1] [--resolution 1024] [--padding 4]
+
+Meshes: Spot (examples/data), the corpus Stanford dragon fast-simplified to 20k faces, the
+LeePerrySmith head (17.7k faces) when the corpus is there, and a 5k-face analytic sphere of radius
+5 mm.  For each, one markdown row per method:
+
+* ``unwrap``: :func:`cdrf_bake.unwrap.unwrap` with default options (normalisation, crash
+  predictor, isolated worker, overlap repair, exact resolution² re-pack);
+* ``xatlas direct``: ``xatlas.Atlas`` in-process on the raw float32 positions in metres with
+  ``PackOptions(resolution, padding)``, which is what calling the peer without this module gives.
+
+Quality is measured the same way for both (:func:`cdrf_bake.unwrap.check_uvs` on the atlas's own
+square grid max(width, height), Sander L2 stretch on the metre positions).  "time ratio" is the
+unwrap time over the direct time: the cost of normalisation, predictor, isolation and re-packing
+("in xatlas s" is the wall time of unwrap's xatlas workers, "packs" its packing runs).
+Times are the best of --repeat.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+from cdrf_bake.isolate import run_isolated  # noqa: E402
+from cdrf_bake.mesh import Mesh, load_and_repair  # noqa: E402
+from cdrf_bake.simplify import SimplifyOptions, simplify  # noqa: E402
+from cdrf_bake.unwrap import UnwrapOptions, _xatlas_chart, check_uvs, stretch, unwrap  # noqa: E402
+
+CORPUS = ROOT.parent / "shared" / "corpus"
+
+
+def meshes() -> dict[str, Mesh]:
+    out = {"spot": load_and_repair(ROOT / "examples" / "data" / "spot.obj")[1].mesh}
+    dragon = CORPUS / "lm_dragon.obj"
+    if dragon.is_file():
+        full = load_and_repair(dragon)[1].mesh
+        out["dragon → 20k"] = simplify(full, SimplifyOptions(simplifier="fast", target_faces=20_000,
+                                                             hausdorff_samples=1000)).mesh
+    lps = CORPUS / "LeePerrySmith" / "LeePerrySmith.obj"
+    if lps.is_file():
+        out["LeePerrySmith"] = load_and_repair(lps)[1].mesh
+    import surfaces
+
+    v, f, *_ = surfaces.sphere(r=0.005, faces=5000)
+    out["sphere r = 5 mm"] = Mesh(v, f)
+    return out
+
+
+def direct(mesh: Mesh, resolution: int, padding: int):
+    t0 = time.perf_counter()
+    out = _xatlas_chart(mesh.vertices.astype(np.float32), mesh.faces.astype(np.uint32), {},
+                        {"resolution": resolution, "padding": padding})
+    seconds = time.perf_counter() - t0
+    w, h = out["width"], out["height"]
+    n = max(w, h, 1)
+    corner = out["uvs"][out["indices"]].astype(np.float64) * np.array([w, h]) / n
+    corner = np.where(np.isfinite(corner), corner, 0.0)
+    report = check_uvs(Mesh(mesh.vertices, mesh.faces, corner), n)
+    size = f"{w}×{h}" + (f" ×{out['atlas_count']}" if out["atlas_count"] > 1 else "")
+    return seconds, out["chart_count"], size, report, stretch(mesh.vertices, mesh.faces, corner)[0]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--resolution", type=int, default=1024)
+    ap.add_argument("--padding", type=int, default=4)
+    args = ap.parse_args()
+    opts = UnwrapOptions(resolution=args.resolution, padding=args.padding)
+    run_isolated(len, [], stage="bench")  # start the fork server outside the timings
+    print(f"resolution {args.resolution}, padding {args.padding}, best of {args.repeat}")
+    print()
+    print("| mesh | faces | method | s | in xatlas s | packs | charts | atlas | utilization | L2 stretch "
+          "| overlap texels | degenerate UV faces | time ratio |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, mesh in meshes().items():
+        ours = min((unwrap(mesh, opts) for _ in range(args.repeat)), key=lambda r: r.stats.seconds).stats
+        peer = min((direct(mesh, args.resolution, args.padding) for _ in range(args.repeat)),
+                   key=lambda r: r[0])
+        t, charts, size, report, l2 = peer
+        failed = report.degenerate_faces > 0.01 * report.faces  # dropped faces: no usable atlas
+        ratio = "peer failed" if failed else f"{ours.seconds / t:.2f}x"
+        print(f"| {name} | {ours.faces} | unwrap | {ours.seconds:.2f} | {ours.xatlas_seconds:.2f} "
+              f"| {ours.packs} | {ours.charts} "
+              f"| {ours.atlas_width}×{ours.atlas_height} | {ours.utilization:.2f} "
+              f"| {ours.stretch_l2:.3f} | {ours.overlap_texels} | {ours.degenerate_uv_faces} "
+              f"| {ratio} |")
+        print(f"| | | xatlas direct | {t:.2f} | {t:.2f} | 1 | {charts} | {size} | {report.utilization:.2f} "
+              f"| {l2:.3f} | {report.overlap_texels} | {report.degenerate_faces} | 1 |")
+
+
+if __name__ == "__main__":
+    main()
