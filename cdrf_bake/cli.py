@@ -161,16 +161,9 @@ def _warn(args, messages) -> None:
 
 
 def _parse_scales(text: str) -> tuple[float, ...]:
-    """'0,1mm,4mm' -> (0.0, 0.001, 0.004) metres; 0 (no unit) is the finest scale."""
-    from .units import parse_length
+    from .pipeline import parse_scales
 
-    out = []
-    for part in text.split(","):
-        part = part.strip()
-        out.append(0.0 if part in ("0", "0.0", "finest") else parse_length(part, "--scales"))
-    if any(s < 0 for s in out):
-        raise InputError("--scales must be >= 0")
-    return tuple(out)
+    return parse_scales(text)
 
 
 def _load_repaired(args):
@@ -284,6 +277,74 @@ def cmd_curvature(args) -> int:
     return 0
 
 
+# --- bake and preview -----------------------------------------------------------
+
+_BAKE_FLAGS = ("material", "sigma0", "units", "simplifier", "target_faces", "scales", "uv", "chart_padding",
+               "texture_size", "supersample", "padding", "transfer", "precision", "lut_size", "formats",
+               "preview", "preview_size", "light_dir", "view_dir")
+
+
+def cmd_bake(args) -> int:
+    from .pipeline import STAGES, BakeConfig, resolve, run_bake
+    from .progress import Progress
+
+    values = BakeConfig.from_toml(args.config) if args.config else {}
+    cli = {k: getattr(args, k) for k in _BAKE_FLAGS}
+    plan = resolve(BakeConfig().with_overrides(values).with_overrides(cli))
+
+    def on_event(event: dict) -> None:
+        if args.json:
+            print(json.dumps(event, sort_keys=True), flush=True)
+        elif event.get("event") == "warning":
+            _warn(args, [event["message"]])
+
+    total = len(STAGES) - (plan.preview is None)
+    with Progress("bake", total) as bar:
+        manifest = run_bake(args.input, args.output, plan, on_event=on_event, progress=bar,
+                            depfile=args.depfile, extra_deps=(args.config,) if args.config else ())
+    t = manifest["timings"]
+    lines = [f"baked {args.input} -> {args.output} in {sum(t.values()):.1f} s "
+             f"(material {plan.material}, sigma0 {'/'.join(f'{s * 1e3:.3g}' for s in plan.sigma0_m)} mm)"]
+    lines += [f"  {role:<14} {o['file']}" for role, o in manifest["outputs"].items()]
+    lines.append("  stages (s)     " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()))
+    if args.json:
+        print(json.dumps({"event": "done", "output": str(args.output), "outputs": manifest["outputs"],
+                          "timings": t, "warnings": manifest["warnings"]}, sort_keys=True))
+    else:
+        print("\n".join(lines))
+    return 0
+
+
+def cmd_preview(args) -> int:
+    from .export.exr import write_exr
+    from .files import check_output
+    from .pipeline import _floats
+    from .preview import PreviewOptions, load_asset, render_asset, tonemap, write_png
+    from .units import parse_size
+
+    d = PreviewOptions()
+    opts = PreviewOptions(light_dir=_floats(args.light_dir, "--light-dir") if args.light_dir else d.light_dir,
+                          view_dir=_floats(args.view_dir, "--view-dir") if args.view_dir else d.view_dir,
+                          ortho=args.ortho, size=parse_size(args.size, "--size") if args.size else d.size,
+                          layout=args.layout or d.layout,
+                          exposure=d.exposure if args.exposure is None else args.exposure).validate()
+    check_output(args.output, (".png",))
+    if args.linear:
+        check_output(args.linear, (".exr",))
+    asset, image, lut = load_asset(args.input)
+    r = render_asset(asset, image, lut, opts)
+    write_png(args.output, tonemap(r.image, opts.exposure))
+    if args.linear:
+        write_exr(args.linear, {"R": r.image[..., 0], "G": r.image[..., 1], "B": r.image[..., 2],
+                                "A": r.mask.astype("float32")}, {"cdrf:content": "linear radiance, no tonemap"},
+                  precision="float")
+    _emit(args, f"wrote {args.output} ({opts.size[0]}x{opts.size[1]}, {opts.layout})"
+          + (f" and {args.linear}" if args.linear else ""),
+          {"output": str(args.output), "linear": args.linear, "size": list(opts.size), "layout": opts.layout,
+           "covered_pixels": int(r.mask.sum())})
+    return 0
+
+
 # --- parser ------------------------------------------------------------------
 
 def build_parser() -> argparse.ArgumentParser:
@@ -358,6 +419,52 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--units", choices=units, default="m", help="unit of OBJ/PLY/STL/OFF numbers (default %(default)s)")
     c.add_argument("--json", action="store_true", help="print one JSON object")
     c.set_defaults(func=cmd_curvature)
+
+    b = sub.add_parser("bake", help="mesh -> game-ready asset: curvature textures, LUT, glTF/USD, shaders, preview",
+                       description="Load, repair, estimate curvature on the full-resolution mesh, simplify, "
+                       "unwrap, bake the curvature textures, size the LUT to the scene, export glTF/USD, "
+                       "the GLSL/HLSL snippets and a preview, and write OUTDIR/manifest.json. Every option "
+                       "also has a --config TOML key (the flag name with underscores); flags win.")
+    b.add_argument("input", help="mesh file")
+    b.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder (created)")
+    b.add_argument("--config", metavar="BAKE.toml", help="options file; keys = flag names with underscores")
+    b.add_argument("--material", help="material preset (default marble; see docs)")
+    b.add_argument("--sigma0", help="sigma0 per channel with units, e.g. 2.2mm,1.8mm,1.5mm (one value: grey)")
+    b.add_argument("--target-faces", type=int, help="faces of the simplified mesh (default 20000)")
+    b.add_argument("--simplifier", choices=SIMPLIFIERS, help="(default fast)")
+    b.add_argument("--texture-size", type=int, help="curvature texture size, texels (default 1024)")
+    b.add_argument("--scales", help="curvature scales, e.g. 0,2mm (default: the material's sigma0 values)")
+    b.add_argument("--formats", help="comma-separated: glb, gltf, usd (=usda), usdc, usdz (default glb,usda)")
+    b.add_argument("--uv", choices=("xatlas", "keep"), help="unwrap with xatlas, or keep valid input UVs (default xatlas)")
+    b.add_argument("--chart-padding", type=int, help="texels between charts (default 4)")
+    b.add_argument("--supersample", type=int, help="N: NxN samples per texel (default 1)")
+    b.add_argument("--padding", help="fill (whole background, mip-safe; default) or N texels of dilation")
+    b.add_argument("--transfer", choices=("ray", "closest"), help="high->low lookup (default ray)")
+    b.add_argument("--precision", choices=("half", "float"), help="EXR storage (default half)")
+    b.add_argument("--lut-size", help="LUT WxH (default 512x128)")
+    b.add_argument("--no-preview", dest="preview", action="store_const", const=False, help="skip the preview render")
+    b.add_argument("--preview-size", help="preview WxH (default 1024x512)")
+    b.add_argument("--light-dir", help="preview light direction X,Y,Z (towards the light)")
+    b.add_argument("--view-dir", help="preview camera direction X,Y,Z (where it looks)")
+    b.add_argument("--units", choices=units, help="unit of OBJ/PLY/STL/OFF numbers (default m)")
+    b.add_argument("--depfile", help="also write a Make/Ninja depfile here")
+    b.add_argument("--json", action="store_true", help="one JSON object per line: stage events, then the result")
+    b.set_defaults(func=cmd_bake)
+
+    v = sub.add_parser("preview", help="render a baked asset (Lambert beside CDRF) to PNG",
+                       description="Headless moderngl render of a baked asset (OUTDIR or its .glb) with the "
+                       "emitted GLSL snippet, its LUT and curvature texture.")
+    v.add_argument("input", metavar="ASSET", help="bake output folder or its .glb/.gltf")
+    v.add_argument("-o", "--output", required=True, help="output .png (tonemapped)")
+    v.add_argument("--light-dir", help="X,Y,Z from the surface towards the light")
+    v.add_argument("--view-dir", help="X,Y,Z the direction the camera looks")
+    v.add_argument("--ortho", action="store_true", help="orthographic camera (default perspective)")
+    v.add_argument("--size", help="WxH of the whole image")
+    v.add_argument("--layout", choices=("figure1", "cdrf"), help="figure1: Lambert beside CDRF (default)")
+    v.add_argument("--exposure", type=float, help="multiplier before tonemapping (default 1)")
+    v.add_argument("--linear", metavar="FILE.exr", help="also write linear radiance (RGB + A mask, float)")
+    v.add_argument("--json", action="store_true", help="print one JSON object")
+    v.set_defaults(func=cmd_preview)
     return p
 
 

@@ -924,6 +924,20 @@ class MeshStats:
         return asdict(self)
 
 
+def vertex_normals(mesh: Mesh) -> np.ndarray:
+    """(n, 3) float64 area-weighted unit vertex normals; (0, 0, 1) where no face has area."""
+    v, f = mesh.vertices, mesh.faces
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # |fn| = 2 area
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, f[:, k], fn)
+    length = np.linalg.norm(n, axis=1)
+    ok = length > 0
+    n[ok] /= length[ok, None]
+    n[~ok] = (0.0, 0.0, 1.0)
+    return n
+
+
 def describe(mesh: Mesh) -> MeshStats:
     """Counts, bounding box (metres), edge-connected components, boundary and non-manifold edges.
 

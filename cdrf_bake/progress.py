@@ -23,6 +23,10 @@ class Progress:
 
     def step(self, label: str = "") -> None:
         self.done += 1
+        self.note(label)
+
+    def note(self, label: str) -> None:
+        """Show ``label`` (an inner step of the current item) without advancing."""
         if self.live:
             t = time.perf_counter() - self.t0
             self.stream.write(f"\r\x1b[K{self.title}: {self.done}/{self.total} {label} ({t:.1f} s)")

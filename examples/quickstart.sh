@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
-# Quick start: install cdrf-bake, then run the main job on the bundled example.
-# Bakes the generic LUT and a marble material LUT, writes the GLSL and HLSL snippets
+# Quick start: install cdrf-bake, then run the main job on the bundled example:
+# `cdrf-bake bake` turns Keenan Crane's Spot (examples/data/spot.obj, public domain, read as
+# a 1.4 m cow) into a skin-like asset in out/spot/: curvature textures (EXR + 16-bit PNG),
+# the scene-sized LUT, GLB and USD, GLSL/HLSL snippets, a preview and manifest.json.
+# Also bakes the generic LUT and a marble material LUT, writes the GLSL and HLSL snippets
 # with their ranges baked in, and renders spheres of 1-16 mm Lambert beside CDRF.
 # Then the mesh front half on Keenan Crane's Spot (examples/data/spot.obj, public
 # domain), read as a 1.4 m marble cow: inspect, simplify, multiscale curvature.
@@ -18,5 +21,8 @@ cdrf-bake inspect examples/data/spot.obj --scales 0,10cm,20cm
 cdrf-bake simplify examples/data/spot.obj --target-faces 2000 -o "$out/spot_2k.glb"
 cdrf-bake curvature examples/data/spot.obj --scales 0,10cm,20cm -o "$out/spot_curvature.ply"
 cdrf-bake curvature examples/data/spot.obj --scales 0,10cm,20cm -o "$out/spot_curvature.npz"
+cdrf-bake bake examples/data/spot.obj -o "$out/spot" --sigma0 4cm,2.5cm,1.5cm --scales 0 --target-faces 4000 \
+  --texture-size 1024 --depfile "$out/spot.d"
+cdrf-bake preview "$out/spot" -o "$out/spot_preview_back.png" --light-dir=-1,0.3,-0.5
 echo "quickstart: outputs in $out/"
 ls -l "$out"

@@ -20,15 +20,24 @@ FORMATS = (".obj", ".ply", ".stl", ".off", ".glb")
 
 def split_seams(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """(vertices, faces, uv) with one vertex per distinct (position, UV) corner; uv None without UVs."""
+    index, faces, uv = split_seams_index(mesh)
+    return mesh.vertices[index], faces, uv
+
+
+def split_seams_index(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(index (k,), faces (m, 3), uv (k, 2) | None): split vertex i is ``mesh.vertices[index[i]]``.
+
+    Split vertices come in the order of their first use by the faces, so the
+    output is stable; without UVs nothing is split.
+    """
     if mesh.corner_uv is None:
-        return mesh.vertices, mesh.faces, None
+        return np.arange(len(mesh.vertices)), mesh.faces, None
     corners = np.c_[mesh.faces.reshape(-1, 1).astype(np.float64), mesh.corner_uv.reshape(-1, 2)]
     key, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
     order = np.argsort(first, kind="stable")  # keep the file order of first use: stable output
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
-    v = mesh.vertices[key[order, 0].astype(np.int64)]
-    return v, rank[inverse.reshape(-1)].reshape(-1, 3), key[order, 1:]
+    return key[order, 0].astype(np.int64), rank[inverse.reshape(-1)].reshape(-1, 3), key[order, 1:]
 
 
 def write_mesh(path: str | Path, mesh: Mesh) -> Path:

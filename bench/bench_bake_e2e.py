@@ -1,0 +1,56 @@
+"""End-to-end `cdrf-bake bake` on the corpus dragon (100k faces -> 20k, 2048^2, three scales), per stage.
+
+Issue 4's target: <= 30 s on a 2-core machine.  Prints the wall time of the real
+command and the per-stage breakdown from its manifest.  The per-stage peers
+(curvature vs libigl/trimesh, transfer vs a per-texel closest-point loop) are in
+bench_curvature.py and bench_bake.py.
+
+    python bench/bench_bake_e2e.py [MESH] [--texture-size 2048] [--repeat 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+DRAGON = Path(__file__).resolve().parents[2] / "shared" / "corpus" / "lm_dragon.obj"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("mesh", nargs="?", default=str(DRAGON))
+    ap.add_argument("--texture-size", default="2048")
+    ap.add_argument("--target-faces", default="20000")
+    ap.add_argument("--sigma0", default="4mm,2.5mm,1.5mm", help="three distinct values -> three scales")
+    ap.add_argument("--repeat", type=int, default=1)
+    a = ap.parse_args()
+    print(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f}")
+    for k in range(a.repeat):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            p = subprocess.run([sys.executable, "-m", "cdrf_bake", "bake", a.mesh, "-o", tmp,
+                                "--texture-size", a.texture_size, "--target-faces", a.target_faces,
+                                "--sigma0", a.sigma0, "--json"], capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+            if p.returncode != 0:
+                sys.exit(f"bake failed: {p.stderr}")
+            m = json.loads((Path(tmp) / "manifest.json").read_text())
+        t = m["timings"]
+        print(f"run {k + 1}: wall {wall:.1f} s (stages {sum(t.values()):.1f} s, the rest is start-up and imports); "
+              f"target <= 30 s: {'met' if wall <= 30 else 'NOT met'}")
+        for stage, s in t.items():
+            print(f"  {stage:<10} {s:7.2f} s")
+        b = m["stats"]["bake"]
+        print(f"  bake: {b['covered_texels']} covered texels, {b['texels_per_second'] / 1e6:.2f} M texels/s; "
+              f"simplify {m['stats']['simplify']['faces_in']} -> {m['stats']['simplify']['faces_out']} faces; "
+              f"scales {m['options']['scales_m']}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,233 @@
+"""`cdrf-bake bake` end to end through the real entry point: outputs, manifest, determinism, errors."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+import surfaces as S
+from test_cli import assert_one_line_error, run
+
+R = 0.02          # sphere radius, m: H = 50 1/m
+SIGMA0 = 0.004    # grey material, m: sigma = 0.2
+BAKE_ARGS = ("--sigma0", "4mm", "--target-faces", "2000", "--texture-size", "256",
+             "--preview-size", "256x128", "--formats", "glb,usd")
+
+
+@pytest.fixture(scope="module")
+def sphere_obj(tmp_path_factory):
+    v, f, *_ = S.sphere(r=R, faces=20_000)
+    path = tmp_path_factory.mktemp("in") / "ball.obj"
+    trimesh.Trimesh(v, f, process=False).export(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def baked(sphere_obj, tmp_path_factory):
+    """Two identical bakes of the sphere (for the determinism check); (outdir, process, depfile) each."""
+    runs = []
+    for k in range(2):
+        out = tmp_path_factory.mktemp(f"bake{k}") / "out"
+        dep = out.parent / "bake.d"
+        p = run("bake", sphere_obj, "-o", out, *BAKE_ARGS, "--depfile", dep, "--json")
+        assert p.returncode == 0, p.stderr
+        runs.append((out, p, dep))
+    return runs
+
+
+def _manifest(out: Path) -> dict:
+    return json.loads((out / "manifest.json").read_text())
+
+
+def test_bake_writes_every_output_with_its_hash(baked, sphere_obj):
+    out, p, _ = baked[0]
+    m = _manifest(out)
+    assert m["tool"] == "cdrf-bake" and m["version"]
+    assert m["input"]["sha256"] == hashlib.sha256(sphere_obj.read_bytes()).hexdigest()
+    roles = set(m["outputs"])
+    assert {"glb", "usd", "curvature_exr", "curvature_png", "lut", "glsl", "hlsl", "preview"} <= roles
+    for role, o in m["outputs"].items():
+        data = (out / o["file"]).read_bytes()
+        assert hashlib.sha256(data).hexdigest() == o["sha256"], role
+    assert set(m["timings"]) == {"load", "curvature", "simplify", "unwrap", "bake", "lut", "export", "shaders", "preview"}
+    assert m["options"]["sigma0_m"] == [SIGMA0] * 3 and m["options"]["channel_scale"] == [0, 0, 0]
+    assert m["options"]["scales_m"] == [pytest.approx(SIGMA0)]  # grey: one scale, from sigma0
+    assert m["stats"]["simplify"]["faces_out"] <= 2000
+    assert m["stats"]["bake"]["nan_count"] == 0
+    assert not list(out.glob(".cdrf-stage-*"))  # the staging folder is gone
+    events = [json.loads(line) for line in p.stdout.splitlines()]
+    assert events[-1]["event"] == "done"
+    done = [e["stage"] for e in events if e.get("event") == "stage" and e["status"] == "done"]
+    from cdrf_bake.pipeline import STAGES
+
+    assert done == list(STAGES) and set(done) == set(m["timings"])  # events arrive in stage order
+
+
+def test_baked_curvature_texture_is_one_over_r(baked):
+    from cdrf_bake.export.exr import read_exr
+
+    out, *_ = baked[0]
+    ch, header = read_exr(out / "curvature.exr")
+    cov = ch["A"] > 0.5
+    assert cov.mean() > 0.3
+    h = ch["R"][cov].astype(np.float64)
+    assert np.isfinite(ch["R"]).all()
+    # the ball fit at rho = sigma0 on a sphere has the bias (rho kappa)^2 / 4 (see test_curvature)
+    expect = (1 / R) * (1 + (SIGMA0 / R) ** 2 / 4)
+    assert np.abs(h / expect - 1).max() < 0.01
+    assert list(header["cdrf:scales_m"]) == [pytest.approx(SIGMA0)]
+
+
+def test_lut_is_sized_to_the_scene(baked):
+    from cdrf_bake.lut import read_lut
+
+    out, *_ = baked[0]
+    lut = read_lut(out / "lut.exr")
+    assert lut.v_axis == "sigma"
+    assert lut.v_max == pytest.approx(SIGMA0 / R, rel=0.02)  # the largest sigma0 |H| present
+    glsl = (out / "cdrf.glsl").read_text()
+    assert "CDRF_SIGMA_MAX" in glsl and f"{np.float32(lut.v_max):.6g}"[:5] in glsl
+
+
+def test_assets_pass_the_validators(baked):
+    from cdrf_bake.export.validate import check_usd, validate_gltf
+
+    out, *_ = baked[0]
+    m = _manifest(out)
+    report = validate_gltf(out / m["outputs"]["glb"]["file"])
+    assert report["numErrors"] == 0, report
+    assert check_usd(out / m["outputs"]["usd"]["file"]) == []
+
+
+def test_bake_is_byte_identical(baked):
+    (a, *_), (b, *_) = baked
+    ma, mb = _manifest(a), _manifest(b)
+    assert ma["outputs"] == mb["outputs"]
+    for o in ma["outputs"].values():
+        assert (a / o["file"]).read_bytes() == (b / o["file"]).read_bytes(), o["file"]
+    assert _untimed(ma) == _untimed(mb)  # only the timings differ
+
+
+def _untimed(d):
+    """The manifest without its wall-clock numbers (timings, *seconds, *per_second)."""
+    if isinstance(d, dict):
+        return {k: _untimed(v) for k, v in d.items() if k != "timings" and "second" not in k}
+    if isinstance(d, list):
+        return [_untimed(v) for v in d]
+    return d
+
+
+def test_depfile_lists_outputs_and_input(baked, sphere_obj):
+    out, _, dep = baked[0]
+    text = dep.read_text()
+    targets, deps = text.rstrip("\n").split(": ")
+    assert str(out / "manifest.json") in targets.split(" ")
+    for o in _manifest(out)["outputs"].values():
+        assert str(out / o["file"]) in targets.split(" ")
+    assert deps.split(" ") == [str(sphere_obj)]
+
+
+def test_depfile_escapes_spaces(tmp_path):
+    from cdrf_bake.pipeline import write_depfile
+
+    write_depfile(tmp_path / "d", [Path("out dir/a.glb")], [Path("in $x/b#.obj")])
+    assert (tmp_path / "d").read_text() == "out\\ dir/a.glb: in\\ $$x/b\\#.obj\n"
+
+
+# --- options: config file, defaults, resolution ----------------------------------
+
+def test_resolve_defaults_and_channel_scales():
+    from cdrf_bake import materials
+    from cdrf_bake.pipeline import BakeConfig, resolve
+
+    plan = resolve(BakeConfig())
+    assert plan.material == materials.DEFAULT_MATERIAL
+    assert plan.sigma0_m == pytest.approx(materials.get("marble").sigma0_m)
+    assert len(plan.scales_m) == 3 and plan.channel_scale == (0, 1, 2)  # three distinct sigma0, largest first
+    rgb = resolve(BakeConfig(sigma0="2mm,2mm,1mm"))
+    assert rgb.scales_m == pytest.approx((0.002, 0.001)) and rgb.channel_scale == (0, 0, 1)
+    explicit = resolve(BakeConfig(sigma0="2.2mm,1.8mm,1.5mm", scales="0,1mm,4mm"))
+    assert explicit.channel_scale == (2, 1, 1)  # nearest in log: 2.2 mm -> 4 mm, 1.8 and 1.5 mm -> 1 mm
+    assert resolve(BakeConfig(material="skin1")).sigma0_m[2] < resolve(BakeConfig(material="skin1")).sigma0_m[0]
+
+
+def test_provisional_sigma0_is_the_diffusion_length():
+    """Independent check of the provisional preset: skin1 red, Jensen 2001 sigma_s' 0.74, sigma_a 0.032 1/mm."""
+    from cdrf_bake.materials import get
+
+    sigma_tr = np.sqrt(3 * 0.032 * (0.032 + 0.74))  # 1/mm
+    assert get("skin1").sigma0_m[0] == pytest.approx(1e-3 / sigma_tr, rel=1e-12)
+
+
+def test_config_file_sets_options_and_flags_win(sphere_obj, tmp_path):
+    cfg = tmp_path / "bake.toml"
+    cfg.write_text('sigma0 = "3mm"\ntarget_faces = 1500\ntexture_size = 128\nformats = ["glb"]\npreview = false\n')
+    out = tmp_path / "o"
+    p = run("bake", sphere_obj, "-o", out, "--config", cfg, "--texture-size", "192", "--json")
+    assert p.returncode == 0, p.stderr
+    m = _manifest(out)
+    c = m["options"]["config"]
+    assert (c["sigma0"], c["target_faces"], c["texture_size"], c["formats"]) == ("3mm", 1500, 192, "glb")
+    assert "preview" not in m["outputs"] and "usd" not in m["outputs"]
+    assert m["stats"]["skipped"] == ["preview"]
+
+
+@pytest.mark.parametrize("text, what", [
+    ("colour = 1\n", "unknown key"),
+    ("target_faces = \"many\"\n", "target_faces must be an integer"),
+    ("preview = 1\n", "preview must be true or false"),
+    ("sigma0 = \n", "not valid TOML"),
+])
+def test_bad_config_is_one_error(sphere_obj, tmp_path, text, what):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    p = run("bake", sphere_obj, "-o", tmp_path / "o", "--config", cfg)
+    assert_one_line_error(p, 2)
+    assert what in p.stderr
+
+
+@pytest.mark.parametrize("args, code, what", [
+    (("--sigma0", "2"), 2, "needs a unit"),
+    (("--material", "unobtainium"), 2, "unknown material"),
+    (("--formats", "fbx"), 2, "unknown format"),
+    (("--padding", "lots"), 2, "--padding"),
+    (("--light-dir", "0,0,0"), 2, "light"),
+    (("--texture-size", "0"), 2, "texture"),
+])
+def test_bad_flags_are_one_error(sphere_obj, tmp_path, args, code, what):
+    p = run("bake", sphere_obj, "-o", tmp_path / "o", *args)
+    assert_one_line_error(p, code)
+    assert what in p.stderr.lower() or what in p.stderr
+    assert not (tmp_path / "o").exists()  # options are checked before anything is written
+
+
+def test_failed_run_keeps_previous_outputs(baked, tmp_path):
+    import shutil
+
+    src, *_ = baked[0]
+    out = tmp_path / "out"
+    shutil.copytree(src, out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    bad = tmp_path / "nan.obj"
+    bad.write_text("v 0 0 0\nv 1 0 nan\nv 0 1 0\nf 1 2 3\n")
+    p = run("bake", bad, "-o", out, "--sigma0", "1mm")
+    assert_one_line_error(p, 2)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_outdir_that_is_a_file_is_a_write_error(sphere_obj, tmp_path):
+    f = tmp_path / "taken"
+    f.write_text("x")
+    p = run("bake", sphere_obj, "-o", f, "--sigma0", "1mm")
+    assert_one_line_error(p, 4)
+    assert f.read_text() == "x"
+
+
+def test_missing_input_is_one_error(tmp_path):
+    p = run("bake", tmp_path / "nope.obj", "-o", tmp_path / "o")
+    assert_one_line_error(p, 2)
