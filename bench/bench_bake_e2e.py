@@ -19,6 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from cdrf_bake.pipeline import STAGES
+
 DRAGON = Path(__file__).resolve().parents[2] / "shared" / "corpus" / "lm_dragon.obj"
 
 
@@ -28,6 +30,7 @@ def main() -> None:
     ap.add_argument("--texture-size", default="2048")
     ap.add_argument("--target-faces", default="20000")
     ap.add_argument("--sigma0", default="4mm,2.5mm,1.5mm", help="three distinct values -> three scales")
+    ap.add_argument("--units", default="cm", help="the dragon read as a 14 cm figurine, so mm scales resolve")
     ap.add_argument("--repeat", type=int, default=1)
     a = ap.parse_args()
     print(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f}")
@@ -36,7 +39,7 @@ def main() -> None:
             t0 = time.perf_counter()
             p = subprocess.run([sys.executable, "-m", "cdrf_bake", "bake", a.mesh, "-o", tmp,
                                 "--texture-size", a.texture_size, "--target-faces", a.target_faces,
-                                "--sigma0", a.sigma0, "--json"], capture_output=True, text=True)
+                                "--sigma0", a.sigma0, "--units", a.units, "--json"], capture_output=True, text=True)
             wall = time.perf_counter() - t0
             if p.returncode != 0:
                 sys.exit(f"bake failed: {p.stderr}")
@@ -44,12 +47,14 @@ def main() -> None:
         t = m["timings"]
         print(f"run {k + 1}: wall {wall:.1f} s (stages {sum(t.values()):.1f} s, the rest is start-up and imports); "
               f"target <= 30 s: {'met' if wall <= 30 else 'NOT met'}")
-        for stage, s in t.items():
+        for stage, s in sorted(t.items(), key=lambda kv: STAGES.index(kv[0])):
             print(f"  {stage:<10} {s:7.2f} s")
         b = m["stats"]["bake"]
         print(f"  bake: {b['covered_texels']} covered texels, {b['texels_per_second'] / 1e6:.2f} M texels/s; "
               f"simplify {m['stats']['simplify']['faces_in']} -> {m['stats']['simplify']['faces_out']} faces; "
               f"scales {m['options']['scales_m']}")
+        for w in m["warnings"]:
+            print(f"  warning: {w}")
 
 
 if __name__ == "__main__":

@@ -186,8 +186,11 @@ def _channel_scales(sigma0: tuple[float, ...], scales_text: str | None) -> tuple
     (a scale 0, the finest, counts as the smallest positive scale given).
     """
     if scales_text is None:
-        scales = tuple(sorted(set(np.float32(s).item() for s in sigma0), reverse=True))
-        return scales, tuple(scales.index(np.float32(s).item()) for s in sigma0)
+        distinct = {}  # equal to float32 precision -> one scale (the first value given)
+        for s in sigma0:
+            distinct.setdefault(np.float32(s).item(), s)
+        keys = sorted(distinct, reverse=True)
+        return tuple(distinct[k] for k in keys), tuple(keys.index(np.float32(s).item()) for s in sigma0)
     scales = parse_scales(scales_text)
     if len(set(scales)) != len(scales):
         raise InputError(f"--scales must be distinct (got {scales_text!r})")

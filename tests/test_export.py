@@ -221,11 +221,16 @@ def test_usd_complies_and_reads_back(sidecars, suffix, up_axis):
 
 
 def test_usd_bytes_are_deterministic(sidecars):
-    for suffix in (".usda", ".usdc"):
+    import zipfile
+
+    for suffix in (".usda", ".usdc", ".usdz"):
         write_usd(sidecars / f"a{suffix}", make_asset())
         first = (sidecars / f"a{suffix}").read_bytes()
         write_usd(sidecars / f"a{suffix}", make_asset())
         assert (sidecars / f"a{suffix}").read_bytes() == first
+    # USD stamps the packing time into the zip; we reset it, so packages made at different times match
+    z = zipfile.ZipFile(sidecars / "a.usdz")
+    assert {i.date_time for i in z.infolist()} == {(1980, 1, 1, 0, 0, 0)} and z.testzip() is None
 
 
 def test_usd_png_name_override_and_single_scale(sidecars):

@@ -92,6 +92,36 @@ def _write_usdz(path: Path, layer, textures: dict[str, str]) -> None:
                 raise WriteError(f"cannot write {path}: {str(e).strip().splitlines()[-1]}") from None
             if not ok:
                 raise WriteError(f"cannot write {path}: USD could not create the package")
+            _fix_zip_times(tmp)
+
+
+_DOS_EPOCH = (0, (0 << 9) | (1 << 5) | 1)  # 1980-01-01 00:00:00 as DOS (time, date)
+
+
+def _fix_zip_times(path: Path) -> None:
+    """Set every zip entry's modification time to 1980-01-01 so equal packages are equal bytes.
+
+    USD stamps the packing time into each local header (offset 10) and central directory
+    entry (offset 12); nothing else in the archive depends on it.
+    """
+    import struct
+    import zipfile
+
+    data = bytearray(path.read_bytes())
+    with zipfile.ZipFile(path) as z:
+        entries = z.infolist()
+    stamp = struct.pack("<HH", *_DOS_EPOCH)
+    central = data.rfind(b"PK\x05\x06")  # end of central directory record
+    cd_offset = struct.unpack_from("<I", data, central + 16)[0]
+    pos = cd_offset
+    for info in entries:
+        if data[info.header_offset:info.header_offset + 4] != b"PK\x03\x04" or data[pos:pos + 4] != b"PK\x01\x02":
+            raise WriteError(f"cannot write {path}: unexpected zip layout from USD")
+        data[info.header_offset + 10:info.header_offset + 14] = stamp
+        data[pos + 12:pos + 16] = stamp
+        name_len, extra_len, comment_len = struct.unpack_from("<HHH", data, pos + 28)
+        pos += 46 + name_len + extra_len + comment_len
+    path.write_bytes(bytes(data))
 
 
 def build_stage(asset: ExportAsset, textures: dict[str, str]):
