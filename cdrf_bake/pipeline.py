@@ -396,6 +396,7 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run) -> dict[str, str
         run.warn(curv.warnings)
         run.stats["curvature"] = curv.as_dict()
         values = curv.mean_curvature
+        source_normals = curv.normals
 
     with run.stage("simplify"):
         simp = simplify(source, plan.simplify)
@@ -410,7 +411,7 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run) -> dict[str, str
 
     cage = _cage(simp.stats, source)
     with run.stage("bake"):
-        baked, asset_geometry = _bake(low, source, values, plan, cage, run)
+        baked, asset_geometry = _bake(low, source, values, source_normals, plan, cage, run)
 
     with run.stage("lut"):
         lut = _lut(plan, baked, asset_geometry["curvature"])
@@ -446,8 +447,14 @@ def _cage(simplify_stats, source) -> float:
     return float(max(2.0 * simplify_stats.hausdorff_max, 1e-4 * source.bbox_diagonal))
 
 
-def _bake(low, source, values, plan: Plan, cage: float, run: _Run):
-    """Bake the texture and the per-vertex attribute; return (BakeResult, split geometry dict)."""
+def _bake(low, source, values, source_normals, plan: Plan, cage: float, run: _Run):
+    """Bake the texture, and the per-vertex curvature and normals of the split low poly.
+
+    The vertex normals are the source's (fitted at the finest scale), looked up like the
+    curvature: the low poly's own face normals carry the simplifier's bumps (on a 2k-face
+    sphere from fast-simplification up to 0.19 rad off the true normal, against 4e-4 rad
+    transferred), and n.l drives the shading.
+    """
     from .bake import bake, transfer_to_points
     from .export.meshfile import split_seams_index
     from .mesh import vertex_normals
@@ -456,10 +463,17 @@ def _bake(low, source, values, plan: Plan, cage: float, run: _Run):
     run.warn(baked.stats.warnings)
     run.stats["bake"] = baked.stats.as_dict()
     index, faces, uv = split_seams_index(low)
-    normals = vertex_normals(low)[index]
     positions = low.vertices[index]
-    vcurv = transfer_to_points(positions, normals, source, values, cage=cage, transfer=plan.bake.transfer)
-    return baked, {"positions": positions, "normals": normals, "uv": uv, "faces": faces, "curvature": vcurv}
+    low_normals = vertex_normals(low)[index]
+    s = values.shape[1]
+    looked_up = transfer_to_points(positions, low_normals, source, np.c_[values, source_normals], cage=cage,
+                                   transfer=plan.bake.transfer)
+    normals = looked_up[:, s:]
+    length = np.linalg.norm(normals, axis=1)
+    ok = length > 1e-6  # opposite normals across a thin part can cancel: keep the low poly's there
+    normals = np.where(ok[:, None], normals / np.where(ok, length, 1.0)[:, None], low_normals)
+    return baked, {"positions": positions, "normals": normals, "uv": uv, "faces": faces,
+                   "curvature": looked_up[:, :s]}
 
 
 def _lut(plan: Plan, baked, vertex_curvature: np.ndarray):

@@ -231,3 +231,45 @@ def test_outdir_that_is_a_file_is_a_write_error(sphere_obj, tmp_path):
 def test_missing_input_is_one_error(tmp_path):
     p = run("bake", tmp_path / "nope.obj", "-o", tmp_path / "o")
     assert_one_line_error(p, 2)
+
+
+# --- preview of the baked asset ----------------------------------------------------
+
+def test_preview_of_the_baked_sphere_matches_the_model(baked, tmp_path):
+    """The whole chain (bake -> GLB + EXR + LUT -> GLSL render) against reflectance(theta, sigma0 / r),
+    theta from the exact sphere normal at each fragment's position (the low poly is a 2k-face sphere)."""
+    from cdrf_bake.export.exr import read_exr
+    from cdrf_bake.model import reflectance
+    from cdrf_bake.preview import PreviewOptions, load_asset, render_asset
+
+    out, *_ = baked[0]
+    light = np.array([1.0, 0.0, 0.0])
+    opts = PreviewOptions(light_dir=tuple(light), view_dir=(0.0, 0.0, -1.0), ortho=True, size=(256, 256),
+                          layout="cdrf").validate()
+    asset, image, lut = load_asset(out)
+    r = render_asset(asset, image, lut, opts)
+    n_exact = r.position / np.linalg.norm(r.position, axis=-1, keepdims=True).clip(1e-12)
+    theta = np.arccos(np.clip(n_exact @ light, -1, 1))
+    expect = reflectance(theta, SIGMA0 / R)
+    rows = np.abs(r.position[..., 1]) < 0.1 * R  # the equator band
+    inner = r.mask & rows & (np.hypot(r.position[..., 0], r.position[..., 1]) < 0.95 * R)
+    assert inner.sum() > 500
+    err = np.abs(r.image[..., 0] - expect)[inner]
+    # measured 9e-4: the LUT (2e-4 here) + the ball fit's bias on sigma (1e-3 relative) + the transferred
+    # normals (4e-4 rad); the low poly's own normals would give 0.025
+    assert err.max() < 3e-3 and np.sqrt((err ** 2).mean()) < 1e-3, (err.max(), np.sqrt((err ** 2).mean()))
+    lambert = np.maximum(np.cos(theta), 0)
+    dark = inner & (theta > np.pi / 2 + 0.02) & (theta < np.pi / 2 + 0.15)  # within one sigma past the terminator
+    assert dark.sum() > 50 and (lambert[dark] == 0).all() and (r.image[..., 0][dark] > 0.01).all()  # wrapped light
+
+    # the CLI renders the same image, and --linear writes it untonemapped
+    lin = tmp_path / "lin.exr"
+    p = run("preview", out, "-o", tmp_path / "p.png", "--linear", lin, "--ortho", "--layout", "cdrf",
+            "--light-dir", "1,0,0", "--view-dir", "0,0,-1", "--size", "256x256", "--json")
+    assert p.returncode == 0, p.stderr
+    ch, _ = read_exr(lin)
+    np.testing.assert_array_equal(ch["R"], r.image[..., 0])
+    np.testing.assert_array_equal(ch["A"] > 0.5, r.mask)
+    from PIL import Image
+
+    assert Image.open(tmp_path / "p.png").size == (256, 256)
