@@ -280,6 +280,7 @@ def cmd_curvature(args) -> int:
 # --- bake and preview -----------------------------------------------------------
 
 _BAKE_FLAGS = ("material", "sigma0", "units", "simplifier", "target_faces", "scales", "uv", "chart_padding",
+               "texels_per_unit", "brute_force",
                "texture_size", "supersample", "padding", "transfer", "precision", "lut_size", "formats",
                "preview", "preview_size", "light_dir", "view_dir")
 
@@ -305,6 +306,16 @@ def cmd_bake(args) -> int:
     t = manifest["timings"]
     lines = [f"baked {args.input} -> {args.output} in {sum(t.values()):.1f} s "
              f"(material {plan.material}, sigma0 {'/'.join(f'{s * 1e3:.3g}' for s in plan.sigma0_m)} mm)"]
+    st = manifest["stats"]
+    sim, unw, bk = st["simplify"], st["unwrap"], st["bake"]
+    lines += [f"  simplify       {sim['faces_in']} -> {sim['faces_out']} faces, Hausdorff max "
+              f"{sim['hausdorff_max_rel']:.2g} of the diagonal",
+              f"  unwrap         {unw['method']}: {unw['charts']} charts, utilization {unw['utilization']:.2f}, "
+              f"L2 stretch {unw['stretch_l2']:.3f}, {unw['flipped_faces']} flipped, {unw['overlap_texels']} overlapping texels",
+              f"  bake           {bk['size']}^2, {bk['covered_texels']} covered texels, "
+              f"{bk['texels_per_second'] / 1e6:.2f} M texels/s",
+              f"  LUT            sigma up to {st['lut']['v_max']:.3g} rad (the scene's largest sigma0 |H|), "
+              f"max error {st['lut']['max_error']:.2g}"]
     lines += [f"  {role:<14} {o['file']}" for role, o in manifest["outputs"].items()]
     lines.append("  stages (s)     " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()))
     if args.json:
@@ -431,12 +442,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--material", help="material preset (default marble; see docs)")
     b.add_argument("--sigma0", help="sigma0 per channel with units, e.g. 2.2mm,1.8mm,1.5mm (one value: grey)")
     b.add_argument("--target-faces", type=int, help="faces of the simplified mesh (default 20000)")
-    b.add_argument("--simplifier", choices=SIMPLIFIERS, help="(default fast)")
+    b.add_argument("--simplifier", choices=SIMPLIFIERS, help="(default fast; quality with --uv keep, fast drops UVs)")
     b.add_argument("--texture-size", type=int, help="curvature texture size, texels (default 1024)")
     b.add_argument("--scales", help="curvature scales, e.g. 0,2mm (default: the material's sigma0 values)")
     b.add_argument("--formats", help="comma-separated: glb, gltf, usd (=usda), usdc, usdz (default glb,usda)")
     b.add_argument("--uv", choices=("xatlas", "keep"), help="unwrap with xatlas, or keep valid input UVs (default xatlas)")
     b.add_argument("--chart-padding", type=int, help="texels between charts (default 4)")
+    b.add_argument("--texels-per-unit", help="fixed texel density, texels per metre (default: fill the texture)")
+    b.add_argument("--brute-force", action="store_const", const=True, help="xatlas brute-force packing (denser, 3-10x slower)")
     b.add_argument("--supersample", type=int, help="N: NxN samples per texel (default 1)")
     b.add_argument("--padding", help="fill (whole background, mip-safe; default) or N texels of dilation")
     b.add_argument("--transfer", choices=("ray", "closest"), help="high->low lookup (default ray)")

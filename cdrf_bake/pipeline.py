@@ -55,11 +55,13 @@ class BakeConfig:
     material: str | None = None
     sigma0: str | None = None
     units: str = "m"
-    simplifier: str = "fast"
+    simplifier: str | None = None  # default: fast, or quality with uv = "keep" (fast drops UVs)
     target_faces: int = 20000
     scales: str | None = None
     uv: str = "xatlas"
     chart_padding: int = 4
+    texels_per_unit: str | None = None  # e.g. "200" texels per metre; default: fill one texture_size^2 atlas
+    brute_force: bool = False
     texture_size: int = 1024
     supersample: int = 1
     padding: str = "fill"
@@ -223,6 +225,15 @@ def _padding(text) -> int | None:
     raise InputError(f"--padding must be fill or a number of texels (got {text!r})")
 
 
+def _texels_per_unit(text) -> float | None:
+    if text is None:
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(f"--texels-per-unit must be a number of texels per metre (got {text!r})") from None
+
+
 def resolve(cfg: BakeConfig) -> Plan:
     """Validate ``cfg`` and build every stage's options (InputError naming the flag)."""
     from .bake import BakeOptions
@@ -252,11 +263,14 @@ def resolve(cfg: BakeConfig) -> Plan:
         config=cfg, material=material, sigma0_m=tuple(sigma0), scales_m=scales, channel_scale=channel_scale,
         formats=_formats(cfg.formats),
         load=LoadOptions(units=cfg.units).validate(),
-        simplify=SimplifyOptions(simplifier=cfg.simplifier, target_faces=cfg.target_faces,
+        simplify=SimplifyOptions(simplifier=cfg.simplifier or ("quality" if cfg.uv == "keep" else "fast"),
+                                 target_faces=cfg.target_faces,
                                  keep_uv=cfg.uv == "keep").validate(),
         curvature=CurvatureOptions(scales=scales).validate(),
         bake=bake,
-        unwrap=UnwrapOptions(method=cfg.uv, resolution=cfg.texture_size, padding=cfg.chart_padding).validate(),
+        unwrap=UnwrapOptions(method=cfg.uv, resolution=cfg.texture_size, padding=cfg.chart_padding,
+                             texels_per_unit=_texels_per_unit(cfg.texels_per_unit),
+                             brute_force=cfg.brute_force).validate(),
         lut=LutOptions(width=lw, height=lh, precision=cfg.precision).validate(),
         preview=preview,
     )

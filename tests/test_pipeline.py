@@ -273,3 +273,82 @@ def test_preview_of_the_baked_sphere_matches_the_model(baked, tmp_path):
     from PIL import Image
 
     assert Image.open(tmp_path / "p.png").size == (256, 256)
+
+
+# --- real meshes ------------------------------------------------------------------
+
+SPOT = Path(__file__).resolve().parents[1] / "examples" / "data" / "spot.obj"
+
+
+def test_bake_keeps_valid_input_uvs_on_spot(tmp_path):
+    """--uv keep on a real textured mesh: the quality simplifier keeps the seams, the UVs stay the artist's."""
+    from cdrf_bake.export.validate import validate_gltf
+    from cdrf_bake.mesh import load
+    from cdrf_bake.preview import load_asset
+
+    out = tmp_path / "spot"
+    p = run("bake", SPOT, "-o", out, "--uv", "keep", "--sigma0", "4cm,2.5cm,1.5cm", "--scales", "0",
+            "--target-faces", "3000", "--texture-size", "512", "--no-preview", "--formats", "glb", "--json")
+    assert p.returncode == 0, p.stderr
+    m = _manifest(out)
+    assert m["stats"]["unwrap"]["method"] == "keep" and m["stats"]["simplify"]["simplifier"] == "quality"
+    assert validate_gltf(out / "spot.glb")["numErrors"] == 0
+    asset, image, _ = load_asset(out / "spot.glb")
+    from scipy.spatial import cKDTree
+
+    source_uv = np.unique(load(SPOT).mesh.corner_uv.reshape(-1, 2), axis=0)
+    kept = np.unique(asset.uv, axis=0)
+    assert len(kept) > 1000
+    dist, _ = cKDTree(source_uv).query(kept)
+    assert dist.max() < 2e-7  # every UV is one of the input's (up to glTF's float32 1 - v round trip)
+    assert np.isfinite(image).all() and m["stats"]["bake"]["nan_count"] == 0
+
+
+def test_bake_falls_back_to_xatlas_on_bad_uvs():
+    """LeePerrySmith's own UVs overlap and fold (measured in test_unwrap): --uv keep must unwrap instead, and say so."""
+    from corpus import CORPUS
+
+    head = CORPUS / "LeePerrySmith" / "LeePerrySmith.obj"
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        p = run("bake", head, "-o", tmp, "--uv", "keep", "--material", "skin1", "--target-faces", "6000",
+                "--texture-size", "512", "--no-preview", "--formats", "usd", "--json")
+        assert p.returncode == 0, p.stderr
+        m = _manifest(Path(tmp))
+        u = m["stats"]["unwrap"]
+        assert u["method"] == "xatlas" and u["fallback"] and u["overlap_texels"] == 0 and u["flipped_faces"] == 0
+        assert any("uv keep" in w.lower() or "falling back" in w.lower() or "xatlas" in w for w in m["warnings"])
+        from cdrf_bake.export.validate import check_usd
+
+        assert check_usd(Path(tmp) / m["outputs"]["usd"]["file"]) == []
+
+
+def test_progress_shows_on_a_terminal_only(sphere_obj, tmp_path):
+    """A terminal gets the live stage display on stderr; a pipe (build systems) gets none."""
+    import os
+    import pty
+    import subprocess
+    import sys
+
+    args = [sys.executable, "-m", "cdrf_bake", "bake", str(sphere_obj), "-o", str(tmp_path / "t"), *BAKE_ARGS,
+            "--no-preview", "--texture-size", "64", "--target-faces", "500"]
+    master, slave = pty.openpty()
+    proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=slave)
+    os.close(slave)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:
+            break
+        if not chunk:
+            break
+        seen += chunk
+    assert proc.wait() == 0
+    os.close(master)
+    text = seen.decode(errors="replace")
+    assert "bake: 1/8 load" in text and "bake: 8/8 shaders" in text
+    piped = run("bake", sphere_obj, "-o", tmp_path / "p", *BAKE_ARGS, "--no-preview", "--texture-size", "64",
+                "--target-faces", "500")
+    assert piped.returncode == 0 and "\r" not in piped.stderr and "bake:" not in piped.stderr
