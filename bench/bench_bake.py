@@ -47,13 +47,10 @@ def dragon():
 
 
 def atlas(mesh: Mesh) -> Mesh:
-    import xatlas
+    """The product's xatlas unwrap (positions normalised, overlaps re-packed, exact-size atlas)."""
+    from cdrf_bake.unwrap import unwrap
 
-    v, f = mesh.vertices, mesh.faces
-    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).mean()
-    vmap, idx, uv = xatlas.parametrize((v / np.sqrt(area)).astype(np.float32), f.astype(np.uint32))
-    idx = idx.astype(np.int64)
-    return Mesh(v[vmap].astype(np.float64), idx, uv[idx].astype(np.float64))
+    return unwrap(mesh).mesh
 
 
 def texel_points(low: Mesh, source: Mesh, size: int) -> np.ndarray:
