@@ -117,10 +117,10 @@ class UnwrapOptions:
             raise InputError(f"--uv must be one of {', '.join(METHODS)} (got {self.method!r})")
         r = self.resolution
         if not (_is_int(r) and MIN_RESOLUTION <= r <= MAX_RESOLUTION):
-            raise InputError(f"--resolution must be an integer in [{MIN_RESOLUTION}, "
+            raise InputError(f"--texture-size must be an integer in [{MIN_RESOLUTION}, "
                              f"{MAX_RESOLUTION}] (got {r!r})")
         if not (_is_int(self.padding) and 0 <= self.padding <= r // 8):
-            raise InputError(f"--padding must be an integer in [0, resolution/8 = {r // 8}] "
+            raise InputError(f"--chart-padding must be an integer in [0, texture size / 8 = {r // 8}] "
                              f"(got {self.padding!r})")
         t = self.texels_per_unit
         if t is not None and not (_is_real(t) and t > 0):
@@ -387,11 +387,20 @@ def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str
         if not over.any() and not fit:
             break
         detach |= over
-        result = run.call(_xatlas_repack, texel_uv, index, detach, opts.padding, R, tpu0,
-                          bool(opts.brute_force), fit)
-        run.packs += result["packs"]
+        for padding in _paddings(opts.padding if fit else None, opts.padding):
+            result = run.call(_xatlas_repack, texel_uv, index, detach, padding, R, tpu0,
+                              bool(opts.brute_force), fit)
+            run.packs += result["packs"]
+            if result["atlas_count"] == 1:
+                break
         if result["atlas_count"] > 1:
-            raise InputError(_too_dense(opts, result["atlas_count"]))
+            raise InputError(_too_dense(opts, result["atlas_count"]) if not fit else
+                             f"unwrap: {result['chart_count']} charts do not fit one {R}² atlas even with "
+                             f"--chart-padding 0; raise --texture-size or lower --target-faces")
+        if padding != opts.padding and not any("chart padding" in w for w in warnings):
+            warnings.append(f"{result['chart_count']} charts fit one {R}² atlas only with the "
+                            f"chart padding lowered from {opts.padding} to {padding} texels; raise "
+                            "--texture-size for the full padding")
         texel_uv, index, tpu0 = result["texel_uv"], result["indices"], 1.0
         grid = R
         current = result["corner_uv"]
@@ -400,6 +409,19 @@ def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str
     run.detached = int(detach.sum())
     corner_uv = np.clip(np.asarray(result["corner_uv"], np.float64), 0.0, 1.0)
     return corner_uv, int(result["chart_count"]), (R, R), int(result["atlas_count"])
+
+
+def _paddings(start: int | None, fixed: int) -> list[int]:
+    """Chart paddings to try: the one asked for, then halving to 0 (fit mode); just ``fixed`` otherwise.
+
+    Every chart takes at least (1 + 2 padding)² texels, so many small charts (CAD models) cannot
+    fit a small texture at the asked padding however far the density shrinks."""
+    if start is None:
+        return [fixed]
+    out = [start]
+    while out[-1] > 0:
+        out.append(out[-1] // 2)
+    return out
 
 
 def _check_order(out: dict, faces: np.ndarray) -> None:
@@ -411,7 +433,7 @@ def _check_order(out: dict, faces: np.ndarray) -> None:
 
 def _too_dense(opts: UnwrapOptions, atlases: int) -> str:
     return (f"--texels-per-unit {opts.texels_per_unit:g} needs {atlases} atlases of "
-            f"{opts.resolution}²; lower it, raise --resolution, or omit it to fill one atlas")
+            f"{opts.resolution}²; lower it, raise --texture-size, or omit it to fill one atlas")
 
 
 def normalise(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, float]:
@@ -560,7 +582,7 @@ def check_uvs(mesh: Mesh, resolution: int) -> UVReport:
     if mesh.corner_uv is None:
         raise InputError("check_uvs: the mesh has no UVs")
     if not (_is_int(resolution) and 1 <= resolution <= MAX_RESOLUTION):
-        raise InputError(f"--resolution must be an integer in [1, {MAX_RESOLUTION}] (got {resolution!r})")
+        raise InputError(f"--texture-size must be an integer in [1, {MAX_RESOLUTION}] (got {resolution!r})")
     uv = np.asarray(mesh.corner_uv, np.float64)
     faces = np.asarray(mesh.faces, np.int64)
     finite = np.isfinite(uv).all(axis=(1, 2))

@@ -275,9 +275,9 @@ def test_keep_without_uvs_falls_back(sphere5k):
 # --- validation --------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("kw, flag", [
-    ({"method": "lscm"}, "--uv"), ({"resolution": 8}, "--resolution"),
-    ({"resolution": 1024.0}, "--resolution"), ({"padding": -1}, "--padding"),
-    ({"padding": 300}, "--padding"), ({"texels_per_unit": 0.0}, "--texels-per-unit"),
+    ({"method": "lscm"}, "--uv"), ({"resolution": 8}, "--texture-size"),
+    ({"resolution": 1024.0}, "--texture-size"), ({"padding": -1}, "--chart-padding"),
+    ({"padding": 300}, "--chart-padding"), ({"texels_per_unit": 0.0}, "--texels-per-unit"),
     ({"texels_per_unit": float("nan")}, "--texels-per-unit"), ({"brute_force": "yes"}, "--brute-force"),
     ({"max_cost": -1.0}, "--max-cost"), ({"roundness_weight": float("inf")}, "--roundness-weight"),
     ({"max_iterations": 1.5}, "--max-iterations"),
@@ -295,5 +295,28 @@ def test_empty_mesh_and_uvless_check_are_input_errors():
         unwrap(Mesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64)))
     with pytest.raises(InputError, match="no UVs"):
         check_uvs(Mesh(np.eye(3), np.array([[0, 1, 2]])), 64)
-    with pytest.raises(InputError, match="--resolution"):
+    with pytest.raises(InputError, match="--texture-size"):
         check_uvs(Mesh(np.eye(3), np.array([[0, 1, 2]]), np.zeros((1, 3, 2))), 0)
+
+
+def _separate_triangles(n: int) -> Mesh:
+    """n disconnected small triangles: every one its own chart, like a faceted CAD model."""
+    rng = np.random.default_rng(0)
+    tri = np.array([[0, 0, 0], [0.02, 0, 0], [0, 0.02, 0.005]])
+    v = (rng.uniform(0, 1, (n, 3))[:, None, :] + tri[None]).reshape(-1, 3)
+    return Mesh(v, np.arange(3 * n).reshape(-1, 3))
+
+
+def test_many_charts_lower_the_padding_to_fit():
+    """Each chart needs (1 + 2 padding)² texels: 300 charts cannot keep padding 4 in 64² (24 300 > 4 096).
+    (The corpus's counter STL, 732 charts at 256², raised an internal error before this.)"""
+    res = unwrap(_separate_triangles(300), UnwrapOptions(resolution=64))
+    assert res.stats.atlas_count == 1 and res.stats.charts == 300
+    assert any("chart padding lowered from 4" in w for w in res.stats.warnings)
+    assert check_uvs(res.mesh, 64).overlap_texels == 0
+    assert (res.mesh.corner_uv >= 0).all() and (res.mesh.corner_uv <= 1).all()
+
+
+def test_charts_that_cannot_fit_are_one_input_error():
+    with pytest.raises(InputError, match="300 charts do not fit one 16² atlas"):
+        unwrap(_separate_triangles(300), UnwrapOptions(resolution=16, padding=2))
