@@ -281,7 +281,7 @@ def cmd_curvature(args) -> int:
 
 _BAKE_FLAGS = ("material", "sigma0", "units", "simplifier", "target_faces", "scales", "uv", "chart_padding",
                "texels_per_unit", "brute_force",
-               "texture_size", "supersample", "padding", "transfer", "precision", "lut_size", "formats",
+               "texture_size", "supersample", "padding", "transfer", "cage", "precision", "lut_size", "formats",
                "preview", "preview_size", "light_dir", "view_dir")
 
 
@@ -453,6 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--supersample", type=int, help="N: NxN samples per texel (default 1)")
     b.add_argument("--padding", help="fill (whole background, mip-safe; default) or N texels of dilation")
     b.add_argument("--transfer", choices=("ray", "closest"), help="high->low lookup (default ray)")
+    b.add_argument("--cage", help="ray reach with units, e.g. 2mm (default: 2x the simplification's Hausdorff distance)")
     b.add_argument("--precision", choices=("half", "float"), help="EXR storage (default half)")
     b.add_argument("--lut-size", help="LUT WxH (default 512x128)")
     b.add_argument("--no-preview", dest="preview", action="store_const", const=False, help="skip the preview render")

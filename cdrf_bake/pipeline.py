@@ -66,6 +66,7 @@ class BakeConfig:
     supersample: int = 1
     padding: str = "fill"
     transfer: str = "ray"
+    cage: str | None = None  # ray reach, e.g. "2mm"; default: twice the simplification's Hausdorff distance
     precision: str = "half"
     lut_size: str = "512x128"
     formats: str = "glb,usda"
@@ -117,6 +118,7 @@ class Plan:
     scales_m: tuple[float, ...]
     channel_scale: tuple[int, int, int]
     formats: tuple[str, ...]
+    cage_m: float | None
     load: object
     simplify: object
     curvature: object
@@ -131,7 +133,7 @@ class Plan:
 
         return {"config": asdict(self.config), "material": self.material,
                 "sigma0_m": list(self.sigma0_m), "scales_m": list(self.scales_m),
-                "channel_scale": list(self.channel_scale), "formats": list(self.formats),
+                "channel_scale": list(self.channel_scale), "formats": list(self.formats), "cage_m": self.cage_m,
                 "stages": {name: opts(getattr(self, name)) for name in
                            ("load", "simplify", "curvature", "unwrap", "bake", "lut", "preview")}}
 
@@ -225,6 +227,17 @@ def _padding(text) -> int | None:
     raise InputError(f"--padding must be fill or a number of texels (got {text!r})")
 
 
+def _cage_option(text) -> float | None:
+    from .units import parse_length
+
+    if text is None:
+        return None
+    cage = parse_length(text, "--cage")
+    if not cage > 0:
+        raise InputError(f"--cage must be a positive length (got {text!r})")
+    return cage
+
+
 def _texels_per_unit(text) -> float | None:
     if text is None:
         return None
@@ -261,7 +274,7 @@ def resolve(cfg: BakeConfig) -> Plan:
                                  size=(pw, ph)).validate()
     return Plan(
         config=cfg, material=material, sigma0_m=tuple(sigma0), scales_m=scales, channel_scale=channel_scale,
-        formats=_formats(cfg.formats),
+        formats=_formats(cfg.formats), cage_m=_cage_option(cfg.cage),
         load=LoadOptions(units=cfg.units).validate(),
         simplify=SimplifyOptions(simplifier=cfg.simplifier or ("quality" if cfg.uv == "keep" else "fast"),
                                  target_faces=cfg.target_faces,
@@ -423,7 +436,7 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run) -> dict[str, str
         run.stats["unwrap"] = unw.stats.as_dict()
         low = unw.mesh
 
-    cage = _cage(simp.stats, source)
+    cage = plan.cage_m if plan.cage_m is not None else _cage(simp.stats, source)
     with run.stage("bake"):
         baked, asset_geometry = _bake(low, source, values, source_normals, plan, cage, run)
 

@@ -166,7 +166,8 @@ def test_provisional_sigma0_is_the_diffusion_length():
 
 def test_config_file_sets_options_and_flags_win(sphere_obj, tmp_path):
     cfg = tmp_path / "bake.toml"
-    cfg.write_text('sigma0 = "3mm"\ntarget_faces = 1500\ntexture_size = 128\nformats = ["glb"]\npreview = false\n')
+    cfg.write_text('sigma0 = "3mm"\ntarget_faces = 1500\ntexture_size = 128\nformats = ["glb"]\npreview = false\n'
+                   'cage = "0.5mm"\n')
     out = tmp_path / "o"
     p = run("bake", sphere_obj, "-o", out, "--config", cfg, "--texture-size", "192", "--json")
     assert p.returncode == 0, p.stderr
@@ -175,6 +176,7 @@ def test_config_file_sets_options_and_flags_win(sphere_obj, tmp_path):
     assert (c["sigma0"], c["target_faces"], c["texture_size"], c["formats"]) == ("3mm", 1500, 192, "glb")
     assert "preview" not in m["outputs"] and "usd" not in m["outputs"]
     assert m["stats"]["skipped"] == ["preview"]
+    assert m["options"]["cage_m"] == pytest.approx(5e-4) and m["stats"]["bake"]["cage_m"] == pytest.approx(5e-4)
 
 
 @pytest.mark.parametrize("text, what", [
@@ -198,6 +200,8 @@ def test_bad_config_is_one_error(sphere_obj, tmp_path, text, what):
     (("--padding", "lots"), 2, "--padding"),
     (("--light-dir", "0,0,0"), 2, "light"),
     (("--texture-size", "0"), 2, "texture"),
+    (("--cage", "0mm"), 2, "--cage"),
+    (("--chart-padding", "999"), 2, "--chart-padding"),
 ])
 def test_bad_flags_are_one_error(sphere_obj, tmp_path, args, code, what):
     p = run("bake", sphere_obj, "-o", tmp_path / "o", *args)
