@@ -794,9 +794,13 @@ def _asset_file(p: Path) -> Path:
     if p.is_dir():
         manifest = p / "manifest.json"
         try:
-            entry = json.loads(manifest.read_text())["outputs"]["glb"]
+            outputs = json.loads(manifest.read_text())["outputs"]
+            entry = next(outputs[role] for role in ("glb", "gltf") if role in outputs)
         except FileNotFoundError:
             raise InputError(f"{p} is a folder without manifest.json: pass the .glb itself") from None
+        except StopIteration:
+            raise InputError(f"{manifest}: the bake wrote no glTF asset (the preview reads glb or gltf; "
+                             "bake with --formats glb)") from None
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise InputError(f"{manifest}: no outputs.glb entry ({type(e).__name__}: {e})") from None
         name = (entry.get("path") or entry.get("file")) if isinstance(entry, dict) else entry

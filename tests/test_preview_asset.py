@@ -542,7 +542,7 @@ def test_load_asset_errors_are_one_input_error(baked, tmp_path_factory):
     fails(other / "missing.glb", "no such file")
     fails(other, "manifest.json")
     (other / "manifest.json").write_text('{"outputs": {}}')
-    fails(other, "outputs.glb")
+    fails(other, "wrote no glTF asset")
     fails(folder / "manifest.json", ".glb or .gltf")
     data = glb.read_bytes()
     (other / "magic.glb").write_bytes(b"gLTF" + data[4:])
