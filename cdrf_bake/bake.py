@@ -57,7 +57,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import DependencyError, InputError
-from .mesh import Mesh
+from .mesh import Mesh, vertex_normals
 
 RASTERIZERS = ("auto", "numpy", "gl")
 TRANSFERS = ("ray", "closest")
@@ -503,16 +503,6 @@ def _centres(lin: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
     return (j + 0.5) / w, 1.0 - (i + 0.5) / h
 
 
-def _smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals, averaged over coincident positions (UV-split seams stay smooth)."""
-    key, inv = np.unique(vertices, axis=0, return_inverse=True)
-    inv = inv.ravel()
-    f = inv[faces]
-    fn = np.cross(key[f[:, 1]] - key[f[:, 0]], key[f[:, 2]] - key[f[:, 0]])
-    n = np.stack([np.bincount(f.ravel(), np.repeat(fn[:, c], 3), len(key)) for c in range(3)], 1)
-    return _unit(n)[inv]
-
-
 class _LowTables:
     """Per low-poly face, the affine maps from UV to position and to (unnormalised) smooth
     normal, x = A + u Bu + v Bv, as one (m, 18) row (centred on the source origin): a sample's
@@ -522,7 +512,7 @@ class _LowTables:
     def __init__(self, low: Mesh, corner_uv: np.ndarray, origin: np.ndarray):
         v = np.asarray(low.vertices, np.float64) - origin
         f = np.asarray(low.faces, np.int64)
-        nrm = _smooth_normals(v, f)
+        nrm = vertex_normals(Mesh(v, f))
         uv0 = corner_uv[:, 0]
         du1, du2 = corner_uv[:, 1] - uv0, corner_uv[:, 2] - uv0
         det = du1[:, 0] * du2[:, 1] - du2[:, 0] * du1[:, 1]

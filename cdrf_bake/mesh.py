@@ -925,17 +925,18 @@ class MeshStats:
 
 
 def vertex_normals(mesh: Mesh) -> np.ndarray:
-    """(n, 3) float64 area-weighted unit vertex normals; (0, 0, 1) where no face has area."""
-    v, f = mesh.vertices, mesh.faces
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # |fn| = 2 area
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], fn)
+    """(n, 3) float64 area-weighted unit vertex normals, averaged over coincident positions
+    (so vertices split at a UV seam stay smooth); (0, 0, 1) where no face has area."""
+    key, inv = np.unique(mesh.vertices, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    f = inv[mesh.faces]
+    fn = np.cross(key[f[:, 1]] - key[f[:, 0]], key[f[:, 2]] - key[f[:, 0]])  # |fn| = 2 area
+    n = np.stack([np.bincount(f.ravel(), np.repeat(fn[:, c], 3), len(key)) for c in range(3)], 1)
     length = np.linalg.norm(n, axis=1)
     ok = length > 0
     n[ok] /= length[ok, None]
     n[~ok] = (0.0, 0.0, 1.0)
-    return n
+    return n[inv]
 
 
 def describe(mesh: Mesh) -> MeshStats:
