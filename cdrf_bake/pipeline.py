@@ -419,7 +419,7 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run) -> dict[str, str
         run.stats["load"] = {"info": loaded.info.as_dict(), "repair": repaired.report.as_dict()}
 
     with run.stage("curvature"):  # on the full-resolution source
-        curv = curvature(source.vertices, source.faces, plan.curvature)
+        curv = curvature(source.vertices, source.faces, plan.curvature, _sub(run, "curvature"))
         run.warn(curv.warnings)
         run.stats["curvature"] = curv.as_dict()
         values = curv.mean_curvature
