@@ -271,7 +271,7 @@ def resolve(cfg: BakeConfig) -> Plan:
         pw, ph = parse_size(cfg.preview_size, "--preview-size")
         preview = PreviewOptions(light_dir=cfg.light_dir and _floats(cfg.light_dir, "--light-dir"),
                                  view_dir=cfg.view_dir and _floats(cfg.view_dir, "--view-dir"),
-                                 size=(pw, ph)).validate()
+                                 size=(pw, ph)).validate(size_flag="--preview-size")
     return Plan(
         config=cfg, material=material, sigma0_m=tuple(sigma0), scales_m=scales, channel_scale=channel_scale,
         formats=_formats(cfg.formats), cage_m=_cage_option(cfg.cage),

@@ -391,7 +391,8 @@ class PreviewOptions:
     layout: str = "figure1"
     exposure: float = 1.0
 
-    def validate(self) -> "PreviewOptions":
+    def validate(self, size_flag: str = "--size") -> "PreviewOptions":
+        """InputError naming the flag; size_flag is how the caller spells the size option."""
         for flag, v in (("--light-dir", self.light_dir), ("--view-dir", self.view_dir)):
             if v is not None:
                 _unit(v, flag)
@@ -404,9 +405,9 @@ class PreviewOptions:
         except (TypeError, ValueError):
             ok = False
         if not ok:
-            raise InputError(f"--size must be WxH with integers from 8 to {MAX_PREVIEW_SIZE} (got {self.size!r})")
+            raise InputError(f"{size_flag} must be WxH with integers from 8 to {MAX_PREVIEW_SIZE} (got {self.size!r})")
         if self.layout == "figure1" and w % 2:
-            raise InputError(f"--size width must be even for --layout figure1 (two panels; got {w})")
+            raise InputError(f"{size_flag} width must be even for --layout figure1 (two panels; got {w})")
         if not (isinstance(self.fov_deg, (int, float)) and np.isfinite(self.fov_deg) and 1 <= self.fov_deg <= 150):
             raise InputError(f"--fov must be from 1 to 150 degrees (got {self.fov_deg!r})")
         if not (isinstance(self.exposure, (int, float)) and np.isfinite(self.exposure) and self.exposure > 0):

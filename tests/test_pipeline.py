@@ -202,6 +202,7 @@ def test_bad_config_is_one_error(sphere_obj, tmp_path, text, what):
     (("--texture-size", "0"), 2, "texture"),
     (("--cage", "0mm"), 2, "--cage"),
     (("--chart-padding", "999"), 2, "--chart-padding"),
+    (("--preview-size", "3x3"), 2, "--preview-size"),
 ])
 def test_bad_flags_are_one_error(sphere_obj, tmp_path, args, code, what):
     p = run("bake", sphere_obj, "-o", tmp_path / "o", *args)
