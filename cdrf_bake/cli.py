@@ -281,7 +281,7 @@ def cmd_curvature(args) -> int:
 
 _BAKE_FLAGS = ("material", "sigma0", "units", "simplifier", "target_faces", "scales", "uv", "chart_padding",
                "texels_per_unit", "brute_force",
-               "texture_size", "supersample", "padding", "transfer", "cage", "precision", "lut_size", "formats",
+               "texture_size", "supersample", "padding", "transfer", "cage", "precision", "lut_size", "domain", "formats",
                "preview", "preview_size", "light_dir", "view_dir")
 
 
@@ -456,6 +456,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--cage", help="ray reach with units, e.g. 2mm (default: 2x the simplification's Hausdorff distance)")
     b.add_argument("--precision", choices=("half", "float"), help="EXR storage (default half)")
     b.add_argument("--lut-size", help="LUT WxH (default 512x128)")
+    b.add_argument("--domain", choices=("line", "circle"),
+                   help="blur domain: line (the paper's; light blurred past pi is lost) or circle (conserves energy at large sigma)")
     b.add_argument("--no-preview", dest="preview", action="store_const", const=False, help="skip the preview render")
     b.add_argument("--preview-size", help="preview WxH (default 1024x512)")
     b.add_argument("--light-dir", help="preview light direction X,Y,Z (towards the light)")

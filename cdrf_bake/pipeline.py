@@ -69,6 +69,7 @@ class BakeConfig:
     cage: str | None = None  # ray reach, e.g. "2mm"; default: twice the simplification's Hausdorff distance
     precision: str = "half"
     lut_size: str = "512x128"
+    domain: str = "line"  # the blur's domain (cdrf_bake.model): line (the paper's) or circle (energy-conserving)
     formats: str = "glb,usda"
     preview: bool = True
     preview_size: str = "1024x512"
@@ -284,7 +285,7 @@ def resolve(cfg: BakeConfig) -> Plan:
         unwrap=UnwrapOptions(method=cfg.uv, resolution=cfg.texture_size, padding=cfg.chart_padding,
                              texels_per_unit=_texels_per_unit(cfg.texels_per_unit),
                              brute_force=cfg.brute_force).validate(),
-        lut=LutOptions(width=lw, height=lh, precision=cfg.precision).validate(),
+        lut=LutOptions(width=lw, height=lh, precision=cfg.precision, domain=cfg.domain).validate(),
         preview=preview,
     )
 

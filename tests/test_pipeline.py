@@ -167,7 +167,7 @@ def test_provisional_sigma0_is_the_diffusion_length():
 def test_config_file_sets_options_and_flags_win(sphere_obj, tmp_path):
     cfg = tmp_path / "bake.toml"
     cfg.write_text('sigma0 = "3mm"\ntarget_faces = 1500\ntexture_size = 128\nformats = ["glb"]\npreview = false\n'
-                   'cage = "0.5mm"\n')
+                   'cage = "0.5mm"\ndomain = "circle"\n')
     out = tmp_path / "o"
     p = run("bake", sphere_obj, "-o", out, "--config", cfg, "--texture-size", "192", "--json")
     assert p.returncode == 0, p.stderr
@@ -177,6 +177,9 @@ def test_config_file_sets_options_and_flags_win(sphere_obj, tmp_path):
     assert "preview" not in m["outputs"] and "usd" not in m["outputs"]
     assert m["stats"]["skipped"] == ["preview"]
     assert m["options"]["cage_m"] == pytest.approx(5e-4) and m["stats"]["bake"]["cage_m"] == pytest.approx(5e-4)
+    from cdrf_bake.lut import read_lut
+
+    assert read_lut(out / "lut.exr").domain == "circle"
 
 
 @pytest.mark.parametrize("text, what", [
