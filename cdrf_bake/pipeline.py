@@ -22,6 +22,7 @@ shading channel c uses the curvature scale ``channel_scale[c]`` and
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -305,25 +306,17 @@ class _Run:
         self.on_event = on_event or (lambda e: None)
         self.progress = progress
 
+    @contextlib.contextmanager
     def stage(self, name: str):
-        run = self
-
-        class _Stage:
-            def __enter__(self):
-                self.t0 = time.perf_counter()
-                run.on_event({"event": "stage", "stage": name, "status": "start"})
-                return self
-
-            def __exit__(self, exc_type, *_):
-                dt = time.perf_counter() - self.t0
-                if exc_type is None:
-                    run.timings[name] = round(dt, 4)
-                    run.on_event({"event": "stage", "stage": name, "status": "done", "seconds": round(dt, 4)})
-                    if run.progress is not None:
-                        run.progress.step(name)
-                return False
-
-        return _Stage()
+        """Time the block as stage ``name``; report start and done (not done when it raises)."""
+        t0 = time.perf_counter()
+        self.on_event({"event": "stage", "stage": name, "status": "start"})
+        yield
+        dt = round(time.perf_counter() - t0, 4)
+        self.timings[name] = dt
+        self.on_event({"event": "stage", "stage": name, "status": "done", "seconds": dt})
+        if self.progress is not None:
+            self.progress.step(name)
 
     def warn(self, messages) -> None:
         for m in messages:
@@ -344,13 +337,16 @@ def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Pla
     from .files import sha256
 
     input_path, outdir = Path(input_path), Path(outdir)
-    _check_outdir(outdir)
+    if not input_path.is_file():
+        raise InputError(f"cannot read {input_path}: " + ("it is a folder" if input_path.is_dir() else "no such file"))
     if depfile is not None:
         from .files import check_output
 
         check_output(depfile)
+    created = _check_outdir(outdir)
     run = _Run(on_event, progress)
     stage_dir = Path(tempfile.mkdtemp(prefix=".cdrf-stage-", dir=outdir))
+    ok = False
     try:
         outputs = _stages(input_path, stage_dir, plan, run)
         manifest = {
@@ -364,23 +360,29 @@ def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Pla
             "warnings": run.warnings,
         }
         _publish(stage_dir, outdir, sorted(outputs.values()), manifest)
+        ok = True
     finally:
         shutil.rmtree(stage_dir, ignore_errors=True)
+        if created and not ok and not any(outdir.iterdir()):
+            outdir.rmdir()  # a failed first run leaves no empty folder behind
     if depfile is not None:
         write_depfile(depfile, [outdir / n for n in sorted(outputs.values())] + [outdir / "manifest.json"],
                       [input_path, *map(Path, extra_deps)])
     return manifest
 
 
-def _check_outdir(outdir: Path) -> None:
+def _check_outdir(outdir: Path) -> bool:
+    """Make OUTDIR if needed (True when this call created it); WriteError if it cannot be written."""
     if outdir.exists() and not outdir.is_dir():
         raise WriteError(f"cannot write {outdir}: it is a file, not a folder")
+    created = not outdir.exists()
     try:
         outdir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise WriteError(f"cannot create {outdir}: {e.strerror or e}") from None
     if not os.access(outdir, os.W_OK):
         raise WriteError(f"cannot write {outdir}: folder is not writable")
+    return created
 
 
 def _publish(stage_dir: Path, outdir: Path, names: list[str], manifest: dict) -> None:

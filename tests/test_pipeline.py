@@ -239,6 +239,15 @@ def test_outdir_that_is_a_file_is_a_write_error(sphere_obj, tmp_path):
 def test_missing_input_is_one_error(tmp_path):
     p = run("bake", tmp_path / "nope.obj", "-o", tmp_path / "o")
     assert_one_line_error(p, 2)
+    assert "no such file" in p.stderr and not (tmp_path / "o").exists()
+
+
+def test_failed_first_run_leaves_no_folder(tmp_path):
+    bad = tmp_path / "empty.obj"
+    bad.write_text("# nothing\n")
+    p = run("bake", bad, "-o", tmp_path / "new" / "o", "--sigma0", "1mm")
+    assert_one_line_error(p, 2)
+    assert not (tmp_path / "new" / "o").exists()
 
 
 # --- preview of the baked asset ----------------------------------------------------
