@@ -7,9 +7,10 @@ absorption sigma_a per RGB channel in 1/mm, relative index of refraction 1.3.
 sigma0 (the CDRF blur length, metres) is **provisional** here: the diffusion
 length 1 / sigma_tr of the dipole model, sigma_tr = sqrt(3 sigma_a (sigma_a +
 sigma_s')), per channel.  It has the right trend (long for milk and marble,
-short for the blue channel of skin) but is not fitted; the least-RMS fit
-against simulated spheres (issue 5) replaces these values.  ``--sigma0``
-overrides them.
+short for the blue channel of skin) but is not fitted, and it is too long:
+the research prototype's least-RMS fit against Monte Carlo spheres gave marble
+2.2 / 1.8 / 1.5 mm, 2.6-3.9x shorter (docs/design/fit-research.md).  The fit
+command (issue 5) replaces these values.  ``--sigma0`` overrides them.
 """
 
 from __future__ import annotations
