@@ -281,7 +281,7 @@ def cmd_curvature(args) -> int:
 
 _BAKE_FLAGS = ("material", "sigma0", "units", "simplifier", "target_faces", "scales", "uv", "chart_padding",
                "texels_per_unit", "brute_force",
-               "texture_size", "supersample", "padding", "transfer", "cage", "precision", "lut_size", "domain", "formats",
+               "texture_size", "supersample", "padding", "transfer", "cage", "precision", "lut_size", "lut_tolerance", "domain", "formats",
                "preview", "preview_size", "light_dir", "view_dir")
 
 
@@ -315,7 +315,7 @@ def cmd_bake(args) -> int:
               f"  bake           {bk['size']}^2, {bk['covered_texels']} covered texels, "
               f"{bk['texels_per_second'] / 1e6:.2f} M texels/s",
               f"  LUT            sigma up to {st['lut']['v_max']:.3g} rad (the scene's largest sigma0 |H|), "
-              f"max error {st['lut']['max_error']:.2g}"]
+              f"{st['lut']['width']}x{st['lut']['height']}, max error {st['lut']['max_error']:.2g}"]
     lines += [f"  {role:<14} {o['file']}" for role, o in manifest["outputs"].items()]
     lines.append("  stages (s)     " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()))
     if args.json:
@@ -456,6 +456,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--cage", help="ray reach with units, e.g. 2mm (default: 2x the simplification's Hausdorff distance)")
     b.add_argument("--precision", choices=("half", "float"), help="EXR storage (default half)")
     b.add_argument("--lut-size", help="LUT WxH (default 512x128)")
+    b.add_argument("--lut-tolerance", help="instead: the smallest LUT whose measured max error is <= this, e.g. 2e-3")
     b.add_argument("--domain", choices=("line", "circle"),
                    help="blur domain: line (the paper's; light blurred past pi is lost) or circle (conserves energy at large sigma)")
     b.add_argument("--no-preview", dest="preview", action="store_const", const=False, help="skip the preview render")

@@ -70,6 +70,7 @@ class BakeConfig:
     cage: str | None = None  # ray reach, e.g. "2mm"; default: twice the simplification's Hausdorff distance
     precision: str = "half"
     lut_size: str = "512x128"
+    lut_tolerance: str | None = None  # e.g. "2e-3": the smallest LUT whose measured max error is within it
     domain: str = "line"  # the blur's domain (cdrf_bake.model): line (the paper's) or circle (energy-conserving)
     formats: str = "glb,usda"
     preview: bool = True
@@ -240,13 +241,17 @@ def _cage_option(text) -> float | None:
     return cage
 
 
-def _texels_per_unit(text) -> float | None:
+def _positive(text, flag: str) -> float | None:
+    """None, or ``text`` as a positive finite number (InputError naming ``flag``)."""
     if text is None:
         return None
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
-        raise InputError(f"--texels-per-unit must be a number of texels per metre (got {text!r})") from None
+        value = float("nan")
+    if not (np.isfinite(value) and value > 0):
+        raise InputError(f"{flag} must be a positive number (got {text!r})")
+    return value
 
 
 def resolve(cfg: BakeConfig) -> Plan:
@@ -284,9 +289,10 @@ def resolve(cfg: BakeConfig) -> Plan:
         curvature=CurvatureOptions(scales=scales).validate(),
         bake=bake,
         unwrap=UnwrapOptions(method=cfg.uv, resolution=cfg.texture_size, padding=cfg.chart_padding,
-                             texels_per_unit=_texels_per_unit(cfg.texels_per_unit),
+                             texels_per_unit=_positive(cfg.texels_per_unit, "--texels-per-unit"),
                              brute_force=cfg.brute_force).validate(),
-        lut=LutOptions(width=lw, height=lh, precision=cfg.precision, domain=cfg.domain).validate(),
+        lut=LutOptions(width=lw, height=lh, precision=cfg.precision, domain=cfg.domain,
+                       tolerance=_positive(cfg.lut_tolerance, "--lut-tolerance")).validate(),
         preview=preview,
     )
 
@@ -446,7 +452,8 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run) -> dict[str, str
     with run.stage("lut"):
         lut = _lut(plan, baked, asset_geometry["curvature"])
         run.stats["lut"] = {"v_max": lut.v_max, "width": lut.width, "height": lut.height,
-                            "max_error": lut.stats.get("max_error"), "rms_error": lut.stats.get("rms_error")}
+                            "max_error": lut.stats.get("max_error"), "rms_error": lut.stats.get("rms_error"),
+                            "tolerance": lut.stats.get("tolerance")}
 
     with run.stage("export"):
         outputs, asset = _export(input_path, out, plan, baked, asset_geometry, lut, loaded.info, run)

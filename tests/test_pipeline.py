@@ -167,7 +167,7 @@ def test_provisional_sigma0_is_the_diffusion_length():
 def test_config_file_sets_options_and_flags_win(sphere_obj, tmp_path):
     cfg = tmp_path / "bake.toml"
     cfg.write_text('sigma0 = "3mm"\ntarget_faces = 1500\ntexture_size = 128\nformats = ["glb"]\npreview = false\n'
-                   'cage = "0.5mm"\ndomain = "circle"\n')
+                   'cage = "0.5mm"\ndomain = "circle"\nlut_tolerance = "4e-3"\n')
     out = tmp_path / "o"
     p = run("bake", sphere_obj, "-o", out, "--config", cfg, "--texture-size", "192", "--json")
     assert p.returncode == 0, p.stderr
@@ -179,7 +179,10 @@ def test_config_file_sets_options_and_flags_win(sphere_obj, tmp_path):
     assert m["options"]["cage_m"] == pytest.approx(5e-4) and m["stats"]["bake"]["cage_m"] == pytest.approx(5e-4)
     from cdrf_bake.lut import read_lut
 
-    assert read_lut(out / "lut.exr").domain == "circle"
+    lut = read_lut(out / "lut.exr")
+    assert lut.domain == "circle"
+    st = m["stats"]["lut"]  # sized to the tolerance: smaller than the default 512 x 128, within it
+    assert st["tolerance"] == 4e-3 and st["max_error"] <= 4e-3 and lut.width * lut.height < 512 * 128
 
 
 @pytest.mark.parametrize("text, what", [
@@ -206,6 +209,7 @@ def test_bad_config_is_one_error(sphere_obj, tmp_path, text, what):
     (("--cage", "0mm"), 2, "--cage"),
     (("--chart-padding", "999"), 2, "--chart-padding"),
     (("--preview-size", "3x3"), 2, "--preview-size"),
+    (("--lut-tolerance", "-1"), 2, "--lut-tolerance"),
 ])
 def test_bad_flags_are_one_error(sphere_obj, tmp_path, args, code, what):
     p = run("bake", sphere_obj, "-o", tmp_path / "o", *args)
