@@ -160,12 +160,6 @@ def _warn(args, messages) -> None:
         sys.stderr.write(f"cdrf-bake: warning[W100]: {m}\n")
 
 
-def _parse_scales(text: str) -> tuple[float, ...]:
-    from .pipeline import parse_scales
-
-    return parse_scales(text)
-
-
 def _load_repaired(args):
     """(load result, repair result) of args.input with --units."""
     from .mesh import LoadOptions, load_and_repair
@@ -178,7 +172,9 @@ def _load_repaired(args):
 def _curvature_options(args):
     from .curvature import CurvatureOptions
 
-    return CurvatureOptions(scales=_parse_scales(args.scales)).validate()
+    from .units import parse_scales
+
+    return CurvatureOptions(scales=parse_scales(args.scales)).validate()
 
 
 def _curvature(args, mesh, opts):
@@ -329,13 +325,12 @@ def cmd_bake(args) -> int:
 def cmd_preview(args) -> int:
     from .export.exr import write_exr
     from .files import check_output
-    from .pipeline import _floats
     from .preview import PreviewOptions, load_asset, render_asset, tonemap, write_png
-    from .units import parse_size
+    from .units import parse_size, parse_vector
 
     d = PreviewOptions()
-    opts = PreviewOptions(light_dir=_floats(args.light_dir, "--light-dir") if args.light_dir else d.light_dir,
-                          view_dir=_floats(args.view_dir, "--view-dir") if args.view_dir else d.view_dir,
+    opts = PreviewOptions(light_dir=parse_vector(args.light_dir, "--light-dir") if args.light_dir else d.light_dir,
+                          view_dir=parse_vector(args.view_dir, "--view-dir") if args.view_dir else d.view_dir,
                           ortho=args.ortho, size=parse_size(args.size, "--size") if args.size else d.size,
                           layout=args.layout or d.layout,
                           exposure=d.exposure if args.exposure is None else args.exposure).validate()

@@ -26,10 +26,9 @@ import contextlib
 import json
 import os
 import shutil
-import sys
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Callable
 
@@ -37,6 +36,7 @@ import numpy as np
 
 from . import __version__
 from .errors import InputError, WriteError
+from .units import parse_scales, parse_vector
 
 FORMATS = ("glb", "gltf", "usda", "usdc", "usdz")
 FORMAT_ALIASES = {"usd": "usda"}
@@ -149,29 +149,6 @@ def _jsonable(v):
     return v
 
 
-def _floats(text: str, what: str, n: int = 3) -> tuple[float, ...]:
-    try:
-        values = tuple(float(x) for x in text.split(","))
-    except ValueError:
-        raise InputError(f"{what}: expected {n} comma-separated numbers such as 1,0,0 (got {text!r})") from None
-    if len(values) != n or not all(np.isfinite(values)):
-        raise InputError(f"{what}: expected {n} finite comma-separated numbers (got {text!r})")
-    return values
-
-
-def parse_scales(text: str, what: str = "--scales") -> tuple[float, ...]:
-    """'0,1mm,4mm' -> (0.0, 0.001, 0.004) metres; 0 (no unit) is the finest scale."""
-    from .units import parse_length
-
-    out = []
-    for part in text.split(","):
-        part = part.strip()
-        out.append(0.0 if part in ("0", "0.0", "finest") else parse_length(part, what))
-    if any(s < 0 for s in out):
-        raise InputError(f"{what} must be >= 0")
-    return tuple(out)
-
-
 def _sigma0(cfg: BakeConfig) -> tuple[str, tuple[float, float, float]]:
     from . import materials
     from .units import parse_lengths
@@ -276,8 +253,8 @@ def resolve(cfg: BakeConfig) -> Plan:
         from .preview import PreviewOptions
 
         pw, ph = parse_size(cfg.preview_size, "--preview-size")
-        preview = PreviewOptions(light_dir=cfg.light_dir and _floats(cfg.light_dir, "--light-dir"),
-                                 view_dir=cfg.view_dir and _floats(cfg.view_dir, "--view-dir"),
+        preview = PreviewOptions(light_dir=cfg.light_dir and parse_vector(cfg.light_dir, "--light-dir"),
+                                 view_dir=cfg.view_dir and parse_vector(cfg.view_dir, "--view-dir"),
                                  size=(pw, ph)).validate(size_flag="--preview-size")
     return Plan(
         config=cfg, material=material, sigma0_m=tuple(sigma0), scales_m=scales, channel_scale=channel_scale,

@@ -45,3 +45,25 @@ def parse_size(text: str, what: str = "--size") -> tuple[int, int]:
         raise InputError(f"{what}: expected WxH such as 256x256 (got {text!r})")
     w = int(m.group(1))
     return w, int(m.group(2) or w)
+
+
+def parse_scales(text: str, what: str = "--scales") -> tuple[float, ...]:
+    """'0,1mm,4mm' -> (0.0, 0.001, 0.004) metres; 0 (no unit) is the finest scale."""
+    out = []
+    for part in text.split(","):
+        part = part.strip()
+        out.append(0.0 if part in ("0", "0.0", "finest") else parse_length(part, what))
+    if any(s < 0 for s in out):
+        raise InputError(f"{what} must be >= 0")
+    return tuple(out)
+
+
+def parse_vector(text: str, what: str, n: int = 3) -> tuple[float, ...]:
+    """'1,0,0' -> (1.0, 0.0, 0.0): n finite comma-separated numbers (a direction flag)."""
+    try:
+        values = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise InputError(f"{what}: expected {n} comma-separated numbers such as 1,0,0 (got {text!r})") from None
+    if len(values) != n or not all(math.isfinite(v) for v in values):
+        raise InputError(f"{what}: expected {n} finite comma-separated numbers (got {text!r})")
+    return values
