@@ -3,9 +3,15 @@ import shutil
 import sys
 from pathlib import Path
 
+import tempfile
+
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
+
+# The simulator caches results (and numba its compiled code) under $XDG_CACHE_HOME: tests use a
+# fresh one, inherited by the CLI subprocesses, so a user's cache can neither help nor hide a bug.
+os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="cdrf-test-cache-")
 
 # Tests skip only where a tool is genuinely absent; CI installs every tool, so there a
 # missing one is an install bug and fails the run instead of skipping.
