@@ -1,48 +1,77 @@
-"""Material presets: measured scattering coefficients and the sigma0 the bake uses.
+"""Material presets: measured scattering coefficients and the sigma0 fitted to them.
 
-Coefficients are Jensen, Marschner, Levoy and Hanrahan 2001, "A Practical Model
-for Subsurface Light Transport", table 1: reduced scattering sigma_s' and
-absorption sigma_a per RGB channel in 1/mm, relative index of refraction 1.3.
+Coefficients are Jensen, Marschner, Levoy and Hanrahan 2001, "A Practical Model for Subsurface
+Light Transport", table 1: reduced scattering sigma_s' and absorption sigma_a per RGB channel in
+1/mm, relative index of refraction 1.3.  ``jade`` is not a measurement (no published
+coefficients exist): its index is nephrite's, its coefficients are assumed; see its ``source``.
 
-sigma0 (the CDRF blur length, metres) is **provisional** here: the diffusion
-length 1 / sigma_tr of the dipole model, sigma_tr = sqrt(3 sigma_a (sigma_a +
-sigma_s')), per channel.  It has the right trend (long for milk and marble,
-short for the blue channel of skin) but is not fitted, and it is too long:
-the research prototype's least-RMS fit against Monte Carlo spheres gave marble
-2.2 / 1.8 / 1.5 mm, 2.6-3.9x shorter (docs/design/fit-research.md).  The fit
-command (issue 5) replaces these values.  ``--sigma0`` overrides them.
+sigma0 (the CDRF blur length, metres) of each preset is **fitted**: ``cdrf-bake fit --material
+NAME --simulate`` (simulated spheres, flat normalization, radii scaled to the material; see
+fit.py) wrote ``presets.json`` beside this module, through ``scripts/fit_presets.py``.  The RMS
+of that fit, in units of the flat reflectance, says how well one Gaussian describes the
+material: absorption-dominated channels (ketchup, chicken, skin1 blue) fit poorly and
+``cdrf-bake materials`` says so.  ``--sigma0`` overrides the preset.
 """
 
 from __future__ import annotations
 
-import math
+import json
 from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
 
 from .errors import InputError
+
+PRESETS_FILE = Path(__file__).with_name("presets.json")
 
 
 @dataclass(frozen=True)
 class Material:
-    """name; sigma_s_prime, sigma_a: (3,) 1/mm; eta; source of the numbers."""
+    """name; sigma_s_prime, sigma_a: (3,) 1/mm; eta; g (0: the reduced form); source."""
 
     name: str
     sigma_s_prime: tuple[float, float, float]
     sigma_a: tuple[float, float, float]
     eta: float = 1.3
     source: str = "Jensen et al. 2001, table 1"
+    g: float = 0.0
+
+    @property
+    def sigma_s_prime_m(self) -> tuple[float, float, float]:
+        """sigma_s' per channel, 1/m."""
+        return tuple(1e3 * s for s in self.sigma_s_prime)
+
+    @property
+    def sigma_a_m(self) -> tuple[float, float, float]:
+        """sigma_a per channel, 1/m."""
+        return tuple(1e3 * a for a in self.sigma_a)
+
+    @property
+    def fitted(self) -> dict | None:
+        """The stored fit of this preset (sigma0_m, rms, ... from ``cdrf-bake fit``), or None."""
+        return _presets().get(self.name)
 
     @property
     def sigma0_m(self) -> tuple[float, float, float]:
-        """Provisional sigma0 per channel, metres: the diffusion length 1 / sigma_tr."""
-        out = []
-        for s, a in zip(self.sigma_s_prime, self.sigma_a):
-            sigma_tr = math.sqrt(3.0 * a * (a + s))  # 1/mm
-            out.append(1e-3 / sigma_tr)
-        return tuple(out)
+        """Fitted sigma0 per channel, metres."""
+        f = self.fitted
+        if f is None:
+            raise InputError(f"material {self.name} has no fitted sigma0 (run scripts/fit_presets.py)")
+        return tuple(float(s) for s in f["sigma0_m"])
 
     @property
     def sigma0_source(self) -> str:
-        return "provisional: dipole diffusion length 1/sigma_tr (not fitted)"
+        f = self.fitted
+        return (f"fitted: cdrf-bake fit --material {self.name} --simulate ({f['photons']} photons per sphere, "
+                f"normalize {f['normalize']})") if f else "not fitted"
+
+
+@lru_cache(maxsize=1)
+def _presets() -> dict:
+    try:
+        return json.loads(PRESETS_FILE.read_text())["materials"]
+    except (OSError, ValueError, KeyError):
+        return {}
 
 
 _TABLE = [
@@ -57,6 +86,12 @@ _TABLE = [
     Material("skin1", (0.74, 0.88, 1.01), (0.032, 0.17, 0.48)),
     Material("skin2", (1.09, 1.59, 1.79), (0.013, 0.070, 0.145)),
     Material("wholemilk", (2.55, 3.21, 3.77), (0.0011, 0.0024, 0.014)),
+    # No published sigma_s' / sigma_a for jade exist (searched: measurement and rendering
+    # papers); eta 1.61 is nephrite's measured index (1.606-1.632, gemmological tables).  The
+    # coefficients are chosen to give a green flat colour and marble-like translucency.
+    Material("jade", (1.6, 2.0, 1.6), (0.012, 0.002, 0.008), eta=1.61,
+             source="assumed: eta of nephrite (1.61, gemmological tables); sigma_s', sigma_a chosen "
+                    "for a green, marble-like translucency -- not a measurement"),
 ]
 MATERIALS = {m.name: m for m in _TABLE}
 DEFAULT_MATERIAL = "marble"  # the seed paper's main example

@@ -67,3 +67,21 @@ def parse_vector(text: str, what: str, n: int = 3) -> tuple[float, ...]:
     if len(values) != n or not all(math.isfinite(v) for v in values):
         raise InputError(f"{what}: expected {n} finite comma-separated numbers (got {text!r})")
     return values
+
+
+def parse_coefficients(text: str, what: str) -> tuple[float, float, float]:
+    """'2.19,2.62,3.0' or '2.19/mm,...' -> 3 coefficients in 1/m (no unit: 1/mm, as in the
+    published tables); one value is repeated.  Units: /m, /cm, /mm."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) not in (1, 3):
+        raise InputError(f"{what}: give 1 or 3 comma-separated coefficients (got {len(parts)})")
+    out = []
+    for p in parts:
+        m = re.fullmatch(r"([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(?:/\s*(m|cm|mm))?", p)
+        if not m:
+            raise InputError(f"{what}: cannot read {p!r} as a coefficient such as 2.19 or 2.19/mm (1/mm)")
+        v = float(m.group(1)) / LENGTH_UNITS[m.group(2) or "mm"]
+        if not (math.isfinite(v) and v >= 0):
+            raise InputError(f"{what}: coefficients must be finite and >= 0 (got {p!r})")
+        out.append(v)
+    return tuple(out * 3 if len(out) == 1 else out)
