@@ -155,8 +155,8 @@ def _sigma0(cfg: BakeConfig) -> tuple[str, tuple[float, float, float]]:
 
     if cfg.sigma0:
         s = parse_lengths(cfg.sigma0, "--sigma0")
-        if not all(x > 0 for x in s):
-            raise InputError(f"--sigma0 must be > 0 (got {cfg.sigma0!r})")
+        if not any(x > 0 for x in s):
+            raise InputError(f"--sigma0: at least one channel must be > 0 (got {cfg.sigma0!r}; all 0 is Lambert)")
         return (cfg.material or "custom"), s
     mat = materials.get(cfg.material or materials.DEFAULT_MATERIAL)
     return mat.name, mat.sigma0_m
@@ -165,16 +165,22 @@ def _sigma0(cfg: BakeConfig) -> tuple[str, tuple[float, float, float]]:
 def _channel_scales(sigma0: tuple[float, ...], scales_text: str | None) -> tuple[tuple[float, ...], tuple[int, ...]]:
     """Scales and the scale index per shading channel.
 
-    Default: the distinct sigma0 values (a grey material needs one scale).  With
+    Default: the distinct positive sigma0 values (a grey material needs one scale; a channel
+    whose fitted sigma0 is 0 -- Lambert, e.g. chicken1 blue -- needs none).  With
     explicit scales, each channel takes the scale nearest its sigma0 in log
     (a scale 0, the finest, counts as the smallest positive scale given).
     """
     if scales_text is None:
         distinct = {}  # equal to float32 precision -> one scale (the first value given)
         for s in sigma0:
-            distinct.setdefault(np.float32(s).item(), s)
+            if s > 0:
+                distinct.setdefault(np.float32(s).item(), s)
+        if not distinct:  # every channel Lambert: one (unused) scale
+            return (0.0,), (0,) * len(sigma0)
         keys = sorted(distinct, reverse=True)
-        return tuple(distinct[k] for k in keys), tuple(keys.index(np.float32(s).item()) for s in sigma0)
+        # a channel with sigma0 = 0 is Lambert whatever the curvature: it reads scale 0, baked anyway
+        return tuple(distinct[k] for k in keys), tuple(keys.index(np.float32(s).item()) if s > 0 else 0
+                                                       for s in sigma0)
     scales = parse_scales(scales_text)
     if len(set(scales)) != len(scales):
         raise InputError(f"--scales must be distinct (got {scales_text!r})")

@@ -156,12 +156,16 @@ def test_resolve_defaults_and_channel_scales():
     assert resolve(BakeConfig(material="skin1")).sigma0_m[2] < resolve(BakeConfig(material="skin1")).sigma0_m[0]
 
 
-def test_provisional_sigma0_is_the_diffusion_length():
-    """Independent check of the provisional preset: skin1 red, Jensen 2001 sigma_s' 0.74, sigma_a 0.032 1/mm."""
-    from cdrf_bake.materials import get
+def test_lambert_channels_need_no_curvature_scale():
+    """Fitted presets can put sigma0 = 0 in a channel (chicken1 blue, ketchup green and blue:
+    Lambert fits best); those channels bake no scale of their own."""
+    from cdrf_bake.pipeline import BakeConfig, resolve
 
-    sigma_tr = np.sqrt(3 * 0.032 * (0.032 + 0.74))  # 1/mm
-    assert get("skin1").sigma0_m[0] == pytest.approx(1e-3 / sigma_tr, rel=1e-12)
+    chicken = resolve(BakeConfig(material="chicken1"))
+    assert chicken.sigma0_m[2] == 0 and len(chicken.scales_m) == 2 and chicken.channel_scale == (0, 1, 0)
+    ketchup = resolve(BakeConfig(material="ketchup"))
+    assert ketchup.sigma0_m[1:] == (0, 0) and ketchup.scales_m == pytest.approx(ketchup.sigma0_m[:1])
+    assert resolve(BakeConfig(material="marble")).scales_m == pytest.approx(resolve(BakeConfig()).sigma0_m)
 
 
 def test_config_file_sets_options_and_flags_win(sphere_obj, tmp_path):
@@ -201,6 +205,7 @@ def test_bad_config_is_one_error(sphere_obj, tmp_path, text, what):
 
 @pytest.mark.parametrize("args, code, what", [
     (("--sigma0", "2"), 2, "needs a unit"),
+    (("--sigma0", "0mm"), 2, "at least one channel"),
     (("--material", "unobtainium"), 2, "unknown material"),
     (("--formats", "fbx"), 2, "unknown format"),
     (("--padding", "lots"), 2, "--padding"),
