@@ -130,12 +130,21 @@ class Plan:
     lut: object
     preview: object | None
 
+    @property
+    def sigma0_source(self) -> str:
+        """Where sigma0 came from: --sigma0, or the preset's fit (photons, normalization)."""
+        if self.config.sigma0:
+            return "--sigma0"
+        from . import materials
+
+        return materials.get(self.material).sigma0_source
+
     def as_dict(self) -> dict:
         def opts(o):
             return None if o is None else {k: _jsonable(v) for k, v in asdict(o).items()}
 
         return {"config": asdict(self.config), "material": self.material,
-                "sigma0_m": list(self.sigma0_m), "scales_m": list(self.scales_m),
+                "sigma0_m": list(self.sigma0_m), "sigma0_source": self.sigma0_source, "scales_m": list(self.scales_m),
                 "channel_scale": list(self.channel_scale), "formats": list(self.formats), "cage_m": self.cage_m,
                 "stages": {name: opts(getattr(self, name)) for name in
                            ("load", "simplify", "curvature", "unwrap", "bake", "lut", "preview")}}

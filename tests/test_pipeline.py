@@ -148,6 +148,8 @@ def test_resolve_defaults_and_channel_scales():
     plan = resolve(BakeConfig())
     assert plan.material == materials.DEFAULT_MATERIAL
     assert plan.sigma0_m == pytest.approx(materials.get("marble").sigma0_m)
+    assert plan.as_dict()["sigma0_source"].startswith("fitted: cdrf-bake fit --material marble --simulate")
+    assert resolve(BakeConfig(sigma0="2mm")).as_dict()["sigma0_source"] == "--sigma0"
     assert len(plan.scales_m) == 3 and plan.channel_scale == (0, 1, 2)  # three distinct sigma0, largest first
     rgb = resolve(BakeConfig(sigma0="2mm,2mm,1mm"))
     assert rgb.scales_m == pytest.approx((0.002, 0.001)) and rgb.channel_scale == (0, 0, 1)
