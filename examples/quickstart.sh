@@ -4,7 +4,8 @@
 # a 1.4 m cow) into a skin-like asset in out/spot/: curvature textures (EXR + 16-bit PNG),
 # the scene-sized LUT, GLB and USD, GLSL/HLSL snippets, a preview and manifest.json.
 # Also bakes the generic LUT and a marble material LUT, writes the GLSL and HLSL snippets
-# with their ranges baked in, and renders spheres of 1-16 mm Lambert beside CDRF.
+# with their ranges baked in, and renders spheres of 1-16 mm Lambert beside CDRF; lists the
+# material presets and fits marble's sigma0 to simulated spheres.
 # Then the mesh front half on Keenan Crane's Spot (examples/data/spot.obj, public
 # domain), read as a 1.4 m marble cow: inspect, simplify, multiscale curvature.
 set -euo pipefail
@@ -24,5 +25,8 @@ cdrf-bake curvature examples/data/spot.obj --scales 0,10cm,20cm -o "$out/spot_cu
 cdrf-bake bake examples/data/spot.obj -o "$out/spot" --sigma0 4cm,2.5cm,1.5cm --scales 0 --target-faces 4000 \
   --texture-size 1024 --depfile "$out/spot.d"
 cdrf-bake preview "$out/spot" -o "$out/spot_preview_back.png" --light-dir=-1,0.3,-0.5
+# sigma0 from physics: the presets, and marble re-fitted from simulated spheres (a quick 200k photons)
+cdrf-bake materials
+cdrf-bake fit --material marble --simulate --photons 200000 -o "$out/fit_marble.json" --plot "$out/fit_marble.png"
 echo "quickstart: outputs in $out/"
 ls -l "$out"
