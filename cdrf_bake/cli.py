@@ -388,8 +388,8 @@ def cmd_fit(args) -> int:
         raise InputError("--material/--sigma-s/--sigma-a/--radii describe a simulation; not with --reference")
     if args.flat and not args.reference:
         raise InputError("--flat gives a --reference file's flat reflectance; a simulation computes its own")
-    if args.photons < 1000:
-        raise InputError(f"--photons must be >= 1000 (got {args.photons})")
+    if args.photons < 1000 or (args.flat_photons is not None and args.flat_photons < 1000):
+        raise InputError(f"--photons and --flat-photons must be >= 1000 (got {args.photons}, {args.flat_photons})")
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers must be >= 1 (got {args.workers})")
     if args.output:
@@ -412,11 +412,12 @@ def cmd_fit(args) -> int:
     else:
         mat = _fit_material(args)
         radii = parse_lengths(args.radii, "--radii", count=len(args.radii.split(","))) if args.radii else None
-        workers = args.workers or max(1, len(os.sched_getaffinity(0)))
-        n_runs = 3 * (len(radii) if radii else len(F.RADII_FACTORS))
+        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        workers = args.workers or cpus
+        n_runs = 3 * (len(radii) if radii else len(F.RADII_FACTORS)) + 3  # spheres, then the flat Rd
         with Progress(f"simulate {mat.name}", n_runs) as bar:
-            ref = F.simulate_reference(mat, radii, args.photons, args.seed, workers=workers,
-                                       cache=not args.no_cache, progress=bar)
+            ref = F.simulate_reference(mat, radii, args.photons, args.seed, flat_photons=args.flat_photons,
+                                       workers=workers, cache=not args.no_cache, progress=bar)
         name = mat.name
         info["material"] = {"name": mat.name, "sigma_s_prime_per_mm": list(mat.sigma_s_prime),
                             "sigma_a_per_mm": list(mat.sigma_a), "eta": mat.eta, "g": mat.g, "source": mat.source}
@@ -656,6 +657,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--radii", help="sphere radii with units, e.g. 1mm,2mm,4mm,8mm,16mm "
                    "(default: those x max(1 mm, 2 transport lengths))")
     f.add_argument("--photons", type=int, default=1_000_000, help="photons per sphere and channel (default %(default)s)")
+    f.add_argument("--flat-photons", type=int, help="photons for the flat-surface reflectance Rd "
+                   "(default photons/4, at least 100000)")
     f.add_argument("--seed", type=int, default=1, help="random seed (default %(default)s)")
     f.add_argument("--workers", type=int, help="processes (default: the CPUs available); results do not depend on it")
     f.add_argument("--no-cache", action="store_true", help="do not read or write the simulation cache")

@@ -170,6 +170,7 @@ def simulate_reference(material, radii_m=None, photons: int = 1_000_000, seed: i
     material's eta.  radii_m: None = :func:`default_radii`.  flat_photons: photons for the
     half-space Rd (default ``photons`` / 4, at least 100 000: Rd's standard error is then
     <= 0.1 %, while each half-space photon costs ~10x a sphere photon -- its long walks).
+    progress: a Progress over 3 x len(radii) + 3 steps (the spheres, then the three Rd runs).
     """
     from . import scatter
 
@@ -182,8 +183,12 @@ def simulate_reference(material, radii_m=None, photons: int = 1_000_000, seed: i
     labels = [f"{CHANNELS[c]} r = {r * 1e3:.3g} mm" for c in range(3) for r in radii]
     done = (lambda i: progress.step(f"{labels[i]} done")) if progress else None
     tallies = scatter.simulate_spheres(specs, photons, seed, workers=workers, cache=cache, on_done=done)
-    flats = [scatter.flat_reflectance(material.sigma_s_prime_m[c], material.sigma_a_m[c], material.g, material.eta,
-                                      flat_photons, seed, workers=workers, cache=cache) for c in range(3)]
+    flats = []
+    for c in range(3):
+        flats.append(scatter.flat_reflectance(material.sigma_s_prime_m[c], material.sigma_a_m[c], material.g,
+                                              material.eta, flat_photons, seed, workers=workers, cache=cache))
+        if progress is not None:
+            progress.step(f"{CHANNELS[c]} flat reflectance done")
     if progress is not None:
         progress.note("fitting")
     nr = len(radii)

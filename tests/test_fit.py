@@ -118,6 +118,7 @@ def test_bad_reference_files_are_one_line_errors(tmp_path, content, message):
     (["--simulate", "--material", "marble", "--flat", "0.8"], 2),
     (["--simulate", "--material", "marble", "--radii", "1,2"], 2),  # no units
     (["--simulate", "--material", "marble", "--photons", "10"], 2),
+    (["--simulate", "--material", "marble", "--flat-photons", "10"], 2),
     (["--simulate", "--sigma-s", "1,2", "--sigma-a", "0.1"], 2),
     (["--simulate", "--material", "marble", "-o", "fit.txt"], 2),
     (["--reference", "missing.csv"], 2),
@@ -136,8 +137,8 @@ def test_unwritable_output_is_a_write_error(tmp_path):
 
 def test_thin_spheres_are_flagged(tmp_path):
     # skin1 red: 1/sigma_t' = 1.3 mm, so a 1 mm sphere passes light straight through
-    p = run("fit", "--simulate", "--material", "skin1", "--radii", "1mm,2mm,4mm", "--photons", "2000", "--json",
-            "--no-cache")
+    p = run("fit", "--simulate", "--material", "skin1", "--radii", "1mm,2mm,4mm", "--photons", "2000",
+            "--flat-photons", "2000", "--json", "--no-cache")
     assert p.returncode == 0, p.stderr
     doc = json.loads(p.stdout)
     assert any("transport lengths" in w and "r = 1 mm" in w for w in doc["warnings"]), doc["warnings"]
@@ -199,8 +200,8 @@ def test_simulated_data_round_trips_through_the_csv(tmp_path):
     # --save-reference writes what --reference reads: the fit of the saved points (at bin centres)
     # agrees with the fit of the bins themselves
     csv_path = tmp_path / "sim.csv"
-    p = run("fit", "--material", "cream", "--simulate", "--photons", "5000", "--radii", "1mm,3mm",
-            "--save-reference", csv_path, "--json", "--no-cache")
+    p = run("fit", "--material", "cream", "--simulate", "--photons", "5000", "--flat-photons", "5000",
+            "--radii", "1mm,3mm", "--save-reference", csv_path, "--json", "--no-cache")
     assert p.returncode == 0, p.stderr
     sim = json.loads(p.stdout)
     first = csv_path.read_text().splitlines()[0]
@@ -212,3 +213,32 @@ def test_simulated_data_round_trips_through_the_csv(tmp_path):
     assert q.returncode == 0, q.stderr
     again = json.loads(q.stdout)
     assert np.allclose(again["sigma0_m"], sim["sigma0_m"], rtol=0.01), (again["sigma0_m"], sim["sigma0_m"])
+
+
+def test_simulation_progress_shows_on_a_terminal_only(tmp_path):
+    import os
+    import pty
+    import subprocess
+    import sys
+
+    args = ["fit", "--material", "cream", "--simulate", "--photons", "2000", "--flat-photons", "2000", "--radii", "1mm",
+            "--no-cache"]
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "cdrf_bake", *args], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=slave)
+    os.close(slave)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:
+            break
+        if not chunk:
+            break
+        seen += chunk
+    assert proc.wait() == 0
+    os.close(master)
+    text = seen.decode(errors="replace")
+    assert "simulate cream: 1/6 R r = 1 mm done" in text and "6/6 B flat reflectance done" in text
+    piped = run(*args)
+    assert piped.returncode == 0 and "\r" not in piped.stderr and "simulate" not in piped.stderr
