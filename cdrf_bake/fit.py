@@ -97,7 +97,7 @@ def read_reference(path, flat=None) -> Reference:
     missing = [c for c in need if c not in header]
     if missing:
         raise InputError(f"reference {path}: missing column(s) {', '.join(missing)} "
-                         f"(need {', '.join(need)}[, std_r, std_g, std_b]; got {', '.join(header)})")
+                         f"(need {', '.join(need)}[, std_r, std_g, std_b]; got {', '.join(header)[:60]!r})")
     stds = ["std_r", "std_g", "std_b"]
     has_std = all(c in header for c in stds)
     if any(c in header for c in stds) and not has_std:
@@ -151,12 +151,20 @@ def reference_csv(ref: Reference) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _check_material(material) -> None:
+    for c, (s, a) in enumerate(zip(material.sigma_s_prime_m, material.sigma_a_m)):
+        if not (s >= 0 and a >= 0 and s + a > 0 and math.isfinite(s + a)):
+            raise InputError(f"{material.name} {CHANNELS[c]}: need sigma_s >= 0, sigma_a >= 0, not both 0 "
+                             f"(got {s * 1e-3:g}, {a * 1e-3:g} per mm)")
+
+
 def default_radii(material) -> tuple[float, ...]:
     """The seed's 1, 2, 4, 8, 16 mm scaled so the smallest sphere is >= 2 transport lengths.
 
     Thinner spheres pass light straight through (the fit then reports garbage: skin1 at 1 mm,
     chicken); the scale is max(1 mm, max over channels of 2 / sigma_t').
     """
+    _check_material(material)
     base = max(1e-3, max(2.0 / (s + a) for s, a in zip(material.sigma_s_prime_m, material.sigma_a_m)))
     return tuple(base * f for f in RADII_FACTORS)
 
@@ -174,6 +182,7 @@ def simulate_reference(material, radii_m=None, photons: int = 1_000_000, seed: i
     """
     from . import scatter
 
+    _check_material(material)
     radii = tuple(default_radii(material) if radii_m is None else radii_m)
     if not radii or any(not (r > 0 and math.isfinite(r)) for r in radii):
         raise InputError(f"radii must be > 0 (got {radii})")

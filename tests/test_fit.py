@@ -120,6 +120,7 @@ def test_bad_reference_files_are_one_line_errors(tmp_path, content, message):
     (["--simulate", "--material", "marble", "--photons", "10"], 2),
     (["--simulate", "--material", "marble", "--flat-photons", "10"], 2),
     (["--simulate", "--sigma-s", "1,2", "--sigma-a", "0.1"], 2),
+    (["--simulate", "--sigma-s", "0", "--sigma-a", "0"], 2),      # no medium: was a ZeroDivisionError
     (["--simulate", "--material", "marble", "-o", "fit.txt"], 2),
     (["--reference", "missing.csv"], 2),
     (["--simulate", "--normalize", "median"], 64),
