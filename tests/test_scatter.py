@@ -111,3 +111,23 @@ def test_bad_arguments_are_input_errors(kw):
     args.update(kw)
     with pytest.raises(InputError):
         S.simulate_sphere(args.pop("radius_m"), args.pop("sigma_s"), args.pop("sigma_a"), cache=False, **args)
+
+
+def test_henyey_greenstein_direction_and_symmetry():
+    """Single scattering in a thin index-matched sphere: HG(g) about -z is HG(-g) about +z, and the
+    scattering points are symmetric in z, so M_g(theta) = M_-g(pi - theta) (double scattering,
+    ~1 % here, breaks it slightly); forward scattering (g > 0) sends the light out the far side."""
+    kw = dict(eta=1.0, photons=150_000, bins=18, cache=False)
+    fwd = S.simulate_sphere(1e-3, 20.0, 0.0, g=0.7, **kw)  # sigma_s r = 0.02
+    bwd = S.simulate_sphere(1e-3, 20.0, 0.0, g=-0.7, **kw)
+    iso = S.simulate_sphere(1e-3, 20.0, 0.0, g=0.0, **kw)
+    ring = 2.0 * np.diff(-np.cos(fwd.edges))
+    far = fwd.theta > math.pi / 2
+
+    def far_share(t):
+        return np.sum((t.exitance * ring)[far]) / np.sum(t.exitance * ring)
+
+    assert far_share(fwd) > 0.75 and far_share(bwd) < 0.25 and abs(far_share(iso) - 0.5) < 0.02
+    se = np.hypot(fwd.exitance_se, bwd.exitance_se[::-1])
+    diff = fwd.exitance - bwd.exitance[::-1]
+    assert np.all(np.abs(diff) < 4 * se + 0.03 * fwd.exitance), diff / fwd.exitance
