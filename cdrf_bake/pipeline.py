@@ -139,6 +139,18 @@ class Plan:
 
         return materials.get(self.material).sigma0_source
 
+    @property
+    def material_warnings(self) -> list[str]:
+        """A preset whose fit is poor (RMS > 0.1 of the flat reflectance in a channel) says so."""
+        if self.config.sigma0:
+            return []
+        from . import materials
+
+        fitted = materials.get(self.material).fitted or {}
+        bad = [f"{'RGB'[c]} {r:.2f}" for c, r in enumerate(fitted.get("rms", ())) if r > 0.1]
+        return [f"material {self.material}: one Gaussian fits it poorly (fit RMS {', '.join(bad)} of the flat "
+                "reflectance; see cdrf-bake materials): expect the blur to be approximate"] if bad else []
+
     def as_dict(self) -> dict:
         def opts(o):
             return None if o is None else {k: _jsonable(v) for k, v in asdict(o).items()}
@@ -413,6 +425,7 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run) -> dict[str, str
     from .simplify import simplify
     from .unwrap import unwrap
 
+    run.warn(plan.material_warnings)
     with run.stage("load"):  # load and repair
         loaded, repaired = load_and_repair(input_path, plan.load)
         source = repaired.mesh

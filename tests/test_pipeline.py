@@ -165,6 +165,9 @@ def test_lambert_channels_need_no_curvature_scale():
 
     chicken = resolve(BakeConfig(material="chicken1"))
     assert chicken.sigma0_m[2] == 0 and len(chicken.scales_m) == 2 and chicken.channel_scale == (0, 1, 0)
+    assert resolve(BakeConfig(material="marble")).material_warnings == []
+    assert "fits it poorly (fit RMS R 0.12" in resolve(BakeConfig(material="chicken1")).material_warnings[0]
+    assert resolve(BakeConfig(material="chicken1", sigma0="2mm")).material_warnings == []
     ketchup = resolve(BakeConfig(material="ketchup"))
     assert ketchup.sigma0_m[1:] == (0, 0) and ketchup.scales_m == pytest.approx(ketchup.sigma0_m[:1])
     assert resolve(BakeConfig(material="marble")).scales_m == pytest.approx(resolve(BakeConfig()).sigma0_m)
