@@ -19,6 +19,28 @@ def run(*args, cwd=None):
     return subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True, cwd=cwd)
 
 
+def run_on_terminal(*args) -> str:
+    """Run the CLI with stderr on a pseudo-terminal (as a user at a shell); its stderr text."""
+    import pty
+
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "cdrf_bake", *map(str, args)], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=slave)
+    os.close(slave)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:
+            break
+        if not chunk:
+            break
+        seen += chunk
+    assert proc.wait() == 0
+    os.close(master)
+    return seen.decode(errors="replace")
+
+
 def assert_one_line_error(p, code):
     assert p.returncode == code, (p.returncode, p.stderr)
     assert "Traceback" not in p.stderr

@@ -12,7 +12,7 @@ from PIL import Image
 from cdrf_bake import fit as F
 from cdrf_bake import materials
 from cdrf_bake.errors import InputError
-from test_cli import assert_one_line_error, run
+from test_cli import assert_one_line_error, run, run_on_terminal
 
 RADII = (1e-3, 2e-3, 4e-3, 8e-3, 16e-3)
 FLAT = (0.86, 0.83, 0.80)
@@ -216,30 +216,10 @@ def test_simulated_data_round_trips_through_the_csv(tmp_path):
     assert np.allclose(again["sigma0_m"], sim["sigma0_m"], rtol=0.01), (again["sigma0_m"], sim["sigma0_m"])
 
 
-def test_simulation_progress_shows_on_a_terminal_only(tmp_path):
-    import os
-    import pty
-    import subprocess
-    import sys
-
+def test_simulation_progress_shows_on_a_terminal_only():
     args = ["fit", "--material", "cream", "--simulate", "--photons", "2000", "--flat-photons", "2000", "--radii", "1mm",
             "--no-cache"]
-    master, slave = pty.openpty()
-    proc = subprocess.Popen([sys.executable, "-m", "cdrf_bake", *args], stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL, stderr=slave)
-    os.close(slave)
-    seen = b""
-    while True:
-        try:
-            chunk = os.read(master, 4096)
-        except OSError:
-            break
-        if not chunk:
-            break
-        seen += chunk
-    assert proc.wait() == 0
-    os.close(master)
-    text = seen.decode(errors="replace")
+    text = run_on_terminal(*args)
     assert "simulate cream: 1/6 R r = 1 mm done" in text and "6/6 B flat reflectance done" in text
     piped = run(*args)
     assert piped.returncode == 0 and "\r" not in piped.stderr and "simulate" not in piped.stderr

@@ -11,7 +11,7 @@ import pytest
 import trimesh
 
 import surfaces as S
-from test_cli import assert_one_line_error, run
+from test_cli import assert_one_line_error, run, run_on_terminal
 
 R = 0.02          # sphere radius, m: H = 50 1/m
 SIGMA0 = 0.004    # grey material, m: sigma = 0.2
@@ -357,28 +357,8 @@ def test_bake_falls_back_to_xatlas_on_bad_uvs():
 
 def test_progress_shows_on_a_terminal_only(sphere_obj, tmp_path):
     """A terminal gets the live stage display on stderr; a pipe (build systems) gets none."""
-    import os
-    import pty
-    import subprocess
-    import sys
-
-    args = [sys.executable, "-m", "cdrf_bake", "bake", str(sphere_obj), "-o", str(tmp_path / "t"), *BAKE_ARGS,
-            "--no-preview", "--texture-size", "64", "--target-faces", "500"]
-    master, slave = pty.openpty()
-    proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=slave)
-    os.close(slave)
-    seen = b""
-    while True:
-        try:
-            chunk = os.read(master, 4096)
-        except OSError:
-            break
-        if not chunk:
-            break
-        seen += chunk
-    assert proc.wait() == 0
-    os.close(master)
-    text = seen.decode(errors="replace")
+    text = run_on_terminal("bake", sphere_obj, "-o", tmp_path / "t", *BAKE_ARGS, "--no-preview",
+                           "--texture-size", "64", "--target-faces", "500")
     assert "bake: 1/8 load" in text and "bake: 8/8 shaders" in text
     piped = run("bake", sphere_obj, "-o", tmp_path / "p", *BAKE_ARGS, "--no-preview", "--texture-size", "64",
                 "--target-faces", "500")
