@@ -272,7 +272,7 @@ class _Channel:
         self.rd = float(ref.flat[c])
         self.data = [v[:, c] for v in ref.values]
         self.samples = [_samples(ref, i) for i in range(len(ref.radii_m))]
-        self.area = [np.diff(-np.cos(e)) if ref.edges is not None else np.sin(np.maximum(t, 1e-9)) * _spacing(t)
+        self.area = [np.diff(-np.cos(e)) if ref.edges is not None else np.sin(np.maximum(t, 1e-9)) * np.abs(np.gradient(t))
                      for e, t in zip(ref.edges or ref.theta, ref.theta)]
         self.dark = [t > DARK_THETA for t in ref.theta]
         self.front = [t < THETA0_MAX for t in ref.theta]
@@ -304,14 +304,6 @@ class _Channel:
         mods = self.models(fn, p)
         a = self.scales(mods, weights)
         return [(d - s * m) / self.rd for d, s, m in zip(self.data, a, mods)], a, mods
-
-
-def _spacing(t: np.ndarray) -> np.ndarray:
-    """Trapezoid weights of sorted points t."""
-    if t.size < 2:
-        return np.ones_like(t)
-    g = np.gradient(t)
-    return np.abs(g)
 
 
 def _fit_single(ch: _Channel, fn, r_min: float) -> tuple[float]:
