@@ -348,14 +348,24 @@ def _run(cmd: list[str], name: str) -> str:
 #   unit ``light_dir`` (from the surface towards the light); the curvature
 #   texture sampled bilinearly at the fragment's UV; per channel c
 #   sigma_c = sigma0_m[c] |curvature[channel_scale[c]]| and
-#   f = cdrf_eval_rgb(lut, n.l, sigma).  Lambert is max(n.l, 0).  Radiance is
+#   f = cdrf_eval_rgb(lut, n.l, sigma) (shader "lut"), or per channel the
+#   texture-free f_c = cdrf_analytic(n.l, sigma_c) (shader "analytic"; its
+#   domain is the LUT's, else asset.lut["domain"], else "line").  Lambert is
+#   max(n.l, 0).  Radiance is
 #   linear, unit light, no tonemap; background 0 with a coverage mask.  No
 #   antialiasing: a pixel is covered or not, so every covered value is one
 #   fragment's, comparable with a CPU ray cast.
 # * The curvature image (H, W, S) is an ordinary image (row 0 = top of the UV
 #   square, v = 1); it is flipped on upload so that texture t = v.
+# * ``render_asset(..., camera=c)`` draws with a camera framed elsewhere (e.g.
+#   from another low poly of the same object), so that two renders are
+#   pixel-aligned (cdrf_bake.compare).  View direction, projection and field of
+#   view are the camera's; the light is opts.light_dir, else the same
+#   camera-relative default.  Geometry outside the camera's near / far planes
+#   is clipped: make_camera leaves a margin of the framed radius on each side.
 
 LAYOUTS = ("figure1", "cdrf")
+SHADERS = ("lut", "analytic")
 ASSET_MARGIN = 1.1  # the bounding sphere's radius times this fills the shorter axis
 MAX_PREVIEW_SIZE = 4096  # the render holds ~100 bytes per panel pixel (five RGBA32F targets + readback)
 _UP_AXES = {"Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
@@ -529,13 +539,20 @@ void main() {{
     float n_dot_l = dot(n, light_dir);
     vec3 kappa = texture(curvature, v_uv).rgb;
     vec3 sigma = sigma0 * abs(kappa);
-    out_cdrf = vec4(cdrf_eval_rgb(lut, n_dot_l, sigma), 1.0);
+    out_cdrf = vec4({cdrf}, 1.0);
     out_lambert = vec4(vec3(max(n_dot_l, 0.0)), 1.0);
     out_normal = vec4(n, n_dot_l);
     out_position = vec4(v_pos, 1.0);
     out_sigma = vec4(sigma, 1.0);
 }}
 """
+
+# The CDRF expression of each shader variant ("analytic" needs no table: GL then drops the lut sampler).
+_ASSET_CDRF = {
+    "lut": "cdrf_eval_rgb(lut, n_dot_l, sigma)",
+    "analytic": "vec3(cdrf_analytic(n_dot_l, sigma.r), cdrf_analytic(n_dot_l, sigma.g), "
+                "cdrf_analytic(n_dot_l, sigma.b))",
+}
 
 
 def _unit(v, flag: str) -> np.ndarray:
@@ -580,14 +597,31 @@ def make_camera(positions: np.ndarray, opts: PreviewOptions, up_axis: str = "Y")
     half_extent = (short * aspect, short) if aspect >= 1 else (short, short / aspect)
     camera = Camera(centre - distance * forward, forward, right, up, bool(opts.ortho),
                     (float(half_extent[0]), float(half_extent[1])), float(near), float(far), centre, radius)
+    return camera, light_for(camera, opts)
+
+
+def light_for(camera: Camera, opts: PreviewOptions) -> np.ndarray:
+    """(3,) unit world light: ``opts.light_dir``, else _LIGHT_CAMERA in the camera's (right, up, -forward)."""
     if opts.light_dir is not None:
-        light = _unit(opts.light_dir, "--light-dir")
-    else:
-        light = _unit(np.array(_LIGHT_CAMERA) @ np.stack([right, up, -forward]), "--light-dir")
-    return camera, light
+        return _unit(opts.light_dir, "--light-dir")
+    frame = np.stack([camera.right, camera.up, -camera.forward])
+    return _unit(np.array(_LIGHT_CAMERA) @ frame, "--light-dir")
 
 
-def _check_asset(asset, curvature_image, lut: Lut) -> np.ndarray:
+def _check_camera(camera, opts: PreviewOptions) -> Camera:
+    """A camera given to render_asset: a Camera framed for the panel's aspect ratio."""
+    if not isinstance(camera, Camera):
+        raise InputError("camera must be a preview.Camera, e.g. another render's .camera "
+                         f"(got {type(camera).__name__})")
+    pw, ph = opts.panel_size
+    hx, hy = camera.half_extent
+    if not (hx > 0 and hy > 0 and abs(hx / hy - pw / ph) <= 1e-9 * (pw / ph)):
+        raise InputError(f"the camera was framed for an aspect ratio of {hx / hy:.6g}, the panel is {pw}x{ph}: "
+                         "render at the size the camera was made for")
+    return camera
+
+
+def _check_asset(asset, curvature_image, lut: Lut | None) -> np.ndarray:
     """Validate the render inputs; the (H, W, 3) float32 texture of the scales the channels use."""
     from .export.asset import ExportAsset
 
@@ -616,45 +650,110 @@ def _check_asset(asset, curvature_image, lut: Lut) -> np.ndarray:
     s0 = np.asarray(asset.sigma0_m, dtype=np.float64)
     if s0.shape != (3,) or not np.all(np.isfinite(s0)) or np.any(s0 < 0):
         raise InputError(f"sigma0_m must be three finite lengths >= 0 (got {asset.sigma0_m})")
-    if lut.v_axis != "sigma":
+    if lut is not None and lut.v_axis != "sigma":
         raise InputError("the preview needs the generic LUT (v axis sigma), not a material table")
     return np.ascontiguousarray(img[..., list(cs)])
 
 
-def render_asset(asset, curvature_image: np.ndarray, lut: Lut,
-                 opts: PreviewOptions = PreviewOptions()) -> PreviewRender:
+def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
+                 opts: PreviewOptions = PreviewOptions(), *, camera: Camera | None = None,
+                 shader: str = "lut") -> PreviewRender:
     """Render ``asset`` (an ExportAsset) headless with the GLSL snippet, ``lut`` and its curvature texture.
 
     curvature_image: (H, W, S) float32 (or (H, W) for S = 1) curvature per
         texel, 1/m, row 0 = top of the UV square (cdrf_bake.export.asset).
-    lut: the generic table (v axis sigma), e.g. cdrf_bake.lut.read_lut.
+    lut: the generic table (v axis sigma), e.g. cdrf_bake.lut.read_lut; may be
+        None with ``shader="analytic"``.
+    camera: draw with this camera (e.g. another render's ``.camera``) instead
+        of framing the asset's bounding box; opts.view_dir, ortho and fov_deg
+        are then the camera's, and the panel must have the aspect it was
+        framed for.  None = make_camera(asset.positions, opts).
+    shader: "lut" (cdrf_eval_rgb on the table) or "analytic" (the
+        texture-free cdrf_analytic per channel; nothing clamps, so
+        stats["sigma_clamped_pixels"] is 0).
     Conventions: see the comment block above PreviewOptions.
     """
     import time
 
-    import moderngl
-
-    from .export.shaders import ShaderOptions, generate
-
     opts.validate()
+    if shader not in SHADERS:
+        raise InputError(f"shader must be {' or '.join(SHADERS)} (got {shader!r})")
+    if shader == "lut" and lut is None:
+        raise InputError('shader="lut" needs a LUT (pass the generic table, or shader="analytic")')
     t0 = time.perf_counter()
     texture = _check_asset(asset, curvature_image, lut)
     positions = np.asarray(asset.positions, dtype=np.float64)
-    camera, light = make_camera(positions, opts, asset.up_axis)
-    snippet = generate(ShaderOptions("glsl"), (lut,))
-    ctx = gl_context()
+    if camera is None:
+        camera, light = make_camera(positions, opts, asset.up_axis)
+    else:
+        camera = _check_camera(camera, opts)
+        light = light_for(camera, opts)
+    snippet = _asset_snippet(asset, lut)
+    source = _ASSET_FRAGMENT.format(snippet=snippet, cdrf=_ASSET_CDRF[shader])
+    out = _draw_asset(source, asset, positions, texture, lut if shader == "lut" else None, camera, light,
+                      opts.panel_size)
+    cdrf, lambert, normal, position, sigma = out
+    mask = cdrf[..., 3] > 0.5
+    panel = {"cdrf": cdrf[..., :3], "lambert": lambert[..., :3]}
+    image = np.concatenate([panel[p] for p in opts.panels], axis=1)
+    pos = np.where(mask[..., None], position[..., :3].astype(np.float64) + camera.centre, 0.0)
+    sig = sigma[..., :3]
+    clamped = int(np.any(sig > lut.v_max, axis=-1)[mask].sum()) if shader == "lut" else 0
+    stats = {
+        "covered_pixels": int(mask.sum()),
+        "sigma_min": float(sig[mask].min()) if mask.any() else 0.0,
+        "sigma_max": float(sig[mask].max()) if mask.any() else 0.0,
+        "sigma_clamped_pixels": clamped,
+        "seconds": time.perf_counter() - t0,
+    }
+    return PreviewRender(image, np.concatenate([mask] * len(opts.panels), axis=1), opts.panels,
+                         normal[..., :3], normal[..., 3], sig, pos, camera, light, camera.forward, stats)
+
+
+def _asset_snippet(asset, lut: Lut | None) -> str:
+    """The GLSL snippet: ranges and domain from ``lut``; without one, the LUT stage defaults and
+    asset.lut["domain"] (default "line"), which is all cdrf_analytic needs."""
+    from .export.shaders import ShaderOptions, generate
+
+    if lut is not None:
+        return generate(ShaderOptions("glsl"), (lut,))
+    domain = (asset.lut or {}).get("domain", "line")
+    if domain == "line":
+        return generate(ShaderOptions("glsl"))
+    # generate takes the domain from a table: a 2 x 2 one of that domain, never sampled
+    from .lut import LutOptions, bake_generic
+
+    return generate(ShaderOptions("glsl"), (bake_generic(LutOptions(width=2, height=2, domain=domain).validate(),
+                                                         measure=False),))
+
+
+def _draw_asset(source: str, asset, positions: np.ndarray, texture: np.ndarray, lut: Lut | None,
+                camera: Camera, light: np.ndarray, size: tuple[int, int]) -> list[np.ndarray]:
+    """Rasterize the asset with ``source``; the five (H, W, 4) float32 targets, row 0 at the top.
+
+    Uniforms and samplers are set only where the program has them: GL drops
+    what a variant does not read (the lut sampler of the analytic shader).
+    """
+    ctx = gl_context()  # first: a missing moderngl is its DependencyError
+    import moderngl
+
     try:
-        prog = ctx.program(vertex_shader=_ASSET_VERTEX, fragment_shader=_ASSET_FRAGMENT.format(snippet=snippet))
+        prog = ctx.program(vertex_shader=_ASSET_VERTEX, fragment_shader=source)
     except moderngl.Error as e:
         raise ShaderError(f"GL rejected the preview shader:\n{e}") from None
-    pw, ph = opts.panel_size
+    pw, ph = size
     res = [prog]
+
+    def setu(name, value):
+        if name in prog:
+            prog[name].value = value
+
     try:
-        # the vertices are uploaded relative to the centre, so is the eye; GL reads column-major
+        # the vertices are uploaded relative to the camera's centre, so is the eye; GL reads column-major
         mvp = camera._replace(eye=camera.eye - camera.centre).matrix()
         prog["mvp"].write(mvp.T.astype("f4").tobytes())
-        prog["light_dir"].value = tuple(float(x) for x in light)
-        prog["sigma0"].value = tuple(float(s) for s in asset.sigma0_m)
+        setu("light_dir", tuple(float(x) for x in light))
+        setu("sigma0", tuple(float(s) for s in asset.sigma0_m))
         # positions relative to the centre keep float32 exact for assets far from the origin
         verts = np.hstack([positions - camera.centre, asset.normals, asset.uv]).astype("f4")
         vbo = ctx.buffer(np.ascontiguousarray(verts).tobytes())
@@ -663,16 +762,18 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut,
         vao = ctx.vertex_array(prog, [(vbo, "3f 3f 2f", "in_position", "in_normal", "in_uv")], ibo,
                                index_element_size=4)
         res.append(vao)
-        lut_tex = lut_texture(ctx, lut)
-        res.append(lut_tex)
+        if lut is not None and "lut" in prog:
+            lut_tex = lut_texture(ctx, lut)
+            res.append(lut_tex)
+            lut_tex.use(0)
+            prog["lut"].value = 0
         th, tw, _ = texture.shape
         curv_tex = ctx.texture((tw, th), 3, np.ascontiguousarray(texture[::-1]).tobytes(), dtype="f4", alignment=1)
         curv_tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
         curv_tex.repeat_x = curv_tex.repeat_y = False
         res.append(curv_tex)
-        lut_tex.use(0)
         curv_tex.use(1)
-        prog["lut"].value, prog["curvature"].value = 0, 1
+        setu("curvature", 1)
         colors = [ctx.renderbuffer((pw, ph), 4, dtype="f4") for _ in range(5)]
         depth = ctx.depth_renderbuffer((pw, ph))
         fbo = ctx.framebuffer(color_attachments=colors, depth_attachment=depth)
@@ -686,26 +787,11 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut,
             vao.render(moderngl.TRIANGLES)
         finally:
             ctx.disable(moderngl.DEPTH_TEST)
-        out = [np.frombuffer(fbo.read(components=4, dtype="f4", attachment=i, alignment=1), np.float32)
-               .reshape(ph, pw, 4)[::-1].copy() for i in range(5)]
+        return [np.frombuffer(fbo.read(components=4, dtype="f4", attachment=i, alignment=1), np.float32)
+                .reshape(ph, pw, 4)[::-1].copy() for i in range(5)]
     finally:
         for r in reversed(res):
             r.release()
-    cdrf, lambert, normal, position, sigma = out
-    mask = cdrf[..., 3] > 0.5
-    panel = {"cdrf": cdrf[..., :3], "lambert": lambert[..., :3]}
-    image = np.concatenate([panel[p] for p in opts.panels], axis=1)
-    pos = np.where(mask[..., None], position[..., :3].astype(np.float64) + camera.centre, 0.0)
-    sig = sigma[..., :3]
-    stats = {
-        "covered_pixels": int(mask.sum()),
-        "sigma_min": float(sig[mask].min()) if mask.any() else 0.0,
-        "sigma_max": float(sig[mask].max()) if mask.any() else 0.0,
-        "sigma_clamped_pixels": int(np.any(sig > lut.v_max, axis=-1)[mask].sum()),
-        "seconds": time.perf_counter() - t0,
-    }
-    return PreviewRender(image, np.concatenate([mask] * len(opts.panels), axis=1), opts.panels,
-                         normal[..., :3], normal[..., 3], sig, pos, camera, light, camera.forward, stats)
 
 
 # --- tonemap and files -------------------------------------------------------
