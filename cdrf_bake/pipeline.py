@@ -40,6 +40,7 @@ from .units import parse_scales, parse_vector
 
 FORMATS = ("glb", "gltf", "usda", "usdc", "usdz")
 FORMAT_ALIASES = {"usd": "usda"}
+OUTPUTS = ("assets", "textures", "lut", "shaders", "preview")
 LUT_SIGMA_FLOOR = 1e-3  # radians: the LUT's sigma range for a scene with no measurable curvature
 
 
@@ -56,23 +57,27 @@ class BakeConfig:
     material: str | None = None
     sigma0: str | None = None
     units: str = "m"
-    simplifier: str | None = None  # default: fast, or quality with uv = "keep" (fast drops UVs)
-    target_faces: int = 20000
+    quality: str | None = None  # draft | balanced | final (cdrf_bake.quality): sets the knobs marked (q)
+    error_budget: str | None = None  # e.g. "5e-3": the cheapest CDRF settings within it, measured here
+    simplifier: str | None = None  # (q) fast, or quality with uv = "keep" (fast drops UVs)
+    target_faces: int | None = None  # (q)
     scales: str | None = None
     uv: str = "xatlas"
     chart_padding: int = 4
     texels_per_unit: str | None = None  # e.g. "200" texels per metre; default: fill one texture_size^2 atlas
     brute_force: bool = False
-    texture_size: int = 1024
-    supersample: int = 1
+    texture_size: int | None = None  # (q)
+    supersample: int | None = None  # (q)
     padding: str = "fill"
     transfer: str = "ray"
     cage: str | None = None  # ray reach, e.g. "2mm"; default: twice the simplification's Hausdorff distance
-    precision: str = "half"
-    lut_size: str = "512x128"
+    precision: str | None = None  # (q) storage of the curvature EXR and the LUT
+    lut_size: str | None = None  # (q)
     lut_tolerance: str | None = None  # e.g. "2e-3": the smallest LUT whose measured max error is within it
+    lut_clamp: str | None = None  # the LUT's sigma range (default p99.9): a percentile of the covered texels' sigma, "max", or radians
     domain: str = "line"  # the blur's domain (cdrf_bake.model): line (the paper's) or circle (energy-conserving)
     formats: str = "glb,usda"
+    outputs: str = "assets,textures,lut,shaders,preview"  # what to write; stages nothing needs do not run
     preview: bool = True
     preview_size: str = "1024x512"
     light_dir: str | None = None  # default: the preview's, from the camera's right
@@ -129,6 +134,11 @@ class Plan:
     bake: object
     lut: object
     preview: object | None
+    quality: str = "balanced"
+    error_budget: float | None = None
+    lut_clamp: tuple[str, float] | None = None  # ("percentile", p) or ("sigma", radians); None: p99.9 or the budget's
+    outputs: tuple[str, ...] = OUTPUTS
+    requested_scale: tuple[int, int, int] | None = None  # channel -> scale before merging (None: as channel_scale)
 
     @property
     def sigma0_source(self) -> str:
@@ -158,6 +168,8 @@ class Plan:
         return {"config": asdict(self.config), "material": self.material,
                 "sigma0_m": list(self.sigma0_m), "sigma0_source": self.sigma0_source, "scales_m": list(self.scales_m),
                 "channel_scale": list(self.channel_scale), "formats": list(self.formats), "cage_m": self.cage_m,
+                "quality": self.quality, "error_budget": self.error_budget, "lut_clamp": self.lut_clamp and list(self.lut_clamp),
+                "outputs": list(self.outputs),
                 "stages": {name: opts(getattr(self, name)) for name in
                            ("load", "simplify", "curvature", "unwrap", "bake", "lut", "preview")}}
 
@@ -268,42 +280,82 @@ def resolve(cfg: BakeConfig) -> Plan:
     from .unwrap import UnwrapOptions
     from .units import parse_size
 
-    material, sigma0 = _sigma0(cfg)
-    scales, channel_scale = _channel_scales(sigma0, cfg.scales)
-    if cfg.uv not in ("xatlas", "keep"):
-        raise InputError(f"--uv must be xatlas or keep (got {cfg.uv!r})")
-    lw, lh = parse_size(cfg.lut_size, "--lut-size")
-    bake = BakeOptions(size=cfg.texture_size, supersample=cfg.supersample, padding=_padding(cfg.padding),
-                       transfer=cfg.transfer).validate()  # first: it names --texture-size
+    from .quality import parse_budget, preset
+
+    knobs = preset(cfg.quality)
+    cfg_q = replace(cfg, **{k: v for k, v in knobs.items() if getattr(cfg, k) is None and k != "simplifier"})
+    material, sigma0 = _sigma0(cfg_q)
+    scales, channel_scale = _channel_scales(sigma0, cfg_q.scales)
+    if cfg_q.uv not in ("xatlas", "keep"):
+        raise InputError(f"--uv must be xatlas or keep (got {cfg_q.uv!r})")
+    lw, lh = parse_size(cfg_q.lut_size, "--lut-size")
+    bake = BakeOptions(size=cfg_q.texture_size, supersample=cfg_q.supersample, padding=_padding(cfg_q.padding),
+                       transfer=cfg_q.transfer).validate()  # first: it names --texture-size
+    outputs = _outputs(cfg_q.outputs)
     preview = None
-    if cfg.preview:
+    if cfg_q.preview and "preview" in outputs:
         from .preview import PreviewOptions
 
-        pw, ph = parse_size(cfg.preview_size, "--preview-size")
-        preview = PreviewOptions(light_dir=cfg.light_dir and parse_vector(cfg.light_dir, "--light-dir"),
-                                 view_dir=cfg.view_dir and parse_vector(cfg.view_dir, "--view-dir"),
+        pw, ph = parse_size(cfg_q.preview_size, "--preview-size")
+        preview = PreviewOptions(light_dir=cfg_q.light_dir and parse_vector(cfg_q.light_dir, "--light-dir"),
+                                 view_dir=cfg_q.view_dir and parse_vector(cfg_q.view_dir, "--view-dir"),
                                  size=(pw, ph)).validate(size_flag="--preview-size")
+    budget = parse_budget(cfg_q.error_budget)
+    if budget is not None and cfg_q.lut_tolerance is not None:
+        raise InputError("--error-budget chooses the LUT size itself: drop --lut-tolerance")
+    simplifier = cfg_q.simplifier or ("quality" if cfg_q.uv == "keep" else knobs["simplifier"])
     return Plan(
-        config=cfg, material=material, sigma0_m=tuple(sigma0), scales_m=scales, channel_scale=channel_scale,
-        formats=_formats(cfg.formats), cage_m=_cage_option(cfg.cage),
-        load=LoadOptions(units=cfg.units).validate(),
-        simplify=SimplifyOptions(simplifier=cfg.simplifier or ("quality" if cfg.uv == "keep" else "fast"),
-                                 target_faces=cfg.target_faces,
-                                 keep_uv=cfg.uv == "keep").validate(),
+        config=cfg_q, material=material, sigma0_m=tuple(sigma0), scales_m=scales, channel_scale=channel_scale,
+        formats=_formats(cfg_q.formats), cage_m=_cage_option(cfg_q.cage),
+        load=LoadOptions(units=cfg_q.units).validate(),
+        simplify=SimplifyOptions(simplifier=simplifier, target_faces=cfg_q.target_faces,
+                                 keep_uv=cfg_q.uv == "keep").validate(),
         curvature=CurvatureOptions(scales=scales).validate(),
         bake=bake,
-        unwrap=UnwrapOptions(method=cfg.uv, resolution=cfg.texture_size, padding=cfg.chart_padding,
-                             texels_per_unit=_positive(cfg.texels_per_unit, "--texels-per-unit"),
-                             brute_force=cfg.brute_force).validate(),
-        lut=LutOptions(width=lw, height=lh, precision=cfg.precision, domain=cfg.domain,
-                       tolerance=_positive(cfg.lut_tolerance, "--lut-tolerance")).validate(),
-        preview=preview,
+        unwrap=UnwrapOptions(method=cfg_q.uv, resolution=cfg_q.texture_size, padding=cfg_q.chart_padding,
+                             texels_per_unit=_positive(cfg_q.texels_per_unit, "--texels-per-unit"),
+                             brute_force=cfg_q.brute_force).validate(),
+        lut=LutOptions(width=lw, height=lh, precision=cfg_q.precision, domain=cfg_q.domain,
+                       tolerance=_positive(cfg_q.lut_tolerance, "--lut-tolerance")).validate(),
+        preview=preview, quality=cfg_q.quality or "balanced", error_budget=budget,
+        lut_clamp=_lut_clamp(cfg_q.lut_clamp), outputs=outputs,
     )
+
+
+def _outputs(text: str) -> tuple[str, ...]:
+    parts = [p.strip().lower() for p in str(text).split(",") if p.strip()]
+    bad = [p for p in parts if p not in OUTPUTS]
+    if bad or not parts:
+        raise InputError(f"--outputs: unknown output {', '.join(map(repr, bad)) or '(none given)'} "
+                         f"(use a comma-separated list of {', '.join(OUTPUTS)})")
+    return tuple(o for o in OUTPUTS if o in parts)
+
+
+def _lut_clamp(text) -> tuple[str, float] | None:
+    """'p99.9' -> ("percentile", 99.9); 'max' -> ("percentile", 100); '2.5' -> ("sigma", 2.5) radians."""
+    if text is None:
+        return None
+    t = str(text).strip().lower()
+    try:
+        if t == "max":
+            return ("percentile", 100.0)
+        if t.startswith("p"):
+            p = float(t[1:])
+            if 50 <= p <= 100:
+                return ("percentile", p)
+        else:
+            v = float(t)
+            if np.isfinite(v) and v > 0:
+                return ("sigma", v)
+    except ValueError:
+        pass
+    raise InputError(f"--lut-clamp must be a percentile p50..p100 (e.g. p99.9), max, or sigma in radians "
+                     f"(e.g. 2.5) (got {text!r})")
 
 
 # --- running -------------------------------------------------------------------
 
-STAGES = ("load", "curvature", "simplify", "unwrap", "bake", "lut", "export", "shaders", "preview")
+STAGES = ("load", "curvature", "simplify", "search", "unwrap", "bake", "lut", "measure", "export", "shaders", "preview")
 
 
 class _Run:
@@ -358,7 +410,7 @@ def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Pla
     stage_dir = Path(tempfile.mkdtemp(prefix=".cdrf-stage-", dir=outdir))
     ok = False
     try:
-        outputs = _stages(input_path, stage_dir, plan, run)
+        outputs, plan = _stages(input_path, stage_dir, plan, run)
         manifest = {
             "tool": "cdrf-bake", "version": __version__,
             "input": {"path": str(input_path), "sha256": sha256(input_path)},
@@ -418,60 +470,280 @@ def write_depfile(path, targets: list[Path], deps: list[Path]) -> None:
     write_text(path, text)
 
 
-def _stages(input_path: Path, out: Path, plan: Plan, run: _Run) -> dict[str, str]:
-    """The recipe; each phase writes into ``out`` and returns its file names by role."""
-    from .curvature import curvature
-    from .mesh import load_and_repair
-    from .simplify import simplify
-    from .unwrap import unwrap
+def stages_run(plan: Plan) -> tuple[str, ...]:
+    """The stages ``plan`` runs, in order: only those its requested outputs need (search: --error-budget)."""
+    wanted = set(plan.outputs)
+    run = ["load", "curvature", "simplify"] + (["search"] if plan.error_budget is not None else [])
+    run += ["unwrap", "bake"]
+    if wanted & {"assets", "lut", "shaders", "preview"}:
+        run.append("lut")
+    run.append("measure")
+    if wanted & {"assets", "textures", "lut"}:
+        run.append("export")
+    if "shaders" in wanted:
+        run.append("shaders")
+    if plan.preview is not None:
+        run.append("preview")
+    return tuple(run)
 
+
+def _stages(input_path: Path, out: Path, plan: Plan, run: _Run) -> tuple[dict[str, str], Plan]:
+    """The recipe; each phase writes into ``out``.  Returns the file names by role and the plan as run
+    (scales merged, the budget's choice)."""
+    todo = stages_run(plan)
+    run.stats["skipped"] = [s for s in STAGES if s not in todo and s != "search"]
+    st = Stages(input_path)
     run.warn(plan.material_warnings)
     with run.stage("load"):  # load and repair
-        loaded, repaired = load_and_repair(input_path, plan.load)
-        source = repaired.mesh
+        loaded, repaired = st.load(plan)
         run.warn(loaded.info.warnings)
         run.stats["load"] = {"info": loaded.info.as_dict(), "repair": repaired.report.as_dict()}
 
     with run.stage("curvature"):  # on the full-resolution source
-        curv = curvature(source.vertices, source.faces, plan.curvature, _sub(run, "curvature"))
+        curv, _ = st.curvature(plan, _sub(run, "curvature"))
         run.warn(curv.warnings)
-        run.stats["curvature"] = curv.as_dict()
-        values = curv.mean_curvature
-        source_normals = curv.normals
+        plan, merged = st.merged(plan)
+        run.stats["curvature"] = {**curv.as_dict(), "merged_into_finest_m": merged,
+                                  "baked_scales_m": list(plan.scales_m)}
 
     with run.stage("simplify"):
-        simp = simplify(source, plan.simplify)
+        simp = st.simplify(plan)
         run.warn(simp.stats.warnings)
         run.stats["simplify"] = simp.stats.as_dict()
 
+    if plan.error_budget is not None:
+        with run.stage("search"):
+            plan, found = _search(st, plan, _sub(run, "search"))
+            run.stats["search"] = found
+        if not found["met"]:
+            run.warn([f"--error-budget {found['error_budget']:g} not met: the best texture and LUT measured "
+                      f"{found['cdrf_p99']:.3g} (shading p99); the mesh or the material limits it here"])
+
     with run.stage("unwrap"):
-        unw = unwrap(simp.mesh, plan.unwrap, progress=_sub(run, "unwrap"))
+        unw = st.unwrap(plan, _sub(run, "unwrap"))
         run.warn(unw.stats.warnings)
         run.stats["unwrap"] = unw.stats.as_dict()
-        low = unw.mesh
 
-    cage = plan.cage_m if plan.cage_m is not None else _cage(simp.stats, source)
     with run.stage("bake"):
-        baked, asset_geometry = _bake(low, source, values, source_normals, plan, cage, run)
+        baked, geometry = st.bake(plan, _sub(run, "bake"))
+        run.warn(baked.stats.warnings)
+        run.stats["bake"] = baked.stats.as_dict()
 
-    with run.stage("lut"):
-        lut = _lut(plan, baked, asset_geometry["curvature"])
-        run.stats["lut"] = {"v_max": lut.v_max, "width": lut.width, "height": lut.height,
-                            "max_error": lut.stats.get("max_error"), "rms_error": lut.stats.get("rms_error"),
-                            "tolerance": lut.stats.get("tolerance")}
+    lut = None
+    if "lut" in todo:
+        with run.stage("lut"):
+            lut, run.stats["lut"] = st.lut(plan)
 
-    with run.stage("export"):
-        outputs, asset = _export(input_path, out, plan, baked, asset_geometry, lut, loaded.info, run)
+    with run.stage("measure"):  # the shading error on the surface (cdrf_bake.measure)
+        run.stats["measure"] = st.error(plan, "lut" if lut is not None else "analytic")
+        if lut is not None:
+            analytic = st.error(plan, "analytic")
+            run.stats["measure"].update({f"analytic_{k}": analytic[k] for k in ("cdrf_p99", "cdrf_max", "lut_p99")})
 
-    with run.stage("shaders"):
-        outputs.update(_shaders(out, lut))
+    outputs, asset = {}, None
+    if "export" in todo:
+        with run.stage("export"):
+            outputs, asset = _export(input_path, out, plan, baked, geometry, lut, loaded.info, run)
+
+    if "shaders" in todo:
+        with run.stage("shaders"):
+            outputs.update(_shaders(out, lut))
 
     if plan.preview is not None:
         with run.stage("preview"):
+            if asset is None:
+                asset = _asset(input_path, plan, geometry, lut, loaded.info, {})
             outputs.update(_preview(out, plan, asset, baked.image, lut, run))
-    else:
-        run.stats["skipped"] = ["preview"]
-    return outputs
+    return outputs, plan
+
+
+MERGE_FALLBACK = 0.99  # a scale whose ball fell back to the finest fit at this share of vertices is the finest
+
+
+class Stages:
+    """The stages of one input, each memoised by the options it depends on.
+
+    A bake runs each once; the error-budget search and ``cdrf-bake tradeoff`` ask for many
+    settings and share what those have in common (the source's curvature, a low poly, its
+    unwrap at one size, ...).  ``seconds[key]`` holds the time of the call that computed it.
+    """
+
+    def __init__(self, input_path):
+        self.input_path = Path(input_path)
+        self._memo: dict = {}
+        self.seconds: dict = {}
+
+    def _get(self, key, compute):
+        if key not in self._memo:
+            t0 = time.perf_counter()
+            self._memo[key] = compute()
+            self.seconds[key] = round(time.perf_counter() - t0, 4)
+        return self._memo[key]
+
+    # keys: every option a stage's result depends on, upstream included
+    def _k_load(self, plan):
+        return ("load", plan.load)
+
+    def _k_simplify(self, plan):
+        return ("simplify", plan.load, plan.simplify)
+
+    def _k_unwrap(self, plan):
+        return ("unwrap", *self._k_simplify(plan)[1:], plan.unwrap)
+
+    def _k_bake(self, plan):
+        return ("bake", *self._k_unwrap(plan)[1:], plan.curvature, plan.scales_m, plan.channel_scale,
+                plan.bake, plan.cage_m)
+
+    def _k_lut(self, plan):
+        return ("lut", *self._k_bake(plan)[1:], plan.sigma0_m, plan.lut, plan.lut_clamp)
+
+    def load(self, plan):
+        from .mesh import load_and_repair
+
+        return self._get(self._k_load(plan), lambda: load_and_repair(self.input_path, plan.load))
+
+    def source(self, plan):
+        return self.load(plan)[1].mesh
+
+    def curvature(self, plan, step=None):
+        """(CurvatureResult at the requested scales, the finest-scale H) of the full-resolution source."""
+        from .curvature import CurvatureEstimator
+
+        def compute():
+            src = self.source(plan)
+            est = CurvatureEstimator(src.vertices, src.faces, plan.curvature.chunk)
+            res = est.evaluate(plan.curvature, step)
+            return res, est.finest(plan.curvature.rings)[0][est.inv]
+        return self._get(("curvature", plan.load, plan.curvature), compute)
+
+    def merged(self, plan) -> tuple[Plan, list[float]]:
+        """``plan`` with every scale that fell back to the finest fit at >= MERGE_FALLBACK of the vertices
+        baked as the finest scale (one channel for all of them); the merged scales (metres)."""
+        if plan.requested_scale is not None:
+            return plan, [s for s in plan.curvature.scales if s not in plan.scales_m]
+        curv, _ = self.curvature(plan)
+        nv = len(curv.mean_curvature)
+        drop = [j for j, (sc, stats) in enumerate(zip(plan.scales_m, curv.stats))
+                if sc > 0 and nv and stats.finest_fallback >= MERGE_FALLBACK * nv]
+        if not drop:
+            return replace(plan, requested_scale=plan.channel_scale), []
+        keep = [j for j in range(len(plan.scales_m)) if j not in drop]
+        scales = [plan.scales_m[j] for j in keep]
+        if 0.0 not in scales:
+            scales.append(0.0)
+        index = {j: scales.index(plan.scales_m[j]) for j in keep}
+        channel = tuple(index.get(c, scales.index(0.0)) for c in plan.channel_scale)
+        return (replace(plan, scales_m=tuple(scales), channel_scale=channel, requested_scale=plan.channel_scale),
+                [plan.scales_m[j] for j in drop])
+
+    def values(self, plan) -> np.ndarray:
+        """(n, S) H of the source at the plan's baked scales (the finest for a merged one)."""
+        curv, finest = self.curvature(plan)
+        cols = [curv.mean_curvature[:, list(curv.scales).index(s)] if s in curv.scales else finest
+                for s in plan.scales_m]
+        return np.stack(cols, axis=1)
+
+    def simplify(self, plan):
+        from .simplify import simplify
+
+        return self._get(self._k_simplify(plan), lambda: simplify(self.source(plan), plan.simplify))
+
+    def unwrap(self, plan, progress=None):
+        from .unwrap import unwrap
+
+        return self._get(self._k_unwrap(plan), lambda: unwrap(self.simplify(plan).mesh, plan.unwrap,
+                                                             progress=progress))
+
+    def cage(self, plan) -> float:
+        return plan.cage_m if plan.cage_m is not None else _cage(self.simplify(plan).stats, self.source(plan))
+
+    def bake(self, plan, progress=None):
+        """(BakeResult, asset geometry) of the plan's low poly."""
+        curv, _ = self.curvature(plan)
+        return self._get(self._k_bake(plan), lambda: _bake(
+            self.unwrap(plan).mesh, self.source(plan), self.values(plan), curv.normals, plan,
+            self.cage(plan), progress))
+
+    def lut(self, plan):
+        """(Lut, stats) sized to the scene: sigma up to the clamp (cdrf_bake.quality.clamp_error)."""
+        return self._get(self._k_lut(plan), lambda: _lut(plan, self.bake(plan)[0]))
+
+    def samples(self, plan, truth=None):
+        """Surface samples of the plan's low poly with the truth there: the source's curvature at the scales
+        ``truth`` (default: the plan) asks for, looked up with its transfer."""
+        from .measure import samples
+
+        truth = truth or plan
+
+        def compute():
+            curv, _ = self.curvature(truth)
+            geo = self.bake(plan)[1]
+            return samples(geo, self.source(plan), curv.mean_curvature, curv.normals, self.cage(plan),
+                           truth.bake.transfer)
+        return self._get(("samples", *self._k_bake(plan)[1:], truth.curvature, truth.bake.transfer), compute)
+
+    def error(self, plan, shader: str = "lut", truth=None) -> dict:
+        """cdrf_bake.measure.shading_error of the plan's bake with its LUT ("lut") or the analytic shader,
+        against the truth of ``truth`` (default: the plan; the trade-off report passes its reference)."""
+        from .measure import shading_error
+
+        truth = truth or plan
+
+        def compute():
+            baked = self.bake(plan)[0]
+            lut = self.lut(plan)[0] if shader == "lut" else None
+            return {"shader": shader, **shading_error(
+                self.samples(plan, truth), baked.image, plan.config.precision, plan.sigma0_m, plan.channel_scale,
+                truth.requested_scale or truth.channel_scale, lut, plan.lut.domain)}
+        key = ("error", shader, *(self._k_lut(plan)[1:] if shader == "lut" else self._k_bake(plan)[1:]),
+               plan.config.precision, truth.curvature, truth.bake.transfer, truth.requested_scale or truth.channel_scale)
+        return self._get(key, compute)
+
+
+def with_knobs(plan: Plan, **knobs) -> Plan:
+    """``plan`` with texture_size, supersample, lut_size, lut_precision changed (in the config too)."""
+    cfg, bake, unwrap, lut = plan.config, plan.bake, plan.unwrap, plan.lut
+    if "texture_size" in knobs:
+        n = knobs["texture_size"]
+        cfg, bake, unwrap = replace(cfg, texture_size=n), replace(bake, size=n), replace(unwrap, resolution=n)
+    if "supersample" in knobs:
+        cfg, bake = replace(cfg, supersample=knobs["supersample"]), replace(bake, supersample=knobs["supersample"])
+    if "lut_size" in knobs:
+        from .units import parse_size
+
+        w, h = parse_size(knobs["lut_size"], "--lut-size")
+        cfg, lut = replace(cfg, lut_size=knobs["lut_size"]), replace(lut, width=w, height=h)
+    if "lut_precision" in knobs:
+        lut = replace(lut, precision=knobs["lut_precision"])
+    return replace(plan, config=cfg, bake=bake.validate(), unwrap=unwrap.validate(), lut=lut.validate())
+
+
+def _search(st: Stages, plan: Plan, step) -> tuple[Plan, dict]:
+    """--error-budget: cdrf_bake.quality.search over real bakes of this scene."""
+    from .quality import choose_clamp, search
+
+    budget = plan.error_budget
+    start = (plan.bake.size, plan.bake.supersample)
+    if plan.lut_clamp is None:
+        baked = st.bake(plan)[0]
+        plan = replace(plan, lut_clamp=("percentile", choose_clamp(texel_sigma(plan, baked), budget,
+                                                                       plan.lut.domain)))
+
+    shader = "lut" if "lut" in stages_run(plan) else "analytic"  # the error the written outputs will have
+
+    def evaluate(size, ss, lut_size, precision):
+        p = with_knobs(plan, texture_size=size, supersample=ss, lut_size=lut_size, lut_precision=precision)
+        step(f"{size}^2 x{ss}, LUT {lut_size} {precision}")
+        return st.error(p, shader)
+
+    t0 = time.perf_counter()
+    found = search(budget, start, evaluate, lambda *a: evaluate(*a)["lut_p99"])
+    chosen = with_knobs(plan, texture_size=found["texture_size"], supersample=found["supersample"],
+                        lut_size=found["lut_size"], lut_precision=found["lut_precision"])
+    found = {"error_budget": budget, "metric": "cdrf_p99", "lut_clamp": list(plan.lut_clamp),
+             **{k: v for k, v in found.items() if k != "measured"}, "cdrf_p99": found["measured"]["cdrf_p99"],
+             "geometric_p99": found["measured"]["geometric_p99"], "seconds": round(time.perf_counter() - t0, 4)}
+    return chosen, found
 
 
 def _sub(run: _Run, stage: str):
@@ -489,7 +761,7 @@ def _cage(simplify_stats, source) -> float:
     return float(max(2.0 * simplify_stats.hausdorff_max, 1e-4 * source.bbox_diagonal))
 
 
-def _bake(low, source, values, source_normals, plan: Plan, cage: float, run: _Run):
+def _bake(low, source, values, source_normals, plan: Plan, cage: float, progress=None):
     """Bake the texture, and the per-vertex curvature and normals of the split low poly.
 
     The vertex normals are the source's (fitted at the finest scale), looked up like the
@@ -501,9 +773,7 @@ def _bake(low, source, values, source_normals, plan: Plan, cage: float, run: _Ru
     from .export.meshfile import split_seams_index
     from .mesh import vertex_normals
 
-    baked = bake(low, source, values, plan.bake, cage=cage, progress=_sub(run, "bake"))
-    run.warn(baked.stats.warnings)
-    run.stats["bake"] = baked.stats.as_dict()
+    baked = bake(low, source, values, plan.bake, cage=cage, progress=progress)
     index, faces, uv = split_seams_index(low)
     positions = low.vertices[index]
     low_normals = vertex_normals(low)[index]
@@ -518,39 +788,62 @@ def _bake(low, source, values, source_normals, plan: Plan, cage: float, run: _Ru
                    "curvature": looked_up[:, :s]}
 
 
-def _lut(plan: Plan, baked, vertex_curvature: np.ndarray):
-    """The generic LUT, its sigma range the largest sigma0_c * |H| present on the texture or the vertices."""
-    from .lut import bake_generic
-
+def texel_sigma(plan: Plan, baked) -> np.ndarray:
+    """(k,) sigma = max_c sigma0_c |H| over the covered texels (what the LUT's v axis must hold)."""
     tex = baked.image[baked.coverage] if baked.coverage.any() else np.zeros((0, baked.image.shape[2]))
-    sig = [plan.sigma0_m[c] * max(np.abs(tex[:, s]).max(initial=0.0), np.abs(vertex_curvature[:, s]).max(initial=0.0))
-           for c, s in enumerate(plan.channel_scale)]
-    sigma_max = float(max(max(sig), LUT_SIGMA_FLOOR))
-    return bake_generic(replace(plan.lut, sigma_max=sigma_max))
+    if not len(tex):
+        return np.zeros(0)
+    return np.max([plan.sigma0_m[c] * np.abs(tex[:, s]) for c, s in enumerate(plan.channel_scale)], axis=0)
+
+
+def _lut(plan: Plan, baked):
+    """The generic LUT, its sigma range clamped at a percentile of the covered texels' sigma (default p99.9).
+
+    The scene's maximum is 2.3-7x its p99.9 on real scans (a few crease and noise texels:
+    docs/design/tradeoff-research.md, table 4) and would spend the table's rows on them; the
+    clamped texels read the top row.  The stats say how many and the worst error that costs.
+    """
+    from .lut import bake_generic
+    from .quality import clamp_error
+
+    sig = texel_sigma(plan, baked)
+    kind, value = plan.lut_clamp or ("percentile", 99.9)
+    scene_max = float(sig.max(initial=0.0))
+    clamp = value if kind == "sigma" else (float(np.percentile(sig, value)) if sig.size else 0.0)
+    sigma_max = float(max(clamp, LUT_SIGMA_FLOOR))
+    lut = bake_generic(replace(plan.lut, sigma_max=sigma_max), measure=False)
+    over = sig > lut.v_max
+    stats = {"v_max": lut.v_max, "width": lut.width, "height": lut.height, "precision": lut.precision,
+             "clamp": f"p{value:g}" if kind == "percentile" else f"{value:g} rad", "sigma_scene_max": scene_max,
+             "clamped_texel_fraction": float(over.mean()) if sig.size else 0.0,
+             "clamp_error_max": clamp_error(sig[over], lut.v_max, lut.domain),
+             "max_error": lut.stats.get("max_error"), "rms_error": lut.stats.get("rms_error"),
+             "tolerance": lut.stats.get("tolerance")}
+    return lut, stats
 
 
 def _export(input_path: Path, out: Path, plan: Plan, baked, geo: dict, lut, info, run: _Run):
-    from .export.asset import ExportAsset
+    """Write the requested files: textures (EXR + PNG), lut.exr, and the assets (which need both as sidecars)."""
     from .export.gltf import write_gltf
     from .export.textures import encode_curvature_png, write_curvature_exr
     from .export.usd import write_usd
     from .files import write_bytes
     from .lut import write_lut
 
-    outputs = {"curvature_exr": "curvature.exr", "curvature_png": "curvature.png", "lut": "lut.exr"}
-    run.warn(write_curvature_exr(out / "curvature.exr", baked.image, baked.coverage, plan.scales_m,
-                                 precision=plan.config.precision))
-    png, decode = encode_curvature_png(baked.image, baked.coverage)
-    write_bytes(out / "curvature.png", png)
-    write_lut(out / "lut.exr", lut)
-    stem = _safe_stem(input_path)
-    asset = ExportAsset(
-        positions=geo["positions"], normals=geo["normals"], uv=geo["uv"], faces=geo["faces"],
-        curvature=geo["curvature"], scales_m=plan.scales_m, sigma0_m=plan.sigma0_m,
-        channel_scale=plan.channel_scale, material=plan.material, up_axis=(info.up_axis or "Y"),
-        textures=dict(outputs), png_decode=decode, lut=_lut_mapping(lut), name=stem)
-    for fmt in plan.formats:
-        name = f"{stem}.{fmt}"
+    assets = "assets" in plan.outputs
+    outputs, png, decode = {}, None, None
+    if assets or "textures" in plan.outputs:
+        outputs.update(curvature_exr="curvature.exr", curvature_png="curvature.png")
+        run.warn(write_curvature_exr(out / "curvature.exr", baked.image, baked.coverage, plan.scales_m,
+                                     precision=plan.config.precision))
+        png, decode = encode_curvature_png(baked.image, baked.coverage)
+        write_bytes(out / "curvature.png", png)
+    if assets or "lut" in plan.outputs:
+        outputs["lut"] = "lut.exr"
+        write_lut(out / "lut.exr", lut)
+    asset = _asset(input_path, plan, geo, lut, info, dict(outputs), decode)
+    for fmt in plan.formats if assets else ():
+        name = f"{asset.name}.{fmt}"
         if fmt in ("glb", "gltf"):
             written = write_gltf(out / name, asset, png)
         else:
@@ -560,6 +853,17 @@ def _export(input_path: Path, out: Path, plan: Plan, baked, geo: dict, lut, info
             if Path(extra).name != name:
                 outputs[f"{fmt}_{Path(extra).suffix[1:]}"] = Path(extra).name
     return outputs, asset
+
+
+def _asset(input_path: Path, plan: Plan, geo: dict, lut, info, textures: dict, decode=None):
+    from .export.asset import ExportAsset
+
+    return ExportAsset(
+        positions=geo["positions"], normals=geo["normals"], uv=geo["uv"], faces=geo["faces"],
+        curvature=geo["curvature"], scales_m=plan.scales_m, sigma0_m=plan.sigma0_m,
+        channel_scale=plan.channel_scale, material=plan.material, up_axis=(info.up_axis or "Y"),
+        textures=textures, png_decode=decode or (), lut=_lut_mapping(lut) if lut is not None else {},
+        name=_safe_stem(input_path))
 
 
 def _lut_mapping(lut) -> dict:

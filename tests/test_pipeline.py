@@ -54,7 +54,7 @@ def test_bake_writes_every_output_with_its_hash(baked, sphere_obj):
     for role, o in m["outputs"].items():
         data = (out / o["file"]).read_bytes()
         assert hashlib.sha256(data).hexdigest() == o["sha256"], role
-    assert set(m["timings"]) == {"load", "curvature", "simplify", "unwrap", "bake", "lut", "export", "shaders", "preview"}
+    assert set(m["timings"]) == {"load", "curvature", "simplify", "unwrap", "bake", "lut", "measure", "export", "shaders", "preview"}
     assert m["options"]["sigma0_m"] == [SIGMA0] * 3 and m["options"]["channel_scale"] == [0, 0, 0]
     assert m["options"]["scales_m"] == [pytest.approx(SIGMA0)]  # grey: one scale, from sigma0
     assert m["stats"]["simplify"]["faces_out"] <= 2000
@@ -65,7 +65,8 @@ def test_bake_writes_every_output_with_its_hash(baked, sphere_obj):
     done = [e["stage"] for e in events if e.get("event") == "stage" and e["status"] == "done"]
     from cdrf_bake.pipeline import STAGES
 
-    assert done == list(STAGES) and set(done) == set(m["timings"])  # events arrive in stage order
+    expected = [s for s in STAGES if s != "search"]  # search runs only with --error-budget
+    assert done == expected and set(done) == set(m["timings"])  # events arrive in stage order
 
 
 def test_baked_curvature_texture_is_one_over_r(baked):
@@ -359,7 +360,7 @@ def test_progress_shows_on_a_terminal_only(sphere_obj, tmp_path):
     """A terminal gets the live stage display on stderr; a pipe (build systems) gets none."""
     text = run_on_terminal("bake", sphere_obj, "-o", tmp_path / "t", *BAKE_ARGS, "--no-preview",
                            "--texture-size", "64", "--target-faces", "500")
-    assert "bake: 1/8 load" in text and "bake: 8/8 shaders" in text
+    assert "bake: 1/9 load" in text and "bake: 9/9 shaders" in text
     piped = run("bake", sphere_obj, "-o", tmp_path / "p", *BAKE_ARGS, "--no-preview", "--texture-size", "64",
                 "--target-faces", "500")
     assert piped.returncode == 0 and "\r" not in piped.stderr and "bake:" not in piped.stderr
