@@ -1,4 +1,6 @@
-"""The fit's figure, like the seed's Figure 2: reference data against the fitted curves.
+"""Figures: the fit's (like the seed's Figure 2) and the trade-off report's Pareto plot.
+
+The fit's: reference data against the fitted curves.
 
 One column per radius; the top row linear, the bottom row logarithmic (where the dark side's
 exponential tail, and the single Gaussian's failure to follow it, is visible).  Values are in
@@ -16,15 +18,28 @@ from ..files import atomic_path
 _COLOURS = ("#c0392b", "#27ae60", "#2c6fbb")
 
 
-def plot_fit(result, path, title: str = "") -> None:
-    """Write ``result`` (a fit.FitResult) as a PNG to ``path`` (atomically)."""
+def _pyplot():
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        raise DependencyError("the fit plot needs matplotlib: pip install matplotlib") from None
+        raise DependencyError("the plots need matplotlib: pip install matplotlib") from None
+    return plt
+
+
+def _save(fig, path) -> None:
+    import matplotlib.pyplot as plt
+
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=110, format="png", metadata={"Software": None})
+    plt.close(fig)
+
+
+def plot_fit(result, path, title: str = "") -> None:
+    """Write ``result`` (a fit.FitResult) as a PNG to ``path`` (atomically)."""
+    plt = _pyplot()
     from ..fit import _model_fn, _samples
 
     ref = result.reference
@@ -64,6 +79,47 @@ def plot_fit(result, path, title: str = "") -> None:
     fig.suptitle(f"{title + ': ' if title else ''}sigma0 R,G,B = {s0} mm ({result.normalize} normalization); "
                  "dots data, solid CDRF, dashed two-Gaussian, dotted Lambert", fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.95))
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=110, format="png", metadata={"Software": None})
-    plt.close(fig)
+    _save(fig, path)
+
+
+_MARKERS = "osD^v<>phX*P"
+PARETO_PANELS = (("surface_cdrf_p99", "CDRF error p99 (surface, curvature + LUT)"),
+                 ("render_total_rms", "render error RMS (all parts, vs reference)"))
+
+
+def plot_pareto(rows: list[dict], path, title: str = "") -> None:
+    """Wall seconds against error per setting (log-log), one marker per knob, the Pareto front drawn.
+
+    rows: cdrf_bake.tradeoff rows.  Two panels: the CDRF error the bake's texture/LUT knobs move
+    (surface p99), and the render error of everything including the mesh.  Zero errors (the
+    reference) are drawn at the panel's floor.
+    """
+    from ..tradeoff import pareto_front
+
+    plt = _pyplot()
+    knobs = list(dict.fromkeys(r["knob"] for r in rows))
+    fig, axes = plt.subplots(1, len(PARETO_PANELS), figsize=(11, 4.6))
+    for ax, (metric, label) in zip(axes, PARETO_PANELS):
+        vals = [r[metric] for r in rows if r[metric] is not None and np.isfinite(r[metric]) and r[metric] > 0]
+        floor = min(vals) / 3 if vals else 1e-6
+        pos = {r["setting"]: (r["wall_s"], max(r[metric], floor)) for r in rows
+               if r[metric] is not None and np.isfinite(r[metric])}
+        for k, knob in enumerate(knobs):
+            pts = [(pos[r["setting"]], r["setting"]) for r in rows if r["knob"] == knob and r["setting"] in pos]
+            if pts:
+                ax.plot([p[0][0] for p in pts], [p[0][1] for p in pts], _MARKERS[k % len(_MARKERS)], ms=6,
+                        label=knob, alpha=0.85)
+            for (x, y), name in pts:
+                ax.annotate(name, (x, y), fontsize=6, xytext=(3, 2), textcoords="offset points")
+        front = [pos[n] for n in pareto_front(rows, metric) if n in pos]
+        if front:
+            ax.step([p[0] for p in front], [p[1] for p in front], where="post", color="0.3", lw=1, ls="--")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("wall seconds (sum of stages)")
+        ax.set_ylabel(label, fontsize=8)
+        ax.grid(alpha=0.25, lw=0.5, which="both")
+    axes[0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"{title + ': ' if title else ''}time against error; dashed: Pareto front", fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    _save(fig, path)

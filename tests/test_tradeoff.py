@@ -1,0 +1,84 @@
+"""`cdrf-bake tradeoff` end to end on a small torus: the report's numbers against independent checks."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+import surfaces as S
+from cdrf_bake.tradeoff import COLUMNS
+from test_cli import assert_one_line_error, run
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    v, f, *_ = S.torus(ring=0.04, tube=0.015, faces=8_000, jitter=0.2)
+    src = tmp_path_factory.mktemp("in") / "torus.obj"
+    trimesh.Trimesh(v, f, process=False).export(src)
+    out = tmp_path_factory.mktemp("report") / "r"
+    p = run("tradeoff", src, "-o", out, "--sigma0", "20mm", "--target-faces", "1500",
+            "--knobs", "texture,lut,shader", "--render-size", "192", "--json")
+    assert p.returncode == 0, p.stderr
+    events = [json.loads(line) for line in p.stdout.splitlines()]
+    rows = {r["setting"]: r for r in json.loads((out / "tradeoff.json").read_text())["rows"]}
+    return out, events, rows
+
+
+def test_report_files_hold_one_row_per_setting(report):
+    out, events, rows = report
+    assert events[-1]["event"] == "done" and events[-1]["settings"] == len(rows) == 9
+    assert [e["setting"] for e in events[:-1]] == list(rows)
+    with open(out / "tradeoff.csv") as fh:
+        table = list(csv.DictReader(fh))
+    assert tuple(table[0]) == COLUMNS and [r["setting"] for r in table] == list(rows)
+    assert float(table[1]["surface_cdrf_p99"]) == rows["texture_256"]["surface_cdrf_p99"]  # repr round-trips
+    md = (out / "tradeoff.md").read_text()
+    assert all(f"| {name} |" in md for name in rows) and "Pareto front" in md
+    from PIL import Image
+
+    with Image.open(out / "pareto.png") as im:
+        assert im.format == "PNG" and im.size[0] > 800
+
+
+def test_reference_is_exactly_zero_against_itself_and_knobs_order_by_error(report):
+    _, _, rows = report
+    ref = rows["reference"]
+    for k in ("render_total_rms", "render_total_p99", "render_total_max", "render_cdrf_p99"):
+        assert ref[k] == 0.0, k
+    assert ref["render_excluded_fraction"] < 0.05
+    # texture size: the surface error against the source falls as the texture grows
+    errs = [rows[f"texture_{n}"]["surface_curvature_p99"] for n in (256, 512, 1024)] + [ref["surface_curvature_p99"]]
+    assert all(a > b for a, b in zip(errs, errs[1:])), errs
+    # the same LUT knob, measured on the surface and on the render: both fall with the table size
+    for prefix in ("surface_lut_p99", "render_cdrf_rms"):
+        lut = [rows[f"lut_{s}"][prefix] for s in ("64x16", "128x32", "256x64", "512x128")]
+        assert all(a > b for a, b in zip(lut, lut[1:])), (prefix, lut)
+    # the render of the same asset differs only where the LUT does: no geometric part
+    assert rows["lut_64x16"]["render_geometric_rms"] == 0.0 and rows["analytic"]["render_geometric_rms"] == 0.0
+
+
+def test_lut_and_analytic_rows_match_their_own_error_bounds(report):
+    from cdrf_bake.lut import LutOptions, bake_generic
+
+    _, _, rows = report
+    for size in ("64x16", "256x64"):
+        w, h = map(int, size.split("x"))
+        bound = bake_generic(LutOptions(width=w, height=h, sigma_max=rows[f"lut_{size}"]["lut_v_max"],
+                                        precision="half"), measure=True).stats["max_error"]
+        assert rows[f"lut_{size}"]["surface_lut_p99"] <= bound + 1e-9
+    assert rows["analytic"]["surface_lut_p99"] < 2.5e-4  # the texture-free shader's own error
+    ref_lut = bake_generic(LutOptions(width=1024, height=256, sigma_max=rows["reference"]["lut_v_max"],
+                                      precision="float"), measure=True).stats["max_error"]
+    assert rows["analytic"]["render_cdrf_max"] <= ref_lut + 2.5e-4  # against the 1024x256 float reference render
+    assert rows["texture_256"]["faces"] == rows["reference"]["faces"]
+    assert all(np.isfinite(r["wall_s"]) and r["wall_s"] > 0 for r in rows.values())
+
+
+def test_bad_knob_is_a_one_line_error(tmp_path):
+    p = run("tradeoff", "examples/data/spot.obj", "-o", tmp_path / "r", "--knobs", "texture,colour")
+    assert_one_line_error(p, 2)
+    assert "colour" in p.stderr
