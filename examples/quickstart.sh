@@ -25,6 +25,10 @@ cdrf-bake curvature examples/data/spot.obj --scales 0,10cm,20cm -o "$out/spot_cu
 cdrf-bake bake examples/data/spot.obj -o "$out/spot" --sigma0 4cm,2.5cm,1.5cm --scales 0 --target-faces 4000 \
   --texture-size 1024 --depfile "$out/spot.d"
 cdrf-bake preview "$out/spot" -o "$out/spot_preview_back.png" --light-dir=-1,0.3,-0.5
+# the speed/accuracy trade on Spot: a draft bake within an error budget, and the texture/LUT/shader knobs measured
+cdrf-bake bake examples/data/spot.obj -o "$out/spot_budget" --sigma0 4cm,2.5cm,1.5cm --quality draft --error-budget 3e-3 --no-preview
+cdrf-bake tradeoff examples/data/spot.obj -o "$out/spot_tradeoff" --sigma0 4cm,2.5cm,1.5cm --target-faces 4000 \
+  --knobs texture,lut,shader --render-size 256
 # sigma0 from physics: the presets, and marble re-fitted from simulated spheres (a quick 200k photons)
 cdrf-bake materials
 cdrf-bake fit --material marble --simulate --photons 200000 -o "$out/fit_marble.json" --plot "$out/fit_marble.png"
