@@ -162,22 +162,15 @@ def summarize(parts: ErrorParts) -> dict:
     return out
 
 
-def compare_renders(ref, test, sigma0_m, tolerance_m: float, domain: str = "line") -> dict:
+def compare_renders(ref, test, tolerance_m: float, domain: str = "line") -> dict:
     """Split test - ref into geometric, curvature and LUT parts; a flat dict of statistics.
 
     ref, test: PreviewRender of the reference and test assets, one camera and
         light (render the test with ``camera=ref.camera``), "cdrf" panel.
-    sigma0_m: (3,) metres, the material's sigma0 per channel.  Checked, not
-        used: each render's sigma buffer already holds its own sigma0 |H|.
+    (No sigma0: each render's sigma buffer already holds its own sigma0 |H|.)
     tolerance_m: fragments farther apart than this (metres) are not compared.
     domain: "line" or "circle", the domain the renders were shaded for.
     Returns {total,geometric,curvature,lut,cdrf}_{rms,p99,max} (floats, NaN
     without compared pixels), compared_pixels (int) and excluded_fraction.
     """
-    try:
-        s0 = np.asarray(sigma0_m, dtype=np.float64)
-    except (TypeError, ValueError):
-        s0 = None
-    if s0 is None or s0.shape != (3,) or not np.all(np.isfinite(s0)) or np.any(s0 < 0):
-        raise InputError(f"sigma0_m must be three finite lengths >= 0 (got {sigma0_m!r})")
     return summarize(error_parts(ref, test, tolerance_m, domain))

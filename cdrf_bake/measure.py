@@ -28,7 +28,7 @@ linear radiance, f in [0, 1]):
 count).  Percentiles are over points of the worst channel's |error|; budgets use
 p99, never the max (a handful of crease points decide the max).  Also reported:
 ``dsigma`` = max_c |sigma_tex - sigma_true| in radians, the curvature error as the
-shader sees it (unit-free, finite where H crosses 0).
+shader sees it (unit-free, finite where H crosses 0), and ``dh`` = the same in 1/m.
 """
 
 from __future__ import annotations
@@ -145,13 +145,15 @@ def stored(image: np.ndarray, precision: str) -> np.ndarray:
 
 
 def shading_error(smp: Samples, image: np.ndarray, precision: str, sigma0_m, channel_scale, true_scale,
-                  lut=None, domain: str = "line") -> dict:
+                  lut=None, domain: str = "line", also_analytic: bool = False) -> dict:
     """The error split of the module docstring, as a flat dict of floats.
 
     image (H, W, S): the baked curvature (1/m) per scale; channel_scale[c]: the image column channel c
     reads; true_scale[c]: the column of ``smp.true_h`` it should have read (the requested scale).
     lut: the generic LUT, or None for the analytic shader (cdrf_bake.analytic, as the GPU evaluates it).
-    Keys ``<part>_p50|p95|p99|max|rms`` for PARTS, ``dsigma_p50|p95|p99``, ``samples``.
+    Keys ``<part>_p50|p95|p99|max|rms`` for PARTS, ``dsigma_p50|p95|p99`` (radians), ``dh_p50|p95|p99``
+    (|H_texture - H_true|, 1/m, worst channel), ``samples``; with
+    also_analytic (and a LUT) the analytic shader's ``cdrf`` and ``lut`` parts too, as ``analytic_*``.
     """
     from .analytic import analytic
     from .model import reflectance_ndl
@@ -165,19 +167,26 @@ def shading_error(smp: Samples, image: np.ndarray, precision: str, sigma0_m, cha
     f_true = reflectance_ndl(ndl_true, sig_true, domain)
     f_geo = reflectance_ndl(ndl_low, sig_true, domain)
     f_tex = reflectance_ndl(ndl_low, sig_tex, domain)
-    if lut is None:
-        shaded = analytic(ndl_low, sig_tex, domain)
-    else:
-        shaded = fetch_lut(lut, ndl_low, sig_tex)
-    parts = {"total": shaded - f_true, "geometric": f_geo - f_true, "curvature": f_tex - f_geo,
-             "lut": shaded - f_tex, "cdrf": shaded - f_geo}
+    shaded = analytic(ndl_low, sig_tex, domain) if lut is None else fetch_lut(lut, ndl_low, sig_tex)
     out = {"samples": int(len(smp.points))}
+    out.update(_stats({"total": shaded - f_true, "geometric": f_geo - f_true, "curvature": f_tex - f_geo,
+                       "lut": shaded - f_tex, "cdrf": shaded - f_geo}))
+    if also_analytic and lut is not None:
+        a = analytic(ndl_low, sig_tex, domain)
+        out.update({f"analytic_{k}": v for k, v in _stats({"cdrf": a - f_geo, "lut": a - f_tex}).items()})
+    ds = np.abs(sig_tex - sig_true).max(axis=1)
+    dh = np.abs(tex[:, list(channel_scale)] - smp.true_h[:, list(true_scale)]).max(axis=1)
+    for q, v, w in zip((50, 95, 99), np.percentile(ds, (50, 95, 99)), np.percentile(dh, (50, 95, 99))):
+        out[f"dsigma_p{q}"], out[f"dh_p{q}"] = float(v), float(w)
+    return out
+
+
+def _stats(parts: dict) -> dict:
+    """p50/p95/p99/max of the worst channel's |error| per point, and the RMS over points and channels."""
+    out = {}
     for name, err in parts.items():
         e = np.abs(err).max(axis=1)
         p = np.percentile(e, (50, 95, 99)) if len(e) else (np.nan,) * 3
         out.update({f"{name}_p50": float(p[0]), f"{name}_p95": float(p[1]), f"{name}_p99": float(p[2]),
                     f"{name}_max": float(e.max(initial=0.0)), f"{name}_rms": float(np.sqrt(np.mean(err**2)))})
-    ds = np.abs(sig_tex - sig_true).max(axis=1)
-    for q, v in zip((50, 95, 99), np.percentile(ds, (50, 95, 99))):
-        out[f"dsigma_p{q}"] = float(v)
     return out

@@ -170,6 +170,7 @@ class Plan:
                 "channel_scale": list(self.channel_scale), "formats": list(self.formats), "cage_m": self.cage_m,
                 "quality": self.quality, "error_budget": self.error_budget, "lut_clamp": self.lut_clamp and list(self.lut_clamp),
                 "outputs": list(self.outputs),
+                "requested_channel_scale": list(self.requested_scale or self.channel_scale),
                 "stages": {name: opts(getattr(self, name)) for name in
                            ("load", "simplify", "curvature", "unwrap", "bake", "lut", "preview")}}
 
@@ -535,10 +536,7 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run) -> tuple[dict[st
             lut, run.stats["lut"] = st.lut(plan)
 
     with run.stage("measure"):  # the shading error on the surface (cdrf_bake.measure)
-        run.stats["measure"] = st.error(plan, "lut" if lut is not None else "analytic")
-        if lut is not None:
-            analytic = st.error(plan, "analytic")
-            run.stats["measure"].update({f"analytic_{k}": analytic[k] for k in ("cdrf_p99", "cdrf_max", "lut_p99")})
+        run.stats["measure"] = st.error(plan, "lut" if lut is not None else "analytic", also_analytic=True)
 
     outputs, asset = {}, None
     if "export" in todo:
@@ -682,7 +680,7 @@ class Stages:
                            truth.bake.transfer)
         return self._get(("samples", *self._k_bake(plan)[1:], truth.curvature, truth.bake.transfer), compute)
 
-    def error(self, plan, shader: str = "lut", truth=None) -> dict:
+    def error(self, plan, shader: str = "lut", truth=None, also_analytic: bool = False) -> dict:
         """cdrf_bake.measure.shading_error of the plan's bake with its LUT ("lut") or the analytic shader,
         against the truth of ``truth`` (default: the plan; the trade-off report passes its reference)."""
         from .measure import shading_error
@@ -694,8 +692,8 @@ class Stages:
             lut = self.lut(plan)[0] if shader == "lut" else None
             return {"shader": shader, **shading_error(
                 self.samples(plan, truth), baked.image, plan.config.precision, plan.sigma0_m, plan.channel_scale,
-                truth.requested_scale or truth.channel_scale, lut, plan.lut.domain)}
-        key = ("error", shader, *(self._k_lut(plan)[1:] if shader == "lut" else self._k_bake(plan)[1:]),
+                truth.requested_scale or truth.channel_scale, lut, plan.lut.domain, also_analytic)}
+        key = ("error", shader, also_analytic, *(self._k_lut(plan)[1:] if shader == "lut" else self._k_bake(plan)[1:]),
                plan.config.precision, truth.curvature, truth.bake.transfer, truth.requested_scale or truth.channel_scale)
         return self._get(key, compute)
 

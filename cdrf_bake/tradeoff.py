@@ -10,8 +10,8 @@ For every setting:
   time the setting takes as a bake of its own (export not included);
 * surface error (cdrf_bake.measure, against the source's exact curvature and
   normal at 50 000 points, random lights): total / geometric / curvature / LUT
-  parts, p50 / p95 / p99, and dsigma p50 / p95 (the curvature texture error as the
-  shader sees it, radians);
+  parts, p50 / p95 / p99, and the curvature texture error p50 / p95 over those points,
+  as the shader sees it (dsigma, radians) and in 1/m (dh);
 * render error (cdrf_bake.compare): the moderngl render of the CDRF panel from the
   reference's camera under two lights (the preview's and one from the back left),
   against the reference render, the worse of the two kept: RMS, p99 and max of the
@@ -43,7 +43,7 @@ KNOBS = ("faces", "simplifier", "curvature", "texture", "supersample", "lut", "p
 COLUMNS = ("setting", "knob", "value", "faces", "wall_s", "load_s", "curvature_s", "simplify_s", "unwrap_s",
            "bake_s", "lut_s", "hausdorff_max_rel", "hausdorff_mean_rel",
            "surface_total_p99", "surface_geometric_p99", "surface_cdrf_p99", "surface_curvature_p99",
-           "surface_lut_p99", "dsigma_p50", "dsigma_p95",
+           "surface_lut_p99", "dsigma_p50", "dsigma_p95", "dh_p50", "dh_p95",
            "render_total_rms", "render_total_p99", "render_total_max", "render_geometric_rms",
            "render_geometric_p99", "render_cdrf_rms", "render_cdrf_p99", "render_cdrf_max",
            "render_excluded_fraction", "lut_v_max", "lut_clamped_fraction")
@@ -114,7 +114,7 @@ def run_tradeoff(input_path, outdir, cfg, knobs=KNOBS, render_size: int = RENDER
         tol = _tolerance(st, plan, ref_plan)
         worst = None
         for r_ref, r in zip(ref_renders, renders):
-            c = compare_renders(r_ref, r, plan.sigma0_m, tol, plan.lut.domain)
+            c = compare_renders(r_ref, r, tol, plan.lut.domain)
             if worst is None or _nan_max(c["total_rms"], c["cdrf_rms"]) > _nan_max(worst["total_rms"], worst["cdrf_rms"]):
                 worst = c
         row = _row(st, name, knob, value, plan, shader, worst, ref_plan)
@@ -170,6 +170,7 @@ def _row(st, name, knob, value, plan, shader, c, ref_plan) -> dict:
            "wall_s": round(sum(sec.values()), 3), **{f"{s}_s": round(v, 3) for s, v in sec.items()},
            "hausdorff_max_rel": simp.hausdorff_max_rel, "hausdorff_mean_rel": simp.hausdorff_mean_rel,
            "dsigma_p50": err["dsigma_p50"], "dsigma_p95": err["dsigma_p95"],
+           "dh_p50": err["dh_p50"], "dh_p95": err["dh_p95"],
            "lut_v_max": lut_stats["v_max"], "lut_clamped_fraction": lut_stats["clamped_texel_fraction"]}
     for part in ("total", "geometric", "cdrf", "curvature", "lut"):
         row[f"surface_{part}_p99"] = err[f"{part}_p99"]
@@ -227,7 +228,7 @@ def _json(v):
 _MD_COLUMNS = (("setting", "setting"), ("faces", "faces"), ("wall_s", "wall s"), ("unwrap_s", "unwrap"),
                ("bake_s", "bake"), ("lut_s", "LUT"), ("hausdorff_max_rel", "Hausdorff max / diag"),
                ("surface_cdrf_p99", "surface CDRF p99"), ("surface_geometric_p99", "surface geometric p99"),
-               ("dsigma_p95", "Δσ p95 (rad)"), ("render_total_rms", "render RMS"),
+               ("dsigma_p50", "Δσ p50 (rad)"), ("dsigma_p95", "Δσ p95 (rad)"), ("render_total_rms", "render RMS"),
                ("render_total_p99", "render p99"), ("render_cdrf_p99", "render CDRF p99"),
                ("render_geometric_rms", "render geometric RMS"), ("lut_v_max", "LUT σ max"))
 

@@ -180,18 +180,18 @@ def renders(asset_a, lut):
 
 def test_identical_renders_give_exactly_zero(renders):
     r = renders["lut"]
-    d = compare.compare_renders(r, r, SIGMA0, TOL)
+    d = compare.compare_renders(r, r, TOL)
     assert all(d[k] == 0.0 for k in STATS), {k: d[k] for k in STATS if d[k] != 0.0}
     want = eroded(r.mask)
     assert d["compared_pixels"] == want.sum() > 30000
     assert d["excluded_fraction"] == pytest.approx(1 - want.sum() / r.mask.sum(), abs=1e-15)  # the rim: 1.5 %
     fig = preview.render_asset(sphere_asset(offset=OFFSET), TEX, None,
                                opts(size=(2 * PANEL[0], PANEL[1]), layout="figure1"), shader="analytic")
-    assert compare.compare_renders(fig, renders["analytic"], SIGMA0, TOL)["total_max"] == 0.0  # the cdrf panel
+    assert compare.compare_renders(fig, renders["analytic"], TOL)["total_max"] == 0.0  # the cdrf panel
 
 
 def test_lut_against_analytic_is_the_lut_part_only(renders, lut):
-    d = compare.compare_renders(renders["analytic"], renders["lut"], SIGMA0, TOL)
+    d = compare.compare_renders(renders["analytic"], renders["lut"], TOL)
     for part in ("geometric", "curvature"):
         assert d[f"{part}_rms"] == d[f"{part}_p99"] == d[f"{part}_max"] == 0.0
     assert 0 < d["lut_p99"] <= lut.stats["max_error"] + 3e-4, d["lut_p99"]  # measured p99 2.9e-4, max 3.7e-4
@@ -213,7 +213,7 @@ def test_sigma0_change_is_the_curvature_part(asset_a, renders, lut, factor):
     ref = renders["lut"]
     s0 = tuple(factor * s for s in SIGMA0)
     test = preview.render_asset(replace(asset_a, sigma0_m=s0), TEX, lut, opts(), camera=ref.camera)
-    d = compare.compare_renders(ref, test, s0, TOL)
+    d = compare.compare_renders(ref, test, TOL)
     assert d["geometric_rms"] == d["geometric_max"] == 0.0
     keep = eroded(ref.mask)
     assert d["compared_pixels"] == keep.sum()
@@ -256,19 +256,19 @@ def test_tolerance_excludes_occluding_fragments(asset_a, lut, renders):
     test = preview.render_asset(b, TEX, lut, opts(), camera=ref.camera)
     on_ball = test.mask & (np.linalg.norm(test.position - c, axis=-1) < 0.3 * R)
     assert on_ball.sum() > 500
-    d = compare.compare_renders(ref, test, SIGMA0, TOL)
+    d = compare.compare_renders(ref, test, TOL)
     want = eroded(ref.mask) & eroded(test.mask) & ~on_ball
     assert d["compared_pixels"] == want.sum()
     assert d["excluded_fraction"] == pytest.approx(1 - want.sum() / ref.mask.sum(), abs=1e-15)
     assert d["total_max"] == 0.0  # everything else is the same triangles: the same fragments
-    loose = compare.compare_renders(ref, test, SIGMA0, 10 * R)
+    loose = compare.compare_renders(ref, test, 10 * R)
     assert loose["compared_pixels"] > d["compared_pixels"] and loose["geometric_max"] > 0.1
     # nothing to compare (a ball in the frame's corner, beside A's disc): NaN, no exception
     corner = replace(asset_a, positions=ball_p * 0.3 + OFFSET + [R, R, 0], normals=ball_n, uv=ball_uv, faces=ball_f,
                      curvature=np.full((len(ball_p), 1), 1 / R))
     apart = preview.render_asset(corner, TEX, lut, opts(), camera=ref.camera)
     assert apart.mask.sum() > 20 and not (apart.mask & ref.mask).any()
-    none = compare.compare_renders(ref, apart, SIGMA0, TOL)
+    none = compare.compare_renders(ref, apart, TOL)
     assert none["compared_pixels"] == 0 and none["excluded_fraction"] == 1.0
     assert all(np.isnan(none[k]) for k in STATS)
 
@@ -277,19 +277,17 @@ def test_bad_inputs_raise_input_error(asset_a, lut, renders):
     ref = renders["lut"]
     own = preview.render_asset(bumped_sphere(), TEX, lut, opts())  # framed by itself
     with pytest.raises(InputError, match="different cameras"):
-        compare.compare_renders(ref, own, SIGMA0, TOL)
+        compare.compare_renders(ref, own, TOL)
     lit = preview.render_asset(asset_a, TEX, lut, opts(light_dir=(0, 1, 1)), camera=ref.camera)
     with pytest.raises(InputError, match="light"):
-        compare.compare_renders(ref, lit, SIGMA0, TOL)
+        compare.compare_renders(ref, lit, TOL)
     small = preview.render_asset(asset_a, TEX, lut, opts(size=(128, 128)), camera=ref.camera)
     with pytest.raises(InputError, match="size"):
-        compare.compare_renders(ref, small, SIGMA0, TOL)
+        compare.compare_renders(ref, small, TOL)
     for tol in (0.0, -1.0, float("nan"), "1mm"):
         with pytest.raises(InputError, match="tolerance_m"):
-            compare.compare_renders(ref, ref, SIGMA0, tol)
-    with pytest.raises(InputError, match="sigma0_m"):
-        compare.compare_renders(ref, ref, (1e-3, 1e-3), TOL)
+            compare.compare_renders(ref, ref, tol)
     with pytest.raises(InputError, match="domain"):
-        compare.compare_renders(ref, ref, SIGMA0, TOL, domain="sphere")
+        compare.compare_renders(ref, ref, TOL, domain="sphere")
     with pytest.raises(InputError, match="PreviewRender"):
-        compare.compare_renders(ref, ref.image, SIGMA0, TOL)
+        compare.compare_renders(ref, ref.image, TOL)

@@ -82,3 +82,14 @@ def test_bad_knob_is_a_one_line_error(tmp_path):
     p = run("tradeoff", "examples/data/spot.obj", "-o", tmp_path / "r", "--knobs", "texture,colour")
     assert_one_line_error(p, 2)
     assert "colour" in p.stderr
+
+
+def test_progress_on_a_terminal_only(tmp_path):
+    from test_cli import run_on_terminal
+
+    text = run_on_terminal("tradeoff", "examples/data/spot.obj", "-o", tmp_path / "r", "--sigma0", "4cm",
+                           "--target-faces", "800", "--knobs", "shader", "--render-size", "64")
+    assert "tradeoff: 0/2 reference" in text and "tradeoff: 2/2 analytic" in text
+    p = run("tradeoff", "examples/data/spot.obj", "-o", tmp_path / "q", "--sigma0", "4cm", "--target-faces", "800",
+            "--knobs", "shader", "--render-size", "64")
+    assert p.returncode == 0 and p.stderr == "" and "Pareto front" in p.stdout
