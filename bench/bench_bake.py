@@ -7,8 +7,22 @@ and 2048², best of 5, against peers timed in the same run on a sample of the sa
 and extrapolated to every covered texel:
 
 * trimesh loop: ``trimesh.proximity.closest_point`` called per texel, then barycentric
-  interpolation (the straightforward approach);
-* trimesh batched: the same function called once on the whole sample.
+  interpolation (the straightforward approach with trimesh).  This is a per-texel query against
+  an AABB tree, but not only that: trimesh 5.2 (proximity.nearby_faces) bounds each query by the
+  nearest vertex from a ``scipy.spatial.cKDTree`` that it rebuilds over every vertex on *every
+  call*, then queries its cached R-tree of triangle bounding boxes (``mesh.triangles_tree``,
+  rtree/libspatialindex) with the box out to that vertex and tests the candidates exactly.  The
+  rebuilt k-d tree dominates a single-point call, so this peer overstates what a per-texel
+  loop must cost; hence the next one;
+* libigl AABB loop: the plain per-texel AABB closest-point loop -- ``igl.AABB`` built once on the
+  source (outside the timing), ``squared_distance`` called per texel, then the same barycentric
+  interpolation;
+* trimesh batched / libigl AABB batched: the same two calls made once on the whole sample.
+
+A peer's time is its set-up (trimesh's mesh and caches, libigl's tree: timed once) plus its
+seconds per texel times the covered texels.  The peers only look up and interpolate (closest
+point); ours also rasterizes, casts the cage rays, rings and pads, so the ratio against the
+whole bake is conservative; the ratio against our transfer phase alone is printed too.
 
     python bench/bench_bake.py [--sizes 1024,2048] [--repeat 5] [--peer-samples 200]
 
@@ -29,14 +43,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
+sys.path.insert(0, str(ROOT / "bench"))
+
+from _machine import describe, load  # noqa: E402
 from cdrf_bake import bake as B  # noqa: E402
 from cdrf_bake.curvature import curvature  # noqa: E402
 from cdrf_bake.mesh import Mesh, load_and_repair  # noqa: E402
 from cdrf_bake.simplify import SimplifyOptions, simplify  # noqa: E402
-
-
-def load() -> str:
-    return "load {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
 
 
 def dragon():
@@ -63,30 +76,79 @@ def texel_points(low: Mesh, source: Mesh, size: int) -> np.ndarray:
     return p + origin
 
 
-def peer_loop(source: Mesh, values: np.ndarray, pts: np.ndarray) -> float:
-    """Seconds per texel: trimesh closest point called per texel, then barycentric interpolation."""
+def _trimesh(source: Mesh, pts: np.ndarray):
+    """trimesh's mesh with its caches (triangles, R-tree of triangle bounds) built; and the seconds that took."""
     import trimesh
 
+    t = time.perf_counter()
     tm = trimesh.Trimesh(source.vertices, source.faces, process=False)
-    trimesh.proximity.closest_point(tm, pts[:1])  # build trimesh's caches outside the timing
+    trimesh.proximity.closest_point(tm, pts[:1])
+    return tm, time.perf_counter() - t
+
+
+def peer_loop(source: Mesh, values: np.ndarray, pts: np.ndarray) -> tuple[float, float]:
+    """(set-up s, s per texel): trimesh closest point called per texel, then barycentric interpolation."""
+    import trimesh
+
+    tm, setup = _trimesh(source, pts)
     t = time.perf_counter()
     for p in pts:
         c, _, tri = trimesh.proximity.closest_point(tm, p[None])
         b = trimesh.triangles.points_to_barycentric(tm.triangles[tri], c)
         _ = (values[source.faces[tri[0]]] * b[0][:, None]).sum(0)
-    return (time.perf_counter() - t) / len(pts)
+    return setup, (time.perf_counter() - t) / len(pts)
 
 
-def peer_batched(source: Mesh, values: np.ndarray, pts: np.ndarray) -> float:
+def peer_batched(source: Mesh, values: np.ndarray, pts: np.ndarray) -> tuple[float, float]:
     import trimesh
 
-    tm = trimesh.Trimesh(source.vertices, source.faces, process=False)
-    trimesh.proximity.closest_point(tm, pts[:1])
+    tm, setup = _trimesh(source, pts)
     t = time.perf_counter()
     c, _, tri = trimesh.proximity.closest_point(tm, pts)
     b = trimesh.triangles.points_to_barycentric(tm.triangles[tri], c)
     _ = np.einsum("kc,kcs->ks", b, values[source.faces[tri]])
-    return (time.perf_counter() - t) / len(pts)
+    return setup, (time.perf_counter() - t) / len(pts)
+
+
+def _igl_tree(source: Mesh):
+    """libigl's AABB tree over the source triangles, (tree, V, F, seconds to build it)."""
+    import igl
+
+    t = time.perf_counter()
+    v = np.ascontiguousarray(source.vertices, np.float64)
+    f = np.ascontiguousarray(source.faces, np.int64)
+    tree = igl.AABB()
+    tree.init(v, f)
+    return tree, v, f, time.perf_counter() - t
+
+
+def _interpolate(v, f, values, c, tri):
+    """values (n_vertices, S) at closest points c (k, 3) on faces tri (k,): barycentric, (k, S)."""
+    import trimesh
+
+    b = trimesh.triangles.points_to_barycentric(v[f[tri]], c)
+    return np.einsum("kc,kcs->ks", b, values[f[tri]])
+
+
+def peer_aabb_loop(source: Mesh, values: np.ndarray, pts: np.ndarray) -> tuple[float, float]:
+    """(set-up s, s per texel): libigl's AABB tree built once, queried per texel, then barycentric interpolation."""
+    tree, v, f, setup = _igl_tree(source)
+    vals = values.reshape(len(v), -1)
+    tree.squared_distance(v, f, pts[:1])
+    t = time.perf_counter()
+    for p in pts:
+        _, tri, c = tree.squared_distance(v, f, p[None])
+        _ = _interpolate(v, f, vals, c, tri)
+    return setup, (time.perf_counter() - t) / len(pts)
+
+
+def peer_aabb_batched(source: Mesh, values: np.ndarray, pts: np.ndarray) -> tuple[float, float]:
+    tree, v, f, setup = _igl_tree(source)
+    vals = values.reshape(len(v), -1)
+    t = time.perf_counter()
+    _, tri, c = tree.squared_distance(v, f, pts)
+    _ = _interpolate(v, f, vals, c, tri)
+    return setup, (time.perf_counter() - t) / len(pts)
 
 
 def main(argv=None) -> None:
@@ -97,6 +159,7 @@ def main(argv=None) -> None:
     ap.add_argument("--rasterizers", default="auto,numpy")
     args = ap.parse_args(argv)
 
+    print(describe())
     print(f"[{load()}] {os.cpu_count()} cores", flush=True)
     src = dragon()
     t = time.perf_counter()
@@ -114,6 +177,7 @@ def main(argv=None) -> None:
     print("|---|---|---|---|---|---|---|")
     for size in (int(x) for x in args.sizes.split(",")):
         B.bake(low, src, h, B.BakeOptions(size=64))  # warm up GL context and imports
+        print(f"[{load()}] {size}²: cdrf-bake, best of {args.repeat} per rasterizer", flush=True)
         ours = {}
         for rast in args.rasterizers.split(","):
             best = None
@@ -125,20 +189,30 @@ def main(argv=None) -> None:
         pts = texel_points(low, src, size)
         sample = pts[rng.choice(len(pts), min(args.peer_samples, len(pts)), replace=False)]
         big = pts[rng.choice(len(pts), min(20 * args.peer_samples, len(pts)), replace=False)]
-        per_loop = peer_loop(src, h, sample)
-        per_batch = peer_batched(src, h, big)
+        print(f"[{load()}] {size}²: peers on {len(sample)} (trimesh loop) and {len(big)} (others) texels", flush=True)
+        peers = {"trimesh closest_point per texel": peer_loop(src, h, sample),
+                 "trimesh closest_point batched": peer_batched(src, h, big),
+                 "libigl AABB per texel": peer_aabb_loop(src, h, big),
+                 "libigl AABB batched": peer_aabb_batched(src, h, big)}
+        print(f"[{load()}] {size}²: done", flush=True)
         n = ours[next(iter(ours))].covered_texels
-        ref = max(st.texels_per_second for st in ours.values())
+        fastest = min(st.seconds for st in ours.values())
         for rast, st in ours.items():
             ph = f"raster {st.raster_seconds:.3f} transfer {st.transfer_seconds:.3f} pad {st.pad_seconds:.3f}"
             print(f"| {size}² | cdrf-bake ({st.rasterizer}, {st.transfer}) | {st.covered_texels} | {st.seconds:.3f} | "
-                  f"{st.texels_per_second / 1e6:.2f} | {st.texels_per_second / ref:.2f} | {ph}; "
+                  f"{st.texels_per_second / 1e6:.2f} | {fastest / st.seconds:.2f} | {ph}; "
                   f"{st.closest_fallbacks} fallbacks |", flush=True)
-        for name, per in (("trimesh closest_point per texel", per_loop), ("trimesh closest_point batched", per_batch)):
-            print(f"| {size}² | {name} (extrapolated) | {n} | {per * n:.1f} | {1 / per / 1e6:.4f} | "
-                  f"{1 / per / ref:.2e} | transfer only |", flush=True)
-        print(f"|  | [{load()}] |  |  |  | cdrf-bake is {ref * per_loop:.0f}x the per-texel loop, "
-              f"{ref * per_batch:.0f}x batched trimesh |  |", flush=True)
+        total = {}
+        for name, (setup, per) in peers.items():
+            total[name] = setup + per * n
+            print(f"| {size}² | {name} (extrapolated) | {n} | {total[name]:.2f} | {n / total[name] / 1e6:.4f} | "
+                  f"{fastest / total[name]:.2e} | transfer only: set-up {setup:.3f} + {per * 1e6:.1f} us/texel |",
+                  flush=True)
+        transfer = min(st.transfer_seconds for st in ours.values())
+        whole = ", ".join(f"{total[k] / fastest:.{0 if total[k] > 10 * fastest else 2}f}x for {k}" for k in total)
+        alone = ", ".join(f"{total[k] / transfer:.{0 if total[k] > 10 * transfer else 2}f}x" for k in total)
+        print(f"|  | [{load()}] |  |  |  | time peer / whole cdrf-bake bake: {whole}; against our transfer "
+              f"phase alone ({transfer:.3f} s): {alone} |  |", flush=True)
 
 
 if __name__ == "__main__":

@@ -1,9 +1,13 @@
 """End-to-end `cdrf-bake bake` on the corpus dragon (100k faces -> 20k, 2048^2, three scales), per stage.
 
 Issue 4's target: <= 30 s on a 2-core machine.  Prints the wall time of the real
-command and the per-stage breakdown from its manifest.  The per-stage peers
-(curvature vs libigl/trimesh, transfer vs a per-texel closest-point loop) are in
-bench_curvature.py and bench_bake.py.
+command and the per-stage breakdown from its manifest, each stage's share of the wall
+time, and what is left over (interpreter start-up, imports, writing the manifest).
+There is no peer for the whole command (no other tool bakes CDRF assets), so no ratio
+is printed here; the per-stage peers (curvature vs libigl/trimesh, the LUT vs scipy
+quadrature, transfer vs a per-texel AABB closest-point loop) are measured in
+bench_curvature.py, bench_lut.py and bench_bake.py.  The machine is shared: the load
+average before and after each run is printed.
 
     python bench/bench_bake_e2e.py [MESH] [--texture-size 2048] [--repeat 1]
 """
@@ -19,9 +23,14 @@ import tempfile
 import time
 from pathlib import Path
 
-from cdrf_bake.pipeline import STAGES
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
-DRAGON = Path(__file__).resolve().parents[2] / "shared" / "corpus" / "lm_dragon.obj"
+from _machine import describe, load  # noqa: E402
+from cdrf_bake.pipeline import STAGES  # noqa: E402
+
+DRAGON = ROOT.parent / "shared" / "corpus" / "lm_dragon.obj"
 
 
 def main() -> None:
@@ -33,22 +42,29 @@ def main() -> None:
     ap.add_argument("--units", default="cm", help="the dragon read as a 14 cm figurine, so mm scales resolve")
     ap.add_argument("--repeat", type=int, default=1)
     a = ap.parse_args()
-    print(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f}")
+    print(describe())
+    mesh = str(Path(a.mesh).resolve())
     for k in range(a.repeat):
+        print(f"[{load()}] run {k + 1} ...", flush=True)
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            p = subprocess.run([sys.executable, "-m", "cdrf_bake", "bake", a.mesh, "-o", tmp,
+            p = subprocess.run([sys.executable, "-m", "cdrf_bake", "bake", mesh, "-o", tmp,
                                 "--texture-size", a.texture_size, "--target-faces", a.target_faces,
-                                "--sigma0", a.sigma0, "--units", a.units, "--json"], capture_output=True, text=True)
+                                "--sigma0", a.sigma0, "--units", a.units, "--json"], capture_output=True, text=True,
+                               cwd=ROOT)  # this checkout's package, whatever is installed
             wall = time.perf_counter() - t0
             if p.returncode != 0:
                 sys.exit(f"bake failed: {p.stderr}")
             m = json.loads((Path(tmp) / "manifest.json").read_text())
         t = m["timings"]
-        print(f"run {k + 1}: wall {wall:.1f} s (stages {sum(t.values()):.1f} s, the rest is start-up and imports); "
-              f"target <= 30 s: {'met' if wall <= 30 else 'NOT met'}")
-        for stage, s in sorted(t.items(), key=lambda kv: STAGES.index(kv[0])):
-            print(f"  {stage:<10} {s:7.2f} s")
+        print(f"[{load()}] run {k + 1}: wall {wall:.1f} s (stages {sum(t.values()):.1f} s, the rest is start-up and "
+              f"imports); target <= 30 s: {'met' if wall <= 30 else 'NOT met'}")
+        print("\n| stage | s | share of wall |\n|---|---|---|")
+        for stage, s in sorted(t.items(), key=lambda kv: STAGES.index(kv[0]) if kv[0] in STAGES else len(STAGES)):
+            print(f"| {stage} | {s:.2f} | {100 * s / wall:.1f} % |")
+        rest = wall - sum(t.values())
+        print(f"| other (start-up, imports, manifest) | {rest:.2f} | {100 * rest / wall:.1f} % |")
+        print(f"| **wall** | {wall:.2f} | 100 % |\n")
         b = m["stats"]["bake"]
         print(f"  bake: {b['covered_texels']} covered texels, {b['texels_per_second'] / 1e6:.2f} M texels/s; "
               f"simplify {m['stats']['simplify']['faces_in']} -> {m['stats']['simplify']['faces_out']} faces; "

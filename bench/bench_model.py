@@ -3,7 +3,7 @@
     python bench/bench_model.py [--n 400]
 
 Prints time per evaluation and max abs error of both against mpmath (tests/oracle.py) on n
-random (theta, sigma) points, and the ratio.  The quadrature peer is scipy.integrate.quad of
+random (theta, sigma) points, and the ratio (bench_lut.py does the same for whole tables).  The quadrature peer is scipy.integrate.quad of
 cos t * N(theta - t; sigma) over [-pi/2, pi/2] with breakpoints at the Gaussian's centre and +-2, +-8 sigma.
 """
 
@@ -18,6 +18,9 @@ import numpy as np
 from scipy import integrate
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import describe, load  # noqa: E402
 from cdrf_bake.model import reflectance  # noqa: E402
 from oracle import f_line  # noqa: E402
 
@@ -35,6 +38,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=400)
     n = ap.parse_args().n
+    print(describe())
+    print(f"[{load()}]", flush=True)
     rng = np.random.default_rng(0)
     theta = rng.uniform(0, np.pi, n)
     sigma = np.concatenate([10 ** rng.uniform(-6, 0, n // 2), rng.uniform(0, 3, n - n // 2)])
@@ -62,6 +67,7 @@ def main() -> None:
     print(f"{'scipy.integrate.quad':<28}{t_quad * 1e6:>12.3f}{np.abs(peer - truth).max():>16.2e}")
     print(f"speed ratio quad / closed form: {t_quad / t_ours:.0f}x")
     print(f"1M evaluations, closed form: {t_big:.3f} s; a 256x256 LUT: {t_big * 65536 / big * 1e3:.1f} ms")
+    print(f"[{load()}]")
 
 
 if __name__ == "__main__":

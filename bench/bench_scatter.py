@@ -32,15 +32,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "bench"))
 
+from _machine import describe, load  # noqa: E402
 from cdrf_bake.materials import get  # noqa: E402
 from cdrf_bake.scatter import SphereSpec, simulate_sphere, simulate_spheres  # noqa: E402
 
 RADII_MM = (1, 2, 4, 8, 16)
-
-
-def load() -> str:
-    return "load {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
 
 
 def throughput(photons: int) -> None:
@@ -152,6 +150,7 @@ def main(argv=None) -> None:
     ap.add_argument("--peer-material", default="2,1,0.1", help="radius mm, sigma_s, sigma_a 1/mm")
     ap.add_argument("--threads", type=int, default=1, help="Mitsuba threads (0: all cores)")
     args = ap.parse_args(argv)
+    print(describe())
     print(f"[{load()}] {os.cpu_count()} cores", flush=True)
     throughput(args.photons)
     peer(tuple(float(x) for x in args.peer_material.split(",")), args.peer_photons, args.threads)

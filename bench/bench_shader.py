@@ -13,20 +13,27 @@ framebuffer, the same for both, so the ratio understates the difference in shadi
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from cdrf_bake import preview
-from cdrf_bake.export.shaders import ShaderOptions, generate
-from cdrf_bake.lut import LutOptions, bake_generic
-from cdrf_bake.model import reflectance
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import describe, load  # noqa: E402
+from cdrf_bake import preview  # noqa: E402
+from cdrf_bake.export.shaders import ShaderOptions, generate  # noqa: E402
+from cdrf_bake.lut import LutOptions, bake_generic  # noqa: E402
+from cdrf_bake.model import reflectance  # noqa: E402
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", type=int, default=2048)
     n = ap.parse_args().size
+    print(describe())
+    print(f"[{load()}]", flush=True)
     lut = bake_generic(LutOptions(), measure=False)
     snippet = generate(ShaderOptions("glsl"), (lut,))
     ctx = preview.gl_context()
@@ -43,6 +50,7 @@ def main() -> None:
         times[func] = float(np.median(frames))
         print(f"{'cdrf_' + func:<16}{times[func] * 1e3:>12.1f}{np.abs(g.image - exact).max():>16.2e}")
     print(f"analytic / LUT time ratio: {times['analytic'] / times['eval']:.2f}")
+    print(f"[{load()}]")
 
 
 if __name__ == "__main__":

@@ -13,20 +13,24 @@ trimesh.load(process=False) and welded by exact position.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
-from cdrf_bake.isolate import run_isolated
-from cdrf_bake.mesh import Mesh
-from cdrf_bake.simplify import SimplifyOptions, _quality_worker, simplify
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import describe, load  # noqa: E402
+from cdrf_bake.isolate import run_isolated  # noqa: E402
+from cdrf_bake.mesh import Mesh  # noqa: E402
+from cdrf_bake.simplify import SimplifyOptions, _quality_worker, simplify  # noqa: E402
 
 DRAGON = Path(__file__).resolve().parents[2] / "shared" / "corpus" / "lm_dragon.obj"
 
 
-def load(path: Path) -> Mesh:
+def read(path: Path) -> Mesh:
     m = trimesh.load(path, process=False, force="mesh")
     v, inverse = np.unique(np.asarray(m.vertices, np.float64), axis=0, return_inverse=True)
     return Mesh(v, inverse.reshape(-1)[np.asarray(m.faces, np.int64)])
@@ -56,7 +60,9 @@ def main() -> None:
     ap.add_argument("--ratios", default="0.5,0.1,0.02")
     ap.add_argument("--repeat", type=int, default=1)
     args = ap.parse_args()
-    mesh = load(args.mesh)
+    print(describe())
+    print(f"[{load()}]", flush=True)
+    mesh = read(args.mesh)
     ratios = [float(r) for r in args.ratios.split(",")]
     run_isolated(len, [], stage="bench")  # start the fork server outside the timings
 
@@ -85,6 +91,7 @@ def main() -> None:
     for label, t in rows:
         print(f"| {label} | {t:.2f} |")
     print(f"| worker overhead | {rows[1][1] - rows[0][1]:+.2f} |")
+    print(f"[{load()}]")
 
 
 if __name__ == "__main__":

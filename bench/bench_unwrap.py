@@ -29,7 +29,10 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
+from _machine import describe, load  # noqa: E402
 from cdrf_bake.isolate import run_isolated  # noqa: E402
 from cdrf_bake.mesh import Mesh, load_and_repair  # noqa: E402
 from cdrf_bake.simplify import SimplifyOptions, simplify  # noqa: E402
@@ -76,6 +79,8 @@ def main() -> None:
     ap.add_argument("--padding", type=int, default=4)
     args = ap.parse_args()
     opts = UnwrapOptions(resolution=args.resolution, padding=args.padding)
+    print(describe())
+    print(f"[{load()}]", flush=True)
     run_isolated(len, [], stage="bench")  # start the fork server outside the timings
     print(f"resolution {args.resolution}, padding {args.padding}, best of {args.repeat}")
     print()
@@ -95,7 +100,8 @@ def main() -> None:
               f"| {ours.stretch_l2:.3f} | {ours.overlap_texels} | {ours.degenerate_uv_faces} "
               f"| {ratio} |")
         print(f"| | | xatlas direct | {t:.2f} | {t:.2f} | 1 | {charts} | {size} | {report.utilization:.2f} "
-              f"| {l2:.3f} | {report.overlap_texels} | {report.degenerate_faces} | 1 |")
+              f"| {l2:.3f} | {report.overlap_texels} | {report.degenerate_faces} | 1 |", flush=True)
+    print(f"[{load()}]")
 
 
 if __name__ == "__main__":
