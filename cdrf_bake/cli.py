@@ -324,7 +324,7 @@ def cmd_bake(args) -> int:
                      f"LUT {se['lut_size']} {se['lut_precision']}, clamp p{se['lut_clamp'][1]:g} -> shading p99 "
                      f"{se['cdrf_p99']:.2g}" + ("" if se["met"] else " (NOT within the budget: the best rung)"))
     if st.get("skipped"):
-        lines.append(f"  skipped        {', '.join(st['skipped'])} (not needed by --outputs)")
+        lines.append(f"  skipped        {', '.join(st['skipped'])} (no requested output needs them)")
     lines += [f"  {role:<14} {o['file']}" for role, o in manifest["outputs"].items()]
     lines.append("  stages (s)     " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()))
     if args.json:

@@ -103,8 +103,11 @@ class BakeConfig:
         if unknown:
             raise InputError(f"config {p}: unknown key(s) {', '.join(unknown)} (known: {', '.join(known)})")
         for k, v in data.items():
-            if isinstance(v, list) and k in ("formats", "scales", "sigma0"):
+            if isinstance(v, list) and k in ("formats", "scales", "sigma0", "outputs"):
                 v = data[k] = ",".join(str(x) for x in v)
+            if k in ("error_budget", "lut_tolerance", "lut_clamp", "texels_per_unit") and \
+                    isinstance(v, (int, float)) and not isinstance(v, bool):
+                v = data[k] = repr(v)  # a number in TOML means the same as the flag's text
             want = known[k].type.replace(" | None", "")
             ok = {"int": isinstance(v, int) and not isinstance(v, bool), "bool": isinstance(v, bool),
                   "str": isinstance(v, str)}[want]

@@ -46,6 +46,15 @@ def test_quality_presets_set_the_knobs_and_flags_win():
     assert (default.bake.size, default.lut.width, default.lut.height, default.simplify.target_faces) == (1024, 512, 128, 20000)
 
 
+def test_toml_takes_the_new_keys_as_numbers_and_lists(tmp_path):
+    cfg = tmp_path / "bake.toml"
+    cfg.write_text('quality = "draft"\nerror_budget = 5e-3\nlut_clamp = 2.5\noutputs = ["textures", "lut"]\n')
+    plan = resolve(BakeConfig().with_overrides(BakeConfig.from_toml(cfg)))
+    assert (plan.quality, plan.error_budget, plan.lut_clamp, plan.outputs) == ("draft", 5e-3, ("sigma", 2.5),
+                                                                               ("textures", "lut"))
+    assert plan.preview is None and plan.bake.size == 512
+
+
 def test_bad_quality_budget_clamp_and_outputs_are_one_line_errors(torus_obj, tmp_path):
     for flags, needle in ((("--quality", "best"), "--quality"), (("--error-budget", "2"), "--error-budget"),
                           (("--error-budget", "x"), "--error-budget"), (("--lut-clamp", "p10"), "--lut-clamp"),
