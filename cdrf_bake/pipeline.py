@@ -1,14 +1,21 @@
 """The ``bake`` pipeline: stage graph, resolved options, manifest and depfile.
 
-    load -> repair -> curvature (full-resolution source) -> simplify -> unwrap
-         -> bake (texels of the low poly <- source curvature) -> LUT -> export
-         -> shaders -> preview -> manifest.json (+ depfile)
+    load -> repair -> curvature (full-resolution source; scales the mesh cannot resolve merged
+         into the finest) -> simplify -> [search: --error-budget] -> unwrap
+         -> bake (texels of the low poly <- source curvature) -> LUT (sigma range clamped at a
+         percentile of the texels) -> measure (cdrf_bake.measure) -> export -> shaders -> preview
+         -> manifest.json (+ depfile)
+
+Only the stages the requested ``outputs`` need run (``stages_run``); the
+manifest lists the others under ``stats.skipped``.  :class:`Stages` holds each
+stage's result memoised by the options it depends on, so the budget search and
+``cdrf-bake tradeoff`` share what their settings have in common.
 
 Every option lives in :class:`BakeConfig`; the CLI flags and the TOML file
 (``--config bake.toml``) set the same fields (TOML keys are the field names,
-unknown keys are errors), CLI over TOML over the defaults here.  ``resolve``
-turns a config into the options of each stage, which the manifest records in
-full.
+unknown keys are errors), CLI over TOML over the ``--quality`` preset
+(cdrf_bake.quality) over the defaults here.  ``resolve`` turns a config into
+the options of each stage, which the manifest records in full.
 
 Outputs are written into a staging folder inside OUTDIR and moved into place
 only when every stage has succeeded, the manifest last: a failed run leaves
