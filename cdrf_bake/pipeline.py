@@ -580,12 +580,21 @@ class Stages:
         self.input_path = Path(input_path)
         self._memo: dict = {}
         self.seconds: dict = {}
+        self._inner: list[float] = []  # seconds spent in upstream stages computed inside the running one
 
     def _get(self, key, compute):
         if key not in self._memo:
             t0 = time.perf_counter()
-            self._memo[key] = compute()
-            self.seconds[key] = round(time.perf_counter() - t0, 4)
+            self._inner.append(0.0)
+            try:
+                value = compute()
+            finally:
+                inner = self._inner.pop()
+            total = time.perf_counter() - t0
+            self.seconds[key] = round(total - inner, 4)  # the stage's own time, not its upstream's
+            if self._inner:
+                self._inner[-1] += total
+            self._memo[key] = value
         return self._memo[key]
 
     # keys: every option a stage's result depends on, upstream included

@@ -133,3 +133,14 @@ def test_error_budget_picks_the_cheapest_rung_within_it_and_says_what_it_measure
     assert p.returncode == 0 and "--error-budget 1e-06 not met" in p.stderr
     t = json.loads((tmp_path / "t" / "manifest.json").read_text())["stats"]["search"]
     assert not t["met"] and t["texture_size"] == 4096
+
+
+def test_stage_seconds_are_their_own_when_an_upstream_stage_runs_inside(monkeypatch):
+    """Asking for the bake first computes the unwrap inside it: the bake's seconds must not include it."""
+    import time as _time
+
+    from cdrf_bake.pipeline import Stages
+
+    st = Stages("unused")
+    st._get(("a",), lambda: st._get(("b",), lambda: _time.sleep(0.2)) or _time.sleep(0.05))
+    assert 0.19 < st.seconds[("b",)] < 0.4 and st.seconds[("a",)] < 0.15
