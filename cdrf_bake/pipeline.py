@@ -416,7 +416,7 @@ def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Pla
         from .files import check_output
 
         check_output(depfile)
-    created = _check_outdir(outdir)
+    created = check_outdir(outdir)
     run = _Run(on_event, progress)
     stage_dir = Path(tempfile.mkdtemp(prefix=".cdrf-stage-", dir=outdir))
     ok = False
@@ -444,7 +444,7 @@ def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Pla
     return manifest
 
 
-def _check_outdir(outdir: Path) -> bool:
+def check_outdir(outdir: Path) -> bool:
     """Make OUTDIR if needed (True when this call created it); WriteError if it cannot be written."""
     if outdir.exists() and not outdir.is_dir():
         raise WriteError(f"cannot write {outdir}: it is a file, not a folder")
@@ -560,7 +560,7 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run) -> tuple[dict[st
     if plan.preview is not None:
         with run.stage("preview"):
             if asset is None:
-                asset = _asset(input_path, plan, geometry, lut, loaded.info, {})
+                asset = build_asset(input_path, plan, geometry, lut, loaded.info, {})
             outputs.update(_preview(out, plan, asset, baked.image, lut, run))
     return outputs, plan
 
@@ -601,6 +601,9 @@ class Stages:
     def _k_load(self, plan):
         return ("load", plan.load)
 
+    def _k_curvature(self, plan):
+        return ("curvature", plan.load, plan.curvature)
+
     def _k_simplify(self, plan):
         return ("simplify", plan.load, plan.simplify)
 
@@ -613,6 +616,13 @@ class Stages:
 
     def _k_lut(self, plan):
         return ("lut", *self._k_bake(plan)[1:], plan.sigma0_m, plan.lut, plan.lut_clamp)
+
+    def stage_seconds(self, plan) -> dict[str, float]:
+        """Seconds of each stage the plan's LUT depends on (load ... lut), as first computed."""
+        keys = {"load": self._k_load(plan), "curvature": self._k_curvature(plan),
+                "simplify": self._k_simplify(plan), "unwrap": self._k_unwrap(plan), "bake": self._k_bake(plan),
+                "lut": self._k_lut(plan)}
+        return {name: self.seconds[k] for name, k in keys.items() if k in self.seconds}
 
     def load(self, plan):
         from .mesh import load_and_repair
@@ -631,7 +641,7 @@ class Stages:
             est = CurvatureEstimator(src.vertices, src.faces, plan.curvature.chunk)
             res = est.evaluate(plan.curvature, step)
             return res, est.finest(plan.curvature.rings)[0][est.inv]
-        return self._get(("curvature", plan.load, plan.curvature), compute)
+        return self._get(self._k_curvature(plan), compute)
 
     def merged(self, plan) -> tuple[Plan, list[float]]:
         """``plan`` with every scale that fell back to the finest fit at >= MERGE_FALLBACK of the vertices
@@ -858,7 +868,7 @@ def _export(input_path: Path, out: Path, plan: Plan, baked, geo: dict, lut, info
     if assets or "lut" in plan.outputs:
         outputs["lut"] = "lut.exr"
         write_lut(out / "lut.exr", lut)
-    asset = _asset(input_path, plan, geo, lut, info, dict(outputs), decode)
+    asset = build_asset(input_path, plan, geo, lut, info, dict(outputs), decode)
     for fmt in plan.formats if assets else ():
         name = f"{asset.name}.{fmt}"
         if fmt in ("glb", "gltf"):
@@ -872,7 +882,8 @@ def _export(input_path: Path, out: Path, plan: Plan, baked, geo: dict, lut, info
     return outputs, asset
 
 
-def _asset(input_path: Path, plan: Plan, geo: dict, lut, info, textures: dict, decode=None):
+def build_asset(input_path: Path, plan: Plan, geo: dict, lut, info, textures: dict, decode=None):
+    """The ExportAsset of a bake (what export writes and the preview renders)."""
     from .export.asset import ExportAsset
 
     return ExportAsset(

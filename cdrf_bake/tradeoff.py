@@ -91,7 +91,7 @@ def run_tradeoff(input_path, outdir, cfg, knobs=KNOBS, render_size: int = RENDER
                  on_row=None) -> dict:
     """Bake, measure and render every setting; write the report files; return the report dict."""
     from .compare import compare_renders
-    from .pipeline import Stages, _check_outdir
+    from .pipeline import Stages, check_outdir
 
     unknown = sorted(set(knobs) - set(KNOBS))
     if unknown:
@@ -100,7 +100,7 @@ def run_tradeoff(input_path, outdir, cfg, knobs=KNOBS, render_size: int = RENDER
     todo = settings(cfg, knobs)
     if progress is not None:
         progress.total = len(todo)
-    _check_outdir(outdir)
+    check_outdir(outdir)
     st = Stages(input_path)
     rows, ref_renders, ref_plan = [], None, st.merged(todo[0][3])[0]
     for name, knob, value, plan, shader in todo:
@@ -136,13 +136,13 @@ def _nan_max(*v) -> float:
 
 def _renders(st, plan, shader, size, cameras):
     """The CDRF panel under each light of LIGHTS, from ``cameras`` (None: framed on this asset)."""
-    from .pipeline import _asset
+    from .pipeline import build_asset
     from .preview import PreviewOptions, make_camera, render_asset
 
     baked, geo = st.bake(plan)
     lut = st.lut(plan)[0]
     loaded = st.load(plan)[0]
-    asset = _asset(st.input_path, plan, geo, lut, loaded.info, {})
+    asset = build_asset(st.input_path, plan, geo, lut, loaded.info, {})
     out = []
     for i, light in enumerate(LIGHTS):
         opts = PreviewOptions(size=(size, size), layout="cdrf").validate()
@@ -165,7 +165,7 @@ def _row(st, name, knob, value, plan, shader, c, ref_plan) -> dict:
     lut_stats = st.lut(plan)[1]
     err = st.error(plan, shader, truth=ref_plan)  # one truth for every row: the reference's scales and transfer
     simp = st.simplify(plan).stats
-    sec = {s: st.seconds[k] for s, k in _stage_keys(st, plan).items()}
+    sec = st.stage_seconds(plan)
     row = {"setting": name, "knob": knob, "value": value, "faces": int(simp.faces_out),
            "wall_s": round(sum(sec.values()), 3), **{f"{s}_s": round(v, 3) for s, v in sec.items()},
            "hausdorff_max_rel": simp.hausdorff_max_rel, "hausdorff_mean_rel": simp.hausdorff_mean_rel,
@@ -179,12 +179,6 @@ def _row(st, name, knob, value, plan, shader, c, ref_plan) -> dict:
             row[f"render_{part}_{q}"] = c[f"{part}_{q}"]
     row["render_excluded_fraction"] = c["excluded_fraction"]
     return {k: row.get(k) for k in COLUMNS}
-
-
-def _stage_keys(st, plan) -> dict:
-    return {"load": st._k_load(plan), "curvature": ("curvature", plan.load, plan.curvature),
-            "simplify": st._k_simplify(plan), "unwrap": st._k_unwrap(plan), "bake": st._k_bake(plan),
-            "lut": st._k_lut(plan)}
 
 
 # --- the report files ------------------------------------------------------------
