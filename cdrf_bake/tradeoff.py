@@ -233,7 +233,8 @@ def report_markdown(report: dict) -> str:
     lines = [f"# Speed/accuracy trade-off: {Path(report['input']).name}", "",
              "Reference (the highest-quality setting): " + ", ".join(f"{k} {v}" for k, v in ref.items())
              + ". Each row changes one knob from it; `preset_*` rows are `bake --quality`. Seconds per stage "
-               "were measured once per distinct stage input (shared stages are not re-run), `wall` is their sum. "
+               "were measured once per distinct stage input (shared stages are not re-run), `wall` is their sum; "
+               "they are single measurements, so differences of ~10 % are run-to-run noise (more on a busy machine). "
                "Surface errors: against the source's exact curvature and normal (p99 over 50 000 points and random "
                "lights); render errors: against the reference render from its camera, the worse of two lights. "
                "Linear radiance under a unit light; CDRF = curvature + LUT parts.", "",
