@@ -1,7 +1,7 @@
-"""`python -m cdrf_bake` runs the CLI."""
+"""`python -m cdrf_bake` runs the CLI (as the ``cdrf-bake`` program does)."""
 
 import sys
 
-from .cli import main
+from .cli import entry
 
-sys.exit(main())
+sys.exit(entry())

@@ -56,7 +56,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import DependencyError, InputError
+from .errors import DependencyError, InputError, warning
 from .mesh import Mesh, vertex_normals
 
 RASTERIZERS = ("auto", "numpy", "gl")
@@ -336,7 +336,7 @@ def _warnings(corner_uv, covered, overlap, misses, lookups, cage, transfer) -> l
     if transfer == "ray" and lookups and misses > MISS_WARN_FRACTION * lookups:
         out.append(f"bake: {misses / lookups:.1%} of cage rays missed the source within {cage:.3g} m "
                    "and used the closest point: pass a larger --cage")
-    return out
+    return [warning("W140", w) for w in out]
 
 
 # --- 1. rasterization --------------------------------------------------------

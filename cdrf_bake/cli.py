@@ -9,6 +9,7 @@ command functions so ``cdrf-bake --help`` starts instantly.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -154,11 +155,36 @@ def cmd_shader(args) -> int:
 # --- mesh front half: inspect, simplify, curvature ---------------------------
 
 def _warn(args, messages) -> None:
-    """Each warning once on stderr (with --json they travel in the JSON instead)."""
+    """Each warning once on stderr with its code (with --json they travel in the JSON instead)."""
+    from .errors import code_of
+
     if getattr(args, "json", False):
         return
     for m in dict.fromkeys(messages):
-        sys.stderr.write(f"cdrf-bake: warning[W100]: {m}\n")
+        sys.stderr.write(f"cdrf-bake: warning[{code_of(m)}]: {m}\n")
+
+
+def _coded(event: dict):
+    from .errors import warning
+
+    return warning(event.get("code", "W100"), event["message"])
+
+
+@contextlib.contextmanager
+def _stage_guard():
+    """Name the running stage if the process dies by a signal in native code that runs in-process
+    (embree, libigl, OpenEXR, usd-core, moderngl): the bake runs in a child process that this one
+    supervises when CDRF_BAKE_SUPERVISE is on (see cmd_bake's caller, main); here it only records
+    the stage in the file the supervisor reads."""
+    path = os.environ.get(_STAGE_FILE_ENV)
+
+    def guard(event: dict) -> None:
+        if path and event.get("event") == "stage" and event.get("status") == "start":
+            with contextlib.suppress(OSError):
+                with open(path, "w") as f:
+                    f.write(event["stage"])
+    yield guard
+
 
 
 def _load_repaired(args):
@@ -283,22 +309,39 @@ _BAKE_FLAGS = ("material", "sigma0", "units", "quality", "error_budget", "lut_cl
 
 
 def cmd_bake(args) -> int:
+    from .cache import StageCache
     from .pipeline import BakeConfig, resolve, run_bake, stages_run
     from .progress import Progress
 
     values = BakeConfig.from_toml(args.config) if args.config else {}
     cli = {k: getattr(args, k) for k in _BAKE_FLAGS}
     plan = resolve(BakeConfig().with_overrides(values).with_overrides(cli))
+    if args.lock_timeout is not None and not args.lock_timeout >= 0:
+        raise InputError(f"--lock-timeout must be >= 0 seconds (got {args.lock_timeout:g})")
+    cache = None if args.no_cache else StageCache(args.cache_dir)
 
     def on_event(event: dict) -> None:
         if args.json:
             print(json.dumps(event, sort_keys=True), flush=True)
         elif event.get("event") == "warning":
-            _warn(args, [event["message"]])
+            _warn(args, [_coded(event)])
+        elif event.get("event") == "waiting":
+            sys.stderr.write(f"cdrf-bake: waiting for another cdrf-bake writing {args.output} ({event['holder']})\n")
+            sys.stderr.flush()
 
-    with Progress("bake", len(stages_run(plan))) as bar:
-        manifest = run_bake(args.input, args.output, plan, on_event=on_event, progress=bar,
-                            depfile=args.depfile, extra_deps=(args.config,) if args.config else ())
+    with Progress("bake", len(stages_run(plan))) as bar, _stage_guard() as guard:
+        manifest = run_bake(args.input, args.output, plan, on_event=lambda e: (guard(e), on_event(e)),
+                            progress=bar, depfile=args.depfile,
+                            extra_deps=(args.config,) if args.config else (), cache=cache,
+                            lock_timeout=args.lock_timeout)
+    if manifest.get("up_to_date"):
+        if args.json:
+            print(json.dumps({"event": "done", "output": str(args.output), "outputs": manifest["outputs"],
+                              "up_to_date": True, "cached": list(manifest["timings"]), "timings": {},
+                              "warnings": manifest["warnings"]}, sort_keys=True))
+        else:
+            print(f"up to date: {args.output} (input, options and outputs unchanged; no stage ran)")
+        return 0
     t = manifest["timings"]
     lines = [f"baked {args.input} -> {args.output} in {sum(t.values()):.1f} s "
              f"(material {plan.material}, sigma0 {'/'.join(f'{s * 1e3:.3g}' for s in plan.sigma0_m)} mm)"]
@@ -327,8 +370,11 @@ def cmd_bake(args) -> int:
         lines.append(f"  skipped        {', '.join(st['skipped'])} (no requested output needs them)")
     lines += [f"  {role:<14} {o['file']}" for role, o in manifest["outputs"].items()]
     lines.append("  stages (s)     " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()))
+    if manifest["cached"]:
+        lines.append(f"  cached         {', '.join(manifest['cached'])} (inputs of those stages unchanged)")
     if args.json:
         print(json.dumps({"event": "done", "output": str(args.output), "outputs": manifest["outputs"],
+                          "up_to_date": False, "cached": manifest["cached"],
                           "timings": t, "warnings": manifest["warnings"]}, sort_keys=True))
     else:
         print("\n".join(lines))
@@ -427,6 +473,7 @@ def _fit_material(args):
 
 def cmd_fit(args) -> int:
     from . import fit as F
+    from .errors import warning
     from .files import check_output, write_text
     from .progress import Progress
     from .units import parse_lengths
@@ -470,9 +517,9 @@ def cmd_fit(args) -> int:
         name = mat.name
         info["material"] = {"name": mat.name, "sigma_s_prime_per_mm": list(mat.sigma_s_prime),
                             "sigma_a_per_mm": list(mat.sigma_a), "eta": mat.eta, "g": mat.g, "source": mat.source}
-        info["warnings_input"] = [f"r = {r * 1e3:.3g} mm is under 2 transport lengths in {F.CHANNELS[c]} "
-                                  f"(1/sigma_t' = {1e3 / (s + a):.3g} mm): light passes straight through; "
-                                  "the fit is not meaningful there"
+        info["warnings_input"] = [warning("W180", f"r = {r * 1e3:.3g} mm is under 2 transport lengths in "
+                                          f"{F.CHANNELS[c]} (1/sigma_t' = {1e3 / (s + a):.3g} mm): light passes "
+                                          "straight through; the fit is not meaningful there")
                                   for r in ref.radii_m for c, (s, a) in enumerate(zip(mat.sigma_s_prime_m, mat.sigma_a_m))
                                   if r * (s + a) < 2.0]
     if args.save_reference:
@@ -678,6 +725,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--view-dir", help="preview camera direction X,Y,Z (where it looks)")
     b.add_argument("--units", choices=units, help="unit of OBJ/PLY/STL/OFF numbers (default m)")
     b.add_argument("--depfile", help="also write a Make/Ninja depfile here")
+    b.add_argument("--no-cache", action="store_true", help="compute every stage (default: reuse stage results "
+                   "cached by content hash, and the unchanged files of OUTDIR)")
+    b.add_argument("--cache-dir", help="stage cache folder (default $XDG_CACHE_HOME/cdrf-bake/stages)")
+    b.add_argument("--lock-timeout", type=float, metavar="SECONDS",
+                   help="give up (exit 4) if another cdrf-bake writing OUTDIR has not finished by then "
+                   "(default: wait; 0: fail at once)")
     b.add_argument("--json", action="store_true", help="one JSON object per line: stage events, then the result")
     b.set_defaults(func=cmd_bake)
 
@@ -778,9 +831,83 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:  # a bug: still one line, unless debugging
         if os.environ.get("CDRF_BAKE_DEBUG", "") not in ("", "0"):
             raise
-        sys.stderr.write(f"cdrf-bake: internal error: {type(e).__name__}: {e} (set CDRF_BAKE_DEBUG=1 for details)\n")
+        sys.stderr.write(f"cdrf-bake: error[E900]: internal error: {type(e).__name__}: {e} "
+                         "(set CDRF_BAKE_DEBUG=1 for details)\n")
         return EXIT_INTERNAL
 
 
+_SUPERVISED_ENV = "CDRF_BAKE_SUPERVISED"
+_STAGE_FILE_ENV = "CDRF_BAKE_STAGE_FILE"
+SUPERVISED = ("bake",)  # commands whose in-process native code (embree, OpenEXR, usd-core, moderngl) can crash
+
+
+def entry() -> int:
+    """The ``cdrf-bake`` program: ``main``, with a ``bake`` run in a supervised child process.
+
+    A native library that crashes in-process (a signal in embree, libigl, OpenEXR, usd-core or
+    moderngl; xatlas and pymeshlab already run in isolated workers, cdrf_bake.isolate) would end
+    the program with no message.  The supervisor, which imports nothing heavy, reports it as one
+    line naming the stage that was running (E501, exit 6); the child's outputs are staged beside
+    OUTDIR and never swapped in, so OUTDIR is as it was.  The child dies with its supervisor
+    (PR_SET_PDEATHSIG), so killing ``cdrf-bake`` stops the bake.  CDRF_BAKE_ISOLATE=0 runs in-process.
+    """
+    argv = sys.argv[1:]
+    command = next((a for a in argv if not a.startswith("-")), None)
+    if os.environ.get(_SUPERVISED_ENV):
+        _die_with_parent()
+        return main(argv)
+    if command not in SUPERVISED or os.environ.get("CDRF_BAKE_ISOLATE", "").lower() in ("0", "false", "no", "off"):
+        return main(argv)
+    return _supervise(argv)
+
+
+def _supervise(argv: list[str]) -> int:
+    import signal
+    import subprocess
+    import tempfile
+
+    fd, stage_file = tempfile.mkstemp(prefix="cdrf-bake-stage-")
+    os.close(fd)
+    env = {**os.environ, _SUPERVISED_ENV: str(os.getpid()), _STAGE_FILE_ENV: stage_file}
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "cdrf_bake", *argv], env=env)
+        forward = lambda signum, frame: proc.send_signal(signum)  # noqa: E731
+        signal.signal(signal.SIGTERM, forward)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C reaches the child itself
+        code = proc.wait()
+        stage = ""
+        with contextlib.suppress(OSError):
+            stage = Path(stage_file).read_text().strip()
+    finally:
+        os.unlink(stage_file)
+    if code >= 0:
+        return code
+    import signal as sig
+
+    try:
+        name = sig.Signals(-code).name
+    except ValueError:
+        name = f"signal {-code}"
+    if -code in (sig.SIGTERM, sig.SIGKILL, sig.SIGINT):
+        sys.stderr.write(f"cdrf-bake: error[E501]: {argv[0] if argv else 'bake'} was stopped by {name} in stage "
+                         f"{stage or 'start-up'}; OUTDIR is as it was\n")
+    else:
+        sys.stderr.write(f"cdrf-bake: error[E501]: stage {stage or 'start-up'}: the bake process died by {name} "
+                         "in native code (embree, libigl, OpenEXR, usd-core or moderngl); OUTDIR is as it was. "
+                         "Please report it with the input\n")
+    return 6
+
+
+def _die_with_parent() -> None:
+    """Linux: SIGKILL this process when its supervisor dies."""
+    import ctypes
+
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, 9)  # PR_SET_PDEATHSIG, SIGKILL
+        if str(os.getppid()) != os.environ.get(_SUPERVISED_ENV):  # the supervisor died before prctl
+            os._exit(6)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

@@ -40,7 +40,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from .errors import InputError
+from .errors import InputError, warning
 
 # Unknowns of each fit (without / with the constant term).
 _UNKNOWNS = {2: 5, 4: 14}
@@ -457,7 +457,7 @@ def _scale_warnings(st: ScaleStats, nv: int) -> list[str]:
         out.append(f"curvature at {where}: {st.large_scale} of {nv} vertices have scale*|H| > "
                    f"{_LARGE_RHO_KAPPA}: the scale is large against the shape there (or they sit on "
                    "sharp edges); H is biased upward by about (scale*H)^2/4")
-    return out
+    return [warning("W110", w) for w in out]
 
 
 def curvature(vertices: np.ndarray, faces: np.ndarray,

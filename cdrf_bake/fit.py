@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, warning
 from .model import reflectance
 
 NORMALIZATIONS = ("flat", "free", "theta0")
@@ -430,7 +430,7 @@ def _diagnose(ref: Reference, fits, free, normalize) -> list[str]:
             out.append(f"{CHANNELS[c]}: curved surfaces are up to {abs(worst - 1) * 100:.0f} % "
                        f"{'brighter' if worst > 1 else 'darker'} than the flat surface; no single sigma0 "
                        f"represents that (free-scale sigma0 {free[c].params[0] * 1e3:.3g} mm)")
-    return out
+    return [warning("W180", w) for w in out]
 
 
 def synthetic_reference(sigma0_m, radii_m, flat=(0.85, 0.85, 0.85), bins: int = 90, noise=None,

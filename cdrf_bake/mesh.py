@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CdrfError, DependencyError, InputError
+from .errors import CdrfError, DependencyError, InputError, warning
 from .units import LENGTH_UNITS
 
 
@@ -204,7 +204,7 @@ def load(path, opts: LoadOptions = LoadOptions()) -> LoadResult:
     opts.validate()
     path = Path(path)
     if path.is_dir():
-        raise InputError(f"{path}: is a directory, not a mesh file")
+        raise InputError(f"{path}: is a directory, not a mesh file", code="E101")
     fmt = _format_of(path)
     head, size = _probe(path)
     _check_signature(path, fmt, head, size)
@@ -214,7 +214,7 @@ def load(path, opts: LoadOptions = LoadOptions()) -> LoadResult:
     else:
         scale, units = raw.metres_per_unit, raw.source_units
         if opts.units != "m":
-            raw.warnings.append(f"--units {opts.units} ignored: {fmt} states its own units ({units})")
+            raw.warnings.append(warning("W101", f"--units {opts.units} ignored: {fmt} states its own units ({units})"))
     mesh = _validated(path, raw)
     if scale != 1.0:
         mesh = Mesh(mesh.vertices * scale, mesh.faces, mesh.corner_uv)
@@ -239,7 +239,7 @@ def _format_of(path: Path) -> str:
     if fmt is None:
         known = ", ".join(sorted(FORMATS))
         what = f"extension {path.suffix!r}" if path.suffix else "no extension"
-        raise InputError(f"{path}: unsupported mesh format ({what}); supported: {known}")
+        raise InputError(f"{path}: unsupported mesh format ({what}); supported: {known}", code="E102")
     return fmt
 
 
@@ -250,9 +250,9 @@ def _probe(path: Path) -> tuple[bytes, int]:
             head = f.read(4096)
             size = f.seek(0, io.SEEK_END)
     except OSError as e:
-        raise InputError(f"{path}: cannot read: {e.strerror or e}") from None
+        raise InputError(f"{path}: cannot read: {e.strerror or e}", code="E101") from None
     if size == 0:
-        raise InputError(f"{path}: file is empty (0 bytes)")
+        raise InputError(f"{path}: file is empty (0 bytes)", code="E102")
     return head, size
 
 
@@ -287,13 +287,13 @@ def _check_signature(path: Path, fmt: str, head: bytes, size: int) -> None:
     if sniffed is not None and sniffed not in _ACCEPTS[fmt]:
         kind, ext = _SNIFF_NAMES[sniffed]
         raise InputError(f"{path}: looks like a {kind} file, not {path.suffix}: "
-                         f"rename it to {path.with_suffix(ext).name}")
+                         f"rename it to {path.with_suffix(ext).name}", code="E102")
     if fmt == "ply" and sniffed != "ply":
-        raise InputError(f"{path}: not a PLY file (it does not start with a 'ply' line)")
+        raise InputError(f"{path}: not a PLY file (it does not start with a 'ply' line)", code="E102")
     if fmt == "off" and not _OFF_HEADER.match(head):
-        raise InputError(f"{path}: not an OFF file (no 'OFF' header line)")
+        raise InputError(f"{path}: not an OFF file (no 'OFF' header line)", code="E102")
     if fmt == "glb" and size < 20:
-        raise InputError(f"{path}: truncated GLB ({size} bytes, the header alone is 20)")
+        raise InputError(f"{path}: truncated GLB ({size} bytes, the header alone is 20)", code="E102")
     if fmt == "stl":
         _check_stl(path, head, size)
 
@@ -310,10 +310,10 @@ def _check_stl(path: Path, head: bytes, size: int) -> None:
         return
     if count is None:
         raise InputError(f"{path}: not an STL file: too short for binary ({size} bytes) "
-                         "and not ASCII (no 'solid' line)")
+                         "and not ASCII (no 'solid' line)", code="E102")
     raise InputError(f"{path}: truncated or invalid STL: not ASCII (no 'solid' line), and as binary "
                      f"its header says {count} triangles = {84 + 50 * count} bytes, "
-                     f"but the file has {size}")
+                     f"but the file has {size}", code="E102")
 
 
 def _validated(path: Path, raw: _Raw) -> Mesh:
@@ -324,20 +324,20 @@ def _validated(path: Path, raw: _Raw) -> Mesh:
         if raw.points_only or len(v):
             n = raw.points_only or len(v)
             raise InputError(f"{path}: has {n} vertices but no faces (only points or lines): "
-                             "a surface mesh is needed")
-        raise InputError(f"{path}: no faces found (empty, or not a valid {path.suffix[1:].upper()} file)")
+                             "a surface mesh is needed", code="E104")
+        raise InputError(f"{path}: no faces found (empty, or not a valid {path.suffix[1:].upper()} file)", code="E104")
     bad = ~np.isfinite(v).all(axis=1)
     if bad.any():
-        raise InputError(f"{path}: {int(bad.sum())} of {len(v)} vertices have NaN or infinite coordinates")
+        raise InputError(f"{path}: {int(bad.sum())} of {len(v)} vertices have NaN or infinite coordinates", code="E103")
     out = (f < 0) | (f >= len(v))
     if out.any():
         raise InputError(f"{path}: {int(out.any(axis=1).sum())} faces have vertex indices outside "
-                         f"0..{len(v) - 1}")
+                         f"0..{len(v) - 1}", code="E102")
     uv = raw.corner_uv
     if uv is not None:
         uv = np.ascontiguousarray(uv, dtype=np.float64).reshape(len(f), 3, 2)
         if not np.isfinite(uv).all():
-            raw.warnings.append("UVs contain NaN or infinite values: UVs dropped")
+            raw.warnings.append(warning("W103", "UVs contain NaN or infinite values: UVs dropped"))
             uv = None
     return Mesh(v, f, uv)
 
@@ -351,7 +351,7 @@ def _unit_warnings(extent_m: float, units: str) -> list[str]:
     best = min(LOAD_UNITS, key=lambda u: abs(np.log(in_file_units * LENGTH_UNITS[u] / _TYPICAL_EXTENT)))
     if best == units:
         return []
-    return [f"extent {extent_m:.3g} m suggests {_UNIT_NAMES[best]}: pass --units {best}"]
+    return [warning("W101", f"extent {extent_m:.3g} m suggests {_UNIT_NAMES[best]}: pass --units {best}")]
 
 
 def _unique(items: list[str]) -> list[str]:
@@ -366,17 +366,17 @@ def _library_errors(path: Path, fmt: str):
     except CdrfError:
         raise
     except MemoryError:
-        raise InputError(f"{path}: out of memory reading it as {fmt.upper()} (corrupt counts?)") from None
+        raise InputError(f"{path}: out of memory reading it as {fmt.upper()} (corrupt counts?)", code="E102") from None
     except FileNotFoundError as e:
         raise InputError(f"{path}: cannot read as {fmt.upper()}: a file it refers to is missing "
-                         f"({e.filename or e})") from None
+                         f"({e.filename or e})", code="E102") from None
     except IndexError as e:
-        raise InputError(f"{path}: cannot read as {fmt.upper()}: an index is out of range ({_first_line(e)})") from None
+        raise InputError(f"{path}: cannot read as {fmt.upper()}: an index is out of range ({_first_line(e)})", code="E102") from None
     except Exception as e:  # noqa: BLE001 - the libraries raise anything at all
         why = _first_line(e)
         if "bad_alloc" in why:
             why = "it asks for more memory than the file can hold (corrupt array sizes?)"
-        raise InputError(f"{path}: cannot read as {fmt.upper()}: {why}") from None
+        raise InputError(f"{path}: cannot read as {fmt.upper()}: {why}", code="E102") from None
 
 
 def _first_line(e: BaseException) -> str:
@@ -427,7 +427,7 @@ def _read_trimesh(path: Path, head: bytes) -> _Raw:
     with _library_errors(path, fmt), _captured(notes):
         scene = trimesh.load_scene(str(path), file_type=fmt, process=False, **kwargs)
     raw = _flatten_scene(path, scene)
-    raw.warnings += [f"trimesh: {n}" for n in notes]
+    raw.warnings += [warning("W104", f"trimesh: {n}") for n in notes]
     raw.file_vertices, raw.file_faces, raw.polygons_triangulated = _file_counts(path, fmt, head, len(raw.faces))
     raw.nodes = 0
     return raw
@@ -483,7 +483,7 @@ def _flatten_scene(path: Path, scene) -> _Raw:
         v = np.asarray(g.vertices, dtype=np.float64)
         f = np.asarray(g.faces, dtype=np.int64).reshape(-1, 3)
         if len(f) and (f.min() < 0 or f.max() >= len(v)):  # checked per part: offsets would hide it
-            raise InputError(f"{path}: {name}: faces index vertices outside 0..{len(v) - 1}")
+            raise InputError(f"{path}: {name}: faces index vertices outside 0..{len(v) - 1}", code="E102")
         t = np.asarray(transform, dtype=np.float64)
         if not np.allclose(t, np.eye(4)):
             v = v @ t[:3, :3].T + t[:3, 3]
@@ -498,9 +498,9 @@ def _flatten_scene(path: Path, scene) -> _Raw:
         offset += len(v)
     warns = []
     if skipped:
-        warns.append(f"skipped {skipped} line or curve geometries (only surfaces are read)")
+        warns.append(warning("W102", f"skipped {skipped} line or curve geometries (only surfaces are read)"))
     if points and faces:
-        warns.append(f"skipped {points} point-cloud vertices (only surfaces are read)")
+        warns.append(warning("W102", f"skipped {points} point-cloud vertices (only surfaces are read)"))
     corner_uv = _merge_uvs(uvs, faces, warns)
     if not verts:
         return _Raw(np.zeros((0, 3)), np.zeros((0, 3), np.int64), None, points_only=points, warnings=warns)
@@ -514,8 +514,8 @@ def _merge_uvs(uvs: list, faces: list, warns: list) -> np.ndarray | None:
     if not have or not any(have):
         return None
     if not all(have):
-        warns.append(f"only {sum(have)} of {len(have)} primitives have UVs: UVs dropped "
-                     "(the unwrap stage makes a complete set)")
+        warns.append(warning("W103", f"only {sum(have)} of {len(have)} primitives have UVs: UVs dropped "
+                             "(the unwrap stage makes a complete set)"))
         return None
     return np.concatenate([u for u, f in zip(uvs, faces) if len(f)])
 
@@ -542,12 +542,12 @@ def _read_gltf(path: Path, head: bytes) -> _Raw:
             scene = trimesh.load_scene(str(path), file_type=fmt, resolver=resolver, process=False)
     undecoded = [n for n in notes if "didn't decode" in n or "failed to process extension" in n]
     if undecoded:
-        raise InputError(f"{path}: {undecoded[0]}")
+        raise InputError(f"{path}: {undecoded[0]}", code="E102")
     raw = _flatten_scene(path, scene)
-    raw.warnings += [f"trimesh: {n}" for n in notes]
+    raw.warnings += [warning("W104", f"trimesh: {n}") for n in notes]
     skipped = sum(c for m, c in modes.items() if m not in (_GL_TRIANGLES, _GL_TRIANGLE_STRIP, _GL_TRIANGLE_FAN))
     if skipped:
-        raw.warnings.append(f"skipped {skipped} point or line primitives (only triangles are read)")
+        raw.warnings.append(warning("W102", f"skipped {skipped} point or line primitives (only triangles are read)"))
     raw.metres_per_unit, raw.source_units = 1.0, "m"
     with contextlib.suppress(LookupError, TypeError):  # trimesh read it, so it is only a count
         raw.file_vertices = sum(tree["accessors"][p["attributes"]["POSITION"]]["count"]
@@ -564,26 +564,26 @@ def _gltf_json(path: Path, fmt: str, data: bytes) -> tuple[dict, list[bytes]]:
         try:
             return json.loads(data.decode("utf-8")), []
         except (UnicodeDecodeError, ValueError) as e:
-            raise InputError(f"{path}: not valid glTF JSON ({_first_line(e)})") from None
+            raise InputError(f"{path}: not valid glTF JSON ({_first_line(e)})", code="E102") from None
     hint = (" (it contains U+FFFD replacement bytes: it was re-encoded as UTF-8 text, "
             "e.g. committed to git as text)") if b"\xef\xbf\xbd" in data else ""
     magic, version, length = struct.unpack_from("<4sII", data, 0)
     if magic != b"glTF":
-        raise InputError(f"{path}: not a GLB file (no glTF magic){hint}")
+        raise InputError(f"{path}: not a GLB file (no glTF magic){hint}", code="E102")
     if version != 2:
-        raise InputError(f"{path}: GLB version {version} is not supported (glTF 2.0 only){hint}")
+        raise InputError(f"{path}: GLB version {version} is not supported (glTF 2.0 only){hint}", code="E102")
     if length > len(data):
         raise InputError(f"{path}: truncated or corrupt GLB: header says {length} bytes, "
-                         f"file has {len(data)}{hint}")
+                         f"file has {len(data)}{hint}", code="E102")
     json_len, json_type = struct.unpack_from("<I4s", data, 12)
     if json_type != b"JSON" or 20 + json_len > length:
-        raise InputError(f"{path}: corrupt GLB: the first chunk is not a JSON chunk{hint}")
+        raise InputError(f"{path}: corrupt GLB: the first chunk is not a JSON chunk{hint}", code="E102")
     try:
         tree = json.loads(data[20:20 + json_len].decode("utf-8"))
     except (UnicodeDecodeError, ValueError) as e:
-        raise InputError(f"{path}: corrupt GLB: its JSON chunk does not parse ({_first_line(e)}){hint}") from None
+        raise InputError(f"{path}: corrupt GLB: its JSON chunk does not parse ({_first_line(e)}){hint}", code="E102") from None
     if not isinstance(tree, dict):
-        raise InputError(f"{path}: corrupt GLB: its JSON chunk is not an object{hint}")
+        raise InputError(f"{path}: corrupt GLB: its JSON chunk is not an object{hint}", code="E102")
     return tree, [data[20 + json_len + ((4 - json_len % 4) % 4):length]]
 
 
@@ -667,13 +667,13 @@ def _read_usd_here(path: Path, head: bytes) -> _Raw:
     with _library_errors(path, "usd"), _native_stderr(native), _address_space_limit(budget):
         stage = Usd.Stage.Open(str(path))
         if stage is None:
-            raise InputError(f"{path}: USD could not open the stage")
+            raise InputError(f"{path}: USD could not open the stage", code="E102")
         time_code = Usd.TimeCode.EarliestTime()
         parts, warns, nodes = [], [], 0
         for prim in stage.Traverse(Usd.TraverseInstanceProxies()):
             nodes += 1
             if prim.IsA(UsdGeom.PointInstancer):
-                warns.append("skipped PointInstancer prims (instanced geometry is not expanded)")
+                warns.append(warning("W102", "skipped PointInstancer prims (instanced geometry is not expanded)"))
             if not prim.IsA(UsdGeom.Mesh):
                 continue
             img = UsdGeom.Imageable(prim)
@@ -685,11 +685,11 @@ def _read_usd_here(path: Path, head: bytes) -> _Raw:
         metres = float(UsdGeom.GetStageMetersPerUnit(stage))
         authored = UsdGeom.StageHasAuthoredMetersPerUnit(stage)
         up_axis = str(UsdGeom.GetStageUpAxis(stage))
-    warns += [f"usd: {line}" for line in native]
+    warns += [warning("W104", f"usd: {line}") for line in native]
     if not authored:
-        warns.append(f"metersPerUnit is not authored: using the USD fallback {metres:g}")
+        warns.append(warning("W101", f"metersPerUnit is not authored: using the USD fallback {metres:g}"))
     if not metres > 0:
-        raise InputError(f"{path}: metersPerUnit must be > 0 (got {metres})")
+        raise InputError(f"{path}: metersPerUnit must be > 0 (got {metres})", code="E102")
     parts = [p for p in parts if p is not None]
     if not parts:
         return _Raw(np.zeros((0, 3)), np.zeros((0, 3), np.int64), None, nodes=nodes, warnings=warns)
@@ -786,12 +786,12 @@ def _usd_mesh(path: Path, mesh, time_code, warns: list):
     name = mesh.GetPath()
     if counts.sum() != len(indices) or (counts < 0).any():
         raise InputError(f"{path}: faceVertexCounts of {name} sum to {counts.sum()}, "
-                         f"but it has {len(indices)} faceVertexIndices")
+                         f"but it has {len(indices)} faceVertexIndices", code="E102")
     corners = _fan_corners(counts)  # (t, 3) positions into faceVertexIndices
     if (counts < 3).any():
-        warns.append(f"{name}: skipped {int((counts < 3).sum())} faces with fewer than 3 vertices")
+        warns.append(warning("W102", f"{name}: skipped {int((counts < 3).sum())} faces with fewer than 3 vertices"))
     if len(indices) and (indices.min() < 0 or indices.max() >= len(v)):
-        raise InputError(f"{path}: faceVertexIndices of {name} are outside 0..{len(v) - 1}")
+        raise InputError(f"{path}: faceVertexIndices of {name} are outside 0..{len(v) - 1}", code="E102")
     faces = indices[corners]
     uv = _usd_uv(mesh, time_code, len(v), len(indices), corners, faces, warns)
     world = np.array(mesh.ComputeLocalToWorldTransform(time_code), dtype=np.float64)
@@ -830,14 +830,14 @@ def _usd_uv(mesh, time_code, n_points, n_corners, corners, faces, warns):
     st = np.asarray(values, dtype=np.float64)
     interp = pv.GetInterpolation()
     if st.ndim != 2 or st.shape[1] != 2:
-        warns.append(f"{mesh.GetPath()}: {pv.GetName()} is {pv.GetTypeName()}, not 2D: not used as UVs")
+        warns.append(warning("W103", f"{mesh.GetPath()}: {pv.GetName()} is {pv.GetTypeName()}, not 2D: not used as UVs"))
         return None
     if interp == UsdGeom.Tokens.faceVarying and len(st) == n_corners:
         return st[corners]
     if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(st) == n_points:
         return st[faces]
-    warns.append(f"{mesh.GetPath()}: {pv.GetName()} has {interp} interpolation with {len(st)} values: "
-                 "not used as UVs")
+    warns.append(warning("W103", f"{mesh.GetPath()}: {pv.GetName()} has {interp} interpolation with "
+                         f"{len(st)} values: not used as UVs"))
     return None
 
 
@@ -1065,7 +1065,7 @@ def repair(mesh: Mesh, opts: RepairOptions = RepairOptions()) -> RepairResult:
     unique, opposite = _first_unique_faces(fw[kept], n_in)
     kept = kept[unique]
     if len(kept) == 0:
-        raise InputError(f"repair: all {m_in} faces are degenerate (zero area): nothing is left")
+        raise InputError(f"repair: all {m_in} faces are degenerate (zero area): nothing is left", code="E104")
 
     used = np.zeros(n_in, dtype=bool)
     used[fw[kept].reshape(-1)] = True
@@ -1113,7 +1113,7 @@ def load_and_repair(path, load_opts: LoadOptions = LoadOptions(),
     try:
         return loaded, repair(loaded.mesh, repair_opts)
     except InputError as e:
-        raise InputError(f"{path}: {e}") from None
+        raise InputError(f"{path}: {e}", code=e.code) from None
 
 
 def _check_mesh(mesh: Mesh) -> None:
@@ -1124,9 +1124,9 @@ def _check_mesh(mesh: Mesh) -> None:
     if not (isinstance(f, np.ndarray) and f.ndim == 2 and f.shape[1] == 3 and np.issubdtype(f.dtype, np.integer)):
         raise InputError(f"mesh faces must be an (m, 3) integer array (got {getattr(f, 'shape', f)})")
     if len(f) == 0:
-        raise InputError("mesh has no faces")
+        raise InputError("mesh has no faces", code="E104")
     if not np.isfinite(v).all():
-        raise InputError("mesh has NaN or infinite vertex coordinates")
+        raise InputError("mesh has NaN or infinite vertex coordinates", code="E103")
     if f.min() < 0 or f.max() >= len(v):
         raise InputError(f"mesh faces index vertices outside 0..{len(v) - 1}")
     if uv is not None and (not isinstance(uv, np.ndarray) or uv.shape != (len(f), 3, 2)):

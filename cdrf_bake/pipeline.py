@@ -33,7 +33,6 @@ import contextlib
 import json
 import os
 import shutil
-import tempfile
 import time
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
@@ -42,7 +41,7 @@ from typing import Callable
 import numpy as np
 
 from . import __version__
-from .errors import InputError, WriteError
+from .errors import InputError, WriteError, code_of, warning
 from .units import parse_scales, parse_vector
 
 FORMATS = ("glb", "gltf", "usda", "usdc", "usdz")
@@ -101,14 +100,14 @@ class BakeConfig:
         try:
             data = tomllib.loads(p.read_text())
         except OSError as e:
-            raise InputError(f"cannot read config {p}: {e.strerror or e}") from None
+            raise InputError(f"cannot read config {p}: {e.strerror or e}", code="E105") from None
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-            raise InputError(f"config {p}: not valid TOML ({e})") from None
+            raise InputError(f"config {p}: not valid TOML ({e})", code="E105") from None
         data = data.get("bake", data)  # keys at the top level or under [bake]
         known = {f.name: f for f in fields(cls)}
         unknown = sorted(set(data) - set(known))
         if unknown:
-            raise InputError(f"config {p}: unknown key(s) {', '.join(unknown)} (known: {', '.join(known)})")
+            raise InputError(f"config {p}: unknown key(s) {', '.join(unknown)} (known: {', '.join(known)})", code="E105")
         for k, v in data.items():
             if isinstance(v, list) and k in ("formats", "scales", "sigma0", "outputs"):
                 v = data[k] = ",".join(str(x) for x in v)
@@ -119,7 +118,7 @@ class BakeConfig:
             ok = {"int": isinstance(v, int) and not isinstance(v, bool), "bool": isinstance(v, bool),
                   "str": isinstance(v, str)}[want]
             if not ok:
-                raise InputError(f"config {p}: {k} must be {'true or false' if want == 'bool' else 'an integer' if want == 'int' else 'a string'} (got {v!r})")
+                raise InputError(f"config {p}: {k} must be {'true or false' if want == 'bool' else 'an integer' if want == 'int' else 'a string'} (got {v!r})", code="E105")
         return data
 
     def with_overrides(self, values: dict) -> "BakeConfig":
@@ -168,8 +167,8 @@ class Plan:
 
         fitted = materials.get(self.material).fitted or {}
         bad = [f"{'RGB'[c]} {r:.2f}" for c, r in enumerate(fitted.get("rms", ())) if r > 0.1]
-        return [f"material {self.material}: one Gaussian fits it poorly (fit RMS {', '.join(bad)} of the flat "
-                "reflectance; see cdrf-bake materials): expect the blur to be approximate"] if bad else []
+        return [warning("W160", f"material {self.material}: one Gaussian fits it poorly (fit RMS {', '.join(bad)} "
+                        "of the flat reflectance; see cdrf-bake materials): expect the blur to be approximate")] if bad else []
 
     def as_dict(self) -> dict:
         def opts(o):
@@ -376,98 +375,182 @@ class _Run:
         self.timings: dict[str, float] = {}
         self.stats: dict[str, dict] = {}
         self.warnings: list[str] = []
+        self.cached: list[str] = []  # stages whose results came from the cache or the previous OUTDIR
         self.on_event = on_event or (lambda e: None)
         self.progress = progress
 
     @contextlib.contextmanager
-    def stage(self, name: str):
-        """Time the block as stage ``name``; report start and done (not done when it raises)."""
+    def stage(self, name: str, st: "Stages | None" = None):
+        """Time the block as stage ``name``; report start and done (not done when it raises).  With
+        ``st``, the stage counts as cached when it computed nothing; the block may also set
+        ``self.cached`` itself (files reused from the previous OUTDIR)."""
         t0 = time.perf_counter()
+        before = st.computed if st is not None else None
         self.on_event({"event": "stage", "stage": name, "status": "start"})
         yield
         dt = round(time.perf_counter() - t0, 4)
         self.timings[name] = dt
-        self.on_event({"event": "stage", "stage": name, "status": "done", "seconds": dt})
+        if before is not None and st.computed == before and name not in self.cached:
+            self.cached.append(name)
+        self.on_event({"event": "stage", "stage": name, "status": "done", "seconds": dt,
+                       "cached": name in self.cached})
         if self.progress is not None:
-            self.progress.step(name)
+            self.progress.step(name + (" (cached)" if name in self.cached else ""))
 
     def warn(self, messages) -> None:
         for m in messages:
             if m not in self.warnings:
                 self.warnings.append(m)
-                self.on_event({"event": "warning", "message": m})
+                self.on_event({"event": "warning", "code": code_of(m), "message": str(m)})
 
 
 def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Plan,
              on_event: Callable[[dict], None] | None = None, progress=None,
-             depfile: str | os.PathLike | None = None, extra_deps: tuple = ()) -> dict:
-    """Run every stage of ``plan`` on ``input_path``; write OUTDIR; return the manifest dict.
+             depfile: str | os.PathLike | None = None, extra_deps: tuple = (),
+             cache=None, lock_timeout: float | None = None) -> dict:
+    """Run every stage of ``plan`` on ``input_path``; replace OUTDIR as a whole; return the manifest.
 
     on_event: called with one JSON-ready dict per stage start/end, warning and inner progress step.
     progress: a cdrf_bake.progress.Progress over STAGES (terminal display), or None.
     depfile: also write a Make/Ninja depfile: every output depends on the input and ``extra_deps``.
+    cache: a cdrf_bake.cache.StageCache for the stage results, or None.
+    lock_timeout: seconds to wait for another run holding OUTDIR (None: as long as it takes).
+
+    When OUTDIR already holds this bake (same input bytes, options and code; every output's sha256
+    as its manifest says), nothing runs and OUTDIR is not touched: the returned manifest has
+    ``up_to_date`` set.  Otherwise export, shaders and preview reuse the previous OUTDIR's files
+    when their own keys are unchanged.
     """
+    from . import outdir as od
+    from .cache import key as hash_key
     from .files import sha256
 
-    input_path, outdir = Path(input_path), Path(outdir)
+    input_path = Path(input_path)
     if not input_path.is_file():
-        raise InputError(f"cannot read {input_path}: " + ("it is a folder" if input_path.is_dir() else "no such file"))
+        raise InputError(f"cannot read {input_path}: " + ("it is a folder" if input_path.is_dir() else "no such file"),
+                         code="E101")
     if depfile is not None:
         from .files import check_output
 
         check_output(depfile)
-    created = check_outdir(outdir)
+    given = Path(outdir)
+    outdir = check_outdir(given)
     run = _Run(on_event, progress)
-    stage_dir = Path(tempfile.mkdtemp(prefix=".cdrf-stage-", dir=outdir))
-    ok = False
-    try:
-        outputs, plan = _stages(input_path, stage_dir, plan, run)
-        manifest = {
-            "tool": "cdrf-bake", "version": __version__,
-            "input": {"path": str(input_path), "sha256": sha256(input_path)},
-            "options": plan.as_dict(),
-            "outputs": {role: {"file": name, "sha256": sha256(stage_dir / name)}
-                        for role, name in sorted(outputs.items())},
-            "timings": run.timings,
-            "stats": run.stats,
-            "warnings": run.warnings,
-        }
-        _publish(stage_dir, outdir, sorted(outputs.values()), manifest)
-        ok = True
-    finally:
-        shutil.rmtree(stage_dir, ignore_errors=True)
-        if created and not ok and not any(outdir.iterdir()):
-            outdir.rmdir()  # a failed first run leaves no empty folder behind
-    if depfile is not None:
-        write_depfile(depfile, [outdir / n for n in sorted(outputs.values())] + [outdir / "manifest.json"],
-                      [input_path, *map(Path, extra_deps)])
+    st = Stages(input_path, cache=cache)
+
+    def waiting(holder: str) -> None:
+        run.on_event({"event": "waiting", "holder": holder})
+
+    with od.locked(outdir, lock_timeout, waiting):
+        od.clean_leftovers(outdir)
+        run_key = hash_key(*st.root(), "run", str(input_path), plan)
+        old = _previous(outdir)
+        if old is not None and old.get("cache", {}).get("run") == run_key and _intact(outdir, old):
+            if depfile is not None:
+                _depfile(depfile, given, old, input_path, extra_deps)
+            run.on_event({"event": "up_to_date", "output": str(outdir)})
+            return {**old, "up_to_date": True}
+        stage_dir = od.new_stage(outdir)
+        try:
+            reuse = _Reuse(outdir, old, stage_dir)
+            outputs, plan, files = _stages(input_path, stage_dir, plan, run, st, reuse)
+            manifest = {
+                "tool": "cdrf-bake", "version": __version__,
+                "input": {"path": str(input_path), "sha256": sha256(input_path)},
+                "options": plan.as_dict(),
+                "outputs": {role: {"file": name, "sha256": sha256(stage_dir / name)}
+                            for role, name in sorted(outputs.items())},
+                "timings": run.timings,
+                "cached": run.cached,
+                "stats": run.stats,
+                "warnings": [{"code": code_of(w), "message": str(w)} for w in run.warnings],
+                "cache": {"run": run_key, "files": files},
+            }
+            from .files import write_text
+
+            write_text(stage_dir / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+            od.carry_over(outdir, stage_dir, _ours(old))
+            od.sync(stage_dir)
+            od.swap_in(stage_dir, outdir)
+        finally:
+            shutil.rmtree(stage_dir, ignore_errors=True)
+        if depfile is not None:
+            _depfile(depfile, given, manifest, input_path, extra_deps)
     return manifest
 
 
-def check_outdir(outdir: Path) -> bool:
-    """Make OUTDIR if needed (True when this call created it); WriteError if it cannot be written."""
+def check_outdir(outdir: Path) -> Path:
+    """OUTDIR as it will be written (a symlink's target); its parent made if needed.  WriteError
+    if it is a file or its parent cannot be written (the staging folder and lock live there)."""
+    if outdir.is_symlink() and outdir.is_dir():
+        outdir = Path(os.path.realpath(outdir))
     if outdir.exists() and not outdir.is_dir():
         raise WriteError(f"cannot write {outdir}: it is a file, not a folder")
-    created = not outdir.exists()
+    outdir = Path(os.path.abspath(outdir))
     try:
-        outdir.mkdir(parents=True, exist_ok=True)
+        outdir.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise WriteError(f"cannot create {outdir}: {e.strerror or e}") from None
-    if not os.access(outdir, os.W_OK):
+        raise WriteError(f"cannot create {outdir.parent}: {e.strerror or e}") from None
+    if not os.access(outdir.parent, os.W_OK):
+        raise WriteError(f"cannot write {outdir}: folder {outdir.parent} is not writable")
+    if outdir.is_dir() and not os.access(outdir, os.W_OK):
         raise WriteError(f"cannot write {outdir}: folder is not writable")
-    return created
+    return outdir
 
 
-def _publish(stage_dir: Path, outdir: Path, names: list[str], manifest: dict) -> None:
-    """Move the staged outputs into OUTDIR, then write the manifest (atomically, last)."""
-    from .files import write_text
+def _previous(outdir: Path) -> dict | None:
+    """The manifest of the bake in OUTDIR, or None (no bake there, or not one of ours)."""
+    try:
+        m = json.loads((outdir / "manifest.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return m if isinstance(m, dict) and m.get("tool") == "cdrf-bake" and isinstance(m.get("outputs"), dict) else None
+
+
+def _intact(outdir: Path, manifest: dict, roles=None) -> bool:
+    """Every output (of ``roles``, default all) is in OUTDIR with the sha256 the manifest lists."""
+    from .files import sha256
 
     try:
-        for name in names:
-            os.replace(stage_dir / name, outdir / name)
-    except OSError as e:
-        raise WriteError(f"cannot write {outdir / name}: {e.strerror or e}") from None
-    write_text(outdir / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+        return all(sha256(outdir / o["file"]) == o["sha256"] for r, o in manifest["outputs"].items()
+                   if roles is None or r in roles)
+    except (OSError, KeyError, TypeError):
+        return False
+
+
+def _ours(manifest: dict | None) -> set[str]:
+    """The names in OUTDIR the bake of ``manifest`` wrote (the rest is carried over)."""
+    if manifest is None:
+        return set()
+    return {"manifest.json"} | {o.get("file") for o in manifest["outputs"].values() if isinstance(o, dict)}
+
+
+class _Reuse:
+    """The file stages (export, shaders, preview) of the previous OUTDIR, for a stage whose key is
+    unchanged: its files are hard-linked into the new folder instead of being written again."""
+
+    def __init__(self, outdir: Path, old: dict | None, stage_dir: Path):
+        self.outdir, self.stage_dir = outdir, stage_dir
+        self.files = (old or {}).get("cache", {}).get("files", {})
+        self.old = old
+
+    def take(self, name: str, k: str) -> dict | None:
+        """The previous stage's record (outputs, warnings, stats) with its files linked in, or None."""
+        rec = self.files.get(name)
+        if not rec or rec.get("key") != k or not _intact(self.outdir, self.old, set(rec["outputs"])):
+            return None
+        try:
+            for file in rec["outputs"].values():
+                if not (self.stage_dir / file).exists():
+                    os.link(self.outdir / file, self.stage_dir / file)
+        except OSError:
+            return None
+        return rec
+
+
+def _depfile(path, outdir: Path, manifest: dict, input_path: Path, extra_deps) -> None:
+    targets = [outdir / o["file"] for o in manifest["outputs"].values()] + [outdir / "manifest.json"]
+    write_depfile(path, sorted(targets), [input_path, *map(Path, extra_deps)])
 
 
 def write_depfile(path, targets: list[Path], deps: list[Path]) -> None:
@@ -478,6 +561,9 @@ def write_depfile(path, targets: list[Path], deps: list[Path]) -> None:
         return str(p).replace("\\", "\\\\").replace(" ", "\\ ").replace("#", "\\#").replace("$", "$$")
 
     text = " ".join(esc(t) for t in targets) + ": " + " ".join(esc(d) for d in deps) + "\n"
+    with contextlib.suppress(OSError, UnicodeDecodeError):
+        if Path(path).read_text(encoding="utf-8") == text:
+            return  # unchanged: its mtime stays, so a build system sees no change
     write_text(path, text)
 
 
@@ -498,71 +584,108 @@ def stages_run(plan: Plan) -> tuple[str, ...]:
     return tuple(run)
 
 
-def _stages(input_path: Path, out: Path, plan: Plan, run: _Run) -> tuple[dict[str, str], Plan]:
-    """The recipe; each phase writes into ``out``.  Returns the file names by role and the plan as run
-    (scales merged, the budget's choice)."""
+def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
+            reuse: _Reuse | None = None) -> tuple[dict[str, str], Plan, dict]:
+    """The recipe; each phase writes into ``out``.  Returns the file names by role, the plan as run
+    (scales merged, the budget's choice) and the file stages' records (key, outputs, warnings,
+    stats) for the next run's reuse."""
+    from .cache import key as hash_key
+
     todo = stages_run(plan)
     run.stats["skipped"] = [s for s in STAGES if s not in todo and s != "search"]
-    st = Stages(input_path)
     run.warn(plan.material_warnings)
-    with run.stage("load"):  # load and repair
+    with run.stage("load", st):  # load and repair
         loaded, repaired = st.load(plan)
         run.warn(loaded.info.warnings)
         run.stats["load"] = {"info": loaded.info.as_dict(), "repair": repaired.report.as_dict()}
 
-    with run.stage("curvature"):  # on the full-resolution source
+    with run.stage("curvature", st):  # on the full-resolution source
         curv, _ = st.curvature(plan, _sub(run, "curvature"))
         run.warn(curv.warnings)
         plan, merged = st.merged(plan)
         run.stats["curvature"] = {**curv.as_dict(), "merged_into_finest_m": merged,
                                   "baked_scales_m": list(plan.scales_m)}
 
-    with run.stage("simplify"):
+    with run.stage("simplify", st):
         simp = st.simplify(plan)
         run.warn(simp.stats.warnings)
         run.stats["simplify"] = simp.stats.as_dict()
 
     if plan.error_budget is not None:
-        with run.stage("search"):
+        with run.stage("search", st):
             plan, found = _search(st, plan, _sub(run, "search"))
             run.stats["search"] = found
         if not found["met"]:
-            run.warn([f"--error-budget {found['error_budget']:g} not met: the best texture and LUT measured "
-                      f"{found['cdrf_p99']:.3g} (shading p99); the mesh or the material limits it here"])
+            run.warn([warning("W170", f"--error-budget {found['error_budget']:g} not met: the best texture and LUT "
+                              f"measured {found['cdrf_p99']:.3g} (shading p99); the mesh or the material limits it here")])
 
-    with run.stage("unwrap"):
+    with run.stage("unwrap", st):
         unw = st.unwrap(plan, _sub(run, "unwrap"))
         run.warn(unw.stats.warnings)
         run.stats["unwrap"] = unw.stats.as_dict()
 
-    with run.stage("bake"):
+    with run.stage("bake", st):
         baked, geometry = st.bake(plan, _sub(run, "bake"))
         run.warn(baked.stats.warnings)
         run.stats["bake"] = baked.stats.as_dict()
 
     lut = None
     if "lut" in todo:
-        with run.stage("lut"):
+        with run.stage("lut", st):
             lut, run.stats["lut"] = st.lut(plan)
 
-    with run.stage("measure"):  # the shading error on the surface (cdrf_bake.measure)
+    with run.stage("measure", st):  # the shading error on the surface (cdrf_bake.measure)
         run.stats["measure"] = st.error(plan, "lut" if lut is not None else "analytic", also_analytic=True)
 
-    outputs, asset = {}, None
+    # the file stages: each keyed on what its files depend on; unchanged ones reuse the previous files
+    root = (*st.root(), _safe_stem(input_path))
+    keys = {"export": hash_key(*root, "export", _plan_key(plan, drop=("preview", "light_dir", "view_dir",
+                                                                      "preview_size"))),
+            "shaders": hash_key(*root, "shaders", st._k_lut(plan)),
+            "preview": hash_key(*root, "preview", _plan_key(plan, drop=("formats", "outputs")))}
+    outputs, files, asset = {}, {}, None
+
+    def file_stage(name, write):
+        rec = reuse.take(name, keys[name]) if reuse is not None else None
+        if rec is not None:
+            run.cached.append(name)
+            run.warn([warning(w["code"], w["message"]) for w in rec["warnings"]])
+            if rec.get("stats") is not None:
+                run.stats[name] = rec["stats"]
+        else:
+            n_warn = len(run.warnings)
+            rec = {"key": keys[name], "outputs": write()}
+            rec["warnings"] = [{"code": code_of(w), "message": str(w)} for w in run.warnings[n_warn:]]
+            rec["stats"] = run.stats.get(name)
+        outputs.update(rec["outputs"])
+        files[name] = rec
+
     if "export" in todo:
         with run.stage("export"):
-            outputs, asset = _export(input_path, out, plan, baked, geometry, lut, loaded.info, run)
+            def export():
+                nonlocal asset
+                written, asset = _export(input_path, out, plan, baked, geometry, lut, loaded.info, run)
+                return written
+            file_stage("export", export)
 
     if "shaders" in todo:
         with run.stage("shaders"):
-            outputs.update(_shaders(out, lut))
+            file_stage("shaders", lambda: _shaders(out, lut))
 
     if plan.preview is not None:
         with run.stage("preview"):
-            if asset is None:
-                asset = build_asset(input_path, plan, geometry, lut, loaded.info, {})
-            outputs.update(_preview(out, plan, asset, baked.image, lut, run))
-    return outputs, plan
+            def preview():
+                a = asset if asset is not None else build_asset(input_path, plan, geometry, lut, loaded.info, {})
+                return _preview(out, plan, a, baked.image, lut, run)
+            file_stage("preview", preview)
+    return outputs, plan, files
+
+
+def _plan_key(plan: Plan, drop: tuple[str, ...]) -> tuple:
+    """The plan as a key, without the fields in ``drop`` (config fields, or Plan fields)."""
+    cfg = replace(plan.config, **{f: None for f in drop if f in {x.name for x in fields(BakeConfig)}})
+    rest = {f.name: getattr(plan, f.name) for f in fields(Plan) if f.name not in drop and f.name != "config"}
+    return (cfg, tuple(sorted(rest.items())))
 
 
 MERGE_FALLBACK = 0.99  # a scale whose ball fell back to the finest fit at this share of vertices is the finest
@@ -576,14 +699,39 @@ class Stages:
     unwrap at one size, ...).  ``seconds[key]`` holds the time of the call that computed it.
     """
 
-    def __init__(self, input_path):
+    def __init__(self, input_path, cache=None):
         self.input_path = Path(input_path)
         self._memo: dict = {}
         self.seconds: dict = {}
         self._inner: list[float] = []  # seconds spent in upstream stages computed inside the running one
+        self.cache = cache  # a cdrf_bake.cache.StageCache: results of the stages in CACHED kept across runs
+        self.computed = 0  # results computed (not memoised, not from the cache): a stage with none was cached
+        self._root = None
+
+    CACHED = ("load", "curvature", "simplify", "unwrap", "bake", "lut", "samples", "error")
+
+    def root(self) -> tuple:
+        """What every key starts with: the code and libraries, and the input's content."""
+        if self._root is None:
+            from .cache import environment, input_fingerprint
+
+            self._root = (environment(), input_fingerprint(self.input_path))
+        return self._root
+
+    def disk_key(self, key) -> str:
+        from .cache import key as hash_key
+
+        return hash_key(*self.root(), key)
 
     def _get(self, key, compute):
         if key not in self._memo:
+            disk = self.cache is not None and key[0] in self.CACHED
+            if disk:
+                hit, value = self.cache.get(self.disk_key(key))
+                if hit:
+                    self.seconds.setdefault(key, 0.0)
+                    self._memo[key] = value
+                    return value
             t0 = time.perf_counter()
             self._inner.append(0.0)
             try:
@@ -595,6 +743,9 @@ class Stages:
             if self._inner:
                 self._inner[-1] += total
             self._memo[key] = value
+            self.computed += 1
+            if disk:
+                self.cache.put(self.disk_key(key), value)
         return self._memo[key]
 
     # keys: every option a stage's result depends on, upstream included

@@ -35,7 +35,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .errors import DependencyError, InputError
+from .errors import DependencyError, InputError, warning
 from .mesh import Mesh
 
 SIMPLIFIERS = ("fast", "quality", "none")
@@ -194,7 +194,7 @@ def _decimate(mesh: Mesh, target: int, opts: SimplifyOptions) -> tuple[Mesh, lis
         if opts.simplifier == "quality":
             why = f"boundaries{' and UV seams' if uv else ''} keep all their vertices"
         warnings.append(f"reached {len(out.faces)} faces, not the budget of {target}: {why}")
-    return out, warnings
+    return out, [warning("W120", w) for w in warnings]
 
 
 def _fast(mesh: Mesh, target: int) -> Mesh:

@@ -50,7 +50,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from .errors import DependencyError, InputError, NativeCrash
+from .errors import DependencyError, InputError, NativeCrash, warning
 from .mesh import Mesh
 
 METHODS = ("xatlas", "keep")
@@ -720,7 +720,7 @@ def _stats(mesh: Mesh, corner_uv: np.ndarray, report: UVReport, method: str, fal
         overlap_texels=report.overlap_texels, degenerate_uv_faces=report.degenerate_faces,
         jittered=run.jittered, crash_retried=run.crash_retried, detached_faces=run.detached,
         packs=run.packs, seconds=time.perf_counter() - t0, xatlas_seconds=run.seconds,
-        warnings=tuple(warnings))
+        warnings=tuple(warning("W130", w) for w in warnings))
 
 
 def _flag(name: str) -> str:

@@ -29,12 +29,13 @@ def sphere_obj(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def baked(sphere_obj, tmp_path_factory):
-    """Two identical bakes of the sphere (for the determinism check); (outdir, process, depfile) each."""
+    """Three identical bakes of the sphere (for the determinism check): computed, computed again
+    (--no-cache), and served from the stage cache the first filled; (outdir, process, depfile) each."""
     runs = []
-    for k in range(2):
+    for k, extra in enumerate(((), ("--no-cache",), ())):
         out = tmp_path_factory.mktemp(f"bake{k}") / "out"
         dep = out.parent / "bake.d"
-        p = run("bake", sphere_obj, "-o", out, *BAKE_ARGS, "--depfile", dep, "--json")
+        p = run("bake", sphere_obj, "-o", out, *BAKE_ARGS, "--depfile", dep, "--json", *extra)
         assert p.returncode == 0, p.stderr
         runs.append((out, p, dep))
     return runs
@@ -59,7 +60,7 @@ def test_bake_writes_every_output_with_its_hash(baked, sphere_obj):
     assert m["options"]["scales_m"] == [pytest.approx(SIGMA0)]  # grey: one scale, from sigma0
     assert m["stats"]["simplify"]["faces_out"] <= 2000
     assert m["stats"]["bake"]["nan_count"] == 0
-    assert not list(out.glob(".cdrf-stage-*"))  # the staging folder is gone
+    assert sorted(p.name for p in out.parent.iterdir()) == [".out.cdrf-lock", "bake.d", "out"]  # no staging left
     events = [json.loads(line) for line in p.stdout.splitlines()]
     assert events[-1]["event"] == "done"
     done = [e["stage"] for e in events if e.get("event") == "stage" and e["status"] == "done"]
@@ -106,18 +107,22 @@ def test_assets_pass_the_validators(baked):
 
 
 def test_bake_is_byte_identical(baked):
-    (a, *_), (b, *_) = baked
-    ma, mb = _manifest(a), _manifest(b)
-    assert ma["outputs"] == mb["outputs"]
-    for o in ma["outputs"].values():
-        assert (a / o["file"]).read_bytes() == (b / o["file"]).read_bytes(), o["file"]
-    assert _untimed(ma) == _untimed(mb)  # only the timings differ
+    """Computed twice, and once from the cache: the same bytes, and the same manifest but for timings."""
+    (a, *_), (b, *_), (c, *_) = baked
+    ma, mb, mc = _manifest(a), _manifest(b), _manifest(c)
+    assert ma["cached"] == [] and mb["cached"] == []
+    assert mc["cached"] == ["load", "curvature", "simplify", "unwrap", "bake", "lut", "measure"]
+    for m, other in ((mb, b), (mc, c)):
+        assert ma["outputs"] == m["outputs"]
+        for o in ma["outputs"].values():
+            assert (a / o["file"]).read_bytes() == (other / o["file"]).read_bytes(), o["file"]
+        assert _untimed(ma) == _untimed(m)  # only the timings differ
 
 
 def _untimed(d):
     """The manifest without its wall-clock numbers (timings, *seconds, *per_second)."""
     if isinstance(d, dict):
-        return {k: _untimed(v) for k, v in d.items() if k != "timings" and "second" not in k}
+        return {k: _untimed(v) for k, v in d.items() if k not in ("timings", "cached") and "second" not in k}
     if isinstance(d, list):
         return [_untimed(v) for v in d]
     return d
@@ -350,7 +355,7 @@ def test_bake_falls_back_to_xatlas_on_bad_uvs():
         m = _manifest(Path(tmp))
         u = m["stats"]["unwrap"]
         assert u["method"] == "xatlas" and u["fallback"] and u["overlap_texels"] == 0 and u["flipped_faces"] == 0
-        assert any("uv keep" in w.lower() or "falling back" in w.lower() or "xatlas" in w for w in m["warnings"])
+        assert any(w["code"] == "W130" and "uv keep" in w["message"].lower() for w in m["warnings"]), m["warnings"]
         from cdrf_bake.export.validate import check_usd
 
         assert check_usd(Path(tmp) / m["outputs"]["usd"]["file"]) == []

@@ -35,7 +35,7 @@ import zlib
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, warning
 from ..files import write_bytes
 from .exr import PRECISIONS, write_exr
 
@@ -97,8 +97,8 @@ def write_curvature_exr(path: str | os.PathLike, image: np.ndarray, coverage: np
     peak = max(float(np.abs(a).max()) if a.size else 0.0 for a in chans.values())
     if precision == "half" and peak > HALF_MAX:
         precision = "float"
-        warnings.append(f"curvature EXR: |curvature| reaches {peak:.4g} 1/m, beyond the half-float "
-                        f"range ({HALF_MAX:g}): written as 32-bit float")
+        warnings.append(warning("W150", f"curvature EXR: |curvature| reaches {peak:.4g} 1/m, beyond the half-float "
+                        f"range ({HALF_MAX:g}): written as 32-bit float"))
     attrs = {
         "cdrf:channels": desc,
         "cdrf:quantity": "mean curvature H = (k1 + k2)/2",
