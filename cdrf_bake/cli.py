@@ -807,6 +807,10 @@ def build_parser() -> argparse.ArgumentParser:
     a = sub.add_parser("materials", help="list the material presets with their fitted sigma0 and fit error")
     a.add_argument("--json", action="store_true", help="print one JSON object")
     a.set_defaults(func=cmd_materials)
+
+    from .batch import add_parser as batch_parser
+
+    batch_parser(sub)
     return p
 
 

@@ -103,11 +103,16 @@ class BakeConfig:
             raise InputError(f"cannot read config {p}: {e.strerror or e}", code="E105") from None
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
             raise InputError(f"config {p}: not valid TOML ({e})", code="E105") from None
-        data = data.get("bake", data)  # keys at the top level or under [bake]
+        return cls.from_mapping(data.get("bake", data), f"config {p}")  # keys at the top level or under [bake]
+
+    @classmethod
+    def from_mapping(cls, data: dict, where: str) -> dict:
+        """The options in ``data`` (as TOML would give them), checked; InputError (E105) naming ``where``."""
+        data = dict(data)
         known = {f.name: f for f in fields(cls)}
         unknown = sorted(set(data) - set(known))
         if unknown:
-            raise InputError(f"config {p}: unknown key(s) {', '.join(unknown)} (known: {', '.join(known)})", code="E105")
+            raise InputError(f"{where}: unknown key(s) {', '.join(unknown)} (known: {', '.join(known)})", code="E105")
         for k, v in data.items():
             if isinstance(v, list) and k in ("formats", "scales", "sigma0", "outputs"):
                 v = data[k] = ",".join(str(x) for x in v)
@@ -118,7 +123,7 @@ class BakeConfig:
             ok = {"int": isinstance(v, int) and not isinstance(v, bool), "bool": isinstance(v, bool),
                   "str": isinstance(v, str)}[want]
             if not ok:
-                raise InputError(f"config {p}: {k} must be {'true or false' if want == 'bool' else 'an integer' if want == 'int' else 'a string'} (got {v!r})", code="E105")
+                raise InputError(f"{where}: {k} must be {'true or false' if want == 'bool' else 'an integer' if want == 'int' else 'a string'} (got {v!r})", code="E105")
         return data
 
     def with_overrides(self, values: dict) -> "BakeConfig":

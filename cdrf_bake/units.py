@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import re
+from decimal import Decimal
 
 from .errors import InputError
 
@@ -21,7 +22,8 @@ def parse_length(text: str, what: str = "length") -> float:
         raise InputError(f"{what}: {text!r} needs a unit ({', '.join(LENGTH_UNITS)}), e.g. {text}mm")
     if unit not in LENGTH_UNITS:
         raise InputError(f"{what}: unknown unit {unit!r} in {text!r} (use {', '.join(LENGTH_UNITS)})")
-    metres = value * LENGTH_UNITS[unit]
+    # exact decimal product, rounded once: "0.2165cm" and "2.165mm" are the same float (and key)
+    metres = float(Decimal(m.group(1)) * Decimal(repr(LENGTH_UNITS[unit]))) if math.isfinite(value) else value
     if not math.isfinite(metres):
         raise InputError(f"{what}: {text!r} is not finite")
     return metres

@@ -1,0 +1,260 @@
+"""OUTDIR is replaced whole or not at all: SIGKILL at every publish step and at random times,
+two concurrent runs, the lock, leftovers of killed runs, foreign files kept (cdrf_bake.outdir)."""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import hashlib
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from test_cli import ROOT, run
+
+SPOT = ROOT / "examples" / "data" / "spot.obj"
+SMALL = ("--quality", "draft", "--target-faces", "500", "--texture-size", "64", "--no-preview", "--formats", "glb")
+
+# Runs cdrf_bake.cli.main in-process with cdrf_bake.outdir's steps wrapped: KILL_AT=before-X/after-X
+# SIGKILLs the process around step X; JITTER=S sleeps up to S seconds (seeded by JITTER_SEED) before
+# each file write and each step, so two runs interleave out of step.
+DRIVER = textwrap.dedent("""
+    import os, random, signal, sys, time
+    import cdrf_bake.files as files
+    import cdrf_bake.outdir as od
+    from cdrf_bake.cli import main
+
+    point, jitter = os.environ.get("KILL_AT", ""), float(os.environ.get("JITTER", "0"))
+    rng = random.Random(os.environ.get("JITTER_SEED", "0"))
+
+    def wrap(owner, name):
+        fn = getattr(owner, name)
+        def wrapped(*a, **k):
+            if jitter:
+                time.sleep(rng.uniform(0, jitter))
+            if point == "before-" + name:
+                os.kill(os.getpid(), signal.SIGKILL)
+            r = fn(*a, **k)
+            if point == "after-" + name:
+                os.kill(os.getpid(), signal.SIGKILL)
+            return r
+        setattr(owner, name, wrapped)
+
+    for n in ("new_stage", "carry_over", "sync", "swap_in", "renameat2", "clean_leftovers"):
+        wrap(od, n)
+    for n in ("write_bytes", "write_text"):
+        wrap(files, n)
+    sys.exit(main(sys.argv[1:]))
+""")
+
+KILL_POINTS = ("after-new_stage", "before-carry_over", "after-sync", "after-renameat2", "after-swap_in")
+
+
+@pytest.fixture(scope="module")
+def driver(tmp_path_factory):
+    p = tmp_path_factory.mktemp("driver") / "driver.py"
+    p.write_text(DRIVER)
+    return p
+
+
+def bake(driver, out, material, *extra, env=None, background=False):
+    cmd = [sys.executable, str(driver), "bake", str(SPOT), "-o", str(out), "--material", material, *SMALL, *extra]
+    e = {**os.environ, **(env or {})}
+    if background:
+        return subprocess.Popen(cmd, env=e, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.run(cmd, env=e, capture_output=True, text=True)
+
+
+def snapshot(out: Path) -> dict[str, str]:
+    """name -> sha256 of every file in OUTDIR (empty if it does not exist)."""
+    if not out.exists():
+        return {}
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(out.iterdir())}
+
+
+def consistent(out: Path) -> dict | None:
+    """OUTDIR's manifest if every output it lists is there with its sha256 and nothing else of
+    ours is (only the carried-over notes.txt may be beside them), else None."""
+    try:
+        m = json.loads((out / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return None
+    files = snapshot(out)
+    listed = {o["file"]: o["sha256"] for o in m["outputs"].values()}
+    extra = set(files) - set(listed) - {"manifest.json", "notes.txt"}
+    ok = all(files.get(f) == sha for f, sha in listed.items()) and not extra
+    return m if ok else None
+
+
+@pytest.fixture(scope="module")
+def old_outdir(driver, tmp_path_factory):
+    """A marble bake of Spot with a user's notes.txt in it (the 'as it was' state), and skin1's
+    stages cached (so the killed runs are quick)."""
+    base = tmp_path_factory.mktemp("old")
+    out = base / "out"
+    p = bake(driver, out, "marble")
+    assert p.returncode == 0, p.stderr
+    (out / "notes.txt").write_text("the user's own file\n")
+    warm = bake(driver, base / "warm", "skin1")
+    assert warm.returncode == 0, warm.stderr
+    return out
+
+
+def fresh_copy(src: Path, dst: Path) -> Path:
+    dst.mkdir(parents=True)
+    for p in src.iterdir():
+        (dst / p.name).write_bytes(p.read_bytes())
+    return dst
+
+
+def classify(out: Path, before: dict[str, str]) -> str:
+    if snapshot(out) == before:
+        return "untouched"
+    m = consistent(out)
+    if m is not None and m["options"]["material"] == "skin1" and (out / "notes.txt").exists():
+        return "complete"
+    return "mixed"
+
+
+@pytest.mark.parametrize("point", KILL_POINTS)
+def test_sigkill_at_each_publish_step_leaves_the_old_or_the_new_outdir(driver, old_outdir, tmp_path, point):
+    out = fresh_copy(old_outdir, tmp_path / "out")
+    before = snapshot(out)
+    p = bake(driver, out, "skin1", env={"KILL_AT": point})
+    assert p.returncode == -signal.SIGKILL, (p.returncode, p.stderr)
+    state = classify(out, before)
+    expect = "untouched" if point in ("after-new_stage", "before-carry_over", "after-sync") else "complete"
+    assert state == expect, (point, state, snapshot(out))
+    # the next run cleans what the killed one left beside OUTDIR and completes
+    assert bake(driver, out, "skin1").returncode == 0
+    assert classify(out, before) == "complete"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".out.cdrf-lock", "out"]
+
+
+def test_first_run_killed_leaves_no_outdir(driver, old_outdir, tmp_path):
+    out = tmp_path / "new"
+    p = bake(driver, out, "skin1", env={"KILL_AT": "after-sync"})
+    assert p.returncode == -signal.SIGKILL
+    assert not out.exists()
+    p = bake(driver, out, "skin1", env={"KILL_AT": "after-renameat2"})
+    assert p.returncode == -signal.SIGKILL
+    assert consistent(out) is not None  # appeared complete in one step
+
+
+def test_sigkill_at_random_times(old_outdir, tmp_path):
+    """The real program (supervisor and bake child) killed at seeded random moments of a run."""
+    exe = [sys.executable, "-m", "cdrf_bake", "bake", str(SPOT), "--material", "skin1", *SMALL]
+    out0 = fresh_copy(old_outdir, tmp_path / "probe")
+    t0 = time.perf_counter()
+    assert subprocess.run(exe + ["-o", str(out0)], capture_output=True).returncode == 0
+    duration = time.perf_counter() - t0
+    rng = random.Random(7)
+    states = []
+    for k in range(6):
+        out = fresh_copy(old_outdir, tmp_path / f"out{k}")
+        before = snapshot(out)
+        proc = subprocess.Popen(exe + ["-o", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(rng.uniform(0.05, duration))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        time.sleep(0.3)  # the bake child dies with its supervisor (PR_SET_PDEATHSIG)
+        s1 = snapshot(out)
+        time.sleep(1.0)
+        assert snapshot(out) == s1, "a killed run went on writing OUTDIR"
+        states.append(classify(out, before))
+    assert "mixed" not in states, states
+
+
+def test_two_concurrent_runs_never_corrupt_outdir(driver, old_outdir, tmp_path):
+    """Jittered writes and steps (0-0.2 s each) so the runs interleave out of step: the lock makes
+    them take turns; the second says it waits; OUTDIR ends consistent with one run's manifest."""
+    for trial in range(2):
+        out = fresh_copy(old_outdir, tmp_path / f"out{trial}")
+        runs = [bake(driver, out, mat, "--json", env={"JITTER": "0.2", "JITTER_SEED": f"{trial}{k}"},
+                     background=True)
+                for k, mat in enumerate(("skin1", "ketchup"))]
+        results = [(p.wait(), *p.communicate()) for p in runs]
+        assert [r[0] for r in results] == [0, 0], results
+        waited = ["waiting" in r[1] for r in results]
+        assert any(waited), "one run should have waited for the other"
+        m = consistent(out)
+        assert m is not None and m["options"]["material"] in ("skin1", "ketchup")
+        assert (out / "notes.txt").read_text() == "the user's own file\n"
+
+
+def test_lock_timeout_and_waiting_message(old_outdir, tmp_path):
+    from cdrf_bake.outdir import lock_path
+
+    out = fresh_copy(old_outdir, tmp_path / "out")
+    fd = os.open(lock_path(out), os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    os.pwrite(fd, b"pid 12345 on testhost\n", 0)
+    try:
+        p = run("bake", SPOT, "-o", out, *SMALL, "--lock-timeout", "0.5")
+        assert p.returncode == 4 and "Traceback" not in p.stderr
+        lines = p.stderr.strip().splitlines()
+        assert lines[0].startswith("cdrf-bake: waiting for another cdrf-bake") and "pid 12345" in lines[0]
+        assert "error[E301]" in lines[-1] and len(lines) == 2, p.stderr
+        threading.Timer(1.0, os.close, (fd,)).start()  # released while the next run waits
+        fd = None
+        p = run("bake", SPOT, "-o", out, *SMALL)
+        assert p.returncode == 0 and "waiting for another cdrf-bake" in p.stderr, p.stderr
+    finally:
+        if fd is not None:
+            os.close(fd)
+
+
+def test_swap_fallback_without_renameat2(tmp_path, monkeypatch):
+    """Where renameat2 is missing, the two-rename fallback still replaces OUTDIR whole."""
+    import cdrf_bake.outdir as od
+
+    def missing(*a):
+        raise OSError(errno.ENOSYS, "no renameat2")
+
+    monkeypatch.setattr(od, "renameat2", missing)
+    out = tmp_path / "out"
+    for version in ("one", "two"):
+        stage = od.new_stage(out)
+        (stage / "a.txt").write_text(version)
+        od.swap_in(stage, out)
+        assert (out / "a.txt").read_text() == version and not stage.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # the old folder went
+
+
+def test_renameat2_exchanges_and_refuses(tmp_path):
+    import cdrf_bake.outdir as od
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    (a / "x").write_text("a")
+    (b / "x").write_text("b")
+    od.renameat2(a, b, od.RENAME_EXCHANGE)
+    assert (a / "x").read_text() == "b" and (b / "x").read_text() == "a"
+    with pytest.raises(OSError) as e:
+        od.renameat2(a, b, od.RENAME_NOREPLACE)
+    assert e.value.errno == errno.EEXIST
+
+
+def test_stale_outputs_go_foreign_files_stay(tmp_path):
+    """An output the new bake does not write (a format dropped) leaves OUTDIR; the user's files stay."""
+    out = tmp_path / "out"
+    p = run("bake", SPOT, "-o", out, *SMALL[:-1], "glb,usda")
+    assert p.returncode == 0, p.stderr
+    (out / "mine").mkdir()
+    (out / "mine" / "keep.txt").write_text("keep")
+    p = run("bake", SPOT, "-o", out, *SMALL)
+    assert p.returncode == 0, p.stderr
+    assert not (out / "spot.usda").exists() and (out / "spot.glb").exists()
+    assert (out / "mine" / "keep.txt").read_text() == "keep"
+    m = json.loads((out / "manifest.json").read_text())
+    assert all((out / o["file"]).exists() for o in m["outputs"].values())

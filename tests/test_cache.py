@@ -1,0 +1,138 @@
+"""The content-hash stage cache (cdrf_bake.cache) and the up-to-date check of bake."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from test_cli import ROOT, run
+
+SPOT = ROOT / "examples" / "data" / "spot.obj"
+SMALL = ("--quality", "draft", "--target-faces", "500", "--texture-size", "64", "--formats", "glb",
+         "--preview-size", "96x48")
+COMPUTED = ("load", "curvature", "simplify", "unwrap", "bake", "lut", "measure")
+
+
+def bake(out, *extra, cache_dir=None):
+    """(done event, cached stages by the stage events) of a --json bake."""
+    args = ["bake", SPOT, "-o", out, *SMALL, *extra, "--json"]
+    if cache_dir is not None:
+        args += ["--cache-dir", cache_dir]
+    p = run(*args)
+    assert p.returncode == 0, p.stderr
+    events = [json.loads(line) for line in p.stdout.splitlines()]
+    cached = [e["stage"] for e in events if e.get("event") == "stage" and e["status"] == "done" and e["cached"]]
+    ran = [e["stage"] for e in events if e.get("event") == "stage" and e["status"] == "done" and not e["cached"]]
+    return events[-1], cached, ran
+
+
+def mtimes(folder: Path) -> dict:
+    return {p.name: p.stat().st_mtime_ns for p in [folder, *folder.iterdir()]}
+
+
+@pytest.fixture
+def baked(tmp_path):
+    cache = tmp_path / "cache"
+    out = tmp_path / "out"
+    done, cached, ran = bake(out, cache_dir=cache)
+    assert cached == [] and ran == [*COMPUTED, "export", "shaders", "preview"]
+    return out, cache
+
+
+def test_unchanged_rerun_does_no_work_and_says_so(baked):
+    out, cache = baked
+    before = mtimes(out)
+    done, cached, ran = bake(out, cache_dir=cache)
+    assert done["up_to_date"] is True and ran == [] and cached == []  # no stage even started
+    assert mtimes(out) == before  # OUTDIR not touched: a build system sees nothing new
+    p = run("bake", SPOT, "-o", out, *SMALL, "--cache-dir", cache)
+    assert p.returncode == 0 and p.stdout.startswith("up to date: ") and "no stage ran" in p.stdout
+    # the same lengths written differently are the same stage options (keys come from resolved values);
+    # the manifest records the text as given, so the run itself is not "up to date"
+    done, cached, ran = bake(out, "--sigma0", "2.165mm,1.747mm,1.465mm", cache_dir=cache)
+    assert cached == ["load", "simplify", "unwrap"], cached  # not marble's fitted values exactly
+    done, cached, ran = bake(out, "--sigma0", "0.2165cm,1747um,0.001465m", cache_dir=cache)
+    assert done["up_to_date"] is False and cached == [*COMPUTED, "shaders"] and ran == ["export", "preview"]
+
+
+def test_one_changed_option_reruns_only_what_depends_on_it(baked):
+    out, cache = baked
+    # formats: only export writes anything new
+    done, cached, ran = bake(out, "--formats", "glb,usda", cache_dir=cache)
+    assert ran == ["export"] and cached == [*COMPUTED, "shaders", "preview"]
+    assert "usd" in done["outputs"]
+    # the preview light: only the preview
+    done, cached, ran = bake(out, "--formats", "glb,usda", "--light-dir", "1,0.5,1", cache_dir=cache)
+    assert ran == ["preview"], ran
+    # the face budget: simplify and everything downstream; load and curvature (of the source) are reused
+    done, cached, ran = bake(out, "--target-faces", "400", cache_dir=cache)
+    assert cached == ["load", "curvature"] and ran == ["simplify", "unwrap", "bake", "lut", "measure", "export",
+                                                      "shaders", "preview"], (cached, ran)
+    # the texture size: unwrap (the atlas resolution) and downstream
+    done, cached, ran = bake(out, "--texture-size", "128", cache_dir=cache)
+    assert cached == ["load", "curvature", "simplify"], cached
+
+
+def test_outputs_from_the_cache_are_the_computed_bytes(baked, tmp_path):
+    out, cache = baked
+    other = tmp_path / "other"
+    done, cached, ran = bake(other, cache_dir=cache)
+    assert cached == list(COMPUTED) and ran == ["export", "shaders", "preview"]
+    fresh = tmp_path / "fresh"
+    bake(fresh, "--no-cache")
+    for name in ("spot.glb", "curvature.exr", "lut.exr", "cdrf.glsl", "preview.png"):
+        assert (other / name).read_bytes() == (out / name).read_bytes() == (fresh / name).read_bytes(), name
+
+
+def test_a_file_edited_in_outdir_is_rebaked(baked):
+    out, cache = baked
+    good = (out / "lut.exr").read_bytes()
+    (out / "lut.exr").write_bytes(b"edited")
+    done, cached, ran = bake(out, cache_dir=cache)
+    assert done["up_to_date"] is False and "export" in ran and "shaders" in cached
+    assert (out / "lut.exr").read_bytes() == good
+
+
+def test_changed_input_and_damaged_cache(baked, tmp_path):
+    out, cache = baked
+    entries = sorted(cache.glob("*.pkl"))
+    assert len(entries) >= len(COMPUTED)
+    for e in entries:
+        e.write_bytes(b"not a pickle")  # a damaged entry is a miss, never an error
+    other = tmp_path / "other"
+    done, cached, ran = bake(other, cache_dir=cache)
+    assert cached == [] and (other / "spot.glb").read_bytes() == (out / "spot.glb").read_bytes()
+    # the same file content under another name shares the stage results; different bytes do not
+    copy = tmp_path / "copy.obj"
+    shutil.copy(SPOT, copy)
+    p = run("bake", copy, "-o", tmp_path / "c", *SMALL, "--cache-dir", cache, "--json")
+    events = [json.loads(line) for line in p.stdout.splitlines()]
+    assert [e["stage"] for e in events if e.get("event") == "stage" and e.get("cached")] == list(COMPUTED)
+    with open(copy, "a") as f:
+        f.write("# a comment changes the bytes\n")
+    p = run("bake", copy, "-o", tmp_path / "c", *SMALL, "--cache-dir", cache, "--json")
+    events = [json.loads(line) for line in p.stdout.splitlines()]
+    assert not [e for e in events if e.get("event") == "stage" and e.get("cached")]
+
+
+def test_keys_and_gltf_fingerprint(tmp_path):
+    from cdrf_bake.cache import StageCache, input_fingerprint, key
+
+    assert key("a", 0.004) == key("a", 0.004) != key("a", 0.0040000001)
+    gltf = tmp_path / "m.gltf"
+    gltf.write_text(json.dumps({"asset": {"version": "2.0"}, "buffers": [{"uri": "m.bin", "byteLength": 4}]}))
+    (tmp_path / "m.bin").write_bytes(b"\0\0\0\0")
+    a = input_fingerprint(gltf)
+    (tmp_path / "m.bin").write_bytes(b"\0\0\0\1")
+    assert input_fingerprint(gltf) != a  # the buffer is part of the input
+    c = StageCache(tmp_path / "c", max_bytes=3000)
+    for k in range(5):
+        c.put(f"k{k}", bytes(1000))
+        os.utime(c.folder / f"k{k}.pkl", (k + 1, k + 1))
+    assert c.get("k4") == (True, bytes(1000))
+    total = sum(p.stat().st_size for p in c.folder.glob("*.pkl"))
+    assert total <= 3000 and not c.get("k0")[0]  # the least recently used went first
