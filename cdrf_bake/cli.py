@@ -886,6 +886,7 @@ def _supervise(argv: list[str]) -> int:
         os.unlink(stage_file)
     if code >= 0:
         return code
+    _clean_after(argv)
     import signal as sig
 
     try:
@@ -900,6 +901,19 @@ def _supervise(argv: list[str]) -> int:
                          "in native code (embree, libigl, OpenEXR, usd-core or moderngl); OUTDIR is as it was. "
                          "Please report it with the input\n")
     return 6
+
+
+def _clean_after(argv: list[str]) -> None:
+    """Remove the staging folder a bake that died by a signal left beside its OUTDIR (if no other
+    run holds OUTDIR's lock; else that run's own start-up cleans it)."""
+    from . import outdir as od
+    from .pipeline import check_outdir
+
+    with contextlib.suppress(SystemExit, CdrfError, OSError):
+        args = build_parser().parse_args(argv)
+        out = check_outdir(Path(args.output))
+        with od.locked(out, timeout=0):
+            od.clean_leftovers(out)
 
 
 def _die_with_parent() -> None:

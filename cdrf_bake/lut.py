@@ -47,6 +47,8 @@ DEFAULT_KAPPA_MAX = 1000.0  # 1/m, material tables: down to a 1 mm radius
 QUANTIZATION_ERROR = {"float": 2.0**-25, "half": 2.0**-12, "unorm8": 0.5 / 255}
 
 
+SIGMA_MAX_RANGE = (1e-9, 1e9)  # radians: a float32 v_max the shaders can divide by, far past any blur
+
 @dataclass(frozen=True)
 class LutOptions:
     """Options of the LUT stage; the CLI reads its defaults from here.
@@ -71,8 +73,10 @@ class LutOptions:
             n = getattr(self, name)
             if not (isinstance(n, (int, np.integer)) and 2 <= n <= MAX_SIZE):
                 raise InputError(f"LUT {name} must be an integer from 2 to {MAX_SIZE} (got {n})")
-        if not (np.isfinite(self.sigma_max) and self.sigma_max > 0):
-            raise InputError(f"--sigma-max must be a positive number (got {self.sigma_max})")
+        lo, hi = SIGMA_MAX_RANGE
+        if not (np.isfinite(self.sigma_max) and lo <= self.sigma_max <= hi):
+            raise InputError(f"--sigma-max must be from {lo:g} to {hi:g} radians (got {self.sigma_max}): the "
+                             "table stores it as a 32-bit float and indexes by sigma / sigma_max")
         if self.domain not in DOMAINS:
             raise InputError(f"--domain must be line or circle (got {self.domain!r})")
         if self.precision not in PRECISIONS:

@@ -57,7 +57,7 @@ def locked(outdir: Path, timeout: float | None = None,
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     except OSError as e:
         raise WriteError(f"cannot write {outdir}: cannot create its lock {path.name}: {e.strerror or e}",
-                         code="E302") from None
+                         code="E300") from None
     try:
         if not _try_lock(fd):
             holder = os.pread(fd, 200, 0).decode("utf-8", "replace").strip() or "another process"
@@ -67,7 +67,7 @@ def locked(outdir: Path, timeout: float | None = None,
             while not (_try_lock(fd) if deadline is not None else _lock(fd)):
                 if time.monotonic() >= deadline:
                     raise WriteError(f"cannot write {outdir}: another cdrf-bake ({holder}) is writing it; "
-                                     f"gave up after --lock-timeout {timeout:g} s", code="E303")
+                                     f"gave up after --lock-timeout {timeout:g} s", code="E301")
                 time.sleep(0.05)
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
@@ -107,7 +107,7 @@ def new_stage(outdir: Path) -> Path:
     try:
         stage.mkdir()
     except OSError as e:
-        raise WriteError(f"cannot write beside {outdir}: {e.strerror or e}", code="E301") from None
+        raise WriteError(f"cannot write beside {outdir}: {e.strerror or e}", code="E300") from None
     return stage
 
 
@@ -127,7 +127,7 @@ def carry_over(outdir: Path, stage: Path, ours: set[str]) -> list[str]:
             else:
                 _link_or_copy(src, dst)
         except OSError as e:
-            raise WriteError(f"cannot keep {src} in the new {outdir}: {e.strerror or e}", code="E301") from None
+            raise WriteError(f"cannot keep {src} in the new {outdir}: {e.strerror or e}", code="E300") from None
         carried.append(entry)
     return carried
 

@@ -359,13 +359,15 @@ def _lut_clamp(text) -> tuple[str, float] | None:
             if 50 <= p <= 100:
                 return ("percentile", p)
         else:
+            from .lut import SIGMA_MAX_RANGE
+
             v = float(t)
-            if np.isfinite(v) and v > 0:
+            if np.isfinite(v) and SIGMA_MAX_RANGE[0] <= v <= SIGMA_MAX_RANGE[1]:
                 return ("sigma", v)
     except ValueError:
         pass
     raise InputError(f"--lut-clamp must be a percentile p50..p100 (e.g. p99.9), max, or sigma in radians "
-                     f"(e.g. 2.5) (got {text!r})")
+                     f"from 1e-09 to 1e+09 (e.g. 2.5) (got {text!r})")
 
 
 # --- running -------------------------------------------------------------------
@@ -418,7 +420,8 @@ def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Pla
     on_event: called with one JSON-ready dict per stage start/end, warning and inner progress step.
     progress: a cdrf_bake.progress.Progress over STAGES (terminal display), or None.
     depfile: also write a Make/Ninja depfile: every output depends on the input and ``extra_deps``.
-    cache: a cdrf_bake.cache.StageCache for the stage results, or None.
+    cache: a cdrf_bake.cache.StageCache for the stage results, or None: then every stage runs and
+        every file is written anew (no up-to-date check, no reuse of OUTDIR's files).
     lock_timeout: seconds to wait for another run holding OUTDIR (None: as long as it takes).
 
     When OUTDIR already holds this bake (same input bytes, options and code; every output's sha256
@@ -449,7 +452,8 @@ def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Pla
     with od.locked(outdir, lock_timeout, waiting):
         od.clean_leftovers(outdir)
         run_key = hash_key(*st.root(), "run", str(input_path), plan)
-        old = _previous(outdir)
+        previous = _previous(outdir)
+        old = previous if cache is not None else None  # no cache: compute and write everything
         if old is not None and old.get("cache", {}).get("run") == run_key and _intact(outdir, old):
             if depfile is not None:
                 _depfile(depfile, given, old, input_path, extra_deps)
@@ -457,7 +461,7 @@ def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Pla
             return {**old, "up_to_date": True}
         stage_dir = od.new_stage(outdir)
         try:
-            reuse = _Reuse(outdir, old, stage_dir)
+            reuse = _Reuse(outdir, old, stage_dir) if old is not None else None
             outputs, plan, files = _stages(input_path, stage_dir, plan, run, st, reuse)
             manifest = {
                 "tool": "cdrf-bake", "version": __version__,
@@ -474,7 +478,7 @@ def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Pla
             from .files import write_text
 
             write_text(stage_dir / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
-            od.carry_over(outdir, stage_dir, _ours(old))
+            od.carry_over(outdir, stage_dir, _ours(previous))
             od.sync(stage_dir)
             od.swap_in(stage_dir, outdir)
         finally:

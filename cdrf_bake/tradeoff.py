@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, WriteError
 
 RENDER_SIZE = 384
 LIGHTS = (None, (-0.8, 0.3, -0.6))  # the preview's default light, and one from the back left (camera frame)
@@ -100,7 +100,11 @@ def run_tradeoff(input_path, outdir, cfg, knobs=KNOBS, render_size: int = RENDER
     todo = settings(cfg, knobs)
     if progress is not None:
         progress.total = len(todo)
-    check_outdir(outdir)
+    outdir = check_outdir(outdir)
+    try:
+        outdir.mkdir(exist_ok=True)
+    except OSError as e:
+        raise WriteError(f"cannot create {outdir}: {e.strerror or e}") from None
     st = Stages(input_path)
     rows, ref_renders, ref_plan = [], None, st.merged(todo[0][3])[0]
     for name, knob, value, plan, shader in todo:

@@ -3,6 +3,7 @@
 # `cdrf-bake bake` turns Keenan Crane's Spot (examples/data/spot.obj, public domain, read as
 # a 1.4 m cow) into a skin-like asset in out/spot/: curvature textures (EXR + 16-bit PNG),
 # the scene-sized LUT, GLB and USD, GLSL/HLSL snippets, a preview and manifest.json.
+# Then bakes it again (up to date: nothing runs) and bakes three materials with `cdrf-bake batch`.
 # Also bakes the generic LUT and a marble material LUT, writes the GLSL and HLSL snippets
 # with their ranges baked in, and renders spheres of 1-16 mm Lambert beside CDRF; lists the
 # material presets and fits marble's sigma0 to simulated spheres.
@@ -25,6 +26,11 @@ cdrf-bake curvature examples/data/spot.obj --scales 0,10cm,20cm -o "$out/spot_cu
 cdrf-bake bake examples/data/spot.obj -o "$out/spot" --sigma0 4cm,2.5cm,1.5cm --scales 0 --target-faces 4000 \
   --texture-size 1024 --depfile "$out/spot.d"
 cdrf-bake preview "$out/spot" -o "$out/spot_preview_back.png" --light-dir=-1,0.3,-0.5
+# the same bake again: nothing changed, so no stage runs and OUTDIR is not touched ("up to date")
+cdrf-bake bake examples/data/spot.obj -o "$out/spot" --sigma0 4cm,2.5cm,1.5cm --scales 0 --target-faces 4000 \
+  --texture-size 1024 --depfile "$out/spot.d"
+# many assets at once, each with its own options (examples/batch.toml: Spot as a marble, jade and skin figurine)
+cdrf-bake batch examples/batch.toml -o "$out/batch" -j 2
 # the speed/accuracy trade on Spot: a draft bake within an error budget, and the texture/LUT/shader knobs measured
 cdrf-bake bake examples/data/spot.obj -o "$out/spot_budget" --sigma0 4cm,2.5cm,1.5cm --quality draft --error-budget 3e-3 --no-preview
 cdrf-bake tradeoff examples/data/spot.obj -o "$out/spot_tradeoff" --sigma0 4cm,2.5cm,1.5cm --target-faces 4000 \

@@ -3,4 +3,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install.sh
-python3 -m pytest -q "$@"
+# both cores (and more where there are): test files spread over workers, each file's tests together
+python3 -m pytest -q -n auto --dist loadfile "$@"

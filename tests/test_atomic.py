@@ -13,7 +13,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 from pathlib import Path
 
@@ -181,13 +180,13 @@ def test_two_concurrent_runs_never_corrupt_outdir(driver, old_outdir, tmp_path):
         out = fresh_copy(old_outdir, tmp_path / f"out{trial}")
         runs = [bake(driver, out, mat, "--json", env={"JITTER": "0.2", "JITTER_SEED": f"{trial}{k}"},
                      background=True)
-                for k, mat in enumerate(("skin1", "ketchup"))]
+                for k, mat in enumerate(("apple", "cream"))]
         results = [(p.wait(), *p.communicate()) for p in runs]
         assert [r[0] for r in results] == [0, 0], results
         waited = ["waiting" in r[1] for r in results]
         assert any(waited), "one run should have waited for the other"
         m = consistent(out)
-        assert m is not None and m["options"]["material"] in ("skin1", "ketchup")
+        assert m is not None and m["options"]["material"] in ("apple", "cream")
         assert (out / "notes.txt").read_text() == "the user's own file\n"
 
 
@@ -204,10 +203,18 @@ def test_lock_timeout_and_waiting_message(old_outdir, tmp_path):
         lines = p.stderr.strip().splitlines()
         assert lines[0].startswith("cdrf-bake: waiting for another cdrf-bake") and "pid 12345" in lines[0]
         assert "error[E301]" in lines[-1] and len(lines) == 2, p.stderr
-        threading.Timer(1.0, os.close, (fd,)).start()  # released while the next run waits
+        # the next run waits, says so once, and goes on when the holder lets go
+        proc = subprocess.Popen([sys.executable, "-m", "cdrf_bake", "bake", str(SPOT), "-o", str(out), *SMALL],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        first = proc.stderr.readline()
+        assert first.startswith("cdrf-bake: waiting for another cdrf-bake") and "pid 12345" in first, first
+        time.sleep(0.5)
+        assert proc.poll() is None  # still waiting
+        os.close(fd)
         fd = None
-        p = run("bake", SPOT, "-o", out, *SMALL)
-        assert p.returncode == 0 and "waiting for another cdrf-bake" in p.stderr, p.stderr
+        rest = proc.stderr.read()
+        assert proc.wait() == 0 and "waiting" not in rest, rest
+        assert consistent(out)["options"]["material"] == "marble"
     finally:
         if fd is not None:
             os.close(fd)

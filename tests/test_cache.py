@@ -136,3 +136,13 @@ def test_keys_and_gltf_fingerprint(tmp_path):
     assert c.get("k4") == (True, bytes(1000))
     total = sum(p.stat().st_size for p in c.folder.glob("*.pkl"))
     assert total <= 3000 and not c.get("k0")[0]  # the least recently used went first
+
+
+def test_no_cache_computes_and_writes_everything(baked):
+    out, cache = baked
+    (out / "mine.txt").write_text("mine")
+    done, cached, ran = bake(out, "--no-cache")
+    assert done["up_to_date"] is False and cached == [] and ran == [*COMPUTED, "export", "shaders", "preview"]
+    m = json.loads((out / "manifest.json").read_text())
+    assert sorted(p.name for p in out.iterdir()) == sorted([o["file"] for o in m["outputs"].values()]
+                                                           + ["manifest.json", "mine.txt"])

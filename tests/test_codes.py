@@ -1,0 +1,331 @@
+"""Every stable error and warning code (cdrf_bake.errors) is listed in docs/codes.md and triggered here:
+errors through the real program (one line ``cdrf-bake: error[Ennn]: ...``, its exit code),
+warnings by the input or call that causes them (the message's ``.code``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import fcntl
+import json
+import os
+import re
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from test_cli import ROOT, assert_one_line_error, run
+
+from cdrf_bake.errors import ERRORS, WARNINGS, code_of
+
+SPOT = ROOT / "examples" / "data" / "spot.obj"
+SMALL = ("--quality", "draft", "--target-faces", "500", "--texture-size", "128", "--no-preview", "--formats", "glb",
+         "--sigma0", "8cm", "--scales", "0")  # no warning on Spot: errors are then the only line
+NOISY = ("--quality", "draft", "--target-faces", "500", "--texture-size", "64", "--no-preview", "--formats", "glb")
+EXIT = {"E0": 64, "E1": 2, "E2": 3, "E3": 4, "E4": 5, "E5": 6, "E9": 70}
+
+
+def _docs_table() -> dict[str, str]:
+    text = (ROOT / "docs" / "codes.md").read_text()
+    return dict(re.findall(r"^\| `([EW]\d{3})` \| (.+?) \|$", text, re.M))
+
+
+def test_docs_list_exactly_the_registered_codes():
+    assert _docs_table() == {**ERRORS, **WARNINGS}
+
+
+def test_every_code_in_the_source_is_registered():
+    used = set()
+    for p in (ROOT / "cdrf_bake").rglob("*.py"):
+        text = p.read_text()
+        used |= set(re.findall(r'code="([EW]\d{3})"', text)) | set(re.findall(r'warning\("(W\d{3})"', text))
+    assert used <= set(ERRORS) | set(WARNINGS), used - set(ERRORS) - set(WARNINGS)
+
+
+# --- errors: the program's one line ---------------------------------------------------------------
+
+def _site(tmp_path: Path, body: str) -> dict:
+    """Environment whose Python runs ``body`` at start-up (a sitecustomize on PYTHONPATH) in the
+    supervised bake process only: fault injection without a hook in the product."""
+    d = tmp_path / "site"
+    d.mkdir()
+    (d / "sitecustomize.py").write_text("import os\nif os.environ.get('CDRF_BAKE_SUPERVISED'):\n"
+                                        + textwrap.indent(textwrap.dedent(body), "    "))
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(d), os.environ.get("PYTHONPATH", "")])}
+
+
+def _program(*args, env=None):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "cdrf_bake", *map(str, args)], capture_output=True, text=True,
+                          env=env)
+
+
+def _e001(tmp):
+    return run("bake", SPOT, "-o", tmp / "o", "--bogus-flag")
+
+
+def _e100(tmp):
+    return run("bake", SPOT, "-o", tmp / "o", "--lut-size", "7x")
+
+
+def _e101(tmp):
+    return run("bake", tmp / "missing.obj", "-o", tmp / "o")
+
+
+def _e102(tmp):
+    (tmp / "bad.glb").write_bytes(b"glTF\x02\x00\x00\x00" + b"\xff" * 40)
+    return run("bake", tmp / "bad.glb", "-o", tmp / "o")
+
+
+def _e103(tmp):
+    (tmp / "nan.obj").write_text("v 0 0 0\nv 1 0 nan\nv 0 1 0\nf 1 2 3\n")
+    return run("bake", tmp / "nan.obj", "-o", tmp / "o")
+
+
+def _e104(tmp):
+    (tmp / "points.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\n")
+    return run("bake", tmp / "points.obj", "-o", tmp / "o")
+
+
+def _e105(tmp):
+    (tmp / "bake.toml").write_text('texture_sise = 64\n')
+    return run("bake", SPOT, "-o", tmp / "o", "--config", tmp / "bake.toml")
+
+
+def _e200(tmp):
+    env = _site(tmp, "import sys\nsys.modules['embreex'] = None  # as if not installed\n")
+    return _program("bake", SPOT, "-o", tmp / "o", *SMALL, env=env)
+
+
+def _e300(tmp):
+    (tmp / "file").write_text("a file, not a folder")
+    return run("bake", SPOT, "-o", tmp / "file" / "o", *SMALL)
+
+
+def _e301(tmp):
+    from cdrf_bake.outdir import lock_path
+
+    out = tmp / "o"
+    fd = os.open(lock_path(out), os.O_RDWR | os.O_CREAT)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        p = run("bake", SPOT, "-o", out, *SMALL, "--lock-timeout", "0")
+    finally:
+        os.close(fd)
+    p.stderr = p.stderr.splitlines()[-1] + "\n"  # after the one "waiting for ..." line
+    return p
+
+
+def _e501(tmp):
+    env = _site(tmp, """
+        import signal
+        import cdrf_bake.pipeline as p
+        def crash(*a, **k):
+            os.kill(os.getpid(), signal.SIGSEGV)
+        p._bake = crash
+    """)
+    p = _program("bake", SPOT, "-o", tmp / "o", *SMALL, env=env)
+    assert "stage bake:" in p.stderr and "SIGSEGV" in p.stderr, p.stderr
+    assert not (tmp / "o").exists() and sorted(x.name for x in tmp.iterdir()) == [".o.cdrf-lock", "site"]
+    return p
+
+
+def _e900(tmp):
+    env = _site(tmp, """
+        import cdrf_bake.pipeline as p
+        def bug(*a, **k):
+            raise RuntimeError("a bug")
+        p._bake = bug
+    """)
+    p = _program("bake", SPOT, "-o", tmp / "o", *SMALL, env=env)
+    assert "internal error: RuntimeError: a bug" in p.stderr
+    return p
+
+
+CLI_ERRORS = {"E001": _e001, "E100": _e100, "E101": _e101, "E102": _e102, "E103": _e103, "E104": _e104,
+              "E105": _e105, "E200": _e200, "E300": _e300, "E301": _e301, "E501": _e501, "E900": _e900}
+
+
+@pytest.mark.parametrize("code", sorted(CLI_ERRORS))
+def test_error_code_on_the_command_line(tmp_path, code):
+    p = CLI_ERRORS[code](tmp_path)
+    assert_one_line_error(p, EXIT[code[:2]])
+    assert f"error[{code}]: " in p.stderr, p.stderr
+
+
+def test_e400_shader_error():
+    from cdrf_bake import preview
+    from cdrf_bake.errors import ShaderError
+
+    with pytest.raises(ShaderError) as e:
+        preview.hlsl_to_glsl("float4 main() : SV_Target { return undeclared_thing; }")
+    assert e.value.code == "E400" and e.value.exit_code == 5
+
+
+def test_e500_native_crash_in_a_worker():
+    from cdrf_bake.errors import NativeCrash
+    from cdrf_bake.isolate import run_isolated
+
+    with pytest.raises(NativeCrash) as e:
+        run_isolated(os.abort, stage="unwrap", library="xatlas")
+    assert e.value.code == "E500" and str(e.value).startswith("unwrap: xatlas crashed (SIGABRT)")
+
+
+def test_every_error_code_has_a_trigger():
+    assert set(CLI_ERRORS) | {"E400", "E500"} == set(ERRORS)
+
+
+# --- warnings -----------------------------------------------------------------------------------
+
+def _load_warnings(path):
+    from cdrf_bake.mesh import LoadOptions, load
+
+    return load(path, LoadOptions()).info.warnings
+
+
+def _w100(tmp):
+    return ["a message nobody coded"]  # what code_of gives an uncoded string: the fallback
+
+
+def _w101(tmp):
+    v, f = trimesh.creation.icosphere(1).vertices * 150, trimesh.creation.icosphere(1).faces  # 300 m across
+    trimesh.Trimesh(v, f).export(tmp / "big.obj")
+    return _load_warnings(tmp / "big.obj")
+
+
+def _w102(tmp):
+    trimesh.Scene([trimesh.creation.box(), trimesh.PointCloud(np.random.default_rng(0).random((10, 3)))]).export(
+        tmp / "points.glb")
+    return _load_warnings(tmp / "points.glb")
+
+
+def _w103(tmp):
+    (tmp / "nanuv.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt nan 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n")
+    return _load_warnings(tmp / "nanuv.obj")
+
+
+def _w104(tmp):
+    (tmp / "ref.usda").write_text(textwrap.dedent("""\
+        #usda 1.0
+        (
+            metersPerUnit = 1
+        )
+        def Mesh "tri" (
+            references = @missing_file.usda@
+        )
+        {
+            int[] faceVertexCounts = [3]
+            int[] faceVertexIndices = [0, 1, 2]
+            point3f[] points = [(0, 0, 0), (1, 0, 0), (0, 1, 0)]
+        }
+        """))
+    return _load_warnings(tmp / "ref.usda")
+
+
+def _w110(tmp):
+    from cdrf_bake.curvature import CurvatureOptions, curvature
+
+    s = trimesh.creation.icosphere(1)
+    return curvature(s.vertices, s.faces, CurvatureOptions(scales=(0.0, 0.01))).warnings  # balls far below an edge
+
+
+def _mesh_with_uvs():
+    from cdrf_bake.mesh import Mesh
+
+    s = trimesh.creation.icosphere(2)
+    return Mesh(np.asarray(s.vertices, np.float64), np.asarray(s.faces, np.int64),
+                np.zeros((len(s.faces), 3, 2)))
+
+
+def _w120(tmp):
+    from cdrf_bake.simplify import SimplifyOptions, simplify
+
+    return simplify(_mesh_with_uvs(), SimplifyOptions(simplifier="fast", target_faces=100)).stats.warnings
+
+
+def _w130(tmp):
+    from cdrf_bake.unwrap import UnwrapOptions, unwrap
+
+    return unwrap(_mesh_with_uvs(), UnwrapOptions(method="keep", resolution=64)).stats.warnings  # all UVs at 0
+
+
+def _w140(tmp):
+    from cdrf_bake.bake import _warnings
+
+    uv = np.full((4, 3, 2), 0.5)
+    uv[0] = 1.5
+    return _warnings(uv, 10, 0, 0, 10, 1e-3, "ray")
+
+
+def _w150(tmp):
+    from cdrf_bake.export.textures import write_curvature_exr
+
+    image = np.full((8, 8, 1), 1e5, np.float32)  # 1/m: a 10 µm radius, beyond half floats
+    return write_curvature_exr(tmp / "c.exr", image, np.ones((8, 8), bool), (0.0,), precision="half")
+
+
+def _w160(tmp):
+    from cdrf_bake.pipeline import BakeConfig, resolve
+
+    return resolve(BakeConfig(material="chicken1")).material_warnings
+
+
+def _w170(tmp, monkeypatch):
+    import cdrf_bake.quality as Q
+    from cdrf_bake.pipeline import BakeConfig, Stages, _Run, _stages, resolve
+
+    # a budget below what the largest texture reaches (a two-rung ladder keeps it quick): every rung
+    # measured, the best one kept
+    monkeypatch.setattr(Q, "TEXTURE_LADDER", ((64, 1), (128, 1)))
+    s = trimesh.creation.icosphere(3)
+    trimesh.Trimesh(s.vertices * 0.05, s.faces).export(tmp / "ball.obj")
+    plan = resolve(BakeConfig(quality="draft", target_faces=300, sigma0="4mm", error_budget="1e-9", preview=False,
+                              texture_size=64))
+    run = _Run(None, None)
+    _stages(tmp / "ball.obj", tmp, plan, run, Stages(tmp / "ball.obj"))
+    return [w for w in run.warnings if "error-budget" in w]
+
+
+def _w180(tmp):
+    from cdrf_bake import fit as F
+
+    # data from a two-Gaussian truth that one Gaussian cannot fit, with a brightness that varies by radius
+    radii = (1e-3, 2e-3, 4e-3, 8e-3)
+    ref = F.synthetic_reference((2e-3,) * 3, radii, bins=30)
+    values = [v * (1.5 if k == 0 else 1.0) for k, v in enumerate(ref.values)]
+    return F.fit(dataclasses.replace(ref, values=tuple(values))).warnings
+
+
+WARNING_TRIGGERS = {"W100": _w100, "W101": _w101, "W102": _w102, "W103": _w103, "W104": _w104, "W110": _w110,
+                    "W120": _w120, "W130": _w130, "W140": _w140, "W150": _w150, "W160": _w160, "W170": _w170,
+                    "W180": _w180}
+
+
+def test_every_warning_code_has_a_trigger():
+    assert set(WARNING_TRIGGERS) == set(WARNINGS)
+
+
+@pytest.mark.parametrize("code", sorted(WARNING_TRIGGERS))
+def test_warning_code(tmp_path, monkeypatch, code):
+    trigger = WARNING_TRIGGERS[code]
+    warnings = trigger(tmp_path, monkeypatch) if code == "W170" else trigger(tmp_path)
+    assert warnings, code
+    assert [code_of(w) for w in warnings] == [code] * len(warnings), [(code_of(w), str(w)) for w in warnings]
+
+
+def test_warnings_carry_their_code_to_stderr_json_and_the_manifest(tmp_path):
+    """Spot at metre scale with marble's millimetre scales (W110) in a 64² atlas (W130), as a user sees it."""
+    p = run("bake", SPOT, "-o", tmp_path / "o", *NOISY)
+    lines = [x for x in p.stderr.splitlines() if x]
+    assert p.returncode == 0 and len(lines) == 4, p.stderr
+    assert all(x.startswith("cdrf-bake: warning[W110]: curvature at scale ") for x in lines[:3])
+    assert lines[3].startswith("cdrf-bake: warning[W130]: 36 charts fit one 64² atlas only")
+    p = run("bake", SPOT, "-o", tmp_path / "j", *NOISY, "--json")
+    events = [json.loads(x) for x in p.stdout.splitlines()]
+    assert [e["code"] for e in events if e["event"] == "warning"] == ["W110"] * 3 + ["W130"]
+    m = json.loads((tmp_path / "j" / "manifest.json").read_text())
+    assert [w["code"] for w in m["warnings"]] == ["W110"] * 3 + ["W130"] and p.stderr == ""
