@@ -556,32 +556,10 @@ def cmd_batch(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``cdrf-bake batch ARGV`` with the CLI's error mapping, until cli.build_parser registers ``batch``."""
-    from .cli import EXIT_INTERNAL, _Parser
-    from .errors import CdrfError
-    from .progress import Progress
+    """``cdrf-bake batch ARGV`` (the CLI's error mapping and exit codes)."""
+    from .cli import main as cli_main
 
-    parser = _Parser(prog="cdrf-bake")
-    add_parser(parser.add_subparsers(dest="command", parser_class=_Parser))
-    args = parser.parse_args(["batch", *(argv if argv is not None else sys.argv[1:])])
-    enabled = Progress.enabled
-    if args.json:
-        Progress.enabled = False
-    try:
-        return args.func(args)
-    except CdrfError as e:
-        sys.stderr.write(f"cdrf-bake: error[{e.code}]: {e}\n")
-        return e.exit_code
-    except KeyboardInterrupt:
-        sys.stderr.write("cdrf-bake: interrupted\n")
-        return 130
-    except Exception as e:  # a bug: still one line, unless debugging
-        if os.environ.get("CDRF_BAKE_DEBUG", "") not in ("", "0"):
-            raise
-        sys.stderr.write(f"cdrf-bake: internal error: {type(e).__name__}: {e} (set CDRF_BAKE_DEBUG=1 for details)\n")
-        return EXIT_INTERNAL
-    finally:
-        Progress.enabled = enabled
+    return cli_main(["batch", *(argv if argv is not None else sys.argv[1:])])
 
 
 if __name__ == "__main__":

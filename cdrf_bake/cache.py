@@ -64,21 +64,42 @@ def key(*parts) -> str:
 
 
 def input_fingerprint(path: Path) -> str:
-    """sha256 of the input's bytes, and of the files a .gltf refers to (buffers, images)."""
+    """sha256 of the input's bytes and of every file it refers to (``input_dependencies``)."""
     from .files import sha256
 
     h = hashlib.sha256(sha256(path).encode())
-    if path.suffix.lower() == ".gltf":
-        try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
-            uris = [b.get("uri") for b in doc.get("buffers", []) + doc.get("images", [])]
-        except (OSError, ValueError, AttributeError, TypeError):
-            uris = []  # the loader reports what is wrong with it
-        for uri in uris:
-            if isinstance(uri, str) and not uri.startswith("data:"):
-                dep = path.parent / uri
-                h.update(uri.encode() + b"\0" + (sha256(dep).encode() if dep.is_file() else b"missing"))
+    for dep in input_dependencies(path):
+        h.update(str(dep).encode() + b"\0" + (sha256(dep).encode() if dep.is_file() else b"missing"))
     return h.hexdigest()
+
+
+def input_dependencies(path: Path) -> list[Path]:
+    """The files an input mesh refers to: a .gltf's buffers and images, a USD layer's sublayers,
+    references and payloads (as usd-core resolves them).  The depfile lists them too."""
+    suffix = path.suffix.lower()
+    if suffix in (".usd", ".usda", ".usdc"):
+        return _usd_dependencies(path)
+    if suffix != ".gltf":
+        return []
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        uris = [b.get("uri") for b in doc.get("buffers", []) + doc.get("images", [])]
+    except (OSError, ValueError, AttributeError, TypeError):
+        return []  # the loader reports what is wrong with it
+    return [path.parent / u for u in uris if isinstance(u, str) and not u.startswith("data:")]
+
+
+def _usd_dependencies(path: Path) -> list[Path]:
+    """Every file a USD layer pulls in besides itself; on any failure, every file beside it (a
+    conservative stand-in: a change there misses the cache, never hits it wrongly)."""
+    try:
+        from pxr import UsdUtils
+
+        layers, assets, unresolved = UsdUtils.ComputeAllDependencies(str(path))
+        found = {Path(x.realPath) for x in layers if x.realPath} | {Path(a) for a in assets}
+        return sorted(p for p in found if p.resolve() != path.resolve()) + [Path(str(u)) for u in unresolved]
+    except Exception:  # noqa: BLE001 - usd-core missing or the layer unreadable (the loader will say)
+        return sorted(p for p in path.parent.iterdir() if p.is_file() and p != path)
 
 
 def default_folder() -> Path:

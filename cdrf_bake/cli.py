@@ -820,9 +820,10 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return EXIT_USAGE
-    if getattr(args, "json", False):
-        from .progress import Progress
+    from .progress import Progress
 
+    enabled = Progress.enabled
+    if getattr(args, "json", False):
         Progress.enabled = False
     try:
         return args.func(args)
@@ -838,6 +839,8 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"cdrf-bake: error[E900]: internal error: {type(e).__name__}: {e} "
                          "(set CDRF_BAKE_DEBUG=1 for details)\n")
         return EXIT_INTERNAL
+    finally:
+        Progress.enabled = enabled  # main may be called again in one process (tests, batch.main)
 
 
 _SUPERVISED_ENV = "CDRF_BAKE_SUPERVISED"

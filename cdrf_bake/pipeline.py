@@ -558,8 +558,10 @@ class _Reuse:
 
 
 def _depfile(path, outdir: Path, manifest: dict, input_path: Path, extra_deps) -> None:
+    from .cache import input_dependencies
+
     targets = [outdir / o["file"] for o in manifest["outputs"].values()] + [outdir / "manifest.json"]
-    write_depfile(path, sorted(targets), [input_path, *map(Path, extra_deps)])
+    write_depfile(path, sorted(targets), [input_path, *input_dependencies(input_path), *map(Path, extra_deps)])
 
 
 def write_depfile(path, targets: list[Path], deps: list[Path]) -> None:

@@ -1,8 +1,8 @@
 """`cdrf-bake batch`: many assets in child processes, failures and crashes kept to their asset.
 
 Real bakes of the bundled spot at tiny settings (500 faces, 64^2 texture: ~3 s each), run
-through ``cdrf_bake.batch.main`` (the CLI's error mapping) until cli.build_parser registers
-``batch``; children that misbehave (SIGSEGV, an error exit, a hang) come from a patched
+through ``cdrf_bake.batch.main`` (= ``cdrf_bake.cli.main(["batch", ...])``, in-process) and once
+through ``python -m cdrf_bake batch``; children that misbehave (SIGSEGV, an error exit, a hang) come from a patched
 ``bake_argv``.
 """
 
@@ -69,7 +69,6 @@ def mixed(tmp_path_factory):
 # --- (1) good assets bake past a bad one ---------------------------------------------------
 
 def test_good_assets_bake_past_a_bad_one(mixed):
-    from cdrf_bake.errors import DependencyError
     from cdrf_bake.export.validate import validate_gltf
 
     folder, code, out, err = mixed
@@ -78,10 +77,7 @@ def test_good_assets_bake_past_a_bad_one(mixed):
         m = manifest_of(folder / "out" / name)
         assert m["options"]["material"] == material and m["options"]["config"]["material"] == material
         assert m["options"]["config"]["texture_size"] == 64 and m["options"]["config"]["preview"] is False
-        try:
-            assert validate_gltf(folder / "out" / name / "spot.glb")["numErrors"] == 0
-        except DependencyError as e:
-            pytest.skip(str(e))
+        assert validate_gltf(folder / "out" / name / "spot.glb")["numErrors"] == 0
     assert manifest_of(folder / "out" / "skin")["options"]["sigma0_m"] != \
         manifest_of(folder / "out" / "marble")["options"]["sigma0_m"]
     assert not (folder / "out" / "nan").exists()  # a failed first bake leaves no folder
@@ -126,8 +122,6 @@ def test_rerun_reports_up_to_date_assets(mixed):
     code, out, err = batch(folder / "batch.toml", "-j", "2", "--json")
     events = {e["name"]: e for e in map(json.loads, out.splitlines()) if e["event"] == "asset"}
     assert code == 1 and events["nan"]["status"] == "failed", err
-    if "up_to_date" not in events["skin"]:
-        pytest.skip("this bake does not report up_to_date")
     assert events["skin"]["status"] == events["marble"]["status"] == "up to date"
     assert events["skin"]["up_to_date"] is True and events["skin"]["outputs"] == manifest_of(folder / "out" / "skin")["outputs"]
 
@@ -309,10 +303,8 @@ def test_real_entry_point(tmp_path):
     path = tmp_path / "batch.toml"
     path.write_text('[[asset]]\ninput = "spot.obj"\nqualty = "draft"\n')
     p = run("batch", path)
-    if "invalid choice: 'batch'" in p.stderr:
-        pytest.skip("cdrf_bake.cli.build_parser does not register batch yet")
     assert_one_line_error(p, 2)
-    assert "unknown key 'qualty'" in p.stderr
+    assert "error[E105]" in p.stderr and "unknown key 'qualty'" in p.stderr
 
 
 def test_children_run_this_checkout(tmp_path, monkeypatch):

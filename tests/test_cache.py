@@ -129,6 +129,15 @@ def test_keys_and_gltf_fingerprint(tmp_path):
     a = input_fingerprint(gltf)
     (tmp_path / "m.bin").write_bytes(b"\0\0\0\1")
     assert input_fingerprint(gltf) != a  # the buffer is part of the input
+    # a USD layer's references are part of it too
+    (tmp_path / "part.usda").write_text('#usda 1.0\ndef Mesh "m" {\n    point3f[] points = [(0, 0, 0)]\n}\n')
+    (tmp_path / "root.usda").write_text('#usda 1.0\ndef Xform "r" (\n    references = @part.usda@</m>\n)\n{\n}\n')
+    r = input_fingerprint(tmp_path / "root.usda")
+    (tmp_path / "part.usda").write_text('#usda 1.0\ndef Mesh "m" {\n    point3f[] points = [(1, 0, 0)]\n}\n')
+    r2 = input_fingerprint(tmp_path / "root.usda")
+    assert r2 != r
+    (tmp_path / "unrelated.txt").write_text("x")
+    assert input_fingerprint(tmp_path / "root.usda") == r2  # only what the layer pulls in counts
     c = StageCache(tmp_path / "c", max_bytes=3000)
     for k in range(5):
         c.put(f"k{k}", bytes(1000))
@@ -146,3 +155,26 @@ def test_no_cache_computes_and_writes_everything(baked):
     m = json.loads((out / "manifest.json").read_text())
     assert sorted(p.name for p in out.iterdir()) == sorted([o["file"] for o in m["outputs"].values()]
                                                            + ["manifest.json", "mine.txt"])
+
+
+def test_gltf_buffers_are_inputs_of_the_cache_and_the_depfile(tmp_path):
+    """A .gltf's geometry lives in its .bin: the depfile names it and a changed .bin rebakes."""
+    import struct
+
+    import trimesh
+
+    for name, data in trimesh.creation.icosphere(3, radius=0.05).export(file_type="gltf").items():
+        (tmp_path / ("ball.gltf" if name.endswith(".gltf") else name)).write_bytes(data)
+    bins = sorted(p for p in tmp_path.iterdir() if p.suffix == ".bin")
+    assert len(bins) == 2  # trimesh writes indices and positions apart
+    args = ("bake", tmp_path / "ball.gltf", "-o", tmp_path / "o", *SMALL, "--sigma0", "5mm", "--cache-dir",
+            tmp_path / "c", "--depfile", tmp_path / "o.d")
+    assert run(*args).returncode == 0
+    assert all(str(b) in (tmp_path / "o.d").read_text() for b in bins)
+    assert run(*args).stdout.startswith("up to date")
+    data = bytearray(bins[1].read_bytes())
+    data[-4:] = struct.pack("<f", 0.0123)  # the last vertex's z moves
+    assert bytes(data) != bins[1].read_bytes()
+    bins[1].write_bytes(bytes(data))
+    p = run(*args)
+    assert p.returncode == 0 and not p.stdout.startswith("up to date") and "cached" not in p.stdout, p.stdout

@@ -5,7 +5,7 @@ import pytest
 
 from cdrf_bake import lut as L
 from cdrf_bake.errors import InputError
-from cdrf_bake.model import DEON_SKIN, Profile, reflectance, reflectance_ndl
+from cdrf_bake.model import DEON_SKIN, Profile, reflectance_ndl
 
 
 def test_texels_hold_exact_values_at_their_axis_values():

@@ -6,7 +6,6 @@ Fixtures are generated into tmp_path with analytic answers; corpus files from
 
 import builtins
 import json
-import os
 import struct
 import sys
 import time

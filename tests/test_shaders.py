@@ -27,7 +27,7 @@ def test_default_snippet_matches_golden(lang):
     if os.environ.get("CDRF_UPDATE_GOLDEN"):
         path.parent.mkdir(exist_ok=True)
         path.write_text(text)
-    assert text == path.read_text(), f"regenerate with CDRF_UPDATE_GOLDEN=1 if the change is intended"
+    assert text == path.read_text(), "regenerate with CDRF_UPDATE_GOLDEN=1 if the change is intended"
 
 
 def test_both_languages_define_the_same_functions():

@@ -1,7 +1,6 @@
 """The simplify stage: budgets, the measured Hausdorff error against analytic oracles, UV seams."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
