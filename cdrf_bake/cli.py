@@ -897,7 +897,8 @@ def _supervise(argv: list[str]) -> int:
     except ValueError:
         name = f"signal {-code}"
     if -code in (sig.SIGTERM, sig.SIGKILL, sig.SIGINT):
-        sys.stderr.write(f"cdrf-bake: error[E501]: {argv[0] if argv else 'bake'} was stopped by {name} in stage "
+        why = " (out of memory? the kernel kills with SIGKILL)" if -code == sig.SIGKILL else ""
+        sys.stderr.write(f"cdrf-bake: error[E501]: {argv[0] if argv else 'bake'} was stopped by {name}{why} in stage "
                          f"{stage or 'start-up'}; OUTDIR is as it was\n")
     else:
         sys.stderr.write(f"cdrf-bake: error[E501]: stage {stage or 'start-up'}: the bake process died by {name} "
