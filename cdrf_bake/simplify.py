@@ -158,7 +158,7 @@ def simplify(mesh: Mesh, opts: SimplifyOptions | None = None) -> SimplifyResult:
         hausdorff_max_rel=h_max / diag if diag > 0 else 0.0,
         hausdorff_mean_rel=h_mean / diag if diag > 0 else 0.0,
         hausdorff_samples=opts.hausdorff_samples, hausdorff_seconds=time.perf_counter() - t0,
-        uv_kept=out.corner_uv is not None, warnings=tuple(warnings))
+        uv_kept=out.corner_uv is not None, warnings=tuple(warning("W120", w) for w in warnings))
     return SimplifyResult(out, stats)
 
 
@@ -194,7 +194,7 @@ def _decimate(mesh: Mesh, target: int, opts: SimplifyOptions) -> tuple[Mesh, lis
         if opts.simplifier == "quality":
             why = f"boundaries{' and UV seams' if uv else ''} keep all their vertices"
         warnings.append(f"reached {len(out.faces)} faces, not the budget of {target}: {why}")
-    return out, [warning("W120", w) for w in warnings]
+    return out, warnings
 
 
 def _fast(mesh: Mesh, target: int) -> Mesh:

@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 REFUSED = {"corrupt/utf8mangled_duck.glb"}  # bytes UTF-8-mangled at the source (MANIFEST.tsv)
 FLAGS = ["--quality", "draft", "--target-faces", "500", "--texture-size", "128", "--no-preview", "--formats", "glb"]
 ERROR_LINE = re.compile(r"^cdrf-bake: error\[E\d{3}\]: ")
-WARNING_LINE = re.compile(r"^cdrf-bake: warning\[W\d{3}\]: ")
+WARNING_LINE = re.compile(r"^cdrf-bake: warning\[W(?!100)\d{3}\]: ")  # W100 = a warning nobody coded: a bug
 # Nothing may be left beside OUT.  cdrf_bake/outdir.py keeps PARENT/.NAME.cdrf-lock by design (never
 # unlinked, see its docstring); if that is accepted, allow it here: {".out.cdrf-lock"}.
 ALLOWED_BESIDE_OUT = {".out.cdrf-lock"}  # the lock beside OUTDIR is kept by design (cdrf_bake.outdir)
