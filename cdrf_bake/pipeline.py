@@ -17,10 +17,12 @@ unknown keys are errors), CLI over TOML over the ``--quality`` preset
 (cdrf_bake.quality) over the defaults here.  ``resolve`` turns a config into
 the options of each stage, which the manifest records in full.
 
-Outputs are written into a staging folder inside OUTDIR and moved into place
-only when every stage has succeeded, the manifest last: a failed run leaves
-the previous outputs as they were.  Outputs are byte-identical for the same
-input and options; only the manifest's ``timings`` differ between runs.
+``run_bake`` writes every output and the manifest into a staging folder beside
+OUTDIR and swaps it in whole (cdrf_bake.outdir) under OUTDIR's lock: a failed or
+killed run leaves the previous OUTDIR as it was.  Stage results come from the
+content-hash cache when their keys match (cdrf_bake.cache); an unchanged run
+does nothing.  Outputs are byte-identical for the same input and options; only
+the manifest's ``timings`` and ``cached`` differ between runs.
 
 Conventions: metres and 1/m everywhere; curvature positive where convex; the
 shading channel c uses the curvature scale ``channel_scale[c]`` and
