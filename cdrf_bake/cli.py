@@ -170,20 +170,16 @@ def _coded(event: dict):
     return warning(event.get("code", "W100"), event["message"])
 
 
-@contextlib.contextmanager
-def _stage_guard():
-    """Name the running stage if the process dies by a signal in native code that runs in-process
-    (embree, libigl, OpenEXR, usd-core, moderngl): the bake runs in a child process that this one
-    supervises when CDRF_BAKE_SUPERVISE is on (see cmd_bake's caller, main); here it only records
-    the stage in the file the supervisor reads."""
+def _stage_recorder():
+    """An event callback that writes the name of each stage as it starts to the file the
+    supervisor (``entry``) reads, so a signal death in native code names its stage."""
     path = os.environ.get(_STAGE_FILE_ENV)
 
-    def guard(event: dict) -> None:
+    def record(event: dict) -> None:
         if path and event.get("event") == "stage" and event.get("status") == "start":
             with contextlib.suppress(OSError):
-                with open(path, "w") as f:
-                    f.write(event["stage"])
-    yield guard
+                Path(path).write_text(event["stage"])
+    return record
 
 
 
@@ -329,8 +325,9 @@ def cmd_bake(args) -> int:
             sys.stderr.write(f"cdrf-bake: waiting for another cdrf-bake writing {args.output} ({event['holder']})\n")
             sys.stderr.flush()
 
-    with Progress("bake", len(stages_run(plan))) as bar, _stage_guard() as guard:
-        manifest = run_bake(args.input, args.output, plan, on_event=lambda e: (guard(e), on_event(e)),
+    record = _stage_recorder()
+    with Progress("bake", len(stages_run(plan))) as bar:
+        manifest = run_bake(args.input, args.output, plan, on_event=lambda e: (record(e), on_event(e)),
                             progress=bar, depfile=args.depfile,
                             extra_deps=(args.config,) if args.config else (), cache=cache,
                             lock_timeout=args.lock_timeout)
@@ -863,7 +860,11 @@ def entry() -> int:
     if os.environ.get(_SUPERVISED_ENV):
         _die_with_parent()
         return main(argv)
-    if command not in SUPERVISED or os.environ.get("CDRF_BAKE_ISOLATE", "").lower() in ("0", "false", "no", "off"):
+    if command not in SUPERVISED:
+        return main(argv)
+    from .isolate import ISOLATE_ENV, env_flag
+
+    if not env_flag(ISOLATE_ENV, True):
         return main(argv)
     return _supervise(argv)
 
@@ -890,14 +891,12 @@ def _supervise(argv: list[str]) -> int:
     if code >= 0:
         return code
     _clean_after(argv)
-    import signal as sig
-
     try:
-        name = sig.Signals(-code).name
+        name = signal.Signals(-code).name
     except ValueError:
         name = f"signal {-code}"
-    if -code in (sig.SIGTERM, sig.SIGKILL, sig.SIGINT):
-        why = " (out of memory? the kernel kills with SIGKILL)" if -code == sig.SIGKILL else ""
+    if -code in (signal.SIGTERM, signal.SIGKILL, signal.SIGINT):
+        why = " (out of memory? the kernel kills with SIGKILL)" if -code == signal.SIGKILL else ""
         sys.stderr.write(f"cdrf-bake: error[E501]: {argv[0] if argv else 'bake'} was stopped by {name}{why} in stage "
                          f"{stage or 'start-up'}; OUTDIR is as it was\n")
     else:

@@ -103,7 +103,7 @@ def run_isolated(fn: Callable[..., Any], /, *args: Any, stage: str, library: str
         except (pickle.PicklingError, TypeError, AttributeError) as e:
             raise TypeError(f"run_isolated({stage}): the call cannot be pickled ({e}); "
                             "pass a top-level function and picklable arguments") from None
-        capture = not _flag(DEBUG_ENV, default=False)
+        capture = not env_flag(DEBUG_ENV, default=False)
         proc = _context(method).Process(target=_worker_main, args=(str(job), capture, timeout),
                                         name=f"cdrf-bake-{stage}")
         _start_without_main(proc)
@@ -317,7 +317,8 @@ def _context(method: str):
     return ctx
 
 
-def _flag(name: str, default: bool) -> bool:
+def env_flag(name: str, default: bool) -> bool:
+    """An on/off environment variable: unset or empty gives ``default``; 0/false/no/off is off."""
     value = os.environ.get(name, "").strip().lower()
     return default if not value else value not in _OFF
 

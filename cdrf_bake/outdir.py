@@ -63,12 +63,15 @@ def locked(outdir: Path, timeout: float | None = None,
             holder = os.pread(fd, 200, 0).decode("utf-8", "replace").strip() or "another process"
             if on_wait is not None:
                 on_wait(holder)
-            deadline = None if timeout is None else time.monotonic() + timeout
-            while not (_try_lock(fd) if deadline is not None else _lock(fd)):
-                if time.monotonic() >= deadline:
-                    raise WriteError(f"cannot write {outdir}: another cdrf-bake ({holder}) is writing it; "
-                                     f"gave up after --lock-timeout {timeout:g} s", code="E301")
-                time.sleep(0.05)
+            if timeout is None:
+                fcntl.flock(fd, fcntl.LOCK_EX)
+            else:
+                deadline = time.monotonic() + timeout
+                while not _try_lock(fd):
+                    if time.monotonic() >= deadline:
+                        raise WriteError(f"cannot write {outdir}: another cdrf-bake ({holder}) is writing it; "
+                                         f"gave up after --lock-timeout {timeout:g} s", code="E301")
+                    time.sleep(0.05)
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
         yield
@@ -82,11 +85,6 @@ def _try_lock(fd: int) -> bool:
         return True
     except BlockingIOError:
         return False
-
-
-def _lock(fd: int) -> bool:
-    fcntl.flock(fd, fcntl.LOCK_EX)
-    return True
 
 
 def clean_leftovers(outdir: Path) -> list[str]:
