@@ -46,10 +46,11 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from _machine import describe, load  # noqa: E402
-from cdrf_bake import bake as B  # noqa: E402
-from cdrf_bake.curvature import curvature  # noqa: E402
-from cdrf_bake.mesh import Mesh, load_and_repair  # noqa: E402
-from cdrf_bake.simplify import SimplifyOptions, simplify  # noqa: E402
+from cdrf_bake.geometry import bake as B  # noqa: E402
+from cdrf_bake.geometry.curvature import curvature  # noqa: E402
+from cdrf_bake.core.mesh import Mesh
+from cdrf_bake.geometry.repair import load_and_repair  # noqa: E402
+from cdrf_bake.geometry.simplify import SimplifyOptions, simplify  # noqa: E402
 
 
 def dragon():
@@ -61,7 +62,7 @@ def dragon():
 
 def atlas(mesh: Mesh) -> Mesh:
     """The product's xatlas unwrap (positions normalised, overlaps re-packed, exact-size atlas)."""
-    from cdrf_bake.unwrap import unwrap
+    from cdrf_bake.geometry.unwrap import unwrap
 
     return unwrap(mesh).mesh
 

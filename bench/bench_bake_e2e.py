@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -28,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from _machine import describe, load  # noqa: E402
-from cdrf_bake.pipeline import STAGES  # noqa: E402
+from cdrf_bake.pipeline.run import STAGES  # noqa: E402
 
 DRAGON = ROOT.parent / "shared" / "corpus" / "lm_dragon.obj"
 

@@ -38,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import surfaces as S  # noqa: E402
 from _machine import describe, load  # noqa: E402
-from cdrf_bake.curvature import CurvatureEstimator, CurvatureOptions  # noqa: E402
+from cdrf_bake.geometry.curvature import CurvatureEstimator, CurvatureOptions  # noqa: E402
 
 
 def stats(err):

@@ -2,7 +2,7 @@
 
     python bench/bench_lut.py [--sizes 256x64,512x128] [--sigma-max 3] [--samples 2000] [--check 300] [--repeat 5]
 
-Ours: ``cdrf_bake.lut.bake_generic(LutOptions(width, height, sigma_max), measure=False)``, best of
+Ours: ``cdrf_bake.model.lut.bake_generic(LutOptions(width, height, sigma_max), measure=False)``, best of
 --repeat.  The peer fills the same texels (n.l = -1 + 2 i / (W - 1), sigma = j / (H - 1) sigma_max,
 lut.py's axes) with bench_model's ``quad_line`` (scipy.integrate.quad with breakpoints at the
 Gaussian), one call per texel; it is timed on --samples random texels of the table and
@@ -28,7 +28,7 @@ sys.path.insert(0, str(HERE))
 
 from _machine import describe, load  # noqa: E402
 from bench_model import quad_line  # noqa: E402
-from cdrf_bake.lut import LutOptions, bake_generic  # noqa: E402
+from cdrf_bake.model.lut import LutOptions, bake_generic  # noqa: E402
 from oracle import f_line  # noqa: E402
 
 

@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import describe, load  # noqa: E402
-from cdrf_bake.model import reflectance  # noqa: E402
+from cdrf_bake.model.cdrf import reflectance  # noqa: E402
 from oracle import f_line  # noqa: E402
 
 

@@ -1,6 +1,6 @@
 """Benchmark: photons per second of the sphere simulator, and Mitsuba 3 as the peer at equal noise.
 
-(a) Throughput of ``cdrf_bake.scatter.simulate_spheres`` on the fit's marble set: radii 1, 2, 4,
+(a) Throughput of ``cdrf_bake.physics.scatter.simulate_spheres`` on the fit's marble set: radii 1, 2, 4,
     8, 16 mm, the three channels of ``materials.get("marble")`` (sigma_s' and sigma_a, g = 0,
     eta = 1.3), with 1 and 2 worker processes (the chunks of all 15 spheres share one pool).
 (b) The peer, measured in the same run on one sphere at eta = 1 (Mitsuba cannot see the
@@ -35,8 +35,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from _machine import describe, load  # noqa: E402
-from cdrf_bake.materials import get  # noqa: E402
-from cdrf_bake.scatter import SphereSpec, simulate_sphere, simulate_spheres  # noqa: E402
+from cdrf_bake.model.materials import get  # noqa: E402
+from cdrf_bake.physics.scatter import SphereSpec, simulate_sphere, simulate_spheres  # noqa: E402
 
 RADII_MM = (1, 2, 4, 8, 16)
 

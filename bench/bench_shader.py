@@ -22,10 +22,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import describe, load  # noqa: E402
-from cdrf_bake import preview  # noqa: E402
-from cdrf_bake.export.shaders import ShaderOptions, generate  # noqa: E402
-from cdrf_bake.lut import LutOptions, bake_generic  # noqa: E402
-from cdrf_bake.model import reflectance  # noqa: E402
+from cdrf_bake.render import preview  # noqa: E402
+from cdrf_bake.model.shaders import ShaderOptions, generate  # noqa: E402
+from cdrf_bake.model.lut import LutOptions, bake_generic  # noqa: E402
+from cdrf_bake.model.cdrf import reflectance  # noqa: E402
 
 
 def main() -> None:

@@ -23,9 +23,9 @@ import trimesh
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import describe, load  # noqa: E402
-from cdrf_bake.isolate import run_isolated  # noqa: E402
-from cdrf_bake.mesh import Mesh  # noqa: E402
-from cdrf_bake.simplify import SimplifyOptions, _quality_worker, simplify  # noqa: E402
+from cdrf_bake.core.isolate import run_isolated  # noqa: E402
+from cdrf_bake.core.mesh import Mesh  # noqa: E402
+from cdrf_bake.geometry.simplify import SimplifyOptions, _quality_worker, simplify  # noqa: E402
 
 DRAGON = Path(__file__).resolve().parents[2] / "shared" / "corpus" / "lm_dragon.obj"
 

@@ -6,12 +6,12 @@ Meshes: Spot (examples/data), the corpus Stanford dragon fast-simplified to 20k 
 LeePerrySmith head (17.7k faces) when the corpus is there, and a 5k-face analytic sphere of radius
 5 mm.  For each, one markdown row per method:
 
-* ``unwrap``: :func:`cdrf_bake.unwrap.unwrap` with default options (normalisation, crash
+* ``unwrap``: :func:`cdrf_bake.geometry.unwrap.unwrap` with default options (normalisation, crash
   predictor, isolated worker, overlap repair, exact resolution² re-pack);
 * ``xatlas direct``: ``xatlas.Atlas`` in-process on the raw float32 positions in metres with
   ``PackOptions(resolution, padding)``, which is what calling the peer without this module gives.
 
-Quality is measured the same way for both (:func:`cdrf_bake.unwrap.check_uvs` on the atlas's own
+Quality is measured the same way for both (:func:`cdrf_bake.geometry.unwrap.check_uvs` on the atlas's own
 square grid max(width, height), Sander L2 stretch on the metre positions).  "time ratio" is the
 unwrap time over the direct time: the cost of normalisation, predictor, isolation and re-packing
 ("in xatlas s" is the wall time of unwrap's xatlas workers, "packs" its packing runs).
@@ -33,10 +33,11 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from _machine import describe, load  # noqa: E402
-from cdrf_bake.isolate import run_isolated  # noqa: E402
-from cdrf_bake.mesh import Mesh, load_and_repair  # noqa: E402
-from cdrf_bake.simplify import SimplifyOptions, simplify  # noqa: E402
-from cdrf_bake.unwrap import UnwrapOptions, _xatlas_chart, check_uvs, stretch, unwrap  # noqa: E402
+from cdrf_bake.core.isolate import run_isolated  # noqa: E402
+from cdrf_bake.core.mesh import Mesh
+from cdrf_bake.geometry.repair import load_and_repair  # noqa: E402
+from cdrf_bake.geometry.simplify import SimplifyOptions, simplify  # noqa: E402
+from cdrf_bake.geometry.unwrap import UnwrapOptions, _xatlas_chart, check_uvs, stretch, unwrap  # noqa: E402
 
 CORPUS = ROOT.parent / "shared" / "corpus"
 

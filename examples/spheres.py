@@ -3,7 +3,7 @@
     python examples/spheres.py -o spheres.png [--tile 128]
 
 Bakes the generic LUT, renders each sphere with the generated GLSL snippet on
-the headless GL reference renderer (cdrf_bake.preview), light from the side,
+the headless GL reference renderer (cdrf_bake.render.preview), light from the side,
 and writes a PNG of 5 x 2 tiles (tile x tile pixels each) tonemapped with
 gamma 2.2.  Every sphere fills its tile the same way (orthographic, framed to
 its radius), so only the curvature differs: light wraps past the terminator on
@@ -16,9 +16,9 @@ import argparse
 
 import numpy as np
 
-from cdrf_bake.export.shaders import ShaderOptions, generate
-from cdrf_bake.lut import LutOptions, bake_generic
-from cdrf_bake.preview import render_sphere
+from cdrf_bake.model.shaders import ShaderOptions, generate
+from cdrf_bake.model.lut import LutOptions, bake_generic
+from cdrf_bake.render.reference import render_sphere
 
 RADII_MM = (1.0, 2.0, 4.0, 8.0, 16.0)
 # Marble-like material length: 2 mm (sigma0 of the CDRF, metres).  A plausible

@@ -18,8 +18,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cdrf_bake import __version__, materials  # noqa: E402
-from cdrf_bake.files import write_text  # noqa: E402
+from cdrf_bake import __version__
+from cdrf_bake.model import materials  # noqa: E402
+from cdrf_bake.core.files import write_text  # noqa: E402
 
 
 def fit_one(name: str, photons: int, seed: int, folder: Path) -> dict:

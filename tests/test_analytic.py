@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from cdrf_bake import analytic
-from cdrf_bake.model import reflectance
+from cdrf_bake.model import analytic
+from cdrf_bake.model.cdrf import reflectance
 
 X = np.linspace(-1, 1, 2001)
 SIGMA_IN = np.unique(np.r_[0, 1e-7, 1e-6, 1e-5, np.geomspace(1e-4, 0.2, 100), np.linspace(0, 3, 601)])

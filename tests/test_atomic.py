@@ -1,5 +1,5 @@
 """OUTDIR is replaced whole or not at all: SIGKILL at every publish step and at random times,
-two concurrent runs, the lock, leftovers of killed runs, foreign files kept (cdrf_bake.outdir)."""
+two concurrent runs, the lock, leftovers of killed runs, foreign files kept (cdrf_bake.pipeline.outdir)."""
 
 from __future__ import annotations
 
@@ -23,14 +23,14 @@ from test_cli import ROOT, run
 SPOT = ROOT / "examples" / "data" / "spot.obj"
 SMALL = ("--quality", "draft", "--target-faces", "500", "--texture-size", "64", "--no-preview", "--formats", "glb")
 
-# Runs cdrf_bake.cli.main in-process with cdrf_bake.outdir's steps wrapped: KILL_AT=before-X/after-X
+# Runs cdrf_bake.cli.main in-process with cdrf_bake.pipeline.outdir's steps wrapped: KILL_AT=before-X/after-X
 # SIGKILLs the process around step X; JITTER=S sleeps up to S seconds (seeded by JITTER_SEED) before
 # each file write and each step, so two runs interleave out of step.
 DRIVER = textwrap.dedent("""
     import os, random, signal, sys, time
-    import cdrf_bake.files as files
-    import cdrf_bake.outdir as od
-    from cdrf_bake.cli import main
+    import cdrf_bake.core.files as files
+    import cdrf_bake.pipeline.outdir as od
+    from cdrf_bake.cli.main import main
 
     point, jitter = os.environ.get("KILL_AT", ""), float(os.environ.get("JITTER", "0"))
     rng = random.Random(os.environ.get("JITTER_SEED", "0"))
@@ -191,7 +191,7 @@ def test_two_concurrent_runs_never_corrupt_outdir(driver, old_outdir, tmp_path):
 
 
 def test_lock_timeout_and_waiting_message(old_outdir, tmp_path):
-    from cdrf_bake.outdir import lock_path
+    from cdrf_bake.pipeline.outdir import lock_path
 
     out = fresh_copy(old_outdir, tmp_path / "out")
     fd = os.open(lock_path(out), os.O_RDWR | os.O_CREAT)
@@ -222,7 +222,7 @@ def test_lock_timeout_and_waiting_message(old_outdir, tmp_path):
 
 def test_swap_fallback_without_renameat2(tmp_path, monkeypatch):
     """Where renameat2 is missing, the two-rename fallback still replaces OUTDIR whole."""
-    import cdrf_bake.outdir as od
+    import cdrf_bake.pipeline.outdir as od
 
     def missing(*a):
         raise OSError(errno.ENOSYS, "no renameat2")
@@ -238,7 +238,7 @@ def test_swap_fallback_without_renameat2(tmp_path, monkeypatch):
 
 
 def test_renameat2_exchanges_and_refuses(tmp_path):
-    import cdrf_bake.outdir as od
+    import cdrf_bake.pipeline.outdir as od
 
     a, b = tmp_path / "a", tmp_path / "b"
     a.mkdir()

@@ -18,14 +18,13 @@ import trimesh
 from scipy import ndimage
 
 import surfaces as S
-from cdrf_bake.bake import BakeOptions, bake, transfer_to_points
-from cdrf_bake.curvature import curvature
-from cdrf_bake.errors import InputError
-from cdrf_bake.export.exr import read_exr
-from cdrf_bake.export.textures import (HALF_MAX, encode_curvature_png, write_curvature_exr,
-                                       write_curvature_png)
-from cdrf_bake.mesh import Mesh
-from cdrf_bake.simplify import SimplifyOptions, simplify
+from cdrf_bake.geometry.bake import BakeOptions, bake, transfer_to_points
+from cdrf_bake.geometry.curvature import curvature
+from cdrf_bake.core.errors import InputError
+from cdrf_bake.io.exr import read_exr
+from cdrf_bake.io.textures import HALF_MAX, encode_curvature_png, write_curvature_exr, write_curvature_png
+from cdrf_bake.core.mesh import Mesh
+from cdrf_bake.geometry.simplify import SimplifyOptions, simplify
 
 R_SPHERE = 0.02
 
@@ -34,7 +33,7 @@ R_SPHERE = 0.02
 
 def atlas(mesh: Mesh) -> Mesh:
     """The product's xatlas unwrap (positions normalised, overlaps re-packed, exact-size atlas)."""
-    from cdrf_bake.unwrap import unwrap
+    from cdrf_bake.geometry.unwrap import unwrap
 
     return unwrap(mesh).mesh
 

@@ -1,7 +1,7 @@
 """`cdrf-bake batch`: many assets in child processes, failures and crashes kept to their asset.
 
 Real bakes of the bundled spot at tiny settings (500 faces, 64^2 texture: ~3 s each), run
-through ``cdrf_bake.batch.main`` (= ``cdrf_bake.cli.main(["batch", ...])``, in-process) and once
+through ``cdrf_bake.pipeline.batch.main`` (= ``cdrf_bake.cli.main(["batch", ...])``, in-process) and once
 through ``python -m cdrf_bake batch``; children that misbehave (SIGSEGV, an error exit, a hang) come from a patched
 ``bake_argv``.
 """
@@ -23,8 +23,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as hs
 
-from cdrf_bake import batch as B
-from cdrf_bake.files import sha256
+from cdrf_bake.cli.main import main as cli_main
+from cdrf_bake.pipeline import batch as B
+from cdrf_bake.core.files import sha256
 from test_cli import assert_one_line_error, run
 
 SPOT = Path(__file__).resolve().parents[1] / "examples" / "data" / "spot.obj"
@@ -46,7 +47,7 @@ def batch(*args) -> tuple[int, str, str]:
     """(exit code, stdout, stderr) of ``cdrf-bake batch ARGS``, in-process."""
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = B.main([str(a) for a in args])
+        code = cli_main(["batch", *[str(a) for a in args]])
     return code, out.getvalue(), err.getvalue()
 
 
@@ -69,7 +70,7 @@ def mixed(tmp_path_factory):
 # --- (1) good assets bake past a bad one ---------------------------------------------------
 
 def test_good_assets_bake_past_a_bad_one(mixed):
-    from cdrf_bake.export.validate import validate_gltf
+    from cdrf_bake.io.validate import validate_gltf
 
     folder, code, out, err = mixed
     assert code == 1, err
@@ -269,7 +270,7 @@ def test_bad_arguments_are_one_error(argv, message, tmp_path):
 
 def test_usage_error_is_exit_64(tmp_path):
     with contextlib.redirect_stderr(io.StringIO()) as err, pytest.raises(SystemExit) as e:
-        B.main([str(tmp_path / "b.toml"), "-j", "two"])
+        cli_main(["batch", str(tmp_path / "b.toml"), "-j", "two"])
     assert e.value.code == 64 and "error[E001]" in err.getvalue()
 
 
@@ -314,4 +315,4 @@ def test_children_run_this_checkout(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     [r] = B.run_batch(B.load_manifest(write_manifest(tmp_path, [{"input": "a.obj"}])), 1)
     assert r.status == "failed" and r.exit_code == 1
-    assert Path(r.error) == Path(B.__file__).resolve().parent / "__init__.py"
+    assert Path(r.error) == Path(B.__file__).resolve().parents[1] / "__init__.py"

@@ -1,4 +1,4 @@
-"""The content-hash stage cache (cdrf_bake.cache) and the up-to-date check of bake."""
+"""The content-hash stage cache (cdrf_bake.pipeline.cache) and the up-to-date check of bake."""
 
 from __future__ import annotations
 
@@ -120,7 +120,7 @@ def test_changed_input_and_damaged_cache(baked, tmp_path):
 
 
 def test_keys_and_gltf_fingerprint(tmp_path):
-    from cdrf_bake.cache import StageCache, input_fingerprint, key
+    from cdrf_bake.pipeline.cache import StageCache, input_fingerprint, key
 
     assert key("a", 0.004) == key("a", 0.004) != key("a", 0.0040000001)
     gltf = tmp_path / "m.gltf"

@@ -61,8 +61,8 @@ def test_checkout_shim_runs():
 
 
 def test_lut_generic_writes_exr_and_json(tmp_path):
-    from cdrf_bake.lut import read_lut
-    from cdrf_bake.model import reflectance_ndl
+    from cdrf_bake.io.lutfile import read_lut
+    from cdrf_bake.model.cdrf import reflectance_ndl
 
     out = tmp_path / "lut.exr"
     p = run("lut", "-o", out, "--size", "65x33", "--sigma-max", "2", "--precision", "float", "--json")
@@ -76,7 +76,7 @@ def test_lut_generic_writes_exr_and_json(tmp_path):
 
 
 def test_lut_material_with_units(tmp_path):
-    from cdrf_bake.lut import read_lut
+    from cdrf_bake.io.lutfile import read_lut
 
     out = tmp_path / "m.exr"
     p = run("lut", "-o", out, "--sigma0", "2.2mm,1.8mm,1.5mm", "--min-radius", "2mm", "--size", "32x16")
@@ -155,7 +155,7 @@ def test_non_exr_lut_is_an_input_error(tmp_path):
 def test_progress_only_on_a_terminal():
     import io
 
-    from cdrf_bake.progress import Progress
+    from cdrf_bake.core.progress import Progress
 
     class Tty(io.StringIO):
         def isatty(self):

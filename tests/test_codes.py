@@ -1,4 +1,4 @@
-"""Every stable error and warning code (cdrf_bake.errors) is listed in docs/codes.md and triggered here:
+"""Every stable error and warning code (cdrf_bake.core.errors) is listed in docs/codes.md and triggered here:
 errors through the real program (one line ``cdrf-bake: error[Ennn]: ...``, its exit code),
 warnings by the input or call that causes them (the message's ``.code``)."""
 
@@ -18,7 +18,7 @@ import trimesh
 
 from test_cli import ROOT, assert_one_line_error, run
 
-from cdrf_bake.errors import ERRORS, WARNINGS, code_of
+from cdrf_bake.core.errors import ERRORS, WARNINGS, code_of
 
 SPOT = ROOT / "examples" / "data" / "spot.obj"
 SMALL = ("--quality", "draft", "--target-faces", "500", "--texture-size", "128", "--no-preview", "--formats", "glb",
@@ -107,7 +107,7 @@ def _e300(tmp):
 
 
 def _e301(tmp):
-    from cdrf_bake.outdir import lock_path
+    from cdrf_bake.pipeline.outdir import lock_path
 
     out = tmp / "o"
     fd = os.open(lock_path(out), os.O_RDWR | os.O_CREAT)
@@ -123,7 +123,7 @@ def _e301(tmp):
 def _e501(tmp):
     env = _site(tmp, """
         import signal
-        import cdrf_bake.pipeline as p
+        import cdrf_bake.pipeline.run as p
         def crash(*a, **k):
             os.kill(os.getpid(), signal.SIGSEGV)
         p._bake = crash
@@ -136,7 +136,7 @@ def _e501(tmp):
 
 def _e900(tmp):
     env = _site(tmp, """
-        import cdrf_bake.pipeline as p
+        import cdrf_bake.pipeline.run as p
         def bug(*a, **k):
             raise RuntimeError("a bug")
         p._bake = bug
@@ -158,17 +158,17 @@ def test_error_code_on_the_command_line(tmp_path, code):
 
 
 def test_e400_shader_error():
-    from cdrf_bake import preview
-    from cdrf_bake.errors import ShaderError
+    from cdrf_bake.render import reference
+    from cdrf_bake.core.errors import ShaderError
 
     with pytest.raises(ShaderError) as e:
-        preview.hlsl_to_glsl("float4 main() : SV_Target { return undeclared_thing; }")
+        reference.hlsl_to_glsl("float4 main() : SV_Target { return undeclared_thing; }")
     assert e.value.code == "E400" and e.value.exit_code == 5
 
 
 def test_e500_native_crash_in_a_worker():
-    from cdrf_bake.errors import NativeCrash
-    from cdrf_bake.isolate import run_isolated
+    from cdrf_bake.core.errors import NativeCrash
+    from cdrf_bake.core.isolate import run_isolated
 
     with pytest.raises(NativeCrash) as e:
         run_isolated(os.abort, stage="unwrap", library="xatlas")
@@ -182,7 +182,7 @@ def test_every_error_code_has_a_trigger():
 # --- warnings -----------------------------------------------------------------------------------
 
 def _load_warnings(path):
-    from cdrf_bake.mesh import LoadOptions, load
+    from cdrf_bake.io.meshes import LoadOptions, load
 
     return load(path, LoadOptions()).info.warnings
 
@@ -227,14 +227,14 @@ def _w104(tmp):
 
 
 def _w110(tmp):
-    from cdrf_bake.curvature import CurvatureOptions, curvature
+    from cdrf_bake.geometry.curvature import CurvatureOptions, curvature
 
     s = trimesh.creation.icosphere(1)
     return curvature(s.vertices, s.faces, CurvatureOptions(scales=(0.0, 0.01))).warnings  # balls far below an edge
 
 
 def _mesh_with_uvs():
-    from cdrf_bake.mesh import Mesh
+    from cdrf_bake.core.mesh import Mesh
 
     s = trimesh.creation.icosphere(2)
     return Mesh(np.asarray(s.vertices, np.float64), np.asarray(s.faces, np.int64),
@@ -242,19 +242,19 @@ def _mesh_with_uvs():
 
 
 def _w120(tmp):
-    from cdrf_bake.simplify import SimplifyOptions, simplify
+    from cdrf_bake.geometry.simplify import SimplifyOptions, simplify
 
     return simplify(_mesh_with_uvs(), SimplifyOptions(simplifier="fast", target_faces=100)).stats.warnings
 
 
 def _w130(tmp):
-    from cdrf_bake.unwrap import UnwrapOptions, unwrap
+    from cdrf_bake.geometry.unwrap import UnwrapOptions, unwrap
 
     return unwrap(_mesh_with_uvs(), UnwrapOptions(method="keep", resolution=64)).stats.warnings  # all UVs at 0
 
 
 def _w140(tmp):
-    from cdrf_bake.bake import _warnings
+    from cdrf_bake.geometry.bake import _warnings
 
     uv = np.full((4, 3, 2), 0.5)
     uv[0] = 1.5
@@ -262,21 +262,21 @@ def _w140(tmp):
 
 
 def _w150(tmp):
-    from cdrf_bake.export.textures import write_curvature_exr
+    from cdrf_bake.io.textures import write_curvature_exr
 
     image = np.full((8, 8, 1), 1e5, np.float32)  # 1/m: a 10 µm radius, beyond half floats
     return write_curvature_exr(tmp / "c.exr", image, np.ones((8, 8), bool), (0.0,), precision="half")
 
 
 def _w160(tmp):
-    from cdrf_bake.pipeline import BakeConfig, resolve
+    from cdrf_bake.pipeline.run import BakeConfig, resolve
 
     return resolve(BakeConfig(material="chicken1")).material_warnings
 
 
 def _w170(tmp, monkeypatch):
-    import cdrf_bake.quality as Q
-    from cdrf_bake.pipeline import BakeConfig, Stages, _Run, _stages, resolve
+    import cdrf_bake.pipeline.budget as Q
+    from cdrf_bake.pipeline.run import BakeConfig, Stages, _Run, _stages, resolve
 
     # a budget below what the largest texture reaches (a two-rung ladder keeps it quick): every rung
     # measured, the best one kept
@@ -291,7 +291,7 @@ def _w170(tmp, monkeypatch):
 
 
 def _w180(tmp):
-    from cdrf_bake import fit as F
+    from cdrf_bake.physics import fit as F
 
     # data from a two-Gaussian truth that one Gaussian cannot fit, with a brightness that varies by radius
     radii = (1e-3, 2e-3, 4e-3, 8e-3)

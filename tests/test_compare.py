@@ -1,4 +1,4 @@
-"""render_asset(camera=, shader=) and the render error split (cdrf_bake.compare) against independent oracles.
+"""render_asset(camera=, shader=) and the render error split (cdrf_bake.analysis.compare) against independent oracles.
 
 Fixtures: the analytic UV sphere of test_preview_asset (r = 4 mm, sigma = 0.5, 0.25, 0.125 rad)
 as the reference A, and B = a different tessellation of it (48 x 30) with a smooth 3 % bump on
@@ -6,7 +6,7 @@ its +x cap, whose bounding box (so its own framing) moves by 1.5 % of r.  Oracle
 
 * pixel alignment: B's fragment positions, projected with A's camera matrix on the CPU, land on
   the pixel centres (the camera really is A's, with B's vertices uploaded relative to A's centre);
-* shading: cdrf_bake.model.reflectance(arccos(n.l), sigma) at the render's own n.l and sigma
+* shading: cdrf_bake.model.cdrf.reflectance(arccos(n.l), sigma) at the render's own n.l and sigma
   buffers, float64 (the analytic shader is within ~2e-4 of it, a LUT within its measured error);
 * compared pixels: the 1-pixel erosion recomputed here with array shifts, not scipy;
 * the curvature part of a sigma0 change: f(theta, sigma0_t / r) - f(theta, sigma0_r / r) from
@@ -20,11 +20,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cdrf_bake import compare, preview
-from cdrf_bake.errors import InputError
-from cdrf_bake.export.asset import ExportAsset
-from cdrf_bake.lut import LutOptions, bake_generic
-from cdrf_bake.model import reflectance
+from cdrf_bake.analysis import compare
+from cdrf_bake.render import preview
+from cdrf_bake.core.errors import InputError
+from cdrf_bake.io.asset import ExportAsset
+from cdrf_bake.model.lut import LutOptions, bake_generic
+from cdrf_bake.model.cdrf import reflectance
 
 from test_preview_asset import R, SIGMA0, constant_texture, sphere_asset, uv_sphere
 

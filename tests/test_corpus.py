@@ -26,9 +26,10 @@ def manifest():
 
 def test_every_corpus_mesh_gives_finite_curvature_or_an_input_error():
     """The issue's "no NaN or inf on any corpus mesh", at the finest scale and 1 % of the diagonal."""
-    from cdrf_bake.curvature import CurvatureOptions, curvature
-    from cdrf_bake.errors import InputError
-    from cdrf_bake.mesh import LoadOptions, load_and_repair
+    from cdrf_bake.geometry.curvature import CurvatureOptions, curvature
+    from cdrf_bake.core.errors import InputError
+    from cdrf_bake.io.meshes import LoadOptions
+    from cdrf_bake.geometry.repair import load_and_repair
 
     files = corpus_files()
     assert len(files) >= 20
@@ -52,8 +53,8 @@ def test_every_corpus_mesh_gives_finite_curvature_or_an_input_error():
 
 def test_manifest_counts_and_convex_sign():
     """Loaded face counts match MANIFEST.tsv; closed scans come out with outward normals (H > 0 mostly)."""
-    from cdrf_bake.curvature import curvature
-    from cdrf_bake.mesh import load_and_repair
+    from cdrf_bake.geometry.curvature import curvature
+    from cdrf_bake.geometry.repair import load_and_repair
 
     rows = manifest()
     for name in ("igl_bunny.off", "lm_dragon.obj", "keenan_bob/bob_tri.obj"):

@@ -37,7 +37,7 @@ ERROR_LINE = re.compile(r"^cdrf-bake: error\[E\d{3}\]: ")
 WARNING_LINE = re.compile(r"^cdrf-bake: warning\[W(?!100)\d{3}\]: ")  # W100 = a warning nobody coded: a bug
 # Nothing may be left beside OUT.  cdrf_bake/outdir.py keeps PARENT/.NAME.cdrf-lock by design (never
 # unlinked, see its docstring); if that is accepted, allow it here: {".out.cdrf-lock"}.
-ALLOWED_BESIDE_OUT = {".out.cdrf-lock"}  # the lock beside OUTDIR is kept by design (cdrf_bake.outdir)
+ALLOWED_BESIDE_OUT = {".out.cdrf-lock"}  # the lock beside OUTDIR is kept by design (cdrf_bake.pipeline.outdir)
 
 pytestmark = pytest.mark.skipif(not CORPUS.is_dir(), reason=f"corpus folder {CORPUS} is absent")
 
@@ -80,8 +80,8 @@ def problems(r: dict) -> list[str]:
 
 def check_outputs(out: Path) -> list[str]:
     """OUT holds what its manifest lists, byte for byte; the GLB validates; the EXRs are finite."""
-    from cdrf_bake.export.exr import read_exr
-    from cdrf_bake.export.validate import validate_gltf
+    from cdrf_bake.io.exr import read_exr
+    from cdrf_bake.io.validate import validate_gltf
 
     manifest = json.loads((out / "manifest.json").read_text())
     listed = {o["file"]: o["sha256"] for o in manifest["outputs"].values()}
@@ -113,7 +113,7 @@ def faces(r: dict) -> str:
 
 
 def test_every_corpus_mesh_bakes_or_fails_with_one_line(tmp_path):
-    from cdrf_bake.errors import DependencyError
+    from cdrf_bake.core.errors import DependencyError
 
     files = corpus_files()
     assert len(files) >= 20, f"{len(files)} meshes in {CORPUS}"

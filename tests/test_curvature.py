@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import surfaces as S
-from cdrf_bake.curvature import CurvatureEstimator, CurvatureOptions, curvature
-from cdrf_bake.errors import InputError
+from cdrf_bake.geometry.curvature import CurvatureEstimator, CurvatureOptions, curvature
+from cdrf_bake.core.errors import InputError
 
 
 def percentiles(err):

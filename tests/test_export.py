@@ -9,12 +9,12 @@ import zlib
 import numpy as np
 import pytest
 
-from cdrf_bake.errors import DependencyError, InputError, WriteError
-from cdrf_bake.export.asset import ExportAsset
-from cdrf_bake.export.exr import write_exr
-from cdrf_bake.export.gltf import build_gltf, glb_bytes, write_gltf
-from cdrf_bake.export.usd import read_cdrf_params, write_usd
-from cdrf_bake.export.validate import check_usd, usd_issues, validate_gltf
+from cdrf_bake.core.errors import DependencyError, InputError, WriteError
+from cdrf_bake.io.asset import ExportAsset
+from cdrf_bake.io.exr import write_exr
+from cdrf_bake.io.gltf import build_gltf, glb_bytes, write_gltf
+from cdrf_bake.io.usd import read_cdrf_params, write_usd
+from cdrf_bake.io.validate import check_usd, usd_issues, validate_gltf
 
 R = 0.01  # sphere radius, m
 TEXTURES = {"curvature_exr": "curvature.exr", "curvature_png": "curvature.png", "lut": "lut.exr"}

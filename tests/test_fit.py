@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from cdrf_bake import fit as F
-from cdrf_bake import materials
-from cdrf_bake.errors import InputError
+from cdrf_bake.physics import fit as F
+from cdrf_bake.model import materials
+from cdrf_bake.core.errors import InputError
 from test_cli import assert_one_line_error, run, run_on_terminal
 
 RADII = (1e-3, 2e-3, 4e-3, 8e-3, 16e-3)

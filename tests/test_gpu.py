@@ -1,6 +1,6 @@
 """The generated snippets run on a real GL driver (Mesa llvmpipe through EGL) against the model.
 
-Every render is compared with cdrf_bake.model.reflectance at the pixel's own
+Every render is compared with cdrf_bake.model.cdrf.reflectance at the pixel's own
 (n.l, sigma) or (theta, curvature), so the shader text, its constants and the
 LUT upload conventions are all under test, not just their Python mirrors.
 HLSL goes through glslangValidator + spirv-cross and is held to the same bounds.
@@ -14,11 +14,11 @@ import subprocess
 import numpy as np
 import pytest
 
-from cdrf_bake.errors import ShaderError
-from cdrf_bake import preview
-from cdrf_bake.export.shaders import ShaderOptions, generate
-from cdrf_bake.lut import LutOptions, bake_generic, bake_material, quantize, sample_bilinear, to_texcoord
-from cdrf_bake.model import DEON_SKIN, reflectance
+from cdrf_bake.core.errors import ShaderError
+from cdrf_bake.render import reference
+from cdrf_bake.model.shaders import ShaderOptions, generate
+from cdrf_bake.model.lut import LutOptions, bake_generic, bake_material, quantize, sample_bilinear, to_texcoord
+from cdrf_bake.model.cdrf import DEON_SKIN, reflectance
 
 GRID = (512, 256)  # two pixels per texel along n.l, one per row along sigma
 LUT_TOL = 5e-3  # vs the exact model: the 256 x 256 half table measures 2.96e-3 (lut.stats)
@@ -54,7 +54,7 @@ def snippets(lut, skin_lut):
 
 
 def _analytic_tol(domain: str = "line") -> float:
-    from cdrf_bake import analytic
+    from cdrf_bake.model import analytic
 
     stated = analytic.MAX_ERROR[domain]
     assert stated <= ANALYTIC_TOL, f"analytic.MAX_ERROR {stated:g} exceeds the {ANALYTIC_TOL:g} budget"
@@ -63,7 +63,7 @@ def _analytic_tol(domain: str = "line") -> float:
 
 @pytest.mark.parametrize("lang", LANGS)
 def test_eval_grid_matches_model_and_cpu_fetch(lang, lut, snippets):
-    g = preview.render_grid(snippets[lang, "generic"], lut, "eval", GRID, lang=lang)
+    g = reference.render_grid(snippets[lang, "generic"], lut, "eval", GRID, lang=lang)
     assert g.image.shape == (GRID[1], GRID[0]) and g.image.dtype == np.float32
     exact = reflectance(np.arccos(g.n_dot_l)[None, :], g.v[:, None], lut.domain)
     assert np.abs(g.image - exact).max() <= LUT_TOL
@@ -78,11 +78,11 @@ def test_eval_grid_matches_model_and_cpu_fetch(lang, lut, snippets):
 def test_sphere_matches_model(func, lut, snippets):
     radius, sigma0 = 4e-3, 2e-3
     tol = LUT_TOL if func == "eval" else _analytic_tol()
-    s = preview.render_sphere(snippets["glsl", "generic"], lut, radius, sigma0, LIGHT, (192, 192), func=func)
+    s = reference.render_sphere(snippets["glsl", "generic"], lut, radius, sigma0, LIGHT, (192, 192), func=func)
     assert s.sigma == pytest.approx(0.5)
-    cpu_mask = ~np.isnan(preview.sphere_theta(LIGHT, (192, 192)))
+    cpu_mask = ~np.isnan(reference.sphere_theta(LIGHT, (192, 192)))
     assert np.count_nonzero(s.mask ^ cpu_mask) <= 8  # only silhouette pixels may round differently
-    assert s.mask.sum() == pytest.approx(np.pi * (192 / 2 / preview.SPHERE_MARGIN) ** 2, rel=0.01)
+    assert s.mask.sum() == pytest.approx(np.pi * (192 / 2 / reference.SPHERE_MARGIN) ** 2, rel=0.01)
     err = np.abs(s.image[s.mask] - reflectance(s.theta[s.mask], sigma0 / radius, lut.domain))
     assert err.max() <= tol
     assert np.all(s.image[~s.mask] == 0)
@@ -91,7 +91,7 @@ def test_sphere_matches_model(func, lut, snippets):
 @pytest.mark.parametrize("lang", LANGS)
 def test_analytic_grid_matches_model(lang, lut, snippets):
     tol = _analytic_tol()
-    g = preview.render_grid(snippets[lang, "generic"], None, "analytic", GRID, lang=lang, v_max=3.0)
+    g = reference.render_grid(snippets[lang, "generic"], None, "analytic", GRID, lang=lang, v_max=3.0)
     exact = reflectance(np.arccos(g.n_dot_l)[None, :], g.v[:, None], lut.domain)
     assert np.abs(g.image - exact).max() <= tol
 
@@ -99,14 +99,14 @@ def test_analytic_grid_matches_model(lang, lut, snippets):
 def test_analytic_circle_grid_matches_model():
     circle = bake_generic(LutOptions(width=64, height=64, domain="circle"), measure=False)
     snippet = generate(ShaderOptions("glsl"), (circle,))
-    g = preview.render_grid(snippet, None, "analytic", GRID, v_max=3.0)
+    g = reference.render_grid(snippet, None, "analytic", GRID, v_max=3.0)
     exact = reflectance(np.arccos(g.n_dot_l)[None, :], g.v[:, None], "circle")
     assert np.abs(g.image - exact).max() <= _analytic_tol("circle")
 
 
 @pytest.mark.parametrize("lang", LANGS)
 def test_profile_grid_matches_skin(lang, skin_lut, snippets):
-    g = preview.render_grid(snippets[lang, "skin"], skin_lut, "profile", (512, 128), lang=lang)
+    g = reference.render_grid(snippets[lang, "skin"], skin_lut, "profile", (512, 128), lang=lang)
     assert g.image.shape == (128, 512, 3)
     exact = DEON_SKIN.reflectance(np.arccos(g.n_dot_l)[None, :], g.v[:, None], skin_lut.domain)
     assert np.all(np.abs(g.image - exact).max(axis=(0, 1)) <= LUT_TOL)
@@ -162,4 +162,4 @@ def test_hlsl_snippet_compiles(tmp_path, lut, skin_lut, uniforms):
 @pytest.mark.skipif(not HAVE_HLSL_TOOLS, reason="glslangValidator/spirv-cross not installed")
 def test_hlsl_compile_error_carries_log():
     with pytest.raises(ShaderError, match="undeclared_thing"):
-        preview.hlsl_to_glsl("float4 main() : SV_Target { return undeclared_thing; }")
+        reference.hlsl_to_glsl("float4 main() : SV_Target { return undeclared_thing; }")

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdrf_bake.errors import CdrfError, DependencyError, InputError, NativeCrash
-from cdrf_bake.isolate import WorkerError, run_isolated
+from cdrf_bake.core.errors import CdrfError, DependencyError, InputError, NativeCrash
+from cdrf_bake.core.isolate import WorkerError, run_isolated
 
 ROOT = Path(__file__).resolve().parents[1]
 NOISE = "libfoo: assertion `mesh.is_valid()` failed"
@@ -171,8 +171,8 @@ def test_a_script_survives_a_crash_and_needs_no_main_guard(tmp_path):
     script.write_text(textwrap.dedent(f"""
         import sys
         sys.path.insert(0, {str(Path(__file__).parent)!r})
-        from cdrf_bake.errors import NativeCrash
-        from cdrf_bake.isolate import run_isolated
+        from cdrf_bake.core.errors import NativeCrash
+        from cdrf_bake.core.isolate import run_isolated
         import test_isolate
         print("script body ran")
         try:

@@ -3,9 +3,13 @@
 import numpy as np
 import pytest
 
-from cdrf_bake import lut as L
-from cdrf_bake.errors import InputError
-from cdrf_bake.model import DEON_SKIN, Profile, reflectance_ndl
+from cdrf_bake.model import lut as L
+
+from cdrf_bake.io import lutfile
+
+from cdrf_bake.studies import lut_report
+from cdrf_bake.core.errors import InputError
+from cdrf_bake.model.cdrf import DEON_SKIN, Profile, reflectance_ndl
 
 
 def test_texels_hold_exact_values_at_their_axis_values():
@@ -107,7 +111,7 @@ def test_exr_round_trip_with_attributes(tmp_path):
 
     t = L.bake_material(Profile.single((2.2e-3, 1.8e-3, 1.5e-3)), 500.0, L.LutOptions(width=32, height=16))
     path = tmp_path / "m.exr"
-    L.write_lut(path, t)
+    lutfile.write_lut(path, t)
     # read with the plain OpenEXR bindings, as a client would
     f = OpenEXR.File(str(path), separate_channels=True)
     h = f.header()
@@ -117,15 +121,15 @@ def test_exr_round_trip_with_attributes(tmp_path):
     assert h["compression"] == OpenEXR.ZIP_COMPRESSION
     assert set(f.channels()) == {"R", "G", "B"}
     assert f.channels()["R"].pixels.dtype == np.float16 and f.channels()["R"].pixels.shape == (16, 32)
-    back = L.read_lut(path)
+    back = lutfile.read_lut(path)
     np.testing.assert_array_equal(back.table, t.table.astype(np.float16).astype(np.float64))
     assert (back.v_axis, back.v_max, back.domain, back.precision) == ("curvature", 500.0, "line", "half")
 
 
 def test_profile_table_carries_its_gaussians(tmp_path):
     t = L.bake_material(DEON_SKIN, 1000.0, L.LutOptions(width=16, height=8))
-    L.write_lut(tmp_path / "skin.exr", t)
-    back = L.read_lut(tmp_path / "skin.exr").profile
+    lutfile.write_lut(tmp_path / "skin.exr", t)
+    back = lutfile.read_lut(tmp_path / "skin.exr").profile
     assert back.name == "deon-skin"
     np.testing.assert_allclose(back.sigmas_m, DEON_SKIN.sigmas_m, rtol=1e-6)
     np.testing.assert_allclose(back.weights, DEON_SKIN.weights, rtol=1e-6)
@@ -133,8 +137,8 @@ def test_profile_table_carries_its_gaussians(tmp_path):
 
 def test_exr_is_byte_identical_across_runs(tmp_path):
     t = L.bake_generic(L.LutOptions(width=64, height=32))
-    L.write_lut(tmp_path / "a.exr", t)
-    L.write_lut(tmp_path / "b.exr", L.bake_generic(L.LutOptions(width=64, height=32)))
+    lutfile.write_lut(tmp_path / "a.exr", t)
+    lutfile.write_lut(tmp_path / "b.exr", L.bake_generic(L.LutOptions(width=64, height=32)))
     assert (tmp_path / "a.exr").read_bytes() == (tmp_path / "b.exr").read_bytes()
 
 
@@ -142,16 +146,16 @@ def test_read_lut_rejects_non_lut_files(tmp_path):
     bad = tmp_path / "x.exr"
     bad.write_bytes(b"not an exr at all")
     with pytest.raises(InputError, match="not a valid OpenEXR"):
-        L.read_lut(bad)
-    from cdrf_bake.export.exr import write_exr
+        lutfile.read_lut(bad)
+    from cdrf_bake.io.exr import write_exr
 
     write_exr(tmp_path / "plain.exr", {"Y": np.zeros((2, 2))}, {})
     with pytest.raises(InputError, match="not a cdrf LUT"):
-        L.read_lut(tmp_path / "plain.exr")
+        lutfile.read_lut(tmp_path / "plain.exr")
 
 
 def test_report_rows():
-    rows = L.report(L.LutOptions(), sizes=(32, 64))
+    rows = lut_report.report(L.LutOptions(), sizes=(32, 64))
     assert [(r["size"], r["storage"]) for r in rows] == [(s, st) for s in ("32x32", "64x64") for st in L.STORAGES]
     by = {(r["size"], r["storage"]): r for r in rows}
     assert by[("64x64", "float")]["max_error"] < by[("32x32", "float")]["max_error"]

@@ -1,12 +1,12 @@
-"""The surface shading-error measurement (cdrf_bake.measure) against independent oracles."""
+"""The surface shading-error measurement (cdrf_bake.analysis.measure) against independent oracles."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from cdrf_bake.lut import LutOptions, bake_generic, exact_fn, quantize, sample_bilinear, to_texcoord
-from cdrf_bake.measure import Samples, fetch_lut, fetch_texture, sample_surface, shading_error
+from cdrf_bake.model.lut import LutOptions, bake_generic, exact_fn, quantize, sample_bilinear, to_texcoord
+from cdrf_bake.analysis.measure import Samples, fetch_lut, fetch_texture, sample_surface, shading_error
 from oracle import f_line
 
 

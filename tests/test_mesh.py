@@ -17,8 +17,12 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cdrf_bake import mesh as M
-from cdrf_bake.errors import DependencyError, InputError
+from cdrf_bake.geometry import repair as M
+
+from cdrf_bake.core.mesh import Mesh
+
+from cdrf_bake.io import meshes as R
+from cdrf_bake.core.errors import DependencyError, InputError
 
 from corpus import CORPUS  # noqa: E402
 
@@ -32,12 +36,12 @@ def corpus(name: str) -> Path:
 
 # --- fixtures ----------------------------------------------------------------
 
-def sphere(subdivisions=2) -> M.Mesh:
+def sphere(subdivisions=2) -> Mesh:
     s = trimesh.creation.icosphere(subdivisions=subdivisions)
-    return M.Mesh(np.array(s.vertices, dtype=np.float64), np.array(s.faces, dtype=np.int64))
+    return Mesh(np.array(s.vertices, dtype=np.float64), np.array(s.faces, dtype=np.int64))
 
 
-def check_maps(res: M.RepairResult, src: M.Mesh) -> None:
+def check_maps(res: M.RepairResult, src: Mesh) -> None:
     """to_input / from_input / face_to_input are consistent with the two meshes."""
     out = res.mesh
     np.testing.assert_array_equal(out.vertices, src.vertices[res.to_input])
@@ -110,7 +114,7 @@ HEXAGON = np.array([[0, 0, 0]] + [[np.cos(a), np.sin(a), 0] for a in np.arange(6
 def test_unit_cube_in_centimetres_loads_as_one_centimetre(tmp_path, name, kwargs):
     path = tmp_path / name
     trimesh.creation.box().export(path, **kwargs)
-    r = M.load(path, M.LoadOptions(units="cm"))
+    r = R.load(path, R.LoadOptions(units="cm"))
     np.testing.assert_allclose(np.ptp(r.mesh.bounds, axis=0), [0.01, 0.01, 0.01], rtol=1e-6)
     assert r.mesh.bbox_diagonal == pytest.approx(0.01 * np.sqrt(3), rel=1e-6)
     assert r.info.unit_scale == 0.01 and r.info.source_units == "cm"
@@ -126,7 +130,7 @@ def test_obj_quads_and_ngons_are_triangulated(tmp_path):
     # two quads and a pentagon sharing edges, plus one triangle
     path.write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nv 0 1 0\nv 1 1 0\nv 2 1 0\nv 3 0.5 0\nv 1 2 0\n"
                     "f 1 2 5 4\nf 2 3 6 5\nf 3 7 6 8 5\nf 4 5 8\n")
-    r = M.load(path)
+    r = R.load(path)
     assert len(r.mesh.faces) == 2 * 2 + 3 + 1
     assert (r.info.file_faces, r.info.polygons_triangulated, r.info.file_vertices) == (4, 3, 8)
     area = 0.5 * np.linalg.norm(np.cross(*np.transpose(r.mesh.vertices[r.mesh.faces[:, 1:]]
@@ -142,7 +146,7 @@ def test_obj_uvs_are_per_corner_and_survive_welding(tmp_path):
     lines += [f"vt {0.1 * i} {0.05 * j}" for i in range(len(box.faces)) for j in range(3)]
     lines += [f"f {a + 1}/{3 * i + 1} {b + 1}/{3 * i + 2} {c + 1}/{3 * i + 3}" for i, (a, b, c) in enumerate(box.faces)]
     path.write_text("\n".join(lines) + "\n")
-    r = M.load(path)
+    r = R.load(path)
     assert len(r.mesh.vertices) > 8 and r.info.has_uv
     expected = np.array([[[0.1 * i, 0.05 * j] for j in range(3)] for i in range(12)])
     np.testing.assert_allclose(r.mesh.corner_uv, expected, atol=1e-12)
@@ -159,18 +163,18 @@ def test_obj_uvs_are_per_corner_and_survive_welding(tmp_path):
 def test_unit_warning_for_a_millimetre_stl_once(tmp_path):
     path = tmp_path / "part.stl"
     trimesh.creation.box(extents=(300, 120, 40)).export(path)
-    warns = M.load(path).info.warnings
+    warns = R.load(path).info.warnings
     assert warns == ["extent 300 m suggests millimetres: pass --units mm"]
-    assert M.load(path, M.LoadOptions(units="mm")).info.warnings == []
+    assert R.load(path, R.LoadOptions(units="mm")).info.warnings == []
     tiny = tmp_path / "tiny.obj"
     trimesh.creation.box(extents=(0.05, 0.05, 0.05)).export(tiny)
-    assert M.load(tiny, M.LoadOptions(units="mm")).info.warnings == [
+    assert R.load(tiny, R.LoadOptions(units="mm")).info.warnings == [
         "extent 5e-05 m suggests metres: pass --units m"]
 
 
 def test_options_are_validated():
     with pytest.raises(InputError, match="--units"):
-        M.LoadOptions(units="ft").validate()
+        R.LoadOptions(units="ft").validate()
     for bad in (-1.0, float("nan"), 0.5):
         with pytest.raises(InputError, match="weld tolerance"):
             M.RepairOptions(weld_tolerance=bad).validate()
@@ -190,7 +194,7 @@ def test_gltf_nodes_transforms_and_primitives_are_concatenated(tmp_path):
                      {"children": [3], "translation": [0, 5, 0]},
                      {"mesh": 0, "scale": [3, 3, 3]}],
               scene_nodes=[0, 1, 2])
-    r = M.load(path, M.LoadOptions(units="cm"))
+    r = R.load(path, R.LoadOptions(units="cm"))
     assert len(r.mesh.faces) == 12 and r.info.primitives == 3 and r.info.nodes == 4
     assert r.info.source_units == "m" and r.info.unit_scale == 1.0
     assert any("--units cm ignored" in w for w in r.info.warnings)
@@ -209,7 +213,7 @@ def test_gltf_uvs_are_flipped_to_a_bottom_left_origin(tmp_path):
     tri = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)
     write_glb(path, [[{"positions": tri, "indices": [0, 1, 2], "uv": [[0, 0], [1, 0], [0, 0.25]]}]],
               nodes=[{"mesh": 0}])
-    r = M.load(path)
+    r = R.load(path)
     np.testing.assert_allclose(r.mesh.corner_uv[0], [[0, 1], [1, 1], [0, 0.75]], atol=1e-7)
 
 
@@ -224,7 +228,7 @@ def test_gltf_triangle_fans_and_strips(tmp_path, indexed):
         prims = [{"positions": HEXAGON, "indices": fan, "mode": 6},
                  {"positions": square, "indices": strip, "mode": 5}]
     write_glb(path, [prims], nodes=[{"mesh": 0}])
-    r = M.load(path)
+    r = R.load(path)
     assert len(r.mesh.faces) == 6 + 4
     v, f = r.mesh.vertices, r.mesh.faces
     normals_z = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])[:, 2]
@@ -238,7 +242,7 @@ def test_gltf_point_and_line_primitives_are_skipped_with_a_warning(tmp_path):
     tri = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)
     write_glb(path, [[{"positions": tri, "indices": [0, 1, 2]}, {"positions": tri, "mode": 0},
                       {"positions": tri[:2], "mode": 1}]], nodes=[{"mesh": 0}])
-    r = M.load(path)
+    r = R.load(path)
     assert len(r.mesh.faces) == 1
     assert any("skipped 2 point or line primitives" in w for w in r.info.warnings)
 
@@ -250,12 +254,12 @@ def test_draco_glb_decodes_or_names_the_missing_decoder(tmp_path, monkeypatch):
     s = trimesh.creation.icosphere(subdivisions=2)
     path.write_bytes(trimesh.exchange.gltf.export_glb(s.scene(), extension_draco=True))
     assert b"KHR_draco_mesh_compression" in path.read_bytes()
-    r = M.load(path)
+    r = R.load(path)
     assert len(r.mesh.faces) == 320
     assert M.repair(r.mesh).mesh.signed_volume() == pytest.approx(s.volume, rel=1e-3)
     monkeypatch.setitem(sys.modules, "DracoPy", None)  # as if it were not installed
     with pytest.raises(DependencyError, match=r"draco\.glb.*pip install DracoPy"):
-        M.load(path)
+        R.load(path)
 
 
 def test_draco_glb_without_the_decoder_is_a_dependency_error(tmp_path, monkeypatch):
@@ -274,7 +278,7 @@ def test_draco_glb_without_the_decoder_is_a_dependency_error(tmp_path, monkeypat
     path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
     monkeypatch.setitem(sys.modules, "DracoPy", None)
     with pytest.raises(DependencyError, match="fake_draco.glb: 1 primitives are Draco-compressed"):
-        M.load(path)
+        R.load(path)
 
 
 # --- USD -----------------------------------------------------------------------
@@ -321,7 +325,7 @@ def test_usd_units_transform_ngons_and_facevarying_uv(tmp_path, container):
     elif container == "usdz":
         path = tmp_path / "shape.usdz"
         assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(usda)), str(path))
-    r = M.load(path)
+    r = R.load(path)
     # metersPerUnit 0.01, scale 2 then translate 100 units: x' = (100 + 2 x) cm
     np.testing.assert_allclose(r.mesh.vertices, (QUAD_TRI_POINTS * 2 + [100, 0, 0]) * 0.01, atol=1e-12)
     np.testing.assert_array_equal(r.mesh.faces, [[0, 1, 2], [0, 2, 3], [1, 4, 2]])
@@ -338,7 +342,7 @@ def test_usd_vertex_uv_left_handed_and_fallback_units(tmp_path):
     write_usd(path, [3] * 12, box.faces[:, ::-1].ravel(), box.vertices, mpu=None,
               st=box.vertices[:, :2] + 0.5, interp="vertex", orientation="leftHanded",
               translate=(0, 0, 0), scale=(1, 1, 1))
-    r = M.load(path)
+    r = R.load(path)
     assert r.mesh.signed_volume() == pytest.approx(1e-6, rel=1e-9)
     assert r.mesh.bbox_diagonal == pytest.approx(0.01 * np.sqrt(3))
     np.testing.assert_allclose(r.mesh.corner_uv, (box.vertices[:, :2] + 0.5)[r.mesh.faces], atol=1e-7)
@@ -357,7 +361,7 @@ def test_usd_mirroring_transform_keeps_outward_winding_and_skips_guides(tmp_path
     guide.CreateFaceVertexIndicesAttr([0, 1, 2])
     UsdGeom.Imageable(guide).CreatePurposeAttr(UsdGeom.Tokens.guide)
     stage.GetRootLayer().Save()
-    r = M.load(path)
+    r = R.load(path)
     assert len(r.mesh.faces) == 12
     assert r.mesh.signed_volume() == pytest.approx(1.0)
 
@@ -366,7 +370,7 @@ def test_usd_mirroring_transform_keeps_outward_winding_and_skips_guides(tmp_path
 
 def test_welding_a_triangle_soup_counts_vertices():
     s = sphere(2)
-    soup = M.Mesh(s.vertices[s.faces.ravel()], np.arange(3 * len(s.faces)).reshape(-1, 3))
+    soup = Mesh(s.vertices[s.faces.ravel()], np.arange(3 * len(s.faces)).reshape(-1, 3))
     stats = M.describe(soup)
     assert (stats.components, stats.boundary_edges) == (len(s.faces), 3 * len(s.faces))
     res = M.repair(soup)
@@ -384,17 +388,17 @@ def test_weld_tolerance_is_relative_to_the_diagonal():
     far = moved[5:7] + [3e-6 * d, 0, 0]           # beyond: kept
     v = np.vstack([moved, extra, far])
     f = np.vstack([s.faces, [[len(s.vertices) + i, 0, 1] for i in range(7)]])
-    res = M.repair(M.Mesh(v, f))
+    res = M.repair(Mesh(v, f))
     assert res.report.welded_vertices == 5
     np.testing.assert_array_equal(res.from_input[len(s.vertices):len(s.vertices) + 5],
                                   res.from_input[:5])
-    exact = M.repair(M.Mesh(v, f), M.RepairOptions(weld_tolerance=0)).report
+    exact = M.repair(Mesh(v, f), M.RepairOptions(weld_tolerance=0)).report
     assert exact.welded_vertices == 0
 
 
 def test_a_stray_unreferenced_vertex_does_not_widen_the_weld():
     s = sphere(2)
-    far = M.Mesh(np.vstack([s.vertices, [1e9, 0, 0]]), s.faces)
+    far = Mesh(np.vstack([s.vertices, [1e9, 0, 0]]), s.faces)
     r = M.repair(far).report
     assert (r.welded_vertices, r.unreferenced_vertices_removed, r.vertices_out) == (0, 1, len(s.vertices))
     assert r.weld_distance_m == pytest.approx(1e-7 * s.bbox_diagonal)
@@ -406,13 +410,13 @@ def test_flipped_faces_are_made_consistent_and_outward():
     rng = np.random.default_rng(3)
     flipped = rng.choice(len(f), 100, replace=False)
     f[flipped] = f[flipped][:, ::-1]
-    res = M.repair(M.Mesh(s.vertices, f))
+    res = M.repair(Mesh(s.vertices, f))
     assert res.report.faces_flipped_for_consistency == 100
     assert res.report.parts_reoriented_outward == 0
     assert same_winding(res.mesh.faces, s.faces[res.face_to_input]).all()
     assert res.mesh.signed_volume() == pytest.approx(s.signed_volume(), rel=1e-12) and s.signed_volume() > 4
     # a sphere wound inside out everywhere is consistent but inward: one part reoriented
-    inside_out = M.repair(M.Mesh(s.vertices, s.faces[:, ::-1]))
+    inside_out = M.repair(Mesh(s.vertices, s.faces[:, ::-1]))
     assert inside_out.report.parts_reoriented_outward == 1
     assert inside_out.report.faces_flipped_for_consistency == 0
     assert same_winding(inside_out.mesh.faces, s.faces).all()
@@ -425,7 +429,7 @@ def same_winding(a, b):
 
 def test_orientation_works_per_component_and_leaves_open_parts_to_their_majority():
     a = sphere(2)
-    b = M.Mesh(a.vertices + [5, 0, 0], a.faces[:, ::-1])            # inside out
+    b = Mesh(a.vertices + [5, 0, 0], a.faces[:, ::-1])            # inside out
     cap = sphere(2)
     top = cap.faces[(cap.vertices[cap.faces][:, :, 2] > 0.1).all(axis=1)]
     open_f = top.copy()
@@ -433,14 +437,14 @@ def test_orientation_works_per_component_and_leaves_open_parts_to_their_majority
     v = np.vstack([a.vertices, b.vertices, cap.vertices + [0, 5, 0]])
     n = len(a.vertices)
     f = np.vstack([a.faces, b.faces + n, open_f + 2 * n])
-    res = M.repair(M.Mesh(v, f))
+    res = M.repair(Mesh(v, f))
     r = res.report
     assert (r.components, r.closed_components) == (3, 2)
     assert r.parts_reoriented_outward == 1 and r.faces_flipped_for_consistency == 3
     assert inconsistent_manifold_edges(res.mesh.faces) == 0
-    spheres = M.Mesh(res.mesh.vertices, res.mesh.faces[res.face_to_input < 2 * len(a.faces)])
+    spheres = Mesh(res.mesh.vertices, res.mesh.faces[res.face_to_input < 2 * len(a.faces)])
     assert spheres.signed_volume() == pytest.approx(2 * a.signed_volume(), rel=1e-9)
-    check_maps(res, M.Mesh(v, f))
+    check_maps(res, Mesh(v, f))
 
 
 def test_duplicate_and_zero_area_faces_are_removed_with_exact_counts():
@@ -455,7 +459,7 @@ def test_duplicate_and_zero_area_faces_are_removed_with_exact_counts():
         [[n, n + 1, n + 2]],                # zero area: colinear
         [[0, 0, 1]],                        # zero area: repeated corner
     ])
-    src = M.Mesh(v, f)
+    src = Mesh(v, f)
     res = M.repair(src)
     r = res.report
     assert (r.duplicate_faces_removed, r.duplicate_faces_opposite, r.zero_area_faces_removed) == (4, 2, 2)
@@ -483,11 +487,11 @@ def test_non_manifold_fins_and_a_moebius_strip_do_not_break_repair():
     mob_f = np.vstack([np.stack([i, top_j, k + i], 1), np.stack([top_j, bot_j, k + i], 1)])
     v = np.vstack([fin_v, mob_v])
     f = np.vstack([fin_f, mob_f + len(fin_v)])
-    res = M.repair(M.Mesh(v, f))
+    res = M.repair(Mesh(v, f))
     r = res.report
     assert r.non_manifold_edges == 1 and r.non_orientable_patches == 1
     assert r.closed_components == 0 and r.faces_out == len(f)
-    assert M.describe(M.Mesh(v, f)).non_manifold_edges == 1
+    assert M.describe(Mesh(v, f)).non_manifold_edges == 1
 
 
 def test_repair_is_vectorized_on_a_large_noisy_mesh():
@@ -497,7 +501,7 @@ def test_repair_is_vectorized_on_a_large_noisy_mesh():
     flip = rng.random(len(f)) < 0.3
     f[flip] = f[flip][:, ::-1]
     fins = np.column_stack([f[:500, :2], rng.integers(0, len(s.vertices), 500)])
-    mesh = M.Mesh(np.array(s.vertices), np.vstack([f, fins]))
+    mesh = Mesh(np.array(s.vertices), np.vstack([f, fins]))
     t0 = time.perf_counter()
     res = M.repair(mesh)
     assert time.perf_counter() - t0 < 5.0
@@ -508,17 +512,17 @@ def test_repair_is_vectorized_on_a_large_noisy_mesh():
 def test_repair_does_not_mutate_its_input_and_rejects_invalid_meshes():
     s = sphere(1)
     v, f = s.vertices.copy(), s.faces[:, ::-1].copy()
-    M.repair(M.Mesh(v, f))
+    M.repair(Mesh(v, f))
     np.testing.assert_array_equal(f, s.faces[:, ::-1])
     np.testing.assert_array_equal(v, s.vertices)
     with pytest.raises(InputError, match="NaN"):
-        M.repair(M.Mesh(np.vstack([v, [np.nan, 0, 0]]), f))
+        M.repair(Mesh(np.vstack([v, [np.nan, 0, 0]]), f))
     with pytest.raises(InputError, match="outside"):
-        M.repair(M.Mesh(v, f + 1000))
+        M.repair(Mesh(v, f + 1000))
     with pytest.raises(InputError, match="no faces"):
-        M.repair(M.Mesh(v, np.zeros((0, 3), np.int64)))
+        M.repair(Mesh(v, np.zeros((0, 3), np.int64)))
     with pytest.raises(InputError, match="degenerate"):
-        M.repair(M.Mesh(np.zeros((3, 3)), np.array([[0, 1, 2]])))
+        M.repair(Mesh(np.zeros((3, 3)), np.array([[0, 1, 2]])))
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -527,7 +531,7 @@ def test_repair_does_not_mutate_its_input_and_rejects_invalid_meshes():
     st.lists(st.tuples(*[st.integers(0, n - 1)] * 3), min_size=1, max_size=3 * n))))
 def test_repair_of_random_meshes_is_valid_or_an_input_error(data):
     points, faces = data
-    mesh = M.Mesh(np.array(points, dtype=np.float64), np.array(faces, dtype=np.int64))
+    mesh = Mesh(np.array(points, dtype=np.float64), np.array(faces, dtype=np.int64))
     try:
         res = M.repair(mesh)
     except InputError:
@@ -571,7 +575,7 @@ def test_bad_files_raise_one_input_error_naming_the_file(tmp_path, name):
     path = tmp_path / name
     path.write_bytes(BAD[name])
     with pytest.raises(InputError) as e:
-        M.load(path)
+        R.load(path)
     assert name in str(e.value) and "\n" not in str(e.value)
 
 
@@ -591,17 +595,17 @@ def test_mislabelled_and_truncated_files_say_what_they_are(tmp_path, name, make,
     path = tmp_path / name
     path.write_bytes(make())
     with pytest.raises(InputError, match=words) as e:
-        M.load(path)
+        R.load(path)
     assert name in str(e.value) and "\n" not in str(e.value)
 
 
 def test_unreadable_paths(tmp_path, monkeypatch):
     with pytest.raises(InputError, match="missing.obj: cannot read: No such file"):
-        M.load(tmp_path / "missing.obj")
+        R.load(tmp_path / "missing.obj")
     folder = tmp_path / "folder.obj"
     folder.mkdir()
     with pytest.raises(InputError, match="folder.obj: is a directory"):
-        M.load(folder)
+        R.load(folder)
     locked = tmp_path / "locked.obj"
     locked.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     real_open = builtins.open
@@ -613,22 +617,22 @@ def test_unreadable_paths(tmp_path, monkeypatch):
 
     monkeypatch.setattr(builtins, "open", deny)
     with pytest.raises(InputError, match="locked.obj: cannot read: Permission denied"):
-        M.load(locked)
+        R.load(locked)
 
 
 def test_usd_with_inconsistent_face_counts(tmp_path):
     path = tmp_path / "counts.usda"
     write_usd(path, [4, 3], [0, 1, 2, 3, 1, 4], QUAD_TRI_POINTS)
     with pytest.raises(InputError, match="counts.usda: faceVertexCounts of /root/shape sum to 7"):
-        M.load(path)
+        R.load(path)
 
 
 # --- the corpus ------------------------------------------------------------------
 
 def test_corpus_millimetre_stl_warns_once():
-    r = M.load(corpus("trimesh_counter.unitsmm.STL"))
+    r = R.load(corpus("trimesh_counter.unitsmm.STL"))
     assert r.info.warnings == ["extent 305 m suggests millimetres: pass --units mm"]
-    mm = M.load(corpus("trimesh_counter.unitsmm.STL"), M.LoadOptions(units="mm"))
+    mm = R.load(corpus("trimesh_counter.unitsmm.STL"), R.LoadOptions(units="mm"))
     assert mm.info.warnings == [] and np.ptp(mm.mesh.bounds, axis=0).max() == pytest.approx(0.3048, rel=1e-3)
     res = M.repair(mm.mesh)
     assert (res.report.vertices_out, res.report.faces_out) == (41837, 83750)   # MANIFEST
@@ -636,14 +640,14 @@ def test_corpus_millimetre_stl_warns_once():
 
 
 def test_corpus_suzanne_quads_are_triangulated():
-    r = M.load(corpus("cj_suzanne.obj"))
+    r = R.load(corpus("cj_suzanne.obj"))
     assert (len(r.mesh.faces), r.info.file_faces, r.info.polygons_triangulated) == (968, 500, 468)
     rep = M.repair(r.mesh).report
     assert (rep.duplicate_faces_removed, rep.non_manifold_edges) == (1, 1)    # MANIFEST notes
 
 
 def test_corpus_chair_double_sided_duplicates_are_removed():
-    r = M.load(corpus("trimesh_chair_model.obj"))
+    r = R.load(corpus("trimesh_chair_model.obj"))
     assert len(r.mesh.faces) == 12756
     rep = M.repair(r.mesh).report
     assert rep.duplicate_faces_removed > 3000 and rep.duplicate_faces_opposite > 3000
@@ -651,16 +655,16 @@ def test_corpus_chair_double_sided_duplicates_are_removed():
 
 
 def test_corpus_gltf_strips_and_unindexed_primitives():
-    strips = M.load(corpus("trimesh_mode5.gltf"))
+    strips = R.load(corpus("trimesh_mode5.gltf"))
     assert len(strips.mesh.faces) == 2786 and strips.info.primitives == 412     # MANIFEST
     assert strips.info.file_vertices == 104696
-    building = M.load(corpus("trimesh_no_indices_3storybuilding.glb"))
+    building = R.load(corpus("trimesh_no_indices_3storybuilding.glb"))
     assert (len(building.mesh.faces), len(building.mesh.vertices)) == (72, 216)
 
 
 def test_corpus_milk_truck_concatenates_primitives_with_transforms():
     path = corpus("trimesh_CesiumMilkTruck.glb")
-    r = M.load(path)
+    r = R.load(path)
     scene = trimesh.load_scene(str(path))
     np.testing.assert_allclose(r.mesh.bounds, scene.bounds, atol=1e-6)
     assert len(r.mesh.faces) == 3624 and r.info.primitives == 5        # 4 geometries, wheels used twice
@@ -670,24 +674,24 @@ def test_corpus_milk_truck_concatenates_primitives_with_transforms():
 
 
 def test_corpus_uv_meshes_keep_their_uvs():
-    spot = M.load(corpus("keenan_spot/spot_quadrangulated.obj"))
+    spot = R.load(corpus("keenan_spot/spot_quadrangulated.obj"))
     assert spot.info.has_uv and spot.info.polygons_triangulated == 2928 and len(spot.mesh.faces) == 5856
     res = M.repair(spot.mesh)
     assert res.report.closed_components == 1 and res.mesh.corner_uv.shape == (5856, 3, 2)
     np.testing.assert_array_equal(res.mesh.corner_uv, spot.mesh.corner_uv[res.face_to_input])
-    duck = M.load(corpus("trimesh_Duck.glb"))
+    duck = R.load(corpus("trimesh_Duck.glb"))
     assert duck.info.has_uv and len(duck.mesh.faces) == 4212
 
 
 def test_corpus_capsule_pole_triangles_are_zero_area():
-    rep = M.repair(M.load(corpus("trimesh_capsule/capsule.obj")).mesh).report
+    rep = M.repair(R.load(corpus("trimesh_capsule/capsule.obj")).mesh).report
     assert rep.zero_area_faces_removed == 200 and rep.closed_components == 1   # MANIFEST
 
 
 def test_corpus_mangled_glb_is_an_input_error():
     path = corpus("corrupt/utf8mangled_duck.glb")
     with pytest.raises(InputError, match="utf8mangled_duck.glb: truncated or corrupt GLB.*UTF-8"):
-        M.load(path)
+        R.load(path)
 
 
 def test_corpus_bunny_scan_holes_and_load_and_repair():
@@ -706,7 +710,7 @@ def test_usd_diagnostics_become_warnings_not_stderr_noise(tmp_path, capfd):
     path.write_text('#usda 1.0\n(\n    metersPerUnit = 1\n)\ndef Mesh "m" (\n    references = @./gone.usda@\n)\n'
                     "{\n    point3f[] points = [(0,0,0),(1,0,0),(0,1,0)]\n    int[] faceVertexCounts = [3]\n"
                     "    int[] faceVertexIndices = [0,1,2]\n}\n")
-    r = M.load(path)
+    r = R.load(path)
     assert len(r.mesh.faces) == 1
     assert len(r.info.warnings) == 1 and r.info.warnings[0].startswith("usd: In </m>: Could not open asset")
     assert capfd.readouterr().err == ""
@@ -718,7 +722,7 @@ def test_address_space_limit_turns_a_huge_allocation_into_memory_error():
 
     before = resource.getrlimit(resource.RLIMIT_AS)
     with pytest.raises(MemoryError):
-        with M._address_space_limit(1 << 30):
+        with R._address_space_limit(1 << 30):
             np.empty(8 << 30, dtype=np.uint8)  # empty: touches no page even if the cap failed
     assert resource.getrlimit(resource.RLIMIT_AS) == before
 

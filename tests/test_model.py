@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from cdrf_bake.errors import InputError
-from cdrf_bake.model import DEON_SKIN, Profile, reflectance
+from cdrf_bake.core.errors import InputError
+from cdrf_bake.model.cdrf import DEON_SKIN, Profile, reflectance
 from oracle import f_circle, f_line
 
 SIGMAS = [0.0, 1e-12, 1e-8, 1e-4, 1e-2, 0.1, 0.3, 0.6, 0.999, 1.0, 1.001, 1.5, 2.2, 3.0, 5.0, 12.0, 50.0]

@@ -64,14 +64,14 @@ def test_bake_writes_every_output_with_its_hash(baked, sphere_obj):
     events = [json.loads(line) for line in p.stdout.splitlines()]
     assert events[-1]["event"] == "done"
     done = [e["stage"] for e in events if e.get("event") == "stage" and e["status"] == "done"]
-    from cdrf_bake.pipeline import STAGES
+    from cdrf_bake.pipeline.run import STAGES
 
     expected = [s for s in STAGES if s != "search"]  # search runs only with --error-budget
     assert done == expected and set(done) == set(m["timings"])  # events arrive in stage order
 
 
 def test_baked_curvature_texture_is_one_over_r(baked):
-    from cdrf_bake.export.exr import read_exr
+    from cdrf_bake.io.exr import read_exr
 
     out, *_ = baked[0]
     ch, header = read_exr(out / "curvature.exr")
@@ -86,7 +86,7 @@ def test_baked_curvature_texture_is_one_over_r(baked):
 
 
 def test_lut_is_sized_to_the_scene(baked):
-    from cdrf_bake.lut import read_lut
+    from cdrf_bake.io.lutfile import read_lut
 
     out, *_ = baked[0]
     lut = read_lut(out / "lut.exr")
@@ -97,7 +97,7 @@ def test_lut_is_sized_to_the_scene(baked):
 
 
 def test_assets_pass_the_validators(baked):
-    from cdrf_bake.export.validate import check_usd, validate_gltf
+    from cdrf_bake.io.validate import check_usd, validate_gltf
 
     out, *_ = baked[0]
     m = _manifest(out)
@@ -139,7 +139,7 @@ def test_depfile_lists_outputs_and_input(baked, sphere_obj):
 
 
 def test_depfile_escapes_spaces(tmp_path):
-    from cdrf_bake.pipeline import write_depfile
+    from cdrf_bake.pipeline.run import write_depfile
 
     write_depfile(tmp_path / "d", [Path("out dir/a.glb")], [Path("in $x/b#.obj")])
     assert (tmp_path / "d").read_text() == "out\\ dir/a.glb: in\\ $$x/b\\#.obj\n"
@@ -148,8 +148,8 @@ def test_depfile_escapes_spaces(tmp_path):
 # --- options: config file, defaults, resolution ----------------------------------
 
 def test_resolve_defaults_and_channel_scales():
-    from cdrf_bake import materials
-    from cdrf_bake.pipeline import BakeConfig, resolve
+    from cdrf_bake.model import materials
+    from cdrf_bake.pipeline.run import BakeConfig, resolve
 
     plan = resolve(BakeConfig())
     assert plan.material == materials.DEFAULT_MATERIAL
@@ -167,7 +167,7 @@ def test_resolve_defaults_and_channel_scales():
 def test_lambert_channels_need_no_curvature_scale():
     """Fitted presets can put sigma0 = 0 in a channel (chicken1 blue, ketchup green and blue:
     Lambert fits best); those channels bake no scale of their own."""
-    from cdrf_bake.pipeline import BakeConfig, resolve
+    from cdrf_bake.pipeline.run import BakeConfig, resolve
 
     chicken = resolve(BakeConfig(material="chicken1"))
     assert chicken.sigma0_m[2] == 0 and len(chicken.scales_m) == 2 and chicken.channel_scale == (0, 1, 0)
@@ -192,7 +192,7 @@ def test_config_file_sets_options_and_flags_win(sphere_obj, tmp_path):
     assert "preview" not in m["outputs"] and "usd" not in m["outputs"]
     assert m["stats"]["skipped"] == ["preview"]
     assert m["options"]["cage_m"] == pytest.approx(5e-4) and m["stats"]["bake"]["cage_m"] == pytest.approx(5e-4)
-    from cdrf_bake.lut import read_lut
+    from cdrf_bake.io.lutfile import read_lut
 
     lut = read_lut(out / "lut.exr")
     assert lut.domain == "circle"
@@ -275,9 +275,10 @@ def test_failed_first_run_leaves_no_folder(tmp_path):
 def test_preview_of_the_baked_sphere_matches_the_model(baked, tmp_path):
     """The whole chain (bake -> GLB + EXR + LUT -> GLSL render) against reflectance(theta, sigma0 / r),
     theta from the exact sphere normal at each fragment's position (the low poly is a 2k-face sphere)."""
-    from cdrf_bake.export.exr import read_exr
-    from cdrf_bake.model import reflectance
-    from cdrf_bake.preview import PreviewOptions, load_asset, render_asset
+    from cdrf_bake.io.exr import read_exr
+    from cdrf_bake.model.cdrf import reflectance
+    from cdrf_bake.render.preview import PreviewOptions, render_asset
+    from cdrf_bake.io.gltf_read import load_asset
 
     out, *_ = baked[0]
     light = np.array([1.0, 0.0, 0.0])
@@ -319,9 +320,9 @@ SPOT = Path(__file__).resolve().parents[1] / "examples" / "data" / "spot.obj"
 
 def test_bake_keeps_valid_input_uvs_on_spot(tmp_path):
     """--uv keep on a real textured mesh: the quality simplifier keeps the seams, the UVs stay the artist's."""
-    from cdrf_bake.export.validate import validate_gltf
-    from cdrf_bake.mesh import load
-    from cdrf_bake.preview import load_asset
+    from cdrf_bake.io.validate import validate_gltf
+    from cdrf_bake.io.meshes import load
+    from cdrf_bake.io.gltf_read import load_asset
 
     out = tmp_path / "spot"
     p = run("bake", SPOT, "-o", out, "--uv", "keep", "--sigma0", "4cm,2.5cm,1.5cm", "--scales", "0",
@@ -356,7 +357,7 @@ def test_bake_falls_back_to_xatlas_on_bad_uvs():
         u = m["stats"]["unwrap"]
         assert u["method"] == "xatlas" and u["fallback"] and u["overlap_texels"] == 0 and u["flipped_faces"] == 0
         assert any(w["code"] == "W130" and "uv keep" in w["message"].lower() for w in m["warnings"]), m["warnings"]
-        from cdrf_bake.export.validate import check_usd
+        from cdrf_bake.io.validate import check_usd
 
         assert check_usd(Path(tmp) / m["outputs"]["usd"]["file"]) == []
 

@@ -10,7 +10,7 @@ camera conventions, never from the renderer's own numbers:
   GPU agrees with it to the LUT's error (measured: 2.3e-4 max, 5e-5 RMS per channel; normals
   1e-5; identical coverage).
 * sphere: the ray's exact intersection with the sphere gives theta, compared with
-  cdrf_bake.model.reflectance(theta, sigma0 / r).  The faceting error is bounded per pixel
+  cdrf_bake.model.cdrf.reflectance(theta, sigma0 / r).  The faceting error is bounded per pixel
   by the angle between the interpolated normal (mesh oracle) and the exact one, since f is
   1-Lipschitz in theta (a Gaussian blur of the 1-Lipschitz clamped cosine).  Measured:
   facet angle 1.1e-3 rad inside 0.5 r, 5.5e-3 inside 0.95 r, 0.038 at the silhouette; f error
@@ -26,12 +26,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cdrf_bake import preview
-from cdrf_bake.errors import InputError
-from cdrf_bake.export.asset import ExportAsset
-from cdrf_bake.export.exr import read_exr, write_exr
-from cdrf_bake.lut import LutOptions, bake_generic, bake_material, write_lut
-from cdrf_bake.model import DEON_SKIN, reflectance
+from cdrf_bake.render import preview
+
+from cdrf_bake.io import gltf_read
+from cdrf_bake.core.errors import InputError
+from cdrf_bake.io.asset import ExportAsset
+from cdrf_bake.io.exr import read_exr, write_exr
+from cdrf_bake.model.lut import LutOptions, bake_generic, bake_material
+from cdrf_bake.io.lutfile import write_lut
+from cdrf_bake.model.cdrf import DEON_SKIN, reflectance
 
 R = 4e-3
 SIGMA0 = (2e-3, 1e-3, 0.5e-3)
@@ -507,9 +510,9 @@ def test_load_asset_from_glb_and_outdir(baked, lut):
     import trimesh
 
     assert len(trimesh.load(folder / "asset.glb", force="mesh").faces) == len(asset.faces)  # the fixture is valid glTF
-    check_loaded(preview.load_asset(folder / "asset.glb"), asset, image, lut)
-    check_loaded(preview.load_asset(folder), asset, image, lut)
-    got, img, got_lut = preview.load_asset(folder)
+    check_loaded(gltf_read.load_asset(folder / "asset.glb"), asset, image, lut)
+    check_loaded(gltf_read.load_asset(folder), asset, image, lut)
+    got, img, got_lut = gltf_read.load_asset(folder)
     a = preview.render_asset(got, img, got_lut, options(size=(128, 64)))
     b = preview.render_asset(asset, image, lut, options(size=(128, 64)))
     assert np.array_equal(a.mask, b.mask) and np.abs(a.image - b.image).max() <= 1e-3
@@ -523,10 +526,10 @@ def test_load_asset_reads_the_z_up_rotation(tmp_path, lut):
     asset = sphere_asset(textures=TEXTURES, up_axis="Z")
     tiny_glb(tmp_path / "z.glb", asset, rotation=[-0.7071067811865476, 0.0, 0.0, 0.7071067811865476])
     write_sidecars(tmp_path, constant_texture(1 / R), lut)
-    assert preview.load_asset(tmp_path / "z.glb")[0].up_axis == "Z"
+    assert gltf_read.load_asset(tmp_path / "z.glb")[0].up_axis == "Z"
     tiny_glb(tmp_path / "t.glb", asset, rotation=[0.0, 0.0, 0.3826834, 0.9238795])
     with pytest.raises(InputError, match="transform"):
-        preview.load_asset(tmp_path / "t.glb")
+        gltf_read.load_asset(tmp_path / "t.glb")
 
 
 def test_load_asset_errors_are_one_input_error(baked, tmp_path_factory):
@@ -536,7 +539,7 @@ def test_load_asset_errors_are_one_input_error(baked, tmp_path_factory):
 
     def fails(path, match):
         with pytest.raises(InputError, match=match) as e:
-            preview.load_asset(path)
+            gltf_read.load_asset(path)
         assert "\n" not in str(e.value)
 
     fails(other / "missing.glb", "no such file")
@@ -569,8 +572,8 @@ def test_load_asset_errors_are_one_input_error(baked, tmp_path_factory):
 def test_round_trip_through_export_gltf_and_textures(tmp_path, lut):
     """export/gltf.py and export/textures.py (when in the tree) write what load_asset reads: the same
     asset, all four scales of the texture (R, G, B, scale3.Y), the same render; Y-up and Z-up."""
-    gltf = pytest.importorskip("cdrf_bake.export.gltf")
-    textures = pytest.importorskip("cdrf_bake.export.textures")
+    gltf = pytest.importorskip("cdrf_bake.io.gltf")
+    textures = pytest.importorskip("cdrf_bake.io.textures")
     k = (N_LAT + 1) * (N_LON + 1)
     image = (np.arange(4, dtype=np.float32)[None, None, :] + 1) / R * np.ones((16, 32, 1), np.float32)
     coverage = np.ones((16, 32), bool)
@@ -582,7 +585,7 @@ def test_round_trip_through_export_gltf_and_textures(tmp_path, lut):
         gltf.write_gltf(tmp_path / f"{up}.glb", asset, png)
         textures.write_curvature_exr(tmp_path / "curvature.exr", image, coverage, asset.scales_m, precision="float")
         write_lut(tmp_path / "lut.exr", lut)
-        loaded = preview.load_asset(tmp_path / f"{up}.glb")
+        loaded = gltf_read.load_asset(tmp_path / f"{up}.glb")
         check_loaded(loaded, asset, image, lut)
         a = preview.render_asset(*loaded, options(size=(64, 32), light_dir=(0, 0, 1)))
         b = preview.render_asset(asset, image, lut, options(size=(64, 32), light_dir=(0, 0, 1)))

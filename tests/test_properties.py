@@ -4,7 +4,7 @@ Each example is a base (icosphere, UV sphere, torus, plane grid, one triangle, t
 box) with some of: duplicate vertices, zero-area faces (a repeated corner, three collinear
 corners), isolated far vertices, a non-manifold fin, flipped faces; then scaled by 1e5 or
 1e-6 and/or offset by 1e6 m.  It is written to an OBJ and run through
-:class:`cdrf_bake.pipeline.Stages` in the order ``bake`` runs them (load and repair ->
+:class:`cdrf_bake.pipeline.run.Stages` in the order ``bake`` runs them (load and repair ->
 curvature -> merge -> simplify -> unwrap -> bake -> LUT -> measure), with sigma0 a fixed
 share of the mesh's size so that its curvature scales mean the same at every scale factor.
 
@@ -23,9 +23,9 @@ import trimesh
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from cdrf_bake.errors import InputError
-from cdrf_bake.lut import SIGMA_MAX_RANGE, LutOptions, bake_generic, sample_bilinear
-from cdrf_bake.pipeline import BakeConfig, Stages, resolve
+from cdrf_bake.core.errors import InputError
+from cdrf_bake.model.lut import SIGMA_MAX_RANGE, LutOptions, bake_generic, sample_bilinear
+from cdrf_bake.pipeline.run import BakeConfig, Stages, resolve
 
 SIGMA0_SHARE = (0.02, 0.1, 0.3)  # of the base's bounding-box diagonal: three distinct curvature scales
 SETTINGS = dict(deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])

@@ -9,8 +9,8 @@ import pytest
 import trimesh
 
 import surfaces as S
-from cdrf_bake.pipeline import BakeConfig, resolve
-from cdrf_bake.quality import QUALITY, clamp_error
+from cdrf_bake.pipeline.run import BakeConfig, resolve
+from cdrf_bake.pipeline.budget import QUALITY, clamp_error
 from oracle import f_line
 from test_cli import assert_one_line_error, run
 
@@ -79,7 +79,7 @@ def test_outputs_run_only_the_stages_they_need(torus_obj, tmp_path):
 
 
 def test_lut_sigma_range_is_the_texels_percentile_with_its_clamp_error(torus_obj, tmp_path):
-    from cdrf_bake.export.exr import read_exr
+    from cdrf_bake.io.exr import read_exr
 
     m = _bake(torus_obj, tmp_path / "c", "--lut-clamp", "p90", "--texture-size", "128", "--precision", "float",
               "--scales", "0", "--outputs", "textures,lut")
@@ -114,7 +114,7 @@ def test_error_budget_picks_the_cheapest_rung_within_it_and_says_what_it_measure
     assert se["met"] and se["cdrf_p99"] <= 4e-3
     assert m["stats"]["measure"]["cdrf_p99"] == se["cdrf_p99"]  # the bake written is the one measured
     tried = {(c["texture_size"], c["supersample"]): c["cdrf_p99"] for c in se["candidates"]}
-    from cdrf_bake.quality import TEXTURE_LADDER
+    from cdrf_bake.pipeline.budget import TEXTURE_LADDER
 
     i = TEXTURE_LADDER.index((se["texture_size"], se["supersample"]))
     if i > 0:  # the next cheaper rung was measured and failed
@@ -139,7 +139,7 @@ def test_stage_seconds_are_their_own_when_an_upstream_stage_runs_inside(monkeypa
     """Asking for the bake first computes the unwrap inside it: the bake's seconds must not include it."""
     import time as _time
 
-    from cdrf_bake.pipeline import Stages
+    from cdrf_bake.pipeline.run import Stages
 
     st = Stages("unused")
     st._get(("a",), lambda: st._get(("b",), lambda: _time.sleep(0.2)) or _time.sleep(0.05))

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from cdrf_bake import scatter as S
-from cdrf_bake.errors import InputError
+from cdrf_bake.physics import scatter as S
+from cdrf_bake.core.errors import InputError
 
 # marble, Jensen et al. 2001: sigma_s', sigma_a per channel in 1/mm
 MARBLE_S, MARBLE_A = (2.19, 2.62, 3.00), (0.0021, 0.0041, 0.0071)

@@ -1,4 +1,4 @@
-"""Cross-check of the sphere simulator (cdrf_bake.scatter) against Mitsuba 3 at eta = 1.
+"""Cross-check of the sphere simulator (cdrf_bake.physics.scatter) against Mitsuba 3 at eta = 1.
 
 Set-up as in docs/design/fit-research.md, "Mitsuba set-up": Mitsuba's ``scalar_rgb`` variant,
 ``volpathmis`` with unlimited depth, a ``sphere`` with a ``null`` BSDF around a ``homogeneous``
@@ -35,7 +35,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from cdrf_bake.scatter import simulate_sphere
+from cdrf_bake.physics.scatter import simulate_sphere
 
 # radius (mm), sigma_s, sigma_a (1/mm)
 MATERIAL = (2.0, 1.0, 0.1)

@@ -7,10 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdrf_bake import lut as L
-from cdrf_bake.errors import InputError
-from cdrf_bake.model import DEON_SKIN
-from cdrf_bake.export.shaders import FUNCTIONS, ShaderOptions, generate, literal, render_template
+from cdrf_bake.model import lut as L
+from cdrf_bake.core.errors import InputError
+from cdrf_bake.model.cdrf import DEON_SKIN
+from cdrf_bake.model.shaders import FUNCTIONS, ShaderOptions, generate, render_template
+from cdrf_bake.model.analytic import literal
 
 GOLDEN = Path(__file__).parent / "golden"
 SIGNATURE = re.compile(r"^(\w+)\s+(cdrf_\w+)\((.*)\)\s*$", re.M)

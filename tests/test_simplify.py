@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from cdrf_bake.errors import InputError
-from cdrf_bake.mesh import Mesh
-from cdrf_bake.simplify import (DEFAULT_TARGET_FACES, SimplifyOptions, clean, hausdorff, sample_surface,
-                                simplify)
+from cdrf_bake.core.errors import InputError
+from cdrf_bake.core.mesh import Mesh
+from cdrf_bake.geometry.simplify import DEFAULT_TARGET_FACES, SimplifyOptions, clean, hausdorff, sample_surface, simplify
 
 R = 0.1  # sphere radius, metres
 SAMPLES = 30_000

@@ -10,7 +10,7 @@ import pytest
 import trimesh
 
 import surfaces as S
-from cdrf_bake.tradeoff import COLUMNS
+from cdrf_bake.studies.tradeoff import COLUMNS
 from test_cli import assert_one_line_error, run
 
 
@@ -62,7 +62,7 @@ def test_reference_is_exactly_zero_against_itself_and_knobs_order_by_error(repor
 
 
 def test_lut_and_analytic_rows_match_their_own_error_bounds(report):
-    from cdrf_bake.lut import LutOptions, bake_generic
+    from cdrf_bake.model.lut import LutOptions, bake_generic
 
     _, _, rows = report
     for size in ("64x16", "256x64"):

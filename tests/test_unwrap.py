@@ -9,12 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import cdrf_bake.unwrap as uw
+import cdrf_bake.geometry.unwrap as uw
 from corpus import CORPUS
-from cdrf_bake.errors import InputError, NativeCrash
-from cdrf_bake.isolate import run_isolated
-from cdrf_bake.mesh import Mesh, load_and_repair
-from cdrf_bake.unwrap import UnwrapOptions, check_uvs, coverage, planar_region, stretch, unwrap
+from cdrf_bake.core.errors import InputError, NativeCrash
+from cdrf_bake.core.isolate import run_isolated
+from cdrf_bake.core.mesh import Mesh
+from cdrf_bake.geometry.repair import load_and_repair
+from cdrf_bake.geometry.unwrap import UnwrapOptions, check_uvs, coverage, planar_region, stretch, unwrap
 
 # trimesh, scipy.spatial and surfaces are imported inside the tests: the crash-injecting workers
 # below import this module, and that should cost them milliseconds, not seconds.

@@ -1,0 +1,192 @@
+"""The shading error of a bake, measured on its own surface (no camera, no GPU).
+
+What the shader computes at a surface point, against what it would compute with
+perfect data, over ``n`` area-weighted points of the baked low poly and one
+uniformly random light direction per point (a fixed seed: the same bake gives
+the same numbers):
+
+* truth: the source's curvature and normal at the point, looked up exactly as
+  the bake looks up a texel centre (``bake.transfer_to_points``: ray within the
+  cage, closest point where it misses), at the scale each channel *asked* for
+  (so merging a scale into the finest is measured too), and the closed form
+  ``model.reflectance`` in float64;
+* shaded: the curvature texture as stored (half or float) fetched bilinearly at
+  the point's UV the way a GPU does (texel centres, clamp to edge, row 0 = top
+  of the UV square), the interpolated vertex normal, and the LUT fetched
+  bilinearly as stored (its sigma clamp included) -- or the analytic shader.
+
+The difference splits exactly into three parts (per channel c, unit light,
+linear radiance, f in [0, 1]):
+
+    geometric = f(theta_low, sigma_true) - f(theta_true, sigma_true)   the shading normal
+    curvature = f(theta_low, sigma_tex)  - f(theta_low, sigma_true)    the texture (size, supersample,
+                                                                        padding, storage, scale merge)
+    lut       = shaded                   - f(theta_low, sigma_tex)     the table, its size, storage, clamp
+
+``cdrf`` is curvature + lut: what the bake's CDRF knobs control, and what
+``--error-budget`` binds (the geometric part is the mesh's, set by the face
+count).  Percentiles are over points of the worst channel's |error|; budgets use
+p99, never the max (a handful of crease points decide the max).  Also reported:
+``dsigma`` = max_c |sigma_tex - sigma_true| in radians, the curvature error as the
+shader sees it (unit-free, finite where H crosses 0), and ``dh`` = the same in 1/m.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+SAMPLES = 50_000
+SEED = 0
+PARTS = ("total", "geometric", "curvature", "lut", "cdrf")
+
+
+class Samples(NamedTuple):
+    """Points on the low poly with what the bake's inputs say is true there.
+
+    points, normals (n, 3): surface points (metres) and the interpolated unit vertex normal;
+    uv (n, 2) bottom-left origin; light (n, 3) unit; true_h (n, S) 1/m at the source's scales;
+    true_normals (n, 3) unit.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    uv: np.ndarray
+    light: np.ndarray
+    true_h: np.ndarray
+    true_normals: np.ndarray
+
+
+def sample_surface(geo: dict, n: int = SAMPLES, seed: int = SEED) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Area-weighted points of the triangles ``geo["faces"]`` over ``geo["positions"]``.
+
+    Returns (points (n, 3), normals (n, 3) unit, interpolated from geo["normals"] as a GPU does,
+    uv (n, 2)); the same ``seed`` gives the same points.
+    """
+    pos, faces = np.asarray(geo["positions"], np.float64), np.asarray(geo["faces"], np.int64)
+    tri = pos[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    rng = np.random.default_rng(seed)
+    total = area.sum()
+    face = rng.choice(len(faces), size=n, p=area / total) if total > 0 else rng.integers(0, len(faces), n)
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    bary = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+
+    def interp(a):
+        return np.einsum("nk,nkd->nd", bary, np.asarray(a, np.float64)[faces[face]])
+
+    normals = interp(geo["normals"])
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    fn = np.cross(tri[face, 1] - tri[face, 0], tri[face, 2] - tri[face, 0])
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+    normals = np.where(length > 1e-12, normals / np.maximum(length, 1e-300), fn)
+    return interp(pos), normals, interp(geo["uv"])
+
+
+def samples(geo: dict, source, values: np.ndarray, source_normals: np.ndarray, cage: float, transfer: str,
+            n: int = SAMPLES, seed: int = SEED) -> Samples:
+    """Sample the low poly and look the truth up on the source (values (v, S) 1/m per source vertex)."""
+    from cdrf_bake.geometry.bake import transfer_to_points
+
+    points, normals, uv = sample_surface(geo, n, seed)
+    rng = np.random.default_rng(seed + 1)
+    light = rng.normal(size=(n, 3))
+    light /= np.linalg.norm(light, axis=1, keepdims=True)
+    s = values.shape[1]
+    looked = transfer_to_points(points, normals, source, np.c_[values, source_normals], cage=cage, transfer=transfer)
+    tn = looked[:, s:]
+    length = np.linalg.norm(tn, axis=1, keepdims=True)
+    tn = np.where(length > 1e-6, tn / np.maximum(length, 1e-300), normals)
+    return Samples(points, normals, uv, light, looked[:, :s], tn)
+
+
+def fetch_texture(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """GPU bilinear fetch of an (H, W, C) image (row 0 = top, v up) at uv (n, 2); clamp to edge."""
+    h, w = image.shape[:2]
+    x = uv[:, 0] * w - 0.5
+    y = (1.0 - uv[:, 1]) * h - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    a, b = (x - x0)[:, None], (y - y0)[:, None]
+    x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
+    xi = np.clip(x0, 0, w - 1), np.clip(x0 + 1, 0, w - 1)
+    yi = np.clip(y0, 0, h - 1), np.clip(y0 + 1, 0, h - 1)
+    img = np.asarray(image, np.float64)
+    top = img[yi[0], xi[0]] * (1 - a) + img[yi[0], xi[1]] * a
+    bottom = img[yi[1], xi[0]] * (1 - a) + img[yi[1], xi[1]] * a
+    return top * (1 - b) + bottom * b
+
+
+def fetch_lut(lut, n_dot_l: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """The generic LUT as the shader reads it (cdrf_lut_uv, stored precision, clamp to edge), shape of n_dot_l."""
+    from cdrf_bake.model.lut import quantize
+
+    table = quantize(lut.table, lut.precision)[..., 0]
+    h, w = table.shape
+    au = np.clip(np.asarray(n_dot_l, np.float64) * 0.5 + 0.5, 0, 1)
+    av = np.clip(np.asarray(sigma, np.float64) / lut.v_max, 0, 1)
+    # texel coordinate of axis value a on n texels is a (n - 1): the end texels' centres hold the range ends
+    x, y = au * (w - 1), av * (h - 1)
+    x0 = np.minimum(np.floor(x).astype(np.int64), w - 2)
+    y0 = np.minimum(np.floor(y).astype(np.int64), h - 2)
+    a, b = x - x0, y - y0
+    return ((table[y0, x0] * (1 - a) + table[y0, x0 + 1] * a) * (1 - b)
+            + (table[y0 + 1, x0] * (1 - a) + table[y0 + 1, x0 + 1] * a) * b)
+
+
+def stored(image: np.ndarray, precision: str) -> np.ndarray:
+    """The texture values an engine reads back from the EXR (half, or float as asked or where half overflows)."""
+    from cdrf_bake.io.textures import HALF_MAX
+
+    image = np.asarray(image)
+    half = precision == "half" and float(np.abs(image).max(initial=0.0)) <= HALF_MAX
+    return image.astype(np.float16 if half else np.float32).astype(np.float64)
+
+
+def shading_error(smp: Samples, image: np.ndarray, precision: str, sigma0_m, channel_scale, true_scale,
+                  lut=None, domain: str = "line", also_analytic: bool = False) -> dict:
+    """The error split of the module docstring, as a flat dict of floats.
+
+    image (H, W, S): the baked curvature (1/m) per scale; channel_scale[c]: the image column channel c
+    reads; true_scale[c]: the column of ``smp.true_h`` it should have read (the requested scale).
+    lut: the generic LUT, or None for the analytic shader (cdrf_bake.model.analytic, as the GPU evaluates it).
+    Keys ``<part>_p50|p95|p99|max|rms`` for PARTS, ``dsigma_p50|p95|p99`` (radians), ``dh_p50|p95|p99``
+    (|H_texture - H_true|, 1/m, worst channel), ``samples``; with
+    also_analytic (and a LUT) the analytic shader's ``cdrf`` and ``lut`` parts too, as ``analytic_*``.
+    """
+    from cdrf_bake.model.analytic import analytic
+    from cdrf_bake.model.cdrf import reflectance_ndl
+
+    s0 = np.asarray(sigma0_m, np.float64)
+    tex = fetch_texture(stored(image, precision), smp.uv)
+    sig_tex = s0[None, :] * np.abs(tex[:, list(channel_scale)])
+    sig_true = s0[None, :] * np.abs(smp.true_h[:, list(true_scale)])
+    ndl_low = np.einsum("nd,nd->n", smp.normals, smp.light)[:, None] * np.ones((1, 3))
+    ndl_true = np.einsum("nd,nd->n", smp.true_normals, smp.light)[:, None] * np.ones((1, 3))
+    f_true = reflectance_ndl(ndl_true, sig_true, domain)
+    f_geo = reflectance_ndl(ndl_low, sig_true, domain)
+    f_tex = reflectance_ndl(ndl_low, sig_tex, domain)
+    shaded = analytic(ndl_low, sig_tex, domain) if lut is None else fetch_lut(lut, ndl_low, sig_tex)
+    out = {"samples": int(len(smp.points))}
+    out.update(_stats({"total": shaded - f_true, "geometric": f_geo - f_true, "curvature": f_tex - f_geo,
+                       "lut": shaded - f_tex, "cdrf": shaded - f_geo}))
+    if also_analytic and lut is not None:
+        a = analytic(ndl_low, sig_tex, domain)
+        out.update({f"analytic_{k}": v for k, v in _stats({"cdrf": a - f_geo, "lut": a - f_tex}).items()})
+    ds = np.abs(sig_tex - sig_true).max(axis=1)
+    dh = np.abs(tex[:, list(channel_scale)] - smp.true_h[:, list(true_scale)]).max(axis=1)
+    for q, v, w in zip((50, 95, 99), np.percentile(ds, (50, 95, 99)), np.percentile(dh, (50, 95, 99))):
+        out[f"dsigma_p{q}"], out[f"dh_p{q}"] = float(v), float(w)
+    return out
+
+
+def _stats(parts: dict) -> dict:
+    """p50/p95/p99/max of the worst channel's |error| per point, and the RMS over points and channels."""
+    out = {}
+    for name, err in parts.items():
+        e = np.abs(err).max(axis=1)
+        p = np.percentile(e, (50, 95, 99)) if len(e) else (np.nan,) * 3
+        out.update({f"{name}_p50": float(p[0]), f"{name}_p95": float(p[1]), f"{name}_p99": float(p[2]),
+                    f"{name}_max": float(e.max(initial=0.0)), f"{name}_rms": float(np.sqrt(np.mean(err**2)))})
+    return out

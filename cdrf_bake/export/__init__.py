@@ -1,1 +1,0 @@
-"""Writers for the files cdrf-bake produces: EXR, shaders (glTF and USD later)."""

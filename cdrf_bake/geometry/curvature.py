@@ -1,0 +1,470 @@
+"""Per-vertex multiscale curvature in world units: mean curvature H and principal k1 >= k2.
+
+Method: one weighted least-squares height-field fit per vertex, batched over
+vertices in numpy (the choice and its measurements are in
+docs/design/curvature-research.md).
+
+* Finest scale (``scale = 0``): the mesh 3-ring around the vertex, a quartic
+  height field ``z = sum c_ij x^i y^j`` for ``1 <= i + j <= 4`` (no constant: the
+  vertex is on the surface).  On clean meshes this is 30-100x more accurate than
+  libigl's 2-ring quadric fit and the cotangent operator.
+* World scale ``rho`` (metres): every vertex within ``rho`` (Euclidean ball,
+  cKDTree) whose normal faces the same side, quadric ``z = c0 + d x + e y + a x^2
+  + b xy + c y^2``.  Unlike rings, a ball fixed in world units averages more
+  points as a noisy mesh gets finer; it is biased by about ``(rho kappa)^2 / 4``.
+
+Curvature is read from the fitted graph at the origin through the exact
+fundamental forms (``I = [[1+fx^2, fx fy], [fx fy, 1+fy^2]]``, ``II = Hess f /
+sqrt(1 + |grad f|^2)``, ``S = -I^-1 II``), so the starting normal only needs to be
+roughly right; where it is off by more than ~17 degrees the fit is repeated in
+the fitted-normal frame.  Offsets are divided by the neighbourhood size before
+fitting, which makes the estimate exactly scale-free (same relative error for a
+1 mm and a 100 m sphere).
+
+Conventions: lengths in metres, curvature in 1/m; H = (k1 + k2) / 2 is positive
+where the surface is convex with respect to its outward (counter-clockwise
+winding) normal; a sphere of radius r has H = k1 = k2 = 1/r.
+
+Degenerate neighbourhoods get defined values, never NaN: a vertex whose ring has
+too few points for the quartic is fitted with a quadric, one with too few for
+that (isolated vertices, slivers) gets 0; a ball holding too few points for its
+quadric takes the finest-scale value.  Every fallback is counted in the stats.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from cdrf_bake.core.errors import InputError, warning
+
+# Unknowns of each fit (without / with the constant term).
+_UNKNOWNS = {2: 5, 4: 14}
+# A fit needs this many times more points than unknowns to be trusted.
+_MIN_RATIO = 1.5
+# Refit in the fitted-normal frame where |grad f|^2 exceeds this (start normal off by > 17 deg).
+_REFIT_GRAD2 = 0.09
+# Warn when the ball is this large against the curvature it measures (bias ~ (rho kappa)^2 / 4).
+_LARGE_RHO_KAPPA = 0.5
+
+
+@dataclass(frozen=True)
+class CurvatureOptions:
+    """scales: neighbourhood radii in metres; 0 = the finest the mesh supports.
+
+    max_neighbours: a ball holding more vertices is fitted on an even subset of
+    this many (bounds the cost at large scales; 160 keeps noise within ~20 % of
+    the full ball's).  rings: ring depth of the finest-scale fit.
+    """
+
+    scales: tuple[float, ...] = (0.0,)
+    max_neighbours: int = 160
+    rings: int = 3
+    chunk: int = 2048
+
+    def validate(self) -> "CurvatureOptions":
+        if not self.scales:
+            raise InputError("curvature: give at least one scale (0 = finest)")
+        for s in self.scales:
+            if not np.isfinite(s) or s < 0:
+                raise InputError(f"curvature: scale {s!r} must be a finite length >= 0")
+        if len(set(self.scales)) != len(self.scales):
+            raise InputError("curvature: scales must be distinct")
+        if self.max_neighbours < 16:
+            raise InputError("curvature: max_neighbours must be >= 16")
+        if not 1 <= self.rings <= 6:
+            raise InputError("curvature: rings must be in 1..6")
+        return self
+
+
+@dataclass
+class ScaleStats:
+    """Diagnostics of one scale; counts are vertices."""
+
+    scale_m: float
+    seconds: float = 0.0
+    neighbours_median: float = 0.0
+    reduced_order: int = 0   # ring too small for the quartic: quadric used
+    flat_fallback: int = 0   # too few points for any fit (isolated vertices): 0
+    finest_fallback: int = 0  # ball too small for its quadric: finest-scale value
+    nonfinite: int = 0       # fits that produced inf/NaN, replaced by the fallback
+    large_scale: int = 0     # scale * |H| > 0.5: the ball is large against the shape
+    min_ball_scale_m: float = 0.0  # radius at which a typical ball holds enough vertices to fit
+    H_percentiles: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class CurvatureResult:
+    """Per-vertex curvature at each scale, in the mesh's vertex order.
+
+    scales (S,) metres; mean_curvature, k1, k2 (n, S) 1/m; normals (n, 3) the
+    fitted unit normals of the finest fit.
+    """
+
+    scales: np.ndarray
+    mean_curvature: np.ndarray
+    k1: np.ndarray
+    k2: np.ndarray
+    normals: np.ndarray
+    stats: list[ScaleStats]
+    warnings: list[str]
+
+    def as_dict(self) -> dict:
+        return {"scales_m": [float(s) for s in self.scales],
+                "per_scale": [asdict(s) for s in self.stats], "warnings": list(self.warnings)}
+
+
+def _surface(v: np.ndarray, f: np.ndarray):
+    """From one pass over the faces: area-weighted unit vertex normals (n, 3) (0 where no face
+    has area), barycentric vertex areas normalised to mean 1 (n,) float32, total area (m^2)."""
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, f[:, k], fn)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    normals = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+    fa = 0.5 * np.linalg.norm(fn, axis=1)
+    a = np.bincount(f.reshape(-1), np.repeat(fa / 3, 3), minlength=len(v))
+    mean = a.mean() if len(a) and a.mean() > 0 else 1.0
+    return normals, (a / mean).astype(np.float32), float(fa.sum())
+
+
+# --- neighbourhoods (CSR: indptr, indices; the vertex itself excluded) --------
+
+def _adjacency(nv: int, f: np.ndarray) -> sp.csr_matrix:
+    """Boolean vertex adjacency with the identity."""
+    i = np.r_[f[:, 0], f[:, 1], f[:, 2], np.arange(nv)]
+    j = np.r_[f[:, 1], f[:, 2], f[:, 0], np.arange(nv)]
+    b = sp.csr_matrix((np.ones(len(i), bool), (i, j)), shape=(nv, nv))
+    return (b + b.T).tocsr()
+
+
+def _rings(nv: int, f: np.ndarray, rings: int, min_count: int, max_extra: int = 3):
+    """k-ring neighbourhoods; rows with fewer than min_count grow by up to max_extra rings
+    (boundary corners, low valence)."""
+    b = _adjacency(nv, f)
+    r = b
+    for _ in range(rings - 1):
+        r = r @ b
+    for _ in range(max_extra):
+        bad = np.flatnonzero(np.diff(r.indptr) - 1 < min_count)
+        if len(bad) == 0:
+            break
+        keep = np.ones(nv, bool)
+        keep[bad] = False
+        lift = sp.csr_matrix((np.ones(len(bad), bool), (bad, np.arange(len(bad)))), shape=(nv, len(bad)))
+        r = (sp.diags(keep, dtype=bool) @ r + lift @ (r[bad] @ b)).tocsr()
+    r = r.tocsr()
+    r.setdiag(False)
+    r.eliminate_zeros()
+    r.sort_indices()
+    return r.indptr.astype(np.int64), r.indices.astype(np.int64)
+
+
+def _balls(tree: cKDTree, v: np.ndarray, rho: float, max_nb: int):
+    """Every vertex within rho.  When the typical ball holds far more than max_nb
+    points, neighbours are drawn from a fixed (seeded) vertex subset of matching
+    density, which bounds search and fit cost at large scales."""
+    nv = len(v)
+    rng = np.random.default_rng(0)
+    probe = rng.choice(nv, min(nv, 512), replace=False)
+    expected = float(np.median(tree.query_ball_point(v[probe], rho, return_length=True)))
+    if expected > 1.5 * max_nb:
+        sub = np.sort(rng.choice(nv, max(int(nv * max_nb / expected), 1), replace=False))
+        pairs = tree.sparse_distance_matrix(cKDTree(v[sub]), rho, output_type="ndarray")
+        i, j = pairs["i"].astype(np.int64), sub[pairs["j"]]
+    else:
+        p = tree.query_pairs(rho, output_type="ndarray").astype(np.int64)
+        i, j = np.r_[p[:, 0], p[:, 1]], np.r_[p[:, 1], p[:, 0]]
+    keep = i != j
+    return _rows(i[keep], j[keep], nv)
+
+
+def _rows(i: np.ndarray, j: np.ndarray, nv: int):
+    """Pairs -> CSR by a stable counting sort on i (no column sort, no duplicate summing:
+    the pairs are unique and any order within a row is fine)."""
+    try:  # scipy's O(nnz) bucket pass; private, hence the fallback
+        from scipy.sparse._sparsetools import coo_tocsr
+    except ImportError:
+        coo_tocsr = None
+    indptr = np.zeros(nv + 1, np.int64)
+    if coo_tocsr is None or len(i) > 2**31 - 1:
+        np.cumsum(np.bincount(i, minlength=nv), out=indptr[1:])
+        return indptr, j[np.argsort(i, kind="stable")].astype(np.int64)
+    it = np.int32 if nv < 2**31 - 1 else np.int64
+    ptr, ind = np.empty(nv + 1, it), np.empty(len(i), it)
+    coo_tocsr(nv, nv, len(i), i.astype(it), j.astype(it), np.ones(len(i), bool), ptr, ind,
+              np.empty(len(i), bool))
+    return ptr.astype(np.int64), ind.astype(np.int64)
+
+
+# --- the fit ------------------------------------------------------------------
+
+def _monomials(x: np.ndarray, y: np.ndarray, order: int, const: bool) -> np.ndarray:
+    """(m, K) offsets -> (m, q, K) design, columns fx, fy, fxx/2, fxy, fyy/2, [quartic terms], [1].
+    Built by multiplication (``**`` was half the run time)."""
+    q = _UNKNOWNS[order] + int(const)
+    p = np.empty((x.shape[0], q, x.shape[1]), x.dtype)
+    xx, xy, yy = x * x, x * y, y * y
+    p[:, 0], p[:, 1], p[:, 2], p[:, 3], p[:, 4] = x, y, xx, xy, yy
+    k = 5
+    if order == 4:
+        p[:, 5], p[:, 6], p[:, 7], p[:, 8] = xx * x, xx * y, x * yy, yy * y
+        p[:, 9], p[:, 10], p[:, 11], p[:, 12], p[:, 13] = xx * xx, xx * xy, xx * yy, xy * yy, yy * yy
+        k = 14
+    if const:
+        p[:, k] = 1.0
+    return p
+
+
+def _tangents(n: np.ndarray):
+    a = np.where(np.abs(n[:, :1]) < 0.6, np.array([[1.0, 0, 0]]), np.array([[0.0, 1, 0]]))
+    t1 = np.cross(n, a)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    return t1, np.cross(n, t1)
+
+
+def _shape(c: np.ndarray):
+    """Height-field coefficients (m, q) -> H, k1, k2, |grad f|^2 at the origin (scaled units)."""
+    fx, fy = c[:, 0], c[:, 1]
+    fxx, fxy, fyy = 2 * c[:, 2], c[:, 3], 2 * c[:, 4]
+    e, f, g = 1 + fx * fx, fx * fy, 1 + fy * fy
+    w = np.sqrt(1 + fx * fx + fy * fy)
+    l, m, n = fxx / w, fxy / w, fyy / w
+    det = e * g - f * f  # = w^2 >= 1
+    s00, s01 = (g * l - f * m) / det, (g * m - f * n) / det
+    s10, s11 = (e * m - f * l) / det, (e * n - f * m) / det
+    h = -0.5 * (s00 + s11)  # S = -I^-1 II: convex (surface bending away from n) positive
+    k = s00 * s11 - s01 * s10
+    d = np.sqrt(np.maximum(h * h - k, 0))
+    return h, h + d, h - d, fx * fx + fy * fy
+
+
+def _fit(coords, all_n, area, ids, idx, cnt, start_n, ref_n, order, const, rho, refit=True):
+    """Fit one chunk.  coords: 3 contiguous (nv,) float64 columns; ids (m,) centre vertices;
+    all_n (nv, 3) float32 vertex normals and area (nv,) float32 vertex areas (ball fits weigh
+    each point by its area, so unevenly meshed CAD parts are not ruled by their dense strips);
+    idx (m, K) neighbour ids padded with the centre;
+    cnt (m,) valid neighbours.
+    Returns H, k1, k2 in 1/m and the fitted normals."""
+    m, kk = idx.shape
+    valid = np.arange(kk)[None, :] < cnt[:, None]
+    d = [(c[idx] - c[ids][:, None]).astype(np.float32) for c in coords]
+    if rho is None:  # RMS ring radius
+        h = np.sqrt(((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) * valid).sum(1, dtype=np.float64)
+                    / np.maximum(cnt, 1))
+    else:
+        h = np.full(m, float(rho))
+    h[~(h > 0)] = 1.0
+    inv = (1.0 / h).astype(np.float32)[:, None]
+    d = [dk * inv for dk in d]
+    n = start_n.copy()
+    weak = np.linalg.norm(n, axis=1) < 0.5  # zero area normal: take the neighbourhood's
+    n[weak] = ref_n[weak]
+    n[(n * ref_n).sum(1) < 0] *= -1  # fold-overs, duplicate flipped faces
+    n[np.linalg.norm(n, axis=1) < 0.5] = (0.0, 0.0, 1.0)
+    t1, t2 = _tangents(n)
+    frame = [a.astype(np.float32) for a in (t1, t2, n)]
+    x, y, z = [d[0] * a[:, 0:1] + d[1] * a[:, 1:2] + d[2] * a[:, 2:3] for a in frame]
+    w = valid.astype(np.float32)
+    if rho is not None:  # a ball reaching the far side of a thin shell: that is not this surface
+        w *= ((all_n[idx] @ n[:, :, None].astype(np.float32))[..., 0] > 0) * area[idx]
+    phi = _monomials(x, y, order, const)
+    pw = phi * w[:, None, :]
+    a = (pw @ phi.transpose(0, 2, 1)).astype(np.float64)
+    b = (pw @ z[:, :, None])[..., 0].astype(np.float64)
+    q = a.shape[-1]
+    a += 1e-9 * np.trace(a, axis1=1, axis2=2)[:, None, None] * np.eye(q) + 1e-300 * np.eye(q)
+    c = np.linalg.solve(a, b[..., None])[..., 0]
+    hh, k1, k2, g2 = _shape(c)
+    nf = n - c[:, 0:1] * t1 - c[:, 1:2] * t2
+    nf /= np.linalg.norm(nf, axis=1, keepdims=True)
+    out = [hh / h, k1 / h, k2 / h, nf]
+    redo = np.flatnonzero(g2 > _REFIT_GRAD2) if refit else ()
+    if len(redo):
+        sub = _fit(coords, all_n, area, ids[redo], idx[redo], cnt[redo], nf[redo], ref_n[redo], order, const, rho, False)
+        for o, s in zip(out, sub):
+            o[redo] = s
+    return out
+
+
+# --- driver -------------------------------------------------------------------
+
+class CurvatureEstimator:
+    """Set up once per mesh (normals, kd-tree, vertex order), then evaluate any scale.
+
+    vertices (n, 3) float64 metres, faces (m, 3) int.  Vertices are processed in
+    kd-tree order (cache-friendly gathers); results come back in input order.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, chunk: int = 2048):
+        v = np.asarray(vertices, np.float64)
+        f = np.asarray(faces, np.int64)
+        if v.ndim != 2 or v.shape[1] != 3 or not np.isfinite(v).all():
+            raise InputError("curvature: vertices must be a finite (n, 3) array")
+        if f.size and (f.ndim != 2 or f.shape[1] != 3 or f.min() < 0 or f.max() >= len(v)):
+            raise InputError("curvature: faces must be (m, 3) indices into the vertices")
+        self.chunk = chunk
+        self.tree = cKDTree(v, leafsize=16) if len(v) else None
+        self.perm = self.tree.indices if len(v) else np.zeros(0, np.int64)
+        self.inv = np.empty_like(self.perm)
+        self.inv[self.perm] = np.arange(len(self.perm))
+        self.v = v[self.perm]
+        self.f = self.inv[f.reshape(-1, 3)]
+        self.tree = cKDTree(self.v, leafsize=16) if len(v) else None
+        self.coords = [np.ascontiguousarray(self.v[:, k]) for k in range(3)]
+        self.n0, self.area, self.total_area = _surface(self.v, self.f)
+        self.n32 = self.n0.astype(np.float32)
+        self._finest = {}  # rings -> result of the finest fit (every ball falls back on it)
+        self._ref = {}     # rings -> ring-averaged normals, the orientation reference of every fit
+
+    def _reference_normals(self, indptr, ind):
+        """Neighbourhood-averaged normals: the orientation every fit is checked against."""
+        nv = len(self.v)
+        adj = sp.csr_matrix((np.ones(len(ind), np.float32), ind, indptr), shape=(nv, nv))
+        ref = adj @ self.n32 + self.n32
+        length = np.linalg.norm(ref, axis=1, keepdims=True)
+        return np.divide(ref, length, out=np.zeros_like(ref), where=length > 0)
+
+    def _run(self, indptr, ind, ids, order, const, rho, ref, max_nb=None):
+        """Fit every vertex in ids (grouped by neighbour count to limit padding)."""
+        nv = len(self.v)
+        out = [np.zeros(nv), np.zeros(nv), np.zeros(nv), np.zeros((nv, 3))]
+        cnt_all = np.diff(indptr)
+        ids = ids[np.argsort(cnt_all[ids], kind="stable")]
+        for s in range(0, len(ids), self.chunk):
+            chunk = ids[s:s + self.chunk]
+            total = cnt_all[chunk]
+            cnt = total if max_nb is None else np.minimum(total, max_nb)
+            kk = int(cnt.max())
+            # an even (strided) subset of each neighbour list when it is capped
+            pos = indptr[chunk][:, None] + (np.arange(kk)[None, :] * (total / cnt)[:, None]).astype(np.int64)
+            valid = np.arange(kk)[None, :] < cnt[:, None]
+            idx = np.where(valid, ind[np.minimum(pos, len(ind) - 1)], chunk[:, None])
+            res = _fit(self.coords, self.n32, self.area, chunk, idx, cnt, self.n0[chunk], ref[chunk],
+                       order, const, rho)
+            for o, r in zip(out, res):
+                o[chunk] = r
+        return out
+
+    def finest(self, rings: int = CurvatureOptions.rings):
+        """(H, k1, k2, normals, stats) of the ring quartic fit, in kd-tree order (cached)."""
+        if rings not in self._finest:
+            self._finest[rings] = self._finest_fit(rings)
+        return self._finest[rings]
+
+    def _finest_fit(self, rings):
+        t0 = time.perf_counter()
+        nv = len(self.v)
+        st = ScaleStats(scale_m=0.0)
+        need4 = int(np.ceil(_MIN_RATIO * _UNKNOWNS[4]))
+        indptr, ind = _rings(nv, self.f, rings, need4)
+        # orientation reference of every fit: normals averaged over the ring, which follows the
+        # surface (a ball can straddle both sides of a thin shell and average to nothing)
+        ref = self._ref[rings] = self._reference_normals(indptr, ind)
+        cnt = np.diff(indptr)
+        quartic = np.flatnonzero(cnt >= need4)
+        quadric = np.flatnonzero((cnt < need4) & (cnt >= _UNKNOWNS[2]))
+        h, k1, k2, n = self._run(indptr, ind, quartic, 4, False, None, ref)
+        if len(quadric):
+            low = self._run(indptr, ind, quadric, 2, False, None, ref)
+            for o, r in zip((h, k1, k2, n), low):
+                o[quadric] = r[quadric]
+        flat = cnt < _UNKNOWNS[2]
+        bad = ~(np.isfinite(h) & np.isfinite(k1) & np.isfinite(k2)) & ~flat
+        flat |= bad
+        for o in (h, k1, k2):
+            o[flat] = 0.0
+        n[flat] = self.n0[flat]
+        st.reduced_order, st.flat_fallback, st.nonfinite = len(quadric), int(flat.sum()), int(bad.sum())
+        st.neighbours_median = float(np.median(cnt)) if nv else 0.0
+        st.seconds = time.perf_counter() - t0
+        return h, k1, k2, n, st
+
+    def ball(self, rho: float, max_neighbours: int = CurvatureOptions.max_neighbours,
+             rings: int = CurvatureOptions.rings):
+        """(H, k1, k2, stats) of the quadric ball fit at radius rho (metres), kd-tree order;
+        where the ball is too small, the finest fit at `rings` fills in."""
+        t0 = time.perf_counter()
+        fh, fk1, fk2, fn, _ = self.finest(rings)
+        nv = len(self.v)
+        st = ScaleStats(scale_m=float(rho))
+        indptr, ind = _balls(self.tree, self.v, rho, max_neighbours)
+        cnt = np.diff(indptr)
+        need = int(np.ceil(_MIN_RATIO * (_UNKNOWNS[2] + 1)))
+        ok = np.flatnonzero(cnt >= need)
+        h, k1, k2, _ = self._run(indptr, ind, ok, 2, True, rho, self._ref[rings], max_neighbours)
+        small = cnt < need
+        bad = ~(np.isfinite(h) & np.isfinite(k1) & np.isfinite(k2)) & ~small
+        use = small | bad
+        h[use], k1[use], k2[use] = fh[use], fk1[use], fk2[use]
+        st.finest_fallback, st.nonfinite = int(small.sum()), int(bad.sum())
+        st.neighbours_median = float(np.median(np.minimum(cnt, max_neighbours))) if nv else 0.0
+        st.large_scale = int((rho * np.abs(h) > _LARGE_RHO_KAPPA).sum())
+        st.min_ball_scale_m = self.min_ball_scale(need)
+        st.seconds = time.perf_counter() - t0
+        return h, k1, k2, st
+
+    def min_ball_scale(self, points: int) -> float:
+        """Radius (metres) of a disc holding `points` vertices at the mesh's mean vertex density."""
+        return float(np.sqrt(points * self.total_area / max(len(self.v), 1) / np.pi))
+
+    def evaluate(self, opts: CurvatureOptions, step=None) -> CurvatureResult:
+        """Every scale of opts, in the input vertex order; step(label) is called after each."""
+        opts = opts.validate()
+        nv, ns = len(self.v), len(opts.scales)
+        hs, k1s, k2s = (np.zeros((nv, ns)) for _ in range(3))
+        if nv == 0:
+            return CurvatureResult(np.asarray(opts.scales, np.float64), hs, k1s, k2s,
+                                   np.zeros((0, 3)), [ScaleStats(s) for s in opts.scales], [])
+        stats, warnings = [], []
+        for j, rho in enumerate(opts.scales):
+            if rho == 0:
+                h, k1, k2, _, st = self.finest(opts.rings)
+            else:
+                h, k1, k2, st = self.ball(rho, opts.max_neighbours, opts.rings)
+            hs[:, j], k1s[:, j], k2s[:, j] = h, k1, k2
+            if nv:
+                st.H_percentiles = {str(p): float(v) for p, v in zip((1, 5, 50, 95, 99),
+                                                                      np.percentile(h, (1, 5, 50, 95, 99)))}
+            stats.append(st)
+            warnings += _scale_warnings(st, nv)
+            if step is not None:
+                step(f"scale {rho:g} m")
+        normals = self.finest(opts.rings)[3]
+        back = self.inv
+        return CurvatureResult(np.asarray(opts.scales, np.float64), hs[back], k1s[back], k2s[back],
+                               normals[back], stats, warnings)
+
+
+def _scale_warnings(st: ScaleStats, nv: int) -> list[str]:
+    """One line per kind of fallback, counted, not per vertex."""
+    where = "finest scale" if st.scale_m == 0 else f"scale {st.scale_m * 1e3:g} mm"
+    out = []
+    if st.flat_fallback:
+        out.append(f"curvature at {where}: {st.flat_fallback} of {nv} vertices have too few "
+                   "neighbours for any fit (isolated or sliver) and were set to 0")
+    if st.finest_fallback:
+        out.append(f"curvature at {where}: {st.finest_fallback} of {nv} vertices have fewer than "
+                   f"{int(np.ceil(_MIN_RATIO * 6))} vertices within the scale and take the finest-scale "
+                   f"value: the mesh is coarser than the scale (balls need about "
+                   f"{st.min_ball_scale_m * 1e3:.3g} mm or more here)")
+    if st.large_scale > 0.01 * nv:
+        out.append(f"curvature at {where}: {st.large_scale} of {nv} vertices have scale*|H| > "
+                   f"{_LARGE_RHO_KAPPA}: the scale is large against the shape there (or they sit on "
+                   "sharp edges); H is biased upward by about (scale*H)^2/4")
+    return [warning("W110", w) for w in out]
+
+
+def curvature(vertices: np.ndarray, faces: np.ndarray,
+              opts: CurvatureOptions = CurvatureOptions(), step=None) -> CurvatureResult:
+    """Multiscale curvature of a triangle mesh; see the module docstring.
+
+    vertices (n, 3) float64 metres, faces (m, 3) int; step(label) reports each finished scale.
+    """
+    opts = opts.validate()
+    return CurvatureEstimator(vertices, faces, opts.chunk).evaluate(opts, step)

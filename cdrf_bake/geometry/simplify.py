@@ -1,0 +1,416 @@
+"""Simplify a mesh to a face budget, and measure the geometric error that cost.
+
+Simplifiers (``SimplifyOptions.simplifier``):
+
+* ``"fast"`` — fast-simplification (Forstmann's quadric-error decimator, Garland & Heckbert 1997),
+  in-process: it has not crashed on the corpus, and a worker would cost as much as the
+  decimation itself.  Boundaries are not locked and UVs are lost (the result says so in its
+  warnings).  Its output is cleaned: zero-volume "fins" (two faces on the same three vertices
+  with opposite orientation) are removed, exact duplicates and zero-area faces dropped,
+  unreferenced vertices compacted.
+* ``"quality"`` — pymeshlab's quadric edge collapse (VCG) with boundary, normal-flip and
+  topology checks, run in an isolated worker (:mod:`cdrf_bake.core.isolate`) because pymeshlab aborts
+  the process on some inputs.  Boundary vertices never move.  With corner UVs the mesh is cut
+  along its UV seams first, so seams are boundaries too and keep every vertex, and vertices
+  survive at their original positions (half-edge collapse), so every output corner keeps its
+  exact original UV: no seam is crossed, no texture slides.  pymeshlab's own texture-aware
+  filter was measured and rejected: it let faces straddle a seam on a two-chart plane.
+* ``"none"`` — the input, unchanged, with zero error.
+
+Budget: ``target_faces`` or ``ratio`` (fraction of faces kept); with neither, DEFAULT_TARGET_FACES
+(a game-ready low poly for the bake stage).  A mesh already within the budget is returned as is.
+
+Error: the symmetric Hausdorff distance between input and output surfaces, measured, not
+estimated: ``samples`` area-weighted points on each surface, plus its vertices, edge midpoints and
+face centroids (where the max usually is), each to the nearest point of the other surface by
+libigl's AABB tree.  max is the largest distance in either direction, mean the mean over both
+area-weighted sample sets only (the extra points would bias it).  Lengths in metres; ``*_rel``
+divide by the input's bounding-box diagonal.  Same input and options, same output.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from cdrf_bake.core.errors import DependencyError, InputError, warning
+from cdrf_bake.core.mesh import Mesh
+
+SIMPLIFIERS = ("fast", "quality", "none")
+DEFAULT_TARGET_FACES = 20_000  # game-ready low poly; larger meshes of the pipeline bake onto it
+MIN_TARGET_FACES = 4           # a tetrahedron
+# A face is degenerate when its height is below this fraction of its longest edge: collinear
+# to rounding, so its area is noise.
+_DEGENERATE = 1e-12
+_QUALITY_HINT = "try --simplifier fast, or repair the mesh first"
+
+
+@dataclass(frozen=True)
+class SimplifyOptions:
+    """Options of the simplify stage; the CLI and config read their defaults from here.
+
+    simplifier: "fast", "quality" or "none" (see the module docstring).
+    target_faces: face budget of the output (>= 4).
+    ratio: fraction of the input's faces kept, 0 < ratio <= 1.  Give at most one of the two;
+        with neither the budget is DEFAULT_TARGET_FACES.
+    keep_uv: with "quality", keep the corner UVs exact by locking UV seams (see the module
+        docstring); False drops them and simplifies freely, for pipelines that unwrap afterwards.
+        "fast" always drops them.
+    hausdorff_samples: points sampled on each surface to measure the error.
+    seed: seed of that sampling.
+    """
+
+    simplifier: str = "fast"
+    target_faces: int | None = None
+    ratio: float | None = None
+    keep_uv: bool = True
+    hausdorff_samples: int = 100_000
+    seed: int = 0
+
+    def validate(self) -> "SimplifyOptions":
+        if self.simplifier not in SIMPLIFIERS:
+            raise InputError(f"--simplifier must be one of {', '.join(SIMPLIFIERS)} "
+                             f"(got {self.simplifier!r})")
+        if self.target_faces is not None and self.ratio is not None:
+            raise InputError("give --target-faces or --ratio, not both")
+        t = self.target_faces
+        if t is not None and not (_is_int(t) and t >= MIN_TARGET_FACES):
+            raise InputError(f"--target-faces must be an integer >= {MIN_TARGET_FACES} (got {t!r})")
+        if self.ratio is not None and not (_is_real(self.ratio) and 0 < self.ratio <= 1):
+            raise InputError(f"--ratio is the fraction of faces kept: a number in (0, 1] "
+                             f"(got {self.ratio!r})")
+        if not isinstance(self.keep_uv, (bool, np.bool_)):
+            raise InputError(f"keep_uv must be true or false (got {self.keep_uv!r})")
+        if not (_is_int(self.hausdorff_samples) and self.hausdorff_samples >= 1):
+            raise InputError(f"hausdorff_samples must be a positive integer "
+                             f"(got {self.hausdorff_samples!r})")
+        if not (_is_int(self.seed) and self.seed >= 0):
+            raise InputError(f"seed must be a non-negative integer (got {self.seed!r})")
+        return self
+
+    def target_for(self, faces_in: int) -> int:
+        """The face budget for a mesh of ``faces_in`` faces."""
+        if self.ratio is not None:
+            return max(MIN_TARGET_FACES, int(round(self.ratio * faces_in)))
+        return DEFAULT_TARGET_FACES if self.target_faces is None else int(self.target_faces)
+
+
+@dataclass(frozen=True)
+class SimplifyStats:
+    """What the stage did and the error it reached; lengths in metres."""
+
+    simplifier: str
+    faces_in: int
+    faces_out: int
+    target_faces: int
+    vertices_in: int
+    vertices_out: int
+    seconds: float            # the simplification, including the worker for "quality"
+    hausdorff_max: float
+    hausdorff_mean: float
+    hausdorff_max_rel: float  # / input bbox diagonal
+    hausdorff_mean_rel: float
+    hausdorff_samples: int    # per surface (the max also checks vertices, edge midpoints, centroids)
+    hausdorff_seconds: float
+    uv_kept: bool             # the output has corner UVs
+    warnings: tuple[str, ...] = field(default_factory=tuple)
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["warnings"] = list(self.warnings)
+        return d
+
+
+@dataclass(frozen=True)
+class SimplifyResult:
+    mesh: Mesh
+    stats: SimplifyStats
+
+
+def simplify(mesh: Mesh, opts: SimplifyOptions | None = None) -> SimplifyResult:
+    """Simplify ``mesh`` to the budget in ``opts`` and measure the Hausdorff error.
+
+    The input is never modified.  Raises InputError for bad options, DependencyError if the
+    simplifier's library is missing, NativeCrash if pymeshlab crashes ("quality").
+    """
+    opts = (opts or SimplifyOptions()).validate()
+    faces_in = len(mesh.faces)
+    target = opts.target_for(faces_in)
+
+    # 1. decimate (or not)
+    t0 = time.perf_counter()
+    out, warnings = _decimate(mesh, target, opts)
+    seconds = time.perf_counter() - t0
+
+    # 2. measure what it cost
+    t0 = time.perf_counter()
+    if out is mesh:
+        h_max = h_mean = 0.0
+    else:
+        h_max, h_mean = hausdorff(mesh, out, opts.hausdorff_samples, opts.seed)
+    diag = mesh.bbox_diagonal
+    stats = SimplifyStats(
+        simplifier=opts.simplifier, faces_in=faces_in, faces_out=len(out.faces), target_faces=target,
+        vertices_in=len(mesh.vertices), vertices_out=len(out.vertices), seconds=seconds,
+        hausdorff_max=h_max, hausdorff_mean=h_mean,
+        hausdorff_max_rel=h_max / diag if diag > 0 else 0.0,
+        hausdorff_mean_rel=h_mean / diag if diag > 0 else 0.0,
+        hausdorff_samples=opts.hausdorff_samples, hausdorff_seconds=time.perf_counter() - t0,
+        uv_kept=out.corner_uv is not None, warnings=tuple(warning("W120", w) for w in warnings))
+    return SimplifyResult(out, stats)
+
+
+# --- the simplifiers -------------------------------------------------------------
+
+def _decimate(mesh: Mesh, target: int, opts: SimplifyOptions) -> tuple[Mesh, list[str]]:
+    """The simplified mesh (``mesh`` itself when there is nothing to do) and warnings about it."""
+    faces_in = len(mesh.faces)
+    warnings: list[str] = []
+    uv = mesh.corner_uv is not None and opts.keep_uv
+    if opts.simplifier == "none":
+        return mesh, warnings
+    if target >= faces_in:
+        return mesh, [f"{faces_in} faces are already within the budget of {target}: nothing to simplify"]
+    if opts.simplifier == "fast":
+        out = _fast(mesh, target)
+        if uv:
+            warnings.append("--simplifier fast drops UVs: the output has none "
+                            "(--simplifier quality keeps them)")
+    elif uv:
+        out, locked = _quality_uv(mesh, target)
+        if target < 2 * locked:
+            warnings.append(f"{locked} vertices on UV seams and boundaries are locked to keep the UVs exact: "
+                            f"a budget under ~{2 * locked} faces may cost accuracy "
+                            "(keep_uv=False simplifies freely)")
+    else:
+        out = _quality(mesh, target)
+    if len(out.faces) == 0:  # tiny or degenerate inputs can collapse to nothing
+        return mesh, warnings + [f"--simplifier {opts.simplifier} collapsed the mesh to nothing; "
+                                 "it is returned unsimplified"]
+    if len(out.faces) > 1.05 * target:
+        why = "the simplifier stopped early"
+        if opts.simplifier == "quality":
+            why = f"boundaries{' and UV seams' if uv else ''} keep all their vertices"
+        warnings.append(f"reached {len(out.faces)} faces, not the budget of {target}: {why}")
+    return out, warnings
+
+
+def _fast(mesh: Mesh, target: int) -> Mesh:
+    try:
+        import fast_simplification
+    except ImportError:
+        raise DependencyError("--simplifier fast needs fast-simplification: "
+                              "pip install fast-simplification") from None
+    # copies: the extension reads its arguments, but the stage must not trust that
+    v, f = fast_simplification.simplify(np.array(mesh.vertices, np.float64),
+                                        np.array(mesh.faces, np.int64), target_count=target)
+    v, f, _ = clean(np.asarray(v, np.float64), np.asarray(f, np.int64),
+                    drop_fins=not _double_sided(mesh.faces))
+    return Mesh(v, f, None)
+
+
+def _quality(mesh: Mesh, target: int) -> Mesh:
+    """pymeshlab in a worker, optimal vertex placement; UVs, if any, are dropped."""
+    from cdrf_bake.core.isolate import run_isolated
+
+    v, f = run_isolated(_quality_worker, np.asarray(mesh.vertices, np.float64),
+                        np.asarray(mesh.faces, np.int64), target, False,
+                        stage="simplify", library="pymeshlab", hint=_QUALITY_HINT)
+    v, f, _ = clean(v, f, drop_fins=not _double_sided(mesh.faces))
+    return Mesh(v, f, None)
+
+
+def _quality_uv(mesh: Mesh, target: int) -> tuple[Mesh, int]:
+    """pymeshlab in a worker with UV seams locked; returns the mesh and the locked vertex count."""
+    from cdrf_bake.core.isolate import run_isolated
+
+    # Cut along UV seams: each (vertex, uv) pair becomes a vertex, so seams are boundaries,
+    # which the decimator locks; the worker returns which cut vertex each output vertex is.
+    cut_faces, cut_vertex, cut_uv = _cut_at_seams(mesh.faces, mesh.corner_uv)
+    ids, f = run_isolated(_quality_worker, mesh.vertices[cut_vertex], cut_faces, target, True,
+                          stage="simplify", library="pymeshlab", hint=_QUALITY_HINT)
+    corners = ids[f]                                   # (m, 3) cut vertex of each corner
+    corner_uv = cut_uv[corners]                        # exact: survivors never move
+    welded, faces = np.unique(cut_vertex[corners], return_inverse=True)
+    v, f, uv = clean(mesh.vertices[welded], faces.reshape(-1, 3), corner_uv,
+                     drop_fins=not _double_sided(mesh.faces))
+    return Mesh(v, f, uv), _boundary_vertex_count(cut_faces)
+
+
+def _quality_worker(vertices: np.ndarray, faces: np.ndarray, target: int, keep_positions: bool):
+    """pymeshlab quadric edge collapse; runs in the isolated worker.
+
+    Returns (vertices, faces), or with keep_positions (input index of each output vertex,
+    faces): vertices then stay where they were (no optimal placement), so attributes of the
+    input vertices, such as UVs, stay exact.
+    """
+    try:
+        import pymeshlab
+    except ImportError:
+        raise DependencyError("--simplifier quality needs pymeshlab: pip install pymeshlab") from None
+    index = np.arange(len(vertices), dtype=np.float64)  # exact in pymeshlab's double scalars
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=vertices, face_matrix=faces.astype(np.int32),
+                               v_scalar_array=index))
+    try:
+        ms.meshing_decimation_quadric_edge_collapse(
+            targetfacenum=int(target), qualitythr=0.3, preserveboundary=True, preservenormal=True,
+            preservetopology=True, optimalplacement=not keep_positions, planarquadric=True,
+            autoclean=False)  # its cleaning merges coincident vertices: it would weld the cut seams
+
+    except pymeshlab.PyMeshLabException as e:
+        detail = " ".join(str(e).split())
+        raise InputError(f"simplify: pymeshlab refused the mesh ({detail}); {_QUALITY_HINT}") from None
+    out = ms.current_mesh()
+    f = out.face_matrix().astype(np.int64)
+    if keep_positions:
+        return np.rint(out.vertex_scalar_array()).astype(np.int64), f
+    return out.vertex_matrix().astype(np.float64), f
+
+
+def _cut_at_seams(faces: np.ndarray, corner_uv: np.ndarray):
+    """Split vertices along UV seams.
+
+    Returns cut_faces (m, 3) into cut vertices, cut_vertex (k,) the input vertex of each cut
+    vertex, cut_uv (k, 2) its UV.  Corners sharing a vertex and an identical UV share a cut vertex.
+    """
+    keys = np.column_stack([faces.reshape(-1).astype(np.float64), corner_uv.reshape(-1, 2)])
+    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
+    cut_faces = inverse.reshape(-1, 3).astype(np.int64)
+    return cut_faces, unique[:, 0].astype(np.int64), unique[:, 1:].copy()
+
+
+def _boundary_vertex_count(faces: np.ndarray) -> int:
+    """Vertices on an edge used by one face only."""
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    return len(np.unique(unique[counts == 1]))
+
+
+# --- cleaning ----------------------------------------------------------------------
+
+def clean(vertices: np.ndarray, faces: np.ndarray, corner_uv: np.ndarray | None = None,
+          drop_fins: bool = True):
+    """Remove what decimators leave behind; returns new (vertices, faces, corner_uv).
+
+    Drops degenerate faces (a repeated index, or height below 1e-12 of the longest edge),
+    all but the first of faces repeated with the same orientation, then vertices no face uses.
+    With drop_fins, also both faces of every zero-volume fin (same three vertices, opposite
+    orientations: keeping one would leave two boundary edges and a non-manifold one); callers
+    turn it off for inputs that are double-sided on purpose (leaves, cloth), whose pairs are
+    not artefacts.
+    """
+    keep = ~_degenerate(vertices, faces)
+    keep &= ~_fins_and_repeats(faces, drop_fins)
+    faces = faces[keep]
+    if corner_uv is not None:
+        corner_uv = corner_uv[keep]
+    used, inverse = np.unique(faces.reshape(-1), return_inverse=True)
+    return vertices[used], inverse.reshape(-1, 3).astype(np.int64), corner_uv
+
+
+def _double_sided(faces: np.ndarray) -> bool:
+    """Does any face appear twice with opposite orientations (a deliberately two-sided sheet)?"""
+    return bool(np.any(_fins_and_repeats(faces) & ~_fins_and_repeats(faces, drop_fins=False)))
+
+
+def _degenerate(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    twice_area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    longest2 = np.max([np.einsum("ij,ij->i", e, e) for e in (b - a, c - b, a - c)], axis=0)
+    f0, f1, f2 = faces.T
+    repeated = (f0 == f1) | (f1 == f2) | (f0 == f2)
+    # height = twice_area / longest edge <= eps * longest edge
+    return repeated | (twice_area <= _DEGENERATE * longest2)
+
+
+def _fins_and_repeats(faces: np.ndarray, drop_fins: bool = True) -> np.ndarray:
+    """Mask of faces to drop: later same-orientation copies, and both faces of opposite pairs."""
+    if len(faces) == 0:
+        return np.zeros(0, bool)
+    # orientation-preserving canonical form: rotate the smallest index first
+    first = np.argmin(faces, axis=1)
+    rotated = np.take_along_axis(faces, (first[:, None] + np.arange(3)) % 3, axis=1)
+    _, oriented_first = np.unique(rotated, axis=0, return_index=True)
+    repeat = np.ones(len(faces), bool)
+    repeat[oriented_first] = False                    # later copies of one oriented face
+    if not drop_fins:
+        return repeat
+    # after dropping repeats, a vertex set seen twice means two orientations: a fin
+    _, unoriented, counts = np.unique(np.sort(faces, axis=1), axis=0, return_inverse=True,
+                                      return_counts=True)
+    distinct = np.zeros(counts.shape, np.int64)
+    np.add.at(distinct, unoriented.reshape(-1)[~repeat], 1)
+    return repeat | (distinct[unoriented.reshape(-1)] > 1)
+
+
+# --- measuring ----------------------------------------------------------------------
+
+def hausdorff(a: Mesh, b: Mesh, samples: int = 100_000, seed: int = 0) -> tuple[float, float]:
+    """Symmetric Hausdorff distance between the surfaces of ``a`` and ``b``: (max, mean), metres.
+
+    ``samples`` area-weighted points on each surface (deterministic in ``seed``), plus every
+    used vertex, edge midpoint and face centroid for the max; distances to the other surface by
+    libigl's AABB tree.  A sampled max is a lower bound of the true one: it misses by at most the
+    distance from the true argmax to the nearest sample (the distance is 1-Lipschitz).
+    """
+    if len(a.faces) == 0 or len(b.faces) == 0:
+        raise InputError("the Hausdorff distance needs two meshes with faces")
+    # one query per direction: the area samples, then the max candidates
+    pa, pb = sample_surface(a, samples, seed), sample_surface(b, samples, seed + 1)
+    d_ab = _distance(np.concatenate([pa, _max_candidates(a)]), b)
+    d_ba = _distance(np.concatenate([pb, _max_candidates(b)]), a)
+    h_max = float(max(d_ab.max(initial=0.0), d_ba.max(initial=0.0)))
+    area = np.concatenate([d_ab[: len(pa)], d_ba[: len(pb)]])
+    # surfaces without area (all faces degenerate) have no samples: fall back to the vertices
+    h_mean = float((area if len(area) else np.concatenate([d_ab, d_ba])).mean())
+    return h_max, h_mean
+
+
+def sample_surface(mesh: Mesh, n: int, seed: int = 0) -> np.ndarray:
+    """(n, 3) points spread uniformly by area over the faces of ``mesh`` (none if it has no area)."""
+    v, f = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    total = area.sum()
+    if len(f) == 0 or not total > 0:
+        return np.zeros((0, 3))
+    rng = np.random.default_rng(seed)
+    cdf = np.cumsum(area / total)
+    face = np.minimum(np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right"), len(f) - 1)
+    r1, r2 = np.sqrt(rng.random(n))[:, None], rng.random(n)[:, None]
+    return (1 - r1) * a[face] + r1 * (1 - r2) * b[face] + r1 * r2 * c[face]
+
+
+def _max_candidates(mesh: Mesh) -> np.ndarray:
+    """Where the max usually is: vertices (a cut-off tip), edge midpoints and face centroids
+    (a long edge or a flat face over a curved surface is farthest from it near its middle)."""
+    v, f = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    edges = np.unique(np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0)
+    return np.concatenate([v[np.unique(f.reshape(-1))], v[edges].mean(axis=1), v[f].mean(axis=1)])
+
+
+def _distance(points: np.ndarray, mesh: Mesh) -> np.ndarray:
+    """Unsigned distance from each point to the surface of ``mesh``, metres."""
+    if len(points) == 0:
+        return np.zeros(0)
+    try:
+        import igl
+    except ImportError:
+        raise DependencyError("measuring the simplification error needs libigl: "
+                              "pip install libigl") from None
+    sq, _, _ = igl.point_mesh_squared_distance(np.ascontiguousarray(points, np.float64),
+                                               np.ascontiguousarray(mesh.vertices, np.float64),
+                                               np.ascontiguousarray(mesh.faces, np.int64))
+    return np.sqrt(np.maximum(sq, 0.0))
+
+
+def _is_int(x) -> bool:
+    return isinstance(x, (int, np.integer)) and not isinstance(x, bool)
+
+
+def _is_real(x) -> bool:
+    real = isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
+    return real and bool(np.isfinite(x))

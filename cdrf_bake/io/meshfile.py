@@ -1,0 +1,58 @@
+"""Write a Mesh as OBJ, PLY, STL, OFF or GLB (via trimesh), atomically.
+
+Corner UVs become per-vertex UVs by splitting vertices where their corners
+disagree (a UV seam), which is what those formats store.  Positions are metres,
+as everywhere inside: OBJ/PLY/STL/OFF carry no unit, glTF is metres.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from cdrf_bake.core.errors import InputError
+from cdrf_bake.core.files import atomic_path
+from cdrf_bake.core.mesh import Mesh
+
+FORMATS = (".obj", ".ply", ".stl", ".off", ".glb")
+
+
+def split_seams(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(vertices, faces, uv) with one vertex per distinct (position, UV) corner; uv None without UVs."""
+    index, faces, uv = split_seams_index(mesh)
+    return mesh.vertices[index], faces, uv
+
+
+def split_seams_index(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(index (k,), faces (m, 3), uv (k, 2) | None): split vertex i is ``mesh.vertices[index[i]]``.
+
+    Split vertices come in the order of their first use by the faces, so the
+    output is stable; without UVs nothing is split.
+    """
+    if mesh.corner_uv is None:
+        return np.arange(len(mesh.vertices)), mesh.faces, None
+    corners = np.c_[mesh.faces.reshape(-1, 1).astype(np.float64), mesh.corner_uv.reshape(-1, 2)]
+    key, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # keep the file order of first use: stable output
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return key[order, 0].astype(np.int64), rank[inverse.reshape(-1)].reshape(-1, 3), key[order, 1:]
+
+
+def write_mesh(path: str | Path, mesh: Mesh) -> Path:
+    """Write ``mesh`` to ``path``; the format comes from the suffix."""
+    import trimesh
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in FORMATS:
+        raise InputError(f"{path}: mesh output must end in {', '.join(FORMATS)}")
+    v, f, uv = split_seams(mesh)
+    tm = trimesh.Trimesh(v, f, process=False)
+    if uv is not None and suffix in (".obj", ".glb", ".ply"):
+        tm.visual = trimesh.visual.TextureVisuals(uv=uv)
+    with atomic_path(path) as tmp:
+        data = tm.export(file_type=suffix[1:])
+        tmp.write_bytes(data.encode() if isinstance(data, str) else data)
+    return path

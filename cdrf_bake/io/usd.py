@@ -1,0 +1,285 @@
+"""USD writer for a baked ExportAsset: .usda (text), .usdc / .usd (crate) or .usdz (package).
+
+Layout (docs/asset-schema.md is the reference):
+
+    /<name>                    Xform, kind component, the defaultPrim
+    /<name>/mesh               Mesh: points (m), normals (vertex), primvars:st (texCoord2f,
+                               vertex, bottom-left origin = our uv as is), primvars:curvature_<j>
+                               (float, vertex, 1/m) for every scale j, MaterialBindingAPI
+    /<name>/Looks/cdrf         Material: cdrf:* attributes = asset.cdrf_params(); surface from
+                               PreviewSurface (white, metallic 0, roughness 0.5) as the fallback
+        stReader               UsdPrimvarReader_float2 of "st"
+        curvature              UsdUVTexture of the curvature EXR (raw, clamp), st from stReader;
+                               rgb = scales 0..2 in 1/m, a = coverage
+        curvature_png          UsdUVTexture of the 16-bit PNG with scale/bias = png_decode, so its
+                               rgb is curvature in 1/m and its a the coverage (when there is a PNG)
+        lut                    UsdUVTexture of the LUT (raw, clamp); st left for the CDRF shader,
+                               which indexes it by (n.l, sigma), not by the mesh's UVs
+
+Stage metadata: metersPerUnit 1, upAxis = asset.up_axis, defaultPrim.  Texture paths are
+"./name", relative to the layer; a .usdz packs the layer (as usdc) with every sidecar that
+exists.  usda and usdc bytes depend on the asset only.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from cdrf_bake.core.errors import InputError, WriteError
+from cdrf_bake.core.files import atomic_path, check_output
+from cdrf_bake.io.asset import ExportAsset
+from cdrf_bake.io.validate import check_asset, plain_params
+
+SUFFIXES = (".usda", ".usdc", ".usd", ".usdz")
+_TEXTURE_NODES = {"curvature_exr": "curvature", "curvature_png": "curvature_png", "lut": "lut"}
+
+
+def write_usd(path, asset: ExportAsset, curvature_png_name: str | None = None) -> list[Path]:
+    """Write ``asset`` to ``path``; the format comes from the suffix.  Returns [path].
+
+    curvature_png_name: the PNG sidecar to reference (default: asset.textures["curvature_png"]).
+    For .usdz every sidecar named in asset.textures must exist beside ``path``: it is packed.
+    """
+    path = check_output(path, SUFFIXES)
+    suffix = path.suffix.lower()
+    check_asset(asset)
+    textures = dict(asset.textures)
+    if curvature_png_name is not None:
+        textures["curvature_png"] = curvature_png_name
+    stage = build_stage(asset, textures)
+    layer = stage.GetRootLayer()
+    if suffix != ".usdz":
+        with atomic_path(path) as tmp:
+            _export(layer, tmp)
+        return [path]
+    _write_usdz(path, layer, textures)
+    return [path]
+
+
+def _export(layer, dest: Path) -> None:
+    from pxr import Tf
+
+    try:
+        ok = layer.Export(str(dest))
+    except Tf.ErrorException as e:
+        raise WriteError(f"cannot write {dest}: {str(e).strip().splitlines()[-1]}") from None
+    if not ok:
+        raise WriteError(f"cannot write {dest}: USD could not export the layer")
+
+
+def _write_usdz(path: Path, layer, textures: dict[str, str]) -> None:
+    from pxr import Tf, UsdUtils
+
+    folder = path.parent if str(path.parent) else Path(".")
+    missing = [n for n in textures.values() if not (folder / n).is_file()]
+    if missing:
+        raise InputError(f"cannot package {path}: sidecar {', '.join(missing)} not found in {folder} (write the textures first)")
+    with tempfile.TemporaryDirectory(prefix="cdrf-usdz-") as work:
+        # the package's first file is the layer; the sidecars sit beside it so "./name" resolves
+        root = Path(work) / f"{path.stem}.usdc"
+        _export(layer, root)
+        for name in textures.values():
+            (Path(work) / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(folder / name, Path(work) / name)
+        with atomic_path(path) as tmp:
+            try:
+                ok = UsdUtils.CreateNewUsdzPackage(str(root), str(tmp))
+            except Tf.ErrorException as e:
+                raise WriteError(f"cannot write {path}: {str(e).strip().splitlines()[-1]}") from None
+            if not ok:
+                raise WriteError(f"cannot write {path}: USD could not create the package")
+            _fix_zip_times(tmp)
+
+
+_DOS_EPOCH = (0, (0 << 9) | (1 << 5) | 1)  # 1980-01-01 00:00:00 as DOS (time, date)
+
+
+def _fix_zip_times(path: Path) -> None:
+    """Set every zip entry's modification time to 1980-01-01 so equal packages are equal bytes.
+
+    USD stamps the packing time into each local header (offset 10) and central directory
+    entry (offset 12); nothing else in the archive depends on it.
+    """
+    import struct
+    import zipfile
+
+    data = bytearray(path.read_bytes())
+    with zipfile.ZipFile(path) as z:
+        entries = z.infolist()
+    stamp = struct.pack("<HH", *_DOS_EPOCH)
+    central = data.rfind(b"PK\x05\x06")  # end of central directory record
+    cd_offset = struct.unpack_from("<I", data, central + 16)[0]
+    pos = cd_offset
+    for info in entries:
+        if data[info.header_offset:info.header_offset + 4] != b"PK\x03\x04" or data[pos:pos + 4] != b"PK\x01\x02":
+            raise WriteError(f"cannot write {path}: unexpected zip layout from USD")
+        data[info.header_offset + 10:info.header_offset + 14] = stamp
+        data[pos + 12:pos + 16] = stamp
+        name_len, extra_len, comment_len = struct.unpack_from("<HHH", data, pos + 28)
+        pos += 46 + name_len + extra_len + comment_len
+    path.write_bytes(bytes(data))
+
+
+def build_stage(asset: ExportAsset, textures: dict[str, str]):
+    """An in-memory stage as described in the module docstring (keep it alive while using its layer)."""
+    from pxr import Kind, Sdf, Tf, Usd, UsdGeom
+
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z if asset.up_axis == "Z" else UsdGeom.Tokens.y)
+    root = UsdGeom.Xform.Define(stage, "/" + Tf.MakeValidIdentifier(asset.name))
+    Usd.ModelAPI(root).SetKind(Kind.Tokens.component)
+    stage.SetDefaultPrim(root.GetPrim())
+    mesh = _define_mesh(stage, root.GetPath().AppendChild("mesh"), asset)
+    material = _define_material(stage, root.GetPath().AppendPath(Sdf.Path("Looks/cdrf")), asset, textures)
+    from pxr import UsdShade
+
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
+    return stage
+
+
+def _define_mesh(stage, path, asset: ExportAsset):
+    from pxr import Sdf, UsdGeom, Vt
+
+    mesh = UsdGeom.Mesh.Define(stage, path)
+    points = np.ascontiguousarray(asset.positions, dtype=np.float32)
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
+    mesh.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([points.min(axis=0), points.max(axis=0)])))
+    mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(asset.normals, dtype=np.float32)))
+    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    faces = np.ascontiguousarray(asset.faces, dtype=np.int32)
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, dtype=np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.reshape(-1)))
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)  # a render mesh: use its normals as they are
+    primvars = UsdGeom.PrimvarsAPI(mesh)
+    st = primvars.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
+    st.Set(Vt.Vec2fArray.FromNumpy(np.ascontiguousarray(asset.uv, dtype=np.float32)))
+    curvature = np.asarray(asset.curvature, dtype=np.float32)
+    for j in range(curvature.shape[1]):
+        pv = primvars.CreatePrimvar(f"curvature_{j}", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex)
+        pv.Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(curvature[:, j])))
+    return mesh
+
+
+def _define_material(stage, path, asset: ExportAsset, textures: dict[str, str]):
+    from pxr import Gf, Sdf, UsdGeom, UsdShade
+
+    UsdGeom.Scope.Define(stage, path.GetParentPath())
+    material = UsdShade.Material.Define(stage, path)
+    _author_params(material.GetPrim(), plain_params(asset) | {"textures": dict(sorted(textures.items()))})
+
+    def shader(name: str, shader_id: str):
+        s = UsdShade.Shader.Define(stage, path.AppendChild(name))
+        s.CreateIdAttr(shader_id)
+        return s
+
+    surface = shader("PreviewSurface", "UsdPreviewSurface")
+    surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(1.0, 1.0, 1.0))
+    surface.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
+    surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.5)
+    material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+
+    reader = shader("stReader", "UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+    reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    decode = list(asset.png_decode)[:3]
+    for role, name in _TEXTURE_NODES.items():
+        if role not in textures:
+            continue
+        tex = shader(name, "UsdUVTexture")
+        tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./" + textures[role]))
+        tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+        for wrap in ("wrapS", "wrapT"):
+            tex.CreateInput(wrap, Sdf.ValueTypeNames.Token).Set("clamp")
+        if role != "lut":
+            tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+        if role == "curvature_png" and decode:
+            # UsdUVTexture returns texel * scale + bias: the PNG decode, channel by channel
+            scale = [a for a, _ in decode] + [1.0] * (3 - len(decode))
+            bias = [b for _, b in decode] + [0.0] * (3 - len(decode))
+            tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*scale, 1.0))
+            tex.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*bias, 0.0))
+        tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+        if role != "lut":
+            tex.CreateOutput("a", Sdf.ValueTypeNames.Float)  # coverage
+    return material
+
+
+# --- the cdrf:* attributes ---------------------------------------------------
+
+def _value_type(key: str, value):
+    """The Sdf value type and value for one cdrf parameter (doubles: the floats stay exact)."""
+    from pxr import Gf, Sdf
+
+    if key == "sigma0_m":
+        return Sdf.ValueTypeNames.Double3, Gf.Vec3d(*value)
+    if key == "channel_scale":
+        return Sdf.ValueTypeNames.Int3, Gf.Vec3i(*value)
+    if key == "png_decode":
+        return Sdf.ValueTypeNames.Double2Array, [Gf.Vec2d(*pair) for pair in value]
+    if key.startswith("textures:"):
+        return Sdf.ValueTypeNames.Asset, Sdf.AssetPath("./" + value)
+    if isinstance(value, bool):
+        return Sdf.ValueTypeNames.Bool, value
+    if isinstance(value, int):
+        return Sdf.ValueTypeNames.Int, value
+    if isinstance(value, float):
+        return Sdf.ValueTypeNames.Double, value
+    if isinstance(value, str):
+        return Sdf.ValueTypeNames.String, value
+    if isinstance(value, (list, tuple)):
+        if all(isinstance(v, str) for v in value):
+            return Sdf.ValueTypeNames.StringArray, list(value)
+        if all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+            return Sdf.ValueTypeNames.IntArray, list(value)
+        return Sdf.ValueTypeNames.DoubleArray, [float(v) for v in value]
+    raise InputError(f"cdrf parameter {key!r}: cannot store {type(value).__name__} in USD")
+
+
+def _flatten(params: dict, prefix: str = "") -> list[tuple[str, object]]:
+    out = []
+    for key, value in params.items():
+        if isinstance(value, dict):
+            out += _flatten(value, f"{prefix}{key}:")
+        else:
+            out.append((prefix + key, value))
+    return out
+
+
+def _author_params(prim, params: dict) -> None:
+    for key, value in _flatten(params):
+        type_name, v = _value_type(key, value)
+        attr = prim.CreateAttribute(f"cdrf:{key}", type_name, custom=True)
+        attr.Set(v)
+
+
+def read_cdrf_params(prim) -> dict:
+    """The cdrf parameters back from a material prim's cdrf:* attributes (inverse of the writer).
+
+    Asset paths come back as written minus the leading "./"; arrays as lists.
+    """
+    from pxr import Sdf
+
+    params: dict = {}
+    for attr in prim.GetAuthoredAttributes():
+        name = attr.GetName()
+        if not name.startswith("cdrf:"):
+            continue
+        value = attr.Get()
+        if isinstance(value, Sdf.AssetPath):
+            value = value.path.removeprefix("./")
+        elif hasattr(value, "__len__") and not isinstance(value, str):
+            value = [list(v) if hasattr(v, "__len__") else v for v in value]
+        node = params
+        *parents, leaf = name.split(":")[1:]
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    if params:  # empty tables author no attribute
+        params.setdefault("textures", {})
+        params.setdefault("lut", {})
+    return params

@@ -1,0 +1,161 @@
+"""GLSL and HLSL CDRF snippets, rendered from one template per function.
+
+The templates live in ``shaders/`` (package data ``cdrf_bake.shaders``); each
+is written once in a neutral spelling whose few language-specific tokens are
+listed in ``shaders/README.txt`` and replaced here, so the two languages cannot
+drift.  Snippets have no ``#version`` line: include them in a GLSL 330 or
+GLSL ES 300 fragment shader (ES needs ``precision highp float;`` before them),
+or in HLSL shader model 5.0.
+
+Functions emitted (GLSL spelling; HLSL takes ``Texture2D t, SamplerState
+t_sampler`` in place of each ``sampler2D t``):
+
+* ``float cdrf_eval(sampler2D lut, float n_dot_l, float sigma)``
+* ``vec3 cdrf_eval_rgb(sampler2D lut, float n_dot_l, vec3 sigma)``
+* ``vec3 cdrf_eval_profile(sampler2D lut_rgb, float n_dot_l, float curvature)``
+* ``float cdrf_analytic(float n_dot_l, float sigma)`` (texture-free)
+
+The tables' ranges and sizes are constants taken from the LUTs given
+(``--lut``), or from the LUT stage defaults; with ``uniforms=True`` they are
+uniforms (GLSL) or a cbuffer ``CdrfParams`` (HLSL) instead.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from cdrf_bake import __version__
+from cdrf_bake.core.errors import InputError
+from cdrf_bake.core.files import shader_dir as template_dir
+from cdrf_bake.model.analytic import literal
+from cdrf_bake.model.lut import DEFAULT_KAPPA_MAX, Lut, LutOptions
+
+LANGS = ("glsl", "hlsl")
+FUNCTIONS = ("cdrf_lut_uv", "cdrf_eval", "cdrf_eval_rgb", "cdrf_eval_profile", "cdrf_analytic")
+
+_TOKENS = {
+    "glsl": {"@vec2": "vec2", "@vec3": "vec3", "@const": "const"},
+    "hlsl": {"@vec2": "float2", "@vec3": "float3", "@const": "static const"},
+}
+_CALLS = {
+    "glsl": {
+        "TEX": lambda n: f"sampler2D {n}",
+        "ARG": lambda n: n,
+        "FETCH": lambda n, uv: f"textureLod({n}, {uv}, 0.0)",
+    },
+    "hlsl": {
+        "TEX": lambda n: f"Texture2D {n}, SamplerState {n}_sampler",
+        "ARG": lambda n: f"{n}, {n}_sampler",
+        "FETCH": lambda n, uv: f"{n}.SampleLevel({n}_sampler, {uv}, 0.0)",
+    },
+}
+
+
+@dataclass(frozen=True)
+class ShaderOptions:
+    """lang: "glsl" or "hlsl"; uniforms: table ranges as uniforms instead of constants."""
+
+    lang: str = "glsl"
+    uniforms: bool = False
+
+
+def _replace_calls(text: str, lang: str) -> str:
+    """Replace @TEX(...), @ARG(...) and @FETCH(...) tokens; arguments may hold calls."""
+    out, i = [], 0
+    call = re.compile(r"@(TEX|ARG|FETCH)\(")
+    while (m := call.search(text, i)) is not None:
+        depth, j = 1, m.end()
+        while depth:
+            if j >= len(text):
+                raise AssertionError(f"unbalanced parenthesis after @{m.group(1)} in template")
+            depth += {"(": 1, ")": -1}.get(text[j], 0)
+            j += 1
+        args = [_replace_calls(a, lang) for a in _split_args(text[m.end(): j - 1])]
+        out += [text[i: m.start()], _CALLS[lang][m.group(1)](*args)]
+        i = j
+    return "".join(out) + text[i:]
+
+
+def _split_args(s: str) -> list[str]:
+    """Split on the commas at bracket depth 0."""
+    out, depth, cur = [], 0, ""
+    for c in s:
+        if c == "," and depth == 0:
+            out.append(cur.strip())
+            cur = ""
+            continue
+        depth += c == "("
+        depth -= c == ")"
+        cur += c
+    out.append(cur.strip())
+    return out
+
+
+def render_template(text: str, lang: str, values: dict | None = None) -> str:
+    """Render one neutral template to ``lang``."""
+    if lang not in LANGS:
+        raise InputError(f"--lang must be glsl or hlsl (got {lang!r})")
+    for key, value in (values or {}).items():
+        text = text.replace("{" + key + "}", str(value))
+    text = _replace_calls(text, lang)
+    for token, spelling in _TOKENS[lang].items():
+        text = text.replace(token, spelling)
+    if "@" in text or re.search(r"\{[a-z_]+\}", text):
+        raise AssertionError(f"unrendered token left in template: {text[:200]}")
+    return text
+
+
+def _constants(generic: Lut | None, material: Lut | None, opts: ShaderOptions) -> str:
+    """The block declaring the tables' ranges and sizes: constants, uniforms or a cbuffer."""
+    d = LutOptions()
+    values = {
+        "CDRF_SIGMA_MAX": generic.v_max if generic else d.sigma_max,
+        "CDRF_LUT_W": generic.width if generic else d.width,
+        "CDRF_LUT_H": generic.height if generic else d.height,
+        "CDRF_KAPPA_MAX": material.v_max if material else DEFAULT_KAPPA_MAX,
+        "CDRF_PROFILE_W": material.width if material else d.width,
+        "CDRF_PROFILE_H": material.height if material else d.height,
+    }
+    if opts.uniforms:
+        if opts.lang == "glsl":
+            block = "\n".join(f"uniform float {k};" for k in values)
+        else:
+            block = "cbuffer CdrfParams\n{\n" + "\n".join(f"    float {k};" for k in values) + "\n};"
+    else:
+        block = "\n".join(f"@const float {k} = {literal(v)};" for k, v in values.items())
+    return block
+
+
+def generate(opts: ShaderOptions = ShaderOptions(), luts: tuple[Lut, ...] = ()) -> str:
+    """The snippet text for ``opts.lang`` with ranges from ``luts``.
+
+    luts: at most one generic (sigma-indexed) and one material
+    (curvature-indexed) table; their ranges become the constants.
+    """
+    from cdrf_bake.model import analytic
+
+    if opts.lang not in LANGS:
+        raise InputError(f"--lang must be glsl or hlsl (got {opts.lang!r})")
+    generic = [t for t in luts if t.v_axis == "sigma"]
+    material = [t for t in luts if t.v_axis == "curvature"]
+    if len(generic) > 1 or len(material) > 1:
+        raise InputError("name at most one generic (sigma) and one material (curvature) LUT")
+    generic_lut = generic[0] if generic else None
+    material_lut = material[0] if material else None
+    domains = {t.domain for t in luts}
+    if len(domains) > 1:
+        raise InputError("the LUTs were baked for different domains (line and circle); bake them alike")
+    domain = domains.pop() if domains else "line"
+    block = _constants(generic_lut, material_lut, opts)
+    folder = template_dir()
+    parts = [
+        ("header", {"version": __version__, "lang": opts.lang.upper(), "domain": domain,
+                    "glsl_note": "GLSL ES 300: declare precision highp float first." if opts.lang == "glsl"
+                    else "HLSL shader model 5.0."}),
+        ("constants", {"const_block": block}),
+    ]
+    parts += [(name, {}) for name in FUNCTIONS if name != "cdrf_analytic"]
+    out = [render_template((folder / f"{name}.in").read_text(), opts.lang, vals) for name, vals in parts]
+    out.append(render_template(analytic.template(domain), opts.lang))
+    return "\n".join(s.rstrip() + "\n" for s in out)

@@ -1,0 +1,130 @@
+"""Quality presets and the error-budget search of ``cdrf-bake bake``.
+
+Presets (``--quality``) set the knobs that trade time for accuracy; an explicit
+flag or TOML key wins over the preset.  ``balanced`` is the default and equals
+the defaults the bake had before presets existed; ``draft`` and ``final`` come
+from the measurements of docs/design/tradeoff-research.md and ``cdrf-bake
+tradeoff`` on the corpus bunny (README, "Speed and accuracy").
+
+``--error-budget E`` keeps the preset's mesh (the face count sets the geometric
+error, 10-100x every CDRF knob: a budget over both would always be decided by the
+face count) and picks the cheapest CDRF settings whose error measured on this
+scene (cdrf_bake.analysis.measure: p99 over surface points and random lights of the
+curvature + LUT parts) stays within E:
+
+1. the LUT's sigma clamp: the lowest percentile of the covered texels' sigma in
+   CLAMP_LADDER whose clamp error at the p99.99 texel is <= E (p99.9 by default);
+2. the LUT: the smallest (size, storage) in LUT_LADDER whose LUT part is <= E/3 on
+   the preset's texture (the LUT is cheap: it gets a third);
+3. the texture: from the preset's (size, supersample) in TEXTURE_LADDER, walk
+   down while the combined p99 stays <= E, or up until it is.
+Each candidate is a real unwrap + bake, memoised by the caller.  If no rung
+meets E, the best is kept and the manifest says the budget was not met.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from cdrf_bake.core.errors import InputError
+
+QUALITY = {
+    "draft": {"simplifier": "fast", "target_faces": 5000, "texture_size": 512, "supersample": 1,
+              "lut_size": "256x64", "precision": "half"},
+    "balanced": {"simplifier": "fast", "target_faces": 20000, "texture_size": 1024, "supersample": 1,
+                 "lut_size": "512x128", "precision": "half"},
+    "final": {"simplifier": "quality", "target_faces": 20000, "texture_size": 2048, "supersample": 1,
+              "lut_size": "1024x256", "precision": "float"},
+}
+DEFAULT_QUALITY = "balanced"
+# (size, supersample) in cost order.  No supersampled rungs: against the source's exact curvature at the
+# surface, supersampling did not lower the error at any size (bunny 2048^2: p99 2.3e-3 at x1, 2.5e-3 at x2;
+# 1024^2 x4 5.3e-3 against 4.6e-3 at x1) while costing up to 12x the bake -- the box filter blurs what
+# bilinear filtering of point samples reconstructs.  Texture size is what lowers it.
+TEXTURE_LADDER = ((512, 1), (1024, 1), (2048, 1), (4096, 1))
+LUT_LADDER = (("128x32", "half"), ("256x64", "half"), ("512x128", "half"), ("1024x256", "half"),
+              ("1024x256", "float"), ("2048x512", "float"))
+CLAMP_LADDER = (99.9, 99.95, 99.99, 100.0)
+LUT_SHARE = 1 / 3
+METRIC = "cdrf_p99"
+
+
+def preset(name: str | None) -> dict:
+    """The knob values of a quality preset (None: balanced); InputError naming --quality."""
+    name = name or DEFAULT_QUALITY
+    if name not in QUALITY:
+        raise InputError(f"--quality must be one of {', '.join(QUALITY)} (got {name!r})")
+    return dict(QUALITY[name])
+
+
+def parse_budget(text) -> float | None:
+    if text is None:
+        return None
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not (np.isfinite(value) and 0 < value < 1):
+        raise InputError(f"--error-budget must be a number in (0, 1), linear radiance under a unit light "
+                         f"(got {text!r}; e.g. 5e-3)")
+    return value
+
+
+def clamp_error(sigma: np.ndarray, sigma_clamp: float, domain: str = "line") -> float:
+    """Worst error of reading sigma_clamp's row for the given true sigmas: max over them and theta."""
+    from cdrf_bake.model.cdrf import reflectance
+
+    sigma = np.asarray(sigma, np.float64)
+    sigma = sigma[sigma > sigma_clamp]
+    if not sigma.size:
+        return 0.0
+    sigma = np.unique(np.quantile(sigma, np.linspace(0, 1, min(sigma.size, 64))))
+    theta = np.linspace(0, np.pi, 181)[None, :]
+    f = reflectance(theta, sigma[:, None], domain)
+    return float(np.abs(f - reflectance(theta, np.full((1, 1), sigma_clamp), domain)).max())
+
+
+def choose_clamp(sigma_texels: np.ndarray, budget: float, domain: str) -> float:
+    """The lowest CLAMP_LADDER percentile whose clamp error at the p99.99 texel is within budget."""
+    probe = np.percentile(sigma_texels, 99.99)
+    for p in CLAMP_LADDER:
+        if clamp_error(np.array([probe]), float(np.percentile(sigma_texels, p)), domain) <= budget:
+            return p
+    return CLAMP_LADDER[-1]
+
+
+def search(budget: float, start: tuple[int, int], evaluate: Callable[[int, int, str, str], dict],
+           lut_error: Callable[[int, int, str, str], float]) -> dict:
+    """The walk of the module docstring.
+
+    evaluate(size, supersample, lut_size, precision) -> measured error dict (METRIC key);
+    lut_error(size, supersample, lut_size, precision) -> the LUT part p99 on that texture.
+    Returns {"texture_size", "supersample", "lut_size", "lut_precision", "met", "measured", "candidates"}.
+    """
+    size0, ss0 = start
+    lut = next(((ls, pr) for ls, pr in LUT_LADDER if lut_error(size0, ss0, ls, pr) <= budget * LUT_SHARE),
+               LUT_LADDER[-1])
+    ladder = list(TEXTURE_LADDER)
+    if start not in ladder:
+        ladder = sorted(set(ladder) | {start}, key=lambda r: (r[0] * r[1]) ** 2 + r[0])
+    tried: dict[tuple[int, int], dict] = {}
+
+    def err(i):
+        if ladder[i] not in tried:
+            tried[ladder[i]] = evaluate(*ladder[i], *lut)
+        return tried[ladder[i]][METRIC]
+
+    i = ladder.index(start)
+    if err(i) <= budget:
+        while i > 0 and err(i - 1) <= budget:
+            i -= 1
+    else:
+        while i < len(ladder) - 1 and err(i) > budget:
+            i += 1
+        err(i)
+    chosen = ladder[i]
+    return {"texture_size": chosen[0], "supersample": chosen[1], "lut_size": lut[0], "lut_precision": lut[1],
+            "met": bool(tried[chosen][METRIC] <= budget), "measured": tried[chosen],
+            "candidates": [{"texture_size": k[0], "supersample": k[1], METRIC: v[METRIC]} for k, v in tried.items()]}

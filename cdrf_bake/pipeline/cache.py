@@ -1,0 +1,164 @@
+"""Content-hash keys and the per-user cache of stage results.
+
+A stage's key is the sha256 of what its result depends on: the input's bytes (and, for a
+.gltf, the buffers and images it names), the stage's resolved options and its upstream's,
+the source of cdrf_bake itself and the versions of the libraries that compute it.  Keys are
+taken from the resolved option dataclasses (``repr``), never from the command line's text, so
+"4mm" and "0.4cm" share a key.  The same key always means the same result bytes: the stages
+are deterministic (tested), so a hit is exactly what recomputing would give.
+
+:class:`StageCache` keeps results in ``$XDG_CACHE_HOME/cdrf-bake/stages`` (default
+``~/.cache/cdrf-bake/stages``), one pickle per key, written atomically; least recently used
+entries go beyond ``max_bytes``.  The folder is created private (0700) and an entry that is not
+the user's own, or does not load, is ignored: the cache is as trusted as the user's home.
+Measured (docs/design/robustness-research.md §3): a hit costs milliseconds where the dragon's
+curvature takes 5 s and its unwrap 12.5 s.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pickle
+from pathlib import Path
+
+LIBRARIES = ("numpy", "scipy", "trimesh", "libigl", "pymeshlab", "fast-simplification", "xatlas",
+             "embreex", "numba", "OpenEXR", "usd-core", "moderngl", "pillow", "DracoPy")
+DEFAULT_MAX_BYTES = 2 << 30
+NOT_STAGE_CODE = ("cli", "pipeline/batch.py", "studies/tradeoff.py", "core/progress.py", "__main__.py")  # no stage result depends on these
+
+_environment = None
+
+
+def environment() -> str:
+    """sha256 of cdrf_bake's own source (every module but the command-line shells in NOT_STAGE_CODE,
+    the shader templates and the presets) and the versions of the libraries the stages use: any
+    change to either misses every key."""
+    global _environment
+    if _environment is None:
+        from importlib import metadata
+
+        h = hashlib.sha256()
+        root = Path(__file__).resolve().parent
+        for p in sorted(root.rglob("*")):
+            if p.suffix in (".py", ".json", ".in", ".txt") and "__pycache__" not in p.parts \
+                    and not str(p.relative_to(root).as_posix()).startswith(NOT_STAGE_CODE):
+                h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes() + b"\0")
+        shaders = root.parent / "shaders"
+        for p in sorted(shaders.glob("*")) if shaders.is_dir() else ():
+            h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
+        for lib in LIBRARIES:
+            try:
+                version = metadata.version(lib)
+            except metadata.PackageNotFoundError:
+                version = "-"
+            h.update(f"{lib}={version}\0".encode())
+        _environment = h.hexdigest()
+    return _environment
+
+
+def key(*parts) -> str:
+    """sha256 of ``repr(parts)``: parts are strings, numbers, tuples and option dataclasses."""
+    return hashlib.sha256(repr(parts).encode("utf-8")).hexdigest()
+
+
+def input_fingerprint(path: Path) -> str:
+    """sha256 of the input's bytes and of every file it refers to (``input_dependencies``)."""
+    from cdrf_bake.core.files import sha256
+
+    h = hashlib.sha256(sha256(path).encode())
+    for dep in input_dependencies(path):
+        h.update(str(dep).encode() + b"\0" + (sha256(dep).encode() if dep.is_file() else b"missing"))
+    return h.hexdigest()
+
+
+def input_dependencies(path: Path) -> list[Path]:
+    """The files an input mesh refers to: a .gltf's buffers and images, a USD layer's sublayers,
+    references and payloads (as usd-core resolves them).  The depfile lists them too."""
+    suffix = path.suffix.lower()
+    if suffix in (".usd", ".usda", ".usdc"):
+        return _usd_dependencies(path)
+    if suffix != ".gltf":
+        return []
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        uris = [b.get("uri") for b in doc.get("buffers", []) + doc.get("images", [])]
+    except (OSError, ValueError, AttributeError, TypeError):
+        return []  # the loader reports what is wrong with it
+    return [path.parent / u for u in uris if isinstance(u, str) and not u.startswith("data:")]
+
+
+def _usd_dependencies(path: Path) -> list[Path]:
+    """Every file a USD layer pulls in besides itself; on any failure, every file beside it (a
+    conservative stand-in: a change there misses the cache, never hits it wrongly)."""
+    try:
+        from pxr import UsdUtils
+
+        layers, assets, unresolved = UsdUtils.ComputeAllDependencies(str(path))
+        found = {Path(x.realPath) for x in layers if x.realPath} | {Path(a) for a in assets}
+        return sorted(p for p in found if p.resolve() != path.resolve()) + [Path(str(u)) for u in unresolved]
+    except Exception:  # noqa: BLE001 - usd-core missing or the layer unreadable (the loader will say)
+        return sorted(p for p in path.parent.iterdir() if p.is_file() and p != path)
+
+
+def default_folder() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "cdrf-bake" / "stages"
+
+
+class StageCache:
+    """Stage results by key, on disk."""
+
+    def __init__(self, folder: str | os.PathLike | None = None, max_bytes: int = DEFAULT_MAX_BYTES):
+        self.folder = Path(folder) if folder else default_folder()
+        self.max_bytes = max_bytes
+
+    def _path(self, k: str) -> Path:
+        return self.folder / f"{k}.pkl"
+
+    def get(self, k: str) -> tuple[bool, object]:
+        """(True, value) on a hit, (False, None) on a miss or an unusable entry."""
+        p = self._path(k)
+        try:
+            st = p.stat()
+            if st.st_uid != os.getuid():
+                return False, None
+            with open(p, "rb") as f:
+                value = pickle.load(f)
+            os.utime(p)  # recently used
+            return True, value
+        except FileNotFoundError:
+            return False, None
+        except Exception:  # noqa: BLE001 - a truncated or foreign entry is a miss, and goes
+            p.unlink(missing_ok=True)
+            return False, None
+
+    def put(self, k: str, value) -> None:
+        """Store ``value``; a cache that cannot be written is skipped silently (it only saves time)."""
+        from cdrf_bake.core.errors import WriteError
+        from cdrf_bake.core.files import atomic_path
+
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+            with atomic_path(self._path(k)) as tmp, open(tmp, "wb") as f:
+                pickle.dump(value, f, protocol=pickle.HIGHEST_PROTOCOL)
+        except (OSError, WriteError, pickle.PicklingError, TypeError, AttributeError):
+            return
+        self._evict()
+
+    def _evict(self) -> None:
+        try:
+            entries = [(e.stat().st_mtime, e.stat().st_size, e.path) for e in os.scandir(self.folder)
+                       if e.name.endswith(".pkl")]
+        except OSError:
+            return
+        total = sum(s for _, s, _ in entries)
+        for _, size, path in sorted(entries):
+            if total <= self.max_bytes:
+                break
+            try:
+                os.unlink(path)
+                total -= size
+            except OSError:
+                pass

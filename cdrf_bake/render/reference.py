@@ -1,0 +1,307 @@
+"""Reference renderer and asset preview: the generated snippets on a real GL driver (moderngl, headless EGL).
+
+It exists so that the shader text, not just its Python model, is tested: every
+render here is compared by the tests with :func:`cdrf_bake.model.cdrf.reflectance`.
+The second half (:func:`render_asset`, :func:`load_asset`, :func:`tonemap`) draws
+a baked asset, Lambert beside CDRF, for ``cdrf-bake preview``; its conventions
+are in the comment that opens that section.
+
+Conventions
+-----------
+* One fullscreen triangle (no vertex buffer) drawn into an RGBA32F framebuffer,
+  read back exactly as float32.  Image row 0 of every returned array is the
+  framebuffer's bottom row, ``gl_FragCoord.y = 0.5``; pixel centres sit at
+  ``(x + 0.5, y + 0.5)``.
+* Grid (:func:`render_grid`): pixel (x, y) of a W x H grid evaluates
+  ``n_dot_l = -1 + 2 (x + 0.5) / W`` and ``v = v_max (y + 0.5) / H``, where v is
+  sigma (radians; ``func="eval"`` or ``"analytic"``) or |curvature| (1/m;
+  ``func="profile"``).  :func:`grid_coords` gives the same values in float64.
+* Sphere (:func:`render_sphere`): orthographic camera looking down -z at a
+  sphere of radius r centred at the origin; the image spans ``[-1.1 r, 1.1 r]``
+  on both axes, x to the right and y up.  Each fragment intersects its ray
+  with the sphere (the stable form ``disc = r^2 - |o - (o.d) d|^2``), takes the
+  analytic normal and a directional light ``l`` (towards the light), and
+  writes linear ``f`` (no tonemap) with the coverage in the second channel.
+  ``sigma = sigma0 / r`` is computed in the shader from uniforms.  The same
+  pixel geometry in float64 gives ``theta`` for the comparison.
+* LUTs (:func:`lut_texture`): ``lut.table`` row 0 is texture row 0 (t near 0),
+  stored as half ('f2') or float ('f4') as ``lut.precision`` says, LINEAR
+  filtering, clamp-to-edge, no mipmaps: the sampling :mod:`cdrf_bake.model.lut`
+  documents and :func:`cdrf_bake.model.lut.sample_bilinear` emulates.
+* HLSL (:func:`hlsl_to_glsl`): a complete pixel shader is compiled with
+  glslangValidator to SPIR-V and cross-compiled with spirv-cross to GLSL 330;
+  the combined samplers spirv-cross creates are found by name and bound to the
+  LUT.  SV_Position arrives with GL's lower-left origin, so an HLSL grid's rows
+  match the GLSL grid's.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from cdrf_bake.core.errors import DependencyError, InputError
+from cdrf_bake.core.errors import ShaderError
+from cdrf_bake.model.analytic import literal
+from cdrf_bake.model.lut import Lut
+from cdrf_bake.core.gl import gl_context
+
+
+FUNCS = ("eval", "analytic", "profile")
+SPHERE_FUNCS = ("eval", "analytic", "lambert")
+SPHERE_MARGIN = 1.1  # image half-extent in sphere radii
+
+_VERTEX = """#version 330
+void main() {
+    vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
+    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
+}
+"""
+
+_GLSL_GRID = """#version 330
+{decl}
+layout(location = 0) out vec4 frag;
+{snippet}
+void main() {{
+    float n_dot_l = -1.0 + 2.0 * gl_FragCoord.x / {w};
+    float v = {v_max} * gl_FragCoord.y / {h};
+    frag = {expr};
+}}
+"""
+
+_HLSL_GRID = """{decl}
+{snippet}
+float4 main(float4 pos : SV_Position) : SV_Target
+{{
+    float n_dot_l = -1.0 + 2.0 * pos.x / {w};
+    float v = {v_max} * pos.y / {h};
+    return {expr};
+}}
+"""
+
+_GRID_EXPR = {
+    ("glsl", "eval"): "vec4(cdrf_eval(lut, n_dot_l, v), 0.0, 0.0, 1.0)",
+    ("glsl", "analytic"): "vec4(cdrf_analytic(n_dot_l, v), 0.0, 0.0, 1.0)",
+    ("glsl", "profile"): "vec4(cdrf_eval_profile(lut, n_dot_l, v), 1.0)",
+    ("hlsl", "eval"): "float4(cdrf_eval(lut, lut_sampler, n_dot_l, v), 0.0, 0.0, 1.0)",
+    ("hlsl", "analytic"): "float4(cdrf_analytic(n_dot_l, v), 0.0, 0.0, 1.0)",
+    ("hlsl", "profile"): "float4(cdrf_eval_profile(lut, lut_sampler, n_dot_l, v), 1.0)",
+}
+
+_GLSL_SPHERE = """#version 330
+uniform sampler2D lut;
+uniform vec2 size;         // framebuffer size, pixels
+uniform float radius;      // sphere radius, m
+uniform float sigma0;      // material length, m
+uniform vec3 light_dir;    // unit vector towards the light
+layout(location = 0) out vec4 frag;
+{snippet}
+void main() {{
+    vec2 p = (gl_FragCoord.xy / size * 2.0 - 1.0) * ({margin} * radius);
+    vec3 o = vec3(p, 2.0 * radius);          // ray origin, camera plane in front of the sphere
+    vec3 d = vec3(0.0, 0.0, -1.0);
+    float b = dot(o, d);
+    vec3 perp = o - b * d;                   // stable discriminant (Ray Tracing Gems ch. 7)
+    float disc = radius * radius - dot(perp, perp);
+    if (disc < 0.0) {{ frag = vec4(0.0); return; }}
+    vec3 n = (o + (-b - sqrt(disc)) * d) / radius;
+    float n_dot_l = dot(n, light_dir);
+    float sigma = sigma0 / radius;
+    frag = vec4({expr}, 1.0, 0.0, 1.0);
+}}
+"""
+
+_SPHERE_EXPR = {
+    "eval": "cdrf_eval(lut, n_dot_l, sigma)",
+    "analytic": "cdrf_analytic(n_dot_l, sigma)",
+    "lambert": "max(n_dot_l, 0.0)",
+}
+
+
+class GridRender(NamedTuple):
+    """image: (H, W) float32, or (H, W, 3) for func="profile"; n_dot_l: (W,), v: (H,) float64."""
+
+    image: np.ndarray
+    n_dot_l: np.ndarray
+    v: np.ndarray
+
+
+class SphereRender(NamedTuple):
+    """image: (H, W) float32 linear f; mask: (H, W) bool coverage; theta: (H, W) float64 (NaN off the sphere)."""
+
+    image: np.ndarray
+    mask: np.ndarray
+    theta: np.ndarray
+    sigma: float
+
+
+def lut_texture(ctx, lut: Lut):
+    """Upload ``lut.table`` as a LINEAR, clamp-to-edge, mipmap-free texture; row 0 is texture row 0."""
+    import moderngl
+
+    h, w, c = lut.table.shape
+    if c not in (1, 3):
+        raise InputError(f"a LUT has 1 or 3 channels (got {c})")
+    dtype = {"half": "f2", "float": "f4"}[lut.precision]
+    data = np.ascontiguousarray(lut.table.astype(np.float16 if dtype == "f2" else np.float32))
+    tex = ctx.texture((w, h), c, data.tobytes(), dtype=dtype, alignment=1)
+    tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
+    tex.repeat_x = tex.repeat_y = False
+    return tex
+
+
+def grid_coords(v_max: float, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """(n_dot_l (W,), v (H,)) at the pixel centres of a W x H grid, float64."""
+    w, h = size
+    return -1.0 + 2.0 * (np.arange(w) + 0.5) / w, v_max * (np.arange(h) + 0.5) / h
+
+
+def render_grid(snippet: str, lut: Lut | None, func: str = "eval", size: tuple[int, int] = (512, 256),
+                lang: str = "glsl", v_max: float | None = None) -> GridRender:
+    """Evaluate ``func`` of the ``lang`` snippet at every pixel of a grid (see the module docstring).
+
+    func: "eval" (cdrf_eval on a generic LUT), "analytic" (cdrf_analytic, no
+    LUT needed) or "profile" (cdrf_eval_profile on a material LUT).
+    v_max: top of the v axis; defaults to ``lut.v_max``.
+    """
+    if func not in FUNCS:
+        raise InputError(f"func must be one of {', '.join(FUNCS)} (got {func!r})")
+    if lang not in ("glsl", "hlsl"):
+        raise InputError(f"lang must be glsl or hlsl (got {lang!r})")
+    if func != "analytic" and lut is None:
+        raise InputError(f"func={func!r} needs a LUT")
+    v_max = float(lut.v_max if v_max is None else v_max)
+    w, h = size
+    fields = dict(snippet=snippet, w=literal(w), h=literal(h), v_max=literal(v_max), expr=_GRID_EXPR[lang, func])
+    textured = func != "analytic"
+    if lang == "glsl":
+        source = _GLSL_GRID.format(decl="uniform sampler2D lut;" if textured else "", **fields)
+        samplers = ["lut"] if textured else []
+    else:
+        decl = "Texture2D lut : register(t0);\nSamplerState lut_sampler : register(s0);" if textured else ""
+        source = hlsl_to_glsl(_HLSL_GRID.format(decl=decl, **fields))
+        samplers = combined_samplers(source)
+    out = _draw(source, size, lut if textured else None, samplers)
+    image = out[..., :3] if func == "profile" else out[..., 0]
+    return GridRender(image, *grid_coords(v_max, size))
+
+
+def sphere_theta(light_dir, size: tuple[int, int], covered: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) float64 angle between the sphere normal and the light at each pixel centre.
+
+    The framing is relative to the radius, so the geometry does not depend on it.
+    NaN off the sphere, except on ``covered`` pixels (the GPU's mask), which get
+    the normal of the nearest rim point when float32 rounding put them inside.
+    """
+    w, h = size
+    x = ((np.arange(w) + 0.5) / w * 2 - 1) * SPHERE_MARGIN
+    y = ((np.arange(h) + 0.5) / h * 2 - 1) * SPHERE_MARGIN
+    x, y = np.broadcast_arrays(x[None, :], y[:, None])
+    rho2 = x * x + y * y
+    n = np.stack([x, y, np.sqrt(np.clip(1 - rho2, 0, None))], axis=-1)
+    n /= np.maximum(np.sqrt(rho2), 1)[..., None]
+    theta = np.arccos(np.clip(n @ np.asarray(light_dir, float), -1, 1))
+    inside = rho2 <= 1 if covered is None else covered
+    return np.where(inside, theta, np.nan)
+
+
+def render_sphere(snippet: str, lut: Lut | None, radius_m: float, sigma0_m: float, light_dir,
+                  size: tuple[int, int] = (256, 256), func: str = "eval") -> SphereRender:
+    """Orthographic render of a sphere of radius ``radius_m`` lit from unit vector ``light_dir``.
+
+    func: "eval" (cdrf_eval on a generic LUT), "analytic" or "lambert".
+    Returns the image, the GPU's coverage, theta on every covered pixel
+    (:func:`sphere_theta`) and sigma0 / r.
+    """
+    if func not in SPHERE_FUNCS:
+        raise InputError(f"func must be one of {', '.join(SPHERE_FUNCS)} (got {func!r})")
+    if not (radius_m > 0 and sigma0_m >= 0):
+        raise InputError(f"radius must be > 0 and sigma0 >= 0 (got {radius_m}, {sigma0_m})")
+    l = np.asarray(light_dir, float)
+    l = l / np.linalg.norm(l)
+    source = _GLSL_SPHERE.format(snippet=snippet, margin=literal(SPHERE_MARGIN), expr=_SPHERE_EXPR[func])
+    uniforms = {"size": tuple(map(float, size)), "radius": radius_m, "sigma0": sigma0_m, "light_dir": tuple(l)}
+    textured = func == "eval"
+    out = _draw(source, size, lut if textured else None, ["lut"] if textured else [], uniforms)
+    mask = out[..., 1] > 0.5
+    return SphereRender(out[..., 0], mask, sphere_theta(l, size, mask), sigma0_m / radius_m)
+
+
+def _draw(fragment: str, size: tuple[int, int], lut: Lut | None, samplers: list[str],
+          uniforms: dict | None = None) -> np.ndarray:
+    """Run ``fragment`` over a fullscreen triangle; (H, W, 4) float32, row 0 at the bottom."""
+    import moderngl
+
+    ctx = gl_context()
+    try:
+        prog = ctx.program(vertex_shader=_VERTEX, fragment_shader=fragment)
+    except moderngl.Error as e:
+        raise ShaderError(f"GL rejected the shader:\n{e}") from None
+    res = []
+    try:
+        for name, value in (uniforms or {}).items():
+            if name in prog:
+                prog[name].value = value
+        if lut is not None:
+            tex = lut_texture(ctx, lut)
+            res.append(tex)
+            tex.use(0)
+            for name in samplers:
+                if name in prog:
+                    prog[name].value = 0
+        color = ctx.renderbuffer(size, 4, dtype="f4")
+        fbo = ctx.framebuffer(color_attachments=[color])
+        vao = ctx.vertex_array(prog, [])
+        res += [color, fbo, vao]
+        fbo.use()
+        ctx.viewport = (0, 0, *size)
+        fbo.clear(0.0, 0.0, 0.0, 0.0)
+        vao.render(moderngl.TRIANGLES, vertices=3)
+        data = fbo.read(components=4, dtype="f4", alignment=1)
+        return np.frombuffer(data, np.float32).reshape(size[1], size[0], 4).copy()
+    finally:
+        for r in reversed(res):
+            r.release()
+        prog.release()
+
+
+# --- HLSL through SPIR-V ---------------------------------------------------
+
+def combined_samplers(glsl: str) -> list[str]:
+    """Names of the sampler2D uniforms in cross-compiled GLSL (e.g. SPIRV_Cross_Combined...)."""
+    return re.findall(r"uniform\s+(?:\w+\s+)?sampler2D\s+(\w+)\s*;", glsl)
+
+
+def hlsl_to_glsl(hlsl_fragment_source: str) -> str:
+    """Cross-compile a complete HLSL pixel shader (entry ``main``) to GLSL 330.
+
+    glslangValidator -D -V -S frag -e main --auto-map-bindings --auto-map-locations
+    makes SPIR-V; spirv-cross --version 330 --no-es turns it into GLSL that
+    moderngl runs.  Texture/sampler pairs become combined sampler2D uniforms,
+    listed by :func:`combined_samplers`.  spirv-cross drops the SPIR-V
+    upper-left origin for GLSL 330, so SV_Position has GL's lower-left origin
+    here and an HLSL grid's rows come out as the GLSL grid's.
+    """
+    tools = {t: shutil.which(t) for t in ("glslangValidator", "spirv-cross")}
+    missing = [t for t, p in tools.items() if p is None]
+    if missing:
+        raise DependencyError(f"HLSL preview needs {' and '.join(missing)} on PATH (apt install glslang-tools spirv-cross)")
+    with tempfile.TemporaryDirectory(prefix="cdrf-hlsl-") as tmp:
+        src, spv = Path(tmp) / "shader.hlsl", Path(tmp) / "shader.spv"
+        src.write_text(hlsl_fragment_source)
+        _run([tools["glslangValidator"], "-D", "-V", "-S", "frag", "-e", "main",
+              "--auto-map-bindings", "--auto-map-locations", "-o", str(spv), str(src)], "glslangValidator")
+        return _run([tools["spirv-cross"], "--version", "330", "--no-es", str(spv)], "spirv-cross")
+
+
+def _run(cmd: list[str], name: str) -> str:
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise ShaderError(f"{name} failed (exit {proc.returncode}):\n{proc.stdout}{proc.stderr}")
+    return proc.stdout

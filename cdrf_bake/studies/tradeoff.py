@@ -1,0 +1,253 @@
+"""``cdrf-bake tradeoff``: every speed/accuracy knob of the bake, measured on the user's own mesh.
+
+One reference bake -- the highest-quality setting (REFERENCE below) -- and then
+each knob alone changed from it (SWEEP), plus the three ``--quality`` presets.
+For every setting:
+
+* time: seconds per stage, each measured once when that stage first ran for
+  the options it depends on (settings share load, curvature, low poly and
+  unwrap through :class:`cdrf_bake.pipeline.run.Stages`); ``wall`` is their sum, the
+  time the setting takes as a bake of its own (export not included);
+* surface error (cdrf_bake.analysis.measure, against the source's exact curvature and
+  normal at 50 000 points, random lights): total / geometric / curvature / LUT
+  parts, p50 / p95 / p99, and the curvature texture error p50 / p95 over those points,
+  as the shader sees it (dsigma, radians) and in 1/m (dh);
+* render error (cdrf_bake.analysis.compare): the moderngl render of the CDRF panel from the
+  reference's camera under two lights (the preview's and one from the back left),
+  against the reference render, the worse of the two kept: RMS, p99 and max of the
+  total and its geometric and CDRF parts, linear radiance;
+* geometric error: the simplification's Hausdorff distance (max and mean over the
+  diagonal).
+
+Outputs in REPORT_DIR: ``tradeoff.csv`` (one row per setting), ``tradeoff.md``
+(the same table and the presets), ``pareto.png`` (wall time against error, the
+Pareto front drawn) and ``tradeoff.json``.  Deterministic except the seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from cdrf_bake.core.errors import InputError, WriteError
+
+RENDER_SIZE = 384
+LIGHTS = (None, (-0.8, 0.3, -0.6))  # the preview's default light, and one from the back left (camera frame)
+REFERENCE = {"simplifier": "quality", "texture_size": 2048, "supersample": 1, "lut_size": "1024x256",
+             "precision": "float", "lut_clamp": "max"}
+KNOBS = ("faces", "simplifier", "curvature", "texture", "supersample", "lut", "precision", "clamp", "shader",
+         "transfer", "presets")
+COLUMNS = ("setting", "knob", "value", "faces", "wall_s", "load_s", "curvature_s", "simplify_s", "unwrap_s",
+           "bake_s", "lut_s", "hausdorff_max_rel", "hausdorff_mean_rel",
+           "surface_total_p99", "surface_geometric_p99", "surface_cdrf_p99", "surface_curvature_p99",
+           "surface_lut_p99", "dsigma_p50", "dsigma_p95", "dh_p50", "dh_p95",
+           "render_total_rms", "render_total_p99", "render_total_max", "render_geometric_rms",
+           "render_geometric_p99", "render_cdrf_rms", "render_cdrf_p99", "render_cdrf_max",
+           "render_excluded_fraction", "lut_v_max", "lut_clamped_fraction")
+
+
+def settings(cfg, knobs=KNOBS) -> list[tuple[str, str, str, object, str]]:
+    """(name, knob, value, plan, shader) for the reference and each knob alone; cfg: the user's BakeConfig."""
+    from cdrf_bake.pipeline.run import resolve, with_knobs
+
+    ref_cfg = replace(cfg, quality=None, error_budget=None, **REFERENCE)
+    ref = resolve(ref_cfg)
+    faces = ref.simplify.target_faces
+    out = [("reference", "reference", "", ref, "lut")]
+
+    def add(name, knob, value, plan, shader="lut"):
+        if knob in knobs:
+            out.append((name, knob, str(value), plan, shader))
+
+    for div in (10, 4, 2):
+        n = max(faces // div, 4)
+        add(f"faces_{n}", "faces", n, replace(ref, simplify=replace(ref.simplify, target_faces=n).validate()))
+    if ref.simplify.simplifier != "fast" and not ref.simplify.keep_uv:
+        add("simplifier_fast", "simplifier", "fast", replace(ref, simplify=replace(ref.simplify, simplifier="fast")))
+    if len(ref.scales_m) > 1 or ref.scales_m[0] != 0:
+        add("scales_finest", "curvature", "scales 0", resolve(replace(ref_cfg, scales="0")))
+    add("rings_2", "curvature", "finest fit on 2 rings", replace(ref, curvature=replace(ref.curvature, rings=2)))
+    for n in (256, 512, 1024):
+        add(f"texture_{n}", "texture", n, with_knobs(ref, texture_size=n))
+    for n in (2, 4):
+        add(f"supersample_{n}", "supersample", n, with_knobs(ref, supersample=n))
+    for size in ("64x16", "128x32", "256x64", "512x128"):
+        add(f"lut_{size}", "lut", f"{size} half", with_knobs(ref, lut_size=size, lut_precision="half"))
+    add("lut_half", "precision", "half texture and LUT",
+        replace(with_knobs(ref, lut_precision="half"), config=replace(ref.config, precision="half")))
+    for clamp in (("percentile", 99.9), ("percentile", 99.0)):
+        add(f"clamp_p{clamp[1]:g}", "clamp", f"p{clamp[1]:g}", replace(ref, lut_clamp=clamp))
+    add("analytic", "shader", "analytic", ref, "analytic")
+    add("transfer_closest", "transfer", "closest", replace(ref, bake=replace(ref.bake, transfer="closest")))
+    for q in ("draft", "balanced", "final"):
+        add(f"preset_{q}", "presets", q, resolve(replace(cfg, quality=q, error_budget=None)))
+    return out
+
+
+def run_tradeoff(input_path, outdir, cfg, knobs=KNOBS, render_size: int = RENDER_SIZE, progress=None,
+                 on_row=None) -> dict:
+    """Bake, measure and render every setting; write the report files; return the report dict."""
+    from cdrf_bake.analysis.compare import compare_renders
+    from cdrf_bake.pipeline.run import Stages, check_outdir
+
+    unknown = sorted(set(knobs) - set(KNOBS))
+    if unknown:
+        raise InputError(f"--knobs: unknown {', '.join(unknown)} (use {', '.join(KNOBS)})")
+    outdir = Path(outdir)
+    todo = settings(cfg, knobs)
+    if progress is not None:
+        progress.total = len(todo)
+    outdir = check_outdir(outdir)
+    try:
+        outdir.mkdir(exist_ok=True)
+    except OSError as e:
+        raise WriteError(f"cannot create {outdir}: {e.strerror or e}") from None
+    st = Stages(input_path)
+    rows, ref_renders, ref_plan = [], None, st.merged(todo[0][3])[0]
+    for name, knob, value, plan, shader in todo:
+        if progress is not None:
+            progress.note(name)
+        plan, _ = st.merged(plan)
+        renders = _renders(st, plan, shader, render_size, None if ref_renders is None else
+                           [r.camera for r in ref_renders])
+        if ref_renders is None:
+            ref_renders = renders
+        tol = _tolerance(st, plan, ref_plan)
+        worst = None
+        for r_ref, r in zip(ref_renders, renders):
+            c = compare_renders(r_ref, r, tol, plan.lut.domain)
+            if worst is None or _nan_max(c["total_rms"], c["cdrf_rms"]) > _nan_max(worst["total_rms"], worst["cdrf_rms"]):
+                worst = c
+        row = _row(st, name, knob, value, plan, shader, worst, ref_plan)
+        rows.append(row)
+        if on_row is not None:
+            on_row(row)
+        if progress is not None:
+            progress.step(name)
+    report = {"input": str(input_path), "reference": {k: v for k, v in REFERENCE.items()},
+              "render_size": render_size, "rows": rows}
+    write_report(outdir, report)
+    return report
+
+
+def _nan_max(*v) -> float:
+    v = [x for x in v if not math.isnan(x)]
+    return max(v) if v else -1.0
+
+
+def _renders(st, plan, shader, size, cameras):
+    """The CDRF panel under each light of LIGHTS, from ``cameras`` (None: framed on this asset)."""
+    from cdrf_bake.pipeline.run import build_asset
+    from cdrf_bake.render.preview import PreviewOptions, make_camera, render_asset
+
+    baked, geo = st.bake(plan)
+    lut = st.lut(plan)[0]
+    loaded = st.load(plan)[0]
+    asset = build_asset(st.input_path, plan, geo, lut, loaded.info, {})
+    out = []
+    for i, light in enumerate(LIGHTS):
+        opts = PreviewOptions(size=(size, size), layout="cdrf").validate()
+        camera = cameras[i] if cameras is not None else make_camera(asset.positions, opts, asset.up_axis)[0]
+        if light is not None:
+            world = np.asarray(light) @ np.stack([camera.right, camera.up, -camera.forward])
+            opts = replace(opts, light_dir=tuple(float(x) for x in world))
+        out.append(render_asset(asset, baked.image, lut, opts, camera=camera, shader=shader))
+    return out
+
+
+def _tolerance(st, plan, ref_plan) -> float:
+    """Fragments of the two renders farther apart than this are different surfaces (occlusion edges)."""
+    src = st.source(plan)
+    h = st.simplify(plan).stats.hausdorff_max + st.simplify(ref_plan).stats.hausdorff_max
+    return float(max(2e-3 * src.bbox_diagonal, 2 * h))
+
+
+def _row(st, name, knob, value, plan, shader, c, ref_plan) -> dict:
+    lut_stats = st.lut(plan)[1]
+    err = st.error(plan, shader, truth=ref_plan)  # one truth for every row: the reference's scales and transfer
+    simp = st.simplify(plan).stats
+    sec = st.stage_seconds(plan)
+    row = {"setting": name, "knob": knob, "value": value, "faces": int(simp.faces_out),
+           "wall_s": round(sum(sec.values()), 3), **{f"{s}_s": round(v, 3) for s, v in sec.items()},
+           "hausdorff_max_rel": simp.hausdorff_max_rel, "hausdorff_mean_rel": simp.hausdorff_mean_rel,
+           "dsigma_p50": err["dsigma_p50"], "dsigma_p95": err["dsigma_p95"],
+           "dh_p50": err["dh_p50"], "dh_p95": err["dh_p95"],
+           "lut_v_max": lut_stats["v_max"], "lut_clamped_fraction": lut_stats["clamped_texel_fraction"]}
+    for part in ("total", "geometric", "cdrf", "curvature", "lut"):
+        row[f"surface_{part}_p99"] = err[f"{part}_p99"]
+    for part in ("total", "geometric", "cdrf"):
+        for q in ("rms", "p99", "max"):
+            row[f"render_{part}_{q}"] = c[f"{part}_{q}"]
+    row["render_excluded_fraction"] = c["excluded_fraction"]
+    return {k: row.get(k) for k in COLUMNS}
+
+
+# --- the report files ------------------------------------------------------------
+
+def _fmt(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        return f"{v:.3g}" if v == 0 or 1e-3 <= abs(v) < 1e4 else f"{v:.2e}"
+    return str(v)
+
+
+def write_report(outdir: Path, report: dict) -> None:
+    import csv
+    import io
+    import json
+
+    from cdrf_bake.studies.plots import plot_pareto
+    from cdrf_bake.core.files import write_text
+
+    rows = report["rows"]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(COLUMNS)
+    for r in rows:
+        w.writerow(["" if r[k] is None else (repr(r[k]) if isinstance(r[k], float) else r[k]) for k in COLUMNS])
+    write_text(outdir / "tradeoff.csv", buf.getvalue())
+    write_text(outdir / "tradeoff.md", report_markdown(report))
+    write_text(outdir / "tradeoff.json", json.dumps(report, indent=2, sort_keys=True, default=_json) + "\n")
+    plot_pareto(rows, outdir / "pareto.png", title=Path(report["input"]).name)
+
+
+def _json(v):
+    if isinstance(v, float) and math.isnan(v):
+        return None
+    raise TypeError(type(v))
+
+
+_MD_COLUMNS = (("setting", "setting"), ("faces", "faces"), ("wall_s", "wall s"), ("unwrap_s", "unwrap"),
+               ("bake_s", "bake"), ("lut_s", "LUT"), ("hausdorff_max_rel", "Hausdorff max / diag"),
+               ("surface_cdrf_p99", "surface CDRF p99"), ("surface_geometric_p99", "surface geometric p99"),
+               ("dsigma_p50", "Δσ p50 (rad)"), ("dsigma_p95", "Δσ p95 (rad)"), ("render_total_rms", "render RMS"),
+               ("render_total_p99", "render p99"), ("render_cdrf_p99", "render CDRF p99"),
+               ("render_geometric_rms", "render geometric RMS"), ("lut_v_max", "LUT σ max"))
+
+
+def report_markdown(report: dict) -> str:
+    rows = report["rows"]
+    ref = report["reference"]
+    lines = [f"# Speed/accuracy trade-off: {Path(report['input']).name}", "",
+             "Reference (the highest-quality setting): " + ", ".join(f"{k} {v}" for k, v in ref.items())
+             + ". Each row changes one knob from it; `preset_*` rows are `bake --quality`. Seconds per stage "
+               "were measured once per distinct stage input (shared stages are not re-run), `wall` is their sum; "
+               "they are single measurements, so differences of ~10 % are run-to-run noise (more on a busy machine). "
+               "Surface errors: against the source's exact curvature and normal (p99 over 50 000 points and random "
+               "lights); render errors: against the reference render from its camera, the worse of two lights. "
+               "Linear radiance under a unit light; CDRF = curvature + LUT parts.", "",
+             "| " + " | ".join(h for _, h in _MD_COLUMNS) + " |",
+             "|" + "---|" * len(_MD_COLUMNS)]
+    for r in rows:
+        lines.append("| " + " | ".join(_fmt(r[k]) for k, _ in _MD_COLUMNS) + " |")
+    from cdrf_bake.studies.plots import pareto_front
+
+    front = pareto_front(rows, "surface_cdrf_p99")
+    lines += ["", "Pareto front (wall time against surface CDRF p99): " + ", ".join(front) + ".", ""]
+    return "\n".join(lines)
