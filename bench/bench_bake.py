@@ -47,6 +47,8 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from _machine import describe, load  # noqa: E402
 from cdrf_bake.geometry import bake as B  # noqa: E402
+from cdrf_bake.geometry.raster import centres, rasterize  # noqa: E402
+from cdrf_bake.geometry.transfer import LowTables  # noqa: E402
 from cdrf_bake.geometry.curvature import curvature  # noqa: E402
 from cdrf_bake.core.mesh import Mesh
 from cdrf_bake.geometry.repair import load_and_repair  # noqa: E402
@@ -69,11 +71,11 @@ def atlas(mesh: Mesh) -> Mesh:
 
 def texel_points(low: Mesh, source: Mesh, size: int) -> np.ndarray:
     """The covered texels' points on the low poly (what every method must look up)."""
-    fid, _, _ = B._rasterize(np.asarray(low.corner_uv, float), size, size, "numpy")
+    fid, _, _ = rasterize(np.asarray(low.corner_uv, float), size, size, "numpy")
     lin = np.flatnonzero(fid.ravel() >= 0)
-    u, v = B._centres(lin, size, size)
+    u, v = centres(lin, size, size)
     origin = source.bounds.mean(0)
-    p, _ = B._LowTables(low, np.asarray(low.corner_uv, float), origin).points(fid.ravel()[lin], u, v)
+    p, _ = LowTables(low, np.asarray(low.corner_uv, float), origin).points(fid.ravel()[lin], u, v)
     return p + origin
 
 

@@ -1,0 +1,211 @@
+"""The bake's sample grid: which low-poly face covers each sample centre, where the samples are
+in UV, and how they resolve into texels (phases 1 and 3 of :func:`cdrf_bake.geometry.bake.bake`).
+
+Two rasterizers of a (m, 3, 2) corner UV atlas onto an (h, w) grid of sample centres:
+
+* ``"numpy"``: per (face, sample row) the column span is solved from the three edge half-planes,
+  then every candidate is tested exactly; a sample on an edge shared by two faces belongs to
+  exactly one of them (top-left rule on canonically ordered edges, evaluated with the same
+  arithmetic from both sides), so double coverage measures real UV overlaps.
+* ``"gl"``: moderngl R32I face ids plus an additively blended hit count (GLSL in
+  ``shaders/raster.vert`` and ``shaders/raster.frag``).  Mesa's 8-bit subpixel snapping moves
+  ownership on 0.02 % of texels, all on shared edges.
+
+Conventions: UV origin at the bottom left; grid row 0 is the *top* of the UV square, so sample
+(i, j) of an (h, w) grid has its centre at u = (j + 0.5)/w, v = 1 − (i + 0.5)/h.  Where UV
+triangles overlap, the face later in face order wins (both rasterizers).  Supersample (a, b) of
+texel (i, j) is sample (iN + a, jN + b) of the (hN, wN) grid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cdrf_bake.core.errors import DependencyError
+
+RASTERIZERS = ("auto", "numpy", "gl")
+AUTO_GL_MIN_SAMPLES = 256 * 256  # "auto" rasterizes smaller grids with numpy (GL set-up dominates)
+
+
+def rasterize(corner_uv: np.ndarray, h: int, w: int, which: str) -> tuple[np.ndarray, np.ndarray, str]:
+    """(fid (h, w) int32 face per sample centre or -1, overlap (h, w) bool, rasterizer used).
+
+    which: one of RASTERIZERS; "auto" takes GL for grids of at least AUTO_GL_MIN_SAMPLES
+    samples when a context can be made, numpy otherwise."""
+    if which == "gl" or (which == "auto" and h * w >= AUTO_GL_MIN_SAMPLES):
+        try:
+            return (*_raster_gl(corner_uv, h, w), "gl")
+        except DependencyError:
+            if which == "gl":
+                raise
+    return (*_raster_numpy(corner_uv, h, w), "numpy")
+
+
+def _pixel_triangles(corner_uv: np.ndarray, h: int, w: int) -> np.ndarray:
+    """(m, 3, 2) corners in sample units: x = u w, y = (1 - v) h (row 0 at the top)."""
+    t = np.empty_like(corner_uv)
+    t[..., 0] = corner_uv[..., 0] * w
+    t[..., 1] = (1.0 - corner_uv[..., 1]) * h
+    return t
+
+
+def _raster_numpy(corner_uv: np.ndarray, h: int, w: int, chunk: int = 1 << 22):
+    """Row-span rasterizer with an exact tie rule; see the module docstring."""
+    tri = _pixel_triangles(corner_uv, h, w)
+    m = len(tri)
+    # edge k joins the two corners other than k, endpoints in lexicographic order so a shared
+    # edge is evaluated with identical arithmetic from both faces; sgn makes corner k positive
+    opp = np.array([[1, 2], [2, 0], [0, 1]])
+    a, b = tri[:, opp[:, 0]], tri[:, opp[:, 1]]
+    swap = (a[..., 0] > b[..., 0]) | ((a[..., 0] == b[..., 0]) & (a[..., 1] > b[..., 1]))
+    A = np.where(swap[..., None], b, a)
+    B = np.where(swap[..., None], a, b)
+    ex, ey = B[..., 0] - A[..., 0], B[..., 1] - A[..., 1]
+    sgn = np.sign(ex * (tri[..., 1] - A[..., 1]) - ey * (tri[..., 0] - A[..., 0]))
+    # a sample exactly on an edge belongs to the face on its "top-left" side only
+    owner_pos = (ey < 0) | ((ey == 0) & (ex > 0))
+    keep_zero = np.where(sgn > 0, owner_pos, ~owner_pos)
+    area_ok = (sgn != 0).all(1)
+    lo, hi = tri.min(1), tri.max(1)
+    x0 = np.clip(np.ceil(lo[:, 0] - 0.5), 0, w).astype(np.int64)
+    x1 = np.clip(np.floor(hi[:, 0] - 0.5), -1, w - 1).astype(np.int64)
+    y0 = np.clip(np.ceil(lo[:, 1] - 0.5), 0, h).astype(np.int64)
+    y1 = np.clip(np.floor(hi[:, 1] - 0.5), -1, h - 1).astype(np.int64)
+    ny = np.maximum(y1 - y0 + 1, 0) * area_ok
+    fid = np.full(h * w, -1, np.int32)
+    overlap = np.zeros(h * w, bool)
+    if ny.sum() == 0:
+        return fid.reshape(h, w), overlap.reshape(h, w)
+    # one entry per (face, sample row): along a row the edge function is C - K x
+    rt = np.repeat(np.arange(m), ny)
+    ry = y0[rt] + (np.arange(len(rt)) - np.repeat(np.cumsum(ny) - ny, ny))
+    py = ry + 0.5
+    RC = ex[rt] * (py[:, None] - A[rt, :, 1]) + ey[rt] * A[rt, :, 0]
+    RK = ey[rt]
+    RS = sgn[rt]
+    RZ = keep_zero[rt]
+    lo_x = x0[rt].astype(np.float64) - 1.0
+    hi_x = x1[rt].astype(np.float64) + 1.0
+    for j in range(3):  # column span from the three half-planes (one texel of slack each side)
+        c, k = RS[:, j] * RC[:, j], RS[:, j] * RK[:, j]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xb = c / k
+        hi_x = np.where(k > 0, np.minimum(hi_x, xb), hi_x)
+        lo_x = np.where(k < 0, np.maximum(lo_x, xb), lo_x)
+        hi_x = np.where((k == 0) & (c < 0), -np.inf, hi_x)
+    cx0 = np.maximum(np.ceil(lo_x - 0.5) - 1, x0[rt])             # finite: x0 bounds it
+    cx1 = np.minimum(np.floor(hi_x - 0.5) + 1, x1[rt])             # -inf for an empty row
+    cn = np.clip(cx1 - cx0 + 1, 0, None).astype(np.int64)
+    cx0 = cx0.astype(np.int64)
+    csum = np.cumsum(cn)
+    bounds = np.searchsorted(csum, np.arange(chunk, csum[-1] + chunk, chunk), side="left") + 1
+    for s0, e0 in zip(np.r_[0, bounds[:-1]], np.minimum(bounds, len(cn))):
+        c = cn[s0:e0]
+        tot = int(c.sum())
+        if tot == 0:
+            continue
+        r = np.repeat(np.arange(s0, e0), c)
+        ix = cx0[r] + (np.arange(tot) - np.repeat(np.cumsum(c) - c, c))
+        px = ix + 0.5
+        inside = np.ones(tot, bool)
+        for j in range(3):
+            e = (RC[r, j] - RK[r, j] * px) * RS[r, j]
+            inside &= (e > 0) | ((e == 0) & RZ[r, j])
+        r = r[inside]
+        t = rt[r].astype(np.int32)
+        lin = ry[r] * w + ix[inside]
+        overlap[lin[fid[lin] >= 0]] = True        # covered by an earlier chunk
+        fid[lin] = t                              # duplicates: the later face wins
+        overlap[lin[fid[lin] != t]] = True        # covered twice within this chunk
+    return fid.reshape(h, w), overlap.reshape(h, w)
+
+
+_GL_PROGRAMS: dict = {}  # one linked program per GL context
+
+
+def _raster_gl(corner_uv: np.ndarray, h: int, w: int):
+    """moderngl: R32I face id (later primitive wins) + R32F fragment count (additive blend)."""
+    try:
+        import moderngl
+    except ImportError as e:
+        raise DependencyError(f"--rasterizer gl needs moderngl (pip install moderngl): {e}") from None
+    from cdrf_bake.core.files import shader_source
+    from cdrf_bake.core.gl import gl_context
+
+    ctx = gl_context()
+    prog = _GL_PROGRAMS.get(id(ctx))
+    if prog is None:
+        prog = _GL_PROGRAMS[id(ctx)] = ctx.program(vertex_shader=shader_source("raster.vert"),
+                                                   fragment_shader=shader_source("raster.frag"))
+    data = np.ascontiguousarray(corner_uv.reshape(-1, 2), np.float32)  # unindexed: primitive i = face i
+    vbo = ctx.buffer(data.tobytes())
+    vao = ctx.vertex_array(prog, [(vbo, "2f", "in_uv")])
+    tid = ctx.texture((w, h), 1, dtype="i4")
+    tcount = ctx.texture((w, h), 1, dtype="f4")
+    tid.write(np.full(h * w, -1, np.int32).tobytes())  # glClear of an integer target is undefined
+    tcount.write(np.zeros(h * w, np.float32).tobytes())
+    fbo = ctx.framebuffer(color_attachments=[tid, tcount])
+    try:
+        fbo.use()
+        ctx.viewport = (0, 0, w, h)
+        ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        ctx.enable(moderngl.BLEND)  # ignored by the integer attachment, counts on the float one
+        ctx.blend_func = moderngl.ONE, moderngl.ONE
+        vao.render(moderngl.TRIANGLES)
+        fid = np.frombuffer(fbo.read(components=1, dtype="i4", attachment=0), np.int32).reshape(h, w).copy()
+        hits = np.frombuffer(fbo.read(components=1, dtype="f4", attachment=1), np.float32).reshape(h, w)
+        overlap = hits > 1.5
+    finally:
+        ctx.disable(moderngl.BLEND)  # the context is shared with the preview: restore its state
+        ctx.blend_func = moderngl.DEFAULT_BLENDING
+        for o in (vao, vbo, fbo, tid, tcount):
+            o.release()
+    return fid, overlap
+
+
+# --- samples and texels ----------------------------------------------------
+
+def centres(lin: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """UV (bottom-left origin) of the centres of flat sample indices on an (h, w) grid."""
+    i, j = np.divmod(lin, w)
+    return (j + 0.5) / w, 1.0 - (i + 0.5) / h
+
+
+def resolve(vals, lin, faces, h, w, n, s):
+    """Average covered samples per texel: (image (h, w, s) float32, covered (h, w), face per texel).
+
+    The face of a texel (for its ring neighbours) is that of its covered sample nearest the
+    texel centre, first in row-major order among equals.
+    """
+    if n == 1:
+        image = np.zeros((h * w, s), np.float32)
+        image[lin] = vals
+        rep = np.full(h * w, -1, np.int64)
+        rep[lin] = faces
+        return image.reshape(h, w, s), rep.reshape(h, w) >= 0, rep.reshape(h, w)
+    fi, fj = np.divmod(lin, w * n)
+    texel = (fi // n) * w + fj // n
+    cnt = np.bincount(texel, minlength=h * w)
+    image = np.zeros((h * w, s), np.float32)
+    cov = cnt > 0
+    for c in range(s):
+        total = np.bincount(texel, vals[:, c], minlength=h * w)
+        image[cov, c] = total[cov] / cnt[cov]
+    # representative face: rank samples by distance to the texel centre, keep the best per texel
+    a, b = fi % n, fj % n
+    d = (2 * a + 1 - n) ** 2 + (2 * b + 1 - n) ** 2
+    rank = d * (n * n) + a * n + b                  # unique per sample within a texel
+    order = np.lexsort((rank, texel))
+    first = order[np.r_[True, texel[order][1:] != texel[order][:-1]]]
+    rep = np.full(h * w, -1, np.int64)
+    rep[texel[first]] = faces[first]
+    return image.reshape(h, w, s), cov.reshape(h, w), rep.reshape(h, w)
+
+
+def blocks_any(mask: np.ndarray, n: int) -> np.ndarray:
+    """(h n, w n) bool -> (h, w): any sample of each texel set."""
+    if n == 1:
+        return mask
+    hn, wn = mask.shape
+    return mask.reshape(hn // n, n, wn // n, n).any(axis=(1, 3))
+

@@ -1,0 +1,353 @@
+"""The bake's source lookup (phase 2 of :func:`cdrf_bake.geometry.bake.bake`): a point and smooth
+normal on the low poly, then the source values found from there.
+
+``"ray"`` casts from P + cage·n along −n over 2·cage (embree, two threads; the first hit is the
+outermost source surface inside the cage), the closest source point where it misses (exact: a few
+misses are tested against the faces whose bounding spheres can be nearer than the nearest face
+centroid, more build libigl's AABB tree); ``"closest"`` takes the closest point (libigl AABB).
+Values are interpolated linearly over the source triangle found.  Rays beat closest points where
+the low poly is far from the source (docs/design/bake-research.md, a bumpy sphere under a smooth
+cage: p95 error 0.005 vs 0.43 of std(H)).
+
+The default cage is CAGE_FACTOR × the largest distance from the low mesh's vertices and face
+centroids to the source (measured with libigl's AABB tree), at least MIN_CAGE_REL × the low
+mesh's bounding-box diagonal.  Lengths in metres; the source is centred on its bounding-box
+centre for the queries (embree is float32).  Deterministic: chunks run on two threads but write
+disjoint rows, and misses are gathered in sample order.
+"""
+
+from __future__ import annotations
+
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from cdrf_bake.core.errors import DependencyError, InputError
+from cdrf_bake.core.mesh import Mesh
+from cdrf_bake.geometry.repair import vertex_normals
+
+TRANSFERS = ("ray", "closest")
+CAGE_FACTOR = 2.0         # default cage: this times the largest low -> source distance measured
+MIN_CAGE_REL = 1e-4       # ... and at least this fraction of the low mesh's bbox diagonal
+BRUTE_FORCE_PAIRS = 3_000_000  # misses x source faces below which no AABB tree is built
+_CHUNK = 1 << 13          # samples per transfer chunk (cache-sized gathers, two threads)
+_THREADS = 2
+
+
+def transfer_to_points(points: np.ndarray, normals: np.ndarray | None, source: Mesh, values: np.ndarray,
+                       cage: float | None = None, transfer: str = "ray") -> np.ndarray:
+    """The bake's source lookup for arbitrary points, e.g. the low poly's (UV-split) vertices.
+
+    points (p, 3) metres; normals (p, 3) unit outward normals (needed by "ray"); values as in
+    :func:`cdrf_bake.geometry.bake.bake`.  cage: metres, default CAGE_FACTOR × the largest closest-point distance of the
+    points (at least MIN_CAGE_REL × the source's bbox diagonal).  Returns (p, S) float64.
+    """
+    if transfer not in TRANSFERS:
+        raise InputError(f"--transfer must be one of {', '.join(TRANSFERS)} (got {transfer!r})")
+    check_mesh(source, "source")
+    values = check_values(values, len(source.vertices))
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    if not np.isfinite(pts).all():
+        raise InputError("transfer points must be finite")
+    src = Source(source, values)
+    p = pts - src.origin
+    if transfer == "closest" or len(p) == 0:
+        return src.interpolate(*src.closest(p)) if len(p) else np.zeros((0, values.shape[1]))
+    if normals is None:
+        raise InputError("ray transfer needs a normal per point")
+    nrm = _unit(np.nan_to_num(np.asarray(normals, np.float64)).reshape(-1, 3))
+    if len(nrm) != len(p):
+        raise InputError(f"ray transfer needs one normal per point ({len(nrm)} normals, {len(p)} points)")
+    if cage is None:
+        _, _, d = src.closest(p, with_distance=True)
+        cage = max(CAGE_FACTOR * float(d.max()), MIN_CAGE_REL * source.bbox_diagonal)
+    cage = check_cage(cage)
+    i, b = src.rays(p, nrm, cage)
+    miss = i < 0
+    if miss.any():
+        i[miss], b[miss] = src.closest(p[miss])
+    return src.interpolate(i, b)
+
+
+# --- inputs (shared with bake) ------------------------------------------------
+
+def check_mesh(m: Mesh, what: str) -> None:
+    """InputError unless ``m`` has faces and finite vertices."""
+    if len(m.faces) == 0 or len(m.vertices) == 0:
+        raise InputError(f"bake: the {what} mesh has no faces")
+    if not np.isfinite(m.vertices).all():
+        raise InputError(f"bake: the {what} mesh has non-finite vertex coordinates")
+
+
+def check_values(values, n: int) -> np.ndarray:
+    """Per-vertex values as a contiguous (n, S) float64 array; InputError for a wrong shape or NaN."""
+    a = np.asarray(values, np.float64)
+    if a.ndim == 1:
+        a = a[:, None]
+    if a.ndim != 2 or a.shape[0] != n or a.shape[1] < 1:
+        raise InputError(f"bake: values must be (n_source_vertices, S) = ({n}, S) "
+                         f"(got shape {np.shape(values)})")
+    if not np.isfinite(a).all():
+        raise InputError(f"bake: {int((~np.isfinite(a)).sum())} source values are NaN or infinite")
+    return np.ascontiguousarray(a)
+
+
+def check_cage(cage) -> float:
+    """The cage half-width as a float, metres; InputError unless it is a positive finite number."""
+    real = isinstance(cage, (int, float, np.integer, np.floating)) and not isinstance(cage, bool)
+    c = float(cage) if real else np.nan
+    if not (np.isfinite(c) and c > 0):
+        raise InputError(f"--cage must be a positive length in metres (got {cage!r})")
+    return c
+
+
+# --- the low poly and the source ----------------------------------------------
+
+def _unit(n: np.ndarray) -> np.ndarray:
+    """Rows scaled to unit length; zero rows stay zero."""
+    ln = np.sqrt(np.einsum("ij,ij->i", n, n))
+    return n / np.where(ln > 0, ln, 1.0)[:, None]
+
+
+class LowTables:
+    """Per low-poly face, the affine maps from UV to position and to (unnormalised) smooth
+    normal, x = A + u Bu + v Bv, as one (m, 18) row (centred on the source origin): a sample's
+    point and normal come from a single gather.  Off the face (ring texels, and GL centres a
+    hair outside) the same maps extrapolate the face's plane."""
+
+    def __init__(self, low: Mesh, corner_uv: np.ndarray, origin: np.ndarray):
+        v = np.asarray(low.vertices, np.float64) - origin
+        f = np.asarray(low.faces, np.int64)
+        nrm = vertex_normals(Mesh(v, f))
+        uv0 = corner_uv[:, 0]
+        du1, du2 = corner_uv[:, 1] - uv0, corner_uv[:, 2] - uv0
+        det = du1[:, 0] * du2[:, 1] - du2[:, 0] * du1[:, 1]
+        det = np.where(det != 0, det, np.inf)  # zero UV area: never rasterized; maps to corner 0
+        # barycentric l1, l2 = inv @ (uv - uv0); their gradients in u and v:
+        g1 = np.stack([du2[:, 1], -du2[:, 0]], 1) / det[:, None]
+        g2 = np.stack([-du1[:, 1], du1[:, 0]], 1) / det[:, None]
+        cols = []
+        for x in (v, nrm):
+            x0, e1, e2 = x[f[:, 0]], x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]]
+            bu = g1[:, :1] * e1 + g2[:, :1] * e2
+            bv = g1[:, 1:] * e1 + g2[:, 1:] * e2
+            cols += [x0 - uv0[:, :1] * bu - uv0[:, 1:] * bv, bu, bv]
+        self.face_normal = _unit(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]))
+        self.table = np.ascontiguousarray(np.hstack(cols))
+
+    def points(self, faces: np.ndarray, u: np.ndarray, v: np.ndarray):
+        """Point (k, 3) and unit normal (k, 3) at UV (u, v) on the planes of faces."""
+        t = np.take(self.table, faces, axis=0)
+        u, v = u[:, None], v[:, None]
+        p = t[:, 0:3] + u * t[:, 3:6] + v * t[:, 6:9]
+        n = _unit(t[:, 9:12] + u * t[:, 12:15] + v * t[:, 15:18])
+        bad = ~(np.abs(n).sum(1) > 0.5)  # opposite normals cancelled: use the face's own
+        if bad.any():
+            n[bad] = np.take(self.face_normal, faces[bad], axis=0)
+        return p, n
+
+
+class Source:
+    """The source mesh centred on its bbox centre (embree is float32), its values, and lazily
+    built query structures: embree scene for rays, libigl AABB for closest points, and a per-face
+    dual basis for barycentrics of closest points."""
+
+    def __init__(self, source: Mesh, values: np.ndarray):
+        self.origin = source.bounds.mean(0)
+        self.V = np.ascontiguousarray(np.asarray(source.vertices, np.float64) - self.origin)
+        self.F = np.ascontiguousarray(np.asarray(source.faces, np.int64))
+        self.values = values
+        self._scene = None
+        self._tree = None
+        self._frames = None
+        self._spheres = None
+        self._lock = threading.Lock()
+
+    @property
+    def scene(self):
+        with self._lock:
+            if self._scene is None:
+                try:
+                    from embreex import rtcore_scene
+                    from embreex.mesh_construction import TriangleMesh
+                except ImportError as e:
+                    raise DependencyError(f"ray transfer needs embreex (pip install embreex), or use "
+                                          f"--transfer closest: {e}") from None
+                scene = rtcore_scene.EmbreeScene()
+                TriangleMesh(scene=scene, vertices=self.V.astype(np.float32),
+                             indices=self.F.astype(np.int32))
+                # the first query commits the scene (builds the BVH): once, before the threads
+                scene.run(np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32))
+                self._scene = scene
+            return self._scene
+
+    def _structures(self):
+        with self._lock:
+            if self._tree is None:
+                import igl
+
+                tree = igl.AABB()
+                tree.init(self.V, self.F)
+                a0 = self.V[self.F[:, 0]]
+                e0, e1 = self.V[self.F[:, 1]] - a0, self.V[self.F[:, 2]] - a0
+                d00, d01, d11 = (e0 * e0).sum(1), (e0 * e1).sum(1), (e1 * e1).sum(1)
+                den = d00 * d11 - d01 * d01
+                den = np.where(den > 0, den, np.inf)  # degenerate face: its corner 0
+                g0 = (d11[:, None] * e0 - d01[:, None] * e1) / den[:, None]
+                g1 = (d00[:, None] * e1 - d01[:, None] * e0) / den[:, None]
+                self._frames = np.ascontiguousarray(np.hstack([a0, g0, g1]))
+                self._tree = tree
+            return self._tree, self._frames
+
+    def closest(self, p: np.ndarray, with_distance: bool = False):
+        """Closest source point: (face (k,) int64, barycentrics (k, 3)[, distance (k,)]).
+
+        A few points (ray misses: points x faces <= BRUTE_FORCE_PAIRS) are answered without
+        building libigl's AABB tree, which costs about 0.14 s per 100k faces."""
+        if self._tree is None and 0 < len(p) * len(self.F) <= BRUTE_FORCE_PAIRS:
+            return self._closest_brute(p, with_distance)
+        tree, frames = self._structures()
+        d2, i, c = tree.squared_distance(self.V, self.F, np.ascontiguousarray(p))
+        i = np.asarray(i, np.int64).ravel()
+        t = np.take(frames, i, axis=0)
+        q = c - t[:, 0:3]
+        b = np.empty((len(i), 3))
+        b[:, 1] = np.einsum("ij,ij->i", q, t[:, 3:6])
+        b[:, 2] = np.einsum("ij,ij->i", q, t[:, 6:9])
+        b[:, 0] = 1.0 - b[:, 1] - b[:, 2]
+        np.clip(b, 0.0, None, out=b)
+        s = b.sum(1, keepdims=True)
+        b = np.where(s > 0, b / np.where(s > 0, s, 1.0), 1.0 / 3.0)
+        return (i, b, np.sqrt(np.maximum(d2, 0.0)).ravel()) if with_distance else (i, b)
+
+    def _closest_brute(self, p: np.ndarray, with_distance: bool):
+        """Exact closest points for a few queries without a tree: a face can only be nearer than
+        the nearest face centroid (itself a point on its face) if its bounding sphere about its
+        centroid reaches that far; only those candidates get the exact point-triangle test."""
+        with self._lock:
+            if self._spheres is None:
+                tri = self.V[self.F]
+                cen = tri.mean(1)
+                self._spheres = cen, np.sqrt(((tri - cen[:, None]) ** 2).sum(2)).max(1)
+        cen, radius = self._spheres
+        out_i = np.empty(len(p), np.int64)
+        out_b = np.empty((len(p), 3))
+        out_d = np.empty(len(p))
+        for k, q in enumerate(p):  # a few points (ray misses)
+            dc = np.sqrt(_dot(cen - q, cen - q))
+            cand = np.flatnonzero(dc - radius <= dc.min())
+            b, d = _closest_on_triangles(np.broadcast_to(q, (len(cand), 3)), self.V[self.F[cand]])
+            j = int(np.argmin(d))
+            out_i[k], out_b[k], out_d[k] = cand[j], b[j], d[j]
+        return (out_i, out_b, out_d) if with_distance else (out_i, out_b)
+
+    def rays(self, p: np.ndarray, n: np.ndarray, cage: float):
+        """First hit of the rays from p + cage n along -n within 2 cage: (face or -1, barycentrics)."""
+        o = (p + cage * n).astype(np.float32)
+        out = self.scene.run(o, (-n).astype(np.float32), dists=np.full(len(p), 2 * cage, np.float32), output=1)
+        i = np.asarray(out["primID"], np.int64)
+        b = np.empty((len(p), 3))
+        b[:, 1] = out["u"]
+        b[:, 2] = out["v"]
+        b[:, 0] = 1.0 - b[:, 1] - b[:, 2]
+        return i, b
+
+    def interpolate(self, i: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(k, S) values at barycentrics b of source faces i."""
+        f = np.take(self.F, i, axis=0)
+        out = np.take(self.values, f[:, 0], axis=0) * b[:, 0:1]
+        out += np.take(self.values, f[:, 1], axis=0) * b[:, 1:2]
+        out += np.take(self.values, f[:, 2], axis=0) * b[:, 2:3]
+        return out
+
+    def default_cage(self, low: Mesh) -> float:
+        """CAGE_FACTOR × the largest distance of low's vertices and face centroids to the source."""
+        v = np.asarray(low.vertices, np.float64) - self.origin
+        q = np.vstack([v, v[low.faces].mean(1)])
+        _, _, d = self.closest(q, with_distance=True)
+        return max(CAGE_FACTOR * float(d.max()), MIN_CAGE_REL * low.bbox_diagonal)
+
+
+def _closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest points of p (k, 3) on triangles tri (k, 3, 3): (barycentrics (k, 3), distances
+    (k,)).  Ericson's region tests (Real-Time Collision Detection, 5.1.5), vectorized."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    ab, ac = b - a, c - a
+    ap, bp, cp = p - a, p - b, p - c
+    d1, d2 = _dot(ab, ap), _dot(ac, ap)
+    d3, d4 = _dot(ab, bp), _dot(ac, bp)
+    d5, d6 = _dot(ab, cp), _dot(ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        den = va + vb + vc
+        out = np.stack([va / den, vb / den, vc / den], 1)  # inside the face
+        regions = [  # lowest priority first: the vertex regions win
+            ((va <= 0) & (d4 >= d3) & (d5 >= d6), _edge((d4 - d3) / ((d4 - d3) + (d5 - d6)), 1, 2)),
+            ((vb <= 0) & (d2 >= 0) & (d6 <= 0), _edge(d2 / (d2 - d6), 0, 2)),
+            ((d6 >= 0) & (d5 <= d6), _edge(np.ones_like(d1), 0, 2)),
+            ((vc <= 0) & (d1 >= 0) & (d3 <= 0), _edge(d1 / (d1 - d3), 0, 1)),
+            ((d3 >= 0) & (d4 <= d3), _edge(np.ones_like(d1), 0, 1)),
+            ((d1 <= 0) & (d2 <= 0), _edge(np.zeros_like(d1), 0, 1)),
+        ]
+    for cond, bary in regions:
+        out = np.where(cond[:, None], bary, out)
+    out = np.where(np.isfinite(out).all(1, keepdims=True), out, [1.0, 0.0, 0.0])  # degenerate face
+    q = out[:, 0:1] * a + out[:, 1:2] * b + out[:, 2:3] * c
+    return out, np.sqrt(_dot(p - q, p - q))
+
+
+def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    return np.einsum("ij,ij->i", x, y)
+
+
+def _edge(t: np.ndarray, j0: int, j1: int) -> np.ndarray:
+    """Barycentrics (1 - t) at corner j0 and t at corner j1."""
+    out = np.zeros((len(t), 3))
+    out[:, j0] = 1.0 - t
+    out[:, j1] = t
+    return out
+
+
+def lookup(lowt: LowTables, src: Source, faces, u, v, transfer: str, cage: float, fallback: bool = True):
+    """Source values at the samples (faces, u, v): (values (k, S), found (k,) bool, ray hits,
+    misses).  Rays that miss get the closest point (fallback) or are marked not found."""
+    k = len(faces)
+    out = np.zeros((k, src.values.shape[1]))
+    found = np.ones(k, bool)
+    if k == 0:
+        return out, found, 0, 0
+    if transfer == "ray":
+        src.scene  # build before the threads start
+    else:
+        src._structures()
+    missed = []
+
+    def run(s: slice):
+        p, n = lowt.points(faces[s], u[s], v[s])
+        if transfer == "closest":
+            out[s] = src.interpolate(*src.closest(p))
+            return
+        i, b = src.rays(p, n, cage)
+        miss = i < 0
+        if miss.any():
+            missed.append((s.start + np.flatnonzero(miss), p[miss]))
+            i[miss], b[miss] = 0, 0.0
+        out[s] = src.interpolate(i, b)
+
+    slices = [slice(a, min(a + _CHUNK, k)) for a in range(0, k, _CHUNK)]
+    if len(slices) == 1:
+        run(slices[0])
+    else:
+        with ThreadPoolExecutor(_THREADS) as ex:
+            list(ex.map(run, slices))
+    if not missed:
+        return out, found, (k if transfer == "ray" else 0), 0
+    missed.sort(key=lambda m: int(m[0][0]))  # threads finish in any order
+    idx = np.concatenate([m[0] for m in missed])
+    if fallback:  # all misses at once: brute force when few, else one AABB tree
+        out[idx] = src.interpolate(*src.closest(np.concatenate([m[1] for m in missed])))
+    else:
+        found[idx] = False
+    return out, found, k - len(idx), len(idx)
+
