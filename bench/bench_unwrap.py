@@ -11,7 +11,7 @@ LeePerrySmith head (17.7k faces) when the corpus is there, and a 5k-face analyti
 * ``xatlas direct``: ``xatlas.Atlas`` in-process on the raw float32 positions in metres with
   ``PackOptions(resolution, padding)``, which is what calling the peer without this module gives.
 
-Quality is measured the same way for both (:func:`cdrf_bake.geometry.unwrap.check_uvs` on the atlas's own
+Quality is measured the same way for both (:func:`cdrf_bake.geometry.uvcheck.check_uvs` on the atlas's own
 square grid max(width, height), Sander L2 stretch on the metre positions).  "time ratio" is the
 unwrap time over the direct time: the cost of normalisation, predictor, isolation and re-packing
 ("in xatlas s" is the wall time of unwrap's xatlas workers, "packs" its packing runs).
@@ -37,7 +37,8 @@ from cdrf_bake.core.isolate import run_isolated  # noqa: E402
 from cdrf_bake.core.mesh import Mesh
 from cdrf_bake.geometry.repair import load_and_repair  # noqa: E402
 from cdrf_bake.geometry.simplify import SimplifyOptions, simplify  # noqa: E402
-from cdrf_bake.geometry.unwrap import UnwrapOptions, _xatlas_chart, check_uvs, stretch, unwrap  # noqa: E402
+from cdrf_bake.geometry.unwrap import UnwrapOptions, _xatlas_chart, unwrap  # noqa: E402
+from cdrf_bake.geometry.uvcheck import check_uvs, stretch  # noqa: E402
 
 CORPUS = ROOT.parent / "shared" / "corpus"
 

@@ -15,7 +15,8 @@ from cdrf_bake.core.errors import InputError, NativeCrash
 from cdrf_bake.core.isolate import run_isolated
 from cdrf_bake.core.mesh import Mesh
 from cdrf_bake.geometry.repair import load_and_repair
-from cdrf_bake.geometry.unwrap import UnwrapOptions, check_uvs, coverage, planar_region, stretch, unwrap
+from cdrf_bake.geometry.unwrap import UnwrapOptions, planar_region, unwrap
+from cdrf_bake.geometry.uvcheck import _signed_area2, check_uvs, coverage, stretch, uv_islands
 
 # trimesh, scipy.spatial and surfaces are imported inside the tests: the crash-injecting workers
 # below import this module, and that should cost them milliseconds, not seconds.
@@ -113,7 +114,7 @@ def test_metre_scale_5mm_sphere_is_normalised_past_the_flt_epsilon_trap():
     raw = run_isolated(uw._xatlas_chart, v.astype(np.float32), f.astype(np.uint32), {}, {},
                        stage="unwrap", library="xatlas")
     raw_uv = raw["uvs"][raw["indices"]].astype(np.float64)
-    lost = ~(np.abs(uw._signed_area2(raw_uv)) > 0)  # zero or NaN UV area
+    lost = ~(np.abs(_signed_area2(raw_uv)) > 0)  # zero or NaN UV area
     q = v[f]
     below = 0.5 * np.linalg.norm(np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]), axis=1) <= 1.1920929e-7
     assert below.mean() > 0.9 and lost.mean() > 0.9, (below.mean(), lost.mean())
@@ -131,7 +132,7 @@ def test_fixed_texels_per_unit_gives_that_density():
     assert_valid_atlas(mesh, result)
     uv = result.mesh.corner_uv * 1024
     q = mesh.vertices[mesh.faces]
-    uv_area = 0.5 * np.abs(uw._signed_area2(uv)).sum()
+    uv_area = 0.5 * np.abs(_signed_area2(uv)).sum()
     area = 0.5 * np.linalg.norm(np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]), axis=1).sum()
     assert np.sqrt(uv_area / area) == pytest.approx(150.0, rel=0.02)  # texels per metre
 
@@ -228,7 +229,7 @@ def test_keep_reuses_valid_uvs_as_they_are(spot):
 
 
 def _islands_moved_onto_each_other(mesh):
-    _, label = uw.uv_islands(mesh.faces, mesh.corner_uv)
+    _, label = uv_islands(mesh.faces, mesh.corner_uv)
     big, second = np.argsort(np.bincount(label))[-2:]
     uv = mesh.corner_uv.copy()
     uv[label == big] += uv[label == second].reshape(-1, 2).mean(0) - uv[label == big].reshape(-1, 2).mean(0)

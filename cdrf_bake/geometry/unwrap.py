@@ -24,19 +24,15 @@ module adds is measured in ``docs/design/bake-research.md`` ("Unwrap"):
   corpus meshes).  Faces covering a texel twice on a grid OVERLAP_FINE times finer than the atlas
   are detached into charts of their own (a UV-mesh material each) and re-packed, a second round
   on the final grid if any remain: 0 overlaps on every mesh measured.
-* ``method="keep"`` reuses the input's corner UVs when :func:`check_uvs` finds them bakeable
-  (texels outside [0,1]², overlapping texels and flipped faces within the tolerances, some texel
-  covered), else unwraps with xatlas and says why in a warning.  Kept UVs are returned as they
-  are, so they may reach outside [0,1] within that tolerance (with a warning).
+* ``method="keep"`` reuses the input's corner UVs when :func:`~cdrf_bake.geometry.uvcheck.check_uvs`
+  finds them bakeable (texels outside [0,1]², overlapping texels and flipped faces within the
+  tolerances, some texel covered), else unwraps with xatlas and says why in a warning.  Kept UVs
+  are returned as they are, so they may reach outside [0,1] within that tolerance (with a warning).
 
-Conventions: UVs per face corner, origin at the bottom left, every xatlas uv in [0,1]; texel (i, j)
-of the resolution² grid (row i from the bottom here) has its centre at ((j + 0.5)/R, (i + 0.5)/R).
-Coverage is decided at texel centres with exact integer edge functions and a tie rule, so two
-triangles sharing an edge never both claim a texel: an overlap count is a real overlap.  Stretch is
-Sander et al. 2001 (L2 and L-infinity over faces) measured on the input positions in metres,
-normalised so that a map with uniform texel density scores 1.  Output is byte-identical across
-runs (xatlas is deterministic given the same float32 input, which normalisation and the seeded
-jitter make sure of).
+Conventions: UVs per face corner, origin at the bottom left, every xatlas uv in [0,1].  Coverage,
+overlaps and stretch are measured by :mod:`cdrf_bake.geometry.uvcheck` (its docstring has the
+texel grid and the tie rule).  Output is byte-identical across runs (xatlas is deterministic
+given the same float32 input, which normalisation and the seeded jitter make sure of).
 """
 
 from __future__ import annotations
@@ -52,9 +48,10 @@ import numpy as np
 
 from cdrf_bake.core.errors import DependencyError, InputError, NativeCrash, warning
 from cdrf_bake.core.mesh import Mesh
+from cdrf_bake.geometry.uvcheck import MAX_RESOLUTION, UVReport, check_uvs, coverage, edge_face_pairs, stretch
 
 METHODS = ("xatlas", "keep")
-MIN_RESOLUTION, MAX_RESOLUTION = 16, 16384
+MIN_RESOLUTION = 16
 # xatlas joins faces into one planar chart across edges with 1 - dot(n0, n1) below this.
 PLANAR_EPS = 1e-4
 # The predictor fires when such a region has this many faces and spans this many degrees of
@@ -68,7 +65,6 @@ MAX_FINE_GRID = 4096   # ... up to this many texels a side (memory: 3 int32 imag
 FIT_SHRINK = 0.97      # density factor per re-pack try until one atlas holds every chart
 FIT_TRIES = 40
 REPAIR_ROUNDS = 2
-SUB_BITS = 8           # sub-texel fixed-point bits of the coverage rasterizer
 _CRASH_HINT = "try --target-faces lower (a coarser mesh), or --uv keep with UVs of your own"
 
 
@@ -151,64 +147,6 @@ class UnwrapOptions:
 _CHART_FLOATS = ("max_chart_area", "max_boundary_length", "normal_deviation_weight",
                  "roundness_weight", "straightness_weight", "normal_seam_weight",
                  "texture_seam_weight", "max_cost")
-
-
-@dataclass(frozen=True)
-class UVReport:
-    """What :func:`check_uvs` measured on a mesh's corner UVs at a resolution² texel grid."""
-
-    resolution: int
-    faces: int
-    islands: int              # connected across edges whose two corners share their UVs
-    mirrored_islands: int     # area-weighted UV orientation opposite to the 3D winding
-    flipped_faces: int        # faces whose UV orientation is against their island's
-    degenerate_faces: int     # zero UV area (they receive no texel)
-    out_of_range_faces: int   # a corner outside [0, 1]
-    outside_texels: int       # texel centres covered beyond [0, 1]² (the grid continued)
-    nonfinite_faces: int
-    covered_texels: int       # texel centres inside at least one face
-    overlap_texels: int       # texel centres inside two or more faces
-    overlap_faces: int        # faces covering an overlap texel
-    max_layers: int
-    seconds: float
-
-    @property
-    def utilization(self) -> float:
-        """Fraction of the resolution² texels covered."""
-        return self.covered_texels / self.resolution ** 2
-
-    def problems(self, overlap_tolerance: float = 1e-3, flipped_tolerance: float = 1e-3,
-                 outside_tolerance: float = 1e-2) -> list[str]:
-        """Why these UVs cannot be baked into (empty when they can), in words for a warning.
-
-        overlap_tolerance: fraction of the covered texels allowed to be covered twice;
-        outside_tolerance: to lie outside [0,1]² (a texture holds nothing there: clamped
-        sampling reads the edge texel); flipped_tolerance: fraction of faces allowed flipped.
-        """
-        grid = f"{self.resolution}²"
-        if self.nonfinite_faces:
-            return [f"{self.nonfinite_faces} faces have NaN or infinite UVs"]
-        if self.covered_texels == 0:
-            return [f"the UVs cover no texel of {grid}"]
-        out = []
-        pct = lambda k: f"{100 * k / self.covered_texels:.2g} % of those covered"  # noqa: E731
-        if self.outside_texels > outside_tolerance * self.covered_texels:
-            out.append(f"{self.out_of_range_faces} faces reach outside the [0,1] UV square "
-                       f"({self.outside_texels} texels of the {grid} grid continued, "
-                       f"{pct(self.outside_texels)}, tolerance {100 * outside_tolerance:.2g} %)")
-        if self.overlap_texels > overlap_tolerance * self.covered_texels:
-            out.append(f"the UVs overlap on {self.overlap_texels} texels of {grid} "
-                       f"({pct(self.overlap_texels)}, tolerance {100 * overlap_tolerance:.2g} %)")
-        if self.flipped_faces > flipped_tolerance * self.faces:
-            out.append(f"{self.flipped_faces} faces are flipped against their UV island "
-                       f"({100 * self.flipped_faces / self.faces:.2g} %, tolerance "
-                       f"{100 * flipped_tolerance:.2g} %)")
-        return out
-
-    def as_dict(self) -> dict:
-        d = asdict(self)
-        d["utilization"] = self.utilization
-        return d
 
 
 @dataclass(frozen=True)
@@ -477,7 +415,7 @@ def planar_region(positions: np.ndarray, faces: np.ndarray) -> tuple[int, float]
     n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     length = np.linalg.norm(n, axis=1, keepdims=True)
     n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-    a, b = _edge_face_pairs(f)
+    a, b = edge_face_pairs(f)
     close = 1.0 - (n[a] * n[b]).sum(1) < PLANAR_EPS
     graph = coo_matrix((np.ones(int(close.sum())), (a[close], b[close])), shape=(m, m))
     _, label = connected_components(graph, directed=False)
@@ -489,17 +427,6 @@ def planar_region(positions: np.ndarray, faces: np.ndarray) -> tuple[int, float]
         return int(sizes[big]), 180.0
     cos = normals @ (mean / np.linalg.norm(mean))
     return int(sizes[big]), float(np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0))))
-
-
-def _edge_face_pairs(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pairs of faces (a, b) that are consecutive around a shared undirected edge."""
-    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    fid = np.tile(np.arange(len(f)), 3)
-    key = e[:, 0] * (int(f.max()) + 1) + e[:, 1]
-    order = np.argsort(key, kind="stable")
-    ks, fs = key[order], fid[order]
-    same = ks[1:] == ks[:-1]
-    return fs[:-1][same], fs[1:][same]
 
 
 # --- xatlas workers (run in the isolated process) ---------------------------------------
@@ -568,144 +495,6 @@ def _xatlas_repack(texel_uv: np.ndarray, indices: np.ndarray, detach: np.ndarray
             "width": int(atlas.width), "height": int(atlas.height),
             "atlas_count": int(atlas.atlas_count), "chart_count": int(atlas.chart_count),
             "packs": tries, "texels_per_unit": tpu}
-
-
-# --- UV checks and quality ------------------------------------------------------------------
-
-def check_uvs(mesh: Mesh, resolution: int) -> UVReport:
-    """Validity of ``mesh.corner_uv`` for baking into a resolution² texture (see UVReport).
-
-    Exact at texel centres (integer edge functions, SUB_BITS sub-texel bits, a tie rule).
-    Raises InputError when the mesh has no corner UVs or the resolution is not an integer >= 1.
-    """
-    t0 = time.perf_counter()
-    if mesh.corner_uv is None:
-        raise InputError("check_uvs: the mesh has no UVs")
-    if not (_is_int(resolution) and 1 <= resolution <= MAX_RESOLUTION):
-        raise InputError(f"--texture-size must be an integer in [1, {MAX_RESOLUTION}] (got {resolution!r})")
-    uv = np.asarray(mesh.corner_uv, np.float64)
-    faces = np.asarray(mesh.faces, np.int64)
-    finite = np.isfinite(uv).all(axis=(1, 2))
-    a2 = np.where(finite, _signed_area2(np.where(finite[:, None, None], uv, 0.0)), 0.0)
-    counts, over, outside = coverage(uv, resolution)
-    n_isl, label = uv_islands(faces, uv)
-    island_sign = np.sign(np.bincount(label, weights=a2, minlength=n_isl))
-    flipped = (np.sign(a2) != island_sign[label]) & (a2 != 0)
-    return UVReport(
-        resolution=int(resolution), faces=len(faces), islands=int(n_isl),
-        mirrored_islands=int((island_sign < 0).sum()), flipped_faces=int(flipped.sum()),
-        degenerate_faces=int((finite & (a2 == 0)).sum()),
-        out_of_range_faces=int((finite & ((uv < 0) | (uv > 1)).any(axis=(1, 2))).sum()),
-        outside_texels=int(outside), nonfinite_faces=int((~finite).sum()),
-        covered_texels=int((counts > 0).sum()),
-        overlap_texels=int((counts > 1).sum()), overlap_faces=int(over.sum()),
-        max_layers=int(counts.max()) if counts.size else 0, seconds=time.perf_counter() - t0)
-
-
-def coverage(corner_uv: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """Texel-centre coverage of UV triangles on an n x n grid over [0, 1]².
-
-    corner_uv: (m, 3, 2).  Returns counts (n * n,) int32 (row-major from the bottom row) and
-    over (m,) bool: faces that cover a texel another face covers too, and outside: texel centres
-    of the same grid continued beyond [0, 1]² that faces cover there.  Orientation does not
-    matter; zero-area and non-finite faces cover nothing.  Each triangle is cut into one span per
-    texel row, its ends solved exactly from the integer edge functions; spans are summed with a
-    difference image, so the cost is rows + n², not covered texels.
-    """
-    S = 1 << SUB_BITS
-    half = S // 2
-    uv = np.asarray(corner_uv, np.float64)
-    m = len(uv)
-    finite = np.isfinite(uv).all(axis=(1, 2))
-    P = np.rint(np.clip(np.where(finite[:, None, None], uv, 0.0), -1.0, 2.0) * (n * S)).astype(np.int64)
-    a2 = _signed_area2(P)
-    neg = a2 < 0
-    P[neg, 1], P[neg, 2] = P[neg, 2].copy(), P[neg, 1].copy()  # every triangle counter-clockwise
-    lo, hi = P.min(axis=1), P.max(axis=1)
-    i0 = -((half - lo) // S)                                     # first centre >= lo
-    i1 = (hi - half) // S                                        # last centre <= hi
-    rows = np.where(finite & (a2 != 0) & (i1[:, 0] >= i0[:, 0]), np.maximum(i1[:, 1] - i0[:, 1] + 1, 0), 0)
-    tri = np.repeat(np.arange(m), rows)
-    py = i0[tri, 1] + np.arange(len(tri)) - np.repeat(np.cumsum(rows) - rows, rows)
-    cy = py * S + half
-    x0, x1 = i0[tri, 0], i1[tri, 0]
-    empty = np.zeros(len(tri), bool)
-    for k in range(3):  # inside: e_k(px) = A px + B >= 1 - tie for each edge (integers)
-        ax, ay = P[tri, k, 0], P[tri, k, 1]
-        dx, dy = P[tri, (k + 1) % 3, 0] - ax, P[tri, (k + 1) % 3, 1] - ay
-        tie = (dy < 0) | ((dy == 0) & (dx > 0))  # exactly one of a->b, b->a owns a centre on it
-        A = -dy * S
-        C = 1 - tie - (dx * (cy - ay) - dy * (half - ax))  # A px >= C
-        safe = np.where(A == 0, 1, A)
-        x0 = np.where(A > 0, np.maximum(x0, -((-C) // safe)), x0)
-        x1 = np.where(A < 0, np.minimum(x1, C // safe), x1)
-        empty |= (A == 0) & (C > 0)
-    keep = ~empty & (x1 >= x0)
-    total = int((x1 - x0 + 1)[keep].sum())
-    x0, x1 = np.maximum(x0, 0), np.minimum(x1, n - 1)  # the part inside the unit square
-    keep &= (x1 >= x0) & (py >= 0) & (py < n)
-    tri, py, x0, x1 = tri[keep], py[keep], x0[keep], x1[keep]
-    outside = total - int((x1 - x0 + 1).sum())
-    diff = np.zeros((n, n + 1), np.int32)
-    np.add.at(diff, (py, x0), 1)
-    np.add.at(diff, (py, x1 + 1), -1)
-    counts = np.cumsum(diff, axis=1, dtype=np.int32)[:, :n]
-    del diff
-    twice = np.zeros((n, n + 1), np.int32)  # twice[y, j]: texels covered twice in row y before j
-    np.cumsum(counts > 1, axis=1, dtype=np.int32, out=twice[:, 1:])
-    over = np.zeros(m, bool)
-    over[tri[twice[py, x1 + 1] > twice[py, x0]]] = True
-    return counts.reshape(-1), over, outside
-
-
-def uv_islands(faces: np.ndarray, corner_uv: np.ndarray) -> tuple[int, np.ndarray]:
-    """UV islands: faces connected across edges whose two corners carry the same vertex and UV.
-
-    Returns (count, label (m,) int).
-    """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    f = np.asarray(faces, np.int64)
-    m = len(f)
-    key = np.column_stack([f.reshape(-1).astype(np.float64),
-                           np.asarray(corner_uv, np.float64).reshape(-1, 2)])
-    _, cid = np.unique(key, axis=0, return_inverse=True)
-    a, b = _edge_face_pairs(cid.reshape(m, 3))
-    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(m, m))
-    return connected_components(graph, directed=False)
-
-
-def stretch(vertices: np.ndarray, faces: np.ndarray, corner_uv: np.ndarray) -> tuple[float, float]:
-    """Sander et al. 2001 stretch (L2, L-infinity) of a corner UV map; 1 is a uniform density.
-
-    The map is scaled so that total UV area equals total surface area first, so the units of
-    positions and UVs do not matter.  Faces of zero UV or zero 3D area are left out.
-    """
-    q = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)]
-    uv = np.asarray(corner_uv, np.float64)
-    s, t = uv[..., 0], uv[..., 1]
-    A = 0.5 * _signed_area2(uv)
-    a3 = 0.5 * np.linalg.norm(np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]), axis=1)
-    ok = (A != 0) & (a3 > 0) & np.isfinite(A)
-    if not ok.any():
-        return math.inf, math.inf
-    q, s, t, A, a3 = q[ok], s[ok], t[ok], A[ok], a3[ok]
-    Ss = (q[:, 0] * (t[:, 1] - t[:, 2])[:, None] + q[:, 1] * (t[:, 2] - t[:, 0])[:, None]
-          + q[:, 2] * (t[:, 0] - t[:, 1])[:, None]) / (2 * A)[:, None]
-    St = (q[:, 0] * (s[:, 2] - s[:, 1])[:, None] + q[:, 1] * (s[:, 0] - s[:, 2])[:, None]
-          + q[:, 2] * (s[:, 1] - s[:, 0])[:, None]) / (2 * A)[:, None]
-    a, b, c = (Ss * Ss).sum(1), (Ss * St).sum(1), (St * St).sum(1)
-    big = np.sqrt(np.maximum((a + c + np.sqrt(np.maximum((a - c) ** 2 + 4 * b * b, 0))) / 2, 0))
-    norm2 = np.abs(A).sum() / a3.sum()  # (uv length per surface length)² overall
-    l2 = math.sqrt(float(((a + c) / 2 * a3).sum() / a3.sum() * norm2))
-    return l2, float(big.max() * math.sqrt(norm2))
-
-
-def _signed_area2(uv: np.ndarray) -> np.ndarray:
-    """Twice the signed area of (m, 3, 2) triangles, positive counter-clockwise."""
-    a, b, c = uv[:, 0], uv[:, 1], uv[:, 2]
-    return (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
 
 
 def _stats(mesh: Mesh, corner_uv: np.ndarray, report: UVReport, method: str, fallback: str,
