@@ -720,9 +720,11 @@ def test_usd_diagnostics_become_warnings_not_stderr_noise(tmp_path, capfd):
 def test_address_space_limit_turns_a_huge_allocation_into_memory_error():
     import resource
 
+    from cdrf_bake.io.mesh_usd import _address_space_limit
+
     before = resource.getrlimit(resource.RLIMIT_AS)
     with pytest.raises(MemoryError):
-        with R._address_space_limit(1 << 30):
+        with _address_space_limit(1 << 30):
             np.empty(8 << 30, dtype=np.uint8)  # empty: touches no page even if the cap failed
     assert resource.getrlimit(resource.RLIMIT_AS) == before
 

@@ -1,0 +1,116 @@
+"""What a mesh reader returns (``RawMesh``: geometry in file units plus what the reader learned)
+and the boundary every reader puts around its library: one InputError line naming the file for
+whatever the library raises, its log and Python warnings collected as sentences, and the rule for
+UVs over several parts (every part has them, or the mesh has none).
+
+The readers are :mod:`~cdrf_bake.io.mesh_trimesh` (OBJ, PLY, STL, OFF), :mod:`~cdrf_bake.io.mesh_gltf`
+(glTF/GLB) and :mod:`~cdrf_bake.io.mesh_usd` (USD); :func:`cdrf_bake.io.meshes.load` picks one by
+the file's extension and turns its RawMesh into a validated Mesh in metres.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cdrf_bake.core.errors import CdrfError, InputError, warning
+
+
+@dataclass
+class RawMesh:
+    """What a reader returns: geometry in file units plus what it learned."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    corner_uv: np.ndarray | None
+    metres_per_unit: float | None = None  # None: unitless, LoadOptions.units decides
+    source_units: str | None = None
+    file_vertices: int | None = None
+    file_faces: int | None = None
+    polygons_triangulated: int | None = None
+    primitives: int = 1
+    nodes: int = 0
+    points_only: int = 0  # vertices in point-cloud geometry (to explain "no faces")
+    up_axis: str | None = None
+    warnings: list = field(default_factory=list)
+
+
+def unique(items: list[str]) -> list[str]:
+    """``items`` without repeats, in first-seen order."""
+    return list(dict.fromkeys(items))
+
+
+@contextlib.contextmanager
+def library_errors(path: Path, fmt: str):
+    """Turn whatever a library raises into one InputError line naming the file."""
+    try:
+        yield
+    except CdrfError:
+        raise
+    except MemoryError:
+        raise InputError(f"{path}: out of memory reading it as {fmt.upper()} (corrupt counts?)", code="E102") from None
+    except FileNotFoundError as e:
+        raise InputError(f"{path}: cannot read as {fmt.upper()}: a file it refers to is missing "
+                         f"({e.filename or e})", code="E102") from None
+    except IndexError as e:
+        raise InputError(f"{path}: cannot read as {fmt.upper()}: an index is out of range ({first_line(e)})", code="E102") from None
+    except Exception as e:  # noqa: BLE001 - the libraries raise anything at all
+        why = first_line(e)
+        if "bad_alloc" in why:
+            why = "it asks for more memory than the file can hold (corrupt array sizes?)"
+        raise InputError(f"{path}: cannot read as {fmt.upper()}: {why}", code="E102") from None
+
+
+def first_line(e: BaseException) -> str:
+    """``Type: first line of the message`` of a library's exception, for an InputError."""
+    try:
+        text = str(e).strip()
+    except Exception:  # noqa: BLE001 - pxr fails to decode messages quoting binary garbage
+        text = "(the library's message is not readable text)"
+    # pxr wraps the useful sentence as "Error in 'fn' at line N in file F : 'message'"
+    if text.startswith("Error in ") and " : '" in text:
+        text = text.split("\n\tError in ")[0].split(" : '", 1)[1].rstrip().rstrip("'")
+        text = " ".join(text.split())
+    line = text.splitlines()[0] if text else ""
+    return f"{type(e).__name__}: {line}" if line else type(e).__name__
+
+
+class _Collect(logging.Handler):
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
+
+
+@contextlib.contextmanager
+def captured(messages: list):
+    """Collect trimesh's log warnings and Python warnings into ``messages``."""
+    logger = logging.getLogger("trimesh")
+    handler = _Collect()
+    logger.addHandler(handler)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            yield
+    finally:
+        logger.removeHandler(handler)
+        messages += handler.messages + [str(w.message) for w in caught]
+
+
+def merge_uvs(uvs: list, faces: list, warns: list) -> np.ndarray | None:
+    """Corner UVs of all parts, or None (with a warning) unless every part has them."""
+    have = [u is not None for u, f in zip(uvs, faces) if len(f)]
+    if not have or not any(have):
+        return None
+    if not all(have):
+        warns.append(warning("W103", f"only {sum(have)} of {len(have)} primitives have UVs: UVs dropped "
+                             "(the unwrap stage makes a complete set)"))
+        return None
+    return np.concatenate([u for u, f in zip(uvs, faces) if len(f)])

@@ -1,0 +1,107 @@
+"""OBJ, PLY, STL and OFF through trimesh, and the scene flattening the glTF reader shares.
+
+A trimesh Scene is flattened into one RawMesh: every mesh instance with its world transform (a
+mirroring transform flips the winding), point clouds and curves skipped with a warning, corner
+UVs where trimesh found them.  The file's own vertex and polygon counts are read from its text
+or header where that is cheap.  Lengths stay in file units (these formats carry none).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from cdrf_bake.core.errors import InputError, warning
+from cdrf_bake.io.mesh_raw import RawMesh, captured, library_errors, merge_uvs
+
+
+def read_trimesh(path: Path, fmt: str, head: bytes) -> RawMesh:
+    """An OBJ, PLY, STL or OFF file (``fmt``); ``head`` is its first bytes."""
+    import trimesh
+
+    notes: list[str] = []
+    kwargs = {"skip_materials": True} if fmt == "obj" else {}
+    with library_errors(path, fmt), captured(notes):
+        scene = trimesh.load_scene(str(path), file_type=fmt, process=False, **kwargs)
+    raw = flatten_scene(path, scene)
+    raw.warnings += [warning("W104", f"trimesh: {n}") for n in notes]
+    raw.file_vertices, raw.file_faces, raw.polygons_triangulated = _file_counts(path, fmt, head, len(raw.faces))
+    raw.nodes = 0
+    return raw
+
+
+_OBJ_NGON = re.compile(rb"^f[ \t]+\S+[ \t]+\S+[ \t]+\S+[ \t]+[^\s#]", re.M)
+
+
+def _file_counts(path: Path, fmt: str, head: bytes, triangles: int):
+    """(vertices, polygons, polygons with > 3 corners) as the file states them, where cheap."""
+    if fmt == "obj":
+        data = b"\n" + path.read_bytes()
+        nv, nf = data.count(b"\nv ") + data.count(b"\nv\t"), data.count(b"\nf ") + data.count(b"\nf\t")
+        ngons = 0 if nf == triangles else len(_OBJ_NGON.findall(data))
+        return nv, nf, ngons
+    if fmt == "stl":  # a triangle soup: three vertices per triangle
+        return 3 * triangles, triangles, 0
+    counts = None
+    if fmt == "ply":
+        text = head.split(b"end_header")[0].decode("latin-1")
+        nv = re.search(r"element\s+vertex\s+(\d+)", text)
+        nf = re.search(r"element\s+face\s+(\d+)", text)
+        if nv and nf:
+            counts = int(nv.group(1)), int(nf.group(1))
+    elif fmt == "off":
+        lines = [ln.split("#")[0].split() for ln in head.decode("latin-1").splitlines()]
+        lines = [ln for ln in lines if ln]
+        if lines and lines[0][0].endswith("OFF"):
+            nums = lines[0][1:] if len(lines[0]) > 1 else (lines[1] if len(lines) > 1 else [])
+            if len(nums) >= 2 and all(n.isdigit() for n in nums[:2]):
+                counts = int(nums[0]), int(nums[1])
+    if counts is None:
+        return None, None, None
+    # all-triangle files triangulate to themselves; otherwise the count is unknown
+    return counts[0], counts[1], 0 if counts[1] == triangles else None
+
+
+def flatten_scene(path: Path, scene) -> RawMesh:
+    """Concatenate every mesh instance of a trimesh Scene with its world transform."""
+    import trimesh
+
+    verts, faces, uvs = [], [], []
+    points = skipped = offset = 0
+    for node in scene.graph.nodes_geometry:
+        transform, name = scene.graph[node]
+        g = scene.geometry[name]
+        if isinstance(g, trimesh.PointCloud):
+            points += len(g.vertices)
+            continue
+        if not isinstance(g, trimesh.Trimesh):
+            skipped += 1
+            continue
+        v = np.asarray(g.vertices, dtype=np.float64)
+        f = np.asarray(g.faces, dtype=np.int64).reshape(-1, 3)
+        if len(f) and (f.min() < 0 or f.max() >= len(v)):  # checked per part: offsets would hide it
+            raise InputError(f"{path}: {name}: faces index vertices outside 0..{len(v) - 1}", code="E102")
+        t = np.asarray(transform, dtype=np.float64)
+        if not np.allclose(t, np.eye(4)):
+            v = v @ t[:3, :3].T + t[:3, 3]
+            if np.linalg.det(t[:3, :3]) < 0:
+                f = f[:, [0, 2, 1]]  # a mirroring transform turns the winding inside out
+        uv = getattr(g.visual, "uv", None) if g.visual is not None else None
+        uv = None if uv is None else np.asarray(uv, dtype=np.float64)
+        has_uv = uv is not None and uv.ndim == 2 and uv.shape[1] >= 2 and len(uv) == len(v) > 0
+        uvs.append(uv[:, :2][f] if has_uv else None)
+        verts.append(v)
+        faces.append(f + offset)
+        offset += len(v)
+    warns = []
+    if skipped:
+        warns.append(warning("W102", f"skipped {skipped} line or curve geometries (only surfaces are read)"))
+    if points and faces:
+        warns.append(warning("W102", f"skipped {points} point-cloud vertices (only surfaces are read)"))
+    corner_uv = merge_uvs(uvs, faces, warns)
+    if not verts:
+        return RawMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), None, points_only=points, warnings=warns)
+    return RawMesh(np.concatenate(verts), np.concatenate(faces), corner_uv,
+                primitives=len(verts), nodes=len(scene.graph.nodes), points_only=points, warnings=warns)
