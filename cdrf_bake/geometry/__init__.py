@@ -1,3 +1,4 @@
 """Geometry on meshes in metres: repair, simplify (with a measured Hausdorff error), multiscale
-curvature, xatlas unwrap and the texture bake (rasterize, high -> low transfer, padding).
+curvature, xatlas unwrap (unwrap) and its UV checks (uvcheck), and the texture bake (bake, the
+recipe: raster for the sample grid, transfer for the high -> low lookup, padding for ring and pad).
 """
