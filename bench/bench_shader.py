@@ -22,7 +22,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import describe, load  # noqa: E402
-from cdrf_bake.render import preview  # noqa: E402
+from cdrf_bake.core.gl import gl_context  # noqa: E402
+from cdrf_bake.render import reference  # noqa: E402
 from cdrf_bake.model.shaders import ShaderOptions, generate  # noqa: E402
 from cdrf_bake.model.lut import LutOptions, bake_generic  # noqa: E402
 from cdrf_bake.model.cdrf import reflectance  # noqa: E402
@@ -36,7 +37,7 @@ def main() -> None:
     print(f"[{load()}]", flush=True)
     lut = bake_generic(LutOptions(), measure=False)
     snippet = generate(ShaderOptions("glsl"), (lut,))
-    ctx = preview.gl_context()
+    ctx = gl_context()
     print(f"renderer: {ctx.info['GL_RENDERER']}; grid {n}x{n}; LUT {lut.width}x{lut.height} {lut.precision}")
     print(f"{'shader':<16}{'ms / frame':>12}{'max abs error':>16}")
     times = {}
@@ -44,7 +45,7 @@ def main() -> None:
         frames = []
         for _ in range(5):
             t0 = time.perf_counter()
-            g = preview.render_grid(snippet, lut, func, (n, n), v_max=3.0)
+            g = reference.render_grid(snippet, lut, func, (n, n), v_max=3.0)
             frames.append(time.perf_counter() - t0)
         exact = reflectance(np.arccos(g.n_dot_l)[None, :], g.v[:, None])
         times[func] = float(np.median(frames))

@@ -3,7 +3,7 @@
     python examples/spheres.py -o spheres.png [--tile 128]
 
 Bakes the generic LUT, renders each sphere with the generated GLSL snippet on
-the headless GL reference renderer (cdrf_bake.render.preview), light from the side,
+the headless GL reference renderer (cdrf_bake.render.reference), light from the side,
 and writes a PNG of 5 x 2 tiles (tile x tile pixels each) tonemapped with
 gamma 2.2.  Every sphere fills its tile the same way (orthographic, framed to
 its radius), so only the curvature differs: light wraps past the terminator on

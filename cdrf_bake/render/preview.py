@@ -1,4 +1,51 @@
-"""The asset preview of ``cdrf-bake preview``: a baked asset drawn Lambert beside CDRF (moderngl, headless EGL)."""
+"""The asset preview of ``cdrf-bake preview`` (the product): a baked asset drawn Lambert beside
+CDRF on a headless GL driver (moderngl, EGL), tonemapped to a PNG or written as a linear EXR.
+
+It reads a baked asset (:class:`cdrf_bake.io.asset.ExportAsset`, e.g. from
+:func:`cdrf_bake.io.gltf.load_asset`) and draws it with the generated GLSL snippet, its
+generic LUT and its curvature texture; :mod:`cdrf_bake.analysis.compare` renders two
+assets with one camera to compare them pixel by pixel.  The shader test harness is
+:mod:`cdrf_bake.render.reference`; both share :mod:`cdrf_bake.render.gl_helpers`.  The
+sources are ``shaders/asset.vert`` and ``shaders/asset.frag``.
+
+Conventions
+-----------
+* World space is the asset's: metres, the input's up axis.  The camera looks
+  along ``view_dir`` at the centre of the asset's bounding sphere (centre =
+  bounding-box midpoint, radius = farthest vertex from it) and frames that
+  sphere grown by ASSET_MARGIN on the panel's shorter axis: orthographic, or
+  perspective with ``fov_deg`` on the shorter axis (the grown sphere's
+  silhouette cone is exactly that wide).  Screen right = view x up, screen up
+  = the asset's up axis made orthogonal to the view (Y or Z; another world
+  axis when looking along it).
+* Pixel (row i, column j) of a pw x h panel, row 0 at the TOP (an ordinary
+  image, unlike the reference renders, whose row 0 is the framebuffer's bottom),
+  has screen coordinates sx = -1 + 2 (j + 0.5) / pw, sy = 1 - 2 (i + 0.5) / h.
+  Its ray is orthographic: eye + sx hx right + sy hy up along forward (hx, hy:
+  half the view in metres); perspective: from eye along forward + sx tx right +
+  sy ty up (tx, ty: tangents of the half fields of view).  ``Camera`` holds these.
+* Shading per fragment: n = the interpolated vertex normal, normalised (and
+  negated on back faces, so open meshes shade from both sides); n.l with the
+  unit ``light_dir`` (from the surface towards the light); the curvature
+  texture sampled bilinearly at the fragment's UV; per channel c
+  sigma_c = sigma0_m[c] |curvature[channel_scale[c]]| and
+  f = cdrf_eval_rgb(lut, n.l, sigma) (shader "lut"), or per channel the
+  texture-free f_c = cdrf_analytic(n.l, sigma_c) (shader "analytic"; its
+  domain is the LUT's, else asset.lut["domain"], else "line").  Lambert is
+  max(n.l, 0).  Radiance is linear, unit light, no tonemap; background 0 with
+  a coverage mask.  No
+  antialiasing: a pixel is covered or not, so every covered value is one
+  fragment's, comparable with a CPU ray cast.
+* UVs are the asset's, bottom-left origin (v = 1 at the top of the UV square).
+  The curvature image (H, W, S) is an ordinary image (row 0 = top of the UV
+  square, v = 1); it is flipped on upload so that texture t = v.
+* ``render_asset(..., camera=c)`` draws with a camera framed elsewhere (e.g.
+  from another low poly of the same object), so that two renders are
+  pixel-aligned (cdrf_bake.analysis.compare).  View direction, projection and field of
+  view are the camera's; the light is opts.light_dir, else the same
+  camera-relative default.  Geometry outside the camera's near / far planes
+  is clipped: make_camera leaves a margin of the framed radius on each side.
+"""
 
 from __future__ import annotations
 
@@ -8,54 +55,9 @@ from typing import NamedTuple
 import numpy as np
 
 from cdrf_bake.core.errors import InputError
-from cdrf_bake.core.errors import ShaderError
-from cdrf_bake.model.lut import Lut
 from cdrf_bake.core.gl import gl_context
-from cdrf_bake.render.reference import lut_texture
-
-
-
-
-
-# --- asset preview -----------------------------------------------------------
-#
-# ``cdrf-bake preview ASSET``: the baked asset (cdrf_bake.io.asset) drawn
-# with the generated GLSL snippet, its generic LUT and its curvature texture.
-#
-# * World space is the asset's: metres, the input's up axis.  The camera looks
-#   along ``view_dir`` at the centre of the asset's bounding sphere (centre =
-#   bounding-box midpoint, radius = farthest vertex from it) and frames that
-#   sphere grown by ASSET_MARGIN on the panel's shorter axis: orthographic, or
-#   perspective with ``fov_deg`` on the shorter axis (the grown sphere's
-#   silhouette cone is exactly that wide).  Screen right = view x up, screen up
-#   = the asset's up axis made orthogonal to the view (Y or Z; another world
-#   axis when looking along it).
-# * Pixel (row i, column j) of a pw x h panel, row 0 at the TOP (an ordinary
-#   image, unlike the reference renders above), has screen coordinates
-#   sx = -1 + 2 (j + 0.5) / pw, sy = 1 - 2 (i + 0.5) / h.  Its ray is
-#   orthographic: eye + sx hx right + sy hy up along forward (hx, hy: half the
-#   view in metres); perspective: from eye along forward + sx tx right + sy ty
-#   up (tx, ty: tangents of the half fields of view).  ``Camera`` holds these.
-# * Shading per fragment: n = the interpolated vertex normal, normalised (and
-#   negated on back faces, so open meshes shade from both sides); n.l with the
-#   unit ``light_dir`` (from the surface towards the light); the curvature
-#   texture sampled bilinearly at the fragment's UV; per channel c
-#   sigma_c = sigma0_m[c] |curvature[channel_scale[c]]| and
-#   f = cdrf_eval_rgb(lut, n.l, sigma) (shader "lut"), or per channel the
-#   texture-free f_c = cdrf_analytic(n.l, sigma_c) (shader "analytic"; its
-#   domain is the LUT's, else asset.lut["domain"], else "line").  Lambert is
-#   max(n.l, 0).  Radiance is
-#   linear, unit light, no tonemap; background 0 with a coverage mask.  No
-#   antialiasing: a pixel is covered or not, so every covered value is one
-#   fragment's, comparable with a CPU ray cast.
-# * The curvature image (H, W, S) is an ordinary image (row 0 = top of the UV
-#   square, v = 1); it is flipped on upload so that texture t = v.
-# * ``render_asset(..., camera=c)`` draws with a camera framed elsewhere (e.g.
-#   from another low poly of the same object), so that two renders are
-#   pixel-aligned (cdrf_bake.analysis.compare).  View direction, projection and field of
-#   view are the camera's; the light is opts.light_dir, else the same
-#   camera-relative default.  Geometry outside the camera's near / far planes
-#   is clipped: make_camera leaves a margin of the framed radius on each side.
+from cdrf_bake.model.lut import Lut
+from cdrf_bake.render.gl_helpers import linear_clamp, lut_texture, program, read_rgba32f, set_uniforms, shader_text
 
 LAYOUTS = ("figure1", "cdrf")
 SHADERS = ("lut", "analytic")
@@ -190,64 +192,6 @@ class PreviewRender(NamedTuple):
     stats: dict
 
 
-_ASSET_VERTEX = """#version 330
-uniform mat4 mvp;
-in vec3 in_position;   // world position minus the bounding-sphere centre, metres
-in vec3 in_normal;
-in vec2 in_uv;         // bottom-left origin
-out vec3 v_pos;
-out vec3 v_normal;
-out vec2 v_uv;
-void main() {
-    v_pos = in_position;
-    v_normal = in_normal;
-    v_uv = in_uv;
-    gl_Position = mvp * vec4(in_position, 1.0);
-}
-"""
-
-_ASSET_FRAGMENT = """#version 330
-uniform sampler2D lut;
-uniform sampler2D curvature;   // rgb: curvature (1/m) of the scale each shading channel uses; t = v
-uniform vec3 light_dir;        // unit, towards the light
-uniform vec3 sigma0;           // metres, per channel
-in vec3 v_pos;
-in vec3 v_normal;
-in vec2 v_uv;
-layout(location = 0) out vec4 out_cdrf;      // rgb f, a coverage
-layout(location = 1) out vec4 out_lambert;   // rgb max(n.l, 0), a coverage
-layout(location = 2) out vec4 out_normal;    // xyz n, w n.l
-layout(location = 3) out vec4 out_position;  // xyz v_pos
-layout(location = 4) out vec4 out_sigma;     // xyz sigma
-{snippet}
-void main() {{
-    float len = length(v_normal);
-    vec3 n;
-    if (len > 1e-20) {{
-        n = v_normal / len;
-        if (!gl_FrontFacing) n = -n;
-    }} else {{
-        n = normalize(cross(dFdx(v_pos), dFdy(v_pos)));   // faces the viewer by construction
-    }}
-    float n_dot_l = dot(n, light_dir);
-    vec3 kappa = texture(curvature, v_uv).rgb;
-    vec3 sigma = sigma0 * abs(kappa);
-    out_cdrf = vec4({cdrf}, 1.0);
-    out_lambert = vec4(vec3(max(n_dot_l, 0.0)), 1.0);
-    out_normal = vec4(n, n_dot_l);
-    out_position = vec4(v_pos, 1.0);
-    out_sigma = vec4(sigma, 1.0);
-}}
-"""
-
-# The CDRF expression of each shader variant ("analytic" needs no table: GL then drops the lut sampler).
-_ASSET_CDRF = {
-    "lut": "cdrf_eval_rgb(lut, n_dot_l, sigma)",
-    "analytic": "vec3(cdrf_analytic(n_dot_l, sigma.r), cdrf_analytic(n_dot_l, sigma.g), "
-                "cdrf_analytic(n_dot_l, sigma.b))",
-}
-
-
 def _unit(v, flag: str) -> np.ndarray:
     """v as a unit (3,) float64 vector, or InputError naming ``flag``."""
     try:
@@ -364,7 +308,7 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
     shader: "lut" (cdrf_eval_rgb on the table) or "analytic" (the
         texture-free cdrf_analytic per channel; nothing clamps, so
         stats["sigma_clamped_pixels"] is 0).
-    Conventions: see the comment block above PreviewOptions.
+    Conventions: see the module docstring.
     """
     import time
 
@@ -382,7 +326,7 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
         camera = _check_camera(camera, opts)
         light = light_for(camera, opts)
     snippet = _asset_snippet(asset, lut)
-    source = _ASSET_FRAGMENT.format(snippet=snippet, cdrf=_ASSET_CDRF[shader])
+    source = shader_text("asset.frag", variant=shader.upper(), snippet=snippet)
     out = _draw_asset(source, asset, positions, texture, lut if shader == "lut" else None, camera, light,
                       opts.panel_size)
     cdrf, lambert, normal, position, sigma = out
@@ -430,23 +374,15 @@ def _draw_asset(source: str, asset, positions: np.ndarray, texture: np.ndarray, 
     ctx = gl_context()  # first: a missing moderngl is its DependencyError
     import moderngl
 
-    try:
-        prog = ctx.program(vertex_shader=_ASSET_VERTEX, fragment_shader=source)
-    except moderngl.Error as e:
-        raise ShaderError(f"GL rejected the preview shader:\n{e}") from None
+    prog = program(ctx, shader_text("asset.vert"), source, "the preview shader")
     pw, ph = size
     res = [prog]
-
-    def setu(name, value):
-        if name in prog:
-            prog[name].value = value
-
     try:
         # the vertices are uploaded relative to the camera's centre, so is the eye; GL reads column-major
         mvp = camera._replace(eye=camera.eye - camera.centre).matrix()
         prog["mvp"].write(mvp.T.astype("f4").tobytes())
-        setu("light_dir", tuple(float(x) for x in light))
-        setu("sigma0", tuple(float(s) for s in asset.sigma0_m))
+        set_uniforms(prog, {"light_dir": tuple(float(x) for x in light),
+                            "sigma0": tuple(float(s) for s in asset.sigma0_m)})
         # positions relative to the centre keep float32 exact for assets far from the origin
         verts = np.hstack([positions - camera.centre, asset.normals, asset.uv]).astype("f4")
         vbo = ctx.buffer(np.ascontiguousarray(verts).tobytes())
@@ -460,13 +396,12 @@ def _draw_asset(source: str, asset, positions: np.ndarray, texture: np.ndarray, 
             res.append(lut_tex)
             lut_tex.use(0)
             prog["lut"].value = 0
-        th, tw, _ = texture.shape
-        curv_tex = ctx.texture((tw, th), 3, np.ascontiguousarray(texture[::-1]).tobytes(), dtype="f4", alignment=1)
-        curv_tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
-        curv_tex.repeat_x = curv_tex.repeat_y = False
+        th, tw, _ = texture.shape  # an ordinary image: flipped so that its top row is texture t = 1
+        curv_tex = linear_clamp(ctx.texture((tw, th), 3, np.ascontiguousarray(texture[::-1]).tobytes(),
+                                            dtype="f4", alignment=1))
         res.append(curv_tex)
         curv_tex.use(1)
-        setu("curvature", 1)
+        set_uniforms(prog, {"curvature": 1})
         colors = [ctx.renderbuffer((pw, ph), 4, dtype="f4") for _ in range(5)]
         depth = ctx.depth_renderbuffer((pw, ph))
         fbo = ctx.framebuffer(color_attachments=colors, depth_attachment=depth)
@@ -480,8 +415,7 @@ def _draw_asset(source: str, asset, positions: np.ndarray, texture: np.ndarray, 
             vao.render(moderngl.TRIANGLES)
         finally:
             ctx.disable(moderngl.DEPTH_TEST)
-        return [np.frombuffer(fbo.read(components=4, dtype="f4", attachment=i, alignment=1), np.float32)
-                .reshape(ph, pw, 4)[::-1].copy() for i in range(5)]
+        return [read_rgba32f(fbo, size, i)[::-1].copy() for i in range(5)]  # row 0 at the top
     finally:
         for r in reversed(res):
             r.release()

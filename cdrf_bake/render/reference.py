@@ -1,10 +1,12 @@
-"""Reference renderer and asset preview: the generated snippets on a real GL driver (moderngl, headless EGL).
+"""Shader test harness: the generated snippets rendered on a real GL driver (moderngl, headless EGL).
 
 It exists so that the shader text, not just its Python model, is tested: every
-render here is compared by the tests with :func:`cdrf_bake.model.cdrf.reflectance`.
-The second half (:func:`render_asset`, :func:`load_asset`, :func:`tonemap`) draws
-a baked asset, Lambert beside CDRF, for ``cdrf-bake preview``; its conventions
-are in the comment that opens that section.
+render here is compared by the tests with :func:`cdrf_bake.model.cdrf.reflectance`
+(tests/test_gpu.py, bench/bench_shader.py, examples/spheres.py).  The product
+preview of a baked asset is :mod:`cdrf_bake.render.preview`; both share
+:mod:`cdrf_bake.render.gl_helpers`.  The GLSL and HLSL sources are files in
+``shaders/``: ``fullscreen.vert``, ``reference_grid.frag``, ``reference_grid.hlsl``
+and ``reference_sphere.frag``.
 
 Conventions
 -----------
@@ -24,10 +26,8 @@ Conventions
   writes linear ``f`` (no tonemap) with the coverage in the second channel.
   ``sigma = sigma0 / r`` is computed in the shader from uniforms.  The same
   pixel geometry in float64 gives ``theta`` for the comparison.
-* LUTs (:func:`lut_texture`): ``lut.table`` row 0 is texture row 0 (t near 0),
-  stored as half ('f2') or float ('f4') as ``lut.precision`` says, LINEAR
-  filtering, clamp-to-edge, no mipmaps: the sampling :mod:`cdrf_bake.model.lut`
-  documents and :func:`cdrf_bake.model.lut.sample_bilinear` emulates.
+* LUTs: uploaded by :func:`cdrf_bake.render.gl_helpers.lut_texture` (row 0 is
+  texture row 0, LINEAR, clamp-to-edge, no mipmaps).
 * HLSL (:func:`hlsl_to_glsl`): a complete pixel shader is compiled with
   glslangValidator to SPIR-V and cross-compiled with spirv-cross to GLSL 330;
   the combined samplers spirv-cross creates are found by name and bound to the
@@ -46,82 +46,16 @@ from typing import NamedTuple
 
 import numpy as np
 
-from cdrf_bake.core.errors import DependencyError, InputError
-from cdrf_bake.core.errors import ShaderError
+from cdrf_bake.core.errors import DependencyError, InputError, ShaderError
+from cdrf_bake.core.gl import gl_context
 from cdrf_bake.model.analytic import literal
 from cdrf_bake.model.lut import Lut
-from cdrf_bake.core.gl import gl_context
+from cdrf_bake.render.gl_helpers import lut_texture, program, read_rgba32f, set_uniforms, shader_text
 
 
 FUNCS = ("eval", "analytic", "profile")
 SPHERE_FUNCS = ("eval", "analytic", "lambert")
 SPHERE_MARGIN = 1.1  # image half-extent in sphere radii
-
-_VERTEX = """#version 330
-void main() {
-    vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
-    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
-}
-"""
-
-_GLSL_GRID = """#version 330
-{decl}
-layout(location = 0) out vec4 frag;
-{snippet}
-void main() {{
-    float n_dot_l = -1.0 + 2.0 * gl_FragCoord.x / {w};
-    float v = {v_max} * gl_FragCoord.y / {h};
-    frag = {expr};
-}}
-"""
-
-_HLSL_GRID = """{decl}
-{snippet}
-float4 main(float4 pos : SV_Position) : SV_Target
-{{
-    float n_dot_l = -1.0 + 2.0 * pos.x / {w};
-    float v = {v_max} * pos.y / {h};
-    return {expr};
-}}
-"""
-
-_GRID_EXPR = {
-    ("glsl", "eval"): "vec4(cdrf_eval(lut, n_dot_l, v), 0.0, 0.0, 1.0)",
-    ("glsl", "analytic"): "vec4(cdrf_analytic(n_dot_l, v), 0.0, 0.0, 1.0)",
-    ("glsl", "profile"): "vec4(cdrf_eval_profile(lut, n_dot_l, v), 1.0)",
-    ("hlsl", "eval"): "float4(cdrf_eval(lut, lut_sampler, n_dot_l, v), 0.0, 0.0, 1.0)",
-    ("hlsl", "analytic"): "float4(cdrf_analytic(n_dot_l, v), 0.0, 0.0, 1.0)",
-    ("hlsl", "profile"): "float4(cdrf_eval_profile(lut, lut_sampler, n_dot_l, v), 1.0)",
-}
-
-_GLSL_SPHERE = """#version 330
-uniform sampler2D lut;
-uniform vec2 size;         // framebuffer size, pixels
-uniform float radius;      // sphere radius, m
-uniform float sigma0;      // material length, m
-uniform vec3 light_dir;    // unit vector towards the light
-layout(location = 0) out vec4 frag;
-{snippet}
-void main() {{
-    vec2 p = (gl_FragCoord.xy / size * 2.0 - 1.0) * ({margin} * radius);
-    vec3 o = vec3(p, 2.0 * radius);          // ray origin, camera plane in front of the sphere
-    vec3 d = vec3(0.0, 0.0, -1.0);
-    float b = dot(o, d);
-    vec3 perp = o - b * d;                   // stable discriminant (Ray Tracing Gems ch. 7)
-    float disc = radius * radius - dot(perp, perp);
-    if (disc < 0.0) {{ frag = vec4(0.0); return; }}
-    vec3 n = (o + (-b - sqrt(disc)) * d) / radius;
-    float n_dot_l = dot(n, light_dir);
-    float sigma = sigma0 / radius;
-    frag = vec4({expr}, 1.0, 0.0, 1.0);
-}}
-"""
-
-_SPHERE_EXPR = {
-    "eval": "cdrf_eval(lut, n_dot_l, sigma)",
-    "analytic": "cdrf_analytic(n_dot_l, sigma)",
-    "lambert": "max(n_dot_l, 0.0)",
-}
 
 
 class GridRender(NamedTuple):
@@ -139,21 +73,6 @@ class SphereRender(NamedTuple):
     mask: np.ndarray
     theta: np.ndarray
     sigma: float
-
-
-def lut_texture(ctx, lut: Lut):
-    """Upload ``lut.table`` as a LINEAR, clamp-to-edge, mipmap-free texture; row 0 is texture row 0."""
-    import moderngl
-
-    h, w, c = lut.table.shape
-    if c not in (1, 3):
-        raise InputError(f"a LUT has 1 or 3 channels (got {c})")
-    dtype = {"half": "f2", "float": "f4"}[lut.precision]
-    data = np.ascontiguousarray(lut.table.astype(np.float16 if dtype == "f2" else np.float32))
-    tex = ctx.texture((w, h), c, data.tobytes(), dtype=dtype, alignment=1)
-    tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
-    tex.repeat_x = tex.repeat_y = False
-    return tex
 
 
 def grid_coords(v_max: float, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -178,14 +97,13 @@ def render_grid(snippet: str, lut: Lut | None, func: str = "eval", size: tuple[i
         raise InputError(f"func={func!r} needs a LUT")
     v_max = float(lut.v_max if v_max is None else v_max)
     w, h = size
-    fields = dict(snippet=snippet, w=literal(w), h=literal(h), v_max=literal(v_max), expr=_GRID_EXPR[lang, func])
+    fields = dict(func=func.upper(), snippet=snippet, w=literal(w), h=literal(h), v_max=literal(v_max))
     textured = func != "analytic"
     if lang == "glsl":
-        source = _GLSL_GRID.format(decl="uniform sampler2D lut;" if textured else "", **fields)
+        source = shader_text("reference_grid.frag", **fields)
         samplers = ["lut"] if textured else []
     else:
-        decl = "Texture2D lut : register(t0);\nSamplerState lut_sampler : register(s0);" if textured else ""
-        source = hlsl_to_glsl(_HLSL_GRID.format(decl=decl, **fields))
+        source = hlsl_to_glsl(shader_text("reference_grid.hlsl", **fields))
         samplers = combined_samplers(source)
     out = _draw(source, size, lut if textured else None, samplers)
     image = out[..., :3] if func == "profile" else out[..., 0]
@@ -225,7 +143,7 @@ def render_sphere(snippet: str, lut: Lut | None, radius_m: float, sigma0_m: floa
         raise InputError(f"radius must be > 0 and sigma0 >= 0 (got {radius_m}, {sigma0_m})")
     l = np.asarray(light_dir, float)
     l = l / np.linalg.norm(l)
-    source = _GLSL_SPHERE.format(snippet=snippet, margin=literal(SPHERE_MARGIN), expr=_SPHERE_EXPR[func])
+    source = shader_text("reference_sphere.frag", func=func.upper(), snippet=snippet, margin=literal(SPHERE_MARGIN))
     uniforms = {"size": tuple(map(float, size)), "radius": radius_m, "sigma0": sigma0_m, "light_dir": tuple(l)}
     textured = func == "eval"
     out = _draw(source, size, lut if textured else None, ["lut"] if textured else [], uniforms)
@@ -236,25 +154,18 @@ def render_sphere(snippet: str, lut: Lut | None, radius_m: float, sigma0_m: floa
 def _draw(fragment: str, size: tuple[int, int], lut: Lut | None, samplers: list[str],
           uniforms: dict | None = None) -> np.ndarray:
     """Run ``fragment`` over a fullscreen triangle; (H, W, 4) float32, row 0 at the bottom."""
+    ctx = gl_context()  # first: a missing moderngl is its DependencyError
     import moderngl
 
-    ctx = gl_context()
-    try:
-        prog = ctx.program(vertex_shader=_VERTEX, fragment_shader=fragment)
-    except moderngl.Error as e:
-        raise ShaderError(f"GL rejected the shader:\n{e}") from None
+    prog = program(ctx, shader_text("fullscreen.vert"), fragment)
     res = []
     try:
-        for name, value in (uniforms or {}).items():
-            if name in prog:
-                prog[name].value = value
+        set_uniforms(prog, uniforms or {})
         if lut is not None:
             tex = lut_texture(ctx, lut)
             res.append(tex)
             tex.use(0)
-            for name in samplers:
-                if name in prog:
-                    prog[name].value = 0
+            set_uniforms(prog, dict.fromkeys(samplers, 0))
         color = ctx.renderbuffer(size, 4, dtype="f4")
         fbo = ctx.framebuffer(color_attachments=[color])
         vao = ctx.vertex_array(prog, [])
@@ -263,8 +174,7 @@ def _draw(fragment: str, size: tuple[int, int], lut: Lut | None, samplers: list[
         ctx.viewport = (0, 0, *size)
         fbo.clear(0.0, 0.0, 0.0, 0.0)
         vao.render(moderngl.TRIANGLES, vertices=3)
-        data = fbo.read(components=4, dtype="f4", alignment=1)
-        return np.frombuffer(data, np.float32).reshape(size[1], size[0], 4).copy()
+        return read_rgba32f(fbo, size)
     finally:
         for r in reversed(res):
             r.release()

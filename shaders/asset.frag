@@ -1,0 +1,45 @@
+#version 330
+// Asset preview (cdrf_bake.render.preview): five RGBA32F targets per fragment, CDRF and
+// Lambert radiance (linear, unit light, no tonemap) and what they were shaded with.
+// Python fills the brace tokens: the variant (ASSET_LUT: cdrf_eval_rgb on the generic table;
+// ASSET_ANALYTIC: cdrf_analytic per channel, so GL drops the unused lut sampler) and the
+// generated snippet.
+#define ASSET_{variant}
+uniform sampler2D lut;
+uniform sampler2D curvature;   // rgb: curvature (1/m) of the scale each shading channel uses; t = v
+uniform vec3 light_dir;        // unit, towards the light
+uniform vec3 sigma0;           // metres, per channel
+in vec3 v_pos;
+in vec3 v_normal;
+in vec2 v_uv;
+layout(location = 0) out vec4 out_cdrf;      // rgb f, a coverage
+layout(location = 1) out vec4 out_lambert;   // rgb max(n.l, 0), a coverage
+layout(location = 2) out vec4 out_normal;    // xyz n, w n.l
+layout(location = 3) out vec4 out_position;  // xyz v_pos
+layout(location = 4) out vec4 out_sigma;     // xyz sigma
+{snippet}
+void main() {
+    float len = length(v_normal);
+    vec3 n;
+    if (len > 1e-20) {
+        n = v_normal / len;
+        if (!gl_FrontFacing) n = -n;   // open meshes shade from both sides
+    } else {
+        n = normalize(cross(dFdx(v_pos), dFdy(v_pos)));   // faces the viewer by construction
+    }
+    float n_dot_l = dot(n, light_dir);
+    vec3 kappa = texture(curvature, v_uv).rgb;
+    vec3 sigma = sigma0 * abs(kappa);
+#if defined(ASSET_LUT)
+    out_cdrf = vec4(cdrf_eval_rgb(lut, n_dot_l, sigma), 1.0);
+#elif defined(ASSET_ANALYTIC)
+    out_cdrf = vec4(vec3(cdrf_analytic(n_dot_l, sigma.r), cdrf_analytic(n_dot_l, sigma.g),
+                         cdrf_analytic(n_dot_l, sigma.b)), 1.0);
+#else
+#error unknown asset shader
+#endif
+    out_lambert = vec4(vec3(max(n_dot_l, 0.0)), 1.0);
+    out_normal = vec4(n, n_dot_l);
+    out_position = vec4(v_pos, 1.0);
+    out_sigma = vec4(sigma, 1.0);
+}
