@@ -28,7 +28,7 @@ import pytest
 
 from cdrf_bake.render import preview
 
-from cdrf_bake.io import gltf_read
+from cdrf_bake.io import gltf as gltf_read  # load_asset, the reader half of io/gltf.py
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.io.asset import ExportAsset
 from cdrf_bake.io.exr import read_exr, write_exr

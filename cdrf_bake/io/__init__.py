@@ -1,4 +1,4 @@
 """File formats, read and write side by side: mesh readers (meshes) and writers (meshfile), glTF
-(gltf, gltf_read), USD (usd), OpenEXR (exr), curvature textures (textures), the LUT file (lutfile),
+(gltf: writer and reader), USD (usd), OpenEXR (exr), curvature textures (textures), the LUT file (lutfile),
 per-vertex fields (fields), the baked asset contract (asset) and the real validators (validate).
 """
