@@ -87,10 +87,10 @@ def shader_dir() -> Path:
     installed, ``shaders/`` in a checkout."""
     from importlib import resources
 
-    try:
-        path = Path(str(resources.files("cdrf_bake.shaders")))
-        if (path / "cdrf_eval.in").is_file():
-            return path
+    try:  # a namespace package: files() is a MultiplexedPath, whose str() is not a path; a file in it is
+        probe = resources.files("cdrf_bake.shaders") / "cdrf_eval.in"
+        if probe.is_file():
+            return Path(str(probe)).parent
     except ModuleNotFoundError:
         pass
     return Path(__file__).resolve().parents[2] / "shaders"

@@ -1,11 +1,9 @@
-"""The process's one headless OpenGL 3.3 context (moderngl over EGL; Mesa llvmpipe works)."""
+"""The process's one headless OpenGL 3.3 context (moderngl over EGL; Mesa llvmpipe works), shared by
+the texture bake (cdrf_bake.geometry.bake) and the renderers (cdrf_bake.render)."""
 
 from __future__ import annotations
 
-
-
 from cdrf_bake.core.errors import DependencyError
-
 
 _CTX = None
 
