@@ -8,16 +8,22 @@ the library and the signal, and carries on.
 
 Conventions:
 
-* Start method: ``forkserver`` where the platform has it (Linux, macOS), else ``spawn``.  The fork
-  server is itself started by exec, before any stage has imported moderngl/EGL or started
-  threads, so each worker is forked from a small clean process (numpy preloaded), never from the
-  parent: forking the parent after EGL or threads can deadlock or crash.  Measured on the 2-core
-  dev box: ~10 ms per call once the server runs (it starts once, ~0.18 s, on first use), against
-  ~0.2 s per call for ``spawn`` (a fresh interpreter importing numpy); the worker then imports
-  the native library itself (pymeshlab ~0.15-0.3 s).  Workers inherit the environment, and the
-  stderr, the server was started with.  The parent's ``__main__`` is not re-imported in the
-  worker (see :func:`_start_without_main`), so scripts need no ``if __name__ == "__main__"``
-  guard and pay nothing for their own imports.
+* Start method: ``forkserver`` on Linux, ``spawn`` elsewhere (Windows has no fork; on macOS
+  ``spawn`` is Python's default, forking there being unsafe once system frameworks are loaded).
+  The fork server is itself started by exec, before any stage has imported moderngl/EGL or
+  started threads, so each worker is forked from a small clean process (numpy preloaded), never
+  from the parent: forking the parent after EGL or threads can deadlock or crash.  Measured on
+  the 2-core dev box: ~10 ms per call once the server runs (it starts once, ~0.18 s, on first
+  use), against ~0.2 s per call for ``spawn`` (a fresh interpreter importing numpy); the worker
+  then imports the native library itself (pymeshlab ~0.15-0.3 s).  Workers inherit the
+  environment, and the stderr, the server was started with.  Either way the call is pickled by
+  reference, so ``fn`` must be a top-level function of an importable module.  The parent's
+  ``__main__`` is not re-imported in the worker (see :func:`_start_without_main`), so scripts need
+  no ``if __name__ == "__main__"`` guard and pay nothing for their own imports.
+  :func:`pool_start_method` gives pools of plain workers (the scatter simulator's) ``fork`` on
+  Linux, ``spawn`` elsewhere.
+* A worker that crashes on Windows exits with an NTSTATUS code (``0xC0000005``, an access
+  violation), not a signal; the message names it the same way.
 * Data: the call and its result go through pickle files in a private temporary folder (protocol
   5: numpy buffers are written without an extra copy; no pipe can fill up and deadlock, and a
   result written before a crash at interpreter exit still counts).  A 400 MB array costs ~0.45 s
@@ -47,6 +53,8 @@ from typing import Any, Callable
 from cdrf_bake.core.errors import CdrfError, NativeCrash
 
 ISOLATE_ENV = "CDRF_BAKE_ISOLATE"
+# The platform start methods are chosen for; tests set "win32" or "darwin" to run those paths here.
+PLATFORM = sys.platform
 DEBUG_ENV = "CDRF_BAKE_DEBUG"
 # Imported once by the fork server, so workers start with them loaded.  Native libraries are left
 # out: they load in the worker, and the server never holds state a crash could have corrupted.
@@ -222,14 +230,23 @@ def _rebuild_cdrf_error(info: dict) -> CdrfError | None:
     return None
 
 
+# Windows exception codes a crashed worker exits with (NTSTATUS), by what they mean.
+NTSTATUS = {0xC0000005: "access violation", 0xC000001D: "illegal instruction",
+            0xC0000094: "integer division by zero", 0xC00000FD: "stack overflow",
+            0xC0000374: "heap corruption", 0xC0000409: "stack buffer overrun"}
+
+
 def _how(exitcode: int | None) -> str:
-    """'SIGSEGV', 'SIGKILL, out of memory?', 'exit status 3', 'exited without a result'."""
+    """'SIGSEGV', 'SIGKILL, out of memory?', '0xC0000005, access violation', 'exit status 3',
+    'exited without a result'."""
     if exitcode is not None and exitcode < 0:
         try:
             name = signal.Signals(-exitcode).name
         except ValueError:
             name = f"signal {-exitcode}"
         return f"{name}, out of memory?" if name == "SIGKILL" else name
+    if exitcode is not None and exitcode >= 0xC0000000:  # Windows: an exception code (unsigned)
+        return f"0x{exitcode:08X}, {NTSTATUS.get(exitcode, 'an unhandled exception')}"
     if exitcode:
         return f"exit status {exitcode}"
     return "exited without a result"
@@ -304,7 +321,15 @@ def _start_method(isolate: bool | None) -> str | None:
         return None
     if setting in ("spawn", "forkserver"):
         return setting
-    return "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    linux = PLATFORM.startswith("linux") and "forkserver" in multiprocessing.get_all_start_methods()
+    return "forkserver" if linux else "spawn"
+
+
+def pool_start_method() -> str:
+    """'fork' on Linux (children inherit what the parent compiled), else 'spawn': for pools of
+    plain workers, whose functions must then be top-level in an importable module."""
+    linux = PLATFORM.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
+    return "fork" if linux else "spawn"
 
 
 def _context(method: str):

@@ -359,15 +359,18 @@ def _run_job(job):
 
 
 def _imap(jobs: list, workers: int):
-    """Results of kernel jobs in job order; with workers > 1 from forked processes."""
+    """Results of kernel jobs in job order; with workers > 1 from forked processes (spawned where
+    fork is unavailable: they load the kernels from numba's cache)."""
     if workers <= 1 or len(jobs) <= 1:
         for j in jobs:
             yield _run_job(j)
         return
     import multiprocessing
 
-    _kernels()  # compile once in the parent; the forked children inherit it
-    with multiprocessing.get_context("fork").Pool(min(workers, len(jobs))) as pool:
+    from cdrf_bake.core.isolate import pool_start_method
+
+    _kernels()  # compile once in the parent; forked children inherit it, spawned ones find it cached
+    with multiprocessing.get_context(pool_start_method()).Pool(min(workers, len(jobs))) as pool:
         yield from pool.imap(_run_job, jobs, chunksize=1)
 
 
