@@ -122,7 +122,7 @@ class StageCache:
         p = self._path(k)
         try:
             st = p.stat()
-            if st.st_uid != os.getuid():
+            if hasattr(os, "getuid") and st.st_uid != os.getuid():  # Windows has no uids
                 return False, None
             with open(p, "rb") as f:
                 value = pickle.load(f)
