@@ -5,55 +5,18 @@ from __future__ import annotations
 
 import errno
 import fcntl
-import hashlib
 import json
 import os
 import random
 import signal
 import subprocess
 import sys
-import textwrap
 import time
-from pathlib import Path
 
 import pytest
 
-from test_cli import ROOT, run
-
-SPOT = ROOT / "examples" / "data" / "spot.obj"
-SMALL = ("--quality", "draft", "--target-faces", "500", "--texture-size", "64", "--no-preview", "--formats", "glb")
-
-# Runs cdrf_bake.cli.main in-process with cdrf_bake.pipeline.outdir's steps wrapped: KILL_AT=before-X/after-X
-# SIGKILLs the process around step X; JITTER=S sleeps up to S seconds (seeded by JITTER_SEED) before
-# each file write and each step, so two runs interleave out of step.
-DRIVER = textwrap.dedent("""
-    import os, random, signal, sys, time
-    import cdrf_bake.core.files as files
-    import cdrf_bake.pipeline.outdir as od
-    from cdrf_bake.cli.main import main
-
-    point, jitter = os.environ.get("KILL_AT", ""), float(os.environ.get("JITTER", "0"))
-    rng = random.Random(os.environ.get("JITTER_SEED", "0"))
-
-    def wrap(owner, name):
-        fn = getattr(owner, name)
-        def wrapped(*a, **k):
-            if jitter:
-                time.sleep(rng.uniform(0, jitter))
-            if point == "before-" + name:
-                os.kill(os.getpid(), signal.SIGKILL)
-            r = fn(*a, **k)
-            if point == "after-" + name:
-                os.kill(os.getpid(), signal.SIGKILL)
-            return r
-        setattr(owner, name, wrapped)
-
-    for n in ("new_stage", "carry_over", "sync", "swap_in", "renameat2", "clean_leftovers"):
-        wrap(od, n)
-    for n in ("write_bytes", "write_text"):
-        wrap(files, n)
-    sys.exit(main(sys.argv[1:]))
-""")
+from outdir_helpers import DRIVER, SMALL, SPOT, bake, classify, consistent, fresh_copy, make_old_outdir, snapshot
+from test_cli import run
 
 KILL_POINTS = ("after-new_stage", "before-carry_over", "after-sync", "after-renameat2", "after-swap_in")
 
@@ -65,63 +28,9 @@ def driver(tmp_path_factory):
     return p
 
 
-def bake(driver, out, material, *extra, env=None, background=False):
-    cmd = [sys.executable, str(driver), "bake", str(SPOT), "-o", str(out), "--material", material, *SMALL, *extra]
-    e = {**os.environ, **(env or {})}
-    if background:
-        return subprocess.Popen(cmd, env=e, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    return subprocess.run(cmd, env=e, capture_output=True, text=True)
-
-
-def snapshot(out: Path) -> dict[str, str]:
-    """name -> sha256 of every file in OUTDIR (empty if it does not exist)."""
-    if not out.exists():
-        return {}
-    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(out.iterdir())}
-
-
-def consistent(out: Path) -> dict | None:
-    """OUTDIR's manifest if every output it lists is there with its sha256 and nothing else of
-    ours is (only the carried-over notes.txt may be beside them), else None."""
-    try:
-        m = json.loads((out / "manifest.json").read_text())
-    except (OSError, ValueError):
-        return None
-    files = snapshot(out)
-    listed = {o["file"]: o["sha256"] for o in m["outputs"].values()}
-    extra = set(files) - set(listed) - {"manifest.json", "notes.txt"}
-    ok = all(files.get(f) == sha for f, sha in listed.items()) and not extra
-    return m if ok else None
-
-
 @pytest.fixture(scope="module")
 def old_outdir(driver, tmp_path_factory):
-    """A marble bake of Spot with a user's notes.txt in it (the 'as it was' state), and skin1's
-    stages cached (so the killed runs are quick)."""
-    base = tmp_path_factory.mktemp("old")
-    out = base / "out"
-    p = bake(driver, out, "marble")
-    assert p.returncode == 0, p.stderr
-    (out / "notes.txt").write_text("the user's own file\n")
-    warm = bake(driver, base / "warm", "skin1")
-    assert warm.returncode == 0, warm.stderr
-    return out
-
-
-def fresh_copy(src: Path, dst: Path) -> Path:
-    dst.mkdir(parents=True)
-    for p in src.iterdir():
-        (dst / p.name).write_bytes(p.read_bytes())
-    return dst
-
-
-def classify(out: Path, before: dict[str, str]) -> str:
-    if snapshot(out) == before:
-        return "untouched"
-    m = consistent(out)
-    if m is not None and m["options"]["material"] == "skin1" and (out / "notes.txt").exists():
-        return "complete"
-    return "mixed"
+    return make_old_outdir(driver, tmp_path_factory.mktemp("old"))
 
 
 @pytest.mark.parametrize("point", KILL_POINTS)
