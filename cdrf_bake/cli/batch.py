@@ -1,0 +1,63 @@
+"""``cdrf-bake batch``: the command line of cdrf_bake.pipeline.batch (many bakes in parallel processes)."""
+
+from __future__ import annotations
+
+import json
+import time
+
+from cdrf_bake.core.errors import InputError
+from cdrf_bake.pipeline.batch import (MAX_DEFAULT_JOBS, Result, counts, default_jobs, load_manifest, run_batch,
+                                      summary_line, summary_table)
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("batch", help="bake many assets, each with its own options, in parallel processes",
+                       description="Bake every [[asset]] of a TOML manifest in its own bake process, at most "
+                       "-j at a time; a failure or crash in one asset never affects another. Ends with a table "
+                       "and exits 0 when every asset baked, 1 otherwise, 2 for a bad manifest (nothing baked). "
+                       "Manifest: optional [defaults] of bake options (keys = bake flag names with "
+                       "underscores), then per asset [[asset]] with input = \"MESH\", optional name, output, "
+                       "and any bake option; paths relative to the manifest.")
+    p.add_argument("manifest", metavar="MANIFEST.toml", help="the assets to bake and their options")
+    p.add_argument("-j", "--jobs", type=int, default=None,
+                   help=f"bakes at a time (default: the CPUs available, at most {MAX_DEFAULT_JOBS})")
+    p.add_argument("-o", "--output-root", metavar="DIR",
+                   help="folder of the assets without an output key, as DIR/NAME (default: out beside the manifest)")
+    p.add_argument("--log-dir", metavar="DIR", help="save each asset's stderr as DIR/NAME.log")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--keep-going", dest="fail_fast", action="store_false",
+                      help="bake every asset whatever fails (the default)")
+    mode.add_argument("--fail-fast", dest="fail_fast", action="store_true",
+                      help="start no more assets after the first failure (they are reported skipped)")
+    p.add_argument("--json", action="store_true",
+                   help="one JSON object per finished asset, then {\"event\": \"batch\", ...}")
+    p.set_defaults(func=run, fail_fast=False)
+
+
+def run(args) -> int:
+    from cdrf_bake.core.progress import Progress
+
+    jobs = default_jobs() if args.jobs is None else args.jobs
+    if jobs < 1:
+        raise InputError(f"-j/--jobs must be >= 1 (got {jobs})")
+    assets = load_manifest(args.manifest, args.output_root)
+
+    def on_result(r: Result) -> None:
+        if args.json:
+            print(json.dumps({"event": "asset", **r.as_dict()}, sort_keys=True), flush=True)
+
+    t0 = time.monotonic()
+    with Progress("batch", len(assets)) as bar:
+        results = run_batch(assets, jobs, fail_fast=args.fail_fast, log_dir=args.log_dir, on_result=on_result,
+                            progress=bar)
+    seconds = round(time.monotonic() - t0, 3)
+    code = 0 if all(r.succeeded for r in results) else 1
+    if args.json:
+        n = counts(results)
+        print(json.dumps({"event": "batch", "assets": [r.as_dict() for r in results], "jobs": jobs,
+                          "seconds": seconds, "exit_code": code, "total": len(results),
+                          **{s.replace(" ", "_"): k for s, k in n.items()}}, sort_keys=True))
+    else:
+        print(summary_table(results))
+        print(summary_line(results, seconds))
+    return code

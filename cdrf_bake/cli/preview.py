@@ -1,0 +1,52 @@
+"""``cdrf-bake preview``: render a baked asset (Lambert beside CDRF) to PNG."""
+
+from __future__ import annotations
+
+from cdrf_bake.cli.common import emit
+
+
+def add_parser(sub) -> None:
+    v = sub.add_parser("preview", help="render a baked asset (Lambert beside CDRF) to PNG",
+                       description="Headless moderngl render of a baked asset (OUTDIR or its .glb) with the "
+                       "emitted GLSL snippet, its LUT and curvature texture.")
+    v.add_argument("input", metavar="ASSET", help="bake output folder or its .glb/.gltf")
+    v.add_argument("-o", "--output", required=True, help="output .png (tonemapped)")
+    v.add_argument("--light-dir", help="X,Y,Z from the surface towards the light")
+    v.add_argument("--view-dir", help="X,Y,Z the direction the camera looks")
+    v.add_argument("--ortho", action="store_true", help="orthographic camera (default perspective)")
+    v.add_argument("--size", help="WxH of the whole image")
+    v.add_argument("--layout", choices=("figure1", "cdrf"), help="figure1: Lambert beside CDRF (default)")
+    v.add_argument("--exposure", type=float, help="multiplier before tonemapping (default 1)")
+    v.add_argument("--linear", metavar="FILE.exr", help="also write linear radiance (RGB + A mask, float)")
+    v.add_argument("--json", action="store_true", help="print one JSON object")
+    v.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from cdrf_bake.io.exr import write_exr
+    from cdrf_bake.core.files import check_output
+    from cdrf_bake.render.preview import PreviewOptions, render_asset, tonemap, write_png
+    from cdrf_bake.io.gltf_read import load_asset
+    from cdrf_bake.core.units import parse_size, parse_vector
+
+    d = PreviewOptions()
+    opts = PreviewOptions(light_dir=parse_vector(args.light_dir, "--light-dir") if args.light_dir else d.light_dir,
+                          view_dir=parse_vector(args.view_dir, "--view-dir") if args.view_dir else d.view_dir,
+                          ortho=args.ortho, size=parse_size(args.size, "--size") if args.size else d.size,
+                          layout=args.layout or d.layout,
+                          exposure=d.exposure if args.exposure is None else args.exposure).validate()
+    check_output(args.output, (".png",))
+    if args.linear:
+        check_output(args.linear, (".exr",))
+    asset, image, lut = load_asset(args.input)
+    r = render_asset(asset, image, lut, opts)
+    write_png(args.output, tonemap(r.image, opts.exposure))
+    if args.linear:
+        write_exr(args.linear, {"R": r.image[..., 0], "G": r.image[..., 1], "B": r.image[..., 2],
+                                "A": r.mask.astype("float32")}, {"cdrf:content": "linear radiance, no tonemap"},
+                  precision="float")
+    emit(args, f"wrote {args.output} ({opts.size[0]}x{opts.size[1]}, {opts.layout})"
+          + (f" and {args.linear}" if args.linear else ""),
+          {"output": str(args.output), "linear": args.linear, "size": list(opts.size), "layout": opts.layout,
+           "covered_pixels": int(r.mask.sum())})
+    return 0
