@@ -434,16 +434,21 @@ class CurvatureEstimator:
             stats.append(st)
             warnings += _scale_warnings(st, nv)
             if step is not None:
-                step(f"scale {rho:g} m")
+                step(scale_label(rho))
         normals = self.finest(opts.rings)[3]
         back = self.inv
         return CurvatureResult(np.asarray(opts.scales, np.float64), hs[back], k1s[back], k2s[back],
                                normals[back], stats, warnings)
 
 
+def scale_label(scale_m: float) -> str:
+    """How progress and warnings name a scale: "finest scale", "scale 4 mm"."""
+    return "finest scale" if scale_m == 0 else f"scale {scale_m * 1e3:g} mm"
+
+
 def _scale_warnings(st: ScaleStats, nv: int) -> list[str]:
     """One line per kind of fallback, counted, not per vertex."""
-    where = "finest scale" if st.scale_m == 0 else f"scale {st.scale_m * 1e3:g} mm"
+    where = scale_label(st.scale_m)
     out = []
     if st.flat_fallback:
         out.append(f"curvature at {where}: {st.flat_fallback} of {nv} vertices have too few "
