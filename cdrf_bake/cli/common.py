@@ -41,7 +41,8 @@ class Parser(argparse.ArgumentParser):
     - a command may declare arguments whose defaults or choices live in a heavy module lazily
       (``arguments(build)``, ``LazyChoices``): they are added when that command is parsed or its
       help shown, so listing the commands imports nothing heavy.  Once one argument is deferred,
-      the later ones are too, so ``--help`` keeps the order of declaration.
+      the later ones are too, so ``--help`` keeps the order of declaration (a deferred
+      ``add_argument`` returns None; declare argument groups inside a builder).
     """
 
     def __init__(self, *args, **kwargs):

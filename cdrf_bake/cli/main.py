@@ -288,6 +288,5 @@ def _clean_after(argv: list[str]) -> None:
             od.clean_leftovers(out)
 
 
-
 if __name__ == "__main__":
     sys.exit(entry())
