@@ -229,3 +229,39 @@ def test_a_signal_death_is_one_line_and_the_clean_up_runs(tmp_path, monkeypatch,
     err = capsys.readouterr().err
     assert err.startswith("cdrf-bake: error[E501]: stage curvature: the bake process died by SIGSEGV") and \
         len(err.splitlines()) == 1
+
+
+def test_a_mistyped_program_flag_gets_did_you_mean(capsys):
+    err = _usage_error(capsys, ["--verison"])
+    assert err.startswith("cdrf-bake: error[E001]: unrecognized arguments: --verison (did you mean --version?)")
+
+
+def test_on_a_terminal_a_crash_line_starts_on_a_clean_line(tmp_path):
+    """A bake child killed mid-stage leaves its progress line; the supervisor's E501 line clears it first."""
+    import os
+    import pty
+
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(
+        "import os, signal, sys\nif os.environ.get('CDRF_BAKE_SUPERVISED'):\n"
+        "    sys.stderr.write('\\r\\x1b[Kbake: 1/9 load (0.1 s)'); sys.stderr.flush()\n"
+        "    os.kill(os.getpid(), signal.SIGSEGV)\n")
+    env = {**os.environ, "PYTHONPATH": f"{site}{os.pathsep}{ROOT}"}
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "cdrf_bake", "bake", "m.obj", "-o", str(tmp_path / "o")],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=slave, env=env, cwd=tmp_path)
+    os.close(slave)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:
+            break
+        if not chunk:
+            break
+        seen += chunk
+    assert proc.wait() == 6
+    os.close(master)
+    text = seen.decode(errors="replace")
+    assert "bake: 1/9 load (0.1 s)\r\x1b[Kcdrf-bake: error[E501]: stage start-up" in text, text

@@ -70,6 +70,12 @@ class Parser(argparse.ArgumentParser):
         for build in pending:
             build(self)
 
+    def parse_args(self, args=None, namespace=None):  # noqa: D102
+        ns, extras = self.parse_known_args(args, namespace)
+        if extras:
+            self.error(self._unrecognized(extras))
+        return ns
+
     def parse_known_args(self, args=None, namespace=None):  # noqa: D102
         self._realize()
         if self._subparsers is not None:  # the program's parser: argparse as usual

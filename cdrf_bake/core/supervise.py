@@ -71,6 +71,8 @@ def supervise(argv: list[str], clean_up: Callable[[list[str]], None] | None = No
         name = signal.Signals(-code).name
     except ValueError:
         name = f"signal {-code}"
+    if getattr(sys.stderr, "isatty", lambda: False)():
+        sys.stderr.write("\r\x1b[K")  # the child's progress line (cdrf_bake.core.progress), if it left one
     stopped = {signal.SIGTERM, signal.SIGINT} | ({signal.SIGKILL} if hasattr(signal, "SIGKILL") else set())
     if -code in stopped:
         why = " (out of memory? the kernel kills with SIGKILL)" if name == "SIGKILL" else ""
