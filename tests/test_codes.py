@@ -123,7 +123,7 @@ def _e301(tmp):
 def _e501(tmp):
     env = _site(tmp, """
         import signal
-        import cdrf_bake.pipeline.run as p
+        import cdrf_bake.pipeline.stages as p
         def crash(*a, **k):
             os.kill(os.getpid(), signal.SIGSEGV)
         p._bake = crash
@@ -136,7 +136,7 @@ def _e501(tmp):
 
 def _e900(tmp):
     env = _site(tmp, """
-        import cdrf_bake.pipeline.run as p
+        import cdrf_bake.pipeline.stages as p
         def bug(*a, **k):
             raise RuntimeError("a bug")
         p._bake = bug
@@ -269,14 +269,18 @@ def _w150(tmp):
 
 
 def _w160(tmp):
-    from cdrf_bake.pipeline.run import BakeConfig, resolve
+    from cdrf_bake.pipeline.options import BakeConfig
+    from cdrf_bake.pipeline.plan import resolve
 
     return resolve(BakeConfig(material="chicken1")).material_warnings
 
 
 def _w170(tmp, monkeypatch):
     import cdrf_bake.pipeline.budget as Q
-    from cdrf_bake.pipeline.run import BakeConfig, Stages, _Run, _stages, resolve
+    from cdrf_bake.pipeline.options import BakeConfig
+    from cdrf_bake.pipeline.plan import resolve
+    from cdrf_bake.pipeline.run import _Run, _stages
+    from cdrf_bake.pipeline.stages import Stages
 
     # a budget below what the largest texture reaches (a two-rung ladder keeps it quick): every rung
     # measured, the best one kept

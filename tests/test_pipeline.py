@@ -64,7 +64,7 @@ def test_bake_writes_every_output_with_its_hash(baked, sphere_obj):
     events = [json.loads(line) for line in p.stdout.splitlines()]
     assert events[-1]["event"] == "done"
     done = [e["stage"] for e in events if e.get("event") == "stage" and e["status"] == "done"]
-    from cdrf_bake.pipeline.run import STAGES
+    from cdrf_bake.pipeline.plan import STAGES
 
     expected = [s for s in STAGES if s != "search"]  # search runs only with --error-budget
     assert done == expected and set(done) == set(m["timings"])  # events arrive in stage order
@@ -149,7 +149,8 @@ def test_depfile_escapes_spaces(tmp_path):
 
 def test_resolve_defaults_and_channel_scales():
     from cdrf_bake.model import materials
-    from cdrf_bake.pipeline.run import BakeConfig, resolve
+    from cdrf_bake.pipeline.options import BakeConfig
+    from cdrf_bake.pipeline.plan import resolve
 
     plan = resolve(BakeConfig())
     assert plan.material == materials.DEFAULT_MATERIAL
@@ -167,7 +168,8 @@ def test_resolve_defaults_and_channel_scales():
 def test_lambert_channels_need_no_curvature_scale():
     """Fitted presets can put sigma0 = 0 in a channel (chicken1 blue, ketchup green and blue:
     Lambert fits best); those channels bake no scale of their own."""
-    from cdrf_bake.pipeline.run import BakeConfig, resolve
+    from cdrf_bake.pipeline.options import BakeConfig
+    from cdrf_bake.pipeline.plan import resolve
 
     chicken = resolve(BakeConfig(material="chicken1"))
     assert chicken.sigma0_m[2] == 0 and len(chicken.scales_m) == 2 and chicken.channel_scale == (0, 1, 0)

@@ -4,7 +4,7 @@ Each example is a base (icosphere, UV sphere, torus, plane grid, one triangle, t
 box) with some of: duplicate vertices, zero-area faces (a repeated corner, three collinear
 corners), isolated far vertices, a non-manifold fin, flipped faces; then scaled by 1e5 or
 1e-6 and/or offset by 1e6 m.  It is written to an OBJ and run through
-:class:`cdrf_bake.pipeline.run.Stages` in the order ``bake`` runs them (load and repair ->
+:class:`cdrf_bake.pipeline.stages.Stages` in the order ``bake`` runs them (load and repair ->
 curvature -> merge -> simplify -> unwrap -> bake -> LUT -> measure), with sigma0 a fixed
 share of the mesh's size so that its curvature scales mean the same at every scale factor.
 
@@ -25,7 +25,9 @@ from hypothesis import strategies as st
 
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.model.lut import SIGMA_MAX_RANGE, LutOptions, bake_generic, sample_bilinear
-from cdrf_bake.pipeline.run import BakeConfig, Stages, resolve
+from cdrf_bake.pipeline.options import BakeConfig
+from cdrf_bake.pipeline.plan import resolve
+from cdrf_bake.pipeline.stages import Stages
 
 SIGMA0_SHARE = (0.02, 0.1, 0.3)  # of the base's bounding-box diagonal: three distinct curvature scales
 SETTINGS = dict(deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
@@ -149,7 +151,7 @@ def run_stages(path, plan) -> str:
         finite("curvature", curv.mean_curvature, curv.k1, curv.k2, curv.normals, finest)
         assert curv.mean_curvature.shape == (len(repaired.mesh.vertices), len(plan.scales_m))
         assert (curv.k1 >= curv.k2).all()
-        plan, _ = st.merged(plan)  # as the bake does: scales nothing resolves bake as the finest
+        layout = st.layout(plan)  # as the bake does: scales nothing resolves bake as the finest
 
         stage = "simplify"
         simp = st.simplify(plan)
@@ -166,7 +168,7 @@ def run_stages(path, plan) -> str:
 
         stage = "bake"
         baked, geo = st.bake(plan)
-        assert baked.image.shape == (32, 32, len(plan.scales_m)) and baked.coverage.shape == (32, 32)
+        assert baked.image.shape == (32, 32, len(layout.scales_m)) and baked.coverage.shape == (32, 32)
         assert baked.coverage.any(), "no texel covered"
         finite("baked texels", baked.image[baked.coverage])
         finite("asset geometry", geo["positions"], geo["normals"], geo["uv"], geo["curvature"])

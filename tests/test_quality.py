@@ -9,8 +9,9 @@ import pytest
 import trimesh
 
 import surfaces as S
-from cdrf_bake.pipeline.run import BakeConfig, resolve
-from cdrf_bake.pipeline.budget import QUALITY, clamp_error
+from cdrf_bake.pipeline.budget import clamp_error
+from cdrf_bake.pipeline.options import QUALITY, BakeConfig
+from cdrf_bake.pipeline.plan import resolve
 from oracle import f_line
 from test_cli import assert_one_line_error, run
 
@@ -139,7 +140,7 @@ def test_stage_seconds_are_their_own_when_an_upstream_stage_runs_inside(monkeypa
     """Asking for the bake first computes the unwrap inside it: the bake's seconds must not include it."""
     import time as _time
 
-    from cdrf_bake.pipeline.run import Stages
+    from cdrf_bake.pipeline.stages import Stages
 
     st = Stages("unused")
     st._get(("a",), lambda: st._get(("b",), lambda: _time.sleep(0.2)) or _time.sleep(0.05))

@@ -825,3 +825,27 @@ def _pad(image: np.ndarray, known: np.ndarray, covered: np.ndarray, padding: int
     dst = np.flatnonzero(fill.ravel())
     flat[dst] = np.take(flat, np.take(ni.ravel(), dst) * known.shape[1] + np.take(nj.ravel(), dst), axis=0)
     return image, len(dst)
+
+
+def low_poly_vertices(low: Mesh, source: Mesh, values: np.ndarray, source_normals: np.ndarray, cage: float,
+                      transfer: str = "ray") -> dict:
+    """The split low poly's vertices with the source's curvature ``values`` (n, S) and normals looked up
+    like the texels: {"positions", "normals", "uv", "faces", "curvature"}.
+
+    The vertex normals are the source's (fitted at the finest scale): the low poly's own face
+    normals carry the simplifier's bumps (on a 2k-face sphere from fast-simplification up to
+    0.19 rad off the true normal, against 4e-4 rad transferred), and n.l drives the shading.
+    """
+    from cdrf_bake.io.meshfile import split_seams_index
+
+    index, faces, uv = split_seams_index(low)
+    positions = low.vertices[index]
+    low_normals = vertex_normals(low)[index]
+    s = values.shape[1]
+    looked_up = transfer_to_points(positions, low_normals, source, np.c_[values, source_normals], cage=cage,
+                                   transfer=transfer)
+    normals = looked_up[:, s:]
+    length = np.linalg.norm(normals, axis=1)
+    ok = length > 1e-6  # opposite normals across a thin part can cancel: keep the low poly's there
+    normals = np.where(ok[:, None], normals / np.where(ok, length, 1.0)[:, None], low_normals)
+    return {"positions": positions, "normals": normals, "uv": uv, "faces": faces, "curvature": looked_up[:, :s]}

@@ -10,7 +10,7 @@ environment, so its outputs are byte-identical to baking the asset alone with th
 Manifest (TOML; paths are relative to the manifest's folder)::
 
     [defaults]            # optional: bake options for every asset
-    quality = "draft"     # keys = the bake flag names with underscores (cdrf_bake.pipeline.run.BakeConfig)
+    quality = "draft"     # keys = the bake flag names with underscores (cdrf_bake.pipeline.options.OPTIONS)
     formats = "glb"
     [[asset]]
     input = "meshes/spot.obj"
@@ -47,7 +47,6 @@ at the terminal reaches only the batch, which stops the children itself.
 from __future__ import annotations
 
 import contextlib
-import difflib
 import json
 import os
 import re
@@ -56,7 +55,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -131,8 +130,6 @@ def load_manifest(path: str | os.PathLike, output_root: str | os.PathLike | None
 
     output_root: folder of the assets without ``output`` (default: "out" beside the manifest).
     """
-    from cdrf_bake.pipeline.run import BakeConfig
-
     path = Path(path)
     data = _read_toml(path)
     unknown = sorted(set(data) - set(MANIFEST_KEYS))
@@ -146,11 +143,10 @@ def load_manifest(path: str | os.PathLike, output_root: str | os.PathLike | None
         raise InputError(f"manifest {path}: each asset must be an [[asset]] table (double brackets)", code="E105")
     if not tables:
         raise InputError(f"manifest {path}: no assets: add an [[asset]] table with input = \"MESH\" per asset", code="E105")
-    known = [f.name for f in fields(BakeConfig)]
     folder = path.parent
     root = Path(output_root) if output_root is not None else folder / "out"
-    base = _bake_options(defaults, known, f"manifest {path}: [defaults]")
-    assets = [_asset(path, i, t, base, known, folder, root) for i, t in enumerate(tables)]
+    base = _bake_options(defaults, f"manifest {path}: [defaults]")
+    assets = [_asset(path, i, t, base, folder, root) for i, t in enumerate(tables)]
     _check_unique(path, assets)
     return assets
 
@@ -168,9 +164,10 @@ def _read_toml(path: Path) -> dict:
         raise InputError(f"manifest {path}: not valid TOML ({e})", code="E105") from None
 
 
-def _asset(manifest: Path, i: int, table: dict, base: dict, known: list[str], folder: Path, root: Path) -> Asset:
+def _asset(manifest: Path, i: int, table: dict, base: dict, folder: Path, root: Path) -> Asset:
     """[[asset]] number i (0-based) validated: paths resolved, options merged and resolved."""
-    from cdrf_bake.pipeline.run import BakeConfig, resolve
+    from cdrf_bake.pipeline.options import BakeConfig
+    from cdrf_bake.pipeline.plan import resolve
 
     label = _label(manifest, i, table)
     for key in ASSET_KEYS:
@@ -183,7 +180,7 @@ def _asset(manifest: Path, i: int, table: dict, base: dict, known: list[str], fo
     if name in (".", "..") or any(c in "/\\" or c < " " for c in name):
         raise InputError(f"{label}: name {name!r} cannot name a file: use letters, digits, - and _", code="E105")
     own = {k: v for k, v in table.items() if k not in ASSET_KEYS}
-    options = {**base, **_bake_options(own, known, label, ASSET_KEYS)}
+    options = {**base, **_bake_options(own, label, ASSET_KEYS)}
     try:
         resolve(BakeConfig().with_overrides(options))
     except InputError as e:
@@ -200,20 +197,15 @@ def _label(manifest: Path, i: int, table: dict) -> str:
     return f"manifest {manifest}: asset {i + 1}"
 
 
-def _bake_options(table: dict, known: list[str], where: str, also: tuple[str, ...] = ()) -> dict:
-    """``table``'s bake options as ``BakeConfig.from_mapping`` reads them (its types and conversions).
+def _bake_options(table: dict, where: str, also: tuple[str, ...] = ()) -> dict:
+    """``table``'s bake options as ``cdrf_bake.pipeline.options.from_mapping`` reads them (its types,
+    conversions and "did you mean" for unknown keys).
 
     also: the other keys allowed where ``table`` came from (named in the unknown-key message).
     """
-    from cdrf_bake.pipeline.run import BakeConfig
+    from cdrf_bake.pipeline.options import from_mapping
 
-    for key in table:
-        if key not in known:
-            close = difflib.get_close_matches(key, known + list(also), n=1)
-            raise InputError(f"{where}: unknown key {key!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
-                             + "; keys are the bake flag names with underscores"
-                             + (f", and {', '.join(also)}" if also else ""), code="E105")
-    return BakeConfig.from_mapping(table, where)
+    return from_mapping(table, where, also)
 
 
 def _check_unique(manifest: Path, assets: list[Asset]) -> None:

@@ -1,6 +1,6 @@
 """Quality presets and the error-budget search of ``cdrf-bake bake``.
 
-Presets (``--quality``) set the knobs that trade time for accuracy; an explicit
+Presets (``--quality``, PRESETS) set the knobs that trade time for accuracy; an explicit
 flag or TOML key wins over the preset.  ``balanced`` is the default and equals
 the defaults the bake had before presets existed; ``draft`` and ``final`` come
 from the measurements of docs/design/tradeoff-research.md and ``cdrf-bake
@@ -30,13 +30,12 @@ import numpy as np
 
 from cdrf_bake.core.errors import InputError
 
-QUALITY = {
-    "draft": {"simplifier": "fast", "target_faces": 5000, "texture_size": 512, "supersample": 1,
-              "lut_size": "256x64", "precision": "half"},
-    "balanced": {"simplifier": "fast", "target_faces": 20000, "texture_size": 1024, "supersample": 1,
-                 "lut_size": "512x128", "precision": "half"},
-    "final": {"simplifier": "quality", "target_faces": 20000, "texture_size": 2048, "supersample": 1,
-              "lut_size": "1024x256", "precision": "float"},
+# what each preset changes from the defaults of the option table (cdrf_bake.pipeline.options, which
+# builds QUALITY from these); a preset may only set options the table marks (q)
+PRESETS = {
+    "draft": {"target_faces": 5000, "texture_size": 512, "lut_size": "256x64"},
+    "balanced": {},  # the defaults: what the bake did before presets existed
+    "final": {"simplifier": "quality", "texture_size": 2048, "lut_size": "1024x256", "precision": "float"},
 }
 DEFAULT_QUALITY = "balanced"
 # (size, supersample) in cost order.  No supersampled rungs: against the source's exact curvature at the
@@ -49,14 +48,7 @@ LUT_LADDER = (("128x32", "half"), ("256x64", "half"), ("512x128", "half"), ("102
 CLAMP_LADDER = (99.9, 99.95, 99.99, 100.0)
 LUT_SHARE = 1 / 3
 METRIC = "cdrf_p99"
-
-
-def preset(name: str | None) -> dict:
-    """The knob values of a quality preset (None: balanced); InputError naming --quality."""
-    name = name or DEFAULT_QUALITY
-    if name not in QUALITY:
-        raise InputError(f"--quality must be one of {', '.join(QUALITY)} (got {name!r})")
-    return dict(QUALITY[name])
+LUT_SIGMA_FLOOR = 1e-3  # radians: the LUT's sigma range for a scene with no measurable curvature
 
 
 def parse_budget(text) -> float | None:
@@ -128,3 +120,38 @@ def search(budget: float, start: tuple[int, int], evaluate: Callable[[int, int, 
     return {"texture_size": chosen[0], "supersample": chosen[1], "lut_size": lut[0], "lut_precision": lut[1],
             "met": bool(tried[chosen][METRIC] <= budget), "measured": tried[chosen],
             "candidates": [{"texture_size": k[0], "supersample": k[1], METRIC: v[METRIC]} for k, v in tried.items()]}
+
+
+def texel_sigma(sigma0_m, channel_scale, baked) -> np.ndarray:
+    """(k,) sigma = max_c sigma0_c |H| over the covered texels (what the LUT's v axis must hold)."""
+    tex = baked.image[baked.coverage] if baked.coverage.any() else np.zeros((0, baked.image.shape[2]))
+    if not len(tex):
+        return np.zeros(0)
+    return np.max([sigma0_m[c] * np.abs(tex[:, s]) for c, s in enumerate(channel_scale)], axis=0)
+
+
+def clamped_lut(options, lut_clamp, sig: np.ndarray):
+    """The generic LUT of ``options``, its sigma range clamped at a percentile of the covered texels'
+    sigma ``sig`` (lut_clamp ("percentile", p) or ("sigma", radians); None: p99.9); (Lut, stats).
+
+    The scene's maximum is 2.3-7x its p99.9 on real scans (a few crease and noise texels:
+    docs/design/tradeoff-research.md, table 4) and would spend the table's rows on them; the
+    clamped texels read the top row.  The stats say how many and the worst error that costs.
+    """
+    from dataclasses import replace
+
+    from cdrf_bake.model.lut import bake_generic
+
+    kind, value = lut_clamp or ("percentile", 99.9)
+    scene_max = float(sig.max(initial=0.0))
+    clamp = value if kind == "sigma" else (float(np.percentile(sig, value)) if sig.size else 0.0)
+    sigma_max = float(max(clamp, LUT_SIGMA_FLOOR))
+    lut = bake_generic(replace(options, sigma_max=sigma_max), measure=False)
+    over = sig > lut.v_max
+    stats = {"v_max": lut.v_max, "width": lut.width, "height": lut.height, "precision": lut.precision,
+             "clamp": f"p{value:g}" if kind == "percentile" else f"{value:g} rad", "sigma_scene_max": scene_max,
+             "clamped_texel_fraction": float(over.mean()) if sig.size else 0.0,
+             "clamp_error_max": clamp_error(sig[over], lut.v_max, lut.domain),
+             "max_error": lut.stats.get("max_error"), "rms_error": lut.stats.get("rms_error"),
+             "tolerance": lut.stats.get("tolerance")}
+    return lut, stats

@@ -6,7 +6,7 @@ For every setting:
 
 * time: seconds per stage, each measured once when that stage first ran for
   the options it depends on (settings share load, curvature, low poly and
-  unwrap through :class:`cdrf_bake.pipeline.run.Stages`); ``wall`` is their sum, the
+  unwrap through :class:`cdrf_bake.pipeline.stages.Stages`); ``wall`` is their sum, the
   time the setting takes as a bake of its own (export not included);
 * surface error (cdrf_bake.analysis.measure, against the source's exact curvature and
   normal at 50 000 points, random lights): total / geometric / curvature / LUT
@@ -51,7 +51,7 @@ COLUMNS = ("setting", "knob", "value", "faces", "wall_s", "load_s", "curvature_s
 
 def settings(cfg, knobs=KNOBS) -> list[tuple[str, str, str, object, str]]:
     """(name, knob, value, plan, shader) for the reference and each knob alone; cfg: the user's BakeConfig."""
-    from cdrf_bake.pipeline.run import resolve, with_knobs
+    from cdrf_bake.pipeline.plan import resolve, with_knobs
 
     ref_cfg = replace(cfg, quality=None, error_budget=None, **REFERENCE)
     ref = resolve(ref_cfg)
@@ -91,7 +91,8 @@ def run_tradeoff(input_path, outdir, cfg, knobs=KNOBS, render_size: int = RENDER
                  on_row=None) -> dict:
     """Bake, measure and render every setting; write the report files; return the report dict."""
     from cdrf_bake.analysis.compare import compare_renders
-    from cdrf_bake.pipeline.run import Stages, check_outdir
+    from cdrf_bake.pipeline.run import check_outdir
+    from cdrf_bake.pipeline.stages import Stages
 
     unknown = sorted(set(knobs) - set(KNOBS))
     if unknown:
@@ -106,11 +107,10 @@ def run_tradeoff(input_path, outdir, cfg, knobs=KNOBS, render_size: int = RENDER
     except OSError as e:
         raise WriteError(f"cannot create {outdir}: {e.strerror or e}") from None
     st = Stages(input_path)
-    rows, ref_renders, ref_plan = [], None, st.merged(todo[0][3])[0]
+    rows, ref_renders, ref_plan = [], None, todo[0][3]
     for name, knob, value, plan, shader in todo:
         if progress is not None:
             progress.note(name)
-        plan, _ = st.merged(plan)
         renders = _renders(st, plan, shader, render_size, None if ref_renders is None else
                            [r.camera for r in ref_renders])
         if ref_renders is None:
@@ -146,7 +146,7 @@ def _renders(st, plan, shader, size, cameras):
     baked, geo = st.bake(plan)
     lut = st.lut(plan)[0]
     loaded = st.load(plan)[0]
-    asset = build_asset(st.input_path, plan, geo, lut, loaded.info, {})
+    asset = build_asset(st.input_path, plan, st.layout(plan), geo, lut, loaded.info, {})
     out = []
     for i, light in enumerate(LIGHTS):
         opts = PreviewOptions(size=(size, size), layout="cdrf").validate()

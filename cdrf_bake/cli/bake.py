@@ -1,0 +1,97 @@
+"""``cdrf-bake bake``: its parser, built from the option table, and the command.
+
+Every flag of the option table (cdrf_bake.pipeline.options.OPTIONS) is a flag here, named after
+the option (``texture_size`` -> ``--texture-size``) with the table's type, choices and help;
+the flags that are not bake options (output, config file, cache, lock, JSON) are declared here.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from cdrf_bake.core.errors import InputError
+
+DESCRIPTION = ("Load, repair, estimate curvature on the full-resolution mesh, simplify, unwrap, bake the curvature "
+               "textures, size the LUT to the scene, export glTF/USD, the GLSL/HLSL snippets and a preview, and write "
+               "OUTDIR/manifest.json. Every option also has a --config TOML key (the flag name with underscores); "
+               "flags win.")
+
+
+def add_option(parser, option) -> None:
+    """``option`` (cdrf_bake.pipeline.options.Option) as a flag of ``parser``; its value None when not given."""
+    from cdrf_bake.pipeline.options import help_text
+
+    extra = dict(option.flag)
+    flags = extra.pop("flags", (option.flag_name,))
+    if "action" not in extra:
+        extra["type"] = option.type
+        if option.choices:
+            extra["choices"] = option.choices
+    parser.add_argument(*flags, dest=option.name, help=help_text(option), **extra)
+
+
+def add_parser(sub):
+    from cdrf_bake.pipeline.options import OPTIONS
+
+    b = sub.add_parser("bake", help="mesh -> game-ready asset: curvature textures, LUT, glTF/USD, shaders, preview",
+                       description=DESCRIPTION)
+    b.add_argument("input", help="mesh file")
+    b.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder (created)")
+    b.add_argument("--config", metavar="BAKE.toml", help="options file; keys = flag names with underscores")
+    for option in OPTIONS:
+        add_option(b, option)
+    b.add_argument("--depfile", help="also write a Make/Ninja depfile here")
+    b.add_argument("--no-cache", action="store_true", help="compute every stage (default: reuse stage results "
+                   "cached by content hash, and the unchanged files of OUTDIR)")
+    b.add_argument("--cache-dir", help="stage cache folder (default $XDG_CACHE_HOME/cdrf-bake/stages)")
+    b.add_argument("--lock-timeout", type=float, metavar="SECONDS",
+                   help="give up (exit 4) if another cdrf-bake writing OUTDIR has not finished by then "
+                   "(default: wait; 0: fail at once)")
+    b.add_argument("--json", action="store_true", help="one JSON object per line: stage events, then the result")
+    b.set_defaults(func=run)
+    return b
+
+
+def config(args, names):
+    """The BakeConfig of ``args``: the --config file's options overlaid by the flags in ``names`` given."""
+    from cdrf_bake.pipeline.options import BakeConfig
+
+    values = BakeConfig.from_toml(args.config) if args.config else {}
+    return BakeConfig().with_overrides(values).with_overrides({k: getattr(args, k) for k in names})
+
+
+def run(args) -> int:
+    from cdrf_bake.cli.common import coded, stage_recorder, warn
+    from cdrf_bake.core.progress import Progress
+    from cdrf_bake.pipeline.cache import StageCache
+    from cdrf_bake.pipeline.manifest import done_event, summary
+    from cdrf_bake.pipeline.options import NAMES
+    from cdrf_bake.pipeline.plan import resolve, stages_run
+    from cdrf_bake.pipeline.run import run_bake
+
+    plan = resolve(config(args, NAMES))
+    if args.lock_timeout is not None and not args.lock_timeout >= 0:
+        raise InputError(f"--lock-timeout must be >= 0 seconds (got {args.lock_timeout:g})")
+    cache = None if args.no_cache else StageCache(args.cache_dir)
+
+    def on_event(event: dict) -> None:
+        if args.json:
+            print(json.dumps(event, sort_keys=True), flush=True)
+        elif event.get("event") == "warning":
+            warn(args, [coded(event)])
+        elif event.get("event") == "waiting":
+            sys.stderr.write(f"cdrf-bake: waiting for another cdrf-bake writing {args.output} ({event['holder']})\n")
+            sys.stderr.flush()
+
+    record = stage_recorder()
+    with Progress("bake", len(stages_run(plan))) as bar:
+        manifest = run_bake(args.input, args.output, plan, on_event=lambda e: (record(e), on_event(e)),
+                            progress=bar, depfile=args.depfile,
+                            extra_deps=(args.config,) if args.config else (), cache=cache,
+                            lock_timeout=args.lock_timeout)
+    if args.json:
+        print(json.dumps(done_event(manifest, args.output), sort_keys=True))
+    else:
+        print(summary(manifest, args.input, args.output))
+    return 0

@@ -1,0 +1,65 @@
+"""``cdrf-bake tradeoff``: its parser (the scene's options from the bake's option table) and the command."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+# the bake options that describe the scene; every other knob is what the report varies
+OPTIONS = ("material", "sigma0", "units", "target_faces", "uv", "scales", "domain")
+DESCRIPTION = ("Bake the highest-quality setting and each knob alone changed from it (faces, simplifier, curvature, "
+               "texture size, supersample, LUT size and storage, LUT clamp, analytic shader, transfer, the --quality "
+               "presets); measure per-stage time, the surface shading error against the source, the render error "
+               "against the reference and the Hausdorff error; write tradeoff.md, tradeoff.csv, tradeoff.json and "
+               "pareto.png.")
+
+
+def add_parser(sub):
+    from cdrf_bake.cli.bake import add_option
+    from cdrf_bake.pipeline.options import BY_NAME
+    from cdrf_bake.studies.tradeoff import KNOBS, RENDER_SIZE
+
+    t = sub.add_parser("tradeoff", help="measure every speed/accuracy knob of the bake on a mesh: tables and a "
+                       "Pareto plot", description=DESCRIPTION)
+    t.add_argument("input", help="mesh file")
+    t.add_argument("-o", "--output", required=True, metavar="REPORT_DIR", help="report folder (created)")
+    t.add_argument("--config", metavar="BAKE.toml", help="bake options file (material, units, ...)")
+    for name in OPTIONS:
+        add_option(t, BY_NAME[name])
+    t.add_argument("--knobs", help=f"comma-separated subset of: {', '.join(KNOBS)} (default all)")
+    t.add_argument("--render-size", type=int, default=RENDER_SIZE, help="render size in pixels (default %(default)s)")
+    t.add_argument("--json", action="store_true", help="one JSON object per setting, then the result")
+    t.set_defaults(func=run)
+    return t
+
+
+def run(args) -> int:
+    from cdrf_bake.cli.bake import config
+    from cdrf_bake.core.progress import Progress
+    from cdrf_bake.pipeline.plan import resolve
+    from cdrf_bake.studies.plots import pareto_front
+    from cdrf_bake.studies.tradeoff import KNOBS, run_tradeoff
+
+    cfg = config(args, OPTIONS)
+    resolve(cfg)  # validate before anything runs
+    knobs = tuple(k.strip() for k in args.knobs.split(",") if k.strip()) if args.knobs else KNOBS
+
+    def on_row(row):
+        if args.json:
+            print(json.dumps({"event": "setting", **row}, sort_keys=True, default=lambda v: None), flush=True)
+
+    with Progress("tradeoff", 0) as bar:
+        report = run_tradeoff(args.input, args.output, cfg, knobs, render_size=args.render_size, progress=bar,
+                              on_row=on_row)
+    out = Path(args.output)
+    files = [str(out / n) for n in ("tradeoff.md", "tradeoff.csv", "pareto.png", "tradeoff.json")]
+    if args.json:
+        print(json.dumps({"event": "done", "output": str(out), "files": files, "settings": len(report["rows"])}))
+        return 0
+    print(f"measured {len(report['rows'])} settings of {args.input} -> {out}")
+    for r in report["rows"]:
+        print(f"  {r['setting']:<18} {r['wall_s']:6.1f} s  surface CDRF p99 {r['surface_cdrf_p99']:.2g}  "
+              f"geometric p99 {r['surface_geometric_p99']:.2g}  render RMS {r['render_total_rms']:.2g}")
+    print("  Pareto front (time vs CDRF p99): " + ", ".join(pareto_front(report["rows"], "surface_cdrf_p99")))
+    print("  " + "\n  ".join(files))
+    return 0

@@ -1,0 +1,226 @@
+"""The option table of ``cdrf-bake bake``: every option declared once, and the config built from it.
+
+Each :class:`Option` names its type, default, unit, range or choices, help text, the stage
+that reads it and whether a ``--quality`` preset sets it ("(q)").  Where a stage's own
+Options dataclass (cdrf_bake.io.meshes.LoadOptions, geometry.simplify.SimplifyOptions,
+geometry.unwrap.UnwrapOptions, geometry.bake.BakeOptions, model.lut.LutOptions,
+render.preview.PreviewOptions) holds a default or range, the table reads it from there.
+
+Everything else reads the table: :class:`BakeConfig` (one field per option, None = not
+given), the ``bake`` and ``tradeoff`` flags (cdrf_bake.cli.bake, cdrf_bake.cli.tradeoff), the
+``--config`` TOML file and batch manifests (``from_mapping``: keys are the option names,
+unknown keys get "did you mean"), the quality presets (:data:`QUALITY`) and the manifest's
+resolved options (cdrf_bake.pipeline.plan).  Precedence: flag over TOML over the
+``--quality`` preset (cdrf_bake.pipeline.budget.PRESETS) over the defaults here.
+"""
+
+from __future__ import annotations
+
+import difflib
+import os
+from dataclasses import dataclass, field, make_dataclass, replace
+from pathlib import Path
+
+from cdrf_bake.core.errors import InputError
+from cdrf_bake.core.units import PRECISIONS
+from cdrf_bake.geometry.bake import MAX_SUPERSAMPLE, TRANSFERS, BakeOptions
+from cdrf_bake.geometry.simplify import DEFAULT_TARGET_FACES, MIN_TARGET_FACES, SIMPLIFIERS, SimplifyOptions
+from cdrf_bake.geometry.unwrap import MAX_RESOLUTION, METHODS, MIN_RESOLUTION, UnwrapOptions
+from cdrf_bake.io.meshes import LOAD_UNITS, LoadOptions
+from cdrf_bake.model.cdrf import DOMAINS
+from cdrf_bake.model.lut import LutOptions
+from cdrf_bake.model.materials import DEFAULT_MATERIAL
+from cdrf_bake.pipeline.budget import DEFAULT_QUALITY, PRESETS
+from cdrf_bake.render.preview import PreviewOptions
+
+FORMATS = ("glb", "gltf", "usda", "usdc", "usdz")
+FORMAT_ALIASES = {"usd": "usda"}
+DEFAULT_FORMATS = ("glb", "usda")
+OUTPUTS = ("assets", "textures", "lut", "shaders", "preview")
+
+
+@dataclass(frozen=True)
+class Option:
+    """One option of ``bake``: flag ``--name-with-dashes``, TOML key ``name``.
+
+    type: str, int or bool (the TOML type; lengths, sizes and lists are text the plan parses).
+    default: the value the plan uses when the option is not given (None: the stage decides,
+        as ``help`` says); for a (q) option, the ``balanced`` preset's value.
+    fill: the resolved config records the default (False: it stays None, the plan decides).
+    unit: the unit of a number or length ("" for none); range: (lo, hi) of an int (None: open).
+    choices: the allowed values of a str; stage: the stage that reads it.
+    quality: a ``--quality`` preset sets it.  text_numbers: a TOML number means its text;
+    lists: a TOML list means its comma-joined text.  flag: argparse extras (e.g. --no-preview).
+    """
+
+    name: str
+    type: type
+    help: str
+    stage: str
+    default: object = None
+    fill: bool = True
+    unit: str = ""
+    range: tuple | None = None
+    choices: tuple | None = None
+    quality: bool = False
+    text_numbers: bool = False
+    lists: bool = False
+    flag: dict = field(default_factory=dict)
+
+    @property
+    def flag_name(self) -> str:
+        return "--" + self.name.replace("_", "-")
+
+    @property
+    def shown_default(self) -> str:
+        """The default as the help text says it."""
+        v = self.default
+        return ("on" if v else "off") if self.type is bool else str(v)
+
+
+def _size(w, h) -> str:
+    return f"{w}x{h}"
+
+
+_L, _B, _U = LutOptions(), BakeOptions(), UnwrapOptions()
+
+OPTIONS: tuple[Option, ...] = (
+    Option("material", str, f"material preset (default {DEFAULT_MATERIAL}; see docs)", "plan"),
+    Option("sigma0", str, "sigma0 per channel with units, e.g. 2.2mm,1.8mm,1.5mm (one value: grey)", "plan",
+           unit="m", lists=True),
+    Option("units", str, "unit of OBJ/PLY/STL/OFF numbers (default {default})", "load",
+           default=LoadOptions().units, choices=LOAD_UNITS),
+    Option("quality", str, f"preset for the knobs marked (q) (default {DEFAULT_QUALITY}); explicit flags win",
+           "plan", choices=tuple(PRESETS), fill=False),
+    Option("error_budget", str, "cheapest texture/LUT settings whose shading error measured on this scene "
+           "(p99, linear radiance) is within this, e.g. 5e-3", "search", text_numbers=True),
+    Option("lut_clamp", str, "LUT sigma range: a percentile of the covered texels' sigma (default p99.9), "
+           "max, or radians", "lut", unit="rad", text_numbers=True),
+    Option("outputs", str, "what to write: assets,textures,lut,shaders,preview (default all); "
+           "stages nothing needs do not run", "plan", default=",".join(OUTPUTS), lists=True),
+    Option("simplifier", str, "(q) (default {default}; quality with --uv keep, fast drops UVs)", "simplify",
+           default=SimplifyOptions().simplifier, fill=False, choices=SIMPLIFIERS, quality=True),
+    Option("target_faces", int, "(q) faces of the simplified mesh (default {default})", "simplify",
+           default=DEFAULT_TARGET_FACES, range=(MIN_TARGET_FACES, None), quality=True),
+    Option("scales", str, "curvature scales, e.g. 0,2mm (default: the material's sigma0 values)", "curvature",
+           unit="m", lists=True),
+    Option("uv", str, "unwrap with xatlas, or keep valid input UVs (default {default})", "unwrap",
+           default=_U.method, choices=METHODS),
+    Option("chart_padding", int, "texels between charts (default {default})", "unwrap", default=_U.padding,
+           unit="texels", range=(0, None)),
+    Option("texels_per_unit", str, "fixed texel density, texels per metre (default: fill the texture)", "unwrap",
+           unit="1/m", text_numbers=True),
+    Option("brute_force", bool, "xatlas brute-force packing (denser, 3-10x slower)", "unwrap",
+           default=_U.brute_force, flag={"action": "store_const", "const": True}),
+    Option("texture_size", int, "(q) curvature texture size, texels (default {default})", "bake",
+           default=_B.size, unit="texels", range=(MIN_RESOLUTION, MAX_RESOLUTION), quality=True),
+    Option("supersample", int, "(q) N: NxN samples per texel (default {default})", "bake",
+           default=_B.supersample, range=(1, MAX_SUPERSAMPLE), quality=True),
+    Option("padding", str, "fill (whole background, mip-safe; default) or N texels of dilation", "bake",
+           default="fill" if _B.padding is None else str(_B.padding), unit="texels"),
+    Option("transfer", str, "high->low lookup (default {default})", "bake", default=_B.transfer,
+           choices=TRANSFERS),
+    Option("cage", str, "ray reach with units, e.g. 2mm (default: 2x the simplification's Hausdorff distance)",
+           "bake", unit="m"),
+    Option("precision", str, "(q) EXR storage (default {default})", "lut", default=_L.precision,
+           choices=PRECISIONS, quality=True),
+    Option("lut_size", str, "(q) LUT WxH (default {default})", "lut", default=_size(_L.width, _L.height),
+           unit="texels", quality=True),
+    Option("lut_tolerance", str, "instead: the smallest LUT whose measured max error is <= this, e.g. 2e-3",
+           "lut", text_numbers=True),
+    Option("domain", str, "blur domain: line (the paper's; light blurred past pi is lost) or circle "
+           "(conserves energy at large sigma)", "lut", default=_L.domain, choices=DOMAINS),
+    Option("formats", str, "comma-separated: glb, gltf, usd (=usda), usdc, usdz (default {default})", "export",
+           default=",".join(DEFAULT_FORMATS), lists=True),
+    Option("preview", bool, "skip the preview render", "preview", default=True,
+           flag={"flags": ("--no-preview",), "action": "store_const", "const": False}),
+    Option("preview_size", str, "preview WxH (default {default})", "preview",
+           default=_size(*PreviewOptions().size), unit="pixels"),
+    Option("light_dir", str, "preview light direction X,Y,Z (towards the light)", "preview"),
+    Option("view_dir", str, "preview camera direction X,Y,Z (where it looks)", "preview"),
+)
+BY_NAME = {o.name: o for o in OPTIONS}
+NAMES = tuple(BY_NAME)
+DEFAULTS = {o.name: o.default for o in OPTIONS if o.default is not None}
+QUALITY = {q: {o.name: changes.get(o.name, o.default) for o in OPTIONS if o.quality} for q, changes in PRESETS.items()}
+
+
+def help_text(option: Option) -> str:
+    return option.help.replace("{default}", option.shown_default)
+
+
+def _config_methods():
+    def from_toml(cls, path: str | os.PathLike) -> dict:
+        """The options set in a TOML file (a dict of option name -> value); InputError on unknown keys."""
+        try:
+            import tomllib
+        except ImportError:  # Python 3.10
+            import tomli as tomllib
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text())
+        except OSError as e:
+            raise InputError(f"cannot read config {p}: {e.strerror or e}", code="E105") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+            raise InputError(f"config {p}: not valid TOML ({e})", code="E105") from None
+        return cls.from_mapping(data.get("bake", data), f"config {p}")  # keys at the top level or under [bake]
+
+    def with_overrides(self, values: dict):
+        """This config with every value of ``values`` that is not None."""
+        return replace(self, **{k: v for k, v in values.items() if v is not None})
+
+    return {"from_toml": classmethod(from_toml), "from_mapping": classmethod(lambda cls, data, where: from_mapping(data, where)),
+            "with_overrides": with_overrides, "__doc__": "Every option of ``cdrf-bake bake`` (cdrf_bake.pipeline.options."
+            "OPTIONS), None where not given; the TOML keys are these field names."}
+
+
+BakeConfig = make_dataclass("BakeConfig", [(o.name, f"{o.type.__name__} | None", field(default=None)) for o in OPTIONS],
+                            namespace=_config_methods(), frozen=True)
+BakeConfig.__module__ = __name__  # make_dataclass's module= needs Python 3.12; pickling finds it here
+
+
+def unknown_key(key: str, where: str, also: tuple[str, ...] = ()) -> InputError:
+    """The E105 error of a key that is no option: with "did you mean" (dashes read as underscores)."""
+    candidates = list(NAMES) + list(also)
+    dashed = key.replace("-", "_")
+    close = [dashed] if dashed in candidates else difflib.get_close_matches(dashed, candidates, n=1)
+    return InputError(f"{where}: unknown key {key!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
+                      + "; keys are the bake flag names with underscores" + (f", and {', '.join(also)}" if also else ""),
+                      code="E105")
+
+
+def from_mapping(data: dict, where: str, also: tuple[str, ...] = ()) -> dict:
+    """The options in ``data`` (as TOML gives them), checked and converted to the flags' types;
+    InputError (E105) naming ``where``.  also: other keys allowed there (only named in the message)."""
+    data = dict(data)
+    for k in data:
+        if k not in BY_NAME:
+            raise unknown_key(k, where, also)
+    for k, v in data.items():
+        o = BY_NAME[k]
+        if isinstance(v, list) and o.lists:
+            v = data[k] = ",".join(str(x) for x in v)
+        if o.text_numbers and isinstance(v, (int, float)) and not isinstance(v, bool):
+            v = data[k] = repr(v)  # a number in TOML means the same as the flag's text
+        ok = {int: isinstance(v, int) and not isinstance(v, bool), bool: isinstance(v, bool),
+              str: isinstance(v, str)}[o.type]
+        if not ok:
+            want = {bool: "true or false", int: "an integer", str: "a string"}[o.type]
+            raise InputError(f"{where}: {k} must be {want} (got {v!r})", code="E105")
+    return data
+
+
+def preset(name: str | None) -> dict:
+    """The (q) option values of a quality preset (None: balanced); InputError naming --quality."""
+    name = name or DEFAULT_QUALITY
+    if name not in QUALITY:
+        raise InputError(f"--quality must be one of {', '.join(QUALITY)} (got {name!r})")
+    return dict(QUALITY[name])
+
+
+def filled(cfg, knobs: dict):
+    """``cfg`` with what was not given taken from the preset's ``knobs``, then the defaults (the options
+    marked fill=False stay None: the plan decides them)."""
+    values = {o.name: knobs.get(o.name, o.default) for o in OPTIONS
+              if o.fill and getattr(cfg, o.name) is None and knobs.get(o.name, o.default) is not None}
+    return replace(cfg, **values)

@@ -1,0 +1,309 @@
+"""A bake's options resolved, once and before any stage runs, into what every stage runs with.
+
+``resolve`` validates a :class:`cdrf_bake.pipeline.options.BakeConfig` (InputError naming the
+flag) and returns a frozen :class:`Plan`: the config with the ``--quality`` preset and the
+defaults filled in, and each stage's own Options.  Nothing rewrites it afterwards: what a
+stage learns while running (the curvature scales merged into the finest, the ``--error-budget``
+search's choice) is part of that stage's result (cdrf_bake.pipeline.stages) and the manifest
+records both (cdrf_bake.pipeline.manifest).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from cdrf_bake.core.errors import InputError, warning
+from cdrf_bake.core.units import parse_scales, parse_vector
+from cdrf_bake.pipeline.options import FORMAT_ALIASES, FORMATS, OUTPUTS, BakeConfig, filled, preset
+
+STAGES = ("load", "curvature", "simplify", "search", "unwrap", "bake", "lut", "measure", "export", "shaders", "preview")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A config resolved into what every stage runs with (frozen: a stage's findings go into its result).
+
+    scales_m, channel_scale: the curvature scales requested and each shading channel's scale among
+    them (the curvature stage may bake some as the finest: cdrf_bake.pipeline.stages.Layout).
+    """
+
+    config: BakeConfig
+    material: str
+    sigma0_m: tuple[float, float, float]
+    scales_m: tuple[float, ...]
+    channel_scale: tuple[int, int, int]
+    formats: tuple[str, ...]
+    cage_m: float | None
+    load: object
+    simplify: object
+    curvature: object
+    unwrap: object
+    bake: object
+    lut: object
+    preview: object | None
+    quality: str = "balanced"
+    error_budget: float | None = None
+    lut_clamp: tuple[str, float] | None = None  # ("percentile", p) or ("sigma", radians); None: p99.9 or the budget's
+    outputs: tuple[str, ...] = OUTPUTS
+
+    @property
+    def sigma0_source(self) -> str:
+        """Where sigma0 came from: --sigma0, or the preset's fit (photons, normalization)."""
+        if self.config.sigma0:
+            return "--sigma0"
+        from cdrf_bake.model import materials
+
+        return materials.get(self.material).sigma0_source
+
+    @property
+    def material_warnings(self) -> list[str]:
+        """A preset whose fit is poor (RMS > 0.1 of the flat reflectance in a channel) says so."""
+        if self.config.sigma0:
+            return []
+        from cdrf_bake.model import materials
+
+        fitted = materials.get(self.material).fitted or {}
+        bad = [f"{'RGB'[c]} {r:.2f}" for c, r in enumerate(fitted.get("rms", ())) if r > 0.1]
+        return [warning("W160", f"material {self.material}: one Gaussian fits it poorly (fit RMS {', '.join(bad)} "
+                        "of the flat reflectance; see cdrf-bake materials): expect the blur to be approximate")] if bad else []
+
+    def as_dict(self) -> dict:
+        def opts(o):
+            return None if o is None else {k: _jsonable(v) for k, v in asdict(o).items()}
+
+        return {"config": asdict(self.config), "material": self.material,
+                "sigma0_m": list(self.sigma0_m), "sigma0_source": self.sigma0_source, "scales_m": list(self.scales_m),
+                "channel_scale": list(self.channel_scale), "formats": list(self.formats), "cage_m": self.cage_m,
+                "quality": self.quality, "error_budget": self.error_budget, "lut_clamp": self.lut_clamp and list(self.lut_clamp),
+                "outputs": list(self.outputs), "requested_channel_scale": list(self.channel_scale),
+                "stages": {name: opts(getattr(self, name)) for name in
+                           ("load", "simplify", "curvature", "unwrap", "bake", "lut", "preview")}}
+
+
+def _jsonable(v):
+    if isinstance(v, tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    return v
+
+
+def _sigma0(cfg: BakeConfig) -> tuple[str, tuple[float, float, float]]:
+    from cdrf_bake.model import materials
+    from cdrf_bake.core.units import parse_lengths
+
+    if cfg.sigma0:
+        _not_negative(cfg.sigma0, "--sigma0")
+        s = parse_lengths(cfg.sigma0, "--sigma0")
+        if not any(x > 0 for x in s):
+            raise InputError(f"--sigma0: at least one channel must be > 0 (got {cfg.sigma0!r}; all 0 is Lambert)")
+        return (cfg.material or "custom"), s
+    mat = materials.get(cfg.material or materials.DEFAULT_MATERIAL)
+    return mat.name, mat.sigma0_m
+
+
+def _channel_scales(sigma0: tuple[float, ...], scales_text: str | None) -> tuple[tuple[float, ...], tuple[int, ...]]:
+    """Scales and the scale index per shading channel.
+
+    Default: the distinct positive sigma0 values (a grey material needs one scale; a channel
+    whose fitted sigma0 is 0 -- Lambert, e.g. chicken1 blue -- needs none).  With
+    explicit scales, each channel takes the scale nearest its sigma0 in log
+    (a scale 0, the finest, counts as the smallest positive scale given).
+    """
+    if scales_text is None:
+        distinct = {}  # equal to float32 precision -> one scale (the first value given)
+        for s in sigma0:
+            if s > 0:
+                distinct.setdefault(np.float32(s).item(), s)
+        if not distinct:  # every channel Lambert: one (unused) scale
+            return (0.0,), (0,) * len(sigma0)
+        keys = sorted(distinct, reverse=True)
+        # a channel with sigma0 = 0 is Lambert whatever the curvature: it reads scale 0, baked anyway
+        return tuple(distinct[k] for k in keys), tuple(keys.index(np.float32(s).item()) if s > 0 else 0
+                                                       for s in sigma0)
+    _not_negative(scales_text, "--scales")
+    scales = parse_scales(scales_text)
+    if len(set(scales)) != len(scales):
+        raise InputError(f"--scales must be distinct (got {scales_text!r})")
+    positive = [s for s in scales if s > 0]
+    floor = min(positive) if positive else 1.0
+    logs = np.log([s if s > 0 else floor * 0.5 for s in scales])
+    return scales, tuple(int(np.argmin(np.abs(logs - np.log(s)))) for s in sigma0)
+
+
+def _not_negative(text: str, flag: str) -> None:
+    """A length given negative says so (not that it needs a unit: "-1" -> "-1mm" is negative too)."""
+    if any(part.strip().startswith("-") for part in str(text).split(",")):
+        raise InputError(f"{flag} must be >= 0 (got {text!r}): lengths with units, e.g. 2mm")
+
+
+def _formats(text: str) -> tuple[str, ...]:
+    out = []
+    for part in text.split(","):
+        f = FORMAT_ALIASES.get(part.strip().lower(), part.strip().lower())
+        if f not in FORMATS:
+            raise InputError(f"--formats: unknown format {part!r} (use {', '.join(FORMATS)}; usd = usda)")
+        if f not in out:
+            out.append(f)
+    if not out:
+        raise InputError("--formats: give at least one format")
+    return tuple(out)
+
+
+def _padding(text) -> int | None:
+    """'fill' -> None (fill the whole background); 'N' -> N texels of dilation."""
+    text = str(text).strip().lower()
+    if text == "fill":
+        return None
+    if text.isdigit():
+        return int(text)
+    raise InputError(f"--padding must be fill or a number of texels (got {text!r})")
+
+
+def _cage_option(text) -> float | None:
+    from cdrf_bake.core.units import parse_length
+
+    if text is None:
+        return None
+    _not_negative(text, "--cage")
+    cage = parse_length(text, "--cage")
+    if not cage > 0:
+        raise InputError(f"--cage must be a positive length (got {text!r})")
+    return cage
+
+
+def _positive(text, flag: str) -> float | None:
+    """None, or ``text`` as a positive finite number (InputError naming ``flag``)."""
+    if text is None:
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (np.isfinite(value) and value > 0):
+        raise InputError(f"{flag} must be a positive number (got {text!r})")
+    return value
+
+
+def resolve(cfg: BakeConfig) -> Plan:
+    """Validate ``cfg`` and build every stage's options (InputError naming the flag)."""
+    from cdrf_bake.geometry.bake import BakeOptions
+    from cdrf_bake.geometry.curvature import CurvatureOptions
+    from cdrf_bake.model.lut import LutOptions
+    from cdrf_bake.io.meshes import LoadOptions
+    from cdrf_bake.geometry.simplify import SimplifyOptions
+    from cdrf_bake.geometry.unwrap import UnwrapOptions
+    from cdrf_bake.core.units import parse_size
+
+    from cdrf_bake.pipeline.budget import parse_budget
+
+    knobs = preset(cfg.quality)
+    cfg_q = filled(cfg, knobs)
+    material, sigma0 = _sigma0(cfg_q)
+    scales, channel_scale = _channel_scales(sigma0, cfg_q.scales)
+    lw, lh = parse_size(cfg_q.lut_size, "--lut-size")
+    bake = BakeOptions(size=cfg_q.texture_size, supersample=cfg_q.supersample, padding=_padding(cfg_q.padding),
+                       transfer=cfg_q.transfer).validate()  # first: it names --texture-size
+    outputs = _outputs(cfg_q.outputs)
+    preview = None
+    if cfg_q.preview and "preview" in outputs:
+        from cdrf_bake.render.preview import PreviewOptions
+
+        pw, ph = parse_size(cfg_q.preview_size, "--preview-size")
+        preview = PreviewOptions(light_dir=cfg_q.light_dir and parse_vector(cfg_q.light_dir, "--light-dir"),
+                                 view_dir=cfg_q.view_dir and parse_vector(cfg_q.view_dir, "--view-dir"),
+                                 size=(pw, ph)).validate(size_flag="--preview-size")
+    budget = parse_budget(cfg_q.error_budget)
+    if budget is not None and cfg_q.lut_tolerance is not None:
+        raise InputError("--error-budget chooses the LUT size itself: drop --lut-tolerance")
+    simplifier = cfg_q.simplifier or ("quality" if cfg_q.uv == "keep" else knobs["simplifier"])
+    return Plan(
+        config=cfg_q, material=material, sigma0_m=tuple(sigma0), scales_m=scales, channel_scale=channel_scale,
+        formats=_formats(cfg_q.formats), cage_m=_cage_option(cfg_q.cage),
+        load=LoadOptions(units=cfg_q.units).validate(),
+        simplify=SimplifyOptions(simplifier=simplifier, target_faces=cfg_q.target_faces,
+                                 keep_uv=cfg_q.uv == "keep").validate(),
+        curvature=CurvatureOptions(scales=scales).validate(),
+        bake=bake,
+        unwrap=UnwrapOptions(method=cfg_q.uv, resolution=cfg_q.texture_size, padding=cfg_q.chart_padding,
+                             texels_per_unit=_positive(cfg_q.texels_per_unit, "--texels-per-unit"),
+                             brute_force=cfg_q.brute_force).validate(),
+        lut=LutOptions(width=lw, height=lh, precision=cfg_q.precision, domain=cfg_q.domain,
+                       tolerance=_positive(cfg_q.lut_tolerance, "--lut-tolerance")).validate(),
+        preview=preview, quality=cfg_q.quality or "balanced", error_budget=budget,
+        lut_clamp=_lut_clamp(cfg_q.lut_clamp), outputs=outputs,
+    )
+
+
+def _outputs(text: str) -> tuple[str, ...]:
+    parts = [p.strip().lower() for p in str(text).split(",") if p.strip()]
+    bad = [p for p in parts if p not in OUTPUTS]
+    if bad or not parts:
+        raise InputError(f"--outputs: unknown output {', '.join(map(repr, bad)) or '(none given)'} "
+                         f"(use a comma-separated list of {', '.join(OUTPUTS)})")
+    return tuple(o for o in OUTPUTS if o in parts)
+
+
+def _lut_clamp(text) -> tuple[str, float] | None:
+    """'p99.9' -> ("percentile", 99.9); 'max' -> ("percentile", 100); '2.5' -> ("sigma", 2.5) radians."""
+    if text is None:
+        return None
+    t = str(text).strip().lower()
+    try:
+        if t == "max":
+            return ("percentile", 100.0)
+        if t.startswith("p"):
+            p = float(t[1:])
+            if 50 <= p <= 100:
+                return ("percentile", p)
+        else:
+            from cdrf_bake.model.lut import SIGMA_MAX_RANGE
+
+            v = float(t)
+            if np.isfinite(v) and SIGMA_MAX_RANGE[0] <= v <= SIGMA_MAX_RANGE[1]:
+                return ("sigma", v)
+    except ValueError:
+        pass
+    raise InputError(f"--lut-clamp must be a percentile p50..p100 (e.g. p99.9), max, or sigma in radians "
+                     f"from 1e-09 to 1e+09 (e.g. 2.5) (got {text!r})")
+
+
+
+
+def with_knobs(plan: Plan, **knobs) -> Plan:
+    """``plan`` with texture_size, supersample, lut_size, lut_precision changed (in the config too)."""
+    cfg, bake, unwrap, lut = plan.config, plan.bake, plan.unwrap, plan.lut
+    if "texture_size" in knobs:
+        n = knobs["texture_size"]
+        cfg, bake, unwrap = replace(cfg, texture_size=n), replace(bake, size=n), replace(unwrap, resolution=n)
+    if "supersample" in knobs:
+        cfg, bake = replace(cfg, supersample=knobs["supersample"]), replace(bake, supersample=knobs["supersample"])
+    if "lut_size" in knobs:
+        from cdrf_bake.core.units import parse_size
+
+        w, h = parse_size(knobs["lut_size"], "--lut-size")
+        cfg, lut = replace(cfg, lut_size=knobs["lut_size"]), replace(lut, width=w, height=h)
+    if "lut_precision" in knobs:
+        lut = replace(lut, precision=knobs["lut_precision"])
+    return replace(plan, config=cfg, bake=bake.validate(), unwrap=unwrap.validate(), lut=lut.validate())
+
+
+def stages_run(plan: Plan) -> tuple[str, ...]:
+    """The stages ``plan`` runs, in order: only those its requested outputs need (search: --error-budget)."""
+    wanted = set(plan.outputs)
+    run = ["load", "curvature", "simplify"] + (["search"] if plan.error_budget is not None else [])
+    run += ["unwrap", "bake"]
+    if wanted & {"assets", "lut", "shaders", "preview"}:
+        run.append("lut")
+    run.append("measure")
+    if wanted & {"assets", "textures", "lut"}:
+        run.append("export")
+    if "shaders" in wanted:
+        run.append("shaders")
+    if plan.preview is not None:
+        run.append("preview")
+    return tuple(run)
+
+

@@ -1,0 +1,286 @@
+"""The stages of ``cdrf-bake bake`` on one input, memoised by the options each depends on, and their cache keys.
+
+:class:`Stages` holds each stage's result memoised by the options it depends on (and in the
+content-hash cache, cdrf_bake.pipeline.cache), so the budget search and ``cdrf-bake tradeoff``
+share what their settings have in common.  It reads a frozen :class:`cdrf_bake.pipeline.plan.Plan`;
+what a stage learns is its result, read by the stages after it:
+
+* ``layout``: the curvature stage's finding -- requested scales the mesh cannot resolve (their
+  ball fell back to the finest fit at >= MERGE_FALLBACK of the vertices) are baked as the
+  finest -- which the bake, LUT, measure and export read;
+* ``search``: the ``--error-budget`` search over real bakes (cdrf_bake.pipeline.budget.search),
+  whose chosen stage options the unwrap, bake, LUT and the file stages run with.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from cdrf_bake.pipeline.plan import Plan, stages_run, with_knobs
+
+
+@dataclass(frozen=True)
+class Layout:
+    """The curvature scales a plan bakes: scales_m (metres, 0 = finest), each shading channel's
+    scale among them, and the requested scales merged into the finest (metres)."""
+
+    scales_m: tuple[float, ...]
+    channel_scale: tuple[int, ...]
+    merged_m: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class Searched:
+    """The --error-budget search's result: its stats (the manifest's ``stats.search``) and the plan
+    of stage options it chose (the input plan with texture, supersample, LUT and clamp set)."""
+
+    stats: dict
+    plan: Plan
+
+
+MERGE_FALLBACK = 0.99  # a scale whose ball fell back to the finest fit at this share of vertices is the finest
+
+
+class Stages:
+    """The stages of one input, each memoised by the options it depends on.
+
+    A bake runs each once; the error-budget search and ``cdrf-bake tradeoff`` ask for many
+    settings and share what those have in common (the source's curvature, a low poly, its
+    unwrap at one size, ...).  ``seconds[key]`` holds the time of the call that computed it.
+    """
+
+    def __init__(self, input_path, cache=None):
+        self.input_path = Path(input_path)
+        self._memo: dict = {}
+        self.seconds: dict = {}
+        self._inner: list[float] = []  # seconds spent in upstream stages computed inside the running one
+        self.cache = cache  # a cdrf_bake.pipeline.cache.StageCache: results of the stages in CACHED kept across runs
+        self.computed = 0  # results computed (not memoised, not from the cache): a stage with none was cached
+        self._root = None
+        self._layouts: dict = {}
+        self._searched: dict = {}
+
+    CACHED = ("load", "curvature", "simplify", "unwrap", "bake", "lut", "samples", "error")
+
+    def root(self) -> tuple:
+        """What every key starts with: the code and libraries, and the input's content."""
+        if self._root is None:
+            from cdrf_bake.pipeline.cache import environment, input_fingerprint
+
+            self._root = (environment(), input_fingerprint(self.input_path))
+        return self._root
+
+    def disk_key(self, key) -> str:
+        from cdrf_bake.pipeline.cache import key as hash_key
+
+        return hash_key(*self.root(), key)
+
+    def _get(self, key, compute):
+        if key not in self._memo:
+            disk = self.cache is not None and key[0] in self.CACHED
+            if disk:
+                hit, value = self.cache.get(self.disk_key(key))
+                if hit:
+                    self.seconds.setdefault(key, 0.0)
+                    self._memo[key] = value
+                    return value
+            t0 = time.perf_counter()
+            self._inner.append(0.0)
+            try:
+                value = compute()
+            finally:
+                inner = self._inner.pop()
+            total = time.perf_counter() - t0
+            self.seconds[key] = round(total - inner, 4)  # the stage's own time, not its upstream's
+            if self._inner:
+                self._inner[-1] += total
+            self._memo[key] = value
+            self.computed += 1
+            if disk:
+                self.cache.put(self.disk_key(key), value)
+        return self._memo[key]
+
+    # keys: every option a stage's result depends on, upstream included
+    def _k_load(self, plan):
+        return ("load", plan.load)
+
+    def _k_curvature(self, plan):
+        return ("curvature", plan.load, plan.curvature)
+
+    def _k_simplify(self, plan):
+        return ("simplify", plan.load, plan.simplify)
+
+    def _k_unwrap(self, plan):
+        return ("unwrap", *self._k_simplify(plan)[1:], plan.unwrap)
+
+    def _k_bake(self, plan):
+        return ("bake", *self._k_unwrap(plan)[1:], plan.curvature, plan.scales_m, plan.channel_scale,
+                plan.bake, plan.cage_m)
+
+    def _k_lut(self, plan):
+        return ("lut", *self._k_bake(plan)[1:], plan.sigma0_m, plan.lut, plan.lut_clamp)
+
+    def stage_seconds(self, plan) -> dict[str, float]:
+        """Seconds of each stage the plan's LUT depends on (load ... lut), as first computed."""
+        keys = {"load": self._k_load(plan), "curvature": self._k_curvature(plan),
+                "simplify": self._k_simplify(plan), "unwrap": self._k_unwrap(plan), "bake": self._k_bake(plan),
+                "lut": self._k_lut(plan)}
+        return {name: self.seconds[k] for name, k in keys.items() if k in self.seconds}
+
+    def load(self, plan):
+        from cdrf_bake.geometry.repair import load_and_repair
+
+        return self._get(self._k_load(plan), lambda: load_and_repair(self.input_path, plan.load))
+
+    def source(self, plan):
+        return self.load(plan)[1].mesh
+
+    def curvature(self, plan, step=None):
+        """(CurvatureResult at the requested scales, the finest-scale H) of the full-resolution source."""
+        from cdrf_bake.geometry.curvature import CurvatureEstimator
+
+        def compute():
+            src = self.source(plan)
+            est = CurvatureEstimator(src.vertices, src.faces, plan.curvature.chunk)
+            res = est.evaluate(plan.curvature, step)
+            return res, est.finest(plan.curvature.rings)[0][est.inv]
+        return self._get(self._k_curvature(plan), compute)
+
+    def layout(self, plan) -> Layout:
+        """The scales the plan bakes: every requested scale that fell back to the finest fit at
+        >= MERGE_FALLBACK of the vertices baked as the finest (one channel for all of them)."""
+        k = (self._k_curvature(plan), plan.scales_m, plan.channel_scale)
+        if k not in self._layouts:  # derived from the curvature result: not a stage of its own
+            curv, _ = self.curvature(plan)
+            nv = len(curv.mean_curvature)
+            drop = [j for j, (sc, stats) in enumerate(zip(plan.scales_m, curv.stats))
+                    if sc > 0 and nv and stats.finest_fallback >= MERGE_FALLBACK * nv]
+            if not drop:
+                self._layouts[k] = Layout(plan.scales_m, plan.channel_scale)
+            else:
+                keep = [j for j in range(len(plan.scales_m)) if j not in drop]
+                scales = [plan.scales_m[j] for j in keep]
+                if 0.0 not in scales:
+                    scales.append(0.0)
+                index = {j: scales.index(plan.scales_m[j]) for j in keep}
+                channel = tuple(index.get(c, scales.index(0.0)) for c in plan.channel_scale)
+                self._layouts[k] = Layout(tuple(scales), channel, tuple(plan.scales_m[j] for j in drop))
+        return self._layouts[k]
+
+    def values(self, plan) -> np.ndarray:
+        """(n, S) H of the source at the plan's baked scales (the finest for a merged one)."""
+        curv, finest = self.curvature(plan)
+        cols = [curv.mean_curvature[:, list(curv.scales).index(s)] if s in curv.scales else finest
+                for s in self.layout(plan).scales_m]
+        return np.stack(cols, axis=1)
+
+    def simplify(self, plan):
+        from cdrf_bake.geometry.simplify import simplify
+
+        return self._get(self._k_simplify(plan), lambda: simplify(self.source(plan), plan.simplify))
+
+    def unwrap(self, plan, progress=None):
+        from cdrf_bake.geometry.unwrap import unwrap
+
+        return self._get(self._k_unwrap(plan), lambda: unwrap(self.simplify(plan).mesh, plan.unwrap,
+                                                             progress=progress))
+
+    def cage(self, plan) -> float:
+        return plan.cage_m if plan.cage_m is not None else _cage(self.simplify(plan).stats, self.source(plan))
+
+    def bake(self, plan, progress=None):
+        """(BakeResult, asset geometry) of the plan's low poly."""
+        curv, _ = self.curvature(plan)
+        return self._get(self._k_bake(plan), lambda: _bake(
+            self.unwrap(plan).mesh, self.source(plan), self.values(plan), curv.normals, plan,
+            self.cage(plan), progress))
+
+    def texel_sigma(self, plan) -> np.ndarray:
+        """(k,) sigma = max_c sigma0_c |H| over the covered texels of the plan's bake."""
+        from cdrf_bake.pipeline.budget import texel_sigma
+
+        return texel_sigma(plan.sigma0_m, self.layout(plan).channel_scale, self.bake(plan)[0])
+
+    def lut(self, plan):
+        """(Lut, stats) sized to the scene: sigma up to the clamp (cdrf_bake.pipeline.budget.clamped_lut)."""
+        from cdrf_bake.pipeline.budget import clamped_lut
+
+        return self._get(self._k_lut(plan), lambda: clamped_lut(plan.lut, plan.lut_clamp, self.texel_sigma(plan)))
+
+    def samples(self, plan, truth=None):
+        """Surface samples of the plan's low poly with the truth there: the source's curvature at the scales
+        ``truth`` (default: the plan) asks for, looked up with its transfer."""
+        from cdrf_bake.analysis.measure import samples
+
+        truth = truth or plan
+
+        def compute():
+            curv, _ = self.curvature(truth)
+            geo = self.bake(plan)[1]
+            return samples(geo, self.source(plan), curv.mean_curvature, curv.normals, self.cage(plan),
+                           truth.bake.transfer)
+        return self._get(("samples", *self._k_bake(plan)[1:], truth.curvature, truth.bake.transfer), compute)
+
+    def error(self, plan, shader: str = "lut", truth=None, also_analytic: bool = False) -> dict:
+        """cdrf_bake.analysis.measure.shading_error of the plan's bake with its LUT ("lut") or the analytic shader,
+        against the truth of ``truth`` (default: the plan; the trade-off report passes its reference)."""
+        from cdrf_bake.analysis.measure import shading_error
+
+        truth = truth or plan
+
+        def compute():
+            baked = self.bake(plan)[0]
+            lut = self.lut(plan)[0] if shader == "lut" else None
+            return {"shader": shader, **shading_error(
+                self.samples(plan, truth), baked.image, plan.config.precision, plan.sigma0_m,
+                self.layout(plan).channel_scale, truth.channel_scale, lut, plan.lut.domain, also_analytic)}
+        key = ("error", shader, also_analytic, *(self._k_lut(plan)[1:] if shader == "lut" else self._k_bake(plan)[1:]),
+               plan.config.precision, truth.curvature, truth.bake.transfer, truth.channel_scale)
+        return self._get(key, compute)
+
+    def search(self, plan, step=lambda label: None) -> Searched:
+        """--error-budget: cdrf_bake.pipeline.budget.search over real bakes of this scene."""
+        from cdrf_bake.pipeline.budget import choose_clamp, search
+
+        if plan in self._searched:
+            return self._searched[plan]
+        budget, start, base = plan.error_budget, (plan.bake.size, plan.bake.supersample), plan
+        if plan.lut_clamp is None:
+            base = replace(plan, lut_clamp=("percentile", choose_clamp(self.texel_sigma(plan), budget, plan.lut.domain)))
+        shader = "lut" if "lut" in stages_run(plan) else "analytic"  # the error the written outputs will have
+
+        def evaluate(size, ss, lut_size, precision):
+            p = with_knobs(base, texture_size=size, supersample=ss, lut_size=lut_size, lut_precision=precision)
+            step(f"{size}^2 x{ss}, LUT {lut_size} {precision}")
+            return self.error(p, shader)
+
+        t0 = time.perf_counter()
+        found = search(budget, start, evaluate, lambda *a: evaluate(*a)["lut_p99"])
+        chosen = with_knobs(base, texture_size=found["texture_size"], supersample=found["supersample"],
+                            lut_size=found["lut_size"], lut_precision=found["lut_precision"])
+        stats = {"error_budget": budget, "metric": "cdrf_p99", "lut_clamp": list(base.lut_clamp),
+                 **{k: v for k, v in found.items() if k != "measured"}, "cdrf_p99": found["measured"]["cdrf_p99"],
+                 "geometric_p99": found["measured"]["geometric_p99"], "seconds": round(time.perf_counter() - t0, 4)}
+        self._searched[plan] = Searched(stats, chosen)
+        return self._searched[plan]
+
+
+
+
+def _cage(simplify_stats, source) -> float:
+    """Cage distance for the high -> low rays: twice the measured Hausdorff distance (at least 1e-4 of the
+    source's diagonal, so an unsimplified mesh still finds itself)."""
+    return float(max(2.0 * simplify_stats.hausdorff_max, 1e-4 * source.bbox_diagonal))
+
+
+def _bake(low, source, values, source_normals, plan: Plan, cage: float, progress=None):
+    """Bake the texture, and the per-vertex curvature and normals of the split low poly
+    (cdrf_bake.geometry.bake.low_poly_vertices)."""
+    from cdrf_bake.geometry.bake import bake, low_poly_vertices
+
+    baked = bake(low, source, values, plan.bake, cage=cage, progress=progress)
+    return baked, low_poly_vertices(low, source, values, source_normals, cage, plan.bake.transfer)
