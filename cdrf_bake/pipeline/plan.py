@@ -133,10 +133,10 @@ def _channel_scales(sigma0: tuple[float, ...], scales_text: str | None) -> tuple
     return scales, tuple(int(np.argmin(np.abs(logs - np.log(s)))) for s in sigma0)
 
 
-def _not_negative(text: str, flag: str) -> None:
+def _not_negative(text: str, flag: str, bound: str = ">= 0") -> None:
     """A length given negative says so (not that it needs a unit: "-1" -> "-1mm" is negative too)."""
     if any(part.strip().startswith("-") for part in str(text).split(",")):
-        raise InputError(f"{flag} must be >= 0 (got {text!r}): lengths with units, e.g. 2mm")
+        raise InputError(f"{flag} must be {bound} (got {text!r}): lengths with units, e.g. 2mm")
 
 
 def _formats(text: str) -> tuple[str, ...]:
@@ -167,7 +167,7 @@ def _cage_option(text) -> float | None:
 
     if text is None:
         return None
-    _not_negative(text, "--cage")
+    _not_negative(text, "--cage", "> 0")
     cage = parse_length(text, "--cage")
     if not cage > 0:
         raise InputError(f"--cage must be a positive length (got {text!r})")
