@@ -20,6 +20,9 @@ curvature + LUT parts) stays within E:
    down while the combined p99 stays <= E, or up until it is.
 Each candidate is a real unwrap + bake, memoised by the caller.  If no rung
 meets E, the best is kept and the manifest says the budget was not met.
+
+The LUT's sigma range is sized here too (``clamped_lut``): up to a percentile of the covered
+texels' sigma (``texel_sigma``; p99.9 unless ``--lut-clamp`` or the budget says otherwise).
 """
 
 from __future__ import annotations

@@ -33,11 +33,14 @@ from pathlib import Path
 import numpy as np
 
 from cdrf_bake.core.errors import InputError, WriteError
+from cdrf_bake.pipeline.options import QUALITY
 
 RENDER_SIZE = 384
 LIGHTS = (None, (-0.8, 0.3, -0.6))  # the preview's default light, and one from the back left (camera frame)
-REFERENCE = {"simplifier": "quality", "texture_size": 2048, "supersample": 1, "lut_size": "1024x256",
-             "precision": "float", "lut_clamp": "max"}
+# the highest-quality setting: the final preset's knobs (cdrf_bake.pipeline.options.QUALITY), the LUT's sigma
+# range up to the scene's maximum
+REFERENCE = {**{k: QUALITY["final"][k] for k in ("simplifier", "texture_size", "supersample", "lut_size", "precision")},
+             "lut_clamp": "max"}
 KNOBS = ("faces", "simplifier", "curvature", "texture", "supersample", "lut", "precision", "clamp", "shader",
          "transfer", "presets")
 COLUMNS = ("setting", "knob", "value", "faces", "wall_s", "load_s", "curvature_s", "simplify_s", "unwrap_s",
