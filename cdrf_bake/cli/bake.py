@@ -25,7 +25,8 @@ def add_option(parser, option) -> None:
     extra = dict(option.flag)
     flags = extra.pop("flags", (option.flag_name,))
     if "action" not in extra:
-        extra["type"] = option.type
+        if option.type is not str:
+            extra["type"] = option.type
         if option.choices:
             extra["choices"] = option.choices
     parser.add_argument(*flags, dest=option.name, help=help_text(option), **extra)

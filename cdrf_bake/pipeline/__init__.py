@@ -1,4 +1,5 @@
-"""The bake as a build step: options and their resolution into a plan, the stages and their memo,
-the run and manifest (run), the error budget (budget), the atomic OUTDIR (outdir), the content-hash
-stage cache (cache) and many assets at once (batch).
+"""The bake as a build step: the option table (options), its resolution into a frozen plan (plan),
+the stages, their memo and cache keys (stages), the run and OUTDIR's files (run), the manifest and its
+summary (manifest), the quality presets, error budget and LUT clamp (budget), the atomic OUTDIR
+(outdir), the content-hash stage cache (cache) and many assets at once (batch).
 """
