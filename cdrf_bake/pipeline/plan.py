@@ -270,10 +270,9 @@ def _lut_clamp(text) -> tuple[str, float] | None:
                      f"from 1e-09 to 1e+09 (e.g. 2.5) (got {text!r})")
 
 
-
-
 def with_knobs(plan: Plan, **knobs) -> Plan:
-    """``plan`` with texture_size, supersample, lut_size, lut_precision changed (in the config too)."""
+    """A new plan: ``plan`` with texture_size, supersample, lut_size, lut_precision changed (in the config
+    too) -- a setting the budget search or ``tradeoff`` measures; ``plan`` itself stays as it is."""
     cfg, bake, unwrap, lut = plan.config, plan.bake, plan.unwrap, plan.lut
     if "texture_size" in knobs:
         n = knobs["texture_size"]
