@@ -22,6 +22,7 @@ NOT_OPTIONS = {"help", "input", "output", "config", "depfile", "no_cache", "cach
 
 def _subparser(name):
     sub = next(a for a in build_parser()._actions if a.dest == "command")
+    sub.choices[name].format_help()  # a parser that defers its table's flags adds them now
     return sub.choices[name]
 
 

@@ -32,16 +32,30 @@ def add_option(parser, option) -> None:
     parser.add_argument(*flags, dest=option.name, help=help_text(option), **extra)
 
 
-def add_parser(sub):
+def later(parser, build) -> None:
+    """``build(parser)`` when the command is parsed or its help shown, if the parser can defer it
+    (``arguments``: the option table imports the stages' modules); else now."""
+    defer = getattr(parser, "arguments", None)
+    if defer is not None:
+        defer(build)
+    else:
+        build(parser)
+
+
+def _options(parser) -> None:
     from cdrf_bake.pipeline.options import OPTIONS
 
+    for option in OPTIONS:
+        add_option(parser, option)
+
+
+def add_parser(sub):
     b = sub.add_parser("bake", help="mesh -> game-ready asset: curvature textures, LUT, glTF/USD, shaders, preview",
                        description=DESCRIPTION)
     b.add_argument("input", help="mesh file")
     b.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder (created)")
     b.add_argument("--config", metavar="BAKE.toml", help="options file; keys = flag names with underscores")
-    for option in OPTIONS:
-        add_option(b, option)
+    later(b, _options)
     b.add_argument("--depfile", help="also write a Make/Ninja depfile here")
     b.add_argument("--no-cache", action="store_true", help="compute every stage (default: reuse stage results "
                    "cached by content hash, and the unchanged files of OUTDIR)")

@@ -14,21 +14,27 @@ DESCRIPTION = ("Bake the highest-quality setting and each knob alone changed fro
                "pareto.png.")
 
 
-def add_parser(sub):
+def _arguments(t) -> None:
     from cdrf_bake.cli.bake import add_option
     from cdrf_bake.pipeline.options import BY_NAME
     from cdrf_bake.studies.tradeoff import KNOBS, RENDER_SIZE
+
+    for name in OPTIONS:
+        add_option(t, BY_NAME[name])
+    t.add_argument("--knobs", help=f"comma-separated subset of: {', '.join(KNOBS)} (default all)")
+    t.add_argument("--render-size", type=int, default=RENDER_SIZE, help="render size in pixels (default %(default)s)")
+    t.add_argument("--json", action="store_true", help="one JSON object per setting, then the result")
+
+
+def add_parser(sub):
+    from cdrf_bake.cli.bake import later
 
     t = sub.add_parser("tradeoff", help="measure every speed/accuracy knob of the bake on a mesh: tables and a "
                        "Pareto plot", description=DESCRIPTION)
     t.add_argument("input", help="mesh file")
     t.add_argument("-o", "--output", required=True, metavar="REPORT_DIR", help="report folder (created)")
     t.add_argument("--config", metavar="BAKE.toml", help="bake options file (material, units, ...)")
-    for name in OPTIONS:
-        add_option(t, BY_NAME[name])
-    t.add_argument("--knobs", help=f"comma-separated subset of: {', '.join(KNOBS)} (default all)")
-    t.add_argument("--render-size", type=int, default=RENDER_SIZE, help="render size in pixels (default %(default)s)")
-    t.add_argument("--json", action="store_true", help="one JSON object per setting, then the result")
+    later(t, _arguments)  # the table and the report's knobs import numpy and the stages
     t.set_defaults(func=run)
     return t
 
