@@ -6,7 +6,7 @@ For every setting:
 
 * time: seconds per stage, each measured once when that stage first ran for
   the options it depends on (settings share load, curvature, low poly and
-  unwrap through :class:`cdrf_bake.pipeline.run.Stages`); ``wall`` is their sum, the
+  unwrap through :class:`cdrf_bake.pipeline.stages.Stages`); ``wall`` is their sum, the
   time the setting takes as a bake of its own (export not included);
 * surface error (cdrf_bake.analysis.measure, against the source's exact curvature and
   normal at 50 000 points, random lights): total / geometric / curvature / LUT
@@ -33,11 +33,14 @@ from pathlib import Path
 import numpy as np
 
 from cdrf_bake.core.errors import InputError, WriteError
+from cdrf_bake.pipeline.options import QUALITY
 
 RENDER_SIZE = 384
 LIGHTS = (None, (-0.8, 0.3, -0.6))  # the preview's default light, and one from the back left (camera frame)
-REFERENCE = {"simplifier": "quality", "texture_size": 2048, "supersample": 1, "lut_size": "1024x256",
-             "precision": "float", "lut_clamp": "max"}
+# the highest-quality setting: the final preset's knobs (cdrf_bake.pipeline.options.QUALITY), the LUT's sigma
+# range up to the scene's maximum
+REFERENCE = {**{k: QUALITY["final"][k] for k in ("simplifier", "texture_size", "supersample", "lut_size", "precision")},
+             "lut_clamp": "max"}
 KNOBS = ("faces", "simplifier", "curvature", "texture", "supersample", "lut", "precision", "clamp", "shader",
          "transfer", "presets")
 COLUMNS = ("setting", "knob", "value", "faces", "wall_s", "load_s", "curvature_s", "simplify_s", "unwrap_s",
@@ -51,7 +54,7 @@ COLUMNS = ("setting", "knob", "value", "faces", "wall_s", "load_s", "curvature_s
 
 def settings(cfg, knobs=KNOBS) -> list[tuple[str, str, str, object, str]]:
     """(name, knob, value, plan, shader) for the reference and each knob alone; cfg: the user's BakeConfig."""
-    from cdrf_bake.pipeline.run import resolve, with_knobs
+    from cdrf_bake.pipeline.plan import resolve, with_knobs
 
     ref_cfg = replace(cfg, quality=None, error_budget=None, **REFERENCE)
     ref = resolve(ref_cfg)
@@ -91,7 +94,8 @@ def run_tradeoff(input_path, outdir, cfg, knobs=KNOBS, render_size: int = RENDER
                  on_row=None) -> dict:
     """Bake, measure and render every setting; write the report files; return the report dict."""
     from cdrf_bake.analysis.compare import compare_renders
-    from cdrf_bake.pipeline.run import Stages, check_outdir
+    from cdrf_bake.pipeline.run import check_outdir
+    from cdrf_bake.pipeline.stages import Stages
 
     unknown = sorted(set(knobs) - set(KNOBS))
     if unknown:
@@ -106,11 +110,10 @@ def run_tradeoff(input_path, outdir, cfg, knobs=KNOBS, render_size: int = RENDER
     except OSError as e:
         raise WriteError(f"cannot create {outdir}: {e.strerror or e}") from None
     st = Stages(input_path)
-    rows, ref_renders, ref_plan = [], None, st.merged(todo[0][3])[0]
+    rows, ref_renders, ref_plan = [], None, todo[0][3]
     for name, knob, value, plan, shader in todo:
         if progress is not None:
             progress.note(name)
-        plan, _ = st.merged(plan)
         renders = _renders(st, plan, shader, render_size, None if ref_renders is None else
                            [r.camera for r in ref_renders])
         if ref_renders is None:
@@ -146,7 +149,7 @@ def _renders(st, plan, shader, size, cameras):
     baked, geo = st.bake(plan)
     lut = st.lut(plan)[0]
     loaded = st.load(plan)[0]
-    asset = build_asset(st.input_path, plan, geo, lut, loaded.info, {})
+    asset = build_asset(st.input_path, plan, st.layout(plan), geo, lut, loaded.info, {})
     out = []
     for i, light in enumerate(LIGHTS):
         opts = PreviewOptions(size=(size, size), layout="cdrf").validate()
