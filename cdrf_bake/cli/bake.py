@@ -8,7 +8,6 @@ the flags that are not bake options (output, config file, cache, lock, JSON) are
 from __future__ import annotations
 
 import json
-import sys
 
 from cdrf_bake.core.errors import InputError
 
