@@ -1,57 +1,27 @@
-"""The CLI through its real entry points, on temporary files."""
+"""The CLI on temporary files: its main() in-process, and its real entry points (the installed
+program, the checkout shim) as programs."""
 
 import json
 import os
-import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def run(*args, cwd=None):
-    exe = shutil.which("cdrf-bake")
-    cmd = [exe] if exe else [sys.executable, "-m", "cdrf_bake"]
-    return subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True, cwd=cwd)
-
-
-def run_on_terminal(*args) -> str:
-    """Run the CLI with stderr on a pseudo-terminal (as a user at a shell); its stderr text."""
-    import pty
-
-    master, slave = pty.openpty()
-    proc = subprocess.Popen([sys.executable, "-m", "cdrf_bake", *map(str, args)], stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL, stderr=slave)
-    os.close(slave)
-    seen = b""
-    while True:
-        try:
-            chunk = os.read(master, 4096)
-        except OSError:
-            break
-        if not chunk:
-            break
-        seen += chunk
-    assert proc.wait() == 0
-    os.close(master)
-    return seen.decode(errors="replace")
-
-
-def assert_one_line_error(p, code):
-    assert p.returncode == code, (p.returncode, p.stderr)
-    assert "Traceback" not in p.stderr
-    lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("cdrf-bake") and ": error[E" in lines[0], p.stderr
-
+from helpers import ROOT, assert_one_line_error, run, run_process
 
 def test_help_and_version():
     p = run("--help")
     assert p.returncode == 0 and "lut" in p.stdout and "shader" in p.stdout
     v = run("--version")
+    assert v.returncode == 0 and v.stdout.startswith("cdrf-bake ")
+
+
+def test_installed_program_runs():
+    p = run_process("--help")
+    assert p.returncode == 0 and "lut" in p.stdout and "shader" in p.stdout
+    v = run_process("--version")
     assert v.returncode == 0 and v.stdout.startswith("cdrf-bake ")
 
 
