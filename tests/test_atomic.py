@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from test_cli import ROOT, run
+from helpers import ROOT, run
 
 SPOT = ROOT / "examples" / "data" / "spot.obj"
 SMALL = ("--quality", "draft", "--target-faces", "500", "--texture-size", "64", "--no-preview", "--formats", "glb")

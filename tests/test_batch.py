@@ -26,7 +26,7 @@ from hypothesis import strategies as hs
 from cdrf_bake.cli.main import main as cli_main
 from cdrf_bake.pipeline import batch as B
 from cdrf_bake.core.files import sha256
-from test_cli import assert_one_line_error, run
+from helpers import assert_one_line_error, run_process
 
 SPOT = Path(__file__).resolve().parents[1] / "examples" / "data" / "spot.obj"
 TINY = {"target_faces": 500, "texture_size": 64, "preview": False, "formats": "glb", "quality": "draft"}
@@ -303,7 +303,7 @@ def test_to_toml_round_trips(values):
 def test_real_entry_point(tmp_path):
     path = tmp_path / "batch.toml"
     path.write_text('[[asset]]\ninput = "spot.obj"\nqualty = "draft"\n')
-    p = run("batch", path)
+    p = run_process("batch", path)
     assert_one_line_error(p, 2)
     assert "error[E105]" in p.stderr and "unknown key 'qualty'" in p.stderr
 

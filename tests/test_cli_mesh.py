@@ -1,4 +1,4 @@
-"""The mesh commands (inspect, simplify, curvature) through the real entry point."""
+"""The mesh commands (inspect, simplify, curvature) through the CLI's main, in-process."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import trimesh
 
 import surfaces as S
-from test_cli import assert_one_line_error, run
+from helpers import assert_one_line_error, run
 
 from corpus import CORPUS  # noqa: E402
 

@@ -1,5 +1,7 @@
 """Every stable error and warning code (cdrf_bake.core.errors) is listed in docs/codes.md and triggered here:
-errors through the real program (one line ``cdrf-bake: error[Ennn]: ...``, its exit code),
+errors through the CLI's ``main`` in-process, and those about the process (a library missing at
+start-up, a native crash, a bug: fault injected at interpreter start-up) through the real program
+(one line ``cdrf-bake: error[Ennn]: ...``, its exit code),
 warnings by the input or call that causes them (the message's ``.code``)."""
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from test_cli import ROOT, assert_one_line_error, run
+from helpers import ROOT, assert_one_line_error, run
 
 from cdrf_bake.core.errors import ERRORS, WARNINGS, code_of
 

@@ -27,7 +27,7 @@ from cdrf_bake.io.asset import ExportAsset
 from cdrf_bake.model.lut import LutOptions, bake_generic
 from cdrf_bake.model.cdrf import reflectance
 
-from test_preview_asset import R, SIGMA0, constant_texture, sphere_asset, uv_sphere
+from uvsphere import R, SIGMA0, constant_texture, sphere_asset, uv_sphere
 
 PANEL = (256, 256)
 OFFSET = np.array([10.0, -5.0, 2.0])  # far from the origin: float32 positions only work relative to the centre

@@ -7,16 +7,9 @@ import csv
 import numpy as np
 import pytest
 
-from corpus import CORPUS  # noqa: E402
-MESH_SUFFIXES = {".obj", ".ply", ".stl", ".off", ".gltf", ".glb", ".usd", ".usda", ".usdc", ".usdz"}
+from corpus import CORPUS, corpus_files  # noqa: E402
 
 pytestmark = pytest.mark.skipif(not CORPUS.is_dir(), reason="corpus not beside the checkout")
-
-
-def corpus_files():
-    if not CORPUS.is_dir():
-        return []
-    return sorted(p for p in CORPUS.rglob("*") if p.suffix.lower() in MESH_SUFFIXES)
 
 
 def manifest():

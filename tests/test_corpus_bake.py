@@ -27,8 +27,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from corpus import CORPUS
-from test_corpus import corpus_files
+from corpus import CORPUS, corpus_files
 
 ROOT = Path(__file__).resolve().parents[1]
 REFUSED = {"corrupt/utf8mangled_duck.glb"}  # bytes UTF-8-mangled at the source (MANIFEST.tsv)

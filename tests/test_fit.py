@@ -12,7 +12,7 @@ from PIL import Image
 from cdrf_bake.physics import fit as F
 from cdrf_bake.model import materials
 from cdrf_bake.core.errors import InputError
-from test_cli import assert_one_line_error, run, run_on_terminal
+from helpers import assert_one_line_error, run, run_on_terminal
 
 RADII = (1e-3, 2e-3, 4e-3, 8e-3, 16e-3)
 FLAT = (0.86, 0.83, 0.80)

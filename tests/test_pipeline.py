@@ -1,4 +1,5 @@
-"""`cdrf-bake bake` end to end through the real entry point: outputs, manifest, determinism, errors."""
+"""`cdrf-bake bake` end to end through the CLI's main (in-process; the terminal test runs the program):
+outputs, manifest, determinism, errors."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import pytest
 import trimesh
 
 import surfaces as S
-from test_cli import assert_one_line_error, run, run_on_terminal
+from helpers import assert_one_line_error, run, run_on_terminal
 
 R = 0.02          # sphere radius, m: H = 50 1/m
 SIGMA0 = 0.004    # grey material, m: sigma = 0.2

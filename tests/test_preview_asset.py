@@ -35,37 +35,11 @@ from cdrf_bake.io.exr import read_exr, write_exr
 from cdrf_bake.model.lut import LutOptions, bake_generic, bake_material
 from cdrf_bake.io.lutfile import write_lut
 from cdrf_bake.model.cdrf import DEON_SKIN, reflectance
+from uvsphere import N_LAT, N_LON, R, SIGMA0, constant_texture, sphere_asset
 
-R = 4e-3
-SIGMA0 = (2e-3, 1e-3, 0.5e-3)
-N_LON, N_LAT = 64, 40
 PANEL = (256, 256)
 LIGHT = np.array([1.0, 0.0, 0.3]) / np.linalg.norm([1.0, 0.0, 0.3])
 FLOAT_TOL = 1e-4  # float32 shading and interpolation vs float64 (measured 1e-5 on normals)
-
-
-def uv_sphere(r: float, n_lon: int = N_LON, n_lat: int = N_LAT):
-    """Positions, analytic normals, UVs (u = longitude, v = latitude, bottom-left), CCW faces.
-
-    Longitude 0 faces +z and grows towards +x; latitude grows towards +y (north = v = 1).
-    """
-    lon = np.linspace(0, 2 * np.pi, n_lon + 1)
-    lat = np.linspace(-np.pi / 2, np.pi / 2, n_lat + 1)
-    la, lo = np.meshgrid(lat, lon, indexing="ij")
-    n = np.stack([np.cos(la) * np.sin(lo), np.sin(la), np.cos(la) * np.cos(lo)], -1).reshape(-1, 3)
-    uv = np.stack([lo / (2 * np.pi), (la + np.pi / 2) / np.pi], -1).reshape(-1, 2)
-    idx = np.arange((n_lat + 1) * (n_lon + 1)).reshape(n_lat + 1, n_lon + 1)
-    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, 1:], idx[1:, :-1]
-    faces = np.concatenate([np.stack([a, b, c], -1)[1:].reshape(-1, 3),    # no triangle on the south pole row
-                            np.stack([a, c, d], -1)[:-1].reshape(-1, 3)])  # nor on the north pole row
-    return n * r, n, uv, faces
-
-
-def sphere_asset(r: float = R, offset=(0.0, 0.0, 0.0), **kw) -> ExportAsset:
-    p, n, uv, f = uv_sphere(r)
-    fields = dict(curvature=np.full((len(p), 1), 1 / r), scales_m=(0.0,), sigma0_m=SIGMA0, channel_scale=(0, 0, 0))
-    fields.update(kw)
-    return ExportAsset(p + np.asarray(offset), n, uv, f, **fields)
 
 
 @pytest.fixture(scope="module")
@@ -84,10 +58,6 @@ def lut_tol(lut):
 @pytest.fixture(scope="module")
 def sphere():
     return sphere_asset()
-
-
-def constant_texture(value: float, shape=(32, 64, 1)) -> np.ndarray:
-    return np.full(shape, value, np.float32)
 
 
 def options(ortho=True, **kw) -> preview.PreviewOptions:

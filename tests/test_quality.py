@@ -12,7 +12,7 @@ import surfaces as S
 from cdrf_bake.pipeline.run import BakeConfig, resolve
 from cdrf_bake.pipeline.budget import QUALITY, clamp_error
 from oracle import f_line
-from test_cli import assert_one_line_error, run
+from helpers import assert_one_line_error, run
 
 SMALL = ("--sigma0", "6mm,3mm,1.5mm", "--target-faces", "1500", "--preview-size", "128x64", "--formats", "glb")
 

@@ -11,7 +11,7 @@ import trimesh
 
 import surfaces as S
 from cdrf_bake.studies.tradeoff import COLUMNS
-from test_cli import assert_one_line_error, run
+from helpers import assert_one_line_error, run
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +85,7 @@ def test_bad_knob_is_a_one_line_error(tmp_path):
 
 
 def test_progress_on_a_terminal_only(tmp_path):
-    from test_cli import run_on_terminal
+    from helpers import run_on_terminal
 
     text = run_on_terminal("tradeoff", "examples/data/spot.obj", "-o", tmp_path / "r", "--sigma0", "4cm",
                            "--target-faces", "800", "--knobs", "shader", "--render-size", "64")
