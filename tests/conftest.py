@@ -1,3 +1,7 @@
+"""Suite-wide set-up: tests/ on sys.path (for helpers.py and the other helper modules), a fresh
+$XDG_CACHE_HOME, the CI tool check, and the session's shared bake of Spot (spot_bake)."""
+
+import json
 import os
 import shutil
 import sys
@@ -8,6 +12,8 @@ import tempfile
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
+
+from helpers import SPOT, SPOT_SMALL, run  # noqa: E402  (tests/ is on sys.path from here on)
 
 # The simulator caches results (and numba its compiled code) under $XDG_CACHE_HOME: tests use a
 # fresh one, inherited by the CLI subprocesses, so a user's cache can neither help nor hide a bug.
@@ -23,3 +29,15 @@ def pytest_configure(config):
         missing = [t for t in REQUIRED_TOOLS if shutil.which(t) is None]
         if missing:
             raise pytest.UsageError(f"CI is missing {', '.join(missing)}: fix scripts/install.sh")
+
+
+@pytest.fixture(scope="session")
+def spot_bake(tmp_path_factory):
+    """One bake of the bundled Spot at SPOT_SMALL with a fresh stage cache, shared by the session:
+    (OUTDIR, cache folder, the --json events).  Read it only; a test that changes it works on a
+    copy (shutil.copytree of both folders)."""
+    base = tmp_path_factory.mktemp("spot_bake")
+    out, cache = base / "out", base / "cache"
+    p = run("bake", SPOT, "-o", out, *SPOT_SMALL, "--cache-dir", cache, "--json")
+    assert p.returncode == 0, p.stderr
+    return out, cache, [json.loads(line) for line in p.stdout.splitlines()]

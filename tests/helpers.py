@@ -20,6 +20,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 SPOT = ROOT / "examples" / "data" / "spot.obj"
+# the smallest bake of Spot that still runs every stage and writes every kind of file (conftest.spot_bake)
+SPOT_SMALL = ("--quality", "draft", "--target-faces", "500", "--texture-size", "64", "--formats", "glb",
+              "--preview-size", "96x48")
 
 
 def run(*args, cwd=None) -> subprocess.CompletedProcess:

@@ -9,11 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from helpers import ROOT, run
-
-SPOT = ROOT / "examples" / "data" / "spot.obj"
-SMALL = ("--quality", "draft", "--target-faces", "500", "--texture-size", "64", "--formats", "glb",
-         "--preview-size", "96x48")
+from helpers import SPOT, run
+from helpers import SPOT_SMALL as SMALL
 COMPUTED = ("load", "curvature", "simplify", "unwrap", "bake", "lut", "measure")
 
 
@@ -25,21 +22,28 @@ def bake(out, *extra, cache_dir=None):
     p = run(*args)
     assert p.returncode == 0, p.stderr
     events = [json.loads(line) for line in p.stdout.splitlines()]
-    cached = [e["stage"] for e in events if e.get("event") == "stage" and e["status"] == "done" and e["cached"]]
-    ran = [e["stage"] for e in events if e.get("event") == "stage" and e["status"] == "done" and not e["cached"]]
-    return events[-1], cached, ran
+    return events[-1], *stages(events)
 
 
 def mtimes(folder: Path) -> dict:
     return {p.name: p.stat().st_mtime_ns for p in [folder, *folder.iterdir()]}
 
 
+def stages(events) -> tuple[list, list]:
+    """(cached, ran): the stages a --json bake's events report done from the cache and computed."""
+    done = [e for e in events if e.get("event") == "stage" and e["status"] == "done"]
+    return [e["stage"] for e in done if e["cached"]], [e["stage"] for e in done if not e["cached"]]
+
+
 @pytest.fixture
-def baked(tmp_path):
-    cache = tmp_path / "cache"
-    out = tmp_path / "out"
-    done, cached, ran = bake(out, cache_dir=cache)
+def baked(spot_bake, tmp_path):
+    """The session's bake of Spot at SMALL with a fresh cache (conftest.spot_bake), copied here."""
+    shared_out, shared_cache, events = spot_bake
+    cached, ran = stages(events)
     assert cached == [] and ran == [*COMPUTED, "export", "shaders", "preview"]
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    shutil.copytree(shared_out, out)
+    shutil.copytree(shared_cache, cache)
     return out, cache
 
 
