@@ -1,5 +1,6 @@
 """Suite-wide set-up: tests/ on sys.path (for helpers.py and the other helper modules), a fresh
-$XDG_CACHE_HOME, the CI tool check, and the session's shared bake of Spot (spot_bake)."""
+$XDG_CACHE_HOME, the CI tool check, the longest files first, and the session's shared bake of
+Spot (spot_bake)."""
 
 import json
 import os
@@ -23,12 +24,27 @@ os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="cdrf-test-cache-")
 # missing one is an install bug and fails the run instead of skipping.
 REQUIRED_TOOLS = ("glslangValidator", "spirv-cross")
 
+# With ``-n 2 --dist loadfile`` (scripts/test.sh) each file runs whole on one worker, and the run
+# lasts until its last file ends: the longest files go first (longest processing time first), the
+# rest in their usual order.  xdist's own order (most tests first) would leave these one- or
+# few-test files, a minute of CPU each, for the end.  Slowest first, measured (CPU seconds, one
+# file alone on the 2-core machine): corpus_bake 106 (two bakes at a time), fit, unchanged, curvature.
+SLOW_FIRST = ("test_corpus_bake.py", "test_fit.py", "test_unchanged.py", "test_curvature.py", "test_tradeoff.py",
+              "test_cache.py", "test_codes.py", "test_cli_mesh.py", "test_atomic.py", "test_pipeline.py")
+
 
 def pytest_configure(config):
     if os.environ.get("CI"):
         missing = [t for t in REQUIRED_TOOLS if shutil.which(t) is None]
         if missing:
             raise pytest.UsageError(f"CI is missing {', '.join(missing)}: fix scripts/install.sh")
+    if hasattr(config.option, "loadscopereorder"):  # xdist: keep the file order set below
+        config.option.loadscopereorder = False
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: k for k, name in enumerate(SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(SLOW_FIRST)))  # stable: files stay whole
 
 
 @pytest.fixture(scope="session")
