@@ -95,15 +95,15 @@ def consistent(out: Path) -> dict | None:
 
 
 @pytest.fixture(scope="module")
-def old_outdir(driver, tmp_path_factory):
+def old_outdir(tmp_path_factory):
     """A marble bake of Spot with a user's notes.txt in it (the 'as it was' state), and skin1's
-    stages cached (so the killed runs are quick)."""
+    stages cached (so the killed runs are quick); both bakes in-process (nothing is killed here)."""
     base = tmp_path_factory.mktemp("old")
     out = base / "out"
-    p = bake(driver, out, "marble")
+    p = run("bake", SPOT, "-o", out, "--material", "marble", *SMALL)
     assert p.returncode == 0, p.stderr
     (out / "notes.txt").write_text("the user's own file\n")
-    warm = bake(driver, base / "warm", "skin1")
+    warm = run("bake", SPOT, "-o", base / "warm", "--material", "skin1", *SMALL)
     assert warm.returncode == 0, warm.stderr
     return out
 
