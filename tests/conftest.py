@@ -26,11 +26,14 @@ REQUIRED_TOOLS = ("glslangValidator", "spirv-cross")
 
 # With ``-n 2 --dist loadfile`` (scripts/test.sh) each file runs whole on one worker, and the run
 # lasts until its last file ends: the longest files go first (longest processing time first), the
-# rest in their usual order.  xdist's own order (most tests first) would leave these one- or
-# few-test files, a minute of CPU each, for the end.  Slowest first, measured (CPU seconds, one
-# file alone on the 2-core machine): corpus_bake 106 (two bakes at a time), fit, unchanged, curvature.
-SLOW_FIRST = ("test_corpus_bake.py", "test_fit.py", "test_unchanged.py", "test_curvature.py", "test_tradeoff.py",
-              "test_cache.py", "test_codes.py", "test_cli_mesh.py", "test_atomic.py", "test_pipeline.py")
+# rest in their usual order.  xdist's own order (most tests first) would leave the one- or
+# few-test files of a minute's CPU each (corpus_bake, unchanged) for the end.  Slowest first, by
+# CPU seconds of the file alone on the 2-core machine (measured for issue 15): corpus_bake 106 (two
+# bakes at a time), fit 82, unchanged 62, curvature 48, measure 36, quality 34, tradeoff 33, model
+# 27, batch 26, scatter_mitsuba 26, scatter 25, pipeline 22, atomic 19 (and 17 s of waiting).
+SLOW_FIRST = ("test_corpus_bake.py", "test_fit.py", "test_unchanged.py", "test_curvature.py", "test_measure.py",
+              "test_quality.py", "test_tradeoff.py", "test_model.py", "test_batch.py", "test_scatter_mitsuba.py",
+              "test_scatter.py", "test_pipeline.py", "test_atomic.py")
 
 
 def pytest_configure(config):
