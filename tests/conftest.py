@@ -1,3 +1,8 @@
+"""Suite-wide set-up: tests/ on sys.path (for helpers.py and the other helper modules), a fresh
+$XDG_CACHE_HOME, the CI tool check, the longest files first, and the session's shared bake of
+Spot (spot_bake)."""
+
+import json
 import os
 import shutil
 import sys
@@ -9,6 +14,8 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+from helpers import SPOT, SPOT_SMALL, run  # noqa: E402  (tests/ is on sys.path from here on)
+
 # The simulator caches results (and numba its compiled code) under $XDG_CACHE_HOME: tests use a
 # fresh one, inherited by the CLI subprocesses, so a user's cache can neither help nor hide a bug.
 os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="cdrf-test-cache-")
@@ -17,9 +24,39 @@ os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="cdrf-test-cache-")
 # missing one is an install bug and fails the run instead of skipping.
 REQUIRED_TOOLS = ("glslangValidator", "spirv-cross")
 
+# With ``-n 2 --dist loadfile`` (scripts/test.sh) each file runs whole on one worker, and the run
+# lasts until its last file ends: the longest files go first (longest processing time first), the
+# rest in their usual order.  xdist's own order (most tests first) would leave the one- or
+# few-test files of a minute's CPU each (corpus_bake, unchanged) for the end.  Slowest first, by
+# CPU seconds of the file alone on the 2-core machine (measured for issue 15): corpus_bake 106 (two
+# bakes at a time), fit 82, unchanged 62, curvature 48, measure 36, quality 34, tradeoff 33, model
+# 27, batch 26, scatter_mitsuba 26, scatter 25, pipeline 22, atomic 19 (and 17 s of waiting).
+SLOW_FIRST = ("test_corpus_bake.py", "test_fit.py", "test_unchanged.py", "test_curvature.py", "test_measure.py",
+              "test_quality.py", "test_tradeoff.py", "test_model.py", "test_batch.py", "test_scatter_mitsuba.py",
+              "test_scatter.py", "test_pipeline.py", "test_atomic.py")
+
 
 def pytest_configure(config):
     if os.environ.get("CI"):
         missing = [t for t in REQUIRED_TOOLS if shutil.which(t) is None]
         if missing:
             raise pytest.UsageError(f"CI is missing {', '.join(missing)}: fix scripts/install.sh")
+    if hasattr(config.option, "loadscopereorder"):  # xdist: keep the file order set below
+        config.option.loadscopereorder = False
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: k for k, name in enumerate(SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(SLOW_FIRST)))  # stable: files stay whole
+
+
+@pytest.fixture(scope="session")
+def spot_bake(tmp_path_factory):
+    """One bake of the bundled Spot at SPOT_SMALL with a fresh stage cache, shared by the session:
+    (OUTDIR, cache folder, the --json events).  Read it only; a test that changes it works on a
+    copy (shutil.copytree of both folders)."""
+    base = tmp_path_factory.mktemp("spot_bake")
+    out, cache = base / "out", base / "cache"
+    p = run("bake", SPOT, "-o", out, *SPOT_SMALL, "--cache-dir", cache, "--json")
+    assert p.returncode == 0, p.stderr
+    return out, cache, [json.loads(line) for line in p.stdout.splitlines()]

@@ -103,14 +103,16 @@ def consistent(out: Path) -> dict | None:
     return m if ok else None
 
 
-def make_old_outdir(driver, base: Path) -> Path:
+def make_old_outdir(base: Path) -> Path:
     """A marble bake of Spot with a user's notes.txt in it (the 'as it was' state), and skin1's
-    stages cached (so the killed runs are quick)."""
+    stages cached (so the killed runs are quick); both bakes in-process (nothing is killed here)."""
+    from helpers import run
+
     out = base / "out"
-    p = bake(driver, out, "marble")
+    p = run("bake", SPOT, "-o", out, "--material", "marble", *SMALL)
     assert p.returncode == 0, p.stderr
     (out / "notes.txt").write_text("the user's own file\n")
-    warm = bake(driver, base / "warm", "skin1")
+    warm = run("bake", SPOT, "-o", base / "warm", "--material", "skin1", *SMALL)
     assert warm.returncode == 0, warm.stderr
     return out
 

@@ -16,7 +16,7 @@ import time
 import pytest
 
 from outdir_helpers import DRIVER, SMALL, SPOT, bake, classify, consistent, fresh_copy, make_old_outdir, snapshot
-from test_cli import run
+from helpers import run
 
 KILL_POINTS = ("after-new_stage", "before-carry_over", "after-sync", "after-renameat2", "after-swap_in")
 
@@ -30,7 +30,7 @@ def driver(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def old_outdir(driver, tmp_path_factory):
-    return make_old_outdir(driver, tmp_path_factory.mktemp("old"))
+    return make_old_outdir(tmp_path_factory.mktemp("old"))
 
 
 @pytest.mark.parametrize("point", KILL_POINTS)

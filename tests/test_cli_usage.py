@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from test_cli import ROOT, run_on_terminal
+from helpers import ROOT, run_on_terminal
 
 from cdrf_bake.cli.main import build_parser, main
 

@@ -39,7 +39,7 @@ def driver(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def old_outdir(driver, tmp_path_factory):
-    return make_old_outdir(driver, tmp_path_factory.mktemp("old"))
+    return make_old_outdir(tmp_path_factory.mktemp("old"))
 
 
 def one_error_line(p, code: str) -> str:

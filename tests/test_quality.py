@@ -13,7 +13,7 @@ from cdrf_bake.pipeline.budget import clamp_error
 from cdrf_bake.pipeline.options import QUALITY, BakeConfig
 from cdrf_bake.pipeline.plan import resolve
 from oracle import f_line
-from test_cli import assert_one_line_error, run
+from helpers import assert_one_line_error, run
 
 SMALL = ("--sigma0", "6mm,3mm,1.5mm", "--target-faces", "1500", "--preview-size", "128x64", "--formats", "glb")
 
