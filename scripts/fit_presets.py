@@ -1,4 +1,4 @@
-"""Regenerate cdrf_bake/presets.json: run `cdrf-bake fit --material NAME --simulate` for every preset.
+"""Regenerate cdrf_bake/model/presets.json: run `cdrf-bake fit --material NAME --simulate` for every preset.
 
 The shipped sigma0 of every material is whatever this produced; tests/test_fit.py re-derives
 marble's with fewer photons.  Usage: python scripts/fit_presets.py [--photons N] [NAME ...]

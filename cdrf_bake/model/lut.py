@@ -16,7 +16,7 @@ Axes (documented for clients that read the EXR without our code):
   texel centre, including n.l = -1, n.l = 1, sigma = 0 (the Lambert row) and
   sigma_max; between centres it interpolates.  (Holding the edge texels of a
   table sampled at a = (i + 0.5) / W instead costs 8.6e-3 at n.l = -1 for a
-  256 x 256 table, three times the interior error: measured, see README.)
+  256 x 256 table, three times the interior error: measured, see docs/lut.md.)
 * Image row 0 (the first scanline of the EXR) is a_v = 0.  It is uploaded as
   texture row 0, which OpenGL and Direct3D both address as t near 0, so no
   flip is needed in either API.  Past v_max the fetch clamps to the last row.

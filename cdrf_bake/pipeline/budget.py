@@ -4,7 +4,7 @@ Presets (``--quality``, PRESETS) set the knobs that trade time for accuracy; an 
 flag or TOML key wins over the preset.  ``balanced`` is the default and equals
 the defaults the bake had before presets existed; ``draft`` and ``final`` come
 from the measurements of docs/design/tradeoff-research.md and ``cdrf-bake
-tradeoff`` on the corpus bunny (README, "Speed and accuracy").
+tradeoff`` on the corpus bunny (docs/tradeoff.md).
 
 ``--error-budget E`` keeps the preset's mesh (the face count sets the geometric
 error, 10-100x every CDRF knob: a budget over both would always be decided by the
