@@ -60,3 +60,21 @@ def spot_bake(tmp_path_factory):
     p = run("bake", SPOT, "-o", out, *SPOT_SMALL, "--cache-dir", cache, "--json")
     assert p.returncode == 0, p.stderr
     return out, cache, [json.loads(line) for line in p.stdout.splitlines()]
+
+
+@pytest.fixture(scope="module")
+def driver(tmp_path_factory):
+    """The program with OUTDIR's steps wrapped for kills and jitter (outdir_helpers.DRIVER)."""
+    from outdir_helpers import DRIVER
+
+    p = tmp_path_factory.mktemp("driver") / "driver.py"
+    p.write_text(DRIVER)
+    return p
+
+
+@pytest.fixture(scope="module")
+def old_outdir(tmp_path_factory):
+    """OUTDIR as it was before a killed run (outdir_helpers.make_old_outdir)."""
+    from outdir_helpers import make_old_outdir
+
+    return make_old_outdir(tmp_path_factory.mktemp("old"))

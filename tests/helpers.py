@@ -67,11 +67,17 @@ def run_process(*args, cwd=None, env=None) -> subprocess.CompletedProcess:
 
 def run_on_terminal(*args) -> str:
     """Run the CLI with stderr on a pseudo-terminal (as a user at a shell); its stderr text."""
+    code, text = on_terminal([sys.executable, "-m", "cdrf_bake", *map(str, args)])
+    assert code == 0
+    return text
+
+
+def on_terminal(cmd: list, env=None, cwd=None) -> tuple[int, str]:
+    """Run ``cmd`` with stderr on a pseudo-terminal: (exit code, what it wrote there)."""
     import pty
 
     master, slave = pty.openpty()
-    proc = subprocess.Popen([sys.executable, "-m", "cdrf_bake", *map(str, args)], stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL, stderr=slave)
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=slave, env=env, cwd=cwd)
     os.close(slave)
     seen = b""
     while True:
@@ -82,9 +88,9 @@ def run_on_terminal(*args) -> str:
         if not chunk:
             break
         seen += chunk
-    assert proc.wait() == 0
+    code = proc.wait()
     os.close(master)
-    return seen.decode(errors="replace")
+    return code, seen.decode(errors="replace")
 
 
 def assert_one_line_error(p, code):

@@ -15,22 +15,10 @@ import time
 
 import pytest
 
-from outdir_helpers import DRIVER, SMALL, SPOT, bake, classify, consistent, fresh_copy, make_old_outdir, snapshot
+from outdir_helpers import SMALL, SPOT, bake, classify, consistent, fresh_copy, snapshot
 from helpers import run
 
 KILL_POINTS = ("after-new_stage", "before-carry_over", "after-sync", "after-renameat2", "after-swap_in")
-
-
-@pytest.fixture(scope="module")
-def driver(tmp_path_factory):
-    p = tmp_path_factory.mktemp("driver") / "driver.py"
-    p.write_text(DRIVER)
-    return p
-
-
-@pytest.fixture(scope="module")
-def old_outdir(driver, tmp_path_factory):
-    return make_old_outdir(tmp_path_factory.mktemp("old"))
 
 
 @pytest.mark.parametrize("point", KILL_POINTS)

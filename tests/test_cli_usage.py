@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from helpers import ROOT, run_on_terminal
+from helpers import ROOT, on_terminal, run_on_terminal
 
 from cdrf_bake.cli.main import build_parser, main
 
@@ -239,7 +239,6 @@ def test_a_mistyped_program_flag_gets_did_you_mean(capsys):
 def test_on_a_terminal_a_crash_line_starts_on_a_clean_line(tmp_path):
     """A bake child killed mid-stage leaves its progress line; the supervisor's E501 line clears it first."""
     import os
-    import pty
 
     site = tmp_path / "site"
     site.mkdir()
@@ -248,20 +247,7 @@ def test_on_a_terminal_a_crash_line_starts_on_a_clean_line(tmp_path):
         "    sys.stderr.write('\\r\\x1b[Kbake: 1/9 load (0.1 s)'); sys.stderr.flush()\n"
         "    os.kill(os.getpid(), signal.SIGSEGV)\n")
     env = {**os.environ, "PYTHONPATH": f"{site}{os.pathsep}{ROOT}"}
-    master, slave = pty.openpty()
-    proc = subprocess.Popen([sys.executable, "-m", "cdrf_bake", "bake", "m.obj", "-o", str(tmp_path / "o")],
-                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=slave, env=env, cwd=tmp_path)
-    os.close(slave)
-    seen = b""
-    while True:
-        try:
-            chunk = os.read(master, 4096)
-        except OSError:
-            break
-        if not chunk:
-            break
-        seen += chunk
-    assert proc.wait() == 6
-    os.close(master)
-    text = seen.decode(errors="replace")
+    code, text = on_terminal([sys.executable, "-m", "cdrf_bake", "bake", "m.obj", "-o", str(tmp_path / "o")],
+                             env=env, cwd=tmp_path)
+    assert code == 6
     assert "bake: 1/9 load (0.1 s)\r\x1b[Kcdrf-bake: error[E501]: stage start-up" in text, text

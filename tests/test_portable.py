@@ -23,23 +23,11 @@ import cdrf_bake.core.isolate as isolate
 import cdrf_bake.pipeline.outdir as od
 from cdrf_bake.core.errors import InputError, NativeCrash, WriteError
 from cdrf_bake.core.isolate import run_isolated
-from outdir_helpers import (DRIVER, NOISE, ROOT, TESTS, abort_noisily, bake, classify, consistent,
-                            fake_msvcrt, fresh_copy, make_old_outdir, snapshot)
+from outdir_helpers import (NOISE, ROOT, TESTS, abort_noisily, bake, classify, consistent,
+                            fake_msvcrt, fresh_copy, snapshot)
 
 PACKAGE = ROOT / "cdrf_bake"
 POSIX_ONLY = {"fcntl", "termios", "pwd", "grp", "resource", "pty"}
-
-
-@pytest.fixture(scope="module")
-def driver(tmp_path_factory):
-    p = tmp_path_factory.mktemp("driver") / "driver.py"
-    p.write_text(DRIVER)
-    return p
-
-
-@pytest.fixture(scope="module")
-def old_outdir(driver, tmp_path_factory):
-    return make_old_outdir(tmp_path_factory.mktemp("old"))
 
 
 def one_error_line(p, code: str) -> str:

@@ -49,13 +49,27 @@ import numpy as np
 from cdrf_bake.core.errors import InputError, warning
 from cdrf_bake.core.mesh import Mesh
 from cdrf_bake.geometry.padding import pad, ring
-from cdrf_bake.geometry.raster import RASTERIZERS, blocks_any, centres, rasterize, resolve
-from cdrf_bake.geometry.transfer import (TRANSFERS, LowTables, Source, check_cage, check_mesh, check_values,
-                                         lookup, transfer_to_points)
+from cdrf_bake.geometry.raster import (
+    RASTERIZERS,
+    blocks_any,
+    centres,
+    rasterize,
+    resolve,
+)
+from cdrf_bake.geometry.transfer import (
+    TRANSFERS,
+    LowTables,
+    Source,
+    check_cage,
+    check_mesh,
+    check_values,
+    lookup,
+    transfer_to_points,
+)
+from cdrf_bake.geometry.uvcheck import MAX_RESOLUTION, MIN_RESOLUTION
 
 __all__ = ["BakeOptions", "BakeResult", "BakeStats", "bake", "transfer_to_points"]
 
-MAX_SIZE = 16384          # texels per side, supersamples included (llvmpipe's texture limit)
 MAX_SUPERSAMPLE = 8
 MISS_WARN_FRACTION = 0.01  # warn when more rays than this miss the source
 
@@ -86,13 +100,13 @@ class BakeOptions:
     rasterizer: str = "auto"
 
     def validate(self) -> "BakeOptions":
-        if not (_is_int(self.size) and 4 <= self.size <= MAX_SIZE):
-            raise InputError(f"--texture-size must be an integer from 4 to {MAX_SIZE} (got {self.size!r})")
+        if not (_is_int(self.size) and MIN_RESOLUTION <= self.size <= MAX_RESOLUTION):
+            raise InputError(f"--texture-size must be an integer in [{MIN_RESOLUTION}, {MAX_RESOLUTION}] (got {self.size!r})")
         if not (_is_int(self.supersample) and 1 <= self.supersample <= MAX_SUPERSAMPLE):
             raise InputError(f"--supersample must be an integer from 1 to {MAX_SUPERSAMPLE} "
                              f"(got {self.supersample!r})")
-        if self.size * self.supersample > MAX_SIZE:
-            raise InputError(f"--texture-size × --supersample must be at most {MAX_SIZE} "
+        if self.size * self.supersample > MAX_RESOLUTION:
+            raise InputError(f"--texture-size × --supersample must be at most {MAX_RESOLUTION} "
                              f"(got {self.size} × {self.supersample})")
         if self.padding is not None and not (_is_int(self.padding) and self.padding >= 0):
             raise InputError(f"--padding must be a non-negative number of texels, or fill "

@@ -48,10 +48,17 @@ import numpy as np
 
 from cdrf_bake.core.errors import DependencyError, InputError, NativeCrash, warning
 from cdrf_bake.core.mesh import Mesh
-from cdrf_bake.geometry.uvcheck import MAX_RESOLUTION, UVReport, check_uvs, coverage, edge_face_pairs, stretch
+from cdrf_bake.geometry.uvcheck import (
+    MAX_RESOLUTION,
+    MIN_RESOLUTION,
+    UVReport,
+    check_uvs,
+    coverage,
+    edge_face_pairs,
+    stretch,
+)
 
 METHODS = ("xatlas", "keep")
-MIN_RESOLUTION = 16
 # xatlas joins faces into one planar chart across edges with 1 - dot(n0, n1) below this.
 PLANAR_EPS = 1e-4
 # The predictor fires when such a region has this many faces and spans this many degrees of

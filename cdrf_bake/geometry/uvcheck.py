@@ -23,7 +23,8 @@ import numpy as np
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.core.mesh import Mesh
 
-MAX_RESOLUTION = 16384  # largest texel grid a side
+MIN_RESOLUTION = 16     # the texture size's range, texels a side (the unwrap's and the bake's)
+MAX_RESOLUTION = 16384  # largest texel grid a side, supersamples included (llvmpipe's texture limit)
 SUB_BITS = 8            # sub-texel fixed-point bits of the coverage rasterizer
 
 
@@ -94,8 +95,8 @@ def check_uvs(mesh: Mesh, resolution: int) -> UVReport:
     t0 = time.perf_counter()
     if mesh.corner_uv is None:
         raise InputError("check_uvs: the mesh has no UVs")
-    if not (_is_int(resolution) and 1 <= resolution <= MAX_RESOLUTION):
-        raise InputError(f"--texture-size must be an integer in [1, {MAX_RESOLUTION}] (got {resolution!r})")
+    if not (_is_int(resolution) and MIN_RESOLUTION <= resolution <= MAX_RESOLUTION):
+        raise InputError(f"--texture-size must be an integer in [{MIN_RESOLUTION}, {MAX_RESOLUTION}] (got {resolution!r})")
     uv = np.asarray(mesh.corner_uv, np.float64)
     faces = np.asarray(mesh.faces, np.int64)
     finite = np.isfinite(uv).all(axis=(1, 2))

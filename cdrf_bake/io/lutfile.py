@@ -2,18 +2,10 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.model.cdrf import Profile
-
-STORAGES = ("float", "half", "unorm8")
-SIZE_LADDER = (16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 3072, 4096)
-MAX_SIZE = 4096  # the error measurement of larger tables needs gigabytes
-DEFAULT_KAPPA_MAX = 1000.0  # 1/m, material tables: down to a 1 mm radius
-# Largest rounding error of each storage for values in [0, 1].
-QUANTIZATION_ERROR = {"float": 2.0**-25, "half": 2.0**-12, "unorm8": 0.5 / 255}
 from cdrf_bake.model.lut import Lut
 
 

@@ -24,8 +24,14 @@ from pathlib import Path
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.core.units import PRECISIONS
 from cdrf_bake.geometry.bake import MAX_SUPERSAMPLE, TRANSFERS, BakeOptions
-from cdrf_bake.geometry.simplify import DEFAULT_TARGET_FACES, MIN_TARGET_FACES, SIMPLIFIERS, SimplifyOptions
-from cdrf_bake.geometry.unwrap import MAX_RESOLUTION, METHODS, MIN_RESOLUTION, UnwrapOptions
+from cdrf_bake.geometry.simplify import (
+    DEFAULT_TARGET_FACES,
+    MIN_TARGET_FACES,
+    SIMPLIFIERS,
+    SimplifyOptions,
+)
+from cdrf_bake.geometry.unwrap import METHODS, UnwrapOptions
+from cdrf_bake.geometry.uvcheck import MAX_RESOLUTION, MIN_RESOLUTION
 from cdrf_bake.io.meshes import LOAD_UNITS, LoadOptions
 from cdrf_bake.model.cdrf import DOMAINS
 from cdrf_bake.model.lut import LutOptions

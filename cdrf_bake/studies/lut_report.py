@@ -6,17 +6,17 @@ from dataclasses import replace
 
 import numpy as np
 
-from cdrf_bake.model.cdrf import Profile, reflectance
-
-STORAGES = ("float", "half", "unorm8")
-SIZE_LADDER = (16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 3072, 4096)
-MAX_SIZE = 4096  # the error measurement of larger tables needs gigabytes
-DEFAULT_KAPPA_MAX = 1000.0  # 1/m, material tables: down to a 1 mm radius
-# Largest rounding error of each storage for values in [0, 1].
-QUANTIZATION_ERROR = {"float": 2.0**-25, "half": 2.0**-12, "unorm8": 0.5 / 255}
-from cdrf_bake.model.lut import Lut, LutOptions, bake_generic, bake_material, exact_fn, measure_error
 from cdrf_bake.io.lutfile import write_lut
-
+from cdrf_bake.model.cdrf import Profile, reflectance
+from cdrf_bake.model.lut import (
+    STORAGES,
+    Lut,
+    LutOptions,
+    bake_generic,
+    bake_material,
+    exact_fn,
+    measure_error,
+)
 
 REPORT_SIZES = (32, 64, 128, 256, 512, 1024)
 
