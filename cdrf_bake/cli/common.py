@@ -15,7 +15,6 @@ import sys
 
 EXIT_USAGE = 64
 EXIT_INTERNAL = 70
-UNITS = ("m", "cm", "mm", "in")  # what --units accepts (cdrf_bake.io.meshes reads it)
 
 # a value, not a flag: -1, -.5, -2e-3, -1mm, and comma-separated vectors such as -1,0.3,-0.5
 _NUMBER = r"-?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?[a-z]*"

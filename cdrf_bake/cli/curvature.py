@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from cdrf_bake.cli.common import UNITS, curvature_options, emit, load_repaired, run_curvature, scale_name
+from cdrf_bake.cli.common import curvature_options, emit, load_repaired, run_curvature, scale_name
+from cdrf_bake.core.units import DEFAULT_LOAD_UNITS, LOAD_UNITS
 
 
 def add_parser(sub) -> None:
@@ -13,14 +14,14 @@ def add_parser(sub) -> None:
     c.add_argument("input", help="mesh file")
     c.add_argument("-o", "--output", required=True, help="output .npz (arrays) or .ply (vertex properties)")
     c.add_argument("--scales", default="0", help="comma-separated radii with units, 0 = finest (default %(default)s)")
-    c.add_argument("--units", choices=UNITS, default="m", help="unit of OBJ/PLY/STL/OFF numbers (default %(default)s)")
+    c.add_argument("--units", choices=LOAD_UNITS, default=DEFAULT_LOAD_UNITS, help="unit of OBJ/PLY/STL/OFF numbers (default %(default)s)")
     c.add_argument("--json", action="store_true", help="print one JSON object")
     c.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from cdrf_bake.io.fields import FORMATS, write_fields
     from cdrf_bake.core.files import check_output
+    from cdrf_bake.io.fields import FORMATS, write_fields
 
     opts = curvature_options(args)
     check_output(args.output, FORMATS)

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from cdrf_bake.cli.common import UNITS, curvature_options, emit, load_repaired, run_curvature, scale_name
+from cdrf_bake.cli.common import curvature_options, emit, load_repaired, run_curvature, scale_name
+from cdrf_bake.core.units import DEFAULT_LOAD_UNITS, LOAD_UNITS
 
 
 def add_parser(sub) -> None:
@@ -10,7 +11,7 @@ def add_parser(sub) -> None:
                        description="Describe a mesh file: what load found, what repair would change and, "
                        "with --scales, curvature percentiles per scale.")
     i.add_argument("input", help="mesh file (obj, ply, stl, off, gltf, glb, usd/usda/usdc/usdz)")
-    i.add_argument("--units", choices=UNITS, default="m", help="unit of OBJ/PLY/STL/OFF numbers (default %(default)s)")
+    i.add_argument("--units", choices=LOAD_UNITS, default=DEFAULT_LOAD_UNITS, help="unit of OBJ/PLY/STL/OFF numbers (default %(default)s)")
     i.add_argument("--scales", help="also show curvature percentiles at these scales, e.g. 0,1mm,4mm")
     i.add_argument("--json", action="store_true", help="print one JSON object")
     i.set_defaults(func=run)

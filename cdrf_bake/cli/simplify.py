@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from cdrf_bake.cli.common import UNITS, emit, load_repaired, warn
+from cdrf_bake.cli.common import emit, load_repaired, warn
+from cdrf_bake.core.units import DEFAULT_LOAD_UNITS, LOAD_UNITS
 
 
 def add_parser(sub) -> None:
@@ -14,23 +15,27 @@ def add_parser(sub) -> None:
 
 
 def _arguments(m) -> None:
-    from cdrf_bake.geometry.simplify import SIMPLIFIERS, SimplifyOptions
+    from cdrf_bake.geometry.simplify import (
+        DEFAULT_TARGET_FACES,
+        SIMPLIFIERS,
+        SimplifyOptions,
+    )
 
     so = SimplifyOptions()
     m.add_argument("input", help="mesh file")
     m.add_argument("-o", "--output", required=True, help="output mesh (.obj, .ply, .stl, .off, .glb)")
     m.add_argument("--simplifier", choices=SIMPLIFIERS, default=so.simplifier, help="(default %(default)s)")
     g = m.add_mutually_exclusive_group()
-    g.add_argument("--target-faces", type=int, help="face budget (default 20000)")
+    g.add_argument("--target-faces", type=int, help=f"face budget (default {DEFAULT_TARGET_FACES})")
     g.add_argument("--ratio", type=float, help="fraction of faces kept, 0 < R <= 1")
-    m.add_argument("--units", choices=UNITS, default="m", help="unit of OBJ/PLY/STL/OFF numbers (default %(default)s)")
+    m.add_argument("--units", choices=LOAD_UNITS, default=DEFAULT_LOAD_UNITS, help="unit of OBJ/PLY/STL/OFF numbers (default %(default)s)")
     m.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def run(args) -> int:
-    from cdrf_bake.io.meshfile import FORMATS, write_mesh
     from cdrf_bake.core.files import check_output
     from cdrf_bake.geometry.simplify import SimplifyOptions, simplify
+    from cdrf_bake.io.meshfile import FORMATS, write_mesh
 
     opts = SimplifyOptions(simplifier=args.simplifier, target_faces=args.target_faces,
                            ratio=args.ratio).validate()

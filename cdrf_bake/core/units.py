@@ -9,6 +9,8 @@ from decimal import Decimal
 from cdrf_bake.core.errors import InputError
 
 LENGTH_UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3, "um": 1e-6, "in": 0.0254}
+LOAD_UNITS = ("m", "cm", "mm", "in")  # what --units accepts: the unit of OBJ/PLY/STL/OFF numbers
+DEFAULT_LOAD_UNITS = "m"
 _NUMBER_UNIT = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([a-zA-Z]*)\s*$")
 
 PRECISIONS = ("half", "float")  # storage of EXR channels and LUTs: float16 or float32

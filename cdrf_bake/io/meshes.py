@@ -37,7 +37,7 @@ import numpy as np
 
 from cdrf_bake.core.errors import InputError, warning
 from cdrf_bake.core.mesh import Mesh
-from cdrf_bake.core.units import LENGTH_UNITS
+from cdrf_bake.core.units import DEFAULT_LOAD_UNITS, LENGTH_UNITS, LOAD_UNITS
 from cdrf_bake.io.mesh_gltf import read_gltf
 from cdrf_bake.io.mesh_raw import RawMesh, unique
 from cdrf_bake.io.mesh_trimesh import read_trimesh
@@ -51,7 +51,6 @@ FORMATS = {
 #: formats that carry no unit: LoadOptions.units applies to these only.
 UNITLESS_FORMATS = ("obj", "ply", "stl", "off")
 #: units a unitless file may be declared in (--units).
-LOAD_UNITS = ("m", "cm", "mm", "in")
 _UNIT_NAMES = {"m": "metres", "cm": "centimetres", "mm": "millimetres", "in": "inches"}
 # a largest bounding box side outside this range, in metres, is implausible for
 # an asset baked for subsurface scattering (1 mm .. 50 m)
@@ -68,7 +67,7 @@ class LoadOptions:
         for those this is ignored (with a warning if it is not "m").
     """
 
-    units: str = "m"
+    units: str = DEFAULT_LOAD_UNITS
 
     def validate(self) -> "LoadOptions":
         if self.units not in LOAD_UNITS:

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, make_dataclass, replace
 from pathlib import Path
 
 from cdrf_bake.core.errors import InputError
-from cdrf_bake.core.units import PRECISIONS
+from cdrf_bake.core.units import LOAD_UNITS, PRECISIONS
 from cdrf_bake.geometry.bake import MAX_SUPERSAMPLE, TRANSFERS, BakeOptions
 from cdrf_bake.geometry.simplify import (
     DEFAULT_TARGET_FACES,
@@ -32,7 +32,7 @@ from cdrf_bake.geometry.simplify import (
 )
 from cdrf_bake.geometry.unwrap import METHODS, UnwrapOptions
 from cdrf_bake.geometry.uvcheck import MAX_RESOLUTION, MIN_RESOLUTION
-from cdrf_bake.io.meshes import LOAD_UNITS, LoadOptions
+from cdrf_bake.io.meshes import LoadOptions
 from cdrf_bake.model.cdrf import DOMAINS
 from cdrf_bake.model.lut import LutOptions
 from cdrf_bake.model.materials import DEFAULT_MATERIAL
