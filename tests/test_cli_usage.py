@@ -114,6 +114,21 @@ def test_a_negative_value_reaches_its_validator(capsys):
     assert err.startswith("cdrf-bake: error[E100]: --sigma0") and ">= 0" in err
 
 
+@pytest.mark.parametrize("argv,command", [
+    (["bake", str(ROOT / "examples" / "data" / "spot.obj"), "-o", "OUT", "--sigma0", "-1"], "bake"),
+    (["bake", str(ROOT / "examples" / "data" / "spot.obj"), "-o", "OUT", "--texture-size", "5"], "bake"),
+    (["lut", "-o", "x.exr", "--size", "1x1"], "lut"),
+])
+def test_a_bad_option_value_points_to_its_commands_help(capsys, tmp_path, argv, command):
+    """E100 (a bad option value) ends by naming the command's --help; an unreadable input (E101) does not."""
+    assert main([a.replace("OUT", str(tmp_path / "o")) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("cdrf-bake: error[E100]: ") and err.endswith(f" (see cdrf-bake {command} --help)\n"), err
+    assert err.count("\n") == 1 and not (tmp_path / "o").exists()
+    assert main(["inspect", str(tmp_path / "missing.obj")]) == 2
+    assert "--help" not in capsys.readouterr().err
+
+
 def test_a_warning_clears_the_progress_line_first(monkeypatch):
     from cdrf_bake.cli.common import warn
     from cdrf_bake.core.progress import Progress

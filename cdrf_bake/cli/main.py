@@ -51,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except CdrfError as e:
-        sys.stderr.write(f"cdrf-bake: error[{e.code}]: {e}\n")
+        see = f" (see cdrf-bake {args.command} --help)" if e.code == "E100" else ""  # a bad option value
+        sys.stderr.write(f"cdrf-bake: error[{e.code}]: {e}{see}\n")
         return e.exit_code
     except KeyboardInterrupt:
         sys.stderr.write("cdrf-bake: interrupted\n")
