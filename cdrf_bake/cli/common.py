@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import difflib
-import importlib
 import json
 import re
 import sys
@@ -21,16 +20,6 @@ _NUMBER = r"-?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?[a-z]*"
 _NEGATIVE_VALUE = re.compile(rf"^-(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?[a-z]*(?:,\s*{_NUMBER})*$")
 
 
-class LazyChoices:
-    """``choices=`` kept in a module that is heavy to import (numpy); read when the command is parsed."""
-
-    def __init__(self, module: str, name: str):
-        self.module, self.name = module, name
-
-    def resolve(self) -> tuple:
-        return tuple(getattr(importlib.import_module(self.module), self.name))
-
-
 class Parser(argparse.ArgumentParser):
     """argparse, as a person expects it from a command line tool:
 
@@ -38,9 +27,8 @@ class Parser(argparse.ArgumentParser):
       mistyped flag gets "did you mean" (``--textur-size``, ``--texture_size`` -> ``--texture-size``);
     - negative numbers and vectors are values, not flags (``--view-dir -1,-0.2,-0.6``);
     - a command may declare arguments whose defaults or choices live in a heavy module lazily
-      (``arguments(build)``, ``LazyChoices``): they are added when that command is parsed or its
-      help shown, so listing the commands imports nothing heavy.  Once one argument is deferred,
-      the later ones are too, so ``--help`` keeps the order of declaration (a deferred
+      (``arguments(build)``): they are added when that command is parsed or its help shown, so
+      listing the commands imports nothing heavy.  Once one argument is deferred, the later ones are too, so ``--help`` keeps the order of declaration (a deferred
       ``add_argument`` returns None; declare argument groups inside a builder).
     """
 
@@ -54,15 +42,10 @@ class Parser(argparse.ArgumentParser):
         self._pending.append(build)
 
     def add_argument(self, *args, **kwargs):  # noqa: D102
-        if self._pending or isinstance(kwargs.get("choices"), LazyChoices):
-            self._pending.append(lambda p: p._add_now(args, kwargs))
+        if self._pending:
+            self._pending.append(lambda p: argparse.ArgumentParser.add_argument(p, *args, **kwargs))
             return None
         return super().add_argument(*args, **kwargs)
-
-    def _add_now(self, args, kwargs):
-        if isinstance(kwargs.get("choices"), LazyChoices):
-            kwargs = {**kwargs, "choices": kwargs["choices"].resolve()}
-        return argparse.ArgumentParser.add_argument(self, *args, **kwargs)
 
     def _realize(self) -> None:
         pending, self._pending = self._pending, []
