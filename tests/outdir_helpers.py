@@ -174,3 +174,24 @@ def abort_noisily(*args, **kwargs):
     sys.stderr.write(NOISE + "\n")
     sys.stderr.flush()
     os.abort()
+
+
+def timed_out_waiting(p) -> None:
+    """A run that met a held lock: it said it waits (naming the holder, pid 12345), then E301."""
+    lines = p.stderr.strip().splitlines()
+    assert lines[0].startswith("cdrf-bake: waiting for another cdrf-bake") and "pid 12345" in lines[0]
+    assert "error[E301]" in lines[-1] and len(lines) == 2, p.stderr
+
+
+def waits_until_released(proc, fd: int) -> None:
+    """``proc`` (a background bake) says once that it waits, still waits 0.5 s later, and finishes
+    (exit 0, no second notice) once the holder closes ``fd``, its lock."""
+    import time
+
+    first = proc.stderr.readline()
+    assert first.startswith("cdrf-bake: waiting for another cdrf-bake") and "pid 12345" in first, first
+    time.sleep(0.5)
+    assert proc.poll() is None  # still waiting
+    os.close(fd)
+    rest = proc.stderr.read()
+    assert proc.wait() == 0 and "waiting" not in rest, rest

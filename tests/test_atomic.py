@@ -15,7 +15,8 @@ import time
 
 import pytest
 
-from outdir_helpers import SMALL, SPOT, bake, classify, consistent, fresh_copy, snapshot
+from outdir_helpers import (SMALL, SPOT, bake, classify, consistent, fresh_copy, snapshot, timed_out_waiting,
+                            waits_until_released)
 from helpers import run
 
 KILL_POINTS = ("after-new_stage", "before-carry_over", "after-sync", "after-renameat2", "after-swap_in")
@@ -97,20 +98,12 @@ def test_lock_timeout_and_waiting_message(old_outdir, tmp_path):
     try:
         p = run("bake", SPOT, "-o", out, *SMALL, "--lock-timeout", "0.5")
         assert p.returncode == 4 and "Traceback" not in p.stderr
-        lines = p.stderr.strip().splitlines()
-        assert lines[0].startswith("cdrf-bake: waiting for another cdrf-bake") and "pid 12345" in lines[0]
-        assert "error[E301]" in lines[-1] and len(lines) == 2, p.stderr
+        timed_out_waiting(p)
         # the next run waits, says so once, and goes on when the holder lets go
         proc = subprocess.Popen([sys.executable, "-m", "cdrf_bake", "bake", str(SPOT), "-o", str(out), *SMALL],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        first = proc.stderr.readline()
-        assert first.startswith("cdrf-bake: waiting for another cdrf-bake") and "pid 12345" in first, first
-        time.sleep(0.5)
-        assert proc.poll() is None  # still waiting
-        os.close(fd)
+        waits_until_released(proc, fd)
         fd = None
-        rest = proc.stderr.read()
-        assert proc.wait() == 0 and "waiting" not in rest, rest
         assert consistent(out)["options"]["material"] == "marble"
     finally:
         if fd is not None:

@@ -23,8 +23,8 @@ import cdrf_bake.core.isolate as isolate
 import cdrf_bake.pipeline.outdir as od
 from cdrf_bake.core.errors import InputError, NativeCrash, WriteError
 from cdrf_bake.core.isolate import run_isolated
-from outdir_helpers import (NOISE, ROOT, TESTS, abort_noisily, bake, classify, consistent,
-                            fake_msvcrt, fresh_copy, snapshot)
+from outdir_helpers import (NOISE, ROOT, TESTS, abort_noisily, bake, classify, consistent, fake_msvcrt, fresh_copy,
+                            snapshot, timed_out_waiting, waits_until_released)
 
 PACKAGE = ROOT / "cdrf_bake"
 POSIX_ONLY = {"fcntl", "termios", "pwd", "grp", "resource", "pty"}
@@ -147,18 +147,10 @@ def test_msvcrt_lock_on_the_command_line(driver, old_outdir, tmp_path):
         os.write(fd, b"pid 12345 on testhost\n")
         p = bake(driver, out, "skin1", "--lock-timeout", "0.5", env=env)
         assert p.returncode == 4, p.stderr
-        lines = p.stderr.strip().splitlines()
-        assert lines[0].startswith("cdrf-bake: waiting for another cdrf-bake") and "pid 12345" in lines[0]
-        assert "error[E301]" in lines[-1] and len(lines) == 2, p.stderr
+        timed_out_waiting(p)
         proc = bake(driver, out, "skin1", env=env, background=True)
-        first = proc.stderr.readline()
-        assert first.startswith("cdrf-bake: waiting for another cdrf-bake") and "pid 12345" in first, first
-        time.sleep(0.5)
-        assert proc.poll() is None  # still waiting
-        os.close(fd)
+        waits_until_released(proc, fd)
         fd = None
-        rest = proc.stderr.read()
-        assert proc.wait() == 0 and "waiting" not in rest, rest
         assert classify(out, {}) == "complete"
         assert od.lock_path(out).exists()
     finally:
