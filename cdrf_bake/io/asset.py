@@ -24,6 +24,23 @@ import numpy as np
 
 
 @dataclass(frozen=True)
+class SourceMaterial:
+    """The input's own material, kept in the output (glTF pbrMetallicRoughness, USD UsdPreviewSurface).
+
+    base_color: linear RGBA factor; metallic, roughness: factors; base_color_image: the encoded image
+    bytes as the input holds them (PNG or JPEG, ``base_color_mime``), or None; it is sampled with the
+    input's UVs (ExportAsset.uv_material, or ExportAsset.uv when that is None).
+    """
+
+    name: str = ""
+    base_color: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    metallic: float = 0.0
+    roughness: float = 0.5
+    base_color_image: bytes | None = None
+    base_color_mime: str = ""
+
+
+@dataclass(frozen=True)
 class ExportAsset:
     """Everything an exporter writes, already split at UV seams.
 
@@ -45,6 +62,14 @@ class ExportAsset:
     lut:         the LUT mapping: dict with "v_axis", "v_max", "width",
                  "height", "domain", "u_map", "v_map" (from Lut.attributes())
     name:        mesh / prim name
+    uv_material: (k, 2) float64 or None: the input's own UVs (bottom-left origin), which the input's
+                 material textures use.  None: the input had no UVs, or the curvature kept them
+                 (``--uv keep``); then ``uv`` is the only UV set.  When set, glTF writes it as
+                 TEXCOORD_0 and the curvature ``uv`` as TEXCOORD_1; USD as ``primvars:st`` and
+                 ``primvars:st1``.
+    source_material: the input's material (cdrf_bake.io.asset.SourceMaterial), or None
+    color:       (3,) linear RGB of the fallback material a viewer without CDRF shows: the input's
+                 base colour when it has one, else the preset's flat-slab reflectance
     """
 
     positions: np.ndarray
@@ -61,6 +86,14 @@ class ExportAsset:
     png_decode: tuple[tuple[float, float], ...] = ()
     lut: dict = field(default_factory=dict)
     name: str = "mesh"
+    uv_material: np.ndarray | None = None
+    source_material: "SourceMaterial | None" = None
+    color: tuple[float, float, float] = (0.8, 0.8, 0.8)
+
+    @property
+    def curvature_texcoord(self) -> int:
+        """The glTF TEXCOORD_n (USD st / st1) the curvature textures are read with."""
+        return 0 if self.uv_material is None else 1
 
     def cdrf_params(self) -> dict:
         """The CDRF block stored in glTF material extras["cdrf"] and as USD attributes (JSON-ready)."""
