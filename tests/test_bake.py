@@ -359,7 +359,30 @@ def test_exr_round_trip(tmp_path):
     assert hdr["cdrf:sign"] == "positive convex" and hdr["cdrf:version"] == "t" and "top" in hdr["cdrf:v_origin"]
     write_curvature_exr(tmp_path / "one.exr", img[..., :1], cov, (0.0,))
     ch, hdr = read_exr(tmp_path / "one.exr")
-    assert sorted(ch) == ["A", "R"] and hdr["cdrf:channels"] == "R=H@0m A=coverage"
+    assert sorted(ch) == ["A", "B", "G", "R"] and hdr["cdrf:channels"] == "R=H@0m G=0 B=0 A=coverage"
+
+
+@pytest.mark.parametrize("scales", [1, 2, 3, 5])
+def test_exr_always_holds_rgba(tmp_path, scales):
+    """R, G, B and A whatever the scale count (three.js's EXRLoader refuses R,A and R,G,A): unused
+    colour channels 0 and said so, scales 3+ as layers; orientation stated in the header."""
+    rng = np.random.default_rng(scales)
+    img = rng.normal(50, 20, (6, 10, scales)).astype(np.float32)
+    cov = rng.random((6, 10)) < 0.5
+    write_curvature_exr(tmp_path / "c.exr", img, cov, tuple(0.001 * j for j in range(scales)), precision="float")
+    ch, hdr = read_exr(tmp_path / "c.exr")
+    assert sorted(ch) == sorted(["R", "G", "B", "A"] + [f"scale{j}.Y" for j in range(3, scales)])
+    names = ["R", "G", "B"] + [f"scale{j}.Y" for j in range(3, scales)]
+    for j in range(scales):
+        np.testing.assert_array_equal(ch[names[j]], img[..., j])
+    for j in range(scales, 3):
+        assert (ch["RGB"[j]] == 0).all()
+    assert (ch["A"] == cov).all()
+    words = hdr["cdrf:channels"].split()
+    assert words[:3] == [f"{'RGB'[j]}=H@{0.001 * j:.6g}m" if j < scales else f"{'RGB'[j]}=0" for j in range(3)]
+    assert words[3] == "A=coverage" and len(words) == 4 + max(0, scales - 3)
+    assert "top of the UV square" in hdr["cdrf:v_origin"] and "glTF v = (i + 0.5)/H" in hdr["cdrf:v_origin"]
+    assert "EXRLoader" in hdr["cdrf:three_js"] and "flipY" in hdr["cdrf:three_js"]
 
 
 def test_exr_half_overflow(tmp_path):
@@ -413,6 +436,32 @@ def _decode_png(data: bytes) -> np.ndarray:
             cur[x] = (line[x] + pred) & 0xFF
         out[y], prev = cur, cur
     return (out[:, 0::2] * 256 + out[:, 1::2]).reshape(h, w, 4)
+
+
+def _png_chunks(data: bytes) -> list[tuple[bytes, bytes]]:
+    pos, out = 8, []
+    while pos < len(data):
+        (n,) = struct.unpack(">I", data[pos:pos + 4])
+        out.append((data[pos + 4:pos + 8], data[pos + 8:pos + 8 + n]))
+        pos += 12 + n
+    return out
+
+
+def test_png_says_it_holds_linear_data():
+    img = np.full((4, 6, 2), 30.0)
+    data, _ = encode_curvature_png(img, np.ones((4, 6), bool))
+    chunks = _png_chunks(data)
+    kinds = [k for k, _ in chunks]
+    # gAMA 1.0 (100000) before the image data, as the PNG specification requires
+    assert kinds[0] == b"IHDR" and kinds[1] == b"gAMA" and kinds.index(b"gAMA") < kinds.index(b"IDAT")
+    assert struct.unpack(">I", chunks[1][1]) == (100000,)
+    text = dict(body.split(b"\0", 1) for kind, body in chunks if kind == b"tEXt")
+    assert text[b"cdrf:color_space"] == b"linear data"
+    assert b"top of the UV square" in text[b"cdrf:v_origin"] and b"flipY = false" in text[b"cdrf:three_js"]
+    from PIL import Image  # an independent decoder reads the same gamma
+    import io
+
+    assert Image.open(io.BytesIO(data)).info["gamma"] == pytest.approx(1.0)
 
 
 def test_png_decodes_within_one_step(tmp_path):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cdrf_bake.core.errors import DependencyError, InputError, WriteError
-from cdrf_bake.io.asset import ExportAsset
+from cdrf_bake.io.asset import ExportAsset, SourceMaterial
 from cdrf_bake.io.exr import write_exr
 from cdrf_bake.io.gltf import build_gltf, glb_bytes, write_gltf
 from cdrf_bake.io.usd import read_cdrf_params, write_usd
@@ -94,6 +94,36 @@ def accessor(doc, blob, name) -> np.ndarray:
 
 # --- glTF --------------------------------------------------------------------------------------
 
+def material_asset(mime="image/png", **kw) -> ExportAsset:
+    """tests/uvsphere's sphere with the input's own UVs (mirrored in u, so they differ from the
+    curvature's) and its material: a base colour factor, metallic, roughness and a small image."""
+    from uvsphere import sphere_asset
+
+    image = base_color_image(mime)
+    a = sphere_asset(textures=dict(TEXTURES), png_decode=((200.0, -100.0),), lut=LUT, name="sphere", **kw)
+    uv_material = np.c_[1.0 - a.uv[:, 0], 0.25 + 0.5 * a.uv[:, 1]]
+    source = SourceMaterial("skin", (0.9, 0.6, 0.5, 1.0), 0.25, 0.7, image, mime)
+    return ExportAsset(**{**a.__dict__, "uv_material": uv_material, "source_material": source, "color": (0.9, 0.6, 0.5)})
+
+
+def base_color_image(mime="image/png") -> bytes:
+    """An 8 x 4 8-bit RGB image encoded by Pillow (an independent encoder)."""
+    import io
+
+    from PIL import Image
+
+    out = io.BytesIO()
+    pixels = np.zeros((4, 8, 3), np.uint8)
+    pixels[..., 0], pixels[..., 1] = 200, np.arange(8) * 30
+    Image.fromarray(pixels).save(out, format={"image/png": "PNG", "image/jpeg": "JPEG"}[mime])
+    return out.getvalue()
+
+
+def view_bytes(doc, blob, view_index) -> bytes:
+    view = doc["bufferViews"][view_index]
+    return blob[view["byteOffset"]:view["byteOffset"] + view["byteLength"]]
+
+
 def test_glb_validates_and_reads_back(tmp_path):
     import trimesh
 
@@ -102,20 +132,30 @@ def test_glb_validates_and_reads_back(tmp_path):
     assert write_gltf(tmp_path / "a.glb", asset, png) == [tmp_path / "a.glb"]
     issues = validated(tmp_path / "a.glb")
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
-    # TEXCOORD_0 feeds no core texture and the curvature PNG is referenced from extras only:
-    # the two UNUSED_OBJECT infos are expected, nothing else
-    assert sorted((m["code"], m["pointer"]) for m in issues["messages"]) == [
-        ("UNUSED_OBJECT", "/meshes/0/primitives/0/attributes/TEXCOORD_0"), ("UNUSED_OBJECT", "/textures/0")]
+    # glTF-Validator 2.0.0-dev.3.10 does not know KHR_materials_diffuse_transmission (an info); the
+    # curvature texture and TEXCOORD_0 are used (by the volume's thicknessTexture): nothing else
+    assert [(m["code"], m["pointer"]) for m in issues["messages"]] == [("UNSUPPORTED_EXTENSION", "/extensionsUsed/0")]
 
     doc, blob = read_glb(tmp_path / "a.glb")
     f32 = np.float32
     np.testing.assert_array_equal(accessor(doc, blob, "TEXCOORD_0"), np.c_[asset.uv[:, 0], 1 - asset.uv[:, 1]].astype(f32))
+    assert "TEXCOORD_1" not in doc["meshes"][0]["primitives"][0]["attributes"]
     material = doc["materials"][0]
-    assert material["extras"]["cdrf"] == asset.cdrf_params() | {"curvature_png_texture": 0}
-    assert material["pbrMetallicRoughness"] == {"baseColorFactor": [1.0, 1.0, 1.0, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.5}
+    assert material["extras"]["cdrf"] == asset.cdrf_params() | {"curvature_texture": 0}
+    assert material["extras"]["cdrf"]["schema"] == "cdrf-bake/2" and material["extras"]["cdrf"]["curvature_texcoord"] == 0
+    # no input material: the fallback colour (ExportAsset.color) and the default metallic / roughness
+    assert material["pbrMetallicRoughness"] == {"baseColorFactor": [0.8, 0.8, 0.8, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.5}
+    assert material["extensions"] == {
+        "KHR_materials_diffuse_transmission": {"diffuseTransmissionFactor": 0.5,
+                                               "diffuseTransmissionTexture": {"index": 0, "texCoord": 0},
+                                               "diffuseTransmissionColorFactor": [0.8, 0.8, 0.8]},
+        "KHR_materials_transmission": {"transmissionFactor": 0.001},
+        "KHR_materials_volume": {"thicknessFactor": 0.001, "thicknessTexture": {"index": 0, "texCoord": 0}}}
+    assert doc["extensionsUsed"] == ["KHR_materials_diffuse_transmission", "KHR_materials_transmission",
+                                     "KHR_materials_volume"] and "extensionsRequired" not in doc
     image = doc["images"][doc["textures"][0]["source"]]
-    view = doc["bufferViews"][image["bufferView"]]
-    assert blob[view["byteOffset"]:view["byteOffset"] + view["byteLength"]] == png
+    assert image["mimeType"] == "image/png" and view_bytes(doc, blob, image["bufferView"]) == png
+    assert doc["samplers"][doc["textures"][0]["sampler"]] == {"magFilter": 9729, "minFilter": 9729, "wrapS": 33071, "wrapT": 33071}
     assert doc["nodes"][0]["rotation"] == pytest.approx([-2 ** -0.5, 0, 0, 2 ** -0.5])  # Z-up -> glTF's Y-up
 
     scene = trimesh.load(tmp_path / "a.glb", process=False)
@@ -125,6 +165,55 @@ def test_glb_validates_and_reads_back(tmp_path):
     np.testing.assert_allclose(mesh.vertex_normals, asset.normals.astype(f32), atol=1e-6)
     np.testing.assert_allclose(mesh.visual.uv, asset.uv, atol=1e-7)  # trimesh flips v back
     np.testing.assert_array_equal(mesh.vertex_attributes["_CURVATURE"], asset.curvature.astype(f32))
+
+
+@pytest.mark.parametrize("mime", ["image/png", "image/jpeg"])
+def test_glb_keeps_the_input_material_and_uvs(tmp_path, mime):
+    asset = material_asset(mime)
+    png = png16()
+    write_gltf(tmp_path / "a.glb", asset, png)
+    issues = validated(tmp_path / "a.glb")
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
+    assert [m["code"] for m in issues["messages"]] == ["UNSUPPORTED_EXTENSION"]  # diffuse transmission, unknown to it
+
+    doc, blob = read_glb(tmp_path / "a.glb")
+    f32 = np.float32
+    # TEXCOORD_0 = the input's UVs (its image's), TEXCOORD_1 = the curvature's, both with glTF's v = 1 - v
+    np.testing.assert_array_equal(accessor(doc, blob, "TEXCOORD_0"),
+                                  np.c_[asset.uv_material[:, 0], 1 - asset.uv_material[:, 1]].astype(f32))
+    np.testing.assert_array_equal(accessor(doc, blob, "TEXCOORD_1"), np.c_[asset.uv[:, 0], 1 - asset.uv[:, 1]].astype(f32))
+    material = doc["materials"][0]
+    pbr = material["pbrMetallicRoughness"]
+    assert material["name"] == "skin"
+    assert pbr["baseColorFactor"] == [0.9, 0.6, 0.5, 1.0] and (pbr["metallicFactor"], pbr["roughnessFactor"]) == (0.25, 0.7)
+    base = doc["textures"][pbr["baseColorTexture"]["index"]]
+    assert pbr["baseColorTexture"]["texCoord"] == 0
+    assert doc["images"][base["source"]]["mimeType"] == mime
+    assert view_bytes(doc, blob, doc["images"][base["source"]]["bufferView"]) == asset.source_material.base_color_image
+    # one curvature texture behind both slots, read with TEXCOORD_1; the extras name it and its UV set
+    cdrf = material["extras"]["cdrf"]
+    t = cdrf["curvature_texture"]
+    assert t != pbr["baseColorTexture"]["index"] and cdrf["curvature_texcoord"] == 1
+    ext = material["extensions"]
+    assert ext["KHR_materials_diffuse_transmission"]["diffuseTransmissionTexture"] == {"index": t, "texCoord": 1}
+    assert ext["KHR_materials_volume"]["thicknessTexture"] == {"index": t, "texCoord": 1}
+    assert ext["KHR_materials_diffuse_transmission"]["diffuseTransmissionColorFactor"] == [0.9, 0.6, 0.5]
+    assert view_bytes(doc, blob, doc["images"][doc["textures"][t]["source"]]["bufferView"]) == png
+
+
+def test_glb_fallback_colour_without_input_material(tmp_path):
+    asset = ExportAsset(**{**make_asset().__dict__, "color": (0.7, 0.5, 0.25)})
+    doc, _ = build_gltf(asset, png16())
+    material = doc["materials"][0]
+    assert material["name"] == "cdrf_marble" and "baseColorTexture" not in material["pbrMetallicRoughness"]
+    assert material["pbrMetallicRoughness"]["baseColorFactor"] == [0.7, 0.5, 0.25, 1.0]
+    assert material["extensions"]["KHR_materials_diffuse_transmission"]["diffuseTransmissionColorFactor"] == [0.7, 0.5, 0.25]
+    # an input material without an image: its factors, no texture but the curvature's
+    source = SourceMaterial("flat", (0.2, 0.4, 0.6, 1.0), 0.0, 0.3)
+    doc, _ = build_gltf(ExportAsset(**{**asset.__dict__, "source_material": source}), png16())
+    assert doc["materials"][0]["pbrMetallicRoughness"] == {"baseColorFactor": [0.2, 0.4, 0.6, 1.0], "metallicFactor": 0.0,
+                                                           "roughnessFactor": 0.3}
+    assert len(doc["textures"]) == 1 and doc["materials"][0]["extras"]["cdrf"]["curvature_texture"] == 0
 
 
 def test_gltf_with_bin_sidecar(tmp_path):
@@ -142,11 +231,12 @@ def test_gltf_with_bin_sidecar(tmp_path):
 @pytest.mark.parametrize("scales, kind", [(1, "SCALAR"), (2, "VEC2"), (5, "VEC4")])
 def test_curvature_attribute_per_scale_count(tmp_path, scales, kind):
     asset = make_asset(scales)
-    write_gltf(tmp_path / "a.glb", asset, None)  # no PNG: no image, no texture
+    write_gltf(tmp_path / "a.glb", asset, None)  # no PNG: no image, no texture, no curvature extension
     issues = validated(tmp_path / "a.glb")
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
     doc, blob = read_glb(tmp_path / "a.glb")
-    assert "textures" not in doc and "images" not in doc
+    assert "textures" not in doc and "images" not in doc and "extensionsUsed" not in doc
+    assert "extensions" not in doc["materials"][0]
     assert doc["materials"][0]["extras"]["cdrf"] == asset.cdrf_params()
     acc = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["_CURVATURE"]]
     assert (acc["type"], acc["componentType"]) == (kind, 5126)
@@ -157,6 +247,9 @@ def test_gltf_bytes_are_deterministic(tmp_path):
     for name in ("a.glb", "b.glb"):
         write_gltf(tmp_path / name, make_asset(), png16())
     assert (tmp_path / "a.glb").read_bytes() == (tmp_path / "b.glb").read_bytes()
+    for name in ("m.glb", "n.glb"):
+        write_gltf(tmp_path / name, material_asset(), png16())
+    assert (tmp_path / "m.glb").read_bytes() == (tmp_path / "n.glb").read_bytes()
     write_gltf(tmp_path / "c.gltf", make_asset(), png16())
     first = (tmp_path / "c.gltf").read_bytes(), (tmp_path / "c.bin").read_bytes()
     write_gltf(tmp_path / "c.gltf", make_asset(), png16())
@@ -173,6 +266,39 @@ def test_validator_fires_on_a_broken_glb(tmp_path):
 
 
 # --- USD ---------------------------------------------------------------------------------------
+
+def surface_inputs(material) -> dict:
+    """Every input of the material's UsdPreviewSurface: name -> ("value", v) or ("from", "<shader>.<output>");
+    asserts none is left neither valued nor connected."""
+    surface = material.ComputeSurfaceSource()[0]
+    assert surface.GetIdAttr().Get() == "UsdPreviewSurface"
+    found = {}
+    for i in surface.GetInputs():
+        if i.HasConnectedSource():
+            source, output, _ = i.GetConnectedSource()
+            found[i.GetBaseName()] = ("from", f"{source.GetPrim().GetName()}.{output}")
+        else:
+            assert i.GetAttr().HasAuthoredValue(), i.GetBaseName()
+            v = i.Get()  # float32 values, rounded to compare with decimals
+            found[i.GetBaseName()] = ("value", tuple(round(float(c), 6) for c in v) if hasattr(v, "__len__") else round(v, 6))
+    return found
+
+
+def shader_inputs(material, name) -> dict:
+    """A shader's inputs: name -> value, or "<shader>.<output>" for a connected one (+ "id")."""
+    from pxr import Sdf, UsdShade
+
+    shader = UsdShade.Shader(material.GetPrim().GetChild(name))
+    out = {"id": shader.GetIdAttr().Get()}
+    for i in shader.GetInputs():
+        if i.HasConnectedSource():
+            source, output, _ = i.GetConnectedSource()
+            out[i.GetBaseName()] = f"{source.GetPrim().GetName()}.{output}"
+        else:
+            v = i.Get()
+            out[i.GetBaseName()] = v.path if isinstance(v, Sdf.AssetPath) else (tuple(v) if hasattr(v, "__len__") and not isinstance(v, str) else v)
+    return out
+
 
 @pytest.mark.parametrize("suffix", [".usda", ".usdc", ".usdz"])
 @pytest.mark.parametrize("up_axis", ["Y", "Z"])
@@ -198,26 +324,86 @@ def test_usd_complies_and_reads_back(sidecars, suffix, up_axis):
     st = primvars.GetPrimvar("st")
     assert st.GetTypeName() == "texCoord2f[]" and st.GetInterpolation() == "vertex"
     np.testing.assert_array_equal(np.array(st.Get()), asset.uv.astype(f32))  # bottom-left, not flipped
-    for j in range(3):
-        pv = primvars.GetPrimvar(f"curvature_{j}")
-        assert pv.GetTypeName() == "float[]" and pv.GetInterpolation() == "vertex"
-        np.testing.assert_array_equal(np.array(pv.Get()), asset.curvature[:, j].astype(f32))
+    assert not primvars.HasPrimvar("st1") and not primvars.HasPrimvar("curvature_0")
+    curvature = primvars.GetPrimvar("_CURVATURE")  # the glTF attribute's name; 3 scales: a float3
+    assert curvature.GetTypeName() == "float3[]" and curvature.GetInterpolation() == "vertex"
+    np.testing.assert_array_equal(np.array(curvature.Get()), asset.curvature.astype(f32))
+    assert tuple(primvars.GetPrimvar("displayColor").Get()[0]) == pytest.approx((0.8, 0.8, 0.8))
 
     material = UsdShade.MaterialBindingAPI(mesh.GetPrim()).ComputeBoundMaterial()[0]
     assert material.GetPath() == "/sphere/Looks/cdrf"
     assert read_cdrf_params(material.GetPrim()) == asset.cdrf_params()
-    surface = material.ComputeSurfaceSource()[0]
-    assert surface.GetIdAttr().Get() == "UsdPreviewSurface"
-    assert (surface.GetInput("metallic").Get(), surface.GetInput("roughness").Get()) == (0.0, 0.5)
-    files = {name: UsdShade.Shader(material.GetPrim().GetChild(name)).GetInput("file").Get().path
-             for name in ("curvature", "curvature_png", "lut")}
-    assert files == {"curvature": "./curvature.exr", "curvature_png": "./curvature.png", "lut": "./lut.exr"}
-    png = UsdShade.Shader(material.GetPrim().GetChild("curvature_png"))
-    assert tuple(png.GetInput("scale").Get()) == (200, 200, 200, 1) and tuple(png.GetInput("bias").Get()) == (-100, -100, -100, 0)
+    # no input material: the fallback colour; the curvature PNG drives clearcoatRoughness under a zero clearcoat
+    assert surface_inputs(material) == {"diffuseColor": ("value", (0.8, 0.8, 0.8)), "metallic": ("value", 0.0),
+                                        "roughness": ("value", 0.5), "clearcoat": ("value", 0.0),
+                                        "clearcoatRoughness": ("from", "curvature.a")}
+    assert shader_inputs(material, "curvature") == {
+        "id": "UsdUVTexture", "file": "./curvature.png", "sourceColorSpace": "raw", "wrapS": "clamp", "wrapT": "clamp",
+        "st": "stReader.result", "scale": (200, 200, 200, 1), "bias": (-100, -100, -100, 0)}
+    assert shader_inputs(material, "stReader") == {"id": "UsdPrimvarReader_float2", "varname": "st"}
+    # the EXR and the LUT are sidecars named by attributes, not texture nodes
+    assert sorted(p.GetName() for p in material.GetPrim().GetChildren()) == ["PreviewSurface", "curvature", "stReader"]
     if suffix == ".usdz":
         import zipfile
 
         assert zipfile.ZipFile(path).namelist() == ["a.usdc", "curvature.exr", "curvature.png", "lut.exr"]
+
+
+@pytest.mark.parametrize("suffix", [".usda", ".usdz"])
+@pytest.mark.parametrize("mime", ["image/png", "image/jpeg"])
+def test_usd_keeps_the_input_material_and_uvs(sidecars, suffix, mime):
+    from pxr import Usd, UsdGeom, UsdShade
+
+    asset = material_asset(mime)
+    path = sidecars / f"a{suffix}"
+    name = "basecolor.png" if mime == "image/png" else "basecolor.jpg"
+    written = write_usd(path, asset)
+    assert usd_issues(path) == {"errors": [], "warnings": [], "infos": []}
+    if suffix == ".usdz":
+        import zipfile
+
+        assert written == [path] and not (sidecars / name).exists()
+        z = zipfile.ZipFile(path)
+        assert z.namelist() == ["a.usdc", "curvature.exr", "curvature.png", "lut.exr", name]
+        assert z.read(name) == asset.source_material.base_color_image
+    else:
+        assert written == [path, sidecars / name]
+        assert (sidecars / name).read_bytes() == asset.source_material.base_color_image
+
+    stage = Usd.Stage.Open(str(path))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/sphere/mesh"))
+    primvars = UsdGeom.PrimvarsAPI(mesh)
+    f32 = np.float32
+    np.testing.assert_array_equal(np.array(primvars.GetPrimvar("st").Get()), asset.uv_material.astype(f32))
+    np.testing.assert_array_equal(np.array(primvars.GetPrimvar("st1").Get()), asset.uv.astype(f32))
+    assert primvars.GetPrimvar("st1").GetTypeName() == "texCoord2f[]"
+    assert primvars.GetPrimvar("_CURVATURE").GetTypeName() == "float[]"  # one scale: a float
+    np.testing.assert_array_equal(np.array(primvars.GetPrimvar("_CURVATURE").Get()), asset.curvature[:, 0].astype(f32))
+
+    material = UsdShade.MaterialBindingAPI(mesh.GetPrim()).ComputeBoundMaterial()[0]
+    assert read_cdrf_params(material.GetPrim())["curvature_texcoord"] == 1
+    assert surface_inputs(material) == {"diffuseColor": ("from", "basecolor.rgb"), "metallic": ("value", 0.25),
+                                        "roughness": ("value", 0.7), "clearcoat": ("value", 0.0),
+                                        "clearcoatRoughness": ("from", "curvature.a")}
+    assert shader_inputs(material, "basecolor") == {
+        "id": "UsdUVTexture", "file": f"./{name}", "sourceColorSpace": "sRGB", "wrapS": "repeat", "wrapT": "repeat",
+        "st": "stReader.result", "scale": pytest.approx((0.9, 0.6, 0.5, 1.0))}
+    assert shader_inputs(material, "curvature")["st"] == "st1Reader.result"  # the curvature UVs
+    assert shader_inputs(material, "st1Reader") == {"id": "UsdPrimvarReader_float2", "varname": "st1"}
+    assert shader_inputs(material, "stReader") == {"id": "UsdPrimvarReader_float2", "varname": "st"}
+
+
+@pytest.mark.parametrize("scales, type_name", [(1, "float[]"), (2, "float2[]"), (3, "float3[]"), (5, "float4[]")])
+def test_usd_curvature_primvar_per_scale_count(sidecars, scales, type_name):
+    from pxr import Usd, UsdGeom
+
+    asset = make_asset(scales)
+    write_usd(sidecars / "a.usda", asset)
+    stage = Usd.Stage.Open(str(sidecars / "a.usda"))
+    pv = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/sphere/mesh")).GetPrimvar("_CURVATURE")
+    assert pv.GetTypeName() == type_name and pv.GetInterpolation() == "vertex"
+    values = np.array(pv.Get()).reshape(len(asset.positions), -1)
+    np.testing.assert_array_equal(values, asset.curvature[:, :4].astype(np.float32))  # as glTF: the first 4 scales
 
 
 def test_usd_bytes_are_deterministic(sidecars):
@@ -243,7 +429,17 @@ def test_usd_png_name_override_and_single_scale(sidecars):
     stage = Usd.Stage.Open(str(sidecars / "a.usda"))
     looks = stage.GetPrimAtPath("/sphere/Looks/cdrf")
     assert read_cdrf_params(looks)["textures"] == {**asset.textures, "curvature_png": "k.png"}
-    assert looks.GetChild("curvature_png").GetAttribute("inputs:file").Get().path == "./k.png"
+    assert looks.GetChild("curvature").GetAttribute("inputs:file").Get().path == "./k.png"
+    # no PNG at all: the curvature node reads the EXR (already in 1/m: no scale, no bias)
+    write_usd(sidecars / "b.usda", asset)
+    assert check_usd(sidecars / "b.usda") == []
+    from pxr import UsdShade
+
+    stage = Usd.Stage.Open(str(sidecars / "b.usda"))
+    material = UsdShade.Material(stage.GetPrimAtPath("/sphere/Looks/cdrf"))
+    curvature = shader_inputs(material, "curvature")
+    assert curvature["file"] == "./curvature.exr" and "scale" not in curvature and "bias" not in curvature
+    assert surface_inputs(material)["clearcoatRoughness"] == ("from", "curvature.a")
 
 
 def test_numpy_parameters_export_as_plain_values(sidecars):
@@ -298,6 +494,20 @@ def test_bad_input_is_one_input_error(sidecars):
         write_gltf(sidecars / "a.glb", ExportAsset(**{**make_asset().__dict__, "normals": make_asset().normals * 2}), None)
     with pytest.raises(InputError, match="NaN or infinity"):
         write_gltf(sidecars / "a.glb", ExportAsset(**{**make_asset().__dict__, "sigma0_m": (np.nan, 0.001, 0.001)}), None)
+    good = material_asset()
+    bad_material = {
+        "neither PNG nor JPEG": {"source_material": SourceMaterial(base_color_image=b"GIF89a....")},
+        "is image/png but is declared image/jpeg": {
+            "source_material": SourceMaterial(base_color_image=base_color_image(), base_color_mime="image/jpeg")},
+        r"base_color must be 4 numbers in \[0, 1\]": {"source_material": SourceMaterial(base_color=(1.2, 0.5, 0.5, 1.0))},
+        r"roughness must be": {"source_material": SourceMaterial(roughness=np.nan)},
+        r"color must be 3 numbers": {"color": (0.5, 0.5)},
+        rf"uv_material must be \({len(good.uv)}, 2\)": {"uv_material": good.uv[:-1]},
+    }
+    for message, change in bad_material.items():
+        for write in (lambda a: write_gltf(sidecars / "a.glb", a, None), lambda a: write_usd(sidecars / "a.usda", a)):
+            with pytest.raises(InputError, match=message):
+                write(ExportAsset(**{**good.__dict__, **change}))
     (sidecars / "lut.exr").unlink()
     with pytest.raises(InputError, match="lut.exr not found"):
         write_usd(sidecars / "a.usdz", make_asset())

@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+SCHEMA = "cdrf-bake/2"  # the layout of docs/asset-schema.md; readers check it
+
 
 @dataclass(frozen=True)
 class SourceMaterial:
@@ -49,7 +51,8 @@ class ExportAsset:
     uv:          (k, 2) float64, bottom-left origin, in [0, 1]
     faces:       (m, 3) int64 indices into positions, counter-clockwise from outside
     curvature:   (k, S) float64 mean curvature per vertex at each scale, 1/m
-                 (the ``_CURVATURE`` vertex attribute / ``primvars:curvature``)
+                 (the ``_CURVATURE`` vertex attribute in glTF and ``primvars:_CURVATURE`` in USD,
+                 the first 4 scales)
     scales_m:    (S,) curvature scales in metres (0 = the finest, per-vertex fit)
     sigma0_m:    (3,) sigma0 per shading channel R, G, B, metres
     channel_scale: (3,) index into scales_m used by each shading channel
@@ -96,9 +99,13 @@ class ExportAsset:
         return 0 if self.uv_material is None else 1
 
     def cdrf_params(self) -> dict:
-        """The CDRF block stored in glTF material extras["cdrf"] and as USD attributes (JSON-ready)."""
+        """The CDRF block stored in glTF material extras["cdrf"] and as USD attributes (JSON-ready).
+
+        The glTF writer adds ``curvature_texture`` (the index of the embedded curvature PNG's
+        texture) when it embeds one; docs/asset-schema.md lists every key.
+        """
         return {
-            "schema": "cdrf-bake/1",
+            "schema": SCHEMA,
             "model": "kubo2010",
             "sigma0_m": [float(s) for s in self.sigma0_m],
             "channel_scale": [int(i) for i in self.channel_scale],
@@ -109,4 +116,5 @@ class ExportAsset:
             "textures": dict(sorted(self.textures.items())),
             "png_decode": [[float(a), float(b)] for a, b in self.png_decode],
             "lut": {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in sorted(self.lut.items())},
+            "curvature_texcoord": self.curvature_texcoord,
         }

@@ -6,14 +6,20 @@ shared by the two halves:
 
 * one scene, one node named ``asset.name`` (with a -90 degree rotation about X when the
   asset is Z-up: glTF is Y-up; vertex data stays as given), one mesh, one primitive;
-* attributes POSITION (min/max), NORMAL, TEXCOORD_0 (glTF v = 1 - our bottom-left v),
-  _CURVATURE (FLOAT SCALAR/VEC2/VEC3/VEC4: mean curvature in 1/m at the first 1..4
-  scales); UNSIGNED_INT indices; mode TRIANGLES; material 0;
-* material 0: white pbrMetallicRoughness fallback (metallic 0, roughness 0.5) and
-  ``extras.cdrf`` = ``asset.cdrf_params()`` plus ``curvature_png_texture``, the index of
-  the texture holding the embedded 16-bit curvature PNG.  No core material slot takes
-  curvature, so that texture is referenced only from extras and the validator reports it
-  as UNUSED_OBJECT (an info).  The EXR curvature and the LUT are sidecars named in
+* attributes POSITION (min/max), NORMAL, TEXCOORD_0 = the input's own UVs
+  (``asset.uv_material``) when kept, else the curvature UVs; TEXCOORD_1 = the curvature UVs
+  when TEXCOORD_0 holds the input's (glTF v = 1 - our bottom-left v for both); _CURVATURE
+  (FLOAT SCALAR/VEC2/VEC3/VEC4: mean curvature in 1/m at the first 1..4 scales); UNSIGNED_INT
+  indices; mode TRIANGLES; material 0;
+* material 0 (layout "cdrf-bake/2"): pbrMetallicRoughness from ``asset.source_material``
+  (its base colour image embedded as ``baseColorTexture``, texCoord 0) or the fallback colour
+  ``asset.color``; the embedded 16-bit curvature PNG is ONE texture referenced from two standard
+  slots, ``KHR_materials_diffuse_transmission.diffuseTransmissionTexture`` and
+  ``KHR_materials_volume.thicknessTexture`` (texCoord ``asset.curvature_texcoord``), so that
+  gltf-transform, gltfpack and Blender keep it and a viewer without CDRF shows a translucent
+  material of the right colour; ``extras.cdrf`` = ``asset.cdrf_params()`` plus
+  ``curvature_texture`` (that texture's index; readers find it by slot first, since tools
+  renumber textures).  The EXR curvature and the LUT are sidecars named in
   ``extras.cdrf.textures`` by relative URI.
 
 Writing (:func:`write_gltf`, :func:`build_gltf`, :func:`glb_bytes`) is direct JSON + one
@@ -41,7 +47,7 @@ from cdrf_bake import __version__
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.core.files import atomic_path, check_output
 from cdrf_bake.io.asset import ExportAsset
-from cdrf_bake.io.validate import check_asset, plain_params
+from cdrf_bake.io.validate import check_asset, image_mime, plain_params
 
 SUFFIXES = (".glb", ".gltf")
 MAX_SCALES = 4  # _CURVATURE is at most a VEC4; extras.cdrf.scales_m still lists every scale
@@ -58,6 +64,17 @@ _TYPE_OF = {n: t for t, n in _TYPES.items()}
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
 _LINEAR, _CLAMP_TO_EDGE = 9729, 33071
 _TRIANGLES = 4
+_LINEAR_MIPMAP_LINEAR, _REPEAT = 9987, 10497
+_CURVATURE_SAMPLER = {"magFilter": _LINEAR, "minFilter": _LINEAR, "wrapS": _CLAMP_TO_EDGE, "wrapT": _CLAMP_TO_EDGE}
+_BASECOLOR_SAMPLER = {"magFilter": _LINEAR, "minFilter": _LINEAR_MIPMAP_LINEAR, "wrapS": _REPEAT, "wrapT": _REPEAT}
+_DIFFUSE_TRANSMISSION, _TRANSMISSION, _VOLUME = ("KHR_materials_diffuse_transmission", "KHR_materials_transmission",
+                                                 "KHR_materials_volume")
+DIFFUSE_TRANSMISSION = 0.5   # diffuseTransmissionFactor of the fallback (times the texture's A = coverage)
+THICKNESS_FACTOR = 0.001     # KHR_materials_volume thicknessFactor, metres: nonzero so tools keep the texture
+# KHR_materials_transmission transmissionFactor: Blender 5's glTF exporter writes KHR_materials_volume only
+# when the material has transmission (and transmission only when its factor is nonzero), so without it the
+# curvature texture loses its last slot in a Blender import -> export.  0.001 changes the look by 0.1 %.
+TRANSMISSION_FACTOR = 0.001
 # Z-up -> Y-up: quaternion (x, y, z, w) rotating -90 degrees about X, (x, y, z) -> (x, z, -y)
 _Z_UP_ROTATION = (-0.7071067811865476, 0.0, 0.0, 0.7071067811865476)
 
@@ -102,40 +119,89 @@ def _add_accessor(doc: dict, buf: _Buffer, array: np.ndarray, target: int, min_m
 def build_gltf(asset: ExportAsset, curvature_png: bytes | None) -> tuple[dict, bytes]:
     """The glTF JSON document (buffer 0 without ``uri``) and its binary buffer."""
     check_asset(asset)
-    doc: dict = {"asset": {"version": "2.0", "generator": f"cdrf-bake {__version__}"},
-                 "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"name": asset.name, "mesh": 0}],
-                 "meshes": [], "materials": [], "accessors": []}
+    if curvature_png is not None and not curvature_png.startswith(b"\x89PNG\r\n\x1a\n"):
+        raise InputError("the curvature PNG passed to write_gltf is not a PNG (bad signature)")
+    doc: dict = {"asset": {"version": "2.0", "generator": f"cdrf-bake {__version__}"}}
+    used = [] if curvature_png is None else [_DIFFUSE_TRANSMISSION, _TRANSMISSION, _VOLUME]
+    if used:
+        doc["extensionsUsed"] = used
+    doc.update({"scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"name": asset.name, "mesh": 0}],
+                "meshes": [], "materials": [], "accessors": []})
     if asset.up_axis == "Z":
         doc["nodes"][0]["rotation"] = list(_Z_UP_ROTATION)
     buf = _Buffer()
+    attributes = _add_attributes(doc, buf, asset)
+    indices = _add_accessor(doc, buf, np.asarray(asset.faces, dtype=np.uint32).reshape(-1), _ELEMENT_ARRAY_BUFFER)
+    doc["meshes"].append({"name": asset.name, "primitives": [
+        {"attributes": attributes, "indices": indices, "material": 0, "mode": _TRIANGLES}]})
+    doc["materials"].append(_material(doc, buf, asset, curvature_png))
+    doc["buffers"] = [{"byteLength": buf.size}]
+    doc["bufferViews"] = buf.views
+    return doc, buf.bytes()
+
+
+def _add_attributes(doc: dict, buf: _Buffer, asset: ExportAsset) -> dict:
+    """POSITION, NORMAL, TEXCOORD_0 (the input's UVs, else the curvature's), TEXCOORD_1 (the
+    curvature's, when the input's UVs are kept) and _CURVATURE: the primitive's attributes."""
     f32 = np.float32
-    uv = np.asarray(asset.uv, dtype=np.float64)
+
+    def texcoord(uv) -> int:  # glTF's v runs down the image: 1 - our bottom-left v
+        uv = np.asarray(uv, dtype=np.float64)
+        return _add_accessor(doc, buf, np.c_[uv[:, 0], 1.0 - uv[:, 1]].astype(f32), _ARRAY_BUFFER)
+
     curvature = np.asarray(asset.curvature, dtype=f32)[:, :MAX_SCALES]
     attributes = {
         "POSITION": _add_accessor(doc, buf, np.asarray(asset.positions, dtype=f32), _ARRAY_BUFFER, min_max=True),
         "NORMAL": _add_accessor(doc, buf, np.asarray(asset.normals, dtype=f32), _ARRAY_BUFFER),
-        "TEXCOORD_0": _add_accessor(doc, buf, np.c_[uv[:, 0], 1.0 - uv[:, 1]].astype(f32), _ARRAY_BUFFER),
-        "_CURVATURE": _add_accessor(doc, buf, curvature[:, 0] if curvature.shape[1] == 1 else curvature, _ARRAY_BUFFER),
+        "TEXCOORD_0": texcoord(asset.uv if asset.uv_material is None else asset.uv_material),
     }
-    indices = _add_accessor(doc, buf, np.asarray(asset.faces, dtype=np.uint32).reshape(-1), _ELEMENT_ARRAY_BUFFER)
-    doc["meshes"].append({"name": asset.name, "primitives": [
-        {"attributes": attributes, "indices": indices, "material": 0, "mode": _TRIANGLES}]})
+    if asset.uv_material is not None:
+        attributes["TEXCOORD_1"] = texcoord(asset.uv)
+    attributes["_CURVATURE"] = _add_accessor(doc, buf, curvature[:, 0] if curvature.shape[1] == 1 else curvature,
+                                             _ARRAY_BUFFER)
+    return attributes
 
+
+def _add_texture(doc: dict, buf: _Buffer, name: str, data: bytes, mime: str, sampler: dict) -> int:
+    """Embed an image (its bytes in a view of the buffer) with its own sampler; the texture's index."""
+    for key in ("images", "samplers", "textures"):
+        doc.setdefault(key, [])
+    doc["images"].append({"name": name, "mimeType": mime, "bufferView": buf.add(data)})
+    doc["samplers"].append(dict(sampler))
+    doc["textures"].append({"name": name, "sampler": len(doc["samplers"]) - 1, "source": len(doc["images"]) - 1})
+    return len(doc["textures"]) - 1
+
+
+def _material(doc: dict, buf: _Buffer, asset: ExportAsset, curvature_png: bytes | None) -> dict:
+    """Material 0 (docs/asset-schema.md): the input's PBR factors and base colour image, else the
+    fallback colour; the curvature PNG behind the two translucency slots; extras.cdrf."""
+    source = asset.source_material
+    color = [float(c) for c in asset.color]
+    pbr: dict = {"baseColorFactor": [float(c) for c in source.base_color] if source else [*color, 1.0]}
+    if source is not None and source.base_color_image is not None:
+        mime = image_mime(source.base_color_image, source.base_color_mime)
+        index = _add_texture(doc, buf, "basecolor", source.base_color_image, mime, _BASECOLOR_SAMPLER)
+        pbr["baseColorTexture"] = {"index": index, "texCoord": 0}
+    pbr["metallicFactor"] = float(source.metallic) if source else 0.0
+    pbr["roughnessFactor"] = float(source.roughness) if source else 0.5
+    material = {"name": (source.name if source and source.name else f"cdrf_{asset.material}"),
+                "pbrMetallicRoughness": pbr}
     cdrf = plain_params(asset)
     if curvature_png is not None:
-        if not curvature_png.startswith(b"\x89PNG\r\n\x1a\n"):
-            raise InputError("the curvature PNG passed to write_gltf is not a PNG (bad signature)")
-        doc["images"] = [{"name": "curvature", "mimeType": "image/png", "bufferView": buf.add(curvature_png)}]
-        doc["samplers"] = [{"magFilter": _LINEAR, "minFilter": _LINEAR, "wrapS": _CLAMP_TO_EDGE, "wrapT": _CLAMP_TO_EDGE}]
-        doc["textures"] = [{"name": "curvature_png", "sampler": 0, "source": 0}]
-        cdrf["curvature_png_texture"] = 0
-    doc["materials"].append({
-        "name": f"cdrf_{asset.material}",
-        "pbrMetallicRoughness": {"baseColorFactor": [1.0, 1.0, 1.0, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.5},
-        "extras": {"cdrf": cdrf}})
-    doc["buffers"] = [{"byteLength": buf.size}]
-    doc["bufferViews"] = buf.views
-    return doc, buf.bytes()
+        index = _add_texture(doc, buf, "curvature", curvature_png, "image/png", _CURVATURE_SAMPLER)
+        slot = {"index": index, "texCoord": asset.curvature_texcoord}
+        material["extensions"] = {
+            # standard viewers read only its A (coverage, 1 inside charts): a plausible translucent fallback
+            _DIFFUSE_TRANSMISSION: {"diffuseTransmissionFactor": DIFFUSE_TRANSMISSION,
+                                    "diffuseTransmissionTexture": dict(slot),
+                                    "diffuseTransmissionColorFactor": color},
+            # Blender keeps volume thickness through import -> export, when there is transmission
+            _TRANSMISSION: {"transmissionFactor": TRANSMISSION_FACTOR},
+            _VOLUME: {"thicknessFactor": THICKNESS_FACTOR, "thicknessTexture": dict(slot)},
+        }
+        cdrf["curvature_texture"] = index
+    material["extras"] = {"cdrf": cdrf}
+    return material
 
 
 def _json_bytes(doc: dict) -> bytes:

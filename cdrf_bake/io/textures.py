@@ -1,19 +1,27 @@
 """Curvature texture files: OpenEXR (float data) and 16-bit RGBA PNG (for glTF, which embeds PNG).
 
 Input is the bake's output (``cdrf_bake.geometry.bake.BakeResult``): ``image`` (H, W, S) mean curvature
-in 1/m per scale (positive convex), ``coverage`` (H, W) bool.  Both files are ordinary images:
-row 0 of the array is the first scanline, the *top* of the UV square (v = 1 with bottom-left UVs,
-glTF v = 0); see ``export/asset.py``.
+in 1/m per scale (positive convex), ``coverage`` (H, W) bool.
 
-EXR layout (ZIP, half floats by default):
+Orientation (both files, stated in each file's metadata as ``cdrf:v_origin``): row 0 of the array
+is the first scanline of the file and the *top* of the UV square: v = 1 with our bottom-left UVs,
+glTF v = 0.  So sampling at glTF's TEXCOORD (u, v_gltf) reads the right texel with no flip, and so
+does sampling at USD ``st`` with UsdUVTexture (whose st = (0, 0) is the image's bottom-left corner).  In three.js:
+GLTFLoader and TextureLoader-with-``flipY = false`` read the PNG in this order (use the glTF UVs as
+they are); three's EXRLoader returns the rows bottom-up (its row 0 is the file's last scanline) with
+``flipY = false``, so an EXR is sampled at (u, 1 - v_gltf) (= our bottom-left v), or uploaded with
+``flipY = true``.  See docs/asset-schema.md.
 
-* ``R``, ``G``, ``B`` = scales 0, 1, 2, as many as there are scales: one scale writes R and A
-  only, two write R, G and A (a shader reading ``.g`` of a one-scale file gets 0);
+EXR layout (ZIP, half floats by default), always R, G, B and A, so that every common loader takes
+it (three.js's EXRLoader refuses R,A and R,G,A):
+
+* ``R``, ``G``, ``B`` = scales 0, 1, 2; with fewer than three scales the unused colour channels
+  are written as 0 and said to be so in ``cdrf:channels`` (e.g. ``R=H@0m G=0 B=0 A=coverage``);
 * ``A`` = coverage, 1 inside a chart, 0 in the padding;
 * scales 3 and up as further layers ``scale3.Y``, ``scale4.Y``, ...;
-* header: ``cdrf:channels`` (what each channel holds, e.g. ``R=H@0m G=H@0.002m A=coverage``),
+* header: ``cdrf:channels`` (what each channel holds, e.g. ``R=H@0m G=H@0.002m B=0 A=coverage``),
   ``cdrf:scales_m``, ``cdrf:units`` = ``1/m``, ``cdrf:sign`` = ``positive convex``,
-  ``cdrf:quantity``, ``cdrf:v_origin``, plus the caller's attributes.
+  ``cdrf:quantity``, ``cdrf:v_origin``, ``cdrf:three_js``, plus the caller's attributes.
 
 Half floats hold |x| ≤ 65504; a curvature beyond that (radius < 15 µm, noise at the finest
 scale of a scan) would become inf, so the file is then written with 32-bit floats instead and
@@ -22,9 +30,12 @@ the writer returns a warning saying so: lossless and never inf.
 PNG layout: 16-bit RGBA, R, G, B = scales 0, 1, 2 (unused channels 0), A = coverage (65535/0).
 Each used channel c is quantised over the range of its covered texels:
 ``curvature = offset_c + scale_c * png / 65535`` (error ≤ scale_c / 131070 inside that range;
-padding and ring texels outside it are clamped to it).  The encoder is numpy + zlib (Pillow and
-imageio cannot write 16-bit RGBA): PNG "Up" filter, zlib level 6, one IDAT chunk, a ``tEXt``
-chunk with the decode rule; the same input gives the same bytes.
+padding and ring texels outside it are clamped to it).  The PNG holds linear data, and says so:
+a ``gAMA`` chunk of 1.0 (100000: the samples are linear, no transfer curve) and
+``tEXt`` ``cdrf:color_space`` = ``linear data``, with ``cdrf:decode``, ``cdrf:units``,
+``cdrf:v_origin`` and ``cdrf:three_js``.  The encoder is numpy + zlib (Pillow and imageio cannot
+write 16-bit RGBA): PNG "Up" filter, zlib level 6, one IDAT chunk; the same input gives the same
+bytes.
 """
 
 from __future__ import annotations
@@ -42,8 +53,14 @@ from cdrf_bake.io.exr import PRECISIONS, write_exr
 HALF_MAX = 65504.0
 PNG_LEVEL = 6
 _RGB = "RGB"
+GAMMA_LINEAR = 100000  # PNG gAMA: gamma times 100000; 1.0 = the samples are linear
 V_ORIGIN = ("row 0 (the first scanline) is the top of the UV square: texel row i has its centre at "
-            "v = 1 - (i + 0.5)/H with bottom-left UVs (glTF v = (i + 0.5)/H)")
+            "v = 1 - (i + 0.5)/H with bottom-left UVs (glTF v = (i + 0.5)/H); sample at glTF TEXCOORD "
+            "(u, v) as is, or at USD st with UsdUVTexture")
+THREE_EXR = ("three.js EXRLoader returns the rows bottom-up with flipY = false: sample at "
+             "(u, 1 - v) of the glTF TEXCOORD, or upload with flipY = true")
+THREE_PNG = ("three.js: flipY = false (what GLTFLoader sets for glTF textures; set it on a "
+             "TextureLoader texture), sample at the glTF TEXCOORD as is")
 
 
 def _check(image, coverage) -> tuple[np.ndarray, np.ndarray]:
@@ -71,9 +88,9 @@ def exr_channels(image: np.ndarray, coverage: np.ndarray, scales_m) -> tuple[dic
     if len(scales) != s:
         raise InputError(f"curvature texture: {s} image channels but {len(scales)} scales")
     chans, words = {}, []
-    for c in range(min(s, 3)):
-        chans[_RGB[c]] = img[..., c]
-        words.append(f"{_RGB[c]}={_scale_label(scales[c])}")
+    for c in range(3):  # always R, G, B: unused ones 0, so every loader takes the file
+        chans[_RGB[c]] = img[..., c] if c < s else np.zeros(img.shape[:2], np.float32)
+        words.append(f"{_RGB[c]}={_scale_label(scales[c])}" if c < s else f"{_RGB[c]}=0")
     chans["A"] = cov.astype(np.float32)
     words.append("A=coverage")
     for c in range(3, s):
@@ -106,6 +123,7 @@ def write_curvature_exr(path: str | os.PathLike, image: np.ndarray, coverage: np
         "cdrf:units": "1/m",
         "cdrf:sign": "positive convex",
         "cdrf:v_origin": V_ORIGIN,
+        "cdrf:three_js": THREE_EXR,
     }
     attrs.update(attributes or {})
     write_exr(path, chans, attrs, precision)
@@ -119,7 +137,11 @@ def _chunk(kind: bytes, data: bytes) -> bytes:
 
 
 def encode_png16(rgba: np.ndarray, text: dict[str, str] | None = None) -> bytes:
-    """(H, W, 4) uint16 -> PNG bytes (16-bit RGBA, "Up" filter, zlib level PNG_LEVEL)."""
+    """(H, W, 4) uint16 -> PNG bytes (16-bit RGBA, "Up" filter, zlib level PNG_LEVEL).
+
+    The samples are data: a gAMA chunk of 1.0 (GAMMA_LINEAR) says they are linear, and
+    ``text`` (key -> latin-1 value) becomes tEXt chunks, in order, after it.
+    """
     a = np.ascontiguousarray(rgba, np.uint16)
     h, w, c = a.shape
     if c != 4 or h < 1 or w < 1:
@@ -129,7 +151,8 @@ def encode_png16(rgba: np.ndarray, text: dict[str, str] | None = None) -> bytes:
     body[:, 0] = 2                      # filter type Up: byte minus the byte above, mod 256
     body[:, 1:] = raw
     body[1:, 1:] -= raw[:-1]
-    out = [b"\x89PNG\r\n\x1a\n", _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, 6, 0, 0, 0))]
+    out = [b"\x89PNG\r\n\x1a\n", _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, 6, 0, 0, 0)),
+           _chunk(b"gAMA", struct.pack(">I", GAMMA_LINEAR))]  # before IDAT, as the PNG spec requires
     for key, value in (text or {}).items():
         out.append(_chunk(b"tEXt", key.encode("latin-1") + b"\0" + value.encode("latin-1")))
     out += [_chunk(b"IDAT", zlib.compress(body.tobytes(), PNG_LEVEL)), _chunk(b"IEND", b"")]
@@ -157,8 +180,8 @@ def encode_curvature_png(image: np.ndarray,
         decode.append((scale, lo))
     rgba[..., 3] = np.where(cov, 65535, 0).astype(np.uint16)
     rule = "; ".join(f"{_RGB[c]}: H = {o!r} + {k!r} * value/65535" for c, (k, o) in enumerate(decode))
-    text = {"cdrf:decode": rule + "; A: coverage", "cdrf:units": "1/m",
-            "cdrf:v_origin": "row 0 is the top of the UV square"}
+    text = {"cdrf:color_space": "linear data", "cdrf:decode": rule + "; A: coverage", "cdrf:units": "1/m",
+            "cdrf:v_origin": V_ORIGIN, "cdrf:three_js": THREE_PNG}
     return encode_png16(rgba, text), tuple(decode)
 
 

@@ -1,24 +1,35 @@
 """USD writer for a baked ExportAsset: .usda (text), .usdc / .usd (crate) or .usdz (package).
 
-Layout (docs/asset-schema.md is the reference):
+Layout "cdrf-bake/2" (docs/asset-schema.md is the reference):
 
     /<name>                    Xform, kind component, the defaultPrim
-    /<name>/mesh               Mesh: points (m), normals (vertex), primvars:st (texCoord2f,
-                               vertex, bottom-left origin = our uv as is), primvars:curvature_<j>
-                               (float, vertex, 1/m) for every scale j, MaterialBindingAPI
-    /<name>/Looks/cdrf         Material: cdrf:* attributes = asset.cdrf_params(); surface from
-                               PreviewSurface (white, metallic 0, roughness 0.5) as the fallback
-        stReader               UsdPrimvarReader_float2 of "st"
-        curvature              UsdUVTexture of the curvature EXR (raw, clamp), st from stReader;
-                               rgb = scales 0..2 in 1/m, a = coverage
-        curvature_png          UsdUVTexture of the 16-bit PNG with scale/bias = png_decode, so its
-                               rgb is curvature in 1/m and its a the coverage (when there is a PNG)
-        lut                    UsdUVTexture of the LUT (raw, clamp); st left for the CDRF shader,
-                               which indexes it by (n.l, sigma), not by the mesh's UVs
+    /<name>/mesh               Mesh: points (m), normals (vertex), primvars:st (texCoord2f, vertex,
+                               bottom-left origin) = the input's own UVs (asset.uv_material) when
+                               kept, else the curvature UVs; primvars:st1 = the curvature UVs when
+                               st holds the input's; primvars:_CURVATURE (float / float2 / float3 /
+                               float4, vertex, 1/m: the first 1..4 scales, the glTF attribute's
+                               name); primvars:displayColor (constant) = the material's colour;
+                               MaterialBindingAPI
+    /<name>/Looks/cdrf         Material: cdrf:* attributes = asset.cdrf_params() (the sidecars,
+                               the LUT among them, named by cdrf:textures:*); surface from
+        PreviewSurface         UsdPreviewSurface, every input valued or connected: diffuseColor
+                               <- basecolor.rgb or the constant colour (input's base colour, else
+                               asset.color); metallic, roughness (input's, else 0 / 0.5);
+                               clearcoat 0 and clearcoatRoughness <- curvature.a, an input that
+                               changes no look (clearcoat is 0) but keeps the image node connected
+                               in importers (Blender 5 builds its Image Texture node from it)
+        stReader, st1Reader    UsdPrimvarReader_float2 of "st" (and "st1")
+        basecolor              UsdUVTexture of the input's base colour image (sRGB, repeat, scale =
+                               its base colour factor), a sidecar basecolor.png/.jpg written here
+        curvature              UsdUVTexture of the 16-bit PNG with scale/bias = png_decode (or of
+                               the EXR when there is no PNG): rgb = curvature in 1/m at scales
+                               0..2, a = coverage; raw, clamp, st from the curvature UV reader
 
+The LUT is not a texture node (a CDRF shader indexes it by (n.l, sigma), not by the mesh's UVs):
+it is the sidecar ``cdrf:textures:lut`` described by the ``cdrf:lut:*`` attributes.
 Stage metadata: metersPerUnit 1, upAxis = asset.up_axis, defaultPrim.  Texture paths are
-"./name", relative to the layer; a .usdz packs the layer (as usdc) with every sidecar that
-exists.  usda and usdc bytes depend on the asset only.
+"./name", relative to the layer; a .usdz packs the layer (as usdc) with every sidecar.  usda and
+usdc bytes depend on the asset only.
 """
 
 from __future__ import annotations
@@ -30,19 +41,33 @@ from pathlib import Path
 import numpy as np
 
 from cdrf_bake.core.errors import InputError, WriteError
-from cdrf_bake.core.files import atomic_path, check_output
+from cdrf_bake.core.files import atomic_path, check_output, write_bytes
 from cdrf_bake.io.asset import ExportAsset
-from cdrf_bake.io.validate import check_asset, plain_params
+from cdrf_bake.io.validate import IMAGE_SUFFIX, check_asset, image_mime, plain_params
 
 SUFFIXES = (".usda", ".usdc", ".usd", ".usdz")
-_TEXTURE_NODES = {"curvature_exr": "curvature", "curvature_png": "curvature_png", "lut": "lut"}
+MAX_SCALES = 4  # primvars:_CURVATURE is at most a float4, as glTF's _CURVATURE; cdrf:scales_m lists all
+CURVATURE_PRIMVAR = "_CURVATURE"  # the glTF attribute's name
 
 
-def write_usd(path, asset: ExportAsset, curvature_png_name: str | None = None) -> list[Path]:
-    """Write ``asset`` to ``path``; the format comes from the suffix.  Returns [path].
+def _curvature_types():
+    """The primvars:_CURVATURE value type and Vt array by scale count (float, float2, float3, float4)."""
+    from pxr import Sdf, Vt
+
+    types = {1: Sdf.ValueTypeNames.FloatArray, 2: Sdf.ValueTypeNames.Float2Array,
+             3: Sdf.ValueTypeNames.Float3Array, 4: Sdf.ValueTypeNames.Float4Array}
+    return types, {2: Vt.Vec2fArray, 3: Vt.Vec3fArray, 4: Vt.Vec4fArray}
+
+
+def write_usd(path, asset: ExportAsset, curvature_png_name: str | None = None,
+              basecolor: str | None = None) -> list[Path]:
+    """Write ``asset`` to ``path``; the format comes from the suffix.  Returns the files written.
 
     curvature_png_name: the PNG sidecar to reference (default: asset.textures["curvature_png"]).
-    For .usdz every sidecar named in asset.textures must exist beside ``path``: it is packed.
+    basecolor: the file name of the input's base colour image (default ``basecolor.png`` /
+    ``.jpg`` by its type), written beside ``path`` from ``asset.source_material`` (a .usda/.usdc
+    returns [path, that file]; a .usdz packs it).  For .usdz every sidecar named in
+    asset.textures must exist beside ``path``: it is packed.
     """
     path = check_output(path, SUFFIXES)
     suffix = path.suffix.lower()
@@ -50,14 +75,21 @@ def write_usd(path, asset: ExportAsset, curvature_png_name: str | None = None) -
     textures = dict(asset.textures)
     if curvature_png_name is not None:
         textures["curvature_png"] = curvature_png_name
-    stage = build_stage(asset, textures)
+    image = asset.source_material.base_color_image if asset.source_material is not None else None
+    basecolor = None if image is None else (basecolor or basecolor_name(asset))
+    stage = build_stage(asset, textures, basecolor)
     layer = stage.GetRootLayer()
-    if suffix != ".usdz":
-        with atomic_path(path) as tmp:
-            _export(layer, tmp)
+    if suffix == ".usdz":
+        _write_usdz(path, layer, textures, {basecolor: image} if basecolor else {})
         return [path]
-    _write_usdz(path, layer, textures)
-    return [path]
+    written = [path]
+    if basecolor is not None:
+        side = check_output(path.parent / basecolor)
+        write_bytes(side, image)
+        written.append(side)
+    with atomic_path(path) as tmp:
+        _export(layer, tmp)
+    return written
 
 
 def _export(layer, dest: Path) -> None:
@@ -71,7 +103,9 @@ def _export(layer, dest: Path) -> None:
         raise WriteError(f"cannot write {dest}: USD could not export the layer")
 
 
-def _write_usdz(path: Path, layer, textures: dict[str, str]) -> None:
+def _write_usdz(path: Path, layer, textures: dict[str, str], files: dict[str, bytes]) -> None:
+    """Pack the layer with the sidecars named in ``textures`` (read beside ``path``) and ``files``
+    (name -> bytes, written into the package only)."""
     from pxr import Tf, UsdUtils
 
     folder = path.parent if str(path.parent) else Path(".")
@@ -85,6 +119,8 @@ def _write_usdz(path: Path, layer, textures: dict[str, str]) -> None:
         for name in textures.values():
             (Path(work) / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(folder / name, Path(work) / name)
+        for name, data in files.items():
+            (Path(work) / name).write_bytes(data)
         with atomic_path(path) as tmp:
             try:
                 ok = UsdUtils.CreateNewUsdzPackage(str(root), str(tmp))
@@ -124,7 +160,7 @@ def _fix_zip_times(path: Path) -> None:
     path.write_bytes(bytes(data))
 
 
-def build_stage(asset: ExportAsset, textures: dict[str, str]):
+def build_stage(asset: ExportAsset, textures: dict[str, str], basecolor: str | None = None):
     """An in-memory stage as described in the module docstring (keep it alive while using its layer)."""
     from pxr import Kind, Sdf, Tf, Usd, UsdGeom
 
@@ -135,7 +171,7 @@ def build_stage(asset: ExportAsset, textures: dict[str, str]):
     Usd.ModelAPI(root).SetKind(Kind.Tokens.component)
     stage.SetDefaultPrim(root.GetPrim())
     mesh = _define_mesh(stage, root.GetPath().AppendChild("mesh"), asset)
-    material = _define_material(stage, root.GetPath().AppendPath(Sdf.Path("Looks/cdrf")), asset, textures)
+    material = _define_material(stage, root.GetPath().AppendPath(Sdf.Path("Looks/cdrf")), asset, textures, basecolor)
     from pxr import UsdShade
 
     UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
@@ -143,7 +179,7 @@ def build_stage(asset: ExportAsset, textures: dict[str, str]):
 
 
 def _define_mesh(stage, path, asset: ExportAsset):
-    from pxr import Sdf, UsdGeom, Vt
+    from pxr import Gf, Sdf, UsdGeom, Vt
 
     mesh = UsdGeom.Mesh.Define(stage, path)
     points = np.ascontiguousarray(asset.positions, dtype=np.float32)
@@ -155,17 +191,36 @@ def _define_mesh(stage, path, asset: ExportAsset):
     mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, dtype=np.int32)))
     mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.reshape(-1)))
     mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)  # a render mesh: use its normals as they are
+    # what a viewer without materials shows: the material's colour, not white
+    mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*_diffuse_color(asset))]))
     primvars = UsdGeom.PrimvarsAPI(mesh)
-    st = primvars.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
-    st.Set(Vt.Vec2fArray.FromNumpy(np.ascontiguousarray(asset.uv, dtype=np.float32)))
-    curvature = np.asarray(asset.curvature, dtype=np.float32)
-    for j in range(curvature.shape[1]):
-        pv = primvars.CreatePrimvar(f"curvature_{j}", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex)
-        pv.Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(curvature[:, j])))
+    uv_sets = [asset.uv] if asset.uv_material is None else [asset.uv_material, asset.uv]
+    for name, uv in zip(("st", "st1"), uv_sets):
+        pv = primvars.CreatePrimvar(name, Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
+        pv.Set(Vt.Vec2fArray.FromNumpy(np.ascontiguousarray(uv, dtype=np.float32)))
+    curvature = np.ascontiguousarray(np.asarray(asset.curvature, dtype=np.float32)[:, :MAX_SCALES])
+    n = curvature.shape[1]
+    types, arrays = _curvature_types()
+    pv = primvars.CreatePrimvar(CURVATURE_PRIMVAR, types[n], UsdGeom.Tokens.vertex)
+    pv.Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(curvature[:, 0])) if n == 1 else arrays[n].FromNumpy(curvature))
     return mesh
 
 
-def _define_material(stage, path, asset: ExportAsset, textures: dict[str, str]):
+def _diffuse_color(asset: ExportAsset) -> tuple[float, float, float]:
+    """The constant diffuse colour: the input's base colour factor, else the fallback colour."""
+    m = asset.source_material
+    return tuple(float(c) for c in (m.base_color[:3] if m is not None else asset.color))
+
+
+def basecolor_name(asset: ExportAsset) -> str | None:
+    """The default sidecar name of the input's base colour image (basecolor.png / .jpg), or None."""
+    m = asset.source_material
+    if m is None or m.base_color_image is None:
+        return None
+    return "basecolor" + IMAGE_SUFFIX[image_mime(m.base_color_image, m.base_color_mime)]
+
+
+def _define_material(stage, path, asset: ExportAsset, textures: dict[str, str], basecolor: str | None):
     from pxr import Gf, Sdf, UsdGeom, UsdShade
 
     UsdGeom.Scope.Define(stage, path.GetParentPath())
@@ -177,26 +232,43 @@ def _define_material(stage, path, asset: ExportAsset, textures: dict[str, str]):
         s.CreateIdAttr(shader_id)
         return s
 
-    surface = shader("PreviewSurface", "UsdPreviewSurface")
-    surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(1.0, 1.0, 1.0))
-    surface.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
-    surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.5)
-    material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
-
-    reader = shader("stReader", "UsdPrimvarReader_float2")
-    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
-    reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
-    decode = list(asset.png_decode)[:3]
-    for role, name in _TEXTURE_NODES.items():
-        if role not in textures:
-            continue
+    def texture(name: str, file: str, st_reader, color_space: str, wrap: str):
         tex = shader(name, "UsdUVTexture")
-        tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./" + textures[role]))
-        tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
-        for wrap in ("wrapS", "wrapT"):
-            tex.CreateInput(wrap, Sdf.ValueTypeNames.Token).Set("clamp")
-        if role != "lut":
-            tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+        tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./" + file))
+        tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set(color_space)
+        for axis in ("wrapS", "wrapT"):
+            tex.CreateInput(axis, Sdf.ValueTypeNames.Token).Set(wrap)
+        tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st_reader.ConnectableAPI(), "result")
+        return tex
+
+    surface = shader("PreviewSurface", "UsdPreviewSurface")
+    material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+    readers = {}
+    for name in ("st", "st1")[: 1 if asset.uv_material is None else 2]:
+        readers[name] = shader(f"{name}Reader", "UsdPrimvarReader_float2")
+        readers[name].CreateInput("varname", Sdf.ValueTypeNames.String).Set(name)
+        readers[name].CreateOutput("result", Sdf.ValueTypeNames.Float2)
+
+    diffuse = surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
+    m = asset.source_material
+    if basecolor is not None:
+        tex = texture("basecolor", basecolor, readers["st"], "sRGB", "repeat")
+        if tuple(m.base_color) != (1.0, 1.0, 1.0, 1.0):  # glTF multiplies the image by the factor; so does scale
+            tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*(float(c) for c in m.base_color)))
+        diffuse.ConnectToSource(tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
+    else:
+        diffuse.Set(Gf.Vec3f(*_diffuse_color(asset)))
+    surface.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(float(m.metallic) if m else 0.0)
+    surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(m.roughness) if m else 0.5)
+
+    role = next((r for r in ("curvature_png", "curvature_exr") if r in textures), None)
+    if role is not None:
+        # outputs:rgb = curvature in 1/m at scales 0..2, outputs:a = coverage.  Its a drives
+        # clearcoatRoughness with clearcoat 0: no look changes, and importers (Blender) keep the
+        # image node connected
+        reader = readers["st" if asset.curvature_texcoord == 0 else "st1"]
+        tex = texture("curvature", textures[role], reader, "raw", "clamp")
+        decode = list(asset.png_decode)[:3]
         if role == "curvature_png" and decode:
             # UsdUVTexture returns texel * scale + bias: the PNG decode, channel by channel
             scale = [a for a, _ in decode] + [1.0] * (3 - len(decode))
@@ -204,8 +276,9 @@ def _define_material(stage, path, asset: ExportAsset, textures: dict[str, str]):
             tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*scale, 1.0))
             tex.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*bias, 0.0))
         tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
-        if role != "lut":
-            tex.CreateOutput("a", Sdf.ValueTypeNames.Float)  # coverage
+        coverage = tex.CreateOutput("a", Sdf.ValueTypeNames.Float)
+        surface.CreateInput("clearcoat", Sdf.ValueTypeNames.Float).Set(0.0)
+        surface.CreateInput("clearcoatRoughness", Sdf.ValueTypeNames.Float).ConnectToSource(coverage)
     return material
 
 

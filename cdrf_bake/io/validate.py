@@ -52,6 +52,44 @@ def check_asset(asset: ExportAsset) -> None:
         raise InputError(f"asset {asset.name!r}: up_axis must be Y or Z (got {asset.up_axis!r})")
     if not all(0 <= c < len(asset.scales_m) for c in asset.channel_scale):
         raise InputError(f"asset {asset.name!r}: channel_scale {asset.channel_scale} out of range of {len(asset.scales_m)} scales")
+    if asset.uv_material is not None:
+        a = np.asarray(asset.uv_material)
+        if a.shape != (k, 2) or not np.isfinite(a).all():
+            raise InputError(f"asset {asset.name!r}: uv_material must be ({k}, 2) finite values (got shape {a.shape})")
+    _check_unit(asset, "color", asset.color, 3)
+    m = asset.source_material
+    if m is not None:
+        _check_unit(asset, "source_material.base_color", m.base_color, 4)
+        _check_unit(asset, "source_material.metallic", (m.metallic,), 1)
+        _check_unit(asset, "source_material.roughness", (m.roughness,), 1)
+        if m.base_color_image is not None:
+            image_mime(m.base_color_image, m.base_color_mime)
+
+
+def _check_unit(asset: ExportAsset, name: str, values, n: int) -> None:
+    """InputError unless ``values`` are n finite numbers in [0, 1] (glTF factors, linear colours)."""
+    a = np.asarray(values, dtype=float)
+    if a.shape != (n,) or not np.isfinite(a).all() or a.min() < 0 or a.max() > 1:
+        raise InputError(f"asset {asset.name!r}: {name} must be {n} numbers in [0, 1] (got {values!r})")
+
+
+# the image formats core glTF and UsdValidation's FileExtensionValidator both accept, by signature
+_IMAGE_SIGNATURES = {"image/png": b"\x89PNG\r\n\x1a\n", "image/jpeg": b"\xff\xd8\xff"}
+IMAGE_SUFFIX = {"image/png": ".png", "image/jpeg": ".jpg"}
+
+
+def image_mime(data: bytes, declared: str = "") -> str:
+    """The MIME type of an encoded base colour image ("image/png" or "image/jpeg"), from its bytes.
+
+    InputError when the bytes are neither, or when ``declared`` (if given) names the other one.
+    """
+    found = next((mime for mime, sig in _IMAGE_SIGNATURES.items() if bytes(data[:len(sig)]) == sig), None)
+    if found is None:
+        raise InputError("the base colour image is neither PNG nor JPEG (glTF and USD take those two; "
+                         "convert it, e.g. a WebP to PNG)")
+    if declared and declared != found:
+        raise InputError(f"the base colour image is {found} but is declared {declared}")
+    return found
 
 
 def plain_params(asset: ExportAsset) -> dict:
