@@ -512,3 +512,126 @@ def test_bad_input_is_one_input_error(sidecars):
     with pytest.raises(InputError, match="lut.exr not found"):
         write_usd(sidecars / "a.usdz", make_asset())
     assert not (sidecars / "a.usdz").exists() and not (sidecars / "a.glb").exists()
+
+
+# --- the bake's export stage -------------------------------------------------------------------
+
+def test_bake_writes_the_basecolor_sidecar_for_usd(tmp_path, monkeypatch):
+    """pipeline.run._export: the input's base colour image is embedded in the GLB and written once as
+    the USD's sidecar, listed in the manifest under role "basecolor"."""
+    import trimesh
+
+    import cdrf_bake.pipeline.run as run
+    from cdrf_bake.pipeline import options as O
+    from cdrf_bake.pipeline.plan import resolve
+
+    s = trimesh.creation.icosphere(2)
+    trimesh.Trimesh(s.vertices * 0.05, s.faces).export(tmp_path / "ball.obj")
+    image = base_color_image()
+    build = run.build_asset
+
+    def with_material(*args, **kw):  # what the loader will give for a textured input
+        a = build(*args, **kw)
+        return ExportAsset(**{**a.__dict__, "uv_material": a.uv[:, ::-1].copy(),
+                              "source_material": SourceMaterial("m", base_color_image=image, base_color_mime="image/png")})
+
+    monkeypatch.setattr(run, "build_asset", with_material)
+    plan = resolve(O.BakeConfig(target_faces=200, texture_size=64, preview=False, formats="glb,usda,usdz"))
+    manifest = run.run_bake(tmp_path / "ball.obj", tmp_path / "out", plan)
+    out = tmp_path / "out"
+    entry = manifest["outputs"]["basecolor"]
+    assert (entry["file"] if isinstance(entry, dict) else entry) == "basecolor.png"
+    assert (out / "basecolor.png").read_bytes() == image
+    assert check_usd(out / "ball.usda") == [] and check_usd(out / "ball.usdz") == []
+    doc, blob = read_glb(out / "ball.glb")
+    texture = doc["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]["index"]
+    assert view_bytes(doc, blob, doc["images"][doc["textures"][texture]["source"]]["bufferView"]) == image
+
+
+# --- Blender 5 (bpy) imports -------------------------------------------------------------------
+
+BLENDER_SCRIPT = r"""
+import json, sys
+import bpy
+
+def downstream(node, seen=()):
+    # the sockets the node's outputs reach, following links through converter nodes
+    out = []
+    for link in node.outputs and [l for s in node.outputs for l in s.links]:
+        to = link.to_node
+        if to.bl_idname in ("ShaderNodeBsdfPrincipled", "ShaderNodeGroup", "ShaderNodeOutputMaterial"):
+            out.append(f"{to.bl_idname}:{link.to_socket.name}")
+        elif to.name not in seen:
+            out += downstream(to, seen + (to.name,))
+    return sorted(set(out))
+
+report = {}
+for path in sys.argv[1:]:
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    if path.endswith(".glb"):
+        bpy.ops.import_scene.gltf(filepath=path)
+    else:
+        bpy.ops.wm.usd_import(filepath=path)
+    mat = next(m for m in bpy.data.materials if m.node_tree)
+    nodes = mat.node_tree.nodes
+    bsdf = next(n for n in nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
+    inputs = {i.name: {"linked": i.is_linked, "value": list(i.default_value) if hasattr(i.default_value, "__len__") else i.default_value}
+              for i in bsdf.inputs if i.name in ("Base Color", "Metallic", "Roughness", "Coat Weight")}
+    images = {}
+    for n in nodes:
+        if n.bl_idname == "ShaderNodeTexImage" and n.image is not None:
+            uv = [l.from_node.uv_map for l in n.inputs["Vector"].links if l.from_node.bl_idname == "ShaderNodeUVMap"]
+            images[n.image.name.rsplit(".", 1)[0] if "." in n.image.name else n.image.name] = {
+                "colorspace": n.image.colorspace_settings.name, "reaches": downstream(n), "uv": uv}
+    mixes = [list(n.inputs[7].default_value)[:3] for n in nodes if n.bl_idname == "ShaderNodeMix" and n.data_type == "RGBA"]
+    ob = next(o for o in bpy.data.objects if o.type == "MESH")
+    report[path] = {"inputs": inputs, "images": images, "mix_b": mixes, "uv_layers": [u.name for u in ob.data.uv_layers]}
+print("REPORT" + json.dumps(report))
+"""
+
+
+def blender_import(*paths) -> dict:
+    """What Blender 5's glTF and USD importers make of our files (bpy in a subprocess: it carries its
+    own USD, which must not meet usd-core's pxr in this process); skip without bpy, except in CI."""
+    import importlib.util
+    import subprocess
+    import sys
+
+    if importlib.util.find_spec("bpy") is None:
+        if os.environ.get("CI"):
+            pytest.fail("CI is missing bpy: fix scripts/install.sh")
+        pytest.skip("bpy (Blender as a Python module) is not installed")
+    run = subprocess.run([sys.executable, "-c", BLENDER_SCRIPT, *map(str, paths)], capture_output=True, text=True, timeout=300)
+    line = next((ln for ln in run.stdout.splitlines() if ln.startswith("REPORT")), None)
+    assert run.returncode == 0 and line, run.stderr[-2000:]
+    return json.loads(line[len("REPORT"):])
+
+
+def test_blender_imports_the_colour_and_the_curvature_image(sidecars):
+    plain = ExportAsset(**{**make_asset().__dict__, "color": (0.7, 0.5, 0.25)})
+    write_gltf(sidecars / "plain.glb", plain, png16())
+    write_gltf(sidecars / "material.glb", material_asset(), png16())
+    write_usd(sidecars / "material.usda", material_asset())
+    r = blender_import(sidecars / "plain.glb", sidecars / "material.glb", sidecars / "material.usda")
+
+    glb = r[str(sidecars / "plain.glb")]
+    # the fallback colour is the material's; the curvature image drives the volume thickness (glTF
+    # Material Output group), read with the only UV set
+    assert not glb["inputs"]["Base Color"]["linked"] and glb["inputs"]["Base Color"]["value"][:3] == pytest.approx([0.7, 0.5, 0.25])
+    assert glb["images"]["curvature"]["reaches"] == ["ShaderNodeGroup:Thickness"]
+    assert glb["images"]["curvature"]["colorspace"] == "Non-Color"
+
+    glb = r[str(sidecars / "material.glb")]
+    assert glb["inputs"]["Base Color"]["linked"] and glb["inputs"]["Roughness"]["value"] == pytest.approx(0.7)
+    assert glb["images"]["basecolor"]["reaches"] == ["ShaderNodeBsdfPrincipled:Base Color"]
+    assert glb["mix_b"] == [pytest.approx([0.9, 0.6, 0.5])]  # image times baseColorFactor
+    assert glb["images"]["curvature"]["reaches"] == ["ShaderNodeGroup:Thickness"]
+    assert len(glb["uv_layers"]) == 2 and glb["images"]["curvature"]["uv"] == [glb["uv_layers"][1]]  # TEXCOORD_1
+
+    usd = r[str(sidecars / "material.usda")]
+    assert usd["uv_layers"] == ["st", "st1"]
+    assert usd["images"]["basecolor"] == {"colorspace": "sRGB", "reaches": ["ShaderNodeBsdfPrincipled:Base Color"], "uv": ["st"]}
+    assert usd["images"]["curvature"] == {"colorspace": "Non-Color", "reaches": ["ShaderNodeBsdfPrincipled:Coat Roughness"],
+                                          "uv": ["st1"]}
+    assert usd["inputs"]["Coat Weight"] == {"linked": False, "value": 0.0}  # so the coat roughness changes nothing
+    assert usd["inputs"]["Metallic"]["value"] == pytest.approx(0.25) and usd["inputs"]["Roughness"]["value"] == pytest.approx(0.7)

@@ -358,7 +358,7 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
     """Write the requested files: textures (EXR + PNG), lut.exr, and the assets (which need both as sidecars)."""
     from cdrf_bake.io.gltf import write_gltf
     from cdrf_bake.io.textures import encode_curvature_png, write_curvature_exr
-    from cdrf_bake.io.usd import write_usd
+    from cdrf_bake.io.usd import basecolor_name, write_usd
     from cdrf_bake.core.files import write_bytes
     from cdrf_bake.io.lutfile import write_lut
 
@@ -374,16 +374,17 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
         outputs["lut"] = "lut.exr"
         write_lut(out / "lut.exr", lut)
     asset = build_asset(input_path, plan, layout, geo, lut, info, dict(outputs), decode)
+    basecolor = basecolor_name(asset)  # the input's base colour image: embedded in glTF, a sidecar of USD
     for fmt in plan.formats if assets else ():
         name = f"{asset.name}.{fmt}"
         if fmt in ("glb", "gltf"):
             written = write_gltf(out / name, asset, png)
         else:
-            written = write_usd(out / name, asset, curvature_png_name="curvature.png")
+            written = write_usd(out / name, asset, curvature_png_name="curvature.png", basecolor=basecolor)
         outputs[fmt if fmt != "usda" else "usd"] = name
-        for extra in written:
-            if Path(extra).name != name:
-                outputs[f"{fmt}_{Path(extra).suffix[1:]}"] = Path(extra).name
+        for extra in (Path(p).name for p in written):
+            if extra != name:
+                outputs["basecolor" if extra == basecolor else f"{fmt}_{Path(extra).suffix[1:]}"] = extra
     return outputs, asset
 
 
