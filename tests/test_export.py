@@ -409,11 +409,12 @@ def test_usd_curvature_primvar_per_scale_count(sidecars, scales, type_name):
 def test_usd_bytes_are_deterministic(sidecars):
     import zipfile
 
-    for suffix in (".usda", ".usdc", ".usdz"):
-        write_usd(sidecars / f"a{suffix}", make_asset())
-        first = (sidecars / f"a{suffix}").read_bytes()
-        write_usd(sidecars / f"a{suffix}", make_asset())
-        assert (sidecars / f"a{suffix}").read_bytes() == first
+    for make in (make_asset, material_asset):
+        for suffix in (".usda", ".usdc", ".usdz"):
+            write_usd(sidecars / f"a{suffix}", make())
+            first = (sidecars / f"a{suffix}").read_bytes()
+            write_usd(sidecars / f"a{suffix}", make())
+            assert (sidecars / f"a{suffix}").read_bytes() == first
     # USD stamps the packing time into the zip; we reset it, so packages made at different times match
     z = zipfile.ZipFile(sidecars / "a.usdz")
     assert {i.date_time for i in z.infolist()} == {(1980, 1, 1, 0, 0, 0)} and z.testzip() is None
