@@ -281,7 +281,7 @@ def test_preview_of_the_baked_sphere_matches_the_model(baked, tmp_path):
     from cdrf_bake.io.exr import read_exr
     from cdrf_bake.model.cdrf import reflectance
     from cdrf_bake.render.preview import PreviewOptions, render_asset
-    from cdrf_bake.io.gltf import load_asset
+    from cdrf_bake.io.gltf_read import load_asset
 
     out, *_ = baked[0]
     light = np.array([1.0, 0.0, 0.0])
@@ -325,7 +325,7 @@ def test_bake_keeps_valid_input_uvs_on_spot(tmp_path):
     """--uv keep on a real textured mesh: the quality simplifier keeps the seams, the UVs stay the artist's."""
     from cdrf_bake.io.validate import validate_gltf
     from cdrf_bake.io.meshes import load
-    from cdrf_bake.io.gltf import load_asset
+    from cdrf_bake.io.gltf_read import load_asset
 
     out = tmp_path / "spot"
     p = run("bake", SPOT, "-o", out, "--uv", "keep", "--sigma0", "4cm,2.5cm,1.5cm", "--scales", "0",

@@ -28,7 +28,7 @@ import pytest
 
 from cdrf_bake.render import preview
 
-from cdrf_bake.io import gltf
+from cdrf_bake.io import gltf_read
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.io.asset import ExportAsset
 from cdrf_bake.io.exr import read_exr, write_exr
@@ -480,9 +480,9 @@ def test_load_asset_from_glb_and_outdir(baked, lut):
     import trimesh
 
     assert len(trimesh.load(folder / "asset.glb", force="mesh").faces) == len(asset.faces)  # the fixture is valid glTF
-    check_loaded(gltf.load_asset(folder / "asset.glb"), asset, image, lut)
-    check_loaded(gltf.load_asset(folder), asset, image, lut)
-    got, img, got_lut = gltf.load_asset(folder)
+    check_loaded(gltf_read.load_asset(folder / "asset.glb"), asset, image, lut)
+    check_loaded(gltf_read.load_asset(folder), asset, image, lut)
+    got, img, got_lut = gltf_read.load_asset(folder)
     a = preview.render_asset(got, img, got_lut, options(size=(128, 64)))
     b = preview.render_asset(asset, image, lut, options(size=(128, 64)))
     assert np.array_equal(a.mask, b.mask) and np.abs(a.image - b.image).max() <= 1e-3
@@ -496,10 +496,10 @@ def test_load_asset_reads_the_z_up_rotation(tmp_path, lut):
     asset = sphere_asset(textures=TEXTURES, up_axis="Z")
     tiny_glb(tmp_path / "z.glb", asset, rotation=[-0.7071067811865476, 0.0, 0.0, 0.7071067811865476])
     write_sidecars(tmp_path, constant_texture(1 / R), lut)
-    assert gltf.load_asset(tmp_path / "z.glb")[0].up_axis == "Z"
+    assert gltf_read.load_asset(tmp_path / "z.glb")[0].up_axis == "Z"
     tiny_glb(tmp_path / "t.glb", asset, rotation=[0.0, 0.0, 0.3826834, 0.9238795])
     with pytest.raises(InputError, match="transform"):
-        gltf.load_asset(tmp_path / "t.glb")
+        gltf_read.load_asset(tmp_path / "t.glb")
 
 
 def test_load_asset_errors_are_one_input_error(baked, tmp_path_factory):
@@ -509,7 +509,7 @@ def test_load_asset_errors_are_one_input_error(baked, tmp_path_factory):
 
     def fails(path, match):
         with pytest.raises(InputError, match=match) as e:
-            gltf.load_asset(path)
+            gltf_read.load_asset(path)
         assert "\n" not in str(e.value)
 
     fails(other / "missing.glb", "no such file")
@@ -555,7 +555,7 @@ def test_round_trip_through_export_gltf_and_textures(tmp_path, lut):
         gltf.write_gltf(tmp_path / f"{up}.glb", asset, png)
         textures.write_curvature_exr(tmp_path / "curvature.exr", image, coverage, asset.scales_m, precision="float")
         write_lut(tmp_path / "lut.exr", lut)
-        loaded = gltf.load_asset(tmp_path / f"{up}.glb")
+        loaded = gltf_read.load_asset(tmp_path / f"{up}.glb")
         check_loaded(loaded, asset, image, lut)
         a = preview.render_asset(*loaded, options(size=(64, 32), light_dir=(0, 0, 1)))
         b = preview.render_asset(asset, image, lut, options(size=(64, 32), light_dir=(0, 0, 1)))

@@ -26,7 +26,7 @@ def run(args) -> int:
     from cdrf_bake.io.exr import write_exr
     from cdrf_bake.core.files import check_output
     from cdrf_bake.render.preview import PreviewOptions, render_asset, tonemap, write_png
-    from cdrf_bake.io.gltf import load_asset
+    from cdrf_bake.io.gltf_read import load_asset
     from cdrf_bake.core.units import parse_size, parse_vector
 
     d = PreviewOptions()

@@ -2,7 +2,7 @@
 CDRF on a headless GL driver (moderngl, EGL), tonemapped to a PNG or written as a linear EXR.
 
 It reads a baked asset (:class:`cdrf_bake.io.asset.ExportAsset`, e.g. from
-:func:`cdrf_bake.io.gltf.load_asset`) and draws it with the generated GLSL snippet, its
+:func:`cdrf_bake.io.gltf_read.load_asset`) and draws it with the generated GLSL snippet, its
 generic LUT and its curvature texture; :mod:`cdrf_bake.analysis.compare` renders two
 assets with one camera to compare them pixel by pixel.  The shader test harness is
 :mod:`cdrf_bake.render.reference`; both share :mod:`cdrf_bake.render.gl_helpers`.  The
