@@ -492,14 +492,20 @@ def test_load_asset_from_glb_and_outdir(baked, lut):
     assert np.allclose(a.sigma[north][:, 0], SIGMA0[0] / R, rtol=1e-5)
 
 
-def test_load_asset_reads_the_z_up_rotation(tmp_path, lut):
+def test_load_asset_reads_the_z_up_rotation_and_applies_others(tmp_path, lut):
     asset = sphere_asset(textures=TEXTURES, up_axis="Z")
     tiny_glb(tmp_path / "z.glb", asset, rotation=[-0.7071067811865476, 0.0, 0.0, 0.7071067811865476])
     write_sidecars(tmp_path, constant_texture(1 / R), lut)
-    assert gltf_read.load_asset(tmp_path / "z.glb")[0].up_axis == "Z"
-    tiny_glb(tmp_path / "t.glb", asset, rotation=[0.0, 0.0, 0.3826834, 0.9238795])
-    with pytest.raises(InputError, match="transform"):
-        gltf_read.load_asset(tmp_path / "t.glb")
+    z = gltf_read.load_asset(tmp_path / "z.glb")[0]
+    assert z.up_axis == "Z" and np.array_equal(z.positions, asset.positions.astype(np.float32))  # data as baked
+    # any other node transform is applied (45 degrees about Z here) and the result is Y-up
+    tiny_glb(tmp_path / "t.glb", asset, rotation=[0.0, 0.0, np.sin(np.pi / 8), np.cos(np.pi / 8)])
+    t = gltf_read.load_asset(tmp_path / "t.glb")[0]
+    c = np.cos(np.pi / 4)
+    rot = np.array([[c, -c, 0], [c, c, 0], [0, 0, 1]])
+    assert t.up_axis == "Y"
+    assert np.allclose(t.positions, asset.positions.astype(np.float32) @ rot.T, atol=1e-12)
+    assert np.allclose(t.normals, asset.normals.astype(np.float32) @ rot.T, atol=1e-7)
 
 
 def test_load_asset_errors_are_one_input_error(baked, tmp_path_factory):

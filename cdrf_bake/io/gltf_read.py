@@ -1,49 +1,89 @@
-"""The reader of a baked glTF asset (.glb, or .gltf with its .bin): :func:`load_asset`, which the
-preview uses to load a baked asset back.  The writer is :mod:`cdrf_bake.io.gltf`.
+"""The reader of a baked glTF asset: :func:`load_asset`, which ``cdrf-bake preview`` uses, for the file
+cdrf-bake wrote (:mod:`cdrf_bake.io.gltf`, layout in docs/asset-schema.md) and for what real tools
+make of it (gltf-transform, gltfpack, Blender's import -> export).
+
+What it reads:
+
+* any scene / node hierarchy (TRS or matrix, parents): each node's world matrix is applied to its
+  mesh's positions, and its inverse transpose to the normals (renormalised; winding flipped under a
+  mirror).  When every mesh node's world linear part is the Z-up rotation cdrf-bake writes for a Z-up
+  asset times a uniform scale (gltfpack's dequantisation adds the scale and a translation), the
+  rotation is taken out again: the data come back in the asset's own Z-up frame, up_axis "Z", so the
+  preview frames them as it frames the unprocessed asset.  Otherwise everything is applied, up_axis "Y".
+* every triangle primitive (mode 4, strips 5 and fans 6) whose material carries ``extras.cdrf``,
+  concatenated (tools split and merge primitives); indices optional.
+* accessors of any componentType, normalized integers (KHR_mesh_quantization), byteStride, sparse
+  accessors; buffer views compressed with EXT_meshopt_compression / KHR_meshopt_compression (the
+  ``meshoptimizer`` package, zeux's decoder: ATTRIBUTES / TRIANGLES / INDICES modes and the
+  OCTAHEDRAL, QUATERNION and EXPONENTIAL filters); KHR_draco_mesh_compression primitives (DracoPy).
+* the curvature texture found by its material slot (the contract of schema cdrf-bake/2):
+  ``KHR_materials_volume.thicknessTexture``, else ``KHR_materials_diffuse_transmission.
+  diffuseTransmissionTexture``, else ``extras.cdrf.curvature_texture`` (schema 2) or
+  ``curvature_png_texture`` (schema 1); its texCoord set is the curvature UVs, with the slot's
+  KHR_texture_transform (offset, rotation, scale, texCoord override) applied.  glTF v is turned back
+  to our bottom-left v after the transform.
+* the curvature image: the EXR sidecar named in ``extras.cdrf.textures`` when it is beside the file
+  (float, :func:`_read_curvature_exr`), else that texture's image (a bufferView, a data: URI or a
+  relative URI; decoded by :mod:`cdrf_bake.io.image_read`, 16-bit PNG exactly) decoded with
+  ``extras.cdrf.png_decode``: curvature_c = offset_c + scale_c * value_c, value in [0, 1].
+* the LUT: the sidecar when it is beside the file, else rebuilt from ``extras.cdrf.lut`` (the generic
+  table's size, v_max and domain; stored precision "half" unless the mapping names another), equal
+  to the sidecar's values.
+
+A buffer, image or sidecar reference that is absolute, climbs out with ``..`` or has a scheme other
+than ``data:`` is refused, not read.  Any problem is one InputError naming the file.
 """
 
 from __future__ import annotations
 
-import base64
 import json
 import struct
+import zlib
 from pathlib import Path
+from urllib.parse import unquote
 
 import numpy as np
 
 from cdrf_bake.core.errors import InputError
-from cdrf_bake.io.asset import ExportAsset
-from cdrf_bake.io.gltf import (_CHUNK_BIN, _CHUNK_JSON, _COMPONENTS, _GLB_MAGIC, _GLB_VERSION, _TRIANGLES, _TYPES,
-                               _Z_UP_ROTATION, SUFFIXES)
+from cdrf_bake.io.asset import ExportAsset, SourceMaterial
+from cdrf_bake.io.gltf import _TRIANGLES, _Z_UP_ROTATION, SUFFIXES
+from cdrf_bake.io.gltf_data import DRACO, GltfData, data_uri, draco_primitive, local_file, read_container
+
+SCHEMAS = ("cdrf-bake/1", "cdrf-bake/2")
+_STRIP, _FAN = 5, 6
+_TRANSFORM = "KHR_texture_transform"
+# the material slots that carry the curvature texture, in the order readers look (docs/asset-schema.md)
+_SLOTS = (("KHR_materials_volume", "thicknessTexture"),
+          ("KHR_materials_diffuse_transmission", "diffuseTransmissionTexture"))
+_IMAGE_EXTENSIONS = ("EXT_texture_webp", "EXT_texture_avif", "KHR_texture_basisu")
+_ZUP_TOL = 1e-5  # a world rotation this close to the Z-up one is it (tools store float32 quaternions)
 
 
 def load_asset(path) -> tuple:
     """(ExportAsset, curvature image (H, W, S) float32, Lut) of a baked asset.
 
-    path: an output folder (its manifest.json maps role "glb" to the file under
-    "outputs") or a .glb / .gltf file.  The curvature image is the sidecar EXR's
-    scales (R, G, B, then scale3.Y, ...; as many as it holds, at least up to the
-    highest channel_scale), row 0 = top of the UV square; the LUT is the sidecar
-    LUT.  Any problem is one InputError naming the file.
+    path: an output folder (its manifest.json maps role "glb" to the file under "outputs") or a
+    .glb / .gltf file.  The curvature image is the sidecar EXR's scales (R, G, B, then scale3.Y, ...;
+    as many as it holds, at least up to the highest channel_scale) or the embedded texture's decoded
+    channels (one per png_decode pair), row 0 = top of the UV square; the LUT is the sidecar's or the
+    one rebuilt from extras.cdrf.lut.  Any problem is one InputError naming the file.
     """
-    p = Path(path)
-    glb = _asset_file(p)
+    glb = _asset_file(Path(path))
     try:
-        doc, blobs = _read_container(glb)
-        asset = _asset_from_gltf(doc, blobs)
+        doc, blobs = read_container(glb)
+        data = GltfData(doc, blobs)
+        asset, texture = _asset_from_gltf(doc, data)
+        image = _curvature_image(glb, doc, data, asset, texture)
+        lut = _lut(glb, asset)
     except InputError as e:
-        raise InputError(f"{glb}: {e}") from None
-    except (KeyError, IndexError, TypeError, ValueError, AttributeError) as e:
+        raise InputError(f"{glb}: {e}", code=e.code) from None
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError, RuntimeError, OverflowError,
+            struct.error, zlib.error, np.linalg.LinAlgError) as e:
         raise InputError(f"{glb}: not a cdrf-bake glTF asset ({type(e).__name__}: {e})") from None
-    image = _read_curvature_exr(glb, asset)
-    lut_name = asset.textures.get("lut")
-    if not lut_name:
-        raise InputError(f"{glb}: extras.cdrf.textures names no lut sidecar")
-    from cdrf_bake.io.lutfile import read_lut
-
-    lut = read_lut(glb.parent / lut_name)
     return asset, image, lut
 
+
+# --- files -----------------------------------------------------------------------
 
 def _asset_file(p: Path) -> Path:
     """The .glb / .gltf behind ``p`` (a file, or a folder with manifest.json)."""
@@ -70,108 +110,221 @@ def _asset_file(p: Path) -> Path:
     return p
 
 
-def _read_container(path: Path) -> tuple[dict, list[bytes]]:
-    """(glTF JSON, the bytes of each buffer) of a .glb or a .gltf."""
-    data = path.read_bytes()
-    if path.suffix.lower() == ".glb" or data[:4] == _GLB_MAGIC:
-        if len(data) < 20 or data[:4] != _GLB_MAGIC:
-            raise InputError("not a GLB file (bad magic)")
-        version, length = struct.unpack_from("<II", data, 4)
-        if version != _GLB_VERSION or length > len(data):
-            raise InputError(f"GLB version {version}, length {length} of {len(data)} bytes: truncated or not glTF 2")
-        chunks, off = {}, 12
-        while off + 8 <= length:
-            size, kind = struct.unpack_from("<II", data, off)
-            if off + 8 + size > length:
-                raise InputError("truncated GLB chunk")
-            chunks.setdefault(kind, data[off + 8: off + 8 + size])
-            off += 8 + size
-        if _CHUNK_JSON not in chunks:
-            raise InputError("GLB without a JSON chunk")
-        doc = json.loads(chunks[_CHUNK_JSON].decode("utf-8"))
-        glb_bin = chunks.get(_CHUNK_BIN)
+# --- scene graph -------------------------------------------------------------------
+
+def _quat_matrix(q) -> np.ndarray:
+    x, y, z, w = np.asarray(q, float) / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+_R_ZUP = _quat_matrix(_Z_UP_ROTATION)  # (x, y, z) -> (x, z, -y): Z-up data made Y-up
+
+
+def _local_matrix(node: dict) -> np.ndarray:
+    if "matrix" in node:
+        return np.asarray(node["matrix"], float).reshape(4, 4).T  # glTF stores it column-major
+    m = np.eye(4)
+    m[:3, :3] = _quat_matrix(node.get("rotation", (0, 0, 0, 1))) * np.asarray(node.get("scale", (1, 1, 1)), float)
+    m[:3, 3] = node.get("translation", (0, 0, 0))
+    return m
+
+
+def _mesh_nodes(doc: dict) -> list[tuple[int, np.ndarray]]:
+    """(node index, 4 x 4 world matrix) of every node with a mesh in the default scene (all roots if none)."""
+    nodes = doc.get("nodes", [])
+    if doc.get("scenes"):
+        roots = doc["scenes"][int(doc.get("scene", 0))].get("nodes", [])
     else:
-        doc, glb_bin = json.loads(data.decode("utf-8")), None
-    blobs = []
-    for i, buf in enumerate(doc.get("buffers", [])):
-        uri = buf.get("uri")
-        if uri is None:
-            if glb_bin is None:
-                raise InputError(f"buffer {i} has no uri and there is no GLB BIN chunk")
-            blob = glb_bin
-        elif uri.startswith("data:"):
-            blob = base64.b64decode(uri.split(",", 1)[1])
+        children = {c for n in nodes for c in n.get("children", [])}
+        roots = [i for i in range(len(nodes)) if i not in children]
+    found, stack, visits = [], [(int(r), np.eye(4), ()) for r in reversed(roots)], 0
+    while stack:
+        i, parent, path = stack.pop()
+        visits += 1
+        if i in path or visits > 1_000_000:
+            raise InputError(f"node {i} is its own ancestor (a cycle in the node hierarchy)")
+        world = parent @ _local_matrix(nodes[i])
+        if "mesh" in nodes[i]:
+            found.append((i, world))
+        stack.extend((int(c), world, path + (i,)) for c in reversed(nodes[i].get("children", [])))
+    return found
+
+
+def _frame(worlds: list[np.ndarray]) -> tuple[str, list[np.ndarray]]:
+    """("Z", the matrices with the Z-up rotation taken out) when every world matrix is the Z-up
+    rotation times a uniform scale (plus any translation), else ("Y", the matrices as they are)."""
+    out = []
+    for m in worlds:
+        det = float(np.linalg.det(m[:3, :3]))
+        s = np.cbrt(det) if det > 0 else 0.0
+        if not (s > 0 and np.allclose(m[:3, :3] / s, _R_ZUP, rtol=0, atol=_ZUP_TOL)):
+            return "Y", worlds
+        z = np.eye(4)
+        z[:3, :3] = s * np.eye(3)  # what is left is the uniform scale: snapped, not 1e-8 of rotation noise
+        z[:3, 3] = _R_ZUP.T @ m[:3, 3]
+        out.append(z)
+    return "Z", out
+
+
+def _transformed(m: np.ndarray, positions: np.ndarray, normals: np.ndarray | None, faces: np.ndarray):
+    """Positions, normals (inverse transpose, renormalised) and faces (reversed under a mirror) under ``m``;
+    the arrays as they are when ``m`` is the identity."""
+    if np.allclose(m, np.eye(4), rtol=0, atol=1e-12):
+        return positions, normals, faces
+    lin = m[:3, :3]
+    det = float(np.linalg.det(lin))
+    if not np.isfinite(m).all() or abs(det) < 1e-300:
+        raise InputError("a mesh node's world transform is singular or not finite")
+    positions = positions @ lin.T + m[:3, 3]
+    if normals is not None:
+        normals = normals @ np.linalg.inv(lin)
+        normals = normals / np.linalg.norm(normals, axis=1, keepdims=True).clip(1e-300)
+    return positions, normals, (faces[:, ::-1] if det < 0 else faces)
+
+
+# --- primitives ------------------------------------------------------------------------
+
+def _triangles(prim: dict, data: GltfData, k: int, draco_faces) -> np.ndarray:
+    """(m, 3) int64 triangles of a mode 4 / 5 / 6 primitive (strips and fans unrolled, degenerate ones dropped)."""
+    mode = int(prim.get("mode", _TRIANGLES))
+    if draco_faces is not None:
+        idx = draco_faces.reshape(-1)
+    elif "indices" in prim:
+        idx = data.accessor(int(prim["indices"]), floats=False)[:, 0]
+    else:
+        idx = np.arange(k)
+    if mode == _TRIANGLES:
+        if idx.size % 3:
+            raise InputError(f"a triangle primitive has {idx.size} indices, not a multiple of 3")
+        tri = idx.reshape(-1, 3)
+    else:
+        t = np.arange(max(idx.size - 2, 0))
+        if mode == _STRIP:  # glTF: triangle i is (i, i+1, i+2), with the first two swapped on odd i
+            tri = np.stack([idx[t + (t % 2)], idx[t + 1 - (t % 2)], idx[t + 2]], axis=1)
         else:
-            try:
-                blob = (path.parent / uri).read_bytes()
-            except OSError as e:
-                raise InputError(f"cannot read buffer {uri}: {e.strerror or e}") from None
-        if len(blob) < int(buf["byteLength"]):
-            raise InputError(f"buffer {i} holds {len(blob)} of its {buf['byteLength']} bytes")
-        blobs.append(blob)
-    return doc, blobs
-
-
-def _read_accessor(doc: dict, blobs: list[bytes], index: int) -> np.ndarray:
-    """(count, components) array of accessor ``index`` (float64 for floats, int64 for integers)."""
-    acc = doc["accessors"][index]
-    if "sparse" in acc or "bufferView" not in acc:
-        raise InputError(f"accessor {index}: sparse or buffer-less accessors are not in the cdrf-bake layout")
-    view = doc["bufferViews"][acc["bufferView"]]
-    dtype = np.dtype(_COMPONENTS[acc["componentType"]])
-    ncomp, count = _TYPES[acc["type"]], int(acc["count"])
-    stride = int(view.get("byteStride") or dtype.itemsize * ncomp)
-    start = int(view.get("byteOffset", 0)) + int(acc.get("byteOffset", 0))
-    blob = blobs[view["buffer"]]
-    end = start + (count - 1) * stride + dtype.itemsize * ncomp if count else start
-    if count < 0 or end > int(view.get("byteOffset", 0)) + int(view["byteLength"]) or end > len(blob):
-        raise InputError(f"accessor {index} reaches past its buffer")
-    raw = np.ndarray((count, ncomp), dtype, buffer=blob, offset=start, strides=(stride, dtype.itemsize))
-    return raw.astype(np.float64 if dtype.kind == "f" else np.int64)
-
-
-def _asset_from_gltf(doc: dict, blobs: list[bytes]) -> ExportAsset:
-    """The ExportAsset of a document in the layout above (KeyError etc. where it is not)."""
-    nodes = [n for n in doc.get("nodes", []) if "mesh" in n]
-    if len(nodes) != 1:
-        raise InputError(f"expected one mesh node, found {len(nodes)}")
-    node = nodes[0]
-    up_axis = "Y"
-    if "rotation" in node and np.allclose(node["rotation"], _Z_UP_ROTATION, atol=1e-6):
-        up_axis = "Z"  # build_gltf turns a Z-up asset upright with this node rotation; the data is as baked
-    elif "rotation" in node or any(k in node for k in ("matrix", "translation", "scale")):
-        raise InputError("the mesh node has a transform other than the Z-up rotation cdrf-bake writes")
-    mesh = doc["meshes"][node["mesh"]]
-    if len(mesh["primitives"]) != 1:
-        raise InputError(f"expected one primitive, found {len(mesh['primitives'])}")
-    prim = mesh["primitives"][0]
-    if prim.get("mode", _TRIANGLES) != _TRIANGLES:
-        raise InputError(f"primitive mode {prim['mode']} is not triangles ({_TRIANGLES})")
-    attrs = prim["attributes"]
-    missing = [a for a in ("POSITION", "NORMAL", "TEXCOORD_0") if a not in attrs]
-    if missing:
-        raise InputError(f"the primitive lacks {', '.join(missing)}")
-    positions = _read_accessor(doc, blobs, attrs["POSITION"])
-    k = len(positions)
-    normals = _read_accessor(doc, blobs, attrs["NORMAL"])
-    uv = _read_accessor(doc, blobs, attrs["TEXCOORD_0"])
-    if positions.shape != (k, 3) or normals.shape != (k, 3) or uv.shape != (k, 2):
-        raise InputError("POSITION, NORMAL (VEC3) and TEXCOORD_0 (VEC2) must have one value per vertex")
-    uv = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])  # glTF stores 1 - v
-    faces = (_read_accessor(doc, blobs, prim["indices"]) if "indices" in prim else np.arange(k)[:, None]).reshape(-1)
-    if faces.size % 3 or (faces.size and (faces.min() < 0 or faces.max() >= k)):
+            tri = np.stack([idx[t + 1], idx[t + 2], np.full_like(t, idx[0] if idx.size else 0)], axis=1)
+        tri = tri[(tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])]
+    if tri.size and (tri.min() < 0 or tri.max() >= k):
         raise InputError(f"indices must be triangles of vertices below {k}")
-    material = doc["materials"][prim.get("material", 0)]
-    cdrf = (material.get("extras") or {}).get("cdrf")
-    if not isinstance(cdrf, dict):
-        raise InputError("material has no extras.cdrf block: not written by cdrf-bake")
-    if cdrf.get("schema") != "cdrf-bake/1":
-        raise InputError(f"extras.cdrf schema {cdrf.get('schema')!r} is not cdrf-bake/1")
+    return tri.astype(np.int64)
+
+
+def _vertex_normals(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals, for a primitive whose NORMAL a tool dropped."""
+    fn = np.cross(positions[faces[:, 1]] - positions[faces[:, 0]], positions[faces[:, 2]] - positions[faces[:, 0]])
+    n = np.zeros_like(positions)
+    for c in range(3):
+        np.add.at(n, faces[:, c], fn)
+    return n / np.linalg.norm(n, axis=1, keepdims=True).clip(1e-300)
+
+
+def _slot(material: dict, cdrf: dict) -> tuple[int | None, int, dict | None]:
+    """(curvature texture index or None, its TEXCOORD_n, its KHR_texture_transform or None)."""
+    ext = material.get("extensions") or {}
+    for name, key in _SLOTS:
+        info = (ext.get(name) or {}).get(key)
+        if isinstance(info, dict) and "index" in info:
+            transform = (info.get("extensions") or {}).get(_TRANSFORM)
+            texcoord = int(info.get("texCoord", 0))
+            if transform is not None:
+                texcoord = int(transform.get("texCoord", texcoord))
+            return int(info["index"]), texcoord, transform
+    texcoord = int(cdrf.get("curvature_texcoord", 0))
+    for key in ("curvature_texture", "curvature_png_texture"):  # schema 2 extras, then schema 1's
+        if cdrf.get(key) is not None:
+            return int(cdrf[key]), texcoord, None
+    return None, texcoord, None
+
+
+def _uv(data: GltfData, attrs: dict, n: int, transform: dict | None, k: int) -> np.ndarray:
+    """(k, 2) bottom-left UVs of TEXCOORD_n with a KHR_texture_transform applied in glTF's top-left frame."""
+    name = f"TEXCOORD_{n}"
+    if name not in attrs:
+        raise InputError(f"the primitive lacks {name}, the curvature texture's UV set")
+    uv = attrs[name]
+    if uv.shape != (k, 2):
+        raise InputError(f"{name} must be one VEC2 per vertex")
+    if transform:  # KHR_texture_transform: T * R * S; its README's example fixes the rotation's sense
+        ox, oy = (float(v) for v in transform.get("offset", (0.0, 0.0)))
+        sx, sy = (float(v) for v in transform.get("scale", (1.0, 1.0)))
+        r = float(transform.get("rotation", 0.0))
+        u, v = uv[:, 0] * sx, uv[:, 1] * sy
+        uv = np.column_stack([np.cos(r) * u + np.sin(r) * v + ox, -np.sin(r) * u + np.cos(r) * v + oy])
+    return np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])
+
+
+def _read_part(doc: dict, data: GltfData, prim: dict, cdrf: dict, material: dict) -> dict:
+    """One primitive's arrays in its mesh's frame: positions, normals (None if absent), uv, uv0, curvature, faces."""
+    draco_attrs, draco_faces = draco_primitive(data, prim) if DRACO in (prim.get("extensions") or {}) else ({}, None)
+    attrs = {name: draco_attrs[name] if name in draco_attrs else data.accessor(int(i))
+             for name, i in prim["attributes"].items()
+             if name in draco_attrs or name in ("POSITION", "NORMAL", "_CURVATURE") or name.startswith("TEXCOORD_")}
+    if "POSITION" not in attrs:
+        raise InputError("the primitive lacks POSITION")
+    positions = attrs["POSITION"]
+    k = len(positions)
+    normals = attrs.get("NORMAL")
+    if positions.shape != (k, 3) or (normals is not None and normals.shape != (k, 3)):
+        raise InputError("POSITION and NORMAL must be one VEC3 per vertex")
+    texture, texcoord, transform = _slot(material, cdrf)
+    curvature = attrs.get("_CURVATURE")
+    if curvature is not None and len(curvature) != k:
+        raise InputError("_CURVATURE must have one value per vertex")
+    return {"positions": positions, "normals": normals, "uv": _uv(data, attrs, texcoord, transform, k),
+            "uv0": _uv(data, attrs, 0, None, k) if texcoord != 0 and "TEXCOORD_0" in attrs else None,
+            "curvature": curvature, "faces": _triangles(prim, data, k, draco_faces), "texture": texture,
+            "texcoord": texcoord}
+
+
+def _cdrf_primitives(doc: dict) -> list[tuple]:
+    """(node index, world matrix, primitive, material, extras.cdrf) of every triangle primitive (modes 4-6)
+    whose material carries extras.cdrf, in scene order."""
+    found = []
+    for node_index, world in _mesh_nodes(doc):
+        for prim in doc["meshes"][int(doc["nodes"][node_index]["mesh"])]["primitives"]:
+            if int(prim.get("mode", _TRIANGLES)) not in (_TRIANGLES, _STRIP, _FAN) or prim.get("material") is None:
+                continue
+            material = doc["materials"][int(prim["material"])]
+            cdrf = (material.get("extras") or {}).get("cdrf")
+            if isinstance(cdrf, dict):
+                found.append((node_index, world, prim, material, cdrf))
+    return found
+
+
+def _asset_from_gltf(doc: dict, data: GltfData) -> tuple[ExportAsset, int | None]:
+    """(the ExportAsset, the index of its curvature texture or None) of a document."""
+    items = _cdrf_primitives(doc)
+    if not items:
+        raise InputError("no triangle primitive has a material with an extras.cdrf block: not written by cdrf-bake "
+                         "(gltfpack keeps extras only with -ke)")
+    node_index, _, _, material, cdrf = items[0]
+    if cdrf.get("schema") not in SCHEMAS:
+        raise InputError(f"extras.cdrf schema {cdrf.get('schema')!r} is not one of {', '.join(SCHEMAS)}")
     scales = tuple(float(s) for s in cdrf["scales_m"])
-    curvature = _read_accessor(doc, blobs, attrs["_CURVATURE"]) if "_CURVATURE" in attrs else np.zeros((k, len(scales)))
-    return ExportAsset(
-        positions=positions, normals=normals, uv=uv, faces=faces.reshape(-1, 3), curvature=curvature,
-        scales_m=scales,
+    up_axis, worlds = _frame([item[1] for item in items])
+    parts = []
+    for (_, _, prim, mat, block), world in zip(items, worlds):
+        part = _read_part(doc, data, prim, block, mat)
+        part["positions"], part["normals"], part["faces"] = _transformed(world, part["positions"], part["normals"],
+                                                                         part["faces"])
+        if part["normals"] is None:
+            part["normals"] = _vertex_normals(part["positions"], part["faces"])
+        parts.append(part)
+    starts = np.cumsum([0] + [len(p["positions"]) for p in parts])
+    width = max([p["curvature"].shape[1] for p in parts if p["curvature"] is not None], default=len(scales))
+    curvature = np.concatenate([p["curvature"] if p["curvature"] is not None and p["curvature"].shape[1] == width
+                                else np.zeros((len(p["positions"]), width)) for p in parts])
+    uv0 = [p["uv0"] for p in parts]
+    node, pbr = doc["nodes"][node_index], material.get("pbrMetallicRoughness") or {}
+    base = tuple(float(v) for v in pbr.get("baseColorFactor", (1.0, 1.0, 1.0, 1.0)))
+    asset = ExportAsset(
+        positions=np.concatenate([p["positions"] for p in parts]),
+        normals=np.concatenate([p["normals"] for p in parts]),
+        uv=np.concatenate([p["uv"] for p in parts]),
+        faces=np.concatenate([p["faces"] + s for p, s in zip(parts, starts)]).reshape(-1, 3),
+        curvature=curvature, scales_m=scales,
         sigma0_m=tuple(float(s) for s in cdrf["sigma0_m"]),
         channel_scale=tuple(int(i) for i in cdrf["channel_scale"]),
         material=str(cdrf.get("material", "custom")),
@@ -179,20 +332,76 @@ def _asset_from_gltf(doc: dict, blobs: list[bytes]) -> ExportAsset:
         textures={str(a): str(b) for a, b in dict(cdrf.get("textures", {})).items()},
         png_decode=tuple((float(a), float(b)) for a, b in cdrf.get("png_decode", [])),
         lut=dict(cdrf.get("lut", {})),
-        name=str(node.get("name") or mesh.get("name") or "mesh"),
+        name=str(node.get("name") or doc["meshes"][int(node["mesh"])].get("name") or "mesh"),
+        uv_material=None if any(u is None for u in uv0) else np.concatenate(uv0),
+        source_material=SourceMaterial(name=str(material.get("name", "")), base_color=base,
+                                       metallic=float(pbr.get("metallicFactor", 1.0)),
+                                       roughness=float(pbr.get("roughnessFactor", 1.0))),
+        color=tuple(float(c) for c in cdrf.get("color", base[:3])),
     )
+    return asset, parts[0]["texture"]
 
 
-def _read_curvature_exr(glb: Path, asset: ExportAsset) -> np.ndarray:
+# --- the curvature image and the LUT ---------------------------------------------------
+
+def _curvature_image(glb: Path, doc: dict, data: GltfData, asset: ExportAsset, texture: int | None) -> np.ndarray:
+    """The EXR sidecar's scales when it is beside the file, else the curvature texture decoded with png_decode."""
+    name = asset.textures.get("curvature_exr")
+    exr = local_file(glb.parent, name, "extras.cdrf.textures curvature_exr") if name else None
+    if exr is not None and exr.is_file():
+        return _read_curvature_exr(exr, asset)
+    if texture is None:
+        if exr is not None:
+            raise InputError(f"{exr} (the curvature EXR sidecar) is missing and the material holds no curvature "
+                             "texture")
+        raise InputError("extras.cdrf.textures names no curvature_exr sidecar and the material holds no "
+                         "curvature texture")
+    from cdrf_bake.io.image_read import decode_image
+
+    rgba = decode_image(*_image_bytes(doc, data, glb.parent, texture))
+    if not asset.png_decode:
+        raise InputError("extras.cdrf.png_decode is empty: the curvature texture cannot be decoded")
+    image = np.stack([offset + scale * rgba[..., c] for c, (scale, offset) in enumerate(asset.png_decode[:3])], -1)
+    if max(asset.channel_scale) >= image.shape[2]:
+        raise InputError(f"the curvature texture holds {image.shape[2]} scales but channel_scale "
+                         f"{tuple(asset.channel_scale)} needs {max(asset.channel_scale) + 1} (the EXR sidecar has them)")
+    return image.astype(np.float32)
+
+
+def _image_bytes(doc: dict, data: GltfData, folder: Path, index: int) -> tuple[bytes, str]:
+    """(encoded bytes, mimeType) of texture ``index``'s image (its source, else an EXT_texture_webp-like source)."""
+    textures = doc.get("textures") or []
+    if not 0 <= index < len(textures):
+        raise InputError(f"the curvature texture {index} is not among the file's {len(textures)} textures "
+                         "(a tool dropped or renumbered it)")
+    tex = textures[index]
+    ext = tex.get("extensions") or {}
+    source = tex.get("source")
+    if source is None:
+        source = next((ext[k]["source"] for k in _IMAGE_EXTENSIONS if k in ext), None)
+    if source is None:
+        raise InputError(f"texture {index} has no image source")
+    image = doc["images"][int(source)]
+    mime = str(image.get("mimeType", ""))
+    if "bufferView" in image:
+        return data.view(int(image["bufferView"])), mime
+    uri = image.get("uri")
+    if not isinstance(uri, str):
+        raise InputError(f"image {source} has neither a bufferView nor a uri")
+    if uri.startswith("data:"):
+        return data_uri(uri), mime
+    file = local_file(folder, unquote(uri), "image uri")
+    try:
+        return file.read_bytes(), mime
+    except OSError as e:
+        raise InputError(f"cannot read image {file}: {e.strerror or e}") from None
+
+
+def _read_curvature_exr(path: Path, asset: ExportAsset) -> np.ndarray:
     """(H, W, S) float32 from the curvature EXR sidecar (cdrf_bake.io.textures): R, G, B = scales
     0..2, scale3.Y, ... beyond; A (coverage) is not needed to shade."""
     from cdrf_bake.io.exr import read_exr
 
-    name = asset.textures.get("curvature_exr")
-    if not name:
-        raise InputError(f"{glb}: extras.cdrf.textures names no curvature_exr sidecar "
-                         "(the preview reads the float texture)")
-    path = glb.parent / name
     channels, _ = read_exr(path)
     names = [("R", "G", "B")[c] if c < 3 else f"scale{c}.Y" for c in range(max(1, len(asset.scales_m)))]
     needed = names[: max(asset.channel_scale) + 1]
@@ -205,3 +414,39 @@ def _read_curvature_exr(glb: Path, asset: ExportAsset) -> np.ndarray:
     if len(shapes) != 1:
         raise InputError(f"{path}: curvature EXR channels differ in size")
     return np.stack([channels[c].astype(np.float32) for c in present], axis=-1)
+
+
+def _lut(glb: Path, asset: ExportAsset):
+    """The LUT sidecar when it is beside the file, else the table rebuilt from extras.cdrf.lut."""
+    name = asset.textures.get("lut")
+    path = local_file(glb.parent, name, "extras.cdrf.textures lut") if name else None
+    if path is not None and path.is_file():
+        from cdrf_bake.io.lutfile import read_lut
+
+        return read_lut(path)
+    try:
+        return rebuild_lut(asset.lut)
+    except InputError as e:
+        missing = f"{path} (the LUT sidecar) is missing" if path is not None else "extras.cdrf.textures names no lut"
+        raise InputError(f"{missing} and {e}") from None
+
+
+def rebuild_lut(mapping: dict):
+    """The generic Lut (cdrf_bake.model.lut) that ``mapping`` describes (extras.cdrf.lut: v_axis "sigma",
+    width, height, v_max, domain; precision "half" unless given), its values rounded as the EXR
+    sidecar stores them, so it equals the sidecar read back."""
+    from dataclasses import replace
+
+    from cdrf_bake.model.lut import LutOptions, bake_generic, quantize
+
+    missing = [k for k in ("v_axis", "width", "height", "v_max", "domain") if k not in (mapping or {})]
+    if missing:
+        raise InputError(f"extras.cdrf.lut lacks {', '.join(missing)} to rebuild the LUT from")
+    if mapping["v_axis"] != "sigma":
+        raise InputError(f"extras.cdrf.lut is a {mapping['v_axis']!r} table: only the generic (sigma) table is "
+                         "rebuilt from its mapping")
+    precision = str(mapping.get("precision", "half"))
+    opts = LutOptions(width=int(mapping["width"]), height=int(mapping["height"]), sigma_max=float(mapping["v_max"]),
+                      domain=str(mapping["domain"]), precision=precision)
+    lut = bake_generic(opts, measure=False)
+    return replace(lut, table=quantize(lut.table, precision), stats={})
