@@ -587,3 +587,30 @@ def test_errors_are_one_input_error(tmp_path, lut, image):
     fails(lambda g: g.primitive()["attributes"].pop("TEXCOORD_0"), "TEXCOORD_0")
     fails(lambda g: g.doc["bufferViews"][0].update(byteLength=10 ** 9), "past its buffer")
     fails(lambda g: g.doc["accessors"][0].update(count=10 ** 6), "past bufferView")
+
+
+def test_corrupt_files_give_an_input_error_or_an_asset(tmp_path, lut, image):
+    """Bytes of a compressed, quantised lone .glb (meshopt streams, the PNG, the JSON) changed at random:
+    load_asset returns an asset of finite numbers or raises InputError, nothing else."""
+    import random
+
+    asset, png = make_asset(lut, image, "Z")
+    g = Glb(asset, png)
+    node_for_gltfpack(g, asset, quantised(g, asset, meshopt=True))
+    g.save(tmp_path / "base.glb")
+    data = (tmp_path / "base.glb").read_bytes()
+    rnd, outcomes = random.Random(0), {"ok": 0, "error": 0}
+    for _ in range(60):
+        bad = bytearray(data)
+        for _ in range(rnd.randint(1, 12)):
+            bad[rnd.randrange(12, len(bad))] = rnd.randrange(256)
+        (tmp_path / "bad.glb").write_bytes(bytes(bad))
+        try:
+            got, img, _ = load_asset(tmp_path / "bad.glb")
+        except InputError as e:
+            assert "\n" not in str(e)
+            outcomes["error"] += 1
+        else:
+            assert np.isfinite(got.positions).all() and np.isfinite(got.uv).all() and np.isfinite(img).all()
+            outcomes["ok"] += 1
+    assert outcomes["error"] > 10 and outcomes["ok"] > 0, outcomes

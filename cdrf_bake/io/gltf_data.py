@@ -154,7 +154,8 @@ class GltfData:
 
 def _numbers(raw: np.ndarray, ctype: int, normalized: bool, floats: bool) -> np.ndarray:
     if raw.dtype.kind == "f":
-        return raw.astype(np.float64)
+        with np.errstate(invalid="ignore"):  # a NaN in the file is refused by the caller, not warned about here
+            return raw.astype(np.float64)
     if normalized:  # glTF 2.0 section 3.11: signed c / (2^(n-1) - 1) clamped at -1, unsigned c / (2^n - 1)
         return np.maximum(raw.astype(np.float64) / _NORMALIZE[ctype], -1.0)
     return raw.astype(np.float64 if floats else np.int64)
@@ -177,7 +178,7 @@ def _meshopt(blob, ext: dict) -> bytes:
     kind = ext.get("filter", "NONE")
     try:
         if mode == "ATTRIBUTES":
-            out = mo.decode_vertex_buffer(count, stride, source, dtype=np.dtype((np.uint8, stride)))
+            out = mo.decode_vertex_buffer(count, stride, source, dtype=np.dtype(f"V{stride}"))  # raw bytes
             if kind in filters:
                 out = filters[kind](out, count, stride)
             elif kind != "NONE":

@@ -146,6 +146,8 @@ def _mesh_nodes(doc: dict) -> list[tuple[int, np.ndarray]]:
         if i in path or visits > 1_000_000:
             raise InputError(f"node {i} is its own ancestor (a cycle in the node hierarchy)")
         world = parent @ _local_matrix(nodes[i])
+        if not np.isfinite(world).all():
+            raise InputError(f"node {i}'s transform is not finite numbers")
         if "mesh" in nodes[i]:
             found.append((i, world))
         stack.extend((int(c), world, path + (i,)) for c in reversed(nodes[i].get("children", [])))
@@ -317,6 +319,8 @@ def _asset_from_gltf(doc: dict, data: GltfData) -> tuple[ExportAsset, int | None
     curvature = np.concatenate([p["curvature"] if p["curvature"] is not None and p["curvature"].shape[1] == width
                                 else np.zeros((len(p["positions"]), width)) for p in parts])
     uv0 = [p["uv0"] for p in parts]
+    if not all(np.isfinite(p[a]).all() for p in parts for a in ("positions", "normals", "uv")):
+        raise InputError("POSITION, NORMAL or the curvature UVs hold NaN or infinite values")
     node, pbr = doc["nodes"][node_index], material.get("pbrMetallicRoughness") or {}
     base = tuple(float(v) for v in pbr.get("baseColorFactor", (1.0, 1.0, 1.0, 1.0)))
     asset = ExportAsset(
