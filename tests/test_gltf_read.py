@@ -490,6 +490,11 @@ def test_texture_transform_rotation_and_texcoord_override(tmp_path, lut, image):
     stored = np.c_[2 * (1 - uv[:, 1]), 2 * uv[:, 0]].astype(np.float32)
     prim = g.primitive()
     prim["attributes"]["TEXCOORD_1"] = g.accessor(g.view(stored.tobytes()), F32, len(uv), "VEC2")
+    # the input's own UVs on TEXCOORD_0, dequantised by the base colour texture's transform (as gltfpack does)
+    quv = np.rint((uv - [-0.25, 0.0]) / [1.5, 1.0] * 65535).astype(U2)
+    prim["attributes"]["TEXCOORD_0"] = g.accessor(g.view(quv.tobytes()), U16, len(uv), "VEC2", normalized=True)
+    g.doc["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"] = {
+        "index": 0, "extensions": {"KHR_texture_transform": {"offset": [-0.25, 0.0], "scale": [1.5, 1.0]}}}
     for slot in g.slots():
         slot["extensions"] = {"KHR_texture_transform": {"offset": [0, 1], "rotation": np.pi / 2, "scale": [0.5, 0.5],
                                                         "texCoord": 1}}
@@ -497,7 +502,7 @@ def test_texture_transform_rotation_and_texcoord_override(tmp_path, lut, image):
     sidecars(tmp_path, image, lut)
     got = load_asset(tmp_path / "t.glb")[0]
     assert np.abs(got.uv - asset.uv).max() < 1e-6
-    assert np.abs(got.uv_material - asset.uv).max() < 1e-7  # TEXCOORD_0, the input's own UVs
+    assert (np.abs(got.uv_material - asset.uv).max(0) <= np.array([1.5, 1.0]) / 65535 / 2 + 1e-12).all()  # dequantised
 
 
 def png16(rgba: np.ndarray, filters) -> bytes:
@@ -587,6 +592,19 @@ def test_errors_are_one_input_error(tmp_path, lut, image):
     fails(lambda g: g.primitive()["attributes"].pop("TEXCOORD_0"), "TEXCOORD_0")
     fails(lambda g: g.doc["bufferViews"][0].update(byteLength=10 ** 9), "past its buffer")
     fails(lambda g: g.doc["accessors"][0].update(count=10 ** 6), "past bufferView")
+
+    def two_assets(g):
+        other = copy.deepcopy(g.doc["materials"][0])
+        other["extras"]["cdrf"]["sigma0_m"] = [1.0, 1.0, 1.0]
+        g.doc["materials"].append(other)
+        prim = g.doc["meshes"][0]["primitives"][0]
+        g.doc["meshes"][0]["primitives"].append(dict(prim, material=1))
+    fails(two_assets, "different cdrf-bake assets")
+
+    def bad_filter_stride(g):  # QUATERNION needs byteStride 8: a wrong one would make the C filter write past
+        view = g.view(b"", 4, dict(count=3, byteStride=4, mode="ATTRIBUTES", filter="QUATERNION", encoded=bytes(8)))
+        g.primitive()["attributes"]["NORMAL"] = g.accessor(view, I8, 3, "VEC3", normalized=True)
+    fails(bad_filter_stride, "byteStride 4 is not supported")
 
 
 def test_corrupt_files_give_an_input_error_or_an_asset(tmp_path, lut, image):

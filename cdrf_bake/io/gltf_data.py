@@ -173,16 +173,18 @@ def _meshopt(blob, ext: dict) -> bytes:
     source = bytes(memoryview(blob)[off: off + n])
     if off < 0 or len(source) != n:
         raise InputError("an EXT_meshopt_compression view reaches past its buffer")
-    filters = {"OCTAHEDRAL": mo.decode_filter_oct, "QUATERNION": mo.decode_filter_quat,
-               "EXPONENTIAL": mo.decode_filter_exp}
+    filters = {"OCTAHEDRAL": (mo.decode_filter_oct, (4, 8)), "QUATERNION": (mo.decode_filter_quat, (8,)),
+               "EXPONENTIAL": (mo.decode_filter_exp, tuple(range(4, 257, 4)))}
     kind = ext.get("filter", "NONE")
+    if kind != "NONE" and (mode != "ATTRIBUTES" or kind not in filters or stride not in filters[kind][1]):
+        # the C filters trust the stride (a wrong one writes past the buffer): check it as the spec states it
+        raise InputError(f"EXT_meshopt_compression filter {kind!r} with mode {mode!r} and byteStride {stride} "
+                         "is not supported")
     try:
         if mode == "ATTRIBUTES":
             out = mo.decode_vertex_buffer(count, stride, source, dtype=np.dtype(f"V{stride}"))  # raw bytes
-            if kind in filters:
-                out = filters[kind](out, count, stride)
-            elif kind != "NONE":
-                raise InputError(f"EXT_meshopt_compression filter {kind!r} is not supported")
+            if kind != "NONE":
+                out = filters[kind][0](out, count, stride)
             return out.tobytes()
         if mode in ("TRIANGLES", "INDICES"):
             decode = mo.decode_index_buffer if mode == "TRIANGLES" else mo.decode_index_sequence

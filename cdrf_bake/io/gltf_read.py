@@ -55,6 +55,7 @@ _TRANSFORM = "KHR_texture_transform"
 # the material slots that carry the curvature texture, in the order readers look (docs/asset-schema.md)
 _SLOTS = (("KHR_materials_volume", "thicknessTexture"),
           ("KHR_materials_diffuse_transmission", "diffuseTransmissionTexture"))
+_TEXTURE_KEYS = ("curvature_texture", "curvature_png_texture", "curvature_texcoord")  # tools renumber these
 _IMAGE_EXTENSIONS = ("EXT_texture_webp", "EXT_texture_avif", "KHR_texture_basisu")
 _ZUP_TOL = 1e-5  # a world rotation this close to the Z-up one is it (tools store float32 quaternions)
 
@@ -257,6 +258,16 @@ def _uv(data: GltfData, attrs: dict, n: int, transform: dict | None, k: int) -> 
     return np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])
 
 
+def _base_color_transform(material: dict) -> dict | None:
+    """The KHR_texture_transform of the baseColorTexture when it reads TEXCOORD_0 (gltfpack's dequantisation
+    of the input's own UVs lives there)."""
+    info = (material.get("pbrMetallicRoughness") or {}).get("baseColorTexture") or {}
+    transform = (info.get("extensions") or {}).get(_TRANSFORM)
+    if transform and int(transform.get("texCoord", info.get("texCoord", 0))) == 0:
+        return transform
+    return None
+
+
 def _read_part(doc: dict, data: GltfData, prim: dict, cdrf: dict, material: dict) -> dict:
     """One primitive's arrays in its mesh's frame: positions, normals (None if absent), uv, uv0, curvature, faces."""
     draco_attrs, draco_faces = draco_primitive(data, prim) if DRACO in (prim.get("extensions") or {}) else ({}, None)
@@ -275,7 +286,8 @@ def _read_part(doc: dict, data: GltfData, prim: dict, cdrf: dict, material: dict
     if curvature is not None and len(curvature) != k:
         raise InputError("_CURVATURE must have one value per vertex")
     return {"positions": positions, "normals": normals, "uv": _uv(data, attrs, texcoord, transform, k),
-            "uv0": _uv(data, attrs, 0, None, k) if texcoord != 0 and "TEXCOORD_0" in attrs else None,
+            "uv0": _uv(data, attrs, 0, _base_color_transform(material), k)
+            if texcoord != 0 and "TEXCOORD_0" in attrs else None,
             "curvature": curvature, "faces": _triangles(prim, data, k, draco_faces), "texture": texture,
             "texcoord": texcoord}
 
@@ -304,6 +316,10 @@ def _asset_from_gltf(doc: dict, data: GltfData) -> tuple[ExportAsset, int | None
     node_index, _, _, material, cdrf = items[0]
     if cdrf.get("schema") not in SCHEMAS:
         raise InputError(f"extras.cdrf schema {cdrf.get('schema')!r} is not one of {', '.join(SCHEMAS)}")
+    same = {k: v for k, v in cdrf.items() if k not in _TEXTURE_KEYS}
+    if any({k: v for k, v in item[4].items() if k not in _TEXTURE_KEYS} != same for item in items):
+        raise InputError("the file holds primitives of different cdrf-bake assets (their extras.cdrf differ): "
+                         "the preview reads one")
     scales = tuple(float(s) for s in cdrf["scales_m"])
     up_axis, worlds = _frame([item[1] for item in items])
     parts = []
