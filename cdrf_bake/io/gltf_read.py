@@ -21,7 +21,8 @@ What it reads:
   diffuseTransmissionTexture``, else ``extras.cdrf.curvature_texture`` (schema 2) or
   ``curvature_png_texture`` (schema 1); its texCoord set is the curvature UVs, with the slot's
   KHR_texture_transform (offset, rotation, scale, texCoord override) applied.  glTF v is turned back
-  to our bottom-left v after the transform.
+  to our bottom-left v after the transform.  When the curvature reads TEXCOORD_1, TEXCOORD_0 is the
+  input's own UV set (ExportAsset.uv_material), with the baseColorTexture's transform applied.
 * the curvature image: the EXR sidecar named in ``extras.cdrf.textures`` when it is beside the file
   (float, :func:`_read_curvature_exr`), else that texture's image (a bufferView, a data: URI or a
   relative URI; decoded by :mod:`cdrf_bake.io.image_read`, 16-bit PNG exactly) decoded with
@@ -241,11 +242,12 @@ def _slot(material: dict, cdrf: dict) -> tuple[int | None, int, dict | None]:
     return None, texcoord, None
 
 
-def _uv(data: GltfData, attrs: dict, n: int, transform: dict | None, k: int) -> np.ndarray:
+def _uv(attrs: dict, n: int, transform: dict | None, k: int) -> np.ndarray:
     """(k, 2) bottom-left UVs of TEXCOORD_n with a KHR_texture_transform applied in glTF's top-left frame."""
     name = f"TEXCOORD_{n}"
     if name not in attrs:
-        raise InputError(f"the primitive lacks {name}, the curvature texture's UV set")
+        raise InputError(f"the primitive lacks {name}, the curvature texture's UV set (tools drop a UV set that "
+                         "no material slot uses: a cdrf-bake/1 asset keeps its curvature only from extras)")
     uv = attrs[name]
     if uv.shape != (k, 2):
         raise InputError(f"{name} must be one VEC2 per vertex")
@@ -268,7 +270,7 @@ def _base_color_transform(material: dict) -> dict | None:
     return None
 
 
-def _read_part(doc: dict, data: GltfData, prim: dict, cdrf: dict, material: dict) -> dict:
+def _read_part(data: GltfData, prim: dict, cdrf: dict, material: dict) -> dict:
     """One primitive's arrays in its mesh's frame: positions, normals (None if absent), uv, uv0, curvature, faces."""
     draco_attrs, draco_faces = draco_primitive(data, prim) if DRACO in (prim.get("extensions") or {}) else ({}, None)
     attrs = {name: draco_attrs[name] if name in draco_attrs else data.accessor(int(i))
@@ -285,8 +287,8 @@ def _read_part(doc: dict, data: GltfData, prim: dict, cdrf: dict, material: dict
     curvature = attrs.get("_CURVATURE")
     if curvature is not None and len(curvature) != k:
         raise InputError("_CURVATURE must have one value per vertex")
-    return {"positions": positions, "normals": normals, "uv": _uv(data, attrs, texcoord, transform, k),
-            "uv0": _uv(data, attrs, 0, _base_color_transform(material), k)
+    return {"positions": positions, "normals": normals, "uv": _uv(attrs, texcoord, transform, k),
+            "uv0": _uv(attrs, 0, _base_color_transform(material), k)
             if texcoord != 0 and "TEXCOORD_0" in attrs else None,
             "curvature": curvature, "faces": _triangles(prim, data, k, draco_faces), "texture": texture,
             "texcoord": texcoord}
@@ -324,7 +326,7 @@ def _asset_from_gltf(doc: dict, data: GltfData) -> tuple[ExportAsset, int | None
     up_axis, worlds = _frame([item[1] for item in items])
     parts = []
     for (_, _, prim, mat, block), world in zip(items, worlds):
-        part = _read_part(doc, data, prim, block, mat)
+        part = _read_part(data, prim, block, mat)
         part["positions"], part["normals"], part["faces"] = _transformed(world, part["positions"], part["normals"],
                                                                          part["faces"])
         if part["normals"] is None:
