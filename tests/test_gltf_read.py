@@ -178,9 +178,11 @@ def test_rebuilt_lut_equals_the_stored_one_for_float_and_circle(tmp_path):
                        measure=False)
     write_lut(tmp_path / "l.exr", lut)
     stored = read_lut(tmp_path / "l.exr")
-    rebuilt = rebuild_lut({**_lut_mapping(lut), "precision": "float"})
+    assert _lut_mapping(lut)["precision"] == "float"  # the bake records it, so a float LUT rebuilds exactly
+    rebuilt = rebuild_lut(_lut_mapping(lut))
     assert np.array_equal(rebuilt.table, stored.table) and rebuilt.v_max == stored.v_max
-    assert not np.array_equal(rebuild_lut(_lut_mapping(lut)).table, stored.table)  # half, when precision is not named
+    older = {k: v for k, v in _lut_mapping(lut).items() if k != "precision"}  # a mapping without it: half
+    assert not np.array_equal(rebuild_lut(older).table, stored.table)
     with pytest.raises(InputError, match="generic"):
         rebuild_lut({**_lut_mapping(lut), "v_axis": "curvature"})
 

@@ -1,8 +1,7 @@
-"""glTF 2.0 for a baked ExportAsset, both ways: the writer (.glb, or .gltf with a .bin sidecar,
-by suffix) and the reader the preview uses to load a baked asset back.
+"""glTF 2.0 writer of a baked ExportAsset (.glb, or .gltf with a .bin sidecar, by suffix).
 
-Both speak one fixed layout (docs/asset-schema.md is the reference), with the constants below
-shared by the two halves:
+It writes one fixed layout (docs/asset-schema.md is the reference), with the constants below
+shared with the reader (cdrf_bake.io.gltf_read):
 
 * one scene, one node named ``asset.name`` (with a -90 degree rotation about X when the
   asset is Z-up: glTF is Y-up; vertex data stays as given), one mesh, one primitive;
@@ -26,16 +25,11 @@ Writing (:func:`write_gltf`, :func:`build_gltf`, :func:`glb_bytes`) is direct JS
 binary buffer (no library): every view 4-byte aligned, chunks padded (JSON with spaces,
 BIN with zeros), keys in a fixed order, so the same asset gives the same bytes.
 
-Reading (:func:`load_asset`) is a small reader of the JSON and BIN chunks (no scene-graph
-library: the layout is fixed).  It accepts what the writer writes: the node's only
-transform may be the Z-up rotation (read back as up_axis "Z"; vertex data is the asset's
-own), TEXCOORD_0's v is turned back to bottom-left, and the curvature EXR (R, G, B =
-scales 0..2, scale3.Y, ...; A = coverage) and LUT sidecars are found relative to the file.
+Reading a baked asset back (any tool's rewrite of it) is :mod:`cdrf_bake.io.gltf_read`.
 """
 
 from __future__ import annotations
 
-import base64
 import json
 import struct
 from pathlib import Path

@@ -231,7 +231,9 @@ def _slot(material: dict, cdrf: dict) -> tuple[int | None, int, dict | None]:
         info = (ext.get(name) or {}).get(key)
         if isinstance(info, dict) and "index" in info:
             transform = (info.get("extensions") or {}).get(_TRANSFORM)
-            texcoord = int(info.get("texCoord", 0))
+            # Blender 5.0 writes thicknessTexture without its texCoord (an exporter typo, `tex_ccord`), so the
+            # set the bake named wins over the slot's own; a KHR_texture_transform texCoord overrides both
+            texcoord = int(cdrf.get("curvature_texcoord", info.get("texCoord", 0)))
             if transform is not None:
                 texcoord = int(transform.get("texCoord", texcoord))
             return int(info["index"]), texcoord, transform

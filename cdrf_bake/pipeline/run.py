@@ -403,7 +403,7 @@ def build_asset(input_path: Path, plan: Plan, layout: Layout, geo: dict, lut, in
 def _lut_mapping(lut) -> dict:
     a = lut.attributes()
     return {"v_axis": lut.v_axis, "v_max": float(lut.v_max), "width": lut.width, "height": lut.height,
-            "domain": lut.domain, "u_map": a["cdrf:u_map"], "v_map": a["cdrf:v_map"]}
+            "domain": lut.domain, "precision": lut.precision, "u_map": a["cdrf:u_map"], "v_map": a["cdrf:v_map"]}
 
 
 def _safe_stem(path: Path) -> str:
