@@ -98,6 +98,14 @@ def _e105(tmp):
     return run("bake", SPOT, "-o", tmp / "o", "--config", tmp / "bake.toml")
 
 
+def _e106(tmp):
+    (tmp / "far.bin").write_bytes(bytes(36))
+    (tmp / "in").mkdir()
+    (tmp / "in" / "tri.gltf").write_text(json.dumps({"asset": {"version": "2.0"},
+                                                     "buffers": [{"uri": "../far.bin", "byteLength": 36}]}))
+    return run("bake", tmp / "in" / "tri.gltf", "-o", tmp / "o")
+
+
 def _e200(tmp):
     env = _site(tmp, "import sys\nsys.modules['embreex'] = None  # as if not installed\n")
     return _program("bake", SPOT, "-o", tmp / "o", *SMALL, env=env)
@@ -149,7 +157,7 @@ def _e900(tmp):
 
 
 CLI_ERRORS = {"E001": _e001, "E100": _e100, "E101": _e101, "E102": _e102, "E103": _e103, "E104": _e104,
-              "E105": _e105, "E200": _e200, "E300": _e300, "E301": _e301, "E501": _e501, "E900": _e900}
+              "E105": _e105, "E106": _e106, "E200": _e200, "E300": _e300, "E301": _e301, "E501": _e501, "E900": _e900}
 
 
 @pytest.mark.parametrize("code", sorted(CLI_ERRORS))
@@ -226,6 +234,11 @@ def _w104(tmp):
         }
         """))
     return _load_warnings(tmp / "ref.usda")
+
+
+def _w105(tmp):
+    (tmp / "tex.obj").write_text("mtllib /etc/cdrf-bake-absent.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    return _load_warnings(tmp / "tex.obj")
 
 
 def _w110(tmp):
@@ -306,7 +319,7 @@ def _w180(tmp):
     return F.fit(dataclasses.replace(ref, values=tuple(values))).warnings
 
 
-WARNING_TRIGGERS = {"W100": _w100, "W101": _w101, "W102": _w102, "W103": _w103, "W104": _w104, "W110": _w110,
+WARNING_TRIGGERS = {"W100": _w100, "W101": _w101, "W102": _w102, "W103": _w103, "W104": _w104, "W105": _w105, "W110": _w110,
                     "W120": _w120, "W130": _w130, "W140": _w140, "W150": _w150, "W160": _w160, "W170": _w170,
                     "W180": _w180}
 

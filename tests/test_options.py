@@ -98,7 +98,7 @@ SAME = {"sigma0": ("3mm", '"3mm"'), "units": ("cm", '"cm"'), "quality": ("draft"
         "lut_size": ("256x64", '"256x64"'), "lut_tolerance": ("0.004", "4e-3"),
         "domain": ("circle", '"circle"'), "formats": ("glb,usdc", '["glb", "usdc"]'),
         "preview_size": ("512x256", '"512x256"'), "light_dir": ("1,1,1", '"1,1,1"'), "view_dir": ("0,0,-1", '"0,0,-1"'),
-        "material": ("jade", '"jade"')}
+        "material": ("jade", '"jade"'), "scale": ("0.01", "1e-2"), "allow_refs": ("/tmp", '["/tmp"]')}
 
 
 @pytest.mark.parametrize("name", sorted(O.NAMES))

@@ -18,6 +18,8 @@ ERRORS = {
     "E103": "the input has NaN or infinite coordinates (exit 2)",
     "E104": "the input has no surface to bake: no faces, or nothing left after repair (exit 2)",
     "E105": "a config or batch manifest file is invalid: TOML syntax, unknown key, wrong type (exit 2)",
+    "E106": "the input refers to a file its geometry needs that is not read: absolute, outside its folder, "
+            "or a URI (allow a folder with --allow-refs) (exit 2)",
     "E200": "a tool or library the requested work needs is missing or broken (exit 3)",
     "E300": "an output cannot be written: permissions, disk full, bad path (exit 4)",
     "E301": "another cdrf-bake kept OUTDIR locked past --lock-timeout (exit 4)",
@@ -33,6 +35,7 @@ WARNINGS = {
     "W102": "input content skipped: lines, points, instancers, faces with fewer than 3 vertices",
     "W103": "input UVs dropped or not used",
     "W104": "a message of the mesh reader (trimesh, usd-core), passed on",
+    "W105": "an input's texture or material file not read: absolute, outside its folder, or a URI (--allow-refs)",
     "W110": "curvature: a scale fell back to a smaller neighbourhood on some vertices",
     "W120": "simplify: budget not reached, UVs dropped, or seam vertices locked",
     "W130": "unwrap: input UVs not kept, zero-area or overlapping charts, padding lowered, xatlas retried",
@@ -41,6 +44,7 @@ WARNINGS = {
     "W160": "material: one Gaussian fits the preset poorly",
     "W170": "--error-budget not met: the best rung is baked",
     "W180": "fit: spheres too small for the diffusion regime, curved-surface brightening, large RMS",
+    "W190": "sigma too small to see at this size: the result equals Lambert (check --units, --scale, --sigma0)",
 }
 
 

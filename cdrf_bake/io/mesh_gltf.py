@@ -1,7 +1,9 @@
 """glTF and GLB: the container checked here, the geometry read by trimesh.
 
 Before trimesh sees the file, its JSON (and GLB chunk structure) is parsed here so a broken,
-truncated or re-encoded container says so in one line; Draco-compressed primitives
+truncated or re-encoded container says so in one line, and its buffer and image URIs are judged
+(cdrf_bake.io.refs: only the input's own files, or those under ``--allow-refs``; a refused
+buffer is E106, a refused image W105, and trimesh reads through a resolver that refuses them too); Draco-compressed primitives
 (``KHR_draco_mesh_compression``) need DracoPy, which trimesh calls; triangle fans (mode 6), which
 trimesh skips, are relabelled and decoded by a trimesh primitive handler registered here; point
 and line primitives are skipped with a warning.  glTF is metres and +Y up by definition; trimesh
@@ -21,25 +23,31 @@ import numpy as np
 from cdrf_bake.core.errors import DependencyError, InputError, warning
 from cdrf_bake.io.mesh_raw import RawMesh, captured, first_line, library_errors
 from cdrf_bake.io.mesh_trimesh import flatten_scene
+from cdrf_bake.io.refs import gltf_refs
+from cdrf_bake.io.refs import resolver as checked_resolver
 
 _GL_TRIANGLES, _GL_TRIANGLE_STRIP, _GL_TRIANGLE_FAN = 4, 5, 6
 _FAN_EXTENSION = "CDRF_triangle_fan"  # private marker the fan decoder hooks into trimesh with
 _DRACO = "KHR_draco_mesh_compression"
 
 
-def read_gltf(path: Path, fmt: str, head: bytes) -> RawMesh:
-    """glTF/GLB (``fmt`` "gltf" or "glb") through trimesh, after checking the container and
-    decoders ourselves."""
+def read_gltf(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
+    """glTF/GLB (``fmt`` "gltf" or "glb") through trimesh, after checking the container, decoders
+    and the files it refers to ourselves (cdrf_bake.io.refs; ``allow``: LoadOptions.allow_refs)."""
     import trimesh
 
     data = path.read_bytes()
     tree, chunks = _gltf_json(path, fmt, data)
     with library_errors(path, fmt):  # a JSON tree of the wrong shape
         modes, draco = _gltf_primitives(tree)
+        refs = gltf_refs(path, tree, allow)
+    bad_buffer = next((r for r in refs if r.refused and r.kind == "buffer"), None)
+    if bad_buffer is not None:
+        raise bad_buffer.error(path)
     if draco:
         _require_draco(path, draco)
     notes: list[str] = []
-    resolver = trimesh.resolvers.FilePathResolver(str(path))
+    resolver = checked_resolver(path, allow)  # reads only what gltf_refs allowed
     with library_errors(path, fmt), captured(notes):
         if modes.get(_GL_TRIANGLE_FAN):
             _register_fan_decoder()
@@ -51,6 +59,7 @@ def read_gltf(path: Path, fmt: str, head: bytes) -> RawMesh:
     if undecoded:
         raise InputError(f"{path}: {undecoded[0]}", code="E102")
     raw = flatten_scene(path, scene)
+    raw.warnings += [r.warning(path) for r in refs if r.refused]
     raw.warnings += [warning("W104", f"trimesh: {n}") for n in notes]
     skipped = sum(c for m, c in modes.items() if m not in (_GL_TRIANGLES, _GL_TRIANGLE_STRIP, _GL_TRIANGLE_FAN))
     if skipped:

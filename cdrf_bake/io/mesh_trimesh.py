@@ -17,15 +17,23 @@ from cdrf_bake.core.errors import InputError, warning
 from cdrf_bake.io.mesh_raw import RawMesh, captured, library_errors, merge_uvs
 
 
-def read_trimesh(path: Path, fmt: str, head: bytes) -> RawMesh:
-    """An OBJ, PLY, STL or OFF file (``fmt``); ``head`` is its first bytes."""
+def read_trimesh(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
+    """An OBJ, PLY, STL or OFF file (``fmt``); ``head`` is its first bytes.  ``allow``: the
+    LoadOptions.allow_refs folders an OBJ's ``mtllib`` and ``map_*`` files may be in besides its own
+    (cdrf_bake.io.refs: a refused one is a W105 warning and is not read)."""
     import trimesh
 
+    from cdrf_bake.io.refs import obj_refs, resolver
+
     notes: list[str] = []
-    kwargs = {"skip_materials": True} if fmt == "obj" else {}
+    kwargs, refused = {}, []
+    if fmt == "obj":
+        refused = [r for r in obj_refs(path, allow) if r.refused]  # judged before trimesh follows them
+        kwargs = {"skip_materials": True, "resolver": resolver(path, allow)}
     with library_errors(path, fmt), captured(notes):
         scene = trimesh.load_scene(str(path), file_type=fmt, process=False, **kwargs)
     raw = flatten_scene(path, scene)
+    raw.warnings += [r.warning(path) for r in refused]
     raw.warnings += [warning("W104", f"trimesh: {n}") for n in notes]
     raw.file_vertices, raw.file_faces, raw.polygons_triangulated = _file_counts(path, fmt, head, len(raw.faces))
     raw.nodes = 0

@@ -7,7 +7,9 @@ being killed for memory; native diagnostics on stderr become warnings.  Every vi
 UsdGeom.Mesh (instance proxies included; proxy and guide purposes skipped) is taken with its world
 transform; polygons are fan-triangulated; ``orientation = leftHanded`` is honoured; UVs come from
 ``primvars:st`` (or the first texCoord2f primvar), faceVarying or vertex.  Lengths are in stage
-units, with ``metersPerUnit`` returned for the conversion to metres.
+units, with ``metersPerUnit`` returned for the conversion to metres.  Before the stage is opened its
+sublayers, references, payloads and asset paths are judged (cdrf_bake.io.refs): a layer outside
+the input's folder (and the ``--allow-refs`` folders) is E106, such an asset path W105.
 """
 
 from __future__ import annotations
@@ -22,15 +24,16 @@ from cdrf_bake.core.errors import DependencyError, InputError, warning
 from cdrf_bake.io.mesh_raw import RawMesh, library_errors, merge_uvs, unique
 
 
-def read_usd(path: Path, fmt: str, head: bytes) -> RawMesh:
+def read_usd(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
     """USD in an isolated worker: a corrupt file can crash usd-core or ask it for terabytes,
-    and the address-space cap that turns the latter into an error must not bind the parent."""
+    and the address-space cap that turns the latter into an error must not bind the parent.
+    ``allow``: the LoadOptions.allow_refs folders its layers and assets may be in besides its own."""
     from cdrf_bake.core.isolate import run_isolated
 
-    return run_isolated(_read_usd_here, path, stage="load", library="usd-core")
+    return run_isolated(_read_usd_here, path, tuple(map(str, allow)), stage="load", library="usd-core")
 
 
-def _read_usd_here(path: Path) -> RawMesh:
+def _read_usd_here(path: Path, allow: tuple = ()) -> RawMesh:
     try:
         from pxr import Usd, UsdGeom
     except ImportError:
@@ -38,6 +41,7 @@ def _read_usd_here(path: Path) -> RawMesh:
     native: list[str] = []
     budget = _usd_memory_budget(path)
     with library_errors(path, "usd"), _native_stderr(native), _address_space_limit(budget):
+        refused = _refused_refs(path, allow)  # before the stage composes (and so reads) them
         stage = Usd.Stage.Open(str(path))
         if stage is None:
             raise InputError(f"{path}: USD could not open the stage", code="E102")
@@ -58,6 +62,7 @@ def _read_usd_here(path: Path) -> RawMesh:
         metres = float(UsdGeom.GetStageMetersPerUnit(stage))
         authored = UsdGeom.StageHasAuthoredMetersPerUnit(stage)
         up_axis = str(UsdGeom.GetStageUpAxis(stage))
+    warns += [r.warning(path) for r in refused]
     warns += [warning("W104", f"usd: {line}") for line in native]
     if not authored:
         warns.append(warning("W101", f"metersPerUnit is not authored: using the USD fallback {metres:g}"))
@@ -75,6 +80,20 @@ def _read_usd_here(path: Path) -> RawMesh:
         file_vertices=sum(len(p[0]) for p in parts), file_faces=sum(p[3] for p in parts),
         polygons_triangulated=sum(p[4] for p in parts), primitives=len(parts), nodes=nodes,
         up_axis=up_axis, warnings=warns)
+
+
+def _refused_refs(path: Path, allow) -> list:
+    """The refused asset paths (textures, ...) of the stage, for a W105 each; InputError (E106) for a
+    refused sublayer, reference or payload: that is geometry, and usd-core would compose it."""
+    from cdrf_bake.io.refs import usd_refs
+
+    if path.suffix.lower() == ".usdz":
+        return []
+    refused = [r for r in usd_refs(path, allow) if r.refused]
+    layer = next((r for r in refused if r.kind == "USD layer"), None)
+    if layer is not None:
+        raise layer.error(path)
+    return refused
 
 
 def _usd_memory_budget(path: Path) -> int:

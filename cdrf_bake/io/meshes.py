@@ -65,13 +65,25 @@ class LoadOptions:
     units: length unit of formats that carry none (OBJ, PLY, STL, OFF): m, cm,
         mm or in. glTF is metres by definition and USD states metersPerUnit, so
         for those this is ignored (with a warning if it is not "m").
+    scale: factor on the coordinates after the unit conversion, every format (a
+        mis-scaled glTF or USD is fixed with it); positive and finite, default 1.
+    allow_refs: folders (absolute, resolved) whose files the input may refer to
+        besides its own folder's (cdrf_bake.io.refs; ``--allow-refs``).
     """
 
     units: str = DEFAULT_LOAD_UNITS
+    scale: float = 1.0
+    allow_refs: tuple[str, ...] = ()
 
     def validate(self) -> "LoadOptions":
         if self.units not in LOAD_UNITS:
             raise InputError(f"--units must be one of {', '.join(LOAD_UNITS)} (got {self.units!r})")
+        if isinstance(self.scale, bool) or not isinstance(self.scale, (int, float)) \
+                or not (np.isfinite(self.scale) and self.scale > 0):
+            raise InputError(f"--scale must be a positive finite number (got {self.scale!r})")
+        for d in self.allow_refs:
+            if not Path(d).is_dir():
+                raise InputError(f"--allow-refs {d}: no such folder")
         return self
 
 
@@ -81,7 +93,8 @@ class LoadInfo:
 
     format: obj, ply, stl, off, gltf, glb or usd.
     source_units: the unit the file's numbers were taken to be in ("mm", "m",
-        "metersPerUnit=0.01", ...); unit_scale: the factor applied to reach metres.
+        "metersPerUnit=0.01", ...); unit_scale: the factor applied to reach metres
+        (the coordinates are multiplied by it and by ``scale``, LoadOptions.scale).
     file_vertices / file_faces: counts as stored in the file (polygons, before
         triangulation; vertex rows before any seam split), None where the reader
         does not tell.
@@ -102,6 +115,7 @@ class LoadInfo:
     file_vertices: int | None = None
     file_faces: int | None = None
     polygons_triangulated: int | None = None
+    scale: float = 1.0
     primitives: int = 1
     nodes: int = 0
     has_uv: bool = False
@@ -143,22 +157,23 @@ def load(path, opts: LoadOptions = LoadOptions()) -> LoadResult:
     fmt = _format_of(path)
     head, size = _probe(path)
     _check_signature(path, fmt, head, size)
-    raw = _READERS[fmt](path, fmt, head)
+    raw = _READERS[fmt](path, fmt, head, allow=opts.allow_refs)
     if raw.metres_per_unit is None:
         scale, units = LENGTH_UNITS[opts.units], opts.units
     else:
         scale, units = raw.metres_per_unit, raw.source_units
         if opts.units != "m":
-            raw.warnings.append(warning("W101", f"--units {opts.units} ignored: {fmt} states its own units ({units})"))
+            raw.warnings.append(warning("W101", f"--units {opts.units} ignored: {fmt} states its own units ({units})"
+                                        + "; --scale F multiplies any format's coordinates"))
     mesh = _validated(path, raw)
-    if scale != 1.0:
-        mesh = Mesh(mesh.vertices * scale, mesh.faces, mesh.corner_uv)
+    if scale * opts.scale != 1.0:
+        mesh = Mesh(mesh.vertices * (scale * float(opts.scale)), mesh.faces, mesh.corner_uv)
     warns = list(raw.warnings)
-    if raw.metres_per_unit is None:
+    if raw.metres_per_unit is None and opts.scale == 1.0:  # --scale given: the user has looked
         warns += _unit_warnings(float(np.ptp(mesh.bounds, axis=0).max()), opts.units)
     lo, hi = mesh.bounds
     info = LoadInfo(
-        path=str(path), format=fmt, source_units=units, unit_scale=float(scale),
+        path=str(path), format=fmt, source_units=units, unit_scale=float(scale), scale=float(opts.scale),
         vertices=len(mesh.vertices), faces=len(mesh.faces),
         file_vertices=raw.file_vertices, file_faces=raw.file_faces,
         polygons_triangulated=raw.polygons_triangulated, primitives=raw.primitives,

@@ -1,7 +1,7 @@
 """Content-hash keys and the per-user cache of stage results.
 
-A stage's key is the sha256 of what its result depends on: the input's bytes (and, for a
-.gltf, the buffers and images it names), the stage's resolved options and its upstream's,
+A stage's key is the sha256 of what its result depends on: the input's bytes (and the files
+it refers to that may be read: an OBJ's .mtl and maps, a glTF's buffers and images, USD layers), the stage's resolved options and its upstream's,
 the source of cdrf_bake itself and the versions of the libraries that compute it.  Keys are
 taken from the resolved option dataclasses (``repr``), never from the command line's text, so
 "4mm" and "0.4cm" share a key.  The same key always means the same result bytes: the stages
@@ -18,7 +18,6 @@ curvature takes 5 s and its unwrap 12.5 s.
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import pickle
 from pathlib import Path
@@ -63,43 +62,32 @@ def key(*parts) -> str:
     return hashlib.sha256(repr(parts).encode("utf-8")).hexdigest()
 
 
-def input_fingerprint(path: Path) -> str:
-    """sha256 of the input's bytes and of every file it refers to (``input_dependencies``)."""
+def input_fingerprint(path: Path, allow=()) -> str:
+    """sha256 of the input's bytes and of every file it may refer to (cdrf_bake.io.refs: its own
+    folder's and the ``allow`` folders'; a refused reference is never read, so never hashed): a
+    missing one counts as missing, so its appearing misses the cache."""
     from cdrf_bake.core.files import sha256
+    from cdrf_bake.io.refs import references
 
     h = hashlib.sha256(sha256(path).encode())
-    for dep in input_dependencies(path):
-        h.update(str(dep).encode() + b"\0" + (sha256(dep).encode() if dep.is_file() else b"missing"))
+    for ref in references(path, allow):
+        if ref.refused or ref.path is None:
+            continue
+        h.update(str(ref.path).encode() + b"\0" + (sha256(ref.path).encode() if ref.path.is_file() else b"missing"))
     return h.hexdigest()
 
 
-def input_dependencies(path: Path) -> list[Path]:
-    """The files an input mesh refers to: a .gltf's buffers and images, a USD layer's sublayers,
-    references and payloads (as usd-core resolves them).  The depfile lists them too."""
-    suffix = path.suffix.lower()
-    if suffix in (".usd", ".usda", ".usdc"):
-        return _usd_dependencies(path)
-    if suffix != ".gltf":
-        return []
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-        uris = [b.get("uri") for b in doc.get("buffers", []) + doc.get("images", [])]
-    except (OSError, ValueError, AttributeError, TypeError):
-        return []  # the loader reports what is wrong with it
-    return [path.parent / u for u in uris if isinstance(u, str) and not u.startswith("data:")]
+def input_dependencies(path: Path, allow=()) -> list[Path]:
+    """The files an input mesh refers to that may be read and are there (cdrf_bake.io.refs): an OBJ's
+    .mtl files and their maps, a .gltf's (or .glb's) buffer and image files, a USD layer's sublayers,
+    references, payloads and asset paths.  The depfile lists them."""
+    from cdrf_bake.io.refs import references
 
-
-def _usd_dependencies(path: Path) -> list[Path]:
-    """Every file a USD layer pulls in besides itself; on any failure, every file beside it (a
-    conservative stand-in: a change there misses the cache, never hits it wrongly)."""
-    try:
-        from pxr import UsdUtils
-
-        layers, assets, unresolved = UsdUtils.ComputeAllDependencies(str(path))
-        found = {Path(x.realPath) for x in layers if x.realPath} | {Path(a) for a in assets}
-        return sorted(p for p in found if p.resolve() != path.resolve()) + [Path(str(u)) for u in unresolved]
-    except Exception:  # noqa: BLE001 - usd-core missing or the layer unreadable (the loader will say)
-        return sorted(p for p in path.parent.iterdir() if p.is_file() and p != path)
+    seen: dict[Path, None] = {}
+    for ref in references(path, allow):
+        if ref.readable:
+            seen.setdefault(ref.path)
+    return list(seen)
 
 
 def default_folder() -> Path:

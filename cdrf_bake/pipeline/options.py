@@ -16,6 +16,7 @@ resolved options (cdrf_bake.pipeline.plan).  Precedence: flag over TOML over the
 
 from __future__ import annotations
 
+import argparse
 import difflib
 import os
 from dataclasses import dataclass, field, make_dataclass, replace
@@ -56,7 +57,8 @@ class Option:
     unit: the unit of a number or length ("" for none); range: (lo, hi) of an int (None: open).
     choices: the allowed values of a str; stage: the stage that reads it.
     quality: a ``--quality`` preset sets it.  text_numbers: a TOML number means its text;
-    lists: a TOML list means its comma-joined text.  flag: argparse extras (e.g. --no-preview).
+    lists: a TOML list means its text joined by ``separator`` (a comma; os.pathsep for folders).
+    flag: argparse extras (e.g. --no-preview).
     """
 
     name: str
@@ -72,6 +74,7 @@ class Option:
     text_numbers: bool = False
     lists: bool = False
     flag: dict = field(default_factory=dict)
+    separator: str = ","
 
     @property
     def flag_name(self) -> str:
@@ -86,6 +89,14 @@ class Option:
 
 def _size(w, h) -> str:
     return f"{w}x{h}"
+
+
+class AppendFolder(argparse.Action):
+    """A repeatable flag whose values are joined by os.pathsep (as in PATH): one text, like its TOML list."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        old = getattr(namespace, self.dest, None)
+        setattr(namespace, self.dest, values if old is None else old + os.pathsep + values)
 
 
 _L, _B, _U = LutOptions(), BakeOptions(), UnwrapOptions()
@@ -144,6 +155,12 @@ OPTIONS: tuple[Option, ...] = (
     Option("view_dir", str, "preview camera direction X,Y,Z (where it looks)", "preview"),
     Option("units", str, "unit of OBJ/PLY/STL/OFF numbers (default {default})", "load",
            default=LoadOptions().units, choices=LOAD_UNITS),
+    Option("scale", str, "multiply the input's coordinates by F after its unit conversion, any format "
+           "(fixes a mis-scaled glTF or USD; default {default})", "load", default=repr(LoadOptions().scale),
+           text_numbers=True, flag={"metavar": "F"}),
+    Option("allow_refs", str, "a folder whose files the input may refer to (textures, .mtl, buffers, USD layers) "
+           "besides its own folder's; repeatable (default: only the input's folder)", "load", lists=True,
+           separator=os.pathsep, flag={"action": AppendFolder, "metavar": "DIR"}),
 )
 BY_NAME = {o.name: o for o in OPTIONS}
 NAMES = tuple(BY_NAME)
@@ -205,7 +222,7 @@ def from_mapping(data: dict, where: str, also: tuple[str, ...] = ()) -> dict:
     for k, v in data.items():
         o = BY_NAME[k]
         if isinstance(v, list) and o.lists:
-            v = data[k] = ",".join(str(x) for x in v)
+            v = data[k] = o.separator.join(str(x) for x in v)
         if o.text_numbers and isinstance(v, (int, float)) and not isinstance(v, bool):
             v = data[k] = repr(v)  # a number in TOML means the same as the flag's text
         ok = {int: isinstance(v, int) and not isinstance(v, bool), bool: isinstance(v, bool),

@@ -187,6 +187,15 @@ def _positive(text, flag: str) -> float | None:
     return value
 
 
+def _folders(text) -> tuple[str, ...]:
+    """The ``--allow-refs`` folders (os.pathsep-joined text) as absolute, resolved paths (sorted: a key)."""
+    import os
+    from pathlib import Path
+
+    parts = [p.strip() for p in str(text or "").split(os.pathsep) if p.strip()]
+    return tuple(sorted({str(Path(os.path.abspath(os.path.expanduser(p))).resolve()) for p in parts}))
+
+
 def resolve(cfg: BakeConfig) -> Plan:
     """Validate ``cfg`` and build every stage's options (InputError naming the flag)."""
     from cdrf_bake.geometry.bake import BakeOptions
@@ -222,7 +231,8 @@ def resolve(cfg: BakeConfig) -> Plan:
     return Plan(
         config=cfg_q, material=material, sigma0_m=tuple(sigma0), scales_m=scales, channel_scale=channel_scale,
         formats=_formats(cfg_q.formats), cage_m=_cage_option(cfg_q.cage),
-        load=LoadOptions(units=cfg_q.units).validate(),
+        load=LoadOptions(units=cfg_q.units, scale=_positive(cfg_q.scale, "--scale") or 1.0,
+                         allow_refs=_folders(cfg_q.allow_refs)).validate(),
         simplify=SimplifyOptions(simplifier=simplifier, target_faces=cfg_q.target_faces,
                                  keep_uv=cfg_q.uv == "keep").validate(),
         curvature=CurvatureOptions(scales=scales).validate(),

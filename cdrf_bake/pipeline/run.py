@@ -112,7 +112,7 @@ def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Pla
     given = Path(outdir)
     outdir = check_outdir(given)
     run = _Run(on_event, progress)
-    st = Stages(input_path, cache=cache)
+    st = Stages(input_path, cache=cache, allow_refs=plan.load.allow_refs)
 
     def waiting(holder: str) -> None:
         run.on_event({"event": "waiting", "holder": holder})
@@ -124,7 +124,7 @@ def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Pla
         old = previous if cache is not None else None  # no cache: compute and write everything
         if old is not None and old.get("cache", {}).get("run") == run_key and _intact(outdir, old):
             if depfile is not None:
-                _depfile(depfile, given, old, input_path, extra_deps)
+                _depfile(depfile, given, old, input_path, extra_deps, plan.load.allow_refs)
             run.on_event({"event": "up_to_date", "output": str(outdir)})
             return {**old, "up_to_date": True}
         stage_dir = od.new_stage(outdir)
@@ -142,7 +142,7 @@ def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Pla
         finally:
             shutil.rmtree(stage_dir, ignore_errors=True)
         if depfile is not None:
-            _depfile(depfile, given, manifest, input_path, extra_deps)
+            _depfile(depfile, given, manifest, input_path, extra_deps, plan.load.allow_refs)
     return manifest
 
 
@@ -215,11 +215,13 @@ class _Reuse:
         return rec
 
 
-def _depfile(path, outdir: Path, manifest: dict, input_path: Path, extra_deps) -> None:
+def _depfile(path, outdir: Path, manifest: dict, input_path: Path, extra_deps, allow=()) -> None:
+    """Every output depends on the input, the files it refers to that may be read (``allow``:
+    LoadOptions.allow_refs; cdrf_bake.pipeline.cache.input_dependencies) and ``extra_deps``."""
     from cdrf_bake.pipeline.cache import input_dependencies
 
     targets = [outdir / o["file"] for o in manifest["outputs"].values()] + [outdir / "manifest.json"]
-    write_depfile(path, sorted(targets), [input_path, *input_dependencies(input_path), *map(Path, extra_deps)])
+    write_depfile(path, sorted(targets), [input_path, *input_dependencies(input_path, allow), *map(Path, extra_deps)])
 
 
 def write_depfile(path, targets: list[Path], deps: list[Path]) -> None:

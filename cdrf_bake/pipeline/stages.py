@@ -53,8 +53,9 @@ class Stages:
     unwrap at one size, ...).  ``seconds[key]`` holds the time of the call that computed it.
     """
 
-    def __init__(self, input_path, cache=None):
+    def __init__(self, input_path, cache=None, allow_refs=()):
         self.input_path = Path(input_path)
+        self.allow_refs = tuple(allow_refs)  # LoadOptions.allow_refs: the referred files outside its folder it may hash
         self._memo: dict = {}
         self.seconds: dict = {}
         self._inner: list[float] = []  # seconds spent in upstream stages computed inside the running one
@@ -71,7 +72,7 @@ class Stages:
         if self._root is None:
             from cdrf_bake.pipeline.cache import environment, input_fingerprint
 
-            self._root = (environment(), input_fingerprint(self.input_path))
+            self._root = (environment(), input_fingerprint(self.input_path, self.allow_refs))
         return self._root
 
     def disk_key(self, key) -> str:
