@@ -319,9 +319,18 @@ def _w180(tmp):
     return F.fit(dataclasses.replace(ref, values=tuple(values))).warnings
 
 
+def _w190(tmp):
+    from types import SimpleNamespace
+
+    from cdrf_bake.pipeline.run import faint_warnings, visibility
+
+    info = SimpleNamespace(bbox_min=[-0.5] * 3, bbox_max=[0.5] * 3)
+    return faint_warnings(visibility(np.full(100, 0.004), "line"), info)  # 2 mm on a 0.5 m sphere
+
+
 WARNING_TRIGGERS = {"W100": _w100, "W101": _w101, "W102": _w102, "W103": _w103, "W104": _w104, "W105": _w105, "W110": _w110,
                     "W120": _w120, "W130": _w130, "W140": _w140, "W150": _w150, "W160": _w160, "W170": _w170,
-                    "W180": _w180}
+                    "W180": _w180, "W190": _w190}
 
 
 def test_every_warning_code_has_a_trigger():

@@ -59,7 +59,7 @@ def test_gltf_images_outside_the_folder_are_refused_and_named(folders):
     path = _gltf(inp, images=uris)
     r = load(path)
     warned = _w105(r.info.warnings)
-    assert len(warned) == 5 and all(w.startswith("ball.gltf: image '") for w in warned), warned
+    assert len(warned) == 5 and all(w.startswith("image '") for w in warned), warned
     for uri in uris[:5]:
         assert sum(f"'{uri}'" in w for w in warned) == 1, uri
     assert "pass --allow-refs DIR" in warned[0] and "--allow-refs" not in warned[2]  # no folder lets https: in
@@ -165,7 +165,7 @@ def test_usd_reference_outside_the_folder(folders, tmp_path):
     allow = (str(other.resolve()),)
     r = load(inp / "root.usda", LoadOptions(allow_refs=allow))
     assert len(r.mesh.faces) == 1
-    assert _w105(r.info.warnings) == ["root.usda: USD asset '/etc/passwd' not read: an absolute path; "
+    assert _w105(r.info.warnings) == ["USD asset '/etc/passwd' not read: an absolute path; "
                                       "pass --allow-refs DIR to allow a folder"]
     assert input_dependencies(inp / "root.usda", allow) == [other.resolve() / "part.usda"]
 

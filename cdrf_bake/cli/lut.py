@@ -1,4 +1,5 @@
-"""``cdrf-bake lut``: bake the CDRF lookup table as OpenEXR, or measure its size/storage/error trade-off."""
+"""``cdrf-bake lut``: bake the CDRF lookup table as OpenEXR or 16-bit PNG (by the extension of -o), or measure
+its size/storage/error trade-off."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ def _arguments(q) -> None:
     from cdrf_bake.model.lut import LutOptions
 
     d = LutOptions()
-    q.add_argument("-o", "--output", help="output .exr")
+    q.add_argument("-o", "--output", help="output .exr (half/float, cdrf:* attributes) or .png (16-bit linear)")
     q.add_argument("--size", default=f"{d.width}x{d.height}", help="WxH texels (default %(default)s)")
     q.add_argument("--sigma-max", type=float, default=d.sigma_max, help="top of the sigma axis, radians (default %(default)s)")
     q.add_argument("--domain", choices=("line", "circle"), default=d.domain, help="blur domain (default %(default)s)")
@@ -34,7 +35,7 @@ def _arguments(q) -> None:
 
 
 def run(args) -> int:
-    from cdrf_bake.io.lutfile import write_lut
+    from cdrf_bake.io.lutfile import lut_format, write_lut
     from cdrf_bake.model import lut as L
 
     opts = _lut_options(args)
@@ -42,7 +43,8 @@ def run(args) -> int:
     if args.report:
         return _lut_report(args, opts, profile, kappa_max)
     if not args.output:
-        raise InputError("lut needs -o FILE.exr (or --report DIR)")
+        raise InputError("lut needs -o FILE.exr or FILE.png (or --report DIR)")
+    lut_format(args.output)  # refuse an unknown extension before the work
     table = L.bake_generic(opts) if profile is None else L.bake_material(profile, kappa_max, opts)
     write_lut(args.output, table)
     s = table.stats
@@ -52,7 +54,9 @@ def run(args) -> int:
                "max_error": s["max_error"], "rms_error": s["rms_error"]}
     if "tolerance" in s:
         payload["tolerance"] = s["tolerance"]
-    text = (f"wrote {args.output}: {table.width}x{table.height} {'/'.join(table.channels)} {table.precision}, "
+    storage = table.precision if lut_format(args.output) == "exr" else "16-bit PNG"
+    payload["format"] = lut_format(args.output)
+    text = (f"wrote {args.output}: {table.width}x{table.height} {'/'.join(table.channels)} {storage}, "
             f"{table.v_axis} in [0, {table.v_max:.6g}] {'rad' if table.v_axis == 'sigma' else '1/m'}, "
             f"domain {table.domain}; bilinear max error {s['max_error']:.3g}, RMS {s['rms_error']:.3g}"
             + (f" (smallest size within --tolerance {s['tolerance']:g})" if "tolerance" in s else ""))

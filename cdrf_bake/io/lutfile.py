@@ -1,6 +1,17 @@
-"""The LUT as an OpenEXR file: the table's channels and the cdrf:* attributes (cdrf_bake.model.lut)."""
+"""The LUT as a file: OpenEXR (the table's channels and the cdrf:* attributes, cdrf_bake.model.lut) or a
+16-bit PNG for engines without an EXR loader; the file's extension says which (anything else is refused).
+
+PNG layout: 16-bit RGBA, linear (no gamma: the values are data); R, G, B = the table's channels (a
+one-channel ``Y`` table is written to all three), A = 65535; value = png / 65535 * ``cdrf:png_scale``
+(1 unless the table exceeds 1); rows as in the EXR (row 0, the first scanline, holds v = 0); the
+cdrf:* attributes in ``tEXt`` chunks (JSON values), plus ``cdrf:encoding`` = ``linear``.  The
+quantisation step is png_scale / 65535 (1.5e-5 for a [0, 1] table).
+"""
 
 from __future__ import annotations
+
+import json
+from pathlib import Path
 
 import numpy as np
 
@@ -9,12 +20,47 @@ from cdrf_bake.model.cdrf import Profile
 from cdrf_bake.model.lut import Lut
 
 
+FORMATS = {".exr": "OpenEXR, half or float, with the cdrf:* attributes", ".png": "16-bit linear PNG"}
+
+
+def lut_format(path) -> str:
+    """"exr" or "png" from ``path``'s extension; InputError naming the ones known."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in FORMATS:
+        known = " or ".join(f"{k} ({v})" for k, v in FORMATS.items())
+        raise InputError(f"{path}: a LUT file must end in {known}; got {repr(suffix) if suffix else 'no extension'}")
+    return suffix[1:]
+
+
 def write_lut(path, lut: Lut) -> None:
-    """Write the table as a ZIP-compressed EXR with the cdrf:* attributes."""
+    """Write the table in the format of ``path``'s extension: a ZIP-compressed EXR with the cdrf:*
+    attributes (.exr) or a 16-bit linear PNG (.png, module docstring); InputError for any other."""
+    if lut_format(path) == "png":
+        from cdrf_bake.core.files import write_bytes
+
+        write_bytes(path, encode_lut_png(lut))
+        return
     from cdrf_bake.io.exr import write_exr
 
     channels = {name: lut.table[:, :, c] for c, name in enumerate(lut.channels)}
     write_exr(path, channels, lut.attributes(), lut.precision)
+
+
+def encode_lut_png(lut: Lut) -> bytes:
+    """The 16-bit RGBA PNG bytes of a LUT (module docstring)."""
+    from cdrf_bake.io.textures import encode_png16
+
+    table = np.asarray(lut.table, np.float64)
+    rgb = np.repeat(table, 3, axis=2) if table.shape[2] == 1 else table[:, :, :3]
+    top = float(rgb.max()) if rgb.size else 1.0
+    scale = 1.0 if top <= 1.0 else top
+    rgba = np.full(rgb.shape[:2] + (4,), 65535, np.uint16)
+    rgba[..., :3] = np.round(np.clip(rgb / scale, 0.0, 1.0) * 65535.0).astype(np.uint16)
+    text = {k: json.dumps(v) for k, v in lut.attributes().items()}
+    text.update({"cdrf:png_scale": json.dumps(scale), "cdrf:encoding": '"linear"',
+                 "cdrf:channels": json.dumps("R=G=B=Y A=1" if table.shape[2] == 1 else "R G B A=1"),
+                 "cdrf:decode": '"value = png / 65535 * cdrf:png_scale"'})
+    return encode_png16(rgba, text)
 
 
 def read_lut(path) -> Lut:

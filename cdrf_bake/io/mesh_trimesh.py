@@ -33,7 +33,7 @@ def read_trimesh(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
     with library_errors(path, fmt), captured(notes):
         scene = trimesh.load_scene(str(path), file_type=fmt, process=False, **kwargs)
     raw = flatten_scene(path, scene)
-    raw.warnings += [r.warning(path) for r in refused]
+    raw.warnings += [r.warning() for r in refused]
     raw.warnings += [warning("W104", f"trimesh: {n}") for n in notes]
     raw.file_vertices, raw.file_faces, raw.polygons_triangulated = _file_counts(path, fmt, head, len(raw.faces))
     raw.nodes = 0

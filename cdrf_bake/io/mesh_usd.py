@@ -62,7 +62,7 @@ def _read_usd_here(path: Path, allow: tuple = ()) -> RawMesh:
         metres = float(UsdGeom.GetStageMetersPerUnit(stage))
         authored = UsdGeom.StageHasAuthoredMetersPerUnit(stage)
         up_axis = str(UsdGeom.GetStageUpAxis(stage))
-    warns += [r.warning(path) for r in refused]
+    warns += [r.warning() for r in refused]
     warns += [warning("W104", f"usd: {line}") for line in native]
     if not authored:
         warns.append(warning("W101", f"metersPerUnit is not authored: using the USD fallback {metres:g}"))

@@ -45,10 +45,10 @@ class Ref:
     def _hint(self) -> str:
         return "" if "are never read" in self.refused else "; pass --allow-refs DIR to allow a folder"
 
-    def warning(self, input_path):
-        """The W105 warning of a refused texture or material file."""
-        return warning("W105", f"{Path(input_path).name}: {self.kind} {self.name!r} not read: {self.refused}"
-                       + self._hint())
+    def warning(self):
+        """The W105 warning of a refused texture or material file (without the input's name: a load
+        result is cached by content, and a copy elsewhere shares it)."""
+        return warning("W105", f"{self.kind} {self.name!r} not read: {self.refused}" + self._hint())
 
     def error(self, input_path) -> InputError:
         """The E106 error of a refused file the geometry needs."""

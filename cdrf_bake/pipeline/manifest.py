@@ -1,5 +1,10 @@
 """The manifest of a bake (OUTDIR/manifest.json): building it, and its summary as ``bake`` prints it.
 
+It opens with ``use``: what a client needs and nothing else -- the file an engine loads, the
+others, the shader snippets, the curvature texture and the LUT, and the asset's own vertex and
+face counts (split where UVs or normals have seams; ``stats.simplify`` keeps the welded counts as
+``welded_vertices_*``).  ``manifest_json`` writes it first, the rest sorted.
+
 ``options`` records the options as baked: the frozen plan (cdrf_bake.pipeline.plan) with
 what the stages learned -- the curvature scales baked (merged into the finest where the mesh
 cannot resolve them; ``requested_channel_scale`` keeps the plan's) and, with
@@ -30,6 +35,7 @@ def build_manifest(input_path: Path, options: dict, outputs: dict[str, tuple[str
     from cdrf_bake.core.files import sha256
 
     return {
+        "use": use_block({role: name for role, (name, _) in outputs.items()}, run.stats),
         "tool": "cdrf-bake", "version": __version__,
         "input": {"path": str(input_path), "sha256": sha256(input_path)},
         "options": options,
@@ -40,6 +46,50 @@ def build_manifest(input_path: Path, options: dict, outputs: dict[str, tuple[str
         "warnings": [{"code": code_of(w), "message": str(w)} for w in run.warnings],
         "cache": {"run": run_key, "files": files},
     }
+
+
+ASSET_ROLES = ("glb", "gltf", "usd", "usdc", "usdz")  # the first written is the one an engine loads
+
+
+def use_block(outputs: dict[str, str], stats: dict) -> dict:
+    """The manifest's ``use``: the outputs a client reads, by what it does with them (file names in OUTDIR)."""
+    assets = [outputs[r] for r in ASSET_ROLES if r in outputs]
+    use: dict = {}
+    if assets:
+        use["load"] = assets[0]
+        use["assets"] = assets
+        use["how"] = ("load the asset; its material's extras.cdrf holds the CDRF parameters and its "
+                      "KHR_materials_volume thicknessTexture is the curvature texture (docs/asset-schema.md); "
+                      "shade with the snippet, reading that texture and the LUT")
+    shaders = {r: outputs[r] for r in ("glsl", "hlsl") if r in outputs}
+    if shaders:
+        use["shader"] = shaders
+    for key, role in (("curvature_texture", "curvature_png"), ("curvature_exr", "curvature_exr"), ("lut", "lut"),
+                      ("preview", "preview")):
+        if role in outputs:
+            use[key] = outputs[role]
+    asset = stats.get("export") or {}
+    if "vertices" in asset:
+        use["vertices"], use["faces"] = asset["vertices"], asset["faces"]
+    return use
+
+
+def manifest_json(manifest: dict) -> str:
+    """The manifest as OUTDIR/manifest.json holds it: ``use`` first (what a reader wants first) in its own
+    order (use_block's: the file to load first), then every other key sorted, nested keys sorted (the
+    same manifest, the same bytes)."""
+    import json
+
+    def ordered(v):
+        if isinstance(v, dict):
+            return {k: ordered(v[k]) for k in sorted(v)}
+        if isinstance(v, list):
+            return [ordered(x) for x in v]
+        return v
+
+    top = {"use": manifest["use"]} if "use" in manifest else {}
+    top.update({k: ordered(manifest[k]) for k in sorted(manifest) if k != "use"})
+    return json.dumps(top, indent=2) + "\n"
 
 
 def done_event(manifest: dict, output) -> dict:

@@ -134,8 +134,9 @@ def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Pla
             manifest = build_manifest(input_path, record, {role: (name, sha256(stage_dir / name))
                                                            for role, name in outputs.items()}, run, run_key, files)
             from cdrf_bake.core.files import write_text
+            from cdrf_bake.pipeline.manifest import manifest_json
 
-            write_text(stage_dir / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+            write_text(stage_dir / "manifest.json", manifest_json(manifest))
             od.carry_over(outdir, stage_dir, _ours(previous))
             od.sync(stage_dir)
             od.swap_in(stage_dir, outdir)
@@ -253,7 +254,9 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
     with run.stage("load", st):  # load and repair
         loaded, repaired = st.load(plan)
         run.warn(loaded.info.warnings)
-        run.stats["load"] = {"info": loaded.info.as_dict(), "repair": repaired.report.as_dict()}
+        # the load result is cached by content: the path is this run's input, not the one that filled the cache
+        run.stats["load"] = {"info": {**loaded.info.as_dict(), "path": str(input_path)},
+                             "repair": repaired.report.as_dict()}
 
     with run.stage("curvature", st):  # on the full-resolution source
         curv, _ = st.curvature(plan, _sub(run, "curvature"))
@@ -265,7 +268,7 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
     with run.stage("simplify", st):
         simp = st.simplify(plan)
         run.warn(simp.stats.warnings)
-        run.stats["simplify"] = simp.stats.as_dict()
+        run.stats["simplify"] = _welded_named(simp.stats.as_dict())
 
     tuned = plan  # the stage options from here on: the plan's, or those the budget search chose
     if plan.error_budget is not None:
@@ -286,6 +289,8 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
         baked, geometry = st.bake(tuned, _sub(run, "bake"))
         run.warn(baked.stats.warnings)
         run.stats["bake"] = baked.stats.as_dict()
+        run.stats["visibility"] = visibility(st.texel_sigma(tuned), tuned.lut.domain)
+        run.warn(faint_warnings(run.stats["visibility"], loaded.info))
 
     lut = None
     if "lut" in todo:
@@ -323,6 +328,7 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
             def export():
                 nonlocal asset
                 written, asset = _export(input_path, out, tuned, layout, baked, geometry, lut, loaded.info, run)
+                run.stats["export"] = {"vertices": int(len(asset.positions)), "faces": int(len(asset.faces))}
                 return written
             file_stage("export", export)
 
@@ -338,6 +344,49 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
                 return _preview(out, tuned, a, baked.image, lut, run)
             file_stage("preview", preview)
     return outputs, options_record(tuned, layout), files
+
+
+#: the largest change CDRF may make to the shading and still equal Lambert on an 8-bit display
+FAINT = 2.0 / 255.0
+
+
+def lambert_difference(sigma: float, domain: str = "line") -> float:
+    """max over theta of |f(theta, sigma) - max(cos theta, 0)| (cdrf_bake.model.cdrf.reflectance): how far
+    the CDRF shading at blur ``sigma`` (radians) can move from Lambert.  About sigma / sqrt(2 pi) for a small
+    sigma (the blurred kink at the terminator, theta = pi/2)."""
+    import numpy as np
+
+    from cdrf_bake.model.cdrf import reflectance
+
+    theta = np.linspace(0.0, np.pi, 2049)
+    return float(np.max(np.abs(reflectance(theta, float(sigma), domain) - np.maximum(np.cos(theta), 0.0))))
+
+
+def visibility(sigma_texels, domain: str) -> dict:
+    """The manifest's ``stats.visibility``: the covered texels' p99 sigma (radians) and the largest
+    change to the shading it makes (lambert_difference), against FAINT."""
+    import numpy as np
+
+    p99 = float(np.percentile(sigma_texels, 99)) if len(sigma_texels) else 0.0
+    return {"sigma_p99": p99, "lambert_difference_max": lambert_difference(p99, domain), "faint_below": FAINT}
+
+
+def faint_warnings(vis: dict, info) -> list:
+    """W190 once when the CDRF shading at the scene's p99 sigma stays within FAINT of Lambert (the size or
+    sigma0 is probably wrong: an OBJ in centimetres read as metres)."""
+    if vis["lambert_difference_max"] >= FAINT:
+        return []
+    extent = max(hi - lo for lo, hi in zip(info.bbox_min, info.bbox_max)) if info.bbox_min else 0.0
+    return [warning("W190", f"sigma stays too small to see: at the p99 sigma {vis['sigma_p99']:.3g} rad the shading "
+                    f"differs from Lambert by at most {vis['lambert_difference_max']:.2g} (< 2/255), so the result "
+                    f"equals Lambert at this size (the mesh is {extent:.3g} m across); check --units, --scale "
+                    "and --sigma0")]
+
+
+def _welded_named(stats: dict) -> dict:
+    """The simplify stats with its vertex counts named for what they are: of the welded mesh (one vertex
+    per position), not of the exported asset (split at UV seams: ``stats.export``, ``use``)."""
+    return {("welded_" + k if k in ("vertices_in", "vertices_out") else k): v for k, v in stats.items()}
 
 
 def _plan_key(plan: Plan, drop: tuple[str, ...]) -> tuple:
