@@ -189,3 +189,28 @@ def test_allow_refs_flag_is_repeatable_checked_and_in_the_manifest(folders, tmp_
     m = json.loads((tmp_path / "o" / "manifest.json").read_text())
     assert m["options"]["stages"]["load"]["allow_refs"] == sorted([str(other.resolve()), str(inp.resolve())])
     assert str(other.resolve() / "secret.png") in (tmp_path / "o.d").read_text()
+
+
+def test_a_refused_image_is_never_in_an_output_nor_the_depfile(folders, tmp_path):
+    """A .gltf whose material's image is a real PNG outside its folder bakes with one W105 line; no output
+    holds the image's bytes and the depfile does not name it."""
+    from PIL import Image
+
+    inp, other = folders
+    Image.new("RGB", (4, 4), (201, 13, 77)).save(other / "far.png")
+    path = _gltf(inp, images=[str(other / "far.png")])
+    tree = json.loads(path.read_text())
+    tree["textures"] = [{"source": 0}]
+    tree["materials"] = [{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}]
+    for prim in tree["meshes"][0]["primitives"]:
+        prim["material"] = 0
+    path.write_text(json.dumps(tree))
+    p = run("bake", path, "-o", tmp_path / "o", "--quality", "draft", "--target-faces", "60", "--texture-size", "64",
+            "--no-preview", "--formats", "glb,usda", "--sigma0", "5mm", "--depfile", tmp_path / "o.d")
+    assert p.returncode == 0, p.stderr
+    lines = [x for x in p.stderr.splitlines() if "W105" in x]
+    assert lines == [f"cdrf-bake: warning[W105]: image '{other / 'far.png'}' not read: an absolute path; "
+                     "pass --allow-refs DIR to allow a folder"], p.stderr
+    secret = (other / "far.png").read_bytes()
+    assert all(secret not in f.read_bytes() for f in (tmp_path / "o").iterdir())
+    assert "far.png" not in (tmp_path / "o.d").read_text()

@@ -124,7 +124,8 @@ def test_manifest_use_block_asset_counts_and_the_real_input_after_a_cache_hit(tm
     assert (use["curvature_texture"], use["lut"]) == ("curvature.png", "lut.exr")
     assert all((tmp_path / "o1" / f).is_file() for f in [use["load"], *use["shader"].values(), use["lut"]])
     nv, nf = _glb_counts(tmp_path / "o1" / "ball.glb")
-    assert (use["vertices"], use["faces"]) == (nv, nf) == (m["stats"]["export"]["vertices"], m["stats"]["export"]["faces"])
+    exported = m["stats"]["export"]
+    assert (use["vertices"], use["faces"]) == (nv, nf) == (exported["vertices"], exported["faces"])
     sim = m["stats"]["simplify"]
     assert sim["welded_vertices_out"] < nv and "vertices_out" not in sim  # seams split the asset's vertices
     assert m["stats"]["load"]["info"]["scale"] == 0.5 and m["options"]["stages"]["load"]["scale"] == 0.5

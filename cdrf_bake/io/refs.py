@@ -43,7 +43,8 @@ class Ref:
         return not self.refused and self.path is not None and self.path.is_file()
 
     def _hint(self) -> str:
-        return "" if "are never read" in self.refused else "; pass --allow-refs DIR to allow a folder"
+        no_folder_helps = "are never read" in self.refused or "usable" in self.refused
+        return "" if no_folder_helps else "; pass --allow-refs DIR to allow a folder"
 
     def warning(self):
         """The W105 warning of a refused texture or material file (without the input's name: a load
@@ -71,8 +72,15 @@ def _inside(path: Path, folders) -> bool:
 
 
 def check(input_path, name: str, kind: str, allow=(), base: Path | None = None) -> Ref:
-    """The reference ``name`` of ``input_path`` (relative to ``base``, default the input's folder: an
-    .mtl's maps are relative to the .mtl), resolved and judged by the rules above."""
+    """The reference ``name`` of ``input_path`` (relative to ``base``, default the input's folder; a USD
+    layer's paths are relative to that layer), resolved and judged by the rules above."""
+    try:
+        return _check(input_path, name, kind, allow, base)
+    except (OSError, RuntimeError, ValueError):  # a NUL byte, a symlink loop: nothing to read
+        return Ref(name, kind, None, "not a usable file name")
+
+
+def _check(input_path, name: str, kind: str, allow, base) -> Ref:
     text = name.strip()
     folder, allowed = input_folder(input_path), allowed_folders(allow)
     base = Path(os.path.abspath(base)) if base is not None else Path(os.path.abspath(input_path)).parent
@@ -143,9 +151,14 @@ def obj_refs(input_path, allow=()) -> list[Ref]:
     except OSError:
         return []
     refs = []
+    libs = []
     for m in _MTLLIB.finditer(data):
         name = m.group(1).decode("utf-8", "replace").strip()
-        lib = check(input_path, name, "material library", allow)
+        whole = check(input_path, name, "material library", allow)
+        # "mtllib a.mtl b.mtl" names two files (the OBJ spec); a name with spaces is one file that is there
+        libs += [whole] if whole.readable or len(name.split()) == 1 else \
+            [check(input_path, n, "material library", allow) for n in name.split()]
+    for lib in libs:
         refs.append(lib)
         if not lib.readable:
             continue
