@@ -4,9 +4,8 @@ Before trimesh sees the file, its JSON (and GLB chunk structure) is parsed here 
 truncated or re-encoded container says so in one line, and its buffer and image URIs are judged
 (cdrf_bake.io.refs: only the input's own files, or those under ``--allow-refs``; a refused
 buffer is E106, a refused image W105, and trimesh reads through a resolver that refuses them too);
-Draco-compressed primitives
-(``KHR_draco_mesh_compression``) need DracoPy, which trimesh calls; triangle fans (mode 6), which
-trimesh skips, are relabelled and decoded by a trimesh primitive handler registered here; point
+Draco-compressed primitives (``KHR_draco_mesh_compression``) need DracoPy, which trimesh calls;
+triangle fans (mode 6), which trimesh skips, are relabelled and decoded by a trimesh primitive handler registered here; point
 and line primitives are skipped with a warning.  glTF is metres and +Y up by definition; trimesh
 flips glTF UVs to a bottom-left origin.
 """
