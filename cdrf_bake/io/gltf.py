@@ -6,14 +6,20 @@ shared by the two halves:
 
 * one scene, one node named ``asset.name`` (with a -90 degree rotation about X when the
   asset is Z-up: glTF is Y-up; vertex data stays as given), one mesh, one primitive;
-* attributes POSITION (min/max), NORMAL, TEXCOORD_0 (glTF v = 1 - our bottom-left v),
-  _CURVATURE (FLOAT SCALAR/VEC2/VEC3/VEC4: mean curvature in 1/m at the first 1..4
-  scales); UNSIGNED_INT indices; mode TRIANGLES; material 0;
-* material 0: white pbrMetallicRoughness fallback (metallic 0, roughness 0.5) and
-  ``extras.cdrf`` = ``asset.cdrf_params()`` plus ``curvature_png_texture``, the index of
-  the texture holding the embedded 16-bit curvature PNG.  No core material slot takes
-  curvature, so that texture is referenced only from extras and the validator reports it
-  as UNUSED_OBJECT (an info).  The EXR curvature and the LUT are sidecars named in
+* attributes POSITION (min/max), NORMAL, TEXCOORD_0 = the input's own UVs
+  (``asset.uv_material``) when kept, else the curvature UVs; TEXCOORD_1 = the curvature UVs
+  when TEXCOORD_0 holds the input's (glTF v = 1 - our bottom-left v for both); _CURVATURE
+  (FLOAT SCALAR/VEC2/VEC3/VEC4: mean curvature in 1/m at the first 1..4 scales); UNSIGNED_INT
+  indices; mode TRIANGLES; material 0;
+* material 0 (layout "cdrf-bake/2"): pbrMetallicRoughness from ``asset.source_material``
+  (its base colour image embedded as ``baseColorTexture``, texCoord 0) or the fallback colour
+  ``asset.color``; the embedded 16-bit curvature PNG is ONE texture referenced from two standard
+  slots, ``KHR_materials_diffuse_transmission.diffuseTransmissionTexture`` and
+  ``KHR_materials_volume.thicknessTexture`` (texCoord ``asset.curvature_texcoord``), so that
+  gltf-transform, gltfpack and Blender keep it and a viewer without CDRF shows a translucent
+  material of the right colour; ``extras.cdrf`` = ``asset.cdrf_params()`` plus
+  ``curvature_texture`` (that texture's index; readers find it by slot first, since tools
+  renumber textures).  The EXR curvature and the LUT are sidecars named in
   ``extras.cdrf.textures`` by relative URI.
 
 Writing (:func:`write_gltf`, :func:`build_gltf`, :func:`glb_bytes`) is direct JSON + one
@@ -41,7 +47,7 @@ from cdrf_bake import __version__
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.core.files import atomic_path, check_output
 from cdrf_bake.io.asset import ExportAsset
-from cdrf_bake.io.validate import check_asset, plain_params
+from cdrf_bake.io.validate import check_asset, image_mime, plain_params
 
 SUFFIXES = (".glb", ".gltf")
 MAX_SCALES = 4  # _CURVATURE is at most a VEC4; extras.cdrf.scales_m still lists every scale
@@ -58,6 +64,17 @@ _TYPE_OF = {n: t for t, n in _TYPES.items()}
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
 _LINEAR, _CLAMP_TO_EDGE = 9729, 33071
 _TRIANGLES = 4
+_LINEAR_MIPMAP_LINEAR, _REPEAT = 9987, 10497
+_CURVATURE_SAMPLER = {"magFilter": _LINEAR, "minFilter": _LINEAR, "wrapS": _CLAMP_TO_EDGE, "wrapT": _CLAMP_TO_EDGE}
+_BASECOLOR_SAMPLER = {"magFilter": _LINEAR, "minFilter": _LINEAR_MIPMAP_LINEAR, "wrapS": _REPEAT, "wrapT": _REPEAT}
+_DIFFUSE_TRANSMISSION, _TRANSMISSION, _VOLUME = ("KHR_materials_diffuse_transmission", "KHR_materials_transmission",
+                                                 "KHR_materials_volume")
+DIFFUSE_TRANSMISSION = 0.5   # diffuseTransmissionFactor of the fallback (times the texture's A = coverage)
+THICKNESS_FACTOR = 0.001     # KHR_materials_volume thicknessFactor, metres: nonzero so tools keep the texture
+# KHR_materials_transmission transmissionFactor: Blender 5's glTF exporter writes KHR_materials_volume only
+# when the material has transmission (and transmission only when its factor is nonzero), so without it the
+# curvature texture loses its last slot in a Blender import -> export.  0.001 changes the look by 0.1 %.
+TRANSMISSION_FACTOR = 0.001
 # Z-up -> Y-up: quaternion (x, y, z, w) rotating -90 degrees about X, (x, y, z) -> (x, z, -y)
 _Z_UP_ROTATION = (-0.7071067811865476, 0.0, 0.0, 0.7071067811865476)
 
@@ -102,40 +119,89 @@ def _add_accessor(doc: dict, buf: _Buffer, array: np.ndarray, target: int, min_m
 def build_gltf(asset: ExportAsset, curvature_png: bytes | None) -> tuple[dict, bytes]:
     """The glTF JSON document (buffer 0 without ``uri``) and its binary buffer."""
     check_asset(asset)
-    doc: dict = {"asset": {"version": "2.0", "generator": f"cdrf-bake {__version__}"},
-                 "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"name": asset.name, "mesh": 0}],
-                 "meshes": [], "materials": [], "accessors": []}
+    if curvature_png is not None and not curvature_png.startswith(b"\x89PNG\r\n\x1a\n"):
+        raise InputError("the curvature PNG passed to write_gltf is not a PNG (bad signature)")
+    doc: dict = {"asset": {"version": "2.0", "generator": f"cdrf-bake {__version__}"}}
+    used = [] if curvature_png is None else [_DIFFUSE_TRANSMISSION, _TRANSMISSION, _VOLUME]
+    if used:
+        doc["extensionsUsed"] = used
+    doc.update({"scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"name": asset.name, "mesh": 0}],
+                "meshes": [], "materials": [], "accessors": []})
     if asset.up_axis == "Z":
         doc["nodes"][0]["rotation"] = list(_Z_UP_ROTATION)
     buf = _Buffer()
+    attributes = _add_attributes(doc, buf, asset)
+    indices = _add_accessor(doc, buf, np.asarray(asset.faces, dtype=np.uint32).reshape(-1), _ELEMENT_ARRAY_BUFFER)
+    doc["meshes"].append({"name": asset.name, "primitives": [
+        {"attributes": attributes, "indices": indices, "material": 0, "mode": _TRIANGLES}]})
+    doc["materials"].append(_material(doc, buf, asset, curvature_png))
+    doc["buffers"] = [{"byteLength": buf.size}]
+    doc["bufferViews"] = buf.views
+    return doc, buf.bytes()
+
+
+def _add_attributes(doc: dict, buf: _Buffer, asset: ExportAsset) -> dict:
+    """POSITION, NORMAL, TEXCOORD_0 (the input's UVs, else the curvature's), TEXCOORD_1 (the
+    curvature's, when the input's UVs are kept) and _CURVATURE: the primitive's attributes."""
     f32 = np.float32
-    uv = np.asarray(asset.uv, dtype=np.float64)
+
+    def texcoord(uv) -> int:  # glTF's v runs down the image: 1 - our bottom-left v
+        uv = np.asarray(uv, dtype=np.float64)
+        return _add_accessor(doc, buf, np.c_[uv[:, 0], 1.0 - uv[:, 1]].astype(f32), _ARRAY_BUFFER)
+
     curvature = np.asarray(asset.curvature, dtype=f32)[:, :MAX_SCALES]
     attributes = {
         "POSITION": _add_accessor(doc, buf, np.asarray(asset.positions, dtype=f32), _ARRAY_BUFFER, min_max=True),
         "NORMAL": _add_accessor(doc, buf, np.asarray(asset.normals, dtype=f32), _ARRAY_BUFFER),
-        "TEXCOORD_0": _add_accessor(doc, buf, np.c_[uv[:, 0], 1.0 - uv[:, 1]].astype(f32), _ARRAY_BUFFER),
-        "_CURVATURE": _add_accessor(doc, buf, curvature[:, 0] if curvature.shape[1] == 1 else curvature, _ARRAY_BUFFER),
+        "TEXCOORD_0": texcoord(asset.uv if asset.uv_material is None else asset.uv_material),
     }
-    indices = _add_accessor(doc, buf, np.asarray(asset.faces, dtype=np.uint32).reshape(-1), _ELEMENT_ARRAY_BUFFER)
-    doc["meshes"].append({"name": asset.name, "primitives": [
-        {"attributes": attributes, "indices": indices, "material": 0, "mode": _TRIANGLES}]})
+    if asset.uv_material is not None:
+        attributes["TEXCOORD_1"] = texcoord(asset.uv)
+    attributes["_CURVATURE"] = _add_accessor(doc, buf, curvature[:, 0] if curvature.shape[1] == 1 else curvature,
+                                             _ARRAY_BUFFER)
+    return attributes
 
+
+def _add_texture(doc: dict, buf: _Buffer, name: str, data: bytes, mime: str, sampler: dict) -> int:
+    """Embed an image (its bytes in a view of the buffer) with its own sampler; the texture's index."""
+    for key in ("images", "samplers", "textures"):
+        doc.setdefault(key, [])
+    doc["images"].append({"name": name, "mimeType": mime, "bufferView": buf.add(data)})
+    doc["samplers"].append(dict(sampler))
+    doc["textures"].append({"name": name, "sampler": len(doc["samplers"]) - 1, "source": len(doc["images"]) - 1})
+    return len(doc["textures"]) - 1
+
+
+def _material(doc: dict, buf: _Buffer, asset: ExportAsset, curvature_png: bytes | None) -> dict:
+    """Material 0 (docs/asset-schema.md): the input's PBR factors and base colour image, else the
+    fallback colour; the curvature PNG behind the two translucency slots; extras.cdrf."""
+    source = asset.source_material
+    color = [float(c) for c in asset.color]
+    pbr: dict = {"baseColorFactor": [float(c) for c in source.base_color] if source else [*color, 1.0]}
+    if source is not None and source.base_color_image is not None:
+        mime = image_mime(source.base_color_image, source.base_color_mime)
+        index = _add_texture(doc, buf, "basecolor", source.base_color_image, mime, _BASECOLOR_SAMPLER)
+        pbr["baseColorTexture"] = {"index": index, "texCoord": 0}
+    pbr["metallicFactor"] = float(source.metallic) if source else 0.0
+    pbr["roughnessFactor"] = float(source.roughness) if source else 0.5
+    material = {"name": (source.name if source and source.name else f"cdrf_{asset.material}"),
+                "pbrMetallicRoughness": pbr}
     cdrf = plain_params(asset)
     if curvature_png is not None:
-        if not curvature_png.startswith(b"\x89PNG\r\n\x1a\n"):
-            raise InputError("the curvature PNG passed to write_gltf is not a PNG (bad signature)")
-        doc["images"] = [{"name": "curvature", "mimeType": "image/png", "bufferView": buf.add(curvature_png)}]
-        doc["samplers"] = [{"magFilter": _LINEAR, "minFilter": _LINEAR, "wrapS": _CLAMP_TO_EDGE, "wrapT": _CLAMP_TO_EDGE}]
-        doc["textures"] = [{"name": "curvature_png", "sampler": 0, "source": 0}]
-        cdrf["curvature_png_texture"] = 0
-    doc["materials"].append({
-        "name": f"cdrf_{asset.material}",
-        "pbrMetallicRoughness": {"baseColorFactor": [1.0, 1.0, 1.0, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.5},
-        "extras": {"cdrf": cdrf}})
-    doc["buffers"] = [{"byteLength": buf.size}]
-    doc["bufferViews"] = buf.views
-    return doc, buf.bytes()
+        index = _add_texture(doc, buf, "curvature", curvature_png, "image/png", _CURVATURE_SAMPLER)
+        slot = {"index": index, "texCoord": asset.curvature_texcoord}
+        material["extensions"] = {
+            # standard viewers read only its A (coverage, 1 inside charts): a plausible translucent fallback
+            _DIFFUSE_TRANSMISSION: {"diffuseTransmissionFactor": DIFFUSE_TRANSMISSION,
+                                    "diffuseTransmissionTexture": dict(slot),
+                                    "diffuseTransmissionColorFactor": color},
+            # Blender keeps volume thickness through import -> export, when there is transmission
+            _TRANSMISSION: {"transmissionFactor": TRANSMISSION_FACTOR},
+            _VOLUME: {"thicknessFactor": THICKNESS_FACTOR, "thicknessTexture": dict(slot)},
+        }
+        cdrf["curvature_texture"] = index
+    material["extras"] = {"cdrf": cdrf}
+    return material
 
 
 def _json_bytes(doc: dict) -> bytes:
@@ -172,194 +238,3 @@ def write_gltf(path, asset: ExportAsset, curvature_png: bytes | None) -> list[Pa
         tmp_json.write_bytes(text)
     return [path, bin_path]
 
-
-# --- reading --------------------------------------------------------------------
-
-def load_asset(path) -> tuple:
-    """(ExportAsset, curvature image (H, W, S) float32, Lut) of a baked asset.
-
-    path: an output folder (its manifest.json maps role "glb" to the file under
-    "outputs") or a .glb / .gltf file.  The curvature image is the sidecar EXR's
-    scales (R, G, B, then scale3.Y, ...; as many as it holds, at least up to the
-    highest channel_scale), row 0 = top of the UV square; the LUT is the sidecar
-    LUT.  Any problem is one InputError naming the file.
-    """
-    p = Path(path)
-    glb = _asset_file(p)
-    try:
-        doc, blobs = _read_container(glb)
-        asset = _asset_from_gltf(doc, blobs)
-    except InputError as e:
-        raise InputError(f"{glb}: {e}") from None
-    except (KeyError, IndexError, TypeError, ValueError, AttributeError) as e:
-        raise InputError(f"{glb}: not a cdrf-bake glTF asset ({type(e).__name__}: {e})") from None
-    image = _read_curvature_exr(glb, asset)
-    lut_name = asset.textures.get("lut")
-    if not lut_name:
-        raise InputError(f"{glb}: extras.cdrf.textures names no lut sidecar")
-    from cdrf_bake.io.lutfile import read_lut
-
-    lut = read_lut(glb.parent / lut_name)
-    return asset, image, lut
-
-
-def _asset_file(p: Path) -> Path:
-    """The .glb / .gltf behind ``p`` (a file, or a folder with manifest.json)."""
-    if p.is_dir():
-        manifest = p / "manifest.json"
-        try:
-            outputs = json.loads(manifest.read_text())["outputs"]
-            entry = next(outputs[role] for role in ("glb", "gltf") if role in outputs)
-        except FileNotFoundError:
-            raise InputError(f"{p} is a folder without manifest.json: pass the .glb itself") from None
-        except StopIteration:
-            raise InputError(f"{manifest}: the bake wrote no glTF asset (the preview reads glb or gltf; "
-                             "bake with --formats glb)") from None
-        except (OSError, ValueError, KeyError, TypeError) as e:
-            raise InputError(f"{manifest}: no outputs.glb entry ({type(e).__name__}: {e})") from None
-        name = (entry.get("path") or entry.get("file")) if isinstance(entry, dict) else entry
-        if not isinstance(name, str) or not name:
-            raise InputError(f"{manifest}: outputs.glb is not a file name ({entry!r})")
-        p = p / name
-    if p.suffix.lower() not in SUFFIXES:
-        raise InputError(f"{p}: the preview reads a .glb or .gltf asset or an output folder")
-    if not p.is_file():
-        raise InputError(f"cannot read {p}: no such file")
-    return p
-
-
-def _read_container(path: Path) -> tuple[dict, list[bytes]]:
-    """(glTF JSON, the bytes of each buffer) of a .glb or a .gltf."""
-    data = path.read_bytes()
-    if path.suffix.lower() == ".glb" or data[:4] == _GLB_MAGIC:
-        if len(data) < 20 or data[:4] != _GLB_MAGIC:
-            raise InputError("not a GLB file (bad magic)")
-        version, length = struct.unpack_from("<II", data, 4)
-        if version != _GLB_VERSION or length > len(data):
-            raise InputError(f"GLB version {version}, length {length} of {len(data)} bytes: truncated or not glTF 2")
-        chunks, off = {}, 12
-        while off + 8 <= length:
-            size, kind = struct.unpack_from("<II", data, off)
-            if off + 8 + size > length:
-                raise InputError("truncated GLB chunk")
-            chunks.setdefault(kind, data[off + 8: off + 8 + size])
-            off += 8 + size
-        if _CHUNK_JSON not in chunks:
-            raise InputError("GLB without a JSON chunk")
-        doc = json.loads(chunks[_CHUNK_JSON].decode("utf-8"))
-        glb_bin = chunks.get(_CHUNK_BIN)
-    else:
-        doc, glb_bin = json.loads(data.decode("utf-8")), None
-    blobs = []
-    for i, buf in enumerate(doc.get("buffers", [])):
-        uri = buf.get("uri")
-        if uri is None:
-            if glb_bin is None:
-                raise InputError(f"buffer {i} has no uri and there is no GLB BIN chunk")
-            blob = glb_bin
-        elif uri.startswith("data:"):
-            blob = base64.b64decode(uri.split(",", 1)[1])
-        else:
-            try:
-                blob = (path.parent / uri).read_bytes()
-            except OSError as e:
-                raise InputError(f"cannot read buffer {uri}: {e.strerror or e}") from None
-        if len(blob) < int(buf["byteLength"]):
-            raise InputError(f"buffer {i} holds {len(blob)} of its {buf['byteLength']} bytes")
-        blobs.append(blob)
-    return doc, blobs
-
-
-def _read_accessor(doc: dict, blobs: list[bytes], index: int) -> np.ndarray:
-    """(count, components) array of accessor ``index`` (float64 for floats, int64 for integers)."""
-    acc = doc["accessors"][index]
-    if "sparse" in acc or "bufferView" not in acc:
-        raise InputError(f"accessor {index}: sparse or buffer-less accessors are not in the cdrf-bake layout")
-    view = doc["bufferViews"][acc["bufferView"]]
-    dtype = np.dtype(_COMPONENTS[acc["componentType"]])
-    ncomp, count = _TYPES[acc["type"]], int(acc["count"])
-    stride = int(view.get("byteStride") or dtype.itemsize * ncomp)
-    start = int(view.get("byteOffset", 0)) + int(acc.get("byteOffset", 0))
-    blob = blobs[view["buffer"]]
-    end = start + (count - 1) * stride + dtype.itemsize * ncomp if count else start
-    if count < 0 or end > int(view.get("byteOffset", 0)) + int(view["byteLength"]) or end > len(blob):
-        raise InputError(f"accessor {index} reaches past its buffer")
-    raw = np.ndarray((count, ncomp), dtype, buffer=blob, offset=start, strides=(stride, dtype.itemsize))
-    return raw.astype(np.float64 if dtype.kind == "f" else np.int64)
-
-
-def _asset_from_gltf(doc: dict, blobs: list[bytes]) -> ExportAsset:
-    """The ExportAsset of a document in the layout above (KeyError etc. where it is not)."""
-    nodes = [n for n in doc.get("nodes", []) if "mesh" in n]
-    if len(nodes) != 1:
-        raise InputError(f"expected one mesh node, found {len(nodes)}")
-    node = nodes[0]
-    up_axis = "Y"
-    if "rotation" in node and np.allclose(node["rotation"], _Z_UP_ROTATION, atol=1e-6):
-        up_axis = "Z"  # build_gltf turns a Z-up asset upright with this node rotation; the data is as baked
-    elif "rotation" in node or any(k in node for k in ("matrix", "translation", "scale")):
-        raise InputError("the mesh node has a transform other than the Z-up rotation cdrf-bake writes")
-    mesh = doc["meshes"][node["mesh"]]
-    if len(mesh["primitives"]) != 1:
-        raise InputError(f"expected one primitive, found {len(mesh['primitives'])}")
-    prim = mesh["primitives"][0]
-    if prim.get("mode", _TRIANGLES) != _TRIANGLES:
-        raise InputError(f"primitive mode {prim['mode']} is not triangles ({_TRIANGLES})")
-    attrs = prim["attributes"]
-    missing = [a for a in ("POSITION", "NORMAL", "TEXCOORD_0") if a not in attrs]
-    if missing:
-        raise InputError(f"the primitive lacks {', '.join(missing)}")
-    positions = _read_accessor(doc, blobs, attrs["POSITION"])
-    k = len(positions)
-    normals = _read_accessor(doc, blobs, attrs["NORMAL"])
-    uv = _read_accessor(doc, blobs, attrs["TEXCOORD_0"])
-    if positions.shape != (k, 3) or normals.shape != (k, 3) or uv.shape != (k, 2):
-        raise InputError("POSITION, NORMAL (VEC3) and TEXCOORD_0 (VEC2) must have one value per vertex")
-    uv = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])  # glTF stores 1 - v
-    faces = (_read_accessor(doc, blobs, prim["indices"]) if "indices" in prim else np.arange(k)[:, None]).reshape(-1)
-    if faces.size % 3 or (faces.size and (faces.min() < 0 or faces.max() >= k)):
-        raise InputError(f"indices must be triangles of vertices below {k}")
-    material = doc["materials"][prim.get("material", 0)]
-    cdrf = (material.get("extras") or {}).get("cdrf")
-    if not isinstance(cdrf, dict):
-        raise InputError("material has no extras.cdrf block: not written by cdrf-bake")
-    if cdrf.get("schema") != "cdrf-bake/1":
-        raise InputError(f"extras.cdrf schema {cdrf.get('schema')!r} is not cdrf-bake/1")
-    scales = tuple(float(s) for s in cdrf["scales_m"])
-    curvature = _read_accessor(doc, blobs, attrs["_CURVATURE"]) if "_CURVATURE" in attrs else np.zeros((k, len(scales)))
-    return ExportAsset(
-        positions=positions, normals=normals, uv=uv, faces=faces.reshape(-1, 3), curvature=curvature,
-        scales_m=scales,
-        sigma0_m=tuple(float(s) for s in cdrf["sigma0_m"]),
-        channel_scale=tuple(int(i) for i in cdrf["channel_scale"]),
-        material=str(cdrf.get("material", "custom")),
-        up_axis=up_axis,
-        textures={str(a): str(b) for a, b in dict(cdrf.get("textures", {})).items()},
-        png_decode=tuple((float(a), float(b)) for a, b in cdrf.get("png_decode", [])),
-        lut=dict(cdrf.get("lut", {})),
-        name=str(node.get("name") or mesh.get("name") or "mesh"),
-    )
-
-
-def _read_curvature_exr(glb: Path, asset: ExportAsset) -> np.ndarray:
-    """(H, W, S) float32 from the curvature EXR sidecar (cdrf_bake.io.textures): R, G, B = scales
-    0..2, scale3.Y, ... beyond; A (coverage) is not needed to shade."""
-    from cdrf_bake.io.exr import read_exr
-
-    name = asset.textures.get("curvature_exr")
-    if not name:
-        raise InputError(f"{glb}: extras.cdrf.textures names no curvature_exr sidecar "
-                         "(the preview reads the float texture)")
-    path = glb.parent / name
-    channels, _ = read_exr(path)
-    names = [("R", "G", "B")[c] if c < 3 else f"scale{c}.Y" for c in range(max(1, len(asset.scales_m)))]
-    needed = names[: max(asset.channel_scale) + 1]
-    missing = [c for c in needed if c not in channels]
-    if missing:
-        raise InputError(f"{path}: curvature EXR lacks channel {', '.join(missing)} "
-                         f"(channel_scale {tuple(asset.channel_scale)} of {len(asset.scales_m)} scales)")
-    present = names[: next((i for i, c in enumerate(names) if c not in channels), len(names))]
-    shapes = {channels[c].shape for c in present}
-    if len(shapes) != 1:
-        raise InputError(f"{path}: curvature EXR channels differ in size")
-    return np.stack([channels[c].astype(np.float32) for c in present], axis=-1)
