@@ -194,6 +194,18 @@ def _meshopt(blob, ext: dict) -> bytes:
     raise InputError(f"EXT_meshopt_compression mode {mode!r} is not ATTRIBUTES, TRIANGLES or INDICES")
 
 
+def texture_transform(uv: np.ndarray, transform: dict | None) -> np.ndarray:
+    """(k, 2) glTF-frame UVs (top-left origin) with a KHR_texture_transform applied: T * R * S (its README's
+    worked example fixes the rotation's sense)."""
+    if not transform:
+        return uv
+    ox, oy = (float(v) for v in transform.get("offset", (0.0, 0.0)))
+    sx, sy = (float(v) for v in transform.get("scale", (1.0, 1.0)))
+    r = float(transform.get("rotation", 0.0))
+    u, v = uv[:, 0] * sx, uv[:, 1] * sy
+    return np.column_stack([np.cos(r) * u + np.sin(r) * v + ox, -np.sin(r) * u + np.cos(r) * v + oy])
+
+
 def draco_primitive(data: GltfData, prim: dict) -> tuple[dict, np.ndarray]:
     """({attribute: (n, c) float64}, (m, 3) int64 faces) of a KHR_draco_mesh_compression primitive."""
     try:

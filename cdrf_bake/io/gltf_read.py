@@ -48,7 +48,8 @@ import numpy as np
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.io.asset import ExportAsset, SourceMaterial
 from cdrf_bake.io.gltf import _TRIANGLES, _Z_UP_ROTATION, SUFFIXES
-from cdrf_bake.io.gltf_data import DRACO, GltfData, data_uri, draco_primitive, local_file, read_container
+from cdrf_bake.io.gltf_data import DRACO, GltfData, data_uri, draco_primitive, local_file, read_container, \
+    texture_transform
 
 SCHEMAS = ("cdrf-bake/1", "cdrf-bake/2")
 _STRIP, _FAN = 5, 6
@@ -253,12 +254,7 @@ def _uv(attrs: dict, n: int, transform: dict | None, k: int) -> np.ndarray:
     uv = attrs[name]
     if uv.shape != (k, 2):
         raise InputError(f"{name} must be one VEC2 per vertex")
-    if transform:  # KHR_texture_transform: T * R * S; its README's example fixes the rotation's sense
-        ox, oy = (float(v) for v in transform.get("offset", (0.0, 0.0)))
-        sx, sy = (float(v) for v in transform.get("scale", (1.0, 1.0)))
-        r = float(transform.get("rotation", 0.0))
-        u, v = uv[:, 0] * sx, uv[:, 1] * sy
-        uv = np.column_stack([np.cos(r) * u + np.sin(r) * v + ox, -np.sin(r) * u + np.cos(r) * v + oy])
+    uv = texture_transform(uv, transform)
     return np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])
 
 

@@ -22,6 +22,8 @@ import numpy as np
 
 from cdrf_bake.core.errors import DependencyError, InputError, warning
 from cdrf_bake.io.mesh_raw import RawMesh, captured, first_line, library_errors
+from cdrf_bake.io.gltf_data import read_container
+from cdrf_bake.io.gltf_plain import needs_plain, plain_glb
 from cdrf_bake.io.mesh_trimesh import flatten_scene
 from cdrf_bake.io.refs import gltf_refs
 from cdrf_bake.io.refs import resolver as checked_resolver
@@ -49,7 +51,11 @@ def read_gltf(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
     notes: list[str] = []
     resolver = checked_resolver(path, allow)  # reads only what gltf_refs allowed
     with library_errors(path, fmt), captured(notes):
-        if modes.get(_GL_TRIANGLE_FAN):
+        if needs_plain(tree):  # meshopt, quantization, texture transforms: trimesh reads the plain rewrite
+            blobs = read_container(path)[1]
+            scene = trimesh.load_scene(io.BytesIO(plain_glb(tree, blobs)), file_type="glb", resolver=resolver,
+                                       process=False)
+        elif modes.get(_GL_TRIANGLE_FAN):
             _register_fan_decoder()
             source = _fans_marked(tree, fmt, chunks)
             scene = trimesh.load_scene(io.BytesIO(source), file_type=fmt, resolver=resolver, process=False)
