@@ -23,7 +23,7 @@ from helpers import ROOT, assert_one_line_error, run
 from cdrf_bake.core.errors import ERRORS, WARNINGS, code_of
 
 SPOT = ROOT / "examples" / "data" / "spot.obj"
-SMALL = ("--quality", "draft", "--target-faces", "500", "--texture-size", "128", "--no-preview", "--formats", "glb",
+SMALL = ("--quality", "draft", "--target-faces", "1200", "--texture-size", "128", "--no-preview", "--formats", "glb",
          "--sigma0", "8cm", "--scales", "0")  # no warning on Spot: errors are then the only line
 NOISY = ("--quality", "draft", "--target-faces", "500", "--texture-size", "64", "--no-preview", "--formats", "glb")
 EXIT = {"E0": 64, "E1": 2, "E2": 3, "E3": 4, "E4": 5, "E5": 6, "E9": 70}
@@ -228,6 +228,18 @@ def _w104(tmp):
     return _load_warnings(tmp / "ref.usda")
 
 
+def _w106(tmp):
+    """Two materials: the one covering the most faces is kept, the others' faces counted."""
+    parts = [trimesh.creation.icosphere(1, radius=0.05), trimesh.creation.box((0.02, 0.02, 0.02))]
+    parts[1].apply_translation((0.2, 0, 0))
+    for k, mesh in enumerate(parts):
+        mesh.visual = trimesh.visual.TextureVisuals(
+            uv=np.zeros((len(mesh.vertices), 2)),
+            material=trimesh.visual.material.PBRMaterial(name=f"m{k}", baseColorFactor=[k, 0.5, 0.5, 1.0]))
+    (tmp / "two.glb").write_bytes(trimesh.Scene(parts).export(file_type="glb"))
+    return _load_warnings(tmp / "two.glb")
+
+
 def _w110(tmp):
     from cdrf_bake.geometry.curvature import CurvatureOptions, curvature
 
@@ -306,7 +318,7 @@ def _w180(tmp):
     return F.fit(dataclasses.replace(ref, values=tuple(values))).warnings
 
 
-WARNING_TRIGGERS = {"W100": _w100, "W101": _w101, "W102": _w102, "W103": _w103, "W104": _w104, "W110": _w110,
+WARNING_TRIGGERS = {"W100": _w100, "W101": _w101, "W102": _w102, "W103": _w103, "W104": _w104, "W106": _w106, "W110": _w110,
                     "W120": _w120, "W130": _w130, "W140": _w140, "W150": _w150, "W160": _w160, "W170": _w170,
                     "W180": _w180}
 
@@ -324,14 +336,17 @@ def test_warning_code(tmp_path, monkeypatch, code):
 
 
 def test_warnings_carry_their_code_to_stderr_json_and_the_manifest(tmp_path):
-    """Spot at metre scale with marble's millimetre scales (W110) in a 64² atlas (W130), as a user sees it."""
+    """Spot at metre scale with marble's millimetre scales (W110), its UVs kept by the simplifier (W120:
+    seam vertices locked, budget not reached) in a 64² atlas (W130), as a user sees it."""
     p = run("bake", SPOT, "-o", tmp_path / "o", *NOISY)
     lines = [x for x in p.stderr.splitlines() if x]
-    assert p.returncode == 0 and len(lines) == 4, p.stderr
+    assert p.returncode == 0 and len(lines) == 6, p.stderr
     assert all(x.startswith("cdrf-bake: warning[W110]: curvature at scale ") for x in lines[:3])
-    assert lines[3].startswith("cdrf-bake: warning[W130]: 36 charts fit one 64² atlas only")
+    assert lines[3].startswith("cdrf-bake: warning[W120]: 572 vertices on UV seams")
+    assert lines[5].startswith("cdrf-bake: warning[W130]: 42 charts fit one 64² atlas only")
+    codes = ["W110"] * 3 + ["W120"] * 2 + ["W130"]
     p = run("bake", SPOT, "-o", tmp_path / "j", *NOISY, "--json")
     events = [json.loads(x) for x in p.stdout.splitlines()]
-    assert [e["code"] for e in events if e["event"] == "warning"] == ["W110"] * 3 + ["W130"]
+    assert [e["code"] for e in events if e["event"] == "warning"] == codes
     m = json.loads((tmp_path / "j" / "manifest.json").read_text())
-    assert [w["code"] for w in m["warnings"]] == ["W110"] * 3 + ["W130"] and p.stderr == ""
+    assert [w["code"] for w in m["warnings"]] == codes and p.stderr == ""

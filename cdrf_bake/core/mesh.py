@@ -1,5 +1,10 @@
 """The triangle mesh every stage passes on: metres, counter-clockwise faces, UVs per face corner
 (origin bottom left).
+
+A mesh carries up to two UV sets, both per corner: ``corner_uv``, the set the curvature is baked
+with, and ``material_uv``, the input's own UVs (what its material's textures are sampled with),
+which every stage carries unchanged so the asset keeps them.  On load both are the input's UVs
+(the same array); the unwrap replaces ``corner_uv`` by an atlas and leaves ``material_uv`` as it was.
 """
 
 
@@ -17,12 +22,22 @@ class Mesh:
 
     vertices:  (n, 3) float64, metres
     faces:     (m, 3) int64 indices into vertices
-    corner_uv: (m, 3, 2) float64 UV per face corner, or None
+    corner_uv: (m, 3, 2) float64 UV per face corner, or None: the UVs the curvature is baked with
+    material_uv: (m, 3, 2) float64 or None: the input's own UVs per face corner (its material's
+               texture coordinates), carried through every stage; None when the input had none or a
+               stage could not keep them (the fast simplifier).  It may be the very array corner_uv is.
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     corner_uv: np.ndarray | None = None
+    material_uv: np.ndarray | None = None
+
+    @property
+    def uv_sets_shared(self) -> bool:
+        """The curvature UVs are the input's own (none replaced them): one UV set serves both."""
+        a, b = self.corner_uv, self.material_uv
+        return a is not None and b is not None and (a is b or np.array_equal(a, b))
 
     @property
     def bbox_diagonal(self) -> float:

@@ -218,7 +218,7 @@ def repair(mesh: Mesh, opts: RepairOptions = RepairOptions()) -> RepairResult:
     faces that collapsed or have zero area; drop duplicate faces (same vertex
     set, either winding; the first is kept); drop unreferenced vertices; make
     winding consistent per patch (keeping the majority's winding); flip closed
-    parts with negative volume. Corner UVs follow their faces. Raises
+    parts with negative volume. Both UV sets (corner_uv, material_uv) follow their faces. Raises
     InputError if ``mesh`` is invalid or nothing is left.
     """
     t0 = time.perf_counter()
@@ -257,10 +257,8 @@ def repair(mesh: Mesh, opts: RepairOptions = RepairOptions()) -> RepairResult:
         outward = closed & (_component_volumes(vertices, faces, flip, comp, n_comp) < 0)
     flip ^= outward[comp]
     faces = np.where(flip[:, None], faces[:, [0, 2, 1]], faces)
-    corner_uv = None
-    if mesh.corner_uv is not None:
-        uv = mesh.corner_uv[kept]
-        corner_uv = np.where(flip[:, None, None], uv[:, [0, 2, 1]], uv)
+    corner_uv = _follow(mesh.corner_uv, kept, flip)
+    material_uv = corner_uv if mesh.material_uv is mesh.corner_uv else _follow(mesh.material_uv, kept, flip)
 
     n_welded = int((rep != np.arange(n_in)).sum())
     report = RepairReport(
@@ -275,7 +273,7 @@ def repair(mesh: Mesh, opts: RepairOptions = RepairOptions()) -> RepairResult:
         boundary_edges=topo.boundary_edges, non_manifold_edges=topo.non_manifold_edges,
         non_orientable_patches=int(non_orientable), seconds=time.perf_counter() - t0,
     )
-    return RepairResult(Mesh(vertices, faces, corner_uv), report, to_input, from_input, kept)
+    return RepairResult(Mesh(vertices, faces, corner_uv, material_uv), report, to_input, from_input, kept)
 
 
 def load_and_repair(path, load_opts: LoadOptions = LoadOptions(),
@@ -286,6 +284,14 @@ def load_and_repair(path, load_opts: LoadOptions = LoadOptions(),
         return loaded, repair(loaded.mesh, repair_opts)
     except InputError as e:
         raise InputError(f"{path}: {e}", code=e.code) from None
+
+
+def _follow(uv: np.ndarray | None, kept: np.ndarray, flip: np.ndarray) -> np.ndarray | None:
+    """Corner UVs of the kept faces, re-wound where the face was flipped."""
+    if uv is None:
+        return None
+    uv = uv[kept]
+    return np.where(flip[:, None, None], uv[:, [0, 2, 1]], uv)
 
 
 def _check_mesh(mesh: Mesh) -> None:
@@ -303,6 +309,9 @@ def _check_mesh(mesh: Mesh) -> None:
         raise InputError(f"mesh faces index vertices outside 0..{len(v) - 1}")
     if uv is not None and (not isinstance(uv, np.ndarray) or uv.shape != (len(f), 3, 2)):
         raise InputError(f"mesh corner_uv must be ({len(f)}, 3, 2) (got {getattr(uv, 'shape', uv)})")
+    muv = mesh.material_uv
+    if muv is not None and (not isinstance(muv, np.ndarray) or muv.shape != (len(f), 3, 2)):
+        raise InputError(f"mesh material_uv must be ({len(f)}, 3, 2) (got {getattr(muv, 'shape', muv)})")
 
 
 def _weld(v: np.ndarray, distance: float) -> np.ndarray:

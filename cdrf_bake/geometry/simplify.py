@@ -2,6 +2,9 @@
 
 Simplifiers (``SimplifyOptions.simplifier``):
 
+* ``"auto"`` (the default) — ``"quality"`` for a mesh with UVs to keep (the input's own UVs,
+  ``Mesh.material_uv``, which the asset keeps for the input's material; or ``corner_uv`` with
+  ``keep_uv``), ``"fast"`` otherwise.  The stats name the one that ran.
 * ``"fast"`` — fast-simplification (Forstmann's quadric-error decimator, Garland & Heckbert 1997),
   in-process: it has not crashed on the corpus, and a worker would cost as much as the
   decimation itself.  Boundaries are not locked and UVs are lost (the result says so in its
@@ -15,6 +18,7 @@ Simplifiers (``SimplifyOptions.simplifier``):
   survive at their original positions (half-edge collapse), so every output corner keeps its
   exact original UV: no seam is crossed, no texture slides.  pymeshlab's own texture-aware
   filter was measured and rejected: it let faces straddle a seam on a two-chart plane.
+  Both UV sets (``corner_uv`` and ``material_uv``) are cut along: each keeps its exact values.
 * ``"none"`` — the input, unchanged, with zero error.
 
 Budget: ``target_faces`` or ``ratio`` (fraction of faces kept); with neither, DEFAULT_TARGET_FACES
@@ -31,14 +35,14 @@ divide by the input's bounding-box diagonal.  Same input and options, same outpu
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
 from cdrf_bake.core.errors import DependencyError, InputError, warning
 from cdrf_bake.core.mesh import Mesh
 
-SIMPLIFIERS = ("fast", "quality", "none")
+SIMPLIFIERS = ("auto", "fast", "quality", "none")
 DEFAULT_TARGET_FACES = 20_000  # game-ready low poly; larger meshes of the pipeline bake onto it
 MIN_TARGET_FACES = 4           # a tetrahedron
 # A face is degenerate when its height is below this fraction of its longest edge: collinear
@@ -51,21 +55,24 @@ _QUALITY_HINT = "try --simplifier fast, or repair the mesh first"
 class SimplifyOptions:
     """Options of the simplify stage; the CLI and config read their defaults from here.
 
-    simplifier: "fast", "quality" or "none" (see the module docstring).
+    simplifier: "auto", "fast", "quality" or "none" (see the module docstring).
     target_faces: face budget of the output (>= 4).
     ratio: fraction of the input's faces kept, 0 < ratio <= 1.  Give at most one of the two;
         with neither the budget is DEFAULT_TARGET_FACES.
     keep_uv: with "quality", keep the corner UVs exact by locking UV seams (see the module
         docstring); False drops them and simplifies freely, for pipelines that unwrap afterwards.
         "fast" always drops them.
+    keep_material_uv: with "quality" ("auto" picks it for such a mesh), keep the input's own UVs
+        (``Mesh.material_uv``) exact the same way; False drops them.
     hausdorff_samples: points sampled on each surface to measure the error.
     seed: seed of that sampling.
     """
 
-    simplifier: str = "fast"
+    simplifier: str = "auto"
     target_faces: int | None = None
     ratio: float | None = None
     keep_uv: bool = True
+    keep_material_uv: bool = True
     hausdorff_samples: int = 100_000
     seed: int = 0
 
@@ -81,8 +88,9 @@ class SimplifyOptions:
         if self.ratio is not None and not (_is_real(self.ratio) and 0 < self.ratio <= 1):
             raise InputError(f"--ratio is the fraction of faces kept: a number in (0, 1] "
                              f"(got {self.ratio!r})")
-        if not isinstance(self.keep_uv, (bool, np.bool_)):
-            raise InputError(f"keep_uv must be true or false (got {self.keep_uv!r})")
+        for name in ("keep_uv", "keep_material_uv"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise InputError(f"{name} must be true or false (got {getattr(self, name)!r})")
         if not (_is_int(self.hausdorff_samples) and self.hausdorff_samples >= 1):
             raise InputError(f"hausdorff_samples must be a positive integer "
                              f"(got {self.hausdorff_samples!r})")
@@ -96,12 +104,23 @@ class SimplifyOptions:
             return max(MIN_TARGET_FACES, int(round(self.ratio * faces_in)))
         return DEFAULT_TARGET_FACES if self.target_faces is None else int(self.target_faces)
 
+    def uv_to_keep(self, mesh: Mesh) -> bool:
+        """``mesh`` has a UV set these options keep (the quality simplifier then locks its seams)."""
+        return ((mesh.corner_uv is not None and bool(self.keep_uv))
+                or (mesh.material_uv is not None and bool(self.keep_material_uv)))
+
+    def simplifier_for(self, mesh: Mesh) -> str:
+        """The simplifier that runs on ``mesh``: "auto" resolved (quality where UVs are kept)."""
+        if self.simplifier != "auto":
+            return self.simplifier
+        return "quality" if self.uv_to_keep(mesh) else "fast"
+
 
 @dataclass(frozen=True)
 class SimplifyStats:
     """What the stage did and the error it reached; lengths in metres."""
 
-    simplifier: str
+    simplifier: str           # the one that ran ("auto" resolved)
     faces_in: int
     faces_out: int
     target_faces: int
@@ -115,6 +134,7 @@ class SimplifyStats:
     hausdorff_samples: int    # per surface (the max also checks vertices, edge midpoints, centroids)
     hausdorff_seconds: float
     uv_kept: bool             # the output has corner UVs
+    material_uv_kept: bool = False  # the output has the input's own UVs (Mesh.material_uv)
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
     def as_dict(self) -> dict:
@@ -136,6 +156,7 @@ def simplify(mesh: Mesh, opts: SimplifyOptions | None = None) -> SimplifyResult:
     simplifier's library is missing, NativeCrash if pymeshlab crashes ("quality").
     """
     opts = (opts or SimplifyOptions()).validate()
+    opts = replace(opts, simplifier=opts.simplifier_for(mesh))
     faces_in = len(mesh.faces)
     target = opts.target_for(faces_in)
 
@@ -158,7 +179,8 @@ def simplify(mesh: Mesh, opts: SimplifyOptions | None = None) -> SimplifyResult:
         hausdorff_max_rel=h_max / diag if diag > 0 else 0.0,
         hausdorff_mean_rel=h_mean / diag if diag > 0 else 0.0,
         hausdorff_samples=opts.hausdorff_samples, hausdorff_seconds=time.perf_counter() - t0,
-        uv_kept=out.corner_uv is not None, warnings=tuple(warning("W120", w) for w in warnings))
+        uv_kept=out.corner_uv is not None, material_uv_kept=out.material_uv is not None,
+        warnings=tuple(warning("W120", w) for w in warnings))
     return SimplifyResult(out, stats)
 
 
@@ -168,7 +190,7 @@ def _decimate(mesh: Mesh, target: int, opts: SimplifyOptions) -> tuple[Mesh, lis
     """The simplified mesh (``mesh`` itself when there is nothing to do) and warnings about it."""
     faces_in = len(mesh.faces)
     warnings: list[str] = []
-    uv = mesh.corner_uv is not None and opts.keep_uv
+    uv = opts.uv_to_keep(mesh)
     if opts.simplifier == "none":
         return mesh, warnings
     if target >= faces_in:
@@ -176,8 +198,9 @@ def _decimate(mesh: Mesh, target: int, opts: SimplifyOptions) -> tuple[Mesh, lis
     if opts.simplifier == "fast":
         out = _fast(mesh, target)
         if uv:
-            warnings.append("--simplifier fast drops UVs: the output has none "
-                            "(--simplifier quality keeps them)")
+            lost = " (the input's material loses its texture)" if mesh.material_uv is not None else ""
+            warnings.append(f"--simplifier fast drops UVs: the output has none{lost} "
+                            "(--simplifier quality or auto keeps them)")
     elif uv:
         out, locked = _quality_uv(mesh, target)
         if target < 2 * locked:
@@ -223,20 +246,27 @@ def _quality(mesh: Mesh, target: int) -> Mesh:
 
 
 def _quality_uv(mesh: Mesh, target: int) -> tuple[Mesh, int]:
-    """pymeshlab in a worker with UV seams locked; returns the mesh and the locked vertex count."""
+    """pymeshlab in a worker with the seams of every UV set locked; returns the mesh and the locked
+    vertex count."""
     from cdrf_bake.core.isolate import run_isolated
 
-    # Cut along UV seams: each (vertex, uv) pair becomes a vertex, so seams are boundaries,
+    # Cut along UV seams: each (vertex, uv, material uv) becomes a vertex, so seams are boundaries,
     # which the decimator locks; the worker returns which cut vertex each output vertex is.
-    cut_faces, cut_vertex, cut_uv = _cut_at_seams(mesh.faces, mesh.corner_uv)
+    shared = mesh.material_uv is mesh.corner_uv
+    sets = [u for u in (mesh.corner_uv, None if shared else mesh.material_uv) if u is not None]
+    stacked = np.concatenate(sets, axis=2)             # (m, 3, 2 per set)
+    cut_faces, cut_vertex, cut_uv = _cut_at_seams(mesh.faces, stacked)
     ids, f = run_isolated(_quality_worker, mesh.vertices[cut_vertex], cut_faces, target, True,
                           stage="simplify", library="pymeshlab", hint=_QUALITY_HINT)
     corners = ids[f]                                   # (m, 3) cut vertex of each corner
-    corner_uv = cut_uv[corners]                        # exact: survivors never move
+    corner_sets = cut_uv[corners]                      # exact: survivors never move
     welded, faces = np.unique(cut_vertex[corners], return_inverse=True)
-    v, f, uv = clean(mesh.vertices[welded], faces.reshape(-1, 3), corner_uv,
+    v, f, uv = clean(mesh.vertices[welded], faces.reshape(-1, 3), corner_sets,
                      drop_fins=not _double_sided(mesh.faces))
-    return Mesh(v, f, uv), _boundary_vertex_count(cut_faces)
+    out = [np.ascontiguousarray(uv[..., 2 * i:2 * i + 2]) for i in range(len(sets))]
+    corner_uv = out.pop(0) if mesh.corner_uv is not None else None
+    material_uv = corner_uv if shared else (out.pop(0) if mesh.material_uv is not None else None)
+    return Mesh(v, f, corner_uv, material_uv), _boundary_vertex_count(cut_faces)
 
 
 def _quality_worker(vertices: np.ndarray, faces: np.ndarray, target: int, keep_positions: bool):
@@ -273,10 +303,12 @@ def _quality_worker(vertices: np.ndarray, faces: np.ndarray, target: int, keep_p
 def _cut_at_seams(faces: np.ndarray, corner_uv: np.ndarray):
     """Split vertices along UV seams.
 
-    Returns cut_faces (m, 3) into cut vertices, cut_vertex (k,) the input vertex of each cut
-    vertex, cut_uv (k, 2) its UV.  Corners sharing a vertex and an identical UV share a cut vertex.
+    corner_uv: (m, 3, 2 s), s UV sets side by side.  Returns cut_faces (m, 3) into cut vertices,
+    cut_vertex (k,) the input vertex of each cut vertex, cut_uv (k, 2 s) its UVs.  Corners sharing
+    a vertex and identical UVs share a cut vertex.
     """
-    keys = np.column_stack([faces.reshape(-1).astype(np.float64), corner_uv.reshape(-1, 2)])
+    width = corner_uv.shape[-1]
+    keys = np.column_stack([faces.reshape(-1).astype(np.float64), corner_uv.reshape(-1, width)])
     unique, inverse = np.unique(keys, axis=0, return_inverse=True)
     cut_faces = inverse.reshape(-1, 3).astype(np.int64)
     return cut_faces, unique[:, 0].astype(np.int64), unique[:, 1:].copy()

@@ -356,15 +356,21 @@ def lookup(lowt: LowTables, src: Source, faces, u, v, transfer: str, cage: float
 def low_poly_vertices(low: Mesh, source: Mesh, values: np.ndarray, source_normals: np.ndarray, cage: float,
                       transfer: str = "ray") -> dict:
     """The split low poly's vertices with the source's curvature ``values`` (n, S) and normals looked up
-    like the texels: {"positions", "normals", "uv", "faces", "curvature"}.
+    like the texels: {"positions", "normals", "uv", "faces", "curvature", "uv_material", "material_uv"}.
+
+    Vertices are split on both UV sets (cdrf_bake.io.meshfile.split_uv_sets): "uv" is the
+    curvature's, "uv_material" (k, 2) the input's own UVs, or None when they are "uv" itself or
+    absent; "material_uv" says which: "separate", "shared" (the curvature kept the input's UVs)
+    or "none" (the low poly has no input UVs).
 
     The vertex normals are the source's (fitted at the finest scale): the low poly's own face
     normals carry the simplifier's bumps (on a 2k-face sphere from fast-simplification up to
     0.19 rad off the true normal, against 4e-4 rad transferred), and n.l drives the shading.
     """
-    from cdrf_bake.io.meshfile import split_seams_index
+    from cdrf_bake.io.meshfile import split_uv_sets
 
-    index, faces, uv = split_seams_index(low)
+    index, faces, uv, uv_material = split_uv_sets(low)
+    material_uv = ("none" if low.material_uv is None else "shared" if low.uv_sets_shared else "separate")
     positions = low.vertices[index]
     low_normals = vertex_normals(low)[index]
     s = values.shape[1]
@@ -374,4 +380,5 @@ def low_poly_vertices(low: Mesh, source: Mesh, values: np.ndarray, source_normal
     length = np.linalg.norm(normals, axis=1)
     ok = length > 1e-6  # opposite normals across a thin part can cancel: keep the low poly's there
     normals = np.where(ok[:, None], normals / np.where(ok, length, 1.0)[:, None], low_normals)
-    return {"positions": positions, "normals": normals, "uv": uv, "faces": faces, "curvature": looked_up[:, :s]}
+    return {"positions": positions, "normals": normals, "uv": uv, "faces": faces, "curvature": looked_up[:, :s],
+            "uv_material": uv_material, "material_uv": material_uv}

@@ -29,6 +29,10 @@ module adds is measured in ``docs/design/bake-research.md`` ("Unwrap"):
   tolerances, some texel covered), else unwraps with xatlas and says why in a warning.  Kept UVs
   are returned as they are, so they may reach outside [0,1] within that tolerance (with a warning).
 
+The input's own UVs (``Mesh.material_uv``, which its material's textures use) are never touched:
+xatlas replaces ``corner_uv`` only, so the asset carries both sets (the material's and the
+curvature's); ``method="keep"`` returns the mesh as it is, one set serving both.
+
 Conventions: UVs per face corner, origin at the bottom left, every xatlas uv in [0,1].  Coverage,
 overlaps and stretch are measured by :mod:`cdrf_bake.geometry.uvcheck` (its docstring has the
 texel grid and the tie rule).  Output is byte-identical across runs (xatlas is deterministic
@@ -200,7 +204,7 @@ def unwrap(mesh: Mesh, opts: UnwrapOptions = UnwrapOptions(),
     mesh: vertices (n, 3) float64 metres, faces (m, 3); its corner_uv is read by method keep.
     progress: called with a short status line ("xatlas 12 s") about every 0.5 s during xatlas.
     Returns the same vertices and faces with corner_uv (m, 3, 2) float64 in [0, 1], bottom-left
-    origin, and the stats.  The input is not modified.  Raises InputError for bad options or an
+    origin (material_uv, the input's own UVs, as it was), and the stats.  The input is not modified.  Raises InputError for bad options or an
     empty mesh, DependencyError without xatlas, NativeCrash if xatlas crashes after the retry.
     """
     opts = opts.validate()

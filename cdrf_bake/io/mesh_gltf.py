@@ -50,7 +50,7 @@ def read_gltf(path: Path, fmt: str, head: bytes) -> RawMesh:
     undecoded = [n for n in notes if "didn't decode" in n or "failed to process extension" in n]
     if undecoded:
         raise InputError(f"{path}: {undecoded[0]}", code="E102")
-    raw = flatten_scene(path, scene)
+    raw = flatten_scene(path, scene, tree.get("materials"))
     raw.warnings += [warning("W104", f"trimesh: {n}") for n in notes]
     skipped = sum(c for m, c in modes.items() if m not in (_GL_TRIANGLES, _GL_TRIANGLE_STRIP, _GL_TRIANGLE_FAN))
     if skipped:

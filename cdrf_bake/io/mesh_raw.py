@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from cdrf_bake.core.errors import CdrfError, InputError, warning
+from cdrf_bake.io.asset import SourceMaterial
 
 
 @dataclass
@@ -38,6 +39,7 @@ class RawMesh:
     points_only: int = 0  # vertices in point-cloud geometry (to explain "no faces")
     up_axis: str | None = None
     warnings: list = field(default_factory=list)
+    material: SourceMaterial | None = None  # the input's material covering the most faces
 
 
 def unique(items: list[str]) -> list[str]:

@@ -2,7 +2,8 @@
 
 A trimesh Scene is flattened into one RawMesh: every mesh instance with its world transform (a
 mirroring transform flips the winding), point clouds and curves skipped with a warning, corner
-UVs where trimesh found them.  The file's own vertex and polygon counts are read from its text
+UVs where trimesh found them, and the material covering the most faces
+(:mod:`~cdrf_bake.io.mesh_material`; an OBJ's ``.mtl`` and its ``map_Kd`` are read).  The file's own vertex and polygon counts are read from its text
 or header where that is cheap.  Lengths stay in file units (these formats carry none).
 """
 
@@ -22,9 +23,8 @@ def read_trimesh(path: Path, fmt: str, head: bytes) -> RawMesh:
     import trimesh
 
     notes: list[str] = []
-    kwargs = {"skip_materials": True} if fmt == "obj" else {}
     with library_errors(path, fmt), captured(notes):
-        scene = trimesh.load_scene(str(path), file_type=fmt, process=False, **kwargs)
+        scene = trimesh.load_scene(str(path), file_type=fmt, process=False)
     raw = flatten_scene(path, scene)
     raw.warnings += [warning("W104", f"trimesh: {n}") for n in notes]
     raw.file_vertices, raw.file_faces, raw.polygons_triangulated = _file_counts(path, fmt, head, len(raw.faces))
@@ -64,11 +64,15 @@ def _file_counts(path: Path, fmt: str, head: bytes, triangles: int):
     return counts[0], counts[1], 0 if counts[1] == triangles else None
 
 
-def flatten_scene(path: Path, scene) -> RawMesh:
-    """Concatenate every mesh instance of a trimesh Scene with its world transform."""
+def flatten_scene(path: Path, scene, gltf_materials: list | None = None) -> RawMesh:
+    """Concatenate every mesh instance of a trimesh Scene with its world transform; the material
+    covering the most faces (gltf_materials: the glTF JSON's "materials", for exact factors)."""
     import trimesh
 
-    verts, faces, uvs = [], [], []
+    from cdrf_bake.io.mesh_material import dominant, material_of, source_material
+
+    verts, faces, uvs, parts = [], [], [], []
+    converted: dict = {}  # id(trimesh material) -> SourceMaterial: instances share their material
     points = skipped = offset = 0
     for node in scene.graph.nodes_geometry:
         transform, name = scene.graph[node]
@@ -92,6 +96,10 @@ def flatten_scene(path: Path, scene) -> RawMesh:
         uv = None if uv is None else np.asarray(uv, dtype=np.float64)
         has_uv = uv is not None and uv.ndim == 2 and uv.shape[1] >= 2 and len(uv) == len(v) > 0
         uvs.append(uv[:, :2][f] if has_uv else None)
+        material = material_of(g)
+        if material is not None and id(material) not in converted:
+            converted[id(material)] = (material, source_material(material, gltf_materials))
+        parts.append((None if material is None else converted[id(material)][1], len(f)))
         verts.append(v)
         faces.append(f + offset)
         offset += len(v)
@@ -103,5 +111,7 @@ def flatten_scene(path: Path, scene) -> RawMesh:
     corner_uv = merge_uvs(uvs, faces, warns)
     if not verts:
         return RawMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), None, points_only=points, warnings=warns)
+    material, material_warnings = dominant(parts, path.name)
     return RawMesh(np.concatenate(verts), np.concatenate(faces), corner_uv,
-                primitives=len(verts), nodes=len(scene.graph.nodes), points_only=points, warnings=warns)
+                   primitives=len(verts), nodes=len(scene.graph.nodes), points_only=points,
+                   warnings=warns + material_warnings, material=material)

@@ -22,6 +22,12 @@ loads without UVs (with a warning): a partial UV set cannot be baked into, and
 the unwrap stage makes a complete one. glTF UVs are flipped to a bottom-left
 origin (by trimesh). trimesh reads glTF TEXCOORD_0 only on primitives that have
 a material.
+
+The input's UVs are the Mesh's ``corner_uv`` and, the same array, its
+``material_uv`` (the set its material's textures use, which every stage keeps);
+the input's material (the one covering the most faces, cdrf_bake.io.mesh_material)
+is ``LoadInfo.source_material``.  A material whose texture has no UVs to be
+sampled with keeps its factors only (with a warning).
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ import io
 import re
 import struct
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +44,7 @@ import numpy as np
 from cdrf_bake.core.errors import InputError, warning
 from cdrf_bake.core.mesh import Mesh
 from cdrf_bake.core.units import DEFAULT_LOAD_UNITS, LENGTH_UNITS, LOAD_UNITS
+from cdrf_bake.io.asset import SourceMaterial
 from cdrf_bake.io.mesh_gltf import read_gltf
 from cdrf_bake.io.mesh_raw import RawMesh, unique
 from cdrf_bake.io.mesh_trimesh import read_trimesh
@@ -91,6 +98,8 @@ class LoadInfo:
         mesh prims, OBJ material groups); nodes: scene nodes (glTF, USD prims).
     has_uv: the Mesh has corner UVs.
     warnings: each problem once, as a sentence.
+    source_material: the input's material (cdrf_bake.io.asset.SourceMaterial, its image bytes
+        included), or None; ``as_dict`` gives its factors and the image's type, size and sha256.
     """
 
     path: str
@@ -110,9 +119,24 @@ class LoadInfo:
     bbox_max: list = field(default_factory=list)
     seconds: float = 0.0
     warnings: list = field(default_factory=list)
+    source_material: SourceMaterial | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        material = self.source_material
+        d = asdict(replace(self, source_material=None))
+        d["source_material"] = None if material is None else _material_summary(material)
+        return d
+
+
+def _material_summary(m: SourceMaterial) -> dict:
+    """A SourceMaterial as JSON: its factors, and its image's MIME type, size and sha256."""
+    import hashlib
+
+    image = m.base_color_image
+    return {"name": m.name, "base_color": [float(c) for c in m.base_color], "metallic": float(m.metallic),
+            "roughness": float(m.roughness),
+            "base_color_texture": None if image is None else {
+                "mime": m.base_color_mime, "bytes": len(image), "sha256": hashlib.sha256(image).hexdigest()}}
 
 
 @dataclass(frozen=True)
@@ -152,7 +176,8 @@ def load(path, opts: LoadOptions = LoadOptions()) -> LoadResult:
             raw.warnings.append(warning("W101", f"--units {opts.units} ignored: {fmt} states its own units ({units})"))
     mesh = _validated(path, raw)
     if scale != 1.0:
-        mesh = Mesh(mesh.vertices * scale, mesh.faces, mesh.corner_uv)
+        mesh = replace(mesh, vertices=mesh.vertices * scale)
+    material = _kept_material(path, raw.material, mesh, raw.warnings)
     warns = list(raw.warnings)
     if raw.metres_per_unit is None:
         warns += _unit_warnings(float(np.ptp(mesh.bounds, axis=0).max()), opts.units)
@@ -164,7 +189,7 @@ def load(path, opts: LoadOptions = LoadOptions()) -> LoadResult:
         polygons_triangulated=raw.polygons_triangulated, primitives=raw.primitives,
         nodes=raw.nodes, has_uv=mesh.corner_uv is not None, up_axis=raw.up_axis,
         bbox_min=lo.tolist(), bbox_max=hi.tolist(),
-        seconds=time.perf_counter() - t0, warnings=unique(warns),
+        seconds=time.perf_counter() - t0, warnings=unique(warns), source_material=material,
     )
     return LoadResult(mesh, info)
 
@@ -274,7 +299,16 @@ def _validated(path: Path, raw: RawMesh) -> Mesh:
         if not np.isfinite(uv).all():
             raw.warnings.append(warning("W103", "UVs contain NaN or infinite values: UVs dropped"))
             uv = None
-    return Mesh(v, f, uv)
+    return Mesh(v, f, uv, uv)  # the input's UVs: the curvature's (until the unwrap) and the material's
+
+
+def _kept_material(path: Path, material: SourceMaterial | None, mesh: Mesh, warns: list) -> SourceMaterial | None:
+    """The input's material; without UVs to sample it with, its texture is dropped (with a warning)."""
+    if material is None or material.base_color_image is None or mesh.material_uv is not None:
+        return material
+    warns.append(warning("W106", f"{path.name}: material {material.name!r} has a base colour texture but "
+                         "the mesh has no UVs (on every part) to sample it with: only its factors are kept"))
+    return replace(material, base_color_image=None, base_color_mime="")
 
 
 def _unit_warnings(extent_m: float, units: str) -> list[str]:

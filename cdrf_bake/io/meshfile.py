@@ -28,16 +28,42 @@ def split_seams_index(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | 
     """(index (k,), faces (m, 3), uv (k, 2) | None): split vertex i is ``mesh.vertices[index[i]]``.
 
     Split vertices come in the order of their first use by the faces, so the
-    output is stable; without UVs nothing is split.
+    output is stable; without UVs nothing is split.  Only ``corner_uv`` splits
+    (see :func:`split_uv_sets` for both UV sets).
     """
-    if mesh.corner_uv is None:
-        return np.arange(len(mesh.vertices)), mesh.faces, None
-    corners = np.c_[mesh.faces.reshape(-1, 1).astype(np.float64), mesh.corner_uv.reshape(-1, 2)]
+    index, faces, (uv,) = _split(mesh.faces, len(mesh.vertices), [mesh.corner_uv])
+    return index, faces, uv
+
+
+def split_uv_sets(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """(index (k,), faces (m, 3), uv (k, 2) | None, uv_material (k, 2) | None), split on both UV sets.
+
+    A vertex is split wherever its corners disagree in ``corner_uv`` or in ``material_uv`` (the
+    input's own UVs), so each split vertex has one value of each.  uv_material is None when the
+    mesh has no material UVs or they are the curvature's (``Mesh.uv_sets_shared``: one set then).
+    Order as :func:`split_seams_index`; with one set the two agree.
+    """
+    material = None if mesh.material_uv is None or mesh.uv_sets_shared else mesh.material_uv
+    index, faces, (uv, uv_material) = _split(mesh.faces, len(mesh.vertices), [mesh.corner_uv, material])
+    return index, faces, uv, uv_material
+
+
+def _split(faces: np.ndarray, n_vertices: int, sets: list) -> tuple[np.ndarray, np.ndarray, list]:
+    """Split vertices where any of the corner UV ``sets`` (each (m, 3, 2) or None) disagree."""
+    given = [u for u in sets if u is not None]
+    if not given:
+        return np.arange(n_vertices), faces, [None] * len(sets)
+    corners = np.column_stack([faces.reshape(-1, 1).astype(np.float64)] + [u.reshape(-1, 2) for u in given])
     key, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
     order = np.argsort(first, kind="stable")  # keep the file order of first use: stable output
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
-    return key[order, 0].astype(np.int64), rank[inverse.reshape(-1)].reshape(-1, 3), key[order, 1:]
+    key = key[order]
+    out, col = [], 1
+    for u in sets:
+        out.append(None if u is None else key[:, col:col + 2])
+        col += 0 if u is None else 2
+    return key[:, 0].astype(np.int64), rank[inverse.reshape(-1)].reshape(-1, 3), out
 
 
 def write_mesh(path: str | Path, mesh: Mesh) -> Path:

@@ -60,6 +60,15 @@ class Material:
         return tuple(float(s) for s in f["sigma0_m"])
 
     @property
+    def flat_reflectance(self) -> tuple[float, float, float] | None:
+        """Linear RGB reflectance of a flat slab of the material (the fit's normalization), or None
+        when the preset is not fitted."""
+        f = self.fitted
+        if f is None or "flat_reflectance" not in f:
+            return None
+        return tuple(float(r) for r in f["flat_reflectance"])
+
+    @property
     def sigma0_source(self) -> str:
         f = self.fitted
         return (f"fitted: cdrf-bake fit --material {self.name} --simulate ({f['photons']} photons per sphere, "
@@ -95,6 +104,17 @@ _TABLE = [
 ]
 MATERIALS = {m.name: m for m in _TABLE}
 DEFAULT_MATERIAL = "marble"  # the seed paper's main example
+
+
+FALLBACK_COLOR = (0.8, 0.8, 0.8)  # linear grey of a material with no preset (--sigma0 alone)
+
+
+def fallback_color(name: str) -> tuple[float, float, float]:
+    """Linear RGB a viewer without CDRF shows for material ``name``: the preset's flat-slab
+    reflectance, FALLBACK_COLOR for a name that is no fitted preset ("custom")."""
+    m = MATERIALS.get(name)
+    color = m.flat_reflectance if m is not None else None
+    return color if color is not None else FALLBACK_COLOR
 
 
 def get(name: str) -> Material:

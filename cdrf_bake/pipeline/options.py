@@ -102,7 +102,7 @@ OPTIONS: tuple[Option, ...] = (
            "stages nothing needs do not run", "plan", default=",".join(OUTPUTS), lists=True),
     Option("target_faces", int, "(q) faces of the simplified mesh (default {default})", "simplify",
            default=DEFAULT_TARGET_FACES, range=(MIN_TARGET_FACES, None), quality=True),
-    Option("simplifier", str, "(q) (default {default}; quality with --uv keep, fast drops UVs)", "simplify",
+    Option("simplifier", str, "(q) (default {default}: quality for an input with UVs, which it keeps, else fast; fast drops UVs)", "simplify",
            default=SimplifyOptions().simplifier, fill=False, choices=SIMPLIFIERS, quality=True),
     Option("texture_size", int, "(q) curvature texture size, texels (default {default})", "bake",
            default=_B.size, unit="texels", range=(MIN_RESOLUTION, MAX_RESOLUTION), quality=True),

@@ -218,6 +218,8 @@ def resolve(cfg: BakeConfig) -> Plan:
     budget = parse_budget(cfg_q.error_budget)
     if budget is not None and cfg_q.lut_tolerance is not None:
         raise InputError("--error-budget chooses the LUT size itself: drop --lut-tolerance")
+    # the presets' default ("auto") is the quality simplifier for a mesh with UVs, which the asset
+    # keeps for the input's material; --uv keep needs it whatever the preset
     simplifier = cfg_q.simplifier or ("quality" if cfg_q.uv == "keep" else knobs["simplifier"])
     return Plan(
         config=cfg_q, material=material, sigma0_m=tuple(sigma0), scales_m=scales, channel_scale=channel_scale,

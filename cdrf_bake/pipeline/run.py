@@ -388,15 +388,26 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
 
 
 def build_asset(input_path: Path, plan: Plan, layout: Layout, geo: dict, lut, info, textures: dict, decode=None):
-    """The ExportAsset of a bake (what export writes and the preview renders); layout: Stages.layout(plan)."""
-    from cdrf_bake.io.asset import ExportAsset
+    """The ExportAsset of a bake (what export writes and the preview renders); layout: Stages.layout(plan).
 
+    The input's own material (info.source_material) and UVs (geo["uv_material"], split with the
+    curvature's by cdrf_bake.geometry.transfer.low_poly_vertices) are kept; its texture only where
+    the low poly still has the UVs it is sampled with (the fast simplifier drops them).  ``color``
+    is the input's base colour, else the preset's flat-slab reflectance (grey for --sigma0 alone).
+    """
+    from cdrf_bake.io.asset import ExportAsset
+    from cdrf_bake.model.materials import fallback_color
+
+    source = getattr(info, "source_material", None)
+    if source is not None and source.base_color_image is not None and geo.get("material_uv", "none") == "none":
+        source = replace(source, base_color_image=None, base_color_mime="")
+    color = tuple(float(c) for c in source.base_color[:3]) if source is not None else fallback_color(plan.material)
     return ExportAsset(
         positions=geo["positions"], normals=geo["normals"], uv=geo["uv"], faces=geo["faces"],
         curvature=geo["curvature"], scales_m=layout.scales_m, sigma0_m=plan.sigma0_m,
         channel_scale=layout.channel_scale, material=plan.material, up_axis=(info.up_axis or "Y"),
         textures=textures, png_decode=decode or (), lut=_lut_mapping(lut) if lut is not None else {},
-        name=_safe_stem(input_path))
+        name=_safe_stem(input_path), uv_material=geo.get("uv_material"), source_material=source, color=color)
 
 
 def _lut_mapping(lut) -> dict:
