@@ -196,6 +196,21 @@ def test_a_texture_without_uvs_keeps_only_the_factors(tmp_path):
     assert any(getattr(w, "code", "") == "W106" and "no UVs" in w for w in info.warnings)
 
 
+def test_a_texture_on_another_uv_set_keeps_only_the_factors(tmp_path):
+    """trimesh reads TEXCOORD_0 only: a baseColorTexture on TEXCOORD_1 cannot be sampled."""
+    path = tmp_path / "box.glb"
+    path.write_bytes(_textured_box().export(file_type="glb"))
+    tree, binary = _glb_parts(path)
+    tree["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]["texCoord"] = 1
+    text = json.dumps(tree).encode()
+    text += b" " * (-len(text) % 4)
+    body = struct.pack("<I4s", len(text), b"JSON") + text + struct.pack("<I4s", len(binary), b"BIN\0") + binary
+    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
+    info = load(path).info
+    assert info.source_material.name == "paint" and info.source_material.base_color_image is None
+    assert [w for w in info.warnings if "TEXCOORD_1" in w and getattr(w, "code", "") == "W106"]
+
+
 # --- the asset ------------------------------------------------------------------------
 
 def test_box_asset_keeps_material_and_uvs_and_unwraps_the_curvature(tmp_path):

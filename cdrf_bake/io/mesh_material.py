@@ -48,15 +48,23 @@ def material_of(geometry):
     return None
 
 
-def source_material(material, gltf_materials=None) -> SourceMaterial:
+def source_material(material, gltf_materials=None, warns: list | None = None) -> SourceMaterial:
     """The SourceMaterial of a trimesh PBRMaterial or SimpleMaterial (see the module docstring).
 
     gltf_materials: the glTF JSON's "materials" list, for the exact factors, or None.
+    warns: gets a W106 warning when the texture is not kept (it reads a UV set other than TEXCOORD_0,
+    the only one trimesh reads).
     """
     name = _name(material) or ""
     if type(material).__name__ == "PBRMaterial":
         color, metallic, roughness = _pbr_factors(material, gltf_materials)
         image = material.baseColorTexture
+        texcoord = _texcoord(_gltf_entry(material, gltf_materials))
+        if image is not None and texcoord != 0:
+            image = None
+            if warns is not None:
+                warns.append(warning("W106", f"material {name!r}: its base colour texture reads TEXCOORD_{texcoord}, "
+                                     "which is not read: only its factors are kept"))
     else:
         color, metallic, roughness = _mtl_factors(getattr(material, "kwargs", {}) or {})
         image = material.image
@@ -114,6 +122,14 @@ def _pbr_factors(material, gltf_materials):
     rgba = material.baseColorFactor
     color = (1.0, 1.0, 1.0, 1.0) if rgba is None else _rgba(np.asarray(rgba, np.float64) / 255.0, (1.0,) * 4)
     return color, _unit(material.metallicFactor, 1.0), _unit(material.roughnessFactor, 1.0)
+
+
+def _texcoord(entry: dict | None) -> int:
+    """The TEXCOORD_n a glTF material's baseColorTexture reads (0 when unsaid or unknown)."""
+    try:
+        return int(entry["pbrMetallicRoughness"]["baseColorTexture"].get("texCoord", 0))
+    except (KeyError, TypeError, ValueError, AttributeError):
+        return 0
 
 
 def _gltf_entry(material, gltf_materials) -> dict | None:

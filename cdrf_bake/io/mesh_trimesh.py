@@ -72,7 +72,7 @@ def flatten_scene(path: Path, scene, gltf_materials: list | None = None) -> RawM
     from cdrf_bake.io.mesh_material import dominant, material_of, source_material
 
     verts, faces, uvs, parts = [], [], [], []
-    converted: dict = {}  # id(trimesh material) -> SourceMaterial: instances share their material
+    converted: dict = {}  # id(trimesh material) -> (it, SourceMaterial, warnings): instances share one
     points = skipped = offset = 0
     for node in scene.graph.nodes_geometry:
         transform, name = scene.graph[node]
@@ -98,7 +98,8 @@ def flatten_scene(path: Path, scene, gltf_materials: list | None = None) -> RawM
         uvs.append(uv[:, :2][f] if has_uv else None)
         material = material_of(g)
         if material is not None and id(material) not in converted:
-            converted[id(material)] = (material, source_material(material, gltf_materials))
+            notes = []
+            converted[id(material)] = (material, source_material(material, gltf_materials, notes), notes)
         parts.append((None if material is None else converted[id(material)][1], len(f)))
         verts.append(v)
         faces.append(f + offset)
@@ -111,7 +112,8 @@ def flatten_scene(path: Path, scene, gltf_materials: list | None = None) -> RawM
     corner_uv = merge_uvs(uvs, faces, warns)
     if not verts:
         return RawMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), None, points_only=points, warnings=warns)
-    material, material_warnings = dominant(parts, path.name)
+    material, several = dominant(parts, path.name)
+    kept = next((notes for _, m, notes in converted.values() if m == material), [])  # its own warnings only
     return RawMesh(np.concatenate(verts), np.concatenate(faces), corner_uv,
                    primitives=len(verts), nodes=len(scene.graph.nodes), points_only=points,
-                   warnings=warns + material_warnings, material=material)
+                   warnings=warns + several + kept, material=material)
