@@ -275,7 +275,7 @@ def test_uv_keep_serves_both_and_fast_drops_the_texture(tmp_path):
     assert kept.source_material.base_color_image is not None  # sampled with uv, the input's own
     fast, st, plan = _asset(obj, simplifier="fast", target_faces=2000)
     assert fast.uv_material is None and fast.source_material.base_color_image is None
-    assert any("loses its texture" in w for w in st.simplify(plan).stats.warnings)
+    assert any("loses the input's own UVs and its material's texture" in w for w in st.simplify(plan).stats.warnings)
 
 
 def test_fallback_colour_is_the_presets_flat_reflectance_or_grey():

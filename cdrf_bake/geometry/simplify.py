@@ -198,15 +198,15 @@ def _decimate(mesh: Mesh, target: int, opts: SimplifyOptions) -> tuple[Mesh, lis
     if opts.simplifier == "fast":
         out = _fast(mesh, target)
         if uv:
-            lost = " (the input's material loses its texture)" if mesh.material_uv is not None else ""
-            warnings.append(f"--simplifier fast drops UVs: the output has none{lost} "
-                            "(--simplifier quality or auto keeps them)")
+            lost = (": the asset loses the input's own UVs and its material's texture"
+                    if mesh.material_uv is not None else ": the output has none")
+            warnings.append(f"--simplifier fast drops UVs{lost} (--simplifier quality or auto keeps them)")
     elif uv:
         out, locked = _quality_uv(mesh, target)
         if target < 2 * locked:
             warnings.append(f"{locked} vertices on UV seams and boundaries are locked to keep the UVs exact: "
                             f"a budget under ~{2 * locked} faces may cost accuracy "
-                            "(keep_uv=False simplifies freely)")
+                            "(--simplifier fast simplifies freely, dropping the UVs)")
     else:
         out = _quality(mesh, target)
     if len(out.faces) == 0:  # tiny or degenerate inputs can collapse to nothing
