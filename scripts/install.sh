@@ -4,7 +4,9 @@
 #   bash scripts/install.sh          what the main job needs: the package and its runtime
 #                                    dependencies, and Mesa's EGL + llvmpipe for the headless render
 #   bash scripts/install.sh --test   also what the tests use: the test extras (.[test]), glslang-tools,
-#                                    spirv-cross, node/npm and the pinned Khronos glTF-Validator in .tools/
+#                                    spirv-cross, node/npm; pinned in the git-ignored .tools/: the Khronos
+#                                    glTF-Validator, glTF-Transform's CLI and gltfpack; and Blender as a
+#                                    module (bpy, pinned) in .venv, which needs .venv on Python 3.11
 #
 # Debian/Ubuntu system packages are installed with apt only when missing (needs root or sudo);
 # python3-venv too, when `python3 -m venv` cannot make an environment. Run it again at any time:
@@ -16,7 +18,7 @@ tests=0
 case "${1:-}" in
   "") ;;
   --test) tests=1 ;;
-  -h | --help) sed -n '2,11s/^# \{0,1\}//p' "$0"; exit 0 ;;
+  -h | --help) sed -n '2,13s/^# \{0,1\}//p' "$0"; exit 0 ;;
   *) echo "usage: bash scripts/install.sh [--test]" >&2; exit 64 ;;
 esac
 
@@ -32,6 +34,11 @@ if [ "$tests" = 1 ]; then
   command -v spirv-cross >/dev/null || need+=(spirv-cross)
   command -v node >/dev/null || need+=(nodejs)   # node + npm: the glTF validator below
   command -v npm >/dev/null || need+=(npm)
+  # the X11 client libraries bpy's module links against (it runs headless; nothing opens a display)
+  for lib in libX11.so.6:libx11-6 libXrender.so.1:libxrender1 libXfixes.so.3:libxfixes3 libXi.so.6:libxi6 \
+             libxkbcommon.so.0:libxkbcommon0; do
+    ldconfig -p 2>/dev/null | grep -q "${lib%%:*}" || need+=("${lib#*:}")
+  done
 fi
 if [ ${#need[@]} -gt 0 ]; then
   echo "install.sh: apt packages: ${need[*]}"
@@ -48,12 +55,27 @@ if ! .venv/bin/python -c '' 2>/dev/null; then
 fi
 
 if [ "$tests" = 1 ]; then
-  # The Khronos glTF-Validator (npm gltf-validator, pinned) for the export tests, into the git-ignored
-  # .tools/ (scripts/validate_gltf.mjs looks there); skipped when that version is already installed
-  GLTF_VALIDATOR=2.0.0-dev.3.10
-  if [ "$(node -p "require('./.tools/node_modules/gltf-validator/package.json').version" 2>/dev/null)" != "$GLTF_VALIDATOR" ]; then
-    echo "install.sh: npm gltf-validator@$GLTF_VALIDATOR into .tools/"
-    npm install --prefix .tools --no-audit --no-fund --loglevel=error --save-exact "gltf-validator@$GLTF_VALIDATOR" >/dev/null
+  # Blender 5's module (bpy 5.0.1, for the interop tests) is built for CPython 3.11 only: a .venv on
+  # another Python cannot have it, and CI must have every tool, so stop here with the fix
+  BPY=5.0.1
+  venv_py=$(.venv/bin/python -c 'import sys; print("%d.%d" % sys.version_info[:2])')
+  if [ "$venv_py" != 3.11 ]; then
+    echo "install.sh: bpy $BPY (Blender 5, for tests/test_interop.py) needs Python 3.11, but .venv has Python $venv_py:" \
+         "remake it with Python 3.11 (rm -rf .venv; put python3.11 first on PATH as python3; run this again)" >&2
+    exit 1
+  fi
+  # npm packages, pinned, into the git-ignored .tools/: the Khronos glTF-Validator for the export tests
+  # (scripts/validate_gltf.mjs looks there), glTF-Transform's CLI and gltfpack for the interop tests
+  # (scripts/interop.py looks in .tools/node_modules/.bin); skipped when those versions are there
+  NPM_TOOLS=(gltf-validator@2.0.0-dev.3.10 @gltf-transform/cli@4.5.1 gltfpack@1.3.0)
+  missing=()
+  for pkg in "${NPM_TOOLS[@]}"; do
+    have=$(node -p "require('./.tools/node_modules/${pkg%@*}/package.json').version" 2>/dev/null || true)
+    [ "$have" = "${pkg##*@}" ] || missing+=("$pkg")
+  done
+  if [ ${#missing[@]} -gt 0 ]; then
+    echo "install.sh: npm ${missing[*]} into .tools/"
+    npm install --prefix .tools --no-audit --no-fund --loglevel=error --save-exact "${NPM_TOOLS[@]}" >/dev/null
   fi
   spec=".[test]"
 else
@@ -62,4 +84,12 @@ fi
 
 # editable: the checkout is the package, so a `git pull` needs no reinstall
 .venv/bin/python -m pip install -q --disable-pip-version-check -e "$spec"
+if [ "$tests" = 1 ]; then
+  # bpy on its own (about 0.9 GB unpacked), not among the extras: checked by its installed version, so a
+  # run with it in place costs nothing; pip's own check of it would take seconds each time
+  if [ "$(.venv/bin/python -c 'import importlib.metadata as m; print(m.version("bpy"))' 2>/dev/null)" != "$BPY" ]; then
+    echo "install.sh: pip bpy==$BPY into .venv"
+    .venv/bin/python -m pip install -q --disable-pip-version-check "bpy==$BPY"
+  fi
+fi
 echo "install.sh: cdrf-bake $(.venv/bin/python -c 'import cdrf_bake; print(cdrf_bake.__version__)') installed in .venv ($spec)"

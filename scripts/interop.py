@@ -1,0 +1,370 @@
+"""Which tool keeps what of a cdrf-bake asset: bake a small mesh once, run each tool of a real
+pipeline on its GLB, and measure what came out (issue 16's table in the README).
+
+    python scripts/interop.py [--json] [--mesh PATH | --glb PATH] [--keep DIR] [--size WxH] [--no-render]
+
+The tools are the ones scripts/install.sh --test installs, pinned: glTF-Transform's CLI 4.5.1 and
+gltfpack 1.3.0 (npm, in the git-ignored .tools/node_modules/.bin, else on PATH) and Blender 5.0.1 as
+a Python module (bpy, in this Python; each round trip runs in a subprocess of it).  Each step reads
+the bake's GLB and writes a GLB beside it (so the sidecars the loader may need are found).  Per step
+the table gives:
+
+* attributes: the primitive's vertex attributes afterwards;
+* images / textures: how many entries the file has;
+* extras.cdrf: whether the material still holds the CDRF parameters;
+* curvature via volume / diffuse transmission: whether KHR_materials_volume.thicknessTexture /
+  KHR_materials_diffuse_transmission.diffuseTransmissionTexture still reaches an image, with that
+  image's PNG bit depth (the bake writes 16 bits) and whether it is byte-identical to the bake's;
+* p99 |render - ref|: cdrf_bake's loader (load_asset) reads the output and render_asset draws it
+  (the CDRF panel alone, the unprocessed asset's camera); the 99th percentile over the pixels either
+  render covers of the largest per-channel |difference| to the render of the unprocessed asset,
+  linear radiance (unit light).  "load fails" / "render fails" give the loader's one-line error.
+
+Importable (tests/test_interop.py loads it by path): bake, STEPS, have, run_step, inspect, Renderer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+TOOLS_BIN = ROOT / ".tools" / "node_modules" / ".bin"
+DEFAULT_MESH = ROOT / "examples" / "data" / "spot.obj"
+# the smallest bake that runs every stage (tests/helpers.SPOT_SMALL): a 500-face Spot bakes in seconds
+BAKE_ARGS = ("--quality", "draft", "--target-faces", "500", "--texture-size", "64", "--formats", "glb",
+             "--preview-size", "96x48")
+CURVATURE_SLOTS = (("volume", "KHR_materials_volume", "thicknessTexture"),
+                   ("diffuse_transmission", "KHR_materials_diffuse_transmission", "diffuseTransmissionTexture"))
+
+
+@dataclass(frozen=True)
+class Step:
+    """One tool run: ``tool`` is an executable name ("gltf-transform", "gltfpack") or "bpy" (a
+    Blender round trip; ``args`` then are export_scene.gltf keyword arguments as "key=value")."""
+
+    name: str
+    tool: str
+    args: tuple[str, ...] = ()
+
+
+STEPS = (
+    Step("gltf-transform copy", "gltf-transform", ("copy", "{in}", "{out}")),
+    Step("gltf-transform prune", "gltf-transform", ("prune", "{in}", "{out}")),
+    Step("gltf-transform optimize", "gltf-transform", ("optimize", "{in}", "{out}")),
+    Step("gltf-transform optimize --texture-compress false", "gltf-transform",
+         ("optimize", "{in}", "{out}", "--texture-compress", "false")),
+    Step("gltfpack", "gltfpack", ("-i", "{in}", "-o", "{out}")),
+    Step("gltfpack -ke", "gltfpack", ("-i", "{in}", "-o", "{out}", "-ke")),
+    Step("gltfpack -cc", "gltfpack", ("-i", "{in}", "-o", "{out}", "-cc")),
+    Step("gltfpack -cc -ke", "gltfpack", ("-i", "{in}", "-o", "{out}", "-cc", "-ke")),
+    Step("Blender 5 import/export", "bpy"),
+    Step("Blender 5, export_extras", "bpy", ("export_extras=True",)),
+    Step("Blender 5, export_extras + export_attributes", "bpy", ("export_extras=True", "export_attributes=True")),
+)
+STEP_BY_NAME = {s.name: s for s in STEPS}
+
+# a Blender 5 round trip in a fresh interpreter: the factory settings' empty scene, the glTF add-on's
+# import and export with its defaults but for the keyword arguments given
+BLENDER = """
+import json, sys
+import bpy
+src, dst, kwargs = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.ops.import_scene.gltf(filepath=src)
+bpy.ops.export_scene.gltf(filepath=dst, export_format="GLB", **kwargs)
+"""
+
+
+def tool_path(tool: str) -> str | None:
+    """The executable of ``tool``: .tools/node_modules/.bin first (install.sh puts the pinned ones
+    there), else PATH; None when absent."""
+    local = TOOLS_BIN / tool
+    if local.is_file() and os.access(local, os.X_OK):
+        return str(local)
+    return shutil.which(tool)
+
+
+def have(tool: str) -> bool:
+    """Whether ``tool`` ("bpy" or an executable name) can run here."""
+    if tool == "bpy":
+        import importlib.util
+
+        return importlib.util.find_spec("bpy") is not None
+    return tool_path(tool) is not None
+
+
+def bake(mesh: Path, outdir: Path, extra: tuple[str, ...] = ()) -> Path:
+    """Bake ``mesh`` into ``outdir`` with BAKE_ARGS (a subprocess of this Python, this checkout's
+    package first); the GLB written."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    p = subprocess.run([sys.executable, "-m", "cdrf_bake.cli.main", "bake", str(mesh), "-o", str(outdir),
+                        *BAKE_ARGS, *extra], capture_output=True, text=True, env=env)
+    if p.returncode:
+        raise RuntimeError(f"bake of {mesh} failed ({p.returncode}): {p.stderr.strip()[-2000:]}")
+    glbs = sorted(outdir.glob("*.glb"))
+    if len(glbs) != 1:
+        raise RuntimeError(f"bake of {mesh} wrote {len(glbs)} GLB files in {outdir}")
+    return glbs[0]
+
+
+def slug(name: str) -> str:
+    """A folder name for a step's name."""
+    out = "".join(c if c.isalnum() else "-" for c in name.lower()).strip("-")
+    while "--" in out:
+        out = out.replace("--", "-")
+    return out
+
+
+def alone(glb: Path, folder: Path) -> Path:
+    """``glb`` copied into ``folder`` (made) without the bake's sidecars (EXR, PNG, LUT), as a tool's
+    output travels: the loader must read the curvature and the CDRF parameters from the file itself."""
+    folder.mkdir(parents=True, exist_ok=True)
+    dst = folder / glb.name
+    shutil.copyfile(glb, dst)
+    return dst
+
+
+def run_step(step: Step, src: Path, dst: Path) -> subprocess.CompletedProcess:
+    """Run ``step`` on ``src`` writing ``dst``; the finished process (check returncode)."""
+    if step.tool == "bpy":
+        kwargs = {}
+        for a in step.args:
+            k, v = a.split("=", 1)
+            kwargs[k] = json.loads(v.lower()) if v in ("True", "False") else json.loads(v)
+        cmd = [sys.executable, "-c", BLENDER, str(src), str(dst), json.dumps(kwargs)]
+    else:
+        exe = tool_path(step.tool)
+        if exe is None:
+            raise FileNotFoundError(f"{step.tool} is not installed: run scripts/install.sh --test")
+        cmd = [exe, *(a.replace("{in}", str(src)).replace("{out}", str(dst)) for a in step.args)]
+    return subprocess.run(cmd, capture_output=True, text=True)
+
+
+# --- what a GLB holds --------------------------------------------------------------
+
+def read_glb(path: Path) -> tuple[dict, bytes]:
+    """(JSON, BIN chunk) of a GLB."""
+    data = path.read_bytes()
+    if data[:4] != b"glTF":
+        raise ValueError(f"{path}: not a GLB")
+    off, doc, blob = 12, None, b""
+    while off + 8 <= len(data):
+        size, kind = struct.unpack_from("<II", data, off)
+        chunk = data[off + 8: off + 8 + size]
+        if kind == 0x4E4F534A and doc is None:
+            doc = json.loads(chunk)
+        elif kind == 0x004E4942 and not blob:
+            blob = chunk
+        off += 8 + size
+    return doc, blob
+
+
+def image_bytes(doc: dict, blob: bytes, index: int) -> bytes | None:
+    """The encoded bytes of image ``index`` (bufferView of the GLB's buffer 0); None if elsewhere."""
+    img = doc["images"][index]
+    if "bufferView" not in img:
+        return None
+    view = doc["bufferViews"][img["bufferView"]]
+    start = view.get("byteOffset", 0)
+    return blob[start: start + view["byteLength"]]
+
+
+def png_depth(data: bytes | None) -> str:
+    """"16-bit PNG", "8-bit PNG", or the image's kind."""
+    if data is None:
+        return "external"
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        return "not PNG"
+    return f"{data[24]}-bit PNG"
+
+
+def inspect(path: Path, reference: Path | None = None) -> dict:
+    """What ``path`` holds of a cdrf-bake asset (the module docstring's columns but the render)."""
+    doc, blob = read_glb(path)
+    ref_images, ref_texcoord = set(), {}
+    if reference is not None:
+        rdoc, rblob = read_glb(reference)
+        ref_images = {image_bytes(rdoc, rblob, i) for i in range(len(rdoc.get("images", [])))}
+        rmat = (rdoc.get("materials") or [{}])[0]
+        ref_texcoord = {key: rmat.get("extensions", {}).get(ext, {}).get(slot, {}).get("texCoord", 0)
+                        for key, ext, slot in CURVATURE_SLOTS}
+    mats = doc.get("materials", [])
+    mat = mats[0] if mats else {}
+    prims = [p for m in doc.get("meshes", []) for p in m.get("primitives", [])]
+    out = {
+        "attributes": sorted(prims[0]["attributes"]) if prims else [],
+        "primitives": len(prims),
+        "images": len(doc.get("images", [])),
+        "textures": len(doc.get("textures", [])),
+        "extras_cdrf": any("cdrf" in (m.get("extras") or {}) for m in mats),
+        "extensions_used": sorted(doc.get("extensionsUsed", [])),
+        "material_extensions": sorted(mat.get("extensions", {})),
+    }
+    for key, ext, slot in CURVATURE_SLOTS:
+        info = mat.get("extensions", {}).get(ext, {}).get(slot)
+        entry = None
+        if info is not None and info.get("index", -1) < len(doc.get("textures", [])):
+            source = doc["textures"][info["index"]].get("source")
+            if source is not None and source < len(doc.get("images", [])):
+                data = image_bytes(doc, blob, source)
+                entry = {"texCoord": info.get("texCoord", 0), "texCoord_in": ref_texcoord.get(key, 0),
+                         "image": png_depth(data),
+                         "identical": data in ref_images,
+                         "texture_transform": "KHR_texture_transform" in info.get("extensions", {})}
+        out[key] = entry
+    return out
+
+
+# --- render against the unprocessed asset -------------------------------------------
+
+def _load_asset():
+    """cdrf_bake's asset loader (io/gltf_read.py since issue 16, io/gltf.py before)."""
+    try:
+        from cdrf_bake.io.gltf_read import load_asset
+    except ImportError:
+        from cdrf_bake.io.gltf import load_asset
+    return load_asset
+
+
+@dataclass
+class Renderer:
+    """Renders assets with the camera of ``reference``'s render; ``p99(path)`` compares with it."""
+
+    reference: Path
+    size: tuple[int, int] = (128, 128)
+    ref: object = field(init=False, default=None)
+
+    def __post_init__(self):
+        self.ref = self.render(self.reference)
+
+    def render(self, path: Path, camera=None):
+        from cdrf_bake.render.preview import PreviewOptions, render_asset
+
+        asset, image, lut = _load_asset()(path)
+        return render_asset(asset, image, lut, PreviewOptions(size=self.size, layout="cdrf"), camera=camera)
+
+    def p99(self, path: Path) -> float:
+        """p99 over the pixels either render covers of max over RGB |render(path) - reference render|."""
+        import numpy as np
+
+        r = self.render(path, camera=self.ref.camera)
+        diff = np.abs(r.image.astype(np.float64) - self.ref.image.astype(np.float64)).max(axis=-1)
+        covered = r.mask | self.ref.mask
+        return float(np.percentile(diff[covered], 99)) if covered.any() else float("inf")
+
+
+def measure_step(step: Step, src: Path, workdir: Path, renderer: Renderer | None) -> dict:
+    """Run ``step`` on the bake ``src`` into workdir/<slug>/ and measure its output (a table row)."""
+    row = {"step": step.name}
+    if not have(step.tool):
+        return row | {"status": f"{step.tool} not installed"}
+    (workdir / slug(step.name)).mkdir(parents=True, exist_ok=True)
+    dst = workdir / slug(step.name) / src.name
+    t0 = time.perf_counter()
+    p = run_step(step, src, dst)
+    row["seconds"] = round(time.perf_counter() - t0, 2)
+    if p.returncode or not dst.is_file():
+        return row | {"status": f"failed ({p.returncode}): {p.stderr.strip()[-300:]}"}
+    row |= {"status": "ok", "file": str(dst), "bytes": dst.stat().st_size} | inspect(dst, src)
+    warnings = [ln.strip() for ln in (p.stdout + p.stderr).splitlines()
+                if "warn" in ln.lower() or "ignoring" in ln.lower()]
+    row["tool_warnings"] = warnings[:5]
+    if renderer is not None:
+        row |= render_row(renderer, dst)
+    return row
+
+
+def render_row(renderer: Renderer, path: Path) -> dict:
+    """{"p99": ...} or {"render_error": "..."} for ``path``."""
+    try:
+        return {"p99": renderer.p99(path)}
+    except Exception as e:  # the loader's InputError, or anything a half-kept asset trips
+        return {"render_error": error_line(e)}
+
+
+def error_line(e: BaseException) -> str:
+    """``e`` as one short line."""
+    text = str(e).splitlines()[0][:200] if str(e) else ""
+    return f"{type(e).__name__}: {text}"
+
+
+def measure(mesh: Path, workdir: Path, size=(128, 128), steps=STEPS, render: bool = True,
+            glb: Path | None = None) -> dict:
+    """Bake ``mesh`` into workdir/bake (or take the baked ``glb``), run every step, measure:
+    {"mesh": ..., "rows": [the input's row, then a row per step]}."""
+    src = glb if glb is not None else bake(mesh, workdir / "bake")
+    ref = alone(src, workdir / "input")
+    renderer, input_row = None, {"step": "(the bake)", "status": "ok", "file": str(ref)} | inspect(ref, src)
+    if render:
+        try:
+            renderer = Renderer(ref, size)
+            input_row["p99"] = 0.0
+        except Exception as e:
+            input_row["render_error"] = error_line(e)
+    return {"mesh": str(glb or mesh), "rows": [input_row] + [measure_step(s, src, workdir, renderer) for s in steps]}
+
+
+# --- the table --------------------------------------------------------------------
+
+def _slot(entry) -> str:
+    if not entry:
+        return "no"
+    bits = [entry["image"], "same bytes" if entry["identical"] else "re-encoded"]
+    if entry["texCoord"] != entry["texCoord_in"]:
+        bits.append(f"**texCoord {entry['texCoord_in']} → {entry['texCoord']}**")
+    elif entry["texCoord"]:
+        bits.append(f"texCoord {entry['texCoord']}")
+    if entry["texture_transform"]:
+        bits.append("+ texture transform")
+    return "yes (" + ", ".join(bits) + ")"
+
+
+def markdown(result: dict) -> str:
+    """The rows as a Markdown table."""
+    head = ("| step | attributes | images / textures | extras.cdrf | curvature via volume | "
+            "curvature via diffuse transmission | p99 \\|render − ref\\| |")
+    lines = [head, "|---|---|---|---|---|---|---|"]
+    for r in result["rows"]:
+        if r.get("status") != "ok":
+            lines.append(f"| {r['step']} | {r.get('status')} | | | | | |")
+            continue
+        render = (f"{r['p99']:.2e}" if "p99" in r else r.get("render_error", "not rendered")).replace("|", "\\|")
+        lines.append(f"| {r['step']} | {', '.join(r['attributes'])} | {r['images']} / {r['textures']} | "
+                     f"{'yes' if r['extras_cdrf'] else 'no'} | {_slot(r['volume'])} | "
+                     f"{_slot(r['diffuse_transmission'])} | {render} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", action="store_true", help="print the measurements as JSON instead of the table")
+    ap.add_argument("--mesh", type=Path, default=DEFAULT_MESH, help="the mesh to bake (default: the bundled Spot)")
+    ap.add_argument("--glb", type=Path, help="measure this baked GLB instead of baking --mesh")
+    ap.add_argument("--keep", type=Path, help="work in this folder and keep it (default: a temporary one)")
+    ap.add_argument("--size", default="128x128", help="render size WxH (default 128x128)")
+    ap.add_argument("--no-render", action="store_true", help="skip the load + render comparison")
+    a = ap.parse_args(argv)
+    size = tuple(int(n) for n in a.size.lower().split("x"))
+    if a.keep:
+        a.keep.mkdir(parents=True, exist_ok=True)
+        result = measure(a.mesh, a.keep, size, render=not a.no_render, glb=a.glb)
+    else:
+        with tempfile.TemporaryDirectory(prefix="cdrf-interop-") as tmp:
+            result = measure(a.mesh, Path(tmp), size, render=not a.no_render, glb=a.glb)
+    print(json.dumps(result, indent=1) if a.json else markdown(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(ROOT))  # this checkout's package, as bake's subprocess uses
+    sys.exit(main())
