@@ -40,9 +40,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 TOOLS_BIN = ROOT / ".tools" / "node_modules" / ".bin"
 DEFAULT_MESH = ROOT / "examples" / "data" / "spot.obj"
-# the smallest bake that runs every stage (tests/helpers.SPOT_SMALL): a 500-face Spot bakes in seconds
+# the smallest bake that runs every stage (tests/helpers.SPOT_SMALL: a 500-face Spot bakes in seconds),
+# its OBJ numbers read as centimetres: a 1.7 cm Spot, whose curvature (sigma up to ~0.3 rad with
+# marble) makes CDRF differ visibly from Lambert, so a lost or wrong curvature shows in the render
 BAKE_ARGS = ("--quality", "draft", "--target-faces", "500", "--texture-size", "64", "--formats", "glb",
-             "--preview-size", "96x48")
+             "--preview-size", "96x48", "--units", "cm")
 CURVATURE_SLOTS = (("volume", "KHR_materials_volume", "thicknessTexture"),
                    ("diffuse_transmission", "KHR_materials_diffuse_transmission", "diffuseTransmissionTexture"))
 

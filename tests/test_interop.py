@@ -1,0 +1,102 @@
+"""A baked asset through the real tools of a pipeline (issue 16): glTF-Transform's CLI 4.5.1, gltfpack
+1.3.0 and a Blender 5.0.1 (bpy) import/export, as scripts/install.sh --test installs them, each
+with the flags the README's table says are needed.  After each, the output ALONE (no sidecar EXR,
+PNG or LUT beside it) still reaches the bake's 16-bit curvature PNG, byte for byte, from
+KHR_materials_volume.thicknessTexture, and cdrf_bake's loader reads it into an asset whose render
+(the CDRF panel, 128 x 128, the unprocessed asset's camera) is within P99_TOL (99th percentile of
+the per-pixel max |difference| over RGB, linear radiance, unit light) of the render of the bake's
+own GLB loaded alone the same way.  The oracle is that unprocessed render; a wrong parameter (sigma0
+10 % too large) misses it by 7 times the tolerance, so the comparison can fail.
+
+The harness is scripts/interop.py (python scripts/interop.py prints the whole table).  A tool that
+is absent skips its case, except in CI, where every tool is installed and a missing one fails.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import struct
+import sys
+
+import pytest
+
+from helpers import ROOT, SPOT, run
+
+P99_TOL = 5e-3
+SIZE = (128, 128)
+# the steps a pipeline may run, with the flags they need to keep the asset (README table):
+# optimize re-encodes PNGs to 8 bits unless --texture-compress false; gltfpack keeps extras only
+# with -ke; Blender exports the material's extras only with export_extras=True
+STEPS = ("gltf-transform copy", "gltf-transform prune", "gltf-transform optimize --texture-compress false",
+         "gltfpack -ke", "gltfpack -cc -ke", "Blender 5, export_extras")
+
+
+def _interop():
+    """scripts/interop.py as a module (scripts/ is not a package)."""
+    spec = importlib.util.spec_from_file_location("cdrf_interop", ROOT / "scripts" / "interop.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+interop = _interop()
+
+
+@pytest.fixture(scope="module")
+def bake_glb(tmp_path_factory):
+    """The bundled Spot baked small, its numbers read as centimetres (interop.BAKE_ARGS: sigma up to
+    3 rad, so the curvature matters in the render)."""
+    out = tmp_path_factory.mktemp("bake")
+    p = run("bake", SPOT, "-o", out, *interop.BAKE_ARGS)
+    assert p.returncode == 0, p.stderr
+    return out / "spot.glb"
+
+
+@pytest.fixture(scope="module")
+def renderer(bake_glb, tmp_path_factory):
+    """The unprocessed asset's render, from its GLB copied alone."""
+    return interop.Renderer(interop.alone(bake_glb, tmp_path_factory.mktemp("input")), SIZE)
+
+
+def require(tool: str):
+    if not interop.have(tool):
+        if os.environ.get("CI"):
+            pytest.fail(f"CI is missing {tool}: fix scripts/install.sh")
+        pytest.skip(f"{tool} is not installed (scripts/install.sh --test installs it)")
+
+
+@pytest.mark.parametrize("name", STEPS)
+def test_the_asset_survives(name, bake_glb, renderer, tmp_path):
+    step = interop.STEP_BY_NAME[name]
+    require(step.tool)
+    out = tmp_path / bake_glb.name
+    p = interop.run_step(step, bake_glb, out)
+    assert p.returncode == 0, p.stderr[-2000:]
+    kept = interop.inspect(out, bake_glb)
+    assert kept["extras_cdrf"]
+    volume = kept["volume"]
+    assert volume is not None, f"{name} dropped KHR_materials_volume.thicknessTexture: {kept}"
+    assert (volume["image"], volume["identical"]) == ("16-bit PNG", True)
+    p99 = renderer.p99(out)
+    assert p99 <= P99_TOL, f"{name}: p99 |render - unprocessed render| = {p99:.3g}"
+
+
+def test_the_comparison_can_fail(bake_glb, renderer, tmp_path):
+    """The same GLB with sigma0 10 % larger in extras.cdrf renders well outside the tolerance
+    (measured: p99 0.035; 2 % larger: 7.3e-3)."""
+    doc, blob = interop.read_glb(bake_glb)
+    for mat in doc["materials"]:
+        cdrf = mat.get("extras", {}).get("cdrf")
+        if cdrf:
+            cdrf["sigma0_m"] = [1.1 * s for s in cdrf["sigma0_m"]]
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    data = (struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(text) + 8 + len(blob)) + struct.pack("<II", len(text), 0x4E4F534A)
+            + text + struct.pack("<II", len(blob), 0x004E4942) + blob)
+    out = tmp_path / bake_glb.name
+    out.write_bytes(data)
+    assert renderer.ref.mask.sum() > 0.1 * SIZE[0] * SIZE[1]  # Spot covers 17 % of the panel
+    assert renderer.p99(out) > 3 * P99_TOL
