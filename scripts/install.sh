@@ -23,11 +23,14 @@ case "${1:-}" in
 esac
 
 need=()
+# the linker's cache, read once: `ldconfig -p | grep -q` would fail under pipefail whenever grep exits
+# at its first match before ldconfig has written everything (SIGPIPE)
+libs=$(ldconfig -p 2>/dev/null || true)
 # Debian's python3 ships venv without ensurepip unless python3-venv is installed
 python3 -c 'import ensurepip, venv' 2>/dev/null || need+=(python3-venv)
 # Mesa's EGL and llvmpipe, for the headless moderngl render (bake's preview, `cdrf-bake preview`)
-ldconfig -p 2>/dev/null | grep -q 'libEGL_mesa.so' || need+=(libegl-mesa0)
-ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1' || need+=(libegl1)
+grep -q 'libEGL_mesa.so' <<<"$libs" || need+=(libegl-mesa0)
+grep -q 'libEGL.so.1' <<<"$libs" || need+=(libegl1)
 [ -e /usr/lib/x86_64-linux-gnu/dri/swrast_dri.so ] || [ -e /usr/lib/aarch64-linux-gnu/dri/swrast_dri.so ] || need+=(libgl1-mesa-dri)
 if [ "$tests" = 1 ]; then
   command -v glslangValidator >/dev/null || need+=(glslang-tools)
@@ -37,7 +40,7 @@ if [ "$tests" = 1 ]; then
   # the X11 client libraries bpy's module links against (it runs headless; nothing opens a display)
   for lib in libX11.so.6:libx11-6 libXrender.so.1:libxrender1 libXfixes.so.3:libxfixes3 libXi.so.6:libxi6 \
              libxkbcommon.so.0:libxkbcommon0; do
-    ldconfig -p 2>/dev/null | grep -q "${lib%%:*}" || need+=("${lib#*:}")
+    grep -q "${lib%%:*}" <<<"$libs" || need+=("${lib#*:}")
   done
 fi
 if [ ${#need[@]} -gt 0 ]; then
@@ -82,14 +85,14 @@ else
   spec="."
 fi
 
-# editable: the checkout is the package, so a `git pull` needs no reinstall
-.venv/bin/python -m pip install -q --disable-pip-version-check -e "$spec"
-if [ "$tests" = 1 ]; then
-  # bpy on its own (about 0.9 GB unpacked), not among the extras: checked by its installed version, so a
-  # run with it in place costs nothing; pip's own check of it would take seconds each time
-  if [ "$(.venv/bin/python -c 'import importlib.metadata as m; print(m.version("bpy"))' 2>/dev/null)" != "$BPY" ]; then
-    echo "install.sh: pip bpy==$BPY into .venv"
-    .venv/bin/python -m pip install -q --disable-pip-version-check "bpy==$BPY"
-  fi
+# editable: the checkout is the package, so a `git pull` needs no reinstall.  With --test also bpy,
+# pinned, not among the extras: it is about 0.9 GB unpacked, so it is checked by its installed version
+# (a run with it in place costs nothing more) and otherwise resolved in the same pip call as the
+# extras, since it caps numpy below 2 for the whole environment
+extra=()
+if [ "$tests" = 1 ] && [ "$(.venv/bin/python -c 'import importlib.metadata as m; print(m.version("bpy"))' 2>/dev/null)" != "$BPY" ]; then
+  echo "install.sh: pip bpy==$BPY into .venv"
+  extra=("bpy==$BPY")
 fi
+.venv/bin/python -m pip install -q --disable-pip-version-check -e "$spec" ${extra[@]+"${extra[@]}"}
 echo "install.sh: cdrf-bake $(.venv/bin/python -c 'import cdrf_bake; print(cdrf_bake.__version__)') installed in .venv ($spec)"
