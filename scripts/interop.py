@@ -16,9 +16,12 @@ the table gives:
   KHR_materials_diffuse_transmission.diffuseTransmissionTexture still reaches an image, with that
   image's PNG bit depth (the bake writes 16 bits) and whether it is byte-identical to the bake's;
 * p99 |render - ref|: cdrf_bake's loader (load_asset) reads the output and render_asset draws it
-  (the CDRF panel alone, the unprocessed asset's camera); the 99th percentile over the pixels either
-  render covers of the largest per-channel |difference| to the render of the unprocessed asset,
-  linear radiance (unit light).  "load fails" / "render fails" give the loader's one-line error.
+  (Lambert | CDRF, --size per panel, the unprocessed asset's camera); the 99th percentile over the
+  pixels either render covers of the largest per-channel |difference| to the render of the
+  unprocessed asset, linear radiance (unit light), in the CDRF panel; in brackets the same in the
+  Lambert panel, which the curvature does not enter: what the geometry alone moved (quantized
+  normals: about 5e-3 after gltf-transform optimize and gltfpack -cc).  Otherwise the loader's
+  one-line error.
 
 Importable (tests/test_interop.py loads it by path): bake, STEPS, have, run_step, inspect, Renderer.
 """
@@ -140,9 +143,9 @@ def run_step(step: Step, src: Path, dst: Path) -> subprocess.CompletedProcess:
     """Run ``step`` on ``src`` writing ``dst``; the finished process (check returncode)."""
     if step.tool == "bpy":
         kwargs = {}
-        for a in step.args:
+        for a in step.args:  # "key=value", value a Python literal spelled as JSON but for True / False
             k, v = a.split("=", 1)
-            kwargs[k] = json.loads(v.lower()) if v in ("True", "False") else json.loads(v)
+            kwargs[k] = json.loads({"True": "true", "False": "false"}.get(v, v))
         cmd = [sys.executable, "-c", BLENDER, str(src), str(dst), json.dumps(kwargs)]
     else:
         exe = tool_path(step.tool)
@@ -240,7 +243,8 @@ def _load_asset():
 
 @dataclass
 class Renderer:
-    """Renders assets with the camera of ``reference``'s render; ``p99(path)`` compares with it."""
+    """Renders assets with the camera of ``reference``'s render (Lambert | CDRF panels of ``size``
+    each); ``p99(path)`` compares with it."""
 
     reference: Path
     size: tuple[int, int] = (128, 128)
@@ -253,16 +257,27 @@ class Renderer:
         from cdrf_bake.render.preview import PreviewOptions, render_asset
 
         asset, image, lut = _load_asset()(path)
-        return render_asset(asset, image, lut, PreviewOptions(size=self.size, layout="cdrf"), camera=camera)
+        opts = PreviewOptions(size=(2 * self.size[0], self.size[1]), layout="figure1")
+        return render_asset(asset, image, lut, opts, camera=camera)
 
-    def p99(self, path: Path) -> float:
-        """p99 over the pixels either render covers of max over RGB |render(path) - reference render|."""
+    def p99(self, path: Path, panel: str = "cdrf") -> float:
+        """p99 over the pixels either render covers of max over RGB |render(path) - reference render|,
+        in ``panel`` ("cdrf"; "lambert" shows what the geometry alone, e.g. quantized normals, moves)."""
+        return self.compare(path)[panel]
+
+    def compare(self, path: Path) -> dict:
+        """{"cdrf": p99, "lambert": p99} of ``path`` against the reference (see p99)."""
         import numpy as np
 
         r = self.render(path, camera=self.ref.camera)
         diff = np.abs(r.image.astype(np.float64) - self.ref.image.astype(np.float64)).max(axis=-1)
         covered = r.mask | self.ref.mask
-        return float(np.percentile(diff[covered], 99)) if covered.any() else float("inf")
+        out = {}
+        for k, name in enumerate(self.ref.panels):
+            cols = slice(k * self.size[0], (k + 1) * self.size[0])
+            c = covered[:, cols]
+            out[name] = float(np.percentile(diff[:, cols][c], 99)) if c.any() else float("inf")
+        return out
 
 
 def measure_step(step: Step, src: Path, workdir: Path, renderer: Renderer | None) -> dict:
@@ -287,11 +302,12 @@ def measure_step(step: Step, src: Path, workdir: Path, renderer: Renderer | None
 
 
 def render_row(renderer: Renderer, path: Path) -> dict:
-    """{"p99": ...} or {"render_error": "..."} for ``path``."""
+    """{"p99": ..., "p99_lambert": ...} or {"render_error": "..."} for ``path``."""
     try:
-        return {"p99": renderer.p99(path)}
+        p99 = renderer.compare(path)
+        return {"p99": p99["cdrf"], "p99_lambert": p99["lambert"]}
     except Exception as e:  # the loader's InputError, or anything a half-kept asset trips
-        return {"render_error": error_line(e)}
+        return {"render_error": error_line(e).replace(f"{path}: ", "")}
 
 
 def error_line(e: BaseException) -> str:
@@ -310,7 +326,7 @@ def measure(mesh: Path, workdir: Path, size=(128, 128), steps=STEPS, render: boo
     if render:
         try:
             renderer = Renderer(ref, size)
-            input_row["p99"] = 0.0
+            input_row |= {"p99": 0.0, "p99_lambert": 0.0}
         except Exception as e:
             input_row["render_error"] = error_line(e)
     return {"mesh": str(glb or mesh), "rows": [input_row] + [measure_step(s, src, workdir, renderer) for s in steps]}
@@ -334,13 +350,14 @@ def _slot(entry) -> str:
 def markdown(result: dict) -> str:
     """The rows as a Markdown table."""
     head = ("| step | attributes | images / textures | extras.cdrf | curvature via volume | "
-            "curvature via diffuse transmission | p99 \\|render − ref\\| |")
+            "curvature via diffuse transmission | p99 \\|render − ref\\| (Lambert alone) |")
     lines = [head, "|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         if r.get("status") != "ok":
             lines.append(f"| {r['step']} | {r.get('status')} | | | | | |")
             continue
-        render = (f"{r['p99']:.2e}" if "p99" in r else r.get("render_error", "not rendered")).replace("|", "\\|")
+        render = (f"{r['p99']:.2e} ({r['p99_lambert']:.2e})" if "p99" in r
+                  else r.get("render_error", "not rendered").replace("|", "\\|"))
         lines.append(f"| {r['step']} | {', '.join(r['attributes'])} | {r['images']} / {r['textures']} | "
                      f"{'yes' if r['extras_cdrf'] else 'no'} | {_slot(r['volume'])} | "
                      f"{_slot(r['diffuse_transmission'])} | {render} |")
@@ -353,7 +370,7 @@ def main(argv=None) -> int:
     ap.add_argument("--mesh", type=Path, default=DEFAULT_MESH, help="the mesh to bake (default: the bundled Spot)")
     ap.add_argument("--glb", type=Path, help="measure this baked GLB instead of baking --mesh")
     ap.add_argument("--keep", type=Path, help="work in this folder and keep it (default: a temporary one)")
-    ap.add_argument("--size", default="128x128", help="render size WxH (default 128x128)")
+    ap.add_argument("--size", default="128x128", help="render size WxH of each panel (default 128x128)")
     ap.add_argument("--no-render", action="store_true", help="skip the load + render comparison")
     a = ap.parse_args(argv)
     size = tuple(int(n) for n in a.size.lower().split("x"))

@@ -98,5 +98,5 @@ def test_the_comparison_can_fail(bake_glb, renderer, tmp_path):
             + text + struct.pack("<II", len(blob), 0x004E4942) + blob)
     out = tmp_path / bake_glb.name
     out.write_bytes(data)
-    assert renderer.ref.mask.sum() > 0.1 * SIZE[0] * SIZE[1]  # Spot covers 17 % of the panel
+    assert renderer.ref.stats["covered_pixels"] > 0.1 * SIZE[0] * SIZE[1]  # Spot covers 16 % of a panel
     assert renderer.p99(out) > 3 * P99_TOL
