@@ -1,7 +1,8 @@
 """Which tool keeps what of a cdrf-bake asset: bake a small mesh once, run each tool of a real
 pipeline on its GLB, and measure what came out (issue 16's table in the README).
 
-    python scripts/interop.py [--json] [--mesh PATH | --glb PATH] [--keep DIR] [--size WxH] [--no-render]
+    python scripts/interop.py [--json] [--mesh PATH | --glb PATH] [--material-uvs] [--keep DIR] [--size WxH]
+                              [--no-render]
 
 The tools are the ones scripts/install.sh --test installs, pinned: glTF-Transform's CLI 4.5.1 and
 gltfpack 1.3.0 (npm, in the git-ignored .tools/node_modules/.bin, else on PATH) and Blender 5.0.1 as
@@ -23,7 +24,8 @@ the table gives:
   normals: about 5e-3 after gltf-transform optimize and gltfpack -cc).  Otherwise the loader's
   one-line error.
 
-Importable (tests/test_interop.py loads it by path): bake, STEPS, have, run_step, inspect, Renderer.
+Importable (tests/test_interop.py loads it by path): bake, with_material_uvs, STEPS, have, run_step,
+inspect, Renderer.
 """
 
 from __future__ import annotations
@@ -153,6 +155,49 @@ def run_step(step: Step, src: Path, dst: Path) -> subprocess.CompletedProcess:
             raise FileNotFoundError(f"{step.tool} is not installed: run scripts/install.sh --test")
         cmd = [exe, *(a.replace("{in}", str(src)).replace("{out}", str(dst)) for a in step.args)]
     return subprocess.run(cmd, capture_output=True, text=True)
+
+
+def base_colour_png(w: int = 16, h: int = 16) -> bytes:
+    """A small 8-bit RGB PNG (a colour ramp), the stand-in for an input's own base colour image."""
+    import zlib
+
+    rows = b"".join(b"\0" + b"".join(bytes([16 * x % 256, 16 * y % 256, 128]) for x in range(w)) for y in range(h))
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(rows)) + chunk(b"IEND", b""))
+
+
+def with_material_uvs(glb: Path, out: Path) -> Path:
+    """``glb`` (a bake with one UV set) rewritten by cdrf_bake's glTF writer as if the input had its
+    own UVs and base colour image: uv_material = 1 - uv (mirrored, so the two sets differ everywhere)
+    and base_colour_png() on TEXCOORD_0, the curvature on TEXCOORD_1 (the asset contract's layout
+    for a textured input); ``out``."""
+    from dataclasses import replace
+
+    from cdrf_bake.io.asset import SourceMaterial
+    from cdrf_bake.io.gltf import write_gltf
+
+    asset, _, _ = _load_asset()(glb)
+    doc, blob = read_glb(glb)
+    info = inspect_slot(doc, "KHR_materials_volume", "thicknessTexture")
+    if info is None:
+        raise ValueError(f"{glb}: no KHR_materials_volume.thicknessTexture to take the curvature PNG from")
+    png = image_bytes(doc, blob, doc["textures"][info["index"]]["source"])
+    textured = replace(asset, uv_material=1.0 - asset.uv,
+                       source_material=SourceMaterial(name="textured", base_color_image=base_colour_png(),
+                                                      base_color_mime="image/png"))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_gltf(out, textured, png)
+    return out
+
+
+def inspect_slot(doc: dict, ext: str, slot: str) -> dict | None:
+    """Material 0's textureInfo in extension ``ext``'s ``slot``, or None."""
+    mat = (doc.get("materials") or [{}])[0]
+    return mat.get("extensions", {}).get(ext, {}).get(slot)
 
 
 # --- what a GLB holds --------------------------------------------------------------
@@ -317,10 +362,13 @@ def error_line(e: BaseException) -> str:
 
 
 def measure(mesh: Path, workdir: Path, size=(128, 128), steps=STEPS, render: bool = True,
-            glb: Path | None = None) -> dict:
-    """Bake ``mesh`` into workdir/bake (or take the baked ``glb``), run every step, measure:
+            glb: Path | None = None, material_uvs: bool = False) -> dict:
+    """Bake ``mesh`` into workdir/bake (or take the baked ``glb``; with ``material_uvs`` rewritten
+    by with_material_uvs), run every step, measure:
     {"mesh": ..., "rows": [the input's row, then a row per step]}."""
     src = glb if glb is not None else bake(mesh, workdir / "bake")
+    if material_uvs:
+        src = with_material_uvs(src, workdir / "textured" / src.name)
     ref = alone(src, workdir / "input")
     renderer, input_row = None, {"step": "(the bake)", "status": "ok", "file": str(ref)} | inspect(ref, src)
     if render:
@@ -369,6 +417,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print the measurements as JSON instead of the table")
     ap.add_argument("--mesh", type=Path, default=DEFAULT_MESH, help="the mesh to bake (default: the bundled Spot)")
     ap.add_argument("--glb", type=Path, help="measure this baked GLB instead of baking --mesh")
+    ap.add_argument("--material-uvs", action="store_true",
+                    help="rewrite the bake as if the input had its own UVs and base colour image (two UV sets)")
     ap.add_argument("--keep", type=Path, help="work in this folder and keep it (default: a temporary one)")
     ap.add_argument("--size", default="128x128", help="render size WxH of each panel (default 128x128)")
     ap.add_argument("--no-render", action="store_true", help="skip the load + render comparison")
@@ -376,10 +426,10 @@ def main(argv=None) -> int:
     size = tuple(int(n) for n in a.size.lower().split("x"))
     if a.keep:
         a.keep.mkdir(parents=True, exist_ok=True)
-        result = measure(a.mesh, a.keep, size, render=not a.no_render, glb=a.glb)
+        result = measure(a.mesh, a.keep, size, render=not a.no_render, glb=a.glb, material_uvs=a.material_uvs)
     else:
         with tempfile.TemporaryDirectory(prefix="cdrf-interop-") as tmp:
-            result = measure(a.mesh, Path(tmp), size, render=not a.no_render, glb=a.glb)
+            result = measure(a.mesh, Path(tmp), size, render=not a.no_render, glb=a.glb, material_uvs=a.material_uvs)
     print(json.dumps(result, indent=1) if a.json else markdown(result))
     return 0
 
