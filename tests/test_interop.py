@@ -5,7 +5,12 @@ PNG or LUT beside it) still reaches the bake's 16-bit curvature PNG, byte for by
 KHR_materials_volume.thicknessTexture, and cdrf_bake's loader reads it into an asset whose render
 (the CDRF panel, 128 x 128, the unprocessed asset's camera) is within P99_TOL (99th percentile of
 the per-pixel max |difference| over RGB, linear radiance, unit light) of the render of the bake's
-own GLB loaded alone the same way.  The oracle is that unprocessed render; a wrong parameter (sigma0
+own GLB loaded alone the same way.  Two layouts: the bake as written (one UV set) and the same
+rewritten as for a textured input (its own UVs and base colour on TEXCOORD_0, the curvature on
+TEXCOORD_1); the slot must still name the curvature's UV set.  Measured p99 (one and two UV sets
+alike): copy, prune 0; optimize --texture-compress false 4.9e-3; gltfpack -ke 2.6e-3, -cc -ke
+4.6e-3; Blender 4.1e-5 with one UV set, 0.46 with two (BLENDER_TEXCOORD, an expected failure).  The
+tools' int8 normals alone move the Lambert panel by 3-5.5e-3.  The oracle is that unprocessed render; a wrong parameter (sigma0
 10 % too large) misses it by 7 times the tolerance, so the comparison can fail.
 
 The harness is scripts/interop.py (python scripts/interop.py prints the whole table).  A tool that
@@ -29,6 +34,11 @@ SIZE = (128, 128)
 # the steps a pipeline may run, with the flags they need to keep the asset (README table):
 # optimize re-encodes PNGs to 8 bits unless --texture-compress false; gltfpack keeps extras only
 # with -ke; Blender exports the material's extras only with export_extras=True
+LAYOUTS = ("one UV set", "two UV sets")
+# Blender 5.0.1's glTF exporter writes KHR_materials_volume.thicknessTexture without its texCoord
+# (io_scene_gltf2/blender/exp/material/materials.py sets `.tex_ccord`, a typo): a curvature on
+# TEXCOORD_1 comes back pointing at TEXCOORD_0, the input's UVs (measured p99 0.46)
+BLENDER_TEXCOORD = "Blender 5.0.1 drops thicknessTexture.texCoord (exporter typo tex_ccord): TEXCOORD_1 -> 0"
 STEPS = ("gltf-transform copy", "gltf-transform prune", "gltf-transform optimize --texture-compress false",
          "gltfpack -ke", "gltfpack -cc -ke", "Blender 5, export_extras")
 
@@ -55,10 +65,19 @@ def bake_glb(tmp_path_factory):
     return out / "spot.glb"
 
 
+@pytest.fixture(scope="module", params=LAYOUTS)
+def layout(request, bake_glb, tmp_path_factory):
+    """(the GLB, the renderer of the GLB alone) of each layout: the bake as written (one UV set), or
+    rewritten as for a textured input (the input's UVs on TEXCOORD_0, the curvature's on TEXCOORD_1)."""
+    glb = bake_glb
+    if request.param == "two UV sets":
+        glb = interop.with_material_uvs(bake_glb, tmp_path_factory.mktemp("textured") / bake_glb.name)
+    return glb, interop.Renderer(interop.alone(glb, tmp_path_factory.mktemp("input")), SIZE)
+
+
 @pytest.fixture(scope="module")
-def renderer(bake_glb, tmp_path_factory):
-    """The unprocessed asset's render, from its GLB copied alone."""
-    return interop.Renderer(interop.alone(bake_glb, tmp_path_factory.mktemp("input")), SIZE)
+def renderer(layout):
+    return layout[1]
 
 
 def require(tool: str):
@@ -69,22 +88,26 @@ def require(tool: str):
 
 
 @pytest.mark.parametrize("name", STEPS)
-def test_the_asset_survives(name, bake_glb, renderer, tmp_path):
+def test_the_asset_survives(name, layout, request, tmp_path):
+    glb, renderer = layout
+    if name.startswith("Blender") and "two UV sets" in request.node.callspec.id:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=BLENDER_TEXCOORD))
     step = interop.STEP_BY_NAME[name]
     require(step.tool)
-    out = tmp_path / bake_glb.name
-    p = interop.run_step(step, bake_glb, out)
+    out = tmp_path / glb.name
+    p = interop.run_step(step, glb, out)
     assert p.returncode == 0, p.stderr[-2000:]
-    kept = interop.inspect(out, bake_glb)
+    kept, before = interop.inspect(out, glb), interop.inspect(glb, glb)
     assert kept["extras_cdrf"]
     volume = kept["volume"]
     assert volume is not None, f"{name} dropped KHR_materials_volume.thicknessTexture: {kept}"
     assert (volume["image"], volume["identical"]) == ("16-bit PNG", True)
+    assert volume["texCoord"] == before["volume"]["texCoord"], f"{name} moved the curvature to another UV set"
     p99 = renderer.p99(out)
     assert p99 <= P99_TOL, f"{name}: p99 |render - unprocessed render| = {p99:.3g}"
 
 
-def test_the_comparison_can_fail(bake_glb, renderer, tmp_path):
+def test_the_comparison_can_fail(bake_glb, tmp_path_factory, tmp_path):
     """The same GLB with sigma0 10 % larger in extras.cdrf renders well outside the tolerance
     (measured: p99 0.035; 2 % larger: 7.3e-3)."""
     doc, blob = interop.read_glb(bake_glb)
@@ -98,5 +121,6 @@ def test_the_comparison_can_fail(bake_glb, renderer, tmp_path):
             + text + struct.pack("<II", len(blob), 0x004E4942) + blob)
     out = tmp_path / bake_glb.name
     out.write_bytes(data)
+    renderer = interop.Renderer(interop.alone(bake_glb, tmp_path_factory.mktemp("input")), SIZE)
     assert renderer.ref.stats["covered_pixels"] > 0.1 * SIZE[0] * SIZE[1]  # Spot covers 16 % of a panel
     assert renderer.p99(out) > 3 * P99_TOL
