@@ -219,6 +219,15 @@ def read_glb(path: Path) -> tuple[dict, bytes]:
     return doc, blob
 
 
+def glb_bytes(doc: dict, blob: bytes) -> bytes:
+    """A GLB of ``doc`` and the BIN chunk ``blob`` (both padded to 4 bytes)."""
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    blob += b"\0" * (-len(blob) % 4)
+    return (struct.pack("<4sII", b"glTF", 2, 28 + len(text) + len(blob)) + struct.pack("<II", len(text), 0x4E4F534A)
+            + text + struct.pack("<II", len(blob), 0x004E4942) + blob)
+
+
 def image_bytes(doc: dict, blob: bytes, index: int) -> bytes | None:
     """The encoded bytes of image ``index`` (bufferView of the GLB's buffer 0); None if elsewhere."""
     img = doc["images"][index]

@@ -7,11 +7,14 @@ KHR_materials_volume.thicknessTexture, and cdrf_bake's loader reads it into an a
 the per-pixel max |difference| over RGB, linear radiance, unit light) of the render of the bake's
 own GLB loaded alone the same way.  Two layouts: the bake as written (one UV set) and the same
 rewritten as for a textured input (its own UVs and base colour on TEXCOORD_0, the curvature on
-TEXCOORD_1); the slot must still name the curvature's UV set.  Measured p99 (one and two UV sets
-alike): copy, prune 0; optimize --texture-compress false 4.9e-3; gltfpack -ke 2.6e-3, -cc -ke
-4.6e-3; Blender 4.1e-5 with one UV set, 0.46 with two (BLENDER_TEXCOORD, an expected failure).  The
-tools' int8 normals alone move the Lambert panel by 3-5.5e-3.  The oracle is that unprocessed render; a wrong parameter (sigma0
-10 % too large) misses it by 7 times the tolerance, so the comparison can fail.
+TEXCOORD_1); the slot must still name the curvature's UV set.
+
+The oracle is that unprocessed render; a wrong parameter (sigma0 10 % too large) misses it by 7
+times the tolerance, so the comparison can fail.  Measured p99 (one and two UV sets alike): copy,
+prune 0; optimize --texture-compress false 4.9e-3; gltfpack -ke 2.6e-3, -cc -ke 4.6e-3; Blender
+4.1e-5 with one UV set, 0.46 with two (BLENDER_TEXCOORD, an expected failure).  Most of what the
+tools move is their int8 normals: the Lambert panel, which the curvature does not enter, moves by
+3-5.5e-3 p99.
 
 The harness is scripts/interop.py (python scripts/interop.py prints the whole table).  A tool that
 is absent skips its case, except in CI, where every tool is installed and a missing one fails.
@@ -20,9 +23,7 @@ is absent skips its case, except in CI, where every tool is installed and a miss
 from __future__ import annotations
 
 import importlib.util
-import json
 import os
-import struct
 import sys
 
 import pytest
@@ -31,14 +32,14 @@ from helpers import ROOT, SPOT, run
 
 P99_TOL = 5e-3
 SIZE = (128, 128)
-# the steps a pipeline may run, with the flags they need to keep the asset (README table):
-# optimize re-encodes PNGs to 8 bits unless --texture-compress false; gltfpack keeps extras only
-# with -ke; Blender exports the material's extras only with export_extras=True
 LAYOUTS = ("one UV set", "two UV sets")
 # Blender 5.0.1's glTF exporter writes KHR_materials_volume.thicknessTexture without its texCoord
 # (io_scene_gltf2/blender/exp/material/materials.py sets `.tex_ccord`, a typo): a curvature on
 # TEXCOORD_1 comes back pointing at TEXCOORD_0, the input's UVs (measured p99 0.46)
 BLENDER_TEXCOORD = "Blender 5.0.1 drops thicknessTexture.texCoord (exporter typo tex_ccord): TEXCOORD_1 -> 0"
+# the steps a pipeline may run, with the flags they need to keep the asset (README table):
+# optimize re-encodes PNGs to 8 bits unless --texture-compress false; gltfpack keeps extras only
+# with -ke; Blender exports the material's extras only with export_extras=True
 STEPS = ("gltf-transform copy", "gltf-transform prune", "gltf-transform optimize --texture-compress false",
          "gltfpack -ke", "gltfpack -cc -ke", "Blender 5, export_extras")
 
@@ -73,11 +74,6 @@ def layout(request, bake_glb, tmp_path_factory):
     if request.param == "two UV sets":
         glb = interop.with_material_uvs(bake_glb, tmp_path_factory.mktemp("textured") / bake_glb.name)
     return glb, interop.Renderer(interop.alone(glb, tmp_path_factory.mktemp("input")), SIZE)
-
-
-@pytest.fixture(scope="module")
-def renderer(layout):
-    return layout[1]
 
 
 def require(tool: str):
@@ -115,12 +111,8 @@ def test_the_comparison_can_fail(bake_glb, tmp_path_factory, tmp_path):
         cdrf = mat.get("extras", {}).get("cdrf")
         if cdrf:
             cdrf["sigma0_m"] = [1.1 * s for s in cdrf["sigma0_m"]]
-    text = json.dumps(doc).encode()
-    text += b" " * (-len(text) % 4)
-    data = (struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(text) + 8 + len(blob)) + struct.pack("<II", len(text), 0x4E4F534A)
-            + text + struct.pack("<II", len(blob), 0x004E4942) + blob)
     out = tmp_path / bake_glb.name
-    out.write_bytes(data)
+    out.write_bytes(interop.glb_bytes(doc, blob))
     renderer = interop.Renderer(interop.alone(bake_glb, tmp_path_factory.mktemp("input")), SIZE)
     assert renderer.ref.stats["covered_pixels"] > 0.1 * SIZE[0] * SIZE[1]  # Spot covers 16 % of a panel
     assert renderer.p99(out) > 3 * P99_TOL
