@@ -6,9 +6,13 @@ pipeline on its GLB, and measure what came out (issue 16's table in the README).
 
 The tools are the ones scripts/install.sh --test installs, pinned: glTF-Transform's CLI 4.5.1 and
 gltfpack 1.3.0 (npm, in the git-ignored .tools/node_modules/.bin, else on PATH) and Blender 5.0.1 as
-a Python module (bpy, in this Python; each round trip runs in a subprocess of it).  Each step reads
-the bake's GLB and writes a GLB beside it (so the sidecars the loader may need are found).  Per step
-the table gives:
+a Python module (bpy, in this Python; each round trip runs in a subprocess of it).  The bake is
+the bundled Spot at BAKE_ARGS (500 faces, read in centimetres so that the curvature matters), or
+--mesh / --glb; --material-uvs rewrites it as for a textured input (two UV sets).  Each step reads
+the bake's GLB and writes a GLB into a folder of its own, without the bake's sidecars (EXR, PNG,
+LUT): the loader must find the curvature and the CDRF parameters in the file itself, as when the
+output travels alone; the reference render is of the bake's GLB copied alone the same way.  Per
+step the table gives:
 
 * attributes: the primitive's vertex attributes afterwards;
 * images / textures: how many entries the file has;
