@@ -1,0 +1,118 @@
+"""A baked asset through the real tools of a pipeline (issue 16): glTF-Transform's CLI 4.5.1, gltfpack
+1.3.0 and a Blender 5.0.1 (bpy) import/export, as scripts/install.sh --test installs them, each
+with the flags the README's table says are needed.  After each, the output ALONE (no sidecar EXR,
+PNG or LUT beside it) still reaches the bake's 16-bit curvature PNG, byte for byte, from
+KHR_materials_volume.thicknessTexture, and cdrf_bake's loader reads it into an asset whose render
+(the CDRF panel, 128 x 128, the unprocessed asset's camera) is within P99_TOL (99th percentile of
+the per-pixel max |difference| over RGB, linear radiance, unit light) of the render of the bake's
+own GLB loaded alone the same way.  Two layouts: the bake as written (one UV set) and the same
+rewritten as for a textured input (its own UVs and base colour on TEXCOORD_0, the curvature on
+TEXCOORD_1); the slot must still name the curvature's UV set.
+
+The oracle is that unprocessed render; a wrong parameter (sigma0 10 % too large) misses it by 7
+times the tolerance, so the comparison can fail.  Measured p99 (one and two UV sets alike): copy,
+prune 0; optimize --texture-compress false 4.9e-3; gltfpack -ke 2.6e-3, -cc -ke 4.6e-3; Blender
+4.1e-5 with one UV set, 0.46 with two (BLENDER_TEXCOORD, an expected failure).  Most of what the
+tools move is their int8 normals: the Lambert panel, which the curvature does not enter, moves by
+3-5.5e-3 p99.
+
+The harness is scripts/interop.py (python scripts/interop.py prints the whole table).  A tool that
+is absent skips its case, except in CI, where every tool is installed and a missing one fails.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+
+import pytest
+
+from helpers import ROOT, SPOT, run
+
+P99_TOL = 5e-3
+SIZE = (128, 128)
+LAYOUTS = ("one UV set", "two UV sets")
+# Blender 5.0.1's glTF exporter writes KHR_materials_volume.thicknessTexture without its texCoord
+# (io_scene_gltf2/blender/exp/material/materials.py sets `.tex_ccord`, a typo): a curvature on
+# TEXCOORD_1 comes back pointing at TEXCOORD_0, the input's UVs (measured p99 0.46)
+BLENDER_TEXCOORD = "Blender 5.0.1 drops thicknessTexture.texCoord (exporter typo tex_ccord): TEXCOORD_1 -> 0"
+# the steps a pipeline may run, with the flags they need to keep the asset (README table):
+# optimize re-encodes PNGs to 8 bits unless --texture-compress false; gltfpack keeps extras only
+# with -ke; Blender exports the material's extras only with export_extras=True
+STEPS = ("gltf-transform copy", "gltf-transform prune", "gltf-transform optimize --texture-compress false",
+         "gltfpack -ke", "gltfpack -cc -ke", "Blender 5, export_extras")
+
+
+def _interop():
+    """scripts/interop.py as a module (scripts/ is not a package)."""
+    spec = importlib.util.spec_from_file_location("cdrf_interop", ROOT / "scripts" / "interop.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+interop = _interop()
+
+
+@pytest.fixture(scope="module")
+def bake_glb(tmp_path_factory):
+    """The bundled Spot baked small, its numbers read as centimetres (interop.BAKE_ARGS: sigma up to
+    3 rad, so the curvature matters in the render)."""
+    out = tmp_path_factory.mktemp("bake")
+    p = run("bake", SPOT, "-o", out, *interop.BAKE_ARGS)
+    assert p.returncode == 0, p.stderr
+    return out / "spot.glb"
+
+
+@pytest.fixture(scope="module", params=LAYOUTS)
+def layout(request, bake_glb, tmp_path_factory):
+    """(the GLB, the renderer of the GLB alone) of each layout: the bake as written (one UV set), or
+    rewritten as for a textured input (the input's UVs on TEXCOORD_0, the curvature's on TEXCOORD_1)."""
+    glb = bake_glb
+    if request.param == "two UV sets":
+        glb = interop.with_material_uvs(bake_glb, tmp_path_factory.mktemp("textured") / bake_glb.name)
+    return glb, interop.Renderer(interop.alone(glb, tmp_path_factory.mktemp("input")), SIZE)
+
+
+def require(tool: str):
+    if not interop.have(tool):
+        if os.environ.get("CI"):
+            pytest.fail(f"CI is missing {tool}: fix scripts/install.sh")
+        pytest.skip(f"{tool} is not installed (scripts/install.sh --test installs it)")
+
+
+@pytest.mark.parametrize("name", STEPS)
+def test_the_asset_survives(name, layout, request, tmp_path):
+    glb, renderer = layout
+    if name.startswith("Blender") and "two UV sets" in request.node.callspec.id:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=BLENDER_TEXCOORD))
+    step = interop.STEP_BY_NAME[name]
+    require(step.tool)
+    out = tmp_path / glb.name
+    p = interop.run_step(step, glb, out)
+    assert p.returncode == 0, p.stderr[-2000:]
+    kept, before = interop.inspect(out, glb), interop.inspect(glb, glb)
+    assert kept["extras_cdrf"]
+    volume = kept["volume"]
+    assert volume is not None, f"{name} dropped KHR_materials_volume.thicknessTexture: {kept}"
+    assert (volume["image"], volume["identical"]) == ("16-bit PNG", True)
+    assert volume["texCoord"] == before["volume"]["texCoord"], f"{name} moved the curvature to another UV set"
+    p99 = renderer.p99(out)
+    assert p99 <= P99_TOL, f"{name}: p99 |render - unprocessed render| = {p99:.3g}"
+
+
+def test_the_comparison_can_fail(bake_glb, tmp_path_factory, tmp_path):
+    """The same GLB with sigma0 10 % larger in extras.cdrf renders well outside the tolerance
+    (measured: p99 0.035; 2 % larger: 7.3e-3)."""
+    doc, blob = interop.read_glb(bake_glb)
+    for mat in doc["materials"]:
+        cdrf = mat.get("extras", {}).get("cdrf")
+        if cdrf:
+            cdrf["sigma0_m"] = [1.1 * s for s in cdrf["sigma0_m"]]
+    out = tmp_path / bake_glb.name
+    out.write_bytes(interop.glb_bytes(doc, blob))
+    renderer = interop.Renderer(interop.alone(bake_glb, tmp_path_factory.mktemp("input")), SIZE)
+    assert renderer.ref.stats["covered_pixels"] > 0.1 * SIZE[0] * SIZE[1]  # Spot covers 16 % of a panel
+    assert renderer.p99(out) > 3 * P99_TOL
