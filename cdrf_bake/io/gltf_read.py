@@ -55,8 +55,10 @@ SCHEMAS = ("cdrf-bake/1", "cdrf-bake/2")
 _STRIP, _FAN = 5, 6
 _TRANSFORM = "KHR_texture_transform"
 # the material slots that carry the curvature texture, in the order readers look (docs/asset-schema.md)
-_SLOTS = (("KHR_materials_volume", "thicknessTexture"),
-          ("KHR_materials_diffuse_transmission", "diffuseTransmissionTexture"))
+# diffuse transmission first: every tool that keeps it keeps its texCoord right (prune renumbers a UV set
+# and the slot with it); only Blender, which drops diffuse transmission, gets the volume slot's texCoord wrong
+_SLOTS = (("KHR_materials_diffuse_transmission", "diffuseTransmissionTexture"),
+          ("KHR_materials_volume", "thicknessTexture"))
 _TEXTURE_KEYS = ("curvature_texture", "curvature_png_texture", "curvature_texcoord")  # tools renumber these
 _IMAGE_EXTENSIONS = ("EXT_texture_webp", "EXT_texture_avif", "KHR_texture_basisu")
 _ZUP_TOL = 1e-5  # a world rotation this close to the Z-up one is it (tools store float32 quaternions)
@@ -232,9 +234,11 @@ def _slot(material: dict, cdrf: dict) -> tuple[int | None, int, dict | None]:
         info = (ext.get(name) or {}).get(key)
         if isinstance(info, dict) and "index" in info:
             transform = (info.get("extensions") or {}).get(_TRANSFORM)
-            # Blender 5.0 writes thicknessTexture without its texCoord (an exporter typo, `tex_ccord`), so the
-            # set the bake named wins over the slot's own; a KHR_texture_transform texCoord overrides both
-            texcoord = int(cdrf.get("curvature_texcoord", info.get("texCoord", 0)))
+            texcoord = int(info.get("texCoord", 0))
+            if name == "KHR_materials_volume" and "curvature_texcoord" in cdrf:
+                # only Blender drops diffuse transmission, and Blender 5.0 writes thicknessTexture without its
+                # texCoord (an exporter typo, `tex_ccord`): the set the bake named wins there
+                texcoord = int(cdrf["curvature_texcoord"])
             if transform is not None:
                 texcoord = int(transform.get("texCoord", texcoord))
             return int(info["index"]), texcoord, transform
