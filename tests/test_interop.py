@@ -10,11 +10,13 @@ rewritten as for a textured input (its own UVs and base colour on TEXCOORD_0, th
 TEXCOORD_1); the slot must still name the curvature's UV set.
 
 The oracle is that unprocessed render; a wrong parameter (sigma0 10 % too large) misses it by 7
-times the tolerance, so the comparison can fail.  Measured p99 (one and two UV sets alike): copy,
-prune 0; optimize --texture-compress false 4.9e-3; gltfpack -ke 2.6e-3, -cc -ke 4.6e-3; Blender
-4.1e-5 with one UV set, 0.46 with two (BLENDER_TEXCOORD, an expected failure).  Most of what the
-tools move is their int8 normals: the Lambert panel, which the curvature does not enter, moves by
-3-5.5e-3 p99.
+times the tolerance, so the comparison can fail.  Measured p99 (the bundled Spot, whose own UVs are
+kept on TEXCOORD_0 with the curvature on TEXCOORD_1): copy, prune 0; optimize --texture-compress
+false --simplify false --meshopt-level medium 1.7e-3 (its defaults: 8.7e-3, from its simplification
+and 8-bit normals: the Lambert panel, which the curvature does not enter, moves by 9.7e-3); gltfpack
+-ke 3.4e-3, -cc -ke -vn 12 1.8e-3 (-cc -ke: 7.7e-3, Lambert 7.8e-3); Blender export_extras 7.3e-5.
+Blender drops the diffuse-transmission slot and writes the volume slot without its texCoord
+(BLENDER_TEXCOORD): the loader takes the UV set extras.cdrf names there.
 
 The harness is scripts/interop.py (python scripts/interop.py prints the whole table).  A tool that
 is absent skips its case, except in CI, where every tool is installed and a missing one fails.
@@ -35,11 +37,12 @@ SIZE = (128, 128)
 LAYOUTS = ("one UV set", "two UV sets")
 # Blender 5.0.1's glTF exporter writes KHR_materials_volume.thicknessTexture without its texCoord
 # (io_scene_gltf2/blender/exp/material/materials.py sets `.tex_ccord`, a typo): a curvature on
-# TEXCOORD_1 comes back pointing at TEXCOORD_0, the input's UVs (measured p99 0.46)
+# TEXCOORD_1 comes back pointing at TEXCOORD_0, the input's UVs (p99 0.46 if a loader believed it)
 BLENDER_TEXCOORD = "Blender 5.0.1 drops thicknessTexture.texCoord (exporter typo tex_ccord): TEXCOORD_1 -> 0"
 # the steps a pipeline may run, with the flags they need to keep the asset (README table):
-# optimize re-encodes PNGs to 8 bits unless --texture-compress false; gltfpack keeps extras only
-# with -ke; Blender exports the material's extras only with export_extras=True
+# optimize re-encodes PNGs to 8 bits unless --texture-compress false, and its simplification and
+# 8-bit normals alone move the shading past 5e-3; gltfpack keeps extras only with -ke, and -cc's
+# 8-bit normals need -vn 12; Blender exports the material's extras only with export_extras=True
 STEPS = ("gltf-transform copy", "gltf-transform prune",
          "gltf-transform optimize --texture-compress false --simplify false --meshopt-level medium",
          "gltfpack -ke", "gltfpack -cc -ke -vn 12", "Blender 5, export_extras")

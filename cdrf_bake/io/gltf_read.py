@@ -316,7 +316,7 @@ def _asset_from_gltf(doc: dict, data: GltfData) -> tuple[ExportAsset, int | None
     items = _cdrf_primitives(doc)
     if not items:
         raise InputError("no triangle primitive has a material with an extras.cdrf block: not written by cdrf-bake "
-                         "(gltfpack keeps extras only with -ke)")
+                         "(gltfpack keeps extras only with -ke, Blender only with export_extras=True)")
     node_index, _, _, material, cdrf = items[0]
     if cdrf.get("schema") not in SCHEMAS:
         raise InputError(f"extras.cdrf schema {cdrf.get('schema')!r} is not one of {', '.join(SCHEMAS)}")
