@@ -28,6 +28,7 @@ import importlib.util
 import os
 import sys
 
+import numpy as np
 import pytest
 
 from helpers import ROOT, SPOT, run
@@ -121,3 +122,38 @@ def test_the_comparison_can_fail(bake_glb, tmp_path_factory, tmp_path):
     renderer = interop.Renderer(interop.alone(bake_glb, tmp_path_factory.mktemp("input")), SIZE)
     assert renderer.ref.stats["covered_pixels"] > 0.1 * SIZE[0] * SIZE[1]  # Spot covers 16 % of a panel
     assert renderer.p99(out) > 3 * P99_TOL
+
+
+DUCK = ROOT.parent / "shared" / "corpus" / "trimesh_Duck.glb"
+# optimisers' outputs as bake inputs: meshopt buffers, quantized attributes, gltfpack's UV transform
+INPUT_STEPS = ("gltf-transform optimize --texture-compress false --simplify false --meshopt-level medium",
+               "gltfpack", "gltfpack -cc")
+
+
+@pytest.mark.parametrize("name", INPUT_STEPS)
+def test_an_optimised_glb_bakes_as_its_source(name, tmp_path):
+    """``bake``'s loader reads what trimesh cannot (gltf_plain): the Duck after the tool has the source's
+    surface, and at every corner the source's own UV there (within the tool's 12-16-bit quantisation)."""
+    from scipy.spatial import cKDTree
+
+    from cdrf_bake.io.meshes import load
+
+    if not DUCK.is_file():
+        pytest.skip(f"corpus file {DUCK} is absent")
+    step = interop.STEP_BY_NAME[name]
+    require(step.tool)
+    out = tmp_path / "duck.glb"
+    p = interop.run_step(step, DUCK, out)
+    assert p.returncode == 0, p.stderr[-2000:]
+    src, got = load(DUCK).mesh, load(out).mesh
+    size = float(np.ptp(src.vertices, axis=0).max())
+    assert np.abs(got.bounds - src.bounds).max() < 2e-3 * size
+    corners = src.vertices[src.faces].reshape(-1, 3)
+    tree = cKDTree(corners)
+    dist, _ = tree.query(got.vertices)
+    assert dist.max() < 2e-3 * size  # every vertex on the source's
+    assert got.corner_uv is not None and len(got.faces) == len(src.faces)
+    src_uv, got_uv = src.corner_uv.reshape(-1, 2), got.corner_uv.reshape(-1, 2)
+    near = tree.query_ball_point(got.vertices[got.faces].reshape(-1, 3), r=2e-3 * size)
+    err = np.array([np.abs(src_uv[n] - t).max(axis=1).min() for n, t in zip(near, got_uv)])
+    assert np.percentile(err, 99) < 2e-3 and err.max() < 1e-2, (np.percentile(err, 99), err.max())
