@@ -94,5 +94,5 @@ if [ "$tests" = 1 ] && [ "$(.venv/bin/python -c 'import importlib.metadata as m;
   echo "install.sh: pip bpy==$BPY into .venv"
   extra=("bpy==$BPY")
 fi
-.venv/bin/python -m pip install -q --disable-pip-version-check -e "$spec" ${extra[@]+"${extra[@]}"}
+.venv/bin/python -m pip install -q --disable-pip-version-check -c scripts/constraints.txt -e "$spec" ${extra[@]+"${extra[@]}"}
 echo "install.sh: cdrf-bake $(.venv/bin/python -c 'import cdrf_bake; print(cdrf_bake.__version__)') installed in .venv ($spec)"
