@@ -112,9 +112,10 @@ def test_obj_mtllib_and_maps_outside_the_folder(folders):
     (inp / "m.obj").write_text("mtllib ../other/x.mtl\nmtllib mine.mtl\n" + TRI)
     r = load(inp / "m.obj")
     warned = _w105(r.info.warnings)
-    assert len(warned) == 3, warned
+    assert len(warned) == 4, warned
     assert "material library '../other/x.mtl'" in warned[0] and "texture (map_Ks) '/etc/passwd'" in warned[1]
     assert "texture (bump) '../other/secret.png'" in warned[2]
+    assert "texture (map_d) 'missing.png' not read: no such file" in warned[3]  # allowed but not there: warned too
     assert [p.name for p in input_dependencies(inp / "m.obj")] == ["mine.mtl", "tex.png"]  # missing.png: not there
     allowed = input_dependencies(inp / "m.obj", (str(other.resolve()),))
     assert [p.name for p in allowed] == ["x.mtl", "mine.mtl", "tex.png", "secret.png"]
@@ -214,3 +215,11 @@ def test_a_refused_image_is_never_in_an_output_nor_the_depfile(folders, tmp_path
     secret = (other / "far.png").read_bytes()
     assert all(secret not in f.read_bytes() for f in (tmp_path / "o").iterdir())
     assert "far.png" not in (tmp_path / "o.d").read_text()
+
+
+def test_a_missing_gltf_image_warns_and_the_load_goes_on(folders):
+    path = _gltf(folders[0], images=["absent.png"])
+    r = load(path)
+    assert len(r.mesh.faces) == 80  # the icosphere, read
+    assert _w105(r.info.warnings) == ["image 'absent.png' not read: no such file beside the input; "
+                                      "the asset keeps the material's factors without it"]

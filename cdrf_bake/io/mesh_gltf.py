@@ -66,6 +66,7 @@ def read_gltf(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
         raise InputError(f"{path}: {undecoded[0]}", code="E102")
     raw = flatten_scene(path, scene, tree.get("materials"))
     raw.warnings += [r.warning() for r in refs if r.refused]
+    raw.warnings += [r.missing_warning() for r in refs if r.missing and r.kind == "image"]
     raw.warnings += [warning("W104", f"trimesh: {n}") for n in notes]
     skipped = sum(c for m, c in modes.items() if m not in (_GL_TRIANGLES, _GL_TRIANGLE_STRIP, _GL_TRIANGLE_FAN))
     if skipped:

@@ -27,14 +27,16 @@ def read_trimesh(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
     from cdrf_bake.io.refs import obj_refs, resolver
 
     notes: list[str] = []
-    kwargs, refused = {}, []
+    kwargs, refused, missing = {}, [], []
     if fmt == "obj":
-        refused = [r for r in obj_refs(path, allow) if r.refused]  # judged before trimesh follows them
+        refs = obj_refs(path, allow)
+        refused = [r for r in refs if r.refused]  # judged before trimesh follows them
+        missing = [r for r in refs if r.missing]
         kwargs = {"resolver": resolver(path, allow)}
     with library_errors(path, fmt), captured(notes):
         scene = trimesh.load_scene(str(path), file_type=fmt, process=False, **kwargs)
     raw = flatten_scene(path, scene)
-    raw.warnings += [r.warning() for r in refused]
+    raw.warnings += [r.warning() for r in refused] + [r.missing_warning() for r in missing]
     raw.warnings += [warning("W104", f"trimesh: {n}") for n in notes]
     raw.file_vertices, raw.file_faces, raw.polygons_triangulated = _file_counts(path, fmt, head, len(raw.faces))
     raw.nodes = 0

@@ -42,6 +42,11 @@ class Ref:
         """Allowed, and a file that is there: what the depfile lists and the cache key hashes."""
         return not self.refused and self.path is not None and self.path.is_file()
 
+    @property
+    def missing(self) -> bool:
+        """Allowed, but no file is there."""
+        return not self.refused and self.path is not None and not self.path.is_file()
+
     def _hint(self) -> str:
         no_folder_helps = "are never read" in self.refused or "usable" in self.refused
         return "" if no_folder_helps else "; pass --allow-refs DIR to allow a folder"
@@ -50,6 +55,11 @@ class Ref:
         """The W105 warning of a refused texture or material file (without the input's name: a load
         result is cached by content, and a copy elsewhere shares it)."""
         return warning("W105", f"{self.kind} {self.name!r} not read: {self.refused}" + self._hint())
+
+    def missing_warning(self):
+        """The W105 warning of an allowed texture or material file that is not there."""
+        return warning("W105", f"{self.kind} {self.name!r} not read: no such file beside the input; "
+                       "the asset keeps the material's factors without it")
 
     def error(self, input_path) -> InputError:
         """The E106 error of a refused file the geometry needs."""
