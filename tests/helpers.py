@@ -14,9 +14,13 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import struct
 import subprocess
 import sys
+import zlib
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SPOT = ROOT / "examples" / "data" / "spot.obj"
@@ -98,3 +102,50 @@ def assert_one_line_error(p, code):
     assert "Traceback" not in p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("cdrf-bake") and ": error[E" in lines[0], p.stderr
+
+
+def decode_png16(data: bytes) -> tuple[np.ndarray, dict]:
+    """(H, W, 4) int64 and the tEXt chunks of a 16-bit RGBA PNG: a minimal decoder from the
+    specification (any of the five filters), the oracle for the PNGs cdrf-bake writes."""
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    pos, idat, hdr, text = 8, b"", None, {}
+    while pos < len(data):
+        (n,) = struct.unpack(">I", data[pos:pos + 4])
+        kind, body = data[pos + 4:pos + 8], data[pos + 8:pos + 8 + n]
+        assert struct.unpack(">I", data[pos + 8 + n:pos + 12 + n])[0] == zlib.crc32(kind + body)
+        if kind == b"IHDR":
+            hdr = struct.unpack(">IIBBBBB", body)
+        elif kind == b"IDAT":
+            idat += body
+        elif kind == b"tEXt":
+            key, value = body.split(b"\0", 1)
+            text[key.decode("latin-1")] = value.decode("latin-1")
+        pos += 12 + n
+    w, h, depth, ctype = hdr[:4]
+    assert depth == 16 and ctype == 6
+    bpp, stride = 8, w * 8
+    raw = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(h, stride + 1)
+    out = np.zeros((h, stride), np.int64)
+    prev = np.zeros(stride, np.int64)
+    for y in range(h):  # a test decoder: clarity over speed
+        ft, line = raw[y, 0], raw[y, 1:].astype(np.int64)
+        cur = np.zeros(stride, np.int64)
+        for x in range(stride):
+            a = cur[x - bpp] if x >= bpp else 0
+            b = prev[x]
+            c = prev[x - bpp] if x >= bpp else 0
+            if ft == 0:
+                pred = 0
+            elif ft == 1:
+                pred = a
+            elif ft == 2:
+                pred = b
+            elif ft == 3:
+                pred = (a + b) // 2
+            else:
+                p = a + b - c
+                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+                pred = a if pa <= pb and pa <= pc else (b if pb <= pc else c)
+            cur[x] = (line[x] + pred) & 0xFF
+        out[y], prev = cur, cur
+    return (out[:, 0::2] * 256 + out[:, 1::2]).reshape(h, w, 4), text

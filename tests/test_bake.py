@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import struct
-import zlib
 
 import numpy as np
 import pytest
@@ -18,6 +17,7 @@ import trimesh
 from scipy import ndimage
 
 import surfaces as S
+from helpers import decode_png16
 from cdrf_bake.geometry.bake import BakeOptions, bake, transfer_to_points
 from cdrf_bake.geometry.curvature import curvature
 from cdrf_bake.core.errors import InputError
@@ -395,49 +395,6 @@ def test_exr_half_overflow(tmp_path):
     assert 65504 == HALF_MAX
 
 
-def _decode_png(data: bytes) -> np.ndarray:
-    """Minimal PNG decoder from the specification: 16-bit RGBA, any of the five filters."""
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    pos, idat, hdr = 8, b"", None
-    while pos < len(data):
-        (n,) = struct.unpack(">I", data[pos:pos + 4])
-        kind, body = data[pos + 4:pos + 8], data[pos + 8:pos + 8 + n]
-        assert struct.unpack(">I", data[pos + 8 + n:pos + 12 + n])[0] == zlib.crc32(kind + body)
-        if kind == b"IHDR":
-            hdr = struct.unpack(">IIBBBBB", body)
-        elif kind == b"IDAT":
-            idat += body
-        pos += 12 + n
-    w, h, depth, ctype = hdr[:4]
-    assert depth == 16 and ctype == 6
-    bpp, stride = 8, w * 8
-    raw = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(h, stride + 1)
-    out = np.zeros((h, stride), np.int64)
-    prev = np.zeros(stride, np.int64)
-    for y in range(h):  # a test decoder: clarity over speed
-        ft, line = raw[y, 0], raw[y, 1:].astype(np.int64)
-        cur = np.zeros(stride, np.int64)
-        for x in range(stride):
-            a = cur[x - bpp] if x >= bpp else 0
-            b = prev[x]
-            c = prev[x - bpp] if x >= bpp else 0
-            if ft == 0:
-                pred = 0
-            elif ft == 1:
-                pred = a
-            elif ft == 2:
-                pred = b
-            elif ft == 3:
-                pred = (a + b) // 2
-            else:
-                p = a + b - c
-                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
-                pred = a if pa <= pb and pa <= pc else (b if pb <= pc else c)
-            cur[x] = (line[x] + pred) & 0xFF
-        out[y], prev = cur, cur
-    return (out[:, 0::2] * 256 + out[:, 1::2]).reshape(h, w, 4)
-
-
 def _png_chunks(data: bytes) -> list[tuple[bytes, bytes]]:
     pos, out = 8, []
     while pos < len(data):
@@ -471,7 +428,7 @@ def test_png_decodes_within_one_step(tmp_path):
     decode = write_curvature_png(tmp_path / "c.png", img, cov)
     data = (tmp_path / "c.png").read_bytes()
     assert data == encode_curvature_png(img, cov)[0]
-    px = _decode_png(data)
+    px = decode_png16(data)[0]
     assert len(decode) == 2 and (px[..., 2] == 0).all()
     assert (px[..., 3] == np.where(cov, 65535, 0)).all()
     for c, (scale, offset) in enumerate(decode):

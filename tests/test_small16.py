@@ -10,14 +10,13 @@ import shutil
 import struct
 import subprocess
 import sys
-import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
 
-from helpers import ROOT, assert_one_line_error, run
+from helpers import ROOT, assert_one_line_error, decode_png16, run
 
 from cdrf_bake.core.errors import InputError, code_of
 
@@ -144,33 +143,6 @@ def test_manifest_use_block_asset_counts_and_the_real_input_after_a_cache_hit(tm
 
 # --- lut -o: the format its extension says --------------------------------------------------------
 
-def _png16(data: bytes) -> tuple[np.ndarray, dict]:
-    """(H, W, 4) uint16 and the tEXt chunks of a 16-bit RGBA PNG, by the specification (filters None and Up)."""
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    pos, idat, text, hdr = 8, b"", {}, None
-    while pos < len(data):
-        (n,) = struct.unpack(">I", data[pos:pos + 4])
-        kind, body = data[pos + 4:pos + 8], data[pos + 8:pos + 8 + n]
-        assert struct.unpack(">I", data[pos + 8 + n:pos + 12 + n])[0] == zlib.crc32(kind + body)
-        if kind == b"IHDR":
-            hdr = struct.unpack(">IIBBBBB", body)
-        elif kind == b"IDAT":
-            idat += body
-        elif kind == b"tEXt":
-            k, v = body.split(b"\0", 1)
-            text[k.decode("latin-1")] = v.decode("latin-1")
-        pos += 12 + n
-    w, h, depth, ctype = hdr[:4]
-    assert (depth, ctype) == (16, 6)
-    raw = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(h, 1 + 8 * w)
-    assert set(raw[:, 0]) <= {0, 2}
-    rows = raw[:, 1:].astype(np.int64)
-    for y in range(1, h):
-        if raw[y, 0] == 2:
-            rows[y] = (rows[y] + rows[y - 1]) & 0xFF
-    return (rows[:, 0::2] * 256 + rows[:, 1::2]).reshape(h, w, 4), text
-
-
 def test_lut_writes_the_format_its_extension_says(tmp_path):
     from PIL import Image
 
@@ -180,7 +152,7 @@ def test_lut_writes_the_format_its_extension_says(tmp_path):
     assert (tmp_path / "t.exr").read_bytes()[:4] == b"v/1\x01"  # the OpenEXR magic
     p = run("lut", "-o", tmp_path / "t.png", "--size", "32x16")
     assert p.returncode == 0 and "16-bit PNG" in p.stdout, p.stderr
-    png, text = _png16((tmp_path / "t.png").read_bytes())
+    png, text = decode_png16((tmp_path / "t.png").read_bytes())
     table = read_lut(tmp_path / "t.exr").table[:, :, 0]
     assert png.shape == (16, 32, 4) and (png[..., 3] == 65535).all()
     assert (png[..., 0] == png[..., 1]).all() and (png[..., 0] == png[..., 2]).all()  # Y in R, G and B
