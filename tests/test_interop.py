@@ -96,7 +96,7 @@ def test_the_asset_survives(name, layout, request, tmp_path):
     out = tmp_path / glb.name
     p = interop.run_step(step, glb, out)
     assert p.returncode == 0, p.stderr[-2000:]
-    kept, before = interop.inspect(out, glb), interop.inspect(glb, glb)
+    kept = interop.inspect(out, glb)
     assert kept["extras_cdrf"]
     volume = kept["volume"]
     assert volume is not None, f"{name} dropped KHR_materials_volume.thicknessTexture: {kept}"
