@@ -31,7 +31,7 @@ import sys
 import numpy as np
 import pytest
 
-from helpers import ROOT, SPOT, run
+from helpers import ROOT, SPOT, assert_one_line_error, run
 
 P99_TOL = 5e-3
 SIZE = (128, 128)
@@ -157,3 +157,23 @@ def test_an_optimised_glb_bakes_as_its_source(name, tmp_path):
     near = tree.query_ball_point(got.vertices[got.faces].reshape(-1, 3), r=2e-3 * size)
     err = np.array([np.abs(src_uv[n] - t).max(axis=1).min() for n, t in zip(near, got_uv)])
     assert np.percentile(err, 99) < 2e-3 and err.max() < 1e-2, (np.percentile(err, 99), err.max())
+
+
+def test_a_damaged_meshopt_glb_is_one_coded_line(tmp_path):
+    """A gltfpack -cc Duck whose compressed buffer is overwritten: bake says so in one E102 line."""
+    import struct
+
+    if not DUCK.is_file():
+        pytest.skip(f"corpus file {DUCK} is absent")
+    step = interop.STEP_BY_NAME["gltfpack -cc"]
+    require(step.tool)
+    good = tmp_path / "duck.glb"
+    assert interop.run_step(step, DUCK, good).returncode == 0
+    data = bytearray(good.read_bytes())
+    json_len = struct.unpack_from("<I", data, 12)[0]
+    data[20 + json_len + 8:] = b"\xff" * (len(data) - 20 - json_len - 8)  # the BIN chunk's bytes
+    (tmp_path / "bad.glb").write_bytes(bytes(data))
+    p = run("bake", tmp_path / "bad.glb", "-o", tmp_path / "out")
+    assert_one_line_error(p, 2)
+    assert "error[E102]" in p.stderr and "EXT_meshopt_compression" in p.stderr and "bad.glb" in p.stderr
+    assert not (tmp_path / "out").exists()

@@ -52,9 +52,11 @@ def read_gltf(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
     resolver = checked_resolver(path, allow)  # reads only what gltf_refs allowed
     with library_errors(path, fmt), captured(notes):
         if needs_plain(tree):  # meshopt, quantization, texture transforms: trimesh reads the plain rewrite
-            blobs = read_container(path)[1]
-            scene = trimesh.load_scene(io.BytesIO(plain_glb(tree, blobs)), file_type="glb", resolver=resolver,
-                                       process=False)
+            try:
+                plain = plain_glb(tree, read_container(path)[1])
+            except InputError as e:
+                raise InputError(f"{path}: {e}", code="E102") from None
+            scene = trimesh.load_scene(io.BytesIO(plain), file_type="glb", resolver=resolver, process=False)
         elif modes.get(_GL_TRIANGLE_FAN):
             _register_fan_decoder()
             source = _fans_marked(tree, fmt, chunks)
