@@ -58,9 +58,10 @@ def use_block(outputs: dict[str, str], stats: dict) -> dict:
     if assets:
         use["load"] = assets[0]
         use["assets"] = assets
-        use["how"] = ("load the asset; its material's extras.cdrf holds the CDRF parameters and its "
-                      "KHR_materials_volume thicknessTexture is the curvature texture (docs/asset-schema.md); "
-                      "shade with the snippet, reading that texture and the LUT")
+        use["how"] = ("load the asset; its material's extras.cdrf holds the CDRF parameters, and its "
+                      "KHR_materials_diffuse_transmission texture (also KHR_materials_volume's thicknessTexture) "
+                      "is the curvature texture, read with TEXCOORD_n, n = extras.cdrf.curvature_texcoord "
+                      "(docs/asset-schema.md); shade with the snippet, reading that texture and the LUT")
     shaders = {r: outputs[r] for r in ("glsl", "hlsl") if r in outputs}
     if shaders:
         use["shader"] = shaders
