@@ -58,14 +58,25 @@ if ! .venv/bin/python -c '' 2>/dev/null; then
 fi
 
 if [ "$tests" = 1 ]; then
-  # Blender 5's module (bpy 5.0.1, for the interop tests) is built for CPython 3.11 only: a .venv on
-  # another Python cannot have it, and CI must have every tool, so stop here with the fix
+  # Blender 5 as a Python module (bpy 5.0.1, for the interop and Blender import tests) in a venv of its
+  # own, .tools/blender: it pins numpy below 2 and carries its own USD, neither of which the product's
+  # .venv should get.  It is built for CPython 3.11 only, and CI must have every tool: without a
+  # python3.11 (or python3 being 3.11) stop here with the fix
   BPY=5.0.1
-  venv_py=$(.venv/bin/python -c 'import sys; print("%d.%d" % sys.version_info[:2])')
-  if [ "$venv_py" != 3.11 ]; then
-    echo "install.sh: bpy $BPY (Blender 5, for tests/test_interop.py) needs Python 3.11, but .venv has Python $venv_py:" \
-         "remake it with Python 3.11 (rm -rf .venv; put python3.11 first on PATH as python3; run this again)" >&2
-    exit 1
+  BLENDER_PY=.tools/blender/bin/python
+  if [ "$("$BLENDER_PY" -c 'import importlib.metadata as m; print(m.version("bpy"))' 2>/dev/null)" != "$BPY" ]; then
+    py311=$(command -v python3.11 || true)
+    if [ -z "$py311" ] && [ "$(python3 -c 'import sys; print("%d.%d" % sys.version_info[:2])')" = 3.11 ]; then
+      py311=$(command -v python3)
+    fi
+    if [ -z "$py311" ]; then
+      echo "install.sh: bpy $BPY (Blender 5, for the interop tests) needs Python 3.11: install python3.11 and run this again" >&2
+      exit 1
+    fi
+    echo "install.sh: pip bpy==$BPY into .tools/blender (a venv of $($py311 --version))"
+    rm -rf .tools/blender
+    "$py311" -m venv .tools/blender
+    "$BLENDER_PY" -m pip install -q --disable-pip-version-check "bpy==$BPY"
   fi
   # npm packages, pinned, into the git-ignored .tools/: the Khronos glTF-Validator for the export tests
   # (scripts/validate_gltf.mjs looks there), glTF-Transform's CLI and gltfpack for the interop tests
@@ -85,14 +96,7 @@ else
   spec="."
 fi
 
-# editable: the checkout is the package, so a `git pull` needs no reinstall.  With --test also bpy,
-# pinned, not among the extras: it is about 0.9 GB unpacked, so it is checked by its installed version
-# (a run with it in place costs nothing more) and otherwise resolved in the same pip call as the
-# extras, since it caps numpy below 2 for the whole environment
-extra=()
-if [ "$tests" = 1 ] && [ "$(.venv/bin/python -c 'import importlib.metadata as m; print(m.version("bpy"))' 2>/dev/null)" != "$BPY" ]; then
-  echo "install.sh: pip bpy==$BPY into .venv"
-  extra=("bpy==$BPY")
-fi
-.venv/bin/python -m pip install -q --disable-pip-version-check -c scripts/constraints.txt -e "$spec" ${extra[@]+"${extra[@]}"}
+# editable: the checkout is the package, so a `git pull` needs no reinstall; the libraries at the versions
+# scripts/constraints.txt pins (the bytes of the outputs depend on them)
+.venv/bin/python -m pip install -q --disable-pip-version-check -c scripts/constraints.txt -e "$spec"
 echo "install.sh: cdrf-bake $(.venv/bin/python -c 'import cdrf_bake; print(cdrf_bake.__version__)') installed in .venv ($spec)"

@@ -6,7 +6,7 @@ pipeline on its GLB, and measure what came out (issue 16's table in the README).
 
 The tools are the ones scripts/install.sh --test installs, pinned: glTF-Transform's CLI 4.5.1 and
 gltfpack 1.3.0 (npm, in the git-ignored .tools/node_modules/.bin, else on PATH) and Blender 5.0.1 as
-a Python module (bpy, in this Python; each round trip runs in a subprocess of it).  The bake is
+a Python module (bpy, in its own venv .tools/blender; each round trip runs in a subprocess of it).  The bake is
 the bundled Spot at BAKE_ARGS (500 faces, read in centimetres so that the curvature matters), or
 --mesh / --glb; --material-uvs rewrites it as for a textured input (two UV sets).  Each step reads
 the bake's GLB and writes a GLB into a folder of its own, without the bake's sidecars (EXR, PNG,
@@ -48,6 +48,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TOOLS_BIN = ROOT / ".tools" / "node_modules" / ".bin"
+# Blender 5 as a module (bpy) in a venv of its own (scripts/install.sh --test): it caps numpy below 2
+BLENDER_PYTHON = Path(os.environ.get("CDRF_BLENDER_PYTHON") or ROOT / ".tools" / "blender" / "bin" / "python")
 DEFAULT_MESH = ROOT / "examples" / "data" / "spot.obj"
 # the smallest bake that runs every stage (tests/helpers.SPOT_SMALL: a 500-face Spot bakes in seconds),
 # its OBJ numbers read as centimetres: a 1.7 cm Spot, whose curvature (sigma up to ~0.3 rad with
@@ -112,9 +114,7 @@ def tool_path(tool: str) -> str | None:
 def have(tool: str) -> bool:
     """Whether ``tool`` ("bpy" or an executable name) can run here."""
     if tool == "bpy":
-        import importlib.util
-
-        return importlib.util.find_spec("bpy") is not None
+        return BLENDER_PYTHON.is_file()
     return tool_path(tool) is not None
 
 
@@ -156,7 +156,7 @@ def run_step(step: Step, src: Path, dst: Path) -> subprocess.CompletedProcess:
         for a in step.args:  # "key=value", value a Python literal spelled as JSON but for True / False
             k, v = a.split("=", 1)
             kwargs[k] = json.loads({"True": "true", "False": "false"}.get(v, v))
-        cmd = [sys.executable, "-c", BLENDER, str(src), str(dst), json.dumps(kwargs)]
+        cmd = [str(BLENDER_PYTHON), "-c", BLENDER, str(src), str(dst), json.dumps(kwargs)]
     else:
         exe = tool_path(step.tool)
         if exe is None:

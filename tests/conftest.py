@@ -23,9 +23,8 @@ os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="cdrf-test-cache-")
 # Tests skip only where a tool is genuinely absent; CI installs every tool, so there a
 # missing one is an install bug and fails the run instead of skipping.  The npm tools are found
 # in .tools/node_modules/.bin (where scripts/install.sh --test pins them) or on PATH; bpy (Blender
-# as a module) in this Python.
+# as a module) in its own venv, .tools/blender (or CDRF_BLENDER_PYTHON).
 REQUIRED_TOOLS = ("glslangValidator", "spirv-cross", "gltf-transform", "gltfpack")
-REQUIRED_MODULES = ("bpy",)
 
 # With ``-n 2 --dist loadfile`` (scripts/test.sh) each file runs whole on one worker, and the run
 # lasts until its last file ends: the longest files go first (longest processing time first), the
@@ -41,11 +40,10 @@ SLOW_FIRST = ("test_corpus_bake.py", "test_fit.py", "test_unchanged.py", "test_c
 
 def pytest_configure(config):
     if os.environ.get("CI"):
-        import importlib.util
-
         local = ROOT / ".tools" / "node_modules" / ".bin"
         missing = [t for t in REQUIRED_TOOLS if shutil.which(t) is None and not (local / t).is_file()]
-        missing += [m for m in REQUIRED_MODULES if importlib.util.find_spec(m) is None]
+        blender = Path(os.environ.get("CDRF_BLENDER_PYTHON") or ROOT / ".tools" / "blender" / "bin" / "python")
+        missing += [] if blender.is_file() else [f"bpy ({blender})"]
         if missing:
             raise pytest.UsageError(f"CI is missing {', '.join(missing)}: fix scripts/install.sh")
     if hasattr(config.option, "loadscopereorder"):  # xdist: keep the file order set below

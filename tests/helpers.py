@@ -24,6 +24,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SPOT = ROOT / "examples" / "data" / "spot.obj"
+# Blender 5 as a module (bpy) lives in a venv of its own (scripts/install.sh --test): it caps numpy below 2
+BLENDER_PYTHON = Path(os.environ.get("CDRF_BLENDER_PYTHON") or ROOT / ".tools" / "blender" / "bin" / "python")
 # the smallest bake of Spot that still runs every stage and writes every kind of file (conftest.spot_bake)
 SPOT_SMALL = ("--quality", "draft", "--target-faces", "500", "--texture-size", "64", "--formats", "glb",
               "--preview-size", "96x48")

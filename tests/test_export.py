@@ -594,15 +594,16 @@ print("REPORT" + json.dumps(report))
 def blender_import(*paths) -> dict:
     """What Blender 5's glTF and USD importers make of our files (bpy in a subprocess: it carries its
     own USD, which must not meet usd-core's pxr in this process); skip without bpy, except in CI."""
-    import importlib.util
     import subprocess
-    import sys
 
-    if importlib.util.find_spec("bpy") is None:
+    from helpers import BLENDER_PYTHON
+
+    if not BLENDER_PYTHON.is_file():
         if os.environ.get("CI"):
-            pytest.fail("CI is missing bpy: fix scripts/install.sh")
-        pytest.skip("bpy (Blender as a Python module) is not installed")
-    run = subprocess.run([sys.executable, "-c", BLENDER_SCRIPT, *map(str, paths)], capture_output=True, text=True, timeout=300)
+            pytest.fail(f"CI is missing {BLENDER_PYTHON} (bpy): fix scripts/install.sh")
+        pytest.skip(f"bpy (Blender as a Python module) is not installed in {BLENDER_PYTHON}")
+    run = subprocess.run([str(BLENDER_PYTHON), "-c", BLENDER_SCRIPT, *map(str, paths)], capture_output=True, text=True,
+                         timeout=300)
     line = next((ln for ln in run.stdout.splitlines() if ln.startswith("REPORT")), None)
     assert run.returncode == 0 and line, run.stderr[-2000:]
     return json.loads(line[len("REPORT"):])
