@@ -6,7 +6,7 @@
 #   bash scripts/install.sh --test   also what the tests use: the test extras (.[test]), glslang-tools,
 #                                    spirv-cross, node/npm; pinned in the git-ignored .tools/: the Khronos
 #                                    glTF-Validator, glTF-Transform's CLI and gltfpack; and Blender as a
-#                                    module (bpy, pinned) in .venv, which needs .venv on Python 3.11
+#                                    module (bpy, pinned) in its own venv .tools/blender (Python 3.11)
 #
 # Debian/Ubuntu system packages are installed with apt only when missing (needs root or sudo);
 # python3-venv too, when `python3 -m venv` cannot make an environment. Run it again at any time:
