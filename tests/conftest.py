@@ -14,7 +14,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from helpers import ROOT, SPOT, SPOT_SMALL, run  # noqa: E402  (tests/ is on sys.path from here on)
+from helpers import BLENDER_PYTHON, ROOT, SPOT, SPOT_SMALL, run  # noqa: E402  (tests/ is on sys.path from here on)
 
 # The simulator caches results (and numba its compiled code) under $XDG_CACHE_HOME: tests use a
 # fresh one, inherited by the CLI subprocesses, so a user's cache can neither help nor hide a bug.
@@ -42,8 +42,7 @@ def pytest_configure(config):
     if os.environ.get("CI"):
         local = ROOT / ".tools" / "node_modules" / ".bin"
         missing = [t for t in REQUIRED_TOOLS if shutil.which(t) is None and not (local / t).is_file()]
-        blender = Path(os.environ.get("CDRF_BLENDER_PYTHON") or ROOT / ".tools" / "blender" / "bin" / "python")
-        missing += [] if blender.is_file() else [f"bpy ({blender})"]
+        missing += [] if BLENDER_PYTHON.is_file() else [f"bpy ({BLENDER_PYTHON})"]
         if missing:
             raise pytest.UsageError(f"CI is missing {', '.join(missing)}: fix scripts/install.sh")
     if hasattr(config.option, "loadscopereorder"):  # xdist: keep the file order set below

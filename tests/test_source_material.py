@@ -147,12 +147,19 @@ def test_load_keeps_the_glb_material_and_its_image_bytes(tmp_path):
     assert back.info.source_material == m and back.mesh.material_uv is back.mesh.corner_uv
 
 
-def test_load_reads_an_obj_mtl_and_its_map_file(tmp_path):
-    shutil.copy(SPOT, tmp_path / "spot.obj")
-    obj = tmp_path / "spot.obj"
+def _textured_spot(folder, mtl: str, png: bytes):
+    """The bundled Spot as folder/spot.obj with a material "hide" (``mtl``: its lines before map_Kd)
+    whose map_Kd is ``png``."""
+    shutil.copy(SPOT, folder / "spot.obj")
+    obj = folder / "spot.obj"
     obj.write_text("mtllib spot.mtl\nusemtl hide\n" + obj.read_text())
-    (tmp_path / "spot.mtl").write_text("newmtl hide\nKd 0.9 0.8 0.7\nd 0.5\nNs 250\nmap_Kd hide.png\n")
-    (tmp_path / "hide.png").write_bytes(_png(1))
+    (folder / "spot.mtl").write_text("newmtl hide\n" + mtl + "map_Kd hide.png\n")
+    (folder / "hide.png").write_bytes(png)
+    return obj
+
+
+def test_load_reads_an_obj_mtl_and_its_map_file(tmp_path):
+    obj = _textured_spot(tmp_path, "Kd 0.9 0.8 0.7\nd 0.5\nNs 250\n", _png(1))
     m = load(obj).info.source_material
     assert m.name == "hide" and m.base_color == (0.9, 0.8, 0.7, 0.5) and m.metallic == 0.0
     assert m.roughness == pytest.approx(1 - np.sqrt(0.25))  # Blender's Ns mapping
@@ -244,11 +251,7 @@ def test_duck_keeps_its_texture_and_uvs():
 def test_simplified_spot_keeps_the_input_uvs_at_every_vertex(tmp_path):
     """Spot at --target-faces 2000: the default simplifier keeps UVs (quality, seams locked), so each
     vertex sits where an input vertex was and carries one of that vertex's own UVs."""
-    shutil.copy(SPOT, tmp_path / "spot.obj")
-    obj = tmp_path / "spot.obj"
-    obj.write_text("mtllib spot.mtl\nusemtl hide\n" + obj.read_text())
-    (tmp_path / "spot.mtl").write_text("newmtl hide\nKd 0.9 0.8 0.7\nmap_Kd hide.png\n")
-    (tmp_path / "hide.png").write_bytes(_png(2))
+    obj = _textured_spot(tmp_path, "Kd 0.9 0.8 0.7\n", _png(2))
     asset, st, plan = _asset(obj, target_faces=2000)
     stats = st.simplify(plan).stats
     assert stats.simplifier == "quality" and stats.material_uv_kept and stats.faces_out < 2500
@@ -264,11 +267,7 @@ def test_simplified_spot_keeps_the_input_uvs_at_every_vertex(tmp_path):
 
 
 def test_uv_keep_serves_both_and_fast_drops_the_texture(tmp_path):
-    shutil.copy(SPOT, tmp_path / "spot.obj")
-    obj = tmp_path / "spot.obj"
-    obj.write_text("mtllib spot.mtl\nusemtl hide\n" + obj.read_text())
-    (tmp_path / "spot.mtl").write_text("newmtl hide\nmap_Kd hide.png\n")
-    (tmp_path / "hide.png").write_bytes(_png(3))
+    obj = _textured_spot(tmp_path, "", _png(3))
     kept, st, plan = _asset(obj, uv="keep", target_faces=3000)
     assert st.unwrap(plan).stats.method == "keep"
     assert kept.uv_material is None and kept.curvature_texcoord == 0

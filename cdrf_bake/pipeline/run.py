@@ -450,7 +450,7 @@ def build_asset(input_path: Path, plan: Plan, layout: Layout, geo: dict, lut, in
     from cdrf_bake.io.asset import ExportAsset
     from cdrf_bake.model.materials import fallback_color
 
-    source = getattr(info, "source_material", None)
+    source = info.source_material
     if source is not None and source.base_color_image is not None and geo.get("material_uv", "none") == "none":
         source = replace(source, base_color_image=None, base_color_mime="")
     color = tuple(float(c) for c in source.base_color[:3]) if source is not None else fallback_color(plan.material)

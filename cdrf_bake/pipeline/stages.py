@@ -63,6 +63,7 @@ class Stages:
         self.computed = 0  # results computed (not memoised, not from the cache): a stage with none was cached
         self._root = None
         self._layouts: dict = {}
+        self._sigmas: dict = {}
         self._searched: dict = {}
 
     CACHED = ("load", "curvature", "simplify", "unwrap", "bake", "lut", "samples", "error")
@@ -201,10 +202,15 @@ class Stages:
             self.cage(plan), progress))
 
     def texel_sigma(self, plan) -> np.ndarray:
-        """(k,) sigma = max_c sigma0_c |H| over the covered texels of the plan's bake."""
+        """(k,) sigma = max_c sigma0_c |H| over the covered texels of the plan's bake (derived from the
+        bake, not a stage: kept per bake and sigma0, since the LUT, the search and the visibility check
+        all read it)."""
         from cdrf_bake.pipeline.budget import texel_sigma
 
-        return texel_sigma(plan.sigma0_m, self.layout(plan).channel_scale, self.bake(plan)[0])
+        k = (self._k_bake(plan), plan.sigma0_m)
+        if k not in self._sigmas:
+            self._sigmas[k] = texel_sigma(plan.sigma0_m, self.layout(plan).channel_scale, self.bake(plan)[0])
+        return self._sigmas[k]
 
     def lut(self, plan):
         """(Lut, stats) sized to the scene: sigma up to the clamp (cdrf_bake.pipeline.budget.clamped_lut)."""
