@@ -182,3 +182,18 @@ def test_gltf_buffers_are_inputs_of_the_cache_and_the_depfile(tmp_path):
     bins[1].write_bytes(bytes(data))
     p = run(*args)
     assert p.returncode == 0 and not p.stdout.startswith("up to date") and "cached" not in p.stdout, p.stdout
+
+
+def test_keys_hash_the_code_of_every_stage_and_the_shaders():
+    """A change to any stage's code must miss the cache: the hashed files are the whole package's
+    modules (the CLI shells aside) and the shader templates -- not only the cache module's folder."""
+    from cdrf_bake.pipeline.cache import stage_files
+
+    root = Path(__file__).resolve().parents[1]
+    names = {p.resolve().relative_to(root).as_posix() for p in stage_files()}
+    for needed in ("cdrf_bake/geometry/transfer.py", "cdrf_bake/geometry/curvature.py", "cdrf_bake/io/gltf.py",
+                   "cdrf_bake/model/lut.py", "cdrf_bake/pipeline/stages.py", "shaders/asset.frag"):
+        assert needed in names
+    assert not any(n.startswith("cdrf_bake/cli/") for n in names)
+    assert "cdrf_bake/pipeline/batch.py" not in names
+    assert len(names) >= len(list((root / "cdrf_bake").rglob("*.py"))) - len(list((root / "cdrf_bake" / "cli").rglob("*.py"))) - 5

@@ -30,23 +30,28 @@ NOT_STAGE_CODE = ("cli", "pipeline/batch.py", "studies/tradeoff.py", "core/progr
 _environment = None
 
 
+def stage_files() -> list[Path]:
+    """The files every cache key hashes: cdrf_bake's own source (every module but the command-line
+    shells in NOT_STAGE_CODE) and the shader templates, in a stable order."""
+    package = Path(__file__).resolve().parents[1]  # cdrf_bake/ (this module is in cdrf_bake/pipeline/)
+    files = [p for p in sorted(package.rglob("*"))
+             if p.suffix in (".py", ".json", ".in", ".txt") and "__pycache__" not in p.parts
+             and not p.relative_to(package).as_posix().startswith(NOT_STAGE_CODE)]
+    shaders = package.parent / "shaders"
+    return files + (sorted(shaders.glob("*")) if shaders.is_dir() else [])
+
+
 def environment() -> str:
-    """sha256 of cdrf_bake's own source (every module but the command-line shells in NOT_STAGE_CODE,
-    the shader templates and the presets) and the versions of the libraries the stages use: any
-    change to either misses every key."""
+    """sha256 of the stage files (:func:`stage_files`) and the versions of the libraries the stages
+    use: any change to either misses every key."""
     global _environment
     if _environment is None:
         from importlib import metadata
 
         h = hashlib.sha256()
-        root = Path(__file__).resolve().parent
-        for p in sorted(root.rglob("*")):
-            if p.suffix in (".py", ".json", ".in", ".txt") and "__pycache__" not in p.parts \
-                    and not str(p.relative_to(root).as_posix()).startswith(NOT_STAGE_CODE):
-                h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes() + b"\0")
-        shaders = root.parent / "shaders"
-        for p in sorted(shaders.glob("*")) if shaders.is_dir() else ():
-            h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
+        top = Path(__file__).resolve().parents[2]
+        for p in stage_files():  # named by path: every package has an __init__.py
+            h.update(p.relative_to(top).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
         for lib in LIBRARIES:
             try:
                 version = metadata.version(lib)
