@@ -253,6 +253,13 @@ def _w106(tmp):
     return _load_warnings(tmp / "two.glb")
 
 
+def _w107(tmp):
+    """An OBJ whose normals include a zero vector: its normals are not used."""
+    (tmp / "zero.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nvn 0 0 0\nvn 0 0 1\nvn 1 0 0\n"
+                                  "f 1//2 2//2 3//2\nf 1//1 3//3 4//3\n")
+    return _load_warnings(tmp / "zero.obj")
+
+
 def _w110(tmp):
     from cdrf_bake.geometry.curvature import CurvatureOptions, curvature
 
@@ -340,7 +347,7 @@ def _w190(tmp):
     return faint_warnings(visibility(np.full(100, 0.004), "line"), info)  # 2 mm on a 0.5 m sphere
 
 
-WARNING_TRIGGERS = {"W100": _w100, "W101": _w101, "W102": _w102, "W103": _w103, "W104": _w104, "W105": _w105, "W106": _w106, "W110": _w110,
+WARNING_TRIGGERS = {"W100": _w100, "W101": _w101, "W102": _w102, "W103": _w103, "W104": _w104, "W105": _w105, "W106": _w106, "W107": _w107, "W110": _w110,
                     "W120": _w120, "W130": _w130, "W140": _w140, "W150": _w150, "W160": _w160, "W170": _w170,
                     "W180": _w180, "W190": _w190}
 

@@ -87,15 +87,25 @@ def sample_surface(geo: dict, n: int = SAMPLES, seed: int = SEED) -> tuple[np.nd
 
 def samples(geo: dict, source, values: np.ndarray, source_normals: np.ndarray, cage: float, transfer: str,
             n: int = SAMPLES, seed: int = SEED) -> Samples:
-    """Sample the low poly and look the truth up on the source (values (v, S) 1/m per source vertex)."""
+    """Sample the low poly and look the truth up on the source (values (v, S) 1/m per source vertex).
+
+    The true normal is the one the source shades with, as the asset's normals were made
+    (geo["normals_from"]): the input's own corner normals (hard edges and all) for "input", the
+    source's fitted normals (``source_normals``) otherwise."""
     from cdrf_bake.geometry.bake import transfer_to_points
+    from cdrf_bake.geometry.transfer import corner_source
 
     points, normals, uv = sample_surface(geo, n, seed)
     rng = np.random.default_rng(seed + 1)
     light = rng.normal(size=(n, 3))
     light /= np.linalg.norm(light, axis=1, keepdims=True)
     s = values.shape[1]
-    looked = transfer_to_points(points, normals, source, np.c_[values, source_normals], cage=cage, transfer=transfer)
+    if geo.get("normals_from") == "input" and source.corner_normals is not None:
+        soup, corner_values = corner_source(source, values)
+        looked = transfer_to_points(points, normals, soup, corner_values, cage=cage, transfer=transfer)
+    else:
+        looked = transfer_to_points(points, normals, source, np.c_[values, source_normals], cage=cage,
+                                    transfer=transfer)
     tn = looked[:, s:]
     length = np.linalg.norm(tn, axis=1, keepdims=True)
     tn = np.where(length > 1e-6, tn / np.maximum(length, 1e-300), normals)

@@ -37,6 +37,7 @@ WARNINGS = {
     "W104": "a message of the mesh reader (trimesh, usd-core), passed on",
     "W105": "an input's texture or material file not read: absolute, outside its folder, a URI (--allow-refs), or missing",
     "W106": "input material: several materials (the asset keeps one), or a texture without UVs to sample it",
+    "W107": "input normals not used: zero, NaN or infinite",
     "W110": "curvature: a scale fell back to a smaller neighbourhood on some vertices",
     "W120": "simplify: budget not reached, UVs dropped, or seam vertices locked",
     "W130": "unwrap: input UVs not kept, zero-area or overlapping charts, padding lowered, xatlas retried",

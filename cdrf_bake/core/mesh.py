@@ -26,12 +26,16 @@ class Mesh:
     material_uv: (m, 3, 2) float64 or None: the input's own UVs per face corner (its material's
                texture coordinates), carried through every stage; None when the input had none or a
                stage could not keep them (the fast simplifier).  It may be the very array corner_uv is.
+    corner_normals: (m, 3, 3) float64 unit or None: the input's own normals per face corner (split
+               where the input splits them: hard edges), as loaded and repaired; the simplifier
+               drops them (the bake looks them up on the source).
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     corner_uv: np.ndarray | None = None
     material_uv: np.ndarray | None = None
+    corner_normals: np.ndarray | None = None
 
     @property
     def uv_sets_shared(self) -> bool:

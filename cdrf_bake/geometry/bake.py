@@ -57,6 +57,7 @@ from cdrf_bake.geometry.raster import (
     resolve,
 )
 from cdrf_bake.geometry.transfer import (
+    NORMALS,
     TRANSFERS,
     LowTables,
     Source,
@@ -84,6 +85,9 @@ class BakeOptions:
         integer N fills those within chessboard distance N of a chart and leaves 0 beyond.
     transfer: "ray" (cage rays along the low-poly normal, closest point where they miss) or
         "closest" (closest point on the source).
+    normals: the asset's vertex normals: "input" (the input's own where it has them, hard edges
+        kept; else fitted) or "fitted" (the source's normals fitted at the finest curvature scale);
+        cdrf_bake.geometry.transfer.low_poly_vertices.
     ring: extrapolate a 1-texel ring of true values around every chart (needs padding != 0).
     rasterizer: "numpy", "gl" (moderngl, headless EGL) or "auto": GL for grids of at least
         raster.AUTO_GL_MIN_SAMPLES samples when a context can be made, numpy otherwise.  Measured on
@@ -96,6 +100,7 @@ class BakeOptions:
     supersample: int = 1
     padding: int | None = None
     transfer: str = "ray"
+    normals: str = "input"
     ring: bool = True
     rasterizer: str = "auto"
 
@@ -113,6 +118,8 @@ class BakeOptions:
                              f"(got {self.padding!r})")
         if self.transfer not in TRANSFERS:
             raise InputError(f"--transfer must be one of {', '.join(TRANSFERS)} (got {self.transfer!r})")
+        if self.normals not in NORMALS:
+            raise InputError(f"--normals must be one of {', '.join(NORMALS)} (got {self.normals!r})")
         if not isinstance(self.ring, (bool, np.bool_)):
             raise InputError(f"--ring must be true or false (got {self.ring!r})")
         if self.rasterizer not in RASTERIZERS:

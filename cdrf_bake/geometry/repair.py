@@ -218,7 +218,8 @@ def repair(mesh: Mesh, opts: RepairOptions = RepairOptions()) -> RepairResult:
     faces that collapsed or have zero area; drop duplicate faces (same vertex
     set, either winding; the first is kept); drop unreferenced vertices; make
     winding consistent per patch (keeping the majority's winding); flip closed
-    parts with negative volume. Both UV sets (corner_uv, material_uv) follow their faces. Raises
+    parts with negative volume. Both UV sets (corner_uv, material_uv) and the input's normals
+    (corner_normals) follow their faces. Raises
     InputError if ``mesh`` is invalid or nothing is left.
     """
     t0 = time.perf_counter()
@@ -259,6 +260,7 @@ def repair(mesh: Mesh, opts: RepairOptions = RepairOptions()) -> RepairResult:
     faces = np.where(flip[:, None], faces[:, [0, 2, 1]], faces)
     corner_uv = _follow(mesh.corner_uv, kept, flip)
     material_uv = corner_uv if mesh.material_uv is mesh.corner_uv else _follow(mesh.material_uv, kept, flip)
+    corner_normals = _follow(mesh.corner_normals, kept, flip)
 
     n_welded = int((rep != np.arange(n_in)).sum())
     report = RepairReport(
@@ -273,7 +275,8 @@ def repair(mesh: Mesh, opts: RepairOptions = RepairOptions()) -> RepairResult:
         boundary_edges=topo.boundary_edges, non_manifold_edges=topo.non_manifold_edges,
         non_orientable_patches=int(non_orientable), seconds=time.perf_counter() - t0,
     )
-    return RepairResult(Mesh(vertices, faces, corner_uv, material_uv), report, to_input, from_input, kept)
+    return RepairResult(Mesh(vertices, faces, corner_uv, material_uv, corner_normals), report, to_input,
+                        from_input, kept)
 
 
 def load_and_repair(path, load_opts: LoadOptions = LoadOptions(),
@@ -287,7 +290,7 @@ def load_and_repair(path, load_opts: LoadOptions = LoadOptions(),
 
 
 def _follow(uv: np.ndarray | None, kept: np.ndarray, flip: np.ndarray) -> np.ndarray | None:
-    """Corner UVs of the kept faces, re-wound where the face was flipped."""
+    """Corner values (UVs, normals) of the kept faces, re-wound where the face was flipped."""
     if uv is None:
         return None
     uv = uv[kept]

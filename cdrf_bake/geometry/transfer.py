@@ -28,6 +28,7 @@ from cdrf_bake.core.mesh import Mesh
 from cdrf_bake.geometry.repair import vertex_normals
 
 TRANSFERS = ("ray", "closest")
+NORMALS = ("input", "fitted")  # the asset's normals: the input's own where given, or the source's fitted ones
 CAGE_FACTOR = 2.0         # default cage: this times the largest low -> source distance measured
 MIN_CAGE_REL = 1e-4       # ... and at least this fraction of the low mesh's bbox diagonal
 BRUTE_FORCE_PAIRS = 3_000_000  # misses x source faces below which no AABB tree is built
@@ -353,32 +354,126 @@ def lookup(lowt: LowTables, src: Source, faces, u, v, transfer: str, cage: float
 
 
 
+def face_parts(positions: np.ndarray, faces: np.ndarray, source: Mesh, source_parts: np.ndarray) -> np.ndarray:
+    """(m,) int64 the part of each low-poly face: that of the source face closest to its centroid
+    (exact where the low poly is the source; a simplified face spanning two parts takes one)."""
+    src = Source(source, np.zeros((len(source.vertices), 1)))
+    face, _ = src.closest(positions[faces].mean(1) - src.origin)
+    return np.asarray(source_parts, np.int64)[face]
+
+
 def low_poly_vertices(low: Mesh, source: Mesh, values: np.ndarray, source_normals: np.ndarray, cage: float,
-                      transfer: str = "ray") -> dict:
+                      transfer: str = "ray", normals: str = "input") -> dict:
     """The split low poly's vertices with the source's curvature ``values`` (n, S) and normals looked up
-    like the texels: {"positions", "normals", "uv", "faces", "curvature", "uv_material", "material_uv"}.
+    like the texels: {"positions", "normals", "uv", "faces", "curvature", "uv_material", "material_uv",
+    "normals_from"}.
 
     Vertices are split on both UV sets (cdrf_bake.io.meshfile.split_uv_sets): "uv" is the
     curvature's, "uv_material" (k, 2) the input's own UVs, or None when they are "uv" itself or
     absent; "material_uv" says which: "separate", "shared" (the curvature kept the input's UVs)
     or "none" (the low poly has no input UVs).
 
-    The vertex normals are the source's (fitted at the finest scale): the low poly's own face
-    normals carry the simplifier's bumps (on a 2k-face sphere from fast-simplification up to
-    0.19 rad off the true normal, against 4e-4 rad transferred), and n.l drives the shading.
+    The vertex normals ("normals_from"): with ``normals="input"`` and a source that carries the
+    input's own normals (Mesh.corner_normals), those: exactly, split where the input splits them,
+    when the low poly is the source itself; looked up with hard edges kept (:func:`_input_normals`)
+    when it was simplified; else the source's normals fitted at the finest
+    scale ("fitted"): the low poly's own face normals carry the simplifier's bumps (on a 2k-face
+    sphere from fast-simplification up to 0.19 rad off the true normal, against 4e-4 rad
+    transferred), and n.l drives the shading.
     """
     from cdrf_bake.io.meshfile import split_uv_sets
 
-    index, faces, uv, uv_material = split_uv_sets(low)
     material_uv = ("none" if low.material_uv is None else "shared" if low.uv_sets_shared else "separate")
+    s = values.shape[1]
+    if normals == "input" and source.corner_normals is not None and _is_source(low, source):
+        index, faces, uv, uv_material, nrm = split_uv_sets(low, source.corner_normals)  # exactly as given
+        return {"positions": low.vertices[index], "normals": nrm, "faces": faces, "uv": uv,
+                "uv_material": uv_material, "curvature": np.asarray(values, np.float64)[index],
+                "material_uv": material_uv, "normals_from": "input"}
+    index, faces, uv, uv_material = split_uv_sets(low)
     positions = low.vertices[index]
     low_normals = vertex_normals(low)[index]
-    s = values.shape[1]
+    if normals == "input" and source.corner_normals is not None:
+        curvature, nrm, faces, extra = _input_normals(positions, faces, low_normals, source, values, cage, transfer)
+        keep = np.r_[np.arange(len(positions)), extra]
+        return {"positions": positions[keep], "normals": nrm, "faces": faces, "curvature": curvature,
+                "uv": None if uv is None else uv[keep],
+                "uv_material": None if uv_material is None else uv_material[keep],
+                "material_uv": material_uv, "normals_from": "input"}
     looked_up = transfer_to_points(positions, low_normals, source, np.c_[values, source_normals], cage=cage,
                                    transfer=transfer)
-    normals = looked_up[:, s:]
-    length = np.linalg.norm(normals, axis=1)
-    ok = length > 1e-6  # opposite normals across a thin part can cancel: keep the low poly's there
-    normals = np.where(ok[:, None], normals / np.where(ok, length, 1.0)[:, None], low_normals)
-    return {"positions": positions, "normals": normals, "uv": uv, "faces": faces, "curvature": looked_up[:, :s],
-            "uv_material": uv_material, "material_uv": material_uv}
+    nrm = _unit_or(looked_up[:, s:], low_normals)
+    return {"positions": positions, "normals": nrm, "uv": uv, "faces": faces, "curvature": looked_up[:, :s],
+            "uv_material": uv_material, "material_uv": material_uv, "normals_from": "fitted"}
+
+
+NORMAL_NUDGE = 0.01            # a corner's own normal is looked up this far towards its face's centroid
+NORMAL_SPLIT_DEG = 2.0         # corners whose looked-up normals differ more than this get vertices of their own
+
+
+def _is_source(low: Mesh, source: Mesh) -> bool:
+    """The low poly is the source itself (nothing was simplified): its values are the source's."""
+    return (low.faces.shape == source.faces.shape and low.vertices.shape == source.vertices.shape
+            and np.array_equal(low.faces, source.faces) and np.array_equal(low.vertices, source.vertices))
+
+
+def corner_source(source: Mesh, values: np.ndarray) -> tuple[Mesh, np.ndarray]:
+    """The source as a triangle soup (3 vertices per face) and its (3m, S + 3) corner values: the
+    per-vertex ``values`` (n, S) then the input's corner normals, so a lookup interpolates a face's
+    own corner normals (a hard edge is a jump between faces, not a blend)."""
+    f = source.faces
+    soup = Mesh(source.vertices[f].reshape(-1, 3), np.arange(3 * len(f), dtype=np.int64).reshape(-1, 3))
+    return soup, np.c_[np.asarray(values, np.float64)[f].reshape(-1, values.shape[1]),
+                       source.corner_normals.reshape(-1, 3)]
+
+
+def _unit_or(n: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Rows of ``n`` made unit; where one is (near) zero -- opposite normals across a thin part
+    cancelled -- the ``fallback`` row."""
+    length = np.linalg.norm(n, axis=1)
+    ok = length > 1e-6
+    return np.where(ok[:, None], n / np.where(ok, length, 1.0)[:, None], fallback)
+
+
+def _input_normals(positions, faces, low_normals, source: Mesh, values, cage, transfer):
+    """(curvature (k', S), normals (k', 3), faces (m, 3), extra (k' - k,) int64) of the split low
+    poly with the input's own corner normals.
+
+    The source is looked up as a triangle soup carrying per-corner values (:func:`corner_source`).  Each vertex gets the
+    normal found at it; each face corner also looks one up NORMAL_NUDGE of the way towards its face's
+    centroid, on its own side of any crease.  A corner whose own normal is more than NORMAL_SPLIT_DEG
+    from its vertex's gets a vertex of its own (shared with the vertex's other corners within that
+    angle): ``extra`` lists the vertex each new one copies.  Normals pointing to the back of the low
+    poly are turned round (a part the repair re-oriented).
+    """
+    soup, corner_values = corner_source(source, values)
+    tri = positions[faces]                                           # (m, 3, 3)
+    face_n = _unit_or(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), low_normals[faces[:, 0]])
+    nudged = tri + NORMAL_NUDGE * (tri.mean(1, keepdims=True) - tri)
+    k, s = len(positions), values.shape[1]
+    looked = transfer_to_points(np.vstack([positions, nudged.reshape(-1, 3)]),
+                                np.vstack([low_normals, np.repeat(face_n, 3, axis=0)]), soup, corner_values,
+                                cage=cage, transfer=transfer)
+    vertex_n = _unit_or(looked[:k, s:], low_normals)
+    vertex_n *= np.where((vertex_n * low_normals).sum(1) < 0, -1.0, 1.0)[:, None]
+    corner_n = _unit_or(looked[k:, s:], np.repeat(face_n, 3, axis=0))
+    corner_n *= np.where((corner_n * np.repeat(face_n, 3, axis=0)).sum(1) < 0, -1.0, 1.0)[:, None]
+    flat = faces.reshape(-1).copy()
+    cos_split = np.cos(np.radians(NORMAL_SPLIT_DEG))
+    apart = np.flatnonzero((corner_n * vertex_n[flat]).sum(1) < cos_split)
+    extra, extra_n, split = [], [], {}  # split: vertex -> [(normal, new index)]; few corners (creases)
+    for c in apart:
+        v = int(flat[c])
+        for normal, new in split.setdefault(v, []):
+            if float(normal @ corner_n[c]) >= cos_split:
+                flat[c] = new
+                break
+        else:
+            split[v].append((corner_n[c], k + len(extra)))
+            flat[c] = k + len(extra)
+            extra.append(v)
+            extra_n.append(corner_n[c])
+    extra = np.asarray(extra, np.int64)
+    normals = np.vstack([vertex_n, np.reshape(extra_n, (-1, 3))])
+    curvature = looked[:k, :s][np.r_[np.arange(k), extra]]
+    return curvature, normals, flat.reshape(-1, 3), extra

@@ -18,7 +18,7 @@ Conventions (the contract between bake, export and preview; see docs/bake.md):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -40,6 +40,55 @@ class SourceMaterial:
     roughness: float = 0.5
     base_color_image: bytes | None = None
     base_color_mime: str = ""
+
+
+@dataclass(frozen=True)
+class SceneNode:
+    """One node of the input's scene graph, as the input names and places it.
+
+    name: the input's node name (glTF node name, USD prim name, OBJ object); parent: index of the
+    parent node in SceneGraph.nodes, -1 for a root; matrix: (4, 4) local transform as 16 floats,
+    row-major, acting on column vectors (x_parent = M x_local), in the input's own length unit;
+    parts: the mesh parts this node carries (indices into the loaded parts, each a glTF primitive
+    or USD mesh), in file order; mesh: the input's name of the node's mesh ("" where none).
+    """
+
+    name: str
+    parent: int = -1
+    matrix: tuple = tuple(float(i == j) for i in range(4) for j in range(4))
+    parts: tuple[int, ...] = ()
+    mesh: str = ""
+
+
+@dataclass(frozen=True)
+class SceneGraph:
+    """The input's node hierarchy, kept so the asset has the input's node names and transforms.
+
+    nodes: parents before children; metres_per_unit: what one of the input's length units is in
+    metres (its unit times ``--scale``), applied above the roots so the asset's world is metres
+    while every node keeps its own transform and the mesh its own local coordinates.  A part's
+    world transform (file units) is :meth:`world`; the loaded mesh's vertices are
+    metres_per_unit x world(part) x local.
+    """
+
+    nodes: tuple[SceneNode, ...]
+    metres_per_unit: float = 1.0
+
+    def world(self, node: int) -> np.ndarray:
+        """(4, 4) float64 transform of ``node`` to the input's world, file units."""
+        m = np.eye(4)
+        while node >= 0:
+            m = np.asarray(self.nodes[node].matrix, np.float64).reshape(4, 4) @ m
+            node = self.nodes[node].parent
+        return m
+
+    def part_nodes(self) -> dict[int, int]:
+        """{part: the node carrying it}."""
+        return {p: i for i, n in enumerate(self.nodes) for p in n.parts}
+
+    def scaled(self, factor: float) -> "SceneGraph":
+        """The same graph with metres_per_unit multiplied by ``factor`` (units, --scale)."""
+        return SceneGraph(self.nodes, self.metres_per_unit * float(factor))
 
 
 @dataclass(frozen=True)
@@ -73,6 +122,10 @@ class ExportAsset:
     source_material: the input's material (cdrf_bake.io.asset.SourceMaterial), or None
     color:       (3,) linear RGB of the fallback material a viewer without CDRF shows: the input's
                  base colour when it has one, else the preset's flat-slab reflectance
+    scene:       the input's SceneGraph (node names and transforms), or None: one node named
+                 ``name``.  With a scene the writers put each face's part (``face_part``) under its
+                 node, in that node's local coordinates; positions here stay world metres.
+    face_part:   (m,) int64 the part of each face (SceneGraph node parts), with ``scene``
     """
 
     positions: np.ndarray
@@ -92,6 +145,8 @@ class ExportAsset:
     uv_material: np.ndarray | None = None
     source_material: "SourceMaterial | None" = None
     color: tuple[float, float, float] = (0.8, 0.8, 0.8)
+    scene: SceneGraph | None = None
+    face_part: np.ndarray | None = None
 
     @property
     def curvature_texcoord(self) -> int:
@@ -118,3 +173,42 @@ class ExportAsset:
             "lut": {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in sorted(self.lut.items())},
             "curvature_texcoord": self.curvature_texcoord,
         }
+
+
+def node_meshes(asset: ExportAsset) -> dict[int, list[ExportAsset]]:
+    """{scene node: the asset's part meshes under it}, each in its node's local coordinates (file units).
+
+    Each part's faces (``face_part``) with the vertices they use, in first-use order; positions
+    x_local = W^-1 (x / metres_per_unit), W the node's world transform (SceneGraph.world), normals
+    by W's linear part transposed (the inverse of the world's A^-T), faces re-wound where W mirrors
+    (the reader wound them for the world).  Parts the simplifier left without faces are absent.
+    """
+    scene = asset.scene
+    out: dict[int, list[ExportAsset]] = {}
+    if scene is None or asset.face_part is None:
+        return out
+    owner = scene.part_nodes()
+    parts = np.asarray(asset.face_part, np.int64)
+    for part in sorted(owner):
+        faces = np.asarray(asset.faces)[parts == part]
+        if len(faces) == 0:
+            continue
+        used, first = np.unique(faces.reshape(-1), return_index=True)
+        keep = used[np.argsort(first, kind="stable")]
+        remap = np.empty(len(asset.positions), np.int64)
+        remap[keep] = np.arange(len(keep))
+        node = owner[part]
+        world = scene.world(node)
+        a = world[:3, :3]
+        local = np.linalg.solve(a, (np.asarray(asset.positions)[keep] / scene.metres_per_unit - world[:3, 3]).T).T
+        normals = np.asarray(asset.normals)[keep] @ a
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+        local_faces = remap[faces]
+        if np.linalg.det(a) < 0:
+            local_faces = local_faces[:, [0, 2, 1]]
+        out.setdefault(node, []).append(replace(
+            asset, positions=local, normals=normals, uv=np.asarray(asset.uv)[keep], faces=local_faces,
+            curvature=np.asarray(asset.curvature)[keep],
+            uv_material=None if asset.uv_material is None else np.asarray(asset.uv_material)[keep],
+            scene=None, face_part=None))
+    return out

@@ -40,7 +40,7 @@ import numpy as np
 from cdrf_bake import __version__
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.core.files import atomic_path, check_output
-from cdrf_bake.io.asset import ExportAsset
+from cdrf_bake.io.asset import ExportAsset, node_meshes
 from cdrf_bake.io.validate import check_asset, image_mime, plain_params
 
 SUFFIXES = (".glb", ".gltf")
@@ -124,14 +124,75 @@ def build_gltf(asset: ExportAsset, curvature_png: bytes | None) -> tuple[dict, b
     if asset.up_axis == "Z":
         doc["nodes"][0]["rotation"] = list(_Z_UP_ROTATION)
     buf = _Buffer()
-    attributes = _add_attributes(doc, buf, asset)
-    indices = _add_accessor(doc, buf, np.asarray(asset.faces, dtype=np.uint32).reshape(-1), _ELEMENT_ARRAY_BUFFER)
-    doc["meshes"].append({"name": asset.name, "primitives": [
-        {"attributes": attributes, "indices": indices, "material": 0, "mode": _TRIANGLES}]})
+    if asset.scene is None:
+        doc["meshes"].append({"name": asset.name, "primitives": [_primitive(doc, buf, asset)]})
+    else:
+        _add_scene(doc, buf, asset)
     doc["materials"].append(_material(doc, buf, asset, curvature_png))
     doc["buffers"] = [{"byteLength": buf.size}]
     doc["bufferViews"] = buf.views
     return doc, buf.bytes()
+
+
+def _primitive(doc: dict, buf: _Buffer, asset: ExportAsset) -> dict:
+    """One triangle primitive of ``asset``'s vertices and faces, with material 0."""
+    attributes = _add_attributes(doc, buf, asset)
+    indices = _add_accessor(doc, buf, np.asarray(asset.faces, dtype=np.uint32).reshape(-1), _ELEMENT_ARRAY_BUFFER)
+    return {"attributes": attributes, "indices": indices, "material": 0, "mode": _TRIANGLES}
+
+
+def _add_scene(doc: dict, buf: _Buffer, asset: ExportAsset) -> None:
+    """The input's nodes (names, transforms, hierarchy), each part a primitive of its node's mesh in
+    the node's local coordinates; the roots carry the unit (metres_per_unit) and, for a Z-up input,
+    the rotation to glTF's +Y up."""
+    scene, meshes = asset.scene, node_meshes(asset)
+    above = np.diag([scene.metres_per_unit] * 3 + [1.0])
+    if asset.up_axis == "Z":
+        above = _quaternion_matrix(_Z_UP_ROTATION) @ above
+    doc["nodes"] = []
+    for i, node in enumerate(scene.nodes):
+        local = np.asarray(node.matrix, np.float64).reshape(4, 4)
+        out = {"name": node.name, **_trs(above @ local if node.parent < 0 else local)}
+        if i in meshes:
+            out["mesh"] = len(doc["meshes"])
+            doc["meshes"].append({"name": node.mesh or node.name,
+                                  "primitives": [_primitive(doc, buf, part) for part in meshes[i]]})
+        doc["nodes"].append(out)
+    for i, node in enumerate(scene.nodes):
+        if node.parent >= 0:
+            doc["nodes"][node.parent].setdefault("children", []).append(i)
+    doc["scenes"] = [{"nodes": [i for i, n in enumerate(scene.nodes) if n.parent < 0]}]
+
+
+def _quaternion_matrix(q) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_quat(q).as_matrix()
+    return m
+
+
+def _trs(m: np.ndarray) -> dict:
+    """A node's transform as glTF writes it: translation, rotation (x, y, z, w), scale where they are
+    not the identity; ``matrix`` (column-major) when ``m`` is not a rotation and scale (a shear)."""
+    from scipy.spatial.transform import Rotation
+
+    a, t = m[:3, :3], m[:3, 3]
+    scale = np.linalg.norm(a, axis=0)
+    if np.linalg.det(a) < 0:
+        scale[0] = -scale[0]
+    out: dict = {}
+    if not (np.all(scale != 0) and np.allclose((a / scale).T @ (a / scale), np.eye(3), atol=1e-6)):
+        return {"matrix": [float(x) for x in m.T.reshape(-1)]}
+    if np.any(t != 0):
+        out["translation"] = [float(x) for x in t]
+    q = Rotation.from_matrix(a / scale).as_quat()
+    q = q if q[3] >= 0 else -q
+    if not np.allclose(q, [0, 0, 0, 1], atol=1e-12):
+        out["rotation"] = [float(x) for x in q]
+    if not np.allclose(scale, 1.0, atol=1e-12):
+        out["scale"] = [float(x) for x in scale]
+    return out
 
 
 def _add_attributes(doc: dict, buf: _Buffer, asset: ExportAsset) -> dict:

@@ -66,7 +66,7 @@ def read_gltf(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
     undecoded = [n for n in notes if "didn't decode" in n or "failed to process extension" in n]
     if undecoded:
         raise InputError(f"{path}: {undecoded[0]}", code="E102")
-    raw = flatten_scene(path, scene, tree.get("materials"))
+    raw = flatten_scene(path, scene, tree.get("materials"), tree.get("nodes") or [], tree.get("meshes"))
     raw.warnings += [r.warning() for r in refs if r.refused]
     raw.warnings += [r.missing_warning() for r in refs if r.missing and r.kind == "image"]
     raw.warnings += [warning("W104", f"trimesh: {n}") for n in notes]

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from cdrf_bake.core.errors import CdrfError, InputError, warning
-from cdrf_bake.io.asset import SourceMaterial
+from cdrf_bake.io.asset import SceneGraph, SourceMaterial
 
 
 @dataclass
@@ -40,6 +40,9 @@ class RawMesh:
     up_axis: str | None = None
     warnings: list = field(default_factory=list)
     material: SourceMaterial | None = None  # the input's material covering the most faces
+    scene: SceneGraph | None = None  # the input's nodes (names, transforms in file units), None: one unnamed part
+    face_part: np.ndarray | None = None  # (m,) int64 the part (SceneGraph node parts) of each face
+    corner_normals: np.ndarray | None = None  # (m, 3, 3) the input's own normals per corner, world frame
 
 
 def unique(items: list[str]) -> list[str]:
@@ -104,6 +107,26 @@ def captured(messages: list):
     finally:
         logger.removeHandler(handler)
         messages += handler.messages + [str(w.message) for w in caught]
+
+
+def merge_normals(normals: list, faces: list) -> np.ndarray | None:
+    """Corner normals of all parts, or None unless every part has them (a partial set is not kept)."""
+    sized = [(n, f) for n, f in zip(normals, faces) if len(f)]
+    if not sized or any(n is None for n, _ in sized):
+        return None
+    return np.concatenate([n for n, _ in sized])
+
+
+def world_normals(normals: np.ndarray, transform: np.ndarray) -> np.ndarray:
+    """Normals (..., 3) under the linear part A of a (4, 4) column-vector transform: A^-T n, unit."""
+    a = np.asarray(transform, np.float64)[:3, :3]
+    try:
+        inv_t = np.linalg.inv(a).T
+    except np.linalg.LinAlgError:
+        inv_t = a
+    n = normals @ inv_t.T
+    length = np.linalg.norm(n, axis=-1, keepdims=True)
+    return n / np.where(length > 0, length, 1.0)
 
 
 def merge_uvs(uvs: list, faces: list, warns: list) -> np.ndarray | None:

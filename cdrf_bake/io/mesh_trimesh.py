@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from cdrf_bake.core.errors import InputError, warning
-from cdrf_bake.io.mesh_raw import RawMesh, captured, library_errors, merge_uvs
+from cdrf_bake.io.asset import SceneGraph, SceneNode
+from cdrf_bake.io.mesh_raw import RawMesh, captured, library_errors, merge_normals, merge_uvs, world_normals
 
 
 def read_trimesh(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
@@ -75,14 +76,16 @@ def _file_counts(path: Path, fmt: str, head: bytes, triangles: int):
     return counts[0], counts[1], 0 if counts[1] == triangles else None
 
 
-def flatten_scene(path: Path, scene, gltf_materials: list | None = None) -> RawMesh:
+def flatten_scene(path: Path, scene, gltf_materials: list | None = None, gltf_nodes: list | None = None,
+                  gltf_meshes: list | None = None) -> RawMesh:
     """Concatenate every mesh instance of a trimesh Scene with its world transform; the material
-    covering the most faces (gltf_materials: the glTF JSON's "materials", for exact factors)."""
+    covering the most faces (gltf_materials: the glTF JSON's "materials", for exact factors); the
+    scene graph of the parts (gltf_nodes, gltf_meshes: the glTF JSON's "nodes" and "meshes", for their names)."""
     import trimesh
 
     from cdrf_bake.io.mesh_material import dominant, material_of, source_material
 
-    verts, faces, uvs, parts = [], [], [], []
+    verts, faces, uvs, normals, parts, part_nodes = [], [], [], [], [], []
     converted: dict = {}  # id(trimesh material) -> (it, SourceMaterial, warnings): instances share one
     points = skipped = offset = 0
     for node in scene.graph.nodes_geometry:
@@ -103,6 +106,10 @@ def flatten_scene(path: Path, scene, gltf_materials: list | None = None) -> RawM
             v = v @ t[:3, :3].T + t[:3, 3]
             if np.linalg.det(t[:3, :3]) < 0:
                 f = f[:, [0, 2, 1]]  # a mirroring transform turns the winding inside out
+        given = g.vertex_normals if "vertex_normals" in g._cache else None  # the file's own (else trimesh computes)
+        has_normals = given is not None and np.shape(given) == v.shape
+        normals.append(world_normals(np.asarray(given, np.float64), t)[f] if has_normals else None)
+        part_nodes.append(node)
         uv = getattr(g.visual, "uv", None) if g.visual is not None else None
         uv = None if uv is None else np.asarray(uv, dtype=np.float64)
         has_uv = uv is not None and uv.ndim == 2 and uv.shape[1] >= 2 and len(uv) == len(v) > 0
@@ -125,6 +132,69 @@ def flatten_scene(path: Path, scene, gltf_materials: list | None = None) -> RawM
         return RawMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), None, points_only=points, warnings=warns)
     material, several = dominant(parts, path.name)
     kept = next((notes for _, m, notes in converted.values() if m == material), [])  # its own warnings only
+    graph = _scene_graph(scene, part_nodes, gltf_nodes, gltf_meshes)
+    face_part = np.concatenate([np.full(len(f), i, np.int64) for i, f in enumerate(faces)])
     return RawMesh(np.concatenate(verts), np.concatenate(faces), corner_uv,
                    primitives=len(verts), nodes=len(scene.graph.nodes), points_only=points,
-                   warnings=warns + several + kept, material=material)
+                   warnings=warns + several + kept, material=material, scene=graph, face_part=face_part,
+                   corner_normals=merge_normals(normals, faces))
+
+
+def _scene_graph(scene, part_nodes: list, gltf_nodes: list | None, gltf_meshes: list | None = None) -> SceneGraph | None:
+    """The SceneGraph of the parts (trimesh graph node of each, in part order): the nodes on the
+    paths from the root to them, parents first.  glTF: a mesh's primitives (trimesh gives each a
+    frame of its own under the node's) are parts of that node, named as the glTF names it.  None
+    for a lone part with no transform outside glTF (an OBJ, PLY, STL or OFF of one object)."""
+    edges = {b: (a, d) for a, b, d in scene.graph.to_edgelist()}
+    base = scene.graph.base_frame
+    frames = _gltf_frames(gltf_nodes) if gltf_nodes is not None else None
+
+    def owner(node):  # a glTF primitive's own frame stands for its node's
+        return edges[node][0] if frames is not None and node not in frames and edges[node][0] in frames else node
+
+    carriers = [owner(n) for n in part_nodes]
+    if frames is None and len(carriers) == 1 and np.allclose(scene.graph[carriers[0]][0], np.eye(4)):
+        return None
+    index: dict = {}
+    order: list = []
+
+    def visit(node):
+        if node == base or node in index:
+            return
+        visit(edges[node][0])
+        index[node] = len(order)
+        order.append(node)
+    for node in carriers:
+        visit(node)
+    nodes = []
+    for node in order:
+        parent, data = edges[node]
+        name = str(node)
+        mesh = ""
+        if frames is not None and node in frames:
+            gltf = gltf_nodes[frames[node]]
+            name = str(gltf.get("name") or f"node_{frames[node]}")
+            mesh = str(_mesh_name(gltf_meshes, gltf.get("mesh")))
+        matrix = np.asarray(data.get("matrix", np.eye(4)), np.float64).reshape(4, 4)
+        nodes.append(SceneNode(name, index.get(parent, -1), tuple(float(x) for x in matrix.reshape(-1)),
+                               tuple(i for i, c in enumerate(carriers) if c == node), mesh))
+    return SceneGraph(tuple(nodes))
+
+
+def _mesh_name(meshes: list | None, i) -> str:
+    try:
+        return str(meshes[int(i)].get("name") or "")
+    except (TypeError, ValueError, IndexError, AttributeError):
+        return ""
+
+
+def _gltf_frames(gltf_nodes: list) -> dict:
+    """{trimesh frame name: glTF node index}, named as trimesh's glTF loader names them (its
+    unique_name over the node names, their index where unnamed)."""
+    from trimesh.util import unique_name
+
+    index: dict = {}
+    counts: dict = {}
+    for i, n in enumerate(gltf_nodes):
+        index[unique_name(str(n.get("name", str(i))), index, counts=counts)] = i
+    return index

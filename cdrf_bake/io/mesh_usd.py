@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from cdrf_bake.core.errors import DependencyError, InputError, warning
-from cdrf_bake.io.mesh_raw import RawMesh, library_errors, merge_uvs, unique
+from cdrf_bake.io.asset import SceneGraph, SceneNode
+from cdrf_bake.io.mesh_raw import RawMesh, library_errors, merge_normals, merge_uvs, unique, world_normals
 
 
 def read_usd(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
@@ -46,7 +47,7 @@ def _read_usd_here(path: Path, allow: tuple = ()) -> RawMesh:
         if stage is None:
             raise InputError(f"{path}: USD could not open the stage", code="E102")
         time_code = Usd.TimeCode.EarliestTime()
-        parts, warns, nodes = [], [], 0
+        parts, warns, nodes, graph = [], [], 0, {}
         for prim in stage.Traverse(Usd.TraverseInstanceProxies()):
             nodes += 1
             if prim.IsA(UsdGeom.PointInstancer):
@@ -58,7 +59,10 @@ def _read_usd_here(path: Path, allow: tuple = ()) -> RawMesh:
                 continue
             if img.ComputePurpose() in (UsdGeom.Tokens.proxy, UsdGeom.Tokens.guide):
                 continue
-            parts.append(_usd_mesh(path, UsdGeom.Mesh(prim), time_code, warns))
+            part = _usd_mesh(path, UsdGeom.Mesh(prim), time_code, warns)
+            if part is not None:
+                parts.append(part)
+                graph = _add_prim(graph, prim, time_code)
         metres = float(UsdGeom.GetStageMetersPerUnit(stage))
         authored = UsdGeom.StageHasAuthoredMetersPerUnit(stage)
         up_axis = str(UsdGeom.GetStageUpAxis(stage))
@@ -68,7 +72,6 @@ def _read_usd_here(path: Path, allow: tuple = ()) -> RawMesh:
         warns.append(warning("W101", f"metersPerUnit is not authored: using the USD fallback {metres:g}"))
     if not metres > 0:
         raise InputError(f"{path}: metersPerUnit must be > 0 (got {metres})", code="E102")
-    parts = [p for p in parts if p is not None]
     if not parts:
         return RawMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), None, nodes=nodes, warnings=warns)
     offsets = np.cumsum([0] + [len(p[0]) for p in parts[:-1]])
@@ -79,7 +82,46 @@ def _read_usd_here(path: Path, allow: tuple = ()) -> RawMesh:
         corner_uv, metres_per_unit=metres, source_units=f"metersPerUnit={metres:g}",
         file_vertices=sum(len(p[0]) for p in parts), file_faces=sum(p[3] for p in parts),
         polygons_triangulated=sum(p[4] for p in parts), primitives=len(parts), nodes=nodes,
-        up_axis=up_axis, warnings=warns)
+        up_axis=up_axis, warnings=warns, scene=_scene_graph(graph),
+        face_part=np.concatenate([np.full(len(p[1]), i, np.int64) for i, p in enumerate(parts)]),
+        corner_normals=merge_normals([p[5] for p in parts], [p[1] for p in parts]))
+
+
+def _add_prim(graph: dict, prim, time_code) -> dict:
+    """``graph`` ({path: [name, parent path, world (4, 4), parts]}, insertion = parents first) with
+    the mesh prim ``prim`` as the next part and its ancestors; worlds are column-vector, stage units."""
+    part = sum(len(g[3]) for g in graph.values())
+    chain = []
+    p = prim
+    while p and not p.IsPseudoRoot() and str(p.GetPath()) not in graph:
+        chain.append(p)
+        p = p.GetParent()
+    for q in reversed(chain):  # parents first
+        from pxr import UsdGeom
+
+        xf = UsdGeom.Xformable(q)
+        world = np.array(xf.ComputeLocalToWorldTransform(time_code), np.float64).T if xf else None
+        parent = str(q.GetParent().GetPath()) if not q.GetParent().IsPseudoRoot() else None
+        if world is None:  # a Scope: where its parent is
+            world = graph[parent][2] if parent else np.eye(4)
+        graph[str(q.GetPath())] = [q.GetName(), parent, world, []]
+    graph[str(prim.GetPath())][3].append(part)
+    return graph
+
+
+def _scene_graph(graph: dict) -> SceneGraph | None:
+    """The SceneGraph of the prims in ``graph`` (see _add_prim): local = parent world^-1 x world."""
+    if not graph:
+        return None
+    paths = list(graph)
+    nodes = []
+    for path in paths:
+        name, parent, world, parts = graph[path]
+        local = world if parent is None else np.linalg.solve(graph[parent][2], world)
+        nodes.append(SceneNode(name, -1 if parent is None else paths.index(parent),
+                               tuple(float(x) for x in local.reshape(-1)), tuple(parts),
+                               name if parts else ""))
+    return SceneGraph(tuple(nodes))
 
 
 def _refused_refs(path: Path, allow) -> list:
@@ -164,7 +206,8 @@ def _native_stderr(lines: list):
 
 
 def _usd_mesh(path: Path, mesh, time_code, warns: list):
-    """(world vertices, triangles, corner UVs or None, polygons, n-gons) of one UsdGeom.Mesh."""
+    """(world vertices, triangles, corner UVs or None, polygons, n-gons, corner normals or None) of
+    one UsdGeom.Mesh."""
     from pxr import UsdGeom
 
     points = mesh.GetPointsAttr().Get(time_code)
@@ -188,11 +231,34 @@ def _usd_mesh(path: Path, mesh, time_code, warns: list):
     uv = _usd_uv(mesh, time_code, len(v), len(indices), corners, faces, warns)
     world = np.array(mesh.ComputeLocalToWorldTransform(time_code), dtype=np.float64)
     v = v @ world[:3, :3] + world[3, :3]  # Gf matrices act on row vectors
+    normals = _usd_normals(mesh, time_code, len(v), len(indices), corners, faces)
+    if normals is not None:
+        normals = world_normals(normals, world.T)
     left = mesh.GetOrientationAttr().Get(time_code) == UsdGeom.Tokens.leftHanded
     if left != (np.linalg.det(world[:3, :3]) < 0):
         faces = faces[:, [0, 2, 1]]
         uv = None if uv is None else uv[:, [0, 2, 1]]
-    return v, faces, uv, len(counts), int((counts > 3).sum())
+        normals = None if normals is None else normals[:, [0, 2, 1]]
+    return v, faces, uv, len(counts), int((counts > 3).sum()), normals
+
+
+def _usd_normals(mesh, time_code, n_points, n_corners, corners, faces):
+    """(t, 3, 3) corner normals from primvars:normals (else the normals attribute), or None."""
+    from pxr import UsdGeom
+
+    pv = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("normals")
+    if pv and pv.HasValue():
+        values, interp = pv.ComputeFlattened(time_code), pv.GetInterpolation()
+    else:
+        values, interp = mesh.GetNormalsAttr().Get(time_code), mesh.GetNormalsInterpolation()
+    if values is None or len(values) == 0:
+        return None
+    n = np.asarray(values, dtype=np.float64).reshape(-1, 3)
+    if interp == UsdGeom.Tokens.faceVarying and len(n) == n_corners:
+        return n[corners]
+    if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(n) == n_points:
+        return n[faces]
+    return None  # uniform or mis-sized: not per corner, fitted normals are used
 
 
 def _fan_corners(counts: np.ndarray) -> np.ndarray:

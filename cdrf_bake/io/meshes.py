@@ -44,7 +44,7 @@ import numpy as np
 from cdrf_bake.core.errors import InputError, warning
 from cdrf_bake.core.mesh import Mesh
 from cdrf_bake.core.units import DEFAULT_LOAD_UNITS, LENGTH_UNITS, LOAD_UNITS
-from cdrf_bake.io.asset import SourceMaterial
+from cdrf_bake.io.asset import SceneGraph, SourceMaterial
 from cdrf_bake.io.mesh_gltf import read_gltf
 from cdrf_bake.io.mesh_raw import RawMesh, unique
 from cdrf_bake.io.mesh_trimesh import read_trimesh
@@ -113,6 +113,9 @@ class LoadInfo:
     warnings: each problem once, as a sentence.
     source_material: the input's material (cdrf_bake.io.asset.SourceMaterial, its image bytes
         included), or None; ``as_dict`` gives its factors and the image's type, size and sha256.
+    has_normals: the Mesh carries the input's own normals (corner_normals).
+    scene: the input's node hierarchy (cdrf_bake.io.asset.SceneGraph, metres_per_unit including
+        the unit and ``scale``), or None; ``as_dict`` gives its node names.
     """
 
     path: str
@@ -134,11 +137,15 @@ class LoadInfo:
     seconds: float = 0.0
     warnings: list = field(default_factory=list)
     source_material: SourceMaterial | None = field(default=None, repr=False)
+    has_normals: bool = False
+    scene: SceneGraph | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict:
         material = self.source_material
-        d = asdict(replace(self, source_material=None))
+        d = asdict(replace(self, source_material=None, scene=None))
         d["source_material"] = None if material is None else _material_summary(material)
+        d["scene"] = None if self.scene is None else {
+            "nodes": [n.name for n in self.scene.nodes], "metres_per_unit": self.scene.metres_per_unit}
         return d
 
 
@@ -155,8 +162,12 @@ def _material_summary(m: SourceMaterial) -> dict:
 
 @dataclass(frozen=True)
 class LoadResult:
+    """The loaded mesh, what was learned, and face_part: (m,) int64 the part (info.scene's node
+    parts) of each face, or None without a scene graph."""
+
     mesh: Mesh
     info: LoadInfo
+    face_part: np.ndarray | None = None
 
 
 def load(path, opts: LoadOptions = LoadOptions()) -> LoadResult:
@@ -193,6 +204,7 @@ def load(path, opts: LoadOptions = LoadOptions()) -> LoadResult:
     if scale * opts.scale != 1.0:
         mesh = replace(mesh, vertices=mesh.vertices * (scale * float(opts.scale)))
     material = _kept_material(path, raw.material, mesh, raw.warnings)
+    scene = None if raw.scene is None else raw.scene.scaled(scale * float(opts.scale))
     warns = list(raw.warnings)
     if raw.metres_per_unit is None and opts.scale == 1.0:  # --scale given: the user has looked
         warns += _unit_warnings(float(np.ptp(mesh.bounds, axis=0).max()), opts.units)
@@ -205,8 +217,9 @@ def load(path, opts: LoadOptions = LoadOptions()) -> LoadResult:
         nodes=raw.nodes, has_uv=mesh.corner_uv is not None, up_axis=raw.up_axis,
         bbox_min=lo.tolist(), bbox_max=hi.tolist(),
         seconds=time.perf_counter() - t0, warnings=unique(warns), source_material=material,
+        has_normals=mesh.corner_normals is not None, scene=scene,
     )
-    return LoadResult(mesh, info)
+    return LoadResult(mesh, info, raw.face_part if scene is not None else None)
 
 
 def _format_of(path: Path) -> str:
@@ -314,7 +327,21 @@ def _validated(path: Path, raw: RawMesh) -> Mesh:
         if not np.isfinite(uv).all():
             raw.warnings.append(warning("W103", "UVs contain NaN or infinite values: UVs dropped"))
             uv = None
-    return Mesh(v, f, uv, uv)  # the input's UVs: the curvature's (until the unwrap) and the material's
+    return Mesh(v, f, uv, uv, _normals(path, raw, len(f)))  # the input's UVs: the curvature's (until the unwrap) and the material's
+
+
+def _normals(path: Path, raw: RawMesh, m: int) -> np.ndarray | None:
+    """The input's corner normals (m, 3, 3), unit; None (with a warning) if any is not a direction."""
+    if raw.corner_normals is None:
+        return None
+    n = np.ascontiguousarray(raw.corner_normals, dtype=np.float64).reshape(m, 3, 3)
+    length = np.linalg.norm(n, axis=2)
+    bad = ~(np.isfinite(length) & (length > 1e-12))
+    if bad.any():
+        raw.warnings.append(warning("W107", f"{path.name}: {int(bad.sum())} of {bad.size} of the input's normals are zero, NaN "
+                                    "or infinite: its normals are not used (the bake fits its own)"))
+        return None
+    return n / length[..., None]
 
 
 def _kept_material(path: Path, material: SourceMaterial | None, mesh: Mesh, warns: list) -> SourceMaterial | None:

@@ -35,25 +35,26 @@ def split_seams_index(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | 
     return index, faces, uv
 
 
-def split_uv_sets(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+def split_uv_sets(mesh: Mesh, normals: np.ndarray | None = None):
     """(index (k,), faces (m, 3), uv (k, 2) | None, uv_material (k, 2) | None), split on both UV sets.
 
     A vertex is split wherever its corners disagree in ``corner_uv`` or in ``material_uv`` (the
     input's own UVs), so each split vertex has one value of each.  uv_material is None when the
     mesh has no material UVs or they are the curvature's (``Mesh.uv_sets_shared``: one set then).
-    Order as :func:`split_seams_index`; with one set the two agree.
+    Order as :func:`split_seams_index`; with one set the two agree.  With corner ``normals``
+    (m, 3, 3) vertices split where those differ too (hard edges), and a fifth item, (k, 3) normals.
     """
     material = None if mesh.material_uv is None or mesh.uv_sets_shared else mesh.material_uv
-    index, faces, (uv, uv_material) = _split(mesh.faces, len(mesh.vertices), [mesh.corner_uv, material])
-    return index, faces, uv, uv_material
+    index, faces, split = _split(mesh.faces, len(mesh.vertices), [mesh.corner_uv, material, normals])
+    return (index, faces, *split) if normals is not None else (index, faces, *split[:2])
 
 
 def _split(faces: np.ndarray, n_vertices: int, sets: list) -> tuple[np.ndarray, np.ndarray, list]:
-    """Split vertices where any of the corner UV ``sets`` (each (m, 3, 2) or None) disagree."""
+    """Split vertices where any of the corner ``sets`` (each (m, 3, c) or None: UVs, normals) disagree."""
     given = [u for u in sets if u is not None]
     if not given:
         return np.arange(n_vertices), faces, [None] * len(sets)
-    corners = np.column_stack([faces.reshape(-1, 1).astype(np.float64)] + [u.reshape(-1, 2) for u in given])
+    corners = np.column_stack([faces.reshape(-1, 1).astype(np.float64)] + [u.reshape(3 * len(faces), -1) for u in given])
     key, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
     order = np.argsort(first, kind="stable")  # keep the file order of first use: stable output
     rank = np.empty_like(order)
@@ -61,8 +62,9 @@ def _split(faces: np.ndarray, n_vertices: int, sets: list) -> tuple[np.ndarray, 
     key = key[order]
     out, col = [], 1
     for u in sets:
-        out.append(None if u is None else key[:, col:col + 2])
-        col += 0 if u is None else 2
+        width = 0 if u is None else u.shape[-1]
+        out.append(None if u is None else key[:, col:col + width])
+        col += width
     return key[:, 0].astype(np.int64), rank[inverse.reshape(-1)].reshape(-1, 3), out
 
 

@@ -25,6 +25,11 @@ Layout "cdrf-bake/2" (docs/asset-schema.md is the reference):
                                the EXR when there is no PNG): rgb = curvature in 1/m at scales
                                0..2, a = coverage; raw, clamp, st from the curvature UV reader
 
+With the input's scene graph (asset.scene), its nodes replace ``/<name>/mesh``: each node a prim
+under /<name> named as the input names it, with its own xformOp:transform, its parts Mesh prims
+in its local coordinates (the layout above, per part), every one bound to /<name>/Looks/cdrf; a
+unit other than metres is a scale op on /<name>.
+
 The LUT is not a texture node (a CDRF shader indexes it by (n.l, sigma), not by the mesh's UVs):
 it is the sidecar ``cdrf:textures:lut`` described by the ``cdrf:lut:*`` attributes.
 Stage metadata: metersPerUnit 1, upAxis = asset.up_axis, defaultPrim.  Texture paths are
@@ -42,7 +47,7 @@ import numpy as np
 
 from cdrf_bake.core.errors import InputError, WriteError
 from cdrf_bake.core.files import atomic_path, check_output, write_bytes
-from cdrf_bake.io.asset import ExportAsset
+from cdrf_bake.io.asset import ExportAsset, node_meshes
 from cdrf_bake.io.validate import IMAGE_SUFFIX, check_asset, image_mime, plain_params
 
 SUFFIXES = (".usda", ".usdc", ".usd", ".usdz")
@@ -170,12 +175,57 @@ def build_stage(asset: ExportAsset, textures: dict[str, str], basecolor: str | N
     root = UsdGeom.Xform.Define(stage, "/" + Tf.MakeValidIdentifier(asset.name))
     Usd.ModelAPI(root).SetKind(Kind.Tokens.component)
     stage.SetDefaultPrim(root.GetPrim())
-    mesh = _define_mesh(stage, root.GetPath().AppendChild("mesh"), asset)
+    if asset.scene is None:
+        meshes = [_define_mesh(stage, root.GetPath().AppendChild("mesh"), asset)]
+    else:
+        meshes = _define_scene(stage, root, asset)
     material = _define_material(stage, root.GetPath().AppendPath(Sdf.Path("Looks/cdrf")), asset, textures, basecolor)
     from pxr import UsdShade
 
-    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
+    for mesh in meshes:
+        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
     return stage
+
+
+def _define_scene(stage, root, asset: ExportAsset) -> list:
+    """The input's nodes under the root prim, named as the input names them (made valid and unique
+    among siblings), each with its own transform (xformOp:transform); the root scales by the unit
+    (metres_per_unit) when it is not 1.  A node with one part and no children is that part's Mesh
+    prim; otherwise an Xform whose parts are Mesh children ``mesh``, ``mesh_1``, ...  Returns the
+    Mesh prims."""
+    from pxr import Gf, Tf, UsdGeom
+
+    scene, parts = asset.scene, node_meshes(asset)
+    if scene.metres_per_unit != 1.0:
+        root.AddScaleOp().Set(Gf.Vec3f(*[float(scene.metres_per_unit)] * 3))
+    children = [[] for _ in scene.nodes]
+    for i, node in enumerate(scene.nodes):
+        if node.parent >= 0:
+            children[node.parent].append(i)
+    paths, taken, meshes = {}, {}, []
+
+    def child_path(parent, name):
+        used = taken.setdefault(str(parent), {"Looks"} if parent == root.GetPath() else set())
+        base = Tf.MakeValidIdentifier(name or "node")
+        name, k = base, 1
+        while name in used:
+            name, k = f"{base}_{k}", k + 1
+        used.add(name)
+        return parent.AppendChild(name)
+    for i, node in enumerate(scene.nodes):
+        paths[i] = child_path(paths[node.parent] if node.parent >= 0 else root.GetPath(), node.name)
+        here = parts.get(i, [])
+        if len(here) == 1 and not children[i]:
+            prim = _define_mesh(stage, paths[i], here[0])
+            meshes.append(prim)
+        else:
+            prim = UsdGeom.Xform.Define(stage, paths[i])
+            for part in here:
+                meshes.append(_define_mesh(stage, child_path(paths[i], "mesh"), part))
+        matrix = np.asarray(node.matrix, np.float64).reshape(4, 4)
+        if not np.array_equal(matrix, np.eye(4)):
+            UsdGeom.Xformable(prim).AddTransformOp().Set(Gf.Matrix4d(matrix.T.tolist()))  # USD: row vectors
+    return meshes
 
 
 def _define_mesh(stage, path, asset: ExportAsset):

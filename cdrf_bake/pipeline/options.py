@@ -24,7 +24,7 @@ from pathlib import Path
 
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.core.units import LOAD_UNITS, PRECISIONS
-from cdrf_bake.geometry.bake import MAX_SUPERSAMPLE, TRANSFERS, BakeOptions
+from cdrf_bake.geometry.bake import MAX_SUPERSAMPLE, NORMALS, TRANSFERS, BakeOptions
 from cdrf_bake.geometry.simplify import (
     DEFAULT_TARGET_FACES,
     MIN_TARGET_FACES,
@@ -135,6 +135,8 @@ OPTIONS: tuple[Option, ...] = (
            default="fill" if _B.padding is None else str(_B.padding), unit="texels"),
     Option("transfer", str, "high->low lookup (default {default})", "bake", default=_B.transfer,
            choices=TRANSFERS),
+    Option("normals", str, "the asset's normals: the input's own where it has them (hard edges kept) or "
+           "the source's fitted ones (default {default})", "bake", default=_B.normals, choices=NORMALS),
     Option("cage", str, "ray reach with units, e.g. 2mm (default: 2x the simplification's Hausdorff distance)",
            "bake", unit="m"),
     Option("precision", str, "(q) EXR storage (default {default})", "lut", default=_L.precision,

@@ -214,7 +214,7 @@ def resolve(cfg: BakeConfig) -> Plan:
     scales, channel_scale = _channel_scales(sigma0, cfg_q.scales)
     lw, lh = parse_size(cfg_q.lut_size, "--lut-size")
     bake = BakeOptions(size=cfg_q.texture_size, supersample=cfg_q.supersample, padding=_padding(cfg_q.padding),
-                       transfer=cfg_q.transfer).validate()  # first: it names --texture-size
+                       transfer=cfg_q.transfer, normals=cfg_q.normals).validate()  # first: it names --texture-size
     outputs = _outputs(cfg_q.outputs)
     preview = None
     if cfg_q.preview and "preview" in outputs:

@@ -446,6 +446,7 @@ def build_asset(input_path: Path, plan: Plan, layout: Layout, geo: dict, lut, in
     curvature's by cdrf_bake.geometry.transfer.low_poly_vertices) are kept; its texture only where
     the low poly still has the UVs it is sampled with (the fast simplifier drops them).  ``color``
     is the input's base colour, else the preset's flat-slab reflectance (grey for --sigma0 alone).
+    The input's scene graph (info.scene) comes with each face's part (geo["face_part"]).
     """
     from cdrf_bake.io.asset import ExportAsset
     from cdrf_bake.model.materials import fallback_color
@@ -459,7 +460,8 @@ def build_asset(input_path: Path, plan: Plan, layout: Layout, geo: dict, lut, in
         curvature=geo["curvature"], scales_m=layout.scales_m, sigma0_m=plan.sigma0_m,
         channel_scale=layout.channel_scale, material=plan.material, up_axis=(info.up_axis or "Y"),
         textures=textures, png_decode=decode or (), lut=_lut_mapping(lut) if lut is not None else {},
-        name=_safe_stem(input_path), uv_material=geo.get("uv_material"), source_material=source, color=color)
+        name=_safe_stem(input_path), uv_material=geo.get("uv_material"), source_material=source, color=color,
+        scene=info.scene if "face_part" in geo else None, face_part=geo.get("face_part"))
 
 
 def _lut_mapping(lut) -> dict:

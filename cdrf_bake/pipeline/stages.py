@@ -199,7 +199,12 @@ class Stages:
         curv, _ = self.curvature(plan)
         return self._get(self._k_bake(plan), lambda: _bake(
             self.unwrap(plan).mesh, self.source(plan), self.values(plan), curv.normals, plan,
-            self.cage(plan), progress))
+            self.cage(plan), progress, self.source_parts(plan)))
+
+    def source_parts(self, plan) -> np.ndarray | None:
+        """(m,) the input part (LoadInfo.scene) of each repaired source face, or None without a scene."""
+        loaded, repaired = self.load(plan)
+        return None if loaded.face_part is None else loaded.face_part[repaired.face_to_input]
 
     def texel_sigma(self, plan) -> np.ndarray:
         """(k,) sigma = max_c sigma0_c |H| over the covered texels of the plan's bake (derived from the
@@ -284,11 +289,15 @@ def _cage(simplify_stats, source) -> float:
     return float(max(2.0 * simplify_stats.hausdorff_max, 1e-4 * source.bbox_diagonal))
 
 
-def _bake(low, source, values, source_normals, plan: Plan, cage: float, progress=None):
+def _bake(low, source, values, source_normals, plan: Plan, cage: float, progress=None, parts=None):
     """Bake the texture, and the per-vertex curvature and normals of the split low poly
-    (cdrf_bake.geometry.transfer.low_poly_vertices)."""
+    (cdrf_bake.geometry.transfer.low_poly_vertices), with each face's input part ("face_part",
+    cdrf_bake.geometry.transfer.face_parts) when the input has a scene graph (``parts``)."""
     from cdrf_bake.geometry.bake import bake
-    from cdrf_bake.geometry.transfer import low_poly_vertices
+    from cdrf_bake.geometry.transfer import face_parts, low_poly_vertices
 
     baked = bake(low, source, values, plan.bake, cage=cage, progress=progress)
-    return baked, low_poly_vertices(low, source, values, source_normals, cage, plan.bake.transfer)
+    geo = low_poly_vertices(low, source, values, source_normals, cage, plan.bake.transfer, plan.bake.normals)
+    if parts is not None:
+        geo["face_part"] = face_parts(geo["positions"], geo["faces"], source, parts)
+    return baked, geo
