@@ -6,7 +6,9 @@ is capped for the read: USD then reports std::bad_alloc, which becomes an InputE
 being killed for memory; native diagnostics on stderr become warnings.  Every visible
 UsdGeom.Mesh (instance proxies included; proxy and guide purposes skipped) is taken with its world
 transform; polygons are fan-triangulated; ``orientation = leftHanded`` is honoured; UVs come from
-``primvars:st`` (or the first texCoord2f primvar), faceVarying or vertex.  Lengths are in stage
+``primvars:st`` (or the first texCoord2f primvar), faceVarying or vertex; the bound
+UsdPreviewSurface material covering the most faces is the input's material
+(:mod:`~cdrf_bake.io.usd_material`: factors, the diffuse texture's image bytes).  Lengths are in stage
 units, with ``metersPerUnit`` returned for the conversion to metres.  Before the stage is opened its
 sublayers, references, payloads and asset paths are judged (cdrf_bake.io.refs): a layer outside
 the input's folder (and the ``--allow-refs`` folders) is E106, such an asset path W105.
@@ -22,6 +24,7 @@ import numpy as np
 
 from cdrf_bake.core.errors import DependencyError, InputError, warning
 from cdrf_bake.io.mesh_raw import RawMesh, library_errors, merge_uvs, unique
+from cdrf_bake.io.usd_material import usd_material
 
 
 def read_usd(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
@@ -46,7 +49,7 @@ def _read_usd_here(path: Path, allow: tuple = ()) -> RawMesh:
         if stage is None:
             raise InputError(f"{path}: USD could not open the stage", code="E102")
         time_code = Usd.TimeCode.EarliestTime()
-        parts, warns, nodes = [], [], 0
+        parts, prims, warns, nodes = [], [], [], 0
         for prim in stage.Traverse(Usd.TraverseInstanceProxies()):
             nodes += 1
             if prim.IsA(UsdGeom.PointInstancer):
@@ -59,9 +62,11 @@ def _read_usd_here(path: Path, allow: tuple = ()) -> RawMesh:
             if img.ComputePurpose() in (UsdGeom.Tokens.proxy, UsdGeom.Tokens.guide):
                 continue
             parts.append(_usd_mesh(path, UsdGeom.Mesh(prim), time_code, warns))
+            prims.append(prim)
         metres = float(UsdGeom.GetStageMetersPerUnit(stage))
         authored = UsdGeom.StageHasAuthoredMetersPerUnit(stage)
         up_axis = str(UsdGeom.GetStageUpAxis(stage))
+        material, looks = usd_material(path, [(m, len(p[1])) for m, p in zip(prims, parts) if p is not None], allow)
     warns += [r.warning() for r in refused]
     warns += [warning("W104", f"usd: {line}") for line in native]
     if not authored:
@@ -79,7 +84,7 @@ def _read_usd_here(path: Path, allow: tuple = ()) -> RawMesh:
         corner_uv, metres_per_unit=metres, source_units=f"metersPerUnit={metres:g}",
         file_vertices=sum(len(p[0]) for p in parts), file_faces=sum(p[3] for p in parts),
         polygons_triangulated=sum(p[4] for p in parts), primitives=len(parts), nodes=nodes,
-        up_axis=up_axis, warnings=warns)
+        up_axis=up_axis, warnings=warns + looks, material=material)
 
 
 def _refused_refs(path: Path, allow) -> list:
