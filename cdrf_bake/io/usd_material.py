@@ -39,6 +39,7 @@ from pathlib import Path
 
 from cdrf_bake.core.errors import warning
 from cdrf_bake.io.asset import SourceMaterial
+from cdrf_bake.io.mesh_raw import first_line
 
 _PREVIEW = "UsdPreviewSurface"
 _TEXTURE = "UsdUVTexture"
@@ -63,8 +64,7 @@ def usd_material(path: Path, meshes: list, allow=()) -> tuple[SourceMaterial | N
                 continue
             key = (str(material.GetPath()), uv_name)
             if key not in converted:
-                notes: list = []
-                converted[key] = (_source_material(path, material, uv_name, allow, notes), notes)
+                converted[key] = _read_material(path, material, uv_name, allow)
             parts.append((converted[key][0], n))
     best, several = dominant(parts, path.name)
     if best is None:  # why the materials that are there were not kept
@@ -113,15 +113,27 @@ def _bound_materials(prim, triangles: int) -> list:
     return [(m, n) for m, n in out if n]
 
 
+def _read_material(path: Path, material, uv_name: str | None, allow) -> tuple[SourceMaterial | None, list]:
+    """(the SourceMaterial of a UsdShade.Material or None, its warnings); a shading network pxr
+    fails on costs the material (W106), not the mesh."""
+    notes: list = []
+    try:
+        return _source_material(path, material, uv_name, allow, notes), notes
+    except Exception as e:  # noqa: BLE001 - pxr raises anything at all on a broken network
+        return None, [warning("W106", f"{path.name}: material {material.GetPrim().GetName()!r} could not be read "
+                              f"({first_line(e)}): not kept")]
+
+
 def _source_material(path: Path, material, uv_name: str | None, allow, warns: list) -> SourceMaterial | None:
     """The SourceMaterial of a UsdShade.Material whose surface is a UsdPreviewSurface, else None (W106)."""
     from pxr import UsdShade
 
     name = material.GetPrim().GetName()
     surface, _, _ = material.ComputeSurfaceSource()
-    shader_id = surface.GetShaderId() if surface and surface.GetPrim().IsValid() else None
+    valid = bool(surface) and surface.GetPrim().IsValid()
+    shader_id = surface.GetShaderId() if valid else None
     if shader_id != _PREVIEW:
-        what = f"a {shader_id} shader" if shader_id else "no universal surface shader"
+        what = f"a {shader_id} shader" if shader_id else "a shader without an id" if valid else "no universal surface"
         warns.append(warning("W106", f"{path.name}: material {name!r} has {what}, not a {_PREVIEW}: not kept"))
         return None
     metallic = _unit(_value(surface, "metallic"), _METALLIC)
