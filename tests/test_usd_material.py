@@ -353,3 +353,43 @@ def test_duck_through_usd_keeps_its_texture_and_factors(tmp_path):
     assert m.base_color_image == image
     info = json.loads((tmp_path / "b" / "manifest.json").read_text())["stats"]["load"]["info"]
     assert info["source_material"]["base_color_texture"]["bytes"] == len(image)
+
+
+BLENDER_USD_EXPORT = """
+import sys
+import bpy
+src, *outs = sys.argv[1:]
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.ops.import_scene.gltf(filepath=src)
+for out in outs:
+    bpy.ops.wm.usd_export(filepath=out, export_materials=True, generate_preview_surface=True,
+                          export_textures_mode="NEW", relative_paths=True)
+"""
+
+
+def test_blenders_usd_export_of_the_duck_keeps_its_texture_bytes(tmp_path):
+    """A third party's USD: Blender 5 imports Duck.glb and exports .usda (texture in textures/) and .usdz
+    (texture packed); either reads back with the Duck's own PNG bytes and glTF factors."""
+    import os
+    import subprocess
+
+    from helpers import BLENDER_PYTHON
+
+    if not BLENDER_PYTHON.is_file():
+        if os.environ.get("CI"):
+            pytest.fail(f"CI is missing {BLENDER_PYTHON} (bpy): fix scripts/install.sh")
+        pytest.skip(f"bpy (Blender as a Python module) is not installed in {BLENDER_PYTHON}")
+    outs = [tmp_path / "usda" / "duck.usda", tmp_path / "usdz" / "duck.usdz"]
+    for out in outs:
+        out.parent.mkdir()  # Blender writes into existing folders only
+    p = subprocess.run([str(BLENDER_PYTHON), "-c", BLENDER_USD_EXPORT, str(DUCK), *map(str, outs)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0 and all(o.is_file() for o in outs), p.stderr[-2000:]
+    image = _glb_base_color_image(DUCK)
+    for out in outs:
+        info = load(out).info
+        m = info.source_material
+        assert m.name == "blinn3_fx"  # Blender's prim name for glTF's "blinn3-fx"
+        assert m.base_color_image == image and m.base_color_mime == "image/png"
+        assert m.base_color == (1.0, 1.0, 1.0, 1.0) and (m.metallic, m.roughness) == (0.0, 1.0)
+        assert info.has_uv and not _codes(info.warnings, "W105") and not _codes(info.warnings, "W106")
