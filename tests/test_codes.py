@@ -242,15 +242,14 @@ def _w105(tmp):
 
 
 def _w106(tmp):
-    """Two materials: the one covering the most faces is kept, the others' faces counted."""
-    parts = [trimesh.creation.icosphere(1, radius=0.05), trimesh.creation.box((0.02, 0.02, 0.02))]
-    parts[1].apply_translation((0.2, 0, 0))
-    for k, mesh in enumerate(parts):
-        mesh.visual = trimesh.visual.TextureVisuals(
-            uv=np.zeros((len(mesh.vertices), 2)),
-            material=trimesh.visual.material.PBRMaterial(name=f"m{k}", baseColorFactor=[k, 0.5, 0.5, 1.0]))
-    (tmp / "two.glb").write_bytes(trimesh.Scene(parts).export(file_type="glb"))
-    return _load_warnings(tmp / "two.glb")
+    """A textured material on a mesh without UVs: its texture cannot be sampled, its factors are kept."""
+    from PIL import Image
+
+    box = trimesh.creation.box((0.02, 0.02, 0.02))
+    box.visual = trimesh.visual.TextureVisuals(material=trimesh.visual.material.PBRMaterial(
+        name="m1", baseColorTexture=Image.new("RGB", (4, 4), (200, 10, 10))))
+    (tmp / "box.glb").write_bytes(trimesh.Scene([box]).export(file_type="glb"))
+    return _load_warnings(tmp / "box.glb")
 
 
 def _w107(tmp):

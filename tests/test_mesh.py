@@ -668,7 +668,8 @@ def test_corpus_milk_truck_concatenates_primitives_with_transforms():
     scene = trimesh.load_scene(str(path))
     np.testing.assert_allclose(r.mesh.bounds, scene.bounds, atol=1e-6)
     assert len(r.mesh.faces) == 3624 and r.info.primitives == 5        # 4 geometries, wheels used twice
-    assert r.mesh.corner_uv is None and any("UVs dropped" in w for w in r.info.warnings)
+    assert r.mesh.corner_uv is None and any("an atlas of its own" in w for w in r.info.warnings)
+    assert r.mesh.material_uv is not None  # the 3 primitives with UVs keep them for their material
     rep = M.repair(r.mesh).report
     assert rep.closed_components >= 1 and rep.parts_reoriented_outward == 0
 

@@ -171,36 +171,100 @@ def test_an_obj_without_mtl_has_no_material():
     assert loaded.info.source_material is None and loaded.mesh.material_uv is not None
 
 
-def test_several_materials_keep_the_largest_and_warn(tmp_path):
+def _glb_json(path):
+    data = path.read_bytes()
+    n = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20:20 + n])
+
+    def view(i):
+        v = doc["bufferViews"][i]
+        return data[20 + n + 8 + v.get("byteOffset", 0):][:v["byteLength"]]
+    return doc, view
+
+
+def test_every_material_is_kept_on_its_own_parts(tmp_path):
+    """Two parts with a material each (factors and a PNG of their own): the asset has both
+    materials, each image byte-identical, each primitive bound to its part's, and no warning."""
     from PIL import Image
+
+    from helpers import run
 
     big = trimesh.creation.icosphere(subdivisions=2, radius=0.05)  # 320 faces
     small = trimesh.creation.box((0.02, 0.02, 0.02))             # 12 faces
     small.apply_translation((0.2, 0, 0))
-    for mesh, name, color in ((big, "skin", [0.8, 0.6, 0.5, 1.0]), (small, "button", [0.1, 0.1, 0.1, 1.0])):
+    colors = {"skin": [0.8, 0.6, 0.5, 1.0], "button": [0.1, 0.1, 0.1, 1.0]}
+    for mesh, name in ((big, "skin"), (small, "button")):
         uv = np.random.default_rng(0).random((len(mesh.vertices), 2))
         mesh.visual = trimesh.visual.TextureVisuals(uv=uv, material=trimesh.visual.material.PBRMaterial(
-            name=name, baseColorFactor=color, baseColorTexture=Image.open(io.BytesIO(_png(len(name))))))
+            name=name, baseColorFactor=colors[name], baseColorTexture=Image.open(io.BytesIO(_png(len(name))))))
     path = tmp_path / "two.glb"
     path.write_bytes(trimesh.Scene([small, big]).export(file_type="glb"))
     info = load(path).info
-    assert info.source_material.name == "skin"
-    warned = [w for w in info.warnings if getattr(w, "code", "") == "W106"]
-    assert len(warned) == 1 and "2 materials" in warned[0] and "'skin' (320 faces); 12 faces use others" in warned[0]
+    assert info.source_material.name == "skin"  # the one covering the most faces: the fallback's colour
+    assert sorted(m.name for m in info.part_materials) == ["button", "skin"]
+    assert not [w for w in info.warnings if getattr(w, "code", "") == "W106"]
+    p = run("bake", path, "-o", tmp_path / "out", "--quality", "draft", "--texture-size", "64", "--formats", "glb,usda",
+            "--outputs", "assets", "--simplifier", "none")
+    assert p.returncode == 0, p.stderr
+    _every_material_in_usd(tmp_path / "out" / "two.usda", colors)
+    doc, view = _glb_json(tmp_path / "out" / "two.glb")
+    by_name = {m["name"]: m for m in doc["materials"]}
+    assert sorted(by_name) == ["button", "skin"]
+    for name, m in by_name.items():
+        pbr = m["pbrMetallicRoughness"]
+        assert np.allclose(pbr["baseColorFactor"], colors[name], atol=0.5 / 255)  # trimesh writes 8-bit factors
+        image = doc["images"][doc["textures"][pbr["baseColorTexture"]["index"]]["source"]]
+        assert view(image["bufferView"]) == _png(len(name))
+        assert m["extensions"]["KHR_materials_volume"]["thicknessTexture"]["index"] == m["extras"]["cdrf"]["curvature_texture"]
+    for mesh in doc["meshes"]:
+        for prim in mesh["primitives"]:
+            faces = doc["accessors"][prim["indices"]]["count"] // 3
+            assert doc["materials"][prim["material"]]["name"] == ("skin" if faces == 320 else "button")
+
+
+def _every_material_in_usd(path, colors):
+    """One Material per input material, bound to its part's Mesh, its image a sidecar of its own."""
+    from pxr import Usd, UsdGeom, UsdShade
+
+    from cdrf_bake.io.validate import check_usd
+
+    assert check_usd(path) == []
+    stage = Usd.Stage.Open(str(path))
+    seen = {}
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh):
+            continue
+        material = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]
+        surface = UsdShade.Shader(material.GetPrim().GetChild("PreviewSurface"))
+        texture = UsdShade.Shader(material.GetPrim().GetChild("basecolor"))
+        file = texture.GetInput("file").Get().resolvedPath
+        faces = len(UsdGeom.Mesh(prim).GetFaceVertexCountsAttr().Get())
+        seen[faces] = (str(material.GetPath()), Path(file).read_bytes(), surface.GetInput("diffuseColor").HasConnectedSource())
+    assert sorted(seen) == [12, 320] and seen[12][0] != seen[320][0]
+    assert seen[320][1] == _png(len("skin")) and seen[12][1] == _png(len("button"))
+    assert all(connected for _, _, connected in seen.values())
 
 
 def test_a_texture_without_uvs_keeps_only_the_factors(tmp_path):
+    """A part with UVs keeps its texture (the input's UVs stay with the parts that have them); a part
+    whose textured material has no UVs keeps that material's factors only, with a warning."""
     from PIL import Image
 
     a, b = trimesh.creation.box((0.1, 0.1, 0.1)), trimesh.creation.box((0.05, 0.05, 0.05))
     b.apply_translation((0.3, 0, 0))
-    a.visual = trimesh.visual.TextureVisuals(uv=np.zeros((8, 2)), material=trimesh.visual.material.PBRMaterial(
-        name="paint", baseColorTexture=Image.open(io.BytesIO(_png()))))
+    paint = trimesh.visual.material.PBRMaterial(name="paint", baseColorTexture=Image.open(io.BytesIO(_png())))
+    a.visual = trimesh.visual.TextureVisuals(uv=np.zeros((8, 2)), material=paint)
+    b.visual = trimesh.visual.TextureVisuals(material=trimesh.visual.material.PBRMaterial(
+        name="lacquer", baseColorTexture=Image.open(io.BytesIO(_png(1)))))
     path = tmp_path / "partial.glb"
     path.write_bytes(trimesh.Scene([a, b]).export(file_type="glb"))
-    info = load(path).info
-    assert info.source_material.name == "paint" and info.source_material.base_color_image is None
-    assert any(getattr(w, "code", "") == "W106" and "no UVs" in w for w in info.warnings)
+    loaded = load(path)
+    info = loaded.info
+    kept = {m.name: m for m in info.part_materials if m is not None}
+    assert kept["paint"].base_color_image == _png()
+    assert kept["lacquer"].base_color_image is None
+    assert any(getattr(w, "code", "") == "W106" and "no UVs" in w and "lacquer" in w for w in info.warnings)
+    assert loaded.mesh.corner_uv is None and loaded.mesh.material_uv is not None  # the curvature's are made
 
 
 def test_a_texture_on_another_uv_set_keeps_only_the_factors(tmp_path):

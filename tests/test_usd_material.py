@@ -182,7 +182,7 @@ def test_geomsubsets_count_their_faces_and_the_largest_material_is_kept(tmp_path
     stage.Save()
     info = load(tmp_path / "q.usda").info
     assert info.source_material.name == "skin" and info.source_material.base_color == f32(0.9, 0.7, 0.6, 1.0)
-    assert _codes(info.warnings, "W106") == ["q.usda: 2 materials: the asset keeps one, 'skin' (4 faces); "
+    assert _codes(info.warnings, "W106") == ["q.usda /Quad: 2 materials: the asset keeps one, 'skin' (4 faces); "
                                              "2 faces use others and get it too"]
     # the subset's material wins when it covers more: two of the three quads
     subset.GetIndicesAttr().Set([0, 2])

@@ -126,6 +126,8 @@ class ExportAsset:
                  ``name``.  With a scene the writers put each face's part (``face_part``) under its
                  node, in that node's local coordinates; positions here stay world metres.
     face_part:   (m,) int64 the part of each face (SceneGraph node parts), with ``scene``
+    part_materials: with ``scene``, each part's own material (SourceMaterial or None: the fallback
+                 material), or () for ``source_material`` everywhere
     """
 
     positions: np.ndarray
@@ -147,6 +149,7 @@ class ExportAsset:
     color: tuple[float, float, float] = (0.8, 0.8, 0.8)
     scene: SceneGraph | None = None
     face_part: np.ndarray | None = None
+    part_materials: tuple = ()
 
     @property
     def curvature_texcoord(self) -> int:
@@ -181,7 +184,8 @@ def node_meshes(asset: ExportAsset) -> dict[int, list[ExportAsset]]:
     Each part's faces (``face_part``) with the vertices they use, in first-use order; positions
     x_local = W^-1 (x / metres_per_unit), W the node's world transform (SceneGraph.world), normals
     by W's linear part transposed (the inverse of the world's A^-T), faces re-wound where W mirrors
-    (the reader wound them for the world).  Parts the simplifier left without faces are absent.
+    (the reader wound them for the world); source_material and color are the part's own.  Parts the
+    simplifier left without faces are absent.
     """
     scene = asset.scene
     out: dict[int, list[ExportAsset]] = {}
@@ -206,9 +210,11 @@ def node_meshes(asset: ExportAsset) -> dict[int, list[ExportAsset]]:
         local_faces = remap[faces]
         if np.linalg.det(a) < 0:
             local_faces = local_faces[:, [0, 2, 1]]
+        material = asset.part_materials[part] if asset.part_materials else asset.source_material
+        color = asset.color if material is None else tuple(float(c) for c in material.base_color[:3])
         out.setdefault(node, []).append(replace(
             asset, positions=local, normals=normals, uv=np.asarray(asset.uv)[keep], faces=local_faces,
             curvature=np.asarray(asset.curvature)[keep],
             uv_material=None if asset.uv_material is None else np.asarray(asset.uv_material)[keep],
-            scene=None, face_part=None))
+            scene=None, face_part=None, part_materials=(), source_material=material, color=color))
     return out

@@ -124,24 +124,25 @@ def build_gltf(asset: ExportAsset, curvature_png: bytes | None) -> tuple[dict, b
     if asset.up_axis == "Z":
         doc["nodes"][0]["rotation"] = list(_Z_UP_ROTATION)
     buf = _Buffer()
+    materials = _Materials(doc, buf, curvature_png)
     if asset.scene is None:
         doc["meshes"].append({"name": asset.name, "primitives": [_primitive(doc, buf, asset)]})
+        materials.of(asset)
     else:
-        _add_scene(doc, buf, asset)
-    doc["materials"].append(_material(doc, buf, asset, curvature_png))
+        _add_scene(doc, buf, asset, materials)
     doc["buffers"] = [{"byteLength": buf.size}]
     doc["bufferViews"] = buf.views
     return doc, buf.bytes()
 
 
-def _primitive(doc: dict, buf: _Buffer, asset: ExportAsset) -> dict:
-    """One triangle primitive of ``asset``'s vertices and faces, with material 0."""
+def _primitive(doc: dict, buf: _Buffer, asset: ExportAsset, material: int = 0) -> dict:
+    """One triangle primitive of ``asset``'s vertices and faces, with ``material``."""
     attributes = _add_attributes(doc, buf, asset)
     indices = _add_accessor(doc, buf, np.asarray(asset.faces, dtype=np.uint32).reshape(-1), _ELEMENT_ARRAY_BUFFER)
-    return {"attributes": attributes, "indices": indices, "material": 0, "mode": _TRIANGLES}
+    return {"attributes": attributes, "indices": indices, "material": material, "mode": _TRIANGLES}
 
 
-def _add_scene(doc: dict, buf: _Buffer, asset: ExportAsset) -> None:
+def _add_scene(doc: dict, buf: _Buffer, asset: ExportAsset, materials: "_Materials") -> None:
     """The input's nodes (names, transforms, hierarchy), each part a primitive of its node's mesh in
     the node's local coordinates; the roots carry the unit (metres_per_unit) and, for a Z-up input,
     the rotation to glTF's +Y up."""
@@ -156,7 +157,8 @@ def _add_scene(doc: dict, buf: _Buffer, asset: ExportAsset) -> None:
         if i in meshes:
             out["mesh"] = len(doc["meshes"])
             doc["meshes"].append({"name": node.mesh or node.name,
-                                  "primitives": [_primitive(doc, buf, part) for part in meshes[i]]})
+                                  "primitives": [_primitive(doc, buf, part, materials.of(part))
+                                                 for part in meshes[i]]})
         doc["nodes"].append(out)
     for i, node in enumerate(scene.nodes):
         if node.parent >= 0:
@@ -227,36 +229,58 @@ def _add_texture(doc: dict, buf: _Buffer, name: str, data: bytes, mime: str, sam
     return len(doc["textures"]) - 1
 
 
-def _material(doc: dict, buf: _Buffer, asset: ExportAsset, curvature_png: bytes | None) -> dict:
-    """Material 0 (docs/asset-schema.md): the input's PBR factors and base colour image, else the
-    fallback colour; the curvature PNG behind the two translucency slots; extras.cdrf."""
-    source = asset.source_material
-    color = [float(c) for c in asset.color]
-    pbr: dict = {"baseColorFactor": [float(c) for c in source.base_color] if source else [*color, 1.0]}
-    if source is not None and source.base_color_image is not None:
-        mime = image_mime(source.base_color_image, source.base_color_mime)
-        index = _add_texture(doc, buf, "basecolor", source.base_color_image, mime, _BASECOLOR_SAMPLER)
-        pbr["baseColorTexture"] = {"index": index, "texCoord": 0}
-    pbr["metallicFactor"] = float(source.metallic) if source else 0.0
-    pbr["roughnessFactor"] = float(source.roughness) if source else 0.5
-    material = {"name": (source.name if source and source.name else f"cdrf_{asset.material}"),
-                "pbrMetallicRoughness": pbr}
-    cdrf = plain_params(asset)
-    if curvature_png is not None:
-        index = _add_texture(doc, buf, "curvature", curvature_png, "image/png", _CURVATURE_SAMPLER)
-        slot = {"index": index, "texCoord": asset.curvature_texcoord}
-        material["extensions"] = {
-            # standard viewers read only its A (coverage, 1 inside charts): a plausible translucent fallback
-            _DIFFUSE_TRANSMISSION: {"diffuseTransmissionFactor": DIFFUSE_TRANSMISSION,
-                                    "diffuseTransmissionTexture": dict(slot),
-                                    "diffuseTransmissionColorFactor": color},
-            # Blender keeps volume thickness through import -> export, when there is transmission
-            _TRANSMISSION: {"transmissionFactor": TRANSMISSION_FACTOR},
-            _VOLUME: {"thicknessFactor": THICKNESS_FACTOR, "thicknessTexture": dict(slot)},
-        }
-        cdrf["curvature_texture"] = index
-    material["extras"] = {"cdrf": cdrf}
-    return material
+class _Materials:
+    """The document's materials, one per distinct (input material, fallback colour) of the parts, in
+    first-use order; the curvature PNG is one texture all of them reference, an input image one
+    texture however many materials use it."""
+
+    def __init__(self, doc: dict, buf: _Buffer, curvature_png: bytes | None):
+        self.doc, self.buf, self.png = doc, buf, curvature_png
+        self.curvature: int | None = None
+        self.images: dict[bytes, int] = {}
+        self.index: dict = {}
+
+    def of(self, asset: ExportAsset) -> int:
+        """The index of ``asset``'s material (its source_material and color), added on first use."""
+        key = (asset.source_material, tuple(float(c) for c in asset.color))
+        if key not in self.index:
+            self.index[key] = len(self.doc["materials"])
+            self.doc["materials"].append(self._material(asset))
+        return self.index[key]
+
+    def _material(self, asset: ExportAsset) -> dict:
+        """A material (docs/asset-schema.md): the input's PBR factors and base colour image, else the
+        fallback colour; the curvature PNG behind the two translucency slots; extras.cdrf."""
+        doc, buf, source = self.doc, self.buf, asset.source_material
+        color = [float(c) for c in asset.color]
+        pbr: dict = {"baseColorFactor": [float(c) for c in source.base_color] if source else [*color, 1.0]}
+        if source is not None and source.base_color_image is not None:
+            image = source.base_color_image
+            if image not in self.images:
+                mime = image_mime(image, source.base_color_mime)
+                self.images[image] = _add_texture(doc, buf, "basecolor", image, mime, _BASECOLOR_SAMPLER)
+            pbr["baseColorTexture"] = {"index": self.images[image], "texCoord": 0}
+        pbr["metallicFactor"] = float(source.metallic) if source else 0.0
+        pbr["roughnessFactor"] = float(source.roughness) if source else 0.5
+        material = {"name": (source.name if source and source.name else f"cdrf_{asset.material}"),
+                    "pbrMetallicRoughness": pbr}
+        cdrf = plain_params(asset)
+        if self.png is not None:
+            if self.curvature is None:
+                self.curvature = _add_texture(doc, buf, "curvature", self.png, "image/png", _CURVATURE_SAMPLER)
+            slot = {"index": self.curvature, "texCoord": asset.curvature_texcoord}
+            material["extensions"] = {
+                # standard viewers read only its A (coverage, 1 inside charts): a plausible translucent fallback
+                _DIFFUSE_TRANSMISSION: {"diffuseTransmissionFactor": DIFFUSE_TRANSMISSION,
+                                        "diffuseTransmissionTexture": dict(slot),
+                                        "diffuseTransmissionColorFactor": color},
+                # Blender keeps volume thickness through import -> export, when there is transmission
+                _TRANSMISSION: {"transmissionFactor": TRANSMISSION_FACTOR},
+                _VOLUME: {"thicknessFactor": THICKNESS_FACTOR, "thicknessTexture": dict(slot)},
+            }
+            cdrf["curvature_texture"] = self.curvature
+        material["extras"] = {"cdrf": cdrf}
+        return material
 
 
 def _json_bytes(doc: dict) -> bytes:

@@ -43,6 +43,8 @@ class RawMesh:
     scene: SceneGraph | None = None  # the input's nodes (names, transforms in file units), None: one unnamed part
     face_part: np.ndarray | None = None  # (m,) int64 the part (SceneGraph node parts) of each face
     corner_normals: np.ndarray | None = None  # (m, 3, 3) the input's own normals per corner, world frame
+    part_materials: tuple = ()  # each part's SourceMaterial or None (with a scene graph every one is kept)
+    material_uv: np.ndarray | None = None  # (m, 3, 2) when only some parts have UVs: theirs, 0 elsewhere
 
 
 def unique(items: list[str]) -> list[str]:
@@ -135,7 +137,17 @@ def merge_uvs(uvs: list, faces: list, warns: list) -> np.ndarray | None:
     if not have or not any(have):
         return None
     if not all(have):
-        warns.append(warning("W103", f"only {sum(have)} of {len(have)} primitives have UVs: UVs dropped "
-                             "(the unwrap stage makes a complete set)"))
+        warns.append(warning("W103", f"only {sum(have)} of {len(have)} primitives have UVs: the curvature gets "
+                             "an atlas of its own (unwrap); the input's UVs stay with the primitives that have them"))
         return None
     return np.concatenate([u for u, f in zip(uvs, faces) if len(f)])
+
+
+def partial_uvs(uvs: list, faces: list) -> np.ndarray | None:
+    """Corner UVs of the parts that have them and zeros for the others, when only some have them
+    (the input's material UVs: a part without UVs has no texture to sample); else None."""
+    sized = [(u, f) for u, f in zip(uvs, faces) if len(f)]
+    have = [u is not None for u, _ in sized]
+    if not any(have) or all(have):
+        return None
+    return np.concatenate([u if u is not None else np.zeros((len(f), 3, 2)) for u, f in sized])

@@ -10,13 +10,15 @@ or header where that is cheap.  Lengths stay in file units (these formats carry 
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from cdrf_bake.core.errors import InputError, warning
 from cdrf_bake.io.asset import SceneGraph, SceneNode
-from cdrf_bake.io.mesh_raw import RawMesh, captured, library_errors, merge_normals, merge_uvs, world_normals
+from cdrf_bake.io.mesh_raw import (RawMesh, captured, library_errors, merge_normals, merge_uvs, partial_uvs,
+                                   world_normals)
 
 
 def read_trimesh(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
@@ -87,6 +89,7 @@ def flatten_scene(path: Path, scene, gltf_materials: list | None = None, gltf_no
 
     verts, faces, uvs, normals, parts, part_nodes = [], [], [], [], [], []
     converted: dict = {}  # id(trimesh material) -> (it, SourceMaterial, warnings): instances share one
+    untextured: list = []  # names of textured materials on parts without UVs
     points = skipped = offset = 0
     for node in scene.graph.nodes_geometry:
         transform, name = scene.graph[node]
@@ -118,7 +121,8 @@ def flatten_scene(path: Path, scene, gltf_materials: list | None = None, gltf_no
         if material is not None and id(material) not in converted:
             notes = []
             converted[id(material)] = (material, source_material(material, gltf_materials, notes), notes)
-        parts.append((None if material is None else converted[id(material)][1], len(f)))
+        parts.append((_sampled(None if material is None else converted[id(material)][1], has_uv, untextured),
+                      len(f)))
         verts.append(v)
         faces.append(f + offset)
         offset += len(v)
@@ -131,13 +135,29 @@ def flatten_scene(path: Path, scene, gltf_materials: list | None = None, gltf_no
     if not verts:
         return RawMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), None, points_only=points, warnings=warns)
     material, several = dominant(parts, path.name)
-    kept = next((notes for _, m, notes in converted.values() if m == material), [])  # its own warnings only
     graph = _scene_graph(scene, part_nodes, gltf_nodes, gltf_meshes)
+    if graph is not None:  # every part keeps its own material
+        several = []
+    kept = [w for _, _, notes in converted.values() for w in notes]  # each material is some part's
+    if untextured:
+        kept.append(warning("W106", f"{path.name}: material {sorted(set(untextured))[0]!r} has a base colour "
+                            f"texture but {len(untextured)} primitives using it have no UVs to sample it with: "
+                            "they keep its factors only"))
     face_part = np.concatenate([np.full(len(f), i, np.int64) for i, f in enumerate(faces)])
     return RawMesh(np.concatenate(verts), np.concatenate(faces), corner_uv,
                    primitives=len(verts), nodes=len(scene.graph.nodes), points_only=points,
                    warnings=warns + several + kept, material=material, scene=graph, face_part=face_part,
-                   corner_normals=merge_normals(normals, faces))
+                   corner_normals=merge_normals(normals, faces), part_materials=tuple(m for m, _ in parts),
+                   material_uv=partial_uvs(uvs, faces))
+
+
+def _sampled(material, has_uv: bool, untextured: list):
+    """A part's material; without UVs, its texture is dropped (its name noted for one warning)."""
+    if material is None or has_uv or material.base_color_image is None:
+        return material
+    untextured.append(material.name)
+    return replace(material, base_color_image=None, base_color_mime="")
+
 
 
 def _scene_graph(scene, part_nodes: list, gltf_nodes: list | None, gltf_meshes: list | None = None) -> SceneGraph | None:

@@ -24,7 +24,8 @@ import numpy as np
 
 from cdrf_bake.core.errors import DependencyError, InputError, warning
 from cdrf_bake.io.asset import SceneGraph, SceneNode
-from cdrf_bake.io.mesh_raw import RawMesh, library_errors, merge_normals, merge_uvs, unique, world_normals
+from cdrf_bake.io.mesh_raw import (RawMesh, library_errors, merge_normals, merge_uvs, partial_uvs, unique,
+                                   world_normals)
 from cdrf_bake.io.usd_material import usd_material
 
 
@@ -70,7 +71,7 @@ def _read_usd_here(path: Path, allow: tuple = ()) -> RawMesh:
         metres = float(UsdGeom.GetStageMetersPerUnit(stage))
         authored = UsdGeom.StageHasAuthoredMetersPerUnit(stage)
         up_axis = str(UsdGeom.GetStageUpAxis(stage))
-        material, looks = usd_material(path, [(m, len(p[1])) for m, p in zip(prims, parts)], allow)
+        material, looks, own = usd_material(path, [(m, len(p[1])) for m, p in zip(prims, parts)], allow)
     warns += [r.warning() for r in refused]
     warns += [warning("W104", f"usd: {line}") for line in native]
     if not authored:
@@ -88,8 +89,19 @@ def _read_usd_here(path: Path, allow: tuple = ()) -> RawMesh:
         file_vertices=sum(len(p[0]) for p in parts), file_faces=sum(p[3] for p in parts),
         polygons_triangulated=sum(p[4] for p in parts), primitives=len(parts), nodes=nodes,
         up_axis=up_axis, warnings=warns + looks, material=material, scene=_scene_graph(graph),
+        part_materials=tuple(_sampled(m, p[2] is not None) for m, p in zip(own, parts)),
+        material_uv=partial_uvs([p[2] for p in parts], [p[1] for p in parts]),
         face_part=np.concatenate([np.full(len(p[1]), i, np.int64) for i, p in enumerate(parts)]),
         corner_normals=merge_normals([p[5] for p in parts], [p[1] for p in parts]))
+
+
+def _sampled(material, has_uv: bool):
+    """A prim's material; without UVs its texture has nothing to be sampled with (factors only)."""
+    from dataclasses import replace
+
+    if material is None or has_uv or material.base_color_image is None:
+        return material
+    return replace(material, base_color_image=None, base_color_mime="")
 
 
 def _add_prim(graph: dict, prim, time_code) -> dict:

@@ -116,6 +116,9 @@ class LoadInfo:
     has_normals: the Mesh carries the input's own normals (corner_normals).
     scene: the input's node hierarchy (cdrf_bake.io.asset.SceneGraph, metres_per_unit including
         the unit and ``scale``), or None; ``as_dict`` gives its node names.
+    part_materials: with a scene, each part's own material (SourceMaterial or None), every one
+        kept; ``as_dict`` summarises the distinct ones (source_material is the one covering the
+        most faces).
     """
 
     path: str
@@ -139,11 +142,14 @@ class LoadInfo:
     source_material: SourceMaterial | None = field(default=None, repr=False)
     has_normals: bool = False
     scene: SceneGraph | None = field(default=None, repr=False)
+    part_materials: tuple = field(default=(), repr=False)
 
     def as_dict(self) -> dict:
         material = self.source_material
-        d = asdict(replace(self, source_material=None, scene=None))
+        d = asdict(replace(self, source_material=None, scene=None, part_materials=()))
         d["source_material"] = None if material is None else _material_summary(material)
+        distinct = list(dict.fromkeys(m for m in self.part_materials if m is not None))
+        d["part_materials"] = [_material_summary(m) for m in distinct]
         d["scene"] = None if self.scene is None else {
             "nodes": [n.name for n in self.scene.nodes], "metres_per_unit": self.scene.metres_per_unit}
         return d
@@ -218,6 +224,7 @@ def load(path, opts: LoadOptions = LoadOptions()) -> LoadResult:
         bbox_min=lo.tolist(), bbox_max=hi.tolist(),
         seconds=time.perf_counter() - t0, warnings=unique(warns), source_material=material,
         has_normals=mesh.corner_normals is not None, scene=scene,
+        part_materials=tuple(_kept_material(path, m, mesh, []) for m in raw.part_materials) if scene else (),
     )
     return LoadResult(mesh, info, raw.face_part if scene is not None else None)
 
@@ -327,7 +334,12 @@ def _validated(path: Path, raw: RawMesh) -> Mesh:
         if not np.isfinite(uv).all():
             raw.warnings.append(warning("W103", "UVs contain NaN or infinite values: UVs dropped"))
             uv = None
-    return Mesh(v, f, uv, uv, _normals(path, raw, len(f)))  # the input's UVs: the curvature's (until the unwrap) and the material's
+    material_uv = uv  # the input's UVs: the curvature's (until the unwrap) and the material's
+    if uv is None and raw.material_uv is not None:  # only some parts have them: the material's only
+        material_uv = np.ascontiguousarray(raw.material_uv, dtype=np.float64).reshape(len(f), 3, 2)
+        if not np.isfinite(material_uv).all():
+            material_uv = None
+    return Mesh(v, f, uv, material_uv, _normals(path, raw, len(f)))
 
 
 def _normals(path: Path, raw: RawMesh, m: int) -> np.ndarray | None:

@@ -80,16 +80,15 @@ def write_usd(path, asset: ExportAsset, curvature_png_name: str | None = None,
     textures = dict(asset.textures)
     if curvature_png_name is not None:
         textures["curvature_png"] = curvature_png_name
-    image = asset.source_material.base_color_image if asset.source_material is not None else None
-    basecolor = None if image is None else (basecolor or basecolor_name(asset))
-    stage = build_stage(asset, textures, basecolor)
+    names = basecolor_names(asset, basecolor)
+    stage = build_stage(asset, textures, names)
     layer = stage.GetRootLayer()
     if suffix == ".usdz":
-        _write_usdz(path, layer, textures, {basecolor: image} if basecolor else {})
+        _write_usdz(path, layer, textures, {name: image for image, name in names.items()})
         return [path]
     written = [path]
-    if basecolor is not None:
-        side = check_output(path.parent / basecolor)
+    for image, name in names.items():
+        side = check_output(path.parent / name)
         write_bytes(side, image)
         written.append(side)
     with atomic_path(path) as tmp:
@@ -165,8 +164,11 @@ def _fix_zip_times(path: Path) -> None:
     path.write_bytes(bytes(data))
 
 
-def build_stage(asset: ExportAsset, textures: dict[str, str], basecolor: str | None = None):
-    """An in-memory stage as described in the module docstring (keep it alive while using its layer)."""
+def build_stage(asset: ExportAsset, textures: dict[str, str], basecolor: "str | dict | None" = None):
+    """An in-memory stage as described in the module docstring (keep it alive while using its layer).
+
+    basecolor: the sidecar names of the input's base colour images ({image bytes: name},
+    :func:`basecolor_names`), or the first one's name."""
     from pxr import Kind, Sdf, Tf, Usd, UsdGeom
 
     stage = Usd.Stage.CreateInMemory()
@@ -175,15 +177,22 @@ def build_stage(asset: ExportAsset, textures: dict[str, str], basecolor: str | N
     root = UsdGeom.Xform.Define(stage, "/" + Tf.MakeValidIdentifier(asset.name))
     Usd.ModelAPI(root).SetKind(Kind.Tokens.component)
     stage.SetDefaultPrim(root.GetPrim())
-    if asset.scene is None:
-        meshes = [_define_mesh(stage, root.GetPath().AppendChild("mesh"), asset)]
-    else:
-        meshes = _define_scene(stage, root, asset)
-    material = _define_material(stage, root.GetPath().AppendPath(Sdf.Path("Looks/cdrf")), asset, textures, basecolor)
     from pxr import UsdShade
 
-    for mesh in meshes:
-        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
+    names = basecolor if isinstance(basecolor, dict) else basecolor_names(asset, basecolor)
+    if asset.scene is None:
+        meshes = [(_define_mesh(stage, root.GetPath().AppendChild("mesh"), asset), asset)]
+    else:
+        meshes = _define_scene(stage, root, asset)
+    materials: dict = {}  # (input material, colour) -> Material: one per distinct part material
+    for mesh, part in meshes:
+        key = (part.source_material, tuple(part.color))
+        if key not in materials:
+            name = "cdrf" if not materials else f"cdrf_{len(materials)}"
+            image = part.source_material.base_color_image if part.source_material is not None else None
+            materials[key] = _define_material(stage, root.GetPath().AppendPath(Sdf.Path(f"Looks/{name}")), part,
+                                              textures, names.get(image) if image is not None else None)
+        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(materials[key])
     return stage
 
 
@@ -192,7 +201,7 @@ def _define_scene(stage, root, asset: ExportAsset) -> list:
     among siblings), each with its own transform (xformOp:transform); the root scales by the unit
     (metres_per_unit) when it is not 1.  A node with one part and no children is that part's Mesh
     prim; otherwise an Xform whose parts are Mesh children ``mesh``, ``mesh_1``, ...  Returns the
-    Mesh prims."""
+    (Mesh prim, part asset) pairs."""
     from pxr import Gf, Tf, UsdGeom
 
     scene, parts = asset.scene, node_meshes(asset)
@@ -217,11 +226,11 @@ def _define_scene(stage, root, asset: ExportAsset) -> list:
         here = parts.get(i, [])
         if len(here) == 1 and not children[i]:
             prim = _define_mesh(stage, paths[i], here[0])
-            meshes.append(prim)
+            meshes.append((prim, here[0]))
         else:
             prim = UsdGeom.Xform.Define(stage, paths[i])
             for part in here:
-                meshes.append(_define_mesh(stage, child_path(paths[i], "mesh"), part))
+                meshes.append((_define_mesh(stage, child_path(paths[i], "mesh"), part), part))
         matrix = np.asarray(node.matrix, np.float64).reshape(4, 4)
         if not np.array_equal(matrix, np.eye(4)):
             UsdGeom.Xformable(prim).AddTransformOp().Set(Gf.Matrix4d(matrix.T.tolist()))  # USD: row vectors
@@ -263,11 +272,23 @@ def _diffuse_color(asset: ExportAsset) -> tuple[float, float, float]:
 
 
 def basecolor_name(asset: ExportAsset) -> str | None:
-    """The default sidecar name of the input's base colour image (basecolor.png / .jpg), or None."""
-    m = asset.source_material
-    if m is None or m.base_color_image is None:
-        return None
-    return "basecolor" + IMAGE_SUFFIX[image_mime(m.base_color_image, m.base_color_mime)]
+    """The sidecar name of the input's (first) base colour image (basecolor.png / .jpg), or None."""
+    return next(iter(basecolor_names(asset).values()), None)
+
+
+def basecolor_names(asset: ExportAsset, first: str | None = None) -> dict[bytes, str]:
+    """{image bytes: sidecar name} of the input's base colour images, in first-use order:
+    basecolor.png / .jpg (or ``first``), then basecolor_1.png, ...; one file per distinct image."""
+    used = [asset.source_material] if asset.scene is None or not asset.part_materials else [
+        asset.part_materials[p] for p in sorted(asset.scene.part_nodes())]
+    names: dict[bytes, str] = {}
+    for m in used:
+        if m is None or m.base_color_image is None or m.base_color_image in names:
+            continue
+        suffix = IMAGE_SUFFIX[image_mime(m.base_color_image, m.base_color_mime)]
+        names[m.base_color_image] = (first if first and not names else
+                                     "basecolor" + (f"_{len(names)}" if names else "") + suffix)
+    return names
 
 
 def _define_material(stage, path, asset: ExportAsset, textures: dict[str, str], basecolor: str | None):

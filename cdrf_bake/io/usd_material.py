@@ -26,8 +26,9 @@ the material's universal surface -> a ``UsdPreviewSurface`` shader -> a SourceMa
   mesh_usd reads as the mesh's UVs (``st``, else the first texCoord2f primvar), else the texture
   is dropped with a W106 warning and the factors are kept.  A texture whose ``st`` is not
   connected is taken to read those UVs.
-* One material per mesh: the one covering the most triangles (cdrf_bake.io.mesh_material.dominant,
-  W106 for the others).  A material whose surface is not a UsdPreviewSurface is none (W106).
+* One material per mesh prim: the one covering most of its triangles (cdrf_bake.io.mesh_material.dominant,
+  W106 for the others its GeomSubsets bind); each prim keeps its own.  A material whose surface is
+  not a UsdPreviewSurface is none (W106).
 """
 
 from __future__ import annotations
@@ -49,28 +50,34 @@ _OUTER = re.compile(r"(?i)(\.usdz)\[.*\]$")  # a path inside the outermost packa
 _DIFFUSE, _METALLIC, _ROUGHNESS = (0.18, 0.18, 0.18), 0.0, 0.5
 
 
-def usd_material(path: Path, meshes: list, allow=()) -> tuple[SourceMaterial | None, list]:
-    """(the material covering the most triangles, warnings) of ``meshes`` [(Usd.Prim of a UsdGeom.Mesh,
-    its triangles)] of the stage read from ``path``; ``allow``: the --allow-refs folders."""
+def usd_material(path: Path, meshes: list, allow=()) -> tuple[SourceMaterial | None, list, tuple]:
+    """(the material covering the most triangles, warnings, each mesh's own material) of ``meshes``
+    [(Usd.Prim of a UsdGeom.Mesh, its triangles)] of the stage read from ``path``; ``allow``: the
+    --allow-refs folders.  A mesh's own material is the one covering most of its triangles (its
+    GeomSubsets may bind several: W106 counts the others)."""
     from cdrf_bake.io.mesh_material import dominant
 
     converted: dict = {}  # (material path, UV primvar) -> (SourceMaterial or None, its warnings)
-    parts = []
+    parts, own, warns = [], [], []
     for prim, triangles in meshes:
         uv_name = uv_primvar_name(prim)
+        mine = []
         for material, n in _bound_materials(prim, triangles):
-            if material is None:
-                parts.append((None, n))
-                continue
-            key = (str(material.GetPath()), uv_name)
-            if key not in converted:
-                converted[key] = _read_material(path, material, uv_name, allow)
-            parts.append((converted[key][0], n))
-    best, several = dominant(parts, path.name)
+            if material is not None:
+                key = (str(material.GetPath()), uv_name)
+                if key not in converted:
+                    converted[key] = _read_material(path, material, uv_name, allow)
+                material = converted[key][0]
+            mine.append((material, n))
+        parts += mine
+        best, several = dominant(mine, f"{path.name} {prim.GetPath()}")
+        own.append(best)
+        warns += several
+    best, _ = dominant(parts, path.name)
+    kept = [w for m, notes in converted.values() if m is not None and m in own for w in notes]
     if best is None:  # why the materials that are there were not kept
-        return None, [w for _, notes in converted.values() for w in notes]
-    kept = next(notes for m, notes in converted.values() if m == best)  # its own warnings only
-    return best, several + kept
+        return None, [w for _, notes in converted.values() for w in notes], tuple(own)
+    return best, warns + kept, tuple(own)
 
 
 def uv_primvar_name(prim) -> str | None:

@@ -57,13 +57,22 @@ def check_asset(asset: ExportAsset) -> None:
         if a.shape != (k, 2) or not np.isfinite(a).all():
             raise InputError(f"asset {asset.name!r}: uv_material must be ({k}, 2) finite values (got shape {a.shape})")
     _check_unit(asset, "color", asset.color, 3)
-    m = asset.source_material
-    if m is not None:
+    for m in dict.fromkeys((asset.source_material, *asset.part_materials)):
+        if m is None:
+            continue
         _check_unit(asset, "source_material.base_color", m.base_color, 4)
         _check_unit(asset, "source_material.metallic", (m.metallic,), 1)
         _check_unit(asset, "source_material.roughness", (m.roughness,), 1)
         if m.base_color_image is not None:
             image_mime(m.base_color_image, m.base_color_mime)
+    if asset.scene is not None:
+        parts = len(asset.scene.part_nodes())
+        if asset.face_part is None or np.shape(asset.face_part) != (len(asset.faces),):
+            raise InputError(f"asset {asset.name!r}: a scene graph needs face_part, one part per face")
+        if len(asset.faces) and not (0 <= np.min(asset.face_part) and np.max(asset.face_part) < parts):
+            raise InputError(f"asset {asset.name!r}: face_part out of range of the scene's {parts} parts")
+        if asset.part_materials and len(asset.part_materials) != parts:
+            raise InputError(f"asset {asset.name!r}: {len(asset.part_materials)} part materials for {parts} parts")
 
 
 def _check_unit(asset: ExportAsset, name: str, values, n: int) -> None:

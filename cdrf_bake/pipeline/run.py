@@ -409,7 +409,7 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
     """Write the requested files: textures (EXR + PNG), lut.exr, and the assets (which need both as sidecars)."""
     from cdrf_bake.io.gltf import write_gltf
     from cdrf_bake.io.textures import encode_curvature_png, write_curvature_exr
-    from cdrf_bake.io.usd import basecolor_name, write_usd
+    from cdrf_bake.io.usd import basecolor_name, basecolor_names, write_usd
     from cdrf_bake.core.files import write_bytes
     from cdrf_bake.io.lutfile import write_lut
 
@@ -425,7 +425,8 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
         outputs["lut"] = "lut.exr"
         write_lut(out / "lut.exr", lut)
     asset = build_asset(input_path, plan, layout, geo, lut, info, dict(outputs), decode)
-    basecolor = basecolor_name(asset)  # the input's base colour image: embedded in glTF, a sidecar of USD
+    basecolor = basecolor_name(asset)  # the input's base colour images: embedded in glTF, sidecars of USD
+    basecolors = set(basecolor_names(asset).values())
     for fmt in plan.formats if assets else ():
         name = f"{asset.name}.{fmt}"
         if fmt in ("glb", "gltf"):
@@ -435,7 +436,8 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
         outputs[fmt if fmt != "usda" else "usd"] = name
         for extra in (Path(p).name for p in written):
             if extra != name:
-                outputs["basecolor" if extra == basecolor else f"{fmt}_{Path(extra).suffix[1:]}"] = extra
+                role = Path(extra).stem if extra in basecolors else f"{fmt}_{Path(extra).suffix[1:]}"
+                outputs[role] = extra  # basecolor, basecolor_1, ...: the input's images beside the USD
     return outputs, asset
 
 
@@ -446,14 +448,18 @@ def build_asset(input_path: Path, plan: Plan, layout: Layout, geo: dict, lut, in
     curvature's by cdrf_bake.geometry.transfer.low_poly_vertices) are kept; its texture only where
     the low poly still has the UVs it is sampled with (the fast simplifier drops them).  ``color``
     is the input's base colour, else the preset's flat-slab reflectance (grey for --sigma0 alone).
-    The input's scene graph (info.scene) comes with each face's part (geo["face_part"]).
+    The input's scene graph (info.scene) comes with each face's part (geo["face_part"]) and each
+    part's own material (info.part_materials).
     """
     from cdrf_bake.io.asset import ExportAsset
     from cdrf_bake.model.materials import fallback_color
 
-    source = info.source_material
-    if source is not None and source.base_color_image is not None and geo.get("material_uv", "none") == "none":
-        source = replace(source, base_color_image=None, base_color_mime="")
+    def sampled(m):  # a texture is kept only where the low poly still has the UVs it is sampled with
+        if m is not None and m.base_color_image is not None and geo.get("material_uv", "none") == "none":
+            return replace(m, base_color_image=None, base_color_mime="")
+        return m
+    source = sampled(info.source_material)
+    scene = info.scene if "face_part" in geo else None
     color = tuple(float(c) for c in source.base_color[:3]) if source is not None else fallback_color(plan.material)
     return ExportAsset(
         positions=geo["positions"], normals=geo["normals"], uv=geo["uv"], faces=geo["faces"],
@@ -461,7 +467,8 @@ def build_asset(input_path: Path, plan: Plan, layout: Layout, geo: dict, lut, in
         channel_scale=layout.channel_scale, material=plan.material, up_axis=(info.up_axis or "Y"),
         textures=textures, png_decode=decode or (), lut=_lut_mapping(lut) if lut is not None else {},
         name=_safe_stem(input_path), uv_material=geo.get("uv_material"), source_material=source, color=color,
-        scene=info.scene if "face_part" in geo else None, face_part=geo.get("face_part"))
+        scene=scene, face_part=geo.get("face_part"),
+        part_materials=tuple(sampled(m) for m in info.part_materials) if scene is not None else ())
 
 
 def _lut_mapping(lut) -> dict:
