@@ -36,7 +36,7 @@ WARNINGS = {
     "W103": "input UVs dropped or not used",
     "W104": "a message of the mesh reader (trimesh, usd-core), passed on",
     "W105": "an input's texture or material file not read: absolute, outside its folder, a URI (--allow-refs), or missing",
-    "W106": "input material: several materials (the asset keeps one), or a texture without UVs to sample it",
+    "W106": "input material: a USD mesh binding several (it keeps its largest), or a texture without UVs to sample it",
     "W107": "input normals not used: zero, NaN or infinite",
     "W110": "curvature: a scale fell back to a smaller neighbourhood on some vertices",
     "W120": "simplify: budget not reached, UVs dropped, or seam vertices locked",
