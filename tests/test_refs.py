@@ -223,3 +223,22 @@ def test_a_missing_gltf_image_warns_and_the_load_goes_on(folders):
     assert len(r.mesh.faces) == 80  # the icosphere, read
     assert _w105(r.info.warnings) == ["image 'absent.png' not read: no such file beside the input; "
                                       "the asset keeps the material's factors without it"]
+
+
+def test_allow_refs_in_a_config_or_manifest_is_relative_to_that_file(folders, tmp_path, monkeypatch):
+    """A relative folder in a TOML config or a batch manifest means the file's neighbour, as a
+    manifest's inputs do, wherever the command runs from; a flag's stays the working directory's."""
+    from cdrf_bake.pipeline.batch import load_manifest
+    from cdrf_bake.pipeline.options import BakeConfig
+    from cdrf_bake.pipeline.plan import resolve
+
+    inp, other = folders
+    (inp / "bake.toml").write_text('allow_refs = ["../other"]\n')
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    cfg = BakeConfig.from_toml(inp / "bake.toml")
+    assert resolve(BakeConfig(**cfg)).load.allow_refs == (str(other.resolve()),)
+    (inp / "batch.toml").write_text('[defaults]\nallow_refs = "../other"\n[[asset]]\ninput = "a.gltf"\n')
+    (asset,) = load_manifest(inp / "batch.toml")
+    assert resolve(BakeConfig(**asset.options)).load.allow_refs == (str(other.resolve()),)

@@ -145,7 +145,7 @@ def load_manifest(path: str | os.PathLike, output_root: str | os.PathLike | None
         raise InputError(f"manifest {path}: no assets: add an [[asset]] table with input = \"MESH\" per asset", code="E105")
     folder = path.parent
     root = Path(output_root) if output_root is not None else folder / "out"
-    base = _bake_options(defaults, f"manifest {path}: [defaults]")
+    base = _bake_options(defaults, f"manifest {path}: [defaults]", folder=folder)
     assets = [_asset(path, i, t, base, folder, root) for i, t in enumerate(tables)]
     _check_unique(path, assets)
     return assets
@@ -180,7 +180,7 @@ def _asset(manifest: Path, i: int, table: dict, base: dict, folder: Path, root: 
     if name in (".", "..") or any(c in "/\\" or c < " " for c in name):
         raise InputError(f"{label}: name {name!r} cannot name a file: use letters, digits, - and _", code="E105")
     own = {k: v for k, v in table.items() if k not in ASSET_KEYS}
-    options = {**base, **_bake_options(own, label, ASSET_KEYS)}
+    options = {**base, **_bake_options(own, label, ASSET_KEYS, folder)}
     try:
         resolve(BakeConfig().with_overrides(options))
     except InputError as e:
@@ -197,15 +197,15 @@ def _label(manifest: Path, i: int, table: dict) -> str:
     return f"manifest {manifest}: asset {i + 1}"
 
 
-def _bake_options(table: dict, where: str, also: tuple[str, ...] = ()) -> dict:
+def _bake_options(table: dict, where: str, also: tuple[str, ...] = (), folder: Path | None = None) -> dict:
     """``table``'s bake options as ``cdrf_bake.pipeline.options.from_mapping`` reads them (its types,
-    conversions and "did you mean" for unknown keys).
+    conversions and "did you mean" for unknown keys; folders relative to the manifest's, ``folder``).
 
     also: the other keys allowed where ``table`` came from (named in the unknown-key message).
     """
     from cdrf_bake.pipeline.options import from_mapping
 
-    return from_mapping(table, where, also)
+    return from_mapping(table, where, also, folder)
 
 
 def _check_unique(manifest: Path, assets: list[Asset]) -> None:

@@ -188,7 +188,8 @@ def _config_methods():
             raise InputError(f"cannot read config {p}: {e.strerror or e}", code="E105") from None
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
             raise InputError(f"config {p}: not valid TOML ({e})", code="E105") from None
-        return cls.from_mapping(data.get("bake", data), f"config {p}")  # keys at the top level or under [bake]
+        # keys at the top level or under [bake]; folders relative to the file's
+        return from_mapping(data.get("bake", data), f"config {p}", folder=p.parent)
 
     def with_overrides(self, values: dict):
         """This config with every value of ``values`` that is not None."""
@@ -214,9 +215,14 @@ def unknown_key(key: str, where: str, also: tuple[str, ...] = ()) -> InputError:
                       code="E105")
 
 
-def from_mapping(data: dict, where: str, also: tuple[str, ...] = ()) -> dict:
+PATH_OPTIONS = ("allow_refs",)  # folders: in a file, relative to that file's folder
+
+
+def from_mapping(data: dict, where: str, also: tuple[str, ...] = (), folder: Path | None = None) -> dict:
     """The options in ``data`` (as TOML gives them), checked and converted to the flags' types;
-    InputError (E105) naming ``where``.  also: other keys allowed there (only named in the message)."""
+    InputError (E105) naming ``where``.  also: other keys allowed there (only named in the message).
+    folder: the folder of the file ``data`` came from: a relative path in PATH_OPTIONS is relative
+    to it, as a batch manifest's inputs are (a flag's stays relative to the working directory)."""
     data = dict(data)
     for k in data:
         if k not in BY_NAME:
@@ -232,6 +238,10 @@ def from_mapping(data: dict, where: str, also: tuple[str, ...] = ()) -> dict:
         if not ok:
             want = {bool: "true or false", int: "an integer", str: "a string"}[o.type]
             raise InputError(f"{where}: {k} must be {want} (got {v!r})", code="E105")
+    for k in PATH_OPTIONS:
+        if folder is not None and k in data:
+            parts = [p for p in data[k].split(BY_NAME[k].separator) if p.strip()]
+            data[k] = BY_NAME[k].separator.join(str(Path(folder) / os.path.expanduser(p.strip())) for p in parts)
     return data
 
 
