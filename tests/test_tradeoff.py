@@ -93,3 +93,17 @@ def test_progress_on_a_terminal_only(tmp_path):
     p = run("tradeoff", "examples/data/spot.obj", "-o", tmp_path / "q", "--sigma0", "4cm", "--target-faces", "800",
             "--knobs", "shader", "--render-size", "64")
     assert p.returncode == 0 and p.stderr == "" and "Pareto front" in p.stdout
+
+
+def test_scale_and_allow_refs_reach_every_setting(tmp_path):
+    """tradeoff reads an input as bake does: --scale and --allow-refs are in every setting's plan."""
+    from cdrf_bake.cli.bake import config
+    from cdrf_bake.cli.main import build_parser
+    from cdrf_bake.cli.tradeoff import OPTIONS
+    from cdrf_bake.studies.tradeoff import settings
+
+    args = build_parser().parse_args(["tradeoff", "in.obj", "-o", str(tmp_path / "r"), "--scale", "0.5",
+                                      "--allow-refs", str(tmp_path)])
+    todo = settings(config(args, OPTIONS), ("texture",))
+    assert todo and all(plan.load.scale == 0.5 and plan.load.allow_refs == (str(tmp_path.resolve()),)
+                        for _, _, _, plan, _ in todo)

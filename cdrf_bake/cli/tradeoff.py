@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 # the bake options that describe the scene; every other knob is what the report varies
-OPTIONS = ("material", "sigma0", "units", "target_faces", "uv", "scales", "domain")
+OPTIONS = ("material", "sigma0", "units", "scale", "allow_refs", "target_faces", "uv", "scales", "domain")
 DESCRIPTION = ("Bake the highest-quality setting and each knob alone changed from it (faces, simplifier, curvature, "
                "texture size, supersample, LUT size and storage, LUT clamp, analytic shader, transfer, the --quality "
                "presets); measure per-stage time, the surface shading error against the source, the render error "

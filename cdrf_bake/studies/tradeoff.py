@@ -109,7 +109,7 @@ def run_tradeoff(input_path, outdir, cfg, knobs=KNOBS, render_size: int = RENDER
         outdir.mkdir(exist_ok=True)
     except OSError as e:
         raise WriteError(f"cannot create {outdir}: {e.strerror or e}") from None
-    st = Stages(input_path)
+    st = Stages(input_path, allow_refs=todo[0][3].load.allow_refs)
     rows, ref_renders, ref_plan = [], None, todo[0][3]
     for name, knob, value, plan, shader in todo:
         if progress is not None:
