@@ -242,3 +242,44 @@ def test_allow_refs_in_a_config_or_manifest_is_relative_to_that_file(folders, tm
     (inp / "batch.toml").write_text('[defaults]\nallow_refs = "../other"\n[[asset]]\ninput = "a.gltf"\n')
     (asset,) = load_manifest(inp / "batch.toml")
     assert resolve(BakeConfig(**asset.options)).load.allow_refs == (str(other.resolve()),)
+
+
+def _usdz(path: Path, files: dict) -> Path:
+    """A .usdz written by hand (stored, 64-byte aligned data), so its layer can name files outside it
+    -- usd-core's packager would copy them in and rewrite the paths."""
+    import zipfile
+
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as z:
+        for name, data in files.items():
+            start = z.fp.tell() + 30 + len(name) + 4  # local header, name, the extra field's own header
+            pad = -start % 64
+            info = zipfile.ZipInfo(name)
+            info.extra = b"\x00\x00" + pad.to_bytes(2, "little") + b"\0" * pad  # aligns the data to 64 bytes
+            z.writestr(info, data)
+    return path
+
+
+_TRIANGLE = ('def Mesh "M"\n{\n    int[] faceVertexCounts = [3]\n    int[] faceVertexIndices = [0, 1, 2]\n'
+             '    point3f[] points = [(0, 0, 0), (0.1, 0, 0), (0, 0.1, 0)]\n}\n')
+
+
+def test_a_usdz_is_judged_for_what_it_names_outside_itself(folders, tmp_path):
+    """Inside a .usdz a texture path that stays in the package is its own; an absolute one is a W105
+    (not read, not in the depfile's dependencies), an absolute layer reference E106."""
+    inp, other = folders
+    texture = ('def Shader "T"\n{\n    uniform token info:id = "UsdUVTexture"\n'
+               '    asset inputs:file = @FILE@\n}\n')
+    inside = _usdz(inp / "in.usdz", {"root.usda": ("#usda 1.0\n" + _TRIANGLE + texture.replace("FILE", "tex.png")).encode(),
+                                     "tex.png": b"\x89PNG not really"})
+    assert [r for r in load(inside).info.warnings if code_of(r) == "W105"] == []
+    outside = _usdz(inp / "out.usdz", {"root.usda": ("#usda 1.0\n" + _TRIANGLE + texture.replace("FILE", str(other / "secret.png"))).encode()})
+    warned = [w for w in load(outside).info.warnings if code_of(w) == "W105"]
+    assert len(warned) == 1 and "secret.png" in warned[0] and "an absolute path" in warned[0]
+    assert input_dependencies(outside) == []
+    assert [p.name for p in input_dependencies(outside, (str(other.resolve()),))] == ["secret.png"]
+    (other / "part.usda").write_text("#usda 1.0\n(\n    defaultPrim = \"M\"\n)\n" + _TRIANGLE)
+    layer = _usdz(inp / "layer.usdz", {"root.usda": f'#usda 1.0\ndef "W" (\n    references = @{other / "part.usda"}@\n)\n{{\n}}\n'.encode()})
+    with pytest.raises(InputError) as e:
+        load(layer)
+    assert e.value.code == "E106" and "part.usda" in str(e.value)
+    assert len(load(layer, LoadOptions(allow_refs=(str(other.resolve()),)).validate()).mesh.faces) == 1  # the reference composed

@@ -146,8 +146,6 @@ def _refused_refs(path: Path, allow) -> list:
     refused sublayer, reference or payload: that is geometry, and usd-core would compose it."""
     from cdrf_bake.io.refs import usd_refs
 
-    if path.suffix.lower() == ".usdz":
-        return []
     refused = [r for r in usd_refs(path, allow) if r.refused]
     layer = next((r for r in refused if r.kind == "USD layer"), None)
     if layer is not None:

@@ -187,7 +187,8 @@ def usd_refs(input_path, allow=()) -> list[Ref]:
     """Every sublayer, reference and payload (kind "USD layer") and asset path ("USD asset": textures
     and the like) of a USD file and of the layers it may read, authored paths judged before any
     of those layers is opened.  [] when usd-core is missing or the root does not parse (the
-    loader says so).  A .usdz is a package: its own files are inside it and not listed."""
+    loader says so).  A .usdz is a package: the files it holds (relative paths that stay inside
+    it) are not listed; what its layers name outside it (absolute, ``..``, URIs) is judged as any."""
     try:
         from pxr import Sdf, UsdUtils
     except ImportError:
@@ -204,8 +205,11 @@ def usd_refs(input_path, allow=()) -> list[Ref]:
             sub, ref, pay = UsdUtils.ExtractExternalReferences(str(layer_path))
         except Exception:  # noqa: BLE001 - a layer that does not parse: usd-core reports it when composing
             continue
+        package = layer_path.suffix.lower() == ".usdz"
         for name in sorted(set(sub) | set(ref) | set(pay)):
             kind = "USD layer" if name in layers else "USD asset"
+            if package and _in_package(name):
+                continue
             r = check(input_path, name, kind, allow, base=layer_path.parent)
             if any(x.path == r.path and x.kind == r.kind for x in refs if r.path is not None):
                 continue
@@ -213,6 +217,14 @@ def usd_refs(input_path, allow=()) -> list[Ref]:
             if kind == "USD layer" and r.readable and r.path.suffix.lower() != ".usdz":
                 todo.append(r.path)
     return refs
+
+
+def _in_package(name: str) -> bool:
+    """A path a .usdz layer names that stays inside the package: relative, no scheme, not escaping."""
+    text = name.strip().replace("\\", "/")
+    if not text or _SCHEME.match(text) or _DRIVE.match(text) or text.startswith("/"):
+        return False
+    return not os.path.normpath(text).startswith("..")
 
 
 def references(input_path, allow=()) -> list[Ref]:
@@ -224,7 +236,7 @@ def references(input_path, allow=()) -> list[Ref]:
     suffix = path.suffix.lower()
     if suffix == ".obj":
         return obj_refs(path, allow)
-    if suffix in (".usd", ".usda", ".usdc"):
+    if suffix in (".usd", ".usda", ".usdc", ".usdz"):
         return usd_refs(path, allow)
     if suffix not in (".gltf", ".glb"):
         return []
