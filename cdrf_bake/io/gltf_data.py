@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import base64
 import json
-import re
 import struct
 from pathlib import Path
 from urllib.parse import unquote
@@ -25,18 +24,21 @@ from cdrf_bake.io.gltf import _CHUNK_BIN, _CHUNK_JSON, _COMPONENTS, _GLB_MAGIC, 
 _MESHOPT = ("EXT_meshopt_compression", "KHR_meshopt_compression")
 DRACO = "KHR_draco_mesh_compression"
 _NORMALIZE = {5120: 127.0, 5121: 255.0, 5122: 32767.0, 5123: 65535.0, 5125: 4294967295.0}
-_SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*:")
 _MAX_COUNT = 1 << 28  # elements per accessor: refuse a count that would need gigabytes
 
 
 def local_file(folder: Path, name: str, what: str) -> Path:
-    """``folder / name`` for a relative reference inside ``folder``; InputError for an absolute
-    path, a ``..`` component or a scheme (``file:``, ``http:``, a drive letter)."""
-    parts = name.replace("\\", "/").split("/")
-    if not name or _SCHEME.match(name) or name.startswith(("/", "\\")) or ".." in parts:
-        raise InputError(f"{what} {name!r} is not a relative path inside the asset's folder "
-                         "(absolute paths, '..' and URI schemes are not read)")
-    return folder / name
+    """The file a relative reference names inside ``folder``, by the input rule of cdrf_bake.io.refs
+    (symlinks followed); InputError for an absolute path, one that escapes (``..``, a symlink out),
+    a URI with a scheme (``file:``, ``http:``) or a drive letter."""
+    from cdrf_bake.io.refs import check
+
+    ref = check(Path(folder) / "asset", name, what) if name and not name.startswith("data:") else None
+    if ref is None or ref.refused or ref.path is None:
+        why = ref.refused if ref is not None and ref.refused else "not a file name"
+        raise InputError(f"{what} {name!r} is not a relative path inside the asset's folder ({why}; "
+                         "absolute paths, '..' and URI schemes are not read)")
+    return ref.path
 
 
 def data_uri(uri: str) -> bytes:
