@@ -118,10 +118,10 @@ def _pbr_factors(material, gltf_materials):
         pbr = entry.get("pbrMetallicRoughness", {})
         pbr = pbr if isinstance(pbr, dict) else {}
         color = _rgba(pbr.get("baseColorFactor"), (1.0, 1.0, 1.0, 1.0))
-        return color, _unit(pbr.get("metallicFactor"), 1.0), _unit(pbr.get("roughnessFactor"), 1.0)
+        return color, unit_factor(pbr.get("metallicFactor"), 1.0), unit_factor(pbr.get("roughnessFactor"), 1.0)
     rgba = material.baseColorFactor
     color = (1.0, 1.0, 1.0, 1.0) if rgba is None else _rgba(np.asarray(rgba, np.float64) / 255.0, (1.0,) * 4)
-    return color, _unit(material.metallicFactor, 1.0), _unit(material.roughnessFactor, 1.0)
+    return color, unit_factor(material.metallicFactor, 1.0), unit_factor(material.roughnessFactor, 1.0)
 
 
 def _texcoord(entry: dict | None) -> int:
@@ -171,11 +171,11 @@ def _mtl_factors(kw: dict):
     d = _floats(kw.get("d"))
     color = _rgba([*rgb, d[0] if d else 1.0], (1.0, 1.0, 1.0, 1.0))
     pm, pr, ns = _floats(kw.get("pm")), _floats(kw.get("pr")), _floats(kw.get("ns"))
-    metallic = _unit(pm[0] if pm else None, 0.0)
+    metallic = unit_factor(pm[0] if pm else None, 0.0)
     if pr:
-        roughness = _unit(pr[0], 0.5)
+        roughness = unit_factor(pr[0], 0.5)
     elif ns:
-        roughness = _unit(1.0 - math.sqrt(min(max(ns[0], 0.0), 1000.0) / 1000.0), 0.5)
+        roughness = unit_factor(1.0 - math.sqrt(min(max(ns[0], 0.0), 1000.0) / 1000.0), 0.5)
     else:
         roughness = 0.5
     return color, metallic, roughness
@@ -193,7 +193,7 @@ def _floats(value) -> list[float]:
     return out if all(math.isfinite(x) for x in out) else []
 
 
-def _unit(value, default: float) -> float:
+def unit_factor(value, default: float) -> float:
     """A factor in [0, 1] (clamped), or ``default`` when it is missing or not a number."""
     try:
         x = float(value)

@@ -40,6 +40,7 @@ from pathlib import Path
 
 from cdrf_bake.core.errors import warning
 from cdrf_bake.io.asset import SourceMaterial
+from cdrf_bake.io.mesh_material import unit_factor as _unit
 from cdrf_bake.io.mesh_raw import first_line
 
 _PREVIEW = "UsdPreviewSurface"
@@ -287,11 +288,3 @@ def _floats(value, n: int) -> tuple | None:
         return None
     return out if len(out) == n and all(math.isfinite(x) for x in out) else None
 
-
-def _unit(value, default: float) -> float:
-    """A factor in [0, 1] (clamped), or ``default`` when it is missing or not a number."""
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        return default
-    return min(max(x, 0.0), 1.0) if math.isfinite(x) else default
