@@ -225,6 +225,10 @@ def test_simplified_parts_stay_under_their_own_nodes(tmp_path):
         local = accessor(prim["attributes"]["POSITION"])
         r = np.linalg.norm(local, axis=1)  # local frame: the sphere of radius 0.05 about the origin
         assert np.abs(r - 0.05).max() < 0.005, node["name"]
+        normals = accessor(prim["attributes"]["NORMAL"])  # the input's radial normals, looked up
+        assert np.einsum("ij,ij->i", normals, local / r[:, None]).min() > 0.99
+        uv_split = len(np.unique(np.round(local, 9), axis=0))
+        assert len(local) < 1.5 * uv_split  # smooth normals split no vertex (only the curvature's UV seams do)
         total += len(accessor(prim["indices"])) // 3
     assert sorted(n["name"] for n in doc["nodes"]) == ["Left", "Right"]
     assert 500 <= total <= 700

@@ -417,6 +417,15 @@ def _is_source(low: Mesh, source: Mesh) -> bool:
             and np.array_equal(low.faces, source.faces) and np.array_equal(low.vertices, source.vertices))
 
 
+def _split_normals(source: Mesh) -> bool:
+    """The input's corner normals differ at some vertex (by more than half a degree): hard edges."""
+    corners = source.faces.reshape(-1)
+    normals = source.corner_normals.reshape(-1, 3)
+    first = np.full(len(source.vertices), -1, np.int64)
+    first[corners[::-1]] = np.arange(len(corners))[::-1]  # each vertex's first corner
+    return bool(((normals * normals[first[corners]]).sum(1) < np.cos(np.radians(0.5))).any())
+
+
 def corner_source(source: Mesh, values: np.ndarray) -> tuple[Mesh, np.ndarray]:
     """The source as a triangle soup (3 vertices per face) and its (3m, S + 3) corner values: the
     per-vertex ``values`` (n, S) then the input's corner normals, so a lookup interpolates a face's
@@ -439,28 +448,36 @@ def _input_normals(positions, faces, low_normals, source: Mesh, values, cage, tr
     """(curvature (k', S), normals (k', 3), faces (m, 3), extra (k' - k,) int64) of the split low
     poly with the input's own corner normals.
 
-    The source is looked up as a triangle soup carrying per-corner values (:func:`corner_source`).  Each vertex gets the
-    normal found at it; each face corner also looks one up NORMAL_NUDGE of the way towards its face's
-    centroid, on its own side of any crease.  A corner whose own normal is more than NORMAL_SPLIT_DEG
-    from its vertex's gets a vertex of its own (shared with the vertex's other corners within that
-    angle): ``extra`` lists the vertex each new one copies.  Normals pointing to the back of the low
-    poly are turned round (a part the repair re-oriented).
+    The source is looked up as a triangle soup carrying per-corner values (:func:`corner_source`):
+    each vertex gets the normal found at it, turned round if it faces the back of the low poly (a
+    thin part's other side, or a part the repair re-oriented).  Where the input splits its normals
+    (hard edges: :func:`_split_normals`), each face corner also looks one up NORMAL_NUDGE of the way
+    towards its face's centroid, on its own side of any crease, along its face's normal (a vertex
+    normal leans across the crease); a corner whose own normal is more than NORMAL_SPLIT_DEG from its vertex's, and faces
+    its face (within 60 degrees: a ray that found another surface is not a crease), gets a vertex of
+    its own (shared with the vertex's other corners within that angle): ``extra`` lists the vertex
+    each new one copies.
     """
     soup, corner_values = corner_source(source, values)
-    tri = positions[faces]                                           # (m, 3, 3)
-    face_n = _unit_or(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), low_normals[faces[:, 0]])
-    nudged = tri + NORMAL_NUDGE * (tri.mean(1, keepdims=True) - tri)
     k, s = len(positions), values.shape[1]
+    if not _split_normals(source):  # smooth everywhere: one lookup per vertex, as the fitted normals
+        looked = transfer_to_points(positions, low_normals, soup, corner_values, cage=cage, transfer=transfer)
+        vertex_n = _unit_or(looked[:, s:], low_normals)
+        vertex_n *= np.where((vertex_n * low_normals).sum(1) < 0, -1.0, 1.0)[:, None]
+        return looked[:, :s], vertex_n, faces, np.zeros(0, np.int64)
+    tri = positions[faces]                                           # (m, 3, 3)
+    face_n = np.repeat(_unit_or(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), low_normals[faces[:, 0]]),
+                       3, axis=0)
+    nudged = tri + NORMAL_NUDGE * (tri.mean(1, keepdims=True) - tri)
     looked = transfer_to_points(np.vstack([positions, nudged.reshape(-1, 3)]),
-                                np.vstack([low_normals, np.repeat(face_n, 3, axis=0)]), soup, corner_values,
+                                np.vstack([low_normals, face_n]), soup, corner_values,
                                 cage=cage, transfer=transfer)
     vertex_n = _unit_or(looked[:k, s:], low_normals)
     vertex_n *= np.where((vertex_n * low_normals).sum(1) < 0, -1.0, 1.0)[:, None]
-    corner_n = _unit_or(looked[k:, s:], np.repeat(face_n, 3, axis=0))
-    corner_n *= np.where((corner_n * np.repeat(face_n, 3, axis=0)).sum(1) < 0, -1.0, 1.0)[:, None]
+    corner_n = _unit_or(looked[k:, s:], face_n)
     flat = faces.reshape(-1).copy()
     cos_split = np.cos(np.radians(NORMAL_SPLIT_DEG))
-    apart = np.flatnonzero((corner_n * vertex_n[flat]).sum(1) < cos_split)
+    apart = np.flatnonzero(((corner_n * vertex_n[flat]).sum(1) < cos_split) & ((corner_n * face_n).sum(1) > 0.5))
     extra, extra_n, split = [], [], {}  # split: vertex -> [(normal, new index)]; few corners (creases)
     for c in apart:
         v = int(flat[c])
