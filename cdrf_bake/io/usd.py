@@ -10,7 +10,8 @@ Layout "cdrf-bake/2" (docs/asset-schema.md is the reference):
                                float4, vertex, 1/m: the first 1..4 scales, the glTF attribute's
                                name); primvars:displayColor (constant) = the material's colour;
                                MaterialBindingAPI
-    /<name>/Looks/cdrf         Material: cdrf:* attributes = asset.cdrf_params() (the sidecars,
+    /<name>/Looks/<material>   Material (named as the input's material, made a valid identifier;
+                               "cdrf" when the input has none): cdrf:* attributes = asset.cdrf_params() (the sidecars,
                                the LUT among them, named by cdrf:textures:*); surface from
         PreviewSurface         UsdPreviewSurface, every input valued or connected: diffuseColor
                                <- basecolor.rgb or the constant colour (input's base colour, else
@@ -27,8 +28,8 @@ Layout "cdrf-bake/2" (docs/asset-schema.md is the reference):
 
 With the input's scene graph (asset.scene), its nodes replace ``/<name>/mesh``: each node a prim
 under /<name> named as the input names it, with its own xformOp:transform, its parts Mesh prims
-in its local coordinates (the layout above, per part), every one bound to /<name>/Looks/cdrf; a
-unit other than metres is a scale op on /<name>.
+in its local coordinates (the layout above, per part), each bound to its part's material (one
+Material per distinct one, names made unique); a unit other than metres is a scale op on /<name>.
 
 The LUT is not a texture node (a CDRF shader indexes it by (n.l, sigma), not by the mesh's UVs):
 it is the sidecar ``cdrf:textures:lut`` described by the ``cdrf:lut:*`` attributes.
@@ -185,15 +186,29 @@ def build_stage(asset: ExportAsset, textures: dict[str, str], basecolor: "str | 
     else:
         meshes = _define_scene(stage, root, asset)
     materials: dict = {}  # (input material, colour) -> Material: one per distinct part material
+    taken: set = set()
     for mesh, part in meshes:
         key = (part.source_material, tuple(part.color))
         if key not in materials:
-            name = "cdrf" if not materials else f"cdrf_{len(materials)}"
+            name = _material_name(part, taken)
             image = part.source_material.base_color_image if part.source_material is not None else None
             materials[key] = _define_material(stage, root.GetPath().AppendPath(Sdf.Path(f"Looks/{name}")), part,
                                               textures, names.get(image) if image is not None else None)
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(materials[key])
     return stage
+
+
+def _material_name(asset: ExportAsset, taken: set) -> str:
+    """The Material prim's name: the input material's (a valid identifier), else ``cdrf``; unique."""
+    from pxr import Tf
+
+    source = asset.source_material
+    base = Tf.MakeValidIdentifier(source.name) if source is not None and source.name else "cdrf"
+    name, k = base, 1
+    while name in taken:
+        name, k = f"{base}_{k}", k + 1
+    taken.add(name)
+    return name
 
 
 def _define_scene(stage, root, asset: ExportAsset) -> list:
