@@ -177,3 +177,35 @@ def test_a_damaged_meshopt_glb_is_one_coded_line(tmp_path):
     assert_one_line_error(p, 2)
     assert "error[E102]" in p.stderr and "EXT_meshopt_compression" in p.stderr and "bad.glb" in p.stderr
     assert not (tmp_path / "out").exists()
+
+
+TRUCK = ROOT.parent / "shared" / "corpus" / "trimesh_CesiumMilkTruck.glb"
+
+
+@pytest.fixture(scope="module")
+def truck_glb(tmp_path_factory):
+    """CesiumMilkTruck baked small: 5 nodes (two empty parents), 4 materials, 3 of 5 parts with UVs."""
+    if not TRUCK.is_file():
+        pytest.skip(f"corpus file {TRUCK} is absent")
+    out = tmp_path_factory.mktemp("truck")
+    p = run("bake", TRUCK, "-o", out, "--quality", "draft", "--texture-size", "256", "--formats", "glb",
+            "--outputs", "assets", "--sigma0", "20mm")
+    assert p.returncode == 0, p.stderr
+    return out / "trimesh_CesiumMilkTruck.glb"
+
+
+@pytest.mark.parametrize("name", ["gltf-transform optimize --texture-compress false --simplify false "
+                                  "--meshopt-level medium", "gltfpack -ke"])
+def test_a_scene_asset_survives(name, truck_glb, tmp_path_factory, tmp_path):
+    """Nodes, several materials and a shared base colour image: optimize flattens the tree and
+    gltfpack merges equal materials, and the render still matches the unprocessed asset's
+    (measured p99: optimize with the flags 7.6e-4, gltfpack -ke 3.0e-3)."""
+    step = interop.STEP_BY_NAME[name]
+    require(step.tool)
+    out = tmp_path / truck_glb.name
+    assert interop.run_step(step, truck_glb, out).returncode == 0
+    doc, _ = interop.read_glb(out)
+    assert len(doc["materials"]) >= 3 and all(m.get("extras", {}).get("cdrf") for m in doc["materials"])
+    renderer = interop.Renderer(interop.alone(truck_glb, tmp_path_factory.mktemp("truck_in")), SIZE)
+    assert renderer.ref.stats["covered_pixels"] > 0.05 * SIZE[0] * SIZE[1]
+    assert renderer.p99(out) <= P99_TOL
