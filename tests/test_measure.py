@@ -73,8 +73,9 @@ def test_error_split_against_quadrature():
     ndl_true = smp.light[:, 2]
     geo, curv = [], []
     for a, b in zip(ndl_low, ndl_true):
-        g = max(abs(f_line(np.arccos(a), s * 50) - f_line(np.arccos(b), s * 50)) for s in s0)
-        c = max(abs(f_line(np.arccos(a), s * 51.5) - f_line(np.arccos(a), s * 50)) for s in s0)
+        shaded = [f_line(np.arccos(a), s * 50) for s in s0]  # the tilted normal at the true curvature
+        g = max(abs(f - f_line(np.arccos(b), s * 50)) for f, s in zip(shaded, s0))
+        c = max(abs(f_line(np.arccos(a), s * 51.5) - f) for f, s in zip(shaded, s0))
         geo.append(g)
         curv.append(c)
     assert out["geometric_p99"] == pytest.approx(np.percentile(geo, 99), abs=1e-9)

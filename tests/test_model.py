@@ -20,6 +20,14 @@ def test_matches_quadrature_on_dense_grid(domain, oracle):
     assert err.max() <= 1e-9, (domain, err.max(), np.unravel_index(err.argmax(), err.shape))
 
 
+def test_oracle_rule_agrees_with_tanh_sinh():
+    """The oracle's Gauss-Legendre rule (faster) against mpmath's default tanh-sinh, across regimes."""
+    for t, s in ((0.3, 1e-4), (1.5707, 0.01), (2.16, 0.1), (0.9, 0.6), (2.5, 3.0), (1.0, 50.0)):
+        assert abs(f_line(t, s) - f_line(t, s, method="tanh-sinh")) < 1e-20, (t, s)
+    for t, s in ((3.0, 0.5), (0.4, 2.2)):
+        assert abs(f_circle(t, s) - f_circle(t, s, method="tanh-sinh")) < 1e-20, (t, s)
+
+
 def test_exact_clamped_cosine_at_zero_sigma():
     t = np.linspace(-4, 4, 1001)
     for domain in ("line", "circle"):
