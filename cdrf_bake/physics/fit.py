@@ -240,7 +240,32 @@ def _model_fn(kind: str, domain: str):
     if kind in ("cdrf", "circle"):
         dom = "circle" if kind == "circle" else domain
         return lambda t, r, p: reflectance(t, p[0] / r, dom)
-    return lambda t, r, p: p[2] * reflectance(t, p[0] / r, domain) + (1 - p[2]) * reflectance(t, p[1] / r, domain)
+    f = _Recent(domain)
+    return lambda t, r, p: p[2] * f(t, p[0] / r) + (1 - p[2]) * f(t, p[1] / r)
+
+
+class _Recent:
+    """``reflectance(t, sigma, domain)`` remembering its last ``size`` results.
+
+    The two-Gaussian fit's finite-difference Jacobian moves one parameter at a time, so half of its
+    reflectance calls repeat one made just before (the other width, at the same theta): those are
+    looked up, not recomputed.  The same inputs give the same array, so the fit is unchanged.
+    ``t`` is keyed by identity (the fit's sample arrays live as long as the fit).
+    """
+
+    def __init__(self, domain: str, size: int = 64):
+        self.domain, self.size, self.values = domain, size, {}
+
+    def __call__(self, t, sigma):
+        key = (id(t), float(sigma))
+        hit = self.values.get(key)
+        if hit is not None and hit[0] is t:
+            return hit[1]
+        f = reflectance(t, sigma, self.domain)
+        if len(self.values) >= self.size:
+            del self.values[next(iter(self.values))]  # the oldest
+        self.values[key] = (t, f)
+        return f
 
 
 @dataclass
