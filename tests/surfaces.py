@@ -8,6 +8,8 @@ analytic value at that very point.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import trimesh
 
@@ -31,7 +33,17 @@ def _decimate(v, f, faces):
 
 
 def _jittered_icosphere(faces, axes, seed, finer=2.0):
-    """Icosphere with `finer` times the faces, jittered, decimated to `faces` (irregular)."""
+    """Icosphere with `finer` times the faces, jittered, decimated to `faces` (irregular).
+
+    The decimation costs seconds at 100k faces and several tests ask for the same mesh (a sphere of
+    any radius is the unit one scaled), so each (faces, axes, seed, finer) is made once per process;
+    the caller gets its own copies."""
+    v, f = _jittered_icosphere_once(int(faces), tuple(float(a) for a in axes), int(seed), float(finer))
+    return v.copy(), f.copy()
+
+
+@functools.lru_cache(maxsize=16)
+def _jittered_icosphere_once(faces, axes, seed, finer):
     sub = int(np.ceil(np.log(finer * faces / 20) / np.log(4)))
     ico = trimesh.creation.icosphere(subdivisions=sub)
     a = np.asarray(axes, float)
