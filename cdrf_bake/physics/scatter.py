@@ -369,7 +369,14 @@ def _imap(jobs: list, workers: int):
 
     from cdrf_bake.core.isolate import pool_start_method
 
-    _kernels()  # compile once in the parent; forked children inherit it, spawned ones find it cached
+    # compile once in the parent, before the fork: forked children inherit the machine code (numba
+    # compiles lazily, at a kernel's first call; without this each child compiled or loaded it from
+    # the cache itself, ~1-3 s of CPU apiece).  Spawned children find it in numba's cache.  The call
+    # runs no photons (the count is every kernel's fifth argument) and each run reseeds the generator.
+    kernels = _kernels()
+    for kind in dict.fromkeys(k for k, _ in jobs):
+        args = next(a for k, a in jobs if k == kind)
+        kernels[kind](*args[:4], 0, *args[5:])
     with multiprocessing.get_context(pool_start_method()).Pool(min(workers, len(jobs))) as pool:
         yield from pool.imap(_run_job, jobs, chunksize=1)
 
