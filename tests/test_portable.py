@@ -361,6 +361,8 @@ def test_spawned_bake_writes_the_same_files(driver, tmp_path):
 def test_spawned_scatter_pool_gives_the_same_tally(monkeypatch):
     from cdrf_bake.physics import scatter
 
+    # two chunks make a pool of two; small chunks keep the photon walks (albedo 0.99) short
+    monkeypatch.setattr(scatter, "CHUNK", 2000)
     args = dict(sigma_s=2000.0, sigma_a=20.0, g=0.3, photons=2 * scatter.CHUNK, seed=5, cache=False)
     one = scatter.flat_reflectance(**args, workers=1)
     monkeypatch.setattr(isolate, "PLATFORM", "win32")
