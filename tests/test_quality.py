@@ -109,12 +109,13 @@ def test_a_scale_below_the_mesh_resolution_is_baked_as_the_finest(torus_obj, tmp
     assert merged["stats"]["measure"]["cdrf_p99"] == finest["stats"]["measure"]["cdrf_p99"]
 
 
-def test_error_budget_picks_the_cheapest_rung_within_it_and_says_what_it_measured(torus_obj, tmp_path):
+def test_error_budget_picks_the_cheapest_rung_within_it_and_says_what_it_measured(torus_obj, tmp_path, monkeypatch):
     m = _bake(torus_obj, tmp_path / "b", "--error-budget", "4e-3", "--no-preview")
     se = m["stats"]["search"]
     assert se["met"] and se["cdrf_p99"] <= 4e-3
     assert m["stats"]["measure"]["cdrf_p99"] == se["cdrf_p99"]  # the bake written is the one measured
     tried = {(c["texture_size"], c["supersample"]): c["cdrf_p99"] for c in se["candidates"]}
+    import cdrf_bake.pipeline.budget as Q
     from cdrf_bake.pipeline.budget import TEXTURE_LADDER
 
     i = TEXTURE_LADDER.index((se["texture_size"], se["supersample"]))
@@ -128,12 +129,16 @@ def test_error_budget_picks_the_cheapest_rung_within_it_and_says_what_it_measure
     assert again["stats"]["measure"]["cdrf_p99"] == se["cdrf_p99"]
     for role in ("curvature_exr", "lut", "glb"):
         assert again["outputs"][role]["sha256"] == m["outputs"][role]["sha256"], role
-    # a budget no texture can meet keeps the best rung and warns
+    # a budget no texture can meet walks up every rung from the start (1024) and keeps the best, the
+    # ladder's last, and warns.  The walk is the same on the ladder without its top rung, which spares
+    # the 4096^2 bake (most of this test's time)
+    monkeypatch.setattr(Q, "TEXTURE_LADDER", TEXTURE_LADDER[:-1])
     p = run("bake", torus_obj, "-o", tmp_path / "t", *SMALL, "--error-budget", "1e-6", "--no-preview",
             "--outputs", "textures")
     assert p.returncode == 0 and "--error-budget 1e-06 not met" in p.stderr
     t = json.loads((tmp_path / "t" / "manifest.json").read_text())["stats"]["search"]
-    assert not t["met"] and t["texture_size"] == 4096
+    assert not t["met"] and t["texture_size"] == TEXTURE_LADDER[-2][0] == 2048
+    assert [c["texture_size"] for c in t["candidates"]] == [1024, 2048]
 
 
 def test_stage_seconds_are_their_own_when_an_upstream_stage_runs_inside(monkeypatch):
