@@ -19,6 +19,12 @@ from helpers import BLENDER_PYTHON, ROOT, SPOT, SPOT_SMALL, run  # noqa: E402  (
 # The simulator caches results (and numba its compiled code) under $XDG_CACHE_HOME: tests use a
 # fresh one, inherited by the CLI subprocesses, so a user's cache can neither help nor hide a bug.
 os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="cdrf-test-cache-")
+# numba's compiled photon kernels (cdrf_bake.physics.scatter) are shared by the session's xdist
+# workers: still fresh for each run, but compiled once, not once per worker (a few seconds of CPU).
+# numba checks the source file's stamp, so a changed kernel is recompiled all the same.
+_RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+os.environ["NUMBA_CACHE_DIR"] = (os.path.join(tempfile.gettempdir(), f"cdrf-test-numba-{_RUN}") if _RUN
+                                 else os.path.join(os.environ["XDG_CACHE_HOME"], "cdrf-bake", "numba"))
 
 # Tests skip only where a tool is genuinely absent; CI installs every tool, so there a
 # missing one is an install bug and fails the run instead of skipping.  The npm tools are found
