@@ -36,12 +36,14 @@ REQUIRED_TOOLS = ("glslangValidator", "spirv-cross", "gltf-transform", "gltfpack
 # lasts until its last file ends: the longest files go first (longest processing time first), the
 # rest in their usual order.  xdist's own order (most tests first) would leave the one- or
 # few-test files of a minute's CPU each (corpus_bake, unchanged) for the end.  Slowest first, by
-# CPU seconds of the file alone on the 2-core machine (measured for issue 15): corpus_bake 106 (two
-# bakes at a time), fit 82, unchanged 62, curvature 48, measure 36, quality 34, tradeoff 33, model
-# 27, batch 26, scatter_mitsuba 26, scatter 25, pipeline 22, atomic 19 (and 17 s of waiting).
-SLOW_FIRST = ("test_corpus_bake.py", "test_fit.py", "test_unchanged.py", "test_curvature.py", "test_measure.py",
-              "test_quality.py", "test_tradeoff.py", "test_model.py", "test_batch.py", "test_scatter_mitsuba.py",
-              "test_scatter.py", "test_pipeline.py", "test_atomic.py")
+# CPU seconds of the file alone on the 2-core machine, its whole process tree (measured for issue 16):
+# corpus_bake 157 (two bakes at a time, 84 s wall), fit 73, unchanged 66, portable 46, atomic 36 (and
+# its waits: 43 s wall), tradeoff 38, unwrap 29, curvature 31, batch 32, cache 31, properties 29,
+# pipeline 29, scatter 27, quality 22, codes 24, scatter_mitsuba 24, bake 23, interop 21, simplify 20.
+SLOW_FIRST = ("test_corpus_bake.py", "test_fit.py", "test_unchanged.py", "test_portable.py", "test_atomic.py",
+              "test_tradeoff.py", "test_unwrap.py", "test_curvature.py", "test_batch.py", "test_cache.py",
+              "test_properties.py", "test_pipeline.py", "test_scatter.py", "test_quality.py", "test_codes.py",
+              "test_scatter_mitsuba.py", "test_bake.py", "test_interop.py", "test_simplify.py")
 
 
 def pytest_configure(config):
