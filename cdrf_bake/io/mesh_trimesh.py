@@ -1,10 +1,13 @@
 """OBJ, PLY, STL and OFF through trimesh, and the scene flattening the glTF reader shares.
 
-A trimesh Scene is flattened into one RawMesh: every mesh instance with its world transform (a
-mirroring transform flips the winding), point clouds and curves skipped with a warning, corner
-UVs where trimesh found them, and the material covering the most faces
-(:mod:`~cdrf_bake.io.mesh_material`; an OBJ's ``.mtl`` and its ``map_Kd`` are read).  The file's own vertex and polygon counts are read from its text
-or header where that is cheap.  Lengths stay in file units (these formats carry none).
+A trimesh Scene is flattened into one RawMesh: every mesh instance (a part) with its world
+transform (a mirroring transform flips the winding), point clouds and curves skipped with a
+warning, corner UVs where trimesh found them (on some parts only: kept for those parts' materials),
+the file's own normals per corner, each part's material (:mod:`~cdrf_bake.io.mesh_material`; an
+OBJ's ``.mtl`` and its ``map_Kd`` are read) and the scene graph of the parts (node names, local
+transforms; glTF names from its JSON), each face labelled with its part.  The file's own vertex and
+polygon counts are read from its text or header where that is cheap.  Lengths stay in file units
+(these formats carry none).
 """
 
 from __future__ import annotations
@@ -157,7 +160,6 @@ def _sampled(material, has_uv: bool, untextured: list):
         return material
     untextured.append(material.name)
     return replace(material, base_color_image=None, base_color_mime="")
-
 
 
 def _scene_graph(scene, part_nodes: list, gltf_nodes: list | None, gltf_meshes: list | None = None) -> SceneGraph | None:
