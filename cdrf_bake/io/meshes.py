@@ -26,8 +26,12 @@ a material.
 The input's UVs are the Mesh's ``corner_uv`` and, the same array, its
 ``material_uv`` (the set its material's textures use, which every stage keeps);
 the input's material (the one covering the most faces, cdrf_bake.io.mesh_material)
-is ``LoadInfo.source_material``.  A material whose texture has no UVs to be
-sampled with keeps its factors only (with a warning).
+is ``LoadInfo.source_material``, each part's own ``LoadInfo.part_materials``.  A
+material whose texture has no UVs to be sampled with keeps its factors only (with
+a warning).  The input's own normals are the Mesh's ``corner_normals``; its scene
+graph (node names and local transforms, cdrf_bake.io.asset.SceneGraph, with the
+unit and ``scale`` as its metres_per_unit) is ``LoadInfo.scene`` and each face's
+part ``LoadResult.face_part``: the mesh itself is always one world-space mesh.
 """
 
 from __future__ import annotations
