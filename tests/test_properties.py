@@ -107,10 +107,19 @@ meshes = st.fixed_dictionaries({
 })
 
 
-def write_obj(path, v: np.ndarray, f: np.ndarray) -> None:
-    """Full float64 precision: at an offset of 1e6 m a 1e-6 m mesh still resolves."""
-    path.write_text("".join(f"v {x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in v)
-                    + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f))
+def write_obj(path, v: np.ndarray, f: np.ndarray, hard_normals: bool = False) -> None:
+    """Full float64 precision: at an offset of 1e6 m a 1e-6 m mesh still resolves.  hard_normals:
+    each face gets its own ``vn`` (its geometric normal, zero where it is degenerate): every edge hard."""
+    text = "".join(f"v {x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in v)
+    if not hard_normals:
+        path.write_text(text + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f))
+        return
+    tri = v[f]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    text += "".join(f"vn {x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in n)
+    path.write_text(text + "".join(f"f {a + 1}//{i + 1} {b + 1}//{i + 1} {c + 1}//{i + 1}\n"
+                                   for i, (a, b, c) in enumerate(f)))
 
 
 # --- checks ----------------------------------------------------------------------
@@ -172,6 +181,9 @@ def run_stages(path, plan) -> str:
         assert baked.coverage.any(), "no texel covered"
         finite("baked texels", baked.image[baked.coverage])
         finite("asset geometry", geo["positions"], geo["normals"], geo["uv"], geo["curvature"])
+        length = np.linalg.norm(geo["normals"], axis=1)
+        assert np.abs(length - 1).max() < 1e-6, f"asset normals not unit: {length.min()}..{length.max()}"
+        assert geo["faces"].max() < len(geo["positions"]) and len(geo["uv"]) == len(geo["positions"])
 
         stage = "lut"
         lut, lut_stats = st.lut(plan)
@@ -198,7 +210,7 @@ def test_every_stage_is_valid_or_an_input_error(tmp_path_factory, case):
     v, f = with_defects(*base_mesh(case["base"], case["n"]), case["defects"], case["seed"])
     size = float(np.linalg.norm(np.ptp(base_mesh(case["base"], case["n"])[0], axis=0))) * case["scale"]
     path = tmp_path_factory.mktemp("mesh") / "mesh.obj"
-    write_obj(path, v * case["scale"] + case["offset"], f)
+    write_obj(path, v * case["scale"] + case["offset"], f, hard_normals=case["seed"] % 2 == 1)
     sigma0 = ",".join(f"{share * size:.6g}m" for share in SIGMA0_SHARE)
     plan = resolve(BakeConfig(sigma0=sigma0, quality="draft", target_faces=200, texture_size=32,
                               lut_size="32x16", preview=False, formats="glb"))
