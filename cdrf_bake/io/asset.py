@@ -193,21 +193,24 @@ def node_meshes(asset: ExportAsset) -> dict[int, list[ExportAsset]]:
         return out
     owner = scene.part_nodes()
     parts = np.asarray(asset.face_part, np.int64)
+    by_part = np.argsort(parts, kind="stable")  # each part's faces in file order, one sort for all
+    bounds = np.searchsorted(parts[by_part], np.arange(len(owner) + 1))
     for part in sorted(owner):
-        faces = np.asarray(asset.faces)[parts == part]
+        faces = np.asarray(asset.faces)[by_part[bounds[part]:bounds[part + 1]]]
         if len(faces) == 0:
             continue
-        used, first = np.unique(faces.reshape(-1), return_index=True)
-        keep = used[np.argsort(first, kind="stable")]
-        remap = np.empty(len(asset.positions), np.int64)
-        remap[keep] = np.arange(len(keep))
+        used, first, inverse = np.unique(faces.reshape(-1), return_index=True, return_inverse=True)
+        order = np.argsort(first, kind="stable")  # vertices in first-use order: stable output
+        keep = used[order]
+        rank = np.empty(len(order), np.int64)
+        rank[order] = np.arange(len(order))
         node = owner[part]
         world = scene.world(node)
         a = world[:3, :3]
         local = np.linalg.solve(a, (np.asarray(asset.positions)[keep] / scene.metres_per_unit - world[:3, 3]).T).T
         normals = np.asarray(asset.normals)[keep] @ a
         normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
-        local_faces = remap[faces]
+        local_faces = rank[inverse.reshape(-1)].reshape(-1, 3)
         if np.linalg.det(a) < 0:
             local_faces = local_faces[:, [0, 2, 1]]
         material = asset.part_materials[part] if asset.part_materials else asset.source_material

@@ -188,6 +188,9 @@ def _scene_graph(scene, part_nodes: list, gltf_nodes: list | None, gltf_meshes: 
         order.append(node)
     for node in carriers:
         visit(node)
+    carried: dict = {}
+    for i, c in enumerate(carriers):
+        carried.setdefault(c, []).append(i)
     nodes = []
     for node in order:
         parent, data = edges[node]
@@ -199,7 +202,7 @@ def _scene_graph(scene, part_nodes: list, gltf_nodes: list | None, gltf_meshes: 
             mesh = str(_mesh_name(gltf_meshes, gltf.get("mesh")))
         matrix = np.asarray(data.get("matrix", np.eye(4)), np.float64).reshape(4, 4)
         nodes.append(SceneNode(name, index.get(parent, -1), tuple(float(x) for x in matrix.reshape(-1)),
-                               tuple(i for i, c in enumerate(carriers) if c == node), mesh))
+                               tuple(carried.get(node, ())), mesh))
     return SceneGraph(tuple(nodes))
 
 

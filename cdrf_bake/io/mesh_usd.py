@@ -105,9 +105,11 @@ def _sampled(material, has_uv: bool):
 
 
 def _add_prim(graph: dict, prim, time_code) -> dict:
-    """``graph`` ({path: [name, parent path, world (4, 4), parts]}, insertion = parents first) with
-    the mesh prim ``prim`` as the next part and its ancestors; worlds are column-vector, stage units."""
-    part = sum(len(g[3]) for g in graph.values())
+    """``graph`` ({path: [name, parent path, world (4, 4), parts]}, insertion = parents first; its
+    "" entry counts the parts) with the mesh prim ``prim`` as the next part and its ancestors;
+    worlds are column-vector, stage units."""
+    part = graph.setdefault("", [0])[0]
+    graph[""][0] += 1
     chain = []
     p = prim
     while p and not p.IsPseudoRoot() and str(p.GetPath()) not in graph:
@@ -128,14 +130,15 @@ def _add_prim(graph: dict, prim, time_code) -> dict:
 
 def _scene_graph(graph: dict) -> SceneGraph | None:
     """The SceneGraph of the prims in ``graph`` (see _add_prim): local = parent world^-1 x world."""
-    if not graph:
+    paths = [p for p in graph if p]  # "" counts the parts
+    if not paths:
         return None
-    paths = list(graph)
+    index = {p: i for i, p in enumerate(paths)}
     nodes = []
     for path in paths:
         name, parent, world, parts = graph[path]
         local = world if parent is None else np.linalg.solve(graph[parent][2], world)
-        nodes.append(SceneNode(name, -1 if parent is None else paths.index(parent),
+        nodes.append(SceneNode(name, -1 if parent is None else index[parent],
                                tuple(float(x) for x in local.reshape(-1)), tuple(parts),
                                name if parts else ""))
     return SceneGraph(tuple(nodes))
