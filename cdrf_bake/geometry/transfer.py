@@ -436,6 +436,11 @@ def corner_source(source: Mesh, values: np.ndarray) -> tuple[Mesh, np.ndarray]:
                        source.corner_normals.reshape(-1, 3)]
 
 
+def _front(n: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Rows of ``n`` turned round where they face away from ``reference``'s (the low poly's normals)."""
+    return n * np.where((n * reference).sum(1) < 0, -1.0, 1.0)[:, None]
+
+
 def _unit_or(n: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     """Rows of ``n`` made unit; where one is (near) zero -- opposite normals across a thin part
     cancelled -- the ``fallback`` row."""
@@ -462,8 +467,7 @@ def _input_normals(positions, faces, low_normals, source: Mesh, values, cage, tr
     k, s = len(positions), values.shape[1]
     if not _split_normals(source):  # smooth everywhere: one lookup per vertex, as the fitted normals
         looked = transfer_to_points(positions, low_normals, soup, corner_values, cage=cage, transfer=transfer)
-        vertex_n = _unit_or(looked[:, s:], low_normals)
-        vertex_n *= np.where((vertex_n * low_normals).sum(1) < 0, -1.0, 1.0)[:, None]
+        vertex_n = _front(_unit_or(looked[:, s:], low_normals), low_normals)
         return looked[:, :s], vertex_n, faces, np.zeros(0, np.int64)
     tri = positions[faces]                                           # (m, 3, 3)
     face_n = np.repeat(_unit_or(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), low_normals[faces[:, 0]]),
@@ -472,8 +476,7 @@ def _input_normals(positions, faces, low_normals, source: Mesh, values, cage, tr
     looked = transfer_to_points(np.vstack([positions, nudged.reshape(-1, 3)]),
                                 np.vstack([low_normals, face_n]), soup, corner_values,
                                 cage=cage, transfer=transfer)
-    vertex_n = _unit_or(looked[:k, s:], low_normals)
-    vertex_n *= np.where((vertex_n * low_normals).sum(1) < 0, -1.0, 1.0)[:, None]
+    vertex_n = _front(_unit_or(looked[:k, s:], low_normals), low_normals)
     corner_n = _unit_or(looked[k:, s:], face_n)
     flat = faces.reshape(-1).copy()
     cos_split = np.cos(np.radians(NORMAL_SPLIT_DEG))

@@ -41,6 +41,12 @@ class SourceMaterial:
     base_color_image: bytes | None = None
     base_color_mime: str = ""
 
+    def sampled(self, has_uv: bool) -> "SourceMaterial":
+        """The material as a mesh can show it: without UVs to sample its image with, its factors only."""
+        if has_uv or self.base_color_image is None:
+            return self
+        return replace(self, base_color_image=None, base_color_mime="")
+
 
 @dataclass(frozen=True)
 class SceneNode:

@@ -13,7 +13,6 @@ polygon counts are read from its text or header where that is cheap.  Lengths st
 from __future__ import annotations
 
 import re
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -159,7 +158,7 @@ def _sampled(material, has_uv: bool, untextured: list):
     if material is None or has_uv or material.base_color_image is None:
         return material
     untextured.append(material.name)
-    return replace(material, base_color_image=None, base_color_mime="")
+    return material.sampled(False)
 
 
 def _scene_graph(scene, part_nodes: list, gltf_nodes: list | None, gltf_meshes: list | None = None) -> SceneGraph | None:

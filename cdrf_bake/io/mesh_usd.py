@@ -89,19 +89,10 @@ def _read_usd_here(path: Path, allow: tuple = ()) -> RawMesh:
         file_vertices=sum(len(p[0]) for p in parts), file_faces=sum(p[3] for p in parts),
         polygons_triangulated=sum(p[4] for p in parts), primitives=len(parts), nodes=nodes,
         up_axis=up_axis, warnings=warns + looks, material=material, scene=_scene_graph(graph),
-        part_materials=tuple(_sampled(m, p[2] is not None) for m, p in zip(own, parts)),
+        part_materials=tuple(None if m is None else m.sampled(p[2] is not None) for m, p in zip(own, parts)),
         material_uv=partial_uvs([p[2] for p in parts], [p[1] for p in parts]),
         face_part=np.concatenate([np.full(len(p[1]), i, np.int64) for i, p in enumerate(parts)]),
         corner_normals=merge_normals([p[5] for p in parts], [p[1] for p in parts]))
-
-
-def _sampled(material, has_uv: bool):
-    """A prim's material; without UVs its texture has nothing to be sampled with (factors only)."""
-    from dataclasses import replace
-
-    if material is None or has_uv or material.base_color_image is None:
-        return material
-    return replace(material, base_color_image=None, base_color_mime="")
 
 
 def _add_prim(graph: dict, prim, time_code) -> dict:
@@ -115,9 +106,9 @@ def _add_prim(graph: dict, prim, time_code) -> dict:
     while p and not p.IsPseudoRoot() and str(p.GetPath()) not in graph:
         chain.append(p)
         p = p.GetParent()
-    for q in reversed(chain):  # parents first
-        from pxr import UsdGeom
+    from pxr import UsdGeom
 
+    for q in reversed(chain):  # parents first
         xf = UsdGeom.Xformable(q)
         world = np.array(xf.ComputeLocalToWorldTransform(time_code), np.float64).T if xf else None
         parent = str(q.GetParent().GetPath()) if not q.GetParent().IsPseudoRoot() else None

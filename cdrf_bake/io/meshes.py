@@ -366,7 +366,7 @@ def _kept_material(path: Path, material: SourceMaterial | None, mesh: Mesh, warn
         return material
     warns.append(warning("W106", f"{path.name}: material {material.name!r} has a base colour texture but "
                          "the mesh has no UVs (on every part) to sample it with: only its factors are kept"))
-    return replace(material, base_color_image=None, base_color_mime="")
+    return material.sampled(False)
 
 
 def _unit_warnings(extent_m: float, units: str) -> list[str]:

@@ -455,9 +455,7 @@ def build_asset(input_path: Path, plan: Plan, layout: Layout, geo: dict, lut, in
     from cdrf_bake.model.materials import fallback_color
 
     def sampled(m):  # a texture is kept only where the low poly still has the UVs it is sampled with
-        if m is not None and m.base_color_image is not None and geo.get("material_uv", "none") == "none":
-            return replace(m, base_color_image=None, base_color_mime="")
-        return m
+        return None if m is None else m.sampled(geo.get("material_uv", "none") != "none")
     source = sampled(info.source_material)
     scene = info.scene if "face_part" in geo else None
     color = tuple(float(c) for c in source.base_color[:3]) if source is not None else fallback_color(plan.material)
