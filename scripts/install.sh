@@ -2,11 +2,13 @@
 # Install cdrf-bake into .venv, a virtual environment in the checkout (never the system Python).
 #
 #   bash scripts/install.sh          what the main job needs: the package and its runtime
-#                                    dependencies, and Mesa's EGL + llvmpipe for the headless render
+#                                    dependencies, Mesa's EGL + llvmpipe for the headless render, and
+#                                    for `cdrf-bake view` Chromium and three.js (scripts/vendor_three.py)
 #   bash scripts/install.sh --test   also what the tests use: the test extras (.[test]), glslang-tools,
 #                                    spirv-cross, node/npm; pinned in the git-ignored .tools/: the Khronos
-#                                    glTF-Validator, glTF-Transform's CLI and gltfpack; and Blender as a
-#                                    module (bpy, pinned) in its own venv .tools/blender (Python 3.11)
+#                                    glTF-Validator, glTF-Transform's CLI, gltfpack and playwright-core;
+#                                    and Blender as a module (bpy, pinned) in its own venv .tools/blender
+#                                    (Python 3.11)
 #
 # Debian/Ubuntu system packages are installed with apt only when missing (needs root or sudo);
 # python3-venv too, when `python3 -m venv` cannot make an environment. Run it again at any time:
@@ -32,6 +34,8 @@ python3 -c 'import ensurepip, venv' 2>/dev/null || need+=(python3-venv)
 grep -q 'libEGL_mesa.so' <<<"$libs" || need+=(libegl-mesa0)
 grep -q 'libEGL.so.1' <<<"$libs" || need+=(libegl1)
 [ -e /usr/lib/x86_64-linux-gnu/dri/swrast_dri.so ] || [ -e /usr/lib/aarch64-linux-gnu/dri/swrast_dri.so ] || need+=(libgl1-mesa-dri)
+# Chromium, for `cdrf-bake view --screenshot` (headless, WebGL2 through ANGLE's SwiftShader)
+command -v chromium >/dev/null || need+=(chromium)
 if [ "$tests" = 1 ]; then
   command -v glslangValidator >/dev/null || need+=(glslang-tools)
   command -v spirv-cross >/dev/null || need+=(spirv-cross)
@@ -80,8 +84,9 @@ if [ "$tests" = 1 ]; then
   fi
   # npm packages, pinned, into the git-ignored .tools/: the Khronos glTF-Validator for the export tests
   # (scripts/validate_gltf.mjs looks there), glTF-Transform's CLI and gltfpack for the interop tests
-  # (scripts/interop.py looks in .tools/node_modules/.bin); skipped when those versions are there
-  NPM_TOOLS=(gltf-validator@2.0.0-dev.3.10 @gltf-transform/cli@4.5.1 gltfpack@1.3.0)
+  # (scripts/interop.py looks in .tools/node_modules/.bin), and playwright-core to drive Chromium in the
+  # web viewer's tests (scripts/browser_page.mjs)
+  NPM_TOOLS=(gltf-validator@2.0.0-dev.3.10 @gltf-transform/cli@4.5.1 gltfpack@1.3.0 playwright-core@1.66.1)
   missing=()
   for pkg in "${NPM_TOOLS[@]}"; do
     have=$(node -p "require('./.tools/node_modules/${pkg%@*}/package.json').version" 2>/dev/null || true)
@@ -95,6 +100,10 @@ if [ "$tests" = 1 ]; then
 else
   spec="."
 fi
+
+# three.js r187 (pinned, integrity-checked) into the git-ignored package data cdrf_bake/web/vendor/three,
+# which `cdrf-bake view` serves: the viewer works offline
+.venv/bin/python scripts/vendor_three.py
 
 # editable: the checkout is the package, so a `git pull` needs no reinstall; the libraries at the versions
 # scripts/constraints.txt pins (the bytes of the outputs depend on them)
