@@ -1,0 +1,312 @@
+// cdrf.js: a cdrf-bake asset, loaded by three.js's GLTFLoader, shaded with the CDRF.
+//
+// Kubo, Dobashi and Morishima 2010: the diffuse term of every direct light is
+// f(n.l, sigma) = integral max(cos t, 0) N(n.l angle - t; sigma) dt, sigma = sigma0 |curvature|,
+// per colour channel, in place of max(n.l, 0).  The material's other inputs (base colour, its
+// texture, metalness, roughness, normal map, emissive, the specular lobe, ambient and environment
+// light) are three's own: the module patches MeshStandardMaterial / MeshPhysicalMaterial through
+// onBeforeCompile, so any three.js light (directional, point, spot) works.
+//
+//   import { applyCdrf } from './cdrf.js';
+//   const gltf = await new GLTFLoader().loadAsync('spot/spot.glb');
+//   const cdrf = await applyCdrf(gltf);               // reads extras.cdrf, finds the curvature texture
+//   scene.add(gltf.scene);
+//   cdrf.setSigma0([0.04, 0.025, 0.015]);             // metres, per channel, live
+//   cdrf.setEnabled(false);                            // Lambert, for comparison
+//
+// Everything comes from the asset's own metadata (docs/asset-schema.md, schema cdrf-bake/2):
+// * the curvature texture is found by slot (KHR_materials_diffuse_transmission, then
+//   KHR_materials_volume, then extras.cdrf.curvature_texture), with the slot's UV set and
+//   KHR_texture_transform, as tools after the bake leave it;
+// * the 16-bit curvature PNG is decoded here at full precision (png16.js; a browser's own decoder
+//   keeps 8 bits), turned into 1/m with extras.cdrf.png_decode and uploaded as a float texture
+//   (32-bit where the GPU filters it linearly, else 16-bit half floats); if the image is not a
+//   16-bit PNG any more (re-encoded by a tool), three's 8-bit texture is decoded in the shader;
+// * each shading channel reads the scale extras.cdrf.channel_scale names;
+// * the LUT (extras.cdrf.textures.lut, an EXR sidecar beside the asset) is loaded with three's
+//   EXRLoader and its rows put back in file order (EXRLoader returns them bottom-up); without it
+//   (options.lut = null, or the file is not there) the texture-free cdrf_analytic is used.
+// The GLSL is cdrf-bake's own snippet (cdrf_snippet.js, generated from the same templates as
+// `cdrf-bake shader`; its table ranges are uniforms set from the LUT's metadata).
+
+import {
+  ClampToEdgeWrapping, DataTexture, DataUtils, FloatType, HalfFloatType, LinearFilter, Matrix3,
+  NoColorSpace, RGBAFormat, ShaderChunk, Vector3,
+} from 'three';
+import { EXRLoader } from 'three/addons/loaders/EXRLoader.js';
+import { decodePng } from './png16.js';
+import { CDRF_GLSL, CDRF_GLSL_CIRCLE } from './cdrf_snippet.js';
+
+export const SCHEMA = 'cdrf-bake/2';
+const DIFFUSE_LINE = 'reflectedLight.directDiffuse += irradiance * diffuseBRDF * ( 1.0 - F );';
+const UV_ATTRIBUTES = ['uv', 'uv1', 'uv2', 'uv3'];  // GLTFLoader's names for TEXCOORD_0..3
+
+/**
+ * Turn every material of `gltf` that carries extras.cdrf into a CDRF material, in place.
+ * options.lut: URL of the LUT EXR, a THREE.DataTexture holding it, or null for the analytic
+ *   shader; default: the asset's own textures.lut beside it (analytic when that cannot be read).
+ * options.renderer: the WebGLRenderer, to choose 32-bit float curvature where it filters linearly.
+ * Returns a controller: { params, materials, uniforms, defines, info, setSigma0, sigma0, setEnabled,
+ *   dispose }; patchMaterial(m, controller.uniforms, controller.defines) makes another material share it.
+ */
+export async function applyCdrf(gltf, options = {}) {
+  const parser = gltf.parser;
+  const json = parser.json;
+  const targets = cdrfMaterials(gltf);
+  if (!targets.length) throw new Error(`no material carries extras.cdrf (${SCHEMA}): not a cdrf-bake asset`);
+  const params = targets[0].material.userData.cdrf;
+  if (params.schema !== SCHEMA) throw new Error(`extras.cdrf.schema is ${params.schema}, this module reads ${SCHEMA}`);
+  const slot = curvatureSlot(json, targets[0].index, params);
+  const curvature = await curvatureTexture(parser, json, slot, params, options.renderer);
+  const lut = await loadLut(options, params, parser);
+  const uniforms = sharedUniforms(params, slot, curvature, lut);
+  const defines = { CDRF: '', CDRF_UV: UV_ATTRIBUTES[slot.texCoord] || 'uv' };
+  if (lut.texture) defines.CDRF_LUT = '';
+  if (lut.meta.domain === 'circle') defines.CDRF_CIRCLE = '';  // cdrf_analytic's domain
+  const materials = [];
+  for (const { material } of targets) {
+    patchMaterial(material, uniforms, defines);
+    materials.push(material);
+  }
+  return {
+    params, materials, uniforms, defines,
+    info: { curvature: curvature.kind, lut: lut.kind, texCoord: slot.texCoord, slot: slot.name },
+    setSigma0(s) { uniforms.cdrfSigma0.value.fromArray(s); },
+    get sigma0() { return uniforms.cdrfSigma0.value.toArray(); },
+    setEnabled(on) { uniforms.cdrfOn.value = on ? 1 : 0; },
+    dispose() { curvature.texture.dispose(); if (lut.owned) lut.texture.dispose(); },
+  };
+}
+
+/** Patch one MeshStandardMaterial / MeshPhysicalMaterial so its direct diffuse term is the CDRF. */
+export function patchMaterial(material, uniforms, defines) {
+  if (!material.isMeshStandardMaterial) throw new Error(`${material.type} is not a MeshStandardMaterial`);
+  // the asset's 0.1 % transmission and volume only carry the curvature texture for other tools
+  if (material.isMeshPhysicalMaterial) { material.transmission = 0; material.thickness = 0; }
+  const key = Object.keys(defines).sort().map((k) => `${k}=${defines[k]}`).join(';');
+  material.onBeforeCompile = (shader) => {
+    Object.assign(shader.uniforms, uniforms);
+    shader.defines = { ...(shader.defines || {}), ...defines };
+    shader.vertexShader = shader.vertexShader
+      .replace('#include <uv_pars_vertex>', `#include <uv_pars_vertex>\n${VERTEX_PARS}`)
+      .replace('#include <uv_vertex>', '#include <uv_vertex>\n\tvCdrfUv = ( cdrfUvTransform * vec3( CDRF_UV, 1.0 ) ).xy;');
+    const lights = ShaderChunk.lights_physical_pars_fragment;
+    if (!lights.includes(DIFFUSE_LINE)) throw new Error('this three.js version has another lights_physical_pars_fragment');
+    shader.fragmentShader = shader.fragmentShader
+      .replace('#include <common>', `#include <common>\n${'CDRF_CIRCLE' in defines ? CDRF_GLSL_CIRCLE : CDRF_GLSL}\n${FRAGMENT_PARS}`)
+      .replace('#include <lights_physical_pars_fragment>', lights.replace(DIFFUSE_LINE, DIFFUSE_CDRF))
+      .replace('#include <lights_fragment_begin>', `${SIGMA_FRAGMENT}\n#include <lights_fragment_begin>`);
+  };
+  material.customProgramCacheKey = () => `cdrf:${key}`;
+  material.needsUpdate = true;
+}
+
+const VERTEX_PARS = /* glsl */`
+#if defined( CDRF ) && !defined( USE_UV1 )
+attribute vec2 uv1;
+#endif
+#if defined( CDRF ) && !defined( USE_UV2 )
+attribute vec2 uv2;
+#endif
+#if defined( CDRF ) && !defined( USE_UV3 )
+attribute vec2 uv3;
+#endif
+uniform mat3 cdrfUvTransform;
+varying vec2 vCdrfUv;`;
+
+const FRAGMENT_PARS = /* glsl */`
+uniform sampler2D cdrfCurvature;   // R, G, B: curvature at scales 0, 1, 2 (decoded: 1/m)
+uniform vec3 cdrfDecodeScale;      // texel -> 1/m: offset + scale * texel (1, 0 for a decoded texture)
+uniform vec3 cdrfDecodeOffset;
+uniform vec3 cdrfChannelScale;     // the scale index each shading channel R, G, B reads
+uniform vec3 cdrfSigma0;           // metres, per channel
+uniform float cdrfOn;              // 1: CDRF, 0: Lambert
+#ifdef CDRF_LUT
+uniform sampler2D cdrfLut;
+#endif
+varying vec2 vCdrfUv;
+vec3 cdrfSigma;                    // per channel, radians: set before the lights
+vec3 cdrfDiffuse( float n_dot_l ) {
+	if ( cdrfOn < 0.5 ) return vec3( saturate( n_dot_l ) );
+#ifdef CDRF_LUT
+	return cdrf_eval_rgb( cdrfLut, n_dot_l, cdrfSigma );
+#else
+	return vec3( cdrf_analytic( n_dot_l, cdrfSigma.x ), cdrf_analytic( n_dot_l, cdrfSigma.y ),
+	             cdrf_analytic( n_dot_l, cdrfSigma.z ) );
+#endif
+}`;
+
+const SIGMA_FRAGMENT = /* glsl */`
+	{
+		vec3 cdrfByScale = cdrf_png_curvature( texture2D( cdrfCurvature, vCdrfUv ), cdrfDecodeScale, cdrfDecodeOffset );
+		cdrfSigma = cdrf_sigma( cdrfSigma0, cdrf_channel_curvature( cdrfByScale, cdrfChannelScale ) );
+	}`;
+
+// n.l unclamped in, f per channel out: the CDRF replaces max(n.l, 0) of the diffuse term only
+const DIFFUSE_CDRF = /* glsl */`reflectedLight.directDiffuse += cdrfDiffuse( dot( geometryNormal, directLight.direction ) ) * directLight.color * diffuseBRDF * ( 1.0 - F );`;
+
+/** [{material, index}] of the meshes' materials with extras.cdrf (index: the glTF material). */
+function cdrfMaterials(gltf) {
+  const seen = new Map();
+  gltf.scene.traverse((o) => {
+    if (!o.isMesh) return;
+    for (const m of Array.isArray(o.material) ? o.material : [o.material]) {
+      if (m && m.userData && m.userData.cdrf && !seen.has(m)) {
+        const assoc = gltf.parser.associations.get(m);
+        seen.set(m, { material: m, index: assoc && assoc.materials !== undefined ? assoc.materials : null });
+      }
+    }
+  });
+  return [...seen.values()];
+}
+
+/** The curvature texture's slot: { name, texture (glTF index), texCoord, transform (Matrix3) }. */
+export function curvatureSlot(json, materialIndex, params) {
+  const defs = json.materials || [];
+  const def = defs[materialIndex] || defs.find((m) => m.extras && m.extras.cdrf) || {};
+  const ext = def.extensions || {};
+  const diffuse = ext.KHR_materials_diffuse_transmission && ext.KHR_materials_diffuse_transmission.diffuseTransmissionTexture;
+  const volume = ext.KHR_materials_volume && ext.KHR_materials_volume.thicknessTexture;
+  let info, name;
+  if (diffuse) { info = diffuse; name = 'diffuseTransmissionTexture'; }
+  else if (volume) { info = volume; name = 'thicknessTexture'; }
+  else if (Number.isInteger(params.curvature_texture)) { info = { index: params.curvature_texture }; name = 'extras'; }
+  else throw new Error('the asset has no curvature texture (no PNG was embedded)');
+  // Blender 5 writes thicknessTexture without its texCoord: the parameters' own then (asset-schema.md)
+  let texCoord = info.texCoord !== undefined ? info.texCoord : 0;
+  if (name !== 'diffuseTransmissionTexture' && info.texCoord === undefined) texCoord = params.curvature_texcoord || 0;
+  const tt = info.extensions && info.extensions.KHR_texture_transform;
+  const transform = new Matrix3();
+  if (tt) {
+    if (tt.texCoord !== undefined) texCoord = tt.texCoord;
+    const [ox, oy] = tt.offset || [0, 0], [sx, sy] = tt.scale || [1, 1], r = tt.rotation || 0;
+    const c = Math.cos(r), s = Math.sin(r);
+    // KHR_texture_transform: T * R * S, R = [[c, s], [-s, c]] (row-major)
+    transform.set(c * sx, s * sy, ox, -s * sx, c * sy, oy, 0, 0, 1);
+  }
+  if (texCoord > 3) throw new Error(`curvature texCoord ${texCoord} is beyond TEXCOORD_3`);
+  return { name, texture: info.index, texCoord, transform };
+}
+
+/** { texture, kind, scale, offset }: the curvature as a float texture in 1/m, or three's 8-bit one. */
+async function curvatureTexture(parser, json, slot, params, renderer) {
+  const bytes = await imageBytes(parser, json, slot.texture);
+  const png = bytes ? await decodePng(bytes).catch(() => null) : null;
+  const decode = params.png_decode || [];
+  if (!png || png.depth !== 16 || png.channels !== 4) {
+    // not our 16-bit PNG any more: three's decoded image, 8 bits per channel
+    const texture = await parser.getDependency('texture', slot.texture);
+    texture.colorSpace = NoColorSpace;
+    const scale = [0, 1, 2].map((c) => (decode[c] ? decode[c][0] : 0));
+    const offset = [0, 1, 2].map((c) => (decode[c] ? decode[c][1] : 0));
+    return { texture, kind: '8-bit (the image is not the 16-bit PNG)', scale, offset };
+  }
+  const n = png.width * png.height;
+  const values = new Float32Array(4 * n);
+  const s = [0, 1, 2].map((c) => (decode[c] ? decode[c][0] / 65535 : 0));
+  const o = [0, 1, 2].map((c) => (decode[c] ? decode[c][1] : 0));
+  for (let i = 0; i < n; i++) {
+    for (let c = 0; c < 3; c++) values[4 * i + c] = o[c] + s[c] * png.data[4 * i + c];
+    values[4 * i + 3] = png.data[4 * i + 3] / 65535;
+  }
+  const floatLinear = !renderer || renderer.extensions.has('OES_texture_float_linear');
+  const texture = floatLinear
+    ? new DataTexture(values, png.width, png.height, RGBAFormat, FloatType)
+    : new DataTexture(halves(values), png.width, png.height, RGBAFormat, HalfFloatType);
+  // row 0 is the image's first scanline = glTF v = 0: uploaded as is (flipY false), sampled at the glTF UV
+  texture.flipY = false;
+  texture.magFilter = texture.minFilter = LinearFilter;
+  texture.generateMipmaps = false;
+  texture.wrapS = texture.wrapT = ClampToEdgeWrapping;
+  texture.colorSpace = NoColorSpace;
+  texture.needsUpdate = true;
+  return { texture, kind: floatLinear ? '16-bit PNG as 32-bit float' : '16-bit PNG as half float',
+           scale: [1, 1, 1], offset: [0, 0, 0] };
+}
+
+function halves(values) {
+  const out = new Uint16Array(values.length);
+  for (let i = 0; i < values.length; i++) out[i] = DataUtils.toHalfFloat(values[i]);
+  return out;
+}
+
+/** The raw bytes of glTF texture `index`'s image (bufferView or URI), or null. */
+async function imageBytes(parser, json, index) {
+  const tex = (json.textures || [])[index];
+  if (!tex || tex.source === undefined) return null;
+  const image = json.images[tex.source];
+  if (image.bufferView !== undefined) return new Uint8Array(await parser.getDependency('bufferView', image.bufferView));
+  if (image.uri) {
+    const url = resolve(image.uri, parser);
+    const r = await fetch(url);
+    return r.ok ? new Uint8Array(await r.arrayBuffer()) : null;
+  }
+  return null;
+}
+
+/** A URI of the asset (relative to the glTF file, as GLTFLoader resolves it) as a URL. */
+function resolve(uri, parser) {
+  const page = typeof document !== 'undefined' ? document.baseURI : undefined;
+  return new URL(uri, new URL(parser.options.path || './', page));
+}
+
+/** { texture, kind, owned, meta }: the generic LUT, or { texture: null } for the analytic shader. */
+async function loadLut(options, params, parser) {
+  const meta = params.lut || {};
+  let source = options.lut;
+  if (source === undefined) {
+    const name = params.textures && params.textures.lut;
+    source = name ? resolve(name, parser).href : null;
+  }
+  if (source === null || meta.v_axis !== 'sigma') return { texture: null, kind: 'analytic', meta };
+  let texture = source, owned = false;
+  if (typeof source === 'string') {
+    try {
+      texture = await new EXRLoader().loadAsync(source);
+      owned = true;
+    } catch (e) {
+      if (options.lut !== undefined) throw e;  // asked for by name: its failure is the caller's to see
+      return { texture: null, kind: 'analytic (no LUT beside the asset)', meta };
+    }
+    flipRows(texture);
+  }
+  texture.magFilter = texture.minFilter = LinearFilter;
+  texture.generateMipmaps = false;
+  texture.wrapS = texture.wrapT = ClampToEdgeWrapping;
+  texture.colorSpace = NoColorSpace;
+  texture.needsUpdate = true;
+  return { texture, kind: `LUT ${texture.image.width}x${texture.image.height}`, owned, meta };
+}
+
+/** EXRLoader returns an EXR's rows bottom-up: put row 0 (the file's first scanline) first again. */
+function flipRows(texture) {
+  const { data, height } = texture.image;
+  const row = data.length / height;
+  const tmp = data.slice(0, row);
+  for (let top = 0, bottom = height - 1; top < bottom; top++, bottom--) {
+    tmp.set(data.subarray(top * row, (top + 1) * row));
+    data.copyWithin(top * row, bottom * row, (bottom + 1) * row);
+    data.set(tmp, bottom * row);
+  }
+}
+
+function sharedUniforms(params, slot, curvature, lut) {
+  const meta = lut.meta;
+  const size = lut.texture ? [lut.texture.image.width, lut.texture.image.height] : [meta.width || 2, meta.height || 2];
+  return {
+    cdrfCurvature: { value: curvature.texture },
+    cdrfDecodeScale: { value: new Vector3(...curvature.scale) },
+    cdrfDecodeOffset: { value: new Vector3(...curvature.offset) },
+    cdrfChannelScale: { value: new Vector3(...params.channel_scale) },
+    cdrfSigma0: { value: new Vector3(...params.sigma0_m) },
+    cdrfOn: { value: 1 },
+    cdrfUvTransform: { value: slot.transform },
+    cdrfLut: { value: lut.texture },
+    CDRF_SIGMA_MAX: { value: meta.v_max || 1 },
+    CDRF_LUT_W: { value: size[0] },
+    CDRF_LUT_H: { value: size[1] },
+    CDRF_KAPPA_MAX: { value: 1 },
+    CDRF_PROFILE_W: { value: 2 },
+    CDRF_PROFILE_H: { value: 2 },
+  };
+}
