@@ -10,6 +10,7 @@ import dataclasses
 import fcntl
 import json
 import os
+import sys
 import re
 import textwrap
 from pathlib import Path
@@ -106,6 +107,35 @@ def _e106(tmp):
     return run("bake", tmp / "in" / "tri.gltf", "-o", tmp / "o")
 
 
+def _e107(tmp):
+    return run("view", tmp, "--screenshot", tmp / "a.png")  # a folder without manifest.json
+
+
+def _baked(tmp):
+    p = run("bake", SPOT, "-o", tmp / "o", *SMALL)
+    assert p.returncode == 0, p.stderr
+    return tmp / "o"
+
+
+def _e201(tmp):
+    """A stand-in browser that posts the error a page without WebGL2 would (tests/test_view.py has the real page)."""
+    fake = tmp / "fake-browser"
+    fake.write_text(f"#!{sys.executable}\nimport sys, urllib.request\nurllib.request.urlopen(urllib.request.Request("
+                    "sys.argv[-1] + 'error', data=b'no WebGL2', method='POST'))\n")
+    fake.chmod(0o755)
+    env = {**os.environ, "CDRF_BAKE_CHROMIUM": str(fake)}
+    return _program("view", _baked(tmp), "--screenshot", tmp / "a.png", "--size", "64x64", env=env)
+
+
+def _e302(tmp):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        return run("view", _baked(tmp), "--port", str(s.getsockname()[1]))
+
+
 def _e200(tmp):
     env = _site(tmp, "import sys\nsys.modules['embreex'] = None  # as if not installed\n")
     return _program("bake", SPOT, "-o", tmp / "o", *SMALL, env=env)
@@ -157,7 +187,8 @@ def _e900(tmp):
 
 
 CLI_ERRORS = {"E001": _e001, "E100": _e100, "E101": _e101, "E102": _e102, "E103": _e103, "E104": _e104,
-              "E105": _e105, "E106": _e106, "E200": _e200, "E300": _e300, "E301": _e301, "E501": _e501, "E900": _e900}
+              "E105": _e105, "E106": _e106, "E107": _e107, "E200": _e200, "E201": _e201, "E300": _e300, "E301": _e301,
+              "E302": _e302, "E501": _e501, "E900": _e900}
 
 
 @pytest.mark.parametrize("code", sorted(CLI_ERRORS))

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from cdrf_bake import __version__
-from cdrf_bake.cli import bake, batch, curvature, fit, inspect, lut, materials, preview, shader, simplify, tradeoff
+from cdrf_bake.cli import bake, batch, curvature, fit, inspect, lut, materials, preview, shader, simplify, tradeoff, view
 from cdrf_bake.cli.common import EXIT_INTERNAL, EXIT_USAGE
 from cdrf_bake.cli.common import Parser as _Parser
 from cdrf_bake.core.errors import CdrfError
@@ -32,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="cdrf-bake", description="Curvature-dependent reflectance (Kubo et al. 2010) asset pipeline.")
     p.add_argument("--version", action="version", version=f"cdrf-bake {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for command in (lut, shader, inspect, simplify, curvature, bake, tradeoff, preview, fit, materials, batch):
+    for command in (lut, shader, inspect, simplify, curvature, bake, tradeoff, preview, view, fit, materials, batch):
         command.add_parser(sub)
     return p
 

@@ -20,9 +20,12 @@ ERRORS = {
     "E105": "a config or batch manifest file is invalid: TOML syntax, unknown key, wrong type (exit 2)",
     "E106": "the input refers to a file its geometry needs that is not read: absolute, outside its folder, "
             "or a URI (allow a folder with --allow-refs) (exit 2)",
+    "E107": "not a bake: the folder has no manifest.json naming a glTF asset, or the file is not one (exit 2)",
     "E200": "a tool or library the requested work needs is missing or broken (exit 3)",
+    "E201": "the browser did not render the viewer page: a page error, no WebGL2, or a timeout (exit 3)",
     "E300": "an output cannot be written: permissions, disk full, bad path (exit 4)",
     "E301": "another cdrf-bake kept OUTDIR locked past --lock-timeout (exit 4)",
+    "E302": "the viewer cannot listen on its port: in use or not allowed (exit 4)",
     "E400": "a generated shader failed to compile or link (exit 5)",
     "E500": "a native library crashed in an isolated worker; the message names the stage (exit 6)",
     "E501": "the bake process itself died by a signal; the message names the stage (exit 6)",

@@ -1,0 +1,59 @@
+"""``cdrf-bake view``: the asset in a browser with live sigma0 (served on 127.0.0.1), or its screenshot."""
+
+from __future__ import annotations
+
+from cdrf_bake.cli.common import emit
+
+
+def add_parser(sub) -> None:
+    v = sub.add_parser("view", help="view a baked asset in the browser, tuning sigma0 live (or --screenshot)",
+                       description="Serve a page on 127.0.0.1 that shows the asset with three.js and cdrf.js: orbit "
+                       "controls, CDRF/Lambert toggle, a movable light, sigma0 sliders per channel and the "
+                       "--sigma0 flag to copy. --screenshot renders the page in headless Chromium with the "
+                       "camera of `cdrf-bake preview` and exits.")
+    v.add_argument("input", metavar="ASSET", help="bake output folder or its .glb/.gltf")
+    v.add_argument("--port", type=int, help="port on 127.0.0.1 (default 8765; --screenshot: any free port)")
+    v.add_argument("--screenshot", metavar="PNG", help="render the page headless to this .png and exit")
+    v.add_argument("--size", help="WxH of the screenshot (default: preview's)")
+    v.add_argument("--layout", choices=("figure1", "cdrf"), help="screenshot layout: figure1 = Lambert beside CDRF "
+                   "(default), cdrf = CDRF alone")
+    v.add_argument("--light-dir", help="X,Y,Z from the surface towards the light (the asset's frame, as preview)")
+    v.add_argument("--view-dir", help="X,Y,Z the direction the camera looks (as preview)")
+    v.add_argument("--ortho", action="store_true", help="orthographic camera (default perspective)")
+    v.add_argument("--json", action="store_true", help="print one JSON object")
+    v.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from cdrf_bake.core.errors import InputError
+    from cdrf_bake.core.files import check_output
+    from cdrf_bake.core.units import parse_size, parse_vector
+    from cdrf_bake.render import view
+    from cdrf_bake.render.preview import PreviewOptions, write_png
+
+    d = PreviewOptions()
+    opts = PreviewOptions(light_dir=parse_vector(args.light_dir, "--light-dir") if args.light_dir else d.light_dir,
+                          view_dir=parse_vector(args.view_dir, "--view-dir") if args.view_dir else d.view_dir,
+                          ortho=args.ortho, size=parse_size(args.size, "--size") if args.size else d.size,
+                          layout=args.layout or d.layout).validate()
+    if args.port is not None and not 0 <= args.port <= 65535:
+        raise InputError(f"--port must be from 0 to 65535 (got {args.port})")
+    asset = view.find_asset(args.input)
+    if args.screenshot:
+        check_output(args.screenshot, (".png",))
+        image, info = view.screenshot(asset, opts, port=args.port or 0)
+        write_png(args.screenshot, image)
+        emit(args, f"wrote {args.screenshot} ({opts.size[0]}x{opts.size[1]}, {opts.layout}, headless Chromium; "
+             f"curvature {info.get('curvature')}, {info.get('lut')})",
+             {"output": str(args.screenshot), "size": list(opts.size), "layout": opts.layout, "page": info})
+        return 0
+    server = view.serve(asset, view.page_config(asset, opts, screenshot=False),
+                        view.DEFAULT_PORT if args.port is None else args.port)
+    url = f"http://127.0.0.1:{server.server_address[1]}/"
+    emit(args, f"serving {asset.folder / asset.gltf} at {url} (Ctrl-C stops)", {"url": url})
+    try:
+        server.done.wait()
+    finally:
+        server.shutdown()
+        server.server_close()
+    return 0

@@ -1,0 +1,172 @@
+// The page of `cdrf-bake view` (cdrf_bake/render/view.py serves it with /config.json).
+// Interactive: orbit controls, CDRF/Lambert toggle, a movable light, live sigma0 sliders per
+// channel and the flags that reproduce the view (--sigma0, --light-dir, --view-dir).
+// Screenshot mode: one frame with the camera and light of `cdrf-bake preview`, posted to the server.
+import * as THREE from 'three';
+import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
+import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
+import { applyCdrf, patchMaterial } from '/web/cdrf.js';
+
+const config = await (await fetch('/config.json')).json();
+const shot = config.mode === 'screenshot';
+const report = (path, body) => fetch(path, { method: 'POST', body });
+let fixedDir = null;  // the light's world direction while it does not follow the camera
+if (shot) {
+  document.body.classList.add('screenshot');
+  addEventListener('error', (e) => report('/error', String(e.message || e)));
+  addEventListener('unhandledrejection', (e) => report('/error', String(e.reason && (e.reason.stack || e.reason))));
+}
+
+try {
+  await main();
+} catch (e) {
+  document.getElementById('status').textContent = String(e);
+  if (shot) await report('/error', String(e && (e.stack || e)));
+  else throw e;
+}
+
+async function main() {
+  const renderer = new THREE.WebGLRenderer({ antialias: false, preserveDrawingBuffer: true, alpha: false });
+  renderer.setPixelRatio(1);
+  renderer.outputColorSpace = THREE.SRGBColorSpace;
+  renderer.toneMapping = THREE.NoToneMapping;
+  renderer.setClearColor(0x000000, 1);
+  renderer.debug.onShaderError = (gl, program, vs, fs) => {
+    const log = gl.getShaderInfoLog(fs) || gl.getShaderInfoLog(vs) || gl.getProgramInfoLog(program);
+    throw new Error(`shader compile error: ${log}`);
+  };
+  const [w, h] = shot ? config.size : [innerWidth, innerHeight];
+  renderer.setSize(w, h, false);
+  document.body.appendChild(renderer.domElement);
+
+  const gltf = await new GLTFLoader().loadAsync(config.asset);
+  const cdrf = await applyCdrf(gltf, { lut: config.lut, renderer });
+  const scene = new THREE.Scene();
+  scene.add(gltf.scene);
+  const originals = new Map();
+  gltf.scene.traverse((o) => { if (o.isMesh) originals.set(o, o.material); });
+  const looks = previewLook(originals, cdrf);
+  const light = new THREE.DirectionalLight(0xffffff, Math.PI);  // three's Lambert is albedo / pi: a unit light
+  scene.add(light);
+
+  const panels = shot && config.layout === 'figure1' ? ['lambert', 'cdrf'] : ['cdrf'];
+  const camera = makeCamera(config.camera, w / panels.length / h);
+  if (shot) {
+    looks.apply(true);
+    light.position.fromArray(config.light_dir);
+    drawPanels(renderer, scene, camera, cdrf, panels, w, h);
+    await report('/info', JSON.stringify(cdrf.info));
+    const blob = await new Promise((done) => renderer.domElement.toBlob(done, 'image/png'));
+    await report('/screenshot', blob);
+    return;
+  }
+  interactive(renderer, scene, camera, cdrf, looks, light);
+}
+
+function makeCamera(c, aspect) {
+  let camera;
+  if (c.ortho) {
+    const [hx, hy] = c.half_extent;
+    camera = new THREE.OrthographicCamera(-hx, hx, hy, -hy, c.near, c.far);
+  } else {
+    camera = new THREE.PerspectiveCamera(c.fov_deg, aspect, c.near, c.far);
+  }
+  camera.position.fromArray(c.eye);
+  camera.up.fromArray(c.up);
+  camera.lookAt(new THREE.Vector3().fromArray(c.target));
+  camera.updateMatrixWorld();
+  return camera;
+}
+
+function drawPanels(renderer, scene, camera, cdrf, panels, w, h) {
+  const pw = w / panels.length;
+  renderer.setScissorTest(true);
+  panels.forEach((p, i) => {
+    cdrf.setEnabled(p === 'cdrf');
+    renderer.setViewport(i * pw, 0, pw, h);
+    renderer.setScissor(i * pw, 0, pw, h);
+    renderer.render(scene, camera);
+  });
+  renderer.setScissorTest(false);
+  cdrf.setEnabled(true);
+}
+
+// The preview's look: white, no specular, both sides shaded; same CDRF uniforms as the asset's own.
+function previewLook(originals, cdrf) {
+  const white = new THREE.MeshPhysicalMaterial({ color: 0xffffff, metalness: 0, roughness: 1, specularIntensity: 0,
+                                                 side: THREE.DoubleSide });
+  patchMaterial(white, cdrf.uniforms, cdrf.defines);
+  return {
+    apply(on) { for (const [mesh, m] of originals) mesh.material = on ? white : m; },
+  };
+}
+
+function interactive(renderer, scene, camera, cdrf, looks, light) {
+  const controls = new OrbitControls(camera, renderer.domElement);
+  controls.target.fromArray(config.camera.target);
+  controls.update();
+  const $ = (id) => document.getElementById(id);
+  const frame = new THREE.Matrix3().fromArray(config.to_asset_frame.flat()).transpose();  // three world -> asset
+  const start = lightAngles(camera, config.light_dir);
+  $('azimuth').value = start[0];
+  $('elevation').value = start[1];
+  const sigma = sliders($('sigmas'), cdrf);
+  const ambient = new THREE.HemisphereLight(0xffffff, 0x444444, 0);
+  scene.add(ambient);
+  const draw = () => {
+    ambient.intensity = Math.PI * +$('ambient').value;
+    const dir = lightFrom(camera, +$('azimuth').value, +$('elevation').value, $('follow').checked, light);
+    cdrf.setEnabled($('cdrf').checked);
+    looks.apply($('look').checked);
+    renderer.render(scene, camera);
+    const asset = (v) => v.clone().applyMatrix3(frame).toArray().map((x) => x.toFixed(4)).join(',');
+    const view = new THREE.Vector3();
+    camera.getWorldDirection(view);
+    $('flags').textContent = `--sigma0 ${sigma().map((s) => `${+(s * 1000).toPrecision(4)}mm`).join(',')}\n`
+      + `--light-dir=${asset(dir)} --view-dir=${asset(view)}`;
+  };
+  $('status').textContent = `${cdrf.info.curvature}; ${cdrf.info.lut}`;
+  for (const id of ['cdrf', 'look', 'azimuth', 'elevation', 'follow', 'ambient']) $(id).addEventListener('input', draw);
+  $('sigmas').addEventListener('input', draw);
+  controls.addEventListener('change', draw);
+  addEventListener('resize', () => {
+    renderer.setSize(innerWidth, innerHeight, false);
+    if (camera.isPerspectiveCamera) { camera.aspect = innerWidth / innerHeight; camera.updateProjectionMatrix(); }
+    draw();
+  });
+  draw();
+}
+
+// azimuth / elevation (degrees) of a world direction in the camera's frame (right, up, back)
+function lightAngles(camera, dir) {
+  const d = new THREE.Vector3().fromArray(dir).transformDirection(camera.matrixWorldInverse);
+  return [THREE.MathUtils.radToDeg(Math.atan2(d.x, d.z)), THREE.MathUtils.radToDeg(Math.asin(THREE.MathUtils.clamp(d.y, -1, 1)))];
+}
+
+function lightFrom(camera, az, el, follow, light) {
+  const a = THREE.MathUtils.degToRad(az), e = THREE.MathUtils.degToRad(el);
+  const local = new THREE.Vector3(Math.sin(a) * Math.cos(e), Math.sin(e), Math.cos(a) * Math.cos(e));
+  if (follow || !fixedDir) fixedDir = local.transformDirection(camera.matrixWorld);
+  light.position.copy(fixedDir);
+  return fixedDir.clone();
+}
+
+// one log-scale slider per channel, sigma0 / 20 ... sigma0 * 20; returns a getter of the values
+function sliders(root, cdrf) {
+  const base = cdrf.sigma0;
+  const inputs = ['R', 'G', 'B'].map((c, i) => {
+    const label = document.createElement('label');
+    const input = Object.assign(document.createElement('input'), { type: 'range', min: -1, max: 1, step: 0.001, value: 0 });
+    const out = document.createElement('span');
+    label.append(`sigma0 ${c} `, input, ' ', out);
+    root.append(label);
+    const value = () => base[i] * 20 ** +input.value;
+    input.addEventListener('input', () => {
+      const s = cdrf.sigma0;
+      s[i] = value();
+      cdrf.setSigma0(s);
+    });
+    return { input, out, value };
+  });
+  return () => inputs.map((s) => { s.out.textContent = `${+(s.value() * 1000).toPrecision(4)} mm`; return s.value(); });
+}
