@@ -6,7 +6,7 @@
 # (spheres.png); the mesh front half on Keenan Crane's Spot (examples/data/spot.obj, public domain,
 # read as a 1.4 m cow): inspect, simplify, multiscale curvature; the main job, `cdrf-bake bake` of
 # Spot into OUT/spot/ (curvature EXR + 16-bit PNG, the scene-sized LUT, GLB and USD, GLSL/HLSL, a
-# preview, manifest.json) and a preview from behind; the same bake again (up to date: nothing runs);
+# preview, manifest.json), a preview from behind and a screenshot of the web viewer; the same bake again (up to date: nothing runs);
 # three materials at once with `cdrf-bake batch`; a draft bake within an error budget and the
 # speed/accuracy report (`cdrf-bake tradeoff`); the material presets and marble's sigma0 fitted to
 # simulated spheres.
@@ -27,6 +27,9 @@ mkdir -p "$out"
 .venv/bin/cdrf-bake bake examples/data/spot.obj -o "$out/spot" --sigma0 4cm,2.5cm,1.5cm --scales 0 --target-faces 4000 \
   --texture-size 1024 --depfile "$out/spot.d"
 .venv/bin/cdrf-bake preview "$out/spot" -o "$out/spot_preview_back.png" --light-dir=-1,0.3,-0.5
+# the same asset in three.js (cdrf_bake/web/cdrf.js) in headless Chromium, with the preview's camera;
+# `cdrf-bake view out/spot` serves it on http://127.0.0.1:8765/ with live sigma0 sliders
+.venv/bin/cdrf-bake view "$out/spot" --screenshot "$out/spot_view.png" --size 1024x512
 # the same bake again: nothing changed, so no stage runs and OUTDIR is not touched ("up to date")
 .venv/bin/cdrf-bake bake examples/data/spot.obj -o "$out/spot" --sigma0 4cm,2.5cm,1.5cm --scales 0 --target-faces 4000 \
   --texture-size 1024 --depfile "$out/spot.d"
