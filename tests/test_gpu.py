@@ -122,6 +122,10 @@ void main() {
     float n = gl_FragCoord.x / 256.0 - 1.0;
     frag = vec4(cdrf_eval(lut, n, 0.5), cdrf_eval_rgb(lut, n, vec3(0.1, 0.2, 0.3)).x,
                 cdrf_eval_profile(lut_rgb, n, 100.0).y, cdrf_analytic(n, 0.5));
+    vec4 texel = vec4(0.25, 0.5, 0.75, 1.0);
+    vec3 cs = vec3(2.0, 0.0, 1.0), s0 = vec3(2.2e-3, 1.8e-3, 1.5e-3), k = vec3(100.0, 50.0, 10.0), b = -0.5 * k;
+    frag.xyz += cdrf_shade_png(lut, n, texel, s0, cs, k, b)
+              + cdrf_sigma(s0, cdrf_channel_curvature(cdrf_png_curvature(texel, k, b), cs));
 }
 """
 _HLSL_MAIN = """
@@ -131,7 +135,12 @@ float4 main(float4 p : SV_Position) : SV_Target
 {
     float n = p.x / 256.0 - 1.0;
     return float4(cdrf_eval(lut, lut_sampler, n, 0.5), cdrf_eval_rgb(lut, lut_sampler, n, float3(0.1, 0.2, 0.3)).x,
-                  cdrf_eval_profile(lut_rgb, lut_rgb_sampler, n, 100.0).y, cdrf_analytic(n, 0.5));
+                  cdrf_eval_profile(lut_rgb, lut_rgb_sampler, n, 100.0).y, cdrf_analytic(n, 0.5))
+         + float4(cdrf_shade_png(lut, lut_sampler, n, float4(0.25, 0.5, 0.75, 1.0), float3(2.2e-3, 1.8e-3, 1.5e-3),
+                                 float3(2.0, 0.0, 1.0), float3(100.0, 50.0, 10.0), float3(-50.0, -25.0, -5.0))
+                  + cdrf_sigma(float3(2.2e-3, 1.8e-3, 1.5e-3), cdrf_channel_curvature(
+                        cdrf_png_curvature(float4(0.25, 0.5, 0.75, 1.0), float3(1.0, 1.0, 1.0), float3(0.0, 0.0, 0.0)),
+                        float3(2.0, 0.0, 1.0))), 0.0);
 }
 """
 
@@ -163,3 +172,77 @@ def test_hlsl_snippet_compiles(tmp_path, lut, skin_lut, uniforms):
 def test_hlsl_compile_error_carries_log():
     with pytest.raises(ShaderError, match="undeclared_thing"):
         reference.hlsl_to_glsl("float4 main() : SV_Target { return undeclared_thing; }")
+
+
+# --- the glue: an asset's values (extras.cdrf) to sigma, on the GPU -------------------
+
+GLUE_SIZE = (24, 16)  # W x H pixels, each with its own texel, channel map and n.l
+GLUE_DECODE = ((180.0, -60.0), (95.5, -31.25), (12.0, -4.0))  # png_decode [scale, offset] per PNG channel
+GLUE_SIGMA0 = (2.2e-3, 1.8e-3, 1.5e-3)
+
+
+@pytest.fixture(scope="module")
+def glue_inputs():
+    """(png (H, W, 4) uint16, params (H, W, 4) float32): random 16-bit texels; every channel map
+    (channel_scale in 0..2 per R, G, B, all 27 combinations in turn) and n.l over [-1, 1]."""
+    w, h = GLUE_SIZE
+    rng = np.random.default_rng(17)
+    png = rng.integers(0, 65536, size=(h, w, 4), dtype=np.uint16)
+    png[0, :4, :3] = [[0, 0, 0], [65535, 65535, 65535], [32768, 1, 65534], [0, 65535, 0]]  # the ends exactly
+    combos = np.array(np.meshgrid([0, 1, 2], [0, 1, 2], [0, 1, 2], indexing="ij")).reshape(3, -1).T
+    params = np.zeros((h, w, 4), np.float32)
+    params[..., :3] = combos[np.arange(h * w) % len(combos)].reshape(h, w, 3)
+    params[..., 3] = np.linspace(-1.0, 1.0, h * w).reshape(h, w)
+    return png, params
+
+
+def _glue_oracle(png, params):
+    """float64 numpy: the curvature per PNG channel, per shading channel, and sigma."""
+    scale, offset = (np.array([d[i] for d in GLUE_DECODE]) for i in (0, 1))
+    by_scale = offset + scale * (png[..., :3] / 65535.0)
+    cs = params[..., :3].astype(int)
+    per_channel = np.take_along_axis(by_scale, cs, axis=-1)
+    return by_scale, per_channel, np.array(GLUE_SIGMA0) * np.abs(per_channel)
+
+
+def _glue(snippet, func, png, params, lang, lut=None):
+    scale, offset = zip(*GLUE_DECODE)
+    return reference.render_glue(snippet, func, png, params, scale, offset, GLUE_SIGMA0, lut, lang)
+
+
+@pytest.mark.parametrize("lang", LANGS)
+def test_glue_decode_channel_and_sigma_match_numpy(lang, glue_inputs, snippets):
+    png, params = glue_inputs
+    snippet = snippets[lang, "generic"]
+    by_scale, per_channel, sigma = _glue_oracle(png, params)
+    got = _glue(snippet, "png", png, params, lang)
+    assert got.shape == by_scale.shape and got.dtype == np.float32
+    # float32: the fetch png/65535 and one fused multiply-add, a few ulps of |curvature| <= 180 1/m
+    assert np.abs(got - by_scale).max() <= 4 * np.finfo(np.float32).eps * 180.0
+    # the selection adds no error: channel c is texel component channel_scale[c] to within the
+    # fetch's own rounding of png / 65535 (llvmpipe: 1 ulp off on 0.6 % of the texels); the
+    # components of a texel differ by far more, so a wrong pick fails
+    eps = np.finfo(np.float32).eps
+    t = png[..., :3] / 65535.0
+    np.testing.assert_allclose(_glue(snippet, "channel", png, params, lang),
+                               np.take_along_axis(t, params[..., :3].astype(int), axis=-1), rtol=2 * eps, atol=0)
+    # sigma: that fetch and one float32 product
+    s = _glue(snippet, "sigma", png, params, lang)
+    np.testing.assert_allclose(s, np.array(GLUE_SIGMA0) * np.abs(t), rtol=3 * eps, atol=0)
+
+
+@pytest.mark.parametrize("lang", LANGS)
+def test_glue_shade_png_matches_model(lang, glue_inputs, lut, snippets):
+    png, params = glue_inputs
+    _, _, sigma = _glue_oracle(png, params)
+    assert sigma.max() < lut.v_max  # inside the table: its own error, no clamp
+    got = _glue(snippets[lang, "generic"], "shade", png, params, lang, lut)
+    n_dot_l = params[..., 3:4].astype(np.float64)
+    exact = reflectance(np.arccos(np.clip(n_dot_l, -1, 1)), sigma, lut.domain)
+    assert np.abs(got - exact).max() <= LUT_TOL
+    table = quantize(lut.table, lut.precision)
+    u = to_texcoord((n_dot_l.ravel() + 1) / 2, lut.width)
+    fetched = np.stack([np.diagonal(sample_bilinear(table, u, to_texcoord(sigma[..., c].ravel() / lut.v_max,
+                                                                          lut.height))[..., 0]).reshape(sigma.shape[:2])
+                        for c in range(3)], axis=-1)  # pointwise: the diagonal of the grid fetch
+    assert np.abs(got - fetched).max() <= EMULATION_TOL

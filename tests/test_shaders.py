@@ -40,8 +40,25 @@ def test_both_languages_define_the_same_functions():
     assert g["cdrf_eval_profile"] == ("vec3", "sampler2D lut_rgb, float n_dot_l, float curvature")
     assert h["cdrf_eval_profile"][0] == "float3"
     assert g["cdrf_analytic"] == h["cdrf_analytic"] == ("float", "float n_dot_l, float sigma")
+    assert g["cdrf_png_curvature"] == ("vec3", "vec4 texel, vec3 png_scale, vec3 png_offset")
+    assert h["cdrf_png_curvature"] == ("float3", "float4 texel, float3 png_scale, float3 png_offset")
+    assert g["cdrf_channel_curvature"] == ("vec3", "vec3 by_scale, vec3 channel_scale")
+    assert g["cdrf_sigma"] == ("vec3", "vec3 sigma0_m, vec3 curvature")
+    assert g["cdrf_shade_png"] == ("vec3", "sampler2D lut, float n_dot_l, vec4 texel, vec3 sigma0_m, "
+                                   "vec3 channel_scale, vec3 png_scale, vec3 png_offset")
+    assert h["cdrf_shade_png"][1].startswith("Texture2D lut, SamplerState lut_sampler, float n_dot_l, float4 texel")
     for text in (generate(ShaderOptions("glsl")), generate(ShaderOptions("hlsl"))):
         assert not re.search(r"^\s*#\s*version", text, re.M)
+
+
+def test_glue_is_branch_free():
+    """No if, ?:, loop or dynamic index in the glue: the same cost on every texel and every GPU."""
+    from cdrf_bake.core.files import shader_dir
+    from cdrf_bake.model.shaders import GLUE
+
+    for name in GLUE:
+        body = (shader_dir() / f"{name}.in").read_text().split("{", 1)[1]
+        assert not re.search(r"\b(if|for|while|switch)\b|\?|\[", body), name
 
 
 def test_constants_come_from_the_luts():

@@ -15,6 +15,21 @@ t_sampler`` in place of each ``sampler2D t``):
 * ``vec3 cdrf_eval_profile(sampler2D lut_rgb, float n_dot_l, float curvature)``
 * ``float cdrf_analytic(float n_dot_l, float sigma)`` (texture-free)
 
+and the glue from an asset's own values (``extras.cdrf``, docs/asset-schema.md) to those, so one
+snippet and one table serve many assets whose values are uniforms or material parameters:
+
+* ``vec3 cdrf_png_curvature(vec4 texel, vec3 png_scale, vec3 png_offset)``: curvature (1/m) per
+  PNG channel from the normalised fetch of the 16-bit curvature PNG, ``png_offset + png_scale *
+  texel.rgb`` (``png_decode[c] = [scale, offset]``; 0 for a channel it lacks)
+* ``vec3 cdrf_channel_curvature(vec3 by_scale, vec3 channel_scale)``: component
+  ``by_scale[channel_scale[c]]`` for each shading channel c, ``channel_scale`` as floats 0, 1, 2
+  (masks, no dynamic indexing)
+* ``vec3 cdrf_sigma(vec3 sigma0_m, vec3 curvature)``: ``sigma0_m * abs(curvature)``, radians
+* ``vec3 cdrf_shade_png(sampler2D lut, float n_dot_l, vec4 texel, vec3 sigma0_m, vec3
+  channel_scale, vec3 png_scale, vec3 png_offset)``: the four above, then ``cdrf_eval_rgb``
+
+All are branch-free.
+
 The tables' ranges and sizes are constants taken from the LUTs given
 (``--lut``), or from the LUT stage defaults; with ``uniforms=True`` they are
 uniforms (GLSL) or a cbuffer ``CdrfParams`` (HLSL) instead.
@@ -32,11 +47,13 @@ from cdrf_bake.model.analytic import literal
 from cdrf_bake.model.lut import DEFAULT_KAPPA_MAX, Lut, LutOptions
 
 LANGS = ("glsl", "hlsl")
-FUNCTIONS = ("cdrf_lut_uv", "cdrf_eval", "cdrf_eval_rgb", "cdrf_eval_profile", "cdrf_analytic")
+#: the glue from an asset's values (extras.cdrf) to the table's sigma: decode, channel pick, sigma, all of it
+GLUE = ("cdrf_png_curvature", "cdrf_channel_curvature", "cdrf_sigma", "cdrf_shade_png")
+FUNCTIONS = ("cdrf_lut_uv", "cdrf_eval", "cdrf_eval_rgb", "cdrf_eval_profile", *GLUE, "cdrf_analytic")
 
 _TOKENS = {
-    "glsl": {"@vec2": "vec2", "@vec3": "vec3", "@const": "const"},
-    "hlsl": {"@vec2": "float2", "@vec3": "float3", "@const": "static const"},
+    "glsl": {"@vec2": "vec2", "@vec3": "vec3", "@vec4": "vec4", "@const": "const"},
+    "hlsl": {"@vec2": "float2", "@vec3": "float3", "@vec4": "float4", "@const": "static const"},
 }
 _CALLS = {
     "glsl": {

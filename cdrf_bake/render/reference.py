@@ -28,6 +28,11 @@ Conventions
   pixel geometry in float64 gives ``theta`` for the comparison.
 * LUTs: uploaded by :func:`cdrf_bake.render.gl_helpers.lut_texture` (row 0 is
   texture row 0, LINEAR, clamp-to-edge, no mipmaps).
+* Glue (:func:`render_glue`): pixel (x, y) reads its own inputs with texelFetch
+  (HLSL ``Load``): ``texel[y, x]`` uploaded as a 16-bit normalised RGBA texture (the
+  curvature PNG's own storage: the shader sees ``png / 65535``) and ``params[y, x]``
+  (RGBA32F: channel_scale in rgb, n_dot_l in a); the per-asset png_scale,
+  png_offset and sigma0_m are literals of the shader.  Output: the function's vec3.
 * HLSL (:func:`hlsl_to_glsl`): a complete pixel shader is compiled with
   glslangValidator to SPIR-V and cross-compiled with spirv-cross to GLSL 330;
   the combined samplers spirv-cross creates are found by name and bound to the
@@ -54,6 +59,7 @@ from cdrf_bake.render.gl_helpers import lut_texture, program, read_rgba32f, set_
 
 
 FUNCS = ("eval", "analytic", "profile")
+GLUE_FUNCS = ("png", "channel", "sigma", "shade")
 SPHERE_FUNCS = ("eval", "analytic", "lambert")
 SPHERE_MARGIN = 1.1  # image half-extent in sphere radii
 
@@ -110,6 +116,48 @@ def render_grid(snippet: str, lut: Lut | None, func: str = "eval", size: tuple[i
     return GridRender(image, *grid_coords(v_max, size))
 
 
+def render_glue(snippet: str, func: str, png: np.ndarray, params: np.ndarray, png_scale, png_offset,
+                sigma0_m, lut: Lut | None = None, lang: str = "glsl") -> np.ndarray:
+    """Evaluate one glue function of the ``lang`` snippet per pixel (see the module docstring).
+
+    func: "png" (cdrf_png_curvature), "channel" (cdrf_channel_curvature of texel.rgb),
+    "sigma" (cdrf_sigma of texel.rgb) or "shade" (cdrf_shade_png; needs the generic ``lut``).
+    png: (H, W, 4) uint16, the curvature PNG's texels; params: (H, W, 4) float, channel_scale
+    (rgb) and n_dot_l (a); png_scale, png_offset, sigma0_m: 3 floats each.
+    Returns (H, W, 3) float32, row y = params row y.
+    """
+    if func not in GLUE_FUNCS:
+        raise InputError(f"func must be one of {', '.join(GLUE_FUNCS)} (got {func!r})")
+    if lang not in ("glsl", "hlsl"):
+        raise InputError(f"lang must be glsl or hlsl (got {lang!r})")
+    if func == "shade" and lut is None:
+        raise InputError("func='shade' needs a LUT")
+    png, params = np.asarray(png), np.asarray(params, np.float32)
+    if png.dtype != np.uint16 or png.ndim != 3 or png.shape[2] != 4 or params.shape != png.shape:
+        raise InputError(f"png must be (H, W, 4) uint16 and params of the same shape (got {png.dtype} "
+                         f"{png.shape}, {params.shape})")
+    vec = lambda v: ", ".join(literal(float(x)) for x in v)  # noqa: E731
+    fields = dict(func=func.upper(), snippet=snippet, png_scale=vec(png_scale), png_offset=vec(png_offset),
+                  sigma_zero=vec(sigma0_m))
+    if lang == "glsl":
+        source = shader_text("reference_glue.frag", **fields)
+        units = {"texel": 1, "params": 2, "lut": 0}
+    else:
+        source = hlsl_to_glsl(shader_text("reference_glue.hlsl", **fields))
+        units = {}
+        for name in combined_samplers(source):  # spirv-cross names them after the texture
+            found = [t for t in ("texel", "params", "lut") if t in name]
+            units[name] = {"texel": 1, "params": 2, "lut": 0}[found[0]]
+    h, w = png.shape[:2]
+
+    def inputs(ctx):
+        a = ctx.texture((w, h), 4, np.ascontiguousarray(png).tobytes(), dtype="nu2", alignment=1)
+        b = ctx.texture((w, h), 4, np.ascontiguousarray(params).tobytes(), dtype="f4", alignment=1)
+        return {1: a, 2: b}
+    out = _draw(source, (w, h), lut if func == "shade" else None, [], extra=(inputs, units))
+    return out[..., :3]
+
+
 def sphere_theta(light_dir, size: tuple[int, int], covered: np.ndarray | None = None) -> np.ndarray:
     """(H, W) float64 angle between the sphere normal and the light at each pixel centre.
 
@@ -152,8 +200,12 @@ def render_sphere(snippet: str, lut: Lut | None, radius_m: float, sigma0_m: floa
 
 
 def _draw(fragment: str, size: tuple[int, int], lut: Lut | None, samplers: list[str],
-          uniforms: dict | None = None) -> np.ndarray:
-    """Run ``fragment`` over a fullscreen triangle; (H, W, 4) float32, row 0 at the bottom."""
+          uniforms: dict | None = None, extra=None) -> np.ndarray:
+    """Run ``fragment`` over a fullscreen triangle; (H, W, 4) float32, row 0 at the bottom.
+
+    The LUT is bound to unit 0 and every name in ``samplers``; extra: (make, units), where
+    make(ctx) gives more textures by unit and units maps sampler names to their units.
+    """
     ctx = gl_context()  # first: a missing moderngl is its DependencyError
     import moderngl
 
@@ -166,6 +218,12 @@ def _draw(fragment: str, size: tuple[int, int], lut: Lut | None, samplers: list[
             res.append(tex)
             tex.use(0)
             set_uniforms(prog, dict.fromkeys(samplers, 0))
+        if extra is not None:
+            make, units = extra
+            for unit, tex in make(ctx).items():
+                res.append(tex)
+                tex.use(unit)
+            set_uniforms(prog, {k: v for k, v in units.items() if k in prog})
         color = ctx.renderbuffer(size, 4, dtype="f4")
         fbo = ctx.framebuffer(color_attachments=[color])
         vao = ctx.vertex_array(prog, [])
