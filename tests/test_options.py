@@ -98,7 +98,8 @@ SAME = {"sigma0": ("3mm", '"3mm"'), "units": ("cm", '"cm"'), "quality": ("draft"
         "lut_size": ("256x64", '"256x64"'), "lut_tolerance": ("0.004", "4e-3"),
         "domain": ("circle", '"circle"'), "formats": ("glb,usdc", '["glb", "usdc"]'),
         "preview_size": ("512x256", '"512x256"'), "light_dir": ("1,1,1", '"1,1,1"'), "view_dir": ("0,0,-1", '"0,0,-1"'),
-        "material": ("jade", '"jade"'), "scale": ("0.01", "1e-2"), "allow_refs": ("/tmp", '["/tmp"]')}
+        "material": ("jade", '"jade"'), "scale": ("0.01", "1e-2"), "allow_refs": ("/tmp", '["/tmp"]'),
+        "lut": ("{tmp}/project.exr", '"project.exr"')}  # a TOML path is relative to the file
 
 
 @pytest.mark.parametrize("name", sorted(O.NAMES))
@@ -110,11 +111,18 @@ def test_a_toml_value_and_its_flag_resolve_to_the_same_plan(name, tmp_path):
         flag, toml = (list(o.flag.get("flags", (o.flag_name,))), "false" if name == "preview" else "true")
     else:
         text, toml = SAME[name]
-        flag = [o.flag_name, text]
+        flag = [o.flag_name, text.format(tmp=tmp_path)]
+    if name == "lut":
+        from cdrf_bake.io.lutfile import write_lut
+        from cdrf_bake.model.lut import LutOptions, bake_generic
+
+        write_lut(tmp_path / "project.exr", bake_generic(LutOptions(width=16, height=8), measure=False))
     cfg = tmp_path / "bake.toml"
     cfg.write_text(f"{name} = {toml}\n")
     by_flag = config(build_parser().parse_args(["bake", "in.obj", "-o", "out", *flag]), O.NAMES)
     by_toml = config(build_parser().parse_args(["bake", "in.obj", "-o", "out", "--config", str(cfg)]), O.NAMES)
+    if name == "lut":  # the file's relative path is the flag's absolute one
+        assert by_toml.lut == str(tmp_path / "project.exr")
     assert by_flag == by_toml and getattr(by_flag, name) is not None
     assert resolve(by_flag) == resolve(by_toml)
 

@@ -146,15 +146,22 @@ def clamped_lut(options, lut_clamp, sig: np.ndarray):
     from cdrf_bake.model.lut import bake_generic
 
     kind, value = lut_clamp or ("percentile", 99.9)
-    scene_max = float(sig.max(initial=0.0))
     clamp = value if kind == "sigma" else (float(np.percentile(sig, value)) if sig.size else 0.0)
     sigma_max = float(max(clamp, LUT_SIGMA_FLOOR))
     lut = bake_generic(replace(options, sigma_max=sigma_max), measure=False)
+    return lut, lut_stats(lut, f"p{value:g}" if kind == "percentile" else f"{value:g} rad", sig)
+
+
+def lut_stats(lut, clamp: str, sig: np.ndarray) -> dict:
+    """The manifest's ``stats.lut`` of the generic ``lut`` on a scene whose covered texels have sigma
+    ``sig`` (radians): its range and size, how many texels read its top row and what that costs.
+    clamp: how its range was chosen, in words ("p99.9", "2.5 rad", "project LUT")."""
+    scene_max = float(sig.max(initial=0.0))
     over = sig > lut.v_max
     stats = {"v_max": lut.v_max, "width": lut.width, "height": lut.height, "precision": lut.precision,
-             "clamp": f"p{value:g}" if kind == "percentile" else f"{value:g} rad", "sigma_scene_max": scene_max,
+             "clamp": clamp, "sigma_scene_max": scene_max,
              "clamped_texel_fraction": float(over.mean()) if sig.size else 0.0,
              "clamp_error_max": clamp_error(sig[over], lut.v_max, lut.domain),
              "max_error": lut.stats.get("max_error"), "rms_error": lut.stats.get("rms_error"),
              "tolerance": lut.stats.get("tolerance")}
-    return lut, stats
+    return stats

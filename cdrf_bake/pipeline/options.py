@@ -147,6 +147,9 @@ OPTIONS: tuple[Option, ...] = (
            "max, or radians", "lut", unit="rad", text_numbers=True),
     Option("lut_tolerance", str, "instead: the smallest LUT whose measured max error is <= this, e.g. 2e-3",
            "lut", text_numbers=True),
+    Option("lut", str, "a project LUT: this generic table (.exr, e.g. from cdrf-bake lut) is the bake's LUT "
+           "instead of one sized to the scene, copied byte-identically as lut.exr (one LUT and snippet for many "
+           "assets; or a fixed --lut-clamp RADIANS)", "lut", flag={"metavar": "LUT.exr"}),
     Option("domain", str, "blur domain: line (the paper's; light blurred past pi is lost) or circle "
            "(conserves energy at large sigma)", "lut", default=_L.domain, choices=DOMAINS),
     Option("preview", bool, "skip the preview render", "preview", default=True,
@@ -215,7 +218,7 @@ def unknown_key(key: str, where: str, also: tuple[str, ...] = ()) -> InputError:
                       code="E105")
 
 
-PATH_OPTIONS = ("allow_refs",)  # folders: in a file, relative to that file's folder
+PATH_OPTIONS = ("allow_refs", "lut")  # folders and files: in a file, relative to that file's folder
 
 
 def from_mapping(data: dict, where: str, also: tuple[str, ...] = (), folder: Path | None = None) -> dict:
@@ -240,7 +243,8 @@ def from_mapping(data: dict, where: str, also: tuple[str, ...] = (), folder: Pat
             raise InputError(f"{where}: {k} must be {want} (got {v!r})", code="E105")
     for k in PATH_OPTIONS:
         if folder is not None and k in data:
-            parts = [p for p in data[k].split(BY_NAME[k].separator) if p.strip()]
+            o = BY_NAME[k]
+            parts = [p for p in data[k].split(o.separator) if p.strip()] if o.lists else [data[k]]
             data[k] = BY_NAME[k].separator.join(str(Path(folder) / os.path.expanduser(p.strip())) for p in parts)
     return data
 

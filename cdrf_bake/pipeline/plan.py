@@ -47,6 +47,7 @@ class Plan:
     error_budget: float | None = None
     lut_clamp: tuple[str, float] | None = None  # ("percentile", p) or ("sigma", radians); None: p99.9 or the budget's
     outputs: tuple[str, ...] = OUTPUTS
+    project_lut: tuple[str, str] | None = None  # --lut: (absolute path, sha256 of its bytes); None: bake one
 
     @property
     def sigma0_source(self) -> str:
@@ -77,6 +78,7 @@ class Plan:
                 "sigma0_m": list(self.sigma0_m), "sigma0_source": self.sigma0_source, "scales_m": list(self.scales_m),
                 "channel_scale": list(self.channel_scale), "formats": list(self.formats), "cage_m": self.cage_m,
                 "quality": self.quality, "error_budget": self.error_budget, "lut_clamp": self.lut_clamp and list(self.lut_clamp),
+                "project_lut": self.project_lut and {"path": self.project_lut[0], "sha256": self.project_lut[1]},
                 "outputs": list(self.outputs), "requested_channel_scale": list(self.channel_scale),
                 "stages": {name: opts(getattr(self, name)) for name in
                            ("load", "simplify", "curvature", "unwrap", "bake", "lut", "preview")}}
@@ -227,6 +229,13 @@ def resolve(cfg: BakeConfig) -> Plan:
     budget = parse_budget(cfg_q.error_budget)
     if budget is not None and cfg_q.lut_tolerance is not None:
         raise InputError("--error-budget chooses the LUT size itself: drop --lut-tolerance")
+    lut = LutOptions(width=lw, height=lh, precision=cfg_q.precision, domain=cfg_q.domain,
+                     tolerance=_positive(cfg_q.lut_tolerance, "--lut-tolerance")).validate()
+    lut_clamp, project = _lut_clamp(cfg_q.lut_clamp), None
+    if cfg_q.lut is not None:
+        project, lut = project_lut(cfg_q.lut, cfg)
+        lut_clamp = ("sigma", lut.sigma_max)
+        cfg_q = replace(cfg_q, lut_size=f"{lut.width}x{lut.height}", domain=lut.domain)
     # the presets' default ("auto") is the quality simplifier for a mesh with UVs, which the asset
     # keeps for the input's material; --uv keep needs it whatever the preset
     simplifier = cfg_q.simplifier or ("quality" if cfg_q.uv == "keep" else knobs["simplifier"])
@@ -242,11 +251,62 @@ def resolve(cfg: BakeConfig) -> Plan:
         unwrap=UnwrapOptions(method=cfg_q.uv, resolution=cfg_q.texture_size, padding=cfg_q.chart_padding,
                              texels_per_unit=_positive(cfg_q.texels_per_unit, "--texels-per-unit"),
                              brute_force=cfg_q.brute_force).validate(),
-        lut=LutOptions(width=lw, height=lh, precision=cfg_q.precision, domain=cfg_q.domain,
-                       tolerance=_positive(cfg_q.lut_tolerance, "--lut-tolerance")).validate(),
-        preview=preview, quality=cfg_q.quality or "balanced", error_budget=budget,
-        lut_clamp=_lut_clamp(cfg_q.lut_clamp), outputs=outputs,
+        lut=lut, preview=preview, quality=cfg_q.quality or "balanced", error_budget=budget,
+        lut_clamp=lut_clamp, outputs=outputs, project_lut=project,
     )
+
+
+def project_lut(path_text: str, given: BakeConfig):
+    """--lut: ((absolute path, sha256), LutOptions of the table) of a project LUT; InputError unless it is
+    a readable generic (sigma) table in an .exr file, of the --domain ``given`` if one is (else the
+    bake takes the table's), and no option that sizes the bake's own LUT is ``given`` (the config
+    before the preset and defaults)."""
+    import os
+    from pathlib import Path
+
+    from cdrf_bake.core.files import sha256
+    from cdrf_bake.io.lutfile import read_lut
+    from cdrf_bake.model.lut import LutOptions
+
+    clash = [f for f, v in (("--lut-size", given.lut_size), ("--lut-clamp", given.lut_clamp),
+                            ("--lut-tolerance", given.lut_tolerance), ("--error-budget", given.error_budget))
+             if v is not None]
+    if clash:
+        raise InputError(f"--lut gives the LUT (its size and sigma range): drop {', '.join(clash)}")
+    p = Path(os.path.abspath(os.path.expanduser(str(path_text).strip())))
+    if p.suffix.lower() != ".exr":
+        raise InputError(f"--lut {p}: a project LUT is an OpenEXR file (.exr), as cdrf-bake lut writes it")
+    table = read_lut(p)
+    if table.v_axis != "sigma":
+        raise InputError(f"--lut {p}: a material table (indexed by curvature) cannot be the bake's LUT; "
+                         "give a generic one (cdrf-bake lut without --sigma0)")
+    if given.domain is not None and table.domain != given.domain:
+        raise InputError(f"--lut {p}: a {table.domain}-domain table, but this bake's --domain is {given.domain}: "
+                         f"pass --domain {table.domain} or a {given.domain} table")
+    opts = LutOptions(width=table.width, height=table.height, sigma_max=table.v_max, domain=table.domain,
+                      precision=table.precision).validate()
+    off = _lut_values_off(table)
+    if not off <= PROJECT_LUT_MAX_ERROR:
+        raise InputError(f"--lut {p}: its values are up to {off:.3g} from f(n.l, sigma) on its header's axes "
+                         f"(sigma up to {table.v_max:g} rad, {table.domain}): not a CDRF table; write one with "
+                         "cdrf-bake lut")
+    return (str(p), sha256(p)), opts
+
+
+#: a --lut table whose texels are further than this from f(n.l, sigma) at their own axis values holds
+#: something else (half storage rounds them by 5e-4 at most)
+PROJECT_LUT_MAX_ERROR = 0.01
+
+
+def _lut_values_off(table) -> float:
+    """max |texel - f| over every 8th row and column of a generic table (and its last ones): cheap
+    enough for every run, and any table of other values, axes or orientation fails it."""
+    from cdrf_bake.model.lut import exact_fn, nodes
+
+    rows = np.unique(np.r_[np.arange(0, table.height, 8), table.height - 1])
+    cols = np.unique(np.r_[np.arange(0, table.width, 8), table.width - 1])
+    exact = exact_fn("sigma", table.v_max, table.domain)(nodes(table.width)[cols], nodes(table.height)[rows])
+    return float(np.abs(table.table[np.ix_(rows, cols)] - exact).max())
 
 
 def _outputs(text: str) -> tuple[str, ...]:

@@ -222,7 +222,9 @@ def _depfile(path, outdir: Path, manifest: dict, input_path: Path, extra_deps, a
     from cdrf_bake.pipeline.cache import input_dependencies
 
     targets = [outdir / o["file"] for o in manifest["outputs"].values()] + [outdir / "manifest.json"]
-    write_depfile(path, sorted(targets), [input_path, *input_dependencies(input_path, allow), *map(Path, extra_deps)])
+    project = (manifest.get("options") or {}).get("project_lut")  # --lut: its file too
+    deps = [input_path, *input_dependencies(input_path, allow), *map(Path, extra_deps)]
+    write_depfile(path, sorted(targets), deps + ([Path(project["path"])] if project else []))
 
 
 def write_depfile(path, targets: list[Path], deps: list[Path]) -> None:
@@ -423,7 +425,12 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
         write_bytes(out / "curvature.png", png)
     if assets or "lut" in plan.outputs:
         outputs["lut"] = "lut.exr"
-        write_lut(out / "lut.exr", lut)
+        if plan.project_lut is not None:  # the project's file itself: byte-identical in every asset
+            from cdrf_bake.pipeline.stages import project_lut_bytes
+
+            write_bytes(out / "lut.exr", project_lut_bytes(plan.project_lut))
+        else:
+            write_lut(out / "lut.exr", lut)
     asset = build_asset(input_path, plan, layout, geo, lut, info, dict(outputs), decode)
     basecolor = basecolor_name(asset)  # the input's base colour images: embedded in glTF, sidecars of USD
     basecolors = set(basecolor_names(asset).values())

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cdrf_bake.core.errors import InputError
 from cdrf_bake.pipeline.plan import Plan, stages_run, with_knobs
 
 
@@ -124,7 +125,9 @@ class Stages:
                 plan.bake, plan.cage_m)
 
     def _k_lut(self, plan):
-        return ("lut", *self._k_bake(plan)[1:], plan.sigma0_m, plan.lut, plan.lut_clamp)
+        # a project LUT by its bytes' sha256 (not its path): the same table anywhere is the same result
+        project = plan.project_lut[1] if plan.project_lut else None
+        return ("lut", *self._k_bake(plan)[1:], plan.sigma0_m, plan.lut, plan.lut_clamp, project)
 
     def stage_seconds(self, plan) -> dict[str, float]:
         """Seconds of each stage the plan's LUT depends on (load ... lut), as first computed."""
@@ -221,6 +224,8 @@ class Stages:
         """(Lut, stats) sized to the scene: sigma up to the clamp (cdrf_bake.pipeline.budget.clamped_lut)."""
         from cdrf_bake.pipeline.budget import clamped_lut
 
+        if plan.project_lut is not None:
+            return self._get(self._k_lut(plan), lambda: _project_lut(plan.project_lut, self.texel_sigma(plan)))
         return self._get(self._k_lut(plan), lambda: clamped_lut(plan.lut, plan.lut_clamp, self.texel_sigma(plan)))
 
     def samples(self, plan, truth=None):
@@ -281,6 +286,37 @@ class Stages:
         return self._searched[plan]
 
 
+
+
+def _project_lut(project: tuple[str, str], sig) -> tuple:
+    """(Lut, stats) of --lut: the file as read (checked to be the bytes the plan hashed and checked by
+    cdrf_bake.pipeline.plan.project_lut), its error measured as ``cdrf-bake lut`` measures it."""
+    from dataclasses import replace as _replace
+
+    from cdrf_bake.io.lutfile import read_lut
+    from cdrf_bake.model.lut import exact_fn, measure_error
+    from cdrf_bake.pipeline.budget import lut_stats
+
+    path, digest = project
+    project_lut_bytes(project)
+    lut = read_lut(path)
+    measured = measure_error(lut.table, exact_fn("sigma", lut.v_max, lut.domain), lut.precision)
+    lut = _replace(lut, stats={**lut.stats, **measured})
+    return lut, {**lut_stats(lut, "project LUT", sig), "project_lut": path, "project_lut_sha256": digest}
+
+
+def project_lut_bytes(project: tuple[str, str]) -> bytes:
+    """The --lut file's bytes; InputError if it is gone or they changed since the plan hashed them."""
+    import hashlib
+
+    path, digest = project
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise InputError(f"--lut {path}: cannot read it any more ({e.strerror or e})") from None
+    if hashlib.sha256(data).hexdigest() != digest:
+        raise InputError(f"--lut {path} changed during the bake; run it again")
+    return data
 
 
 def _cage(simplify_stats, source) -> float:
