@@ -164,3 +164,75 @@ def test_bad_project_lut_is_one_error(meshes, tmp_path, make, args, what):
     assert what in p.stderr
     assert not (tmp_path / "o").exists()
 
+
+# --- the batch: one LUT and snippet for all its assets ------------------------------------
+
+def _manifest(folder: Path, meshes, defaults: str, batch_table: str = "") -> Path:
+    text = batch_table + "[defaults]\n" + defaults + "".join(
+        f'\n[[asset]]\nname = "{n}"\ninput = "{m}"\nsigma0 = "{s}"\n'
+        for n, m, s in (("ball", meshes[0], "2mm"), ("ring", meshes[1], "3mm,2mm,1mm")))
+    path = folder / "batch.toml"
+    path.write_text(text)
+    return path
+
+
+DEFAULTS = 'target_faces = 800\ntexture_size = 64\npreview = false\nformats = "glb"\nlut_size = "64x32"\n'
+
+
+def test_batch_shared_lut_covers_every_asset(meshes, tmp_path):
+    from cdrf_bake.io.lutfile import read_lut
+    from cdrf_bake.model.lut import LutOptions, bake_generic
+    from cdrf_bake.model.shaders import ShaderOptions, generate
+
+    path = _manifest(tmp_path, meshes, DEFAULTS, '[batch]\nshared_lut = "shared"\n')
+    p = run("batch", path, "-j", "2", "--json")
+    assert p.returncode == 0, p.stderr
+    rec = json.loads(p.stdout.splitlines()[-1])["shared_lut"]
+    own = {n: json.loads((tmp_path / "out" / n / "manifest.json").read_text())["stats"]["lut"]["v_max"]
+           for n in ("ball", "ring")}
+    assert own["ball"] != own["ring"] and rec["identical"] is False
+    assert rec["v_max"] == max(own.values()) and rec["widest"] == max(own, key=own.get)
+    shared = tmp_path / "shared"
+    lut = read_lut(shared / "cdrf_lut.exr")
+    assert (lut.width, lut.height, lut.precision, lut.domain) == (64, 32, "half", "line")
+    assert lut.v_max == rec["v_max"]
+    # the widest asset's own table is the shared one: same options, same bytes
+    assert (shared / "cdrf_lut.exr").read_bytes() == (tmp_path / "out" / rec["widest"] / "lut.exr").read_bytes()
+    assert (shared / "cdrf.glsl").read_text() == generate(ShaderOptions("glsl"), (lut,))
+    assert (shared / "cdrf.hlsl").read_text() == generate(ShaderOptions("hlsl"), (lut,))
+    # its error, measured as `cdrf-bake lut` measures it
+    assert rec["max_error"] == pytest.approx(bake_generic(LutOptions(width=64, height=32, sigma_max=lut.v_max))
+                                             .stats["max_error"])
+    assert sorted(rec["written"]) == ["cdrf.glsl", "cdrf.hlsl", "cdrf_lut.exr"]
+    # again: every asset up to date, the shared files unchanged and not rewritten
+    mtime = (shared / "cdrf.glsl").stat().st_mtime_ns
+    p = run("batch", path, "-j", "2")
+    assert p.returncode == 0, p.stderr
+    assert "shared LUT:" in p.stdout and "(unchanged)" in p.stdout
+    assert (shared / "cdrf.glsl").stat().st_mtime_ns == mtime
+
+
+def test_batch_fixed_range_makes_the_assets_luts_the_shared_one(meshes, tmp_path):
+    path = _manifest(tmp_path, meshes, DEFAULTS + "lut_clamp = 1.5\n")
+    p = run("batch", path, "-j", "2", "--shared-lut", tmp_path / "flag")  # the flag, without [batch]
+    assert p.returncode == 0, p.stderr
+    assert "are identical" in p.stdout
+    for n in ("ball", "ring"):
+        assert (tmp_path / "out" / n / "lut.exr").read_bytes() == (tmp_path / "flag" / "cdrf_lut.exr").read_bytes()
+        assert (tmp_path / "out" / n / "cdrf.glsl").read_bytes() == (tmp_path / "flag" / "cdrf.glsl").read_bytes()
+
+
+@pytest.mark.parametrize("defaults, per_asset, batch_table, what", [
+    (DEFAULTS, 'lut_size = "32x32"\n', '[batch]\nshared_lut = "s"\n', "differ in size"),
+    (DEFAULTS, 'outputs = "textures"\n', '[batch]\nshared_lut = "s"\n', "writes no LUT"),
+    (DEFAULTS, "", '[batch]\nshared_lut = "out/ball/s"\n', "inside the output of asset ball"),
+    (DEFAULTS, "", '[batch]\nshared = "s"\n', "unknown key(s) shared"),
+    (DEFAULTS, "", '[batch]\nshared_lut = 3\n', "must be a folder name"),
+])
+def test_bad_shared_lut_is_one_error_before_any_bake(meshes, tmp_path, defaults, per_asset, batch_table, what):
+    path = _manifest(tmp_path, meshes, defaults, batch_table)
+    path.write_text(path.read_text() + per_asset)  # the last asset's own key
+    p = run("batch", path)
+    assert_one_line_error(p, 2)
+    assert what in p.stderr
+    assert not (tmp_path / "out").exists()

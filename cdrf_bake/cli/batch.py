@@ -6,8 +6,9 @@ import json
 import time
 
 from cdrf_bake.core.errors import InputError
-from cdrf_bake.pipeline.batch import (MAX_DEFAULT_JOBS, Result, counts, default_jobs, load_manifest, run_batch,
-                                      summary_line, summary_table)
+from cdrf_bake.pipeline.batch import (MAX_DEFAULT_JOBS, Result, batch_options, check_shared_lut, counts,
+                                      default_jobs, load_manifest, run_batch, shared_lut_line, summary_line,
+                                      summary_table, write_shared_lut)
 
 
 def add_parser(sub) -> None:
@@ -24,6 +25,10 @@ def add_parser(sub) -> None:
     p.add_argument("-o", "--output-root", metavar="DIR",
                    help="folder of the assets without an output key, as DIR/NAME (default: out beside the manifest)")
     p.add_argument("--log-dir", metavar="DIR", help="save each asset's stderr as DIR/NAME.log")
+    p.add_argument("--shared-lut", metavar="DIR",
+                   help="after the assets bake, write one LUT for all of them and its snippets: DIR/cdrf_lut.exr "
+                   "(sigma up to the widest asset's range), cdrf.glsl, cdrf.hlsl (default: the manifest's "
+                   "[batch] shared_lut, relative to it; else none)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--keep-going", dest="fail_fast", action="store_false",
                       help="bake every asset whatever fails (the default)")
@@ -41,6 +46,9 @@ def run(args) -> int:
     if jobs < 1:
         raise InputError(f"-j/--jobs must be >= 1 (got {jobs})")
     assets = load_manifest(args.manifest, args.output_root)
+    shared = args.shared_lut or batch_options(args.manifest)["shared_lut"]
+    if shared is not None:
+        check_shared_lut(assets, shared)
 
     def on_result(r: Result) -> None:
         if args.json:
@@ -50,14 +58,30 @@ def run(args) -> int:
     with Progress("batch", len(assets)) as bar:
         results = run_batch(assets, jobs, fail_fast=args.fail_fast, log_dir=args.log_dir, on_result=on_result,
                             progress=bar)
-    seconds = round(time.monotonic() - t0, 3)
     code = 0 if all(r.succeeded for r in results) else 1
+    record, problem = None, None
+    if shared is not None:  # one LUT for all: only from a batch whose every asset baked
+        failed = sum(not r.succeeded for r in results)
+        if failed:
+            record = {"folder": str(shared), "written": [], "skipped": f"{failed} of {len(results)} assets did not bake"}
+        else:
+            try:
+                record = write_shared_lut(assets, shared)
+            except InputError as e:
+                problem = e
+    seconds = round(time.monotonic() - t0, 3)
     if args.json:
         n = counts(results)
+        extra = {"shared_lut": record} if shared is not None else {}
         print(json.dumps({"event": "batch", "assets": [r.as_dict() for r in results], "jobs": jobs,
-                          "seconds": seconds, "exit_code": code, "total": len(results),
-                          **{s.replace(" ", "_"): k for s, k in n.items()}}, sort_keys=True))
+                          "seconds": seconds, "exit_code": 2 if problem else code, "total": len(results),
+                          **extra, **{s.replace(" ", "_"): k for s, k in n.items()}}, sort_keys=True))
     else:
         print(summary_table(results))
         print(summary_line(results, seconds))
+        if record is not None:
+            print(shared_lut_line(record) if "skipped" not in record else
+                  f"shared LUT: not written ({record['skipped']})")
+    if problem is not None:
+        raise problem
     return code
