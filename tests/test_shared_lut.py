@@ -121,9 +121,12 @@ def test_project_lut_path_in_a_config_is_relative_to_it(meshes, project_lut, tmp
     d.mkdir()
     (d / "shared.exr").write_bytes(project_lut.read_bytes())
     (d / "bake.toml").write_text('lut = "shared.exr"\nsigma0 = "2mm"\n')
-    p = run("bake", meshes[0], "-o", tmp_path / "o", *SMALL, "--config", d / "bake.toml", cwd=tmp_path)
+    p = run("bake", meshes[0], "-o", tmp_path / "o", *SMALL, "--config", d / "bake.toml",
+            "--depfile", tmp_path / "o.d", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "o" / "lut.exr").read_bytes() == project_lut.read_bytes()
+    deps = (tmp_path / "o.d").read_text().split(": ", 1)[1].split()
+    assert str(d / "shared.exr") in deps  # a new project LUT rebuilds the asset
 
 
 @pytest.mark.parametrize("make, args, what", [

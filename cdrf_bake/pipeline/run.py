@@ -3,7 +3,7 @@
     load -> repair -> curvature (full-resolution source; scales the mesh cannot resolve merged
          into the finest) -> simplify -> [search: --error-budget] -> unwrap
          -> bake (texels of the low poly <- source curvature) -> LUT (sigma range clamped at a
-         percentile of the texels) -> measure (cdrf_bake.analysis.measure) -> export -> shaders -> preview
+         percentile of the texels, or fixed; or the --lut project table, copied as is) -> measure (cdrf_bake.analysis.measure) -> export -> shaders -> preview
          -> manifest.json (cdrf_bake.pipeline.manifest; + depfile)
 
 Only the stages the requested ``outputs`` need run (``stages_run``); the manifest lists the
