@@ -239,3 +239,26 @@ def test_bad_shared_lut_is_one_error_before_any_bake(meshes, tmp_path, defaults,
     assert_one_line_error(p, 2)
     assert what in p.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_shared_lut_of_assets_sized_while_baking_must_agree(tmp_path):
+    """--lut-tolerance / --error-budget choose each asset's size in its bake: checked from the manifests."""
+    from cdrf_bake.core.errors import InputError
+    from cdrf_bake.pipeline import batch as B
+    from cdrf_bake.pipeline.shared_lut import write_shared_lut
+
+    assets = []
+    for name, (w, h) in (("a", (64, 32)), ("b", (128, 32))):
+        out = tmp_path / name
+        out.mkdir()
+        (out / "lut.exr").write_bytes(b"x" + name.encode())
+        (out / "manifest.json").write_text(json.dumps({
+            "stats": {"lut": {"v_max": 1.0, "width": w, "height": h, "precision": "half"}},
+            "outputs": {"lut": {"file": "lut.exr"}}, "options": {"stages": {"lut": {"domain": "line"}}}}))
+        assets.append(B.Asset(name=name, input=tmp_path / "x.obj", output=out))
+    with pytest.raises(InputError, match=r"differ in size.*64x32 half line: a; 128x32 half line: b"):
+        write_shared_lut(assets, tmp_path / "shared")
+    assert not (tmp_path / "shared").exists()
+    (tmp_path / "b" / "manifest.json").unlink()
+    with pytest.raises(InputError, match="asset b has no LUT"):
+        write_shared_lut(assets, tmp_path / "shared")

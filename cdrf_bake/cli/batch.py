@@ -6,9 +6,8 @@ import json
 import time
 
 from cdrf_bake.core.errors import InputError
-from cdrf_bake.pipeline.batch import (MAX_DEFAULT_JOBS, Result, batch_options, check_shared_lut, counts,
-                                      default_jobs, load_manifest, run_batch, shared_lut_line, summary_line,
-                                      summary_table, write_shared_lut)
+from cdrf_bake.pipeline.batch import (MAX_DEFAULT_JOBS, Result, batch_options, counts, default_jobs, load_manifest,
+                                      run_batch, summary_line, summary_table)
 
 
 def add_parser(sub) -> None:
@@ -48,6 +47,8 @@ def run(args) -> int:
     assets = load_manifest(args.manifest, args.output_root)
     shared = args.shared_lut or batch_options(args.manifest)["shared_lut"]
     if shared is not None:
+        from cdrf_bake.pipeline.shared_lut import check_shared_lut
+
         check_shared_lut(assets, shared)
 
     def on_result(r: Result) -> None:
@@ -65,6 +66,8 @@ def run(args) -> int:
         if failed:
             record = {"folder": str(shared), "written": [], "skipped": f"{failed} of {len(results)} assets did not bake"}
         else:
+            from cdrf_bake.pipeline.shared_lut import write_shared_lut
+
             try:
                 record = write_shared_lut(assets, shared)
             except InputError as e:
@@ -80,6 +83,8 @@ def run(args) -> int:
         print(summary_table(results))
         print(summary_line(results, seconds))
         if record is not None:
+            from cdrf_bake.pipeline.shared_lut import shared_lut_line
+
             print(shared_lut_line(record) if "skipped" not in record else
                   f"shared LUT: not written ({record['skipped']})")
     if problem is not None:

@@ -102,6 +102,13 @@ def done_event(manifest: dict, output) -> dict:
             "cached": manifest["cached"], "timings": manifest["timings"], "warnings": manifest["warnings"]}
 
 
+def _range_words(clamp: str) -> str:
+    """How the LUT's range was chosen, for the summary: "p99.9 of the texels", "fixed", "the project LUT"."""
+    if clamp == "project LUT":
+        return "the --lut project table"
+    return f"{clamp} of the texels" if clamp.startswith("p") else "fixed by --lut-clamp"
+
+
 def summary(manifest: dict, input_path, output) -> str:
     """What ``bake`` prints when it is done: one line per stage that says what it did."""
     if manifest.get("up_to_date"):
@@ -120,7 +127,7 @@ def summary(manifest: dict, input_path, output) -> str:
     if "lut" in st:
         lu = st["lut"]
         lines.append(f"  LUT            {lu['width']}x{lu['height']} {lu['precision']}, sigma up to {lu['v_max']:.3g} rad "
-                     f"({lu['clamp']} of the texels; scene max {lu['sigma_scene_max']:.3g}, "
+                     f"({_range_words(lu['clamp'])}; scene max {lu['sigma_scene_max']:.3g}, "
                      f"{100 * lu['clamped_texel_fraction']:.2g} % clamped, costing at most {lu['clamp_error_max']:.2g})")
     lines.append(f"  error (p99)    shading {me['cdrf_p99']:.2g} ({me['shader']} shader: curvature "
                  f"{me['curvature_p99']:.2g}, LUT {me['lut_p99']:.2g}), geometric {me['geometric_p99']:.2g}"
