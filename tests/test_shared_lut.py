@@ -262,3 +262,14 @@ def test_shared_lut_of_assets_sized_while_baking_must_agree(tmp_path):
     (tmp_path / "b" / "manifest.json").unlink()
     with pytest.raises(InputError, match="asset b has no LUT"):
         write_shared_lut(assets, tmp_path / "shared")
+
+
+def test_batch_with_a_failed_asset_writes_no_shared_lut(meshes, tmp_path):
+    (tmp_path / "nan.obj").write_text("v 0 0 0\nv 1 0 0\nv nan 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\nf 1 2 4\nf 2 3 4\n")
+    path = _manifest(tmp_path, meshes, DEFAULTS, '[batch]\nshared_lut = "shared"\n')
+    path.write_text(path.read_text() + '\n[[asset]]\ninput = "nan.obj"\nsigma0 = "2mm"\n')
+    p = run("batch", path, "--json")
+    assert p.returncode == 1
+    last = json.loads(p.stdout.splitlines()[-1])
+    assert last["shared_lut"]["skipped"] == "1 of 3 assets did not bake" and last["shared_lut"]["written"] == []
+    assert not (tmp_path / "shared").exists()

@@ -302,7 +302,9 @@ def _project_lut(project: tuple[str, str], sig) -> tuple:
     lut = read_lut(path)
     measured = measure_error(lut.table, exact_fn("sigma", lut.v_max, lut.domain), lut.precision)
     lut = _replace(lut, stats={**lut.stats, **measured})
-    return lut, {**lut_stats(lut, "project LUT", sig), "project_lut": path, "project_lut_sha256": digest}
+    # its sha256, not its path: the cached result serves a copy of the same bytes anywhere (the
+    # manifest's options.project_lut has this run's path)
+    return lut, {**lut_stats(lut, "project LUT", sig), "project_lut_sha256": digest}
 
 
 def project_lut_bytes(project: tuple[str, str]) -> bytes:
