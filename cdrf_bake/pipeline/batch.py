@@ -18,6 +18,9 @@ Manifest (TOML; paths are relative to the manifest's folder)::
     output = "out/spot"   # optional, default: ROOT/NAME; ROOT = ``batch -o DIR``, else "out" beside the manifest
     material = "skin1"    # any bake option, overriding [defaults]
 
+    [batch]               # optional: the batch's own options
+    shared_lut = "shared" # after the bakes: one LUT + snippets for every asset (cdrf_bake.pipeline.shared_lut)
+
 Each asset's options are [defaults] overlaid by its own keys.  Everything is checked before any
 child starts: TOML syntax, unknown keys, value types (``BakeConfig.from_toml``), values
 (``pipeline.resolve``), names, and output folders (two assets may not write one folder, nor one
@@ -62,7 +65,8 @@ from typing import Callable
 from cdrf_bake.core.errors import InputError, WriteError
 
 ASSET_KEYS = ("name", "input", "output")  # the batch's own keys in [[asset]]; every other key is a bake option
-MANIFEST_KEYS = ("defaults", "asset")
+MANIFEST_KEYS = ("defaults", "asset", "batch")
+BATCH_KEYS = ("shared_lut",)  # the [batch] table: options of the batch itself
 STATUSES = ("ok", "up to date", "failed", "crashed", "skipped")
 MAX_DEFAULT_JOBS = 4   # each child holds its whole mesh in memory: more only when asked with -j
 POLL_S = 0.05          # seconds between polls of the running children
@@ -144,11 +148,30 @@ def load_manifest(path: str | os.PathLike, output_root: str | os.PathLike | None
     if not tables:
         raise InputError(f"manifest {path}: no assets: add an [[asset]] table with input = \"MESH\" per asset", code="E105")
     folder = path.parent
+    batch_options(path, data)
     root = Path(output_root) if output_root is not None else folder / "out"
     base = _bake_options(defaults, f"manifest {path}: [defaults]", folder=folder)
     assets = [_asset(path, i, t, base, folder, root) for i, t in enumerate(tables)]
     _check_unique(path, assets)
     return assets
+
+
+def batch_options(path: str | os.PathLike, data: dict | None = None) -> dict:
+    """The manifest's [batch] table checked: {"shared_lut": Path | None} (relative to the manifest's
+    folder); InputError (E105) naming the manifest."""
+    path = Path(path)
+    data = _read_toml(path) if data is None else data
+    table = data.get("batch", {})
+    if not isinstance(table, dict):
+        raise InputError(f"manifest {path}: batch must be a table: write [batch] above its keys", code="E105")
+    unknown = sorted(set(table) - set(BATCH_KEYS))
+    if unknown:
+        raise InputError(f"manifest {path}: [batch]: unknown key(s) {', '.join(unknown)} (known: "
+                         f"{', '.join(BATCH_KEYS)}; bake options go in [defaults])", code="E105")
+    shared = table.get("shared_lut")
+    if shared is not None and not (isinstance(shared, str) and shared.strip()):
+        raise InputError(f"manifest {path}: [batch] shared_lut must be a folder name (got {shared!r})", code="E105")
+    return {"shared_lut": (path.parent / os.path.expanduser(shared.strip())).absolute() if shared else None}
 
 
 def _read_toml(path: Path) -> dict:
