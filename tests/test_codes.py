@@ -112,7 +112,8 @@ def _e107(tmp):
 
 
 def _baked(tmp):
-    p = run("bake", SPOT, "-o", tmp / "o", *SMALL)
+    # --no-cache: a cached bake stage would keep the fault-injection triggers (E501, E900) from running it
+    p = run("bake", SPOT, "-o", tmp / "o", *SMALL, "--no-cache")
     assert p.returncode == 0, p.stderr
     return tmp / "o"
 
