@@ -132,6 +132,27 @@ def load_repaired(args):
     return loaded, repaired
 
 
+def add_camera_args(parser, layout_help: str) -> None:
+    """The preview camera's flags (``preview`` and ``view``): --light-dir, --view-dir, --ortho, --size, --layout."""
+    parser.add_argument("--light-dir", help="X,Y,Z from the surface towards the light")
+    parser.add_argument("--view-dir", help="X,Y,Z the direction the camera looks")
+    parser.add_argument("--ortho", action="store_true", help="orthographic camera (default perspective)")
+    parser.add_argument("--size", help="WxH of the whole image")
+    parser.add_argument("--layout", choices=("figure1", "cdrf"), help=layout_help)
+
+
+def camera_options(args, **extra):
+    """PreviewOptions from add_camera_args' flags (``extra``: further fields, e.g. exposure), validated."""
+    from cdrf_bake.core.units import parse_size, parse_vector
+    from cdrf_bake.render.preview import PreviewOptions
+
+    d = PreviewOptions()
+    return PreviewOptions(light_dir=parse_vector(args.light_dir, "--light-dir") if args.light_dir else d.light_dir,
+                          view_dir=parse_vector(args.view_dir, "--view-dir") if args.view_dir else d.view_dir,
+                          ortho=args.ortho, size=parse_size(args.size, "--size") if args.size else d.size,
+                          layout=args.layout or d.layout, **extra).validate()
+
+
 def curvature_options(args):
     from cdrf_bake.core.units import parse_scales
     from cdrf_bake.geometry.curvature import CurvatureOptions

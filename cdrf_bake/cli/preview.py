@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from cdrf_bake.cli.common import emit
+from cdrf_bake.cli.common import add_camera_args, camera_options, emit
 
 
 def add_parser(sub) -> None:
@@ -11,11 +11,7 @@ def add_parser(sub) -> None:
                        "emitted GLSL snippet, its LUT and curvature texture.")
     v.add_argument("input", metavar="ASSET", help="bake output folder or its .glb/.gltf")
     v.add_argument("-o", "--output", required=True, help="output .png (tonemapped)")
-    v.add_argument("--light-dir", help="X,Y,Z from the surface towards the light")
-    v.add_argument("--view-dir", help="X,Y,Z the direction the camera looks")
-    v.add_argument("--ortho", action="store_true", help="orthographic camera (default perspective)")
-    v.add_argument("--size", help="WxH of the whole image")
-    v.add_argument("--layout", choices=("figure1", "cdrf"), help="figure1: Lambert beside CDRF (default)")
+    add_camera_args(v, "figure1: Lambert beside CDRF (default)")
     v.add_argument("--exposure", type=float, help="multiplier before tonemapping (default 1)")
     v.add_argument("--linear", metavar="FILE.exr", help="also write linear radiance (RGB + A mask, float)")
     v.add_argument("--json", action="store_true", help="print one JSON object")
@@ -27,14 +23,8 @@ def run(args) -> int:
     from cdrf_bake.core.files import check_output
     from cdrf_bake.render.preview import PreviewOptions, render_asset, tonemap, write_png
     from cdrf_bake.io.gltf_read import load_asset
-    from cdrf_bake.core.units import parse_size, parse_vector
 
-    d = PreviewOptions()
-    opts = PreviewOptions(light_dir=parse_vector(args.light_dir, "--light-dir") if args.light_dir else d.light_dir,
-                          view_dir=parse_vector(args.view_dir, "--view-dir") if args.view_dir else d.view_dir,
-                          ortho=args.ortho, size=parse_size(args.size, "--size") if args.size else d.size,
-                          layout=args.layout or d.layout,
-                          exposure=d.exposure if args.exposure is None else args.exposure).validate()
+    opts = camera_options(args, exposure=PreviewOptions().exposure if args.exposure is None else args.exposure)
     check_output(args.output, (".png",))
     if args.linear:
         check_output(args.linear, (".exr",))

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from cdrf_bake.cli.common import emit
+from cdrf_bake.cli.common import add_camera_args, camera_options, emit
 
 
 def add_parser(sub) -> None:
@@ -14,12 +14,7 @@ def add_parser(sub) -> None:
     v.add_argument("input", metavar="ASSET", help="bake output folder or its .glb/.gltf")
     v.add_argument("--port", type=int, help="port on 127.0.0.1 (default 8765; --screenshot: any free port)")
     v.add_argument("--screenshot", metavar="PNG", help="render the page headless to this .png and exit")
-    v.add_argument("--size", help="WxH of the screenshot (default: preview's)")
-    v.add_argument("--layout", choices=("figure1", "cdrf"), help="screenshot layout: figure1 = Lambert beside CDRF "
-                   "(default), cdrf = CDRF alone")
-    v.add_argument("--light-dir", help="X,Y,Z from the surface towards the light (the asset's frame, as preview)")
-    v.add_argument("--view-dir", help="X,Y,Z the direction the camera looks (as preview)")
-    v.add_argument("--ortho", action="store_true", help="orthographic camera (default perspective)")
+    add_camera_args(v, "screenshot layout: figure1 = Lambert beside CDRF (default), cdrf = CDRF alone")
     v.add_argument("--json", action="store_true", help="print one JSON object")
     v.set_defaults(func=run)
 
@@ -27,15 +22,10 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from cdrf_bake.core.errors import InputError
     from cdrf_bake.core.files import check_output
-    from cdrf_bake.core.units import parse_size, parse_vector
     from cdrf_bake.render import view
-    from cdrf_bake.render.preview import PreviewOptions, write_png
+    from cdrf_bake.render.preview import write_png
 
-    d = PreviewOptions()
-    opts = PreviewOptions(light_dir=parse_vector(args.light_dir, "--light-dir") if args.light_dir else d.light_dir,
-                          view_dir=parse_vector(args.view_dir, "--view-dir") if args.view_dir else d.view_dir,
-                          ortho=args.ortho, size=parse_size(args.size, "--size") if args.size else d.size,
-                          layout=args.layout or d.layout).validate()
+    opts = camera_options(args)
     if args.port is not None and not 0 <= args.port <= 65535:
         raise InputError(f"--port must be from 0 to 65535 (got {args.port})")
     asset = view.find_asset(args.input)
