@@ -167,6 +167,23 @@ def test_a_glb_alone_renders_with_the_analytic_shader(browser, spot, tmp_path):
     assert (tmp_path / "shot.png").read_bytes() == first  # the same input and flags, the same bytes
 
 
+def test_a_shared_lut_brings_its_own_range(browser, spot, tmp_path):
+    """view --lut: another generic table (as a batch's --shared-lut writes), its range read from its own
+    EXR header by the module, not from the asset's extras.cdrf.lut; the preview with that table agrees."""
+    from cdrf_bake.io.gltf_read import load_asset
+    from cdrf_bake.io.lutfile import read_lut
+    from cdrf_bake.render.preview import PreviewOptions, render_asset, tonemap
+
+    shared = tmp_path / "shared.exr"
+    assert run("lut", "-o", shared, "--sigma-max", "3", "--size", "256x64").returncode == 0
+    shot, page = _screenshot(spot, tmp_path, "--lut", shared, "--size", "320x160")
+    assert page["lut"] == "LUT 256x64"
+    asset, image, _ = load_asset(spot / "spot.glb")
+    assert asset.lut["v_max"] < 2  # the asset's own range is not the table's
+    ref = tonemap(render_asset(asset, image, read_lut(shared), PreviewOptions(size=(320, 160))).image)
+    assert _compare(shot, ref) >= COVERED_FRACTION
+
+
 def test_a_gltfpack_asset_renders_through_its_texture_transform(browser, spot, tmp_path):
     """gltfpack -ke quantizes the UVs and puts a KHR_texture_transform on the curvature slot."""
     from cdrf_bake.io.gltf_data import read_container
@@ -306,7 +323,7 @@ def test_the_minimal_example_page_loads(browser, node_tools, served):
     assert got["status"] == "CDRF: sigma0 40.0, 25.0, 15.0 mm; 16-bit PNG as 32-bit float; LUT 512x128"
 
 
-def test_the_server_serves_only_its_folders(served):
+def test_the_server_serves_only_its_folders(served, spot):
     def get(path):
         try:
             with urllib.request.urlopen(served + path) as r:
@@ -316,7 +333,8 @@ def test_the_server_serves_only_its_folders(served):
 
     status, body = get("/config.json")
     config = json.loads(body)
-    assert status == 200 and config["asset"] == "/asset/spot.glb" and config["lut"] == "/asset/lut.exr"
+    assert status == 200 and config["asset"] == "/asset/spot.glb" and config["lut"] == "/lut.exr"
+    assert get("/lut.exr")[1] == (spot / "lut.exr").read_bytes()
     assert get("/three/build/three.module.js")[0] == 200 and get("/web/cdrf.js")[0] == 200
     assert get("/asset/spot.glb")[0] == 200
     for escape in ("/asset/../../etc/passwd", "/asset/%2e%2e/%2e%2e/etc/passwd", "/web/../render/view.py"):

@@ -14,6 +14,8 @@ def add_parser(sub) -> None:
     v.add_argument("input", metavar="ASSET", help="bake output folder or its .glb/.gltf")
     v.add_argument("--port", type=int, help="port on 127.0.0.1 (default 8765; --screenshot: any free port)")
     v.add_argument("--screenshot", metavar="PNG", help="render the page headless to this .png and exit")
+    v.add_argument("--lut", metavar="LUT.exr", help="shade with this generic LUT instead of the asset's own "
+                   "(e.g. a batch's --shared-lut table)")
     add_camera_args(v, "screenshot layout: figure1 = Lambert beside CDRF (default), cdrf = CDRF alone")
     v.add_argument("--json", action="store_true", help="print one JSON object")
     v.set_defaults(func=run)
@@ -28,7 +30,7 @@ def run(args) -> int:
     opts = camera_options(args)
     if args.port is not None and not 0 <= args.port <= 65535:
         raise InputError(f"--port must be from 0 to 65535 (got {args.port})")
-    asset = view.find_asset(args.input)
+    asset = view.find_asset(args.input, args.lut)
     if args.screenshot:
         check_output(args.screenshot, (".png",))
         image, info = view.screenshot(asset, opts, port=args.port or 0)

@@ -49,16 +49,28 @@ CHROMIUM_FLAGS = ("--headless=new", "--use-gl=angle", "--use-angle=swiftshader",
 
 @dataclass(frozen=True)
 class ViewAsset:
-    """A baked asset to view: its folder, the glTF file in it, the LUT beside it (or None)."""
+    """A baked asset to view: its folder, the glTF file in it, the LUT to shade with (or None)."""
 
     folder: Path
     gltf: str
-    lut: str | None
+    lut: Path | None  # the asset's lut.exr, or another (view --lut: e.g. a batch's shared table)
 
 
-def find_asset(path) -> ViewAsset:
-    """OUTDIR (with manifest.json naming a glb/gltf output) or a .glb/.gltf file; InputError E107 otherwise."""
-    p = Path(path)
+def find_asset(path, lut=None) -> ViewAsset:
+    """OUTDIR (with manifest.json naming a glb/gltf output) or a .glb/.gltf file; InputError E107 otherwise.
+    lut: a generic LUT EXR to shade with instead of the asset's own (checked: cdrf_bake.io.lutfile.read_lut)."""
+    found = _find_asset(Path(path))
+    if lut is None:
+        return found
+    from cdrf_bake.io.lutfile import read_lut
+
+    if read_lut(lut).v_axis != "sigma":
+        raise InputError(f"--lut {lut}: a material table (v axis curvature); the viewer shades with a generic "
+                         "(sigma) table")
+    return ViewAsset(found.folder, found.gltf, Path(lut).resolve())
+
+
+def _find_asset(p: Path) -> ViewAsset:
     if p.is_dir():
         manifest = p / "manifest.json"
         try:
@@ -70,12 +82,12 @@ def find_asset(path) -> ViewAsset:
         if name is None or not (p / name).is_file():
             raise InputError(f"{p} has no glTF asset (bake with --formats glb): nothing to view", code="E107")
         lut = outputs.get("lut", {}).get("file") if isinstance(outputs.get("lut"), dict) else None
-        return ViewAsset(p.resolve(), name, lut if lut and (p / lut).is_file() else None)
+        return ViewAsset(p.resolve(), name, (p / lut).resolve() if lut and (p / lut).is_file() else None)
     if p.suffix.lower() in (".glb", ".gltf"):
         if not p.is_file():
             raise InputError(f"cannot read {p}: no such file", code="E101")
         lut = p.parent / "lut.exr"
-        return ViewAsset(p.parent.resolve(), p.name, lut.name if lut.is_file() else None)
+        return ViewAsset(p.parent.resolve(), p.name, lut.resolve() if lut.is_file() else None)
     raise InputError(f"{p} is neither a bake output folder nor a .glb/.gltf asset", code="E107")
 
 
@@ -103,7 +115,7 @@ def page_config(asset: ViewAsset, opts, screenshot: bool) -> dict:
     hx, hy = camera.half_extent
     return {
         "mode": "screenshot" if screenshot else "interactive",
-        "asset": f"/asset/{asset.gltf}", "lut": f"/asset/{asset.lut}" if asset.lut else None,
+        "asset": f"/asset/{asset.gltf}", "lut": "/lut.exr" if asset.lut else None,
         "size": list(opts.size), "layout": opts.layout,
         "camera": {"eye": world(camera.eye), "target": world(camera.centre), "up": world(camera.up),
                    "ortho": camera.ortho, "half_extent": [hx, hy], "near": camera.near, "far": camera.far,
@@ -137,6 +149,8 @@ class _Handler(BaseHTTPRequestHandler):
             return self._file(WEB_DIR / "view.html")
         if path == "/favicon.ico":
             return self._send(204, b"", "image/x-icon")
+        if path == "/lut.exr" and self.server.asset.lut is not None:
+            return self._file(self.server.asset.lut)
         if path == "/config.json":
             return self._send(200, json.dumps(self.server.config).encode(), "application/json")
         for prefix, root in (("/web/", WEB_DIR), ("/three/", THREE_DIR), ("/asset/", self.server.asset.folder)):

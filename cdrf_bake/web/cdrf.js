@@ -250,25 +250,37 @@ function resolve(uri, parser) {
   return new URL(uri, new URL(parser.options.path || './', page));
 }
 
-/** { texture, kind, owned, meta }: the generic LUT, or { texture: null } for the analytic shader. */
+/** { texture, kind, owned, meta }: the generic LUT, or { texture: null } for the analytic shader.
+ * A LUT loaded by URL brings its own range (its EXR header's cdrf:v_max, cdrf:v_axis, cdrf:domain:
+ * a batch's shared table or a project table serves any asset); a DataTexture given uses
+ * extras.cdrf.lut's, unless its userData.cdrf holds { v_axis, v_max, domain }. */
 async function loadLut(options, params, parser) {
-  const meta = params.lut || {};
+  let meta = params.lut || {};
   let source = options.lut;
   if (source === undefined) {
     const name = params.textures && params.textures.lut;
     source = name ? resolve(name, parser).href : null;
   }
-  if (source === null || meta.v_axis !== 'sigma') return { texture: null, kind: 'analytic', meta };
+  if (source === null) return { texture: null, kind: 'analytic', meta };
   let texture = source, owned = false;
   if (typeof source === 'string') {
+    let header;
     try {
-      texture = await new EXRLoader().loadAsync(source);
+      [texture, header] = await loadExr(source);
       owned = true;
     } catch (e) {
       if (options.lut !== undefined) throw e;  // asked for by name: its failure is the caller's to see
       return { texture: null, kind: 'analytic (no LUT beside the asset)', meta };
     }
+    if (!(header['cdrf:v_max'] > 0)) throw new Error(`${source} is not a cdrf-bake LUT (no cdrf:v_max in its header)`);
+    meta = { v_axis: header['cdrf:v_axis'], v_max: header['cdrf:v_max'], domain: header['cdrf:domain'] };
     flipRows(texture);
+  } else if (texture.userData && texture.userData.cdrf) {
+    meta = texture.userData.cdrf;
+  }
+  if (meta.v_axis !== 'sigma') {
+    if (owned) texture.dispose();
+    return { texture: null, kind: 'analytic (the LUT is a material table, not the generic one)', meta: params.lut || {} };
   }
   texture.magFilter = texture.minFilter = LinearFilter;
   texture.generateMipmaps = false;
@@ -276,6 +288,11 @@ async function loadLut(options, params, parser) {
   texture.colorSpace = NoColorSpace;
   texture.needsUpdate = true;
   return { texture, kind: `LUT ${texture.image.width}x${texture.image.height}`, owned, meta };
+}
+
+/** [texture, header]: three's EXRLoader, keeping the header it parses (loadAsync drops it). */
+function loadExr(url) {
+  return new Promise((done, fail) => new EXRLoader().load(url, (t, data) => done([t, data.header || {}]), undefined, fail));
 }
 
 /** EXRLoader returns an EXR's rows bottom-up: put row 0 (the file's first scanline) first again. */
