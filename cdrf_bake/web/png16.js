@@ -59,26 +59,32 @@ async function inflate(chunks) {
 }
 
 function unfilter(raw, height, stride, bpp) {
+  // one loop per filter type: a switch per byte costs ~5x on a 2048^2 texture
   const out = new Uint8Array(height * stride);
+  const zero = new Uint8Array(stride);
   for (let y = 0; y < height; y++) {
     const filter = raw[y * (stride + 1)];
     const src = raw.subarray(y * (stride + 1) + 1, (y + 1) * (stride + 1));
     const row = out.subarray(y * stride, (y + 1) * stride);
-    const up = y > 0 ? out.subarray((y - 1) * stride, y * stride) : new Uint8Array(stride);
-    for (let x = 0; x < stride; x++) {
-      const a = x >= bpp ? row[x - bpp] : 0;
-      const b = up[x];
-      const c = x >= bpp ? up[x - bpp] : 0;
-      let p;
-      switch (filter) {
-        case 0: p = 0; break;
-        case 1: p = a; break;
-        case 2: p = b; break;
-        case 3: p = (a + b) >> 1; break;
-        case 4: p = paeth(a, b, c); break;
-        default: throw new Error(`bad PNG filter ${filter} on row ${y}`);
-      }
-      row[x] = (src[x] + p) & 255;
+    const up = y > 0 ? out.subarray((y - 1) * stride, y * stride) : zero;
+    switch (filter) {
+      case 0: row.set(src); break;
+      case 1:
+        for (let x = 0; x < stride; x++) row[x] = (src[x] + (x >= bpp ? row[x - bpp] : 0)) & 255;
+        break;
+      case 2:
+        for (let x = 0; x < stride; x++) row[x] = (src[x] + up[x]) & 255;
+        break;
+      case 3:
+        for (let x = 0; x < stride; x++) row[x] = (src[x] + (((x >= bpp ? row[x - bpp] : 0) + up[x]) >> 1)) & 255;
+        break;
+      case 4:
+        for (let x = 0; x < stride; x++) {
+          const a = x >= bpp ? row[x - bpp] : 0, c = x >= bpp ? up[x - bpp] : 0;
+          row[x] = (src[x] + paeth(a, up[x], c)) & 255;
+        }
+        break;
+      default: throw new Error(`bad PNG filter ${filter} on row ${y}`);
     }
   }
   return out;
