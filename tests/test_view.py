@@ -395,3 +395,13 @@ def test_a_page_error_is_e201(spot, tmp_path, monkeypatch):
     p = run("view", spot, "--screenshot", tmp_path / "a.png", "--size", "64x64")
     _coded(p, 3, "E201")
     assert "WebGL2 is not available" in p.stderr and not (tmp_path / "a.png").exists()
+
+
+def test_a_browser_that_exits_without_a_page_is_e201_at_once(spot, tmp_path, monkeypatch):
+    fake = tmp_path / "broken-browser"
+    fake.write_text("#!/bin/sh\necho 'cannot open display' >&2\nexit 3\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("CDRF_BAKE_CHROMIUM", str(fake))
+    p = run("view", spot, "--screenshot", tmp_path / "a.png", "--size", "64x64")
+    _coded(p, 3, "E201")
+    assert "exited with status 3" in p.stderr and "cannot open display" in p.stderr

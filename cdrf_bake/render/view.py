@@ -230,7 +230,7 @@ def screenshot(asset: ViewAsset, opts, port: int = 0, timeout: float = SCREENSHO
         proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                 start_new_session=True)
         try:
-            finished = server.done.wait(timeout)
+            finished = _wait(server, proc, timeout)
         finally:
             proc.kill()
             _, err = proc.communicate()
@@ -238,7 +238,8 @@ def screenshot(asset: ViewAsset, opts, port: int = 0, timeout: float = SCREENSHO
             server.server_close()
     if not finished:
         tail = err.decode(errors="replace").strip().splitlines()[-1:] or ["no output"]
-        raise DependencyError(code="E201", message=f"the viewer page did not render in {timeout:.0f} s in {browser} ({tail[0][:200]})")
+        how = f"exited with status {proc.returncode}" if finished is None else f"did not render in {timeout:.0f} s"
+        raise DependencyError(code="E201", message=f"the viewer page {how} in {browser} ({tail[0][:200]})")
     kind, body = server.result
     if kind == "error":
         raise DependencyError(code="E201", message=f"the viewer page failed in {Path(browser).name}: {body.decode(errors='replace')[:300]}")
@@ -246,6 +247,19 @@ def screenshot(asset: ViewAsset, opts, port: int = 0, timeout: float = SCREENSHO
     if image.shape[:2] != (h, w):
         raise DependencyError(code="E201", message=f"the page returned a {image.shape[1]}x{image.shape[0]} image, not {w}x{h}")
     return image, server.info
+
+
+def _wait(server: _Server, proc: subprocess.Popen, timeout: float) -> bool | None:
+    """True once the page has reported; None if the browser exited first; False after ``timeout``."""
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if server.done.wait(0.2):
+            return True
+        if proc.poll() is not None:
+            return True if server.done.wait(1.0) else None
+    return False
 
 
 def snippet_module() -> str:
