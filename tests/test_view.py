@@ -184,6 +184,17 @@ def test_a_shared_lut_brings_its_own_range(browser, spot, tmp_path):
     assert _compare(shot, ref) >= COVERED_FRACTION
 
 
+def test_the_curvature_exr_renders_as_the_png(browser, spot, tmp_path):
+    """view --curvature exr: the sidecar through three's EXRLoader (rows put back in file order)."""
+    shot, page = _screenshot(spot, tmp_path, "--curvature", "exr", "--size", "320x160")
+    assert page["curvature"] == "EXR as 32-bit float"
+    assert _compare(shot, _preview(spot / "spot.glb", (320, 160))) >= COVERED_FRACTION
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    shutil.copy(spot / "spot.glb", alone / "spot.glb")
+    _coded(run("view", alone / "spot.glb", "--curvature", "exr", "--screenshot", tmp_path / "b.png"), 2, "E100")
+
+
 def test_a_gltfpack_asset_renders_through_its_texture_transform(browser, spot, tmp_path):
     """gltfpack -ke quantizes the UVs and puts a KHR_texture_transform on the curvature slot."""
     from cdrf_bake.io.gltf_data import read_container

@@ -16,6 +16,9 @@ def add_parser(sub) -> None:
     v.add_argument("--screenshot", metavar="PNG", help="render the page headless to this .png and exit")
     v.add_argument("--lut", metavar="LUT.exr", help="shade with this generic LUT instead of the asset's own "
                    "(e.g. a batch's --shared-lut table)")
+    v.add_argument("--curvature", choices=("png", "exr"), default="png",
+                   help="curvature texture the page reads: png = the GLB's embedded 16-bit PNG (default), "
+                   "exr = the curvature.exr sidecar (EXRLoader)")
     add_camera_args(v, "screenshot layout: figure1 = Lambert beside CDRF (default), cdrf = CDRF alone")
     v.add_argument("--json", action="store_true", help="print one JSON object")
     v.set_defaults(func=run)
@@ -33,13 +36,13 @@ def run(args) -> int:
     asset = view.find_asset(args.input, args.lut)
     if args.screenshot:
         check_output(args.screenshot, (".png",))
-        image, info = view.screenshot(asset, opts, port=args.port or 0)
+        image, info = view.screenshot(asset, opts, port=args.port or 0, curvature=args.curvature)
         write_png(args.screenshot, image)
         emit(args, f"wrote {args.screenshot} ({opts.size[0]}x{opts.size[1]}, {opts.layout}, headless Chromium; "
              f"curvature {info.get('curvature')}, {info.get('lut')})",
              {"output": str(args.screenshot), "size": list(opts.size), "layout": opts.layout, "page": info})
         return 0
-    server = view.serve(asset, view.page_config(asset, opts, screenshot=False),
+    server = view.serve(asset, view.page_config(asset, opts, screenshot=False, curvature=args.curvature),
                         view.DEFAULT_PORT if args.port is None else args.port)
     url = f"http://127.0.0.1:{server.server_address[1]}/"
     emit(args, f"serving {asset.folder / asset.gltf} at {url} (Ctrl-C stops)", {"url": url})

@@ -41,6 +41,7 @@ WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 THREE_DIR = WEB_DIR / "vendor" / "three"
 DEFAULT_PORT = 8765
 SCREENSHOT_TIMEOUT_S = 120.0
+CURVATURE_SOURCES = ("png", "exr")
 _ZUP_TO_GLTF = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # the glTF root rotation of a Z-up asset
 CHROMIUM_FLAGS = ("--headless=new", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                   "--no-sandbox", "--no-first-run", "--no-default-browser-check", "--disable-extensions",
@@ -99,13 +100,18 @@ def three_dir() -> Path:
     return THREE_DIR
 
 
-def page_config(asset: ViewAsset, opts, screenshot: bool) -> dict:
-    """The page's /config.json: asset URLs, the preview's camera and light in three's world, mode."""
+def page_config(asset: ViewAsset, opts, screenshot: bool, curvature: str = "png") -> dict:
+    """The page's /config.json: asset URLs, the preview's camera and light in three's world, mode.
+    curvature: "png" (the GLB's embedded 16-bit PNG) or "exr" (the curvature.exr sidecar)."""
     from cdrf_bake.io.gltf_read import load_asset
     from cdrf_bake.render.preview import make_camera
 
     opts.validate()
+    if curvature not in CURVATURE_SOURCES:
+        raise InputError(f"--curvature must be {' or '.join(CURVATURE_SOURCES)} (got {curvature!r})")
     exported, _, _ = load_asset(asset.folder / asset.gltf)
+    if curvature == "exr" and not (asset.folder / exported.textures.get("curvature_exr", "curvature.exr")).is_file():
+        raise InputError(f"--curvature exr: {asset.folder} has no curvature EXR beside {asset.gltf}")
     camera, light = make_camera(np.asarray(exported.positions, dtype=np.float64), opts, exported.up_axis)
     turn = _ZUP_TO_GLTF if exported.up_axis == "Z" else np.eye(3)
 
@@ -115,7 +121,7 @@ def page_config(asset: ViewAsset, opts, screenshot: bool) -> dict:
     hx, hy = camera.half_extent
     return {
         "mode": "screenshot" if screenshot else "interactive",
-        "asset": f"/asset/{asset.gltf}", "lut": "/lut.exr" if asset.lut else None,
+        "asset": f"/asset/{asset.gltf}", "lut": "/lut.exr" if asset.lut else None, "curvature": curvature,
         "size": list(opts.size), "layout": opts.layout,
         "camera": {"eye": world(camera.eye), "target": world(camera.centre), "up": world(camera.up),
                    "ortho": camera.ortho, "half_extent": [hx, hy], "near": camera.near, "far": camera.far,
@@ -214,7 +220,8 @@ def find_chromium() -> str:
                           "or set CDRF_BAKE_CHROMIUM")
 
 
-def screenshot(asset: ViewAsset, opts, port: int = 0, timeout: float = SCREENSHOT_TIMEOUT_S) -> tuple[np.ndarray, dict]:
+def screenshot(asset: ViewAsset, opts, port: int = 0, timeout: float = SCREENSHOT_TIMEOUT_S,
+               curvature: str = "png") -> tuple[np.ndarray, dict]:
     """Render the page headless in Chromium: the (H, W, 3) uint8 sRGB image the page's canvas held, and
     what the page reported (cdrf.js's ``info``: how it read the curvature and which shader it used)."""
     import io
@@ -222,7 +229,7 @@ def screenshot(asset: ViewAsset, opts, port: int = 0, timeout: float = SCREENSHO
     from PIL import Image
 
     browser = find_chromium()
-    server = serve(asset, page_config(asset, opts, screenshot=True), port)
+    server = serve(asset, page_config(asset, opts, screenshot=True, curvature=curvature), port)
     url = f"http://127.0.0.1:{server.server_address[1]}/"
     w, h = opts.size
     with tempfile.TemporaryDirectory(prefix="cdrf-view-") as profile:

@@ -46,6 +46,8 @@ const UV_ATTRIBUTES = ['uv', 'uv1', 'uv2', 'uv3'];  // GLTFLoader's names for TE
  * options.lut: URL of the LUT EXR, a THREE.DataTexture holding it, or null for the analytic
  *   shader; default: the asset's own textures.lut beside it (analytic when that cannot be read).
  * options.renderer: the WebGLRenderer, to choose 32-bit float curvature where it filters linearly.
+ * options.curvature: 'png' (default: the GLB's embedded 16-bit PNG), 'exr' (the asset's curvature.exr
+ *   sidecar, extras.cdrf.textures.curvature_exr) or the URL of a curvature EXR.
  * Returns a controller: { params, materials, uniforms, defines, info, setSigma0, sigma0, setEnabled,
  *   dispose }; patchMaterial(m, controller.uniforms, controller.defines) makes another material share it.
  */
@@ -57,7 +59,9 @@ export async function applyCdrf(gltf, options = {}) {
   const params = targets[0].material.userData.cdrf;
   if (params.schema !== SCHEMA) throw new Error(`extras.cdrf.schema is ${params.schema}, this module reads ${SCHEMA}`);
   const slot = curvatureSlot(json, targets[0].index, params);
-  const curvature = await curvatureTexture(parser, json, slot, params, options.renderer);
+  const curvature = options.curvature && options.curvature !== 'png'
+    ? await curvatureExr(options.curvature === 'exr' ? exrName(params, parser) : options.curvature, options.renderer)
+    : await curvatureTexture(parser, json, slot, params, options.renderer);
   const lut = await loadLut(options, params, parser);
   const uniforms = sharedUniforms(params, slot, curvature, lut);
   const defines = { CDRF: '', CDRF_UV: UV_ATTRIBUTES[slot.texCoord] || 'uv' };
@@ -224,6 +228,26 @@ async function curvatureTexture(parser, json, slot, params, renderer) {
            scale: [1, 1, 1], offset: [0, 0, 0] };
 }
 
+function exrName(params, parser) {
+  const name = params.textures && params.textures.curvature_exr;
+  if (!name) throw new Error('the asset names no curvature EXR (extras.cdrf.textures.curvature_exr)');
+  return resolve(name, parser).href;
+}
+
+/** The curvature EXR (R, G, B = H at scales 0, 1, 2 in 1/m, A coverage), rows put back in file order. */
+async function curvatureExr(url, renderer) {
+  const floatLinear = !renderer || renderer.extensions.has('OES_texture_float_linear');
+  const [texture, header] = await loadExr(url, floatLinear ? FloatType : HalfFloatType);
+  if (header['cdrf:units'] !== '1/m') throw new Error(`${url} is not a cdrf-bake curvature EXR (cdrf:units)`);
+  flipRows(texture);
+  texture.magFilter = texture.minFilter = LinearFilter;
+  texture.generateMipmaps = false;
+  texture.wrapS = texture.wrapT = ClampToEdgeWrapping;
+  texture.colorSpace = NoColorSpace;
+  texture.needsUpdate = true;
+  return { texture, kind: `EXR as ${floatLinear ? '32-bit float' : 'half float'}`, scale: [1, 1, 1], offset: [0, 0, 0] };
+}
+
 function halves(values) {
   const out = new Uint16Array(values.length);
   for (let i = 0; i < values.length; i++) out[i] = DataUtils.toHalfFloat(values[i]);
@@ -291,8 +315,9 @@ async function loadLut(options, params, parser) {
 }
 
 /** [texture, header]: three's EXRLoader, keeping the header it parses (loadAsync drops it). */
-function loadExr(url) {
-  return new Promise((done, fail) => new EXRLoader().load(url, (t, data) => done([t, data.header || {}]), undefined, fail));
+function loadExr(url, type = HalfFloatType) {
+  return new Promise((done, fail) => new EXRLoader().setDataType(type)
+    .load(url, (t, data) => done([t, data.header || {}]), undefined, fail));
 }
 
 /** EXRLoader returns an EXR's rows bottom-up: put row 0 (the file's first scanline) first again. */

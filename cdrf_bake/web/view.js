@@ -40,7 +40,7 @@ async function main() {
   document.body.appendChild(renderer.domElement);
 
   const gltf = await new GLTFLoader().loadAsync(config.asset);
-  const cdrf = await applyCdrf(gltf, { lut: config.lut, renderer });
+  const cdrf = await applyCdrf(gltf, { lut: config.lut, curvature: config.curvature, renderer });
   const scene = new THREE.Scene();
   scene.add(gltf.scene);
   const originals = new Map();
