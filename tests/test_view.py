@@ -195,6 +195,28 @@ def test_the_curvature_exr_renders_as_the_png(browser, spot, tmp_path):
     _coded(run("view", alone / "spot.glb", "--curvature", "exr", "--screenshot", tmp_path / "b.png"), 2, "E100")
 
 
+def test_an_eight_bit_curvature_png_falls_back_to_three_s_texture(browser, spot, tmp_path):
+    """A tool that re-encoded the curvature to an 8-bit PNG (gltf-transform optimize's default): the
+    module takes three's texture and decodes it in the shader; the preview of the same GLB agrees."""
+    import io
+
+    from PIL import Image
+
+    from cdrf_bake.io.gltf import write_gltf
+    from cdrf_bake.io.gltf_read import load_asset
+    from cdrf_bake.io.image_read import decode_png
+
+    asset, _, _ = load_asset(spot / "spot.glb")
+    eight = np.round(decode_png((spot / "curvature.png").read_bytes()) / 257).astype(np.uint8)
+    buf = io.BytesIO()
+    Image.fromarray(eight, "RGBA").save(buf, format="PNG")
+    write_gltf(tmp_path / "eight.glb", asset, buf.getvalue())
+    shot, page = _screenshot(tmp_path / "eight.glb", tmp_path, "--size", "160x160", "--layout", "cdrf")
+    assert page["curvature"] == "8-bit (the image is not the 16-bit PNG)"
+    ref = _preview(tmp_path / "eight.glb", (160, 160), shader="analytic", layout="cdrf")
+    assert _compare(shot, ref) >= COVERED_FRACTION
+
+
 def test_a_gltfpack_asset_renders_through_its_texture_transform(browser, spot, tmp_path):
     """gltfpack -ke quantizes the UVs and puts a KHR_texture_transform on the curvature slot."""
     from cdrf_bake.io.gltf_data import read_container

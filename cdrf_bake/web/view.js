@@ -126,6 +126,7 @@ function interactive(renderer, scene, camera, cdrf, looks, light) {
       + `--light-dir=${asset(dir)} --view-dir=${asset(view)}`;
   };
   $('status').textContent = `${cdrf.info.curvature}; ${cdrf.info.lut}`;
+  $('copy').addEventListener('click', () => navigator.clipboard.writeText($('flags').textContent.replace('\n', ' ')));
   for (const id of ['cdrf', 'look', 'azimuth', 'elevation', 'follow', 'ambient']) $(id).addEventListener('input', draw);
   $('sigmas').addEventListener('input', draw);
   controls.addEventListener('change', draw);
