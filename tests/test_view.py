@@ -5,7 +5,7 @@ cdrf_bake.io.image_read, and `cdrf-bake view`'s server, page and errors.
 
 The screenshot bound is the issue's: covered pixels (either render's) within 2/255 in every channel
 for at least 99 %.  Measured (the bundled Spot, multi-scale, channel_scale [1, 0, 0], 16-bit PNG
-read as 32-bit float): 99.9 %, the rest on silhouette pixels that one rasterizer covers and the other
+read as 32-bit float): 99.8-99.9 % (640x320, 320x160), the rest on silhouette pixels that one rasterizer covers and the other
 does not.
 
 Needs Chromium (Debian's chromium), node with playwright-core in .tools/ (scripts/install.sh --test)
