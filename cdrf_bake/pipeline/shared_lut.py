@@ -45,14 +45,19 @@ def check_shared_lut(assets: list[Asset], folder: Path) -> None:
         if plan.error_budget is None and plan.lut.tolerance is None:
             kinds.setdefault(_lut_kind(plan.lut.width, plan.lut.height, plan.lut.precision, plan.lut.domain),
                              []).append(a.name)
-    if len(kinds) > 1:
-        raise InputError("--shared-lut: the assets' LUTs differ in size, precision or domain ("
-                         + "; ".join(f"{k}: {', '.join(v)}" for k, v in kinds.items())
-                         + "): set lut_size, precision and domain once in [defaults]")
+    _one_kind(kinds, "")
 
 
 def _lut_kind(width, height, precision, domain) -> str:
     return f"{width}x{height} {precision} {domain}"
+
+
+def _one_kind(kinds: dict[str, list[str]], hint: str) -> None:
+    """InputError naming the assets of each LUT kind when there is more than one."""
+    if len(kinds) > 1:
+        raise InputError("--shared-lut: the assets' LUTs differ in size, precision or domain ("
+                         + "; ".join(f"{k}: {', '.join(v)}" for k, v in kinds.items())
+                         + f"): set lut_size, precision and domain once in [defaults]{hint}")
 
 
 def write_shared_lut(assets: list[Asset], folder: str | os.PathLike) -> dict:
@@ -77,11 +82,7 @@ def write_shared_lut(assets: list[Asset], folder: str | os.PathLike) -> dict:
     kinds = {}
     for name, m in own.items():
         kinds.setdefault(_lut_kind(m["width"], m["height"], m["precision"], m["domain"]), []).append(name)
-    if len(kinds) > 1:
-        raise InputError("--shared-lut: the assets' LUTs differ in size, precision or domain ("
-                         + "; ".join(f"{k}: {', '.join(v)}" for k, v in kinds.items())
-                         + "): set lut_size, precision and domain once in [defaults] (not lut_tolerance or "
-                         "error_budget, which choose a size per asset)")
+    _one_kind(kinds, " (not lut_tolerance or error_budget, which choose a size per asset)")
     widest = max(own, key=lambda n: own[n]["v_max"])
     first = own[next(iter(own))]
     identical = len({m["bytes"] for m in own.values()}) == 1

@@ -196,35 +196,30 @@ export function curvatureSlot(json, materialIndex, params) {
 async function curvatureTexture(parser, json, slot, params, renderer) {
   const bytes = await imageBytes(parser, json, slot.texture);
   const png = bytes ? await decodePng(bytes).catch(() => null) : null;
-  const decode = params.png_decode || [];
+  // png_decode[c] = [scale, offset] per PNG channel; 0 for a channel the list lacks (fewer scales)
+  const pd = params.png_decode || [];
+  const [scale, offset] = [0, 1].map((k) => [0, 1, 2].map((c) => (pd[c] ? pd[c][k] : 0)));
   if (!png || png.depth !== 16 || png.channels !== 4) {
     // not our 16-bit PNG any more: three's decoded image, 8 bits per channel
     const texture = await parser.getDependency('texture', slot.texture);
     texture.colorSpace = NoColorSpace;
-    const scale = [0, 1, 2].map((c) => (decode[c] ? decode[c][0] : 0));
-    const offset = [0, 1, 2].map((c) => (decode[c] ? decode[c][1] : 0));
     return { texture, kind: '8-bit (the image is not the 16-bit PNG)', scale, offset };
   }
   const n = png.width * png.height;
   const values = new Float32Array(4 * n);
-  const s = [0, 1, 2].map((c) => (decode[c] ? decode[c][0] / 65535 : 0));
-  const o = [0, 1, 2].map((c) => (decode[c] ? decode[c][1] : 0));
+  const s = scale.map((x) => x / 65535);
   for (let i = 0; i < n; i++) {
-    for (let c = 0; c < 3; c++) values[4 * i + c] = o[c] + s[c] * png.data[4 * i + c];
+    for (let c = 0; c < 3; c++) values[4 * i + c] = offset[c] + s[c] * png.data[4 * i + c];
     values[4 * i + 3] = png.data[4 * i + 3] / 65535;
   }
-  const floatLinear = !renderer || renderer.extensions.has('OES_texture_float_linear');
-  const texture = floatLinear
+  const float = floatLinear(renderer);
+  const texture = float
     ? new DataTexture(values, png.width, png.height, RGBAFormat, FloatType)
     : new DataTexture(halves(values), png.width, png.height, RGBAFormat, HalfFloatType);
   // row 0 is the image's first scanline = glTF v = 0: uploaded as is (flipY false), sampled at the glTF UV
   texture.flipY = false;
-  texture.magFilter = texture.minFilter = LinearFilter;
-  texture.generateMipmaps = false;
-  texture.wrapS = texture.wrapT = ClampToEdgeWrapping;
-  texture.colorSpace = NoColorSpace;
-  texture.needsUpdate = true;
-  return { texture, kind: floatLinear ? '16-bit PNG as 32-bit float' : '16-bit PNG as half float',
+  asData(texture);
+  return { texture, kind: float ? '16-bit PNG as 32-bit float' : '16-bit PNG as half float',
            scale: [1, 1, 1], offset: [0, 0, 0] };
 }
 
@@ -236,16 +231,27 @@ function exrName(params, parser) {
 
 /** The curvature EXR (R, G, B = H at scales 0, 1, 2 in 1/m, A coverage), rows put back in file order. */
 async function curvatureExr(url, renderer) {
-  const floatLinear = !renderer || renderer.extensions.has('OES_texture_float_linear');
-  const [texture, header] = await loadExr(url, floatLinear ? FloatType : HalfFloatType);
+  const float = floatLinear(renderer);
+  const [texture, header] = await loadExr(url, float ? FloatType : HalfFloatType);
   if (header['cdrf:units'] !== '1/m') throw new Error(`${url} is not a cdrf-bake curvature EXR (cdrf:units)`);
   flipRows(texture);
+  asData(texture);
+  return { texture, kind: `EXR as ${float ? '32-bit float' : 'half float'}`, scale: [1, 1, 1], offset: [0, 0, 0] };
+}
+
+/** 32-bit float textures where the GPU filters them linearly (without a renderer to ask: assumed). */
+function floatLinear(renderer) {
+  return !renderer || renderer.extensions.has('OES_texture_float_linear');
+}
+
+/** A data texture as the CDRF reads it: bilinear, clamp to edge, no mipmaps, no colour transform. */
+function asData(texture) {
   texture.magFilter = texture.minFilter = LinearFilter;
   texture.generateMipmaps = false;
   texture.wrapS = texture.wrapT = ClampToEdgeWrapping;
   texture.colorSpace = NoColorSpace;
   texture.needsUpdate = true;
-  return { texture, kind: `EXR as ${floatLinear ? '32-bit float' : 'half float'}`, scale: [1, 1, 1], offset: [0, 0, 0] };
+  return texture;
 }
 
 function halves(values) {
@@ -306,11 +312,7 @@ async function loadLut(options, params, parser) {
     if (owned) texture.dispose();
     return { texture: null, kind: 'analytic (the LUT is a material table, not the generic one)', meta: params.lut || {} };
   }
-  texture.magFilter = texture.minFilter = LinearFilter;
-  texture.generateMipmaps = false;
-  texture.wrapS = texture.wrapT = ClampToEdgeWrapping;
-  texture.colorSpace = NoColorSpace;
-  texture.needsUpdate = true;
+  asData(texture);
   return { texture, kind: `LUT ${texture.image.width}x${texture.image.height}`, owned, meta };
 }
 
