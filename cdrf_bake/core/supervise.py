@@ -108,3 +108,13 @@ def die_with_parent() -> None:
         libc.prctl(1, 9)  # PR_SET_PDEATHSIG, SIGKILL
         if str(os.getppid()) != os.environ.get(SUPERVISED_ENV):  # the supervisor died before prctl
             os._exit(6)
+
+
+def signal_group(proc, sig: int) -> None:
+    """``sig`` to a child's process group (one started with ``start_new_session``); to the child alone if it
+    has none.  A browser's or a bake's own children hold its pipes and files too: this reaches them."""
+    try:
+        os.killpg(proc.pid, sig)
+    except (ProcessLookupError, PermissionError, AttributeError):  # AttributeError: no killpg (Windows)
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(sig)

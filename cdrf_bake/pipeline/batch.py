@@ -63,6 +63,7 @@ from pathlib import Path
 from typing import Callable
 
 from cdrf_bake.core.errors import InputError, WriteError
+from cdrf_bake.core.supervise import signal_group
 
 ASSET_KEYS = ("name", "input", "output")  # the batch's own keys in [[asset]]; every other key is a bake option
 MANIFEST_KEYS = ("defaults", "asset", "batch")
@@ -372,23 +373,14 @@ def _stop(running: list[_Child]) -> None:
     """Interrupt each running child's process group (its isolated workers too); SIGKILL the stubborn."""
     live = [c.proc for c in running if c.proc is not None and c.proc.poll() is None]
     for p in live:
-        _signal_group(p, signal.SIGINT)
+        signal_group(p, signal.SIGINT)
     deadline = time.monotonic() + STOP_GRACE_S
     for p in live:
         try:
             p.wait(max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
-            _signal_group(p, signal.SIGKILL)
+            signal_group(p, signal.SIGKILL)
             p.wait()
-
-
-def _signal_group(proc: subprocess.Popen, sig: int) -> None:
-    """``sig`` to the child's process group; to the child alone if it has none (a replaced bake_argv)."""
-    try:
-        os.killpg(proc.pid, sig)
-    except (ProcessLookupError, PermissionError, AttributeError):  # AttributeError: no killpg (Windows)
-        with contextlib.suppress(ProcessLookupError):
-            proc.send_signal(sig)
 
 
 def _finish(r: Result, results: dict, on_result, progress) -> None:

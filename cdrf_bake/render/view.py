@@ -20,11 +20,13 @@ sRGB output, back faces shaded with the flipped normal; "figure1" is Lambert | C
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import mimetypes
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import threading
@@ -36,6 +38,7 @@ from urllib.parse import unquote, urlparse
 import numpy as np
 
 from cdrf_bake.core.errors import DependencyError, InputError, WriteError
+from cdrf_bake.core.supervise import signal_group
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 THREE_DIR = WEB_DIR / "vendor" / "three"
@@ -45,7 +48,8 @@ CURVATURE_SOURCES = ("png", "exr")
 _ZUP_TO_GLTF = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # the glTF root rotation of a Z-up asset
 CHROMIUM_FLAGS = ("--headless=new", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                   "--no-sandbox", "--no-first-run", "--no-default-browser-check", "--disable-extensions",
-                  "--hide-scrollbars", "--force-device-scale-factor=1", "--mute-audio")
+                  "--hide-scrollbars", "--force-device-scale-factor=1", "--mute-audio",
+                  "--disable-dev-shm-usage")  # containers often have a small /dev/shm: /tmp instead
 
 
 @dataclass(frozen=True)
@@ -232,17 +236,22 @@ def screenshot(asset: ViewAsset, opts, port: int = 0, timeout: float = SCREENSHO
     server = serve(asset, page_config(asset, opts, screenshot=True, curvature=curvature), port)
     url = f"http://127.0.0.1:{server.server_address[1]}/"
     w, h = opts.size
-    with tempfile.TemporaryDirectory(prefix="cdrf-view-") as profile:
+    # stderr to a file, not a pipe: the browser's own children hold it too, and a pipe's reader would wait
+    # for the last of them; the whole process group is killed, then waited for (bounded)
+    with tempfile.TemporaryDirectory(prefix="cdrf-view-") as profile, tempfile.TemporaryFile() as log:
         argv = [browser, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--window-size={w},{h}", url]
-        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=log,
                                 start_new_session=True)
         try:
             finished = _wait(server, proc, timeout)
         finally:
-            proc.kill()
-            _, err = proc.communicate()
+            signal_group(proc, signal.SIGKILL)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(10)
             server.shutdown()
             server.server_close()
+        log.seek(0)
+        err = log.read()
     if not finished:
         tail = err.decode(errors="replace").strip().splitlines()[-1:] or ["no output"]
         how = f"exited with status {proc.returncode}" if finished is None else f"did not render in {timeout:.0f} s"
