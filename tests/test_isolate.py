@@ -100,9 +100,11 @@ def test_nonzero_exit_without_result_is_a_native_crash():
 
 def test_timeout_kills_the_worker():
     t0 = time.perf_counter()
-    with pytest.raises(NativeCrash, match=r"^simplify: xatlas did not finish within 1 s") as e:
-        run_isolated(sleep, 60, stage="simplify", library="xatlas", timeout=1.0)
-    assert time.perf_counter() - t0 < 10
+    # 4 s: the worker dumps where it is 1 s before the parent gives up, which a loaded machine's slow
+    # worker start must not eat (at 1 s the dump came too late under load)
+    with pytest.raises(NativeCrash, match=r"^simplify: xatlas did not finish within 4 s") as e:
+        run_isolated(sleep, 60, stage="simplify", library="xatlas", timeout=4.0)
+    assert time.perf_counter() - t0 < 50  # killed, not waited for (the call sleeps 60 s)
     assert_one_line(e.value)
     assert "it was in sleep (test_isolate.py:" in str(e.value)  # where it hung
 
@@ -197,3 +199,34 @@ def test_functions_from_main_are_refused_in_the_parent():
     local.__module__ = "__main__"
     with pytest.raises(TypeError, match="defined in __main__"):
         run_isolated(local, stage="simplify")
+
+
+# --- keep_alive: a native destructor that can hang never runs in the worker ---------------
+
+class _Marks:
+    """Writes its file when it is destroyed (as a native object's destructor would run)."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def __del__(self):
+        Path(self.path).write_text("destroyed")
+
+
+def make_and_drop(path, keep):
+    from cdrf_bake.core.isolate import keep_alive
+
+    obj = _Marks(path)
+    if keep:
+        keep_alive(obj)
+    del obj
+    return Path(path).exists()
+
+
+def test_keep_alive_holds_an_object_until_the_worker_exits(tmp_path):
+    # in the worker, a kept object is never destroyed (the worker ends by os._exit); one not kept is
+    assert run_isolated(make_and_drop, str(tmp_path / "kept"), True, stage="test") is False
+    assert not (tmp_path / "kept").exists()
+    assert run_isolated(make_and_drop, str(tmp_path / "dropped"), False, stage="test") is True
+    # in-process, keep_alive holds nothing: the object is freed as usual
+    assert run_isolated(make_and_drop, str(tmp_path / "inproc"), True, stage="test", isolate=False) is True

@@ -61,6 +61,8 @@ DEBUG_ENV = "CDRF_BAKE_DEBUG"
 PRELOAD = ("numpy", "cdrf_bake.core.errors", "cdrf_bake.core.isolate")
 _OFF = ("0", "false", "no", "off")
 HEARTBEAT_S = 0.5  # seconds between heartbeat calls while waiting for a worker
+_kept: list = []     # what an isolated worker holds until its os._exit (keep_alive)
+_in_worker = False   # set in the worker process: keep_alive holds objects there
 
 
 class WorkerError(RuntimeError):
@@ -127,9 +129,22 @@ def run_isolated(fn: Callable[..., Any], /, *args: Any, stage: str, library: str
 
 # --- the worker ---------------------------------------------------------------
 
+def keep_alive(obj):
+    """``obj``, held until the isolated worker exits when called in one, so that its native destructor
+    never runs: the worker ends with ``os._exit`` and the OS frees everything.  For a library whose
+    teardown can hang (xatlas's Destroy joins a thread pool that missed its wake-up: a CI run waited
+    on it forever).  In-process (isolation off) nothing is held and the object is freed as usual."""
+    if _in_worker:
+        _kept.append(obj)
+    return obj
+
+
 def _worker_main(job: str, capture: bool, timeout: float | None = None) -> None:
     """Entry point of the worker process: load the call, run it, write the outcome, exit."""
     import faulthandler
+
+    global _in_worker
+    _in_worker = True
 
     folder = Path(job)
     _redirect_output(folder / "output.log" if capture else None)

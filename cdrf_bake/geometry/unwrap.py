@@ -51,6 +51,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from cdrf_bake.core.errors import DependencyError, InputError, NativeCrash, warning
+from cdrf_bake.core.isolate import keep_alive, run_isolated
 from cdrf_bake.core.mesh import Mesh
 from cdrf_bake.geometry.uvcheck import (
     MAX_RESOLUTION,
@@ -268,8 +269,6 @@ class _Run:
             def heartbeat(t: float) -> None:
                 progress(f"xatlas {base + t:.0f} s")
 
-        from cdrf_bake.core.isolate import run_isolated
-
         t0 = time.perf_counter()
         try:
             return run_isolated(fn, *args, stage="unwrap", library="xatlas", heartbeat=heartbeat)
@@ -451,7 +450,7 @@ def _xatlas_chart(positions: np.ndarray, faces: np.ndarray, chart: dict, pack: d
         setattr(co, k, v)
     for k, v in pack.items():
         setattr(po, k, v)
-    atlas = xatlas.Atlas()
+    atlas = keep_alive(xatlas.Atlas())  # never destroyed in the worker: its Destroy can hang
     atlas.add_mesh(np.ascontiguousarray(positions, np.float32), np.ascontiguousarray(faces, np.uint32))
     atlas.generate(co, po, False)
     vmapping, indices, uvs = atlas.get_mesh(0)
@@ -485,7 +484,7 @@ def _xatlas_repack(texel_uv: np.ndarray, indices: np.ndarray, detach: np.ndarray
         po = xatlas.PackOptions()
         po.padding, po.resolution, po.texels_per_unit = padding, resolution, tpu
         po.bruteForce = brute_force
-        atlas = xatlas.Atlas()
+        atlas = keep_alive(xatlas.Atlas())  # never destroyed in the worker: its Destroy can hang
         atlas.add_uv_mesh(uv, np.ascontiguousarray(idx, np.uint32), material)
         atlas.generate(xatlas.ChartOptions(), po, False)
         return atlas
