@@ -134,6 +134,10 @@ class ExportAsset:
     face_part:   (m,) int64 the part of each face (SceneGraph node parts), with ``scene``
     part_materials: with ``scene``, each part's own material (SourceMaterial or None: the fallback
                  material), or () for ``source_material`` everywhere
+    thickness_m: the thickness map's full scale in metres (the embedded thickness PNG holds
+                 thickness = thickness_m * G/65535, cdrf_bake.io.textures.encode_thickness_png), or
+                 None: no thickness map (``--outputs`` without thickness); thickness_mode: its estimator
+                 ("normal" or "cone", cdrf_bake.geometry.thickness)
     """
 
     positions: np.ndarray
@@ -156,6 +160,8 @@ class ExportAsset:
     scene: SceneGraph | None = None
     face_part: np.ndarray | None = None
     part_materials: tuple = ()
+    thickness_m: float | None = None
+    thickness_mode: str = ""
 
     @property
     def curvature_texcoord(self) -> int:
@@ -168,7 +174,7 @@ class ExportAsset:
         The glTF writer adds ``curvature_texture`` (the index of the embedded curvature PNG's
         texture) when it embeds one; docs/asset-schema.md lists every key.
         """
-        return {
+        params = {
             "schema": SCHEMA,
             "model": "kubo2010",
             "sigma0_m": [float(s) for s in self.sigma0_m],
@@ -182,6 +188,10 @@ class ExportAsset:
             "lut": {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in sorted(self.lut.items())},
             "curvature_texcoord": self.curvature_texcoord,
         }
+        if self.thickness_m is not None:  # only then: an asset without a thickness map keeps its bytes
+            params["thickness"] = {"units": "m", "factor_m": float(self.thickness_m), "mode": self.thickness_mode,
+                                   "channel": "G"}
+        return params
 
 
 def node_meshes(asset: ExportAsset) -> dict[int, list[ExportAsset]]:

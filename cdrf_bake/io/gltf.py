@@ -19,7 +19,14 @@ shared with the reader (cdrf_bake.io.gltf_read):
   material of the right colour; ``extras.cdrf`` = ``asset.cdrf_params()`` plus
   ``curvature_texture`` (that texture's index; readers find it by slot first, since tools
   renumber textures).  The EXR curvature and the LUT are sidecars named in
-  ``extras.cdrf.textures`` by relative URI.
+  ``extras.cdrf.textures`` by relative URI;
+* with a thickness map (``asset.thickness_m`` set, its 16-bit PNG passed as ``thickness_png``) the
+  volume slot is the thickness's, as KHR_materials_volume means it: ``thicknessTexture`` = the
+  thickness PNG (G channel) and ``thicknessFactor`` = ``asset.thickness_m`` in the mesh's own units
+  (metres / the scene's metres_per_unit); the curvature PNG then takes
+  ``KHR_materials_transmission.transmissionTexture`` (R x 0.001: <= 0.1 % transmission) as the slot
+  Blender 5 keeps (it drops diffuse transmission), measured with Blender 5.0.1, gltf-transform 4.5.1
+  and gltfpack 1.3.0 (docs/asset-schema.md).  Without one the bytes are what they always were.
 
 Writing (:func:`write_gltf`, :func:`build_gltf`, :func:`glb_bytes`) is direct JSON + one
 binary buffer (no library): every view 4-byte aligned, chunks padded (JSON with spaces,
@@ -110,11 +117,15 @@ def _add_accessor(doc: dict, buf: _Buffer, array: np.ndarray, target: int, min_m
     return len(doc["accessors"]) - 1
 
 
-def build_gltf(asset: ExportAsset, curvature_png: bytes | None) -> tuple[dict, bytes]:
+def build_gltf(asset: ExportAsset, curvature_png: bytes | None,
+               thickness_png: bytes | None = None) -> tuple[dict, bytes]:
     """The glTF JSON document (buffer 0 without ``uri``) and its binary buffer."""
     check_asset(asset)
-    if curvature_png is not None and not curvature_png.startswith(b"\x89PNG\r\n\x1a\n"):
-        raise InputError("the curvature PNG passed to write_gltf is not a PNG (bad signature)")
+    for what, png in (("curvature", curvature_png), ("thickness", thickness_png)):
+        if png is not None and not png.startswith(b"\x89PNG\r\n\x1a\n"):
+            raise InputError(f"the {what} PNG passed to write_gltf is not a PNG (bad signature)")
+    if (thickness_png is None) != (asset.thickness_m is None) or (thickness_png is not None and curvature_png is None):
+        raise InputError("write_gltf: a thickness PNG goes with the asset's thickness_m and a curvature PNG")
     doc: dict = {"asset": {"version": "2.0", "generator": f"cdrf-bake {__version__}"}}
     used = [] if curvature_png is None else [_DIFFUSE_TRANSMISSION, _TRANSMISSION, _VOLUME]
     if used:
@@ -124,7 +135,9 @@ def build_gltf(asset: ExportAsset, curvature_png: bytes | None) -> tuple[dict, b
     if asset.up_axis == "Z":
         doc["nodes"][0]["rotation"] = list(_Z_UP_ROTATION)
     buf = _Buffer()
-    materials = _Materials(doc, buf, curvature_png)
+    # thicknessFactor is in the mesh's own units: a scene's parts are in the input's (metres_per_unit)
+    unit = asset.scene.metres_per_unit if asset.scene is not None else 1.0
+    materials = _Materials(doc, buf, curvature_png, thickness_png, unit)
     if asset.scene is None:
         doc["meshes"].append({"name": asset.name, "primitives": [_primitive(doc, buf, asset)]})
         materials.of(asset)
@@ -234,9 +247,11 @@ class _Materials:
     first-use order; the curvature PNG is one texture all of them reference, an input image one
     texture however many materials use it."""
 
-    def __init__(self, doc: dict, buf: _Buffer, curvature_png: bytes | None):
-        self.doc, self.buf, self.png = doc, buf, curvature_png
+    def __init__(self, doc: dict, buf: _Buffer, curvature_png: bytes | None, thickness_png: bytes | None = None,
+                 unit: float = 1.0):
+        self.doc, self.buf, self.png, self.thickness_png, self.unit = doc, buf, curvature_png, thickness_png, unit
         self.curvature: int | None = None
+        self.thickness: int | None = None
         self.images: dict[bytes, int] = {}
         self.index: dict = {}
 
@@ -278,9 +293,22 @@ class _Materials:
                 _TRANSMISSION: {"transmissionFactor": TRANSMISSION_FACTOR},
                 _VOLUME: {"thicknessFactor": THICKNESS_FACTOR, "thicknessTexture": dict(slot)},
             }
+            if self.thickness_png is not None:
+                self._thickness(material["extensions"], asset, slot)
             cdrf["curvature_texture"] = self.curvature
         material["extras"] = {"cdrf": cdrf}
         return material
+
+
+    def _thickness(self, extensions: dict, asset: ExportAsset, slot: dict) -> None:
+        """The volume slot holds the thickness map (G x thicknessFactor, the mesh's units); the curvature
+        moves to the transmission slot, the one Blender 5 keeps besides the volume's."""
+        if self.thickness is None:
+            self.thickness = _add_texture(self.doc, self.buf, "thickness", self.thickness_png, "image/png",
+                                          _CURVATURE_SAMPLER)
+        extensions[_TRANSMISSION]["transmissionTexture"] = dict(slot)
+        extensions[_VOLUME] = {"thicknessFactor": float(asset.thickness_m) / self.unit,
+                               "thicknessTexture": {"index": self.thickness, "texCoord": slot["texCoord"]}}
 
 
 def _json_bytes(doc: dict) -> bytes:
@@ -297,13 +325,14 @@ def glb_bytes(doc: dict, blob: bytes) -> bytes:
             + struct.pack("<II", len(blob), _CHUNK_BIN) + blob)
 
 
-def write_gltf(path, asset: ExportAsset, curvature_png: bytes | None) -> list[Path]:
+def write_gltf(path, asset: ExportAsset, curvature_png: bytes | None, thickness_png: bytes | None = None) -> list[Path]:
     """Write ``asset`` to ``path`` (.glb, or .gltf + a .bin of the same stem); return the files written.
 
-    curvature_png: the bytes of the 16-bit curvature PNG to embed (None: no image).
+    curvature_png: the bytes of the 16-bit curvature PNG to embed (None: no image); thickness_png: the
+    thickness PNG (cdrf_bake.io.textures.encode_thickness_png; with ``asset.thickness_m``), or None.
     """
     path = check_output(path, SUFFIXES)
-    doc, blob = build_gltf(asset, curvature_png)
+    doc, blob = build_gltf(asset, curvature_png, thickness_png)
     if path.suffix.lower() == ".glb":
         data = glb_bytes(doc, blob)
         with atomic_path(path) as tmp:

@@ -17,8 +17,10 @@ What it reads:
   ``meshoptimizer`` package, zeux's decoder: ATTRIBUTES / TRIANGLES / INDICES modes and the
   OCTAHEDRAL, QUATERNION and EXPONENTIAL filters); KHR_draco_mesh_compression primitives (DracoPy).
 * the curvature texture found by its material slot (the contract of schema cdrf-bake/2):
-  ``KHR_materials_volume.thicknessTexture``, else ``KHR_materials_diffuse_transmission.
-  diffuseTransmissionTexture``, else ``extras.cdrf.curvature_texture`` (schema 2) or
+  ``KHR_materials_diffuse_transmission.diffuseTransmissionTexture``, else
+  ``KHR_materials_transmission.transmissionTexture`` (written with a thickness map), else
+  ``KHR_materials_volume.thicknessTexture`` (unless ``extras.cdrf.thickness`` says that slot is the
+  thickness map's), else ``extras.cdrf.curvature_texture`` (schema 2) or
   ``curvature_png_texture`` (schema 1); its texCoord set is the curvature UVs, with the slot's
   KHR_texture_transform (offset, rotation, scale, texCoord override) applied.  glTF v is turned back
   to our bottom-left v after the transform.  When the curvature reads TEXCOORD_1, TEXCOORD_0 is the
@@ -57,7 +59,10 @@ _TRANSFORM = "KHR_texture_transform"
 # the material slots that carry the curvature texture, in the order readers look (docs/asset-schema.md)
 # diffuse transmission first: every tool that keeps it keeps its texCoord right (prune renumbers a UV set
 # and the slot with it); only Blender, which drops diffuse transmission, gets the volume slot's texCoord wrong
+# with a thickness map (extras.cdrf.thickness) the volume slot holds the thickness and the curvature is also
+# behind the transmission slot, which Blender keeps with its texCoord
 _SLOTS = (("KHR_materials_diffuse_transmission", "diffuseTransmissionTexture"),
+          ("KHR_materials_transmission", "transmissionTexture"),
           ("KHR_materials_volume", "thicknessTexture"))
 _TEXTURE_KEYS = ("curvature_texture", "curvature_png_texture", "curvature_texcoord")  # tools renumber these
 _IMAGE_EXTENSIONS = ("EXT_texture_webp", "EXT_texture_avif", "KHR_texture_basisu")
@@ -232,6 +237,8 @@ def _slot(material: dict, cdrf: dict) -> tuple[int | None, int, dict | None]:
     ext = material.get("extensions") or {}
     for name, key in _SLOTS:
         info = (ext.get(name) or {}).get(key)
+        if name == "KHR_materials_volume" and "thickness" in cdrf:
+            continue  # the thickness map's slot, not the curvature's
         if isinstance(info, dict) and "index" in info:
             transform = (info.get("extensions") or {}).get(_TRANSFORM)
             texcoord = int(info.get("texCoord", 0))

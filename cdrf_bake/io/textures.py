@@ -191,3 +191,39 @@ def write_curvature_png(path: str | os.PathLike, image: np.ndarray,
     data, decode = encode_curvature_png(image, coverage)
     write_bytes(path, data)
     return decode
+
+
+# --- thickness (cdrf_bake.geometry.thickness) ----------------------------------
+
+THICKNESS_QUANTITY = "local thickness: distance to the opposite surface, metres"
+
+
+def write_thickness_exr(path: str | os.PathLike, image: np.ndarray, coverage: np.ndarray, mode: str,
+                        precision: str = "half") -> None:
+    """Write the thickness EXR atomically: R, G, B = thickness in metres (the same value: every loader
+    takes RGBA, and glTF reads thickness from G), A = coverage; ``cdrf:thickness_mode`` = ``mode``."""
+    if precision not in PRECISIONS:
+        raise InputError(f"--precision must be half or float (got {precision!r})")
+    img, cov = _check(image, coverage)
+    t = img[..., 0]
+    chans = {"R": t, "G": t, "B": t, "A": cov.astype(np.float32)}
+    attrs = {"cdrf:channels": "R=G=B=thickness A=coverage", "cdrf:quantity": THICKNESS_QUANTITY,
+             "cdrf:units": "m", "cdrf:thickness_mode": mode, "cdrf:v_origin": V_ORIGIN, "cdrf:three_js": THREE_EXR}
+    write_exr(path, chans, attrs, precision)
+
+
+def encode_thickness_png(image: np.ndarray, coverage: np.ndarray) -> tuple[bytes, float]:
+    """16-bit RGBA PNG of a thickness image (metres) and its full scale ``factor`` (metres):
+    R = G = B = round(65535 t / factor), A = 65535, so that glTF's thickness, G x thicknessFactor with
+    thicknessFactor = factor, is t (error <= factor / 131070).  factor = the largest thickness in the
+    image (1e-6 m for an all-zero image: a glTF factor of 0 would mean thin-walled everywhere anyway)."""
+    img, _ = _check(image, coverage)
+    t = np.maximum(img[..., 0], 0.0)
+    factor = float(max(t.max(), 1e-6))
+    q = np.rint(np.clip(t / factor, 0.0, 1.0) * 65535.0).astype(np.uint16)
+    rgba = np.empty(t.shape + (4,), np.uint16)
+    rgba[..., 0] = rgba[..., 1] = rgba[..., 2] = q
+    rgba[..., 3] = 65535
+    text = {"cdrf:color_space": "linear data", "cdrf:decode": f"thickness = {factor!r} * G/65535 (m)",
+            "cdrf:units": "m", "cdrf:v_origin": V_ORIGIN, "cdrf:three_js": THREE_PNG}
+    return encode_png16(rgba, text), factor

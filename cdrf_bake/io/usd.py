@@ -25,6 +25,8 @@ Layout "cdrf-bake/2" (docs/asset-schema.md is the reference):
         curvature              UsdUVTexture of the 16-bit PNG with scale/bias = png_decode (or of
                                the EXR when there is no PNG): rgb = curvature in 1/m at scales
                                0..2, a = coverage; raw, clamp, st from the curvature UV reader
+        thickness              (with a thickness map) UsdUVTexture of thickness.exr: outputs:g =
+                               thickness in metres, same UVs; connected to no input (none means it)
 
 With the input's scene graph (asset.scene), its nodes replace ``/<name>/mesh``: each node a prim
 under /<name> named as the input names it, with its own xformOp:transform, its parts Mesh prims
@@ -365,6 +367,12 @@ def _define_material(stage, path, asset: ExportAsset, textures: dict[str, str], 
         coverage = tex.CreateOutput("a", Sdf.ValueTypeNames.Float)
         surface.CreateInput("clearcoat", Sdf.ValueTypeNames.Float).Set(0.0)
         surface.CreateInput("clearcoatRoughness", Sdf.ValueTypeNames.Float).ConnectToSource(coverage)
+    if "thickness_exr" in textures:
+        # the thickness map in metres on outputs:g (as glTF's G): UsdPreviewSurface has no input that
+        # means thickness, so it feeds none -- a transmission shader connects it (cdrf:thickness:*)
+        reader = readers["st" if asset.curvature_texcoord == 0 else "st1"]
+        texture("thickness", textures["thickness_exr"], reader, "raw", "clamp").CreateOutput(
+            "g", Sdf.ValueTypeNames.Float)
     return material
 
 

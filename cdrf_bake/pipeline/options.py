@@ -31,6 +31,8 @@ from cdrf_bake.geometry.simplify import (
     SIMPLIFIERS,
     SimplifyOptions,
 )
+from cdrf_bake.geometry.thickness import MODES as THICKNESS_MODES
+from cdrf_bake.geometry.thickness import ThicknessOptions
 from cdrf_bake.geometry.unwrap import METHODS, UnwrapOptions
 from cdrf_bake.geometry.uvcheck import MAX_RESOLUTION, MIN_RESOLUTION
 from cdrf_bake.io.meshes import LoadOptions
@@ -43,7 +45,9 @@ from cdrf_bake.render.preview import PreviewOptions
 FORMATS = ("glb", "gltf", "usda", "usdc", "usdz")
 FORMAT_ALIASES = {"usd": "usda"}
 DEFAULT_FORMATS = ("glb", "usda")
-OUTPUTS = ("assets", "textures", "lut", "shaders", "preview")
+OUTPUTS = ("assets", "textures", "lut", "shaders", "preview", "thickness")
+# what a bake writes unless --outputs says: the thickness map only when asked (no shading term reads it yet)
+DEFAULT_OUTPUTS = ("assets", "textures", "lut", "shaders", "preview")
 
 
 @dataclass(frozen=True)
@@ -109,8 +113,11 @@ OPTIONS: tuple[Option, ...] = (
            "plan", choices=tuple(PRESETS), fill=False),
     Option("error_budget", str, "cheapest texture/LUT settings whose shading error measured on this scene "
            "(p99, linear radiance) is within this, e.g. 5e-3", "search", text_numbers=True),
-    Option("outputs", str, "what to write: assets,textures,lut,shaders,preview (default all); "
-           "stages nothing needs do not run", "plan", default=",".join(OUTPUTS), lists=True),
+    Option("outputs", str, "what to write: assets,textures,lut,shaders,preview,thickness (default all but "
+           "thickness); stages nothing needs do not run", "plan", default=",".join(DEFAULT_OUTPUTS), lists=True),
+    Option("thickness", str, "thickness map (with --outputs ...,thickness): median distance along -n, or "
+           "mean over a 30 degree cone (default {default})", "thickness", default=ThicknessOptions().mode,
+           choices=THICKNESS_MODES),
     Option("target_faces", int, "(q) faces of the simplified mesh (default {default})", "simplify",
            default=DEFAULT_TARGET_FACES, range=(MIN_TARGET_FACES, None), quality=True),
     Option("simplifier", str, "(q) (default {default}: quality for an input with UVs, which it keeps, else fast; fast drops UVs)", "simplify",

@@ -16,9 +16,10 @@ import numpy as np
 
 from cdrf_bake.core.errors import InputError, warning
 from cdrf_bake.core.units import parse_scales, parse_vector
-from cdrf_bake.pipeline.options import FORMAT_ALIASES, FORMATS, OUTPUTS, BakeConfig, filled, preset
+from cdrf_bake.pipeline.options import DEFAULT_OUTPUTS, FORMAT_ALIASES, FORMATS, OUTPUTS, BakeConfig, filled, preset
 
-STAGES = ("load", "curvature", "simplify", "search", "unwrap", "bake", "lut", "measure", "export", "shaders", "preview")
+STAGES = ("load", "curvature", "simplify", "search", "unwrap", "bake", "thickness", "lut", "measure", "export", "shaders",
+          "preview")
 
 
 @dataclass(frozen=True)
@@ -46,8 +47,9 @@ class Plan:
     quality: str = "balanced"
     error_budget: float | None = None
     lut_clamp: tuple[str, float] | None = None  # ("percentile", p) or ("sigma", radians); None: p99.9 or the budget's
-    outputs: tuple[str, ...] = OUTPUTS
+    outputs: tuple[str, ...] = DEFAULT_OUTPUTS
     project_lut: tuple[str, str] | None = None  # --lut: (absolute path, sha256 of its bytes); None: bake one
+    thickness: object | None = None  # ThicknessOptions when --outputs asks for the thickness map, else None
 
     @property
     def sigma0_source(self) -> str:
@@ -81,7 +83,7 @@ class Plan:
                 "project_lut": self.project_lut and {"path": self.project_lut[0], "sha256": self.project_lut[1]},
                 "outputs": list(self.outputs), "requested_channel_scale": list(self.channel_scale),
                 "stages": {name: opts(getattr(self, name)) for name in
-                           ("load", "simplify", "curvature", "unwrap", "bake", "lut", "preview")}}
+                           ("load", "simplify", "curvature", "unwrap", "bake", "lut", "preview", "thickness")}}
 
 
 def _jsonable(v):
@@ -253,7 +255,14 @@ def resolve(cfg: BakeConfig) -> Plan:
                              brute_force=cfg_q.brute_force).validate(),
         lut=lut, preview=preview, quality=cfg_q.quality or "balanced", error_budget=budget,
         lut_clamp=lut_clamp, outputs=outputs, project_lut=project,
+        thickness=_thickness(cfg_q.thickness) if "thickness" in outputs else None,
     )
+
+
+def _thickness(mode):
+    from cdrf_bake.geometry.thickness import ThicknessOptions
+
+    return ThicknessOptions(mode=mode or ThicknessOptions().mode).validate()
 
 
 def project_lut(path_text: str, given: BakeConfig):
@@ -365,11 +374,11 @@ def stages_run(plan: Plan) -> tuple[str, ...]:
     """The stages ``plan`` runs, in order: only those its requested outputs need (search: --error-budget)."""
     wanted = set(plan.outputs)
     run = ["load", "curvature", "simplify"] + (["search"] if plan.error_budget is not None else [])
-    run += ["unwrap", "bake"]
+    run += ["unwrap", "bake"] + (["thickness"] if plan.thickness is not None else [])
     if wanted & {"assets", "lut", "shaders", "preview"}:
         run.append("lut")
     run.append("measure")
-    if wanted & {"assets", "textures", "lut"}:
+    if wanted & {"assets", "textures", "lut", "thickness"}:
         run.append("export")
     if "shaders" in wanted:
         run.append("shaders")

@@ -294,6 +294,14 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
         run.stats["visibility"] = visibility(st.texel_sigma(tuned), tuned.lut.domain)
         run.warn(faint_warnings(run.stats["visibility"], loaded.info))
 
+    thick = None  # the thickness map's BakeResult (cdrf_bake.geometry.thickness), when --outputs asks for it
+    if "thickness" in todo:
+        with run.stage("thickness", st):
+            per_vertex, tstats = st.thickness(tuned)
+            thick = st.thickness_bake(tuned)
+            run.warn(thick.stats.warnings)
+            run.stats["thickness"] = {**tstats.as_dict(), "bake_seconds": round(thick.stats.seconds, 4)}
+
     lut = None
     if "lut" in todo:
         with run.stage("lut", st):
@@ -329,7 +337,7 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
         with run.stage("export"):
             def export():
                 nonlocal asset
-                written, asset = _export(input_path, out, tuned, layout, baked, geometry, lut, loaded.info, run)
+                written, asset = _export(input_path, out, tuned, layout, baked, geometry, lut, loaded.info, run, thick)
                 run.stats["export"] = {"vertices": int(len(asset.positions)), "faces": int(len(asset.faces))}
                 return written
             file_stage("export", export)
@@ -407,8 +415,10 @@ def _sub(run: _Run, stage: str):
     return report
 
 
-def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo: dict, lut, info, run: _Run):
-    """Write the requested files: textures (EXR + PNG), lut.exr, and the assets (which need both as sidecars)."""
+def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo: dict, lut, info, run: _Run,
+            thick=None):
+    """Write the requested files: textures (EXR + PNG), lut.exr, thickness.exr (``thick``: the thickness
+    map's BakeResult, or None), and the assets (which need them as sidecars)."""
     from cdrf_bake.io.gltf import write_gltf
     from cdrf_bake.io.textures import encode_curvature_png, write_curvature_exr
     from cdrf_bake.io.usd import basecolor_name, basecolor_names, write_usd
@@ -431,13 +441,25 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
             write_bytes(out / "lut.exr", project_lut_bytes(plan.project_lut))
         else:
             write_lut(out / "lut.exr", lut)
+    thickness_png = None
+    if thick is not None:
+        from cdrf_bake.io.textures import encode_thickness_png, write_thickness_exr
+
+        outputs["thickness_exr"] = "thickness.exr"
+        write_thickness_exr(out / "thickness.exr", thick.image, thick.coverage, plan.thickness.mode,
+                            precision=plan.config.precision)
     asset = build_asset(input_path, plan, layout, geo, lut, info, dict(outputs), decode)
+    if thick is not None and png is not None:  # the asset embeds it beside the curvature PNG
+        from dataclasses import replace
+
+        thickness_png, factor = encode_thickness_png(thick.image, thick.coverage)
+        asset = replace(asset, thickness_m=factor, thickness_mode=plan.thickness.mode)
     basecolor = basecolor_name(asset)  # the input's base colour images: embedded in glTF, sidecars of USD
     basecolors = set(basecolor_names(asset).values())
     for fmt in plan.formats if assets else ():
         name = f"{asset.name}.{fmt}"
         if fmt in ("glb", "gltf"):
-            written = write_gltf(out / name, asset, png)
+            written = write_gltf(out / name, asset, png, thickness_png)
         else:
             written = write_usd(out / name, asset, curvature_png_name="curvature.png", basecolor=basecolor)
         outputs[fmt if fmt != "usda" else "usd"] = name

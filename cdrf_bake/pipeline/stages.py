@@ -67,7 +67,8 @@ class Stages:
         self._sigmas: dict = {}
         self._searched: dict = {}
 
-    CACHED = ("load", "curvature", "simplify", "unwrap", "bake", "lut", "samples", "error")
+    CACHED = ("load", "curvature", "simplify", "unwrap", "bake", "lut", "samples", "error", "thickness",
+              "thickness_bake")
 
     def root(self) -> tuple:
         """What every key starts with: the code and libraries, and the input's content."""
@@ -203,6 +204,26 @@ class Stages:
         return self._get(self._k_bake(plan), lambda: _bake(
             self.unwrap(plan).mesh, self.source(plan), self.values(plan), curv.normals, plan,
             self.cage(plan), progress, self.source_parts(plan)))
+
+    def _k_thickness(self, plan):
+        return ("thickness", *self._k_curvature(plan)[1:], plan.thickness)
+
+    def thickness(self, plan):
+        """((n,) thickness in metres of every source vertex, ThicknessStats): cdrf_bake.geometry.thickness,
+        along the curvature stage's fitted normals (smoother than the faces' on a noisy scan)."""
+        from cdrf_bake.geometry.thickness import thickness
+
+        return self._get(self._k_thickness(plan), lambda: thickness(
+            self.source(plan), self.curvature(plan)[0].normals, plan.thickness))
+
+    def thickness_bake(self, plan, progress=None):
+        """The BakeResult of the thickness map: the per-vertex thickness baked by the curvature's own bake
+        (same atlas, transfer, cage, supersampling and padding)."""
+        from cdrf_bake.geometry.bake import bake
+
+        key = ("thickness_bake", *self._k_unwrap(plan)[1:], plan.bake, plan.cage_m, *self._k_thickness(plan)[1:])
+        return self._get(key, lambda: bake(self.unwrap(plan).mesh, self.source(plan), self.thickness(plan)[0],
+                                           plan.bake, cage=self.cage(plan), progress=progress))
 
     def source_parts(self, plan) -> np.ndarray | None:
         """(m,) the input part (LoadInfo.scene) of each repaired source face, or None without a scene."""
