@@ -1,0 +1,252 @@
+"""The thickness map (cdrf_bake.geometry.thickness, --outputs ...,thickness) against analytic oracles.
+
+Along -n a sphere of radius r is 2r thick everywhere and a slab its width away from its rim; the
+estimator's 4 degree ring reads 2r cos 4 deg on the sphere and w / cos 4 deg on the slab (0.24 %),
+so both are asserted within 1 % and the sphere's median is asserted to be that documented bias (an
+estimator off by more fails).  The cone-averaged variant has its own closed form on a sphere,
+2r (1 + cos 30 deg)/2.  Then robustness (noise, a hole, an open sheet) and the files: the EXR in
+metres, the glTF's volume slot and the curvature still found, the USD texture node, and no change
+at all to an asset that does not ask for it.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from cdrf_bake.core.errors import InputError
+from cdrf_bake.core.mesh import Mesh
+from cdrf_bake.geometry.thickness import CONE_ANGLE, NORMAL_CONE, ThicknessOptions, thickness
+from helpers import assert_one_line_error, decode_png16, run
+
+R = 0.01  # 1 cm
+
+
+def _sphere(subdivisions: int = 4, r: float = R) -> trimesh.Trimesh:
+    return trimesh.creation.icosphere(subdivisions=subdivisions, radius=r)
+
+
+def _mesh(t: trimesh.Trimesh, vertices=None) -> Mesh:
+    return Mesh(np.asarray(t.vertices if vertices is None else vertices, np.float64), np.asarray(t.faces, np.int64))
+
+
+def test_a_sphere_is_its_diameter_thick_along_minus_n():
+    t, stats = thickness(_mesh(_sphere()))
+    rel = t / (2 * R) - 1
+    assert np.abs(rel).max() < 0.01
+    # the median of 1 axial + 8 ring rays is a ring ray: 2r cos 4 deg, as documented (and the facets'
+    # sagitta, -3e-4 at 5k faces)
+    assert np.median(rel) == pytest.approx(np.cos(NORMAL_CONE) - 1, abs=5e-4)
+    assert stats.miss_vertices == 0 and stats.rays == 9 * len(t)
+
+
+def test_a_slab_is_its_width_thick_away_from_its_rim():
+    w = 0.004
+    box = trimesh.creation.box(extents=(0.1, 0.1, w)).subdivide_to_size(0.005)
+    t, _ = thickness(_mesh(box))
+    inner = (np.abs(box.vertices[:, :2]) < 0.04).all(1)
+    assert inner.sum() > 200
+    rel = t[inner] / w - 1
+    assert np.abs(rel).max() < 0.01
+    assert np.median(rel) == pytest.approx(1 / np.cos(NORMAL_CONE) - 1, abs=2e-4)
+
+
+def test_the_cone_variant_is_the_cone_mean():
+    t, stats = thickness(_mesh(_sphere()), opts=ThicknessOptions(mode="cone", rays=16))
+    # rays uniform in solid angle over the cone: chord 2r cos(theta), mean over cos(theta) in [cos a, 1]
+    expect = 2 * R * (1 + np.cos(CONE_ANGLE)) / 2
+    assert np.abs(t / expect - 1).max() < 0.01
+    assert stats.mode == "cone"
+
+
+def test_a_noisy_sphere_along_its_fitted_normals():
+    """0.2 % of r radial noise per vertex (normals tilted by ~10 deg at this density): with the
+    curvature stage's fitted normals, as the pipeline passes them, p95 within 1 % (measured 0.44 %)."""
+    from cdrf_bake.geometry.curvature import CurvatureEstimator, CurvatureOptions
+
+    s = _sphere(5)
+    v = s.vertices * (1 + 0.002 * np.random.default_rng(1).standard_normal(len(s.vertices)))[:, None]
+    est = CurvatureEstimator(v, np.asarray(s.faces, np.int64), 2048)
+    normals = est.evaluate(CurvatureOptions(scales=(0.0,)).validate()).normals
+    t, _ = thickness(_mesh(s, v), normals)
+    rel = np.abs(t / (2 * R) - 1)
+    assert np.percentile(rel, 95) < 0.01 and rel.max() < 0.02
+
+
+def test_a_sphere_with_a_hole():
+    """A hole 0.4 r across: the rays of the vertices facing it leave through it; those vertices take
+    the nearest measured vertex's value, so every vertex still reads 2r within 1 %."""
+    s = _sphere()
+    keep = (s.triangles_center / R)[:, 2] < np.cos(0.2)
+    holed = Mesh(np.asarray(s.vertices, np.float64), np.asarray(s.faces[keep], np.int64))
+    t, stats = thickness(holed)
+    used = np.unique(holed.faces)
+    assert stats.miss_vertices > 10 and stats.unfilled_vertices == 0
+    assert np.abs(t[used] / (2 * R) - 1).max() < 0.01
+
+
+def test_an_open_sheet_is_zero():
+    sheet = trimesh.creation.box(extents=(0.1, 0.1, 0.01))
+    top = sheet.triangles_center[:, 2] > 0.004
+    plane = Mesh(np.asarray(sheet.vertices, np.float64), np.asarray(sheet.faces[top], np.int64))
+    t, stats = thickness(plane)
+    assert np.all(t == 0) and stats.unfilled_vertices == stats.miss_vertices == len(plane.vertices)
+
+
+@pytest.mark.parametrize("opts, words", [(ThicknessOptions(mode="thick"), "--thickness must be one of"),
+                                         (ThicknessOptions(rays=0), "rays must be an integer"),
+                                         (ThicknessOptions(reach=-1.0), "reach must be a positive")])
+def test_bad_options_name_the_problem(opts, words):
+    with pytest.raises(InputError, match=words):
+        opts.validate()
+
+
+# --- the files -----------------------------------------------------------------------
+
+def _read_glb(path) -> tuple[dict, list[bytes]]:
+    """(JSON, the bytes of every image) of a GLB whose images are buffer views."""
+    import struct
+
+    data = path.read_bytes()
+    n_json = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20:20 + n_json])
+    blob = data[28 + n_json:]
+    views = doc["bufferViews"]
+    images = [blob[views[i["bufferView"]].get("byteOffset", 0):][:views[i["bufferView"]]["byteLength"]]
+              for i in doc["images"]]
+    return doc, images
+
+
+def _without_diffuse_transmission(src, dst):
+    """``src`` with KHR_materials_diffuse_transmission removed, as Blender 5's import -> export leaves it."""
+    import struct
+
+    data = src.read_bytes()
+    n_json = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20:20 + n_json])
+    del doc["materials"][0]["extensions"]["KHR_materials_diffuse_transmission"]
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    rest = data[20 + n_json:]
+    dst.write_bytes(struct.pack("<4sII", b"glTF", 2, 20 + len(text) + len(rest)) + struct.pack("<II", len(text), 0x4E4F534A)
+                    + text + rest)
+    return dst
+
+
+def _validated(path) -> dict:
+    """The glTF-Validator's issues; skip without node / gltf-validator, except in CI."""
+    import os
+
+    from cdrf_bake.core.errors import DependencyError
+    from cdrf_bake.io.validate import validate_gltf
+
+    try:
+        return validate_gltf(path)
+    except DependencyError as e:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI is missing the glTF validator ({e}): fix scripts/install.sh")
+        pytest.skip(str(e))
+
+
+@pytest.fixture(scope="module")
+def sphere_obj(tmp_path_factory):
+    p = tmp_path_factory.mktemp("sphere") / "sphere.obj"
+    _sphere().export(p)
+    return p
+
+
+BAKE = ("--target-faces", "1000", "--texture-size", "64", "--no-preview", "--units", "m")
+
+
+@pytest.fixture(scope="module")
+def thick_bake(sphere_obj, tmp_path_factory):
+    out = tmp_path_factory.mktemp("thick")
+    p = run("bake", sphere_obj, "-o", out, *BAKE, "--formats", "glb,usda", "--outputs", "assets,thickness")
+    assert p.returncode == 0, p.stderr
+    return out
+
+
+def test_the_exr_is_in_metres_and_listed(thick_bake):
+    from cdrf_bake.io.exr import read_exr
+
+    manifest = json.loads((thick_bake / "manifest.json").read_text())
+    assert manifest["outputs"]["thickness_exr"]["file"] == "thickness.exr"
+    assert manifest["stats"]["thickness"]["mode"] == "normal"
+    chans, header = read_exr(thick_bake / "thickness.exr")
+    covered = chans["A"] > 0.5
+    assert covered.sum() > 500 and header["cdrf:units"] == "m"
+    # the low poly (1000 faces) sits inside the sphere; the cage ray finds the source: 2r within 1 %
+    assert np.abs(chans["G"][covered] / (2 * R) - 1).max() < 0.01
+    assert np.array_equal(chans["R"], chans["G"])
+
+
+def test_the_glb_volume_slot_is_the_thickness(thick_bake):
+    doc, images = _read_glb(thick_bake / "sphere.glb")
+    mat = doc["materials"][0]
+    ext = mat["extensions"]
+    volume = ext["KHR_materials_volume"]
+    rgba, _ = decode_png16(images[doc["textures"][volume["thicknessTexture"]["index"]]["source"]])
+    curvature = ext["KHR_materials_diffuse_transmission"]["diffuseTransmissionTexture"]
+    assert ext["KHR_materials_transmission"]["transmissionTexture"] == curvature  # Blender's slot for it
+    assert volume["thicknessTexture"]["index"] != curvature["index"]
+    assert mat["extras"]["cdrf"]["thickness"]["factor_m"] == volume["thicknessFactor"]
+    cov, _ = decode_png16(images[doc["textures"][curvature["index"]]["source"]])
+    inside = cov[..., 3] == 65535
+    t = rgba[..., 1][inside] / 65535 * volume["thicknessFactor"]  # glTF: G x thicknessFactor, metres
+    assert np.abs(t / (2 * R) - 1).max() < 0.01
+
+
+def test_the_curvature_is_still_found(thick_bake, tmp_path):
+    """The reader takes the curvature from diffuse transmission, else (Blender drops it) from the
+    transmission slot; never the thickness map from the volume slot."""
+    from cdrf_bake.io.gltf_read import load_asset
+    import shutil
+
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()  # alone: no sidecar EXR, the embedded PNG is read
+    _, image, _ = load_asset(shutil.copy(thick_bake / "sphere.glb", tmp_path / "a"))
+    _, again, _ = load_asset(_without_diffuse_transmission(thick_bake / "sphere.glb", tmp_path / "b" / "sphere.glb"))
+    assert np.array_equal(image, again)
+    assert np.median(image[..., 0][image[..., 0] != 0]) == pytest.approx(1 / R, rel=0.02)  # H, not metres
+
+
+def test_the_glb_validates(thick_bake):
+    issues = _validated(thick_bake / "sphere.glb")
+    assert (issues["numErrors"], issues["numWarnings"]) == (0, 0), issues["messages"]
+
+
+def test_the_usd_has_a_thickness_texture(thick_bake):
+    from pxr import Usd, UsdShade
+
+    from cdrf_bake.io.validate import check_usd
+
+    stage = Usd.Stage.Open(str(thick_bake / "sphere.usda"))
+    node = UsdShade.Shader(stage.GetPrimAtPath("/sphere/Looks/cdrf/thickness"))
+    assert node.GetIdAttr().Get() == "UsdUVTexture"
+    assert node.GetInput("file").Get().path == "./thickness.exr" and node.GetOutput("g")
+    assert check_usd(thick_bake / "sphere.usda") == []
+
+
+def test_off_by_default_and_nothing_else_changes(sphere_obj, thick_bake, tmp_path):
+    p = run("bake", sphere_obj, "-o", tmp_path, *BAKE, "--formats", "glb")
+    assert p.returncode == 0, p.stderr
+    assert not (tmp_path / "thickness.exr").exists()
+    doc = (tmp_path / "sphere.glb").read_bytes()
+    assert b"transmissionTexture" not in doc and b'"thickness"' not in doc
+    # the curvature files are those of the bake with a thickness map
+    assert (tmp_path / "curvature.png").read_bytes() == (thick_bake / "curvature.png").read_bytes()
+
+
+def test_thickness_alone_writes_its_exr(sphere_obj, tmp_path):
+    p = run("bake", sphere_obj, "-o", tmp_path, *BAKE, "--outputs", "thickness", "--thickness", "cone")
+    assert p.returncode == 0, p.stderr
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert set(manifest["outputs"]) == {"thickness_exr"} and manifest["stats"]["thickness"]["mode"] == "cone"
+
+
+def test_a_bad_thickness_mode_is_one_coded_line(sphere_obj, tmp_path):
+    p = run("bake", sphere_obj, "-o", tmp_path, *BAKE, "--outputs", "thickness", "--thickness", "wide")
+    assert_one_line_error(p, 64)  # a usage error, naming the flag
+    assert "--thickness" in p.stderr
