@@ -67,7 +67,7 @@ def test_bake_writes_every_output_with_its_hash(baked, sphere_obj):
     done = [e["stage"] for e in events if e.get("event") == "stage" and e["status"] == "done"]
     from cdrf_bake.pipeline.plan import STAGES
 
-    expected = [s for s in STAGES if s != "search"]  # search runs only with --error-budget
+    expected = [s for s in STAGES if s not in ("search", "thickness")]  # only with --error-budget, --outputs thickness
     assert done == expected and set(done) == set(m["timings"])  # events arrive in stage order
 
 

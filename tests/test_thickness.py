@@ -250,3 +250,99 @@ def test_a_bad_thickness_mode_is_one_coded_line(sphere_obj, tmp_path):
     p = run("bake", sphere_obj, "-o", tmp_path, *BAKE, "--outputs", "thickness", "--thickness", "wide")
     assert_one_line_error(p, 64)  # a usage error, naming the flag
     assert "--thickness" in p.stderr
+
+
+# --- through the real tools (scripts/interop.py, as tests/test_interop.py runs them) -----------------
+
+def _interop():
+    import importlib.util
+    import sys
+
+    from helpers import ROOT
+
+    spec = importlib.util.spec_from_file_location("cdrf_interop", ROOT / "scripts" / "interop.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+SLOTS = {"diffuse_transmission": ("KHR_materials_diffuse_transmission", "diffuseTransmissionTexture"),
+         "transmission": ("KHR_materials_transmission", "transmissionTexture"),
+         "volume": ("KHR_materials_volume", "thicknessTexture")}
+
+
+def _slots(glb) -> tuple[dict, dict]:
+    """({slot: (image bytes, texCoord or None)}, KHR_materials_volume) of material 0, and the mesh's world scale."""
+    from cdrf_bake.io.gltf_read import _mesh_nodes
+
+    doc, images = _read_glb_any(glb)
+    ext = doc["materials"][0].get("extensions", {})
+    out = {}
+    for key, (name, slot) in SLOTS.items():
+        info = ext.get(name, {}).get(slot)
+        if info is not None:
+            out[key] = (images[doc["textures"][info["index"]]["source"]], info.get("texCoord"))
+    scale = np.mean([np.cbrt(abs(np.linalg.det(m[:3, :3]))) for _, m in _mesh_nodes(doc)])
+    return out, {"factor_m": ext.get("KHR_materials_volume", {}).get("thicknessFactor", 0.0) * scale,
+                 "cdrf": doc["materials"][0].get("extras", {}).get("cdrf", {})}
+
+
+def _read_glb_any(path) -> tuple[dict, list[bytes]]:
+    """(JSON, image bytes) of any tool's GLB (chunks walked, views with or without byteOffset)."""
+    import struct
+
+    data = path.read_bytes()
+    off, doc, blob = 12, None, b""
+    while off + 8 <= len(data):
+        size, kind = struct.unpack_from("<II", data, off)
+        if kind == 0x4E4F534A and doc is None:
+            doc = json.loads(data[off + 8:off + 8 + size])
+        elif kind == 0x004E4942 and not blob:
+            blob = data[off + 8:off + 8 + size]
+        off += 8 + size
+    views = doc["bufferViews"]
+    return doc, [blob[views[i["bufferView"]].get("byteOffset", 0):][:views[i["bufferView"]]["byteLength"]]
+                 for i in doc["images"]]
+
+
+@pytest.fixture(scope="module")
+def spot_thick(tmp_path_factory):
+    interop = _interop()
+    return interop, interop.bake(interop.DEFAULT_MESH, tmp_path_factory.mktemp("spot"), ("--outputs", "assets,thickness"))
+
+
+@pytest.mark.parametrize("name", ["gltf-transform optimize --texture-compress false --simplify false "
+                                  "--meshopt-level medium", "gltfpack -ke", "Blender 5, export_extras"])
+def test_the_clients_keep_both_maps(name, spot_thick, tmp_path):
+    """Measured (docs/asset-schema.md#thickness-map): each keeps the curvature PNG byte for byte behind a
+    slot the reader takes, the thickness PNG behind the volume slot, and its scale in metres; Blender
+    drops diffuse transmission and the volume slot's texCoord (its exporter's typo)."""
+    import os
+
+    interop, glb = spot_thick
+    step = interop.STEP_BY_NAME[name]
+    if not interop.have(step.tool):
+        if os.environ.get("CI"):
+            pytest.fail(f"CI is missing {step.tool}: fix scripts/install.sh")
+        pytest.skip(f"{step.tool} is not installed (scripts/install.sh --test installs it)")
+    before, vol0 = _slots(glb)
+    out = tmp_path / glb.name
+    p = interop.run_step(step, glb, out)
+    assert p.returncode == 0, p.stderr[-2000:]
+    after, vol = _slots(out)
+    assert after["transmission"][0] == before["diffuse_transmission"][0]  # the curvature PNG, as baked
+    assert after["volume"][0] == before["volume"][0] != before["diffuse_transmission"][0]
+    assert vol["factor_m"] == pytest.approx(vol0["cdrf"]["thickness"]["factor_m"], rel=1e-6)
+    assert vol["cdrf"]["thickness"] == vol0["cdrf"]["thickness"]
+    blender = name.startswith("Blender")
+    assert ("diffuse_transmission" in after) is not blender
+    texcoord = {k: after[k][1] or 0 for k in ("transmission", "volume")}  # absent = 0
+    if blender:  # the curvature's TEXCOORD_1 kept in the transmission slot, dropped in the volume slot
+        assert after["volume"][1] is None and texcoord["transmission"] == 1
+    else:
+        assert texcoord["volume"] == texcoord["transmission"]
+    from cdrf_bake.io.gltf_read import load_asset
+
+    _, image, _ = load_asset(out)  # alone (no sidecars beside it): the curvature, from its slot
+    assert np.abs(image).max() > 10  # 1/m of a 1.7 cm cow, not a thickness of millimetres

@@ -29,12 +29,14 @@ single plane) gets **0**, which ``KHR_materials_volume`` reads as thin-walled.  
 always finite and >= 0; ``ThicknessStats`` counts the misses.
 
 Conventions: metres; normals point outwards (the Mesh's counter-clockwise faces); deterministic
-(embree returns the first hit per ray; every reduction runs in a fixed order).
+(embree returns the first hit per ray; chunks of rays run on two threads but write disjoint rows;
+every reduction runs in a fixed order).
 """
 
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -46,7 +48,8 @@ MODES = ("normal", "cone")
 NORMAL_CONE = np.radians(4.0)   # "normal": the ring's half-angle around -n
 CONE_ANGLE = np.radians(30.0)   # "cone": the cone's half-angle
 START_OFFSET = 1e-3             # rays start this many mean edge lengths inside the surface
-_CHUNK = 1 << 16                # rays per embree call
+_CHUNK = 1 << 15                # rays per embree call (two threads, as the bake's transfer)
+_THREADS = 2
 _GOLDEN = np.pi * (3.0 - np.sqrt(5.0))  # golden angle: the per-vertex ring phase and the cone's spiral
 
 
@@ -164,12 +167,15 @@ def _ray_distances(scene, v, n, opts, offset, reach) -> np.ndarray:
     dirs = ray_directions(n, opts).reshape(-1, 3)
     origins = np.repeat(v, opts.rays, axis=0) + offset * dirs
     out = np.full(len(dirs), np.inf)
-    for s in range(0, len(dirs), _CHUNK):
-        sl = slice(s, s + _CHUNK)
+
+    def run(sl: slice) -> None:  # chunks write disjoint rows: the result does not depend on the threads
         r = scene.run(origins[sl].astype(np.float32), dirs[sl].astype(np.float32),
                       dists=np.full(len(dirs[sl]), reach, np.float32), output=1)
         hit = np.asarray(r["primID"]) >= 0
         out[sl][hit] = np.asarray(r["tfar"], np.float64)[hit] + offset
+
+    with ThreadPoolExecutor(_THREADS) as pool:
+        list(pool.map(run, [slice(s, s + _CHUNK) for s in range(0, len(dirs), _CHUNK)]))
     return out.reshape(len(v), opts.rays)
 
 

@@ -58,15 +58,19 @@ def use_block(outputs: dict[str, str], stats: dict) -> dict:
     if assets:
         use["load"] = assets[0]
         use["assets"] = assets
+        thick = "thickness_exr" in outputs  # then the volume slot is the thickness map's
+        also = "KHR_materials_transmission's transmissionTexture" if thick else "KHR_materials_volume's thicknessTexture"
         use["how"] = ("load the asset; its material's extras.cdrf holds the CDRF parameters, and its "
-                      "KHR_materials_diffuse_transmission texture (also KHR_materials_volume's thicknessTexture) "
+                      f"KHR_materials_diffuse_transmission texture (also {also}) "
                       "is the curvature texture, read with TEXCOORD_n, n = extras.cdrf.curvature_texcoord "
-                      "(docs/asset-schema.md); shade with the snippet, reading that texture and the LUT")
+                      "(docs/asset-schema.md); shade with the snippet, reading that texture and the LUT"
+                      + ("; KHR_materials_volume's thicknessTexture (G) x thicknessFactor is the thickness map"
+                         if thick else ""))
     shaders = {r: outputs[r] for r in ("glsl", "hlsl") if r in outputs}
     if shaders:
         use["shader"] = shaders
     for key, role in (("curvature_texture", "curvature_png"), ("curvature_exr", "curvature_exr"), ("lut", "lut"),
-                      ("preview", "preview")):
+                      ("preview", "preview"), ("thickness_exr", "thickness_exr")):
         if role in outputs:
             use[key] = outputs[role]
     asset = stats.get("export") or {}

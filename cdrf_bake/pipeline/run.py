@@ -251,7 +251,8 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
     from cdrf_bake.pipeline.manifest import options_record
 
     todo = stages_run(plan)
-    run.stats["skipped"] = [s for s in STAGES if s not in todo and s != "search"]
+    # search and thickness run only when asked (--error-budget, --outputs ...,thickness): not "skipped"
+    run.stats["skipped"] = [s for s in STAGES if s not in todo and s not in ("search", "thickness")]
     run.warn(plan.material_warnings)
     with run.stage("load", st):  # load and repair
         loaded, repaired = st.load(plan)
