@@ -346,3 +346,25 @@ def test_the_clients_keep_both_maps(name, spot_thick, tmp_path):
 
     _, image, _ = load_asset(out)  # alone (no sidecars beside it): the curvature, from its slot
     assert np.abs(image).max() > 10  # 1/m of a 1.7 cm cow, not a thickness of millimetres
+
+
+def test_a_scene_graphs_thickness_factor_is_in_its_mesh_units(tmp_path):
+    """The Cesium milk truck (a glTF scene) at --scale 0.01: its nodes' local units are 1 cm of the
+    world's metres, so every material's thicknessFactor x the node's scale is the map's factor_m."""
+    from corpus import CORPUS
+
+    from cdrf_bake.io.gltf_read import _mesh_nodes
+
+    truck = CORPUS / "trimesh_CesiumMilkTruck.glb"
+    if not truck.is_file():
+        pytest.skip(f"no corpus at {CORPUS}")
+    p = run("bake", truck, "-o", tmp_path, "--scale", "0.01", "--target-faces", "2000", "--texture-size", "64",
+            "--no-preview", "--formats", "glb", "--outputs", "assets,thickness")
+    assert p.returncode == 0, p.stderr
+    doc, _ = _read_glb_any(next(tmp_path.glob("*.glb")))
+    scales = {round(float(np.cbrt(abs(np.linalg.det(m[:3, :3])))), 9) for _, m in _mesh_nodes(doc)}
+    assert scales == {0.01}
+    assert len(doc["materials"]) == 4
+    for m in doc["materials"]:
+        factor = m["extras"]["cdrf"]["thickness"]["factor_m"]
+        assert m["extensions"]["KHR_materials_volume"]["thicknessFactor"] * 0.01 == pytest.approx(factor, rel=1e-12)
