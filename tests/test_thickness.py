@@ -368,3 +368,26 @@ def test_a_scene_graphs_thickness_factor_is_in_its_mesh_units(tmp_path):
     for m in doc["materials"]:
         factor = m["extras"]["cdrf"]["thickness"]["factor_m"]
         assert m["extensions"]["KHR_materials_volume"]["thicknessFactor"] * 0.01 == pytest.approx(factor, rel=1e-12)
+
+
+def test_tradeoff_reports_the_cost(sphere_obj, tmp_path):
+    """The thickness rows: their seconds (added to wall) and the bytes of the EXR and the PNG; the
+    shading is the reference's, since no term reads thickness yet."""
+    from cdrf_bake.io.textures import encode_thickness_png
+    from cdrf_bake.studies.tradeoff import REFERENCE
+
+    out = tmp_path / "r"
+    p = run("tradeoff", sphere_obj, "-o", out, "--sigma0", "2mm", "--target-faces", "800", "--units", "m",
+            "--knobs", "thickness", "--render-size", "64")
+    assert p.returncode == 0, p.stderr
+    rows = {r["setting"]: r for r in json.loads((out / "tradeoff.json").read_text())["rows"]}
+    ref = rows["reference"]
+    assert set(rows) == {"reference", "thickness_normal", "thickness_cone"}
+    assert ref["thickness_s"] is None and ref["thickness_bytes"] is None
+    for name in ("thickness_normal", "thickness_cone"):
+        r = rows[name]
+        assert r["thickness_s"] > 0 and r["wall_s"] >= ref["wall_s"]
+        assert r["surface_cdrf_p99"] == ref["surface_cdrf_p99"] and r["render_total_max"] == 0.0
+        # more than the PNG of a constant image, less than raw RGBA float32 at the reference's texture size
+        const, _ = encode_thickness_png(np.zeros((64, 64, 1)), np.ones((64, 64), bool))
+        assert len(const) < r["thickness_bytes"] < 16 * REFERENCE["texture_size"] ** 2

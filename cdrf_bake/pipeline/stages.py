@@ -208,6 +208,9 @@ class Stages:
     def _k_thickness(self, plan):
         return ("thickness", *self._k_curvature(plan)[1:], plan.thickness)
 
+    def _k_thickness_bake(self, plan):
+        return ("thickness_bake", *self._k_unwrap(plan)[1:], plan.bake, plan.cage_m, *self._k_thickness(plan)[1:])
+
     def thickness(self, plan):
         """((n,) thickness in metres of every source vertex, ThicknessStats): cdrf_bake.geometry.thickness,
         along the curvature stage's fitted normals (smoother than the faces' on a noisy scan)."""
@@ -221,8 +224,7 @@ class Stages:
         (same atlas, transfer, cage, supersampling and padding)."""
         from cdrf_bake.geometry.bake import bake
 
-        key = ("thickness_bake", *self._k_unwrap(plan)[1:], plan.bake, plan.cage_m, *self._k_thickness(plan)[1:])
-        return self._get(key, lambda: bake(self.unwrap(plan).mesh, self.source(plan), self.thickness(plan)[0],
+        return self._get(self._k_thickness_bake(plan), lambda: bake(self.unwrap(plan).mesh, self.source(plan), self.thickness(plan)[0],
                                            plan.bake, cage=self.cage(plan), progress=progress))
 
     def source_parts(self, plan) -> np.ndarray | None:

@@ -17,7 +17,10 @@ For every setting:
   against the reference render, the worse of the two kept: RMS, p99 and max of the
   total and its geometric and CDRF parts, linear radiance;
 * geometric error: the simplification's Hausdorff distance (max and mean over the
-  diagonal).
+  diagonal);
+* the thickness map's cost (knob ``thickness``, cdrf_bake.geometry.thickness): its seconds (rays and
+  bake, added to ``wall``) and the bytes of thickness.exr and the embedded PNG; no shading term reads
+  it yet, so its errors are the reference's.
 
 Outputs in REPORT_DIR: ``tradeoff.csv`` (one row per setting), ``tradeoff.md``
 (the same table and the presets), ``pareto.png`` (wall time against error, the
@@ -42,14 +45,14 @@ LIGHTS = (None, (-0.8, 0.3, -0.6))  # the preview's default light, and one from 
 REFERENCE = {**{k: QUALITY["final"][k] for k in ("simplifier", "texture_size", "supersample", "lut_size", "precision")},
              "lut_clamp": "max"}
 KNOBS = ("faces", "simplifier", "curvature", "texture", "supersample", "lut", "precision", "clamp", "shader",
-         "transfer", "presets")
+         "transfer", "thickness", "presets")
 COLUMNS = ("setting", "knob", "value", "faces", "wall_s", "load_s", "curvature_s", "simplify_s", "unwrap_s",
            "bake_s", "lut_s", "hausdorff_max_rel", "hausdorff_mean_rel",
            "surface_total_p99", "surface_geometric_p99", "surface_cdrf_p99", "surface_curvature_p99",
            "surface_lut_p99", "dsigma_p50", "dsigma_p95", "dh_p50", "dh_p95",
            "render_total_rms", "render_total_p99", "render_total_max", "render_geometric_rms",
            "render_geometric_p99", "render_cdrf_rms", "render_cdrf_p99", "render_cdrf_max",
-           "render_excluded_fraction", "lut_v_max", "lut_clamped_fraction")
+           "render_excluded_fraction", "lut_v_max", "lut_clamped_fraction", "thickness_s", "thickness_bytes")
 
 
 def settings(cfg, knobs=KNOBS) -> list[tuple[str, str, str, object, str]]:
@@ -85,6 +88,9 @@ def settings(cfg, knobs=KNOBS) -> list[tuple[str, str, str, object, str]]:
         add(f"clamp_p{clamp[1]:g}", "clamp", f"p{clamp[1]:g}", replace(ref, lut_clamp=clamp))
     add("analytic", "shader", "analytic", ref, "analytic")
     add("transfer_closest", "transfer", "closest", replace(ref, bake=replace(ref.bake, transfer="closest")))
+    for mode in ("normal", "cone"):
+        add(f"thickness_{mode}", "thickness", mode, resolve(replace(ref_cfg, thickness=mode,
+                                                                    outputs=",".join((*ref.outputs, "thickness")))))
     for q in ("draft", "balanced", "final"):
         add(f"preset_{q}", "presets", q, resolve(replace(cfg, quality=q, error_budget=None)))
     return out
@@ -185,7 +191,26 @@ def _row(st, name, knob, value, plan, shader, c, ref_plan) -> dict:
         for q in ("rms", "p99", "max"):
             row[f"render_{part}_{q}"] = c[f"{part}_{q}"]
     row["render_excluded_fraction"] = c["excluded_fraction"]
+    if plan.thickness is not None:
+        row["thickness_s"], row["thickness_bytes"] = _thickness_cost(st, plan)
+        row["wall_s"] = round(row["wall_s"] + row["thickness_s"], 3)
     return {k: row.get(k) for k in COLUMNS}
+
+
+def _thickness_cost(st, plan) -> tuple[float, int]:
+    """(seconds of the thickness rays and their bake, bytes of thickness.exr + the embedded PNG)."""
+    import tempfile
+
+    from cdrf_bake.io.textures import encode_thickness_png, write_thickness_exr
+
+    res = st.thickness_bake(plan)
+    seconds = st.seconds[st._k_thickness(plan)] + st.seconds[st._k_thickness_bake(plan)]
+    png, _ = encode_thickness_png(res.image, res.coverage)
+    with tempfile.TemporaryDirectory() as d:
+        exr = Path(d) / "thickness.exr"
+        write_thickness_exr(exr, res.image, res.coverage, plan.thickness.mode, plan.config.precision)
+        size = exr.stat().st_size
+    return round(seconds, 3), size + len(png)
 
 
 # --- the report files ------------------------------------------------------------
@@ -231,7 +256,8 @@ _MD_COLUMNS = (("setting", "setting"), ("faces", "faces"), ("wall_s", "wall s"),
                ("surface_cdrf_p99", "surface CDRF p99"), ("surface_geometric_p99", "surface geometric p99"),
                ("dsigma_p50", "Δσ p50 (rad)"), ("dsigma_p95", "Δσ p95 (rad)"), ("render_total_rms", "render RMS"),
                ("render_total_p99", "render p99"), ("render_cdrf_p99", "render CDRF p99"),
-               ("render_geometric_rms", "render geometric RMS"), ("lut_v_max", "LUT σ max"))
+               ("render_geometric_rms", "render geometric RMS"), ("lut_v_max", "LUT σ max"),
+               ("thickness_s", "thickness s"), ("thickness_bytes", "thickness bytes"))
 
 
 def report_markdown(report: dict) -> str:
