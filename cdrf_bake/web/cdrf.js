@@ -16,7 +16,8 @@
 //
 // Everything comes from the asset's own metadata (docs/asset-schema.md, schema cdrf-bake/2):
 // * the curvature texture is found by slot (KHR_materials_diffuse_transmission, then
-//   KHR_materials_volume, then extras.cdrf.curvature_texture), with the slot's UV set and
+//   KHR_materials_transmission, then KHR_materials_volume unless extras.cdrf.thickness says it holds
+//   the thickness map, then extras.cdrf.curvature_texture), with the slot's UV set and
 //   KHR_texture_transform, as tools after the bake leave it;
 // * the 16-bit curvature PNG is decoded here at full precision (png16.js; a browser's own decoder
 //   keeps 8 bits), turned into 1/m with extras.cdrf.png_decode and uploaded as a float texture
@@ -170,9 +171,13 @@ export function curvatureSlot(json, materialIndex, params) {
   const def = defs[materialIndex] || defs.find((m) => m.extras && m.extras.cdrf) || {};
   const ext = def.extensions || {};
   const diffuse = ext.KHR_materials_diffuse_transmission && ext.KHR_materials_diffuse_transmission.diffuseTransmissionTexture;
-  const volume = ext.KHR_materials_volume && ext.KHR_materials_volume.thicknessTexture;
+  // with a thickness map (params.thickness) the volume slot is the thickness's and the curvature is
+  // also behind the transmission slot, which Blender keeps (asset-schema.md#thickness-map)
+  const transmission = ext.KHR_materials_transmission && ext.KHR_materials_transmission.transmissionTexture;
+  const volume = !params.thickness && ext.KHR_materials_volume && ext.KHR_materials_volume.thicknessTexture;
   let info, name;
   if (diffuse) { info = diffuse; name = 'diffuseTransmissionTexture'; }
+  else if (transmission) { info = transmission; name = 'transmissionTexture'; }
   else if (volume) { info = volume; name = 'thicknessTexture'; }
   else if (Number.isInteger(params.curvature_texture)) { info = { index: params.curvature_texture }; name = 'extras'; }
   else throw new Error('the asset has no curvature texture (no PNG was embedded)');
