@@ -120,6 +120,17 @@ def _read_glb(path) -> tuple[dict, list[bytes]]:
     return doc, images
 
 
+def _pillow_grey16(data: bytes) -> np.ndarray:
+    """(H, W) of a 16-bit greyscale PNG, decoded by Pillow (an independent decoder)."""
+    import io
+
+    from PIL import Image
+
+    with Image.open(io.BytesIO(data)) as im:
+        assert im.mode in ("I;16", "I;16B", "I") and im.info.get("gamma") == 1.0
+        return np.asarray(im, dtype=np.int64)
+
+
 def _without_diffuse_transmission(src, dst):
     """``src`` with KHR_materials_diffuse_transmission removed, as Blender 5's import -> export leaves it."""
     import struct
@@ -188,14 +199,14 @@ def test_the_glb_volume_slot_is_the_thickness(thick_bake):
     mat = doc["materials"][0]
     ext = mat["extensions"]
     volume = ext["KHR_materials_volume"]
-    rgba, _ = decode_png16(images[doc["textures"][volume["thicknessTexture"]["index"]]["source"]])
+    grey = _pillow_grey16(images[doc["textures"][volume["thicknessTexture"]["index"]]["source"]])
     curvature = ext["KHR_materials_diffuse_transmission"]["diffuseTransmissionTexture"]
     assert ext["KHR_materials_transmission"]["transmissionTexture"] == curvature  # Blender's slot for it
     assert volume["thicknessTexture"]["index"] != curvature["index"]
     assert mat["extras"]["cdrf"]["thickness"]["factor_m"] == volume["thicknessFactor"]
     cov, _ = decode_png16(images[doc["textures"][curvature["index"]]["source"]])
     inside = cov[..., 3] == 65535
-    t = rgba[..., 1][inside] / 65535 * volume["thicknessFactor"]  # glTF: G x thicknessFactor, metres
+    t = grey[inside] / 65535 * volume["thicknessFactor"]  # glTF: G (= the grey) x thicknessFactor, metres
     assert np.abs(t / (2 * R) - 1).max() < 0.01
 
 

@@ -136,22 +136,26 @@ def _chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
 
 
+_PNG_COLOUR_TYPE = {1: 0, 4: 6}  # channels -> PNG colour type: 16-bit greyscale, 16-bit RGBA
+
+
 def encode_png16(rgba: np.ndarray, text: dict[str, str] | None = None) -> bytes:
-    """(H, W, 4) uint16 -> PNG bytes (16-bit RGBA, "Up" filter, zlib level PNG_LEVEL).
+    """(H, W, 4) uint16 -> PNG bytes (16-bit RGBA, "Up" filter, zlib level PNG_LEVEL); (H, W, 1) ->
+    16-bit greyscale (a reader's R, G and B are the grey value).
 
     The samples are data: a gAMA chunk of 1.0 (GAMMA_LINEAR) says they are linear, and
     ``text`` (key -> latin-1 value) becomes tEXt chunks, in order, after it.
     """
     a = np.ascontiguousarray(rgba, np.uint16)
     h, w, c = a.shape
-    if c != 4 or h < 1 or w < 1:
-        raise InputError(f"PNG: expected an (H, W, 4) image (got {a.shape})")
-    raw = a.astype(">u2").view(np.uint8).reshape(h, w * 8)
-    body = np.empty((h, 1 + w * 8), np.uint8)
+    if c not in _PNG_COLOUR_TYPE or h < 1 or w < 1:
+        raise InputError(f"PNG: expected an (H, W, 4) or (H, W, 1) image (got {a.shape})")
+    raw = a.astype(">u2").view(np.uint8).reshape(h, w * 2 * c)
+    body = np.empty((h, 1 + w * 2 * c), np.uint8)
     body[:, 0] = 2                      # filter type Up: byte minus the byte above, mod 256
     body[:, 1:] = raw
     body[1:, 1:] -= raw[:-1]
-    out = [b"\x89PNG\r\n\x1a\n", _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, 6, 0, 0, 0)),
+    out = [b"\x89PNG\r\n\x1a\n", _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, _PNG_COLOUR_TYPE[c], 0, 0, 0)),
            _chunk(b"gAMA", struct.pack(">I", GAMMA_LINEAR))]  # before IDAT, as the PNG spec requires
     for key, value in (text or {}).items():
         out.append(_chunk(b"tEXt", key.encode("latin-1") + b"\0" + value.encode("latin-1")))
@@ -213,17 +217,15 @@ def write_thickness_exr(path: str | os.PathLike, image: np.ndarray, coverage: np
 
 
 def encode_thickness_png(image: np.ndarray, coverage: np.ndarray) -> tuple[bytes, float]:
-    """16-bit RGBA PNG of a thickness image (metres) and its full scale ``factor`` (metres):
-    R = G = B = round(65535 t / factor), A = 65535, so that glTF's thickness, G x thicknessFactor with
-    thicknessFactor = factor, is t (error <= factor / 131070).  factor = the largest thickness in the
-    image (1e-6 m for an all-zero image: a glTF factor of 0 would mean thin-walled everywhere anyway)."""
+    """16-bit greyscale PNG of a thickness image (metres) and its full scale ``factor`` (metres):
+    grey = round(65535 t / factor) -- a reader's R = G = B -- so that glTF's thickness, G x
+    thicknessFactor with thicknessFactor = factor, is t (error <= factor / 131070).  factor = the
+    largest thickness in the image (1e-6 m for an all-zero image: a glTF factor of 0 would mean
+    thin-walled everywhere anyway).  Greyscale, a quarter of RGBA's samples: the glTF slot reads G only."""
     img, _ = _check(image, coverage)
     t = np.maximum(img[..., 0], 0.0)
     factor = float(max(t.max(), 1e-6))
     q = np.rint(np.clip(t / factor, 0.0, 1.0) * 65535.0).astype(np.uint16)
-    rgba = np.empty(t.shape + (4,), np.uint16)
-    rgba[..., 0] = rgba[..., 1] = rgba[..., 2] = q
-    rgba[..., 3] = 65535
-    text = {"cdrf:color_space": "linear data", "cdrf:decode": f"thickness = {factor!r} * G/65535 (m)",
+    text = {"cdrf:color_space": "linear data", "cdrf:decode": f"thickness = {factor!r} * grey/65535 (m)",
             "cdrf:units": "m", "cdrf:v_origin": V_ORIGIN, "cdrf:three_js": THREE_PNG}
-    return encode_png16(rgba, text), factor
+    return encode_png16(q[..., None], text), factor
