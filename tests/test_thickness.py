@@ -402,3 +402,37 @@ def test_tradeoff_reports_the_cost(sphere_obj, tmp_path):
         # more than the PNG of a constant image, less than raw RGBA float32 at the reference's texture size
         const, _ = encode_thickness_png(np.zeros((64, 64, 1)), np.ones((64, 64), bool))
         assert len(const) < r["thickness_bytes"] < 16 * REFERENCE["texture_size"] ** 2
+
+
+def test_the_web_viewer_takes_the_curvature_from_the_transmission_slot(thick_bake, tmp_path):
+    """cdrf.js in headless Chromium on the thickness asset as Blender leaves it (no diffuse transmission):
+    the curvature comes from the transmission slot, not the thickness map from the volume slot, and the
+    page renders what the preview renders (as tests/test_view.py measures it)."""
+    import os
+    import shutil
+
+    from PIL import Image
+
+    from cdrf_bake.io.gltf_read import load_asset
+    from cdrf_bake.render import view
+    from cdrf_bake.render.preview import PreviewOptions, render_asset, tonemap
+
+    ok = (shutil.which("chromium") or os.environ.get("CDRF_BAKE_CHROMIUM")) and (
+        view.THREE_DIR / "build" / "three.module.js").is_file()
+    if not ok:
+        if os.environ.get("CI"):
+            pytest.fail("CI is missing chromium or three.js: fix scripts/install.sh")
+        pytest.skip("chromium or three.js is not installed (scripts/install.sh --test installs them)")
+    glb = _without_diffuse_transmission(thick_bake / "sphere.glb", tmp_path / "sphere.glb")  # alone
+    shot_path = tmp_path / "shot.png"
+    p = run("view", glb, "--screenshot", shot_path, "--json", "--size", "160x160", "--layout", "cdrf")
+    assert p.returncode == 0, p.stderr
+    page = json.loads(p.stdout)["page"]
+    assert page["slot"] == "transmissionTexture" and page["curvature"] == "16-bit PNG as 32-bit float"
+    shot = np.asarray(Image.open(shot_path).convert("RGB"))
+    asset, image, lut = load_asset(glb)
+    ref = tonemap(render_asset(asset, image, lut, PreviewOptions(size=(160, 160), layout="cdrf"),
+                               shader="analytic").image)
+    covered = (shot.max(-1) > 0) | (ref.max(-1) > 0)
+    assert covered.mean() > 0.1
+    assert (np.abs(shot.astype(int) - ref.astype(int)).max(-1)[covered] <= 2).mean() >= 0.99
