@@ -175,7 +175,7 @@ BAKE = ("--target-faces", "1000", "--texture-size", "64", "--no-preview", "--uni
 @pytest.fixture(scope="module")
 def thick_bake(sphere_obj, tmp_path_factory):
     out = tmp_path_factory.mktemp("thick")
-    p = run("bake", sphere_obj, "-o", out, *BAKE, "--formats", "glb,usda", "--outputs", "assets,thickness")
+    p = run("bake", sphere_obj, "-o", out, *BAKE, "--formats", "glb,usda,usdz", "--outputs", "assets,thickness")
     assert p.returncode == 0, p.stderr
     return out
 
@@ -237,7 +237,10 @@ def test_the_usd_has_a_thickness_texture(thick_bake):
     node = UsdShade.Shader(stage.GetPrimAtPath("/sphere/Looks/cdrf/thickness"))
     assert node.GetIdAttr().Get() == "UsdUVTexture"
     assert node.GetInput("file").Get().path == "./thickness.exr" and node.GetOutput("g")
-    assert check_usd(thick_bake / "sphere.usda") == []
+    assert check_usd(thick_bake / "sphere.usda") == [] and check_usd(thick_bake / "sphere.usdz") == []
+    import zipfile
+
+    assert "thickness.exr" in zipfile.ZipFile(thick_bake / "sphere.usdz").namelist()  # packed with the layer
 
 
 def test_off_by_default_and_nothing_else_changes(sphere_obj, thick_bake, tmp_path):
