@@ -114,12 +114,20 @@ def test_saddle_graph_principal_curvatures():
     assert abs(res.mean_curvature[c, 0]) < 1e-3
 
 
-def test_ball_bias_is_as_documented():
-    """A clean sphere at scale rho: H biased up by about (rho kappa)^2 / 4."""
-    v, f, *_ = S.sphere(faces=20_000)
-    res = curvature(v, f, CurvatureOptions(scales=(0.2, 0.4)))
-    bias = np.median(res.mean_curvature, axis=0) - 1.0
-    np.testing.assert_allclose(bias, [0.2 ** 2 / 4, 0.4 ** 2 / 4], rtol=0.15)
+def test_ball_is_exact_on_spheres_and_cylinders_at_every_scale():
+    """The issue's targets: rho / r in {0.1, 0.4, 0.8}, median <= 0.1 %, max <= 1 % (20k and 100k
+    faces; the cylinder measured on vertices further than rho + 0.05 r from its open ends, where
+    the ball holds only cylinder).  The height-field quadric it replaced was +0.25 / +4.1 / +18.7 %
+    off on the sphere."""
+    for make, faces in ((S.sphere, 20_000), (S.sphere, 100_000), (S.cylinder, 20_000), (S.cylinder, 100_000)):
+        v, f, h, k1, k2 = make(faces=faces)
+        res = curvature(v, f, CurvatureOptions(scales=(0.1, 0.4, 0.8)))
+        for j, rho in enumerate(res.scales):
+            inner = np.abs(v[:, 2]) < 1.0 - rho - 0.05 if make is S.cylinder else slice(None)
+            err = S.relative_error(res.mean_curvature[inner, j], h[inner])
+            assert np.median(err) <= 1e-3 and err.max() <= 1e-2, (make.__name__, faces, rho, percentiles(err))
+            assert np.abs(res.k1[inner, j] - k1[inner]).max() <= 1e-2  # r = 1
+            assert np.abs(res.k2[inner, j] - k2[inner]).max() <= 1e-2
 
 
 def test_thin_shell_ball_ignores_the_far_side():
@@ -155,7 +163,7 @@ def test_degenerate_neighbourhoods_fall_back_and_are_counted():
     assert (res.mean_curvature[len(v):] == 0).all()
     assert res.stats[1].finest_fallback > 0.9 * len(vv)  # 0.05 is below this mesh's resolution
     assert any("too few" in w for w in res.warnings) and any("finest-scale" in w for w in res.warnings)
-    np.testing.assert_allclose(np.median(res.mean_curvature[:len(v), 2]), 1 + 0.3 ** 2 / 4, rtol=0.05)
+    np.testing.assert_allclose(np.median(res.mean_curvature[:len(v), 2]), 1.0, rtol=1e-3)
 
 
 def test_tiny_meshes():

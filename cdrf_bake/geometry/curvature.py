@@ -48,8 +48,23 @@ _UNKNOWNS = {2: 5, 4: 14}
 _MIN_RATIO = 1.5
 # Refit in the fitted-normal frame where |grad f|^2 exceeds this (start normal off by > 17 deg).
 _REFIT_GRAD2 = 0.09
-# Warn when the ball is this large against the curvature it measures (bias ~ (rho kappa)^2 / 4).
+# Warn when the ball is this large against the curvature it measures (it then reads the shape's
+# best-fit quadric over the ball, not the curvature at the vertex).
 _LARGE_RHO_KAPPA = 0.5
+# Implicit quadric ball fit: 10 unknowns; weight of the normal term against the value term
+# (offsets in ball radii; measured in docs/design/curvature-research.md).
+_IMPLICIT_UNKNOWNS = 10
+_NORMAL_WEIGHT = 1.0
+# Fewer points than this in the smallest ball: the finest value; from there up to _BLEND_FULL
+# points every scale blends smoothly from the finest value to its own (one weight per vertex).
+_BLEND_START = 12
+_BLEND_FULL = 36
+# A scale whose ball is too small at this share of the vertices is below the mesh's resolution:
+# it takes the finest value everywhere and does not set the blend (the pipeline merges it).
+_BELOW_RESOLUTION = 0.99
+# Crease filter: the kept neighbours must spread over an area, not a line (second moment of the
+# offsets, in neighbourhood radii squared).
+_CREASE_SPREAD = 0.01
 
 
 @dataclass(frozen=True)
@@ -58,13 +73,17 @@ class CurvatureOptions:
 
     max_neighbours: a ball holding more vertices is fitted on an even subset of
     this many (bounds the cost at large scales; 160 keeps noise within ~20 % of
-    the full ball's).  rings: ring depth of the finest-scale fit.
+    the full ball's).  rings: ring depth of the finest-scale fit.  crease_angle
+    (radians, in (0, pi)): neighbours whose normal is further than this from the
+    centre vertex's are left out of its fit, so flat faces next to a hard edge
+    read flat; None fits across creases.
     """
 
     scales: tuple[float, ...] = (0.0,)
     max_neighbours: int = 160
     rings: int = 3
     chunk: int = 2048
+    crease_angle: float | None = None
 
     def validate(self) -> "CurvatureOptions":
         if not self.scales:
@@ -78,6 +97,9 @@ class CurvatureOptions:
             raise InputError("curvature: max_neighbours must be >= 16")
         if not 1 <= self.rings <= 6:
             raise InputError("curvature: rings must be in 1..6")
+        a = self.crease_angle
+        if a is not None and not (isinstance(a, (int, float)) and np.isfinite(a) and 0 < a < np.pi):
+            raise InputError(f"curvature: crease angle {a!r} must be in (0, pi) radians (or None: no creases)")
         return self
 
 
@@ -90,9 +112,11 @@ class ScaleStats:
     neighbours_median: float = 0.0
     reduced_order: int = 0   # ring too small for the quartic: quadric used
     flat_fallback: int = 0   # too few points for any fit (isolated vertices): 0
-    finest_fallback: int = 0  # ball too small for its quadric: finest-scale value
+    finest_fallback: int = 0  # smallest ball too small (or a fit failed): the finest-scale value
+    blended: int = 0         # smallest ball between _BLEND_START and _BLEND_FULL points: part finest
     nonfinite: int = 0       # fits that produced inf/NaN, replaced by the fallback
     large_scale: int = 0     # scale * |H| > 0.5: the ball is large against the shape
+    crease_filtered: int = 0  # fits that left out neighbours across a crease
     min_ball_scale_m: float = 0.0  # radius at which a typical ball holds enough vertices to fit
     H_percentiles: dict = field(default_factory=dict)
 
@@ -204,20 +228,15 @@ def _rows(i: np.ndarray, j: np.ndarray, nv: int):
 
 # --- the fit ------------------------------------------------------------------
 
-def _monomials(x: np.ndarray, y: np.ndarray, order: int, const: bool) -> np.ndarray:
-    """(m, K) offsets -> (m, q, K) design, columns fx, fy, fxx/2, fxy, fyy/2, [quartic terms], [1].
+def _monomials(x: np.ndarray, y: np.ndarray, order: int) -> np.ndarray:
+    """(m, K) offsets -> (m, q, K) design, columns fx, fy, fxx/2, fxy, fyy/2, [quartic terms].
     Built by multiplication (``**`` was half the run time)."""
-    q = _UNKNOWNS[order] + int(const)
-    p = np.empty((x.shape[0], q, x.shape[1]), x.dtype)
+    p = np.empty((x.shape[0], _UNKNOWNS[order], x.shape[1]), x.dtype)
     xx, xy, yy = x * x, x * y, y * y
     p[:, 0], p[:, 1], p[:, 2], p[:, 3], p[:, 4] = x, y, xx, xy, yy
-    k = 5
     if order == 4:
         p[:, 5], p[:, 6], p[:, 7], p[:, 8] = xx * x, xx * y, x * yy, yy * y
         p[:, 9], p[:, 10], p[:, 11], p[:, 12], p[:, 13] = xx * xx, xx * xy, xx * yy, xy * yy, yy * yy
-        k = 14
-    if const:
-        p[:, k] = 1.0
     return p
 
 
@@ -244,36 +263,55 @@ def _shape(c: np.ndarray):
     return h, h + d, h - d, fx * fx + fy * fy
 
 
-def _fit(coords, all_n, area, ids, idx, cnt, start_n, ref_n, order, const, rho, refit=True):
-    """Fit one chunk.  coords: 3 contiguous (nv,) float64 columns; ids (m,) centre vertices;
-    all_n (nv, 3) float32 vertex normals and area (nv,) float32 vertex areas (ball fits weigh
-    each point by its area, so unevenly meshed CAD parts are not ruled by their dense strips);
-    idx (m, K) neighbour ids padded with the centre;
-    cnt (m,) valid neighbours.
-    Returns H, k1, k2 in 1/m and the fitted normals."""
-    m, kk = idx.shape
-    valid = np.arange(kk)[None, :] < cnt[:, None]
-    d = [(c[idx] - c[ids][:, None]).astype(np.float32) for c in coords]
-    if rho is None:  # RMS ring radius
-        h = np.sqrt(((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) * valid).sum(1, dtype=np.float64)
-                    / np.maximum(cnt, 1))
-    else:
-        h = np.full(m, float(rho))
-    h[~(h > 0)] = 1.0
-    inv = (1.0 / h).astype(np.float32)[:, None]
-    d = [dk * inv for dk in d]
+def _orient(start_n, ref_n):
+    """Start normals checked against the neighbourhood's: a zero one replaced, a flipped one turned."""
     n = start_n.copy()
     weak = np.linalg.norm(n, axis=1) < 0.5  # zero area normal: take the neighbourhood's
     n[weak] = ref_n[weak]
     n[(n * ref_n).sum(1) < 0] *= -1  # fold-overs, duplicate flipped faces
     n[np.linalg.norm(n, axis=1) < 0.5] = (0.0, 0.0, 1.0)
+    return n
+
+
+def _crease_weights(w, nb_n, n, d, cos_crease, need):
+    """w (m, K) without the neighbours across a crease (normal nb_n further than the crease angle
+    from the centre's n), where at least `need` of them remain spread over an area, not along a
+    line: the crease vertex itself keeps little more than the crease and keeps its unfiltered fit.
+    d: the 3 scaled offset arrays (m, K).  Returns (w, filtered (m,) bool)."""
+    keep = w * ((nb_n @ n[:, :, None].astype(np.float32))[..., 0] >= cos_crease)
+    s = keep.sum(1, dtype=np.float64)
+    s[s == 0] = 1.0
+    p = np.stack(d, -1).astype(np.float64)  # (m, K, 3)
+    mean = np.einsum("mk,mki->mi", keep, p) / s[:, None]
+    q = p - mean[:, None]
+    cov = np.einsum("mk,mki,mkj->mij", keep, q, q) / s[:, None, None]
+    spread = np.linalg.eigvalsh(cov)[:, 1]  # the middle of the three: ~0 on a line
+    filtered = ((keep > 0).sum(1) >= need) & (spread >= _CREASE_SPREAD) & ((keep > 0) != (w > 0)).any(1)
+    return np.where(filtered[:, None], keep, w), filtered
+
+
+def _fit(coords, all_n, area, ids, idx, cnt, start_n, ref_n, order, cos_crease=None, refit=True):
+    """Height-field fit of one chunk of rings.  coords: 3 contiguous (nv,) float64 columns; ids (m,)
+    centre vertices; all_n (nv, 3) float32 vertex normals; area unused (rings weigh points
+    uniformly); idx (m, K) neighbour ids padded with the centre; cnt (m,) valid neighbours.
+    Returns H, k1, k2 in 1/m, the fitted normals and which fits left out a crease."""
+    m, kk = idx.shape
+    valid = np.arange(kk)[None, :] < cnt[:, None]
+    d = [(c[idx] - c[ids][:, None]).astype(np.float32) for c in coords]
+    h = np.sqrt(((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) * valid).sum(1, dtype=np.float64)
+                / np.maximum(cnt, 1))  # RMS ring radius
+    h[~(h > 0)] = 1.0
+    inv = (1.0 / h).astype(np.float32)[:, None]
+    d = [dk * inv for dk in d]
+    n = _orient(start_n, ref_n)
     t1, t2 = _tangents(n)
     frame = [a.astype(np.float32) for a in (t1, t2, n)]
     x, y, z = [d[0] * a[:, 0:1] + d[1] * a[:, 1:2] + d[2] * a[:, 2:3] for a in frame]
     w = valid.astype(np.float32)
-    if rho is not None:  # a ball reaching the far side of a thin shell: that is not this surface
-        w *= ((all_n[idx] @ n[:, :, None].astype(np.float32))[..., 0] > 0) * area[idx]
-    phi = _monomials(x, y, order, const)
+    filtered = np.zeros(m, bool)
+    if cos_crease is not None:
+        w, filtered = _crease_weights(w, all_n[idx], n, d, cos_crease, int(np.ceil(_MIN_RATIO * _UNKNOWNS[order])))
+    phi = _monomials(x, y, order)
     pw = phi * w[:, None, :]
     a = (pw @ phi.transpose(0, 2, 1)).astype(np.float64)
     b = (pw @ z[:, :, None])[..., 0].astype(np.float64)
@@ -283,13 +321,85 @@ def _fit(coords, all_n, area, ids, idx, cnt, start_n, ref_n, order, const, rho, 
     hh, k1, k2, g2 = _shape(c)
     nf = n - c[:, 0:1] * t1 - c[:, 1:2] * t2
     nf /= np.linalg.norm(nf, axis=1, keepdims=True)
-    out = [hh / h, k1 / h, k2 / h, nf]
+    out = [hh / h, k1 / h, k2 / h, nf, filtered]
     redo = np.flatnonzero(g2 > _REFIT_GRAD2) if refit else ()
     if len(redo):
-        sub = _fit(coords, all_n, area, ids[redo], idx[redo], cnt[redo], nf[redo], ref_n[redo], order, const, rho, False)
+        sub = _fit(coords, all_n, area, ids[redo], idx[redo], cnt[redo], nf[redo], ref_n[redo], order,
+                   cos_crease, False)
         for o, s in zip(out, sub):
             o[redo] = s
     return out
+
+
+def _implicit_design(x, y, z):
+    """(m, K) scaled offsets -> designs (m, 10, K) of the value and the gradient of
+    F = a0 x^2 + a1 y^2 + a2 z^2 + a3 xy + a4 xz + a5 yz + a6 x + a7 y + a8 z + a9."""
+    one, zero = np.ones_like(x), np.zeros_like(x)
+    val = np.stack([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, one], 1)
+    gx = np.stack([2 * x, zero, zero, y, z, zero, one, zero, zero, zero], 1)
+    gy = np.stack([zero, 2 * y, zero, x, zero, z, zero, one, zero, zero], 1)
+    gz = np.stack([zero, zero, 2 * z, zero, x, y, zero, zero, one, zero], 1)
+    return val, (gx, gy, gz)
+
+
+def _implicit_curvature(c: np.ndarray):
+    """Quadric coefficients (m, 10) -> H, k1, k2 and the unit normal grad F / |grad F| of the level
+    set F = 0 at the projection of the origin onto it (three Newton steps along grad F), in the
+    units of the offsets; convex (surface bending away from grad F) positive."""
+    m = len(c)
+    hess = np.empty((m, 3, 3))
+    hess[:, 0, 0], hess[:, 1, 1], hess[:, 2, 2] = 2 * c[:, 0], 2 * c[:, 1], 2 * c[:, 2]
+    hess[:, 0, 1] = hess[:, 1, 0] = c[:, 3]
+    hess[:, 0, 2] = hess[:, 2, 0] = c[:, 4]
+    hess[:, 1, 2] = hess[:, 2, 1] = c[:, 5]
+    g0, c0 = c[:, 6:9], c[:, 9]
+    p = np.zeros((m, 3))
+    for _ in range(3):
+        hp = (hess @ p[..., None])[..., 0]
+        g = hp + g0
+        val = c0 + (g0 * p).sum(1) + 0.5 * (hp * p).sum(1)
+        p -= (val / np.maximum((g * g).sum(1), 1e-300))[:, None] * g
+    g = (hess @ p[..., None])[..., 0] + g0
+    gn = np.linalg.norm(g, axis=1)
+    nf = g / np.maximum(gn, 1e-300)[:, None]
+    t1, t2 = _tangents(nf)
+    ht1, ht2 = (hess @ t1[..., None])[..., 0], (hess @ t2[..., None])[..., 0]
+    s11, s12, s22 = (t1 * ht1).sum(1) / gn, (t1 * ht2).sum(1) / gn, (t2 * ht2).sum(1) / gn
+    h = 0.5 * (s11 + s22)
+    d = np.sqrt(0.25 * (s11 - s22) ** 2 + s12 * s12)
+    return h, h + d, h - d, nf
+
+
+def _implicit_fit(coords, all_n, area, ids, idx, cnt, start_n, ref_n, rho, cos_crease=None):
+    """Implicit quadric fit of one chunk of balls of radius rho (metres): F minimises
+    sum_i w_i [F(p_i)^2 + _NORMAL_WEIGHT |grad F(p_i) - n_i|^2] over offsets in ball radii, w_i the
+    vertex area of neighbours on the centre's side (a ball reaching the far side of a thin shell
+    holds another surface).  Arguments as _fit's.  Returns H, k1, k2 in 1/m, the fitted normals
+    and which fits left out a crease."""
+    m, kk = idx.shape
+    valid = np.arange(kk)[None, :] < cnt[:, None]
+    inv = 1.0 / float(rho)
+    d = [((c[idx] - c[ids][:, None]) * inv).astype(np.float32) for c in coords]
+    n = _orient(start_n, ref_n)
+    nb_n = all_n[idx]
+    w = valid * area[idx] * ((nb_n @ n[:, :, None].astype(np.float32))[..., 0] > 0)
+    filtered = np.zeros(m, bool)
+    if cos_crease is not None:
+        w, filtered = _crease_weights(w, nb_n, n, d, cos_crease, _BLEND_START)
+    val, grads = _implicit_design(*d)
+    lam = np.float32(_NORMAL_WEIGHT)
+    w3 = w[:, None, :]
+    a = ((val * w3) @ val.transpose(0, 2, 1)).astype(np.float64)
+    b = np.zeros((m, _IMPLICIT_UNKNOWNS))
+    for k, g in enumerate(grads):
+        gw = g * (lam * w3)
+        a += (gw @ g.transpose(0, 2, 1)).astype(np.float64)
+        b += (gw @ nb_n[:, :, k:k + 1])[..., 0].astype(np.float64)
+    q = _IMPLICIT_UNKNOWNS
+    a += 1e-9 * np.trace(a, axis1=1, axis2=2)[:, None, None] * np.eye(q) + 1e-300 * np.eye(q)
+    c = np.linalg.solve(a, b[..., None])[..., 0]
+    h, k1, k2, nf = _implicit_curvature(c)
+    return h * inv, k1 * inv, k2 * inv, nf, filtered
 
 
 # --- driver -------------------------------------------------------------------
@@ -319,7 +429,7 @@ class CurvatureEstimator:
         self.coords = [np.ascontiguousarray(self.v[:, k]) for k in range(3)]
         self.n0, self.area, self.total_area = _surface(self.v, self.f)
         self.n32 = self.n0.astype(np.float32)
-        self._finest = {}  # rings -> result of the finest fit (every ball falls back on it)
+        self._finest = {}  # (rings, crease) -> result of the finest fit (every ball falls back on it)
         self._ref = {}     # rings -> ring-averaged normals, the orientation reference of every fit
 
     def _reference_normals(self, indptr, ind):
@@ -330,10 +440,14 @@ class CurvatureEstimator:
         length = np.linalg.norm(ref, axis=1, keepdims=True)
         return np.divide(ref, length, out=np.zeros_like(ref), where=length > 0)
 
-    def _run(self, indptr, ind, ids, order, const, rho, ref, max_nb=None):
-        """Fit every vertex in ids (grouped by neighbour count to limit padding)."""
+    def _run(self, fit, indptr, ind, ids, ref, max_nb=None, normals=None, **kw):
+        """fit(...) every vertex in ids, in chunks grouped by neighbour count (less padding), with
+        the points' normals `normals` (nv, 3) (default: the mesh's vertex normals) as the start
+        normals and the neighbours' -> H, k1, k2 (nv,), normals (nv, 3), crease-filtered (nv,)
+        bool, 0 outside ids."""
         nv = len(self.v)
-        out = [np.zeros(nv), np.zeros(nv), np.zeros(nv), np.zeros((nv, 3))]
+        n32, n64 = (self.n32, self.n0) if normals is None else (normals.astype(np.float32), normals)
+        out = [np.zeros(nv), np.zeros(nv), np.zeros(nv), np.zeros((nv, 3)), np.zeros(nv, bool)]
         cnt_all = np.diff(indptr)
         ids = ids[np.argsort(cnt_all[ids], kind="stable")]
         for s in range(0, len(ids), self.chunk):
@@ -345,19 +459,19 @@ class CurvatureEstimator:
             pos = indptr[chunk][:, None] + (np.arange(kk)[None, :] * (total / cnt)[:, None]).astype(np.int64)
             valid = np.arange(kk)[None, :] < cnt[:, None]
             idx = np.where(valid, ind[np.minimum(pos, len(ind) - 1)], chunk[:, None])
-            res = _fit(self.coords, self.n32, self.area, chunk, idx, cnt, self.n0[chunk], ref[chunk],
-                       order, const, rho)
+            res = fit(self.coords, n32, self.area, chunk, idx, cnt, n64[chunk], ref[chunk], **kw)
             for o, r in zip(out, res):
                 o[chunk] = r
         return out
 
-    def finest(self, rings: int = CurvatureOptions.rings):
+    def finest(self, rings: int = CurvatureOptions.rings, crease_angle: float | None = None):
         """(H, k1, k2, normals, stats) of the ring quartic fit, in kd-tree order (cached)."""
-        if rings not in self._finest:
-            self._finest[rings] = self._finest_fit(rings)
-        return self._finest[rings]
+        key = (rings, crease_angle)
+        if key not in self._finest:
+            self._finest[key] = self._finest_fit(rings, crease_angle)
+        return self._finest[key]
 
-    def _finest_fit(self, rings):
+    def _finest_fit(self, rings, crease_angle):
         t0 = time.perf_counter()
         nv = len(self.v)
         st = ScaleStats(scale_m=0.0)
@@ -369,10 +483,11 @@ class CurvatureEstimator:
         cnt = np.diff(indptr)
         quartic = np.flatnonzero(cnt >= need4)
         quadric = np.flatnonzero((cnt < need4) & (cnt >= _UNKNOWNS[2]))
-        h, k1, k2, n = self._run(indptr, ind, quartic, 4, False, None, ref)
+        cos_crease = None if crease_angle is None else np.cos(crease_angle)
+        h, k1, k2, n, cr = self._run(_fit, indptr, ind, quartic, ref, order=4, cos_crease=cos_crease)
         if len(quadric):
-            low = self._run(indptr, ind, quadric, 2, False, None, ref)
-            for o, r in zip((h, k1, k2, n), low):
+            low = self._run(_fit, indptr, ind, quadric, ref, order=2, cos_crease=cos_crease)
+            for o, r in zip((h, k1, k2, n, cr), low):
                 o[quadric] = r[quadric]
         flat = cnt < _UNKNOWNS[2]
         bad = ~(np.isfinite(h) & np.isfinite(k1) & np.isfinite(k2)) & ~flat
@@ -381,64 +496,107 @@ class CurvatureEstimator:
             o[flat] = 0.0
         n[flat] = self.n0[flat]
         st.reduced_order, st.flat_fallback, st.nonfinite = len(quadric), int(flat.sum()), int(bad.sum())
+        st.crease_filtered = int((cr & ~flat).sum())
         st.neighbours_median = float(np.median(cnt)) if nv else 0.0
         st.seconds = time.perf_counter() - t0
         return h, k1, k2, n, st
 
-    def ball(self, rho: float, max_neighbours: int = CurvatureOptions.max_neighbours,
-             rings: int = CurvatureOptions.rings):
-        """(H, k1, k2, stats) of the quadric ball fit at radius rho (metres), kd-tree order;
-        where the ball is too small, the finest fit at `rings` fills in."""
+    def _ball_fit(self, rho, max_neighbours, rings, crease_angle):
+        """The implicit quadric fit at radius rho (metres), kd-tree order, where the ball holds
+        at least _BLEND_START points: (H, k1, k2, fitted (nv,) bool, ball point counts, stats)."""
         t0 = time.perf_counter()
-        fh, fk1, fk2, fn, _ = self.finest(rings)
-        nv = len(self.v)
+        # the finest fit's normals: far closer to the surface's than the mesh's vertex normals
+        # (the fit's normal term is then exact to 1e-5 on a 20k-face sphere, 0.1 % with these)
+        normals = self.finest(rings, crease_angle)[3]
         st = ScaleStats(scale_m=float(rho))
         indptr, ind = _balls(self.tree, self.v, rho, max_neighbours)
         cnt = np.diff(indptr)
-        need = int(np.ceil(_MIN_RATIO * (_UNKNOWNS[2] + 1)))
-        ok = np.flatnonzero(cnt >= need)
-        h, k1, k2, _ = self._run(indptr, ind, ok, 2, True, rho, self._ref[rings], max_neighbours)
-        small = cnt < need
-        bad = ~(np.isfinite(h) & np.isfinite(k1) & np.isfinite(k2)) & ~small
-        use = small | bad
-        h[use], k1[use], k2[use] = fh[use], fk1[use], fk2[use]
-        st.finest_fallback, st.nonfinite = int(small.sum()), int(bad.sum())
-        st.neighbours_median = float(np.median(np.minimum(cnt, max_neighbours))) if nv else 0.0
-        st.large_scale = int((rho * np.abs(h) > _LARGE_RHO_KAPPA).sum())
-        st.min_ball_scale_m = self.min_ball_scale(need)
+        ids = np.flatnonzero(cnt >= _BLEND_START)
+        cos_crease = None if crease_angle is None else np.cos(crease_angle)
+        h, k1, k2, _, cr = self._run(_implicit_fit, indptr, ind, ids, self._ref[rings], max_neighbours,
+                                     normals, rho=rho, cos_crease=cos_crease)
+        fitted = cnt >= _BLEND_START
+        bad = ~(np.isfinite(h) & np.isfinite(k1) & np.isfinite(k2)) & fitted
+        fitted &= ~bad
+        st.nonfinite, st.crease_filtered = int(bad.sum()), int((cr & fitted).sum())
+        st.neighbours_median = float(np.median(np.minimum(cnt, max_neighbours))) if len(cnt) else 0.0
+        st.min_ball_scale_m = self.min_ball_scale(_BLEND_FULL)
         st.seconds = time.perf_counter() - t0
-        return h, k1, k2, st
+        return h, k1, k2, fitted, cnt, st
+
+    def ball(self, rho: float, max_neighbours: int = CurvatureOptions.max_neighbours,
+             rings: int = CurvatureOptions.rings, crease_angle: float | None = None):
+        """(H, k1, k2, stats) at radius rho (metres) alone, kd-tree order: where the ball holds
+        few points the value blends into the finest fit at `rings` (evaluate() blends every
+        scale by the smallest one's ball instead)."""
+        h, k1, k2, fitted, cnt, st = self._ball_fit(rho, max_neighbours, rings, crease_angle)
+        t = _blend_weight(cnt) * fitted
+        fh, fk1, fk2, *_ = self.finest(rings, crease_angle)
+        out = [_blend(t, x, fx) for x, fx in ((h, fh), (k1, fk1), (k2, fk2))]
+        st.finest_fallback, st.blended = int((t == 0).sum()), int(((t > 0) & (t < 1)).sum())
+        st.large_scale = int((rho * np.abs(out[0]) > _LARGE_RHO_KAPPA).sum())
+        return (*out, st)
 
     def min_ball_scale(self, points: int) -> float:
         """Radius (metres) of a disc holding `points` vertices at the mesh's mean vertex density."""
         return float(np.sqrt(points * self.total_area / max(len(self.v), 1) / np.pi))
 
     def evaluate(self, opts: CurvatureOptions, step=None) -> CurvatureResult:
-        """Every scale of opts, in the input vertex order; step(label) is called after each."""
+        """Every scale of opts, in the input vertex order; step(label) is called after each.
+
+        All world scales share one blend weight per vertex towards the finest value, set by the
+        smallest scale's ball (its point count, and every scale's fit being defined there), so the
+        channels of a bake switch together; a scale whose ball is too small nearly everywhere is
+        below the mesh's resolution and is the finest value everywhere."""
         opts = opts.validate()
         nv, ns = len(self.v), len(opts.scales)
         hs, k1s, k2s = (np.zeros((nv, ns)) for _ in range(3))
         if nv == 0:
             return CurvatureResult(np.asarray(opts.scales, np.float64), hs, k1s, k2s,
                                    np.zeros((0, 3)), [ScaleStats(s) for s in opts.scales], [])
-        stats, warnings = [], []
+        fh, fk1, fk2, normals, fst = self.finest(opts.rings, opts.crease_angle)
+        stats, fits = [], {}
         for j, rho in enumerate(opts.scales):
             if rho == 0:
-                h, k1, k2, _, st = self.finest(opts.rings)
+                hs[:, j], k1s[:, j], k2s[:, j] = fh, fk1, fk2
+                stats.append(fst)
             else:
-                h, k1, k2, st = self.ball(rho, opts.max_neighbours, opts.rings)
-            hs[:, j], k1s[:, j], k2s[:, j] = h, k1, k2
-            if nv:
-                st.H_percentiles = {str(p): float(v) for p, v in zip((1, 5, 50, 95, 99),
-                                                                      np.percentile(h, (1, 5, 50, 95, 99)))}
-            stats.append(st)
-            warnings += _scale_warnings(st, nv)
+                *fit, st = self._ball_fit(rho, opts.max_neighbours, opts.rings, opts.crease_angle)
+                fits[j] = fit
+                stats.append(st)
             if step is not None:
                 step(scale_label(rho))
-        normals = self.finest(opts.rings)[3]
+        resolved = [j for j, (h, k1, k2, fitted, cnt) in fits.items()
+                    if (cnt < _BLEND_START).mean() < _BELOW_RESOLUTION]
+        t = np.zeros(nv)
+        if resolved:
+            t = _blend_weight(fits[min(resolved, key=lambda j: opts.scales[j])][4])
+            for j in resolved:
+                t *= fits[j][3]
+        for j, (h, k1, k2, fitted, cnt) in fits.items():
+            tj = t if j in resolved else np.zeros(nv)
+            hs[:, j], k1s[:, j], k2s[:, j] = _blend(tj, h, fh), _blend(tj, k1, fk1), _blend(tj, k2, fk2)
+            st = stats[j]
+            st.finest_fallback, st.blended = int((tj == 0).sum()), int(((tj > 0) & (tj < 1)).sum())
+            st.large_scale = int((opts.scales[j] * np.abs(hs[:, j]) > _LARGE_RHO_KAPPA).sum())
+        for j, st in enumerate(stats):
+            st.H_percentiles = {str(p): float(v) for p, v in zip((1, 5, 50, 95, 99),
+                                                                  np.percentile(hs[:, j], (1, 5, 50, 95, 99)))}
         back = self.inv
         return CurvatureResult(np.asarray(opts.scales, np.float64), hs[back], k1s[back], k2s[back],
-                               normals[back], stats, warnings)
+                               normals[back], stats, _warnings(stats, nv, resolved))
+
+
+def _blend_weight(cnt: np.ndarray) -> np.ndarray:
+    """Ball point counts -> weight of the ball's own value: 0 below _BLEND_START points, 1 from
+    _BLEND_FULL, a smoothstep between (no per-vertex switch where the mesh coarsens)."""
+    t = np.clip((cnt - _BLEND_START) / (_BLEND_FULL - _BLEND_START), 0.0, 1.0)
+    return t * t * (3 - 2 * t)
+
+
+def _blend(t, value, finest):
+    """t * value + (1 - t) * finest, exactly finest where t = 0 (value may be undefined there)."""
+    return np.where(t > 0, t * np.where(t > 0, value, 0.0) + (1 - t) * finest, finest)
 
 
 def scale_label(scale_m: float) -> str:
@@ -446,23 +604,43 @@ def scale_label(scale_m: float) -> str:
     return "finest scale" if scale_m == 0 else f"scale {scale_m * 1e3:g} mm"
 
 
-def _scale_warnings(st: ScaleStats, nv: int) -> list[str]:
-    """One line per kind of fallback, counted, not per vertex."""
-    where = scale_label(st.scale_m)
-    out = []
-    if st.flat_fallback:
-        out.append(f"curvature at {where}: {st.flat_fallback} of {nv} vertices have too few "
-                   "neighbours for any fit (isolated or sliver) and were set to 0")
-    if st.finest_fallback:
-        out.append(f"curvature at {where}: {st.finest_fallback} of {nv} vertices have fewer than "
-                   f"{int(np.ceil(_MIN_RATIO * 6))} vertices within the scale and take the finest-scale "
-                   f"value: the mesh is coarser than the scale (balls need about "
-                   f"{st.min_ball_scale_m * 1e3:.3g} mm or more here)")
-    if st.large_scale > 0.01 * nv:
-        out.append(f"curvature at {where}: {st.large_scale} of {nv} vertices have scale*|H| > "
-                   f"{_LARGE_RHO_KAPPA}: the scale is large against the shape there (or they sit on "
-                   "sharp edges); H is biased upward by about (scale*H)^2/4")
-    return [warning("W110", w) for w in out]
+def _mm(scale_m: float) -> str:
+    return f"{scale_m * 1e3:g} mm"
+
+
+def _warnings(stats: list[ScaleStats], nv: int, resolved: list[int]) -> list[str]:
+    """At most one W110 line for all scales: each kind of fallback counted once, not per vertex
+    and not per scale."""
+    parts, where = [], []
+    fine = [st for st in stats if st.scale_m == 0]
+    if fine and fine[0].flat_fallback:
+        where.append(scale_label(0.0))
+        parts.append(f"{fine[0].flat_fallback} of {nv} vertices have too few neighbours for any fit "
+                     "(isolated or sliver) and were set to 0")
+    balls = [st for st in stats if st.scale_m > 0]
+    below = [st for j, st in enumerate(stats) if st.scale_m > 0 and j not in resolved]
+    shared = [stats[j] for j in resolved]
+    if below:
+        where += [scale_label(st.scale_m) for st in below]
+        parts.append(f"{', '.join(_mm(st.scale_m) for st in below)} "
+                     f"{'is' if len(below) == 1 else 'are'} below the mesh's resolution (fewer than "
+                     f"{_BLEND_START} vertices within the scale nearly everywhere) and take the finest-scale value")
+    if shared and (shared[0].finest_fallback or shared[0].blended):
+        where += [scale_label(st.scale_m) for st in shared if scale_label(st.scale_m) not in where]
+        smallest = min(st.scale_m for st in shared)
+        parts.append(f"{shared[0].finest_fallback} of {nv} vertices take the finest-scale value and "
+                     f"{shared[0].blended} more blend towards it, at every scale together (fewer than "
+                     f"{_BLEND_FULL} vertices within {_mm(smallest)}: the mesh is coarser than the scale; "
+                     f"balls need about {shared[0].min_ball_scale_m * 1e3:.3g} mm or more here)")
+    large = [st for st in balls if st.large_scale > 0.01 * nv]
+    if large:
+        where += [scale_label(st.scale_m) for st in large if scale_label(st.scale_m) not in where]
+        parts.append(", ".join(f"{st.large_scale} of {nv} vertices at {_mm(st.scale_m)}" for st in large)
+                     + f" have scale*|H| > {_LARGE_RHO_KAPPA}: the scale is large against the shape there "
+                     "(or they sit on sharp edges) and reads the quadric fitted over the ball")
+    if not parts:
+        return []
+    return [warning("W110", f"curvature at {', '.join(where)}: " + "; ".join(parts))]
 
 
 def curvature(vertices: np.ndarray, faces: np.ndarray,
