@@ -60,7 +60,8 @@ def sphere100k():
 
 
 def test_noisy_sphere_world_scale(sphere100k):
-    """1 % normal noise at 100k faces, scale 0.1 r: median <= 2 %, p95 <= 6 %, the same for any r."""
+    """1 % normal noise at 100k faces, scale 0.1 r: median <= 1 %, p95 <= 3 % (the issue's bound;
+    0.49 / 1.40 % measured, the height-field quadric it replaced 0.80 / 2.29 %), the same for any r."""
     v, f, *_ = sphere100k
     got = {}
     for radius in (1e-3, 1.0, 100.0):
@@ -69,7 +70,7 @@ def test_noisy_sphere_world_scale(sphere100k):
         fine = S.relative_error(res.mean_curvature[:, 0], 1 / radius)
         ball = S.relative_error(res.mean_curvature[:, 1], 1 / radius)
         med, p95, _ = got[radius] = percentiles(ball)
-        assert med <= 0.02 and p95 <= 0.06, (radius, med, p95)
+        assert med <= 0.01 and p95 <= 0.03, (radius, med, p95)
         assert np.median(fine) > 5 * med  # why the world scale exists: rings drown in the noise
     np.testing.assert_allclose(got[1e-3], got[1.0], rtol=1e-4)
     np.testing.assert_allclose(got[100.0], got[1.0], rtol=1e-4)

@@ -65,6 +65,7 @@ _BELOW_RESOLUTION = 0.99
 # Crease filter: the kept neighbours must spread over an area, not a line (second moment of the
 # offsets, in neighbourhood radii squared).
 _CREASE_SPREAD = 0.01
+_CREASE_NONE, _CREASE_FILTERED, _CREASE_FEW, _CREASE_LINE = 0, 1, 2, 3
 
 
 @dataclass(frozen=True)
@@ -155,6 +156,22 @@ def _surface(v: np.ndarray, f: np.ndarray):
     a = np.bincount(f.reshape(-1), np.repeat(fa / 3, 3), minlength=len(v))
     mean = a.mean() if len(a) and a.mean() > 0 else 1.0
     return normals, (a / mean).astype(np.float32), float(fa.sum())
+
+
+def _angle_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Angle-weighted unit vertex normals (n, 3) float32: the bisector at a straight crease however
+    its sides are triangulated (area weights lean towards the side with the larger triangles),
+    which is what the crease test compares."""
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    length = np.linalg.norm(fn, axis=1, keepdims=True)
+    fn = np.divide(fn, length, out=np.zeros_like(fn), where=length > 0)
+    n = np.zeros_like(v)
+    for k in range(3):
+        a, b = v[f[:, (k + 1) % 3]] - v[f[:, k]], v[f[:, (k + 2) % 3]] - v[f[:, k]]
+        cos = (a * b).sum(1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+        np.add.at(n, f[:, k], fn * np.arccos(np.clip(cos, -1, 1))[:, None])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0).astype(np.float32)
 
 
 # --- neighbourhoods (CSR: indptr, indices; the vertex itself excluded) --------
@@ -277,24 +294,28 @@ def _crease_weights(w, nb_n, n, d, cos_crease, need):
     """w (m, K) without the neighbours across a crease (normal nb_n further than the crease angle
     from the centre's n), where at least `need` of them remain spread over an area, not along a
     line: the crease vertex itself keeps little more than the crease and keeps its unfiltered fit.
-    d: the 3 scaled offset arrays (m, K).  Returns (w, filtered (m,) bool)."""
+    d: the 3 scaled offset arrays (m, K).  Returns (w, state (m,) int8): _CREASE_NONE (nothing
+    across a crease), _CREASE_FILTERED, _CREASE_FEW (spread but fewer than need: a fit with fewer
+    unknowns could take them) or _CREASE_LINE (unfiltered: what remains is a line)."""
     keep = w * ((nb_n @ n[:, :, None].astype(np.float32))[..., 0] >= cos_crease)
+    kept = (keep > 0).sum(1)
     s = keep.sum(1, dtype=np.float64)
     s[s == 0] = 1.0
     p = np.stack(d, -1).astype(np.float64)  # (m, K, 3)
     mean = np.einsum("mk,mki->mi", keep, p) / s[:, None]
     q = p - mean[:, None]
     cov = np.einsum("mk,mki,mkj->mij", keep, q, q) / s[:, None, None]
-    spread = np.linalg.eigvalsh(cov)[:, 1]  # the middle of the three: ~0 on a line
-    filtered = ((keep > 0).sum(1) >= need) & (spread >= _CREASE_SPREAD) & ((keep > 0) != (w > 0)).any(1)
-    return np.where(filtered[:, None], keep, w), filtered
+    area_like = np.linalg.eigvalsh(cov)[:, 1] >= _CREASE_SPREAD  # the middle of the three: ~0 on a line
+    state = np.where(~((keep > 0) != (w > 0)).any(1), _CREASE_NONE,
+                     np.where(~area_like, _CREASE_LINE, np.where(kept >= need, _CREASE_FILTERED, _CREASE_FEW)))
+    return np.where((state == _CREASE_FILTERED)[:, None], keep, w), state.astype(np.int8)
 
 
-def _fit(coords, all_n, area, ids, idx, cnt, start_n, ref_n, order, cos_crease=None, refit=True):
+def _fit(coords, all_n, area, ids, idx, cnt, start_n, ref_n, order, crease_n=None, cos_crease=None, refit=True):
     """Height-field fit of one chunk of rings.  coords: 3 contiguous (nv,) float64 columns; ids (m,)
     centre vertices; all_n (nv, 3) float32 vertex normals; area unused (rings weigh points
     uniformly); idx (m, K) neighbour ids padded with the centre; cnt (m,) valid neighbours.
-    Returns H, k1, k2 in 1/m, the fitted normals and which fits left out a crease."""
+    Returns H, k1, k2 in 1/m, the fitted normals and the crease state of each fit."""
     m, kk = idx.shape
     valid = np.arange(kk)[None, :] < cnt[:, None]
     d = [(c[idx] - c[ids][:, None]).astype(np.float32) for c in coords]
@@ -308,9 +329,10 @@ def _fit(coords, all_n, area, ids, idx, cnt, start_n, ref_n, order, cos_crease=N
     frame = [a.astype(np.float32) for a in (t1, t2, n)]
     x, y, z = [d[0] * a[:, 0:1] + d[1] * a[:, 1:2] + d[2] * a[:, 2:3] for a in frame]
     w = valid.astype(np.float32)
-    filtered = np.zeros(m, bool)
+    filtered = np.zeros(m, np.int8)
     if cos_crease is not None:
-        w, filtered = _crease_weights(w, all_n[idx], n, d, cos_crease, int(np.ceil(_MIN_RATIO * _UNKNOWNS[order])))
+        w, filtered = _crease_weights(w, crease_n[idx], crease_n[ids], d, cos_crease,
+                                      int(np.ceil(_MIN_RATIO * _UNKNOWNS[order])))
     phi = _monomials(x, y, order)
     pw = phi * w[:, None, :]
     a = (pw @ phi.transpose(0, 2, 1)).astype(np.float64)
@@ -325,7 +347,7 @@ def _fit(coords, all_n, area, ids, idx, cnt, start_n, ref_n, order, cos_crease=N
     redo = np.flatnonzero(g2 > _REFIT_GRAD2) if refit else ()
     if len(redo):
         sub = _fit(coords, all_n, area, ids[redo], idx[redo], cnt[redo], nf[redo], ref_n[redo], order,
-                   cos_crease, False)
+                   crease_n, cos_crease, False)
         for o, s in zip(out, sub):
             o[redo] = s
     return out
@@ -370,12 +392,12 @@ def _implicit_curvature(c: np.ndarray):
     return h, h + d, h - d, nf
 
 
-def _implicit_fit(coords, all_n, area, ids, idx, cnt, start_n, ref_n, rho, cos_crease=None):
+def _implicit_fit(coords, all_n, area, ids, idx, cnt, start_n, ref_n, rho, crease_n=None, cos_crease=None):
     """Implicit quadric fit of one chunk of balls of radius rho (metres): F minimises
     sum_i w_i [F(p_i)^2 + _NORMAL_WEIGHT |grad F(p_i) - n_i|^2] over offsets in ball radii, w_i the
     vertex area of neighbours on the centre's side (a ball reaching the far side of a thin shell
     holds another surface).  Arguments as _fit's.  Returns H, k1, k2 in 1/m, the fitted normals
-    and which fits left out a crease."""
+    and the crease state of each fit (_crease_weights)."""
     m, kk = idx.shape
     valid = np.arange(kk)[None, :] < cnt[:, None]
     inv = 1.0 / float(rho)
@@ -383,9 +405,9 @@ def _implicit_fit(coords, all_n, area, ids, idx, cnt, start_n, ref_n, rho, cos_c
     n = _orient(start_n, ref_n)
     nb_n = all_n[idx]
     w = valid * area[idx] * ((nb_n @ n[:, :, None].astype(np.float32))[..., 0] > 0)
-    filtered = np.zeros(m, bool)
+    filtered = np.zeros(m, np.int8)
     if cos_crease is not None:
-        w, filtered = _crease_weights(w, nb_n, n, d, cos_crease, _BLEND_START)
+        w, filtered = _crease_weights(w, crease_n[idx], crease_n[ids], d, cos_crease, _BLEND_START)
     val, grads = _implicit_design(*d)
     lam = np.float32(_NORMAL_WEIGHT)
     w3 = w[:, None, :]
@@ -431,6 +453,14 @@ class CurvatureEstimator:
         self.n32 = self.n0.astype(np.float32)
         self._finest = {}  # (rings, crease) -> result of the finest fit (every ball falls back on it)
         self._ref = {}     # rings -> ring-averaged normals, the orientation reference of every fit
+        self._crease_n = None
+        self._local_area = None
+
+    def crease_normals(self) -> np.ndarray:
+        """(n, 3) float32 angle-weighted normals, kd-tree order (cached): the crease test's."""
+        if self._crease_n is None:
+            self._crease_n = _angle_normals(self.v, self.f)
+        return self._crease_n
 
     def _reference_normals(self, indptr, ind):
         """Neighbourhood-averaged normals: the orientation every fit is checked against."""
@@ -447,7 +477,7 @@ class CurvatureEstimator:
         bool, 0 outside ids."""
         nv = len(self.v)
         n32, n64 = (self.n32, self.n0) if normals is None else (normals.astype(np.float32), normals)
-        out = [np.zeros(nv), np.zeros(nv), np.zeros(nv), np.zeros((nv, 3)), np.zeros(nv, bool)]
+        out = [np.zeros(nv), np.zeros(nv), np.zeros(nv), np.zeros((nv, 3)), np.zeros(nv, np.int8)]
         cnt_all = np.diff(indptr)
         ids = ids[np.argsort(cnt_all[ids], kind="stable")]
         for s in range(0, len(ids), self.chunk):
@@ -483,10 +513,12 @@ class CurvatureEstimator:
         cnt = np.diff(indptr)
         quartic = np.flatnonzero(cnt >= need4)
         quadric = np.flatnonzero((cnt < need4) & (cnt >= _UNKNOWNS[2]))
-        cos_crease = None if crease_angle is None else np.cos(crease_angle)
-        h, k1, k2, n, cr = self._run(_fit, indptr, ind, quartic, ref, order=4, cos_crease=cos_crease)
+        crease = {} if crease_angle is None else {"crease_n": self.crease_normals(), "cos_crease": np.cos(crease_angle)}
+        h, k1, k2, n, cr = self._run(_fit, indptr, ind, quartic, ref, order=4, **crease)
+        # rings too small for the quartic, and rings whose side of a crease is: the quadric
+        quadric = np.union1d(quadric, np.flatnonzero(cr == _CREASE_FEW))
         if len(quadric):
-            low = self._run(_fit, indptr, ind, quadric, ref, order=2, cos_crease=cos_crease)
+            low = self._run(_fit, indptr, ind, quadric, ref, order=2, **crease)
             for o, r in zip((h, k1, k2, n, cr), low):
                 o[quadric] = r[quadric]
         flat = cnt < _UNKNOWNS[2]
@@ -496,7 +528,7 @@ class CurvatureEstimator:
             o[flat] = 0.0
         n[flat] = self.n0[flat]
         st.reduced_order, st.flat_fallback, st.nonfinite = len(quadric), int(flat.sum()), int(bad.sum())
-        st.crease_filtered = int((cr & ~flat).sum())
+        st.crease_filtered = int(((cr == _CREASE_FILTERED) & ~flat).sum())
         st.neighbours_median = float(np.median(cnt)) if nv else 0.0
         st.seconds = time.perf_counter() - t0
         return h, k1, k2, n, st
@@ -512,13 +544,15 @@ class CurvatureEstimator:
         indptr, ind = _balls(self.tree, self.v, rho, max_neighbours)
         cnt = np.diff(indptr)
         ids = np.flatnonzero(cnt >= _BLEND_START)
-        cos_crease = None if crease_angle is None else np.cos(crease_angle)
+        crease = {} if crease_angle is None else {"crease_n": self.crease_normals(), "cos_crease": np.cos(crease_angle)}
         h, k1, k2, _, cr = self._run(_implicit_fit, indptr, ind, ids, self._ref[rings], max_neighbours,
-                                     normals, rho=rho, cos_crease=cos_crease)
+                                     normals, rho=rho, **crease)
         fitted = cnt >= _BLEND_START
         bad = ~(np.isfinite(h) & np.isfinite(k1) & np.isfinite(k2)) & fitted
-        fitted &= ~bad
-        st.nonfinite, st.crease_filtered = int(bad.sum()), int((cr & fitted).sum())
+        # too few points on this side of a crease (a face vertex by a corner): the finest fit,
+        # filtered on its ring, reads that side
+        fitted &= ~bad & (cr != _CREASE_FEW)
+        st.nonfinite, st.crease_filtered = int(bad.sum()), int(((cr == _CREASE_FILTERED) & fitted).sum())
         st.neighbours_median = float(np.median(np.minimum(cnt, max_neighbours))) if len(cnt) else 0.0
         st.min_ball_scale_m = self.min_ball_scale(_BLEND_FULL)
         st.seconds = time.perf_counter() - t0
@@ -530,12 +564,22 @@ class CurvatureEstimator:
         few points the value blends into the finest fit at `rings` (evaluate() blends every
         scale by the smallest one's ball instead)."""
         h, k1, k2, fitted, cnt, st = self._ball_fit(rho, max_neighbours, rings, crease_angle)
-        t = _blend_weight(cnt) * fitted
+        t = _blend_weight(self.expected_points(rho)) * fitted
         fh, fk1, fk2, *_ = self.finest(rings, crease_angle)
         out = [_blend(t, x, fx) for x, fx in ((h, fh), (k1, fk1), (k2, fk2))]
         st.finest_fallback, st.blended = int((t == 0).sum()), int(((t > 0) & (t < 1)).sum())
         st.large_scale = int((rho * np.abs(out[0]) > _LARGE_RHO_KAPPA).sum())
         return (*out, st)
+
+    def expected_points(self, rho: float) -> np.ndarray:
+        """(n,) the points a ball of radius rho holds around each vertex at the local vertex
+        density (pi rho^2 over the ring-averaged vertex area): the count the blend follows.
+        Smooth where the mesh grades, unlike the count itself, which steps by whole rows."""
+        if self._local_area is None:
+            adj = _adjacency(len(self.v), self.f).astype(np.float64)
+            a = self.area * (self.total_area / max(len(self.v), 1))  # m^2
+            self._local_area = (adj @ a) / np.maximum(np.asarray(adj.sum(1)).ravel(), 1)
+        return np.pi * rho * rho / np.maximum(self._local_area, 1e-300)
 
     def min_ball_scale(self, points: int) -> float:
         """Radius (metres) of a disc holding `points` vertices at the mesh's mean vertex density."""
@@ -570,7 +614,7 @@ class CurvatureEstimator:
                     if (cnt < _BLEND_START).mean() < _BELOW_RESOLUTION]
         t = np.zeros(nv)
         if resolved:
-            t = _blend_weight(fits[min(resolved, key=lambda j: opts.scales[j])][4])
+            t = _blend_weight(self.expected_points(min(opts.scales[j] for j in resolved)))
             for j in resolved:
                 t *= fits[j][3]
         for j, (h, k1, k2, fitted, cnt) in fits.items():
@@ -588,8 +632,8 @@ class CurvatureEstimator:
 
 
 def _blend_weight(cnt: np.ndarray) -> np.ndarray:
-    """Ball point counts -> weight of the ball's own value: 0 below _BLEND_START points, 1 from
-    _BLEND_FULL, a smoothstep between (no per-vertex switch where the mesh coarsens)."""
+    """Expected ball point counts -> weight of the ball's own value: 0 below _BLEND_START points,
+    1 from _BLEND_FULL, a smoothstep between (no per-vertex switch where the mesh coarsens)."""
     t = np.clip((cnt - _BLEND_START) / (_BLEND_FULL - _BLEND_START), 0.0, 1.0)
     return t * t * (3 - 2 * t)
 
