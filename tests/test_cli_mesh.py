@@ -31,7 +31,8 @@ def test_curvature_npz_in_metres(sphere_mm, tmp_path):
     assert d["mean_curvature"].shape == (len(d["vertices"]), 2) and d["k1"].shape == d["k2"].shape
     np.testing.assert_allclose(d["scales"], [0.0, 0.004])
     np.testing.assert_allclose(np.linalg.norm(d["vertices"], axis=1), 0.04, rtol=1e-6)  # STL float32
-    np.testing.assert_allclose(np.median(d["mean_curvature"], axis=0), [25.0, 25.0 * (1 + 0.1 ** 2 / 4)], rtol=2e-3)
+    # a 40 mm sphere has H = 25 / m at every scale below its radius (the ball fit is exact on it)
+    np.testing.assert_allclose(np.median(d["mean_curvature"], axis=0), [25.0, 25.0], rtol=2e-3)
     assert (d["k1"] >= d["k2"]).all()
     info = json.loads(p.stdout)
     assert info["repair"]["welded_vertices"] > 0  # STL is a triangle soup

@@ -400,11 +400,11 @@ def test_warnings_carry_their_code_to_stderr_json_and_the_manifest(tmp_path):
     seam vertices locked, budget not reached) in a 64² atlas (W130), as a user sees it."""
     p = run("bake", SPOT, "-o", tmp_path / "o", *NOISY)
     lines = [x for x in p.stderr.splitlines() if x]
-    assert p.returncode == 0 and len(lines) == 6, p.stderr
-    assert all(x.startswith("cdrf-bake: warning[W110]: curvature at scale ") for x in lines[:3])
-    assert lines[3].startswith("cdrf-bake: warning[W120]: 572 vertices on UV seams")
-    assert lines[5].startswith("cdrf-bake: warning[W130]: 42 charts fit one 64² atlas only")
-    codes = ["W110"] * 3 + ["W120"] * 2 + ["W130"]
+    assert p.returncode == 0 and len(lines) == 4, p.stderr
+    assert lines[0].startswith("cdrf-bake: warning[W110]: curvature at scale ")  # one line for all scales
+    assert lines[1].startswith("cdrf-bake: warning[W120]: 572 vertices on UV seams")
+    assert lines[3].startswith("cdrf-bake: warning[W130]: 42 charts fit one 64² atlas only")
+    codes = ["W110"] + ["W120"] * 2 + ["W130"]
     p = run("bake", SPOT, "-o", tmp_path / "j", *NOISY, "--json")
     events = [json.loads(x) for x in p.stdout.splitlines()]
     assert [e["code"] for e in events if e["event"] == "warning"] == codes
