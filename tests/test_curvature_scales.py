@@ -167,3 +167,29 @@ def test_crease_angle_keeps_flat_faces_flat():
 def test_bad_crease_angle(angle):
     with pytest.raises(InputError, match="crease angle"):
         CurvatureOptions(crease_angle=angle).validate()
+
+
+def test_corpus_dragon_channels_fall_back_together_and_stay_grey():
+    """The issue's speckle: the cm dragon with three close scales (a grey-ish material, 1.5 /
+    1.575 / 1.65 mm; marble's are 2.2 / 1.75 / 1.47) fell back to the finest value on 17.7k /
+    16.2k / 14.5k different vertices, so a vertex's channels read the ball at one scale and the
+    3-ring at another (spread of kappa * sigma between channels p99 1.08, 18.5k vertices above
+    0.1).  Now one vertex set for all channels; the spread left is the real scale dependence and
+    the few-point fits' variance (p50 0, p99 0.34, 4.3k vertices above 0.1, measured)."""
+    from corpus import CORPUS
+    from cdrf_bake.geometry.repair import load_and_repair
+    from cdrf_bake.io.meshes import LoadOptions
+
+    path = CORPUS / "lm_dragon.obj"
+    if not path.is_file():
+        pytest.skip("corpus not beside the checkout")
+    mesh = load_and_repair(path, LoadOptions(units="cm"))[1].mesh
+    scales = (1.5e-3, 1.575e-3, 1.65e-3)
+    res = curvature(mesh.vertices, mesh.faces, CurvatureOptions(scales=(0.0,) + scales))
+    fine, h = res.mean_curvature[:, 0], res.mean_curvature[:, 1:]
+    sets = [h[:, c] == fine for c in range(3)]
+    assert 0.3 * len(fine) < sets[0].sum() < 0.7 * len(fine)  # the scales are at this mesh's resolution
+    assert (sets[0] == sets[1]).all() and (sets[1] == sets[2]).all()
+    assert len({s.finest_fallback for s in res.stats[1:]}) == 1 and len(res.warnings) == 1
+    spread = np.ptp(h, axis=1) * np.mean(scales)
+    assert np.median(spread) < 1e-3 and np.percentile(spread, 99) < 0.5 and (spread > 0.1).mean() < 0.15
