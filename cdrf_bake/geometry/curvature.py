@@ -353,15 +353,24 @@ def _fit(coords, all_n, area, ids, idx, cnt, start_n, ref_n, order, crease_n=Non
     return out
 
 
-def _implicit_design(x, y, z):
-    """(m, K) scaled offsets -> designs (m, 10, K) of the value and the gradient of
+def _implicit_value_design(x, y, z):
+    """(m, K) scaled offsets -> (m, 10, K) design of the value of
     F = a0 x^2 + a1 y^2 + a2 z^2 + a3 xy + a4 xz + a5 yz + a6 x + a7 y + a8 z + a9."""
-    one, zero = np.ones_like(x), np.zeros_like(x)
-    val = np.stack([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, one], 1)
-    gx = np.stack([2 * x, zero, zero, y, z, zero, one, zero, zero, zero], 1)
-    gy = np.stack([zero, 2 * y, zero, x, zero, z, zero, one, zero, zero], 1)
-    gz = np.stack([zero, zero, 2 * z, zero, x, y, zero, zero, one, zero], 1)
-    return val, (gx, gy, gz)
+    return np.stack([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, np.ones_like(x)], 1)
+
+
+def _gradient_maps() -> np.ndarray:
+    """(3, 10, 4): dF/dx_k = L_k @ (x, y, z, 1) for the coefficients of _implicit_value_design."""
+    lk = np.zeros((3, 10, 4))
+    for k, (sq, cross) in enumerate(((0, ((3, 1), (4, 2))), (1, ((3, 0), (5, 2))), (2, ((4, 0), (5, 1))))):
+        lk[k, sq, k] = 2.0        # d(x_k^2) = 2 x_k
+        for col, var in cross:    # d(x_k x_j) = x_j
+            lk[k, col, var] = 1.0
+        lk[k, 6 + k, 3] = 1.0     # d(x_k) = 1
+    return lk
+
+
+_GRAD = _gradient_maps()
 
 
 def _implicit_curvature(c: np.ndarray):
@@ -408,15 +417,18 @@ def _implicit_fit(coords, all_n, area, ids, idx, cnt, start_n, ref_n, rho, creas
     filtered = np.zeros(m, np.int8)
     if cos_crease is not None:
         w, filtered = _crease_weights(w, crease_n[idx], crease_n[ids], d, cos_crease, _BLEND_START)
-    val, grads = _implicit_design(*d)
-    lam = np.float32(_NORMAL_WEIGHT)
-    w3 = w[:, None, :]
-    a = ((val * w3) @ val.transpose(0, 2, 1)).astype(np.float64)
+    # value term: the design's Gram; normal term: the gradient is linear in (x, y, z, 1), so its
+    # Gram and right-hand side come from the 4x4 and 4x3 weighted moments
+    val = _implicit_value_design(*d)
+    a = ((val * w[:, None, :]) @ val.transpose(0, 2, 1)).astype(np.float64)
+    lin = np.stack([*d, np.ones_like(d[0])], 1)  # (m, 4, K)
+    lw = lin * w[:, None, :]
+    mom = (lw @ lin.transpose(0, 2, 1)).astype(np.float64)  # (m, 4, 4)
+    rhs = (lw @ nb_n).astype(np.float64)                     # (m, 4, 3)
     b = np.zeros((m, _IMPLICIT_UNKNOWNS))
-    for k, g in enumerate(grads):
-        gw = g * (lam * w3)
-        a += (gw @ g.transpose(0, 2, 1)).astype(np.float64)
-        b += (gw @ nb_n[:, :, k:k + 1])[..., 0].astype(np.float64)
+    for k, lk in enumerate(_GRAD):
+        a += _NORMAL_WEIGHT * (lk @ mom @ lk.T)
+        b += _NORMAL_WEIGHT * (rhs[:, :, k] @ lk.T)
     q = _IMPLICIT_UNKNOWNS
     a += 1e-9 * np.trace(a, axis1=1, axis2=2)[:, None, None] * np.eye(q) + 1e-300 * np.eye(q)
     c = np.linalg.solve(a, b[..., None])[..., 0]
