@@ -6,7 +6,9 @@
                                     [--noisy-radii 2,4,6,8,10,12] [--loose 0.01]
 
 Meshes (tests/surfaces.py): a decimated irregular unit sphere and a jittered torus at --faces,
-a 1 % normal-noise sphere for the world scale 0.1 r, and a jittered icosphere at --big faces
+a 1 % normal-noise sphere for the world scale 0.1 r, the clean sphere and an open cylinder at
+the world scales rho / r = 0.1, 0.4, 0.8 (the implicit quadric ball fit: error, and its time
+against the finest fit's measured in the same run), and a jittered icosphere at --big faces
 for the 1M-face figure.  Errors are |H - H_exact| / H_exact, median / p95 / max.  trimesh's
 discrete_mean_curvature_measure is timed on --trimesh-samples vertices and extrapolated to the
 whole mesh (it takes tens of seconds per 100k faces); libigl runs on every vertex.
@@ -126,6 +128,23 @@ def row(name, seconds, faces, err):
     return per
 
 
+def world_scales(faces: int) -> None:
+    """The ball fit on clean analytic meshes at rho / r = 0.1, 0.4, 0.8: error, seconds, and the
+    ratio to the finest fit's seconds on the same mesh in the same run (set-up shared)."""
+    print("| world scale (implicit quadric ball) | H error median / p95 / max | s | time / finest fit |\n|---|---|---|---|")
+    for label, make in (("sphere", S.sphere), ("cylinder (away from the ends)", S.cylinder)):
+        v, f, h, *_ = make(faces=faces)
+        est = CurvatureEstimator(v, f)
+        t_fine, _ = timed(lambda: est._finest_fit(3, None))
+        print(f"| **{label}, {len(f)} faces**: finest fit {t_fine:.2f} s [{load()}] | | | |", flush=True)
+        for rho in (0.1, 0.4, 0.8):
+            t, res = timed(lambda: est.ball(rho))
+            inner = np.abs(v[:, 2]) < 1.0 - rho - 0.05 if make is S.cylinder else slice(None)
+            err = S.relative_error(res[0][est.inv][inner], h[inner])
+            print(f"| rho = {rho} r | {stats(err)} | {t:.2f} | {t / t_fine:.2f} |", flush=True)
+    print(f"\n[{load()}]\n", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--faces", type=int, default=100_000)
@@ -174,7 +193,8 @@ def main() -> None:
     t_ours, (est, res) = timed(ours_ball)
     p95_ours = p95(S.relative_error(res[0][est.inv], h))
     t, res = timed(lambda: est.ball(0.1))
-    mine = row("cdrf-bake quadric ball (scale only, set-up shared)", t, len(f), S.relative_error(res[0][est.inv], h))
+    t_ball = t
+    mine = row("cdrf-bake implicit quadric ball (scale only, set-up shared)", t, len(f), S.relative_error(res[0][est.inv], h))
     edge = np.linalg.norm(vn[f] - vn[np.roll(f, 1, 1)], axis=2).mean()
     t, hi = timed(lambda: igl_fit(vn, f, int(round(0.1 / edge)), False), 1)
     peer = row(f"libigl ball radius {0.1 / edge:.0f} edges", t, len(f), S.relative_error(hi, h))
@@ -185,10 +205,13 @@ def main() -> None:
     print(f"| ratio time libigl ball / ours = {peer / mine:.2f}, trimesh / ours = {tm / mine:.1f} [{load()}] | | | |",
           flush=True)
     print(f"| cdrf-bake incl. set-up and finest fit: {t_ours:.2f} s | | | |")
+    t_fine, _ = timed(lambda: est._finest_fit(3, None))
+    print(f"| cdrf-bake ball / finest fit time, same run: {t_ball / t_fine:.2f} | | | |")
     swept = sweep(vn, f, h, numbers(a.noisy_rings), numbers(a.noisy_balls), numbers(a.noisy_radii, float),
                   a.trimesh_samples // 4)
     equal_accuracy(f"noisy sphere, {len(f)} faces", t_ours, p95_ours, swept, a.loose)
     print(f"[{load()}]\n", flush=True)
+    world_scales(a.faces)
     if a.big <= 0:
         return
     print("| method | H error median / p95 / max | s | s per 100k faces |\n|---|---|---|---|")
