@@ -1,25 +1,47 @@
 """Per-vertex multiscale curvature in world units: mean curvature H and principal k1 >= k2.
 
-Method: one weighted least-squares height-field fit per vertex, batched over
+Method: one weighted least-squares fit per vertex and scale, batched over
 vertices in numpy (the choice and its measurements are in
 docs/design/curvature-research.md).
 
 * Finest scale (``scale = 0``): the mesh 3-ring around the vertex, a quartic
   height field ``z = sum c_ij x^i y^j`` for ``1 <= i + j <= 4`` (no constant: the
-  vertex is on the surface).  On clean meshes this is 30-100x more accurate than
-  libigl's 2-ring quadric fit and the cotangent operator.
+  vertex is on the surface), read through the exact fundamental forms at the
+  origin (``I = [[1+fx^2, fx fy], [fx fy, 1+fy^2]]``, ``II = Hess f / sqrt(1 +
+  |grad f|^2)``, ``S = -I^-1 II``); where the start normal is off by more than ~17
+  degrees the fit is repeated in the fitted-normal frame.  On clean meshes this
+  is 30-100x more accurate than libigl's 2-ring quadric fit.
 * World scale ``rho`` (metres): every vertex within ``rho`` (Euclidean ball,
-  cKDTree) whose normal faces the same side, quadric ``z = c0 + d x + e y + a x^2
-  + b xy + c y^2``.  Unlike rings, a ball fixed in world units averages more
-  points as a noisy mesh gets finer; it is biased by about ``(rho kappa)^2 / 4``.
+  cKDTree) whose normal faces the same side, weighted by vertex area, and an
+  implicit quadric ``F(x) = x^T A x + b.x + c`` (10 unknowns) minimising
+  ``sum_i w_i [F(p_i)^2 + |grad F(p_i) - n_i|^2]`` -- linear least squares, with
+  ``n_i`` the finest fit's normals (algebraic fitting with normal constraints,
+  after Guennebaud and Gross 2007's algebraic spheres, generalised to quadrics).
+  A sphere ``(|x - c|^2 - r^2) / 2r``, a cylinder and a plane satisfy both terms
+  exactly, so the estimate is exact on them at every rho < r (the height-field
+  quadric it replaced was biased by ``(rho kappa)^2 / 4``).  H, k1, k2 are those of
+  the level set ``F = 0`` at the vertex's projection onto it (three Newton steps):
+  ``S = P Hess F P / |grad F|`` in its tangent plane.  On any other surface a
+  scale's value is therefore the curvature of the quadric that best fits the
+  surface over the ball, which tends to the surface's own like rho^2.  Unlike
+  rings, a ball fixed in world units averages more points as a noisy mesh gets
+  finer.
 
-Curvature is read from the fitted graph at the origin through the exact
-fundamental forms (``I = [[1+fx^2, fx fy], [fx fy, 1+fy^2]]``, ``II = Hess f /
-sqrt(1 + |grad f|^2)``, ``S = -I^-1 II``), so the starting normal only needs to be
-roughly right; where it is off by more than ~17 degrees the fit is repeated in
-the fitted-normal frame.  Offsets are divided by the neighbourhood size before
+Offsets are divided by the neighbourhood size (RMS ring radius, rho) before
 fitting, which makes the estimate exactly scale-free (same relative error for a
 1 mm and a 100 m sphere).
+
+Scales without seams: where the smallest world scale's ball holds few points
+(expected count pi rho^2 over the local vertex area, below _BLEND_FULL) every
+world scale blends towards the finest value with one shared weight per vertex
+(a smoothstep, 0 below _BLEND_START points), so the channels of a bake switch
+together and smoothly; a scale too small for the mesh nearly everywhere is the
+finest value everywhere.
+
+Creases (``crease_angle``): a fit leaves out the neighbours whose angle-weighted
+normal is further than the angle from the centre vertex's, where enough remain
+spread over an area (not on the crease vertex itself, whose same-normal
+neighbours lie along the crease: it keeps its unfiltered fit).
 
 Conventions: lengths in metres, curvature in 1/m; H = (k1 + k2) / 2 is positive
 where the surface is convex with respect to its outward (counter-clockwise
@@ -27,8 +49,9 @@ winding) normal; a sphere of radius r has H = k1 = k2 = 1/r.
 
 Degenerate neighbourhoods get defined values, never NaN: a vertex whose ring has
 too few points for the quartic is fitted with a quadric, one with too few for
-that (isolated vertices, slivers) gets 0; a ball holding too few points for its
-quadric takes the finest-scale value.  Every fallback is counted in the stats.
+that (isolated vertices, slivers) gets 0; a ball holding too few points, or
+whose fit at any scale fails, takes the finest-scale value at every scale.  Every
+fallback is counted in the stats, and reported in at most one W110 line.
 """
 
 from __future__ import annotations
