@@ -82,7 +82,7 @@ _NORMAL_WEIGHT = 1.0
 # points every scale blends smoothly from the finest value to its own (one weight per vertex).
 _BLEND_START = 12
 _BLEND_FULL = 36
-# A scale whose ball is too small at this share of the vertices is below the mesh's resolution:
+# A scale whose blend weight is 0 at this share of the vertices is below the mesh's resolution:
 # it takes the finest value everywhere and does not set the blend (the pipeline merges it).
 _BELOW_RESOLUTION = 0.99
 # Crease filter: the kept neighbours must spread over an area, not a line (second moment of the
@@ -645,11 +645,14 @@ class CurvatureEstimator:
                 stats.append(st)
             if step is not None:
                 step(scale_label(rho))
-        resolved = [j for j, (h, k1, k2, fitted, cnt) in fits.items()
-                    if (cnt < _BLEND_START).mean() < _BELOW_RESOLUTION]
+        # a scale is resolved where its own blend weight is positive on more than 1 % of the
+        # vertices; the smallest resolved one sets the weight of all (so a resolved scale never
+        # reads as below the resolution)
+        own = {j: _blend_weight(self.expected_points(opts.scales[j])) * fits[j][3] for j in fits}
+        resolved = [j for j in fits if (own[j] > 0).mean() > 1 - _BELOW_RESOLUTION]
         t = np.zeros(nv)
         if resolved:
-            t = _blend_weight(self.expected_points(min(opts.scales[j] for j in resolved)))
+            t = own[min(resolved, key=lambda j: opts.scales[j])].copy()
             for j in resolved:
                 t *= fits[j][3]
         for j, (h, k1, k2, fitted, cnt) in fits.items():
@@ -701,9 +704,10 @@ def _warnings(stats: list[ScaleStats], nv: int, resolved: list[int]) -> list[str
     shared = [stats[j] for j in resolved]
     if below:
         where += [scale_label(st.scale_m) for st in below]
-        parts.append(f"{', '.join(_mm(st.scale_m) for st in below)} "
-                     f"{'is' if len(below) == 1 else 'are'} below the mesh's resolution (fewer than "
-                     f"{_BLEND_START} vertices within the scale nearly everywhere) and take the finest-scale value")
+        one = len(below) == 1
+        parts.append(f"{', '.join(_mm(st.scale_m) for st in below)} {'is' if one else 'are'} below the "
+                     f"mesh's resolution (fewer than {_BLEND_START} vertices within the scale nearly "
+                     f"everywhere) and {'takes' if one else 'take'} the finest-scale value")
     if shared and (shared[0].finest_fallback or shared[0].blended):
         where += [scale_label(st.scale_m) for st in shared if scale_label(st.scale_m) not in where]
         smallest = min(st.scale_m for st in shared)

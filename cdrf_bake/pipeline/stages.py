@@ -152,7 +152,7 @@ class Stages:
             src = self.source(plan)
             est = CurvatureEstimator(src.vertices, src.faces, plan.curvature.chunk)
             res = est.evaluate(plan.curvature, step)
-            return res, est.finest(plan.curvature.rings)[0][est.inv]
+            return res, est.finest(plan.curvature.rings, plan.curvature.crease_angle)[0][est.inv]
         return self._get(self._k_curvature(plan), compute)
 
     def layout(self, plan) -> Layout:
