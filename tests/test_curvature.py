@@ -228,21 +228,24 @@ def test_regular_and_sliver_triangulations(kind):
 
 def test_random_degenerate_meshes_give_finite_values():
     """Property: any small mesh, with repeated vertices, zero-area and repeated faces, isolated
-    vertices, fins and huge or tiny coordinates, gives finite curvature at every scale."""
+    vertices, fins and huge or tiny coordinates, gives finite curvature at every scale, with and
+    without the crease filter."""
     from hypothesis import given, settings
     from hypothesis import strategies as st
 
     @settings(max_examples=60, deadline=None, derandomize=True)
     @given(n=st.integers(3, 40), m=st.integers(1, 80), seed=st.integers(0, 2**31 - 1),
-           scale=st.sampled_from([1e-6, 1e-3, 1.0, 1e3]), rho=st.sampled_from([0.0, 0.05, 0.5, 5.0]))
-    def check(n, m, seed, scale, rho):
+           scale=st.sampled_from([1e-6, 1e-3, 1.0, 1e3]), rho=st.sampled_from([0.0, 0.05, 0.5, 5.0]),
+           crease=st.sampled_from([None, 0.5]))
+    def check(n, m, seed, scale, rho, crease):
         rng = np.random.default_rng(seed)
         v = rng.normal(size=(n, 3))
         v[rng.random(n) < 0.2] = v[0]  # coincident vertices
         f = rng.integers(0, n, size=(m, 3))
         collapse = rng.random(m) < 0.1
         f[collapse, 1] = f[collapse, 0]  # faces with a repeated corner
-        res = curvature(v * scale, f, CurvatureOptions(scales=(0.0,) if rho == 0 else (0.0, rho * scale)))
+        res = curvature(v * scale, f, CurvatureOptions(scales=(0.0,) if rho == 0 else (0.0, rho * scale),
+                                                       crease_angle=crease))
         for arr in (res.mean_curvature, res.k1, res.k2, res.normals):
             assert np.isfinite(arr).all()
         assert (res.k1 >= res.k2).all()

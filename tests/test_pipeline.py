@@ -80,8 +80,8 @@ def test_baked_curvature_texture_is_one_over_r(baked):
     assert cov.mean() > 0.3
     h = ch["R"][cov].astype(np.float64)
     assert np.isfinite(ch["R"]).all()
-    # the ball fit at rho = sigma0 on a sphere has the bias (rho kappa)^2 / 4 (see test_curvature)
-    expect = (1 / R) * (1 + (SIGMA0 / R) ** 2 / 4)
+    # the ball fit at rho = sigma0 is exact on a sphere (see test_curvature): H = 1 / R
+    expect = 1 / R
     assert np.abs(h / expect - 1).max() < 0.01
     assert list(header["cdrf:scales_m"]) == [pytest.approx(SIGMA0)]
 

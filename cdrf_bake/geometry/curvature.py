@@ -65,7 +65,7 @@ from scipy.spatial import cKDTree
 
 from cdrf_bake.core.errors import InputError, warning
 
-# Unknowns of each fit (without / with the constant term).
+# Unknowns of the height-field fits by order (no constant: the vertex is on the surface).
 _UNKNOWNS = {2: 5, 4: 14}
 # A fit needs this many times more points than unknowns to be trusted.
 _MIN_RATIO = 1.5
