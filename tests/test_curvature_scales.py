@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import cKDTree
 
 import surfaces as S
 from cdrf_bake.core.errors import InputError, code_of
@@ -38,12 +39,13 @@ def _torus_samples(ring=1.0, tube=0.375, n=700):
     return x.reshape(-1, 3), nrm.reshape(-1, 3), area.ravel()
 
 
-def _quadric_over_ball(c, nc, rho, x, nrm, area):
+def _quadric_over_ball(c, nc, rho, x, nrm, area, tree):
     """The definition, computed independently of the mesh: the implicit quadric F minimising
     integral over the surface within rho of c (on nc's side) of F^2 + |grad F - n|^2, offsets in
     units of rho, by dense lstsq on the analytic surface's points and normals; its H at c's
     projection (the level-set formula is the module's, checked exact on spheres elsewhere)."""
-    sel = (np.linalg.norm(x - c, axis=1) < rho) & (nrm @ nc > 0)
+    near = np.asarray(tree.query_ball_point(c, rho), np.int64)
+    sel = near[(np.linalg.norm(x[near] - c, axis=1) < rho) & (nrm[near] @ nc > 0)]
     (px, py, pz), n, w = ((x[sel] - c) / rho).T, nrm[sel], np.sqrt(area[sel])[:, None]
     one, zero = np.ones_like(px), np.zeros_like(px)
     rows = [np.stack([px * px, py * py, pz * pz, px * py, px * pz, py * pz, px, py, pz, one], 1),
@@ -64,12 +66,13 @@ def test_a_scale_is_the_curvature_of_the_quadric_fitted_over_the_ball(name):
     make, samples = {"ellipsoid": (S.ellipsoid, _ellipsoid_samples), "torus": (S.torus, _torus_samples)}[name]
     v, f, h, *_ = make(faces=20_000)
     x, nrm, area = samples()
+    tree = cKDTree(x)
     ids = np.random.default_rng(0).choice(len(v), 20, replace=False)
     for rho in (0.2, 0.3):
         res = curvature(v, f, CurvatureOptions(scales=(rho,), max_neighbours=2000))  # whole balls
         assert res.stats[0].finest_fallback == res.stats[0].blended == 0
         got = res.mean_curvature[ids, 0]
-        ref = np.array([_quadric_over_ball(v[i], res.normals[i], rho, x, nrm, area) for i in ids])
+        ref = np.array([_quadric_over_ball(v[i], res.normals[i], rho, x, nrm, area, tree) for i in ids])
         to_def = np.abs(got - ref) / np.abs(h[ids])
         to_local = np.abs(ref - h[ids]) / np.abs(h[ids])
         assert np.median(to_def) <= 5e-3 and to_def.max() <= 0.02, (rho, np.median(to_def), to_def.max())
