@@ -624,9 +624,9 @@ class CurvatureEstimator:
         """Every scale of opts, in the input vertex order; step(label) is called after each.
 
         All world scales share one blend weight per vertex towards the finest value, set by the
-        smallest scale's ball (its point count, and every scale's fit being defined there), so the
-        channels of a bake switch together; a scale whose ball is too small nearly everywhere is
-        below the mesh's resolution and is the finest value everywhere."""
+        smallest resolved scale's ball (its expected point count, and every scale's fit being
+        defined there), so the channels of a bake switch together; a scale whose own weight is 0
+        nearly everywhere is below the mesh's resolution and is the finest value everywhere."""
         opts = opts.validate()
         nv, ns = len(self.v), len(opts.scales)
         hs, k1s, k2s = (np.zeros((nv, ns)) for _ in range(3))
