@@ -116,10 +116,10 @@ def test_saddle_graph_principal_curvatures():
 
 
 def test_ball_is_exact_on_spheres_and_cylinders_at_every_scale():
-    """The issue's targets: rho / r in {0.1, 0.4, 0.8}, median <= 0.1 %, max <= 1 % (20k and 100k
-    faces; the cylinder measured on vertices further than rho + 0.05 r from its open ends, where
-    the ball holds only cylinder).  The height-field quadric it replaced was +0.25 / +4.1 / +18.7 %
-    off on the sphere."""
+    """The issue's targets: rho / r in {0.1, 0.4, 0.8}, median <= 0.1 %, max <= 1 % (a 20k-face
+    sphere, 20k- and 100k-face cylinders; the 100k sphere is in docs/curvature.md; the cylinder
+    measured on vertices further than rho + 0.05 r from its open ends, where the ball holds only
+    cylinder).  The height-field quadric it replaced was +0.25 / +4.1 / +18.7 % off on the sphere."""
     for make, faces in ((S.sphere, 20_000), (S.cylinder, 20_000), (S.cylinder, 100_000)):
         v, f, h, k1, k2 = make(faces=faces)
         res = curvature(v, f, CurvatureOptions(scales=(0.1, 0.4, 0.8)))
