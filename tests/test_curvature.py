@@ -60,7 +60,8 @@ def sphere100k():
 
 
 def test_noisy_sphere_world_scale(sphere100k):
-    """1 % normal noise at 100k faces, scale 0.1 r: median <= 2 %, p95 <= 6 %, the same for any r."""
+    """1 % normal noise at 100k faces, scale 0.1 r: median <= 1 %, p95 <= 3 % (the issue's bound;
+    0.49 / 1.40 % measured, the height-field quadric it replaced 0.80 / 2.29 %), the same for any r."""
     v, f, *_ = sphere100k
     got = {}
     for radius in (1e-3, 1.0, 100.0):
@@ -69,7 +70,7 @@ def test_noisy_sphere_world_scale(sphere100k):
         fine = S.relative_error(res.mean_curvature[:, 0], 1 / radius)
         ball = S.relative_error(res.mean_curvature[:, 1], 1 / radius)
         med, p95, _ = got[radius] = percentiles(ball)
-        assert med <= 0.02 and p95 <= 0.06, (radius, med, p95)
+        assert med <= 0.01 and p95 <= 0.03, (radius, med, p95)
         assert np.median(fine) > 5 * med  # why the world scale exists: rings drown in the noise
     np.testing.assert_allclose(got[1e-3], got[1.0], rtol=1e-4)
     np.testing.assert_allclose(got[100.0], got[1.0], rtol=1e-4)
@@ -114,12 +115,20 @@ def test_saddle_graph_principal_curvatures():
     assert abs(res.mean_curvature[c, 0]) < 1e-3
 
 
-def test_ball_bias_is_as_documented():
-    """A clean sphere at scale rho: H biased up by about (rho kappa)^2 / 4."""
-    v, f, *_ = S.sphere(faces=20_000)
-    res = curvature(v, f, CurvatureOptions(scales=(0.2, 0.4)))
-    bias = np.median(res.mean_curvature, axis=0) - 1.0
-    np.testing.assert_allclose(bias, [0.2 ** 2 / 4, 0.4 ** 2 / 4], rtol=0.15)
+def test_ball_is_exact_on_spheres_and_cylinders_at_every_scale():
+    """The issue's targets: rho / r in {0.1, 0.4, 0.8}, median <= 0.1 %, max <= 1 % (a 20k-face
+    sphere, 20k- and 100k-face cylinders; the 100k sphere is in docs/curvature.md; the cylinder
+    measured on vertices further than rho + 0.05 r from its open ends, where the ball holds only
+    cylinder).  The height-field quadric it replaced was +0.25 / +4.1 / +18.7 % off on the sphere."""
+    for make, faces in ((S.sphere, 20_000), (S.cylinder, 20_000), (S.cylinder, 100_000)):
+        v, f, h, k1, k2 = make(faces=faces)
+        res = curvature(v, f, CurvatureOptions(scales=(0.1, 0.4, 0.8)))
+        for j, rho in enumerate(res.scales):
+            inner = np.abs(v[:, 2]) < 1.0 - rho - 0.05 if make is S.cylinder else slice(None)
+            err = S.relative_error(res.mean_curvature[inner, j], h[inner])
+            assert np.median(err) <= 1e-3 and err.max() <= 1e-2, (make.__name__, faces, rho, percentiles(err))
+            assert np.abs(res.k1[inner, j] - k1[inner]).max() <= 1e-2  # r = 1
+            assert np.abs(res.k2[inner, j] - k2[inner]).max() <= 1e-2
 
 
 def test_thin_shell_ball_ignores_the_far_side():
@@ -155,7 +164,7 @@ def test_degenerate_neighbourhoods_fall_back_and_are_counted():
     assert (res.mean_curvature[len(v):] == 0).all()
     assert res.stats[1].finest_fallback > 0.9 * len(vv)  # 0.05 is below this mesh's resolution
     assert any("too few" in w for w in res.warnings) and any("finest-scale" in w for w in res.warnings)
-    np.testing.assert_allclose(np.median(res.mean_curvature[:len(v), 2]), 1 + 0.3 ** 2 / 4, rtol=0.05)
+    np.testing.assert_allclose(np.median(res.mean_curvature[:len(v), 2]), 1.0, rtol=1e-3)
 
 
 def test_tiny_meshes():
@@ -219,21 +228,24 @@ def test_regular_and_sliver_triangulations(kind):
 
 def test_random_degenerate_meshes_give_finite_values():
     """Property: any small mesh, with repeated vertices, zero-area and repeated faces, isolated
-    vertices, fins and huge or tiny coordinates, gives finite curvature at every scale."""
+    vertices, fins and huge or tiny coordinates, gives finite curvature at every scale, with and
+    without the crease filter."""
     from hypothesis import given, settings
     from hypothesis import strategies as st
 
     @settings(max_examples=60, deadline=None, derandomize=True)
     @given(n=st.integers(3, 40), m=st.integers(1, 80), seed=st.integers(0, 2**31 - 1),
-           scale=st.sampled_from([1e-6, 1e-3, 1.0, 1e3]), rho=st.sampled_from([0.0, 0.05, 0.5, 5.0]))
-    def check(n, m, seed, scale, rho):
+           scale=st.sampled_from([1e-6, 1e-3, 1.0, 1e3]), rho=st.sampled_from([0.0, 0.05, 0.5, 5.0]),
+           crease=st.sampled_from([None, 0.5]))
+    def check(n, m, seed, scale, rho, crease):
         rng = np.random.default_rng(seed)
         v = rng.normal(size=(n, 3))
         v[rng.random(n) < 0.2] = v[0]  # coincident vertices
         f = rng.integers(0, n, size=(m, 3))
         collapse = rng.random(m) < 0.1
         f[collapse, 1] = f[collapse, 0]  # faces with a repeated corner
-        res = curvature(v * scale, f, CurvatureOptions(scales=(0.0,) if rho == 0 else (0.0, rho * scale)))
+        res = curvature(v * scale, f, CurvatureOptions(scales=(0.0,) if rho == 0 else (0.0, rho * scale),
+                                                       crease_angle=crease))
         for arr in (res.mean_curvature, res.k1, res.k2, res.normals):
             assert np.isfinite(arr).all()
         assert (res.k1 >= res.k2).all()
