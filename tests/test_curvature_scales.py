@@ -196,3 +196,18 @@ def test_corpus_dragon_channels_fall_back_together_and_stay_grey():
     assert len({s.finest_fallback for s in res.stats[1:]}) == 1 and len(res.warnings) == 1
     spread = np.ptp(h, axis=1) * np.mean(scales)
     assert np.median(spread) < 1e-3 and np.percentile(spread, 99) < 0.5 and (spread > 0.1).mean() < 0.15
+
+
+def test_a_ball_with_no_weight_takes_the_finest_value_without_a_warning():
+    # a sphere beside a strip of zero-area triangles (collinear vertices, as in a scene's degenerate
+    # part): their balls hold enough points but no area, so the fit has no gradient to read; that is
+    # a failed fit filled with the finest value (0 there), not a divide-by-zero (warnings are errors)
+    sph = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    line = np.c_[np.linspace(3.0, 3.02, 30), np.zeros(30), np.zeros(30)]
+    strip = np.c_[np.arange(28), np.arange(1, 29), np.arange(2, 30)] + len(sph.vertices)
+    v = np.vstack([sph.vertices, line])
+    f = np.vstack([sph.faces, strip])
+    res = curvature(v, f, CurvatureOptions(scales=(0.0, 0.3)))
+    assert np.isfinite(res.mean_curvature).all()
+    assert np.abs(res.mean_curvature[len(sph.vertices):, 1]).max() == 0.0
+    assert np.allclose(res.mean_curvature[:len(sph.vertices), 1], 1.0, rtol=1e-2)

@@ -415,11 +415,15 @@ def _implicit_curvature(c: np.ndarray):
         p -= (val / np.maximum((g * g).sum(1), 1e-300))[:, None] * g
     g = (hess @ p[..., None])[..., 0] + g0
     gn = np.linalg.norm(g, axis=1)
-    nf = g / np.maximum(gn, 1e-300)[:, None]
+    # no gradient (a fit with no weight left, e.g. a tiny part's ball): no level set to read; NaN,
+    # which the callers count as a failed fit and fill with the finest value
+    none = ~(gn > 0)
+    gn = np.where(none, 1.0, gn)
+    nf = np.where(none[:, None], (0.0, 0.0, 1.0), g / gn[:, None])
     t1, t2 = _tangents(nf)
     ht1, ht2 = (hess @ t1[..., None])[..., 0], (hess @ t2[..., None])[..., 0]
     s11, s12, s22 = (t1 * ht1).sum(1) / gn, (t1 * ht2).sum(1) / gn, (t2 * ht2).sum(1) / gn
-    h = 0.5 * (s11 + s22)
+    h = np.where(none, np.nan, 0.5 * (s11 + s22))
     d = np.sqrt(0.25 * (s11 - s22) ** 2 + s12 * s12)
     return h, h + d, h - d, nf
 
