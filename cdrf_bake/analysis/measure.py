@@ -89,9 +89,10 @@ def samples(geo: dict, source, values: np.ndarray, source_normals: np.ndarray, c
             n: int = SAMPLES, seed: int = SEED) -> Samples:
     """Sample the low poly and look the truth up on the source (values (v, S) 1/m per source vertex).
 
-    The true normal is the one the source shades with, as the asset's normals were made
-    (geo["normals_from"]): the input's own corner normals (hard edges and all) for "input", the
-    source's fitted normals (``source_normals``) otherwise."""
+    The true normal is the source surface's own, whatever the asset's normals are: its corner
+    normals where ``source`` carries them (the input's own, or split at its creases:
+    cdrf_bake.geometry.transfer.shading_source; at a crease the face's normal, not a blend of
+    the two sides), its fitted normals (``source_normals``) where it is smooth."""
     from cdrf_bake.geometry.bake import transfer_to_points
     from cdrf_bake.geometry.transfer import corner_source
 
@@ -100,7 +101,7 @@ def samples(geo: dict, source, values: np.ndarray, source_normals: np.ndarray, c
     light = rng.normal(size=(n, 3))
     light /= np.linalg.norm(light, axis=1, keepdims=True)
     s = values.shape[1]
-    if geo.get("normals_from") == "input" and source.corner_normals is not None:
+    if source.corner_normals is not None:
         soup, corner_values = corner_source(source, values)
         looked = transfer_to_points(points, normals, soup, corner_values, cage=cage, transfer=transfer)
     else:

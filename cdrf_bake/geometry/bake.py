@@ -57,6 +57,7 @@ from cdrf_bake.geometry.raster import (
     resolve,
 )
 from cdrf_bake.geometry.transfer import (
+    CREASE_ANGLE,
     NORMALS,
     TRANSFERS,
     LowTables,
@@ -88,6 +89,8 @@ class BakeOptions:
     normals: the asset's vertex normals: "input" (the input's own where it has them, hard edges
         kept; else fitted) or "fitted" (the source's normals fitted at the finest curvature scale);
         cdrf_bake.geometry.transfer.low_poly_vertices.
+    crease_angle: radians; where the input has no normals of its own, the asset's are split at
+        edges folding more than this (cdrf_bake.geometry.transfer.shading_source); None: smooth.
     ring: extrapolate a 1-texel ring of true values around every chart (needs padding != 0).
     rasterizer: "numpy", "gl" (moderngl, headless EGL) or "auto": GL for grids of at least
         raster.AUTO_GL_MIN_SAMPLES samples when a context can be made, numpy otherwise.  Measured on
@@ -101,6 +104,7 @@ class BakeOptions:
     padding: int | None = None
     transfer: str = "ray"
     normals: str = "input"
+    crease_angle: float | None = CREASE_ANGLE
     ring: bool = True
     rasterizer: str = "auto"
 
@@ -120,6 +124,9 @@ class BakeOptions:
             raise InputError(f"--transfer must be one of {', '.join(TRANSFERS)} (got {self.transfer!r})")
         if self.normals not in NORMALS:
             raise InputError(f"--normals must be one of {', '.join(NORMALS)} (got {self.normals!r})")
+        a = self.crease_angle
+        if a is not None and not (isinstance(a, (int, float, np.floating)) and 0 < a < np.pi):
+            raise InputError(f"--crease-angle must be from 0 to 180 degrees, or off (got {a!r} rad)")
         if not isinstance(self.ring, (bool, np.bool_)):
             raise InputError(f"--ring must be true or false (got {self.ring!r})")
         if self.rasterizer not in RASTERIZERS:

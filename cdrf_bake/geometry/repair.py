@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -109,6 +110,108 @@ def vertex_normals(mesh: Mesh) -> np.ndarray:
     n[ok] /= length[ok, None]
     n[~ok] = (0.0, 0.0, 1.0)
     return n[inv]
+
+
+#: a crease's faces are flat beside it: each has another edge bending less than this (or only creases)
+CREASE_FLAT_DEG = 2.0
+
+
+class Creases(NamedTuple):
+    """Corner normals split at a mesh's hard edges (:func:`crease_normals`).
+
+    normals: (m, 3, 3) float64 unit normal per face corner; sharp_edges: edges that are creases;
+    split_vertices: vertices whose faces fall into two or more smooth sectors (each keeps one normal
+    per sector); zone: (n,) bool, the vertices given their sector's normal (the split ones and
+    ``rings`` rings around them), the others keep the smooth normal they were given.
+    """
+
+    normals: np.ndarray
+    sharp_edges: int
+    split_vertices: int
+    zone: np.ndarray
+
+
+def crease_normals(mesh: Mesh, angle: float, smooth: np.ndarray | None = None, rings: int = 3) -> Creases | None:
+    """Corner normals split where the surface folds: None when nothing splits at ``angle``.
+
+    An edge is a crease when its two faces' normals differ by more than ``angle`` (radians) and
+    each face is flat beside it (another of its edges bends less than CREASE_FLAT_DEG) or
+    faceted (both its other edges bend more than ``angle``): scan noise bends every edge around
+    it a little, a CAD part's faces are flat up to the fold (measured on the corpus: docs/bake.md,
+    "Creases").  Edges of three or more faces are creases too.  Around each vertex the faces
+    joined through non-crease edges form a sector; a corner's normal is the area-weighted mean
+    of its sector's face normals (the face normal itself where a sector is one flat face).  Only
+    vertices within ``rings`` rings of a split vertex (``zone``) take it; elsewhere a corner
+    keeps its vertex's ``smooth`` (n, 3) normal (default :func:`vertex_normals`), so a smooth
+    surface with a few folds changes only near them.  A library alternative does not fit:
+    trimesh.graph.smooth_shade splits whole connected patches (a crease fading out into a smooth
+    region splits nothing) and igl.per_corner_normals compares face normals, not edges.
+    """
+    v, f = mesh.vertices, mesh.faces
+    m = len(f)
+    topo = _Topology.of(f, len(v))
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])        # |cross| = 2 area
+    length = np.linalg.norm(cross, axis=1)
+    unit = cross / np.where(length > 0, length, 1.0)[:, None]
+    two = np.flatnonzero(topo.edge_count == 2)
+    h1, h2 = topo.half_sorted[topo.edge_first[two]], topo.half_sorted[topo.edge_first[two] + 1]
+    bend = np.where(topo.edge_count > 2, np.pi, 0.0)                # non-manifold: a crease; boundary: none
+    bend[two] = np.arccos(np.clip(np.einsum("ij,ij->i", unit[h1 // 3], unit[h2 // 3]), -1.0, 1.0))
+    face_bend = bend[topo.edge_of_half].reshape(m, 3)
+
+    def flat_beside(h):
+        j = h % 3
+        least = np.minimum(face_bend[h // 3, (j + 1) % 3], face_bend[h // 3, (j + 2) % 3])
+        return (least < np.radians(CREASE_FLAT_DEG)) | (least > angle)
+
+    sharp = bend > angle
+    sharp[two] &= flat_beside(h1) & flat_beside(h2)
+    sector = _sectors(f, h1[~sharp[two]], h2[~sharp[two]])
+    corner_vertex = f.reshape(-1)
+    pairs = np.unique(np.c_[corner_vertex, sector], axis=0)
+    split = np.bincount(pairs[:, 0], minlength=len(v)) > 1
+    if not split.any():
+        return None
+    summed = np.stack([np.bincount(sector, np.repeat(cross[:, c], 3), 3 * m) for c in range(3)], 1)
+    normals = _unit_rows(summed[sector]).reshape(m, 3, 3)
+    zone = _dilate(f, split, rings)
+    base = vertex_normals(mesh) if smooth is None else np.asarray(smooth, np.float64)
+    normals = np.where(zone[f][..., None], normals, base[f])
+    return Creases(normals, int(sharp.sum()), int(split.sum()), zone)
+
+
+def _sectors(faces: np.ndarray, h1: np.ndarray, h2: np.ndarray) -> np.ndarray:
+    """(3m,) label of each corner's sector: corners of one vertex joined across the edges (h1, h2),
+    the two half-edges of each smooth edge (half-edge h = 3 f + j runs from corner h to the next)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    corner_vertex = faces.reshape(-1)
+    nxt = lambda h: h - h % 3 + (h % 3 + 1) % 3  # noqa: E731 -- the corner a half-edge runs to
+    # h1 runs a -> b: its corners are a (h1) and b (nxt h1); h2's are its own two, in either winding
+    same = corner_vertex[h1] == corner_vertex[h2]
+    rows = np.r_[h1, nxt(h1)]
+    cols = np.r_[np.where(same, h2, nxt(h2)), np.where(same, nxt(h2), h2)]
+    n = 3 * len(faces)
+    graph = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(n, n))
+    return connected_components(graph, directed=False)[1].astype(np.int64)
+
+
+def _dilate(faces: np.ndarray, mask: np.ndarray, rings: int) -> np.ndarray:
+    """(n,) bool: ``mask`` grown by ``rings`` rings of faces."""
+    out = mask.copy()
+    for _ in range(rings):
+        out[faces[out[faces].any(axis=1)].reshape(-1)] = True
+    return out
+
+
+def _unit_rows(n: np.ndarray) -> np.ndarray:
+    """Rows made unit; a zero row becomes (0, 0, 1)."""
+    length = np.linalg.norm(n, axis=1)
+    ok = length > 0
+    out = np.tile([0.0, 0.0, 1.0], (len(n), 1))
+    out[ok] = n[ok] / length[ok, None]
+    return out
 
 
 def describe(mesh: Mesh) -> MeshStats:

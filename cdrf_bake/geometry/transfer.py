@@ -25,10 +25,11 @@ import numpy as np
 
 from cdrf_bake.core.errors import DependencyError, InputError
 from cdrf_bake.core.mesh import Mesh
-from cdrf_bake.geometry.repair import vertex_normals
+from cdrf_bake.geometry.repair import crease_normals, vertex_normals
 
 TRANSFERS = ("ray", "closest")
 NORMALS = ("input", "fitted")  # the asset's normals: the input's own where given, or the source's fitted ones
+CREASE_ANGLE = float(np.radians(40.0))  # default crease angle, radians: docs/bake.md "Creases" (measured on the corpus)
 CAGE_FACTOR = 2.0         # default cage: this times the largest low -> source distance measured
 MIN_CAGE_REL = 1e-4       # ... and at least this fraction of the low mesh's bbox diagonal
 BRUTE_FORCE_PAIRS = 3_000_000  # misses x source faces below which no AABB tree is built
@@ -363,7 +364,7 @@ def face_parts(positions: np.ndarray, faces: np.ndarray, source: Mesh, source_pa
 
 
 def low_poly_vertices(low: Mesh, source: Mesh, values: np.ndarray, source_normals: np.ndarray, cage: float,
-                      transfer: str = "ray", normals: str = "input") -> dict:
+                      transfer: str = "ray", normals: str = "input", corner_label: str = "input") -> dict:
     """The split low poly's vertices with the source's curvature ``values`` (n, S) and normals looked up
     like the texels: {"positions", "normals", "uv", "faces", "curvature", "uv_material", "material_uv",
     "normals_from"}.
@@ -379,7 +380,8 @@ def low_poly_vertices(low: Mesh, source: Mesh, values: np.ndarray, source_normal
     when it was simplified; else the source's normals fitted at the finest
     scale ("fitted"): the low poly's own face normals carry the simplifier's bumps (on a 2k-face
     sphere from fast-simplification up to 0.19 rad off the true normal, against 4e-4 rad
-    transferred), and n.l drives the shading.
+    transferred), and n.l drives the shading.  ``corner_label`` names where the source's corner
+    normals came from ("crease": :func:`shading_source` split them at hard edges).
     """
     from cdrf_bake.io.meshfile import split_uv_sets
 
@@ -389,7 +391,7 @@ def low_poly_vertices(low: Mesh, source: Mesh, values: np.ndarray, source_normal
         index, faces, uv, uv_material, nrm = split_uv_sets(low, source.corner_normals)  # exactly as given
         return {"positions": low.vertices[index], "normals": nrm, "faces": faces, "uv": uv,
                 "uv_material": uv_material, "curvature": np.asarray(values, np.float64)[index],
-                "material_uv": material_uv, "normals_from": "input"}
+                "material_uv": material_uv, "normals_from": corner_label}
     index, faces, uv, uv_material = split_uv_sets(low)
     positions = low.vertices[index]
     low_normals = vertex_normals(low)[index]
@@ -399,12 +401,38 @@ def low_poly_vertices(low: Mesh, source: Mesh, values: np.ndarray, source_normal
         return {"positions": positions[keep], "normals": nrm, "faces": faces, "curvature": curvature,
                 "uv": None if uv is None else uv[keep],
                 "uv_material": None if uv_material is None else uv_material[keep],
-                "material_uv": material_uv, "normals_from": "input"}
+                "material_uv": material_uv, "normals_from": corner_label}
     looked_up = transfer_to_points(positions, low_normals, source, np.c_[values, source_normals], cage=cage,
                                    transfer=transfer)
     nrm = _unit_or(looked_up[:, s:], low_normals)
     return {"positions": positions, "normals": nrm, "uv": uv, "faces": faces, "curvature": looked_up[:, :s],
             "uv_material": uv_material, "material_uv": material_uv, "normals_from": "fitted"}
+
+
+def shading_source(source: Mesh, smooth: np.ndarray, crease_angle: float | None, own: bool = True,
+                   rings: int = 3) -> tuple[Mesh, str, dict]:
+    """The source whose corner normals the asset's normals are looked up from, and what they are.
+
+    Returns (mesh, label, stats): the input's own normals (``own`` and the input has them: label
+    "input"; they win over any crease angle), else the normals split at edges folding more than
+    ``crease_angle`` radians (cdrf_bake.geometry.repair.crease_normals, ``smooth`` (n, 3) away from
+    the creases: label "crease"), else the source without corner normals (label "fitted": smooth
+    everywhere, or nothing folds).  stats: {"normals_from", "crease_angle_deg", "sharp_edges",
+    "split_vertices"}.
+    """
+    from dataclasses import replace
+
+    deg = None if crease_angle is None else float(np.degrees(crease_angle))
+    stats = {"normals_from": "fitted", "crease_angle_deg": deg, "sharp_edges": 0, "split_vertices": 0}
+    if own and source.corner_normals is not None:
+        return source, "input", {**stats, "normals_from": "input"}
+    plain = replace(source, corner_normals=None)
+    creases = None if crease_angle is None else crease_normals(plain, crease_angle, smooth, rings)
+    if creases is None:
+        return plain, "fitted", stats
+    return (replace(plain, corner_normals=creases.normals), "crease",
+            {**stats, "normals_from": "crease", "sharp_edges": creases.sharp_edges,
+             "split_vertices": creases.split_vertices})
 
 
 NORMAL_NUDGE = 0.01            # a corner's own normal is looked up this far towards its face's centroid

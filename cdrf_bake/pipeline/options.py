@@ -22,6 +22,8 @@ import os
 from dataclasses import dataclass, field, make_dataclass, replace
 from pathlib import Path
 
+import numpy as np
+
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.core.units import LOAD_UNITS, PRECISIONS
 from cdrf_bake.geometry.bake import MAX_SUPERSAMPLE, NORMALS, TRANSFERS, BakeOptions
@@ -137,6 +139,9 @@ OPTIONS: tuple[Option, ...] = (
            choices=TRANSFERS),
     Option("normals", str, "the asset's normals: the input's own where it has them (hard edges kept) or "
            "the source's fitted ones (default {default})", "bake", default=_B.normals, choices=NORMALS),
+    Option("crease_angle", str, "hard edges: where the input has no normals of its own, split the asset's normals at "
+           "edges folding more than this many degrees (0 or off: smooth everywhere; default {default})", "bake",
+           default=f"{np.degrees(_B.crease_angle):g}", unit="deg", text_numbers=True),
     Option("cage", str, "ray reach with units, e.g. 2mm (default: 2x the simplification's Hausdorff distance)",
            "bake", unit="m"),
     Option("precision", str, "(q) EXR storage (default {default})", "lut", default=_L.precision,

@@ -164,6 +164,20 @@ def _padding(text) -> int | None:
     raise InputError(f"--padding must be fill or a number of texels (got {text!r})")
 
 
+def crease_angle(text) -> float | None:
+    """--crease-angle DEGREES (text or a number) -> radians; 0 or 'off' -> None (no crease handling)."""
+    t = str(text).strip().lower()
+    if t in ("off", "none", "0", "0.0"):
+        return None
+    try:
+        deg = float(t.removesuffix("deg").removesuffix("°"))
+    except ValueError:
+        deg = float("nan")
+    if not (np.isfinite(deg) and 0 <= deg < 180):
+        raise InputError(f"--crease-angle must be degrees from 0 to 180, e.g. 40, or off (got {text!r})")
+    return float(np.radians(deg)) if deg > 0 else None
+
+
 def _cage_option(text) -> float | None:
     from cdrf_bake.core.units import parse_length
 
@@ -216,7 +230,8 @@ def resolve(cfg: BakeConfig) -> Plan:
     scales, channel_scale = _channel_scales(sigma0, cfg_q.scales)
     lw, lh = parse_size(cfg_q.lut_size, "--lut-size")
     bake = BakeOptions(size=cfg_q.texture_size, supersample=cfg_q.supersample, padding=_padding(cfg_q.padding),
-                       transfer=cfg_q.transfer, normals=cfg_q.normals).validate()  # first: it names --texture-size
+                       transfer=cfg_q.transfer, normals=cfg_q.normals,
+                       crease_angle=crease_angle(cfg_q.crease_angle)).validate()  # first: it names --texture-size
     outputs = _outputs(cfg_q.outputs)
     preview = None
     if cfg_q.preview and "preview" in outputs:
@@ -246,6 +261,7 @@ def resolve(cfg: BakeConfig) -> Plan:
                          allow_refs=_folders(cfg_q.allow_refs)).validate(),
         simplify=SimplifyOptions(simplifier=simplifier, target_faces=cfg_q.target_faces,
                                  keep_uv=cfg_q.uv == "keep").validate(),
+        # TODO(lead, merge with curv): CurvatureOptions(scales=scales, crease_angle=bake.crease_angle)
         curvature=CurvatureOptions(scales=scales).validate(),
         bake=bake,
         unwrap=UnwrapOptions(method=cfg_q.uv, resolution=cfg_q.texture_size, padding=cfg_q.chart_padding,

@@ -38,7 +38,7 @@ from typing import Callable
 from cdrf_bake.core.errors import InputError, WriteError, code_of, warning
 from cdrf_bake.pipeline.options import BakeConfig
 from cdrf_bake.pipeline.plan import STAGES, Plan, stages_run
-from cdrf_bake.pipeline.stages import Layout, Stages
+from cdrf_bake.pipeline.stages import Layout, Stages, normal_warnings
 
 # --- running -------------------------------------------------------------------
 
@@ -301,6 +301,9 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
 
     with run.stage("measure", st):  # the shading error on the surface (cdrf_bake.analysis.measure)
         run.stats["measure"] = st.error(tuned, "lut" if lut is not None else "analytic", also_analytic=True)
+        run.stats["normals"] = st.shading_source(tuned)[2]
+        run.warn(normal_warnings(run.stats["measure"], tuned, run.stats["normals"],
+                                 st.shading_source(tuned, truth=True)[2], (simp.stats.faces_in, simp.stats.faces_out)))
 
     # the file stages: each keyed on what its files depend on; unchanged ones reuse the previous files
     root = (*st.root(), _safe_stem(input_path))

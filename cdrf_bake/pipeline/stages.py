@@ -66,6 +66,7 @@ class Stages:
         self._layouts: dict = {}
         self._sigmas: dict = {}
         self._searched: dict = {}
+        self._shading: dict = {}
 
     CACHED = ("load", "curvature", "simplify", "unwrap", "bake", "lut", "samples", "error")
 
@@ -201,8 +202,26 @@ class Stages:
         """(BakeResult, asset geometry) of the plan's low poly."""
         curv, _ = self.curvature(plan)
         return self._get(self._k_bake(plan), lambda: _bake(
-            self.unwrap(plan).mesh, self.source(plan), self.values(plan), curv.normals, plan,
+            self.unwrap(plan).mesh, self.shading_source(plan), self.values(plan), curv.normals, plan,
             self.cage(plan), progress, self.source_parts(plan)))
+
+    def shading_source(self, plan, truth: bool = False):
+        """(source mesh, label, stats) of cdrf_bake.geometry.transfer.shading_source: the source whose
+        corner normals the asset's are looked up from -- or, with ``truth``, those the measurement
+        takes as true: the input's own whatever --normals says, else split at the plan's crease angle
+        or, with --crease-angle off, at the default one (a smoothed hard edge is measured as wrong)."""
+        from cdrf_bake.geometry.transfer import CREASE_ANGLE, shading_source
+
+        angle = plan.bake.crease_angle
+        if truth:
+            own, angle = True, CREASE_ANGLE if angle is None else angle
+        else:
+            own = plan.bake.normals == "input"
+        k = (self._k_curvature(plan), own, angle)
+        if k not in self._shading:  # derived from the load and curvature results: not a stage of its own
+            curv, _ = self.curvature(plan)
+            self._shading[k] = shading_source(self.source(plan), curv.normals, angle, own, plan.curvature.rings)
+        return self._shading[k]
 
     def source_parts(self, plan) -> np.ndarray | None:
         """(m,) the input part (LoadInfo.scene) of each repaired source face, or None without a scene."""
@@ -238,9 +257,10 @@ class Stages:
         def compute():
             curv, _ = self.curvature(truth)
             geo = self.bake(plan)[1]
-            return samples(geo, self.source(plan), curv.mean_curvature, curv.normals, self.cage(plan),
-                           truth.bake.transfer)
-        return self._get(("samples", *self._k_bake(plan)[1:], truth.curvature, truth.bake.transfer), compute)
+            return samples(geo, self.shading_source(truth, truth=True)[0], curv.mean_curvature, curv.normals,
+                           self.cage(plan), truth.bake.transfer)
+        return self._get(("samples", *self._k_bake(plan)[1:], truth.curvature, truth.bake.transfer,
+                          truth.bake.crease_angle), compute)
 
     def error(self, plan, shader: str = "lut", truth=None, also_analytic: bool = False) -> dict:
         """cdrf_bake.analysis.measure.shading_error of the plan's bake with its LUT ("lut") or the analytic shader,
@@ -256,7 +276,7 @@ class Stages:
                 self.samples(plan, truth), baked.image, plan.config.precision, plan.sigma0_m,
                 self.layout(plan).channel_scale, truth.channel_scale, lut, plan.lut.domain, also_analytic)}
         key = ("error", shader, also_analytic, *(self._k_lut(plan)[1:] if shader == "lut" else self._k_bake(plan)[1:]),
-               plan.config.precision, truth.curvature, truth.bake.transfer, truth.channel_scale)
+               plan.config.precision, truth.curvature, truth.bake.transfer, truth.bake.crease_angle, truth.channel_scale)
         return self._get(key, compute)
 
     def search(self, plan, step=lambda label: None) -> Searched:
@@ -286,6 +306,37 @@ class Stages:
         return self._searched[plan]
 
 
+
+
+#: a bake whose measured geometric p99 (the shading normal's share of the error, linear radiance) is over
+#: this says so (W175): docs/bake.md "Creases" for the measurements it is set between
+GEOMETRIC_WARN_P99 = 0.3
+
+
+def normal_warnings(measured: dict, plan: Plan, asset: dict, truth: dict, simplified: tuple[int, int]) -> list:
+    """W175 once when the asset's normals shade far from the source's (``measured["geometric_p99"]`` over
+    GEOMETRIC_WARN_P99), naming the likely cause.  asset, truth: the stats of Stages.shading_source for
+    the asset and the measurement's truth; simplified: (source faces, low-poly faces)."""
+    from cdrf_bake.core.errors import warning
+
+    p99 = measured.get("geometric_p99", 0.0)
+    if not p99 > GEOMETRIC_WARN_P99:
+        return []
+    faces_in, faces_out = simplified
+    if truth["normals_from"] == "crease" and asset["normals_from"] != "crease":
+        edges = f"{truth['sharp_edges']} edges fold more than {truth['crease_angle_deg']:g} degrees"
+        cause = (f"hard edges smoothed ({edges} but --crease-angle is off: pass --crease-angle, e.g. 40)"
+                 if plan.bake.crease_angle is None else f"hard edges smoothed ({edges})")
+    elif truth["normals_from"] == "input" and asset["normals_from"] != "input":
+        cause = "the input's own normals not used (--normals fitted): drop --normals fitted"
+    elif faces_out < faces_in:
+        cause = (f"too coarse a simplification ({faces_in} -> {faces_out} faces) for the shape: raise "
+                 "--target-faces" + ("" if asset["normals_from"] == "crease" else
+                                     ", or pass --crease-angle if it has hard edges"))
+    else:
+        cause = "the low poly's normals differ from the source's (thin parts or rays finding other surfaces)"
+    return [warning("W175", f"the asset's normals shade far from the source's: geometric error p99 {p99:.2g} "
+                    f"(over {GEOMETRIC_WARN_P99:g} of the lit radiance); likely cause: {cause}")]
 
 
 def _project_lut(project: tuple[str, str], sig) -> tuple:
@@ -327,15 +378,18 @@ def _cage(simplify_stats, source) -> float:
     return float(max(2.0 * simplify_stats.hausdorff_max, 1e-4 * source.bbox_diagonal))
 
 
-def _bake(low, source, values, source_normals, plan: Plan, cage: float, progress=None, parts=None):
+def _bake(low, shading, values, source_normals, plan: Plan, cage: float, progress=None, parts=None):
     """Bake the texture, and the per-vertex curvature and normals of the split low poly
-    (cdrf_bake.geometry.transfer.low_poly_vertices), with each face's input part ("face_part",
+    (cdrf_bake.geometry.transfer.low_poly_vertices; ``shading``: Stages.shading_source, the source
+    with the corner normals they come from), with each face's input part ("face_part",
     cdrf_bake.geometry.transfer.face_parts) when the input has a scene graph (``parts``)."""
     from cdrf_bake.geometry.bake import bake
     from cdrf_bake.geometry.transfer import face_parts, low_poly_vertices
 
+    source, label, _ = shading
     baked = bake(low, source, values, plan.bake, cage=cage, progress=progress)
-    geo = low_poly_vertices(low, source, values, source_normals, cage, plan.bake.transfer, plan.bake.normals)
+    normals = "input" if source.corner_normals is not None else "fitted"
+    geo = low_poly_vertices(low, source, values, source_normals, cage, plan.bake.transfer, normals, label)
     if parts is not None:
         geo["face_part"] = face_parts(geo["positions"], geo["faces"], source, parts)
     return baked, geo
