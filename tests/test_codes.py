@@ -359,6 +359,19 @@ def _w170(tmp, monkeypatch):
     return [w for w in run.warnings if "error-budget" in w]
 
 
+def _w175(tmp):
+    from cdrf_bake.pipeline.options import BakeConfig
+    from cdrf_bake.pipeline.plan import resolve
+    from cdrf_bake.pipeline.stages import normal_warnings
+
+    # a CAD part baked with --crease-angle off: the truth splits its 700 folded edges, the asset does not
+    plan = resolve(BakeConfig(crease_angle="off"))
+    asset = {"normals_from": "fitted", "crease_angle_deg": None, "sharp_edges": 0, "split_vertices": 0}
+    truth = {"normals_from": "crease", "crease_angle_deg": 40.0, "sharp_edges": 700, "split_vertices": 680}
+    assert normal_warnings({"geometric_p99": 0.2}, plan, asset, truth, (12946, 12946)) == []
+    return normal_warnings({"geometric_p99": 0.48}, plan, asset, truth, (12946, 12946))
+
+
 def _w180(tmp):
     from cdrf_bake.physics import fit as F
 
@@ -380,7 +393,7 @@ def _w190(tmp):
 
 WARNING_TRIGGERS = {"W100": _w100, "W101": _w101, "W102": _w102, "W103": _w103, "W104": _w104, "W105": _w105, "W106": _w106, "W107": _w107, "W110": _w110,
                     "W120": _w120, "W130": _w130, "W140": _w140, "W150": _w150, "W160": _w160, "W170": _w170,
-                    "W180": _w180, "W190": _w190}
+                    "W175": _w175, "W180": _w180, "W190": _w190}
 
 
 def test_every_warning_code_has_a_trigger():
@@ -397,14 +410,16 @@ def test_warning_code(tmp_path, monkeypatch, code):
 
 def test_warnings_carry_their_code_to_stderr_json_and_the_manifest(tmp_path):
     """Spot at metre scale with marble's millimetre scales (W110), its UVs kept by the simplifier (W120:
-    seam vertices locked, budget not reached) in a 64² atlas (W130), as a user sees it."""
+    seam vertices locked, budget not reached) in a 64² atlas (W130), its 576 faces too coarse for its
+    normals (W175: geometric p99 0.72), as a user sees it."""
     p = run("bake", SPOT, "-o", tmp_path / "o", *NOISY)
     lines = [x for x in p.stderr.splitlines() if x]
-    assert p.returncode == 0 and len(lines) == 6, p.stderr
+    assert p.returncode == 0 and len(lines) == 7, p.stderr
     assert all(x.startswith("cdrf-bake: warning[W110]: curvature at scale ") for x in lines[:3])
     assert lines[3].startswith("cdrf-bake: warning[W120]: 572 vertices on UV seams")
     assert lines[5].startswith("cdrf-bake: warning[W130]: 42 charts fit one 64² atlas only")
-    codes = ["W110"] * 3 + ["W120"] * 2 + ["W130"]
+    assert lines[6].startswith("cdrf-bake: warning[W175]: the asset's normals shade far") and "too coarse" in lines[6]
+    codes = ["W110"] * 3 + ["W120"] * 2 + ["W130", "W175"]
     p = run("bake", SPOT, "-o", tmp_path / "j", *NOISY, "--json")
     events = [json.loads(x) for x in p.stdout.splitlines()]
     assert [e["code"] for e in events if e["event"] == "warning"] == codes

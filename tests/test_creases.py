@@ -16,6 +16,7 @@ from cdrf_bake.core.errors import InputError
 from cdrf_bake.core.mesh import Mesh
 from cdrf_bake.geometry.repair import crease_normals, repair
 from cdrf_bake.geometry.transfer import CREASE_ANGLE, shading_source
+from cdrf_bake.pipeline.stages import GEOMETRIC_WARN_P99
 from helpers import run
 
 DEFAULT = CREASE_ANGLE
@@ -214,7 +215,7 @@ def test_smoothed_hard_edges_are_measured_and_warned(tmp_path):
     _, smooth, err_smooth = bake(tmp_path, "smooth", "--crease-angle", "off")
     assert smooth["stats"]["normals"]["normals_from"] == "fitted"
     g_split, g_smooth = (x["stats"]["measure"]["geometric_p99"] for x in (split, smooth))
-    assert g_split < 0.01 < 0.3 < g_smooth, (g_split, g_smooth)
+    assert g_split < 0.01 and g_smooth > GEOMETRIC_WARN_P99, (g_split, g_smooth)
     lines = [x for x in err_smooth.splitlines() if "W175" in x]
     assert len(lines) == 1 and "--crease-angle is off" in lines[0], err_smooth
     assert "W175" not in err_split

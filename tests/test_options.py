@@ -94,7 +94,7 @@ SAME = {"sigma0": ("3mm", '"3mm"'), "units": ("cm", '"cm"'), "quality": ("draft"
         "simplifier": ("quality", '"quality"'), "target_faces": ("1500", "1500"), "scales": ("0,2mm", '["0", "2mm"]'),
         "uv": ("keep", '"keep"'), "chart_padding": ("2", "2"), "texels_per_unit": ("200", "200"),
         "texture_size": ("512", "512"), "supersample": ("2", "2"), "padding": ("3", '"3"'),
-        "transfer": ("closest", '"closest"'), "normals": ("fitted", '"fitted"'), "cage": ("2mm", '"2mm"'), "precision": ("float", '"float"'),
+        "transfer": ("closest", '"closest"'), "normals": ("fitted", '"fitted"'), "crease_angle": ("30", "30"), "cage": ("2mm", '"2mm"'), "precision": ("float", '"float"'),
         "lut_size": ("256x64", '"256x64"'), "lut_tolerance": ("0.004", "4e-3"),
         "domain": ("circle", '"circle"'), "formats": ("glb,usdc", '["glb", "usdc"]'),
         "preview_size": ("512x256", '"512x256"'), "light_dir": ("1,1,1", '"1,1,1"'), "view_dir": ("0,0,-1", '"0,0,-1"'),

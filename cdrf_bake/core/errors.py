@@ -48,7 +48,7 @@ WARNINGS = {
     "W150": "export: the curvature range needs 32-bit float storage",
     "W160": "material: one Gaussian fits the preset poorly",
     "W170": "--error-budget not met: the best rung is baked",
-    "W175": "the asset's normals shade far from the source's (geometric p99 high): the likely cause is named",
+    "W175": "the asset's normals shade far from the source's (geometric p99 over 0.4): hard edges smoothed (--crease-angle), the input's normals unused (--normals fitted), or too coarse a simplification (--target-faces)",
     "W180": "fit: spheres too small for the diffusion regime, curved-surface brightening, large RMS",
     "W190": "sigma too small to see at this size: the result equals Lambert (check --units, --scale, --sigma0)",
 }

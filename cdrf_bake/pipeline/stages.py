@@ -310,7 +310,7 @@ class Stages:
 
 #: a bake whose measured geometric p99 (the shading normal's share of the error, linear radiance) is over
 #: this says so (W175): docs/bake.md "Creases" for the measurements it is set between
-GEOMETRIC_WARN_P99 = 0.3
+GEOMETRIC_WARN_P99 = 0.4
 
 
 def normal_warnings(measured: dict, plan: Plan, asset: dict, truth: dict, simplified: tuple[int, int]) -> list:
