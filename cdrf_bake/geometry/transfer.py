@@ -364,7 +364,8 @@ def face_parts(positions: np.ndarray, faces: np.ndarray, source: Mesh, source_pa
 
 
 def low_poly_vertices(low: Mesh, source: Mesh, values: np.ndarray, source_normals: np.ndarray, cage: float,
-                      transfer: str = "ray", normals: str = "input", corner_label: str = "input") -> dict:
+                      transfer: str = "ray", normals: str = "input", corner_label: str = "input",
+                      crease_deg: float = 0.0) -> dict:
     """The split low poly's vertices with the source's curvature ``values`` (n, S) and normals looked up
     like the texels: {"positions", "normals", "uv", "faces", "curvature", "uv_material", "material_uv",
     "normals_from"}.
@@ -381,7 +382,11 @@ def low_poly_vertices(low: Mesh, source: Mesh, values: np.ndarray, source_normal
     scale ("fitted"): the low poly's own face normals carry the simplifier's bumps (on a 2k-face
     sphere from fast-simplification up to 0.19 rad off the true normal, against 4e-4 rad
     transferred), and n.l drives the shading.  ``corner_label`` names where the source's corner
-    normals came from ("crease": :func:`shading_source` split them at hard edges).
+    normals came from ("crease": :func:`shading_source` split them at hard edges folding more than
+    ``crease_deg`` degrees; a corner then gets a vertex of its own only where its normal is more than
+    half that from its vertex's, so smooth parts of a scan with a few folds are not split by the
+    lookup's own scatter: on the dragon at 20k faces 5 153 extra vertices at NORMAL_SPLIT_DEG, 1 048 at half
+    the angle).
     """
     from cdrf_bake.io.meshfile import split_uv_sets
 
@@ -396,7 +401,9 @@ def low_poly_vertices(low: Mesh, source: Mesh, values: np.ndarray, source_normal
     positions = low.vertices[index]
     low_normals = vertex_normals(low)[index]
     if normals == "input" and source.corner_normals is not None:
-        curvature, nrm, faces, extra = _input_normals(positions, faces, low_normals, source, values, cage, transfer)
+        split = NORMAL_SPLIT_DEG if corner_label != "crease" else max(NORMAL_SPLIT_DEG, crease_deg / 2)
+        curvature, nrm, faces, extra = _input_normals(positions, faces, low_normals, source, values, cage, transfer,
+                                                      split)
         keep = np.r_[np.arange(len(positions)), extra]
         return {"positions": positions[keep], "normals": nrm, "faces": faces, "curvature": curvature,
                 "uv": None if uv is None else uv[keep],
@@ -477,7 +484,8 @@ def _unit_or(n: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     return np.where(ok[:, None], n / np.where(ok, length, 1.0)[:, None], fallback)
 
 
-def _input_normals(positions, faces, low_normals, source: Mesh, values, cage, transfer):
+def _input_normals(positions, faces, low_normals, source: Mesh, values, cage, transfer,
+                   split_deg: float = NORMAL_SPLIT_DEG):
     """(curvature (k', S), normals (k', 3), faces (m, 3), extra (k' - k,) int64) of the split low
     poly with the input's own corner normals.
 
@@ -486,7 +494,7 @@ def _input_normals(positions, faces, low_normals, source: Mesh, values, cage, tr
     thin part's other side, or a part the repair re-oriented).  Where the input splits its normals
     (hard edges: :func:`_split_normals`), each face corner also looks one up NORMAL_NUDGE of the way
     towards its face's centroid, on its own side of any crease, along its face's normal (a vertex
-    normal leans across the crease); a corner whose own normal is more than NORMAL_SPLIT_DEG from its vertex's, and faces
+    normal leans across the crease); a corner whose own normal is more than ``split_deg`` from its vertex's, and faces
     its face (within 60 degrees: a ray that found another surface is not a crease), gets a vertex of
     its own (shared with the vertex's other corners within that angle): ``extra`` lists the vertex
     each new one copies.
@@ -507,7 +515,7 @@ def _input_normals(positions, faces, low_normals, source: Mesh, values, cage, tr
     vertex_n = _front(_unit_or(looked[:k, s:], low_normals), low_normals)
     corner_n = _unit_or(looked[k:, s:], face_n)
     flat = faces.reshape(-1).copy()
-    cos_split = np.cos(np.radians(NORMAL_SPLIT_DEG))
+    cos_split = np.cos(np.radians(split_deg))
     apart = np.flatnonzero(((corner_n * vertex_n[flat]).sum(1) < cos_split) & ((corner_n * face_n).sum(1) > 0.5))
     extra, extra_n, split = [], [], {}  # split: vertex -> [(normal, new index)]; few corners (creases)
     for c in apart:

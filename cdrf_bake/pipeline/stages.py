@@ -389,7 +389,8 @@ def _bake(low, shading, values, source_normals, plan: Plan, cage: float, progres
     source, label, _ = shading
     baked = bake(low, source, values, plan.bake, cage=cage, progress=progress)
     normals = "input" if source.corner_normals is not None else "fitted"
-    geo = low_poly_vertices(low, source, values, source_normals, cage, plan.bake.transfer, normals, label)
+    geo = low_poly_vertices(low, source, values, source_normals, cage, plan.bake.transfer, normals, label,
+                            float(np.degrees(plan.bake.crease_angle or 0.0)))
     if parts is not None:
         geo["face_part"] = face_parts(geo["positions"], geo["faces"], source, parts)
     return baked, geo
