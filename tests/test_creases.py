@@ -92,6 +92,16 @@ def test_sphere_does_not_split_at_the_default_angle():
     np.testing.assert_allclose(c.normals, np.repeat(face_normals(ico)[:, None], 3, 1), atol=1e-12)
 
 
+def test_two_fans_meeting_at_a_point_are_no_crease():
+    """Two spheres sharing one vertex: its faces fall into two sectors, but no edge folds."""
+    a = trimesh.creation.icosphere(3)
+    v = np.vstack([a.vertices, a.vertices + (2.0, 0.0, 0.0)])
+    f = np.vstack([a.faces, a.faces + len(a.vertices)])
+    i, j = int(np.argmax(a.vertices[:, 0])), len(a.vertices) + int(np.argmin(a.vertices[:, 0]))
+    f[f == j] = i
+    assert crease_normals(Mesh(v, f.astype(np.int64)), DEFAULT) is None
+
+
 @pytest.mark.parametrize("noise, seed", [(0.01, 3), (0.02, 3), (0.02, 4)])
 def test_scan_noise_is_no_crease(monkeypatch, noise, seed):
     """A bumpy sphere (radial noise of 1-2 % on 2.5k vertices) whose edges bend more than the default

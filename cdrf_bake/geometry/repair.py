@@ -169,7 +169,11 @@ def crease_normals(mesh: Mesh, angle: float, smooth: np.ndarray | None = None, r
     sector = _sectors(f, h1[~sharp[two]], h2[~sharp[two]])
     corner_vertex = f.reshape(-1)
     pairs = np.unique(np.c_[corner_vertex, sector], axis=0)
-    split = np.bincount(pairs[:, 0], minlength=len(v)) > 1
+    # a vertex on a crease with two sectors or more (not a bow-tie of two fans meeting at a point)
+    h = topo.half_sorted[topo.edge_first[np.flatnonzero(sharp)]]
+    on_crease = np.zeros(len(v), bool)
+    on_crease[corner_vertex[np.r_[h, h - h % 3 + (h % 3 + 1) % 3]]] = True
+    split = (np.bincount(pairs[:, 0], minlength=len(v)) > 1) & on_crease
     if not split.any():
         return None
     summed = np.stack([np.bincount(sector, np.repeat(cross[:, c], 3), 3 * m) for c in range(3)], 1)
@@ -187,11 +191,11 @@ def _sectors(faces: np.ndarray, h1: np.ndarray, h2: np.ndarray) -> np.ndarray:
     from scipy.sparse.csgraph import connected_components
 
     corner_vertex = faces.reshape(-1)
-    nxt = lambda h: h - h % 3 + (h % 3 + 1) % 3  # noqa: E731 -- the corner a half-edge runs to
-    # h1 runs a -> b: its corners are a (h1) and b (nxt h1); h2's are its own two, in either winding
+    to1, to2 = h1 - h1 % 3 + (h1 % 3 + 1) % 3, h2 - h2 % 3 + (h2 % 3 + 1) % 3  # the corners they run to
+    # h1 runs a -> b: its corners are a (h1) and b (to1); h2's are its own two, in either winding
     same = corner_vertex[h1] == corner_vertex[h2]
-    rows = np.r_[h1, nxt(h1)]
-    cols = np.r_[np.where(same, h2, nxt(h2)), np.where(same, nxt(h2), h2)]
+    rows = np.r_[h1, to1]
+    cols = np.r_[np.where(same, h2, to2), np.where(same, to2, h2)]
     n = 3 * len(faces)
     graph = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(n, n))
     return connected_components(graph, directed=False)[1].astype(np.int64)

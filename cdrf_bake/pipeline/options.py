@@ -141,7 +141,7 @@ OPTIONS: tuple[Option, ...] = (
            "the source's fitted ones (default {default})", "bake", default=_B.normals, choices=NORMALS),
     Option("crease_angle", str, "hard edges: where the input has no normals of its own, split the asset's normals at "
            "edges folding more than this many degrees (0 or off: smooth everywhere; default {default})", "bake",
-           default=f"{np.degrees(_B.crease_angle):g}", unit="deg", text_numbers=True),
+           default=f"{np.degrees(_B.crease_angle):g}", unit="deg", text_numbers=True, flag={"metavar": "DEGREES"}),
     Option("cage", str, "ray reach with units, e.g. 2mm (default: 2x the simplification's Hausdorff distance)",
            "bake", unit="m"),
     Option("precision", str, "(q) EXR storage (default {default})", "lut", default=_L.precision,
