@@ -157,12 +157,14 @@ def crease_normals(mesh: Mesh, angle: float, smooth: np.ndarray | None = None, r
     h1, h2 = topo.half_sorted[topo.edge_first[two]], topo.half_sorted[topo.edge_first[two] + 1]
     bend = np.where(topo.edge_count > 2, np.pi, 0.0)                # non-manifold: a crease; boundary: none
     bend[two] = np.arccos(np.clip(np.einsum("ij,ij->i", unit[h1 // 3], unit[h2 // 3]), -1.0, 1.0))
-    face_bend = bend[topo.edge_of_half].reshape(m, 3)
+    # a boundary edge beside a fold says nothing: it is neither flat nor folded
+    as_flat = np.where(topo.edge_count == 1, np.pi, bend)[topo.edge_of_half].reshape(m, 3)
+    as_fold = bend[topo.edge_of_half].reshape(m, 3)
 
     def flat_beside(h):
-        j = h % 3
-        least = np.minimum(face_bend[h // 3, (j + 1) % 3], face_bend[h // 3, (j + 2) % 3])
-        return (least < np.radians(CREASE_FLAT_DEG)) | (least > angle)
+        f, j, k = h // 3, (h + 1) % 3, (h + 2) % 3
+        flat = np.minimum(as_flat[f, j], as_flat[f, k]) < np.radians(CREASE_FLAT_DEG)
+        return flat | (np.minimum(as_fold[f, j], as_fold[f, k]) > angle)
 
     sharp = bend > angle
     sharp[two] &= flat_beside(h1) & flat_beside(h2)
