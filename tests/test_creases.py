@@ -178,7 +178,7 @@ def cad_part(path):
 def bake(tmp_path, name, *extra):
     out = tmp_path / name
     r = run("bake", tmp_path / "part.obj", "-o", out, "--quality", "draft", "--texture-size", "64",
-            "--formats", "glb", "--no-preview", "--no-cache", "--sigma0", "1mm", *extra)
+            "--formats", "glb,usda", "--no-preview", "--no-cache", "--sigma0", "1mm", *extra)
     assert r.returncode == 0, r.stderr
     return out, json.loads((out / "manifest.json").read_text()), r.stderr
 
@@ -211,6 +211,13 @@ def test_cad_bake_carries_split_normals(tmp_path, simplify):
     corner = np.all(np.isclose(np.abs(pos), (0.02, 0.015, 0.01), atol=1e-7), axis=1)
     assert corner.sum() >= 3 * 8  # each box corner: a vertex per side at least
     np.testing.assert_allclose(np.abs(nrm[corner]).max(axis=1), 1.0, atol=1e-6)  # an axis: the face's normal
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(out / "part.usda"))
+    usd = next(UsdGeom.Mesh(p) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh))
+    usd_pos, usd_nrm = (np.asarray(a.Get(), np.float64) for a in (usd.GetPointsAttr(), usd.GetNormalsAttr()))
+    assert usd_pos.shape == usd_nrm.shape == pos.shape  # the same split vertices
+    np.testing.assert_allclose(np.abs(usd_nrm[corner]).max(axis=1), 1.0, atol=1e-6)
     issues = validated(out / "part.glb")
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues
     again, _, _ = bake(tmp_path, "again", *simplify)
