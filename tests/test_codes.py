@@ -367,7 +367,7 @@ def _w175(tmp):
     # a CAD part baked with --crease-angle off: the truth splits its 700 folded edges, the asset does not
     plan = resolve(BakeConfig(crease_angle="off"))
     asset = {"normals_from": "fitted", "crease_angle_deg": None, "sharp_edges": 0, "split_vertices": 0}
-    truth = {"normals_from": "crease", "crease_angle_deg": 40.0, "sharp_edges": 700, "split_vertices": 680}
+    truth = {"normals_from": "crease", "crease_angle_deg": 44.0, "sharp_edges": 700, "split_vertices": 680}
     assert normal_warnings({"geometric_p99": 0.2}, plan, asset, truth, (12946, 12946)) == []
     return normal_warnings({"geometric_p99": 0.48}, plan, asset, truth, (12946, 12946))
 

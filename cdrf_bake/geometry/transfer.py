@@ -29,7 +29,7 @@ from cdrf_bake.geometry.repair import crease_normals, vertex_normals
 
 TRANSFERS = ("ray", "closest")
 NORMALS = ("input", "fitted")  # the asset's normals: the input's own where given, or the source's fitted ones
-CREASE_ANGLE = float(np.radians(40.0))  # default crease angle, radians: docs/bake.md "Creases" (measured on the corpus)
+CREASE_ANGLE = float(np.radians(44.0))  # default crease angle, radians: docs/bake.md "Creases" (measured on the corpus)
 CAGE_FACTOR = 2.0         # default cage: this times the largest low -> source distance measured
 MIN_CAGE_REL = 1e-4       # ... and at least this fraction of the low mesh's bbox diagonal
 BRUTE_FORCE_PAIRS = 3_000_000  # misses x source faces below which no AABB tree is built

@@ -174,7 +174,7 @@ def crease_angle(text) -> float | None:
     except ValueError:
         deg = float("nan")
     if not (np.isfinite(deg) and 0 <= deg < 180):
-        raise InputError(f"--crease-angle must be degrees from 0 to 180, e.g. 40, or off (got {text!r})")
+        raise InputError(f"--crease-angle must be degrees from 0 to 180, e.g. 44, or off (got {text!r})")
     return float(np.radians(deg)) if deg > 0 else None
 
 

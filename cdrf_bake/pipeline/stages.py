@@ -325,7 +325,7 @@ def normal_warnings(measured: dict, plan: Plan, asset: dict, truth: dict, simpli
     faces_in, faces_out = simplified
     if truth["normals_from"] == "crease" and asset["normals_from"] != "crease":
         edges = f"{truth['sharp_edges']} edges fold more than {truth['crease_angle_deg']:g} degrees"
-        cause = (f"hard edges smoothed ({edges} but --crease-angle is off: pass --crease-angle, e.g. 40)"
+        cause = (f"hard edges smoothed ({edges} but --crease-angle is off: drop it or pass a crease angle, e.g. 44)"
                  if plan.bake.crease_angle is None else f"hard edges smoothed ({edges})")
     elif truth["normals_from"] == "input" and asset["normals_from"] != "input":
         cause = "the input's own normals not used (--normals fitted): drop --normals fitted"
