@@ -385,8 +385,8 @@ def low_poly_vertices(low: Mesh, source: Mesh, values: np.ndarray, source_normal
     normals came from ("crease": :func:`shading_source` split them at hard edges folding more than
     ``crease_deg`` degrees; a corner then gets a vertex of its own only where its normal is more than
     half that from its vertex's, so smooth parts of a scan with a few folds are not split by the
-    lookup's own scatter: on the dragon at 20k faces 5 153 extra vertices at NORMAL_SPLIT_DEG, 1 048 at half
-    the angle).
+    lookup's own scatter: on the dragon at 20k faces and 40 degrees, 5 153 extra vertices at
+    NORMAL_SPLIT_DEG, 1 048 at half the angle; 977 at the default 44).
     """
     from cdrf_bake.io.meshfile import split_uv_sets
 
