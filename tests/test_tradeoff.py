@@ -53,10 +53,13 @@ def test_reference_is_exactly_zero_against_itself_and_knobs_order_by_error(repor
     # texture size: the surface error against the source falls as the texture grows
     errs = [rows[f"texture_{n}"]["surface_curvature_p99"] for n in (256, 512, 1024)] + [ref["surface_curvature_p99"]]
     assert all(a > b for a, b in zip(errs, errs[1:])), errs
-    # the same LUT knob, measured on the surface and on the render: both fall with the table size
+    # the same LUT knob, measured on the surface and on the render: both fall with the table size up to
+    # 256x64; at 512x128 the half-float table's own rounding (2^-12 of f <= 1) is what is left, so the
+    # last step may only not grow beyond noise
     for prefix in ("surface_lut_p99", "render_cdrf_rms"):
         lut = [rows[f"lut_{s}"][prefix] for s in ("64x16", "128x32", "256x64", "512x128")]
-        assert all(a > b for a, b in zip(lut, lut[1:])), (prefix, lut)
+        assert lut[0] > lut[1] > lut[2] and lut[3] < 1.1 * lut[2], (prefix, lut)
+    assert rows["lut_512x128"]["surface_lut_p99"] < 2.0 ** -12
     # the render of the same asset differs only where the LUT does: no geometric part
     assert rows["lut_64x16"]["render_geometric_rms"] == 0.0 and rows["analytic"]["render_geometric_rms"] == 0.0
 
