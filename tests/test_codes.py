@@ -415,7 +415,7 @@ def test_warnings_carry_their_code_to_stderr_json_and_the_manifest(tmp_path):
     p = run("bake", SPOT, "-o", tmp_path / "o", *NOISY)
     lines = [x for x in p.stderr.splitlines() if x]
     assert p.returncode == 0 and len(lines) == 5, p.stderr
-    assert lines[0].startswith("cdrf-bake: warning[W110]: curvature at scale ")  # one line for all scales
+    assert lines[0].startswith("cdrf-bake: warning[W110]: curvature: ")  # one line for all scales
     assert lines[1].startswith("cdrf-bake: warning[W120]: 572 vertices on UV seams")
     assert lines[3].startswith("cdrf-bake: warning[W130]: 42 charts fit one 64² atlas only")
     assert lines[4].startswith("cdrf-bake: warning[W175]: the asset's normals shade far") and "too coarse" in lines[4]

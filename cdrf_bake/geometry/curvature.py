@@ -691,43 +691,47 @@ def scale_label(scale_m: float) -> str:
 
 
 def _mm(scale_m: float) -> str:
-    return f"{scale_m * 1e3:g} mm"
+    return f"{scale_m * 1e3:.3g} mm"
 
 
 def _warnings(stats: list[ScaleStats], nv: int, resolved: list[int]) -> list[str]:
     """At most one W110 line for all scales: each kind of fallback counted once, not per vertex
-    and not per scale."""
-    parts, where = [], []
+    and not per scale; every part names its own scales."""
+    parts = []
     fine = [st for st in stats if st.scale_m == 0]
     if fine and fine[0].flat_fallback:
-        where.append(scale_label(0.0))
-        parts.append(f"{fine[0].flat_fallback} of {nv} vertices have too few neighbours for any fit "
-                     "(isolated or sliver) and were set to 0")
+        parts.append(f"at the finest scale {fine[0].flat_fallback} of {nv} vertices have too few neighbours "
+                     "for any fit (isolated or sliver) and were set to 0")
     balls = [st for st in stats if st.scale_m > 0]
     below = [st for j, st in enumerate(stats) if st.scale_m > 0 and j not in resolved]
     shared = [stats[j] for j in resolved]
     if below:
-        where += [scale_label(st.scale_m) for st in below]
         one = len(below) == 1
-        parts.append(f"{', '.join(_mm(st.scale_m) for st in below)} {'is' if one else 'are'} below the "
-                     f"mesh's resolution (fewer than {_BLEND_START} vertices within the scale nearly "
-                     f"everywhere) and {'takes' if one else 'take'} the finest-scale value")
+        parts.append(f"{_scales(below)} {'is' if one else 'are'} below the mesh's resolution (fewer than "
+                     f"{_BLEND_START} vertices within the scale nearly everywhere) and "
+                     f"{'takes' if one else 'take'} the finest-scale value")
     if shared and (shared[0].finest_fallback or shared[0].blended):
-        where += [scale_label(st.scale_m) for st in shared if scale_label(st.scale_m) not in where]
         smallest = min(st.scale_m for st in shared)
-        parts.append(f"{shared[0].finest_fallback} of {nv} vertices take the finest-scale value and "
-                     f"{shared[0].blended} more blend towards it, at every scale together (fewer than "
+        parts.append(f"at {_scales(shared)} {shared[0].finest_fallback} of {nv} vertices take the finest-scale "
+                     f"value and {shared[0].blended} more blend towards it, every scale together (fewer than "
                      f"{_BLEND_FULL} vertices within {_mm(smallest)}: the mesh is coarser than the scale; "
                      f"balls need about {shared[0].min_ball_scale_m * 1e3:.3g} mm or more here)")
     large = [st for st in balls if st.large_scale > 0.01 * nv]
     if large:
-        where += [scale_label(st.scale_m) for st in large if scale_label(st.scale_m) not in where]
         parts.append(", ".join(f"{st.large_scale} of {nv} vertices at {_mm(st.scale_m)}" for st in large)
                      + f" have scale*|H| > {_LARGE_RHO_KAPPA}: the scale is large against the shape there "
                      "(or they sit on sharp edges) and reads the quadric fitted over the ball")
     if not parts:
         return []
-    return [warning("W110", f"curvature at {', '.join(where)}: " + "; ".join(parts))]
+    return [warning("W110", "curvature: " + "; ".join(parts))]
+
+
+def _scales(stats: list[ScaleStats]) -> str:
+    """"scale 4 mm", "scales 2.17, 1.75 and 1.47 mm"."""
+    mm = [f"{st.scale_m * 1e3:.3g}" for st in stats]
+    if len(mm) == 1:
+        return f"scale {mm[0]} mm"
+    return f"scales {', '.join(mm[:-1])} and {mm[-1]} mm"
 
 
 def curvature(vertices: np.ndarray, faces: np.ndarray,
