@@ -128,7 +128,7 @@ def test_one_w110_line_for_every_scale():
     assert code_of(res.warnings[0]) == "W110" and "scales 10, 20 and 30 mm are below the mesh's resolution" in w
     v, f, *_ = S.sphere(faces=4000)
     res = curvature(v, f, CurvatureOptions(scales=(0.2, 0.4, 0.8)))
-    assert len(res.warnings) == 1 and "at every scale together" in str(res.warnings[0])
+    assert len(res.warnings) == 1 and "every scale together" in str(res.warnings[0])
     assert code_of(res.warnings[0]) == "W110"
     assert len({s.finest_fallback for s in res.stats}) == 1
 

@@ -712,8 +712,8 @@ def _warnings(stats: list[ScaleStats], nv: int, resolved: list[int]) -> list[str
                      f"{'takes' if one else 'take'} the finest-scale value")
     if shared and (shared[0].finest_fallback or shared[0].blended):
         smallest = min(st.scale_m for st in shared)
-        parts.append(f"at {_scales(shared)} {shared[0].finest_fallback} of {nv} vertices take the finest-scale "
-                     f"value and {shared[0].blended} more blend towards it, every scale together (fewer than "
+        parts.append(f"{shared[0].finest_fallback} of {nv} vertices take the finest-scale value and "
+                     f"{shared[0].blended} more blend towards it at {_scales(shared)}, every scale together (fewer than "
                      f"{_BLEND_FULL} vertices within {_mm(smallest)}: the mesh is coarser than the scale; "
                      f"balls need about {shared[0].min_ball_scale_m * 1e3:.3g} mm or more here)")
     large = [st for st in balls if st.large_scale > 0.01 * nv]
