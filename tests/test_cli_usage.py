@@ -173,7 +173,8 @@ def test_progress_and_warnings_name_a_scale_alike():
     labels = []
     res = curvature(v, f, CurvatureOptions(scales=(0.0, 0.001)), labels.append)
     assert labels == ["finest scale", "scale 1 mm"] == [scale_label(s) for s in (0.0, 0.001)]
-    assert res.warnings and all(any(f"at {lab}:" in w for lab in labels) for w in res.warnings), res.warnings
+    # the warning names the world scale as progress does ("scale 1 mm")
+    assert res.warnings and all(labels[1] in w for w in res.warnings), res.warnings
 
 
 def test_curvature_progress_on_a_terminal_shows_millimetres(tmp_path):

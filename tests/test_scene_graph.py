@@ -246,8 +246,9 @@ def test_a_simplified_cube_keeps_its_hard_edges(tmp_path):
     angles = {}
     for normals in ("input", "fitted"):
         out = tmp_path / normals
+        # fitted normals with --crease-angle off: smooth across the edges (with creases on they split too)
         p = run("bake", tmp_path / "cube.obj", "-o", out, *FAST, "--target-faces", "300", "--simplifier", "quality",
-                "--normals", normals)
+                "--normals", normals, *(("--crease-angle", "off") if normals == "fitted" else ()))
         assert p.returncode == 0, p.stderr
         doc, accessor = _read_glb(out / "cube.glb")
         prim = doc["meshes"][0]["primitives"][0]

@@ -48,7 +48,7 @@ SHARED_FILES = ("lut.exr", "cdrf.glsl", "cdrf.hlsl")
 
 def test_fixed_range_gives_byte_identical_lut_and_snippets(meshes, tmp_path):
     a = _bake(meshes[0], tmp_path / "a", "--sigma0", "2mm", "--lut-clamp", "1.5", "--lut-size", "64x32")
-    b = _bake(meshes[1], tmp_path / "b", "--sigma0", "3mm,2mm,1mm", "--scales", "0,2mm", "--lut-clamp", "1.5", "--lut-size", "64x32")
+    b = _bake(meshes[1], tmp_path / "b", "--sigma0", "3mm,2mm,1mm", "--scales", "0,4mm", "--lut-clamp", "1.5", "--lut-size", "64x32")
     for name in SHARED_FILES:
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
     assert a["stats"]["lut"]["v_max"] == b["stats"]["lut"]["v_max"] == pytest.approx(1.5)
