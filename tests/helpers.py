@@ -151,3 +151,18 @@ def decode_png16(data: bytes) -> tuple[np.ndarray, dict]:
             cur[x] = (line[x] + pred) & 0xFF
         out[y], prev = cur, cur
     return (out[:, 0::2] * 256 + out[:, 1::2]).reshape(h, w, 4), text
+
+
+def validated(path) -> dict:
+    """The Khronos glTF-Validator's issues for ``path``; skip without node / gltf-validator, except in CI."""
+    import pytest
+
+    from cdrf_bake.core.errors import DependencyError
+    from cdrf_bake.io.validate import validate_gltf
+
+    try:
+        return validate_gltf(path)
+    except DependencyError as e:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI is missing the glTF validator ({e}): fix scripts/install.sh")
+        pytest.skip(str(e))

@@ -17,7 +17,7 @@ from cdrf_bake.core.mesh import Mesh
 from cdrf_bake.geometry.repair import crease_normals, repair
 from cdrf_bake.geometry.transfer import CREASE_ANGLE, shading_source
 from cdrf_bake.pipeline.stages import GEOMETRIC_WARN_P99
-from helpers import run
+from helpers import run, validated
 
 DEFAULT = CREASE_ANGLE
 
@@ -181,21 +181,6 @@ def bake(tmp_path, name, *extra):
             "--formats", "glb,usda", "--no-preview", "--no-cache", "--sigma0", "1mm", *extra)
     assert r.returncode == 0, r.stderr
     return out, json.loads((out / "manifest.json").read_text()), r.stderr
-
-
-def validated(path) -> dict:
-    """The glTF-Validator's report; skip without node / gltf-validator, except in CI."""
-    import os
-
-    from cdrf_bake.core.errors import DependencyError
-    from cdrf_bake.io.validate import validate_gltf
-
-    try:
-        return validate_gltf(path)
-    except DependencyError as e:
-        if os.environ.get("CI"):
-            pytest.fail(f"CI is missing the glTF validator ({e}): fix scripts/install.sh")
-        pytest.skip(str(e))
 
 
 @pytest.mark.parametrize("simplify", [(), ("--target-faces", "200")], ids=["unsimplified", "simplified"])

@@ -9,12 +9,13 @@ import zlib
 import numpy as np
 import pytest
 
-from cdrf_bake.core.errors import DependencyError, InputError, WriteError
+from cdrf_bake.core.errors import InputError, WriteError
 from cdrf_bake.io.asset import ExportAsset, SourceMaterial
 from cdrf_bake.io.exr import write_exr
 from cdrf_bake.io.gltf import build_gltf, glb_bytes, write_gltf
 from cdrf_bake.io.usd import read_cdrf_params, write_usd
-from cdrf_bake.io.validate import check_usd, usd_issues, validate_gltf
+from cdrf_bake.io.validate import check_usd, usd_issues
+from helpers import validated
 
 R = 0.01  # sphere radius, m
 TEXTURES = {"curvature_exr": "curvature.exr", "curvature_png": "curvature.png", "lut": "lut.exr"}
@@ -60,16 +61,6 @@ def sidecars(tmp_path):
     write_exr(tmp_path / "lut.exr", {"Y": np.linspace(0, 1, 32).reshape(4, 8)}, {})
     (tmp_path / "curvature.png").write_bytes(png16())
     return tmp_path
-
-
-def validated(path) -> dict:
-    """The glTF-Validator's issues for ``path``; skip without node / gltf-validator, except in CI."""
-    try:
-        return validate_gltf(path)
-    except DependencyError as e:
-        if os.environ.get("CI"):
-            pytest.fail(f"CI is missing the glTF validator ({e}): fix scripts/install.sh")
-        pytest.skip(str(e))
 
 
 def read_glb(path) -> tuple[dict, bytes]:

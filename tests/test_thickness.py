@@ -20,7 +20,7 @@ import trimesh
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.core.mesh import Mesh
 from cdrf_bake.geometry.thickness import CONE_ANGLE, NORMAL_CONE, ThicknessOptions, thickness
-from helpers import assert_one_line_error, decode_png16, run
+from helpers import assert_one_line_error, decode_png16, run, validated
 
 R = 0.01  # 1 cm
 
@@ -147,21 +147,6 @@ def _without_diffuse_transmission(src, dst):
     return dst
 
 
-def _validated(path) -> dict:
-    """The glTF-Validator's issues; skip without node / gltf-validator, except in CI."""
-    import os
-
-    from cdrf_bake.core.errors import DependencyError
-    from cdrf_bake.io.validate import validate_gltf
-
-    try:
-        return validate_gltf(path)
-    except DependencyError as e:
-        if os.environ.get("CI"):
-            pytest.fail(f"CI is missing the glTF validator ({e}): fix scripts/install.sh")
-        pytest.skip(str(e))
-
-
 @pytest.fixture(scope="module")
 def sphere_obj(tmp_path_factory):
     p = tmp_path_factory.mktemp("sphere") / "sphere.obj"
@@ -224,7 +209,7 @@ def test_the_curvature_is_still_found(thick_bake, tmp_path):
 
 
 def test_the_glb_validates(thick_bake):
-    issues = _validated(thick_bake / "sphere.glb")
+    issues = validated(thick_bake / "sphere.glb")
     assert (issues["numErrors"], issues["numWarnings"]) == (0, 0), issues["messages"]
 
 
