@@ -177,7 +177,7 @@ class BakeResult(NamedTuple):
 # --- the recipe ---------------------------------------------------------------
 
 def bake(low: Mesh, source: Mesh, values: np.ndarray, opts: BakeOptions = BakeOptions(),
-         cage: float | None = None, progress=None) -> BakeResult:
+         cage: float | None = None, progress=None, per_sample=None) -> BakeResult:
     """Bake ``values`` of ``source`` into a texture on ``low``'s UV atlas (module docstring).
 
     low: the mesh the texture is for, with corner_uv (bottom-left origin; outside [0, 1] is
@@ -185,6 +185,10 @@ def bake(low: Mesh, source: Mesh, values: np.ndarray, opts: BakeOptions = BakeOp
         or (n_source_vertices,) floats, interpolated linearly over source triangles.
     cage: ray cage half-width in metres (default: module docstring); unused by "closest".
     progress: optional callable(label) called after each phase.
+    per_sample: optional callable(faces (k,), u (k,), v (k,), values (k, S)) -> (k, S), applied to
+        every sample's looked-up values (ring texels included) before texels average them: what
+        depends on the low poly at the sample, e.g. the tangent frame of a normal map
+        (cdrf_bake.geometry.normalmap).
     Neither mesh is modified.  Raises InputError for bad options or inputs.
     """
     opts = opts.validate()
@@ -215,6 +219,8 @@ def bake(low: Mesh, source: Mesh, values: np.ndarray, opts: BakeOptions = BakeOp
     faces = fid.ravel()[lin]
     u, v = centres(lin, h * n, w * n)
     vals, _, hits, misses = lookup(lowt, src, faces, u, v, opts.transfer, cage_m)
+    if per_sample is not None:
+        vals = per_sample(faces, u, v, vals)
     image, covered, rep = resolve(vals, lin, faces, h, w, n, values.shape[1])
     overlap_texels = int(blocks_any(overlap, n).sum())
     step("transfer")
@@ -227,6 +233,8 @@ def bake(low: Mesh, source: Mesh, values: np.ndarray, opts: BakeOptions = BakeOp
         ru, rv = centres(rlin, h, w)
         rvals, found, rhits, ring_misses = lookup(lowt, src, rface, ru, rv, opts.transfer, cage_m,
                                                   fallback=False)
+        if per_sample is not None:
+            rvals = per_sample(rface, ru, rv, rvals)
         image.reshape(-1, image.shape[-1])[rlin[found]] = rvals[found]
         known.ravel()[rlin[found]] = True
         ring_texels, hits = int(found.sum()), hits + rhits
