@@ -122,3 +122,26 @@ def test_bad_input_is_an_input_error():
         bake_normal_map(low, n[low.faces], low, None, OPTS)
     with pytest.raises(InputError, match="no UVs"):
         bake_normal_map(Mesh(low.vertices, low.faces), n[low.faces], low, n, OPTS)
+
+
+def test_bunny_geometric_error_falls_tenfold():
+    """Issue 18's target on the corpus bunny (69 451 -> 20 000 faces, the balanced preset, marble): the
+    measurement's geometric part p99 with the asset's interpolated normals (0.140) against the normal
+    map decoded in the asset's frame, stored 8-bit and fetched bilinearly (0.0080): at most 0.015 and
+    at least 10x lower (scripts/normal_map_error.py prints the whole table)."""
+    import importlib.util
+    from pathlib import Path
+
+    from corpus import CORPUS
+
+    bunny = CORPUS / "cj_stanford-bunny.obj"
+    if not bunny.is_file():
+        pytest.skip("the corpus bunny is not here")
+    spec = importlib.util.spec_from_file_location("normal_map_error",
+                                                  Path(__file__).parent.parent / "scripts" / "normal_map_error.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    rows = script.measure(str(bunny), {"units": "m", "material": "marble"})["rows"]
+    assert rows["today"]["p99"] > 0.1
+    assert rows["8-bit"]["p99"] <= 0.015
+    assert rows["8-bit"]["p99"] * 10 <= rows["today"]["p99"]

@@ -140,8 +140,8 @@ def _source_normals(source: Mesh, source_normals) -> tuple[Mesh, np.ndarray]:
         return source, nrm
     if source.corner_normals is None:
         raise InputError("normal map: the source has no normals: pass its fitted normals")
-    soup, values = corner_source(source, np.zeros((len(source.vertices), 0)))
-    return soup, values
+    soup, values = corner_source(source, np.zeros((len(source.vertices), 1)))
+    return soup, values[:, 1:]
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
