@@ -40,6 +40,12 @@ def test_its_own_source_bakes_the_flat_normal():
     assert len(covered) > 0.3 * 128 * 128
     assert np.abs(covered - [0.5, 0.5, 1.0]).max() < 0.5 / 255
     assert np.isfinite(nm.image).all() and (nm.image >= 0).all() and (nm.image <= 1).all()
+    # the same normals given per corner (a crease source: looked up on its triangle soup), same map;
+    # and a second bake gives the same bytes
+    corner = bake_normal_map(low, n[low.faces], Mesh(low.vertices, low.faces, corner_normals=n[low.faces]),
+                             None, OPTS)
+    assert np.abs(corner.image - nm.image)[nm.coverage].max() < 1e-6
+    assert bake_normal_map(low, n[low.faces], low, n, OPTS).image.tobytes() == nm.image.tobytes()
 
 
 def _ray_sphere(o, d, r):
