@@ -144,3 +144,30 @@ def test_zero_uv_area_takes_a_neighbours_tangent():
     assert np.abs(np.linalg.norm(t[..., :3], axis=-1) - 1).max() < 1e-12
     assert np.abs(t[..., 2]).max() < 1e-12
     assert np.abs(t[[0, 1, 2, 4], :, :3] - [1.0, 0.0, 0.0]).max() < 1e-12
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_and_degenerate_meshes(seed):
+    """Random soups with shared vertices, repeated and zero-area faces, collapsed and mirrored UVs,
+    non-manifold edges: every corner gets a finite unit tangent orthogonal to its unit normal and
+    w = +-1; nothing raises."""
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(30, 3))
+    f = rng.integers(0, 30, (60, 3))
+    f[:5] = f[5:10]                      # repeated faces (non-manifold edges)
+    f[10, 1] = f[10, 0]                  # a face with two equal vertices
+    uv = rng.random((60, 3, 2))
+    uv[11] = uv[11, 0]                   # UVs collapsed to a point
+    uv[12, 2] = uv[12, 0] + 2 * (uv[12, 1] - uv[12, 0])  # collinear UVs
+    n = rng.normal(size=(60, 3, 3))
+    n /= np.linalg.norm(n, axis=2, keepdims=True)
+    t = mikktspace(v, f, n, uv)
+    assert np.isfinite(t).all()
+    assert np.abs(np.linalg.norm(t[..., :3], axis=-1) - 1).max() < 1e-9
+    assert np.abs((t[..., :3] * n).sum(-1)).max() < 1e-9
+    assert set(np.unique(t[..., 3])) <= {-1.0, 1.0}
+
+
+def test_empty_mesh():
+    assert mikktspace(np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3, 3)),
+                      np.zeros((0, 3, 2))).shape == (0, 3, 4)

@@ -48,6 +48,8 @@ def mikktspace(vertices: np.ndarray, faces: np.ndarray, corner_normals: np.ndarr
     degenerate-triangle epilogue does the same).  Raises InputError for wrong shapes or NaN.
     """
     v, f, n, uv = _check(vertices, faces, corner_normals, corner_uv)
+    if len(f) == 0:
+        return np.zeros((0, 3, 4))
     p = v[f]                                               # (m, 3, 3) corner positions
     weld = _weld(p, n, uv)                                 # (m, 3) welded vertex per corner
     os_, orient, free = _face_directions(p, uv)
