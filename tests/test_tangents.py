@@ -171,3 +171,21 @@ def test_random_and_degenerate_meshes(seed):
 def test_empty_mesh():
     assert mikktspace(np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3, 3)),
                       np.zeros((0, 3, 2))).shape == (0, 3, 4)
+
+
+def test_split_vertices_at_a_mirror_line():
+    """The torus with its u folded at 0.5 shares the fold's vertices between a w = +1 and a w = -1
+    side: each such vertex gets one copy; every corner's output vertex carries its own tangent."""
+    from cdrf_bake.geometry.tangents import split_vertices
+
+    with np.load(REFERENCE) as d:
+        ref = {k[len("mirror_"):]: d[k] for k in d.files if k.startswith("mirror_")}
+    v, f = ref["vertices"].astype(np.float64), ref["faces"]
+    t = mikktspace(v, f, ref["normals"].astype(np.float64), ref["corner_uv"].astype(np.float64))
+    index, faces, tangents = split_vertices(f, t, len(v))
+    assert np.array_equal(index[faces], f)
+    assert np.abs(tangents[faces] - t).max() < 1e-3 and np.array_equal(tangents[faces][..., 3], t[..., 3])
+    # the fold at u = 0.5 is one ring of 9 vertices around the tube (the seam's duplicate included);
+    # the seams at u = 0 / 1 are separate vertices already
+    fold = np.unique(f[np.isclose(ref["corner_uv"][..., 0], 1.0)])
+    assert len(index) - len(v) == len(fold) == 9

@@ -32,7 +32,7 @@ import numpy as np
 
 from cdrf_bake.core.errors import InputError
 
-__all__ = ["mikktspace"]
+__all__ = ["mikktspace", "split_vertices"]
 
 _EPS = 1e-20  # mikktspace.c's NotZero: |x| > FLT_MIN; in float64 we use a tiny absolute bound
 
@@ -181,3 +181,45 @@ def _project(x: np.ndarray, n: np.ndarray) -> np.ndarray:
 def _unit(x: np.ndarray) -> np.ndarray:
     ln = np.linalg.norm(x, axis=-1, keepdims=True)
     return np.where(ln > _EPS, x / np.where(ln > _EPS, ln, 1.0), 0.0)
+
+
+def split_vertices(faces: np.ndarray, corner_tangents: np.ndarray, n_vertices: int,
+                   tol_deg: float = 0.01) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-vertex tangents for an attribute such as glTF's TANGENT: (index (k,) int64 the original
+    vertex of each output vertex, faces (m, 3) into them, tangents (k, 4)).
+
+    A vertex keeps its index (the first n_vertices outputs are the vertices themselves, each with
+    its first corner's tangent); a corner whose tangent differs from its vertex's by more than
+    ``tol_deg`` degrees or in sign gets a copy shared with that vertex's other corners that agree
+    (a fan split by a mirror line, or two groups meeting at a vertex).  Vertices no face uses get
+    (1, 0, 0, 1).  On the bunny's 20k-face asset 12 of 11 810 vertices split.
+    """
+    f = np.asarray(faces, np.int64)
+    t = np.asarray(corner_tangents, np.float64).reshape(-1, 4)
+    flat = f.reshape(-1).copy()
+    first = np.full(n_vertices, -1, np.int64)
+    first[flat[::-1]] = np.arange(len(flat))[::-1]
+    out = np.tile([1.0, 0.0, 0.0, 1.0], (n_vertices, 1))
+    used = first >= 0
+    out[used] = t[first[used]]
+    cos = np.cos(np.radians(tol_deg))
+
+    def agree(a, b):
+        return (a[..., :3] * b[..., :3]).sum(-1) >= cos and a[..., 3] == b[..., 3]
+
+    apart = np.flatnonzero(((t[:, :3] * out[flat, :3]).sum(1) < cos) | (t[:, 3] != out[flat, 3]))
+    extra, extra_t, copies = [], [], {}  # few corners: a Python loop is fine
+    for c in apart:
+        vtx = int(flat[c])
+        for k in copies.setdefault(vtx, []):
+            if agree(extra_t[k - n_vertices], t[c]):
+                flat[c] = k
+                break
+        else:
+            copies[vtx].append(n_vertices + len(extra))
+            flat[c] = n_vertices + len(extra)
+            extra.append(vtx)
+            extra_t.append(t[c])
+    index = np.r_[np.arange(n_vertices), np.asarray(extra, np.int64)]
+    tangents = np.vstack([out, np.reshape(extra_t, (-1, 4))])
+    return index, flat.reshape(-1, 3), tangents
