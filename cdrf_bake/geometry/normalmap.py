@@ -30,7 +30,7 @@ from cdrf_bake.geometry.bake import BakeOptions, BakeStats, bake
 from cdrf_bake.geometry.tangents import mikktspace
 from cdrf_bake.geometry.transfer import corner_source
 
-__all__ = ["Frames", "NormalMap", "bake_normal_map", "decode", "encode"]
+__all__ = ["Frames", "NormalMap", "bake_normal_map", "decode", "encode", "to_tangent_space"]
 
 
 class NormalMap(NamedTuple):
