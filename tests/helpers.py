@@ -107,8 +107,8 @@ def assert_one_line_error(p, code):
 
 
 def decode_png16(data: bytes) -> tuple[np.ndarray, dict]:
-    """(H, W, 4) int64 and the tEXt chunks of a 16-bit RGBA PNG: a minimal decoder from the
-    specification (any of the five filters), the oracle for the PNGs cdrf-bake writes."""
+    """(H, W, 4) int64 and the tEXt chunks of a 16-bit RGBA PNG ((H, W, 3) of a 16-bit RGB one): a minimal
+    decoder from the specification (any of the five filters), the oracle for the PNGs cdrf-bake writes."""
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     pos, idat, hdr, text = 8, b"", None, {}
     while pos < len(data):
@@ -124,8 +124,9 @@ def decode_png16(data: bytes) -> tuple[np.ndarray, dict]:
             text[key.decode("latin-1")] = value.decode("latin-1")
         pos += 12 + n
     w, h, depth, ctype = hdr[:4]
-    assert depth == 16 and ctype == 6
-    bpp, stride = 8, w * 8
+    assert depth == 16 and ctype in (2, 6)
+    ch = 4 if ctype == 6 else 3
+    bpp, stride = 2 * ch, w * 2 * ch
     raw = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(h, stride + 1)
     out = np.zeros((h, stride), np.int64)
     prev = np.zeros(stride, np.int64)
@@ -150,7 +151,7 @@ def decode_png16(data: bytes) -> tuple[np.ndarray, dict]:
                 pred = a if pa <= pb and pa <= pc else (b if pb <= pc else c)
             cur[x] = (line[x] + pred) & 0xFF
         out[y], prev = cur, cur
-    return (out[:, 0::2] * 256 + out[:, 1::2]).reshape(h, w, 4), text
+    return (out[:, 0::2] * 256 + out[:, 1::2]).reshape(h, w, ch), text
 
 
 def validated(path) -> dict:

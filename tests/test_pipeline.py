@@ -65,9 +65,9 @@ def test_bake_writes_every_output_with_its_hash(baked, sphere_obj):
     events = [json.loads(line) for line in p.stdout.splitlines()]
     assert events[-1]["event"] == "done"
     done = [e["stage"] for e in events if e.get("event") == "stage" and e["status"] == "done"]
-    from cdrf_bake.pipeline.plan import STAGES
+    from cdrf_bake.pipeline.plan import ON_REQUEST, STAGES
 
-    expected = [s for s in STAGES if s not in ("search", "thickness")]  # only with --error-budget, --outputs thickness
+    expected = [s for s in STAGES if s not in ON_REQUEST]  # only with --error-budget, --outputs thickness / normal
     assert done == expected and set(done) == set(m["timings"])  # events arrive in stage order
 
 

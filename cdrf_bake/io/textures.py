@@ -136,12 +136,12 @@ def _chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
 
 
-_PNG_COLOUR_TYPE = {1: 0, 4: 6}  # channels -> PNG colour type: 16-bit greyscale, 16-bit RGBA
+_PNG_COLOUR_TYPE = {1: 0, 3: 2, 4: 6}  # channels -> PNG colour type: 16-bit greyscale, RGB, RGBA
 
 
 def encode_png16(rgba: np.ndarray, text: dict[str, str] | None = None) -> bytes:
-    """(H, W, 4) uint16 -> PNG bytes (16-bit RGBA, "Up" filter, zlib level PNG_LEVEL); (H, W, 1) ->
-    16-bit greyscale (a reader's R, G and B are the grey value).
+    """(H, W, 4) uint16 -> PNG bytes (16-bit RGBA, "Up" filter, zlib level PNG_LEVEL); (H, W, 3) -> 16-bit
+    RGB; (H, W, 1) -> 16-bit greyscale (a reader's R, G and B are the grey value).
 
     The samples are data: a gAMA chunk of 1.0 (GAMMA_LINEAR) says they are linear, and
     ``text`` (key -> latin-1 value) becomes tEXt chunks, in order, after it.
@@ -149,7 +149,7 @@ def encode_png16(rgba: np.ndarray, text: dict[str, str] | None = None) -> bytes:
     a = np.ascontiguousarray(rgba, np.uint16)
     h, w, c = a.shape
     if c not in _PNG_COLOUR_TYPE or h < 1 or w < 1:
-        raise InputError(f"PNG: expected an (H, W, 4) or (H, W, 1) image (got {a.shape})")
+        raise InputError(f"PNG: expected an (H, W, 4), (H, W, 3) or (H, W, 1) image (got {a.shape})")
     raw = a.astype(">u2").view(np.uint8).reshape(h, w * 2 * c)
     body = np.empty((h, 1 + w * 2 * c), np.uint8)
     body[:, 0] = 2                      # filter type Up: byte minus the byte above, mod 256
@@ -229,3 +229,20 @@ def encode_thickness_png(image: np.ndarray, coverage: np.ndarray) -> tuple[bytes
     text = {"cdrf:color_space": "linear data", "cdrf:decode": f"thickness = {factor!r} * grey/65535 (m)",
             "cdrf:units": "m", "cdrf:v_origin": V_ORIGIN, "cdrf:three_js": THREE_PNG}
     return encode_png16(q[..., None], text), factor
+
+
+# --- normal map (cdrf_bake.geometry.normalmap) ----------------------------------
+
+def encode_normal_png(image: np.ndarray) -> bytes:
+    """16-bit RGB PNG of a tangent-space normal map (RGB = 0.5 c + 0.5 in [0, 1], linear, +Y = bitangent,
+    glTF's convention).  16-bit, not 8: 0.5 is no byte, so 8 bits tilt even the unperturbed normal by
+    ~0.3 degrees, which on an unsimplified mesh is the whole error (docs/design/normal-map-research.md:
+    the head's geometric p99 0 -> 0.0054 at 8 bits, 0 at 16)."""
+    img = np.asarray(image, np.float64)
+    if img.ndim != 3 or img.shape[2] != 3 or not np.isfinite(img).all():
+        raise InputError(f"normal map: expected a finite (H, W, 3) image (got {img.shape})")
+    q = np.rint(np.clip(img, 0.0, 1.0) * 65535.0).astype(np.uint16)
+    text = {"cdrf:color_space": "linear data", "cdrf:decode": "tangent-space normal = 2 * RGB/65535 - 1, "
+            "in the MikkTSpace frame (T, B = w N x T, N) of the asset's TANGENT and NORMAL; +Y = B (OpenGL)",
+            "cdrf:v_origin": V_ORIGIN, "cdrf:three_js": THREE_PNG}
+    return encode_png16(q, text)

@@ -70,7 +70,7 @@ def use_block(outputs: dict[str, str], stats: dict) -> dict:
     if shaders:
         use["shader"] = shaders
     for key, role in (("curvature_texture", "curvature_png"), ("curvature_exr", "curvature_exr"), ("lut", "lut"),
-                      ("preview", "preview"), ("thickness_exr", "thickness_exr")):
+                      ("preview", "preview"), ("thickness_exr", "thickness_exr"), ("normal_map", "normal_png")):
         if role in outputs:
             use[key] = outputs[role]
     asset = stats.get("export") or {}

@@ -47,8 +47,9 @@ from cdrf_bake.render.preview import PreviewOptions
 FORMATS = ("glb", "gltf", "usda", "usdc", "usdz")
 FORMAT_ALIASES = {"usd": "usda"}
 DEFAULT_FORMATS = ("glb", "usda")
-OUTPUTS = ("assets", "textures", "lut", "shaders", "preview", "thickness")
-# what a bake writes unless --outputs says: the thickness map only when asked (no shading term reads it yet)
+OUTPUTS = ("assets", "textures", "lut", "shaders", "preview", "thickness", "normal")
+# what a bake writes unless --outputs says: the thickness map only when asked (no shading term reads it yet);
+# the normal map only when asked until the default bakes are re-recorded with it (docs/design/normal-map-research.md)
 DEFAULT_OUTPUTS = ("assets", "textures", "lut", "shaders", "preview")
 
 
@@ -115,8 +116,8 @@ OPTIONS: tuple[Option, ...] = (
            "plan", choices=tuple(PRESETS), fill=False),
     Option("error_budget", str, "cheapest texture/LUT settings whose shading error measured on this scene "
            "(p99, linear radiance) is within this, e.g. 5e-3", "search", text_numbers=True),
-    Option("outputs", str, "what to write: assets,textures,lut,shaders,preview,thickness (default all but "
-           "thickness); stages nothing needs do not run", "plan", default=",".join(DEFAULT_OUTPUTS), lists=True),
+    Option("outputs", str, "what to write: assets,textures,lut,shaders,preview,thickness,normal (default "
+           "all but thickness and normal, the tangent-space normal map); stages nothing needs do not run", "plan", default=",".join(DEFAULT_OUTPUTS), lists=True),
     Option("thickness", str, "thickness map (with --outputs ...,thickness): median distance along -n, or "
            "mean over a 30 degree cone (default {default})", "thickness", default=ThicknessOptions().mode,
            choices=THICKNESS_MODES),

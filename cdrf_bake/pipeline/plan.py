@@ -18,8 +18,9 @@ from cdrf_bake.core.errors import InputError, warning
 from cdrf_bake.core.units import parse_scales, parse_vector
 from cdrf_bake.pipeline.options import DEFAULT_OUTPUTS, FORMAT_ALIASES, FORMATS, OUTPUTS, BakeConfig, filled, preset
 
-STAGES = ("load", "curvature", "simplify", "search", "unwrap", "bake", "thickness", "lut", "measure", "export", "shaders",
-          "preview")
+STAGES = ("load", "curvature", "simplify", "search", "unwrap", "bake", "thickness", "normal_map", "lut", "measure",
+          "export", "shaders", "preview")
+ON_REQUEST = ("search", "thickness", "normal_map")  # run only when asked (--error-budget, --outputs): never "skipped"
 
 
 @dataclass(frozen=True)
@@ -391,10 +392,11 @@ def stages_run(plan: Plan) -> tuple[str, ...]:
     wanted = set(plan.outputs)
     run = ["load", "curvature", "simplify"] + (["search"] if plan.error_budget is not None else [])
     run += ["unwrap", "bake"] + (["thickness"] if plan.thickness is not None else [])
+    run += ["normal_map"] if "normal" in wanted else []
     if wanted & {"assets", "lut", "shaders", "preview"}:
         run.append("lut")
     run.append("measure")
-    if wanted & {"assets", "textures", "lut", "thickness"}:
+    if wanted & {"assets", "textures", "lut", "thickness", "normal"}:
         run.append("export")
     if "shaders" in wanted:
         run.append("shaders")

@@ -37,7 +37,7 @@ from typing import Callable
 
 from cdrf_bake.core.errors import InputError, WriteError, code_of, warning
 from cdrf_bake.pipeline.options import BakeConfig
-from cdrf_bake.pipeline.plan import STAGES, Plan, stages_run
+from cdrf_bake.pipeline.plan import ON_REQUEST, STAGES, Plan, stages_run
 from cdrf_bake.pipeline.stages import Layout, Stages, normal_warnings
 
 # --- running -------------------------------------------------------------------
@@ -251,8 +251,7 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
     from cdrf_bake.pipeline.manifest import options_record
 
     todo = stages_run(plan)
-    # search and thickness run only when asked (--error-budget, --outputs ...,thickness): not "skipped"
-    run.stats["skipped"] = [s for s in STAGES if s not in todo and s not in ("search", "thickness")]
+    run.stats["skipped"] = [s for s in STAGES if s not in todo and s not in ON_REQUEST]
     run.warn(plan.material_warnings)
     with run.stage("load", st):  # load and repair
         loaded, repaired = st.load(plan)
@@ -303,6 +302,15 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
             run.warn(thick.stats.warnings)
             run.stats["thickness"] = {**tstats.as_dict(), "bake_seconds": round(thick.stats.seconds, 4)}
 
+    normal = None  # the tangent-space normal map (cdrf_bake.geometry.normalmap.NormalMap), when --outputs asks
+    if "normal_map" in todo:
+        with run.stage("normal_map", st):
+            normal = st.normal_map(tuned, _sub(run, "normal_map"))
+            run.warn(normal.stats.warnings)
+            run.stats["normal_map"] = {"size": tuned.bake.size, "covered_texels": normal.stats.covered_texels,
+                                       "bake_seconds": round(normal.stats.seconds, 4), "png_bits": 16,
+                                       "tangent_frame": "MikkTSpace"}
+
     lut = None
     if "lut" in todo:
         with run.stage("lut", st):
@@ -341,7 +349,8 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
         with run.stage("export"):
             def export():
                 nonlocal asset
-                written, asset = _export(input_path, out, tuned, layout, baked, geometry, lut, loaded.info, run, thick)
+                written, asset = _export(input_path, out, tuned, layout, baked, geometry, lut, loaded.info, run, thick,
+                                         normal)
                 run.stats["export"] = {"vertices": int(len(asset.positions)), "faces": int(len(asset.faces))}
                 return written
             file_stage("export", export)
@@ -420,9 +429,10 @@ def _sub(run: _Run, stage: str):
 
 
 def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo: dict, lut, info, run: _Run,
-            thick=None):
+            thick=None, normal=None):
     """Write the requested files: textures (EXR + PNG), lut.exr, thickness.exr (``thick``: the thickness
-    map's BakeResult, or None), and the assets (which need them as sidecars)."""
+    map's BakeResult, or None), normal.png (``normal``: the NormalMap, or None), and the assets (which need
+    them as sidecars)."""
     from cdrf_bake.io.gltf import write_gltf
     from cdrf_bake.io.textures import encode_curvature_png, write_curvature_exr
     from cdrf_bake.io.usd import basecolor_name, basecolor_names, write_usd
@@ -452,6 +462,13 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
         outputs["thickness_exr"] = "thickness.exr"
         write_thickness_exr(out / "thickness.exr", thick.image, thick.coverage, plan.thickness.mode,
                             precision=plan.config.precision)
+    normal_png = None
+    if normal is not None:
+        from cdrf_bake.io.textures import encode_normal_png
+
+        normal_png = encode_normal_png(normal.image)
+        outputs["normal_png"] = "normal.png"
+        write_bytes(out / "normal.png", normal_png)
     asset = build_asset(input_path, plan, layout, geo, lut, info, dict(outputs), decode)
     if thick is not None and png is not None:  # the asset embeds it beside the curvature PNG
         from dataclasses import replace

@@ -69,7 +69,7 @@ class Stages:
         self._shading: dict = {}
 
     CACHED = ("load", "curvature", "simplify", "unwrap", "bake", "lut", "samples", "error", "thickness",
-              "thickness_bake")
+              "thickness_bake", "normal_map")
 
     def root(self) -> tuple:
         """What every key starts with: the code and libraries, and the input's content."""
@@ -227,6 +227,24 @@ class Stages:
 
         return self._get(self._k_thickness_bake(plan), lambda: bake(self.unwrap(plan).mesh, self.source(plan), self.thickness(plan)[0],
                                            plan.bake, cage=self.cage(plan), progress=progress))
+
+    def normal_map(self, plan, progress=None):
+        """The NormalMap (cdrf_bake.geometry.normalmap) of the plan's bake: the asset's shading source's
+        normals (its corner normals where it has them, else the fitted per-vertex ones) in the MikkTSpace
+        frame of the asset's own split vertices, by the curvature's transfer, atlas, cage and supersampling."""
+        from cdrf_bake.core.mesh import Mesh
+        from cdrf_bake.geometry.normalmap import bake_normal_map
+
+        def compute():
+            geo = self.bake(plan)[1]
+            source = self.shading_source(plan)[0]
+            faces = np.asarray(geo["faces"], np.int64)
+            low = Mesh(np.asarray(geo["positions"], np.float64), faces,
+                       corner_uv=np.asarray(geo["uv"], np.float64)[faces])
+            fitted = None if source.corner_normals is not None else self.curvature(plan)[0].normals
+            return bake_normal_map(low, np.asarray(geo["normals"], np.float64)[faces], source, fitted, plan.bake,
+                                   cage=self.cage(plan), progress=progress)
+        return self._get(("normal_map", *self._k_bake(plan)[1:]), compute)
 
     def shading_source(self, plan, truth: bool = False):
         """(source mesh, label, stats) of cdrf_bake.geometry.transfer.shading_source: the source whose
