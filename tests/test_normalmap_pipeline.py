@@ -6,7 +6,8 @@ the asset's normal map decoded in its MikkTSpace frame by a tenth of that (p99 0
 normal at the hit is the oracle: the ray from the surface point along the interpolated normal, as
 the bake casts it, meets the ellipsoid sum (x_i / a_i)^2 = 1 at a closed-form t, where the normal
 is x / a^2.  Then the file: 16-bit RGB, the stage's image exactly, listed with its role, the same
-bytes on a rebake, off unless asked.
+bytes on a rebake, off unless asked; and the glTF asset: TANGENT and normalTexture, glTF-Validator
+clean, read back by cdrf_bake.io.gltf_read to the same mapped normal.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import pytest
 import trimesh
 
 import surfaces
-from helpers import decode_png16, run
+from helpers import decode_png16, run, validated
 
 AXES = np.array([1.0, 0.7, 0.5]) * 0.01
 BAKE = ("--target-faces", "300", "--texture-size", "128", "--no-preview", "--units", "m")
@@ -36,7 +37,7 @@ def ellipsoid_obj(tmp_path_factory):
 @pytest.fixture(scope="module")
 def normal_bake(ellipsoid_obj, tmp_path_factory):
     out = tmp_path_factory.mktemp("normal")
-    p = run("bake", ellipsoid_obj, "-o", out, *BAKE, "--outputs", "textures,normal")
+    p = run("bake", ellipsoid_obj, "-o", out, *BAKE, "--outputs", "assets,normal", "--formats", "glb,gltf")
     assert p.returncode == 0, p.stderr
     return out
 
@@ -80,17 +81,12 @@ def test_the_png_is_the_stage_map_in_16_bits_and_listed(normal_bake, stages):
     assert s["png_bits"] == 16 and s["size"] == 128 and s["covered_texels"] == nm.stats.covered_texels > 3000
 
 
-def test_the_mapped_normal_is_the_ellipsoids(normal_bake, stages):
-    """The PNG decoded in the asset's frame (the split vertices' normals, UVs and MikkTSpace tangents)
-    at 20k random surface points: within 0.75 degree of the analytic normal at p99, where the
-    interpolated vertex normals are over 2.5 degrees off (measured 0.49 and 3.6)."""
+def _mapped_errors(pos, nrm, uv, f, corner_tangents, rgb):
+    """(angle of the mapped normal, angle of the interpolated normal) to the ellipsoid's at the ray's hit,
+    degrees, at SAMPLES random points of the faces ``f``; rgb: the map (H, W, 3) in [0, 1]."""
     from cdrf_bake.analysis.measure import fetch_texture
     from cdrf_bake.geometry.normalmap import Frames, decode
 
-    plan, st = stages
-    geo = st.bake(plan)[1]
-    f = np.asarray(geo["faces"], np.int64)
-    pos, uv, nrm = (np.asarray(geo[k], np.float64) for k in ("positions", "uv", "normals"))
     rng = np.random.default_rng(SEED)
     face, bary = rng.integers(0, len(f), SAMPLES), rng.dirichlet([1, 1, 1], SAMPLES)
     pts = np.einsum("nk,nkd->nd", bary, pos[f[face]])
@@ -98,13 +94,69 @@ def test_the_mapped_normal_is_the_ellipsoids(normal_bake, stages):
     interp = np.einsum("nk,nkd->nd", bary, nrm[f[face]])
     interp /= np.linalg.norm(interp, axis=1, keepdims=True)
     truth = _hit_normals(pts, interp)
+    mapped = decode(Frames(uv[f], nrm[f], corner_tangents), face, at[:, 0], at[:, 1], fetch_texture(rgb, at))
+    return _angles_deg(mapped, truth), _angles_deg(interp, truth)
+
+
+def test_the_mapped_normal_is_the_ellipsoids(normal_bake, stages):
+    """The PNG decoded in the asset's frame (the split vertices' normals, UVs and MikkTSpace tangents)
+    at 20k random surface points: within 0.75 degree of the analytic normal at p99, where the
+    interpolated vertex normals are over 2.5 degrees off (measured 0.49 and 3.6)."""
+    plan, st = stages
+    geo = st.bake(plan)[1]
+    f = np.asarray(geo["faces"], np.int64)
+    pos, uv, nrm = (np.asarray(geo[k], np.float64) for k in ("positions", "uv", "normals"))
     rgb = decode_png16((normal_bake / "normal.png").read_bytes())[0] / 65535.0
-    mapped = decode(Frames(uv[f], nrm[f], st.normal_map(plan).tangents), face, at[:, 0], at[:, 1],
-                    fetch_texture(rgb, at))
-    err_map, err_today = _angles_deg(mapped, truth), _angles_deg(interp, truth)
+    err_map, err_today = _mapped_errors(pos, nrm, uv, f, st.normal_map(plan).tangents, rgb)
     assert np.percentile(err_map, 99) < 0.75
     assert np.percentile(err_today, 99) > 2.5
     assert np.median(err_map) < 0.1 * np.median(err_today)
+
+
+@pytest.mark.parametrize("name", ["ellipsoid.glb", "ellipsoid.gltf"])
+def test_the_asset_read_back_shades_with_the_map(normal_bake, name):
+    """load_asset's TANGENT, NORMAL, UVs and normalTexture give the ellipsoid's normal as the stage's did:
+    the asset carries the frame the map was baked in (per-vertex tangents after the split)."""
+    from cdrf_bake.io.gltf_read import load_asset
+
+    asset = load_asset(normal_bake / name)[0]
+    f = np.asarray(asset.faces, np.int64)
+    assert asset.tangents.shape == (len(asset.positions), 4) and set(np.unique(asset.tangents[:, 3])) <= {-1.0, 1.0}
+    err_map, err_today = _mapped_errors(asset.positions, asset.normals, asset.uv, f, asset.tangents[f],
+                                        asset.normal_map)
+    assert np.percentile(err_map, 99) < 0.75 and np.percentile(err_today, 99) > 2.5
+
+
+def test_the_gltf_has_tangents_and_a_normal_texture_and_validates(normal_bake):
+    doc = json.loads((normal_bake / "ellipsoid.gltf").read_text())
+    prim, material = doc["meshes"][0]["primitives"][0], doc["materials"][0]
+    assert list(prim["attributes"])[:3] == ["POSITION", "NORMAL", "TANGENT"]
+    tangent = doc["accessors"][prim["attributes"]["TANGENT"]]
+    assert (tangent["type"], tangent["componentType"]) == ("VEC4", 5126)
+    assert material["normalTexture"] == {"index": 1, "texCoord": 0}  # the curvature's UV set; curvature stays 0
+    assert doc["textures"][material["extras"]["cdrf"]["curvature_texture"]]["name"] == "curvature"
+    for name in ("ellipsoid.glb", "ellipsoid.gltf"):
+        report = validated(normal_bake / name)
+        assert report["numErrors"] == 0 and report["numWarnings"] == 0, report["messages"]
+
+
+def test_a_file_missing_half_of_the_map_reads_without_it_and_a_wrong_uv_set_is_an_error(normal_bake, tmp_path):
+    import shutil
+
+    from cdrf_bake.core.errors import InputError
+    from cdrf_bake.io.gltf_read import load_asset
+
+    shutil.copy(normal_bake / "ellipsoid.bin", tmp_path / "ellipsoid.bin")
+    doc = json.loads((normal_bake / "ellipsoid.gltf").read_text())
+    del doc["meshes"][0]["primitives"][0]["attributes"]["TANGENT"]  # a tool dropped it
+    (tmp_path / "a.gltf").write_text(json.dumps(doc))
+    asset = load_asset(tmp_path / "a.gltf")[0]
+    assert asset.tangents is None and asset.normal_map is None
+    doc = json.loads((normal_bake / "ellipsoid.gltf").read_text())
+    doc["materials"][0]["normalTexture"]["texCoord"] = 1
+    (tmp_path / "b.gltf").write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="normalTexture reads TEXCOORD_1"):
+        load_asset(tmp_path / "b.gltf")
 
 
 def test_a_rebake_writes_the_same_bytes(ellipsoid_obj, normal_bake, tmp_path, monkeypatch):

@@ -138,6 +138,13 @@ class ExportAsset:
                  thickness = thickness_m * G/65535, cdrf_bake.io.textures.encode_thickness_png), or
                  None: no thickness map (``--outputs`` without thickness); thickness_mode: its estimator
                  ("normal" or "cone", cdrf_bake.geometry.thickness)
+    tangents:    (k, 4) float64 or None: per vertex the MikkTSpace tangent (unit, orthogonal to the
+                 normal) and bitangent sign w = +-1 (B = w N x T) of the curvature UVs, the frame the
+                 normal map was baked in (glTF ``TANGENT``; cdrf_bake.geometry.tangents.split_vertices
+                 split the vertices for it).  None: no normal map (``--outputs`` without normal)
+    normal_map:  (H, W, 3) float32 or None, with ``tangents``: the tangent-space normal map, RGB = 0.5 c + 0.5
+                 in [0, 1], row 0 = top of the UV square, read with the curvature UVs
+                 (cdrf_bake.geometry.normalmap; glTF ``normalTexture``)
     """
 
     positions: np.ndarray
@@ -162,6 +169,8 @@ class ExportAsset:
     part_materials: tuple = ()
     thickness_m: float | None = None
     thickness_mode: str = ""
+    tangents: np.ndarray | None = None
+    normal_map: np.ndarray | None = None
 
     @property
     def curvature_texcoord(self) -> int:
@@ -229,11 +238,18 @@ def node_meshes(asset: ExportAsset) -> dict[int, list[ExportAsset]]:
         local_faces = rank[inverse.reshape(-1)].reshape(-1, 3)
         if np.linalg.det(a) < 0:
             local_faces = local_faces[:, [0, 2, 1]]
+        tangents = None
+        if asset.tangents is not None:  # a surface direction maps by A^-1; a mirror flips the bitangent's sign
+            t = np.asarray(asset.tangents, np.float64)[keep]
+            xyz = np.linalg.solve(a, t[:, :3].T).T
+            xyz /= np.maximum(np.linalg.norm(xyz, axis=1, keepdims=True), 1e-300)
+            tangents = np.c_[xyz, t[:, 3] * np.sign(np.linalg.det(a))]
         material = asset.part_materials[part] if asset.part_materials else asset.source_material
         color = asset.color if material is None else tuple(float(c) for c in material.base_color[:3])
         out.setdefault(node, []).append(replace(
             asset, positions=local, normals=normals, uv=np.asarray(asset.uv)[keep], faces=local_faces,
             curvature=np.asarray(asset.curvature)[keep],
             uv_material=None if asset.uv_material is None else np.asarray(asset.uv_material)[keep],
-            scene=None, face_part=None, part_materials=(), source_material=material, color=color))
+            scene=None, face_part=None, part_materials=(), source_material=material, color=color,
+            tangents=tangents))
     return out

@@ -26,7 +26,11 @@ shared with the reader (cdrf_bake.io.gltf_read):
   (metres / the scene's metres_per_unit); the curvature PNG then takes
   ``KHR_materials_transmission.transmissionTexture`` (R x 0.001: <= 0.1 % transmission) as the slot
   Blender 5 keeps (it drops diffuse transmission), measured with Blender 5.0.1, gltf-transform 4.5.1
-  and gltfpack 1.3.0 (docs/asset-schema.md).  Without one the bytes are what they always were.
+  and gltfpack 1.3.0 (docs/asset-schema.md).  Without one the bytes are what they always were;
+* with a normal map (``asset.tangents`` and ``asset.normal_map``, embedded as a 16-bit RGB PNG): the
+  attribute TANGENT (FLOAT VEC4, after NORMAL: the MikkTSpace frame the map was baked in) and
+  ``material.normalTexture`` {index, texCoord ``asset.curvature_texcoord``} (scale 1, the default).
+  Without one, again the bytes of before.
 
 Writing (:func:`write_gltf`, :func:`build_gltf`, :func:`glb_bytes`) is direct JSON + one
 binary buffer (no library): every view 4-byte aligned, chunks padded (JSON with spaces,
@@ -126,6 +130,11 @@ def build_gltf(asset: ExportAsset, curvature_png: bytes | None,
             raise InputError(f"the {what} PNG passed to write_gltf is not a PNG (bad signature)")
     if (thickness_png is None) != (asset.thickness_m is None) or (thickness_png is not None and curvature_png is None):
         raise InputError("write_gltf: a thickness PNG goes with the asset's thickness_m and a curvature PNG")
+    normal_png = None
+    if asset.normal_map is not None:
+        from cdrf_bake.io.textures import encode_normal_png
+
+        normal_png = encode_normal_png(asset.normal_map)
     doc: dict = {"asset": {"version": "2.0", "generator": f"cdrf-bake {__version__}"}}
     used = [] if curvature_png is None else [_DIFFUSE_TRANSMISSION, _TRANSMISSION, _VOLUME]
     if used:
@@ -137,7 +146,7 @@ def build_gltf(asset: ExportAsset, curvature_png: bytes | None,
     buf = _Buffer()
     # thicknessFactor is in the mesh's own units: a scene's parts are in the input's (metres_per_unit)
     unit = asset.scene.metres_per_unit if asset.scene is not None else 1.0
-    materials = _Materials(doc, buf, curvature_png, thickness_png, unit)
+    materials = _Materials(doc, buf, curvature_png, thickness_png, unit, normal_png)
     if asset.scene is None:
         doc["meshes"].append({"name": asset.name, "primitives": [_primitive(doc, buf, asset)]})
         materials.of(asset)
@@ -223,6 +232,10 @@ def _add_attributes(doc: dict, buf: _Buffer, asset: ExportAsset) -> dict:
     attributes = {
         "POSITION": _add_accessor(doc, buf, np.asarray(asset.positions, dtype=f32), _ARRAY_BUFFER, min_max=True),
         "NORMAL": _add_accessor(doc, buf, np.asarray(asset.normals, dtype=f32), _ARRAY_BUFFER),
+    }
+    if asset.tangents is not None:
+        attributes["TANGENT"] = _add_accessor(doc, buf, _unit_f32(asset.tangents), _ARRAY_BUFFER)
+    attributes |= {
         "TEXCOORD_0": texcoord(asset.uv if asset.uv_material is None else asset.uv_material),
     }
     if asset.uv_material is not None:
@@ -230,6 +243,13 @@ def _add_attributes(doc: dict, buf: _Buffer, asset: ExportAsset) -> dict:
     attributes["_CURVATURE"] = _add_accessor(doc, buf, curvature[:, 0] if curvature.shape[1] == 1 else curvature,
                                              _ARRAY_BUFFER)
     return attributes
+
+
+def _unit_f32(tangents) -> np.ndarray:
+    """(k, 4) float32 tangents, xyz unit and w = +-1 exactly (glTF-Validator checks both)."""
+    t = np.asarray(tangents, np.float64)
+    xyz = t[:, :3] / np.linalg.norm(t[:, :3], axis=1, keepdims=True)
+    return np.c_[xyz, np.sign(t[:, 3])].astype(np.float32)
 
 
 def _add_texture(doc: dict, buf: _Buffer, name: str, data: bytes, mime: str, sampler: dict) -> int:
@@ -248,10 +268,12 @@ class _Materials:
     texture however many materials use it."""
 
     def __init__(self, doc: dict, buf: _Buffer, curvature_png: bytes | None, thickness_png: bytes | None = None,
-                 unit: float = 1.0):
+                 unit: float = 1.0, normal_png: bytes | None = None):
         self.doc, self.buf, self.png, self.thickness_png, self.unit = doc, buf, curvature_png, thickness_png, unit
+        self.normal_png = normal_png
         self.curvature: int | None = None
         self.thickness: int | None = None
+        self.normal: int | None = None
         self.images: dict[bytes, int] = {}
         self.index: dict = {}
 
@@ -296,6 +318,10 @@ class _Materials:
             if self.thickness_png is not None:
                 self._thickness(material["extensions"], asset, slot)
             cdrf["curvature_texture"] = self.curvature
+        if self.normal_png is not None:  # after the curvature's: the curvature keeps its texture index
+            if self.normal is None:
+                self.normal = _add_texture(doc, buf, "normal", self.normal_png, "image/png", _CURVATURE_SAMPLER)
+            material["normalTexture"] = {"index": self.normal, "texCoord": asset.curvature_texcoord}
         material["extras"] = {"cdrf": cdrf}
         return material
 
@@ -330,6 +356,7 @@ def write_gltf(path, asset: ExportAsset, curvature_png: bytes | None, thickness_
 
     curvature_png: the bytes of the 16-bit curvature PNG to embed (None: no image); thickness_png: the
     thickness PNG (cdrf_bake.io.textures.encode_thickness_png; with ``asset.thickness_m``), or None.
+    The normal map (``asset.normal_map``) is embedded from the asset (cdrf_bake.io.textures.encode_normal_png).
     """
     path = check_output(path, SUFFIXES)
     doc, blob = build_gltf(asset, curvature_png, thickness_png)

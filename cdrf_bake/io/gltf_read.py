@@ -29,6 +29,10 @@ What it reads:
   (float, :func:`_read_curvature_exr`), else that texture's image (a bufferView, a data: URI or a
   relative URI; decoded by :mod:`cdrf_bake.io.image_read`, 16-bit PNG exactly) decoded with
   ``extras.cdrf.png_decode``: curvature_c = offset_c + scale_c * value_c, value in [0, 1].
+* the normal map: ``material.normalTexture`` (decoded as above, RGB in [0, 1]) with the TANGENT attribute
+  it was baked against (transformed with the node: T by its linear part, w flipped under a mirror), when
+  both are there and the texture reads the curvature's UV set without a transform of its own (else an
+  InputError); a file with only one of them (a tool dropped the other) reads as without a normal map.
 * the LUT: the sidecar when it is beside the file, else rebuilt from ``extras.cdrf.lut`` (the generic
   table's size, v_max and domain; stored precision "half" unless the mapping names another), equal
   to the sidecar's values.
@@ -84,6 +88,7 @@ def load_asset(path) -> tuple:
         data = GltfData(doc, blobs)
         asset, texture = _asset_from_gltf(doc, data)
         image = _curvature_image(glb, doc, data, asset, texture)
+        asset = _normal_map(glb, doc, data, asset)
         lut = _lut(glb, asset)
     except InputError as e:
         raise InputError(f"{glb}: {e}", code=e.code) from None
@@ -284,7 +289,8 @@ def _read_part(data: GltfData, prim: dict, cdrf: dict, material: dict) -> dict:
     draco_attrs, draco_faces = draco_primitive(data, prim) if DRACO in (prim.get("extensions") or {}) else ({}, None)
     attrs = {name: draco_attrs[name] if name in draco_attrs else data.accessor(int(i))
              for name, i in prim["attributes"].items()
-             if name in draco_attrs or name in ("POSITION", "NORMAL", "_CURVATURE") or name.startswith("TEXCOORD_")}
+             if name in draco_attrs or name in ("POSITION", "NORMAL", "TANGENT", "_CURVATURE")
+             or name.startswith("TEXCOORD_")}
     if "POSITION" not in attrs:
         raise InputError("the primitive lacks POSITION")
     positions = attrs["POSITION"]
@@ -296,7 +302,10 @@ def _read_part(data: GltfData, prim: dict, cdrf: dict, material: dict) -> dict:
     curvature = attrs.get("_CURVATURE")
     if curvature is not None and len(curvature) != k:
         raise InputError("_CURVATURE must have one value per vertex")
-    return {"positions": positions, "normals": normals, "uv": _uv(attrs, texcoord, transform, k),
+    tangents = attrs.get("TANGENT")
+    if tangents is not None and tangents.shape != (k, 4):
+        raise InputError("TANGENT must be one VEC4 per vertex")
+    return {"positions": positions, "normals": normals, "tangents": tangents, "uv": _uv(attrs, texcoord, transform, k),
             "uv0": _uv(attrs, 0, _base_color_transform(material), k)
             if texcoord != 0 and "TEXCOORD_0" in attrs else None,
             "curvature": curvature, "faces": _triangles(prim, data, k, draco_faces), "texture": texture,
@@ -340,6 +349,7 @@ def _asset_from_gltf(doc: dict, data: GltfData) -> tuple[ExportAsset, int | None
                                                                          part["faces"])
         if part["normals"] is None:
             part["normals"] = _vertex_normals(part["positions"], part["faces"])
+        part["tangents"] = _transformed_tangents(world, part["tangents"])
         parts.append(part)
     starts = np.cumsum([0] + [len(p["positions"]) for p in parts])
     width = max([p["curvature"].shape[1] for p in parts if p["curvature"] is not None], default=len(scales))
@@ -369,8 +379,44 @@ def _asset_from_gltf(doc: dict, data: GltfData) -> tuple[ExportAsset, int | None
                                        metallic=float(pbr.get("metallicFactor", 1.0)),
                                        roughness=float(pbr.get("roughnessFactor", 1.0))),
         color=tuple(float(c) for c in cdrf.get("color", base[:3])),
+        tangents=None if any(p["tangents"] is None for p in parts) else np.concatenate([p["tangents"] for p in parts]),
     )
     return asset, parts[0]["texture"]
+
+
+def _transformed_tangents(m: np.ndarray, tangents: np.ndarray | None) -> np.ndarray | None:
+    """(k, 4) float64 tangents under ``m``: xyz by its linear part (renormalised), w by the sign of its
+    determinant (the bitangent w N x T is a surface direction: a mirror flips the cross product)."""
+    if tangents is None:
+        return None
+    t = np.asarray(tangents, np.float64)
+    lin = m[:3, :3]
+    xyz = t[:, :3] @ lin.T
+    xyz /= np.linalg.norm(xyz, axis=1, keepdims=True).clip(1e-300)
+    w = np.where(t[:, 3] < 0, -1.0, 1.0) * (1.0 if np.linalg.det(lin) > 0 else -1.0)
+    if not np.isfinite(xyz).all():
+        raise InputError("TANGENT holds NaN or infinite values")
+    return np.c_[xyz, w]
+
+
+def _normal_map(glb: Path, doc: dict, data: GltfData, asset: ExportAsset) -> ExportAsset:
+    """``asset`` with its normal map (material.normalTexture, RGB in [0, 1], row 0 = top) when the file has one
+    and the TANGENT it was baked against; without either, without both."""
+    from dataclasses import replace
+
+    _, _, _, material, cdrf = _cdrf_primitives(doc)[0]
+    slot = material.get("normalTexture")
+    if slot is None or asset.tangents is None:
+        return replace(asset, tangents=None)
+    texcoord = _slot(material, cdrf)[1]  # the curvature's UV set in this file (a tool may renumber it)
+    if int(slot.get("texCoord", 0)) != texcoord or _TRANSFORM in (slot.get("extensions") or {}):
+        raise InputError(f"material.normalTexture reads TEXCOORD_{slot.get('texCoord', 0)}"
+                         f"{' with a KHR_texture_transform' if _TRANSFORM in (slot.get('extensions') or {}) else ''}"
+                         f", not the curvature's TEXCOORD_{texcoord} it was baked with")
+    from cdrf_bake.io.image_read import decode_image
+
+    rgba = decode_image(*_image_bytes(doc, data, glb.parent, int(slot["index"])))
+    return replace(asset, normal_map=rgba[..., :3].astype(np.float32))
 
 
 # --- the curvature image and the LUT ---------------------------------------------------

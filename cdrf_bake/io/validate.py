@@ -56,6 +56,15 @@ def check_asset(asset: ExportAsset) -> None:
         a = np.asarray(asset.uv_material)
         if a.shape != (k, 2) or not np.isfinite(a).all():
             raise InputError(f"asset {asset.name!r}: uv_material must be ({k}, 2) finite values (got shape {a.shape})")
+    if (asset.tangents is None) != (asset.normal_map is None):
+        raise InputError(f"asset {asset.name!r}: a normal map goes with the tangents it was baked in (one is missing)")
+    if asset.tangents is not None:
+        t = np.asarray(asset.tangents)
+        if t.shape != (k, 4) or not np.isfinite(t).all() or not np.isin(t[:, 3], (-1.0, 1.0)).all():
+            raise InputError(f"asset {asset.name!r}: tangents must be ({k}, 4) finite values with w = +-1 "
+                             f"(got shape {t.shape})")
+        if np.abs(np.linalg.norm(t[:, :3], axis=1) - 1).max() > 1e-3:
+            raise InputError(f"asset {asset.name!r}: tangents must be unit length")
     _check_unit(asset, "color", asset.color, 3)
     for m in dict.fromkeys((asset.source_material, *asset.part_materials)):
         if m is None:

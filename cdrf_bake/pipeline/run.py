@@ -470,6 +470,8 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
         outputs["normal_png"] = "normal.png"
         write_bytes(out / "normal.png", normal_png)
     asset = build_asset(input_path, plan, layout, geo, lut, info, dict(outputs), decode)
+    if normal is not None:
+        asset = with_normal_map(asset, normal)
     if thick is not None and png is not None:  # the asset embeds it beside the curvature PNG
         from dataclasses import replace
 
@@ -517,6 +519,23 @@ def build_asset(input_path: Path, plan: Plan, layout: Layout, geo: dict, lut, in
         name=_safe_stem(input_path), uv_material=geo.get("uv_material"), source_material=source, color=color,
         scene=scene, face_part=geo.get("face_part"),
         part_materials=tuple(sampled(m) for m in info.part_materials) if scene is not None else ())
+
+
+def with_normal_map(asset, normal):
+    """``asset`` carrying the normal map (a cdrf_bake.geometry.normalmap.NormalMap baked on its faces) and
+    the frame it was baked in: vertices whose corners' MikkTSpace tangents differ are split
+    (cdrf_bake.geometry.tangents.split_vertices; every per-vertex array follows), one tangent each."""
+    import numpy as np
+
+    from cdrf_bake.geometry.tangents import split_vertices
+
+    index, faces, tangents = split_vertices(asset.faces, normal.tangents, len(asset.positions))
+
+    def take(a):
+        return None if a is None else np.asarray(a)[index]
+    return replace(asset, positions=take(asset.positions), normals=take(asset.normals), uv=take(asset.uv),
+                   curvature=take(asset.curvature), uv_material=take(asset.uv_material), faces=faces,
+                   tangents=tangents, normal_map=normal.image)
 
 
 def _lut_mapping(lut) -> dict:
