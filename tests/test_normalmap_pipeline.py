@@ -159,6 +159,20 @@ def test_a_file_missing_half_of_the_map_reads_without_it_and_a_wrong_uv_set_is_a
         load_asset(tmp_path / "b.gltf")
 
 
+def test_the_measurement_shades_with_the_map(normal_bake, stages):
+    """The manifest's geometric part is the mapped asset's: on the ellipsoid 0.0026 with the map against
+    0.034 with the interpolated normals (measured; the same 50k points and lights), asserted 8x apart."""
+    from dataclasses import replace
+
+    plan, st = stages
+    measured = json.loads((normal_bake / "manifest.json").read_text())["stats"]["measure"]
+    assert measured["normal_map"] is True
+    without = st.error(replace(plan, outputs=("assets",)), "lut")
+    assert "normal_map" not in without and without["geometric_p99"] > 0.02
+    assert measured["geometric_p99"] < without["geometric_p99"] / 8
+    assert measured["geometric_p99"] == pytest.approx(st.error(plan, "lut")["geometric_p99"], rel=1e-9)
+
+
 def test_a_rebake_writes_the_same_bytes(ellipsoid_obj, normal_bake, tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # computed again, not read from the cache
     p = run("bake", ellipsoid_obj, "-o", tmp_path / "again", *BAKE, "--outputs", "normal")

@@ -12,8 +12,11 @@ the same numbers):
   ``model.reflectance`` in float64;
 * shaded: the curvature texture as stored (half or float) fetched bilinearly at
   the point's UV the way a GPU does (texel centres, clamp to edge, row 0 = top
-  of the UV square), the interpolated vertex normal, and the LUT fetched
-  bilinearly as stored (its sigma clamp included) -- or the analytic shader.
+  of the UV square), the interpolated vertex normal -- or, with a normal map,
+  the map as stored (16-bit) fetched the same way and decoded in the asset's
+  MikkTSpace frame (:func:`mapped_normals`) -- and the LUT fetched bilinearly
+  as stored (its sigma clamp included), or the analytic shader.  The truth's
+  ray is cast along the interpolated normal either way, as the bake casts it.
 
 The difference splits exactly into three parts (per channel c, unit light,
 linear radiance, f in [0, 1]):
@@ -58,12 +61,9 @@ class Samples(NamedTuple):
     true_normals: np.ndarray
 
 
-def sample_surface(geo: dict, n: int = SAMPLES, seed: int = SEED) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Area-weighted points of the triangles ``geo["faces"]`` over ``geo["positions"]``.
-
-    Returns (points (n, 3), normals (n, 3) unit, interpolated from geo["normals"] as a GPU does,
-    uv (n, 2)); the same ``seed`` gives the same points.
-    """
+def sample_faces(geo: dict, n: int = SAMPLES, seed: int = SEED) -> tuple[np.ndarray, np.ndarray]:
+    """(face (n,) int64, barycentrics (n, 3)) of area-weighted points of ``geo["faces"]``: the points of
+    :func:`sample_surface` (the same ``seed`` gives the same points)."""
     pos, faces = np.asarray(geo["positions"], np.float64), np.asarray(geo["faces"], np.int64)
     tri = pos[faces]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
@@ -72,7 +72,18 @@ def sample_surface(geo: dict, n: int = SAMPLES, seed: int = SEED) -> tuple[np.nd
     face = rng.choice(len(faces), size=n, p=area / total) if total > 0 else rng.integers(0, len(faces), n)
     r1, r2 = rng.random(n), rng.random(n)
     s = np.sqrt(r1)
-    bary = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+    return face, np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+
+
+def sample_surface(geo: dict, n: int = SAMPLES, seed: int = SEED) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Area-weighted points of the triangles ``geo["faces"]`` over ``geo["positions"]``.
+
+    Returns (points (n, 3), normals (n, 3) unit, interpolated from geo["normals"] as a GPU does,
+    uv (n, 2)); the same ``seed`` gives the same points.
+    """
+    pos, faces = np.asarray(geo["positions"], np.float64), np.asarray(geo["faces"], np.int64)
+    tri = pos[faces]
+    face, bary = sample_faces(geo, n, seed)
 
     def interp(a):
         return np.einsum("nk,nkd->nd", bary, np.asarray(a, np.float64)[faces[face]])
@@ -111,6 +122,22 @@ def samples(geo: dict, source, values: np.ndarray, source_normals: np.ndarray, c
     length = np.linalg.norm(tn, axis=1, keepdims=True)
     tn = np.where(length > 1e-6, tn / np.maximum(length, 1e-300), normals)
     return Samples(points, normals, uv, light, looked[:, :s], tn)
+
+
+def mapped_normals(smp: Samples, geo: dict, normal_map: np.ndarray, corner_tangents: np.ndarray,
+                   seed: int = SEED) -> np.ndarray:
+    """(n, 3) unit normals a glTF renderer shades ``smp``'s points with, given the normal map
+    (H, W, 3) RGB in [0, 1] (cdrf_bake.geometry.normalmap) stored as the asset stores it (16-bit),
+    fetched bilinearly and decoded in the frame of geo's normals, UVs and the (m, 3, 4) corner
+    tangents it was baked against.  smp: :func:`samples` of ``geo`` with the same ``seed``."""
+    from cdrf_bake.geometry.normalmap import Frames, decode
+
+    face = sample_faces(geo, len(smp.points), seed)[0]
+    faces = np.asarray(geo["faces"], np.int64)
+    frames = Frames(np.asarray(geo["uv"], np.float64)[faces], np.asarray(geo["normals"], np.float64)[faces],
+                    corner_tangents)
+    rgb = fetch_texture(np.rint(np.clip(normal_map, 0.0, 1.0) * 65535.0) / 65535.0, smp.uv)
+    return decode(frames, face, smp.uv[:, 0], smp.uv[:, 1], rgb)
 
 
 def fetch_texture(image: np.ndarray, uv: np.ndarray) -> np.ndarray:

@@ -306,18 +306,24 @@ class Stages:
     def error(self, plan, shader: str = "lut", truth=None, also_analytic: bool = False) -> dict:
         """cdrf_bake.analysis.measure.shading_error of the plan's bake with its LUT ("lut") or the analytic shader,
         against the truth of ``truth`` (default: the plan; the trade-off report passes its reference)."""
-        from cdrf_bake.analysis.measure import shading_error
+        from cdrf_bake.analysis.measure import mapped_normals, shading_error
 
         truth = truth or plan
+        mapped = "normal" in plan.outputs  # the asset shades with its normal map: so is it measured
 
         def compute():
-            baked = self.bake(plan)[0]
+            baked, geo = self.bake(plan)
             lut = self.lut(plan)[0] if shader == "lut" else None
-            return {"shader": shader, **shading_error(
-                self.samples(plan, truth), baked.image, plan.config.precision, plan.sigma0_m,
+            smp = self.samples(plan, truth)
+            if mapped:
+                nm = self.normal_map(plan)
+                smp = smp._replace(normals=mapped_normals(smp, geo, nm.image, nm.tangents))
+            return {"shader": shader, **({"normal_map": True} if mapped else {}), **shading_error(
+                smp, baked.image, plan.config.precision, plan.sigma0_m,
                 self.layout(plan).channel_scale, truth.channel_scale, lut, plan.lut.domain, also_analytic)}
         key = ("error", shader, also_analytic, *(self._k_lut(plan)[1:] if shader == "lut" else self._k_bake(plan)[1:]),
-               plan.config.precision, truth.curvature, truth.bake.transfer, truth.bake.crease_angle, truth.channel_scale)
+               plan.config.precision, truth.curvature, truth.bake.transfer, truth.bake.crease_angle, truth.channel_scale,
+               *(("normal_map",) if mapped else ()))
         return self._get(key, compute)
 
     def search(self, plan, step=lambda label: None) -> Searched:
