@@ -3,15 +3,21 @@
 // Lambert radiance (linear, unit light, no tonemap) and what they were shaded with.
 // Python fills the brace tokens: the variant (ASSET_LUT: cdrf_eval_rgb on the generic table;
 // ASSET_ANALYTIC: cdrf_analytic per channel, so GL drops the unused lut sampler) and the
-// generated snippet.
+// generated snippet; NORMAL_MAP: n from the tangent-space normal map in the frame (T, B, N) of the
+// interpolated attributes, each normalised (cdrf_bake.geometry.normalmap.decode), NORMAL_VERTEX: n
+// the interpolated vertex normal.
 #define ASSET_{variant}
+#define NORMAL_{normal}
 uniform sampler2D lut;
+uniform sampler2D normal_map;  // rgb = 0.5 c + 0.5, tangent-space, +Y = bitangent; t = v
 uniform sampler2D curvature;   // rgb: curvature (1/m) of the scale each shading channel uses; t = v
 uniform vec3 light_dir;        // unit, towards the light
 uniform vec3 sigma0;           // metres, per channel
 in vec3 v_pos;
 in vec3 v_normal;
 in vec2 v_uv;
+in vec3 v_tangent;
+in vec3 v_bitangent;
 layout(location = 0) out vec4 out_cdrf;      // rgb f, a coverage
 layout(location = 1) out vec4 out_lambert;   // rgb max(n.l, 0), a coverage
 layout(location = 2) out vec4 out_normal;    // xyz n, w n.l
@@ -27,6 +33,13 @@ void main() {
     } else {
         n = normalize(cross(dFdx(v_pos), dFdy(v_pos)));   // faces the viewer by construction
     }
+#if defined(NORMAL_MAP)
+    if (len > 1e-20) {
+        vec3 c = texture(normal_map, v_uv).rgb * 2.0 - 1.0;
+        n = normalize(c.x * normalize(v_tangent) + c.y * normalize(v_bitangent) + c.z * (v_normal / len));
+        if (!gl_FrontFacing) n = -n;
+    }
+#endif
     float n_dot_l = dot(n, light_dir);
     vec3 kappa = texture(curvature, v_uv).rgb;
     vec3 sigma = sigma0 * abs(kappa);

@@ -173,6 +173,28 @@ def test_the_measurement_shades_with_the_map(normal_bake, stages):
     assert measured["geometric_p99"] == pytest.approx(st.error(plan, "lut")["geometric_p99"], rel=1e-9)
 
 
+def test_the_preview_shades_with_the_map(normal_bake):
+    """The preview's fragment normal with the map against the ellipsoid's at the ray's hit from each pixel's
+    surface point along its interpolated normal (the render of the same asset without its map, same
+    pixels): p99 under 0.75 degree, where the interpolated normals are over 2.5 degrees off."""
+    from dataclasses import replace
+
+    from cdrf_bake.io.gltf_read import load_asset
+    from cdrf_bake.render.preview import PreviewOptions, render_asset
+
+    asset, image, lut = load_asset(normal_bake / "ellipsoid.glb")
+    opts = PreviewOptions(size=(256, 256)).validate()
+    mapped = render_asset(asset, image, lut, opts)
+    vertex = render_asset(replace(asset, tangents=None, normal_map=None), image, lut, opts)
+    m = mapped.mask[:, :mapped.normal.shape[1]]
+    assert np.array_equal(m, vertex.mask[:, :vertex.normal.shape[1]]) and m.sum() > 5000
+    interp = vertex.normal[m].astype(np.float64)
+    truth = _hit_normals(vertex.position[m], interp)
+    errors = {name: np.percentile(_angles_deg(n, truth), 99)
+              for name, n in (("map", mapped.normal[m].astype(np.float64)), ("vertex", interp))}
+    assert errors["map"] < 0.75 and errors["vertex"] > 2.5, errors
+
+
 def test_a_rebake_writes_the_same_bytes(ellipsoid_obj, normal_bake, tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # computed again, not read from the cache
     p = run("bake", ellipsoid_obj, "-o", tmp_path / "again", *BAKE, "--outputs", "normal")

@@ -327,7 +327,8 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
     keys = {"export": hash_key(*root, "export", _plan_key(tuned, drop=("preview", "light_dir", "view_dir",
                                                                        "preview_size")), layout),
             "shaders": hash_key(*root, "shaders", st._k_lut(tuned)),
-            "preview": hash_key(*root, "preview", _plan_key(tuned, drop=("formats", "outputs")), layout)}
+            "preview": hash_key(*root, "preview", _plan_key(tuned, drop=("formats", "outputs")), layout,
+                                *(("normal_map",) if normal is not None else ()))}
     outputs, files, asset = {}, {}, None
 
     def file_stage(name, write):
@@ -364,6 +365,8 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
             def preview():
                 a = asset if asset is not None else build_asset(input_path, tuned, layout, geometry, lut,
                                                                 loaded.info, {})
+                if normal is not None and a.normal_map is None:  # the preview shades with the map too
+                    a = with_normal_map(a, normal)
                 return _preview(out, tuned, a, baked.image, lut, run)
             file_stage("preview", preview)
     return outputs, options_record(tuned, layout), files

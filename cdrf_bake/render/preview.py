@@ -25,7 +25,12 @@ Conventions
   half the view in metres); perspective: from eye along forward + sx tx right +
   sy ty up (tx, ty: tangents of the half fields of view).  ``Camera`` holds these.
 * Shading per fragment: n = the interpolated vertex normal, normalised (and
-  negated on back faces, so open meshes shade from both sides); n.l with the
+  negated on back faces, so open meshes shade from both sides) -- or, when the
+  asset has a normal map (``asset.normal_map`` with ``asset.tangents``), the
+  map's normal as a glTF renderer decodes it: normalize(c_x T + c_y B + c_z N)
+  with c = 2 rgb - 1 fetched bilinearly (stored as the asset stores it, 16-bit)
+  and T, B = w N x T (per vertex), N interpolated and each normalised
+  (cdrf_bake.geometry.normalmap.decode); n.l with the
   unit ``light_dir`` (from the surface towards the light); the curvature
   texture sampled bilinearly at the fragment's UV; per channel c
   sigma_c = sigma0_m[c] |curvature[channel_scale[c]]| and
@@ -326,7 +331,8 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
         camera = _check_camera(camera, opts)
         light = light_for(camera, opts)
     snippet = _asset_snippet(asset, lut)
-    source = shader_text("asset.frag", variant=shader.upper(), snippet=snippet)
+    source = shader_text("asset.frag", variant=shader.upper(), snippet=snippet,
+                         normal="VERTEX" if asset.normal_map is None else "MAP")
     out = _draw_asset(source, asset, positions, texture, lut if shader == "lut" else None, camera, light,
                       opts.panel_size)
     cdrf, lambert, normal, position, sigma = out
@@ -384,11 +390,15 @@ def _draw_asset(source: str, asset, positions: np.ndarray, texture: np.ndarray, 
         set_uniforms(prog, {"light_dir": tuple(float(x) for x in light),
                             "sigma0": tuple(float(s) for s in asset.sigma0_m)})
         # positions relative to the centre keep float32 exact for assets far from the origin
-        verts = np.hstack([positions - camera.centre, asset.normals, asset.uv]).astype("f4")
+        tangents = (np.tile([1.0, 0.0, 0.0, 1.0], (len(positions), 1)) if asset.tangents is None
+                    else np.asarray(asset.tangents, np.float64))
+        verts = np.hstack([positions - camera.centre, asset.normals, asset.uv, tangents]).astype("f4")
         vbo = ctx.buffer(np.ascontiguousarray(verts).tobytes())
         ibo = ctx.buffer(np.ascontiguousarray(asset.faces, dtype="u4").tobytes())
         res += [vbo, ibo]
-        vao = ctx.vertex_array(prog, [(vbo, "3f 3f 2f", "in_position", "in_normal", "in_uv")], ibo,
+        names = ["in_position", "in_normal", "in_uv", "in_tangent"]
+        layout = " ".join(f"{n}f" if name in prog else f"{n * 4}x" for n, name in zip((3, 3, 2, 4), names))
+        vao = ctx.vertex_array(prog, [(vbo, layout, *[name for name in names if name in prog])], ibo,
                                index_element_size=4)
         res.append(vao)
         if lut is not None and "lut" in prog:
@@ -402,6 +412,14 @@ def _draw_asset(source: str, asset, positions: np.ndarray, texture: np.ndarray, 
         res.append(curv_tex)
         curv_tex.use(1)
         set_uniforms(prog, {"curvature": 1})
+        if asset.normal_map is not None and "normal_map" in prog:  # as the asset stores it: 16-bit
+            nh, nw, _ = asset.normal_map.shape
+            rgb = np.rint(np.clip(np.asarray(asset.normal_map, np.float64), 0.0, 1.0) * 65535.0) / 65535.0
+            normal_tex = linear_clamp(ctx.texture((nw, nh), 3, np.ascontiguousarray(rgb[::-1], "f4").tobytes(),
+                                                  dtype="f4", alignment=1))
+            res.append(normal_tex)
+            normal_tex.use(2)
+            set_uniforms(prog, {"normal_map": 2})
         colors = [ctx.renderbuffer((pw, ph), 4, dtype="f4") for _ in range(5)]
         depth = ctx.depth_renderbuffer((pw, ph))
         fbo = ctx.framebuffer(color_attachments=colors, depth_attachment=depth)
