@@ -37,7 +37,7 @@ def ellipsoid_obj(tmp_path_factory):
 @pytest.fixture(scope="module")
 def normal_bake(ellipsoid_obj, tmp_path_factory):
     out = tmp_path_factory.mktemp("normal")
-    p = run("bake", ellipsoid_obj, "-o", out, *BAKE, "--outputs", "assets,normal", "--formats", "glb,gltf")
+    p = run("bake", ellipsoid_obj, "-o", out, *BAKE, "--outputs", "assets,normal", "--formats", "glb,gltf,usda,usdz")
     assert p.returncode == 0, p.stderr
     return out
 
@@ -195,6 +195,30 @@ def test_the_preview_shades_with_the_map(normal_bake):
     assert errors["map"] < 0.75 and errors["vertex"] > 2.5, errors
 
 
+def test_the_usd_feeds_the_map_to_the_normal_input(normal_bake):
+    """UsdPreviewSurface normal <- UsdUVTexture normal.png (raw, scale 2, bias -1), the tangents as
+    primvars:tangents equal to the glTF's TANGENT; usdchecker clean, the PNG packed in the usdz."""
+    import zipfile
+
+    from pxr import Usd, UsdGeom, UsdShade
+
+    from cdrf_bake.io.gltf_read import load_asset
+    from cdrf_bake.io.validate import check_usd
+
+    stage = Usd.Stage.Open(str(normal_bake / "ellipsoid.usda"))
+    surface = UsdShade.Shader(stage.GetPrimAtPath("/ellipsoid/Looks/cdrf/PreviewSurface"))
+    source = surface.GetInput("normal").GetConnectedSources()[0][0]
+    node = UsdShade.Shader(source.source.GetPrim())
+    assert node.GetIdAttr().Get() == "UsdUVTexture" and source.sourceName == "rgb"
+    assert node.GetInput("file").Get().path == "./normal.png" and node.GetInput("sourceColorSpace").Get() == "raw"
+    assert tuple(node.GetInput("scale").Get()) == (2, 2, 2, 1) and tuple(node.GetInput("bias").Get()) == (-1, -1, -1, 0)
+    mesh = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/ellipsoid/mesh"))
+    tangents = np.asarray(mesh.GetPrimvar("tangents").Get())
+    assert np.allclose(tangents, load_asset(normal_bake / "ellipsoid.glb")[0].tangents, rtol=0, atol=1e-6)
+    assert check_usd(normal_bake / "ellipsoid.usda") == [] and check_usd(normal_bake / "ellipsoid.usdz") == []
+    assert "normal.png" in zipfile.ZipFile(normal_bake / "ellipsoid.usdz").namelist()
+
+
 def test_a_rebake_writes_the_same_bytes(ellipsoid_obj, normal_bake, tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # computed again, not read from the cache
     p = run("bake", ellipsoid_obj, "-o", tmp_path / "again", *BAKE, "--outputs", "normal")
@@ -210,3 +234,4 @@ def test_off_unless_asked():
 
     assert "normal_map" not in stages_run(resolve(BakeConfig()))
     assert "normal_map" in stages_run(resolve(BakeConfig().with_overrides({"outputs": "assets,normal"})))
+

@@ -27,6 +27,12 @@ Layout "cdrf-bake/2" (docs/asset-schema.md is the reference):
                                0..2, a = coverage; raw, clamp, st from the curvature UV reader
         thickness              (with a thickness map) UsdUVTexture of thickness.exr: outputs:g =
                                thickness in metres, same UVs; connected to no input (none means it)
+        normal                 (with a normal map) UsdUVTexture of normal.png, raw, clamp, scale
+                               (2, 2, 2, 1), bias (-1, -1, -1, 0), same UVs: outputs:rgb -> the
+                               surface's normal input (tangent space).  UsdPreviewSurface leaves the
+                               tangent frame unspecified: the map's is MikkTSpace of the curvature
+                               UVs, B = w N x T, authored as primvars:tangents (float4, vertex: the
+                               glTF TANGENT attribute's values)
 
 With the input's scene graph (asset.scene), its nodes replace ``/<name>/mesh``: each node a prim
 under /<name> named as the input names it, with its own xformOp:transform, its parts Mesh prims
@@ -56,6 +62,7 @@ from cdrf_bake.io.validate import IMAGE_SUFFIX, check_asset, image_mime, plain_p
 SUFFIXES = (".usda", ".usdc", ".usd", ".usdz")
 MAX_SCALES = 4  # primvars:_CURVATURE is at most a float4, as glTF's _CURVATURE; cdrf:scales_m lists all
 CURVATURE_PRIMVAR = "_CURVATURE"  # the glTF attribute's name
+TANGENTS_PRIMVAR = "tangents"  # with a normal map: MikkTSpace tangent and sign per vertex (glTF TANGENT)
 
 
 def _curvature_types():
@@ -279,6 +286,9 @@ def _define_mesh(stage, path, asset: ExportAsset):
     types, arrays = _curvature_types()
     pv = primvars.CreatePrimvar(CURVATURE_PRIMVAR, types[n], UsdGeom.Tokens.vertex)
     pv.Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(curvature[:, 0])) if n == 1 else arrays[n].FromNumpy(curvature))
+    if asset.tangents is not None:  # the frame the normal map was baked in (MikkTSpace, w = bitangent sign)
+        pv = primvars.CreatePrimvar(TANGENTS_PRIMVAR, Sdf.ValueTypeNames.Float4Array, UsdGeom.Tokens.vertex)
+        pv.Set(Vt.Vec4fArray.FromNumpy(np.ascontiguousarray(asset.tangents, dtype=np.float32)))
     return mesh
 
 
@@ -373,6 +383,15 @@ def _define_material(stage, path, asset: ExportAsset, textures: dict[str, str], 
         reader = readers["st" if asset.curvature_texcoord == 0 else "st1"]
         texture("thickness", textures["thickness_exr"], reader, "raw", "clamp").CreateOutput(
             "g", Sdf.ValueTypeNames.Float)
+    if "normal_png" in textures and asset.tangents is not None:
+        # UsdUVTexture returns texel * scale + bias: the tangent-space normal 2 rgb - 1 (UsdPreviewSurface's
+        # normal input expects exactly that)
+        reader = readers["st" if asset.curvature_texcoord == 0 else "st1"]
+        tex = texture("normal", textures["normal_png"], reader, "raw", "clamp")
+        tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(2.0, 2.0, 2.0, 1.0))
+        tex.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(-1.0, -1.0, -1.0, 0.0))
+        surface.CreateInput("normal", Sdf.ValueTypeNames.Normal3f).ConnectToSource(
+            tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
     return material
 
 
