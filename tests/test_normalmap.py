@@ -75,7 +75,8 @@ def test_faceted_sphere_decodes_to_the_analytic_normal():
     rgb = nm.image.reshape(-1, 3)[lin]
     frames = Frames(low.corner_uv, corner_n, nm.tangents)
     mapped = decode(frames, faces, u, v_, rgb)
-    p, n_ray = LowTables(low, low.corner_uv, np.zeros(3)).points(faces, u, v_)  # the bake's rays
+    p, n_ray = LowTables(low, low.corner_uv, np.zeros(3), corner_n).points(faces, u, v_)  # the bake's rays:
+    # along the asset's normals (here the faces'), as the measurement's truth casts them
     exact = _ray_sphere(p + cage * n_ray, -n_ray, R) / R
 
     def angle(a):

@@ -2,7 +2,7 @@
 
 A 20k-face ellipsoid (semi-axes 10, 7, 5 mm) simplified to 300 faces: the low poly's interpolated
 vertex normals are off the ellipsoid's normal at the ray's hit by a few degrees (p99 3.6 measured),
-the asset's normal map decoded in its MikkTSpace frame by a tenth of that (p99 0.49).  The analytic
+the asset's normal map decoded in its MikkTSpace frame by a ninth of that (p99 0.39).  The analytic
 normal at the hit is the oracle: the ray from the surface point along the interpolated normal, as
 the bake casts it, meets the ellipsoid sum (x_i / a_i)^2 = 1 at a closed-form t, where the normal
 is x / a^2.  Then the file: 16-bit RGB, the stage's image exactly, listed with its role, the same
@@ -101,7 +101,7 @@ def _mapped_errors(pos, nrm, uv, f, corner_tangents, rgb):
 def test_the_mapped_normal_is_the_ellipsoids(normal_bake, stages):
     """The PNG decoded in the asset's frame (the split vertices' normals, UVs and MikkTSpace tangents)
     at 20k random surface points: within 0.75 degree of the analytic normal at p99, where the
-    interpolated vertex normals are over 2.5 degrees off (measured 0.49 and 3.6)."""
+    interpolated vertex normals are over 2.5 degrees off (measured 0.39 and 3.6)."""
     plan, st = stages
     geo = st.bake(plan)[1]
     f = np.asarray(geo["faces"], np.int64)
@@ -160,7 +160,7 @@ def test_a_file_missing_half_of_the_map_reads_without_it_and_a_wrong_uv_set_is_a
 
 
 def test_the_measurement_shades_with_the_map(normal_bake, stages):
-    """The manifest's geometric part is the mapped asset's: on the ellipsoid 0.0026 with the map against
+    """The manifest's geometric part is the mapped asset's: on the ellipsoid 0.0017 with the map against
     0.034 with the interpolated normals (measured; the same 50k points and lights), asserted 8x apart."""
     from dataclasses import replace
 

@@ -177,7 +177,7 @@ class BakeResult(NamedTuple):
 # --- the recipe ---------------------------------------------------------------
 
 def bake(low: Mesh, source: Mesh, values: np.ndarray, opts: BakeOptions = BakeOptions(),
-         cage: float | None = None, progress=None, per_sample=None) -> BakeResult:
+         cage: float | None = None, progress=None, per_sample=None, ray_normals=None) -> BakeResult:
     """Bake ``values`` of ``source`` into a texture on ``low``'s UV atlas (module docstring).
 
     low: the mesh the texture is for, with corner_uv (bottom-left origin; outside [0, 1] is
@@ -189,6 +189,9 @@ def bake(low: Mesh, source: Mesh, values: np.ndarray, opts: BakeOptions = BakeOp
         every sample's looked-up values (ring texels included) before texels average them: what
         depends on the low poly at the sample, e.g. the tangent frame of a normal map
         (cdrf_bake.geometry.normalmap).
+    ray_normals: optional (m, 3, 3) corner normals of ``low`` the rays are cast along (interpolated over
+        the face), instead of its area-weighted vertex normals: a normal map casts along the asset's own
+        normals, as the measurement's truth does (cdrf_bake.analysis.measure.samples).
     Neither mesh is modified.  Raises InputError for bad options or inputs.
     """
     opts = opts.validate()
@@ -210,7 +213,7 @@ def bake(low: Mesh, source: Mesh, values: np.ndarray, opts: BakeOptions = BakeOp
     # 2. transfer every covered sample; 3. average the samples of each texel
     t1 = time.perf_counter()
     src = Source(source, values)
-    lowt = LowTables(low, corner_uv, src.origin)
+    lowt = LowTables(low, corner_uv, src.origin, ray_normals)
     if opts.transfer == "ray":
         cage_m = cage if cage is not None else src.default_cage(low)
     else:

@@ -1,7 +1,9 @@
 """A tangent-space normal map of the source on the low poly's atlas (glTF ``normalTexture``).
 
 Each covered texel holds the source surface's normal, found by the same transfer as the curvature
-(:func:`cdrf_bake.geometry.bake.bake`: a cage ray along the low poly's smooth normal, the source's
+(:func:`cdrf_bake.geometry.bake.bake`: a cage ray -- along the asset's own interpolated normal, the
+frame's N, as the measurement's truth casts it, where the curvature casts along the low poly's
+area-weighted vertex normals -- the source's
 unit normals interpolated over the face it hits and renormalised), expressed in the low poly's
 tangent frame at that sample and encoded RGB = 0.5 n + 0.5 (linear: glTF 2.0 3.9.3).
 
@@ -125,7 +127,10 @@ def bake_normal_map(low: Mesh, corner_normals: np.ndarray, source: Mesh, source_
         nn, t, b = frames.at(faces, u, v)
         return to_tangent_space(_unit(vals), nn, t, b)
 
-    baked = bake(low, src, values, opts, cage=cage, progress=progress, per_sample=per_sample)
+    # rays along the asset's own normals (the frame's N), as the measurement's truth casts them: the
+    # low poly's vertex normals can point elsewhere by degrees where it is coarse, and over a cage of
+    # millimetres that is another source point
+    baked = bake(low, src, values, opts, cage=cage, progress=progress, per_sample=per_sample, ray_normals=cn)
     return NormalMap(encode(baked.image), baked.coverage, tangents, baked.stats)
 
 

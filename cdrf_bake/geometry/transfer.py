@@ -116,12 +116,13 @@ class LowTables:
     """Per low-poly face, the affine maps from UV to position and to (unnormalised) smooth
     normal, x = A + u Bu + v Bv, as one (m, 18) row (centred on the source origin): a sample's
     point and normal come from a single gather.  Off the face (ring texels, and GL centres a
-    hair outside) the same maps extrapolate the face's plane."""
+    hair outside) the same maps extrapolate the face's plane.  corner_normals: (m, 3, 3) normals
+    to interpolate instead of the area-weighted vertex normals (None)."""
 
-    def __init__(self, low: Mesh, corner_uv: np.ndarray, origin: np.ndarray):
+    def __init__(self, low: Mesh, corner_uv: np.ndarray, origin: np.ndarray, corner_normals=None):
         v = np.asarray(low.vertices, np.float64) - origin
         f = np.asarray(low.faces, np.int64)
-        nrm = vertex_normals(Mesh(v, f))
+        nrm = vertex_normals(Mesh(v, f))[f] if corner_normals is None else np.asarray(corner_normals, np.float64)
         uv0 = corner_uv[:, 0]
         du1, du2 = corner_uv[:, 1] - uv0, corner_uv[:, 2] - uv0
         det = du1[:, 0] * du2[:, 1] - du2[:, 0] * du1[:, 1]
@@ -130,8 +131,8 @@ class LowTables:
         g1 = np.stack([du2[:, 1], -du2[:, 0]], 1) / det[:, None]
         g2 = np.stack([-du1[:, 1], du1[:, 0]], 1) / det[:, None]
         cols = []
-        for x in (v, nrm):
-            x0, e1, e2 = x[f[:, 0]], x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]]
+        for x in (v[f], nrm):
+            x0, e1, e2 = x[:, 0], x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]
             bu = g1[:, :1] * e1 + g2[:, :1] * e2
             bv = g1[:, 1:] * e1 + g2[:, 1:] * e2
             cols += [x0 - uv0[:, :1] * bu - uv0[:, 1:] * bv, bu, bv]
