@@ -235,3 +235,18 @@ def test_off_unless_asked():
     assert "normal_map" not in stages_run(resolve(BakeConfig()))
     assert "normal_map" in stages_run(resolve(BakeConfig().with_overrides({"outputs": "assets,normal"})))
 
+
+def test_tradeoff_reports_the_maps_cost_and_effect(ellipsoid_obj, tmp_path):
+    """The normal knob's row: its bake seconds (added to wall) and PNG bytes, and its geometric error
+    the mapped asset's: on the ellipsoid over 5x below the reference's (the same low poly without it)."""
+    out = tmp_path / "r"
+    p = run("tradeoff", ellipsoid_obj, "-o", out, "--target-faces", "300", "--units", "m",
+            "--knobs", "normal", "--render-size", "96")
+    assert p.returncode == 0, p.stderr
+    rows = {r["setting"]: r for r in json.loads((out / "tradeoff.json").read_text())["rows"]}
+    assert set(rows) == {"reference", "normal_on"}
+    ref, on = rows["reference"], rows["normal_on"]
+    assert ref["normal_map_s"] is None and on["normal_map_s"] > 0 and on["wall_s"] >= ref["wall_s"]
+    assert on["normal_map_bytes"] > 100_000  # 16-bit RGB at the reference's texture size, mostly charts
+    assert on["surface_geometric_p99"] < ref["surface_geometric_p99"] / 5
+    assert on["render_geometric_rms"] > 0  # its render differs from the reference's, by the normals

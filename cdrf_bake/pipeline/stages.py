@@ -228,6 +228,9 @@ class Stages:
         return self._get(self._k_thickness_bake(plan), lambda: bake(self.unwrap(plan).mesh, self.source(plan), self.thickness(plan)[0],
                                            plan.bake, cage=self.cage(plan), progress=progress))
 
+    def _k_normal_map(self, plan):
+        return ("normal_map", *self._k_bake(plan)[1:])
+
     def normal_map(self, plan, progress=None):
         """The NormalMap (cdrf_bake.geometry.normalmap) of the plan's bake: the asset's shading source's
         normals (its corner normals where it has them, else the fitted per-vertex ones) in the MikkTSpace
@@ -244,7 +247,7 @@ class Stages:
             fitted = None if source.corner_normals is not None else self.curvature(plan)[0].normals
             return bake_normal_map(low, np.asarray(geo["normals"], np.float64)[faces], source, fitted, plan.bake,
                                    cage=self.cage(plan), progress=progress)
-        return self._get(("normal_map", *self._k_bake(plan)[1:]), compute)
+        return self._get(self._k_normal_map(plan), compute)
 
     def shading_source(self, plan, truth: bool = False):
         """(source mesh, label, stats) of cdrf_bake.geometry.transfer.shading_source: the source whose

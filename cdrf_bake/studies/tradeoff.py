@@ -20,7 +20,11 @@ For every setting:
   diagonal);
 * the thickness map's cost (knob ``thickness``, cdrf_bake.geometry.thickness): its seconds (rays and
   bake, added to ``wall``) and the bytes of thickness.exr and the embedded PNG; no shading term reads
-  it yet, so its errors are the reference's.
+  it yet, so its errors are the reference's;
+* the normal map's cost and effect (knob ``normal``, cdrf_bake.geometry.normalmap; on at the
+  reference's texture size): its bake seconds (added to ``wall``) and the bytes of its 16-bit PNG,
+  and the errors with the shading normal the map's (the surface and render errors of the asset as
+  a glTF renderer shades it).
 
 Outputs in REPORT_DIR: ``tradeoff.csv`` (one row per setting), ``tradeoff.md``
 (the same table and the presets), ``pareto.png`` (wall time against error, the
@@ -45,14 +49,15 @@ LIGHTS = (None, (-0.8, 0.3, -0.6))  # the preview's default light, and one from 
 REFERENCE = {**{k: QUALITY["final"][k] for k in ("simplifier", "texture_size", "supersample", "lut_size", "precision")},
              "lut_clamp": "max"}
 KNOBS = ("faces", "simplifier", "curvature", "texture", "supersample", "lut", "precision", "clamp", "shader",
-         "transfer", "thickness", "presets")
+         "transfer", "thickness", "normal", "presets")
 COLUMNS = ("setting", "knob", "value", "faces", "wall_s", "load_s", "curvature_s", "simplify_s", "unwrap_s",
            "bake_s", "lut_s", "hausdorff_max_rel", "hausdorff_mean_rel",
            "surface_total_p99", "surface_geometric_p99", "surface_cdrf_p99", "surface_curvature_p99",
            "surface_lut_p99", "dsigma_p50", "dsigma_p95", "dh_p50", "dh_p95",
            "render_total_rms", "render_total_p99", "render_total_max", "render_geometric_rms",
            "render_geometric_p99", "render_cdrf_rms", "render_cdrf_p99", "render_cdrf_max",
-           "render_excluded_fraction", "lut_v_max", "lut_clamped_fraction", "thickness_s", "thickness_bytes")
+           "render_excluded_fraction", "lut_v_max", "lut_clamped_fraction", "thickness_s", "thickness_bytes",
+           "normal_map_s", "normal_map_bytes")
 
 
 def settings(cfg, knobs=KNOBS) -> list[tuple[str, str, str, object, str]]:
@@ -91,6 +96,7 @@ def settings(cfg, knobs=KNOBS) -> list[tuple[str, str, str, object, str]]:
     for mode in ("normal", "cone"):
         add(f"thickness_{mode}", "thickness", mode, resolve(replace(ref_cfg, thickness=mode,
                                                                     outputs=",".join((*ref.outputs, "thickness")))))
+    add("normal_on", "normal", "on", replace(ref, outputs=(*ref.outputs, "normal")))
     for q in ("draft", "balanced", "final"):
         add(f"preset_{q}", "presets", q, resolve(replace(cfg, quality=q, error_budget=None)))
     return out
@@ -156,6 +162,10 @@ def _renders(st, plan, shader, size, cameras):
     lut = st.lut(plan)[0]
     loaded = st.load(plan)[0]
     asset = build_asset(st.input_path, plan, st.layout(plan), geo, lut, loaded.info, {})
+    if "normal" in plan.outputs:  # shaded as the asset with its map is
+        from cdrf_bake.pipeline.run import with_normal_map
+
+        asset = with_normal_map(asset, st.normal_map(plan))
     out = []
     for i, light in enumerate(LIGHTS):
         opts = PreviewOptions(size=(size, size), layout="cdrf").validate()
@@ -194,6 +204,13 @@ def _row(st, name, knob, value, plan, shader, c, ref_plan) -> dict:
     if plan.thickness is not None:
         row["thickness_s"], row["thickness_bytes"] = _thickness_cost(st, plan)
         row["wall_s"] = round(row["wall_s"] + row["thickness_s"], 3)
+    if "normal" in plan.outputs:
+        from cdrf_bake.io.textures import encode_normal_png
+
+        nm = st.normal_map(plan)
+        row["normal_map_s"] = round(st.seconds[st._k_normal_map(plan)], 3)
+        row["normal_map_bytes"] = len(encode_normal_png(nm.image))
+        row["wall_s"] = round(row["wall_s"] + row["normal_map_s"], 3)
     return {k: row.get(k) for k in COLUMNS}
 
 
@@ -257,7 +274,8 @@ _MD_COLUMNS = (("setting", "setting"), ("faces", "faces"), ("wall_s", "wall s"),
                ("dsigma_p50", "Δσ p50 (rad)"), ("dsigma_p95", "Δσ p95 (rad)"), ("render_total_rms", "render RMS"),
                ("render_total_p99", "render p99"), ("render_cdrf_p99", "render CDRF p99"),
                ("render_geometric_rms", "render geometric RMS"), ("lut_v_max", "LUT σ max"),
-               ("thickness_s", "thickness s"), ("thickness_bytes", "thickness bytes"))
+               ("thickness_s", "thickness s"), ("thickness_bytes", "thickness bytes"),
+               ("normal_map_s", "normal map s"), ("normal_map_bytes", "normal map bytes"))
 
 
 def report_markdown(report: dict) -> str:
