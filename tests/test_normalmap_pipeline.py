@@ -250,3 +250,25 @@ def test_tradeoff_reports_the_maps_cost_and_effect(ellipsoid_obj, tmp_path):
     assert on["normal_map_bytes"] > 100_000  # 16-bit RGB at the reference's texture size, mostly charts
     assert on["surface_geometric_p99"] < ref["surface_geometric_p99"] / 5
     assert on["render_geometric_rms"] > 0  # its render differs from the reference's, by the normals
+
+
+def test_a_scene_graphs_tangents_follow_its_nodes(tmp_path):
+    """The rig of tests/test_scene_graph.py (a rotated, a mirrored and a two-part node under a scaled
+    root): each part is written in its node's local frame, tangents included (T by the inverse of the
+    node's linear part, w flipped under the mirror), and read back in the world.  Oracle: MikkTSpace
+    of the read-back world mesh itself, corner by corner: within 0.01 degree, the same sign."""
+    from cdrf_bake.geometry.tangents import mikktspace
+    from cdrf_bake.io.gltf_read import load_asset
+    from test_scene_graph import BOX, FAST, NODES, PAIR, SPHERE, _glb
+
+    (tmp_path / "rig.glb").write_bytes(_glb(NODES, [[SPHERE], [BOX], PAIR], [0, 4]))
+    p = run("bake", tmp_path / "rig.glb", "-o", tmp_path / "out", *FAST, "--simplifier", "none",
+            "--outputs", "assets,normal", "--formats", "glb")
+    assert p.returncode == 0, p.stderr
+    asset = load_asset(tmp_path / "out" / "rig.glb")[0]
+    f = np.asarray(asset.faces, np.int64)
+    want = mikktspace(asset.positions, f, asset.normals[f], asset.uv[f])
+    got = asset.tangents[f]
+    assert np.array_equal(got[..., 3], want[..., 3]) and (got[..., 3] < 0).any() and (got[..., 3] > 0).any()
+    cos = (got[..., :3] * want[..., :3]).sum(-1)
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.01
