@@ -237,15 +237,18 @@ def test_off_unless_asked():
 
 
 def test_tradeoff_reports_the_maps_cost_and_effect(ellipsoid_obj, tmp_path):
-    """The normal knob's row: its bake seconds (added to wall) and PNG bytes, and its geometric error
-    the mapped asset's: on the ellipsoid over 5x below the reference's (the same low poly without it)."""
+    """The normal knob's rows (at the reference's 2048^2, 1024^2, 512^2): bake seconds (added to wall) and
+    PNG bytes growing with the size, and the geometric error the mapped asset's: on the ellipsoid over
+    5x below the reference's (the same low poly without it)."""
     out = tmp_path / "r"
     p = run("tradeoff", ellipsoid_obj, "-o", out, "--target-faces", "300", "--units", "m",
             "--knobs", "normal", "--render-size", "96")
     assert p.returncode == 0, p.stderr
     rows = {r["setting"]: r for r in json.loads((out / "tradeoff.json").read_text())["rows"]}
-    assert set(rows) == {"reference", "normal_on"}
+    assert set(rows) == {"reference", "normal_on", "normal_512", "normal_1024"}
     ref, on = rows["reference"], rows["normal_on"]
+    assert rows["normal_512"]["normal_map_bytes"] < rows["normal_1024"]["normal_map_bytes"] < on["normal_map_bytes"]
+    assert rows["normal_512"]["surface_geometric_p99"] < ref["surface_geometric_p99"] / 5
     assert ref["normal_map_s"] is None and on["normal_map_s"] > 0 and on["wall_s"] >= ref["wall_s"]
     assert on["normal_map_bytes"] > 100_000  # 16-bit RGB at the reference's texture size, mostly charts
     assert on["surface_geometric_p99"] < ref["surface_geometric_p99"] / 5
@@ -272,3 +275,14 @@ def test_a_scene_graphs_tangents_follow_its_nodes(tmp_path):
     assert np.array_equal(got[..., 3], want[..., 3]) and (got[..., 3] < 0).any() and (got[..., 3] > 0).any()
     cos = (got[..., :3] * want[..., :3]).sum(-1)
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.01
+
+
+def test_the_map_size_is_its_own(stages):
+    """--normal-map-size bakes the map at that size on the same atlas; the curvature texture keeps its."""
+    from dataclasses import replace
+
+    plan, st = stages
+    small = replace(plan, normal_map_size=64)
+    nm = st.normal_map(small)
+    assert nm.image.shape == (64, 64, 3) and st.bake(small)[0].image.shape[:2] == (128, 128)
+    assert st.error(small, "lut")["geometric_p99"] < st.error(replace(plan, outputs=("assets",)), "lut")["geometric_p99"] / 4

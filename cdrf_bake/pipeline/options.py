@@ -121,6 +121,9 @@ OPTIONS: tuple[Option, ...] = (
     Option("thickness", str, "thickness map (with --outputs ...,thickness): median distance along -n, or "
            "mean over a 30 degree cone (default {default})", "thickness", default=ThicknessOptions().mode,
            choices=THICKNESS_MODES),
+    Option("normal_map_size", int, "normal map size (with --outputs ...,normal), texels (default: the "
+           "texture size, on the same atlas)", "normal_map", unit="texels", range=(MIN_RESOLUTION, MAX_RESOLUTION),
+           fill=False),
     Option("target_faces", int, "(q) faces of the simplified mesh (default {default})", "simplify",
            default=DEFAULT_TARGET_FACES, range=(MIN_TARGET_FACES, None), quality=True),
     Option("simplifier", str, "(q) (default {default}: quality for an input with UVs, which it keeps, else fast; fast drops UVs)", "simplify",

@@ -51,6 +51,7 @@ class Plan:
     outputs: tuple[str, ...] = DEFAULT_OUTPUTS
     project_lut: tuple[str, str] | None = None  # --lut: (absolute path, sha256 of its bytes); None: bake one
     thickness: object | None = None  # ThicknessOptions when --outputs asks for the thickness map, else None
+    normal_map_size: int | None = None  # --normal-map-size (texels); None: the texture size
 
     @property
     def sigma0_source(self) -> str:
@@ -271,7 +272,7 @@ def resolve(cfg: BakeConfig) -> Plan:
                              texels_per_unit=_positive(cfg_q.texels_per_unit, "--texels-per-unit"),
                              brute_force=cfg_q.brute_force).validate(),
         lut=lut, preview=preview, quality=cfg_q.quality or "balanced", error_budget=budget,
-        lut_clamp=lut_clamp, outputs=outputs, project_lut=project,
+        lut_clamp=lut_clamp, outputs=outputs, project_lut=project, normal_map_size=cfg_q.normal_map_size,
         thickness=_thickness(cfg_q.thickness) if "thickness" in outputs else None,
     )
 

@@ -307,7 +307,7 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
         with run.stage("normal_map", st):
             normal = st.normal_map(tuned, _sub(run, "normal_map"))
             run.warn(normal.stats.warnings)
-            run.stats["normal_map"] = {"size": tuned.bake.size, "covered_texels": normal.stats.covered_texels,
+            run.stats["normal_map"] = {"size": normal.image.shape[0], "covered_texels": normal.stats.covered_texels,
                                        "bake_seconds": round(normal.stats.seconds, 4), "png_bits": 16,
                                        "tangent_frame": "MikkTSpace"}
 

@@ -229,7 +229,7 @@ class Stages:
                                            plan.bake, cage=self.cage(plan), progress=progress))
 
     def _k_normal_map(self, plan):
-        return ("normal_map", *self._k_bake(plan)[1:])
+        return ("normal_map", *self._k_bake(plan)[1:], normal_map_options(plan))
 
     def normal_map(self, plan, progress=None):
         """The NormalMap (cdrf_bake.geometry.normalmap) of the plan's bake: the asset's shading source's
@@ -245,8 +245,8 @@ class Stages:
             low = Mesh(np.asarray(geo["positions"], np.float64), faces,
                        corner_uv=np.asarray(geo["uv"], np.float64)[faces])
             fitted = None if source.corner_normals is not None else self.curvature(plan)[0].normals
-            return bake_normal_map(low, np.asarray(geo["normals"], np.float64)[faces], source, fitted, plan.bake,
-                                   cage=self.cage(plan), progress=progress)
+            return bake_normal_map(low, np.asarray(geo["normals"], np.float64)[faces], source, fitted,
+                                   normal_map_options(plan), cage=self.cage(plan), progress=progress)
         return self._get(self._k_normal_map(plan), compute)
 
     def shading_source(self, plan, truth: bool = False):
@@ -356,6 +356,13 @@ class Stages:
         return self._searched[plan]
 
 
+
+
+def normal_map_options(plan: Plan):
+    """The BakeOptions of the plan's normal map: the curvature's (transfer, supersampling, padding) at
+    --normal-map-size (default the texture size) on the same atlas."""
+    size = plan.normal_map_size or plan.bake.size
+    return plan.bake if size == plan.bake.size else replace(plan.bake, size=size).validate()
 
 
 #: a bake whose measured geometric p99 (the shading normal's share of the error, linear radiance) is over

@@ -22,7 +22,7 @@ For every setting:
   bake, added to ``wall``) and the bytes of thickness.exr and the embedded PNG; no shading term reads
   it yet, so its errors are the reference's;
 * the normal map's cost and effect (knob ``normal``, cdrf_bake.geometry.normalmap; on at the
-  reference's texture size): its bake seconds (added to ``wall``) and the bytes of its 16-bit PNG,
+  reference's texture size, 512^2 and 1024^2 on the same atlas): its bake seconds (added to ``wall``) and the bytes of its 16-bit PNG,
   and the errors with the shading normal the map's (the surface and render errors of the asset as
   a glTF renderer shades it).
 
@@ -96,7 +96,11 @@ def settings(cfg, knobs=KNOBS) -> list[tuple[str, str, str, object, str]]:
     for mode in ("normal", "cone"):
         add(f"thickness_{mode}", "thickness", mode, resolve(replace(ref_cfg, thickness=mode,
                                                                     outputs=",".join((*ref.outputs, "thickness")))))
-    add("normal_on", "normal", "on", replace(ref, outputs=(*ref.outputs, "normal")))
+    with_map = replace(ref, outputs=(*ref.outputs, "normal"))
+    add("normal_on", "normal", f"on, {ref.bake.size}^2", with_map)
+    for n in (512, 1024):
+        if n != ref.bake.size:
+            add(f"normal_{n}", "normal", f"on, {n}^2", replace(with_map, normal_map_size=n))
     for q in ("draft", "balanced", "final"):
         add(f"preset_{q}", "presets", q, resolve(replace(cfg, quality=q, error_budget=None)))
     return out
