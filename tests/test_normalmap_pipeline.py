@@ -285,4 +285,5 @@ def test_the_map_size_is_its_own(stages):
     small = replace(plan, normal_map_size=64)
     nm = st.normal_map(small)
     assert nm.image.shape == (64, 64, 3) and st.bake(small)[0].image.shape[:2] == (128, 128)
-    assert st.error(small, "lut")["geometric_p99"] < st.error(replace(plan, outputs=("assets",)), "lut")["geometric_p99"] / 4
+    without = st.error(replace(plan, outputs=("assets",)), "lut")["geometric_p99"]
+    assert st.error(small, "lut")["geometric_p99"] < without / 4

@@ -99,7 +99,8 @@ SAME = {"sigma0": ("3mm", '"3mm"'), "units": ("cm", '"cm"'), "quality": ("draft"
         "domain": ("circle", '"circle"'), "formats": ("glb,usdc", '["glb", "usdc"]'),
         "preview_size": ("512x256", '"512x256"'), "light_dir": ("1,1,1", '"1,1,1"'), "view_dir": ("0,0,-1", '"0,0,-1"'),
         "material": ("jade", '"jade"'), "scale": ("0.01", "1e-2"), "allow_refs": ("/tmp", '["/tmp"]'),
-        "lut": ("{tmp}/project.exr", '"project.exr"'), "thickness": ("cone", '"cone"'), "normal_map_size": ("256", "256")}  # a TOML path is relative to the file
+        "lut": ("{tmp}/project.exr", '"project.exr"'), "thickness": ("cone", '"cone"'),
+        "normal_map_size": ("256", "256")}  # a TOML path is relative to the file
 
 
 @pytest.mark.parametrize("name", sorted(O.NAMES))

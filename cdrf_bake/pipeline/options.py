@@ -117,7 +117,8 @@ OPTIONS: tuple[Option, ...] = (
     Option("error_budget", str, "cheapest texture/LUT settings whose shading error measured on this scene "
            "(p99, linear radiance) is within this, e.g. 5e-3", "search", text_numbers=True),
     Option("outputs", str, "what to write: assets,textures,lut,shaders,preview,thickness,normal (default "
-           "all but thickness and normal, the tangent-space normal map); stages nothing needs do not run", "plan", default=",".join(DEFAULT_OUTPUTS), lists=True),
+           "all but thickness and normal, the tangent-space normal map); stages nothing needs do not run", "plan",
+           default=",".join(DEFAULT_OUTPUTS), lists=True),
     Option("thickness", str, "thickness map (with --outputs ...,thickness): median distance along -n, or "
            "mean over a 30 degree cone (default {default})", "thickness", default=ThicknessOptions().mode,
            choices=THICKNESS_MODES),

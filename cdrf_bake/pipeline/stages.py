@@ -325,8 +325,8 @@ class Stages:
                 smp, baked.image, plan.config.precision, plan.sigma0_m,
                 self.layout(plan).channel_scale, truth.channel_scale, lut, plan.lut.domain, also_analytic)}
         key = ("error", shader, also_analytic, *(self._k_lut(plan)[1:] if shader == "lut" else self._k_bake(plan)[1:]),
-               plan.config.precision, truth.curvature, truth.bake.transfer, truth.bake.crease_angle, truth.channel_scale,
-               *(("normal_map",) if mapped else ()))
+               plan.config.precision, truth.curvature, truth.bake.transfer, truth.bake.crease_angle,
+               truth.channel_scale, *(("normal_map",) if mapped else ()))
         return self._get(key, compute)
 
     def search(self, plan, step=lambda label: None) -> Searched:

@@ -22,9 +22,9 @@ For every setting:
   bake, added to ``wall``) and the bytes of thickness.exr and the embedded PNG; no shading term reads
   it yet, so its errors are the reference's;
 * the normal map's cost and effect (knob ``normal``, cdrf_bake.geometry.normalmap; on at the
-  reference's texture size, 512^2 and 1024^2 on the same atlas): its bake seconds (added to ``wall``) and the bytes of its 16-bit PNG,
-  and the errors with the shading normal the map's (the surface and render errors of the asset as
-  a glTF renderer shades it).
+  reference's texture size, 512^2 and 1024^2 on the same atlas): its bake seconds (added to ``wall``)
+  and the bytes of its 16-bit PNG, and the errors with the shading normal the map's (the surface and
+  render errors of the asset as a glTF renderer shades it).
 
 Outputs in REPORT_DIR: ``tradeoff.csv`` (one row per setting), ``tradeoff.md``
 (the same table and the presets), ``pareto.png`` (wall time against error, the
