@@ -262,9 +262,9 @@ def test_a_scene_graphs_tangents_follow_its_nodes(tmp_path):
     of the read-back world mesh itself, corner by corner: within 0.01 degree, the same sign."""
     from cdrf_bake.geometry.tangents import mikktspace
     from cdrf_bake.io.gltf_read import load_asset
-    from test_scene_graph import BOX, FAST, NODES, PAIR, SPHERE, _glb
+    from scene_rig import BOX, FAST, NODES, PAIR, SPHERE, glb
 
-    (tmp_path / "rig.glb").write_bytes(_glb(NODES, [[SPHERE], [BOX], PAIR], [0, 4]))
+    (tmp_path / "rig.glb").write_bytes(glb(NODES, [[SPHERE], [BOX], PAIR], [0, 4]))
     p = run("bake", tmp_path / "rig.glb", "-o", tmp_path / "out", *FAST, "--simplifier", "none",
             "--outputs", "assets,normal", "--formats", "glb")
     assert p.returncode == 0, p.stderr

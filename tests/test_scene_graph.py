@@ -20,87 +20,13 @@ import trimesh
 
 from cdrf_bake.io.validate import check_usd, validate_gltf
 from helpers import run
-
-FAST = ("--quality", "draft", "--texture-size", "64", "--outputs", "assets", "--formats", "glb,usda",
-        "--units", "m", "--sigma0", "1mm")
-
-
-# --- inputs written from numpy ------------------------------------------------------------------
-
-def _sphere(r, subdivisions=2):
-    s = trimesh.creation.icosphere(subdivisions, radius=r)
-    v = np.asarray(s.vertices)
-    return v, np.asarray(s.faces), v / np.linalg.norm(v, axis=1, keepdims=True)
-
-
-def _box(size):
-    """A box with a vertex per face corner: its normals are the face normals (hard edges)."""
-    b = trimesh.creation.box((size, size, size))
-    tri = np.asarray(b.vertices)[b.faces]
-    normals = np.repeat(np.asarray(b.face_normals), 3, axis=0)
-    return tri.reshape(-1, 3), np.arange(3 * len(b.faces)).reshape(-1, 3), normals
-
-
-def _trs_matrix(node) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    if "matrix" in node:
-        return np.asarray(node["matrix"], np.float64).reshape(4, 4).T
-    m = np.eye(4)
-    m[:3, :3] = Rotation.from_quat(node.get("rotation", [0, 0, 0, 1])).as_matrix() @ np.diag(node.get("scale", [1, 1, 1]))
-    m[:3, 3] = node.get("translation", [0, 0, 0])
-    return m
-
-
-def _glb(nodes, meshes_parts, roots) -> bytes:
-    """A GLB: ``meshes_parts`` a list of meshes, each a list of (positions, faces, normals) primitives."""
-    blob, views, accessors, meshes = bytearray(), [], [], []
-
-    def add(array, target, kind):
-        nonlocal blob
-        data = np.ascontiguousarray(array).tobytes()
-        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(data), "target": target})
-        blob += data + b"\0" * (-len(data) % 4)
-        acc = {"bufferView": len(views) - 1, "componentType": 5126 if array.dtype == np.float32 else 5125,
-               "count": len(array), "type": kind}
-        if kind == "VEC3" and target == 34962 and not accessors or kind == "VEC3" and target == 34962:
-            acc["min"], acc["max"] = array.min(0).tolist(), array.max(0).tolist()
-        accessors.append(acc)
-        return len(accessors) - 1
-    for parts in meshes_parts:
-        prims = []
-        for v, f, n in parts:
-            pos = add(v.astype(np.float32), 34962, "VEC3")
-            acc_n = add(n.astype(np.float32), 34962, "VEC3")
-            accessors[acc_n].pop("min", None), accessors[acc_n].pop("max", None)
-            ind = add(f.astype(np.uint32).reshape(-1), 34963, "SCALAR")
-            prims.append({"attributes": {"POSITION": pos, "NORMAL": acc_n}, "indices": ind})
-        meshes.append({"name": f"mesh{len(meshes)}", "primitives": prims})
-    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": roots}], "nodes": nodes,
-           "meshes": meshes, "accessors": accessors, "bufferViews": views,
-           "buffers": [{"byteLength": len(blob)}], "cameras": [{"type": "perspective",
-                                                                "perspective": {"yfov": 0.8, "znear": 0.01}}]}
-    text = json.dumps(doc).encode()
-    text += b" " * (-len(text) % 4)
-    body = struct.pack("<I4s", len(text), b"JSON") + text + struct.pack("<I4s", len(blob), b"BIN\0") + bytes(blob)
-    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
-
-
-SPHERE, BOX = _sphere(0.05), _box(0.06)
-NODES = [
-    {"name": "Rig", "translation": [0.1, 0.0, 0.0], "scale": [0.5, 0.5, 0.5], "children": [1, 2, 3]},
-    {"name": "Ball", "mesh": 0, "translation": [0.0, 0.2, 0.0], "rotation": [0.0, 0.0, 0.2588190451, 0.9659258263]},
-    {"name": "Mirror", "mesh": 1, "translation": [0.0, -0.2, 0.0], "scale": [-1.0, 1.0, 1.0]},
-    {"name": "Pair", "mesh": 2, "translation": [0.0, 0.0, 0.3]},
-    {"name": "Eye", "camera": 0, "translation": [0.0, 0.0, 2.0]},
-]
-PAIR = [(SPHERE[0] * 0.5 + [0.1, 0, 0], SPHERE[1], SPHERE[2]), (SPHERE[0] * 0.5 - [0.1, 0, 0], SPHERE[1], SPHERE[2])]
+from scene_rig import BOX, FAST, NODES, PAIR, SPHERE, box, glb, sphere, trs_matrix
 
 
 @pytest.fixture(scope="module")
 def scene_bake(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("scene")
-    (tmp / "rig.glb").write_bytes(_glb(NODES, [[SPHERE], [BOX], PAIR], [0, 4]))
+    (tmp / "rig.glb").write_bytes(glb(NODES, [[SPHERE], [BOX], PAIR], [0, 4]))
     p = run("bake", tmp / "rig.glb", "-o", tmp / "out", *FAST, "--simplifier", "none")
     assert p.returncode == 0, p.stderr
     return tmp / "out"
@@ -132,7 +58,7 @@ def test_gltf_nodes_keep_their_names_parents_and_transforms(scene_bake):
     assert [doc["nodes"][i]["name"] for i in doc["scenes"][0]["nodes"]] == ["Rig"]
     assert sorted(doc["nodes"][c]["name"] for c in by_name["Rig"].get("children", [])) == ["Ball", "Mirror", "Pair"]
     for source in NODES[:4]:
-        assert np.allclose(_trs_matrix(by_name[source["name"]]), _trs_matrix(source), atol=1e-7), source["name"]
+        assert np.allclose(trs_matrix(by_name[source["name"]]), trs_matrix(source), atol=1e-7), source["name"]
     assert "mesh" not in by_name["Rig"]
     assert len(doc["meshes"][by_name["Pair"]["mesh"]]["primitives"]) == 2  # one primitive per input primitive
     report = validate_gltf(scene_bake / "rig.glb")
@@ -179,7 +105,7 @@ def test_usd_asset_has_the_same_prims_transforms_and_world_positions(scene_bake)
         assert prim.IsValid(), name
         source = next(n for n in NODES if n["name"] == name)
         local = np.array(UsdGeom.Xformable(prim).GetLocalTransformation(), np.float64).T
-        assert np.allclose(local, _trs_matrix(source), atol=1e-7), name
+        assert np.allclose(local, trs_matrix(source), atol=1e-7), name
     assert stage.GetPrimAtPath(f"{root}/Rig/Ball").IsA(UsdGeom.Mesh)
     pair = [c for c in stage.GetPrimAtPath(f"{root}/Rig/Pair").GetChildren() if c.IsA(UsdGeom.Mesh)]
     assert len(pair) == 2
@@ -187,7 +113,7 @@ def test_usd_asset_has_the_same_prims_transforms_and_world_positions(scene_bake)
     ball = UsdGeom.Mesh(stage.GetPrimAtPath(f"{root}/Rig/Ball"))
     world = np.array(ball.ComputeLocalToWorldTransform(Usd.TimeCode.Default()), np.float64).T
     pts = np.asarray(ball.GetPointsAttr().Get(), np.float64) @ world[:3, :3].T + world[:3, 3]
-    expected_world = _trs_matrix(NODES[0]) @ _trs_matrix(NODES[1])
+    expected_world = trs_matrix(NODES[0]) @ trs_matrix(NODES[1])
     v_in = SPHERE[0] @ expected_world[:3, :3].T + expected_world[:3, 3]
     assert np.allclose(np.unique(np.round(pts, 6), axis=0), np.unique(np.round(v_in, 6), axis=0), atol=2e-6)
 
@@ -199,7 +125,7 @@ def test_the_assets_world_is_the_inputs_in_our_reader_and_preview(scene_bake, tm
     asset = load_asset(scene_bake / "rig.glb")[0]
     world = []
     for node, parts in ((1, [SPHERE]), (2, [BOX]), (3, PAIR)):
-        m = _trs_matrix(NODES[0]) @ _trs_matrix(NODES[node])
+        m = trs_matrix(NODES[0]) @ trs_matrix(NODES[node])
         world += [v @ m[:3, :3].T + m[:3, 3] for v, _, _ in parts]
     world = np.concatenate(world)
     assert np.allclose(asset.positions.min(0), world.min(0), atol=1e-6)
@@ -211,10 +137,10 @@ def test_the_assets_world_is_the_inputs_in_our_reader_and_preview(scene_bake, tm
 def test_simplified_parts_stay_under_their_own_nodes(tmp_path):
     """Two 5k-face spheres as nodes Left and Right, simplified together to 600 faces: every face the
     simplifier left lands under the node its part came from (within a radius of that sphere)."""
-    v, f, n = _sphere(0.05, subdivisions=4)
+    v, f, n = sphere(0.05, subdivisions=4)
     nodes = [{"name": "Left", "mesh": 0, "translation": [-0.2, 0, 0]},
              {"name": "Right", "mesh": 0, "translation": [0.2, 0, 0], "scale": [2.0, 2.0, 2.0]}]
-    (tmp_path / "two.glb").write_bytes(_glb(nodes, [[(v, f, n)]], [0, 1]))
+    (tmp_path / "two.glb").write_bytes(glb(nodes, [[(v, f, n)]], [0, 1]))
     p = run("bake", tmp_path / "two.glb", "-o", tmp_path / "out", *FAST, "--target-faces", "600",
             "--simplifier", "fast")
     assert p.returncode == 0, p.stderr
@@ -280,7 +206,7 @@ def test_usd_input_prims_become_nodes_with_the_stage_unit_and_up_axis_above_them
     arm = UsdGeom.Xform.Define(stage, "/World/Arm")
     arm.AddRotateZOp().Set(30.0)
     hand = UsdGeom.Mesh.Define(stage, "/World/Arm/Hand")
-    v, f, n = _box(6.0)
+    v, f, n = box(6.0)
     hand.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(v.astype(np.float32)))
     hand.CreateFaceVertexCountsAttr(Vt.IntArray([3] * len(f)))
     hand.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(f.reshape(-1).astype(np.int32)))
@@ -297,11 +223,11 @@ def test_usd_input_prims_become_nodes_with_the_stage_unit_and_up_axis_above_them
     assert doc["nodes"][names["Arm"]]["children"] == [names["Hand"]]
     rz = np.eye(4)
     rz[:2, :2] = [[np.cos(np.pi / 6), -np.sin(np.pi / 6)], [np.sin(np.pi / 6), np.cos(np.pi / 6)]]
-    assert np.allclose(_trs_matrix(doc["nodes"][names["Arm"]]), rz, atol=1e-7)
+    assert np.allclose(trs_matrix(doc["nodes"][names["Arm"]]), rz, atol=1e-7)
     z_up = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]], np.float64)  # glTF +Y from USD +Z
     translate = np.eye(4)
     translate[0, 3] = 5.0
-    assert np.allclose(_trs_matrix(doc["nodes"][names["World"]]), z_up @ np.diag([0.01, 0.01, 0.01, 1]) @ translate,
+    assert np.allclose(trs_matrix(doc["nodes"][names["World"]]), z_up @ np.diag([0.01, 0.01, 0.01, 1]) @ translate,
                        atol=1e-7)
     prim = doc["meshes"][doc["nodes"][names["Hand"]]["mesh"]]["primitives"][0]
     vo, no = accessor(prim["attributes"]["POSITION"]), accessor(prim["attributes"]["NORMAL"])
