@@ -18,8 +18,9 @@ from cdrf_bake.core.errors import InputError, warning
 from cdrf_bake.core.units import parse_scales, parse_vector
 from cdrf_bake.pipeline.options import DEFAULT_OUTPUTS, FORMAT_ALIASES, FORMATS, OUTPUTS, BakeConfig, filled, preset
 
-STAGES = ("load", "curvature", "simplify", "search", "unwrap", "bake", "thickness", "lut", "measure", "export", "shaders",
-          "preview")
+STAGES = ("load", "curvature", "simplify", "search", "unwrap", "bake", "thickness", "normal_map", "lut", "measure",
+          "export", "shaders", "preview")
+ON_REQUEST = ("search", "thickness", "normal_map")  # run only when asked (--error-budget, --outputs): never "skipped"
 
 
 @dataclass(frozen=True)
@@ -50,6 +51,7 @@ class Plan:
     outputs: tuple[str, ...] = DEFAULT_OUTPUTS
     project_lut: tuple[str, str] | None = None  # --lut: (absolute path, sha256 of its bytes); None: bake one
     thickness: object | None = None  # ThicknessOptions when --outputs asks for the thickness map, else None
+    normal_map_size: int | None = None  # --normal-map-size (texels); None: the texture size
 
     @property
     def sigma0_source(self) -> str:
@@ -270,7 +272,7 @@ def resolve(cfg: BakeConfig) -> Plan:
                              texels_per_unit=_positive(cfg_q.texels_per_unit, "--texels-per-unit"),
                              brute_force=cfg_q.brute_force).validate(),
         lut=lut, preview=preview, quality=cfg_q.quality or "balanced", error_budget=budget,
-        lut_clamp=lut_clamp, outputs=outputs, project_lut=project,
+        lut_clamp=lut_clamp, outputs=outputs, project_lut=project, normal_map_size=cfg_q.normal_map_size,
         thickness=_thickness(cfg_q.thickness) if "thickness" in outputs else None,
     )
 
@@ -391,10 +393,11 @@ def stages_run(plan: Plan) -> tuple[str, ...]:
     wanted = set(plan.outputs)
     run = ["load", "curvature", "simplify"] + (["search"] if plan.error_budget is not None else [])
     run += ["unwrap", "bake"] + (["thickness"] if plan.thickness is not None else [])
+    run += ["normal_map"] if "normal" in wanted else []
     if wanted & {"assets", "lut", "shaders", "preview"}:
         run.append("lut")
     run.append("measure")
-    if wanted & {"assets", "textures", "lut", "thickness"}:
+    if wanted & {"assets", "textures", "lut", "thickness", "normal"}:
         run.append("export")
     if "shaders" in wanted:
         run.append("shaders")

@@ -69,7 +69,7 @@ class Stages:
         self._shading: dict = {}
 
     CACHED = ("load", "curvature", "simplify", "unwrap", "bake", "lut", "samples", "error", "thickness",
-              "thickness_bake")
+              "thickness_bake", "normal_map")
 
     def root(self) -> tuple:
         """What every key starts with: the code and libraries, and the input's content."""
@@ -228,6 +228,27 @@ class Stages:
         return self._get(self._k_thickness_bake(plan), lambda: bake(self.unwrap(plan).mesh, self.source(plan), self.thickness(plan)[0],
                                            plan.bake, cage=self.cage(plan), progress=progress))
 
+    def _k_normal_map(self, plan):
+        return ("normal_map", *self._k_bake(plan)[1:], normal_map_options(plan))
+
+    def normal_map(self, plan, progress=None):
+        """The NormalMap (cdrf_bake.geometry.normalmap) of the plan's bake: the asset's shading source's
+        normals (its corner normals where it has them, else the fitted per-vertex ones) in the MikkTSpace
+        frame of the asset's own split vertices, by the curvature's transfer, atlas, cage and supersampling."""
+        from cdrf_bake.core.mesh import Mesh
+        from cdrf_bake.geometry.normalmap import bake_normal_map
+
+        def compute():
+            geo = self.bake(plan)[1]
+            source = self.shading_source(plan)[0]
+            faces = np.asarray(geo["faces"], np.int64)
+            low = Mesh(np.asarray(geo["positions"], np.float64), faces,
+                       corner_uv=np.asarray(geo["uv"], np.float64)[faces])
+            fitted = None if source.corner_normals is not None else self.curvature(plan)[0].normals
+            return bake_normal_map(low, np.asarray(geo["normals"], np.float64)[faces], source, fitted,
+                                   normal_map_options(plan), cage=self.cage(plan), progress=progress)
+        return self._get(self._k_normal_map(plan), compute)
+
     def shading_source(self, plan, truth: bool = False):
         """(source mesh, label, stats) of cdrf_bake.geometry.transfer.shading_source: the source whose
         corner normals the asset's are looked up from -- or, with ``truth``, those the measurement
@@ -288,18 +309,24 @@ class Stages:
     def error(self, plan, shader: str = "lut", truth=None, also_analytic: bool = False) -> dict:
         """cdrf_bake.analysis.measure.shading_error of the plan's bake with its LUT ("lut") or the analytic shader,
         against the truth of ``truth`` (default: the plan; the trade-off report passes its reference)."""
-        from cdrf_bake.analysis.measure import shading_error
+        from cdrf_bake.analysis.measure import mapped_normals, shading_error
 
         truth = truth or plan
+        mapped = "normal" in plan.outputs  # the asset shades with its normal map: so is it measured
 
         def compute():
-            baked = self.bake(plan)[0]
+            baked, geo = self.bake(plan)
             lut = self.lut(plan)[0] if shader == "lut" else None
-            return {"shader": shader, **shading_error(
-                self.samples(plan, truth), baked.image, plan.config.precision, plan.sigma0_m,
+            smp = self.samples(plan, truth)
+            if mapped:
+                nm = self.normal_map(plan)
+                smp = smp._replace(normals=mapped_normals(smp, geo, nm.image, nm.tangents))
+            return {"shader": shader, **({"normal_map": True} if mapped else {}), **shading_error(
+                smp, baked.image, plan.config.precision, plan.sigma0_m,
                 self.layout(plan).channel_scale, truth.channel_scale, lut, plan.lut.domain, also_analytic)}
         key = ("error", shader, also_analytic, *(self._k_lut(plan)[1:] if shader == "lut" else self._k_bake(plan)[1:]),
-               plan.config.precision, truth.curvature, truth.bake.transfer, truth.bake.crease_angle, truth.channel_scale)
+               plan.config.precision, truth.curvature, truth.bake.transfer, truth.bake.crease_angle,
+               truth.channel_scale, *(("normal_map",) if mapped else ()))
         return self._get(key, compute)
 
     def search(self, plan, step=lambda label: None) -> Searched:
@@ -329,6 +356,13 @@ class Stages:
         return self._searched[plan]
 
 
+
+
+def normal_map_options(plan: Plan):
+    """The BakeOptions of the plan's normal map: the curvature's (transfer, supersampling, padding) at
+    --normal-map-size (default the texture size) on the same atlas."""
+    size = plan.normal_map_size or plan.bake.size
+    return plan.bake if size == plan.bake.size else replace(plan.bake, size=size).validate()
 
 
 #: a bake whose measured geometric p99 (the shading normal's share of the error, linear radiance) is over
