@@ -225,8 +225,9 @@ class Stages:
         (same atlas, transfer, cage, supersampling and padding)."""
         from cdrf_bake.geometry.bake import bake
 
-        return self._get(self._k_thickness_bake(plan), lambda: bake(self.unwrap(plan).mesh, self.source(plan), self.thickness(plan)[0],
-                                           plan.bake, cage=self.cage(plan), progress=progress))
+        return self._get(self._k_thickness_bake(plan), lambda: bake(
+            self.unwrap(plan).mesh, self.source(plan), self.thickness(plan)[0], plan.bake, cage=self.cage(plan),
+            progress=progress))
 
     def _k_normal_map(self, plan):
         return ("normal_map", *self._k_bake(plan)[1:], normal_map_options(plan))
