@@ -228,12 +228,70 @@ def test_a_rebake_writes_the_same_bytes(ellipsoid_obj, normal_bake, tmp_path, mo
     assert set(manifest["outputs"]) == {"normal_png"}
 
 
-def test_off_unless_asked():
+def test_outputs_given_decide_and_otherwise_the_measurement_does():
+    from cdrf_bake.pipeline.budget import NORMAL_MAP_P99
     from cdrf_bake.pipeline.options import BakeConfig
     from cdrf_bake.pipeline.plan import resolve, stages_run
 
-    assert "normal_map" not in stages_run(resolve(BakeConfig()))
+    given = resolve(BakeConfig().with_overrides({"outputs": "assets,lut"}))
+    assert "normal_map" not in stages_run(given) and given.normal_map_bound is None
     assert "normal_map" in stages_run(resolve(BakeConfig().with_overrides({"outputs": "assets,normal"})))
+    for q, bound in NORMAL_MAP_P99.items():
+        assert resolve(BakeConfig().with_overrides({"quality": q})).normal_map_bound == bound
+    assert resolve(BakeConfig().with_overrides({"error_budget": "3e-3"})).normal_map_bound == 3e-3
+
+
+def test_the_rule_adds_the_smallest_map_within_the_bound_and_only_one_that_helps():
+    from cdrf_bake.pipeline.budget import decide_normal_map
+
+    tried = []
+
+    def with_map(errors):
+        def f(n):
+            tried.append(n)
+            return errors[n]
+        return f
+
+    assert not decide_normal_map(0.01, 0.009, (512, 1024), with_map({}))["normal_map"] and tried == []
+    d = decide_normal_map(0.01, 0.1, (512, 1024, 2048), with_map({512: 0.02, 1024: 0.008, 2048: 0.001}))
+    assert (d["normal_map"], d["size"], d["geometric_p99"], tried) == (True, 1024, 0.008, [512, 1024])
+    d = decide_normal_map(0.001, 0.1, (512, 1024), with_map({512: 0.02, 1024: 0.03}))  # none within: the best
+    assert (d["normal_map"], d["size"], d["geometric_p99"]) == (True, 512, 0.02)
+    d = decide_normal_map(0.01, 0.05, (1024,), with_map({1024: 0.06}))  # the map shades worse: left out
+    assert (d["normal_map"], d["size"], d["geometric_p99"]) == (False, None, 0.05)
+
+
+def test_a_default_bake_adds_the_map_where_the_low_poly_needs_it(ellipsoid_obj, normal_bake, tmp_path):
+    """--outputs not given: the 300-face ellipsoid's own normals shade at geometric p99 0.034, over the
+    balanced bound: the bake adds the map, the same bytes as asked for; the same ellipsoid not
+    simplified (its normals are the source's) gets none."""
+    p = run("bake", ellipsoid_obj, "-o", tmp_path / "auto", *BAKE, "--formats", "glb")
+    assert p.returncode == 0, p.stderr
+    m = json.loads((tmp_path / "auto" / "manifest.json").read_text())
+    d = m["stats"]["normal_map_decision"]
+    assert d["bound"] == 0.01 and d["geometric_p99_without"] > 0.02 and d["normal_map"] and d["size"] == 128
+    assert d["geometric_p99"] < d["geometric_p99_without"] / 10
+    assert m["stats"]["measure"]["geometric_p99"] == d["geometric_p99"]  # the asset is measured with it
+    assert (tmp_path / "auto" / "normal.png").read_bytes() == (normal_bake / "normal.png").read_bytes()
+    assert m["options"]["outputs"][-1] == "normal" and m["use"]["normal_map"] == "normal.png"
+
+    p = run("bake", ellipsoid_obj, "-o", tmp_path / "full", *BAKE, "--target-faces", "30000", "--outputs", "textures")
+    p2 = run("bake", ellipsoid_obj, "-o", tmp_path / "full2", *BAKE, "--target-faces", "30000", "--formats", "glb")
+    assert p.returncode == 0 and p2.returncode == 0, p.stderr + p2.stderr
+    assert "normal_map_decision" not in json.loads((tmp_path / "full" / "manifest.json").read_text())["stats"]
+    d = json.loads((tmp_path / "full2" / "manifest.json").read_text())["stats"]["normal_map_decision"]
+    assert not d["normal_map"] and d["geometric_p99_without"] < 1e-3 and d["candidates"] == []
+    assert not (tmp_path / "full2" / "normal.png").exists()
+
+
+def test_the_error_budget_sizes_the_map(ellipsoid_obj, tmp_path):
+    """--error-budget E: the map where the geometric p99 is over E, at the smallest ladder size within it."""
+    p = run("bake", ellipsoid_obj, "-o", tmp_path / "b", *BAKE, "--formats", "glb", "--error-budget", "5e-3")
+    assert p.returncode == 0, p.stderr
+    d = json.loads((tmp_path / "b" / "manifest.json").read_text())["stats"]["normal_map_decision"]
+    assert d["bound"] == 5e-3 and d["normal_map"] and d["geometric_p99"] <= 5e-3
+    assert d["size"] == d["candidates"][-1]["size"] and all(c["geometric_p99"] > 5e-3 for c in d["candidates"][:-1])
+    assert decode_png16((tmp_path / "b" / "normal.png").read_bytes())[0].shape[:2] == (d["size"],) * 2
 
 
 def test_tradeoff_reports_the_maps_cost_and_effect(ellipsoid_obj, tmp_path):

@@ -21,6 +21,14 @@ curvature + LUT parts) stays within E:
 Each candidate is a real unwrap + bake, memoised by the caller.  If no rung
 meets E, the best is kept and the manifest says the budget was not met.
 
+The normal map is decided here too (``decide_normal_map``), where ``--outputs`` is not given: a bake
+adds the tangent-space normal map when the low poly's own normals shade further from the source's than
+the preset's NORMAL_MAP_P99 (the measured geometric p99, linear radiance under a unit light), and keeps
+it only if the measurement with the map is lower.  Under ``--error-budget E`` the bound is E and the map's
+size is the smallest of NORMAL_MAP_LADDER that brings the geometric p99 within E.  The thickness map is
+never added by a preset or the budget: no shading term reads it yet, so its measured effect on the
+error is nil (``--outputs ...,thickness`` asks for it).
+
 The LUT's sigma range is sized here too (``clamped_lut``): up to a percentile of the covered
 texels' sigma (``texel_sigma``; p99.9 unless ``--lut-clamp`` or the budget says otherwise).
 """
@@ -51,6 +59,10 @@ LUT_LADDER = (("128x32", "half"), ("256x64", "half"), ("512x128", "half"), ("102
 CLAMP_LADDER = (99.9, 99.95, 99.99, 100.0)
 LUT_SHARE = 1 / 3
 METRIC = "cdrf_p99"
+# the geometric p99 over which a preset adds the normal map (docs/bake.md "Normal map": the bunny, dragon,
+# head, Spot and fandisk at each preset, with and without the map)
+NORMAL_MAP_P99 = {"draft": 0.02, "balanced": 0.01, "final": 0.004}
+NORMAL_MAP_LADDER = (512, 1024, 2048, 4096)
 LUT_SIGMA_FLOOR = 1e-3  # radians: the LUT's sigma range for a scene with no measurable curvature
 
 
@@ -123,6 +135,29 @@ def search(budget: float, start: tuple[int, int], evaluate: Callable[[int, int, 
     return {"texture_size": chosen[0], "supersample": chosen[1], "lut_size": lut[0], "lut_precision": lut[1],
             "met": bool(tried[chosen][METRIC] <= budget), "measured": tried[chosen],
             "candidates": [{"texture_size": k[0], "supersample": k[1], METRIC: v[METRIC]} for k, v in tried.items()]}
+
+
+def decide_normal_map(bound: float, without: float, sizes: tuple[int, ...],
+                      with_map: Callable[[int], float]) -> dict:
+    """Whether the bake adds its normal map, and at which size (the module docstring's rule).
+
+    bound: the geometric p99 allowed; without: the geometric p99 with the low poly's own normals;
+    sizes: the map sizes to try, in cost order (the preset: one; the budget: NORMAL_MAP_LADDER);
+    with_map(size) -> the geometric p99 with a map of that size (a real bake, memoised by the caller).
+    Returns {"bound", "geometric_p99_without", "normal_map", "size", "geometric_p99", "candidates"}.
+    """
+    out = {"bound": bound, "geometric_p99_without": without, "normal_map": False, "size": None,
+           "geometric_p99": without, "candidates": []}
+    if not without > bound:
+        return out
+    for n in sizes:
+        out["candidates"].append({"size": n, "geometric_p99": with_map(n)})
+        if out["candidates"][-1]["geometric_p99"] <= bound:
+            break
+    best = min(out["candidates"], key=lambda c: (c["geometric_p99"], c["size"]))
+    if best["geometric_p99"] < without:  # kept only where it helps (rays may find other surfaces)
+        out.update(normal_map=True, size=best["size"], geometric_p99=best["geometric_p99"])
+    return out
 
 
 def texel_sigma(sigma0_m, channel_scale, baked) -> np.ndarray:

@@ -49,7 +49,7 @@ FORMAT_ALIASES = {"usd": "usda"}
 DEFAULT_FORMATS = ("glb", "usda")
 OUTPUTS = ("assets", "textures", "lut", "shaders", "preview", "thickness", "normal")
 # what a bake writes unless --outputs says: the thickness map only when asked (no shading term reads it yet);
-# the normal map only when asked until the default bakes are re-recorded with it (docs/design/normal-map-research.md)
+# the normal map where the run measures that the scene needs it (cdrf_bake.pipeline.budget.decide_normal_map)
 DEFAULT_OUTPUTS = ("assets", "textures", "lut", "shaders", "preview")
 
 
@@ -117,8 +117,9 @@ OPTIONS: tuple[Option, ...] = (
     Option("error_budget", str, "cheapest texture/LUT settings whose shading error measured on this scene "
            "(p99, linear radiance) is within this, e.g. 5e-3", "search", text_numbers=True),
     Option("outputs", str, "what to write: assets,textures,lut,shaders,preview,thickness,normal (default "
-           "all but thickness and normal, the tangent-space normal map); stages nothing needs do not run", "plan",
-           default=",".join(DEFAULT_OUTPUTS), lists=True),
+           "{default}, and normal, the tangent-space normal map, where the low poly's normals shade measurably "
+           "far from the source's); stages nothing needs do not run", "plan",
+           default=",".join(DEFAULT_OUTPUTS), lists=True, fill=False),
     Option("thickness", str, "thickness map (with --outputs ...,thickness): median distance along -n, or "
            "mean over a 30 degree cone (default {default})", "thickness", default=ThicknessOptions().mode,
            choices=THICKNESS_MODES),

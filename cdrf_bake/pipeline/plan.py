@@ -20,7 +20,8 @@ from cdrf_bake.pipeline.options import DEFAULT_OUTPUTS, FORMAT_ALIASES, FORMATS,
 
 STAGES = ("load", "curvature", "simplify", "search", "unwrap", "bake", "thickness", "normal_map", "lut", "measure",
           "export", "shaders", "preview")
-ON_REQUEST = ("search", "thickness", "normal_map")  # run only when asked (--error-budget, --outputs): never "skipped"
+# run only when asked (--error-budget, --outputs) or the measurement asks (normal_map): never "skipped"
+ON_REQUEST = ("search", "thickness", "normal_map")
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,9 @@ class Plan:
     project_lut: tuple[str, str] | None = None  # --lut: (absolute path, sha256 of its bytes); None: bake one
     thickness: object | None = None  # ThicknessOptions when --outputs asks for the thickness map, else None
     normal_map_size: int | None = None  # --normal-map-size (texels); None: the texture size
+    # --outputs not given: the geometric p99 over which the run adds the normal map (the preset's, or the
+    # --error-budget; cdrf_bake.pipeline.budget.decide_normal_map); None: --outputs says
+    normal_map_bound: float | None = None
 
     @property
     def sigma0_source(self) -> str:
@@ -83,7 +87,8 @@ class Plan:
                 "channel_scale": list(self.channel_scale), "formats": list(self.formats), "cage_m": self.cage_m,
                 "quality": self.quality, "error_budget": self.error_budget, "lut_clamp": self.lut_clamp and list(self.lut_clamp),
                 "project_lut": self.project_lut and {"path": self.project_lut[0], "sha256": self.project_lut[1]},
-                "outputs": list(self.outputs), "requested_channel_scale": list(self.channel_scale),
+                "outputs": list(self.outputs), "normal_map_bound": self.normal_map_bound,
+                "normal_map_size": self.normal_map_size, "requested_channel_scale": list(self.channel_scale),
                 "stages": {name: opts(getattr(self, name)) for name in
                            ("load", "simplify", "curvature", "unwrap", "bake", "lut", "preview", "thickness")}}
 
@@ -226,7 +231,7 @@ def resolve(cfg: BakeConfig) -> Plan:
     from cdrf_bake.geometry.unwrap import UnwrapOptions
     from cdrf_bake.core.units import parse_size
 
-    from cdrf_bake.pipeline.budget import parse_budget
+    from cdrf_bake.pipeline.budget import DEFAULT_QUALITY, NORMAL_MAP_P99, parse_budget
 
     knobs = preset(cfg.quality)
     cfg_q = filled(cfg, knobs)
@@ -236,7 +241,7 @@ def resolve(cfg: BakeConfig) -> Plan:
     bake = BakeOptions(size=cfg_q.texture_size, supersample=cfg_q.supersample, padding=_padding(cfg_q.padding),
                        transfer=cfg_q.transfer, normals=cfg_q.normals,
                        crease_angle=crease_angle(cfg_q.crease_angle)).validate()  # first: it names --texture-size
-    outputs = _outputs(cfg_q.outputs)
+    outputs = _outputs(",".join(DEFAULT_OUTPUTS) if cfg_q.outputs is None else cfg_q.outputs)
     preview = None
     if cfg_q.preview and "preview" in outputs:
         from cdrf_bake.render.preview import PreviewOptions
@@ -246,6 +251,9 @@ def resolve(cfg: BakeConfig) -> Plan:
                                  view_dir=cfg_q.view_dir and parse_vector(cfg_q.view_dir, "--view-dir"),
                                  size=(pw, ph)).validate(size_flag="--preview-size")
     budget = parse_budget(cfg_q.error_budget)
+    # --outputs not given: the normal map where the measurement says the low poly's normals need it
+    normal_bound = None if cfg_q.outputs is not None else NORMAL_MAP_P99[cfg_q.quality or DEFAULT_QUALITY]
+    normal_bound = budget if budget is not None and normal_bound is not None else normal_bound
     if budget is not None and cfg_q.lut_tolerance is not None:
         raise InputError("--error-budget chooses the LUT size itself: drop --lut-tolerance")
     lut = LutOptions(width=lw, height=lh, precision=cfg_q.precision, domain=cfg_q.domain,
@@ -273,7 +281,7 @@ def resolve(cfg: BakeConfig) -> Plan:
                              brute_force=cfg_q.brute_force).validate(),
         lut=lut, preview=preview, quality=cfg_q.quality or "balanced", error_budget=budget,
         lut_clamp=lut_clamp, outputs=outputs, project_lut=project, normal_map_size=cfg_q.normal_map_size,
-        thickness=_thickness(cfg_q.thickness) if "thickness" in outputs else None,
+        normal_map_bound=normal_bound, thickness=_thickness(cfg_q.thickness) if "thickness" in outputs else None,
     )
 
 
@@ -393,7 +401,7 @@ def stages_run(plan: Plan) -> tuple[str, ...]:
     wanted = set(plan.outputs)
     run = ["load", "curvature", "simplify"] + (["search"] if plan.error_budget is not None else [])
     run += ["unwrap", "bake"] + (["thickness"] if plan.thickness is not None else [])
-    run += ["normal_map"] if "normal" in wanted else []
+    run += ["normal_map"] if "normal" in wanted or plan.normal_map_bound is not None else []
     if wanted & {"assets", "lut", "shaders", "preview"}:
         run.append("lut")
     run.append("measure")

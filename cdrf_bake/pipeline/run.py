@@ -302,14 +302,18 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
             run.warn(thick.stats.warnings)
             run.stats["thickness"] = {**tstats.as_dict(), "bake_seconds": round(thick.stats.seconds, 4)}
 
-    normal = None  # the tangent-space normal map (cdrf_bake.geometry.normalmap.NormalMap), when --outputs asks
-    if "normal_map" in todo:
+    normal = None  # the tangent-space normal map (cdrf_bake.geometry.normalmap.NormalMap): --outputs asks, or
+    if "normal_map" in todo:  # the measurement decides (--outputs not given: Stages.decide_normal_map)
         with run.stage("normal_map", st):
-            normal = st.normal_map(tuned, _sub(run, "normal_map"))
-            run.warn(normal.stats.warnings)
-            run.stats["normal_map"] = {"size": normal.image.shape[0], "covered_texels": normal.stats.covered_texels,
-                                       "bake_seconds": round(normal.stats.seconds, 4), "png_bits": 16,
-                                       "tangent_frame": "MikkTSpace"}
+            tuned, decided = st.decide_normal_map(tuned, _sub(run, "normal_map"))
+            if decided is not None:
+                run.stats["normal_map_decision"] = decided
+            if "normal" in tuned.outputs:
+                normal = st.normal_map(tuned, _sub(run, "normal_map"))
+                run.warn(normal.stats.warnings)
+                run.stats["normal_map"] = {"size": normal.image.shape[0], "covered_texels": normal.stats.covered_texels,
+                                           "bake_seconds": round(normal.stats.seconds, 4), "png_bits": 16,
+                                           "tangent_frame": "MikkTSpace"}
 
     lut = None
     if "lut" in todo:

@@ -250,6 +250,33 @@ class Stages:
                                    normal_map_options(plan), cage=self.cage(plan), progress=progress)
         return self._get(self._k_normal_map(plan), compute)
 
+    def decide_normal_map(self, plan, step=lambda label: None) -> tuple:
+        """(plan, decision): with --outputs not given (plan.normal_map_bound set), ``plan`` with the normal
+        map in its outputs where cdrf_bake.pipeline.budget.decide_normal_map's measurement asks for it, at
+        the size it chose, and the decision's stats; else (``plan``, None).  Each candidate is measured
+        as the measure stage measures the bake (so the chosen one is not measured twice)."""
+        from cdrf_bake.pipeline.budget import NORMAL_MAP_LADDER, decide_normal_map
+        from cdrf_bake.pipeline.options import OUTPUTS
+
+        if plan.normal_map_bound is None:
+            return plan, None
+        fixed = replace(plan, normal_map_bound=None)
+        shader = "lut" if "lut" in stages_run(fixed) else "analytic"
+        budget_sizes = plan.error_budget is not None and plan.normal_map_size is None
+
+        def mapped(n):
+            return replace(fixed, outputs=tuple(o for o in OUTPUTS if o in fixed.outputs or o == "normal"),
+                           normal_map_size=None if n == fixed.bake.size else n)
+
+        def with_map(n):
+            step(f"normal map {n}^2")
+            return self.error(mapped(n), shader, also_analytic=True)["geometric_p99"]
+
+        found = decide_normal_map(plan.normal_map_bound, self.error(fixed, shader, also_analytic=True)["geometric_p99"],
+                                  NORMAL_MAP_LADDER if budget_sizes else (fixed.normal_map_size or fixed.bake.size,),
+                                  with_map)
+        return (mapped(found["size"]) if found["normal_map"] else fixed), found
+
     def shading_source(self, plan, truth: bool = False):
         """(source mesh, label, stats) of cdrf_bake.geometry.transfer.shading_source: the source whose
         corner normals the asset's are looked up from -- or, with ``truth``, those the measurement
@@ -327,7 +354,7 @@ class Stages:
                 self.layout(plan).channel_scale, truth.channel_scale, lut, plan.lut.domain, also_analytic)}
         key = ("error", shader, also_analytic, *(self._k_lut(plan)[1:] if shader == "lut" else self._k_bake(plan)[1:]),
                plan.config.precision, truth.curvature, truth.bake.transfer, truth.bake.crease_angle,
-               truth.channel_scale, *(("normal_map",) if mapped else ()))
+               truth.channel_scale, *(("normal_map", normal_map_options(plan)) if mapped else ()))
         return self._get(key, compute)
 
     def search(self, plan, step=lambda label: None) -> Searched:

@@ -64,7 +64,12 @@ def settings(cfg, knobs=KNOBS) -> list[tuple[str, str, str, object, str]]:
     """(name, knob, value, plan, shader) for the reference and each knob alone; cfg: the user's BakeConfig."""
     from cdrf_bake.pipeline.plan import resolve, with_knobs
 
-    ref_cfg = replace(cfg, quality=None, error_budget=None, **REFERENCE)
+    from cdrf_bake.pipeline.options import DEFAULT_OUTPUTS
+
+    # the reference and the knobs: the outputs as given (default: no normal map, its own knob); the
+    # presets: as a bake with these options does them (the normal map where the measurement asks)
+    ref_cfg = replace(cfg, quality=None, error_budget=None, outputs=cfg.outputs or ",".join(DEFAULT_OUTPUTS),
+                      **REFERENCE)
     ref = resolve(ref_cfg)
     faces = ref.simplify.target_faces
     out = [("reference", "reference", "", ref, "lut")]
@@ -130,6 +135,9 @@ def run_tradeoff(input_path, outdir, cfg, knobs=KNOBS, render_size: int = RENDER
     for name, knob, value, plan, shader in todo:
         if progress is not None:
             progress.note(name)
+        plan, decided = st.decide_normal_map(plan)  # a preset's row: its normal map as its bake decides it
+        if decided is not None and decided["normal_map"]:
+            value += f", normal map {plan.normal_map_size or plan.bake.size}^2"
         renders = _renders(st, plan, shader, render_size, None if ref_renders is None else
                            [r.camera for r in ref_renders])
         if ref_renders is None:
