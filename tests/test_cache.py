@@ -11,7 +11,7 @@ import pytest
 
 from helpers import SPOT, run
 from helpers import SPOT_SMALL as SMALL
-COMPUTED = ("load", "curvature", "simplify", "unwrap", "bake", "lut", "measure")
+COMPUTED = ("load", "curvature", "simplify", "unwrap", "bake", "normal_map", "lut", "measure")
 
 
 def bake(out, *extra, cache_dir=None):
@@ -74,7 +74,7 @@ def test_one_changed_option_reruns_only_what_depends_on_it(baked):
     assert ran == ["preview"], ran
     # the face budget: simplify and everything downstream; load and curvature (of the source) are reused
     done, cached, ran = bake(out, "--target-faces", "400", cache_dir=cache)
-    assert cached == ["load", "curvature"] and ran == ["simplify", "unwrap", "bake", "lut", "measure", "export",
+    assert cached == ["load", "curvature"] and ran == ["simplify", "unwrap", "bake", "normal_map", "lut", "measure", "export",
                                                       "shaders", "preview"], (cached, ran)
     # the texture size: unwrap (the atlas resolution) and downstream
     done, cached, ran = bake(out, "--texture-size", "128", cache_dir=cache)

@@ -56,7 +56,8 @@ def test_bake_writes_every_output_with_its_hash(baked, sphere_obj):
     for role, o in m["outputs"].items():
         data = (out / o["file"]).read_bytes()
         assert hashlib.sha256(data).hexdigest() == o["sha256"], role
-    assert set(m["timings"]) == {"load", "curvature", "simplify", "unwrap", "bake", "lut", "measure", "export", "shaders", "preview"}
+    assert set(m["timings"]) == {"load", "curvature", "simplify", "unwrap", "bake", "normal_map", "lut", "measure", "export",
+                               "shaders", "preview"}
     assert m["options"]["sigma0_m"] == [SIGMA0] * 3 and m["options"]["channel_scale"] == [0, 0, 0]
     assert m["options"]["scales_m"] == [pytest.approx(SIGMA0)]  # grey: one scale, from sigma0
     assert m["stats"]["simplify"]["faces_out"] <= 2000
@@ -67,7 +68,8 @@ def test_bake_writes_every_output_with_its_hash(baked, sphere_obj):
     done = [e["stage"] for e in events if e.get("event") == "stage" and e["status"] == "done"]
     from cdrf_bake.pipeline.plan import ON_REQUEST, STAGES
 
-    expected = [s for s in STAGES if s not in ON_REQUEST]  # only with --error-budget, --outputs thickness / normal
+    # search and thickness only with --error-budget, --outputs ...,thickness; normal_map decides here
+    expected = [s for s in STAGES if s not in ON_REQUEST or s == "normal_map"]
     assert done == expected and set(done) == set(m["timings"])  # events arrive in stage order
 
 
@@ -112,7 +114,7 @@ def test_bake_is_byte_identical(baked):
     (a, *_), (b, *_), (c, *_) = baked
     ma, mb, mc = _manifest(a), _manifest(b), _manifest(c)
     assert ma["cached"] == [] and mb["cached"] == []
-    assert mc["cached"] == ["load", "curvature", "simplify", "unwrap", "bake", "lut", "measure"]
+    assert mc["cached"] == ["load", "curvature", "simplify", "unwrap", "bake", "normal_map", "lut", "measure"]
     for m, other in ((mb, b), (mc, c)):
         assert ma["outputs"] == m["outputs"]
         for o in ma["outputs"].values():
@@ -369,7 +371,7 @@ def test_progress_shows_on_a_terminal_only(sphere_obj, tmp_path):
     """A terminal gets the live stage display on stderr; a pipe (build systems) gets none."""
     text = run_on_terminal("bake", sphere_obj, "-o", tmp_path / "t", *BAKE_ARGS, "--no-preview",
                            "--texture-size", "64", "--target-faces", "500")
-    assert "bake: 1/9 load" in text and "bake: 9/9 shaders" in text
+    assert "bake: 1/10 load" in text and "bake: 10/10 shaders" in text
     piped = run("bake", sphere_obj, "-o", tmp_path / "p", *BAKE_ARGS, "--no-preview", "--texture-size", "64",
                 "--target-faces", "500")
     assert piped.returncode == 0 and "\r" not in piped.stderr and "bake:" not in piped.stderr

@@ -113,7 +113,8 @@ def test_error_budget_picks_the_cheapest_rung_within_it_and_says_what_it_measure
     m = _bake(torus_obj, tmp_path / "b", "--error-budget", "4e-3", "--no-preview")
     se = m["stats"]["search"]
     assert se["met"] and se["cdrf_p99"] <= 4e-3
-    assert m["stats"]["measure"]["cdrf_p99"] == se["cdrf_p99"]  # the bake written is the one measured
+    nm = m["stats"]["normal_map_decision"]  # the normal map, decided after the search: with it the
+    assert nm["normal_map"] and m["stats"]["measure"]["cdrf_p99"] <= 4e-3  # asset is measured again
     tried = {(c["texture_size"], c["supersample"]): c["cdrf_p99"] for c in se["candidates"]}
     import cdrf_bake.pipeline.budget as Q
     from cdrf_bake.pipeline.budget import TEXTURE_LADDER
@@ -125,8 +126,10 @@ def test_error_budget_picks_the_cheapest_rung_within_it_and_says_what_it_measure
     assert m["options"]["stages"]["lut"]["width"] == int(se["lut_size"].split("x")[0])
     # the same settings given explicitly give the same bytes and the same measured error
     again = _bake(torus_obj, tmp_path / "x", "--no-preview", "--texture-size", str(se["texture_size"]),
-                  "--lut-size", se["lut_size"], "--lut-clamp", f"p{se['lut_clamp'][1]:g}")
-    assert again["stats"]["measure"]["cdrf_p99"] == se["cdrf_p99"]
+                  "--lut-size", se["lut_size"], "--lut-clamp", f"p{se['lut_clamp'][1]:g}",
+                  "--outputs", ",".join(m["options"]["outputs"]), *(("--normal-map-size", str(nm["size"]))
+                                                                    if nm["normal_map"] else ()))
+    assert again["stats"]["measure"]["cdrf_p99"] == m["stats"]["measure"]["cdrf_p99"]
     for role in ("curvature_exr", "lut", "glb"):
         assert again["outputs"][role]["sha256"] == m["outputs"][role]["sha256"], role
     # a budget no texture can meet walks up every rung from the start (1024) and keeps the best, the

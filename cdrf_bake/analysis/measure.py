@@ -219,6 +219,19 @@ def shading_error(smp: Samples, image: np.ndarray, precision: str, sigma0_m, cha
     return out
 
 
+def geometric_p99(smp: Samples, sigma0_m, true_scale, domain: str = "line") -> float:
+    """shading_error's ``geometric_p99`` alone (the shading normal's share: no texture or LUT read), as
+    the normal map's decision needs it before the LUT exists."""
+    from cdrf_bake.model.cdrf import reflectance_ndl
+
+    s0 = np.asarray(sigma0_m, np.float64)
+    sig_true = s0[None, :] * np.abs(smp.true_h[:, list(true_scale)])
+    ndl_low = np.einsum("nd,nd->n", smp.normals, smp.light)[:, None] * np.ones((1, 3))
+    ndl_true = np.einsum("nd,nd->n", smp.true_normals, smp.light)[:, None] * np.ones((1, 3))
+    err = reflectance_ndl(ndl_low, sig_true, domain) - reflectance_ndl(ndl_true, sig_true, domain)
+    return _stats({"geometric": err})["geometric_p99"]
+
+
 def _stats(parts: dict) -> dict:
     """p50/p95/p99/max of the worst channel's |error| per point, and the RMS over points and channels."""
     out = {}

@@ -278,9 +278,6 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
             searched = st.search(plan, _sub(run, "search"))
             found = run.stats["search"] = searched.stats
             tuned = searched.plan
-        if not found["met"]:
-            run.warn([warning("W170", f"--error-budget {found['error_budget']:g} not met: the best texture and LUT "
-                              f"measured {found['cdrf_p99']:.3g} (shading p99); the mesh or the material limits it here")])
 
     with run.stage("unwrap", st):
         unw = st.unwrap(tuned, _sub(run, "unwrap"))
@@ -323,6 +320,11 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
     with run.stage("measure", st):  # the shading error on the surface (cdrf_bake.analysis.measure)
         run.stats["measure"] = st.error(tuned, "lut" if lut is not None else "analytic", also_analytic=True)
         run.stats["normals"] = st.shading_source(tuned)[2]
+        if plan.error_budget is not None and not run.stats["measure"]["cdrf_p99"] <= plan.error_budget:
+            # the search's own measurement, or the asset's once its normal map shades it
+            run.warn([warning("W170", f"--error-budget {plan.error_budget:g} not met: the best texture and LUT "
+                              f"measured {run.stats['measure']['cdrf_p99']:.3g} (shading p99); the mesh or the "
+                              "material limits it here")])
         run.warn(normal_warnings(run.stats["measure"], tuned, run.stats["normals"],
                                  st.shading_source(tuned, truth=True)[2], (simp.stats.faces_in, simp.stats.faces_out)))
 

@@ -254,14 +254,13 @@ class Stages:
         """(plan, decision): with --outputs not given (plan.normal_map_bound set), ``plan`` with the normal
         map in its outputs where cdrf_bake.pipeline.budget.decide_normal_map's measurement asks for it, at
         the size it chose, and the decision's stats; else (``plan``, None).  Each candidate is measured
-        as the measure stage measures the bake (so the chosen one is not measured twice)."""
+        as the measure stage measures the bake (its geometric p99: the same number, without the LUT)."""
         from cdrf_bake.pipeline.budget import NORMAL_MAP_LADDER, decide_normal_map
         from cdrf_bake.pipeline.options import OUTPUTS
 
         if plan.normal_map_bound is None:
             return plan, None
         fixed = replace(plan, normal_map_bound=None)
-        shader = "lut" if "lut" in stages_run(fixed) else "analytic"
         budget_sizes = plan.error_budget is not None and plan.normal_map_size is None
 
         def mapped(n):
@@ -270,12 +269,23 @@ class Stages:
 
         def with_map(n):
             step(f"normal map {n}^2")
-            return self.error(mapped(n), shader, also_analytic=True)["geometric_p99"]
+            return self.geometric_p99(mapped(n))
 
-        found = decide_normal_map(plan.normal_map_bound, self.error(fixed, shader, also_analytic=True)["geometric_p99"],
+        found = decide_normal_map(plan.normal_map_bound, self.geometric_p99(fixed),
                                   NORMAL_MAP_LADDER if budget_sizes else (fixed.normal_map_size or fixed.bake.size,),
                                   with_map)
         return (mapped(found["size"]) if found["normal_map"] else fixed), found
+
+    def geometric_p99(self, plan) -> float:
+        """The measure stage's geometric p99 of the plan's bake (shaded with its normal map if it has one),
+        alone: cdrf_bake.analysis.measure.geometric_p99 on the same samples."""
+        from cdrf_bake.analysis.measure import geometric_p99, mapped_normals
+
+        smp = self.samples(plan)
+        if "normal" in plan.outputs:
+            nm = self.normal_map(plan)
+            smp = smp._replace(normals=mapped_normals(smp, self.bake(plan)[1], nm.image, nm.tangents))
+        return geometric_p99(smp, plan.sigma0_m, plan.channel_scale, plan.lut.domain)
 
     def shading_source(self, plan, truth: bool = False):
         """(source mesh, label, stats) of cdrf_bake.geometry.transfer.shading_source: the source whose
@@ -416,8 +426,9 @@ def normal_warnings(measured: dict, plan: Plan, asset: dict, truth: dict, simpli
         cause = "the input's own normals not used (--normals fitted): drop --normals fitted"
     elif faces_out < faces_in:
         cause = (f"too coarse a simplification ({faces_in} -> {faces_out} faces) for the shape: raise "
-                 "--target-faces" + ("" if asset["normals_from"] == "crease" else
-                                     ", or pass --crease-angle if it has hard edges"))
+                 "--target-faces" + ("" if "normal" in plan.outputs else
+                                     ", or add the normal map (--outputs ...,normal)")
+                 + ("" if asset["normals_from"] == "crease" else ", or pass --crease-angle if it has hard edges"))
     else:
         cause = "the low poly's normals differ from the source's (thin parts or rays finding other surfaces)"
     return [warning("W175", f"the asset's normals shade far from the source's: geometric error p99 {p99:.2g} "
