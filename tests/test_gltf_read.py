@@ -634,3 +634,111 @@ def test_corrupt_files_give_an_input_error_or_an_asset(tmp_path, lut, image):
             assert np.isfinite(got.positions).all() and np.isfinite(got.uv).all() and np.isfinite(img).all()
             outcomes["ok"] += 1
     assert outcomes["error"] > 10 and outcomes["ok"] > 0, outcomes
+
+
+# --- the normal map: its UV set and a TANGENT a tool dropped ----------------------------------------------
+
+def normal_mapped(lut, image) -> tuple[ExportAsset, bytes]:
+    """make_asset with a normal map: MikkTSpace tangents of the curvature UVs (split per vertex) and a smooth
+    16 x 32 tangent-space map, RGB = 0.5 c + 0.5."""
+    from dataclasses import replace
+
+    from cdrf_bake.geometry.tangents import vertex_tangents
+
+    asset, png = make_asset(lut, image)
+    index, faces, tangents = vertex_tangents(asset.positions, asset.normals, asset.uv, asset.faces)
+    y, x = np.mgrid[0:16, 0:32] / np.array([16.0, 32.0])[:, None, None]
+    c = np.stack([0.2 * np.sin(6 * x), 0.1 * np.cos(5 * y), np.ones_like(x)], -1)
+    rgb = 0.5 * c / np.linalg.norm(c, axis=-1, keepdims=True) + 0.5
+    take = lambda a: np.asarray(a)[index]  # noqa: E731
+    return replace(asset, positions=take(asset.positions), normals=take(asset.normals), uv=take(asset.uv),
+                   curvature=take(asset.curvature), faces=faces, tangents=tangents,
+                   normal_map=(np.rint(rgb * 65535) / 65535).astype(np.float32)), png
+
+
+def east(positions: np.ndarray) -> np.ndarray:
+    """The unit direction of growing longitude (u) on the sphere centred at OFFSET: (cos lon, 0, -sin lon)."""
+    q = positions - OFFSET
+    e = np.c_[q[:, 2], np.zeros(len(q)), -q[:, 0]]
+    return e / np.linalg.norm(e, axis=1, keepdims=True)
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arccos(np.clip((a * b).sum(-1), -1.0, 1.0)))
+
+
+def test_a_dropped_tangent_is_rebuilt_as_mikktspace(tmp_path, lut, image):
+    """normalTexture without TANGENT (gltfpack -kv aside, Blender's default export writes none): with
+    vertex_tangents as tangent_frame the loader rebuilds the written tangents at every corner (within
+    float32's reach: 1e-3 degrees), and they are the sphere's longitude direction wherever the UV grid is
+    symmetric about the vertex (off the seam and the poles); without it the map is left out."""
+    from cdrf_bake.geometry.tangents import vertex_tangents
+
+    asset, png = normal_mapped(lut, image)
+    g = Glb(asset, png)
+    assert "TANGENT" in g.primitive()["attributes"] and "normalTexture" in g.doc["materials"][0]
+    g.save(tmp_path / "with.glb")
+    del g.primitive()["attributes"]["TANGENT"]
+    g.save(tmp_path / "without.glb")
+    sidecars(tmp_path, image, lut)
+    kept = load_asset(tmp_path / "with.glb")[0]
+    assert load_asset(tmp_path / "without.glb")[0].normal_map is None
+    got = load_asset(tmp_path / "without.glb", tangent_frame=vertex_tangents)[0]
+    assert np.array_equal(got.normal_map, kept.normal_map)
+    a, b = kept.tangents[kept.faces], got.tangents[got.faces]
+    assert angle_deg(a[..., :3], b[..., :3]).max() < 1e-3 and np.array_equal(a[..., 3], b[..., 3])
+    assert np.array_equal(got.positions[got.faces], kept.positions[kept.faces])
+    u, v = got.uv[:, 0], got.uv[:, 1]
+    inner = (u > 1e-9) & (u < 1 - 1e-9) & (v > 1e-9) & (v < 1 - 1e-9)
+    assert inner.sum() > 100 and angle_deg(got.tangents[inner, :3], east(got.positions[inner])).max() < 1e-4
+    assert (got.tangents[:, 3] == 1).all()  # u east, v north on an outward sphere: not mirrored
+
+
+def test_a_rebuilt_tangent_follows_a_mirroring_node(tmp_path, lut, image):
+    """Under a parent TRS with a mirror the rebuild (in the world frame, winding re-flipped) equals the file's
+    TANGENT transformed with the node: T by the linear part, w flipped."""
+    from cdrf_bake.geometry.tangents import vertex_tangents
+
+    asset, png = normal_mapped(lut, image)
+    g = Glb(asset, png)
+    g.doc["nodes"] = [{"name": "root", "children": [1], "rotation": quat([1, 2, 3], 0.7), "scale": [2.0, 2.0, 2.0]},
+                      {"name": "ball", "mesh": 0, "scale": [1.0, -1.0, 1.0], "translation": [0, 1, 0]}]
+    g.save(tmp_path / "with.glb")
+    del g.primitive()["attributes"]["TANGENT"]
+    g.save(tmp_path / "without.glb")
+    sidecars(tmp_path, image, lut)
+    kept = load_asset(tmp_path / "with.glb")[0]
+    got = load_asset(tmp_path / "without.glb", tangent_frame=vertex_tangents)[0]
+    a, b = kept.tangents[kept.faces], got.tangents[got.faces]
+    assert (a[..., 3] == -1).all() and np.array_equal(a[..., 3], b[..., 3])
+    assert angle_deg(a[..., :3], b[..., :3]).max() < 1e-3
+
+
+def test_the_normal_texture_must_read_the_curvatures_uvs(tmp_path, lut, image):
+    """gltfpack gives every slot reading the quantised UVs the same KHR_texture_transform: the normal
+    texture's equal to the curvature slots' is read (the map's UVs are the curvature's); another transform
+    or another texCoord is an InputError naming both."""
+    asset, png = normal_mapped(lut, image)
+    sidecars(tmp_path, image, lut)
+    transform = {"offset": [-0.25, 0.0], "scale": [1.5, 1.0]}
+    g = Glb(asset, png)
+    uv = np.c_[asset.uv[:, 0], 1 - asset.uv[:, 1]]  # glTF frame
+    quv = np.rint((uv - transform["offset"]) / transform["scale"] * 65535).astype(U2)
+    g.primitive()["attributes"]["TEXCOORD_0"] = g.accessor(g.view(quv.tobytes()), U16, len(uv), "VEC2",
+                                                            normalized=True)
+    normal = g.doc["materials"][0]["normalTexture"]
+    for slot in [*g.slots(), normal]:
+        slot["extensions"] = {"KHR_texture_transform": copy.deepcopy(transform)}
+    g.save(tmp_path / "same.glb")
+    got = load_asset(tmp_path / "same.glb")[0]
+    assert got.normal_map is not None and np.abs(got.uv - asset.uv).max() <= 1.5 / 65535
+    normal["extensions"]["KHR_texture_transform"]["offset"] = [0.0, 0.0]
+    g.save(tmp_path / "other.glb")
+    with pytest.raises(InputError, match=r"normalTexture reads TEXCOORD_0 with a KHR_texture_transform, not the "
+                                         r"curvature's UVs \(TEXCOORD_0 with its KHR_texture_transform\)"):
+        load_asset(tmp_path / "other.glb")
+    del normal["extensions"]
+    normal["texCoord"] = 1
+    g.save(tmp_path / "set.glb")
+    with pytest.raises(InputError, match="normalTexture reads TEXCOORD_1"):
+        load_asset(tmp_path / "set.glb")

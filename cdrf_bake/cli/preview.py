@@ -22,13 +22,14 @@ def run(args) -> int:
     from cdrf_bake.io.exr import write_exr
     from cdrf_bake.core.files import check_output
     from cdrf_bake.render.preview import PreviewOptions, render_asset, tonemap, write_png
+    from cdrf_bake.geometry.tangents import vertex_tangents
     from cdrf_bake.io.gltf_read import load_asset
 
     opts = camera_options(args, exposure=PreviewOptions().exposure if args.exposure is None else args.exposure)
     check_output(args.output, (".png",))
     if args.linear:
         check_output(args.linear, (".exr",))
-    asset, image, lut = load_asset(args.input)
+    asset, image, lut = load_asset(args.input, tangent_frame=vertex_tangents)
     r = render_asset(asset, image, lut, opts)
     write_png(args.output, tonemap(r.image, opts.exposure))
     if args.linear:

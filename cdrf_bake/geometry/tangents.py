@@ -32,7 +32,7 @@ import numpy as np
 
 from cdrf_bake.core.errors import InputError
 
-__all__ = ["mikktspace", "split_vertices"]
+__all__ = ["mikktspace", "split_vertices", "vertex_tangents"]
 
 _EPS = 1e-20  # mikktspace.c's NotZero: |x| > FLT_MIN; in float64 we use a tiny absolute bound
 
@@ -223,3 +223,28 @@ def split_vertices(faces: np.ndarray, corner_tangents: np.ndarray, n_vertices: i
     index = np.r_[np.arange(n_vertices), np.asarray(extra, np.int64)]
     tangents = np.vstack([out, np.reshape(extra_t, (-1, 4))])
     return index, flat.reshape(-1, 3), tangents
+
+
+def vertex_tangents(positions: np.ndarray, normals: np.ndarray, uv: np.ndarray, faces: np.ndarray,
+                    weld_deg: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The TANGENT a glTF client computes for a mesh that lacks it (glTF 2.0, 3.7.2.1): MikkTSpace of the
+    per-vertex ``positions`` (k, 3), unit ``normals`` (k, 3) and normal-texture ``uv`` (k, 2, origin
+    bottom left) over ``faces`` (m, 3), split per vertex as split_vertices returns it: (index, faces,
+    tangents).  cdrf_bake.io.gltf_read.load_asset takes it as its ``tangent_frame``.
+
+    MikkTSpace welds corners by exact equality, so a tool that re-encodes normals per corner (Blender
+    stores them in 16-bit per-corner frames: after its round trip the corners of one vertex differ by
+    ~0.02 degrees) would split every vertex and give each corner its own face's tangent (measured on
+    Spot: up to 31 degrees off).  Corners with bit-equal position and UV whose normals are within
+    ``weld_deg`` degrees of the first such corner's are therefore given that corner's normal first: a
+    file whose corners agree exactly (the bake's own) gets exactly MikkTSpace."""
+    f = np.asarray(faces, np.int64)
+    n = np.asarray(normals, np.float64)
+    flat = f.reshape(-1)
+    key = np.ascontiguousarray(np.c_[np.asarray(positions, np.float64)[flat], np.asarray(uv, np.float64)[flat]])
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    rep = flat[first[inverse.reshape(-1)]]
+    close = (n[flat] * n[rep]).sum(-1) >= np.cos(np.radians(weld_deg))
+    corner_normals = np.where(close[:, None], n[rep], n[flat]).reshape(-1, 3, 3)
+    corner = mikktspace(positions, f, corner_normals, np.asarray(uv, np.float64)[f])
+    return split_vertices(f, corner, len(positions))

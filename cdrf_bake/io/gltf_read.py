@@ -30,9 +30,10 @@ What it reads:
   relative URI; decoded by :mod:`cdrf_bake.io.image_read`, 16-bit PNG exactly) decoded with
   ``extras.cdrf.png_decode``: curvature_c = offset_c + scale_c * value_c, value in [0, 1].
 * the normal map: ``material.normalTexture`` (decoded as above, RGB in [0, 1]) with the TANGENT attribute
-  it was baked against (transformed with the node: T by its linear part, w flipped under a mirror), when
-  both are there and the texture reads the curvature's UV set without a transform of its own (else an
-  InputError); a file with only one of them (a tool dropped the other) reads as without a normal map.
+  it was baked against (transformed with the node: T by its linear part, w flipped under a mirror); the
+  texture must read the curvature's UVs (the same set and KHR_texture_transform, else an InputError).
+  Without TANGENT (a tool dropped it) the caller's ``tangent_frame`` rebuilds MikkTSpace tangents, as
+  glTF's clients must; without that, or without normalTexture, the file reads as without a normal map.
 * the LUT: the sidecar when it is beside the file, else rebuilt from ``extras.cdrf.lut`` (the generic
   table's size, v_max and domain; stored precision "half" unless the mapping names another), equal
   to the sidecar's values.
@@ -73,7 +74,7 @@ _IMAGE_EXTENSIONS = ("EXT_texture_webp", "EXT_texture_avif", "KHR_texture_basisu
 _ZUP_TOL = 1e-5  # a world rotation this close to the Z-up one is it (tools store float32 quaternions)
 
 
-def load_asset(path) -> tuple:
+def load_asset(path, tangent_frame=None) -> tuple:
     """(ExportAsset, curvature image (H, W, S) float32, Lut) of a baked asset.
 
     path: an output folder (its manifest.json maps role "glb" to the file under "outputs") or a
@@ -81,6 +82,11 @@ def load_asset(path) -> tuple:
     as many as it holds, at least up to the highest channel_scale) or the embedded texture's decoded
     channels (one per png_decode pair), row 0 = top of the UV square; the LUT is the sidecar's or the
     one rebuilt from extras.cdrf.lut.  Any problem is one InputError naming the file.
+
+    tangent_frame: what rebuilds the normal map's MikkTSpace frame when the file has a normalTexture but
+    no TANGENT (gltf-transform, gltfpack and Blender's default export drop or never write it), as glTF
+    tells clients to: cdrf_bake.geometry.tangents.vertex_tangents (io cannot import geometry, so the
+    caller hands it in; ``cdrf-bake preview`` does).  None: such a file reads as without a normal map.
     """
     glb = _asset_file(Path(path))
     try:
@@ -88,7 +94,7 @@ def load_asset(path) -> tuple:
         data = GltfData(doc, blobs)
         asset, texture = _asset_from_gltf(doc, data)
         image = _curvature_image(glb, doc, data, asset, texture)
-        asset = _normal_map(glb, doc, data, asset)
+        asset = _normal_map(glb, doc, data, asset, tangent_frame)
         lut = _lut(glb, asset)
     except InputError as e:
         raise InputError(f"{glb}: {e}", code=e.code) from None
@@ -399,24 +405,64 @@ def _transformed_tangents(m: np.ndarray, tangents: np.ndarray | None) -> np.ndar
     return np.c_[xyz, w]
 
 
-def _normal_map(glb: Path, doc: dict, data: GltfData, asset: ExportAsset) -> ExportAsset:
-    """``asset`` with its normal map (material.normalTexture, RGB in [0, 1], row 0 = top) when the file has one
-    and the TANGENT it was baked against; without either, without both."""
+def _normal_map(glb: Path, doc: dict, data: GltfData, asset: ExportAsset, tangent_frame=None) -> ExportAsset:
+    """``asset`` with its normal map (material.normalTexture, RGB in [0, 1], row 0 = top) and the frame it was
+    baked in: the file's TANGENT, else (a tool dropped it) the one ``tangent_frame`` rebuilds, else none of
+    them (the file reads as without a normal map)."""
     from dataclasses import replace
 
-    _, _, _, material, cdrf = _cdrf_primitives(doc)[0]
-    slot = material.get("normalTexture")
-    if slot is None or asset.tangents is None:
+    items = _cdrf_primitives(doc)
+    slot = items[0][3].get("normalTexture")
+    if slot is None or (asset.tangents is None and tangent_frame is None):
         return replace(asset, tangents=None)
-    texcoord = _slot(material, cdrf)[1]  # the curvature's UV set in this file (a tool may renumber it)
-    if int(slot.get("texCoord", 0)) != texcoord or _TRANSFORM in (slot.get("extensions") or {}):
-        raise InputError(f"material.normalTexture reads TEXCOORD_{slot.get('texCoord', 0)}"
-                         f"{' with a KHR_texture_transform' if _TRANSFORM in (slot.get('extensions') or {}) else ''}"
-                         f", not the curvature's TEXCOORD_{texcoord} it was baked with")
+    for _, _, _, material, cdrf in items:
+        _check_normal_slot(material, cdrf)
+    if asset.tangents is None:
+        asset = _rebuilt_tangents(asset, tangent_frame)
     from cdrf_bake.io.image_read import decode_image
 
     rgba = decode_image(*_image_bytes(doc, data, glb.parent, int(slot["index"])))
     return replace(asset, normal_map=rgba[..., :3].astype(np.float32))
+
+
+def _check_normal_slot(material: dict, cdrf: dict) -> None:
+    """InputError unless material.normalTexture reads the curvature's UVs: the same TEXCOORD_n (a tool may
+    renumber both) and the same KHR_texture_transform (gltfpack gives both its UV dequantisation), since
+    the asset carries one UV set for the two maps."""
+    slot = material.get("normalTexture") or {}
+    _, texcoord, transform = _slot(material, cdrf)  # the curvature's UV set in this file
+    own = (slot.get("extensions") or {}).get(_TRANSFORM)
+    own_texcoord = int((own or {}).get("texCoord", slot.get("texCoord", 0)))
+    if own_texcoord != texcoord or not np.allclose(_transform_terms(own), _transform_terms(transform),
+                                                   rtol=1e-6, atol=1e-9):
+        raise InputError(f"material.normalTexture reads TEXCOORD_{own_texcoord}"
+                         f"{' with a KHR_texture_transform' if own else ''}, not the curvature's UVs "
+                         f"(TEXCOORD_{texcoord}{' with its KHR_texture_transform' if transform else ''}) "
+                         "it was baked with")
+
+
+def _transform_terms(transform: dict | None) -> np.ndarray:
+    """(offset u, offset v, rotation, scale u, scale v) of a KHR_texture_transform; None is the identity."""
+    t = transform or {}
+    return np.r_[np.asarray(t.get("offset", (0.0, 0.0)), float), float(t.get("rotation", 0.0)),
+                 np.asarray(t.get("scale", (1.0, 1.0)), float)]
+
+
+def _rebuilt_tangents(asset: ExportAsset, tangent_frame) -> ExportAsset:
+    """``asset`` with the tangents a file without TANGENT implies: glTF 2.0 (3.7.2.1) has clients compute
+    MikkTSpace from the positions, normals and the normal texture's UVs.  ``tangent_frame(positions,
+    normals, uv, faces) -> (index (k',), faces (m, 3), tangents (k', 4))`` computes it and splits vertices
+    whose corners disagree (cdrf_bake.geometry.tangents.vertex_tangents; passed in, as io sits below
+    geometry); every per-vertex array follows ``index``."""
+    from dataclasses import replace
+
+    index, faces, tangents = tangent_frame(asset.positions, asset.normals, asset.uv, asset.faces)
+
+    def take(a):
+        return None if a is None else np.asarray(a)[index]
+    return replace(asset, positions=take(asset.positions), normals=take(asset.normals), uv=take(asset.uv),
+                   curvature=take(asset.curvature), uv_material=take(asset.uv_material),
+                   faces=np.asarray(faces, np.int64), tangents=np.asarray(tangents, np.float64))
 
 
 # --- the curvature image and the LUT ---------------------------------------------------
