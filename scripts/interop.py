@@ -1,8 +1,8 @@
 """Which tool keeps what of a cdrf-bake asset: bake a small mesh once, run each tool of a real
 pipeline on its GLB, and measure what came out (issue 16's table in the README).
 
-    python scripts/interop.py [--json] [--mesh PATH | --glb PATH] [--material-uvs] [--keep DIR] [--size WxH]
-                              [--no-render]
+    python scripts/interop.py [--json] [--mesh PATH | --glb PATH] [--material-uvs] [--normal-map]
+                              [--keep DIR] [--size WxH] [--no-render]
 
 The tools are the ones scripts/install.sh --test installs, pinned: glTF-Transform's CLI 4.5.1 and
 gltfpack 1.3.0 (npm, in the git-ignored .tools/node_modules/.bin, else on PATH) and Blender 5.0.1 as
@@ -20,7 +20,11 @@ step the table gives:
 * curvature via volume / diffuse transmission: whether KHR_materials_volume.thicknessTexture /
   KHR_materials_diffuse_transmission.diffuseTransmissionTexture still reaches an image, with that
   image's PNG bit depth (the bake writes 16 bits) and whether it is byte-identical to the bake's;
-* p99 |render - ref|: cdrf_bake's loader (load_asset) reads the output and render_asset draws it
+* normal map (with --normal-map, the bake with NORMAL_ARGS): TANGENT's component type after the step,
+  and whether material.normalTexture still reaches the bake's 16-bit PNG on the curvature's UV set (its
+  texCoord and KHR_texture_transform equal to the curvature slot's: one UV set serves both maps);
+* p99 |render - ref|: cdrf_bake's loader (load_asset, rebuilding MikkTSpace tangents when a tool
+  dropped TANGENT, as ``cdrf-bake preview`` does) reads the output and render_asset draws it
   (Lambert | CDRF, --size per panel, the unprocessed asset's camera); the 99th percentile over the
   pixels either render covers of the largest per-channel |difference| to the render of the
   unprocessed asset, linear radiance (unit light), in the CDRF panel; in brackets the same in the
@@ -29,7 +33,7 @@ step the table gives:
   one-line error.
 
 Importable (tests/test_interop.py loads it by path): bake, with_material_uvs, STEPS, have, run_step,
-inspect, Renderer.
+inspect, Renderer, load_with_tangents.
 """
 
 from __future__ import annotations
@@ -56,6 +60,10 @@ DEFAULT_MESH = ROOT / "examples" / "data" / "spot.obj"
 # marble) makes CDRF differ visibly from Lambert, so a lost or wrong curvature shows in the render
 BAKE_ARGS = ("--quality", "draft", "--target-faces", "500", "--texture-size", "64", "--formats", "glb",
              "--preview-size", "96x48", "--units", "cm")
+# the normal-map case (issue 18): the same bake with the tangent-space normal map (TANGENT + normalTexture,
+# 16-bit RGB PNG on the curvature's UV set); --quality draft alone leaves it out
+NORMAL_ARGS = ("--outputs", "assets,textures,lut,shaders,preview,normal")
+_COMPONENT = {5126: "float", 5120: "8-bit", 5121: "8-bit", 5122: "16-bit", 5123: "16-bit"}
 CURVATURE_SLOTS = (("volume", "KHR_materials_volume", "thicknessTexture"),
                    ("diffuse_transmission", "KHR_materials_diffuse_transmission", "diffuseTransmissionTexture"))
 
@@ -87,6 +95,10 @@ STEPS = (
     Step("Blender 5 import/export", "bpy"),
     Step("Blender 5, export_extras", "bpy", ("export_extras=True",)),
     Step("Blender 5, export_extras + export_attributes", "bpy", ("export_extras=True", "export_attributes=True")),
+    # with a normal map: Blender computes the tangents it exports on the ACTIVE UV map (TEXCOORD_0), not the
+    # normal texture's; gltfpack -gt replaces the file's tangents with its own
+    Step("Blender 5, export_extras + export_tangents", "bpy", ("export_extras=True", "export_tangents=True")),
+    Step("gltfpack -ke -gt", "gltfpack", ("-i", "{in}", "-o", "{out}", "-ke", "-gt")),
 )
 STEP_BY_NAME = {s.name: s for s in STEPS}
 
@@ -289,7 +301,43 @@ def inspect(path: Path, reference: Path | None = None) -> dict:
                          "identical": data in ref_images,
                          "texture_transform": "KHR_texture_transform" in info.get("extensions", {})}
         out[key] = entry
+    out["tangent"] = _tangent(doc, prims)
+    out["normal"] = _normal_slot(doc, blob, mat, out, reference)
     return out
+
+
+def _tangent(doc: dict, prims: list) -> str | None:
+    """The TANGENT accessor's component type ("float", "8-bit", "16-bit"), None without one."""
+    index = prims[0]["attributes"].get("TANGENT") if prims else None
+    if index is None:
+        return None
+    return _COMPONENT.get(doc["accessors"][index]["componentType"], str(doc["accessors"][index]["componentType"]))
+
+
+def _normal_slot(doc: dict, blob: bytes, mat: dict, kept: dict, reference: Path | None) -> dict | None:
+    """material.normalTexture as the loader needs it: its texCoord and KHR_texture_transform against the
+    curvature's (the diffuse transmission slot's; without it, Blender's rule: extras.cdrf.curvature_texcoord),
+    its image's depth and whether the bytes are the bake's normal PNG."""
+    info = mat.get("normalTexture")
+    if info is None or info.get("index", -1) >= len(doc.get("textures", [])):
+        return None
+    source = doc["textures"][info["index"]].get("source")
+    data = image_bytes(doc, blob, source) if source is not None and source < len(doc.get("images", [])) else None
+    ref = None
+    if reference is not None:
+        rdoc, rblob = read_glb(reference)
+        rinfo = ((rdoc.get("materials") or [{}])[0]).get("normalTexture")
+        ref = image_bytes(rdoc, rblob, rdoc["textures"][rinfo["index"]]["source"]) if rinfo else None
+    curvature = mat.get("extensions", {}).get("KHR_materials_diffuse_transmission", {}).get(
+        "diffuseTransmissionTexture")
+    texcoord = (curvature.get("texCoord", 0) if curvature is not None
+                else ((mat.get("extras") or {}).get("cdrf") or {}).get("curvature_texcoord", 0))
+    transform = (info.get("extensions") or {}).get("KHR_texture_transform")
+    curvature_transform = ((curvature or {}).get("extensions") or {}).get("KHR_texture_transform")
+    return {"texCoord": info.get("texCoord", 0), "curvature_texCoord": texcoord,
+            "same_transform": transform == curvature_transform if curvature is not None else transform is None,
+            "texture_transform": transform is not None, "image": png_depth(data),
+            "identical": data is not None and data == ref}
 
 
 # --- render against the unprocessed asset -------------------------------------------
@@ -301,6 +349,14 @@ def _load_asset():
     except ImportError:
         from cdrf_bake.io.gltf import load_asset
     return load_asset
+
+
+def load_with_tangents(path: Path):
+    """load_asset(path) rebuilding the MikkTSpace tangents of a normal map whose TANGENT a tool dropped, as
+    ``cdrf-bake preview`` reads it."""
+    from cdrf_bake.geometry.tangents import vertex_tangents
+
+    return _load_asset()(path, tangent_frame=vertex_tangents)
 
 
 @dataclass
@@ -318,7 +374,7 @@ class Renderer:
     def render(self, path: Path, camera=None):
         from cdrf_bake.render.preview import PreviewOptions, render_asset
 
-        asset, image, lut = _load_asset()(path)
+        asset, image, lut = load_with_tangents(path)
         opts = PreviewOptions(size=(2 * self.size[0], self.size[1]), layout="figure1")
         return render_asset(asset, image, lut, opts, camera=camera)
 
@@ -379,11 +435,11 @@ def error_line(e: BaseException) -> str:
 
 
 def measure(mesh: Path, workdir: Path, size=(128, 128), steps=STEPS, render: bool = True,
-            glb: Path | None = None, material_uvs: bool = False) -> dict:
-    """Bake ``mesh`` into workdir/bake (or take the baked ``glb``; with ``material_uvs`` rewritten
-    by with_material_uvs), run every step, measure:
+            glb: Path | None = None, material_uvs: bool = False, normal_map: bool = False) -> dict:
+    """Bake ``mesh`` into workdir/bake (with ``normal_map``, NORMAL_ARGS too; or take the baked ``glb``;
+    with ``material_uvs`` rewritten by with_material_uvs), run every step, measure:
     {"mesh": ..., "rows": [the input's row, then a row per step]}."""
-    src = glb if glb is not None else bake(mesh, workdir / "bake")
+    src = glb if glb is not None else bake(mesh, workdir / "bake", NORMAL_ARGS if normal_map else ())
     if material_uvs:
         src = with_material_uvs(src, workdir / "textured" / src.name)
     ref = alone(src, workdir / "input")
@@ -412,20 +468,33 @@ def _slot(entry) -> str:
     return "yes (" + ", ".join(bits) + ")"
 
 
+def _normal(row: dict) -> str:
+    entry = row.get("normal")
+    if not entry:
+        return "no normalTexture" + (f", TANGENT {row['tangent']}" if row.get("tangent") else "")
+    bits = [entry["image"], "same bytes" if entry["identical"] else "re-encoded",
+            f"TANGENT {row['tangent']}" if row.get("tangent") else "**no TANGENT** (rebuilt)"]
+    if entry["texCoord"] != entry["curvature_texCoord"] or not entry["same_transform"]:
+        bits.append(f"**texCoord {entry['texCoord']}, the curvature's {entry['curvature_texCoord']}**")
+    if entry["texture_transform"]:
+        bits.append("+ texture transform")
+    return ", ".join(bits)
+
+
 def markdown(result: dict) -> str:
     """The rows as a Markdown table."""
     head = ("| step | attributes | images / textures | extras.cdrf | curvature via volume | "
-            "curvature via diffuse transmission | p99 \\|render − ref\\| (Lambert alone) |")
-    lines = [head, "|---|---|---|---|---|---|---|"]
+            "curvature via diffuse transmission | normal map | p99 \\|render − ref\\| (Lambert alone) |")
+    lines = [head, "|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         if r.get("status") != "ok":
-            lines.append(f"| {r['step']} | {r.get('status')} | | | | | |")
+            lines.append(f"| {r['step']} | {r.get('status')} | | | | | | |")
             continue
         render = (f"{r['p99']:.2e} ({r['p99_lambert']:.2e})" if "p99" in r
                   else r.get("render_error", "not rendered").replace("|", "\\|"))
         lines.append(f"| {r['step']} | {', '.join(r['attributes'])} | {r['images']} / {r['textures']} | "
                      f"{'yes' if r['extras_cdrf'] else 'no'} | {_slot(r['volume'])} | "
-                     f"{_slot(r['diffuse_transmission'])} | {render} |")
+                     f"{_slot(r['diffuse_transmission'])} | {_normal(r)} | {render} |")
     return "\n".join(lines)
 
 
@@ -436,6 +505,8 @@ def main(argv=None) -> int:
     ap.add_argument("--glb", type=Path, help="measure this baked GLB instead of baking --mesh")
     ap.add_argument("--material-uvs", action="store_true",
                     help="rewrite the bake as if the input had its own UVs and base colour image (two UV sets)")
+    ap.add_argument("--normal-map", action="store_true",
+                    help="bake with the tangent-space normal map (NORMAL_ARGS) and report TANGENT and normalTexture")
     ap.add_argument("--keep", type=Path, help="work in this folder and keep it (default: a temporary one)")
     ap.add_argument("--size", default="128x128", help="render size WxH of each panel (default 128x128)")
     ap.add_argument("--no-render", action="store_true", help="skip the load + render comparison")
@@ -443,10 +514,12 @@ def main(argv=None) -> int:
     size = tuple(int(n) for n in a.size.lower().split("x"))
     if a.keep:
         a.keep.mkdir(parents=True, exist_ok=True)
-        result = measure(a.mesh, a.keep, size, render=not a.no_render, glb=a.glb, material_uvs=a.material_uvs)
+        result = measure(a.mesh, a.keep, size, render=not a.no_render, glb=a.glb, material_uvs=a.material_uvs,
+                             normal_map=a.normal_map)
     else:
         with tempfile.TemporaryDirectory(prefix="cdrf-interop-") as tmp:
-            result = measure(a.mesh, Path(tmp), size, render=not a.no_render, glb=a.glb, material_uvs=a.material_uvs)
+            result = measure(a.mesh, Path(tmp), size, render=not a.no_render, glb=a.glb, material_uvs=a.material_uvs,
+                             normal_map=a.normal_map)
     print(json.dumps(result, indent=1) if a.json else markdown(result))
     return 0
 

@@ -124,6 +124,131 @@ def test_the_comparison_can_fail(bake_glb, tmp_path_factory, tmp_path):
     assert renderer.p99(out) > 3 * P99_TOL
 
 
+# --- the normal map (issue 18) ----------------------------------------------------------------------------
+# the same bake with the tangent-space normal map (interop.NORMAL_ARGS): TANGENT and a 16-bit normalTexture
+# on the curvature's UV set.  The same steps with the same flags keep it (measured p99, CDRF panel: copy,
+# prune 0; optimize with the flags 3.8e-3; gltfpack -ke 4.8e-3, -cc -ke -vn 12 3.7e-3, both with 8-bit
+# tangents, which gltfpack never stores finer; Blender export_extras 6.8e-5).  Blender's export writes no
+# TANGENT by default: the loader rebuilds MikkTSpace (cdrf_bake.geometry.tangents.vertex_tangents), as
+# glTF's clients must.  What breaks it (interop.STEPS, measured): Blender's export_tangents=True, whose
+# tangents are of the active UV map (TEXCOORD_0, the input's), p99 0.54; gltfpack -gt, which replaces
+# them with its own, 0.61; optimize without --simplify false, 1.1e-2.  Without the map's effect the
+# render misses by 0.37 (the map ignored), and a green-flipped map by 0.61.
+
+
+@pytest.fixture(scope="module")
+def normal_glb(tmp_path_factory):
+    """The bundled Spot baked as bake_glb, with the normal map (its own UVs on TEXCOORD_0, the curvature's
+    and the normal map's on TEXCOORD_1)."""
+    out = tmp_path_factory.mktemp("bake_normal")
+    p = run("bake", SPOT, "-o", out, *interop.BAKE_ARGS, *interop.NORMAL_ARGS)
+    assert p.returncode == 0, p.stderr
+    return out / "spot.glb"
+
+
+@pytest.fixture(scope="module")
+def normal_renderer(normal_glb, tmp_path_factory):
+    renderer = interop.Renderer(interop.alone(normal_glb, tmp_path_factory.mktemp("normal_input")), SIZE)
+    assert renderer.ref.stats["covered_pixels"] > 0.1 * SIZE[0] * SIZE[1]
+    return renderer
+
+
+@pytest.mark.parametrize("name", STEPS)
+def test_the_normal_map_survives(name, normal_glb, normal_renderer, tmp_path):
+    """After each step the normalTexture reaches the bake's 16-bit PNG, byte for byte, on the curvature's UV
+    set (same texCoord and KHR_texture_transform); TANGENT is kept (Blender: rebuilt by the loader); the
+    render, shaded with the decoded map, is within P99_TOL of the unprocessed asset's."""
+    step = interop.STEP_BY_NAME[name]
+    require(step.tool)
+    out = tmp_path / normal_glb.name
+    p = interop.run_step(step, normal_glb, out)
+    assert p.returncode == 0, p.stderr[-2000:]
+    kept = interop.inspect(out, normal_glb)
+    normal = kept["normal"]
+    assert normal is not None, f"{name} dropped material.normalTexture"
+    assert (normal["image"], normal["identical"]) == ("16-bit PNG", True)
+    assert normal["texCoord"] == normal["curvature_texCoord"] and normal["same_transform"], normal
+    assert (kept["tangent"] is None) == name.startswith("Blender"), kept["tangent"]
+    asset, _, _ = interop.load_with_tangents(out)
+    assert asset.normal_map is not None and asset.tangents is not None
+    p99 = normal_renderer.p99(out)
+    assert p99 <= P99_TOL, f"{name}: p99 |render - unprocessed render| = {p99:.3g}"
+
+
+def _with_normal_png(doc: dict, blob: bytes, png: bytes) -> bytes:
+    """The BIN chunk with ``png`` appended as a new bufferView that the normalTexture's image points at."""
+    blob += b"\0" * (-len(blob) % 4)
+    doc["bufferViews"].append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(png)})
+    source = doc["textures"][doc["materials"][0]["normalTexture"]["index"]]["source"]
+    doc["images"][source]["bufferView"] = len(doc["bufferViews"]) - 1
+    blob += png
+    doc["buffers"][0]["byteLength"] = len(blob)
+    return blob
+
+
+@pytest.mark.parametrize("damage", ["green flipped", "bitangent sign flipped", "tangents dropped, not rebuilt"])
+def test_a_wrong_normal_frame_misses_the_tolerance(damage, normal_glb, normal_renderer, tmp_path):
+    """The comparison sees the normal map: the same GLB with its map's green channel inverted (a DirectX-style
+    map), with TANGENT's w negated (a mirrored bitangent), or without TANGENT read by a loader that does not
+    rebuild it (the map ignored) renders far outside the tolerance (measured p99 0.61, 0.61, 0.37)."""
+    from cdrf_bake.io.image_read import decode_image
+    from cdrf_bake.io.textures import encode_png16
+
+    doc, blob = interop.read_glb(normal_glb)
+    prim = doc["meshes"][0]["primitives"][0]
+    if damage == "green flipped":
+        source = doc["textures"][doc["materials"][0]["normalTexture"]["index"]]["source"]
+        rgb = np.rint(decode_image(interop.image_bytes(doc, blob, source), "image/png")[..., :3] * 65535)
+        rgb[..., 1] = 65535 - rgb[..., 1]
+        blob = _with_normal_png(doc, blob, encode_png16(rgb.astype(np.uint16)))
+    elif damage == "bitangent sign flipped":
+        acc = doc["accessors"][prim["attributes"]["TANGENT"]]
+        view = doc["bufferViews"][acc["bufferView"]]
+        start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+        t = np.frombuffer(blob, "<f4", acc["count"] * 4, start).reshape(-1, 4).copy()
+        t[:, 3] *= -1
+        blob = blob[:start] + t.tobytes() + blob[start + t.nbytes:]
+    out = tmp_path / normal_glb.name
+    if damage == "tangents dropped, not rebuilt":
+        del prim["attributes"]["TANGENT"]
+        out.write_bytes(interop.glb_bytes(doc, blob))
+        from cdrf_bake.io.gltf_read import load_asset
+        from cdrf_bake.render.preview import PreviewOptions, render_asset
+
+        asset, image, lut = load_asset(out)
+        assert asset.normal_map is None
+        r = render_asset(asset, image, lut, PreviewOptions(size=(2 * SIZE[0], SIZE[1]), layout="figure1"),
+                         camera=normal_renderer.ref.camera)
+        cols = slice(SIZE[0] * r.panels.index("cdrf"), SIZE[0] * (r.panels.index("cdrf") + 1))
+        diff = np.abs(r.image - normal_renderer.ref.image).max(axis=-1)[:, cols]
+        covered = (r.mask | normal_renderer.ref.mask)[:, cols]
+        assert np.percentile(diff[covered], 99) > 3 * P99_TOL
+        return
+    out.write_bytes(interop.glb_bytes(doc, blob))
+    assert normal_renderer.p99(out) > 3 * P99_TOL
+
+
+def test_a_dropped_tangent_is_rebuilt(normal_glb, normal_renderer, tmp_path):
+    """The bake's GLB without TANGENT: the loader's MikkTSpace rebuild (glTF 2.0 3.7.2.1) gives the bake's
+    tangents at every corner within float32's reach (measured: median 6.7e-6, max 1.2e-3 degrees: the
+    file's float32 UVs on the smallest UV triangles) with the same signs, and the render matches
+    (measured p99 1.1e-6)."""
+    from cdrf_bake.io.gltf_read import load_asset
+
+    doc, blob = interop.read_glb(normal_glb)
+    del doc["meshes"][0]["primitives"][0]["attributes"]["TANGENT"]
+    out = tmp_path / normal_glb.name
+    out.write_bytes(interop.glb_bytes(doc, blob))
+    ref, _, _ = load_asset(normal_renderer.reference)
+    got, _, _ = interop.load_with_tangents(out)
+    assert np.array_equal(got.faces, ref.faces) and len(got.positions) == len(ref.positions)
+    a, b = ref.tangents[ref.faces], got.tangents[got.faces]
+    angle = np.degrees(np.arccos(np.clip((a[..., :3] * b[..., :3]).sum(-1), -1.0, 1.0)))
+    assert np.median(angle) < 1e-4 and angle.max() < 5e-3, (np.median(angle), angle.max())
+    assert np.array_equal(a[..., 3], b[..., 3])
+    assert normal_renderer.p99(out) < 1e-4
+
+
 DUCK = ROOT.parent / "shared" / "corpus" / "trimesh_Duck.glb"
 # optimisers' outputs as bake inputs: meshopt buffers, quantized attributes, gltfpack's UV transform
 INPUT_STEPS = ("gltf-transform optimize --texture-compress false --simplify false --meshopt-level medium",
