@@ -235,6 +235,57 @@ def test_a_gltfpack_asset_renders_through_its_texture_transform(browser, spot, t
     assert _compare(shot, ref) >= COVERED_FRACTION
 
 
+# --- the normal map --------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def spot_normal(tmp_path_factory):
+    """The spot bake with the tangent-space normal map (TANGENT + a 16-bit normalTexture on TEXCOORD_1)."""
+    out = tmp_path_factory.mktemp("spot_normal")
+    p = run("bake", SPOT, "-o", out, *BAKE, "--outputs", "assets,textures,lut,normal")
+    assert p.returncode == 0, p.stderr
+    return out
+
+
+def test_the_page_shades_with_the_normal_map(browser, spot_normal, tmp_path):
+    """three.js with the asset's normalMap (GLTFLoader's, vertex tangents from TANGENT) against the preview
+    of the same asset shaded with the decoded map: the screenshot matches the map's render as the one
+    without the map does (measured: 99.4 % within 2/255 at 320 x 160, 99.8 % at 640 x 320; with three's
+    own 8-bit decode of the normal PNG 98.9 %, hence cdrf.js's 16-bit one) and not the render without
+    the map (59 %: what the page showed before, its preview look dropped the map)."""
+    from cdrf_bake.io.gltf_read import load_asset
+    from cdrf_bake.render.preview import PreviewOptions, render_asset, tonemap
+
+    shot, page = _screenshot(spot_normal, tmp_path, "--size", "320x160", "--layout", "figure1")
+    assert page["normal_map"] == "16-bit PNG as 32-bit float, vertex tangents"
+    mapped = _preview(spot_normal / "spot.glb", (320, 160))
+    asset, image, lut = load_asset(spot_normal / "spot.glb")
+    assert asset.normal_map is not None
+    plain = tonemap(render_asset(dataclasses.replace(asset, normal_map=None, tangents=None), image, lut,
+                                 PreviewOptions(size=(320, 160))).image)
+    assert _compare(plain, mapped) < 0.8  # the map matters here
+    assert _compare(shot, mapped) >= COVERED_FRACTION
+    assert _compare(shot, plain) < 0.8
+
+
+def test_without_tangent_three_derives_the_frame(browser, spot_normal, tmp_path):
+    """The same GLB without TANGENT (Blender's default export writes none): three falls back to its
+    per-pixel derivative frame (GLTFLoader negates normalScale.y for it), which is not MikkTSpace: the
+    screenshot stays near the map's render (measured 95.0 % within 2/255, against 59 % for a page
+    without the map or with the frame's sign wrong) but below the vertex tangents' 99 %."""
+    from cdrf_bake.io.gltf import glb_bytes
+    from cdrf_bake.io.gltf_data import read_container
+
+    doc, blobs = read_container(spot_normal / "spot.glb")
+    del doc["meshes"][0]["primitives"][0]["attributes"]["TANGENT"]
+    folder = tmp_path / "stripped"
+    folder.mkdir()
+    shutil.copy(spot_normal / "lut.exr", folder / "lut.exr")
+    (folder / "spot.glb").write_bytes(glb_bytes(doc, blobs[0]))
+    shot, page = _screenshot(folder / "spot.glb", tmp_path, "--size", "320x160", "--layout", "figure1")
+    assert page["normal_map"] == "16-bit PNG as 32-bit float, derivative tangents"
+    assert 0.93 <= _compare(shot, _preview(spot_normal / "spot.glb", (320, 160))) < COVERED_FRACTION
+
+
 # --- the PNG decoder --------------------------------------------------------------------------------
 
 def _png(samples: np.ndarray, filters: list[int]) -> bytes:

@@ -27,6 +27,10 @@
 // * the LUT (extras.cdrf.textures.lut, an EXR sidecar beside the asset) is loaded with three's
 //   EXRLoader and its rows put back in file order (EXRLoader returns them bottom-up); without it
 //   (options.lut = null, or the file is not there) the texture-free cdrf_analytic is used.
+// * the normal map (normalTexture; GLTFLoader makes it material.normalMap, with the vertex tangents of
+//   TANGENT, else three's derivative frame) is re-read from its 16-bit PNG at full precision; three's
+//   normal_fragment_maps perturbs `normal` before lights_fragment_begin copies it to geometryNormal,
+//   so the CDRF's n.l below is the mapped normal's, as in the preview.
 // The GLSL is cdrf-bake's own snippet (cdrf_snippet.js, generated from the same templates as
 // `cdrf-bake shader`; its table ranges are uniforms set from the LUT's metadata).
 
@@ -68,6 +72,7 @@ export async function applyCdrf(gltf, options = {}) {
   const defines = { CDRF: '', CDRF_UV: UV_ATTRIBUTES[slot.texCoord] || 'uv' };
   if (lut.texture) defines.CDRF_LUT = '';
   if (lut.meta.domain === 'circle') defines.CDRF_CIRCLE = '';  // cdrf_analytic's domain
+  const normal = await normalMaps(gltf, targets, options.renderer);
   const materials = [];
   for (const { material } of targets) {
     patchMaterial(material, uniforms, defines);
@@ -75,12 +80,69 @@ export async function applyCdrf(gltf, options = {}) {
   }
   return {
     params, materials, uniforms, defines,
-    info: { curvature: curvature.kind, lut: lut.kind, texCoord: slot.texCoord, slot: slot.name },
+    info: { curvature: curvature.kind, lut: lut.kind, texCoord: slot.texCoord, slot: slot.name, normal_map: normal.kind },
     setSigma0(s) { uniforms.cdrfSigma0.value.fromArray(s); },
     get sigma0() { return uniforms.cdrfSigma0.value.toArray(); },
     setEnabled(on) { uniforms.cdrfOn.value = on ? 1 : 0; },
-    dispose() { curvature.texture.dispose(); if (lut.owned) lut.texture.dispose(); },
+    dispose() { curvature.texture.dispose(); if (lut.owned) lut.texture.dispose(); normal.dispose(); },
   };
+}
+
+/** The normal maps of `targets` (GLTFLoader set material.normalMap from normalTexture, with its UV channel,
+ * KHR_texture_transform, normalScale and, for a mesh without TANGENT, normalScale.y negated for three's
+ * derivative tangents) at the PNG's full 16 bits: the browser's decode keeps 8 (a 0.2 degree step in the
+ * normal), the preview shades with 16.  { kind, dispose }; kind null without a normal map. */
+async function normalMaps(gltf, targets, renderer) {
+  const parser = gltf.parser;
+  const made = new Map();  // three's texture -> ours, shared as GLTFLoader shares it
+  let bits = null;
+  for (const { material, index } of targets) {
+    const map = material.normalMap;
+    const def = index !== null ? (parser.json.materials || [])[index] : null;
+    if (!map || !def || !def.normalTexture) continue;
+    if (!made.has(map)) made.set(map, await fullPrecision(parser, map, def.normalTexture.index, renderer));
+    const ours = made.get(map);
+    bits = bits || ours.kind;
+    material.normalMap = ours.texture;
+  }
+  if (!bits) return { kind: null, dispose() {} };
+  let tangents = false, derived = false;
+  gltf.scene.traverse((o) => {
+    if (!o.isMesh || !targets.some((t) => t.material === o.material)) return;
+    if (o.geometry.attributes.tangent) tangents = true; else derived = true;
+  });
+  const frame = tangents && derived ? 'vertex and derivative tangents' : tangents ? 'vertex tangents' : 'derivative tangents';
+  return { kind: `${bits}, ${frame}`, dispose() { for (const t of made.values()) if (t.texture.isDataTexture) t.texture.dispose(); } };
+}
+
+/** { texture, kind }: three's normal map texture `map` (of glTF texture `index`) as a float texture of its
+ * 16-bit PNG, with map's UV channel and transform, or `map` itself when the image is not a 16-bit PNG. */
+async function fullPrecision(parser, map, index, renderer) {
+  const bytes = await imageBytes(parser, parser.json, index);
+  const png = bytes ? await decodePng(bytes).catch(() => null) : null;
+  if (!png || png.depth !== 16 || png.channels < 3) return { texture: map, kind: '8-bit (three\'s own decode)' };
+  const n = png.width * png.height, c = png.channels;
+  const values = new Float32Array(4 * n);
+  for (let i = 0; i < n; i++) {
+    for (let k = 0; k < 3; k++) values[4 * i + k] = png.data[c * i + k] / 65535;
+    values[4 * i + 3] = 1;
+  }
+  const float = floatLinear(renderer);
+  const texture = float
+    ? new DataTexture(values, png.width, png.height, RGBAFormat, FloatType)
+    : new DataTexture(halves(values), png.width, png.height, RGBAFormat, HalfFloatType);
+  asData(texture);
+  texture.flipY = false;  // glTF's v = 0 is the image's first row, as GLTFLoader uploads it
+  texture.channel = map.channel;
+  texture.offset.copy(map.offset);
+  texture.repeat.copy(map.repeat);
+  texture.rotation = map.rotation;
+  texture.center.copy(map.center);
+  texture.matrixAutoUpdate = map.matrixAutoUpdate;
+  texture.matrix.copy(map.matrix);
+  texture.wrapS = map.wrapS;
+  texture.wrapT = map.wrapT;
+  return { texture, kind: float ? '16-bit PNG as 32-bit float' : '16-bit PNG as half float' };
 }
 
 /** Patch one MeshStandardMaterial / MeshPhysicalMaterial so its direct diffuse term is the CDRF. */

@@ -91,13 +91,27 @@ function drawPanels(renderer, scene, camera, cdrf, panels, w, h) {
   cdrf.setEnabled(true);
 }
 
-// The preview's look: white, no specular, both sides shaded; same CDRF uniforms as the asset's own.
+// The preview's look: white, no specular, both sides shaded, the asset's own normal map (the preview
+// shades with it); same CDRF uniforms as the asset's own.  One per original material: normalScale.y
+// differs between meshes with and without TANGENT (GLTFLoader negates it for derivative tangents).
 function previewLook(originals, cdrf) {
-  const white = new THREE.MeshPhysicalMaterial({ color: 0xffffff, metalness: 0, roughness: 1, specularIntensity: 0,
+  const whites = new Map();
+  const white = (m) => {
+    if (!whites.has(m)) {
+      const w = new THREE.MeshPhysicalMaterial({ color: 0xffffff, metalness: 0, roughness: 1, specularIntensity: 0,
                                                  side: THREE.DoubleSide });
-  patchMaterial(white, cdrf.uniforms, cdrf.defines);
+      if (m.normalMap) {
+        w.normalMap = m.normalMap;
+        w.normalMapType = m.normalMapType;
+        w.normalScale.copy(m.normalScale);
+      }
+      patchMaterial(w, cdrf.uniforms, cdrf.defines);
+      whites.set(m, w);
+    }
+    return whites.get(m);
+  };
   return {
-    apply(on) { for (const [mesh, m] of originals) mesh.material = on ? white : m; },
+    apply(on) { for (const [mesh, m] of originals) mesh.material = on ? white(m) : m; },
   };
 }
 
