@@ -71,7 +71,8 @@ CURVATURE_SLOTS = (("volume", "KHR_materials_volume", "thicknessTexture"),
 @dataclass(frozen=True)
 class Step:
     """One tool run: ``tool`` is an executable name ("gltf-transform", "gltfpack") or "bpy" (a
-    Blender round trip; ``args`` then are export_scene.gltf keyword arguments as "key=value")."""
+    Blender round trip; ``args`` then are export_scene.gltf keyword arguments as "key=value", and
+    "active_uv=n" makes UV map n the active one before the export)."""
 
     name: str
     tool: str
@@ -96,8 +97,11 @@ STEPS = (
     Step("Blender 5, export_extras", "bpy", ("export_extras=True",)),
     Step("Blender 5, export_extras + export_attributes", "bpy", ("export_extras=True", "export_attributes=True")),
     # with a normal map: Blender computes the tangents it exports on the ACTIVE UV map (TEXCOORD_0), not the
-    # normal texture's; gltfpack -gt replaces the file's tangents with its own
+    # normal texture's, and even on the right one its MikkTSpace splits at its own per-corner normal jitter
+    # (active_uv=1, a pseudo-argument of the BLENDER script); gltfpack -gt replaces the tangents with its own
     Step("Blender 5, export_extras + export_tangents", "bpy", ("export_extras=True", "export_tangents=True")),
+    Step("Blender 5, export_extras + export_tangents, the curvature's UV map active", "bpy",
+         ("export_extras=True", "export_tangents=True", "active_uv=1")),
     Step("gltfpack -ke -gt", "gltfpack", ("-i", "{in}", "-o", "{out}", "-ke", "-gt")),
 )
 STEP_BY_NAME = {s.name: s for s in STEPS}
@@ -110,6 +114,10 @@ import bpy
 src, dst, kwargs = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
 bpy.ops.wm.read_factory_settings(use_empty=True)
 bpy.ops.import_scene.gltf(filepath=src)
+active = kwargs.pop("active_uv", None)  # not the exporter's: make UV map n the active one (tangents use it)
+for ob in bpy.data.objects:
+    if active is not None and ob.type == "MESH" and len(ob.data.uv_layers) > active:
+        ob.data.uv_layers.active_index = active
 bpy.ops.export_scene.gltf(filepath=dst, export_format="GLB", **kwargs)
 """
 

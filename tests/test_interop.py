@@ -18,7 +18,11 @@ and 8-bit normals: the Lambert panel, which the curvature does not enter, moves 
 Blender drops the diffuse-transmission slot and writes the volume slot without its texCoord
 (BLENDER_TEXCOORD): the loader takes the UV set extras.cdrf names there.
 
-The harness is scripts/interop.py (python scripts/interop.py prints the whole table).  A tool that
+With the tangent-space normal map (issue 18) the same steps with the same flags also keep TANGENT (or,
+Blender, drop it and the loader rebuilds MikkTSpace) and normalTexture on the curvature's UV set, and
+the render shaded with the decoded map stays within P99_TOL (numbers below, at normal_glb).
+
+The harness is scripts/interop.py (python scripts/interop.py [--normal-map] prints the whole table).  A tool that
 is absent skips its case, except in CI, where every tool is installed and a missing one fails.
 """
 
