@@ -742,3 +742,27 @@ def test_the_normal_texture_must_read_the_curvatures_uvs(tmp_path, lut, image):
     g.save(tmp_path / "set.glb")
     with pytest.raises(InputError, match="normalTexture reads TEXCOORD_1"):
         load_asset(tmp_path / "set.glb")
+
+
+def test_preview_cli_shades_a_glb_without_tangent_with_its_map(tmp_path, lut, image):
+    """`cdrf-bake preview` (its real entry point) on the normal-mapped sphere with TANGENT deleted renders
+    what it renders of the file with it (the rebuilt frame; measured max |difference| 1.3e-6), not the
+    vertex normals' render (0.10 away)."""
+    from cdrf_bake.io.exr import read_exr
+
+    asset, png = normal_mapped(lut, image)
+    g = Glb(asset, png)
+    g.save(tmp_path / "with.glb")
+    del g.primitive()["attributes"]["TANGENT"]
+    g.save(tmp_path / "without.glb")
+    del g.doc["materials"][0]["normalTexture"]
+    g.save(tmp_path / "plain.glb")
+    radiance = {}
+    for name in ("with", "without", "plain"):
+        p = run("preview", tmp_path / f"{name}.glb", "-o", tmp_path / f"{name}.png", "--size", "96x48",
+                "--linear", tmp_path / f"{name}.exr")
+        assert p.returncode == 0, p.stderr
+        channels, _ = read_exr(tmp_path / f"{name}.exr")
+        radiance[name] = np.stack([channels[c] for c in "RGB"], -1).astype(np.float64)
+    assert np.abs(radiance["without"] - radiance["with"]).max() < 1e-4
+    assert np.abs(radiance["plain"] - radiance["with"]).max() > 0.05
