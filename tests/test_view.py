@@ -267,6 +267,19 @@ def test_the_page_shades_with_the_normal_map(browser, spot_normal, tmp_path):
     assert _compare(shot, plain) < 0.8
 
 
+def test_a_gltfpack_normal_map_keeps_its_texture_transform(browser, spot_normal, tmp_path):
+    """gltfpack -ke puts its UV dequantisation on the normalTexture too: cdrf.js's 16-bit texture takes
+    three's UV channel and transform over (measured 99.57 % within 2/255 of the preview of the packed file)."""
+    tool = ROOT / ".tools" / "node_modules" / ".bin" / "gltfpack"
+    _need(tool.exists(), "gltfpack")
+    packed = tmp_path / "packed.glb"
+    p = subprocess.run([str(tool), "-i", str(spot_normal / "spot.glb"), "-o", str(packed), "-ke"], capture_output=True)
+    assert p.returncode == 0, p.stderr
+    shot, page = _screenshot(packed, tmp_path, "--size", "320x160", "--layout", "figure1")
+    assert page["normal_map"] == "16-bit PNG as 32-bit float, vertex tangents"
+    assert _compare(shot, _preview(packed, (320, 160), shader="analytic")) >= COVERED_FRACTION
+
+
 def test_without_tangent_three_derives_the_frame(browser, spot_normal, tmp_path):
     """The same GLB without TANGENT (Blender's default export writes none): three falls back to its
     per-pixel derivative frame (GLTFLoader negates normalScale.y for it), which is not MikkTSpace: the
