@@ -84,8 +84,8 @@ def load_asset(path, tangent_frame=None) -> tuple:
     one rebuilt from extras.cdrf.lut.  Any problem is one InputError naming the file.
 
     tangent_frame: what rebuilds the normal map's MikkTSpace frame when the file has a normalTexture but
-    no TANGENT (gltf-transform, gltfpack and Blender's default export drop or never write it), as glTF
-    tells clients to: cdrf_bake.geometry.tangents.vertex_tangents (io cannot import geometry, so the
+    no TANGENT (Blender's glTF export writes none unless asked; gltf-transform and gltfpack keep it), as
+    glTF tells clients to: cdrf_bake.geometry.tangents.vertex_tangents (io cannot import geometry, so the
     caller hands it in; ``cdrf-bake preview`` does).  None: such a file reads as without a normal map.
     """
     glb = _asset_file(Path(path))
