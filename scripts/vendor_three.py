@@ -5,7 +5,8 @@
 `cdrf-bake view` serves the viewer page and cdrf_bake/web/cdrf.js with three.js from that folder, so
 the page works offline on 127.0.0.1.  The files come from the npm registry's tarball of the pinned
 version, checked against its published sha512 integrity, and only the files the page imports are
-kept (the build, GLTFLoader, EXRLoader, OrbitControls and what they import, and the licence).
+kept (the build, GLTFLoader, EXRLoader, OrbitControls and what they import, the MikkTSpace port cdrf.js
+rebuilds a missing TANGENT with, and the licence).
 Nothing is done when the folder already holds that version.  Needs no node or npm.
 """
 
@@ -29,7 +30,7 @@ FILES = ("LICENSE", "package.json", "build/three.module.js", "build/three.core.j
          "examples/jsm/loaders/GLTFLoader.js", "examples/jsm/loaders/EXRLoader.js",
          "examples/jsm/controls/OrbitControls.js", "examples/jsm/utils/BufferGeometryUtils.js",
          "examples/jsm/utils/SkeletonUtils.js",
-         "examples/jsm/libs/fflate.module.js")
+         "examples/jsm/libs/fflate.module.js", "examples/jsm/libs/mikktspace.module.js")
 DEST = Path(__file__).resolve().parent.parent / "cdrf_bake" / "web" / "vendor" / "three"
 
 

@@ -280,11 +280,12 @@ def test_a_gltfpack_normal_map_keeps_its_texture_transform(browser, spot_normal,
     assert _compare(shot, _preview(packed, (320, 160), shader="analytic")) >= COVERED_FRACTION
 
 
-def test_without_tangent_three_derives_the_frame(browser, spot_normal, tmp_path):
-    """The same GLB without TANGENT (Blender's default export writes none): three falls back to its
-    per-pixel derivative frame (GLTFLoader negates normalScale.y for it), which is not MikkTSpace: the
-    screenshot stays near the map's render (measured 95.0 % within 2/255, against 59 % for a page
-    without the map or with the frame's sign wrong) but below the vertex tangents' 99 %."""
+def test_without_tangent_cdrf_js_rebuilds_the_mikktspace_frame(browser, spot_normal, tmp_path):
+    """The same GLB without TANGENT (Blender's default export writes none): three alone would shade it
+    in its per-pixel derivative frame, which is not MikkTSpace (measured 95.0 % within 2/255 of the
+    map's render, against 59 % for a page without the map or with the frame's sign wrong); cdrf.js
+    rebuilds MikkTSpace tangents of the map's UV set, and the page is as close as with TANGENT
+    (measured 99.42 %, as the GLB with its own TANGENT)."""
     from cdrf_bake.io.gltf import glb_bytes
     from cdrf_bake.io.gltf_data import read_container
 
@@ -295,8 +296,8 @@ def test_without_tangent_three_derives_the_frame(browser, spot_normal, tmp_path)
     shutil.copy(spot_normal / "lut.exr", folder / "lut.exr")
     (folder / "spot.glb").write_bytes(glb_bytes(doc, blobs[0]))
     shot, page = _screenshot(folder / "spot.glb", tmp_path, "--size", "320x160", "--layout", "figure1")
-    assert page["normal_map"] == "16-bit PNG as 32-bit float, derivative tangents"
-    assert 0.93 <= _compare(shot, _preview(spot_normal / "spot.glb", (320, 160))) < COVERED_FRACTION
+    assert page["normal_map"] == "16-bit PNG as 32-bit float, MikkTSpace tangents rebuilt"
+    assert _compare(shot, _preview(spot_normal / "spot.glb", (320, 160))) >= COVERED_FRACTION
 
 
 # --- the PNG decoder --------------------------------------------------------------------------------

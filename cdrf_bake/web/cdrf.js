@@ -28,7 +28,9 @@
 //   EXRLoader and its rows put back in file order (EXRLoader returns them bottom-up); without it
 //   (options.lut = null, or the file is not there) the texture-free cdrf_analytic is used.
 // * the normal map (normalTexture; GLTFLoader makes it material.normalMap, with the vertex tangents of
-//   TANGENT, else three's derivative frame) is re-read from its 16-bit PNG at full precision; three's
+//   TANGENT; a mesh without TANGENT, e.g. from Blender's default export, gets MikkTSpace tangents of the
+//   map's UV set, as glTF asks of a client, not three's derivative frame) is re-read from its 16-bit PNG
+//   at full precision; three's
 //   normal_fragment_maps perturbs `normal` before lights_fragment_begin copies it to geometryNormal,
 //   so the CDRF's n.l below is the mapped normal's, as in the preview.
 // The GLSL is cdrf-bake's own snippet (cdrf_snippet.js, generated from the same templates as
@@ -39,6 +41,8 @@ import {
   NoColorSpace, RGBAFormat, ShaderChunk, Vector3,
 } from 'three';
 import { EXRLoader } from 'three/addons/loaders/EXRLoader.js';
+import * as MikkTSpace from 'three/addons/libs/mikktspace.module.js';
+import { computeMikkTSpaceTangents } from 'three/addons/utils/BufferGeometryUtils.js';
 import { decodePng } from './png16.js';
 import { CDRF_GLSL, CDRF_GLSL_CIRCLE } from './cdrf_snippet.js';
 
@@ -106,13 +110,40 @@ async function normalMaps(gltf, targets, renderer) {
     material.normalMap = ours.texture;
   }
   if (!bits) return { kind: null, dispose() {} };
-  let tangents = false, derived = false;
-  gltf.scene.traverse((o) => {
-    if (!o.isMesh || !targets.some((t) => t.material === o.material)) return;
-    if (o.geometry.attributes.tangent) tangents = true; else derived = true;
-  });
-  const frame = tangents && derived ? 'vertex and derivative tangents' : tangents ? 'vertex tangents' : 'derivative tangents';
+  const rebuilt = rebuildTangents(gltf, targets);
+  const frame = rebuilt ? 'MikkTSpace tangents rebuilt' : 'vertex tangents';
   return { kind: `${bits}, ${frame}`, dispose() { for (const t of made.values()) if (t.texture.isDataTexture) t.texture.dispose(); } };
+}
+
+/** Meshes of `targets` whose material has a normal map but whose geometry no TANGENT: GLTFLoader would shade
+ * them in three's per-pixel derivative frame (normalScale.y negated for it), not the MikkTSpace frame the
+ * map was baked in.  Each such geometry is replaced by a non-indexed copy with MikkTSpace tangents of the
+ * map's UV set (three's port of the reference implementation), and the material's normalScale.y is given
+ * back its sign.  Returns how many meshes it rebuilt. */
+function rebuildTangents(gltf, targets) {
+  const meshes = [];
+  gltf.scene.traverse((o) => {
+    if (o.isMesh && !o.geometry.attributes.tangent && o.material && o.material.normalMap
+        && targets.some((t) => t.material === o.material)) meshes.push(o);
+  });
+  const copies = new Map(), flipped = new Set();
+  for (const mesh of meshes) {
+    if (!copies.has(mesh.geometry)) {
+      const g = mesh.geometry.index ? mesh.geometry.toNonIndexed() : mesh.geometry.clone();
+      const channel = mesh.material.normalMap.channel || 0;
+      const own = g.attributes.uv;
+      g.setAttribute('uv', g.attributes[channel ? `uv${channel}` : 'uv']);
+      computeMikkTSpaceTangents(g, MikkTSpace);
+      if (own) g.setAttribute('uv', own); else g.deleteAttribute('uv');
+      copies.set(mesh.geometry, g);
+    }
+    mesh.geometry = copies.get(mesh.geometry);
+    if (!flipped.has(mesh.material)) {  // GLTFLoader's clone for derivative tangents: undo its negation
+      flipped.add(mesh.material);
+      mesh.material.normalScale.y *= -1;
+    }
+  }
+  return meshes.length;
 }
 
 /** { texture, kind }: three's normal map texture `map` (of glTF texture `index`) as a float texture of its
