@@ -390,12 +390,23 @@ def repair(mesh: Mesh, opts: RepairOptions = RepairOptions()) -> RepairResult:
 
 def load_and_repair(path, load_opts: LoadOptions = LoadOptions(),
                     repair_opts: RepairOptions = RepairOptions()) -> tuple[LoadResult, RepairResult]:
-    """``load`` then ``repair``; the repair maps refer to the loaded mesh's vertices."""
+    """``load`` then ``repair``; the repair maps refer to the loaded mesh's vertices.  Normals from an
+    OBJ's smoothing groups are computed again on the repaired mesh (welded, without duplicate faces,
+    consistently wound), since they follow the winding where a file's own normals do not."""
     loaded = load(path, load_opts)
     try:
-        return loaded, repair(loaded.mesh, repair_opts)
+        repaired = repair(loaded.mesh, repair_opts)
     except InputError as e:
         raise InputError(f"{path}: {e}", code=e.code) from None
+    if loaded.face_smoothing is None:
+        return loaded, repaired
+    from dataclasses import replace
+
+    from cdrf_bake.io.obj_smoothing import group_normals
+
+    mesh = repaired.mesh
+    normals = group_normals(mesh.vertices, mesh.faces, loaded.face_smoothing[repaired.face_to_input])
+    return loaded, replace(repaired, mesh=replace(mesh, corner_normals=normals))
 
 
 def _follow(uv: np.ndarray | None, kept: np.ndarray, flip: np.ndarray) -> np.ndarray | None:

@@ -43,6 +43,8 @@ class RawMesh:
     scene: SceneGraph | None = None  # the input's nodes (names, transforms in file units), None: one unnamed part
     face_part: np.ndarray | None = None  # (m,) int64 the part (SceneGraph node parts) of each face
     corner_normals: np.ndarray | None = None  # (m, 3, 3) the input's own normals per corner, world frame
+    face_smoothing: np.ndarray | None = None  # (m,) int64 an OBJ's smoothing group per face when its s lines
+    # gave the corner_normals (0: flat), cdrf_bake.io.obj_smoothing
     part_materials: tuple = ()  # each part's SourceMaterial or None (with a scene graph every one is kept)
     material_uv: np.ndarray | None = None  # (m, 3, 2) when only some parts have UVs: theirs, 0 elsewhere
 

@@ -3,7 +3,8 @@
 A trimesh Scene is flattened into one RawMesh: every mesh instance (a part) with its world
 transform (a mirroring transform flips the winding), point clouds and curves skipped with a
 warning, corner UVs where trimesh found them (on some parts only: kept for those parts' materials),
-the file's own normals per corner, each part's material (:mod:`~cdrf_bake.io.mesh_material`; an
+the file's own normals per corner (an OBJ's smoothing groups where it has no ``vn``:
+:mod:`~cdrf_bake.io.obj_smoothing`), each part's material (:mod:`~cdrf_bake.io.mesh_material`; an
 OBJ's ``.mtl`` and its ``map_Kd`` are read) and the scene graph of the parts (node names, local
 transforms; glTF names from its JSON), each face labelled with its part.  The file's own vertex and
 polygon counts are read from its text or header where that is cheap.  Lengths stay in file units
@@ -21,6 +22,7 @@ from cdrf_bake.core.errors import InputError, warning
 from cdrf_bake.io.asset import SceneGraph, SceneNode
 from cdrf_bake.io.mesh_raw import (RawMesh, captured, library_errors, merge_normals, merge_uvs, partial_uvs,
                                    world_normals)
+from cdrf_bake.io.obj_smoothing import has_smoothing_groups, smoothing_normals
 
 
 def read_trimesh(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
@@ -43,18 +45,28 @@ def read_trimesh(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
     raw = flatten_scene(path, scene)
     raw.warnings += [r.warning() for r in refused] + [r.missing_warning() for r in missing]
     raw.warnings += [warning("W104", f"trimesh: {n}") for n in notes]
-    raw.file_vertices, raw.file_faces, raw.polygons_triangulated = _file_counts(path, fmt, head, len(raw.faces))
+    data = _read(path) if fmt == "obj" else None
+    raw.file_vertices, raw.file_faces, raw.polygons_triangulated = _file_counts(data, fmt, head, len(raw.faces))
+    if data is not None and raw.corner_normals is None and len(raw.faces) and has_smoothing_groups(data):
+        raw.corner_normals, raw.face_smoothing, warns = smoothing_normals(data, raw.vertices, raw.faces, path.name)
+        raw.warnings += warns
     raw.nodes = 0
     return raw
+
+
+def _read(path: Path) -> bytes:
+    with library_errors(path, "obj"):
+        return path.read_bytes()
 
 
 _OBJ_NGON = re.compile(rb"^f[ \t]+\S+[ \t]+\S+[ \t]+\S+[ \t]+[^\s#]", re.M)
 
 
-def _file_counts(path: Path, fmt: str, head: bytes, triangles: int):
-    """(vertices, polygons, polygons with > 3 corners) as the file states them, where cheap."""
+def _file_counts(data: bytes | None, fmt: str, head: bytes, triangles: int):
+    """(vertices, polygons, polygons with > 3 corners) as the file states them, where cheap (``data``: an
+    OBJ's bytes)."""
     if fmt == "obj":
-        data = b"\n" + path.read_bytes()
+        data = b"\n" + data
         nv, nf = data.count(b"\nv ") + data.count(b"\nv\t"), data.count(b"\nf ") + data.count(b"\nf\t")
         ngons = 0 if nf == triangles else len(_OBJ_NGON.findall(data))
         return nv, nf, ngons

@@ -28,7 +28,8 @@ The input's UVs are the Mesh's ``corner_uv`` and, the same array, its
 the input's material (the one covering the most faces, cdrf_bake.io.mesh_material)
 is ``LoadInfo.source_material``, each part's own ``LoadInfo.part_materials``.  A
 material whose texture has no UVs to be sampled with keeps its factors only (with
-a warning).  The input's own normals are the Mesh's ``corner_normals``; its scene
+a warning).  The input's own normals are the Mesh's ``corner_normals`` (an OBJ without ``vn`` but with smoothing
+groups has them from its ``s`` lines, cdrf_bake.io.obj_smoothing); its scene
 graph (node names and local transforms, cdrf_bake.io.asset.SceneGraph, with the
 unit and ``scale`` as its metres_per_unit) is ``LoadInfo.scene`` and each face's
 part ``LoadResult.face_part``: the mesh itself is always one world-space mesh.
@@ -117,7 +118,10 @@ class LoadInfo:
     warnings: each problem once, as a sentence.
     source_material: the input's material (cdrf_bake.io.asset.SourceMaterial, its image bytes
         included), or None; ``as_dict`` gives its factors and the image's type, size and sha256.
-    has_normals: the Mesh carries the input's own normals (corner_normals).
+    has_normals: the Mesh carries the input's own normals (corner_normals); normals_source says whence:
+        "file" (glTF NORMAL, OBJ vn, USD normals), "smoothing_groups" (an OBJ's ``s`` lines, no vn:
+        cdrf_bake.io.obj_smoothing) or None; smoothing_groups: then {"groups": distinct nonzero
+        groups, "flat_faces": triangles in ``s off``}, else None.
     scene: the input's node hierarchy (cdrf_bake.io.asset.SceneGraph, metres_per_unit including
         the unit and ``scale``), or None; ``as_dict`` gives its node names.
     part_materials: with a scene, each part's own material (SourceMaterial or None), every one
@@ -145,6 +149,8 @@ class LoadInfo:
     warnings: list = field(default_factory=list)
     source_material: SourceMaterial | None = field(default=None, repr=False)
     has_normals: bool = False
+    normals_source: str | None = None
+    smoothing_groups: dict | None = None
     scene: SceneGraph | None = field(default=None, repr=False)
     part_materials: tuple = field(default=(), repr=False)
 
@@ -172,12 +178,14 @@ def _material_summary(m: SourceMaterial) -> dict:
 
 @dataclass(frozen=True)
 class LoadResult:
-    """The loaded mesh, what was learned, and face_part: (m,) int64 the part (info.scene's node
-    parts) of each face, or None without a scene graph."""
+    """The loaded mesh, what was learned, face_part: (m,) int64 the part (info.scene's node parts) of
+    each face, or None without a scene graph, and face_smoothing: (m,) int64 the smoothing group of each
+    face (0: flat) when the mesh's corner_normals come from an OBJ's ``s`` lines, else None."""
 
     mesh: Mesh
     info: LoadInfo
     face_part: np.ndarray | None = None
+    face_smoothing: np.ndarray | None = None
 
 
 def load(path, opts: LoadOptions = LoadOptions()) -> LoadResult:
@@ -227,10 +235,11 @@ def load(path, opts: LoadOptions = LoadOptions()) -> LoadResult:
         nodes=raw.nodes, has_uv=mesh.corner_uv is not None, up_axis=raw.up_axis,
         bbox_min=lo.tolist(), bbox_max=hi.tolist(),
         seconds=time.perf_counter() - t0, warnings=unique(warns), source_material=material,
-        has_normals=mesh.corner_normals is not None, scene=scene,
+        has_normals=mesh.corner_normals is not None, scene=scene, **_normals_source(mesh, raw),
         part_materials=tuple(_kept_material(path, m, mesh, []) for m in raw.part_materials) if scene else (),
     )
-    return LoadResult(mesh, info, raw.face_part if scene is not None else None)
+    smoothing = raw.face_smoothing if mesh.corner_normals is not None else None
+    return LoadResult(mesh, info, raw.face_part if scene is not None else None, smoothing)
 
 
 def _format_of(path: Path) -> str:
@@ -358,6 +367,17 @@ def _normals(path: Path, raw: RawMesh, m: int) -> np.ndarray | None:
                                     "or infinite: its normals are not used (the bake fits its own)"))
         return None
     return n / length[..., None]
+
+
+def _normals_source(mesh: Mesh, raw: RawMesh) -> dict:
+    """LoadInfo's normals_source and smoothing_groups: where the kept corner normals came from."""
+    if mesh.corner_normals is None:
+        return {}
+    if raw.face_smoothing is not None:
+        group = raw.face_smoothing
+        return {"normals_source": "smoothing_groups",
+                "smoothing_groups": {"groups": int(len(np.unique(group[group > 0]))), "flat_faces": int((group == 0).sum())}}
+    return {"normals_source": "file"}
 
 
 def _kept_material(path: Path, material: SourceMaterial | None, mesh: Mesh, warns: list) -> SourceMaterial | None:
