@@ -71,6 +71,20 @@ def test_one_group_smooths_every_corner_to_the_cube_diagonal(tmp_path):
     assert res.info.smoothing_groups == {"groups": 1, "flat_faces": 0}
     assert res.mesh.corner_normals.shape == (12, 3, 3)
     np.testing.assert_allclose(res.mesh.corner_normals, p / np.sqrt(3), atol=1e-12)
+    fixed = load_and_repair(tmp_path / "cube.obj")[1].mesh  # nothing to repair: the loaded normals kept
+    np.testing.assert_allclose(fixed.corner_normals, fixed.vertices[fixed.faces] / np.sqrt(3), atol=1e-12)
+
+
+@pytest.mark.parametrize("corners, want", [
+    (b"f 1/1 2/2 3/3\nf 1/2 3/4 4/5\n", [0, 1, 2, 0, 2, 3]), (b"f 1//1 2//2 3//3 4//4\n", [0, 1, 2, 3]),
+    (b"f 1/1/1 2/2/2 3/3/3\n", [0, 1, 2]), (b"f 1/1/1 2//2 3/3\nf 2 3 4\n", [0, 1, 2, 1, 2, 3]),
+    (b"f -4 -3/1 -2\n", [0, 1, 2])])
+def test_face_corners_parse_in_every_form(corners, want):
+    from cdrf_bake.io.obj_smoothing import _parse
+
+    positions, refs, counts, groups = _parse(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\ns 1\n" + corners)
+    assert refs.tolist() == want and counts.sum() == len(want) and set(groups.tolist()) == {1}
+    assert positions.tolist() == [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]]
 
 
 @pytest.mark.parametrize("off", ["s off", "s 0"])
@@ -94,6 +108,16 @@ def test_two_groups_split_exactly_on_their_boundary(tmp_path):
     distinct = np.unique(np.round(res.mesh.corner_normals[at], 9), axis=0)
     np.testing.assert_allclose(sorted(map(tuple, distinct)), [(-1 / np.sqrt(2), -1 / np.sqrt(2), 0), (0, 0, -1)],
                                atol=1e-9)
+
+
+def test_crlf_comments_and_named_groups(tmp_path):
+    """CRLF line ends, a comment after the s line, and "s 01" the same group as "s 1"."""
+    path = cube_obj(tmp_path / "cube.obj", ["s 1 # smooth", None, None, "s 01", None, None])
+    path.write_bytes(path.read_bytes().replace(b"\n", b"\r\n"))
+    res = load(path)
+    assert res.info.smoothing_groups == {"groups": 1, "flat_faces": 0}
+    p = res.mesh.vertices[res.mesh.faces]
+    np.testing.assert_allclose(res.mesh.corner_normals, p / np.sqrt(3), atol=1e-12)
 
 
 def test_faces_before_the_first_s_line_are_flat(tmp_path):

@@ -398,8 +398,10 @@ def load_and_repair(path, load_opts: LoadOptions = LoadOptions(),
         repaired = repair(loaded.mesh, repair_opts)
     except InputError as e:
         raise InputError(f"{path}: {e}", code=e.code) from None
-    if loaded.face_smoothing is None:
-        return loaded, repaired
+    r = repaired.report
+    if loaded.face_smoothing is None or not (r.welded_vertices or r.faces_out < r.faces_in
+                                             or r.faces_flipped_for_consistency or r.parts_reoriented_outward):
+        return loaded, repaired  # the faces, their corners and windings are the loaded ones
     from dataclasses import replace
 
     from cdrf_bake.io.obj_smoothing import group_normals

@@ -60,22 +60,24 @@ def group_normals(v: np.ndarray, f: np.ndarray, group: np.ndarray, same: np.ndar
     v, f, group = np.asarray(v, np.float64), np.asarray(f, np.int64), np.asarray(group, np.int64)
     same = position_ids(v) if same is None else same
     p = v[f]
-    fn = _unit(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
-    angle = np.empty(f.shape)
-    for k in range(3):
-        a, b = p[:, (k + 1) % 3] - p[:, k], p[:, (k + 2) % 3] - p[:, k]
-        angle[:, k] = np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), (a * b).sum(1))
+    fn = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    twice_area = np.linalg.norm(fn, axis=1)
+    fn = np.divide(fn, twice_area[:, None], out=np.zeros_like(fn), where=twice_area[:, None] > 0)
+    edge = p[:, [1, 2, 0]] - p  # edge k runs from corner k to corner k + 1
+    dot = -(edge * edge[:, [2, 0, 1]]).sum(2)  # at corner k: its outgoing edge against its incoming one
+    angle = np.arctan2(twice_area[:, None], dot)  # |a x b| is twice the area at every corner
     first = np.zeros(len(f), bool)  # a face repeated on the same corners (either winding) counts once,
     first[np.unique(_keys(same[f], len(same)), return_index=True)[1]] = True  # as repair keeps one
     pair = same[f] * (int(group.max(initial=0)) + 1) + group[:, None]  # (position, group) of each corner
     _, slot = np.unique(pair, return_inverse=True)
     slot = slot.reshape(f.shape)
-    weighted = (angle[..., None] * (fn * first[:, None])[:, None, :]).reshape(-1, 3)
-    total = np.stack([np.bincount(slot.ravel(), weighted[:, c], slot.max() + 1) for c in range(3)], 1)
-    out = np.where((group > 0)[:, None, None], _unit(total[slot]), fn[:, None, :])
-    zero = np.linalg.norm(out, axis=2) == 0
-    out[zero] = np.broadcast_to(fn[:, None, :], out.shape)[zero]
-    out[np.linalg.norm(out, axis=2) == 0] = (0.0, 0.0, 1.0)
+    weighted = (angle * first[:, None]).ravel()[:, None] * np.repeat(fn, 3, axis=0)
+    total = _unit(np.stack([np.bincount(slot.ravel(), weighted[:, c], slot.max() + 1) for c in range(3)], 1))
+    out = np.where((group > 0)[:, None, None], total[slot], fn[:, None, :])
+    zero = ~out.any(axis=2)
+    if zero.any():  # no length: a zero-area face alone in its group there, or flat
+        out[zero] = np.broadcast_to(fn[:, None, :], out.shape)[zero]
+        out[~out.any(axis=2)] = (0.0, 0.0, 1.0)
     return out
 
 
@@ -85,23 +87,21 @@ def _parse(data: bytes):
 
     Vectorized over the bytes (a per-line Python loop costs 0.5 s on a 100k-face file): lines and
     tokens are found with masks over the text, and numpy parses each kind's numbers in one call."""
-    text = np.frombuffer(b"\n" + data.replace(b"\\\n", b"  ").replace(b"\r", b" ") + b"\n", np.uint8)
+    text = data.replace(b"\r\n", b"\n").replace(b"\\\n", b"").replace(b"\r", b" ")  # as trimesh reads them
+    text = np.frombuffer(b"\n" + text + b"\n", np.uint8)
     ends = np.flatnonzero(text == 10)
     start, end = ends[:-1] + 1, ends[1:]  # line i is text[start[i]:end[i]]
     first, second = text[np.minimum(start, len(text) - 1)], text[np.minimum(start + 1, len(text) - 1)]
     blank = ((second == 32) | (second == 9)) & (end - start >= 2)
     is_v, is_f, is_s = ((first == ord(c)) & blank for c in "vfs")
-    line = np.r_[-1, np.repeat(np.arange(len(start)), np.diff(ends))]  # the line of each byte ('\n' ends it)
-    line[0] = 0
-    hashes = np.cumsum(text == ord("#"))
-    comment = hashes > hashes[start[line] - 1]  # from a '#' to the end of its line
-    space = (text == 32) | (text == 9) | (text == 10) | comment
-    body = (np.arange(len(text)) >= start[line] + 2) & ~space  # past the keyword and its blank
+    kind = np.r_[0, np.repeat((is_v + 2 * is_f).astype(np.int8), np.diff(ends))]  # per byte: 1 v, 2 f lines
+    body = (text != 32) & (text != 9) & (text != 10) & (kind > 0)
+    body[start[is_v | is_f]] = False  # the keyword (its blank is already out)
     token = body & np.r_[True, ~body[:-1]]  # a token starts after whitespace
     counted = np.cumsum(token)
     tokens = counted[end - 1] - counted[start]  # per line, after its keyword
-    positions = _vertex_rows(text, body & is_v[line], tokens[is_v])
-    corners = _corner_refs(text, body & is_f[line], token, tokens, is_v, is_f)
+    positions = _vertex_rows(text, body & (kind == 1), tokens[is_v])
+    corners = _corner_refs(text, body & (kind == 2), token, tokens[is_f], np.cumsum(is_v)[is_f])
     if positions is None or corners is None or not len(corners) or corners.min() < 0 \
             or corners.max() >= len(positions):
         return None
@@ -144,18 +144,32 @@ def _vertex_rows(text: np.ndarray, keep: np.ndarray, width: np.ndarray):
     return values[(np.cumsum(width) - width)[:, None] + np.arange(3)]
 
 
-def _corner_refs(text, keep, token, tokens, is_v, is_f):
+def _corner_refs(text, keep, token, tokens, seen):
     """(c,) 0-based vertex rows of the ``f`` lines' corners ``v``, ``v/vt``, ``v//vn`` (negative: relative
-    to the ``v`` lines before), or None if they do not parse."""
-    slash = np.cumsum(text == ord("/"))
-    token_start = np.maximum.accumulate(np.where(token, np.arange(len(text)), 0))
-    refs = _numbers(text, keep & (slash == slash[token_start]), np.int64)  # up to the token's first '/'
-    if refs is None or len(refs) != tokens[is_f].sum():
-        return None
+    to the ``v`` lines before, ``seen`` per face line), or None if they do not parse.  ``tokens``: corners
+    per face line."""
+    numbers = _numbers(text, keep & (text != ord("/")), np.int64)  # the '/'s as blanks: 1-3 per corner
+    per = None if numbers is None else len(numbers) / max(tokens.sum(), 1)
+    if per in (1, 2, 3) and (per == 1 or _same_corners(text, keep, token, int(per))):
+        refs = numbers[::int(per)]
+    else:  # mixed corner forms: each token up to its first '/'
+        slash = np.cumsum(text == ord("/"))
+        token_start = np.maximum.accumulate(np.where(token, np.arange(len(text)), 0))
+        refs = _numbers(text, keep & (slash == slash[token_start]), np.int64)
+        if refs is None or len(refs) != tokens.sum():
+            return None
     if (refs < 0).any():  # relative indices count the v lines read so far
-        seen = np.repeat(np.cumsum(is_v)[is_f], tokens[is_f])
-        refs = np.where(refs < 0, seen + refs + 1, refs)
+        refs = np.where(refs < 0, np.repeat(seen, tokens) + refs + 1, refs)
     return refs - 1
+
+
+def _same_corners(text, keep, token, per: int) -> bool:
+    """Every corner token of the face lines splits into ``per`` numbers (its '/'s: per - 1, or 2 with
+    ``//``), so every ``per``-th number is a vertex."""
+    counted = np.cumsum(keep & (text == ord("/")))
+    before = counted[np.flatnonzero(token)]  # the slashes before each token (none between tokens)
+    inside = np.diff(np.r_[before, counted[-1]])
+    return bool(((inside == per - 1) | ((per == 2) & (inside == 2))).all())
 
 
 def _triangle_groups(polygons, vertices: np.ndarray, faces: np.ndarray) -> tuple:
