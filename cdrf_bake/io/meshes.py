@@ -375,8 +375,8 @@ def _normals_source(mesh: Mesh, raw: RawMesh) -> dict:
         return {}
     if raw.face_smoothing is not None:
         group = raw.face_smoothing
-        return {"normals_source": "smoothing_groups",
-                "smoothing_groups": {"groups": int(len(np.unique(group[group > 0]))), "flat_faces": int((group == 0).sum())}}
+        counts = {"groups": int(len(np.unique(group[group > 0]))), "flat_faces": int((group == 0).sum())}
+        return {"normals_source": "smoothing_groups", "smoothing_groups": counts}
     return {"normals_source": "file"}
 
 
