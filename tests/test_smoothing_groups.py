@@ -12,7 +12,10 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
+from cdrf_bake.core.errors import InputError
 from cdrf_bake.geometry.repair import load_and_repair
 from cdrf_bake.io.meshes import load
 from cdrf_bake.io.obj_smoothing import has_smoothing_groups, smoothing_normals
@@ -248,3 +251,33 @@ def test_chair_bake_uses_the_smoothing_groups(tmp_path):
     near = cKDTree(corner_pos).query_ball_point(pos, 1e-6)  # the corners at each asset vertex
     off = [np.linalg.norm(corner_nrm[i] - n, axis=1).min() for i, n in zip(near, nrm)]
     assert max(off) < 1e-5  # each asset normal is a corner normal of the groups there (float32 stored)
+
+
+_VERTS = ["v 0 0 0", "v 1 0 0", "v 0 1 0", "v 1 1 1", "v 0.5 0.5 -1"]
+_GOOD = ["vt 0 0", "vt 1 1", "s 1", "s off", "s 2", "s 0", "s", "s x", "usemtl a", "o part", "g grp", "# s 1",
+         "f 1 2 3", "f 1/1 2/2 4/1", "f 1 2 3 4", "f 1//1 3//1 5//1", "f -1 -2 -3", "f 1 2 3 4 5", "f 2 2 2",
+         "f 1 2", "f 1/2/3 2 3", "", "f 4 5 1", "f 3 2 1", "v 2 2 2", "f 6 1 2"]
+_ODD = ["f 1 2 x", "f 9 8 7", "f 0 1 2", "\\", "v 1e400 0 0", "v nan 0 0", "f 1 3 2 # back", "f 1 2 3\\"]
+
+
+@settings(max_examples=80, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.sampled_from(_GOOD), min_size=1, max_size=20), st.one_of(st.none(), st.sampled_from(_ODD)),
+       st.integers(0, 25), st.sampled_from(["\n", "\r\n"]))
+def test_any_obj_with_s_lines_loads_or_is_an_input_error(tmp_path_factory, lines, odd, at, newline):
+    """Random OBJ lines around s lines (and at most one odd one): the load gives unit normals for every
+    corner (or none: W107 when the groups do not match), or one InputError; never another exception."""
+    lines = _VERTS + lines
+    if odd is not None:
+        lines.insert(min(at, len(lines)), odd)
+    path = tmp_path_factory.mktemp("fuzz") / "f.obj"
+    path.write_bytes(newline.join(["s 1"] + lines).encode() + b"\n")
+    try:
+        res = load(path)
+    except InputError:
+        return
+    n = res.mesh.corner_normals
+    if n is not None:
+        assert n.shape == (len(res.mesh.faces), 3, 3) and np.allclose(np.linalg.norm(n, axis=2), 1.0)
+        assert res.info.normals_source == "smoothing_groups"
+    else:
+        assert res.info.normals_source is None and "W107" in [getattr(w, "code", "") for w in res.info.warnings]

@@ -47,7 +47,8 @@ def read_trimesh(path: Path, fmt: str, head: bytes, allow=()) -> RawMesh:
     raw.warnings += [warning("W104", f"trimesh: {n}") for n in notes]
     data = _read(path) if fmt == "obj" else None
     raw.file_vertices, raw.file_faces, raw.polygons_triangulated = _file_counts(data, fmt, head, len(raw.faces))
-    if data is not None and raw.corner_normals is None and len(raw.faces) and has_smoothing_groups(data):
+    if data is not None and raw.corner_normals is None and len(raw.faces) and has_smoothing_groups(data) \
+            and np.isfinite(raw.vertices).all():  # (else the load refuses the file: E103)
         raw.corner_normals, raw.face_smoothing, warns = smoothing_normals(data, raw.vertices, raw.faces, path.name)
         raw.warnings += warns
     raw.nodes = 0
