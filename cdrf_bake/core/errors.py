@@ -40,7 +40,7 @@ WARNINGS = {
     "W104": "a message of the mesh reader (trimesh, usd-core), passed on",
     "W105": "an input's texture or material file not read: absolute, outside its folder, a URI (--allow-refs), or missing",
     "W106": "input material: a USD mesh binding several (it keeps its largest), or a texture without UVs to sample it",
-    "W107": "input normals not used: zero, NaN or infinite",
+    "W107": "input normals not used: zero, NaN or infinite, or OBJ smoothing groups not matching its faces",
     "W110": "curvature: a scale fell back to a smaller neighbourhood on some vertices",
     "W120": "simplify: budget not reached, UVs dropped, or seam vertices locked",
     "W130": "unwrap: input UVs not kept, zero-area or overlapping charts, padding lowered, xatlas retried",
