@@ -195,27 +195,30 @@ def chair():
     return path
 
 
-def flat_faces_by_line_scan(path) -> tuple[int, int]:
-    """(faces in s off, faces in a nonzero group) counted line by line, the way the OBJ spec reads."""
-    state, flat, smooth = "off", 0, 0
+def groups_by_line_scan(path) -> dict:
+    """{sorted corner positions of a fan triangle: its s state ("off", "1", ...)}, read line by line the
+    way the OBJ spec reads (an oracle independent of the module's vectorized parse and matching)."""
+    state, positions, out = "off", [], {}
     for line in path.read_text().splitlines():
-        if line.startswith("s "):
+        if line.startswith("v "):
+            positions.append(tuple(float(x) for x in line.split()[1:4]))
+        elif line.startswith("s "):
             state = line.split()[1]
         elif line.startswith("f "):
-            corners = len(line.split()) - 1
-            if state in ("off", "0"):
-                flat += corners - 2
-            else:
-                smooth += corners - 2
-    return flat, smooth
+            corners = [positions[int(t.split("/")[0]) - 1] for t in line.split()[1:]]
+            for j in range(1, len(corners) - 1):
+                out.setdefault(tuple(sorted((corners[0], corners[j], corners[j + 1]))), state)
+    return out
 
 
 def test_corpus_chair_takes_its_smoothing_groups():
     path = chair()
     loaded, repaired = load_and_repair(path)
-    flat, smooth = flat_faces_by_line_scan(path)
-    assert loaded.info.smoothing_groups == {"groups": 1, "flat_faces": flat} and flat == 218
-    assert loaded.info.faces == flat + smooth
+    oracle = groups_by_line_scan(path)
+    tris = loaded.mesh.vertices[loaded.mesh.faces]
+    want = [oracle[tuple(sorted(map(tuple, t)))] for t in tris.tolist()]  # every triangle read is a fan of the file
+    assert loaded.face_smoothing.tolist() == [0 if w in ("off", "0") else 1 for w in want]
+    assert loaded.info.smoothing_groups == {"groups": 1, "flat_faces": 218}
     m = repaired.mesh
     p = m.vertices[m.faces]
     fn = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
