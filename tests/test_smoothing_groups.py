@@ -174,7 +174,9 @@ def test_vn_wins_over_s_lines_and_no_s_lines_means_no_normals(tmp_path):
     assert given.info.normals_source == "file" and given.face_smoothing is None
     assert np.abs(given.mesh.corner_normals).max(axis=2).min() == pytest.approx(1.0)  # the vn axes, not smoothed
     assert has_smoothing_groups(b"v 0 0 0\ns 1\nf 1 1 1\n") and not has_smoothing_groups(b"s 1\nvn 0 0 1\n")
-    assert not has_smoothing_groups(b"v 0 0 0\n# s 1\nf 1 1 1\n")
+    assert not has_smoothing_groups(b"v 0 0 0\n# s 1\nf 1 1 1\n") and not has_smoothing_groups(b"sx 1\nf 1 2 3\n")
+    assert has_smoothing_groups(b"sx 1\ns\t2\nf 1 2 3\n") and has_smoothing_groups(b"s 1\nvnx 1\n")
+    assert not has_smoothing_groups(b"vn\t0 0 1\ns 1\n")
 
 
 def test_unmatched_triangles_drop_the_groups_with_one_warning(tmp_path):

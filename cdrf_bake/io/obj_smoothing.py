@@ -28,8 +28,21 @@ from cdrf_bake.core.errors import warning
 
 def has_smoothing_groups(data: bytes) -> bool:
     """The OBJ text ``data`` has an ``s`` line and no ``vn`` line (its groups are its normals)."""
-    text = b"\n" + data
-    return (b"\ns " in text or b"\ns\t" in text) and b"\nvn " not in text and b"\nvn\t" not in text
+    return _has_line(data, b"s") and not _has_line(data, b"vn")
+
+
+def _has_line(data: bytes, key: bytes) -> bool:
+    """A line of ``data`` starts with ``key`` and a blank: one scan of the text where none does (this runs
+    on every OBJ, so no copy of it)."""
+    n = len(key)
+    if data[:n] == key and data[n:n + 1] in (b" ", b"\t"):
+        return True
+    at = data.find(b"\n" + key)
+    while at >= 0:
+        if data[at + 1 + n:at + 2 + n] in (b" ", b"\t"):
+            return True
+        at = data.find(b"\n" + key, at + 1)
+    return False
 
 
 def smoothing_normals(data: bytes, vertices: np.ndarray, faces: np.ndarray, name: str = "") -> tuple:
@@ -73,7 +86,9 @@ def group_normals(v: np.ndarray, f: np.ndarray, group: np.ndarray, same: np.ndar
     slot = slot.reshape(f.shape)
     weighted = (angle * first[:, None]).ravel()[:, None] * np.repeat(fn, 3, axis=0)
     total = _unit(np.stack([np.bincount(slot.ravel(), weighted[:, c], slot.max() + 1) for c in range(3)], 1))
-    out = np.where((group > 0)[:, None, None], total[slot], fn[:, None, :])
+    out = total[slot]
+    flat = group == 0
+    out[flat] = fn[flat, None, :]
     zero = ~out.any(axis=2)
     if zero.any():  # no length: a zero-area face alone in its group there, or flat
         out[zero] = np.broadcast_to(fn[:, None, :], out.shape)[zero]
