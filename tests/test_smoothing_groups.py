@@ -286,3 +286,16 @@ def test_any_obj_with_s_lines_loads_or_is_an_input_error(tmp_path_factory, lines
         assert res.info.normals_source == "smoothing_groups"
     else:
         assert res.info.normals_source is None and "W107" in [getattr(w, "code", "") for w in res.info.warnings]
+
+
+def test_triangle_keys_agree_on_both_sides_of_the_packing_limit():
+    """Over 2M positions the keys are ranks instead of packed ids: the same triangles (either order) must
+    still share a key, and different ones not."""
+    from cdrf_bake.io.obj_smoothing import _keys
+
+    t = np.random.default_rng(0).integers(0, 50, (500, 3))
+    t = np.r_[t, t[:, ::-1], np.roll(t, 1, axis=1)]
+    packed, ranked = _keys(t, 100), _keys(t, 2 ** 22)
+    same = (np.sort(t, 1)[:, None] == np.sort(t, 1)[None]).all(2)
+    assert np.array_equal(packed[:, None] == packed[None], same)
+    assert np.array_equal(ranked[:, None] == ranked[None], same)

@@ -201,7 +201,8 @@ def _triangle_groups(polygons, vertices: np.ndarray, faces: np.ndarray) -> tuple
     poly = np.repeat(np.arange(len(start)), tris)
     j = np.arange(len(poly)) - np.repeat(np.cumsum(tris) - tris, tris) + 1
     fans = mine[corners[np.stack([start[poly], start[poly] + j, start[poly] + j + 1], 1)]]
-    keys, want = _keys(fans, len(every)), _keys(loaded[faces], len(every))
+    both = _keys(np.concatenate([fans, loaded[faces]]), len(every))  # one call: comparable ids
+    keys, want = both[:len(fans)], both[len(fans):]
     order = np.argsort(keys, kind="stable")
     at = np.minimum(np.searchsorted(keys[order], want), len(keys) - 1)
     if len(keys) == 0 or not np.array_equal(keys[order][at], want):
@@ -226,11 +227,12 @@ def position_ids(x: np.ndarray) -> np.ndarray:
 
 
 def _keys(tris: np.ndarray, n: int) -> np.ndarray:
-    """One int per triangle for its set of (n ids) corners, whatever their order."""
+    """One int per triangle for its set of corners (ids below ``n``), whatever their order: the sorted
+    ids packed into 63 bits, or over 2M ids their rank among these triangles' (comparable within a call)."""
     t = np.sort(tris, axis=1).astype(np.int64)
     if n < 2 ** 21:
         return (t[:, 0] << 42) | (t[:, 1] << 21) | t[:, 2]
-    return np.unique(t, axis=0, return_inverse=True)[1].ravel()  # pragma: no cover - over 2M positions
+    return np.unique(t, axis=0, return_inverse=True)[1].ravel()
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
