@@ -92,15 +92,20 @@ def require(tool: str):
         pytest.skip(f"{tool} is not installed (scripts/install.sh --test installs it)")
 
 
-@pytest.mark.parametrize("name", STEPS)
-def test_the_asset_survives(name, layout, request, tmp_path):
-    glb, renderer = layout
+def _run_step(name: str, glb, tmp_path):
+    """(output, interop.inspect of it): the GLB through the step named ``name`` (skipped without its tool)."""
     step = interop.STEP_BY_NAME[name]
     require(step.tool)
     out = tmp_path / glb.name
     p = interop.run_step(step, glb, out)
     assert p.returncode == 0, p.stderr[-2000:]
-    kept = interop.inspect(out, glb)
+    return out, interop.inspect(out, glb)
+
+
+@pytest.mark.parametrize("name", STEPS)
+def test_the_asset_survives(name, layout, request, tmp_path):
+    glb, renderer = layout
+    out, kept = _run_step(name, glb, tmp_path)
     assert kept["extras_cdrf"]
     volume = kept["volume"]
     assert volume is not None, f"{name} dropped KHR_materials_volume.thicknessTexture: {kept}"
@@ -162,12 +167,7 @@ def test_the_normal_map_survives(name, normal_glb, normal_renderer, tmp_path):
     """After each step the normalTexture reaches the bake's 16-bit PNG, byte for byte, on the curvature's UV
     set (same texCoord and KHR_texture_transform); TANGENT is kept (Blender: rebuilt by the loader); the
     render, shaded with the decoded map, is within P99_TOL of the unprocessed asset's."""
-    step = interop.STEP_BY_NAME[name]
-    require(step.tool)
-    out = tmp_path / normal_glb.name
-    p = interop.run_step(step, normal_glb, out)
-    assert p.returncode == 0, p.stderr[-2000:]
-    kept = interop.inspect(out, normal_glb)
+    out, kept = _run_step(name, normal_glb, tmp_path)
     normal = kept["normal"]
     assert normal is not None, f"{name} dropped material.normalTexture"
     assert (normal["image"], normal["identical"]) == ("16-bit PNG", True)
