@@ -299,3 +299,17 @@ def test_triangle_keys_agree_on_both_sides_of_the_packing_limit():
     same = (np.sort(t, 1)[:, None] == np.sort(t, 1)[None]).all(2)
     assert np.array_equal(packed[:, None] == packed[None], same)
     assert np.array_equal(ranked[:, None] == ranked[None], same)
+
+
+def test_inspect_says_where_the_normals_come_from(tmp_path):
+    """Two groups and two flat quads (4 triangles); an OBJ without vn or s; one with vn."""
+    cube_obj(tmp_path / "groups.obj", ["s 1", None, None, "s 2", "s off", None])
+    text = run("inspect", tmp_path / "groups.obj").stdout
+    assert "normals           from its smoothing groups (2 groups, 4 flat faces)" in text, text
+    cube_obj(tmp_path / "plain.obj", [None] * 6)
+    assert "normals           none (the bake splits them at creases)" in run("inspect", tmp_path / "plain.obj").stdout
+    lines = (tmp_path / "plain.obj").read_text().splitlines()
+    vn = [ln for ln in lines if ln.startswith("v ")] + ["vn 0 0 1"] + [
+        "f " + " ".join(f"{i}//1" for i in ln.split()[1:]) for ln in lines if ln.startswith("f ")]
+    (tmp_path / "vn.obj").write_text("\n".join(vn) + "\n")
+    assert "normals           its own, from the file" in run("inspect", tmp_path / "vn.obj").stdout

@@ -33,6 +33,7 @@ def run(args) -> int:
              + (f" ({info.polygons_triangulated} polygons triangulated)" if info.polygons_triangulated else ""),
              f"  bbox (m)          {_vec(lo)} .. {_vec(hi)}  size {_vec(hi - lo)}, diagonal {before.bbox_diagonal:.4g}",
              f"  UVs               {'yes' if before.has_uv else 'no'}",
+             f"  normals           {_normals(info)}",
              f"  components        {rep.components} ({rep.closed_components} closed) after repair",
              f"  boundary edges    {rep.boundary_edges} after repair (as loaded {before.boundary_edges})",
              f"  non-manifold edges {rep.non_manifold_edges} after repair (as loaded {before.non_manifold_edges})",
@@ -52,6 +53,15 @@ def run(args) -> int:
             lines.append(f"    {scale_name(st.scale_m):>12}" + "".join(f"{pc[k]:>10.4g}" for k in ("1", "5", "50", "95", "99")))
     emit(args, "\n".join(lines), payload)
     return 0
+
+
+def _normals(info) -> str:
+    """Where the input's own normals come from (they win over the bake's crease angle), or none."""
+    if info.normals_source == "smoothing_groups":
+        g = info.smoothing_groups or {}
+        n = g.get("groups", 0)
+        return f"from its smoothing groups ({n} group{'s' * (n != 1)}, {g.get('flat_faces', 0)} flat faces)"
+    return "its own, from the file" if info.normals_source == "file" else "none (the bake splits them at creases)"
 
 
 def _vec(x) -> str:
