@@ -350,6 +350,7 @@ def _w170(tmp, monkeypatch):
     # a budget below what the largest texture reaches (a two-rung ladder keeps it quick): every rung
     # measured, the best one kept
     monkeypatch.setattr(Q, "TEXTURE_LADDER", ((64, 1), (128, 1)))
+    monkeypatch.setattr(Q, "NORMAL_MAP_LADDER", (64, 128))  # the normal map's, which the budget sizes too
     s = trimesh.creation.icosphere(3)
     trimesh.Trimesh(s.vertices * 0.05, s.faces).export(tmp / "ball.obj")
     plan = resolve(BakeConfig(quality="draft", target_faces=300, sigma0="4mm", error_budget="1e-9", preview=False,

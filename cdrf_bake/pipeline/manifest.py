@@ -136,6 +136,14 @@ def summary(manifest: dict, input_path, output) -> str:
     lines.append(f"  error (p99)    shading {me['cdrf_p99']:.2g} ({me['shader']} shader: curvature "
                  f"{me['curvature_p99']:.2g}, LUT {me['lut_p99']:.2g}), geometric {me['geometric_p99']:.2g}"
                  + (f"; analytic shader {me['analytic_cdrf_p99']:.2g}" if "analytic_cdrf_p99" in me else ""))
+    if "normal_map_decision" in st:
+        d = st["normal_map_decision"]
+        lines.append(f"  normal map     " + (f"{d['size']}^2: geometric p99 {d['geometric_p99_without']:.2g} -> "
+                                             f"{d['geometric_p99']:.2g} (over the bound {d['bound']:g} without it)"
+                                             if d["normal_map"] else
+                                             f"none: geometric p99 {d['geometric_p99_without']:.2g} "
+                                             + ("within" if not d["candidates"] else "not lowered by a map; bound")
+                                             + f" {d['bound']:g}"))
     if "search" in st:
         se = st["search"]
         lines.append(f"  error budget   {se['error_budget']:g}: chose {se['texture_size']}^2 x{se['supersample']}, "
