@@ -274,6 +274,7 @@ def test_a_default_bake_adds_the_map_where_the_low_poly_needs_it(ellipsoid_obj, 
     assert m["stats"]["measure"]["geometric_p99"] == d["geometric_p99"]  # the asset is measured with it
     assert (tmp_path / "auto" / "normal.png").read_bytes() == (normal_bake / "normal.png").read_bytes()
     assert m["options"]["outputs"][-1] == "normal" and m["use"]["normal_map"] == "normal.png"
+    assert f"normal map     128^2: geometric p99 {d['geometric_p99_without']:.2g} -> " in p.stdout
 
     p = run("bake", ellipsoid_obj, "-o", tmp_path / "full", *BAKE, "--target-faces", "30000", "--outputs", "textures")
     p2 = run("bake", ellipsoid_obj, "-o", tmp_path / "full2", *BAKE, "--target-faces", "30000", "--formats", "glb")
@@ -282,6 +283,7 @@ def test_a_default_bake_adds_the_map_where_the_low_poly_needs_it(ellipsoid_obj, 
     d = json.loads((tmp_path / "full2" / "manifest.json").read_text())["stats"]["normal_map_decision"]
     assert not d["normal_map"] and d["geometric_p99_without"] < 1e-3 and d["candidates"] == []
     assert not (tmp_path / "full2" / "normal.png").exists()
+    assert "normal map     none: geometric p99 " in p2.stdout
 
 
 def test_the_error_budget_sizes_the_map(ellipsoid_obj, tmp_path):
