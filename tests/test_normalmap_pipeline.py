@@ -272,7 +272,8 @@ def test_a_default_bake_adds_the_map_where_the_low_poly_needs_it(ellipsoid_obj, 
     assert d["bound"] == 0.01 and d["geometric_p99_without"] > 0.02 and d["normal_map"] and d["size"] == 128
     assert d["geometric_p99"] < d["geometric_p99_without"] / 10
     assert m["stats"]["measure"]["geometric_p99"] == d["geometric_p99"]  # the asset is measured with it
-    assert (tmp_path / "auto" / "normal.png").read_bytes() == (normal_bake / "normal.png").read_bytes()
+    for name in ("normal.png", "ellipsoid.glb"):  # as asked for with --outputs ...,normal
+        assert (tmp_path / "auto" / name).read_bytes() == (normal_bake / name).read_bytes(), name
     assert m["options"]["outputs"][-1] == "normal" and m["use"]["normal_map"] == "normal.png"
     assert f"normal map     128^2: geometric p99 {d['geometric_p99_without']:.2g} -> " in p.stdout
 
