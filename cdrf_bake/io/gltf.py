@@ -121,17 +121,18 @@ def _add_accessor(doc: dict, buf: _Buffer, array: np.ndarray, target: int, min_m
     return len(doc["accessors"]) - 1
 
 
-def build_gltf(asset: ExportAsset, curvature_png: bytes | None,
-               thickness_png: bytes | None = None) -> tuple[dict, bytes]:
-    """The glTF JSON document (buffer 0 without ``uri``) and its binary buffer."""
+def build_gltf(asset: ExportAsset, curvature_png: bytes | None, thickness_png: bytes | None = None,
+               normal_png: bytes | None = None) -> tuple[dict, bytes]:
+    """The glTF JSON document (buffer 0 without ``uri``) and its binary buffer (normal_png: as write_gltf)."""
     check_asset(asset)
     for what, png in (("curvature", curvature_png), ("thickness", thickness_png)):
         if png is not None and not png.startswith(b"\x89PNG\r\n\x1a\n"):
             raise InputError(f"the {what} PNG passed to write_gltf is not a PNG (bad signature)")
     if (thickness_png is None) != (asset.thickness_m is None) or (thickness_png is not None and curvature_png is None):
         raise InputError("write_gltf: a thickness PNG goes with the asset's thickness_m and a curvature PNG")
-    normal_png = None
-    if asset.normal_map is not None:
+    if asset.normal_map is None:
+        normal_png = None
+    elif normal_png is None:
         from cdrf_bake.io.textures import encode_normal_png
 
         normal_png = encode_normal_png(asset.normal_map)
@@ -351,15 +352,17 @@ def glb_bytes(doc: dict, blob: bytes) -> bytes:
             + struct.pack("<II", len(blob), _CHUNK_BIN) + blob)
 
 
-def write_gltf(path, asset: ExportAsset, curvature_png: bytes | None, thickness_png: bytes | None = None) -> list[Path]:
+def write_gltf(path, asset: ExportAsset, curvature_png: bytes | None, thickness_png: bytes | None = None,
+               normal_png: bytes | None = None) -> list[Path]:
     """Write ``asset`` to ``path`` (.glb, or .gltf + a .bin of the same stem); return the files written.
 
     curvature_png: the bytes of the 16-bit curvature PNG to embed (None: no image); thickness_png: the
     thickness PNG (cdrf_bake.io.textures.encode_thickness_png; with ``asset.thickness_m``), or None.
-    The normal map (``asset.normal_map``) is embedded from the asset (cdrf_bake.io.textures.encode_normal_png).
+    The normal map (``asset.normal_map``) is embedded as ``normal_png``, the bytes
+    cdrf_bake.io.textures.encode_normal_png made of it (None: encoded here; 2048^2 takes ~1.3 s).
     """
     path = check_output(path, SUFFIXES)
-    doc, blob = build_gltf(asset, curvature_png, thickness_png)
+    doc, blob = build_gltf(asset, curvature_png, thickness_png, normal_png)
     if path.suffix.lower() == ".glb":
         data = glb_bytes(doc, blob)
         with atomic_path(path) as tmp:

@@ -491,7 +491,7 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
     for fmt in plan.formats if assets else ():
         name = f"{asset.name}.{fmt}"
         if fmt in ("glb", "gltf"):
-            written = write_gltf(out / name, asset, png, thickness_png)
+            written = write_gltf(out / name, asset, png, thickness_png, normal_png)  # the sidecar's bytes
         else:
             written = write_usd(out / name, asset, curvature_png_name="curvature.png", basecolor=basecolor)
         outputs[fmt if fmt != "usda" else "usd"] = name
