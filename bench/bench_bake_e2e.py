@@ -49,7 +49,8 @@ def main() -> None:
             t0 = time.perf_counter()
             p = subprocess.run([sys.executable, "-m", "cdrf_bake", "bake", mesh, "-o", tmp,
                                 "--texture-size", a.texture_size, "--target-faces", a.target_faces,
-                                "--sigma0", a.sigma0, "--units", a.units, "--json"], capture_output=True, text=True,
+                                "--sigma0", a.sigma0, "--units", a.units, "--json", "--no-cache"],  # every stage computed
+                               capture_output=True, text=True,
                                cwd=ROOT)  # this checkout's package, whatever is installed
             wall = time.perf_counter() - t0
             if p.returncode != 0:
