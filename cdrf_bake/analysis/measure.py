@@ -131,12 +131,13 @@ def mapped_normals(smp: Samples, geo: dict, normal_map: np.ndarray, corner_tange
     fetched bilinearly and decoded in the frame of geo's normals, UVs and the (m, 3, 4) corner
     tangents it was baked against.  smp: :func:`samples` of ``geo`` with the same ``seed``."""
     from cdrf_bake.geometry.normalmap import Frames, decode
+    from cdrf_bake.io.textures import stored_normal_map
 
     face = sample_faces(geo, len(smp.points), seed)[0]
     faces = np.asarray(geo["faces"], np.int64)
     frames = Frames(np.asarray(geo["uv"], np.float64)[faces], np.asarray(geo["normals"], np.float64)[faces],
                     corner_tangents)
-    rgb = fetch_texture(np.rint(np.clip(normal_map, 0.0, 1.0) * 65535.0) / 65535.0, smp.uv)
+    rgb = fetch_texture(stored_normal_map(normal_map), smp.uv)
     return decode(frames, face, smp.uv[:, 0], smp.uv[:, 1], rgb)
 
 
@@ -199,11 +200,7 @@ def shading_error(smp: Samples, image: np.ndarray, precision: str, sigma0_m, cha
     s0 = np.asarray(sigma0_m, np.float64)
     tex = fetch_texture(stored(image, precision), smp.uv)
     sig_tex = s0[None, :] * np.abs(tex[:, list(channel_scale)])
-    sig_true = s0[None, :] * np.abs(smp.true_h[:, list(true_scale)])
-    ndl_low = np.einsum("nd,nd->n", smp.normals, smp.light)[:, None] * np.ones((1, 3))
-    ndl_true = np.einsum("nd,nd->n", smp.true_normals, smp.light)[:, None] * np.ones((1, 3))
-    f_true = reflectance_ndl(ndl_true, sig_true, domain)
-    f_geo = reflectance_ndl(ndl_low, sig_true, domain)
+    ndl_low, sig_true, f_true, f_geo = _geometric(smp, s0, true_scale, domain)
     f_tex = reflectance_ndl(ndl_low, sig_tex, domain)
     shaded = analytic(ndl_low, sig_tex, domain) if lut is None else fetch_lut(lut, ndl_low, sig_tex)
     out = {"samples": int(len(smp.points))}
@@ -222,14 +219,19 @@ def shading_error(smp: Samples, image: np.ndarray, precision: str, sigma0_m, cha
 def geometric_p99(smp: Samples, sigma0_m, true_scale, domain: str = "line") -> float:
     """shading_error's ``geometric_p99`` alone (the shading normal's share: no texture or LUT read), as
     the normal map's decision needs it before the LUT exists."""
+    *_, f_true, f_geo = _geometric(smp, np.asarray(sigma0_m, np.float64), true_scale, domain)
+    return _stats({"geometric": f_geo - f_true})["geometric_p99"]
+
+
+def _geometric(smp: Samples, s0: np.ndarray, true_scale, domain: str) -> tuple:
+    """(n.l of the shading normal (n, 3), the true sigma (n, 3), f_true, f_geo): the true sigma shaded with
+    the true normal and with the shading normal (the module docstring's geometric part is f_geo - f_true)."""
     from cdrf_bake.model.cdrf import reflectance_ndl
 
-    s0 = np.asarray(sigma0_m, np.float64)
     sig_true = s0[None, :] * np.abs(smp.true_h[:, list(true_scale)])
     ndl_low = np.einsum("nd,nd->n", smp.normals, smp.light)[:, None] * np.ones((1, 3))
     ndl_true = np.einsum("nd,nd->n", smp.true_normals, smp.light)[:, None] * np.ones((1, 3))
-    err = reflectance_ndl(ndl_low, sig_true, domain) - reflectance_ndl(ndl_true, sig_true, domain)
-    return _stats({"geometric": err})["geometric_p99"]
+    return ndl_low, sig_true, reflectance_ndl(ndl_true, sig_true, domain), reflectance_ndl(ndl_low, sig_true, domain)
 
 
 def _stats(parts: dict) -> dict:

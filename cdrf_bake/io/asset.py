@@ -172,6 +172,12 @@ class ExportAsset:
     tangents: np.ndarray | None = None
     normal_map: np.ndarray | None = None
 
+    def with_vertices(self, index, faces, **changes) -> "ExportAsset":
+        """This asset on its vertices ``index`` (k',) with ``faces`` over them: every per-vertex array
+        (VERTEX_ARRAYS) taken at ``index``, then ``changes`` (e.g. the tangents of the split vertices)."""
+        taken = {n: None if getattr(self, n) is None else np.asarray(getattr(self, n))[index] for n in VERTEX_ARRAYS}
+        return replace(self, **{**taken, "faces": faces, **changes})
+
     @property
     def curvature_texcoord(self) -> int:
         """The glTF TEXCOORD_n (USD st / st1) the curvature textures are read with."""
@@ -201,6 +207,10 @@ class ExportAsset:
             params["thickness"] = {"units": "m", "factor_m": float(self.thickness_m), "mode": self.thickness_mode,
                                    "channel": "G"}
         return params
+
+
+#: ExportAsset's per-vertex arrays (one row per vertex): what follows a re-indexing of its vertices
+VERTEX_ARRAYS = ("positions", "normals", "uv", "curvature", "uv_material", "tangents")
 
 
 def node_meshes(asset: ExportAsset) -> dict[int, list[ExportAsset]]:
@@ -246,10 +256,7 @@ def node_meshes(asset: ExportAsset) -> dict[int, list[ExportAsset]]:
             tangents = np.c_[xyz, t[:, 3] * np.sign(np.linalg.det(a))]
         material = asset.part_materials[part] if asset.part_materials else asset.source_material
         color = asset.color if material is None else tuple(float(c) for c in material.base_color[:3])
-        out.setdefault(node, []).append(replace(
-            asset, positions=local, normals=normals, uv=np.asarray(asset.uv)[keep], faces=local_faces,
-            curvature=np.asarray(asset.curvature)[keep],
-            uv_material=None if asset.uv_material is None else np.asarray(asset.uv_material)[keep],
-            scene=None, face_part=None, part_materials=(), source_material=material, color=color,
-            tangents=tangents))
+        out.setdefault(node, []).append(asset.with_vertices(
+            keep, local_faces, positions=local, normals=normals, tangents=tangents, scene=None, face_part=None,
+            part_materials=(), source_material=material, color=color))
     return out

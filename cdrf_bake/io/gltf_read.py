@@ -454,15 +454,8 @@ def _rebuilt_tangents(asset: ExportAsset, tangent_frame) -> ExportAsset:
     normals, uv, faces) -> (index (k',), faces (m, 3), tangents (k', 4))`` computes it and splits vertices
     whose corners disagree (cdrf_bake.geometry.tangents.vertex_tangents; passed in, as io sits below
     geometry); every per-vertex array follows ``index``."""
-    from dataclasses import replace
-
     index, faces, tangents = tangent_frame(asset.positions, asset.normals, asset.uv, asset.faces)
-
-    def take(a):
-        return None if a is None else np.asarray(a)[index]
-    return replace(asset, positions=take(asset.positions), normals=take(asset.normals), uv=take(asset.uv),
-                   curvature=take(asset.curvature), uv_material=take(asset.uv_material),
-                   faces=np.asarray(faces, np.int64), tangents=np.asarray(tangents, np.float64))
+    return asset.with_vertices(index, np.asarray(faces, np.int64), tangents=np.asarray(tangents, np.float64))
 
 
 # --- the curvature image and the LUT ---------------------------------------------------

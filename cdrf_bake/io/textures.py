@@ -179,7 +179,7 @@ def encode_curvature_png(image: np.ndarray,
         lo, hi = (float(x[cov].min()), float(x[cov].max())) if cov.any() else (0.0, 0.0)
         scale = hi - lo
         if scale > 0:
-            q = np.rint(np.clip((x - lo) / scale, 0.0, 1.0) * 65535.0)
+            q = unit_to_16((x - lo) / scale)
             rgba[..., c] = q.astype(np.uint16)
         decode.append((scale, lo))
     rgba[..., 3] = np.where(cov, 65535, 0).astype(np.uint16)
@@ -225,13 +225,23 @@ def encode_thickness_png(image: np.ndarray, coverage: np.ndarray) -> tuple[bytes
     img, _ = _check(image, coverage)
     t = np.maximum(img[..., 0], 0.0)
     factor = float(max(t.max(), 1e-6))
-    q = np.rint(np.clip(t / factor, 0.0, 1.0) * 65535.0).astype(np.uint16)
+    q = unit_to_16(t / factor)
     text = {"cdrf:color_space": "linear data", "cdrf:decode": f"thickness = {factor!r} * grey/65535 (m)",
             "cdrf:units": "m", "cdrf:v_origin": V_ORIGIN, "cdrf:three_js": THREE_PNG}
     return encode_png16(q[..., None], text), factor
 
 
+def unit_to_16(x: np.ndarray) -> np.ndarray:
+    """Values in [0, 1] (clipped) as the 16-bit samples a PNG stores: round(65535 x), uint16."""
+    return np.rint(np.clip(np.asarray(x, np.float64), 0.0, 1.0) * 65535.0).astype(np.uint16)
+
+
 # --- normal map (cdrf_bake.geometry.normalmap) ----------------------------------
+
+def stored_normal_map(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float64: the normal map as normal.png stores it (16-bit), what a renderer fetches."""
+    return unit_to_16(image) / 65535.0
+
 
 def encode_normal_png(image: np.ndarray) -> bytes:
     """16-bit RGB PNG of a tangent-space normal map (RGB = 0.5 c + 0.5 in [0, 1], linear, +Y = bitangent,
@@ -241,7 +251,7 @@ def encode_normal_png(image: np.ndarray) -> bytes:
     img = np.asarray(image, np.float64)
     if img.ndim != 3 or img.shape[2] != 3 or not np.isfinite(img).all():
         raise InputError(f"normal map: expected a finite (H, W, 3) image (got {img.shape})")
-    q = np.rint(np.clip(img, 0.0, 1.0) * 65535.0).astype(np.uint16)
+    q = unit_to_16(img)
     text = {"cdrf:color_space": "linear data", "cdrf:decode": "tangent-space normal = 2 * RGB/65535 - 1, "
             "in the MikkTSpace frame (T, B = w N x T, N) of the asset's TANGENT and NORMAL; +Y = B (OpenGL)",
             "cdrf:v_origin": V_ORIGIN, "cdrf:three_js": THREE_PNG}

@@ -534,17 +534,10 @@ def with_normal_map(asset, normal):
     """``asset`` carrying the normal map (a cdrf_bake.geometry.normalmap.NormalMap baked on its faces) and
     the frame it was baked in: vertices whose corners' MikkTSpace tangents differ are split
     (cdrf_bake.geometry.tangents.split_vertices; every per-vertex array follows), one tangent each."""
-    import numpy as np
-
     from cdrf_bake.geometry.tangents import split_vertices
 
     index, faces, tangents = split_vertices(asset.faces, normal.tangents, len(asset.positions))
-
-    def take(a):
-        return None if a is None else np.asarray(a)[index]
-    return replace(asset, positions=take(asset.positions), normals=take(asset.normals), uv=take(asset.uv),
-                   curvature=take(asset.curvature), uv_material=take(asset.uv_material), faces=faces,
-                   tangents=tangents, normal_map=normal.image)
+    return asset.with_vertices(index, faces, tangents=tangents, normal_map=normal.image)
 
 
 def _lut_mapping(lut) -> dict:

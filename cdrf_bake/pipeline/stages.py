@@ -279,13 +279,20 @@ class Stages:
     def geometric_p99(self, plan) -> float:
         """The measure stage's geometric p99 of the plan's bake (shaded with its normal map if it has one),
         alone: cdrf_bake.analysis.measure.geometric_p99 on the same samples."""
-        from cdrf_bake.analysis.measure import geometric_p99, mapped_normals
+        from cdrf_bake.analysis.measure import geometric_p99
 
-        smp = self.samples(plan)
-        if "normal" in plan.outputs:
-            nm = self.normal_map(plan)
-            smp = smp._replace(normals=mapped_normals(smp, self.bake(plan)[1], nm.image, nm.tangents))
-        return geometric_p99(smp, plan.sigma0_m, plan.channel_scale, plan.lut.domain)
+        return geometric_p99(self.shaded_samples(plan), plan.sigma0_m, plan.channel_scale, plan.lut.domain)
+
+    def shaded_samples(self, plan, truth=None):
+        """Stages.samples with the normals the asset shades with: its normal map's where it has one
+        (cdrf_bake.analysis.measure.mapped_normals), else the interpolated vertex normals."""
+        from cdrf_bake.analysis.measure import mapped_normals
+
+        smp = self.samples(plan, truth)
+        if "normal" not in plan.outputs:
+            return smp
+        nm = self.normal_map(plan)
+        return smp._replace(normals=mapped_normals(smp, self.bake(plan)[1], nm.image, nm.tangents))
 
     def shading_source(self, plan, truth: bool = False):
         """(source mesh, label, stats) of cdrf_bake.geometry.transfer.shading_source: the source whose
@@ -347,20 +354,16 @@ class Stages:
     def error(self, plan, shader: str = "lut", truth=None, also_analytic: bool = False) -> dict:
         """cdrf_bake.analysis.measure.shading_error of the plan's bake with its LUT ("lut") or the analytic shader,
         against the truth of ``truth`` (default: the plan; the trade-off report passes its reference)."""
-        from cdrf_bake.analysis.measure import mapped_normals, shading_error
+        from cdrf_bake.analysis.measure import shading_error
 
         truth = truth or plan
         mapped = "normal" in plan.outputs  # the asset shades with its normal map: so is it measured
 
         def compute():
-            baked, geo = self.bake(plan)
+            baked = self.bake(plan)[0]
             lut = self.lut(plan)[0] if shader == "lut" else None
-            smp = self.samples(plan, truth)
-            if mapped:
-                nm = self.normal_map(plan)
-                smp = smp._replace(normals=mapped_normals(smp, geo, nm.image, nm.tangents))
             return {"shader": shader, **({"normal_map": True} if mapped else {}), **shading_error(
-                smp, baked.image, plan.config.precision, plan.sigma0_m,
+                self.shaded_samples(plan, truth), baked.image, plan.config.precision, plan.sigma0_m,
                 self.layout(plan).channel_scale, truth.channel_scale, lut, plan.lut.domain, also_analytic)}
         key = ("error", shader, also_analytic, *(self._k_lut(plan)[1:] if shader == "lut" else self._k_bake(plan)[1:]),
                plan.config.precision, truth.curvature, truth.bake.transfer, truth.bake.crease_angle,

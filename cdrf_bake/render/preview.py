@@ -413,8 +413,10 @@ def _draw_asset(source: str, asset, positions: np.ndarray, texture: np.ndarray, 
         curv_tex.use(1)
         set_uniforms(prog, {"curvature": 1})
         if asset.normal_map is not None and "normal_map" in prog:  # as the asset stores it: 16-bit
+            from cdrf_bake.io.textures import stored_normal_map
+
             nh, nw, _ = asset.normal_map.shape
-            rgb = np.rint(np.clip(np.asarray(asset.normal_map, np.float64), 0.0, 1.0) * 65535.0) / 65535.0
+            rgb = stored_normal_map(asset.normal_map)
             normal_tex = linear_clamp(ctx.texture((nw, nh), 3, np.ascontiguousarray(rgb[::-1], "f4").tobytes(),
                                                   dtype="f4", alignment=1))
             res.append(normal_tex)
