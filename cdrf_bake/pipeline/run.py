@@ -263,10 +263,7 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
     the curvature read its layout, those after the search its chosen options.  Returns the file names
     by role, the options as baked (cdrf_bake.pipeline.manifest.options_record) and the file stages'
     records (key, outputs, warnings, stats) for the next run's reuse."""
-    from cdrf_bake.core.progress import Passes, phases
-    from cdrf_bake.geometry.curvature import scale_label
-    from cdrf_bake.pipeline.cache import key as hash_key
-    from cdrf_bake.pipeline.manifest import options_record
+    from cdrf_bake.core.progress import phases
 
     todo = stages_run(plan)
     run.stats["skipped"] = [s for s in STAGES if s not in todo and s not in ON_REQUEST]
@@ -277,6 +274,24 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
         # the load result is cached by content: the path is this run's input, not the one that filled the cache
         run.stats["load"] = {"info": {**loaded.info.as_dict(), "path": str(input_path)},
                              "repair": repaired.report.as_dict()}
+
+    # the simplify and the unwrap read only the load: they run beside the curvature, in their own
+    # worker processes (cdrf_bake.core.isolate) while its kernels run here; their stages below wait
+    ahead = ("simplify",) if plan.error_budget is not None else ("simplify", "unwrap")
+    thread = st.ahead(plan, ahead)
+    try:
+        return _after_load(input_path, out, plan, run, st, reuse, todo, loaded, ahead)
+    finally:
+        thread.join()
+
+
+def _after_load(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages", reuse, todo, loaded,
+                ahead: tuple[str, ...]):
+    """The stages after the load (see _stages)."""
+    from cdrf_bake.core.progress import Passes, phases
+    from cdrf_bake.geometry.curvature import scale_label
+    from cdrf_bake.pipeline.cache import key as hash_key
+    from cdrf_bake.pipeline.manifest import options_record
 
     with run.stage("curvature", st):  # on the full-resolution source
         parts = ["finest scale"] + [scale_label(s) for s in plan.curvature.scales if s > 0]
@@ -303,6 +318,9 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
         unw = st.unwrap(tuned, _sub(run, "unwrap"))
         run.warn(unw.stats.warnings)
         run.stats["unwrap"] = unw.stats.as_dict()
+    # simplify and unwrap ran beside the curvature: their timings are the waits, these their own seconds
+    run.stats["beside_curvature"] = {"stages": list(ahead), "seconds": {
+        n: st.seconds.get(getattr(st, f"_k_{n}")(plan if n == "simplify" else tuned), 0.0) for n in ahead}}
 
     with run.stage("bake", st):
         baked, geometry = st.bake(tuned, phases(run.report, ("rasterize", "transfer", "ring", "pad", "vertices")))
