@@ -6,8 +6,9 @@ Simplifiers (``SimplifyOptions.simplifier``):
   ``Mesh.material_uv``, which the asset keeps for the input's material; or ``corner_uv`` with
   ``keep_uv``), ``"fast"`` otherwise.  The stats name the one that ran.
 * ``"fast"`` — fast-simplification (Forstmann's quadric-error decimator, Garland & Heckbert 1997),
-  in-process: it has not crashed on the corpus, and a worker would cost as much as the
-  decimation itself.  Boundaries are not locked and UVs are lost (the result says so in its
+  in an isolated worker like the others: the extension holds the GIL for the whole decimation,
+  which would stall the bake's threads beside it (the curvature), and a worker costs ~0.02 s once
+  the pipeline's worker server runs (~0.6 s to start it, paid once per process).  Boundaries are not locked and UVs are lost (the result says so in its
   warnings).  Its output is cleaned: zero-volume "fins" (two faces on the same three vertices
   with opposite orientation) are removed, exact duplicates and zero-area faces dropped,
   unreferenced vertices compacted.
@@ -238,9 +239,13 @@ def _fast(mesh: Mesh, target: int) -> Mesh:
     except ImportError:
         raise DependencyError("--simplifier fast needs fast-simplification: "
                               "pip install fast-simplification") from None
-    # copies: the extension reads its arguments, but the stage must not trust that
-    v, f = fast_simplification.simplify(np.array(mesh.vertices, np.float64),
-                                        np.array(mesh.faces, np.int64), target_count=target)
+    from cdrf_bake.core.isolate import run_isolated
+
+    del fast_simplification  # the worker imports it; here only its absence is checked
+    # in a worker: a crash there is the stage's error, and the extension holds the GIL while it runs,
+    # which would stall the bake's other threads (the curvature runs beside it: pipeline.stages.ahead)
+    v, f = run_isolated(_fast_worker, np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64),
+                        target, stage="simplify", library="fast-simplification")
     v, f, _ = clean(np.asarray(v, np.float64), np.asarray(f, np.int64),
                     drop_fins=not _double_sided(mesh.faces))
     return Mesh(v, f, None)
@@ -286,6 +291,15 @@ def _pre_target(faces_in: int, target: int) -> int | None:
     """The budget of the quality pass's first stage (:func:`prereduce`), None for one stage."""
     big = faces_in >= TWO_STAGE_MIN_FACES and faces_in > TWO_STAGE_RATIO * target
     return PRE_FACTOR * target if big else None
+
+
+def _fast_worker(vertices: np.ndarray, faces: np.ndarray, target: int):
+    """fast-simplification's decimator; runs in the isolated worker."""
+    import fast_simplification
+
+    # writable copies: the extension takes no read-only buffer (as pickle may deliver them)
+    return fast_simplification.simplify(np.array(vertices, np.float64), np.array(faces, np.int64),
+                                        target_count=target)
 
 
 def _quality_worker(vertices: np.ndarray, faces: np.ndarray, target: int, keep_positions: bool,
