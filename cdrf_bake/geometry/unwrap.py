@@ -60,6 +60,7 @@ from cdrf_bake.geometry.uvcheck import (
     check_uvs,
     coverage,
     edge_face_pairs,
+    face_stretch,
     stretch,
 )
 
@@ -77,6 +78,11 @@ MAX_FINE_GRID = 4096   # ... up to this many texels a side (memory: 3 int32 imag
 FIT_SHRINK = 0.97      # density factor per re-pack try until one atlas holds every chart
 FIT_TRIES = 40
 REPAIR_ROUNDS = 2
+# Charts are computed per part of about PART_FACES faces (xatlas charts each mesh of one atlas in
+# its own task, and growing charts costs more than linearly in the faces), at most MAX_PARTS.
+PART_FACES = 5000
+MAX_PARTS = 16
+STRETCH_MAX = 4.0      # L-infinity stretch of a face above which it is laid out again on its own
 _CRASH_HINT = "try --target-faces lower (a coarser mesh), or --uv keep with UVs of your own"
 
 
@@ -181,7 +187,9 @@ class UnwrapStats:
     degenerate_uv_faces: int
     jittered: bool               # xatlas saw the crash-avoiding jitter
     crash_retried: bool          # xatlas crashed once and was retried with the jitter
-    detached_faces: int          # faces re-packed as charts of their own to remove overlaps
+    detached_faces: int          # faces re-packed as charts of their own (overlaps, relaid faces)
+    relaid_faces: int            # of those, faces laid out again as isometric triangles (stretch)
+    parts: int                   # meshes the charts were computed on (see partition)
     packs: int                   # xatlas packing runs (chart + re-packs)
     seconds: float
     xatlas_seconds: float        # wall time in xatlas workers
@@ -257,6 +265,8 @@ class _Run:
     jittered: bool = False
     crash_retried: bool = False
     detached: int = 0
+    relaid: int = 0
+    parts: int = 1
     packs: int = 0
     seconds: float = 0.0
 
@@ -284,6 +294,9 @@ def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str
     positions, scale = normalise(mesh.vertices, mesh.faces)
     region, spread = planar_region(positions, mesh.faces)
     jittered = jitter(positions, mesh.faces, opts.seed)
+    k = part_count(len(faces))
+    parts = partition(positions, mesh.faces, k) if k > 1 else None
+    run.parts = k
     R = opts.resolution
 
     # 1. charts (and a first pack), jittered when the predictor fires, retried once on a crash
@@ -297,13 +310,13 @@ def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str
                         "it or fold into one chart")
     try:
         first = run.call(_xatlas_chart, jittered if run.jittered else positions, faces,
-                         opts.chart_options(), pack)
+                         opts.chart_options(), pack, parts)
     except NativeCrash as e:
         if run.jittered:
             raise NativeCrash(f"{e}; {_CRASH_HINT}") from None
         run.jittered = run.crash_retried = True
         try:
-            first = run.call(_xatlas_chart, jittered, faces, opts.chart_options(), pack)
+            first = run.call(_xatlas_chart, jittered, faces, opts.chart_options(), pack, parts)
         except NativeCrash as e2:
             raise NativeCrash(f"{e2}, also when retried with positions jittered by "
                               f"{100 * JITTER:g} % of an edge; {_CRASH_HINT}") from None
@@ -330,9 +343,15 @@ def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str
     current = corner * size / grid
     # density of the first re-pack per texel of the last: the first atlas's longer side R
     tpu0 = R / size.max() if fit else 1.0
+    # faces xatlas laid out nearly flat get a triangle of their own (a part's charts differ from
+    # the whole mesh's, and a different layout can squash a few small faces)
+    relay = _stretched(mesh.vertices, mesh.faces, corner)
+    if relay.any():
+        texel_uv, index = _relay(texel_uv, index, relay, mesh.vertices, mesh.faces)
+        detach |= relay
     for _ in range(REPAIR_ROUNDS):
         over = coverage(current, min(OVERLAP_FINE * grid, MAX_FINE_GRID))[1]
-        if not over.any() and not fit:
+        if not over.any() and not fit and not relay.any():
             break
         detach |= over
         for padding in _paddings(opts.padding if fit else None, opts.padding):
@@ -354,9 +373,39 @@ def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str
         current = result["corner_uv"]
         if not coverage(current, R)[1].any():
             break
-    run.detached = int(detach.sum())
+    run.detached, run.relaid = int(detach.sum()), int(relay.sum())
     corner_uv = np.clip(np.asarray(result["corner_uv"], np.float64), 0.0, 1.0)
     return corner_uv, int(result["chart_count"]), (R, R), int(result["atlas_count"])
+
+
+def _stretched(vertices: np.ndarray, faces: np.ndarray, corner_uv: np.ndarray) -> np.ndarray:
+    """(m,) bool: faces whose L-infinity stretch exceeds STRETCH_MAX (NaN, zero area, is not)."""
+    linf = face_stretch(vertices, faces, corner_uv)[1]
+    return np.nan_to_num(linf, nan=0.0) > STRETCH_MAX
+
+
+def _relay(texel_uv: np.ndarray, index: np.ndarray, faces_mask: np.ndarray, vertices: np.ndarray,
+           faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The UV mesh (texel_uv (k, 2), index (m, 3)) with the masked faces laid out as isometric
+    triangles of their own (new UV vertices) at the atlas's mean texel density, each at its first
+    corner's old place, counter-clockwise; the other faces unchanged."""
+    uv = np.asarray(texel_uv, np.float64)[index]
+    q = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)]
+    area3 = 0.5 * np.linalg.norm(np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]), axis=1)
+    d1, d2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    area2 = 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+    density = math.sqrt(area2.sum() / area3.sum())  # texels per metre
+    q = q[faces_mask]
+    e1, e2 = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]
+    l1 = np.linalg.norm(e1, axis=1)
+    x = (e2 * e1).sum(1) / l1
+    y = np.sqrt(np.maximum((e2 * e2).sum(1) - x * x, 0.0))
+    tri = np.zeros((len(q), 3, 2))
+    tri[:, 1, 0], tri[:, 2, 0], tri[:, 2, 1] = l1, x, y
+    tri = tri * density + uv[faces_mask, :1]
+    out = np.array(index, np.int64)
+    out[faces_mask] = len(texel_uv) + np.arange(3 * len(q)).reshape(-1, 3)
+    return np.concatenate([np.asarray(texel_uv, np.float32), tri.reshape(-1, 2).astype(np.float32)]), out
 
 
 def _paddings(start: int | None, fixed: int) -> list[int]:
@@ -369,6 +418,38 @@ def _paddings(start: int | None, fixed: int) -> list[int]:
     out = [start]
     while out[-1] > 0:
         out.append(out[-1] // 2)
+    return out
+
+
+def part_count(faces: int) -> int:
+    """Parts the chart computation is split into for a mesh of ``faces`` faces (1: one mesh).
+
+    From the face count only, never the core count: the atlas must not depend on the machine."""
+    return int(min(MAX_PARTS, max(1, faces // PART_FACES)))
+
+
+def partition(positions: np.ndarray, faces: np.ndarray, parts: int) -> list[np.ndarray]:
+    """Face indices (sorted, int64) of ``parts`` spatially compact parts covering every face once.
+
+    Recursive median split of the face centroids along the longest axis of their bounding box,
+    each side getting faces in proportion to the parts it will hold; ties in the coordinate are
+    broken by face index, so the parts depend on the positions and face order only.
+    """
+    centroid = np.asarray(positions, np.float64)[np.asarray(faces, np.int64)].mean(axis=1)
+    out: list[np.ndarray] = []
+
+    def split(idx: np.ndarray, k: int) -> None:
+        if k == 1 or len(idx) < 2:
+            out.append(np.sort(idx))
+            return
+        c = centroid[idx]
+        axis = int(np.argmax(c.max(axis=0) - c.min(axis=0)))
+        order = idx[np.lexsort((idx, c[:, axis]))]
+        left = len(idx) * (k // 2) // k
+        split(order[:left], k // 2)
+        split(order[left:], k - k // 2)
+
+    split(np.arange(len(faces), dtype=np.int64), max(1, int(parts)))
     return out
 
 
@@ -441,8 +522,15 @@ def planar_region(positions: np.ndarray, faces: np.ndarray) -> tuple[int, float]
 
 # --- xatlas workers (run in the isolated process) ---------------------------------------
 
-def _xatlas_chart(positions: np.ndarray, faces: np.ndarray, chart: dict, pack: dict) -> dict:
-    """Chart and pack one mesh with xatlas; the output mesh and atlas figures."""
+def _xatlas_chart(positions: np.ndarray, faces: np.ndarray, chart: dict, pack: dict,
+                  parts: list[np.ndarray] | None = None) -> dict:
+    """Chart and pack a mesh with xatlas; the output mesh (as one) and atlas figures.
+
+    parts: face indices of the parts (see :func:`partition`) given to xatlas as meshes of their own,
+    charted in its thread pool and packed together into one atlas; None gives it one mesh.  The
+    output is in the input's face and corner order either way: ``uvs[indices]`` are the corner UVs
+    and ``vmapping[indices] == faces``.
+    """
     import xatlas
 
     co, po = xatlas.ChartOptions(), xatlas.PackOptions()
@@ -450,12 +538,26 @@ def _xatlas_chart(positions: np.ndarray, faces: np.ndarray, chart: dict, pack: d
         setattr(co, k, v)
     for k, v in pack.items():
         setattr(po, k, v)
+    positions = np.ascontiguousarray(positions, np.float32)
+    faces = np.asarray(faces, np.int64)
+    selections = [np.arange(len(faces))] if parts is None else [np.asarray(p, np.int64) for p in parts]
+    used = []
     atlas = keep_alive(xatlas.Atlas())  # never destroyed in the worker: its Destroy can hang
-    atlas.add_mesh(np.ascontiguousarray(positions, np.float32), np.ascontiguousarray(faces, np.uint32))
+    for sel in selections:
+        verts, local = np.unique(faces[sel].reshape(-1), return_inverse=True)
+        used.append(verts)
+        atlas.add_mesh(positions[verts], np.ascontiguousarray(local.reshape(-1, 3), np.uint32))
     atlas.generate(co, po, False)
-    vmapping, indices, uvs = atlas.get_mesh(0)
-    return {"vmapping": np.asarray(vmapping, np.int64), "indices": np.asarray(indices, np.int64),
-            "uvs": np.asarray(uvs, np.float32), "width": int(atlas.width),
+    vmapping, indices, uvs = [], np.zeros(faces.shape, np.int64), []
+    offset = 0
+    for i, (sel, verts) in enumerate(zip(selections, used)):
+        vm, idx, uv = atlas.get_mesh(i)
+        vmapping.append(verts[np.asarray(vm, np.int64)])
+        indices[sel] = np.asarray(idx, np.int64).reshape(-1, 3) + offset
+        uvs.append(np.asarray(uv, np.float32))
+        offset += len(uv)
+    return {"vmapping": np.concatenate(vmapping), "indices": indices,
+            "uvs": np.concatenate(uvs), "width": int(atlas.width),
             "height": int(atlas.height), "atlas_count": int(atlas.atlas_count),
             "chart_count": int(atlas.chart_count)}
 
@@ -518,6 +620,7 @@ def _stats(mesh: Mesh, corner_uv: np.ndarray, report: UVReport, method: str, fal
         flipped_faces=report.flipped_faces, mirrored_charts=report.mirrored_islands,
         overlap_texels=report.overlap_texels, degenerate_uv_faces=report.degenerate_faces,
         jittered=run.jittered, crash_retried=run.crash_retried, detached_faces=run.detached,
+        relaid_faces=run.relaid, parts=run.parts,
         packs=run.packs, seconds=time.perf_counter() - t0, xatlas_seconds=run.seconds,
         warnings=tuple(warning("W130", w) for w in warnings))
 

@@ -196,24 +196,61 @@ def stretch(vertices: np.ndarray, faces: np.ndarray, corner_uv: np.ndarray) -> t
     The map is scaled so that total UV area equals total surface area first, so the units of
     positions and UVs do not matter.  Faces of zero UV or zero 3D area are left out.
     """
+    l2, linf, a3 = face_stretch(vertices, faces, corner_uv)
+    ok = np.isfinite(l2)
+    if not ok.any():
+        return math.inf, math.inf
+    return (math.sqrt(float((l2[ok] ** 2 * a3[ok]).sum() / a3[ok].sum())), float(linf[ok].max()))
+
+
+def face_stretch(vertices: np.ndarray, faces: np.ndarray,
+                 corner_uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per face Sander L2 and L-infinity stretch (m,) and 3D areas (m,), normalised as :func:`stretch`.
+
+    L-infinity is the larger singular value of the map from UV to the surface: 4 means a direction
+    of that face gets a quarter of the mean texel density.  Faces of zero UV or 3D area get NaN.
+    """
     q = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)]
     uv = np.asarray(corner_uv, np.float64)
     s, t = uv[..., 0], uv[..., 1]
     A = 0.5 * _signed_area2(uv)
     a3 = 0.5 * np.linalg.norm(np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]), axis=1)
     ok = (A != 0) & (a3 > 0) & np.isfinite(A)
+    l2, linf = np.full(len(uv), np.nan), np.full(len(uv), np.nan)
     if not ok.any():
-        return math.inf, math.inf
-    q, s, t, A, a3 = q[ok], s[ok], t[ok], A[ok], a3[ok]
+        return l2, linf, a3
+    q, s, t, A = q[ok], s[ok], t[ok], A[ok]
     Ss = (q[:, 0] * (t[:, 1] - t[:, 2])[:, None] + q[:, 1] * (t[:, 2] - t[:, 0])[:, None]
           + q[:, 2] * (t[:, 0] - t[:, 1])[:, None]) / (2 * A)[:, None]
     St = (q[:, 0] * (s[:, 2] - s[:, 1])[:, None] + q[:, 1] * (s[:, 0] - s[:, 2])[:, None]
           + q[:, 2] * (s[:, 1] - s[:, 0])[:, None]) / (2 * A)[:, None]
     a, b, c = (Ss * Ss).sum(1), (Ss * St).sum(1), (St * St).sum(1)
     big = np.sqrt(np.maximum((a + c + np.sqrt(np.maximum((a - c) ** 2 + 4 * b * b, 0))) / 2, 0))
-    norm2 = np.abs(A).sum() / a3.sum()  # (uv length per surface length)² overall
-    l2 = math.sqrt(float(((a + c) / 2 * a3).sum() / a3.sum() * norm2))
-    return l2, float(big.max() * math.sqrt(norm2))
+    norm = math.sqrt(np.abs(A).sum() / a3[ok].sum())  # uv length per surface length overall
+    l2[ok], linf[ok] = np.sqrt((a + c) / 2) * norm, big * norm
+    return l2, linf, a3
+
+
+def seam_length(vertices: np.ndarray, faces: np.ndarray, corner_uv: np.ndarray) -> float:
+    """Total 3D length of the edges cut in UV: shared by two faces whose corners there differ in UV.
+
+    vertices (n, 3), faces (m, 3), corner_uv (m, 3, 2).  Each pair of faces consecutive around an
+    edge (as :func:`edge_face_pairs` pairs them) counts once; mesh boundary edges are not seams.
+    """
+    f = np.asarray(faces, np.int64)
+    uv = np.asarray(corner_uv, np.float64)
+    k, fid = np.repeat(np.arange(3), len(f)), np.tile(np.arange(len(f)), 3)  # half-edge: corner, face
+    a, b = f[fid, k], f[fid, (k + 1) % 3]
+    ua, ub = uv[fid, k], uv[fid, (k + 1) % 3]
+    swap = a > b  # every half-edge from its smaller vertex to its larger
+    a, b = np.where(swap, b, a), np.where(swap, a, b)
+    ua, ub = np.where(swap[:, None], ub, ua), np.where(swap[:, None], ua, ub)
+    order = np.lexsort((fid, b, a))
+    a, b, ua, ub = a[order], b[order], ua[order], ub[order]
+    pair = (a[1:] == a[:-1]) & (b[1:] == b[:-1])
+    cut = pair & ((ua[1:] != ua[:-1]).any(axis=1) | (ub[1:] != ub[:-1]).any(axis=1))
+    v = np.asarray(vertices, np.float64)
+    return float(np.linalg.norm(v[a[1:][cut]] - v[b[1:][cut]], axis=1).sum())
 
 
 def _signed_area2(uv: np.ndarray) -> np.ndarray:
