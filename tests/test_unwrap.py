@@ -33,14 +33,14 @@ def _exact_sphere(positions):
     return r.std() / r.mean() < 1e-5
 
 
-def crash_unless_jittered(positions, faces, chart, pack):
+def crash_unless_jittered(positions, faces, chart, pack, parts=None):
     """xatlas that segfaults on the exact sphere (like ico6) and works once it is jittered."""
     if _exact_sphere(positions):
         os.kill(os.getpid(), signal.SIGSEGV)
-    return uw._xatlas_chart(positions, faces, chart, pack)
+    return uw._xatlas_chart(positions, faces, chart, pack, parts)
 
 
-def always_crash(positions, faces, chart, pack):
+def always_crash(positions, faces, chart, pack, parts=None):
     os.kill(os.getpid(), signal.SIGSEGV)
 
 

@@ -79,7 +79,9 @@ FIT_SHRINK = 0.97      # density factor per re-pack try until one atlas holds ev
 FIT_TRIES = 40
 REPAIR_ROUNDS = 2
 # Charts are computed per part of about PART_FACES faces (xatlas charts each mesh of one atlas in
-# its own task, and growing charts costs more than linearly in the faces), at most MAX_PARTS.
+# its own task, and growing charts costs more than linearly in the faces), at most MAX_PARTS;
+# meshes below 1.5 PART_FACES stay one mesh.  Measured on the dragon's 20k-face low poly
+# (docs/unwrap-and-bake.md): xatlas CPU 0.53x at 4 parts, 0.42x at 8, with more charts and seams.
 PART_FACES = 5000
 MAX_PARTS = 16
 STRETCH_MAX = 4.0      # L-infinity stretch of a face above which it is laid out again on its own
@@ -244,8 +246,8 @@ def unwrap(mesh: Mesh, opts: UnwrapOptions = UnwrapOptions(),
 
     # 2. xatlas on normalised (and, where it would crash, jittered) positions
     run = _Run(progress)
-    corner_uv, charts, size, atlas_count = _xatlas_atlas(mesh, opts, run, warnings)
-    report = check_uvs(dataclasses.replace(mesh, corner_uv=corner_uv), opts.resolution)
+    corner_uv, charts, size, atlas_count, cover = _xatlas_atlas(mesh, opts, run, warnings)
+    report = check_uvs(dataclasses.replace(mesh, corner_uv=corner_uv), opts.resolution, cover)
     if report.degenerate_faces:
         warnings.append(f"{report.degenerate_faces} faces have zero UV area and receive no texel")
     if report.overlap_texels:
@@ -287,7 +289,8 @@ class _Run:
 
 
 def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str]):
-    """(corner_uv (m, 3, 2) in [0, 1], charts, (width, height), atlas_count) from xatlas."""
+    """(corner_uv (m, 3, 2) in [0, 1], charts, (width, height), atlas_count, coverage of corner_uv
+    at the resolution or None) from xatlas."""
     if importlib.util.find_spec("xatlas") is None:
         raise DependencyError("unwrap needs xatlas: pip install xatlas==0.0.11")
     faces = np.ascontiguousarray(mesh.faces, np.uint32)
@@ -343,6 +346,7 @@ def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str
     current = corner * size / grid
     # density of the first re-pack per texel of the last: the first atlas's longer side R
     tpu0 = R / size.max() if fit else 1.0
+    cover = None
     # faces xatlas laid out nearly flat get a triangle of their own (a part's charts differ from
     # the whole mesh's, and a different layout can squash a few small faces)
     relay = _stretched(mesh.vertices, mesh.faces, corner)
@@ -370,12 +374,15 @@ def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str
                             "--texture-size for the full padding")
         texel_uv, index, tpu0 = result["texel_uv"], result["indices"], 1.0
         grid = R
-        current = result["corner_uv"]
-        if not coverage(current, R)[1].any():
+        current = np.clip(np.asarray(result["corner_uv"], np.float64), 0.0, 1.0)
+        cover = coverage(current, R)  # what check_uvs measures: computed once
+        if not cover[1].any():
             break
     run.detached, run.relaid = int(detach.sum()), int(relay.sum())
     corner_uv = np.clip(np.asarray(result["corner_uv"], np.float64), 0.0, 1.0)
-    return corner_uv, int(result["chart_count"]), (R, R), int(result["atlas_count"])
+    if cover is not None and not np.array_equal(corner_uv, current):
+        cover = None
+    return corner_uv, int(result["chart_count"]), (R, R), int(result["atlas_count"]), cover
 
 
 def _stretched(vertices: np.ndarray, faces: np.ndarray, corner_uv: np.ndarray) -> np.ndarray:
@@ -425,7 +432,7 @@ def part_count(faces: int) -> int:
     """Parts the chart computation is split into for a mesh of ``faces`` faces (1: one mesh).
 
     From the face count only, never the core count: the atlas must not depend on the machine."""
-    return int(min(MAX_PARTS, max(1, faces // PART_FACES)))
+    return int(min(MAX_PARTS, max(1, round(faces / PART_FACES))))
 
 
 def partition(positions: np.ndarray, faces: np.ndarray, parts: int) -> list[np.ndarray]:

@@ -86,10 +86,11 @@ class UVReport:
         return d
 
 
-def check_uvs(mesh: Mesh, resolution: int) -> UVReport:
+def check_uvs(mesh: Mesh, resolution: int, cover: tuple | None = None) -> UVReport:
     """Validity of ``mesh.corner_uv`` for baking into a resolution² texture (see UVReport).
 
     Exact at texel centres (integer edge functions, SUB_BITS sub-texel bits, a tie rule).
+    cover: ``coverage(mesh.corner_uv, resolution)`` when the caller has it already (the unwrap).
     Raises InputError when the mesh has no corner UVs or the resolution is not an integer >= 1.
     """
     t0 = time.perf_counter()
@@ -101,7 +102,7 @@ def check_uvs(mesh: Mesh, resolution: int) -> UVReport:
     faces = np.asarray(mesh.faces, np.int64)
     finite = np.isfinite(uv).all(axis=(1, 2))
     a2 = np.where(finite, _signed_area2(np.where(finite[:, None, None], uv, 0.0)), 0.0)
-    counts, over, outside = coverage(uv, resolution)
+    counts, over, outside = coverage(uv, resolution) if cover is None else cover
     n_isl, label = uv_islands(faces, uv)
     island_sign = np.sign(np.bincount(label, weights=a2, minlength=n_isl))
     flipped = (np.sign(a2) != island_sign[label]) & (a2 != 0)
