@@ -1,6 +1,6 @@
 """cdrf-bake's unwrap against xatlas called directly, same meshes, same run.
 
-    python bench/bench_unwrap.py [--repeat 1] [--resolution 1024] [--padding 4]
+    python bench/bench_unwrap.py [--repeat 1] [--resolution 1024] [--padding 4] [--variants | --parts | --overlap]
 
 Meshes: Spot (examples/data), the corpus Stanford dragon fast-simplified to 20k faces, the
 LeePerrySmith head (17.7k faces) when the corpus is there, and a 5k-face analytic sphere of radius
@@ -23,6 +23,14 @@ xatlas's CPU time is this process's): each variant's wall and CPU time, charts, 
 stretch and overlaps, with ratios against the defaults in the same run; then the isolated
 worker's own cost (the fork server's start, an empty call, the unwrap isolated against
 in-process).
+
+``--parts`` measures the unwrap in parts (:func:`cdrf_bake.geometry.unwrap.partition`) against one
+mesh on the bakes' own low polys (the corpus dragon, bunny and head simplified as ``bake
+--target-faces 20000`` does, 2048²), in-process so that xatlas's CPU time is this process's, the
+two interleaved --repeat times (best of): wall and CPU time with their K-part / one-part ratios,
+and the quality of each atlas side by side (charts, seam length of the K-part atlas relative to
+the one-part atlas, L2 and L∞ stretch, utilization, overlapping texels after the repair, faces
+relaid for stretch).
 
 ``--overlap`` measures what running the unwrap beside the curvature stage would save: the dragon's
 three-scale curvature on the 100k-face source then the unwrap of its low poly, against the unwrap
@@ -54,7 +62,7 @@ from cdrf_bake.core.mesh import Mesh
 from cdrf_bake.geometry.repair import load_and_repair  # noqa: E402
 from cdrf_bake.geometry.simplify import SimplifyOptions, simplify  # noqa: E402
 from cdrf_bake.geometry.unwrap import UnwrapOptions, _xatlas_chart, unwrap  # noqa: E402
-from cdrf_bake.geometry.uvcheck import check_uvs, stretch  # noqa: E402
+from cdrf_bake.geometry.uvcheck import check_uvs, seam_length, stretch  # noqa: E402
 
 CORPUS = ROOT.parent / "shared" / "corpus"
 
@@ -147,6 +155,55 @@ def variants(resolution: int, padding: int, repeat: int) -> None:
           f"{inproc.seconds:.2f} s: ratio {iso.seconds / inproc.seconds:.2f} [{load()}]")
 
 
+def bake_low_polys() -> dict[str, Mesh]:
+    """The low polys of the dragon, bunny and head as ``bake --target-faces 20000`` makes them."""
+    from cdrf_bake.io.meshes import LoadOptions
+
+    out = {}
+    for name, path in (("dragon", "lm_dragon.obj"), ("bunny", "cj_stanford-bunny.obj"),
+                       ("head", "LeePerrySmith/LeePerrySmith.obj")):
+        if (CORPUS / path).is_file():
+            full = load_and_repair(CORPUS / path, LoadOptions(units="cm"))[1].mesh
+            out[name] = simplify(full, SimplifyOptions(target_faces=20_000, hausdorff_samples=1000)).mesh
+    return out
+
+
+def parts(resolution: int, padding: int, repeat: int) -> None:
+    import cdrf_bake.geometry.unwrap as uw
+
+    opts = UnwrapOptions(resolution=resolution, padding=padding)
+    default_count = uw.part_count
+    print(f"{resolution}², padding {padding}, in-process, one part and K parts interleaved, best of "
+          f"{repeat} (by CPU) [{load()}]\n")
+    print("| mesh | faces | parts | wall s | CPU s | wall ratio | CPU ratio | charts | seam length | L2 stretch "
+          "| L∞ stretch | utilization | overlap texels | relaid faces |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    os.environ["CDRF_BAKE_ISOLATE"] = "0"
+    try:
+        for name, mesh in bake_low_polys().items():
+            k = default_count(len(mesh.faces))
+            runs: dict[int, list] = {1: [], k: []}
+            for _ in range(repeat):
+                for count in runs:
+                    uw.part_count = lambda n, count=count: count
+                    t0, c0 = time.perf_counter(), _cpu()
+                    res = unwrap(mesh, opts)
+                    runs[count].append((time.perf_counter() - t0, _cpu() - c0, res))
+            best = {count: min(r, key=lambda x: x[1]) for count, r in runs.items()}
+            seam1 = seam_length(mesh.vertices, mesh.faces, best[1][2].mesh.corner_uv)
+            for count, (wall, cpu, res) in best.items():
+                st = res.stats
+                seam = seam_length(mesh.vertices, mesh.faces, res.mesh.corner_uv)
+                print(f"| {name if count == 1 else ''} | {st.faces if count == 1 else ''} | {count} | {wall:.2f} "
+                      f"| {cpu:.2f} | {wall / best[1][0]:.2f} | {cpu / best[1][1]:.2f} | {st.charts} "
+                      f"| {seam / seam1:.3f} | {st.stretch_l2:.4f} | {st.stretch_linf:.2f} | {st.utilization:.4f} "
+                      f"| {st.overlap_texels} | {st.relaid_faces} |", flush=True)
+    finally:
+        uw.part_count = default_count
+        del os.environ["CDRF_BAKE_ISOLATE"]
+    print(f"\n[{load()}]")
+
+
 def overlap(repeat: int) -> None:
     from concurrent.futures import ThreadPoolExecutor
 
@@ -190,7 +247,12 @@ def main() -> None:
     ap.add_argument("--padding", type=int, default=4)
     ap.add_argument("--variants", action="store_true", help="xatlas options on the dragon's bake low poly")
     ap.add_argument("--overlap", action="store_true", help="the unwrap beside the curvature, against after it")
+    ap.add_argument("--parts", action="store_true", help="K parts against one mesh on the bakes' low polys")
     args = ap.parse_args()
+    if args.parts:
+        print(describe())
+        parts(args.resolution or 2048, args.padding, max(args.repeat, 1))
+        return
     if args.overlap:
         print(describe())
         overlap(max(args.repeat, 2))

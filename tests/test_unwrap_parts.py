@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 
 import cdrf_bake.geometry.unwrap as uw
+import cdrf_bake.geometry.unwrap_parts as up
 from cdrf_bake.core.mesh import Mesh
-from cdrf_bake.geometry.unwrap import part_count, partition, unwrap
+from cdrf_bake.geometry.unwrap import unwrap
+from cdrf_bake.geometry.unwrap_parts import part_count, partition
 from cdrf_bake.geometry.uvcheck import check_uvs, face_stretch, seam_length
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,15 +62,15 @@ def test_partition_breaks_ties_by_face_index():
 
 
 def test_part_count_keeps_small_meshes_whole_and_is_capped():
-    assert part_count(4) == 1 and part_count(int(1.5 * uw.PART_FACES) - 1) == 1
-    assert part_count(int(1.5 * uw.PART_FACES)) == 2
-    assert part_count(20_000) == 4 and part_count(10 ** 8) == uw.MAX_PARTS
+    assert part_count(4) == 1 and part_count(int(1.5 * up.PART_FACES) - 1) == 1
+    assert part_count(int(1.5 * up.PART_FACES)) == 2
+    assert part_count(20_000) == 4 and part_count(10 ** 8) == up.MAX_PARTS
 
 
 # --- the parts path ----------------------------------------------------------------------------
 
 def _unwrap_in_parts(monkeypatch, mesh, faces_per_part, **kw):
-    monkeypatch.setattr(uw, "PART_FACES", faces_per_part)
+    monkeypatch.setattr(up, "PART_FACES", faces_per_part)
     return unwrap(mesh, uw.UnwrapOptions(**kw))
 
 
@@ -125,8 +127,9 @@ _DIGEST = """
 import hashlib, sys
 import surfaces
 import cdrf_bake.geometry.unwrap as uw
+import cdrf_bake.geometry.unwrap_parts as up
 from cdrf_bake.core.mesh import Mesh
-uw.PART_FACES = 800
+up.PART_FACES = 800
 r = uw.unwrap(Mesh(*surfaces.sphere(faces=3000, seed=3)[:2]))
 print(r.stats.parts, hashlib.sha256(r.mesh.corner_uv.tobytes()).hexdigest())
 """
@@ -163,7 +166,7 @@ def test_relay_lays_faces_out_isometrically_at_the_atlas_density():
     texel_uv = (rng.random((3 * len(f), 2)) * 100).astype(np.float32)  # any UV mesh
     mask = np.zeros(len(f), bool)
     mask[[3, 50, 400]] = True
-    new_uv, new_index = uw._relay(texel_uv, index, mask, v, f)
+    new_uv, new_index = up.relay(texel_uv, index, mask, v, f)
     assert np.array_equal(new_index[~mask], index[~mask]) and np.array_equal(new_uv[: len(texel_uv)], texel_uv)
     uv = new_uv[new_index].astype(np.float64)
     old = texel_uv[index].astype(np.float64)
@@ -182,7 +185,7 @@ def test_relay_lays_faces_out_isometrically_at_the_atlas_density():
 
 def test_faces_above_the_stretch_limit_are_relaid_and_the_atlas_stays_valid(monkeypatch, sphere5k):
     before = unwrap(sphere5k).stats
-    monkeypatch.setattr(uw, "STRETCH_MAX", 1.08)  # the sphere's worst faces (measured 1.10)
+    monkeypatch.setattr(up, "STRETCH_MAX", 1.08)  # the sphere's worst faces (measured 1.10)
     after = unwrap(sphere5k)
     st = after.stats
     assert before.relaid_faces == 0 and before.stretch_linf > 1.08

@@ -16,6 +16,17 @@ module adds is measured in ``docs/design/bake-research.md`` ("Unwrap"):
   mesh.  A crash anyway is retried once with the jitter, then reported as NativeCrash (E500).
   Measured: the subdivision-6 icosphere (81 920 faces) gets 8 charts, 0 overlapping texels and
   L2 1.005 in 45 s on the shared 2-core box; unwrap the simplified mesh instead where possible.
+* Parts: xatlas charts each mesh of an atlas as a task of its own thread pool, and growing charts
+  costs more than linearly in the faces, so a mesh of 1.5 PART_FACES faces or more is given to
+  xatlas as :func:`part_count` spatial parts (:func:`partition`: recursive median splits of the
+  face centroids along the longest axis), charted separately and packed together into the one
+  atlas; the parts' UVs are mapped back to the mesh's corners in its own face order.  The part
+  count depends on the face count only, so the atlas is the same on every machine (and xatlas's
+  result does not depend on its thread count).  The part borders become chart borders.  Measured
+  on the dragon's 20k-face low poly: xatlas CPU 0.53x with 4 parts (docs/unwrap-and-bake.md).
+* Squashed faces: a face whose L-infinity stretch exceeds STRETCH_MAX in xatlas's layout (a few
+  small faces that LSCM lays out nearly flat: 8-20x on corpus meshes) is laid out again as an
+  isometric triangle at the atlas's mean density and re-packed as a chart of its own.
 * Exact atlas size: with ``texels_per_unit=None`` the charts are packed once at xatlas's own
   scale, then re-packed as a UV mesh for ``resolution``, starting at the density that makes the
   first atlas's longer side R, shrunk by 3 % per try until everything fits one resolution² atlas
@@ -53,6 +64,7 @@ import numpy as np
 from cdrf_bake.core.errors import DependencyError, InputError, NativeCrash, warning
 from cdrf_bake.core.isolate import keep_alive, run_isolated
 from cdrf_bake.core.mesh import Mesh
+from cdrf_bake.geometry.unwrap_parts import part_count, partition, relay, stretched
 from cdrf_bake.geometry.uvcheck import (
     MAX_RESOLUTION,
     MIN_RESOLUTION,
@@ -60,7 +72,6 @@ from cdrf_bake.geometry.uvcheck import (
     check_uvs,
     coverage,
     edge_face_pairs,
-    face_stretch,
     stretch,
 )
 
@@ -78,13 +89,6 @@ MAX_FINE_GRID = 4096   # ... up to this many texels a side (memory: 3 int32 imag
 FIT_SHRINK = 0.97      # density factor per re-pack try until one atlas holds every chart
 FIT_TRIES = 40
 REPAIR_ROUNDS = 2
-# Charts are computed per part of about PART_FACES faces (xatlas charts each mesh of one atlas in
-# its own task, and growing charts costs more than linearly in the faces), at most MAX_PARTS;
-# meshes below 1.5 PART_FACES stay one mesh.  Measured on the dragon's 20k-face low poly
-# (docs/unwrap-and-bake.md): xatlas CPU 0.53x at 4 parts, 0.42x at 8, with more charts and seams.
-PART_FACES = 5000
-MAX_PARTS = 16
-STRETCH_MAX = 4.0      # L-infinity stretch of a face above which it is laid out again on its own
 _CRASH_HINT = "try --target-faces lower (a coarser mesh), or --uv keep with UVs of your own"
 
 
@@ -349,13 +353,13 @@ def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str
     cover = None
     # faces xatlas laid out nearly flat get a triangle of their own (a part's charts differ from
     # the whole mesh's, and a different layout can squash a few small faces)
-    relay = _stretched(mesh.vertices, mesh.faces, corner)
-    if relay.any():
-        texel_uv, index = _relay(texel_uv, index, relay, mesh.vertices, mesh.faces)
-        detach |= relay
+    squashed = stretched(mesh.vertices, mesh.faces, corner)
+    if squashed.any():
+        texel_uv, index = relay(texel_uv, index, squashed, mesh.vertices, mesh.faces)
+        detach |= squashed
     for _ in range(REPAIR_ROUNDS):
         over = coverage(current, min(OVERLAP_FINE * grid, MAX_FINE_GRID))[1]
-        if not over.any() and not fit and not relay.any():
+        if not over.any() and not fit and not squashed.any():
             break
         detach |= over
         for padding in _paddings(opts.padding if fit else None, opts.padding):
@@ -378,41 +382,11 @@ def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str
         cover = coverage(current, R)  # what check_uvs measures: computed once
         if not cover[1].any():
             break
-    run.detached, run.relaid = int(detach.sum()), int(relay.sum())
+    run.detached, run.relaid = int(detach.sum()), int(squashed.sum())
     corner_uv = np.clip(np.asarray(result["corner_uv"], np.float64), 0.0, 1.0)
     if cover is not None and not np.array_equal(corner_uv, current):
         cover = None
     return corner_uv, int(result["chart_count"]), (R, R), int(result["atlas_count"]), cover
-
-
-def _stretched(vertices: np.ndarray, faces: np.ndarray, corner_uv: np.ndarray) -> np.ndarray:
-    """(m,) bool: faces whose L-infinity stretch exceeds STRETCH_MAX (NaN, zero area, is not)."""
-    linf = face_stretch(vertices, faces, corner_uv)[1]
-    return np.nan_to_num(linf, nan=0.0) > STRETCH_MAX
-
-
-def _relay(texel_uv: np.ndarray, index: np.ndarray, faces_mask: np.ndarray, vertices: np.ndarray,
-           faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The UV mesh (texel_uv (k, 2), index (m, 3)) with the masked faces laid out as isometric
-    triangles of their own (new UV vertices) at the atlas's mean texel density, each at its first
-    corner's old place, counter-clockwise; the other faces unchanged."""
-    uv = np.asarray(texel_uv, np.float64)[index]
-    q = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)]
-    area3 = 0.5 * np.linalg.norm(np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]), axis=1)
-    d1, d2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
-    area2 = 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
-    density = math.sqrt(area2.sum() / area3.sum())  # texels per metre
-    q = q[faces_mask]
-    e1, e2 = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]
-    l1 = np.linalg.norm(e1, axis=1)
-    x = (e2 * e1).sum(1) / l1
-    y = np.sqrt(np.maximum((e2 * e2).sum(1) - x * x, 0.0))
-    tri = np.zeros((len(q), 3, 2))
-    tri[:, 1, 0], tri[:, 2, 0], tri[:, 2, 1] = l1, x, y
-    tri = tri * density + uv[faces_mask, :1]
-    out = np.array(index, np.int64)
-    out[faces_mask] = len(texel_uv) + np.arange(3 * len(q)).reshape(-1, 3)
-    return np.concatenate([np.asarray(texel_uv, np.float32), tri.reshape(-1, 2).astype(np.float32)]), out
 
 
 def _paddings(start: int | None, fixed: int) -> list[int]:
@@ -425,38 +399,6 @@ def _paddings(start: int | None, fixed: int) -> list[int]:
     out = [start]
     while out[-1] > 0:
         out.append(out[-1] // 2)
-    return out
-
-
-def part_count(faces: int) -> int:
-    """Parts the chart computation is split into for a mesh of ``faces`` faces (1: one mesh).
-
-    From the face count only, never the core count: the atlas must not depend on the machine."""
-    return int(min(MAX_PARTS, max(1, round(faces / PART_FACES))))
-
-
-def partition(positions: np.ndarray, faces: np.ndarray, parts: int) -> list[np.ndarray]:
-    """Face indices (sorted, int64) of ``parts`` spatially compact parts covering every face once.
-
-    Recursive median split of the face centroids along the longest axis of their bounding box,
-    each side getting faces in proportion to the parts it will hold; ties in the coordinate are
-    broken by face index, so the parts depend on the positions and face order only.
-    """
-    centroid = np.asarray(positions, np.float64)[np.asarray(faces, np.int64)].mean(axis=1)
-    out: list[np.ndarray] = []
-
-    def split(idx: np.ndarray, k: int) -> None:
-        if k == 1 or len(idx) < 2:
-            out.append(np.sort(idx))
-            return
-        c = centroid[idx]
-        axis = int(np.argmax(c.max(axis=0) - c.min(axis=0)))
-        order = idx[np.lexsort((idx, c[:, axis]))]
-        left = len(idx) * (k // 2) // k
-        split(order[:left], k // 2)
-        split(order[left:], k - k // 2)
-
-    split(np.arange(len(faces), dtype=np.int64), max(1, int(parts)))
     return out
 
 
