@@ -207,6 +207,24 @@ def test_coverage_of_a_triangulated_square_is_exactly_one_everywhere():
     assert (counts > 1).sum() == (coverage(big, 256)[0] > 0).sum() > 10000 and over[-1]
 
 
+def test_overlapping_finds_the_faces_coverage_finds_without_the_image():
+    from cdrf_bake.geometry.uvcheck import overlapping
+
+    # two unit-square halves side by side, and a small triangle over the left one's interior only
+    uv = np.array([[[0.1, 0.1], [0.5, 0.1], [0.1, 0.9]], [[0.5, 0.1], [0.5, 0.9], [0.1, 0.9]],
+                   [[0.5, 0.1], [0.9, 0.1], [0.5, 0.9]], [[0.15, 0.15], [0.3, 0.15], [0.15, 0.3]]])
+    assert overlapping(uv, 64).tolist() == [True, False, False, True]  # shared edges never overlap
+    assert not overlapping(uv[:3], 64).any()
+    rng = np.random.default_rng(0)
+    for n in (16, 64, 512):
+        for trial in range(12):
+            m = int(rng.integers(1, 300))
+            tri = rng.random((m, 1, 2)) * 1.2 - 0.1 + (rng.random((m, 3, 2)) - 0.5) * rng.random() * 0.3
+            if trial % 3 == 0:
+                tri = np.round(tri * 2 * n) / (2 * n)  # corners on texel centres and edges: the tie rule
+            assert np.array_equal(overlapping(tri, n), coverage(tri, n)[1]), (n, trial)
+
+
 def test_stretch_is_one_for_an_isometry_and_analytic_for_a_squash():
     import surfaces
 

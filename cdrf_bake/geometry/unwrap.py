@@ -72,6 +72,7 @@ from cdrf_bake.geometry.uvcheck import (
     check_uvs,
     coverage,
     edge_face_pairs,
+    overlapping,
     stretch,
 )
 
@@ -85,7 +86,7 @@ PLANAR_MIN_FACES = 256
 PLANAR_MIN_SPREAD_DEG = 10.0
 JITTER = 0.01          # of the mean edge: 1e-4 still crashes, 1e-3 makes 3 300 charts in 140 s
 OVERLAP_FINE = 4       # overlap detection grid, times finer than the atlas ...
-MAX_FINE_GRID = 4096   # ... up to this many texels a side (memory: 3 int32 images)
+MAX_FINE_GRID = 4096   # ... up to this many texels a side
 FIT_SHRINK = 0.97      # density factor per re-pack try until one atlas holds every chart
 FIT_TRIES = 40
 REPAIR_ROUNDS = 2
@@ -358,7 +359,7 @@ def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str
         texel_uv, index = relay(texel_uv, index, squashed, mesh.vertices, mesh.faces)
         detach |= squashed
     for _ in range(REPAIR_ROUNDS):
-        over = coverage(current, min(OVERLAP_FINE * grid, MAX_FINE_GRID))[1]
+        over = overlapping(current, min(OVERLAP_FINE * grid, MAX_FINE_GRID))
         if not over.any() and not fit and not squashed.any():
             break
         detach |= over

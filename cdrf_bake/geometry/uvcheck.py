@@ -127,6 +127,46 @@ def coverage(corner_uv: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, int
     texel row, its ends solved exactly from the integer edge functions; spans are summed with a
     difference image, so the cost is rows + n², not covered texels.
     """
+    m = len(corner_uv)
+    tri, py, x0, x1, outside = _spans(corner_uv, n)
+    row = py * (n + 1)  # span starts +1, ends -1 in a difference image (bincount: np.add.at is 10x slower)
+    diff = np.bincount(row + x0, minlength=n * (n + 1)).astype(np.int32)
+    diff -= np.bincount(row + x1 + 1, minlength=n * (n + 1)).astype(np.int32)
+    counts = np.cumsum(diff.reshape(n, n + 1), axis=1, dtype=np.int32)[:, :n]
+    del diff
+    twice = np.zeros((n, n + 1), np.int32)  # twice[y, j]: texels covered twice in row y before j
+    np.cumsum(counts > 1, axis=1, dtype=np.int32, out=twice[:, 1:])
+    over = np.zeros(m, bool)
+    over[tri[twice[py, x1 + 1] > twice[py, x0]]] = True
+    return counts.reshape(-1), over, outside
+
+
+def overlapping(corner_uv: np.ndarray, n: int) -> np.ndarray:
+    """(m,) bool: the faces that cover a texel centre of the n x n grid another face covers too.
+
+    The same as ``coverage(corner_uv, n)[1]`` without the n² image: the faces' spans (one per face
+    and texel row, the same exact spans) are sorted by row and start, and a span overlaps another
+    when it starts at or before the furthest end of the spans before it in its row, or the next
+    span of its row starts at or before its end.  Cost: the number of spans, for fine grids.
+    """
+    tri, py, x0, x1, _ = _spans(corner_uv, n)
+    over = np.zeros(len(corner_uv), bool)
+    if len(tri) < 2:
+        return over
+    order = np.lexsort((x0, py))
+    tri, py, x0, x1 = tri[order], py[order], x0[order], x1[order]
+    w = np.int64(n + 2)  # rows apart in one key, so one running maximum restarts at every row
+    reach = np.maximum.accumulate(py * w + x1)  # furthest end so far, this row's if any
+    hit = np.zeros(len(tri), bool)
+    hit[1:] = reach[:-1] >= py[1:] * w + x0[1:]          # an earlier span reaches this start
+    hit[:-1] |= (py[1:] == py[:-1]) & (x0[1:] <= x1[:-1])  # the next span starts within this one
+    over[tri[hit]] = True
+    return over
+
+
+def _spans(corner_uv: np.ndarray, n: int):
+    """Per face and texel row of the n x n grid, the covered texel centres: (face, row, first,
+    last) int64 arrays of the spans inside [0, 1]², and how many centres faces cover outside it."""
     S = 1 << SUB_BITS
     half = S // 2
     uv = np.asarray(corner_uv, np.float64)
@@ -160,17 +200,7 @@ def coverage(corner_uv: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, int
     x0, x1 = np.maximum(x0, 0), np.minimum(x1, n - 1)  # the part inside the unit square
     keep &= (x1 >= x0) & (py >= 0) & (py < n)
     tri, py, x0, x1 = tri[keep], py[keep], x0[keep], x1[keep]
-    outside = total - int((x1 - x0 + 1).sum())
-    row = py * (n + 1)  # span starts +1, ends -1 in a difference image (bincount: np.add.at is 10x slower)
-    diff = np.bincount(row + x0, minlength=n * (n + 1)).astype(np.int32)
-    diff -= np.bincount(row + x1 + 1, minlength=n * (n + 1)).astype(np.int32)
-    counts = np.cumsum(diff.reshape(n, n + 1), axis=1, dtype=np.int32)[:, :n]
-    del diff
-    twice = np.zeros((n, n + 1), np.int32)  # twice[y, j]: texels covered twice in row y before j
-    np.cumsum(counts > 1, axis=1, dtype=np.int32, out=twice[:, 1:])
-    over = np.zeros(m, bool)
-    over[tri[twice[py, x1 + 1] > twice[py, x0]]] = True
-    return counts.reshape(-1), over, outside
+    return tri, py, x0, x1, total - int((x1 - x0 + 1).sum())
 
 
 def uv_islands(faces: np.ndarray, corner_uv: np.ndarray) -> tuple[int, np.ndarray]:
