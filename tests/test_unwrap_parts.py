@@ -33,7 +33,8 @@ def _grid(n):
     x, y = np.meshgrid(np.arange(n + 1.0), np.arange(n + 1.0), indexing="ij")
     v = np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)])
     i = (np.arange(n)[:, None] * (n + 1) + np.arange(n)[None]).ravel()  # lower left corner
-    f = np.concatenate([np.column_stack([i, i + n + 1, i + 1]), np.column_stack([i + 1, i + n + 1, i + n + 2])])
+    f = np.concatenate([np.column_stack([i, i + n + 1, i + 1]),
+                        np.column_stack([i + 1, i + n + 1, i + n + 2])])
     return v, f
 
 
@@ -48,7 +49,8 @@ def test_partition_covers_every_face_once_in_balanced_compact_parts():
     assert np.array_equal(np.sort(every), np.arange(len(f)))  # each face exactly once
     assert [len(p) for p in parts] == [800] * 4 and all(np.all(np.diff(p) > 0) for p in parts)
     c = v[f].mean(axis=1)
-    for p, (x0, x1, y0, y1) in zip(parts, [(0, 40, 0, 20), (0, 40, 20, 40), (40, 80, 0, 20), (40, 80, 20, 40)]):
+    boxes = [(0, 40, 0, 20), (0, 40, 20, 40), (40, 80, 0, 20), (40, 80, 20, 40)]
+    for p, (x0, x1, y0, y1) in zip(parts, boxes):
         assert c[p, 0].min() > x0 and c[p, 0].max() < x1 and c[p, 1].min() > y0 and c[p, 1].max() < y1
     # uneven counts: sides get faces in proportion to their parts
     assert sorted(len(p) for p in partition(v, f, 3)) == [1066, 1067, 1067]
@@ -110,7 +112,7 @@ def test_parts_cut_seams_along_their_borders_only(monkeypatch, sphere5k):
                         for i, j in zip(a[border], b[border])
                         for w in np.intersect1d(f[i], f[j])])
     assert not same_uv.any()
-    # and the total seam grows by about the borders' length, not more (this sphere has 6 charts, 10 in parts: measured 1.51x)
+    # and the seams grow by the borders, not more (this sphere: 6 charts, 10 in parts, 1.51x)
     assert 1.0 < seam_length(v, f, five) / seam_length(v, f, one) < 2.0
 
 
@@ -167,7 +169,8 @@ def test_relay_lays_faces_out_isometrically_at_the_atlas_density():
     mask = np.zeros(len(f), bool)
     mask[[3, 50, 400]] = True
     new_uv, new_index = up.relay(texel_uv, index, mask, v, f)
-    assert np.array_equal(new_index[~mask], index[~mask]) and np.array_equal(new_uv[: len(texel_uv)], texel_uv)
+    assert np.array_equal(new_index[~mask], index[~mask])
+    assert np.array_equal(new_uv[: len(texel_uv)], texel_uv)
     uv = new_uv[new_index].astype(np.float64)
     old = texel_uv[index].astype(np.float64)
     d1, d2 = old[:, 1] - old[:, 0], old[:, 2] - old[:, 0]

@@ -24,9 +24,9 @@ module adds is measured in ``docs/design/bake-research.md`` ("Unwrap"):
   count depends on the face count only, so the atlas is the same on every machine (and xatlas's
   result does not depend on its thread count).  The part borders become chart borders.  Measured
   on the dragon's 20k-face low poly: xatlas CPU 0.53x with 4 parts (docs/unwrap-and-bake.md).
-* Squashed faces: a face whose L-infinity stretch exceeds STRETCH_MAX in xatlas's layout (a few
-  small faces that LSCM lays out nearly flat: 8-20x on corpus meshes) is laid out again as an
-  isometric triangle at the atlas's mean density and re-packed as a chart of its own.
+* Squashed faces: a face whose L-infinity stretch exceeds STRETCH_MAX in xatlas's layout (small
+  faces that LSCM lays out nearly flat, up to 8-20x: 1-60 faces of a corpus mesh) is laid out
+  again as an isometric triangle at the atlas's mean density, re-packed as a chart of its own.
 * Exact atlas size: with ``texels_per_unit=None`` the charts are packed once at xatlas's own
   scale, then re-packed as a UV mesh for ``resolution``, starting at the density that makes the
   first atlas's longer side R, shrunk by 3 % per try until everything fits one resolution² atlas

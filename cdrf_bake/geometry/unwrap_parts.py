@@ -27,7 +27,7 @@ from cdrf_bake.geometry.uvcheck import face_stretch
 # (docs/unwrap-and-bake.md): xatlas CPU 0.53x at 4 parts, 0.42x at 8, with more charts and seams.
 PART_FACES = 5000
 MAX_PARTS = 16
-STRETCH_MAX = 4.0      # L-infinity stretch of a face above which it is laid out again on its own
+STRETCH_MAX = 2.0      # L-infinity stretch of a face above which it is laid out again on its own
 
 
 def part_count(faces: int) -> int:
