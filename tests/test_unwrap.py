@@ -208,7 +208,7 @@ def test_coverage_of_a_triangulated_square_is_exactly_one_everywhere():
 
 
 def test_overlapping_finds_the_faces_coverage_finds_without_the_image():
-    from cdrf_bake.geometry.uvcheck import overlapping
+    from cdrf_bake.geometry.uvcheck import coverage_summary, overlapping
 
     # two unit-square halves side by side, and a small triangle over the left one's interior only
     uv = np.array([[[0.1, 0.1], [0.5, 0.1], [0.1, 0.9]], [[0.5, 0.1], [0.5, 0.9], [0.1, 0.9]],
@@ -222,7 +222,14 @@ def test_overlapping_finds_the_faces_coverage_finds_without_the_image():
             tri = rng.random((m, 1, 2)) * 1.2 - 0.1 + (rng.random((m, 3, 2)) - 0.5) * rng.random() * 0.3
             if trial % 3 == 0:
                 tri = np.round(tri * 2 * n) / (2 * n)  # corners on texel centres and edges: the tie rule
-            assert np.array_equal(overlapping(tri, n), coverage(tri, n)[1]), (n, trial)
+            counts, over, outside = coverage(tri, n)
+            assert np.array_equal(overlapping(tri, n), over), (n, trial)
+            summary = coverage_summary(tri, n)
+            assert summary[:3] == ((counts > 0).sum(), (counts > 1).sum(), counts.max())
+            assert np.array_equal(summary[3], over) and summary[4] == outside
+            no_overlap = tri[~over]  # the spans-only path
+            counts = coverage(no_overlap, n)[0]
+            assert coverage_summary(no_overlap, n)[:3] == ((counts > 0).sum(), 0, counts.max(initial=0))
 
 
 def test_stretch_is_one_for_an_isometry_and_analytic_for_a_squash():

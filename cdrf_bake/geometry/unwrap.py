@@ -71,6 +71,7 @@ from cdrf_bake.geometry.uvcheck import (
     UVReport,
     check_uvs,
     coverage,
+    coverage_summary,
     edge_face_pairs,
     overlapping,
     stretch,
@@ -380,8 +381,8 @@ def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str
         texel_uv, index, tpu0 = result["texel_uv"], result["indices"], 1.0
         grid = R
         current = np.clip(np.asarray(result["corner_uv"], np.float64), 0.0, 1.0)
-        cover = coverage(current, R)  # what check_uvs measures: computed once
-        if not cover[1].any():
+        cover = coverage_summary(current, R)  # what check_uvs measures: computed once
+        if not cover[3].any():
             break
     run.detached, run.relaid = int(detach.sum()), int(squashed.sum())
     corner_uv = np.clip(np.asarray(result["corner_uv"], np.float64), 0.0, 1.0)

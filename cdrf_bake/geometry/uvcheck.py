@@ -90,7 +90,7 @@ def check_uvs(mesh: Mesh, resolution: int, cover: tuple | None = None) -> UVRepo
     """Validity of ``mesh.corner_uv`` for baking into a resolution² texture (see UVReport).
 
     Exact at texel centres (integer edge functions, SUB_BITS sub-texel bits, a tie rule).
-    cover: ``coverage(mesh.corner_uv, resolution)`` when the caller has it already (the unwrap).
+    cover: ``coverage_summary(mesh.corner_uv, resolution)`` when the caller has it (the unwrap).
     Raises InputError when the mesh has no corner UVs or the resolution is not an integer >= 1.
     """
     t0 = time.perf_counter()
@@ -102,7 +102,7 @@ def check_uvs(mesh: Mesh, resolution: int, cover: tuple | None = None) -> UVRepo
     faces = np.asarray(mesh.faces, np.int64)
     finite = np.isfinite(uv).all(axis=(1, 2))
     a2 = np.where(finite, _signed_area2(np.where(finite[:, None, None], uv, 0.0)), 0.0)
-    counts, over, outside = coverage(uv, resolution) if cover is None else cover
+    covered, twice, layers, over, outside = coverage_summary(uv, resolution) if cover is None else cover
     n_isl, label = uv_islands(faces, uv)
     island_sign = np.sign(np.bincount(label, weights=a2, minlength=n_isl))
     flipped = (np.sign(a2) != island_sign[label]) & (a2 != 0)
@@ -112,9 +112,8 @@ def check_uvs(mesh: Mesh, resolution: int, cover: tuple | None = None) -> UVRepo
         degenerate_faces=int((finite & (a2 == 0)).sum()),
         out_of_range_faces=int((finite & ((uv < 0) | (uv > 1)).any(axis=(1, 2))).sum()),
         outside_texels=int(outside), nonfinite_faces=int((~finite).sum()),
-        covered_texels=int((counts > 0).sum()),
-        overlap_texels=int((counts > 1).sum()), overlap_faces=int(over.sum()),
-        max_layers=int(counts.max()) if counts.size else 0, seconds=time.perf_counter() - t0)
+        covered_texels=int(covered), overlap_texels=int(twice), overlap_faces=int(over.sum()),
+        max_layers=int(layers), seconds=time.perf_counter() - t0)
 
 
 def coverage(corner_uv: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, int]:
@@ -149,13 +148,29 @@ def overlapping(corner_uv: np.ndarray, n: int) -> np.ndarray:
     when it starts at or before the furthest end of the spans before it in its row, or the next
     span of its row starts at or before its end.  Cost: the number of spans, for fine grids.
     """
-    tri, py, x0, x1, _ = _spans(corner_uv, n)
-    over = np.zeros(len(corner_uv), bool)
+    return _overlaps(*_spans(corner_uv, n)[:4], len(corner_uv))
+
+
+def coverage_summary(corner_uv: np.ndarray, n: int) -> tuple[int, int, int, np.ndarray, int]:
+    """What :func:`check_uvs` needs of :func:`coverage`: (covered texels, texels covered twice or
+    more, the most layers, over (m,) bool, outside), from the spans alone when no two overlap
+    (then covered is their total length), from the n² image otherwise."""
+    tri, py, x0, x1, outside = _spans(corner_uv, n)
+    over = _overlaps(tri, py, x0, x1, len(corner_uv))
+    if not over.any():
+        return int((x1 - x0 + 1).sum()), 0, int(len(tri) > 0), over, outside
+    counts, over, outside = coverage(corner_uv, n)
+    return int((counts > 0).sum()), int((counts > 1).sum()), int(counts.max()), over, outside
+
+
+def _overlaps(tri, py, x0, x1, m: int) -> np.ndarray:
+    """(m,) bool: faces with a span (as :func:`_spans` returns them) that overlaps another's."""
+    over = np.zeros(m, bool)
     if len(tri) < 2:
         return over
     order = np.lexsort((x0, py))
     tri, py, x0, x1 = tri[order], py[order], x0[order], x1[order]
-    w = np.int64(n + 2)  # rows apart in one key, so one running maximum restarts at every row
+    w = int(x1.max()) + 2  # rows apart in one key, so one running maximum restarts at every row
     reach = np.maximum.accumulate(py * w + x1)  # furthest end so far, this row's if any
     hit = np.zeros(len(tri), bool)
     hit[1:] = reach[:-1] >= py[1:] * w + x0[1:]          # an earlier span reaches this start
