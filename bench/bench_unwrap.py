@@ -156,14 +156,16 @@ def variants(resolution: int, padding: int, repeat: int) -> None:
 
 
 def bake_low_polys() -> dict[str, Mesh]:
-    """The low polys of the dragon, bunny and head as ``bake --target-faces 20000`` makes them."""
+    """The low polys of the dragon (``--units cm``), bunny and head as ``bake --target-faces 20000``
+    makes them."""
     from cdrf_bake.io.meshes import LoadOptions
 
     out = {}
-    for name, path in (("dragon", "lm_dragon.obj"), ("bunny", "cj_stanford-bunny.obj"),
-                       ("head", "LeePerrySmith/LeePerrySmith.obj")):
-        if (CORPUS / path).is_file():
-            full = load_and_repair(CORPUS / path, LoadOptions(units="cm"))[1].mesh
+    for name, path, units in (("dragon", "lm_dragon.obj", "cm"), ("bunny", "cj_stanford-bunny.obj", None),
+                              ("head", "LeePerrySmith/LeePerrySmith.obj", None)):
+        if (CORPUS / path).is_file():  # the dragon as the everyday bake loads it, the others by default
+            load_opts = LoadOptions(units=units) if units else LoadOptions()
+            full = load_and_repair(CORPUS / path, load_opts)[1].mesh
             out[name] = simplify(full, SimplifyOptions(target_faces=20_000, hausdorff_samples=1000)).mesh
     return out
 
