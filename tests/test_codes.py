@@ -425,7 +425,7 @@ def test_warnings_carry_their_code_to_stderr_json_and_the_manifest(tmp_path):
     assert p.returncode == 0 and len(lines) == 5, p.stderr
     assert lines[0].startswith("cdrf-bake: warning[W110]: curvature: ")  # one line for all scales
     assert lines[1].startswith("cdrf-bake: warning[W120]: 572 vertices on UV seams")
-    assert lines[3].startswith("cdrf-bake: warning[W130]: 42 charts fit one 64² atlas only")
+    assert lines[3].startswith("cdrf-bake: warning[W130]: 44 charts fit one 64² atlas only")  # 2 relaid faces
     assert lines[4].startswith("cdrf-bake: warning[W175]: the asset's normals shade far") and "too coarse" in lines[4]
     codes = ["W110"] + ["W120"] * 2 + ["W130", "W175"]
     p = run("bake", SPOT, "-o", tmp_path / "j", *NOISY, "--json")
