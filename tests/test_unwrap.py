@@ -33,14 +33,14 @@ def _exact_sphere(positions):
     return r.std() / r.mean() < 1e-5
 
 
-def crash_unless_jittered(positions, faces, chart, pack):
+def crash_unless_jittered(positions, faces, chart, pack, parts=None):
     """xatlas that segfaults on the exact sphere (like ico6) and works once it is jittered."""
     if _exact_sphere(positions):
         os.kill(os.getpid(), signal.SIGSEGV)
-    return uw._xatlas_chart(positions, faces, chart, pack)
+    return uw._xatlas_chart(positions, faces, chart, pack, parts)
 
 
-def always_crash(positions, faces, chart, pack):
+def always_crash(positions, faces, chart, pack, parts=None):
     os.kill(os.getpid(), signal.SIGSEGV)
 
 
@@ -205,6 +205,31 @@ def test_coverage_of_a_triangulated_square_is_exactly_one_everywhere():
     big = np.array([[[0.1, 0.1], [0.9, 0.2], [0.3, 0.8]]])
     counts, over, _ = coverage(np.concatenate([uv, big]), 256)
     assert (counts > 1).sum() == (coverage(big, 256)[0] > 0).sum() > 10000 and over[-1]
+
+
+def test_overlapping_finds_the_faces_coverage_finds_without_the_image():
+    from cdrf_bake.geometry.uvcheck import coverage_summary, overlapping
+
+    # two unit-square halves side by side, and a small triangle over the left one's interior only
+    uv = np.array([[[0.1, 0.1], [0.5, 0.1], [0.1, 0.9]], [[0.5, 0.1], [0.5, 0.9], [0.1, 0.9]],
+                   [[0.5, 0.1], [0.9, 0.1], [0.5, 0.9]], [[0.15, 0.15], [0.3, 0.15], [0.15, 0.3]]])
+    assert overlapping(uv, 64).tolist() == [True, False, False, True]  # shared edges never overlap
+    assert not overlapping(uv[:3], 64).any()
+    rng = np.random.default_rng(0)
+    for n in (16, 64, 512):
+        for trial in range(12):
+            m = int(rng.integers(1, 300))
+            tri = rng.random((m, 1, 2)) * 1.2 - 0.1 + (rng.random((m, 3, 2)) - 0.5) * rng.random() * 0.3
+            if trial % 3 == 0:
+                tri = np.round(tri * 2 * n) / (2 * n)  # corners on texel centres and edges: the tie rule
+            counts, over, outside = coverage(tri, n)
+            assert np.array_equal(overlapping(tri, n), over), (n, trial)
+            summary = coverage_summary(tri, n)
+            assert summary[:3] == ((counts > 0).sum(), (counts > 1).sum(), counts.max())
+            assert np.array_equal(summary[3], over) and summary[4] == outside
+            no_overlap = tri[~over]  # the spans-only path
+            counts = coverage(no_overlap, n)[0]
+            assert coverage_summary(no_overlap, n)[:3] == ((counts > 0).sum(), 0, counts.max(initial=0))
 
 
 def test_stretch_is_one_for_an_isometry_and_analytic_for_a_squash():

@@ -16,6 +16,17 @@ module adds is measured in ``docs/design/bake-research.md`` ("Unwrap"):
   mesh.  A crash anyway is retried once with the jitter, then reported as NativeCrash (E500).
   Measured: the subdivision-6 icosphere (81 920 faces) gets 8 charts, 0 overlapping texels and
   L2 1.005 in 45 s on the shared 2-core box; unwrap the simplified mesh instead where possible.
+* Parts: xatlas charts each mesh of an atlas as a task of its own thread pool, and growing charts
+  costs more than linearly in the faces, so a mesh of 1.5 PART_FACES faces or more is given to
+  xatlas as :func:`part_count` spatial parts (:func:`partition`: recursive median splits of the
+  face centroids along the longest axis), charted separately and packed together into the one
+  atlas; the parts' UVs are mapped back to the mesh's corners in its own face order.  The part
+  count depends on the face count only, so the atlas is the same on every machine (and xatlas's
+  result does not depend on its thread count).  The part borders become chart borders.  Measured
+  on the dragon's 20k-face low poly: xatlas CPU 0.53x with 4 parts (docs/unwrap-and-bake.md).
+* Squashed faces: a face whose L-infinity stretch exceeds STRETCH_MAX in xatlas's layout (small
+  faces that LSCM lays out nearly flat, up to 8-20x: 1-60 faces of a corpus mesh) is laid out
+  again as an isometric triangle at the atlas's mean density, re-packed as a chart of its own.
 * Exact atlas size: with ``texels_per_unit=None`` the charts are packed once at xatlas's own
   scale, then re-packed as a UV mesh for ``resolution``, starting at the density that makes the
   first atlas's longer side R, shrunk by 3 % per try until everything fits one resolution² atlas
@@ -53,13 +64,16 @@ import numpy as np
 from cdrf_bake.core.errors import DependencyError, InputError, NativeCrash, warning
 from cdrf_bake.core.isolate import keep_alive, run_isolated
 from cdrf_bake.core.mesh import Mesh
+from cdrf_bake.geometry.unwrap_parts import part_count, partition, relay, stretched
 from cdrf_bake.geometry.uvcheck import (
     MAX_RESOLUTION,
     MIN_RESOLUTION,
     UVReport,
     check_uvs,
     coverage,
+    coverage_summary,
     edge_face_pairs,
+    overlapping,
     stretch,
 )
 
@@ -73,7 +87,7 @@ PLANAR_MIN_FACES = 256
 PLANAR_MIN_SPREAD_DEG = 10.0
 JITTER = 0.01          # of the mean edge: 1e-4 still crashes, 1e-3 makes 3 300 charts in 140 s
 OVERLAP_FINE = 4       # overlap detection grid, times finer than the atlas ...
-MAX_FINE_GRID = 4096   # ... up to this many texels a side (memory: 3 int32 images)
+MAX_FINE_GRID = 4096   # ... up to this many texels a side
 FIT_SHRINK = 0.97      # density factor per re-pack try until one atlas holds every chart
 FIT_TRIES = 40
 REPAIR_ROUNDS = 2
@@ -181,7 +195,9 @@ class UnwrapStats:
     degenerate_uv_faces: int
     jittered: bool               # xatlas saw the crash-avoiding jitter
     crash_retried: bool          # xatlas crashed once and was retried with the jitter
-    detached_faces: int          # faces re-packed as charts of their own to remove overlaps
+    detached_faces: int          # faces re-packed as charts of their own (overlaps, relaid faces)
+    relaid_faces: int            # of those, faces laid out again as isometric triangles (stretch)
+    parts: int                   # meshes the charts were computed on (see partition)
     packs: int                   # xatlas packing runs (chart + re-packs)
     seconds: float
     xatlas_seconds: float        # wall time in xatlas workers
@@ -236,8 +252,8 @@ def unwrap(mesh: Mesh, opts: UnwrapOptions = UnwrapOptions(),
 
     # 2. xatlas on normalised (and, where it would crash, jittered) positions
     run = _Run(progress)
-    corner_uv, charts, size, atlas_count = _xatlas_atlas(mesh, opts, run, warnings)
-    report = check_uvs(dataclasses.replace(mesh, corner_uv=corner_uv), opts.resolution)
+    corner_uv, charts, size, atlas_count, cover = _xatlas_atlas(mesh, opts, run, warnings)
+    report = check_uvs(dataclasses.replace(mesh, corner_uv=corner_uv), opts.resolution, cover)
     if report.degenerate_faces:
         warnings.append(f"{report.degenerate_faces} faces have zero UV area and receive no texel")
     if report.overlap_texels:
@@ -257,6 +273,8 @@ class _Run:
     jittered: bool = False
     crash_retried: bool = False
     detached: int = 0
+    relaid: int = 0
+    parts: int = 1
     packs: int = 0
     seconds: float = 0.0
 
@@ -277,13 +295,17 @@ class _Run:
 
 
 def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str]):
-    """(corner_uv (m, 3, 2) in [0, 1], charts, (width, height), atlas_count) from xatlas."""
+    """(corner_uv (m, 3, 2) in [0, 1], charts, (width, height), atlas_count, coverage of corner_uv
+    at the resolution or None) from xatlas."""
     if importlib.util.find_spec("xatlas") is None:
         raise DependencyError("unwrap needs xatlas: pip install xatlas==0.0.11")
     faces = np.ascontiguousarray(mesh.faces, np.uint32)
     positions, scale = normalise(mesh.vertices, mesh.faces)
     region, spread = planar_region(positions, mesh.faces)
     jittered = jitter(positions, mesh.faces, opts.seed)
+    k = part_count(len(faces))
+    parts = partition(positions, mesh.faces, k) if k > 1 else None
+    run.parts = k
     R = opts.resolution
 
     # 1. charts (and a first pack), jittered when the predictor fires, retried once on a crash
@@ -297,13 +319,13 @@ def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str
                         "it or fold into one chart")
     try:
         first = run.call(_xatlas_chart, jittered if run.jittered else positions, faces,
-                         opts.chart_options(), pack)
+                         opts.chart_options(), pack, parts)
     except NativeCrash as e:
         if run.jittered:
             raise NativeCrash(f"{e}; {_CRASH_HINT}") from None
         run.jittered = run.crash_retried = True
         try:
-            first = run.call(_xatlas_chart, jittered, faces, opts.chart_options(), pack)
+            first = run.call(_xatlas_chart, jittered, faces, opts.chart_options(), pack, parts)
         except NativeCrash as e2:
             raise NativeCrash(f"{e2}, also when retried with positions jittered by "
                               f"{100 * JITTER:g} % of an edge; {_CRASH_HINT}") from None
@@ -330,9 +352,16 @@ def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str
     current = corner * size / grid
     # density of the first re-pack per texel of the last: the first atlas's longer side R
     tpu0 = R / size.max() if fit else 1.0
+    cover = None
+    # faces xatlas laid out nearly flat get a triangle of their own (a part's charts differ from
+    # the whole mesh's, and a different layout can squash a few small faces)
+    squashed = stretched(mesh.vertices, mesh.faces, corner)
+    if squashed.any():
+        texel_uv, index = relay(texel_uv, index, squashed, mesh.vertices, mesh.faces)
+        detach |= squashed
     for _ in range(REPAIR_ROUNDS):
-        over = coverage(current, min(OVERLAP_FINE * grid, MAX_FINE_GRID))[1]
-        if not over.any() and not fit:
+        over = overlapping(current, min(OVERLAP_FINE * grid, MAX_FINE_GRID))
+        if not over.any() and not fit and not squashed.any():
             break
         detach |= over
         for padding in _paddings(opts.padding if fit else None, opts.padding):
@@ -351,12 +380,15 @@ def _xatlas_atlas(mesh: Mesh, opts: UnwrapOptions, run: _Run, warnings: list[str
                             "--texture-size for the full padding")
         texel_uv, index, tpu0 = result["texel_uv"], result["indices"], 1.0
         grid = R
-        current = result["corner_uv"]
-        if not coverage(current, R)[1].any():
+        current = np.clip(np.asarray(result["corner_uv"], np.float64), 0.0, 1.0)
+        cover = coverage_summary(current, R)  # what check_uvs measures: computed once
+        if not cover[3].any():
             break
-    run.detached = int(detach.sum())
+    run.detached, run.relaid = int(detach.sum()), int(squashed.sum())
     corner_uv = np.clip(np.asarray(result["corner_uv"], np.float64), 0.0, 1.0)
-    return corner_uv, int(result["chart_count"]), (R, R), int(result["atlas_count"])
+    if cover is not None and not np.array_equal(corner_uv, current):
+        cover = None
+    return corner_uv, int(result["chart_count"]), (R, R), int(result["atlas_count"]), cover
 
 
 def _paddings(start: int | None, fixed: int) -> list[int]:
@@ -441,8 +473,15 @@ def planar_region(positions: np.ndarray, faces: np.ndarray) -> tuple[int, float]
 
 # --- xatlas workers (run in the isolated process) ---------------------------------------
 
-def _xatlas_chart(positions: np.ndarray, faces: np.ndarray, chart: dict, pack: dict) -> dict:
-    """Chart and pack one mesh with xatlas; the output mesh and atlas figures."""
+def _xatlas_chart(positions: np.ndarray, faces: np.ndarray, chart: dict, pack: dict,
+                  parts: list[np.ndarray] | None = None) -> dict:
+    """Chart and pack a mesh with xatlas; the output mesh (as one) and atlas figures.
+
+    parts: face indices of the parts (see :func:`partition`) given to xatlas as meshes of their own,
+    charted in its thread pool and packed together into one atlas; None gives it one mesh.  The
+    output is in the input's face and corner order either way: ``uvs[indices]`` are the corner UVs
+    and ``vmapping[indices] == faces``.
+    """
     import xatlas
 
     co, po = xatlas.ChartOptions(), xatlas.PackOptions()
@@ -450,12 +489,26 @@ def _xatlas_chart(positions: np.ndarray, faces: np.ndarray, chart: dict, pack: d
         setattr(co, k, v)
     for k, v in pack.items():
         setattr(po, k, v)
+    positions = np.ascontiguousarray(positions, np.float32)
+    faces = np.asarray(faces, np.int64)
+    selections = [np.arange(len(faces))] if parts is None else [np.asarray(p, np.int64) for p in parts]
+    used = []
     atlas = keep_alive(xatlas.Atlas())  # never destroyed in the worker: its Destroy can hang
-    atlas.add_mesh(np.ascontiguousarray(positions, np.float32), np.ascontiguousarray(faces, np.uint32))
+    for sel in selections:
+        verts, local = np.unique(faces[sel].reshape(-1), return_inverse=True)
+        used.append(verts)
+        atlas.add_mesh(positions[verts], np.ascontiguousarray(local.reshape(-1, 3), np.uint32))
     atlas.generate(co, po, False)
-    vmapping, indices, uvs = atlas.get_mesh(0)
-    return {"vmapping": np.asarray(vmapping, np.int64), "indices": np.asarray(indices, np.int64),
-            "uvs": np.asarray(uvs, np.float32), "width": int(atlas.width),
+    vmapping, indices, uvs = [], np.zeros(faces.shape, np.int64), []
+    offset = 0
+    for i, (sel, verts) in enumerate(zip(selections, used)):
+        vm, idx, uv = atlas.get_mesh(i)
+        vmapping.append(verts[np.asarray(vm, np.int64)])
+        indices[sel] = np.asarray(idx, np.int64).reshape(-1, 3) + offset
+        uvs.append(np.asarray(uv, np.float32))
+        offset += len(uv)
+    return {"vmapping": np.concatenate(vmapping), "indices": indices,
+            "uvs": np.concatenate(uvs), "width": int(atlas.width),
             "height": int(atlas.height), "atlas_count": int(atlas.atlas_count),
             "chart_count": int(atlas.chart_count)}
 
@@ -518,6 +571,7 @@ def _stats(mesh: Mesh, corner_uv: np.ndarray, report: UVReport, method: str, fal
         flipped_faces=report.flipped_faces, mirrored_charts=report.mirrored_islands,
         overlap_texels=report.overlap_texels, degenerate_uv_faces=report.degenerate_faces,
         jittered=run.jittered, crash_retried=run.crash_retried, detached_faces=run.detached,
+        relaid_faces=run.relaid, parts=run.parts,
         packs=run.packs, seconds=time.perf_counter() - t0, xatlas_seconds=run.seconds,
         warnings=tuple(warning("W130", w) for w in warnings))
 

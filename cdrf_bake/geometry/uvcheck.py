@@ -86,10 +86,11 @@ class UVReport:
         return d
 
 
-def check_uvs(mesh: Mesh, resolution: int) -> UVReport:
+def check_uvs(mesh: Mesh, resolution: int, cover: tuple | None = None) -> UVReport:
     """Validity of ``mesh.corner_uv`` for baking into a resolution² texture (see UVReport).
 
     Exact at texel centres (integer edge functions, SUB_BITS sub-texel bits, a tie rule).
+    cover: ``coverage_summary(mesh.corner_uv, resolution)`` when the caller has it (the unwrap).
     Raises InputError when the mesh has no corner UVs or the resolution is not an integer >= 1.
     """
     t0 = time.perf_counter()
@@ -101,7 +102,7 @@ def check_uvs(mesh: Mesh, resolution: int) -> UVReport:
     faces = np.asarray(mesh.faces, np.int64)
     finite = np.isfinite(uv).all(axis=(1, 2))
     a2 = np.where(finite, _signed_area2(np.where(finite[:, None, None], uv, 0.0)), 0.0)
-    counts, over, outside = coverage(uv, resolution)
+    covered, twice, layers, over, outside = coverage_summary(uv, resolution) if cover is None else cover
     n_isl, label = uv_islands(faces, uv)
     island_sign = np.sign(np.bincount(label, weights=a2, minlength=n_isl))
     flipped = (np.sign(a2) != island_sign[label]) & (a2 != 0)
@@ -111,9 +112,8 @@ def check_uvs(mesh: Mesh, resolution: int) -> UVReport:
         degenerate_faces=int((finite & (a2 == 0)).sum()),
         out_of_range_faces=int((finite & ((uv < 0) | (uv > 1)).any(axis=(1, 2))).sum()),
         outside_texels=int(outside), nonfinite_faces=int((~finite).sum()),
-        covered_texels=int((counts > 0).sum()),
-        overlap_texels=int((counts > 1).sum()), overlap_faces=int(over.sum()),
-        max_layers=int(counts.max()) if counts.size else 0, seconds=time.perf_counter() - t0)
+        covered_texels=int(covered), overlap_texels=int(twice), overlap_faces=int(over.sum()),
+        max_layers=int(layers), seconds=time.perf_counter() - t0)
 
 
 def coverage(corner_uv: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, int]:
@@ -126,6 +126,62 @@ def coverage(corner_uv: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, int
     texel row, its ends solved exactly from the integer edge functions; spans are summed with a
     difference image, so the cost is rows + n², not covered texels.
     """
+    m = len(corner_uv)
+    tri, py, x0, x1, outside = _spans(corner_uv, n)
+    row = py * (n + 1)  # span starts +1, ends -1 in a difference image (bincount: np.add.at is 10x slower)
+    diff = np.bincount(row + x0, minlength=n * (n + 1)).astype(np.int32)
+    diff -= np.bincount(row + x1 + 1, minlength=n * (n + 1)).astype(np.int32)
+    counts = np.cumsum(diff.reshape(n, n + 1), axis=1, dtype=np.int32)[:, :n]
+    del diff
+    twice = np.zeros((n, n + 1), np.int32)  # twice[y, j]: texels covered twice in row y before j
+    np.cumsum(counts > 1, axis=1, dtype=np.int32, out=twice[:, 1:])
+    over = np.zeros(m, bool)
+    over[tri[twice[py, x1 + 1] > twice[py, x0]]] = True
+    return counts.reshape(-1), over, outside
+
+
+def overlapping(corner_uv: np.ndarray, n: int) -> np.ndarray:
+    """(m,) bool: the faces that cover a texel centre of the n x n grid another face covers too.
+
+    The same as ``coverage(corner_uv, n)[1]`` without the n² image: the faces' spans (one per face
+    and texel row, the same exact spans) are sorted by row and start, and a span overlaps another
+    when it starts at or before the furthest end of the spans before it in its row, or the next
+    span of its row starts at or before its end.  Cost: the number of spans, for fine grids.
+    """
+    return _overlaps(*_spans(corner_uv, n)[:4], len(corner_uv))
+
+
+def coverage_summary(corner_uv: np.ndarray, n: int) -> tuple[int, int, int, np.ndarray, int]:
+    """What :func:`check_uvs` needs of :func:`coverage`: (covered texels, texels covered twice or
+    more, the most layers, over (m,) bool, outside), from the spans alone when no two overlap
+    (then covered is their total length), from the n² image otherwise."""
+    tri, py, x0, x1, outside = _spans(corner_uv, n)
+    over = _overlaps(tri, py, x0, x1, len(corner_uv))
+    if not over.any():
+        return int((x1 - x0 + 1).sum()), 0, int(len(tri) > 0), over, outside
+    counts, over, outside = coverage(corner_uv, n)
+    return int((counts > 0).sum()), int((counts > 1).sum()), int(counts.max()), over, outside
+
+
+def _overlaps(tri, py, x0, x1, m: int) -> np.ndarray:
+    """(m,) bool: faces with a span (as :func:`_spans` returns them) that overlaps another's."""
+    over = np.zeros(m, bool)
+    if len(tri) < 2:
+        return over
+    order = np.lexsort((x0, py))
+    tri, py, x0, x1 = tri[order], py[order], x0[order], x1[order]
+    w = int(x1.max()) + 2  # rows apart in one key, so one running maximum restarts at every row
+    reach = np.maximum.accumulate(py * w + x1)  # furthest end so far, this row's if any
+    hit = np.zeros(len(tri), bool)
+    hit[1:] = reach[:-1] >= py[1:] * w + x0[1:]          # an earlier span reaches this start
+    hit[:-1] |= (py[1:] == py[:-1]) & (x0[1:] <= x1[:-1])  # the next span starts within this one
+    over[tri[hit]] = True
+    return over
+
+
+def _spans(corner_uv: np.ndarray, n: int):
+    """Per face and texel row of the n x n grid, the covered texel centres: (face, row, first,
+    last) int64 arrays of the spans inside [0, 1]², and how many centres faces cover outside it."""
     S = 1 << SUB_BITS
     half = S // 2
     uv = np.asarray(corner_uv, np.float64)
@@ -159,17 +215,7 @@ def coverage(corner_uv: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, int
     x0, x1 = np.maximum(x0, 0), np.minimum(x1, n - 1)  # the part inside the unit square
     keep &= (x1 >= x0) & (py >= 0) & (py < n)
     tri, py, x0, x1 = tri[keep], py[keep], x0[keep], x1[keep]
-    outside = total - int((x1 - x0 + 1).sum())
-    row = py * (n + 1)  # span starts +1, ends -1 in a difference image (bincount: np.add.at is 10x slower)
-    diff = np.bincount(row + x0, minlength=n * (n + 1)).astype(np.int32)
-    diff -= np.bincount(row + x1 + 1, minlength=n * (n + 1)).astype(np.int32)
-    counts = np.cumsum(diff.reshape(n, n + 1), axis=1, dtype=np.int32)[:, :n]
-    del diff
-    twice = np.zeros((n, n + 1), np.int32)  # twice[y, j]: texels covered twice in row y before j
-    np.cumsum(counts > 1, axis=1, dtype=np.int32, out=twice[:, 1:])
-    over = np.zeros(m, bool)
-    over[tri[twice[py, x1 + 1] > twice[py, x0]]] = True
-    return counts.reshape(-1), over, outside
+    return tri, py, x0, x1, total - int((x1 - x0 + 1).sum())
 
 
 def uv_islands(faces: np.ndarray, corner_uv: np.ndarray) -> tuple[int, np.ndarray]:
@@ -196,24 +242,61 @@ def stretch(vertices: np.ndarray, faces: np.ndarray, corner_uv: np.ndarray) -> t
     The map is scaled so that total UV area equals total surface area first, so the units of
     positions and UVs do not matter.  Faces of zero UV or zero 3D area are left out.
     """
+    l2, linf, a3 = face_stretch(vertices, faces, corner_uv)
+    ok = np.isfinite(l2)
+    if not ok.any():
+        return math.inf, math.inf
+    return (math.sqrt(float((l2[ok] ** 2 * a3[ok]).sum() / a3[ok].sum())), float(linf[ok].max()))
+
+
+def face_stretch(vertices: np.ndarray, faces: np.ndarray,
+                 corner_uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per face Sander L2 and L-infinity stretch (m,) and 3D areas (m,), normalised as :func:`stretch`.
+
+    L-infinity is the larger singular value of the map from UV to the surface: 4 means a direction
+    of that face gets a quarter of the mean texel density.  Faces of zero UV or 3D area get NaN.
+    """
     q = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)]
     uv = np.asarray(corner_uv, np.float64)
     s, t = uv[..., 0], uv[..., 1]
     A = 0.5 * _signed_area2(uv)
     a3 = 0.5 * np.linalg.norm(np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]), axis=1)
     ok = (A != 0) & (a3 > 0) & np.isfinite(A)
+    l2, linf = np.full(len(uv), np.nan), np.full(len(uv), np.nan)
     if not ok.any():
-        return math.inf, math.inf
-    q, s, t, A, a3 = q[ok], s[ok], t[ok], A[ok], a3[ok]
+        return l2, linf, a3
+    q, s, t, A = q[ok], s[ok], t[ok], A[ok]
     Ss = (q[:, 0] * (t[:, 1] - t[:, 2])[:, None] + q[:, 1] * (t[:, 2] - t[:, 0])[:, None]
           + q[:, 2] * (t[:, 0] - t[:, 1])[:, None]) / (2 * A)[:, None]
     St = (q[:, 0] * (s[:, 2] - s[:, 1])[:, None] + q[:, 1] * (s[:, 0] - s[:, 2])[:, None]
           + q[:, 2] * (s[:, 1] - s[:, 0])[:, None]) / (2 * A)[:, None]
     a, b, c = (Ss * Ss).sum(1), (Ss * St).sum(1), (St * St).sum(1)
     big = np.sqrt(np.maximum((a + c + np.sqrt(np.maximum((a - c) ** 2 + 4 * b * b, 0))) / 2, 0))
-    norm2 = np.abs(A).sum() / a3.sum()  # (uv length per surface length)² overall
-    l2 = math.sqrt(float(((a + c) / 2 * a3).sum() / a3.sum() * norm2))
-    return l2, float(big.max() * math.sqrt(norm2))
+    norm = math.sqrt(np.abs(A).sum() / a3[ok].sum())  # uv length per surface length overall
+    l2[ok], linf[ok] = np.sqrt((a + c) / 2) * norm, big * norm
+    return l2, linf, a3
+
+
+def seam_length(vertices: np.ndarray, faces: np.ndarray, corner_uv: np.ndarray) -> float:
+    """Total 3D length of the edges cut in UV: shared by two faces whose corners there differ in UV.
+
+    vertices (n, 3), faces (m, 3), corner_uv (m, 3, 2).  Each pair of faces consecutive around an
+    edge (as :func:`edge_face_pairs` pairs them) counts once; mesh boundary edges are not seams.
+    """
+    f = np.asarray(faces, np.int64)
+    uv = np.asarray(corner_uv, np.float64)
+    k, fid = np.repeat(np.arange(3), len(f)), np.tile(np.arange(len(f)), 3)  # half-edge: corner, face
+    a, b = f[fid, k], f[fid, (k + 1) % 3]
+    ua, ub = uv[fid, k], uv[fid, (k + 1) % 3]
+    swap = a > b  # every half-edge from its smaller vertex to its larger
+    a, b = np.where(swap, b, a), np.where(swap, a, b)
+    ua, ub = np.where(swap[:, None], ub, ua), np.where(swap[:, None], ua, ub)
+    order = np.lexsort((fid, b, a))
+    a, b, ua, ub = a[order], b[order], ua[order], ub[order]
+    pair = (a[1:] == a[:-1]) & (b[1:] == b[:-1])
+    cut = pair & ((ua[1:] != ua[:-1]).any(axis=1) | (ub[1:] != ub[:-1]).any(axis=1))
+    v = np.asarray(vertices, np.float64)
+    return float(np.linalg.norm(v[a[1:][cut]] - v[b[1:][cut]], axis=1).sum())
 
 
 def _signed_area2(uv: np.ndarray) -> np.ndarray:
