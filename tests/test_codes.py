@@ -386,7 +386,7 @@ def _w180(tmp):
 def _w190(tmp):
     from types import SimpleNamespace
 
-    from cdrf_bake.pipeline.run import faint_warnings, visibility
+    from cdrf_bake.analysis.visibility import faint_warnings, visibility
 
     info = SimpleNamespace(bbox_min=[-0.5] * 3, bbox_max=[0.5] * 3)
     return faint_warnings(visibility(np.full(100, 0.004), "line"), info)  # 2 mm on a 0.5 m sphere

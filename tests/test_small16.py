@@ -172,7 +172,7 @@ def test_lut_writes_the_format_its_extension_says(tmp_path):
 
 def test_lambert_difference_is_the_blurred_terminator():
     """For a small sigma the largest change is at theta = pi/2: E[max(X, 0)], X ~ N(0, sigma) = sigma / sqrt(2 pi)."""
-    from cdrf_bake.pipeline.run import FAINT, lambert_difference
+    from cdrf_bake.analysis.visibility import FAINT, lambert_difference
 
     for s in (1e-3, 1e-2):
         assert lambert_difference(s) == pytest.approx(s / math.sqrt(2 * math.pi), rel=2e-3)
