@@ -27,6 +27,7 @@ from cdrf_bake.core.errors import DependencyError
 
 RASTERIZERS = ("auto", "numpy", "gl")
 AUTO_GL_MIN_SAMPLES = 256 * 256  # "auto" rasterizes smaller grids with numpy (GL set-up dominates)
+GL_STRIP_TEXELS = 1 << 22  # texels per GL write / read-back (mesa keeps a staging buffer of the largest)
 
 
 def rasterize(corner_uv: np.ndarray, h: int, w: int, which: str) -> tuple[np.ndarray, np.ndarray, str]:
@@ -144,9 +145,14 @@ def _raster_gl(corner_uv: np.ndarray, h: int, w: int):
     vao = ctx.vertex_array(prog, [(vbo, "2f", "in_uv")])
     tid = ctx.texture((w, h), 1, dtype="i4")
     tcount = ctx.texture((w, h), 1, dtype="f4")
-    tid.write(np.full(h * w, -1, np.int32).tobytes())  # glClear of an integer target is undefined
-    tcount.write(np.zeros(h * w, np.float32).tobytes())
+    strip = max(1, GL_STRIP_TEXELS // w)  # rows written and read per call: mesa keeps a staging buffer that size
+    strips = [(y, min(strip, h - y)) for y in range(0, h, strip)]
+    for y, rows in strips:  # glClear of an integer target is undefined: write the initial values
+        tid.write(np.full(rows * w, -1, np.int32).tobytes(), viewport=(0, y, w, rows))
+        tcount.write(np.zeros(rows * w, np.float32).tobytes(), viewport=(0, y, w, rows))
     fbo = ctx.framebuffer(color_attachments=[tid, tcount])
+    fid = np.empty((h, w), np.int32)
+    overlap = np.empty((h, w), bool)
     try:
         fbo.use()
         ctx.viewport = (0, 0, w, h)
@@ -154,15 +160,30 @@ def _raster_gl(corner_uv: np.ndarray, h: int, w: int):
         ctx.enable(moderngl.BLEND)  # ignored by the integer attachment, counts on the float one
         ctx.blend_func = moderngl.ONE, moderngl.ONE
         vao.render(moderngl.TRIANGLES)
-        fid = np.frombuffer(fbo.read(components=1, dtype="i4", attachment=0), np.int32).reshape(h, w).copy()
-        hits = np.frombuffer(fbo.read(components=1, dtype="f4", attachment=1), np.float32).reshape(h, w)
-        overlap = hits > 1.5
+        for y, rows in strips:
+            view = (0, y, w, rows)
+            fid[y:y + rows] = np.frombuffer(fbo.read(view, components=1, dtype="i4", attachment=0),
+                                            np.int32).reshape(rows, w)
+            hits = np.frombuffer(fbo.read(view, components=1, dtype="f4", attachment=1), np.float32)
+            overlap[y:y + rows] = hits.reshape(rows, w) > 1.5
     finally:
         ctx.disable(moderngl.BLEND)  # the context is shared with the preview: restore its state
         ctx.blend_func = moderngl.DEFAULT_BLENDING
         for o in (vao, vbo, fbo, tid, tcount):
             o.release()
+        _unbind(ctx)
     return fid, overlap
+
+
+def _unbind(ctx) -> None:
+    """Make llvmpipe drop its references to the released attachments: its draw state keeps the last
+    framebuffer's surfaces (their memory, 2 x 4 B a sample) until another framebuffer is drawn to."""
+    tex = ctx.texture((1, 1), 1, dtype="f1")
+    fbo = ctx.framebuffer(color_attachments=[tex])
+    fbo.use()
+    fbo.clear()
+    fbo.release()
+    tex.release()
 
 
 # --- samples and texels ----------------------------------------------------
@@ -173,7 +194,7 @@ def centres(lin: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
     return (j + 0.5) / w, 1.0 - (i + 0.5) / h
 
 
-BAND_SAMPLES = 1 << 22  # samples per band of texel rows (groups, Texels.bake): ~100 MB of temporaries
+BAND_SAMPLES = 1 << 22  # samples per band of texel rows (SampleGrid): ~100 MB of temporaries
 
 
 class Groups(NamedTuple):
@@ -185,15 +206,48 @@ class Groups(NamedTuple):
     rep: np.ndarray            # (h, w) int64 face of each covered texel (-1 elsewhere)
 
 
-def bands(lin: np.ndarray, h: int, w: int, n: int, per: int = BAND_SAMPLES):
-    """Bands of texel rows of an (h, w) image: (r0, r1, a, b), texel rows [r0, r1) whose samples on the
-    (h n, w n) grid are ``lin[a:b]`` (``lin`` sorted ascending, as np.flatnonzero returns it).  A texel's
-    samples all fall in one band, so per-texel work done band by band equals the whole-grid one."""
-    rows = max(1, per // (w * n * n))
-    edges = np.r_[np.arange(0, h, rows), h]
-    cuts = np.searchsorted(lin, edges.astype(np.int64) * (w * n * n))
-    for r0, r1, a, b in zip(edges[:-1], edges[1:], cuts[:-1], cuts[1:]):
-        yield int(r0), int(r1), int(a), int(b)
+class SampleGrid:
+    """The covered samples of an (h n, w n) grid of sample centres, stored as the grid of their faces
+    (face + 1, 0 where uncovered) in the smallest unsigned dtype that holds them: 2 B a sample below
+    65 535 faces, against 8 B for a sample index and a face each.  The covered samples, numbered in
+    row-major order (``lin``, flat indices on the grid, ascending), are handed out in bands of texel
+    rows (:meth:`bands`, ~``per`` samples each, default BAND_SAMPLES); a texel's samples all fall in one band, so per-texel
+    work done band by band equals the whole-grid one, whatever the band size.
+
+    fid: (h n, w n) int face per sample centre or -1 (:func:`rasterize`); h, w: texels; n: supersample.
+    """
+
+    def __init__(self, fid: np.ndarray, h: int, w: int, n: int, per: int | None = None):
+        assert fid.shape == (h * n, w * n)
+        per = BAND_SAMPLES if per is None else per
+        self.h, self.w, self.n = h, w, n
+        top = int(fid.max(initial=-1)) + 1
+        self.cells = np.empty(fid.shape, np.uint16 if top < 1 << 16 else np.uint32)
+        step = max(1, (1 << 22) // (w * n))
+        for y in range(0, h * n, step):  # face + 1 in blocks of rows: no whole-grid temporary
+            np.add(fid[y:y + step], 1, out=self.cells[y:y + step], casting="unsafe")
+        rows = max(1, per // (w * n * n))
+        self.edges = np.r_[np.arange(0, h, rows), h].astype(np.int64)
+        counts = [np.count_nonzero(self.cells[r0 * n:r1 * n]) for r0, r1 in zip(self.edges[:-1], self.edges[1:])]
+        self.cuts = np.r_[0, np.cumsum(counts, dtype=np.int64)].astype(np.int64)
+
+    @property
+    def samples(self) -> int:
+        """Covered samples."""
+        return int(self.cuts[-1])
+
+    def bands(self):
+        """(r0, r1, a, b): texel rows [r0, r1) whose covered samples are numbers [a, b)."""
+        for r0, r1, a, b in zip(self.edges[:-1], self.edges[1:], self.cuts[:-1], self.cuts[1:]):
+            yield int(r0), int(r1), int(a), int(b)
+
+    def band(self, r0: int, r1: int) -> tuple[np.ndarray, np.ndarray]:
+        """(lin (k,) int64 flat sample indices on the grid, faces (k,) int64) of texel rows [r0, r1)."""
+        cells = self.cells[r0 * self.n:r1 * self.n].ravel()
+        at = np.flatnonzero(cells)
+        faces = cells[at].astype(np.int64) - 1
+        at += r0 * self.n * self.w * self.n
+        return at, faces
 
 
 def texel_of(lin: np.ndarray, w: int, n: int) -> np.ndarray:
@@ -202,25 +256,28 @@ def texel_of(lin: np.ndarray, w: int, n: int) -> np.ndarray:
     return (fi // n) * w + fj // n
 
 
-def groups(lin: np.ndarray, faces: np.ndarray, h: int, w: int, n: int) -> Groups:
-    """Group the covered samples (flat indices ``lin`` on the (h n, w n) grid, sorted ascending, their
-    ``faces``) by texel, band by band of texel rows (:func:`bands`).
+def groups(grid: SampleGrid) -> Groups:
+    """How the covered samples of ``grid`` group into texels, band by band (:meth:`SampleGrid.bands`).
 
     The face of a texel (for its ring neighbours) is that of its covered sample nearest the
     texel centre, first in row-major order among equals.
     """
+    h, w, n = grid.h, grid.w, grid.n
     rep = np.full(h * w, -1, np.int64)
-    if n == 1:
-        rep[lin] = faces
-        return Groups(1, None, rep.reshape(h, w) >= 0, rep.reshape(h, w))
-    cnt = np.zeros(h * w, np.int64)
-    for r0, r1, a, b in bands(lin, h, w, n):
-        fi, fj = np.divmod(lin[a:b].astype(np.int64), w * n)
+    cnt = None if n == 1 else np.zeros(h * w, np.int64)
+    for r0, r1, a, b in grid.bands():
+        if a == b:  # no covered sample in these rows
+            continue
+        lin, faces = grid.band(r0, r1)
+        if n == 1:
+            rep[lin] = faces
+            continue
+        fi, fj = np.divmod(lin, w * n)
         texel = (fi // n) * w + fj // n
         cnt[r0 * w:r1 * w] = np.bincount(texel - r0 * w, minlength=(r1 - r0) * w)
         # representative face: rank samples by distance to the texel centre, keep the best per texel
         fa, fb = fi % n, fj % n
-        del fi, fj
+        del fi, fj, lin
         d = (2 * fa + 1 - n) ** 2 + (2 * fb + 1 - n) ** 2
         rank = d * (n * n) + fa * n + fb                  # unique per sample within a texel
         del d, fa, fb
@@ -229,8 +286,9 @@ def groups(lin: np.ndarray, faces: np.ndarray, h: int, w: int, n: int) -> Groups
         ts = texel[order]
         first = order[np.r_[True, ts[1:] != ts[:-1]]]
         del ts, order
-        rep[texel[first]] = faces[a:b][first]
-    return Groups(n, cnt, (cnt > 0).reshape(h, w), rep.reshape(h, w))
+        rep[texel[first]] = faces[first]
+    covered = (rep >= 0) if n == 1 else (cnt > 0)
+    return Groups(n, cnt, covered.reshape(h, w), rep.reshape(h, w))
 
 
 def average_into(image: np.ndarray, vals: np.ndarray, lin: np.ndarray, r0: int, r1: int, g: Groups) -> None:

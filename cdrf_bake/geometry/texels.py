@@ -13,14 +13,16 @@ rays are cast along), the same source triangles (an indexed mesh and its triangl
 same: cdrf_bake.geometry.transfer.corner_source), the same options and cage.  The values it bakes
 belong to any mesh with those triangles (:meth:`Texels.bake`'s ``faces``).
 
-Memory: per covered sample an int32 sample index, low face and source face and two float32
-barycentrics (20 B: 47 MB for the dragon's 2.3M samples at 2048²), per ring texel the same, per
-padded texel two int32.  Barycentrics are kept as embree returns them (float32: exact for ray
-hits; the closest points of the few rays that miss are rounded to float32, ~1e-7 relative).
-No per-sample float64 array is ever whole: the rays' sample centres are computed per chunk
-(cdrf_bake.geometry.transfer.hits), and the grouping into texels and :meth:`Texels.bake`'s
-interpolation and averaging run band by band of texel rows (cdrf_bake.geometry.raster.bands, ~4M
-samples a band; a texel's samples never straddle two bands, so the sums are the whole grid's).
+Memory: per grid sample the low-poly face + 1 (uint16 below 65 535 faces:
+cdrf_bake.geometry.raster.SampleGrid), per covered sample the source face (int32) and two float32
+barycentrics (14 B: 32 MB for the dragon's 2.3M samples at 2048²), per ring texel an int32 texel,
+low and source face and two barycentrics, per padded texel two int32.  Barycentrics are kept as
+embree returns them (float32: exact for ray hits; the closest points of the few rays that miss are
+rounded to float32, ~1e-7 relative).  No per-sample index or float64 array is ever whole: the
+covered samples' indices and faces come from the grid band by band of texel rows (~4M samples a
+band), the rays are cast band by band (their misses answered together at the end), and the grouping
+into texels and :meth:`Texels.bake`'s interpolation and averaging run band by band (a texel's
+samples never straddle two bands, so the sums are the whole grid's).
 The Source (and so its embree scene, cdrf_bake.geometry.transfer.shared_scene) lives as long as the
 Texels; drop the Texels when the last texture on the atlas is baked.
 """
@@ -36,8 +38,8 @@ import numpy as np
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.core.mesh import Mesh
 from cdrf_bake.geometry.padding import pad, pad_map, ring
-from cdrf_bake.geometry.raster import average_into, bands, blocks_any, centres, groups, rasterize
-from cdrf_bake.geometry.transfer import LowTables, Source, check_cage, check_mesh, hits
+from cdrf_bake.geometry.raster import SampleGrid, average_into, blocks_any, centres, groups, rasterize
+from cdrf_bake.geometry.transfer import LowTables, Source, cast, check_cage, check_mesh, hits, settle
 
 _CHUNK = 1 << 14   # samples per interpolation chunk (two threads write disjoint rows)
 _THREADS = 2
@@ -71,8 +73,7 @@ class Texels:
         fid, overlap, self.rasterizer = rasterize(corner_uv, h * n, w * n, opts.rasterizer)
         self.overlap_texels = int(blocks_any(overlap, n).sum())
         del overlap
-        lin = np.flatnonzero(fid.ravel() >= 0).astype(np.int32)  # < MAX_RESOLUTION² samples
-        faces = fid.ravel()[lin].astype(np.int32)
+        self.grid = SampleGrid(fid, h, w, n)  # 2 B a sample (below 65 535 faces) instead of 8 for lin and face
         del fid
         self.raster_seconds = time.perf_counter() - t0
         step("rasterize")
@@ -83,10 +84,17 @@ class Texels:
         self.n_source_faces = len(source.faces)
         lowt = LowTables(low, corner_uv, self.src.origin, ray_normals)
         self.cage_m = 0.0 if opts.transfer != "ray" else (cage if cage is not None else self.src.default_cage(low))
-        self.face, self.bary, self.ray_hits, self.misses = hits(lowt, self.src, faces, lin, (h * n, w * n),
-                                                                opts.transfer, self.cage_m)
-        self.lin, self.low_face = lin, faces
-        self.groups = groups(lin, faces, h, w, n)
+        k = self.grid.samples
+        self.face, self.bary = np.full(k, -1, np.int32), np.zeros((k, 2), np.float32)
+        missed: list = []
+        for r0, r1, a, b in self.grid.bands():  # band by band: no per-sample index array is ever whole
+            lin, faces = self.grid.band(r0, r1)
+            cast(lowt, self.src, faces, lin, (h * n, w * n), opts.transfer, self.cage_m, self.face[a:b],
+                 self.bary[a:b], a, missed)
+            del lin, faces
+        self.ray_hits, self.misses = settle(self.src, self.face, self.bary, missed, opts.transfer)
+        del missed
+        self.groups = groups(self.grid)
         step("transfer")
 
         covered = self.groups.covered
@@ -121,7 +129,7 @@ class Texels:
 
     @property
     def samples(self) -> int:
-        return len(self.lin)
+        return self.grid.samples
 
     @property
     def covered(self) -> np.ndarray:
@@ -142,12 +150,12 @@ class Texels:
         n = self.opts.supersample
         image = np.zeros((h * w, values.shape[1]), np.float32)
         with ThreadPoolExecutor(_THREADS) as ex:
-            for r0, r1, a, b in bands(self.lin, h, w, n):  # samples reduced to texels band by band
-                s = slice(a, b)
-                vals = self._values(ex, faces, values, self.face[s], self.bary[s], self.low_face[s], self.lin[s],
+            for r0, r1, a, b in self.grid.bands():  # samples reduced to texels band by band
+                lin, low_face = self.grid.band(r0, r1)
+                vals = self._values(ex, faces, values, self.face[a:b], self.bary[a:b], low_face, lin,
                                     h * n, w * n, per_sample)
-                average_into(image, vals, self.lin[s], r0, r1, self.groups)
-                del vals
+                average_into(image, vals, lin, r0, r1, self.groups)
+                del vals, lin, low_face
             if len(self.ring_lin):
                 image[self.ring_lin] = self._values(ex, faces, values, self.ring_src, self.ring_bary, self.ring_face,
                                                     self.ring_lin, h, w, per_sample)

@@ -322,28 +322,39 @@ def hits(lowt: LowTables, src: Source, faces, lin, grid: tuple[int, int], transf
     cdrf_bake.geometry.raster.centres) of the low poly land on the source: (source face (k,) int32,
     barycentrics 1 and 2 (k, 2) float32, ray hits, misses).  A ray that misses gets the closest point
     (fallback) or face -1.  Barycentrics are kept as embree returns them (float32: exact for ray hits;
-    closest points are rounded to float32); barycentric 0 is 1 - b1 - b2 (:meth:`Source.interpolate_at`)."""
+    closest points are rounded to float32); barycentric 0 is 1 - b1 - b2 (:meth:`Source.interpolate_at`).
+    The same as :func:`cast` over consecutive parts of the samples, then :func:`settle`."""
     k = len(faces)
     face = np.full(k, -1, np.int32)
     bary = np.zeros((k, 2), np.float32)
+    missed: list = []
+    cast(lowt, src, faces, lin, grid, transfer, cage, face, bary, 0, missed)
+    return (face, bary, *settle(src, face, bary, missed, transfer, fallback))
+
+
+def cast(lowt: LowTables, src: Source, faces, lin, grid: tuple[int, int], transfer: str, cage: float,
+         face: np.ndarray, bary: np.ndarray, offset: int, missed: list) -> None:
+    """The rays (or closest points) of samples number ``offset`` + [0, k) of a bake (:func:`hits`):
+    their source face and barycentrics 1, 2 into ``face`` (k,) int32 and ``bary`` (k, 2) float32;
+    each chunk's misses appended to ``missed`` as (sample numbers, points), for :func:`settle`."""
+    k = len(faces)
     if k == 0:
-        return face, bary, 0, 0
+        return
     if transfer == "ray":
         src.scene  # build before the threads start
     else:
         src._structures()
-    missed = []
 
     def run(s: slice):
-        u, v = centres(lin[s].astype(np.int64), *grid)  # per chunk: 16 B a sample, never all at once
-        p, n = lowt.points(faces[s], u, v)
+        u, v = centres(np.asarray(lin[s], np.int64), *grid)  # per chunk: 16 B a sample, never all at once
+        p, n = lowt.points(np.asarray(faces[s], np.int64), u, v)
         if transfer == "closest":
             i, b = src.closest(p)
         else:
             i, b = src.rays(p, n, cage)
             miss = i < 0
             if miss.any():
-                missed.append((s.start + np.flatnonzero(miss), p[miss]))
+                missed.append((offset + s.start + np.flatnonzero(miss), p[miss]))
         face[s] = i
         bary[s] = b[:, 1:]
 
@@ -353,18 +364,25 @@ def hits(lowt: LowTables, src: Source, faces, lin, grid: tuple[int, int], transf
     else:
         with ThreadPoolExecutor(_THREADS) as ex:
             list(ex.map(run, slices))
+
+
+def settle(src: Source, face: np.ndarray, bary: np.ndarray, missed: list, transfer: str,
+           fallback: bool = True) -> tuple[int, int]:
+    """(ray hits, misses) of the samples :func:`cast` filled into ``face`` and ``bary``; each miss gets
+    its closest point (``fallback``: all misses at once, brute force when few, else one AABB tree) or
+    face -1."""
+    k = len(face)
     if not missed:
-        return face, bary, (k if transfer == "ray" else 0), 0
+        return (k if transfer == "ray" else 0), 0
     missed.sort(key=lambda m: int(m[0][0]))  # threads finish in any order
     idx = np.concatenate([m[0] for m in missed])
-    if fallback:  # all misses at once: brute force when few, else one AABB tree
+    if fallback:
         i, b = src.closest(np.concatenate([m[1] for m in missed]))
         face[idx], bary[idx] = i, b[:, 1:]
     else:
         face[idx] = -1
         bary[idx] = 0.0
-    return face, bary, k - len(idx), len(idx)
-
+    return k - len(idx), len(idx)
 
 
 def face_parts(positions: np.ndarray, faces: np.ndarray, source: Mesh, source_parts: np.ndarray) -> np.ndarray:
