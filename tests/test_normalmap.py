@@ -152,3 +152,38 @@ def test_bunny_geometric_error_falls_tenfold():
     assert rows["today"]["p99"] > 0.1
     assert rows["8-bit"]["p99"] <= 0.015
     assert rows["8-bit"]["p99"] * 10 <= rows["today"]["p99"]
+
+
+# --- the compiled loops against the numpy they replace ------------------------------
+
+def test_compiled_frames_are_the_numpy_bit_for_bit():
+    """normalmap_kernels.tangent_coefficients and encode_rows give the bytes of the numpy code
+    (Frames.at, to_tangent_space, the old encode), degenerate frames and zero normals included."""
+    from cdrf_bake.geometry.normalmap import Frames, _unit, encode, to_tangent_space
+    from cdrf_bake.geometry.normalmap_kernels import encode_rows, tangent_coefficients
+
+    rng = np.random.default_rng(7)
+    m, k = 50, 20_000
+    uv = rng.random((m, 3, 2))
+    normals = rng.normal(size=(m, 3, 3))
+    tangents = np.concatenate([rng.normal(size=(m, 3, 3)), np.sign(rng.normal(size=(m, 3, 1)))], axis=2)
+    tangents[:3, :, :3] = normals[:3]          # T parallel to N: a degenerate frame
+    frames = Frames(uv, normals, tangents)
+    faces = rng.integers(0, m, k)
+    u, v = rng.random(k), rng.random(k)
+    vals = rng.normal(size=(k, 3)) * 10.0 ** rng.integers(-3, 3, (k, 1))
+    vals[:50] = 0.0                            # a ring lookup that found nothing
+    want = to_tangent_space(_unit(vals), *frames.at(faces, u, v))
+    got = np.empty((k, 3))
+    tangent_coefficients(frames.a, frames.bu, frames.bv, faces, u, v, vals, got)
+    assert got.tobytes() == want.tobytes()
+    assert (got[faces < 3] == 0).sum() < 3 * (faces < 3).sum()  # the degenerate frames took (0, 0, 1)
+
+    img = np.r_[got, np.zeros((7, 3)), [[1e-310, 0.0, 0.0]]].astype(np.float32)
+    x = img.astype(np.float64)
+    old = (0.5 * np.where((~(np.abs(x).sum(-1) > 0))[:, None], [0.0, 0.0, 1.0], _unit(x)) + 0.5).astype(np.float32)
+    assert encode(img).tobytes() == old.tobytes()
+    assert np.array_equal(encode(img)[-8], [0.5, 0.5, 1.0])
+    out = np.empty_like(img)
+    encode_rows(img.astype(np.float64), out)
+    assert out.tobytes() == old.tobytes()

@@ -99,10 +99,10 @@ def encode(c: np.ndarray) -> np.ndarray:
     flat = c.reshape(-1, 3)
     out = np.empty(flat.shape, np.float32)
 
+    from cdrf_bake.geometry.normalmap_kernels import encode_rows
+
     def run(s: slice) -> None:  # rows are independent: blocks on two threads write disjoint rows
-        x = np.asarray(flat[s], np.float64)
-        zero = ~(np.abs(x).sum(-1) > 0)
-        out[s] = 0.5 * np.where(zero[:, None], [0.0, 0.0, 1.0], _unit(x)) + 0.5
+        encode_rows(flat[s], out[s])  # zero rows (padding left empty): the unperturbed normal
 
     blocks = [slice(a, a + _ENCODE_ROWS) for a in range(0, len(flat), _ENCODE_ROWS)]
     with ThreadPoolExecutor(2) as ex:
@@ -140,9 +140,12 @@ def bake_normal_map(low: Mesh, corner_normals: np.ndarray, source: Mesh, source_
     tangents = mikktspace(low.vertices, low.faces, cn, low.corner_uv)
     frames = Frames(low.corner_uv, cn, tangents)
 
-    def per_sample(faces, u, v, vals):
-        nn, t, b = frames.at(faces, u, v)
-        return to_tangent_space(_unit(vals), nn, t, b)
+    from cdrf_bake.geometry.normalmap_kernels import tangent_coefficients
+
+    def per_sample(faces, u, v, vals):  # to_tangent_space(_unit(vals), *frames.at(faces, u, v)), compiled
+        out = np.empty((len(faces), 3))
+        tangent_coefficients(frames.a, frames.bu, frames.bv, faces, u, v, np.ascontiguousarray(vals), out)
+        return out
 
     # rays along the asset's own normals (the frame's N), as the measurement's truth casts them: the
     # low poly's vertex normals can point elsewhere by degrees where it is coarse, and over a cage of

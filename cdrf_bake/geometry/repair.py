@@ -170,12 +170,15 @@ def crease_normals(mesh: Mesh, angle: float, smooth: np.ndarray | None = None, r
     sharp[two] &= flat_beside(h1) & flat_beside(h2)
     sector = _sectors(f, h1[~sharp[two]], h2[~sharp[two]])
     corner_vertex = f.reshape(-1)
-    pairs = np.unique(np.c_[corner_vertex, sector], axis=0)
+    # the distinct (vertex, sector) pairs, as one sorted int64 key each (np.unique over rows, or numpy
+    # 2.4's hashed np.unique of the keys, takes 0.6-0.8 s on the dragon's 300k corners; a sort 0.02 s)
+    key = np.sort(corner_vertex.astype(np.int64) * (3 * m) + sector)
+    pair_vertex = key[np.r_[True, key[1:] != key[:-1]]] // (3 * m)
     # a vertex on a crease with two sectors or more (not a bow-tie of two fans meeting at a point)
     h = topo.half_sorted[topo.edge_first[np.flatnonzero(sharp)]]
     on_crease = np.zeros(len(v), bool)
     on_crease[corner_vertex[np.r_[h, h - h % 3 + (h % 3 + 1) % 3]]] = True
-    split = (np.bincount(pairs[:, 0], minlength=len(v)) > 1) & on_crease
+    split = (np.bincount(pair_vertex, minlength=len(v)) > 1) & on_crease
     if not split.any():
         return None
     summed = np.stack([np.bincount(sector, np.repeat(cross[:, c], 3), 3 * m) for c in range(3)], 1)

@@ -80,8 +80,13 @@ def _check(vertices, faces, corner_normals, corner_uv):
 
 def _weld(p, n, uv) -> np.ndarray:
     """(m, 3) int64: corners with bit-equal position, normal and UV share an index."""
-    rows = np.ascontiguousarray(np.concatenate([p, n, uv], axis=2).reshape(-1, 8))
-    _, inv = np.unique(rows, axis=0, return_inverse=True)
+    rows = np.concatenate([p, n, uv], axis=2).reshape(-1, 8)
+    # np.unique(rows, axis=0, return_inverse=True)'s labels (the rank of each distinct row in
+    # lexicographic order, values compared as floats), by a lexsort: 0.5 s -> 0.02 s on 60k corners
+    order = np.lexsort(rows.T[::-1])
+    s = rows[order]
+    inv = np.empty(len(rows), np.int64)
+    inv[order] = np.cumsum(np.r_[True, (s[1:] != s[:-1]).any(axis=1)]) - 1
     return inv.reshape(-1, 3)
 
 
