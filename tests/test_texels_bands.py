@@ -87,3 +87,51 @@ def test_gl_strips_read_back_the_whole_grid(sphere, monkeypatch):
     assert np.array_equal(fid, fid2) and np.array_equal(overlap, overlap2)
     ref, _, _ = rasterize(uv, 300, 256, "numpy")  # independent: the exact rasterizer
     assert (fid != ref).mean() < 1e-3 and (fid >= 0).mean() > 0.3
+
+
+def test_compiled_interpolation_is_the_numpy_bit_for_bit():
+    from cdrf_bake.geometry.texel_kernels import interpolate_into
+    from cdrf_bake.geometry.texels import interpolate
+
+    rng = np.random.default_rng(3)
+    n, m, k = 500, 800, 10_000
+    faces = rng.integers(0, n, (m, 3))
+    face = rng.integers(0, m, k).astype(np.int32)
+    bary = rng.random((k, 2)).astype(np.float32) / 2
+    for values in (rng.normal(size=(n, 4)), rng.normal(size=(n, 5))[:, 1:]):  # contiguous and a column slice
+        got = np.empty((k, values.shape[1]))
+        interpolate_into(values, faces, face, bary, got)
+        assert got.tobytes() == interpolate(values, faces, face, bary).tobytes()
+    # and it interpolates: a linear field is reproduced at the barycentric point
+    p = rng.random((n, 3))
+    interpolate_into(p, faces, face, bary, got := np.empty((k, 3)))
+    b = bary.astype(np.float64)
+    want = p[faces[face, 0]] * (1 - b[:, :1] - b[:, 1:]) + p[faces[face, 1]] * b[:, :1] + p[faces[face, 2]] * b[:, 1:]
+    assert np.abs(got - want).max() < 1e-15
+
+
+def test_compiled_ray_starts_are_the_numpy_bit_for_bit(sphere):
+    """texel_kernels.ray_starts gives the float32 rays of LowTables.points and Source.rays' (p + cage n, -n),
+    with normals interpolated between opposite corners."""
+    from cdrf_bake.geometry.raster import centres
+    from cdrf_bake.geometry.texel_kernels import ray_starts
+    from cdrf_bake.geometry.transfer import LowTables
+
+    src, low = sphere
+    rng = np.random.default_rng(5)
+    m = len(low.faces)
+    rays = vertex_normals(low)[low.faces]
+    rays[:5, 1] = -rays[:5, 0]                 # opposite corner normals: the interpolated normal can cancel
+    rays[:5, 2] = 0.0
+    lowt = LowTables(low, np.asarray(low.corner_uv, np.float64), src.bounds.mean(0), rays)
+    h, w, k = 300, 200, 30_000
+    lin = rng.integers(0, h * w, k)
+    faces = rng.integers(0, m, k)
+    faces[:2000] = rng.integers(0, 5, 2000)
+    p, n = lowt.points(faces, *centres(lin, h, w))
+    cage = 1e-3
+    o, d = np.empty((k, 3), np.float32), np.empty((k, 3), np.float32)
+    ray_starts(lowt.table, lowt.face_normal, faces, lin, h, w, cage, o, d)
+    assert o.tobytes() == (p + cage * n).astype(np.float32).tobytes()
+    assert d.tobytes() == (-n).astype(np.float32).tobytes()
+    assert np.abs(np.linalg.norm(d.astype(np.float64), axis=1) - 1).max() < 1e-6

@@ -64,6 +64,8 @@ def pad_map(known: np.ndarray, covered: np.ndarray, padding: int | None) -> tupl
 def pad(image: np.ndarray, dst: np.ndarray, src: np.ndarray) -> tuple[np.ndarray, int]:
     """Copy texels ``src`` into texels ``dst`` of the (H, W, S) image, in place (:func:`pad_map`).
     Returns (image, texels filled)."""
+    from cdrf_bake.geometry.texel_kernels import copy_rows
+
     flat = image.reshape(-1, image.shape[-1])
-    flat[dst] = np.take(flat, src, axis=0)
+    copy_rows(flat, dst, src)  # flat[dst] = flat[src]; sources are known texels, never filled: any order copies the same
     return image, len(dst)

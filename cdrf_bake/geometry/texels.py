@@ -173,12 +173,13 @@ class Texels:
         k = len(src_face)
         out = np.empty((k, values.shape[1]))
 
+        from cdrf_bake.geometry.texel_kernels import interpolate_into
+
         def run(s: slice) -> None:  # chunks write disjoint rows: the result does not depend on the threads
-            val = interpolate(values, faces, src_face[s], bary[s])
+            interpolate_into(values, faces, src_face[s], bary[s], out[s])  # interpolate(), compiled
             if per_sample is not None:
                 u, v = centres(lin[s].astype(np.int64), gh, gw)
-                val = per_sample(low_face[s].astype(np.int64), u, v, val)
-            out[s] = val
+                out[s] = per_sample(low_face[s].astype(np.int64), u, v, out[s])
 
         slices = [slice(a, min(a + _CHUNK, k)) for a in range(0, k, _CHUNK)]
         if len(slices) <= 1:

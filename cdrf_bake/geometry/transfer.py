@@ -236,14 +236,18 @@ class Source:
 
     def rays(self, p: np.ndarray, n: np.ndarray, cage: float):
         """First hit of the rays from p + cage n along -n within 2 cage: (face or -1, barycentrics)."""
-        o = (p + cage * n).astype(np.float32)
-        out = self.scene.run(o, (-n).astype(np.float32), dists=np.full(len(p), 2 * cage, np.float32), output=1)
-        i = np.asarray(out["primID"], np.int64)
+        i, u, v = self.cast(np.asarray(p + cage * n, np.float32), np.asarray(-n, np.float32), cage)
         b = np.empty((len(p), 3))
-        b[:, 1] = out["u"]
-        b[:, 2] = out["v"]
+        b[:, 1] = u
+        b[:, 2] = v
         b[:, 0] = 1.0 - b[:, 1] - b[:, 2]
         return i, b
+
+    def cast(self, origin: np.ndarray, direction: np.ndarray, cage: float):
+        """First hit of the float32 rays (origin, direction) (k, 3) within 2 cage: (face or -1 (k,) int64,
+        barycentrics 1 and 2 as embree returns them, float32)."""
+        out = self.scene.run(origin, direction, dists=np.full(len(origin), 2 * cage, np.float32), output=1)
+        return np.asarray(out["primID"], np.int64), out["u"], out["v"]
 
     def interpolate(self, i: np.ndarray, b: np.ndarray) -> np.ndarray:
         """(k, S) values at barycentrics b of source faces i."""
@@ -345,18 +349,23 @@ def cast(lowt: LowTables, src: Source, faces, lin, grid: tuple[int, int], transf
     else:
         src._structures()
 
+    from cdrf_bake.geometry.texel_kernels import ray_starts
+
     def run(s: slice):
-        u, v = centres(np.asarray(lin[s], np.int64), *grid)  # per chunk: 16 B a sample, never all at once
-        p, n = lowt.points(np.asarray(faces[s], np.int64), u, v)
+        at, f = np.asarray(lin[s], np.int64), np.asarray(faces[s], np.int64)
         if transfer == "closest":
+            p, _ = lowt.points(f, *centres(at, *grid))  # per chunk: 16 B a sample, never all at once
             i, b = src.closest(p)
-        else:
-            i, b = src.rays(p, n, cage)
-            miss = i < 0
-            if miss.any():
-                missed.append((offset + s.start + np.flatnonzero(miss), p[miss]))
+            face[s], bary[s] = i, b[:, 1:]
+            return
+        o, d = np.empty((len(f), 3), np.float32), np.empty((len(f), 3), np.float32)
+        ray_starts(lowt.table, lowt.face_normal, f, at, grid[0], grid[1], cage, o, d)  # LowTables.points, compiled
+        i, bary[s, 0], bary[s, 1] = src.cast(o, d, cage)
         face[s] = i
-        bary[s] = b[:, 1:]
+        miss = np.flatnonzero(i < 0)
+        if len(miss):  # their points, as LowTables.points computes them, for the closest-point fallback
+            p, _ = lowt.points(f[miss], *centres(at[miss], *grid))
+            missed.append((offset + s.start + miss, p))
 
     slices = [slice(a, min(a + _CHUNK, k)) for a in range(0, k, _CHUNK)]
     if len(slices) == 1:
