@@ -6,7 +6,9 @@ centre, the source face and barycentrics each sample's cage ray (or closest poin
 samples average into texels, the extrapolated ring texels and their hits, and which known texel
 each padded texel copies.  The curvature channels, the thickness map and the normal map of one
 asset are different values interpolated over the same hits, so :meth:`Texels.bake` of each costs
-one gather per sample (plus the normal map's per-sample tangent frame), on two threads.
+one gather per sample (plus the normal map's per-sample tangent frame), on two threads.  The
+per-sample loops (the rays' starts, the interpolation, the padding copy) are compiled
+(:mod:`cdrf_bake.geometry.texel_kernels`), bit for bit the numpy they replace.
 
 What a Texels fits (:meth:`Texels.fits`): the same low-poly corners (positions, UVs, the normals the
 rays are cast along), the same source triangles (an indexed mesh and its triangle soup are the
