@@ -189,6 +189,8 @@ def stage_child(cache: str, thickness: bool) -> None:
     st = Stages(CORPUS / "lm_dragon.obj", cache=StageCache(cache))
     st.CACHED = ("load", "curvature", "simplify", "unwrap")  # the rest computed every time
     st.unwrap(plan), st.curvature(plan)
+    import numba  # a real run's curvature stage has imported it and run its JIT (~0.6 s the first call in a
+    numba.njit(lambda: 0)()  # process); here the curvature comes from the cache: start numba outside the timing
     out = {}
 
     def timed(name, f):
