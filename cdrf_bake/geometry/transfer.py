@@ -236,14 +236,18 @@ class Source:
 
     def rays(self, p: np.ndarray, n: np.ndarray, cage: float):
         """First hit of the rays from p + cage n along -n within 2 cage: (face or -1, barycentrics)."""
-        o = (p + cage * n).astype(np.float32)
-        out = self.scene.run(o, (-n).astype(np.float32), dists=np.full(len(p), 2 * cage, np.float32), output=1)
-        i = np.asarray(out["primID"], np.int64)
+        i, u, v = self.cast(np.asarray(p + cage * n, np.float32), np.asarray(-n, np.float32), cage)
         b = np.empty((len(p), 3))
-        b[:, 1] = out["u"]
-        b[:, 2] = out["v"]
+        b[:, 1] = u
+        b[:, 2] = v
         b[:, 0] = 1.0 - b[:, 1] - b[:, 2]
         return i, b
+
+    def cast(self, origin: np.ndarray, direction: np.ndarray, cage: float):
+        """First hit of the float32 rays (origin, direction) (k, 3) within 2 cage: (face or -1 (k,) int64,
+        barycentrics 1 and 2 as embree returns them, float32)."""
+        out = self.scene.run(origin, direction, dists=np.full(len(origin), 2 * cage, np.float32), output=1)
+        return np.asarray(out["primID"], np.int64), out["u"], out["v"]
 
     def interpolate(self, i: np.ndarray, b: np.ndarray) -> np.ndarray:
         """(k, S) values at barycentrics b of source faces i."""
@@ -322,30 +326,46 @@ def hits(lowt: LowTables, src: Source, faces, lin, grid: tuple[int, int], transf
     cdrf_bake.geometry.raster.centres) of the low poly land on the source: (source face (k,) int32,
     barycentrics 1 and 2 (k, 2) float32, ray hits, misses).  A ray that misses gets the closest point
     (fallback) or face -1.  Barycentrics are kept as embree returns them (float32: exact for ray hits;
-    closest points are rounded to float32); barycentric 0 is 1 - b1 - b2 (:meth:`Source.interpolate_at`)."""
+    closest points are rounded to float32); barycentric 0 is 1 - b1 - b2 (:meth:`Source.interpolate_at`).
+    The same as :func:`cast` over consecutive parts of the samples, then :func:`settle`."""
     k = len(faces)
     face = np.full(k, -1, np.int32)
     bary = np.zeros((k, 2), np.float32)
+    missed: list = []
+    cast(lowt, src, faces, lin, grid, transfer, cage, face, bary, 0, missed)
+    return (face, bary, *settle(src, face, bary, missed, transfer, fallback))
+
+
+def cast(lowt: LowTables, src: Source, faces, lin, grid: tuple[int, int], transfer: str, cage: float,
+         face: np.ndarray, bary: np.ndarray, offset: int, missed: list) -> None:
+    """The rays (or closest points) of samples number ``offset`` + [0, k) of a bake (:func:`hits`):
+    their source face and barycentrics 1, 2 into ``face`` (k,) int32 and ``bary`` (k, 2) float32;
+    each chunk's misses appended to ``missed`` as (sample numbers, points), for :func:`settle`."""
+    k = len(faces)
     if k == 0:
-        return face, bary, 0, 0
+        return
     if transfer == "ray":
         src.scene  # build before the threads start
     else:
         src._structures()
-    missed = []
+
+    from cdrf_bake.geometry.texel_kernels import ray_starts
 
     def run(s: slice):
-        u, v = centres(lin[s].astype(np.int64), *grid)  # per chunk: 16 B a sample, never all at once
-        p, n = lowt.points(faces[s], u, v)
+        at, f = np.asarray(lin[s], np.int64), np.asarray(faces[s], np.int64)
         if transfer == "closest":
+            p, _ = lowt.points(f, *centres(at, *grid))  # per chunk: 16 B a sample, never all at once
             i, b = src.closest(p)
-        else:
-            i, b = src.rays(p, n, cage)
-            miss = i < 0
-            if miss.any():
-                missed.append((s.start + np.flatnonzero(miss), p[miss]))
+            face[s], bary[s] = i, b[:, 1:]
+            return
+        o, d = np.empty((len(f), 3), np.float32), np.empty((len(f), 3), np.float32)
+        ray_starts(lowt.table, lowt.face_normal, f, at, grid[0], grid[1], cage, o, d)  # LowTables.points, compiled
+        i, bary[s, 0], bary[s, 1] = src.cast(o, d, cage)
         face[s] = i
-        bary[s] = b[:, 1:]
+        miss = np.flatnonzero(i < 0)
+        if len(miss):  # their points, as LowTables.points computes them, for the closest-point fallback
+            p, _ = lowt.points(f[miss], *centres(at[miss], *grid))
+            missed.append((offset + s.start + miss, p))
 
     slices = [slice(a, min(a + _CHUNK, k)) for a in range(0, k, _CHUNK)]
     if len(slices) == 1:
@@ -353,18 +373,25 @@ def hits(lowt: LowTables, src: Source, faces, lin, grid: tuple[int, int], transf
     else:
         with ThreadPoolExecutor(_THREADS) as ex:
             list(ex.map(run, slices))
+
+
+def settle(src: Source, face: np.ndarray, bary: np.ndarray, missed: list, transfer: str,
+           fallback: bool = True) -> tuple[int, int]:
+    """(ray hits, misses) of the samples :func:`cast` filled into ``face`` and ``bary``; each miss gets
+    its closest point (``fallback``: all misses at once, brute force when few, else one AABB tree) or
+    face -1."""
+    k = len(face)
     if not missed:
-        return face, bary, (k if transfer == "ray" else 0), 0
+        return (k if transfer == "ray" else 0), 0
     missed.sort(key=lambda m: int(m[0][0]))  # threads finish in any order
     idx = np.concatenate([m[0] for m in missed])
-    if fallback:  # all misses at once: brute force when few, else one AABB tree
+    if fallback:
         i, b = src.closest(np.concatenate([m[1] for m in missed]))
         face[idx], bary[idx] = i, b[:, 1:]
     else:
         face[idx] = -1
         bary[idx] = 0.0
-    return face, bary, k - len(idx), len(idx)
-
+    return k - len(idx), len(idx)
 
 
 def face_parts(positions: np.ndarray, faces: np.ndarray, source: Mesh, source_parts: np.ndarray) -> np.ndarray:
