@@ -329,6 +329,8 @@ def _after_load(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages"
         run.stats["bake"] = baked.stats.as_dict()
         run.stats["visibility"] = visibility(st.texel_sigma(tuned), tuned.lut.domain)
         run.warn(faint_warnings(run.stats["visibility"], loaded.info))
+        if "thickness" not in todo and "normal_map" not in todo:
+            st.release_texels()  # no map after the bake reads its lookups
 
     thick = None  # the thickness map's BakeResult (cdrf_bake.geometry.thickness), when --outputs asks for it
     if "thickness" in todo:

@@ -211,6 +211,10 @@ class Stages(Memo):
             return baked, geo
         return self._get(self._k_bake(plan), compute)
 
+    def release_texels(self) -> None:
+        """Free the last bake's texel lookups (and with them the source's ray scene): no map reads them."""
+        self._texels = self._texels_key = None
+
     def _k_thickness(self, plan):
         return ("thickness", *self._k_curvature(plan)[1:], plan.thickness)
 
