@@ -41,6 +41,7 @@ whatever the number of cores.
 
 from __future__ import annotations
 
+import functools
 import os
 import struct
 import zlib
@@ -77,7 +78,8 @@ def _check(image, coverage) -> tuple[np.ndarray, np.ndarray]:
                          f"(got {np.shape(image)} and {np.shape(coverage)})")
     if not np.isfinite(img).all():
         raise InputError("curvature texture: the image holds NaN or infinite values")
-    return img.astype(np.float64), cov
+    # float32 stays float32 (no 100 MB copy): every value is exact in float64, where the arithmetic on it happens
+    return (img if img.dtype in (np.float32, np.float64) else img.astype(np.float64)), cov
 
 
 def _scale_label(s: float) -> str:
@@ -156,11 +158,7 @@ def encode_png16(rgba: np.ndarray, text: dict[str, str] | None = None, workers: 
     h, w, c = a.shape
     if c not in _PNG_COLOUR_TYPE or h < 1 or w < 1:
         raise InputError(f"PNG: expected an (H, W, 4), (H, W, 3) or (H, W, 1) image (got {a.shape})")
-    raw = a.astype(">u2").view(np.uint8).reshape(h, w * 2 * c)
-    body = np.empty((h, 1 + w * 2 * c), np.uint8)
-    body[:, 0] = 2                      # filter type Up: byte minus the byte above, mod 256
-    body[:, 1:] = raw
-    body[1:, 1:] -= raw[:-1]
+    body = up_filtered(a, workers)
     out = [b"\x89PNG\r\n\x1a\n", _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, _PNG_COLOUR_TYPE[c], 0, 0, 0)),
            _chunk(b"gAMA", struct.pack(">I", GAMMA_LINEAR))]  # before IDAT, as the PNG spec requires
     for key, value in (text or {}).items():
@@ -222,8 +220,7 @@ def encode_curvature_png(image: np.ndarray,
         lo, hi = (float(x[cov].min()), float(x[cov].max())) if cov.any() else (0.0, 0.0)
         scale = hi - lo
         if scale > 0:
-            q = unit_to_16((x - lo) / scale)
-            rgba[..., c] = q.astype(np.uint16)
+            rgba[..., c] = unit_to_16(x, lo, scale)
         decode.append((scale, lo))
     rgba[..., 3] = np.where(cov, 65535, 0).astype(np.uint16)
     rule = "; ".join(f"{_RGB[c]}: H = {o!r} + {k!r} * value/65535" for c, (k, o) in enumerate(decode))
@@ -266,7 +263,7 @@ def encode_thickness_png(image: np.ndarray, coverage: np.ndarray) -> tuple[bytes
     largest thickness in the image (1e-6 m for an all-zero image: a glTF factor of 0 would mean
     thin-walled everywhere anyway).  Greyscale, a quarter of RGBA's samples: the glTF slot reads G only."""
     img, _ = _check(image, coverage)
-    t = np.maximum(img[..., 0], 0.0)
+    t = np.maximum(img[..., 0].astype(np.float64), 0.0)
     factor = float(max(t.max(), 1e-6))
     q = unit_to_16(t / factor)
     text = {"cdrf:color_space": "linear data", "cdrf:decode": f"thickness = {factor!r} * grey/65535 (m)",
@@ -274,16 +271,185 @@ def encode_thickness_png(image: np.ndarray, coverage: np.ndarray) -> tuple[bytes
     return encode_png16(q[..., None], text), factor
 
 
-def unit_to_16(x: np.ndarray) -> np.ndarray:
-    """Values in [0, 1] (clipped) as the 16-bit samples a PNG stores: round(65535 x), uint16."""
-    return np.rint(np.clip(np.asarray(x, np.float64), 0.0, 1.0) * 65535.0).astype(np.uint16)
+def unit_to_16(x: np.ndarray, offset: float = 0.0, scale: float = 1.0, workers: int | None = None) -> np.ndarray:
+    """Values (x - offset) / scale in [0, 1] (clipped) as the 16-bit samples a PNG stores:
+    round(65535 (x - offset) / scale), uint16, x's shape; the arithmetic in float64 whatever x's dtype.
+
+    Computed in ROWS-sized pieces in a float64 buffer on ``workers`` threads (numpy's ufuncs release
+    the GIL; default every core): the same operations as ``np.rint(np.clip((x - offset) / scale, 0, 1)
+    * 65535)`` element by element, so the same samples, without the whole-image float64 temporaries."""
+    x = np.asarray(x)
+    src = x.reshape(-1) if x.flags.c_contiguous else np.ascontiguousarray(x).reshape(-1)
+    out = np.empty(src.shape, np.uint16)
+    identity = offset == 0.0 and scale == 1.0
+
+    def piece(s: int) -> None:
+        buf = src[s:s + ROWS].astype(np.float64)
+        if not identity:
+            buf -= offset
+            buf /= scale
+        np.maximum(buf, 0.0, out=buf)  # = np.clip(buf, 0, 1) for finite values
+        np.minimum(buf, 1.0, out=buf)
+        buf *= 65535.0
+        np.rint(buf, out=buf)
+        out[s:s + ROWS] = buf
+    _each(piece, range(0, len(src), ROWS), workers)
+    return out.reshape(x.shape)
+
+
+ROWS = 1 << 16  # elements per piece of unit_to_16 and up_filtered: a float64 piece fits in L2
+
+
+def _each(fn, items, workers: int | None) -> None:
+    """fn(item) for every item, on ``workers`` threads (default every core) when there are several."""
+    items = list(items)
+    n = min(len(items), workers or os.cpu_count() or 1)
+    if n > 1:
+        with ThreadPoolExecutor(n) as pool:
+            list(pool.map(fn, items))
+    else:
+        for item in items:
+            fn(item)
+
+
+def up_filtered(a: np.ndarray, workers: int | None = None) -> np.ndarray:
+    """(H, 1 + 2 W C) uint8: the PNG scanlines of 16-bit samples ``a`` (H, W, C) uint16, each behind
+    its filter byte 2 ("Up": each byte minus the byte above, mod 256; row 0 as is), big-endian
+    samples; in row bands on ``workers`` threads."""
+    h, w, c = a.shape
+    n = w * 2 * c
+    body = np.empty((h, 1 + n), np.uint8)
+    body[:, 0] = 2
+    rows = body[:, 1:].view(">u2")  # (H, W C) big-endian samples, unaligned view of the body
+    flat = a.reshape(h, w * c)
+    band = max(1, ROWS // max(w * c, 1))
+
+    def piece(r0: int) -> None:  # the band's samples, then minus those of the row above (read from ``a``)
+        r1 = min(r0 + band, h)
+        rows[r0:r1] = flat[r0:r1]
+        first = max(r0, 1)
+        if first < r1:
+            body[first:r1, 1:] -= flat[first - 1:r1 - 1].astype(">u2").view(np.uint8).reshape(r1 - first, n)
+    _each(piece, range(0, h, band), workers)
+    return body
+
+
+# --- thickness (cdrf_bake.geometry.thickness) ----------------------------------
+
+THICKNESS_QUANTITY = "local thickness: distance to the opposite surface, metres"
+
+
+def write_thickness_exr(path: str | os.PathLike, image: np.ndarray, coverage: np.ndarray, mode: str,
+                        precision: str = "half") -> None:
+    """Write the thickness EXR atomically: R, G, B = thickness in metres (the same value: every loader
+    takes RGBA, and glTF reads thickness from G), A = coverage; ``cdrf:thickness_mode`` = ``mode``."""
+    if precision not in PRECISIONS:
+        raise InputError(f"--precision must be half or float (got {precision!r})")
+    img, cov = _check(image, coverage)
+    t = img[..., 0]
+    chans = {"R": t, "G": t, "B": t, "A": cov.astype(np.float32)}
+    attrs = {"cdrf:channels": "R=G=B=thickness A=coverage", "cdrf:quantity": THICKNESS_QUANTITY,
+             "cdrf:units": "m", "cdrf:thickness_mode": mode, "cdrf:v_origin": V_ORIGIN, "cdrf:three_js": THREE_EXR}
+    write_exr(path, chans, attrs, precision)
+
+
+def encode_thickness_png(image: np.ndarray, coverage: np.ndarray) -> tuple[bytes, float]:
+    """16-bit greyscale PNG of a thickness image (metres) and its full scale ``factor`` (metres):
+    grey = round(65535 t / factor) -- a reader's R = G = B -- so that glTF's thickness, G x
+    thicknessFactor with thicknessFactor = factor, is t (error <= factor / 131070).  factor = the
+    largest thickness in the image (1e-6 m for an all-zero image: a glTF factor of 0 would mean
+    thin-walled everywhere anyway).  Greyscale, a quarter of RGBA's samples: the glTF slot reads G only."""
+    img, _ = _check(image, coverage)
+    t = np.maximum(img[..., 0].astype(np.float64), 0.0)
+    factor = float(max(t.max(), 1e-6))
+    q = unit_to_16(t / factor)
+    text = {"cdrf:color_space": "linear data", "cdrf:decode": f"thickness = {factor!r} * grey/65535 (m)",
+            "cdrf:units": "m", "cdrf:v_origin": V_ORIGIN, "cdrf:three_js": THREE_PNG}
+    return encode_png16(q[..., None], text), factor
+
+
+def unit_to_16(x: np.ndarray, offset: float = 0.0, scale: float = 1.0, workers: int | None = None) -> np.ndarray:
+    """Values (x - offset) / scale in [0, 1] (clipped) as the 16-bit samples a PNG stores:
+    round(65535 (x - offset) / scale), uint16, x's shape; the arithmetic in float64 whatever x's dtype.
+
+    Computed in ROWS-sized pieces in a float64 buffer on ``workers`` threads (numpy's ufuncs release
+    the GIL; default every core): the same operations as ``np.rint(np.clip((x - offset) / scale, 0, 1)
+    * 65535)`` element by element, so the same samples, without the whole-image float64 temporaries."""
+    x = np.asarray(x)
+    src = x.reshape(-1) if x.flags.c_contiguous else np.ascontiguousarray(x).reshape(-1)
+    out = np.empty(src.shape, np.uint16)
+    identity = offset == 0.0 and scale == 1.0
+
+    def piece(s: int) -> None:
+        buf = src[s:s + ROWS].astype(np.float64)
+        if not identity:
+            buf -= offset
+            buf /= scale
+        np.maximum(buf, 0.0, out=buf)  # = np.clip(buf, 0, 1) for finite values
+        np.minimum(buf, 1.0, out=buf)
+        buf *= 65535.0
+        np.rint(buf, out=buf)
+        out[s:s + ROWS] = buf
+    _each(piece, range(0, len(src), ROWS), workers)
+    return out.reshape(x.shape)
+
+
+ROWS = 1 << 16  # elements per piece of unit_to_16 and up_filtered: a float64 piece fits in L2
+
+
+def _each(fn, items, workers: int | None) -> None:
+    """fn(item) for every item, on ``workers`` threads (default every core) when there are several."""
+    items = list(items)
+    n = min(len(items), workers or os.cpu_count() or 1)
+    if n > 1:
+        with ThreadPoolExecutor(n) as pool:
+            list(pool.map(fn, items))
+    else:
+        for item in items:
+            fn(item)
+
+
+def up_filtered(a: np.ndarray, workers: int | None = None) -> np.ndarray:
+    """(H, 1 + 2 W C) uint8: the PNG scanlines of 16-bit samples ``a`` (H, W, C) uint16, each behind
+    its filter byte 2 ("Up": each byte minus the byte above, mod 256; row 0 as is), big-endian
+    samples; in row bands on ``workers`` threads."""
+    h, w, c = a.shape
+    n = w * 2 * c
+    body = np.empty((h, 1 + n), np.uint8)
+    body[:, 0] = 2
+    rows = body[:, 1:].view(">u2")  # (H, W C) big-endian samples, unaligned view of the body
+    flat = a.reshape(h, w * c)
+    band = max(1, ROWS // max(w * c, 1))
+
+    def piece(r0: int) -> None:  # the band's samples, then minus those of the row above (read from ``a``)
+        r1 = min(r0 + band, h)
+        rows[r0:r1] = flat[r0:r1]
+        first = max(r0, 1)
+        if first < r1:
+            body[first:r1, 1:] -= flat[first - 1:r1 - 1].astype(">u2").view(np.uint8).reshape(r1 - first, n)
+    _each(piece, range(0, h, band), workers)
+    return body
+
+
+def _sub_bytes(dst: np.ndarray, above: np.ndarray) -> None:
+    """dst (k, 2 W C) uint8 -= the big-endian bytes of ``above`` (k, W C) uint16, byte by byte mod 256."""
+    if len(dst):
+        dst -= above.astype(">u2").view(np.uint8).reshape(dst.shape)
 
 
 # --- normal map (cdrf_bake.geometry.normalmap) ----------------------------------
 
-def stored_normal_map(image: np.ndarray) -> np.ndarray:
-    """(H, W, 3) float64: the normal map as normal.png stores it (16-bit), what a renderer fetches."""
-    return unit_to_16(image) / 65535.0
+def stored_normal_map(image: np.ndarray, dtype=np.float64) -> np.ndarray:
+    """(H, W, 3) ``dtype`` (float64 or float32): the normal map as normal.png stores it (16-bit), what a
+    renderer fetches: round(65535 x) / 65535, looked up in a table of the 65536 quotients (the same
+    values as dividing; float32 = the float64 quotient rounded, which equals float32 division for
+    every 16-bit sample)."""
+    return _unit16_table(np.dtype(dtype).name)[unit_to_16(image)]
+
+
+@functools.lru_cache(maxsize=2)
+def _unit16_table(dtype: str) -> np.ndarray:
+    return (np.arange(65536) / 65535.0).astype(dtype)
 
 
 def encode_normal_png(image: np.ndarray) -> bytes:
@@ -291,7 +457,9 @@ def encode_normal_png(image: np.ndarray) -> bytes:
     glTF's convention).  16-bit, not 8: 0.5 is no byte, so 8 bits tilt even the unperturbed normal by
     ~0.3 degrees, which on an unsimplified mesh is the whole error (docs/design/normal-map-research.md:
     the head's geometric p99 0 -> 0.0054 at 8 bits, 0 at 16)."""
-    img = np.asarray(image, np.float64)
+    img = np.asarray(image)
+    if img.dtype not in (np.float32, np.float64):
+        img = img.astype(np.float64)
     if img.ndim != 3 or img.shape[2] != 3 or not np.isfinite(img).all():
         raise InputError(f"normal map: expected a finite (H, W, 3) image (got {img.shape})")
     q = unit_to_16(img)

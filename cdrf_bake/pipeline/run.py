@@ -459,7 +459,19 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
             thick=None, normal=None):
     """Write the requested files: textures (EXR + PNG), lut.exr, thickness.exr (``thick``: the thickness
     map's BakeResult, or None), normal.png (``normal``: the NormalMap, or None), and the assets (which need
-    them as sidecars)."""
+    them as sidecars).
+
+    The EXR writes and the normal map's PNG run on a thread beside the rest (OpenEXR and zlib release
+    the GIL): the files are the same bytes as written one after the other."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1, thread_name_prefix="cdrf-export") as background:
+        return _export_files(input_path, out, plan, layout, baked, geo, lut, info, run, thick, normal, background)
+
+
+def _export_files(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo: dict, lut, info, run: _Run,
+                  thick, normal, background):
+    """_export's body; ``background`` (a one-thread executor) writes the EXRs and encodes normal.png."""
     from cdrf_bake.io.gltf import write_gltf
     from cdrf_bake.io.textures import encode_curvature_png, write_curvature_exr
     from cdrf_bake.io.usd import basecolor_name, basecolor_names, write_usd
@@ -467,11 +479,12 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
     from cdrf_bake.io.lutfile import write_lut
 
     assets = "assets" in plan.outputs
-    outputs, png, decode = {}, None, None
+    outputs, png, decode, exr_warnings, pending = {}, None, None, None, []
     if assets or "textures" in plan.outputs:
         outputs.update(curvature_exr="curvature.exr", curvature_png="curvature.png")
-        run.warn(write_curvature_exr(out / "curvature.exr", baked.image, baked.coverage, layout.scales_m,
-                                     precision=plan.config.precision))
+        exr_warnings = background.submit(write_curvature_exr, out / "curvature.exr", baked.image, baked.coverage,
+                                         layout.scales_m, precision=plan.config.precision)
+        pending.append(exr_warnings)
         png, decode = encode_curvature_png(baked.image, baked.coverage)
         write_bytes(out / "curvature.png", png)
     if assets or "lut" in plan.outputs:
@@ -487,15 +500,18 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
         from cdrf_bake.io.textures import encode_thickness_png, write_thickness_exr
 
         outputs["thickness_exr"] = "thickness.exr"
-        write_thickness_exr(out / "thickness.exr", thick.image, thick.coverage, plan.thickness.mode,
-                            precision=plan.config.precision)
+        pending.append(background.submit(write_thickness_exr, out / "thickness.exr", thick.image, thick.coverage,
+                                         plan.thickness.mode, precision=plan.config.precision))
     normal_png = None
     if normal is not None:
         from cdrf_bake.io.textures import encode_normal_png
 
-        normal_png = encode_normal_png(normal.image)
+        def write_normal_png() -> bytes:
+            data = encode_normal_png(normal.image)
+            write_bytes(out / "normal.png", data)
+            return data
+        pending.append(background.submit(write_normal_png))  # last: GLB waits for its bytes
         outputs["normal_png"] = "normal.png"
-        write_bytes(out / "normal.png", normal_png)
     asset = build_asset(input_path, plan, layout, geo, lut, info, dict(outputs), decode)
     if normal is not None:
         asset = with_normal_map(asset, normal)
@@ -506,17 +522,27 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
         asset = replace(asset, thickness_m=factor, thickness_mode=plan.thickness.mode)
     basecolor = basecolor_name(asset)  # the input's base colour images: embedded in glTF, sidecars of USD
     basecolors = set(basecolor_names(asset).values())
-    for fmt in plan.formats if assets else ():
-        name = f"{asset.name}.{fmt}"
+    written = {}
+    for fmt in sorted(plan.formats, key=lambda f: f in ("glb", "gltf", "usdz")) if assets else ():
+        name = f"{asset.name}.{fmt}"  # .usda/.usdc first: they need no texture bytes; .usdz packs the files
+        if fmt in ("glb", "gltf", "usdz"):
+            finished = [f.result() for f in pending]  # every texture written; normal.png's bytes
+            normal_png = finished[-1] if normal is not None else None
         if fmt in ("glb", "gltf"):
-            written = write_gltf(out / name, asset, png, thickness_png, normal_png)  # the sidecar's bytes
+            written[fmt] = write_gltf(out / name, asset, png, thickness_png, normal_png)  # the sidecar's bytes
         else:
-            written = write_usd(out / name, asset, curvature_png_name="curvature.png", basecolor=basecolor)
+            written[fmt] = write_usd(out / name, asset, curvature_png_name="curvature.png", basecolor=basecolor)
+    for fmt in plan.formats if written else ():  # in the plan's order
+        name = f"{asset.name}.{fmt}"
         outputs[fmt if fmt != "usda" else "usd"] = name
-        for extra in (Path(p).name for p in written):
+        for extra in (Path(p).name for p in written[fmt]):
             if extra != name:
                 role = Path(extra).stem if extra in basecolors else f"{fmt}_{Path(extra).suffix[1:]}"
                 outputs[role] = extra  # basecolor, basecolor_1, ...: the input's images beside the USD
+    for f in pending:
+        f.result()  # raises what a background write raised
+    if exr_warnings is not None:
+        run.warn(exr_warnings.result())
     return outputs, asset
 
 

@@ -264,7 +264,8 @@ def _check_camera(camera, opts: PreviewOptions) -> Camera:
 
 
 def _check_asset(asset, curvature_image, lut: Lut | None) -> np.ndarray:
-    """Validate the render inputs; the (H, W, 3) float32 texture of the scales the channels use."""
+    """Validate the render inputs; the (H, W, 3) float32 texture of the scales the channels use (may be a
+    view of ``curvature_image``)."""
     from cdrf_bake.io.asset import ExportAsset
 
     if not isinstance(asset, ExportAsset):
@@ -287,14 +288,15 @@ def _check_asset(asset, curvature_image, lut: Lut | None) -> np.ndarray:
     cs = tuple(int(c) for c in asset.channel_scale)
     if len(cs) != 3 or min(cs) < 0 or max(cs) >= img.shape[2]:
         raise InputError(f"channel_scale {cs} needs scales the curvature image does not have ({img.shape[2]})")
-    if not np.all(np.isfinite(img[..., list(cs)])):
+    texture = img if cs == tuple(range(img.shape[2])) else img[..., list(cs)]  # no copy when the scales are in order
+    if not np.all(np.isfinite(texture)):
         raise InputError("the curvature image holds NaN or inf")
     s0 = np.asarray(asset.sigma0_m, dtype=np.float64)
     if s0.shape != (3,) or not np.all(np.isfinite(s0)) or np.any(s0 < 0):
         raise InputError(f"sigma0_m must be three finite lengths >= 0 (got {asset.sigma0_m})")
     if lut is not None and lut.v_axis != "sigma":
         raise InputError("the preview needs the generic LUT (v axis sigma), not a material table")
-    return np.ascontiguousarray(img[..., list(cs)])
+    return texture
 
 
 def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
@@ -407,8 +409,8 @@ def _draw_asset(source: str, asset, positions: np.ndarray, texture: np.ndarray, 
             lut_tex.use(0)
             prog["lut"].value = 0
         th, tw, _ = texture.shape  # an ordinary image: flipped so that its top row is texture t = 1
-        curv_tex = linear_clamp(ctx.texture((tw, th), 3, np.ascontiguousarray(texture[::-1]).tobytes(),
-                                            dtype="f4", alignment=1))
+        curv_tex = linear_clamp(ctx.texture((tw, th), 3, np.ascontiguousarray(texture[::-1]),  # the array's buffer:
+                                            dtype="f4", alignment=1))  # no bytes copy
         res.append(curv_tex)
         curv_tex.use(1)
         set_uniforms(prog, {"curvature": 1})
@@ -416,9 +418,8 @@ def _draw_asset(source: str, asset, positions: np.ndarray, texture: np.ndarray, 
             from cdrf_bake.io.textures import stored_normal_map
 
             nh, nw, _ = asset.normal_map.shape
-            rgb = stored_normal_map(asset.normal_map)
-            normal_tex = linear_clamp(ctx.texture((nw, nh), 3, np.ascontiguousarray(rgb[::-1], "f4").tobytes(),
-                                                  dtype="f4", alignment=1))
+            rgb = stored_normal_map(asset.normal_map[::-1], np.float32)  # flipped, contiguous
+            normal_tex = linear_clamp(ctx.texture((nw, nh), 3, rgb, dtype="f4", alignment=1))
             res.append(normal_tex)
             normal_tex.use(2)
             set_uniforms(prog, {"normal_map": 2})
