@@ -36,6 +36,9 @@ shader sees it (unit-free, finite where H crosses 0), and ``dh`` = the same in 1
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from typing import NamedTuple
 
 import numpy as np
@@ -137,12 +140,16 @@ def mapped_normals(smp: Samples, geo: dict, normal_map: np.ndarray, corner_tange
     faces = np.asarray(geo["faces"], np.int64)
     frames = Frames(np.asarray(geo["uv"], np.float64)[faces], np.asarray(geo["normals"], np.float64)[faces],
                     corner_tangents)
-    rgb = fetch_texture(stored_normal_map(normal_map), smp.uv)
+    rgb = fetch_texture(normal_map, smp.uv, stored_normal_map)  # stored 16-bit, at the texels read only
     return decode(frames, face, smp.uv[:, 0], smp.uv[:, 1], rgb)
 
 
-def fetch_texture(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """GPU bilinear fetch of an (H, W, C) image (row 0 = top, v up) at uv (n, 2); clamp to edge."""
+def fetch_texture(image: np.ndarray, uv: np.ndarray, texel=None) -> np.ndarray:
+    """GPU bilinear fetch of an (H, W, C) image (row 0 = top, v up) at uv (n, 2); clamp to edge.
+
+    texel: an elementwise map from ``image``'s values to the stored texels' (float64), applied to the four
+    texels each point reads rather than to the whole image (e.g. the 16-bit storage of a normal map:
+    the same numbers for a fraction of the work); None: image as float64."""
     h, w = image.shape[:2]
     x = uv[:, 0] * w - 0.5
     y = (1.0 - uv[:, 1]) * h - 0.5
@@ -151,9 +158,10 @@ def fetch_texture(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
     xi = np.clip(x0, 0, w - 1), np.clip(x0 + 1, 0, w - 1)
     yi = np.clip(y0, 0, h - 1), np.clip(y0 + 1, 0, h - 1)
-    img = np.asarray(image, np.float64)
-    top = img[yi[0], xi[0]] * (1 - a) + img[yi[0], xi[1]] * a
-    bottom = img[yi[1], xi[0]] * (1 - a) + img[yi[1], xi[1]] * a
+    img = np.asarray(image) if texel is not None else np.asarray(image, np.float64)
+    look = (lambda r, c: texel(img[r, c])) if texel is not None else (lambda r, c: img[r, c])
+    top = look(yi[0], xi[0]) * (1 - a) + look(yi[0], xi[1]) * a
+    bottom = look(yi[1], xi[0]) * (1 - a) + look(yi[1], xi[1]) * a
     return top * (1 - b) + bottom * b
 
 
@@ -176,11 +184,18 @@ def fetch_lut(lut, n_dot_l: np.ndarray, sigma: np.ndarray) -> np.ndarray:
 
 def stored(image: np.ndarray, precision: str) -> np.ndarray:
     """The texture values an engine reads back from the EXR (half, or float as asked or where half overflows)."""
+    return storage(image, precision)(image)
+
+
+def storage(image: np.ndarray, precision: str):
+    """The elementwise map from ``image``'s values to those the EXR stores (float64 of half, or of float as
+    asked or where half overflows: the whole image decides, as the writer does)."""
     from cdrf_bake.io.textures import HALF_MAX
 
     image = np.asarray(image)
-    half = precision == "half" and float(np.abs(image).max(initial=0.0)) <= HALF_MAX
-    return image.astype(np.float16 if half else np.float32).astype(np.float64)
+    peak = max(float(image.max(initial=0.0)), -float(image.min(initial=0.0)))  # = |image|.max(), no temporary
+    dtype = np.float16 if precision == "half" and peak <= HALF_MAX else np.float32
+    return lambda x: np.asarray(x).astype(dtype).astype(np.float64)
 
 
 def shading_error(smp: Samples, image: np.ndarray, precision: str, sigma0_m, channel_scale, true_scale,
@@ -198,7 +213,7 @@ def shading_error(smp: Samples, image: np.ndarray, precision: str, sigma0_m, cha
     from cdrf_bake.model.cdrf import reflectance_ndl
 
     s0 = np.asarray(sigma0_m, np.float64)
-    tex = fetch_texture(stored(image, precision), smp.uv)
+    tex = fetch_texture(image, smp.uv, storage(image, precision))  # as stored, at the texels read only
     sig_tex = s0[None, :] * np.abs(tex[:, list(channel_scale)])
     ndl_low, sig_true, f_true, f_geo = _geometric(smp, s0, true_scale, domain)
     f_tex = reflectance_ndl(ndl_low, sig_tex, domain)
@@ -226,12 +241,42 @@ def geometric_p99(smp: Samples, sigma0_m, true_scale, domain: str = "line") -> f
 def _geometric(smp: Samples, s0: np.ndarray, true_scale, domain: str) -> tuple:
     """(n.l of the shading normal (n, 3), the true sigma (n, 3), f_true, f_geo): the true sigma shaded with
     the true normal and with the shading normal (the module docstring's geometric part is f_geo - f_true)."""
-    from cdrf_bake.model.cdrf import reflectance_ndl
-
     sig_true = s0[None, :] * np.abs(smp.true_h[:, list(true_scale)])
     ndl_low = np.einsum("nd,nd->n", smp.normals, smp.light)[:, None] * np.ones((1, 3))
     ndl_true = np.einsum("nd,nd->n", smp.true_normals, smp.light)[:, None] * np.ones((1, 3))
-    return ndl_low, sig_true, reflectance_ndl(ndl_true, sig_true, domain), reflectance_ndl(ndl_low, sig_true, domain)
+    return ndl_low, sig_true, _reflectance(ndl_true, sig_true, domain), _reflectance(ndl_low, sig_true, domain)
+
+
+#: reflectance_ndl results by the digest of their inputs: a bake measures the same truth (f_true, and f_geo
+#: with the asset's normals) in the normal map's decision and in the measure stage; 50k points x 3 channels
+#: of the closed form (complex erf) cost ~25 ms each, their digest ~1 ms.  A few entries of 1.2 MB.
+_MEMO: OrderedDict = OrderedDict()
+_MEMO_SIZE = 6
+_MEMO_LOCK = threading.Lock()
+
+
+def _reflectance(n_dot_l: np.ndarray, sigma: np.ndarray, domain: str) -> np.ndarray:
+    """cdrf_bake.model.cdrf.reflectance_ndl, remembered for the last _MEMO_SIZE distinct inputs (read-only
+    result: the same values recomputing would give, the closed form being deterministic)."""
+    from cdrf_bake.model.cdrf import reflectance_ndl
+
+    a, b = np.ascontiguousarray(n_dot_l, np.float64), np.ascontiguousarray(sigma, np.float64)
+    h = hashlib.blake2b(digest_size=20)
+    for x in (a, b):
+        h.update(repr(x.shape).encode())
+        h.update(memoryview(x).cast("B"))
+    key = (h.digest(), domain)
+    with _MEMO_LOCK:
+        if key in _MEMO:
+            _MEMO.move_to_end(key)
+            return _MEMO[key]
+    f = reflectance_ndl(a, b, domain)
+    f.flags.writeable = False
+    with _MEMO_LOCK:
+        _MEMO[key] = f
+        while len(_MEMO) > _MEMO_SIZE:
+            _MEMO.popitem(last=False)
+    return f
 
 
 def _stats(parts: dict) -> dict:
