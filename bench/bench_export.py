@@ -17,6 +17,11 @@ sees the bake's real data.  Tables (markdown):
   curvature channels: MB, wall s, whether they read back bit for bit.
 * GLB and USD: write_gltf / write_usd of an asset rebuilt from the bake's GLB (its 20k faces,
   tangents and both PNGs), wall s, MB.
+* Texture preparation: the previous quantization and Up filter (whole-image float64 numpy, kept
+  here as the reference) against :func:`cdrf_bake.io.textures.unit_to_16` and ``up_filtered`` (L2-sized
+  pieces on every core), the samples and rows checked equal; and the three texture files written
+  one after the other against the export stage's order (curvature.exr and normal.png on a thread
+  beside curvature.png), the bytes checked equal.
 
 Times are the best of --repeat; the load average is printed around each table.
 """
@@ -194,11 +199,74 @@ def asset_table(outdir: Path, repeat: int) -> None:
             print(f"| {suffix[1:]} | {path.stat().st_size / 1e6:.2f} | {wall:.3f} |", flush=True)
 
 
+def previous_unit_to_16(x: np.ndarray) -> np.ndarray:
+    """The quantization before 2026-12-24 (round 2): whole-image float64 temporaries."""
+    return np.rint(np.clip(np.asarray(x, np.float64), 0.0, 1.0) * 65535.0).astype(np.uint16)
+
+
+def previous_up_filtered(a: np.ndarray) -> np.ndarray:
+    """The Up filter before 2026-12-24 (round 2): the big-endian copy, then the rows minus the rows above."""
+    h, w, c = a.shape
+    raw = a.astype(">u2").view(np.uint8).reshape(h, w * 2 * c)
+    body = np.empty((h, 1 + w * 2 * c), np.uint8)
+    body[:, 0] = 2
+    body[:, 1:] = raw
+    body[1:, 1:] -= raw[:-1]
+    return body
+
+
+def prepare_table(outdir: Path, repeat: int) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    from cdrf_bake.io.exr import read_exr
+    from cdrf_bake.io.textures import encode_curvature_png, encode_normal_png, up_filtered, write_curvature_exr
+
+    rows, ihdr = png_rows(outdir / "normal.png")
+    normal = samples(rows, ihdr) / 65535.0  # (H, W, 3) float64 in [0, 1], as the bake's map
+    chans, _ = read_exr(outdir / "curvature.exr")
+    image = np.stack([chans[c].astype(np.float32) for c in "RGB"], axis=-1)  # the bake's image is float32
+    coverage = chans["A"] > 0.5
+    print(f"\n### Texture preparation (the normal map's {normal.shape[0]}^2 x 3 samples; curvature.exr's "
+          f"channels) [{load()}]\n")
+    print("| step | previous wall s | CPU s | this wall s | CPU s | speed ratio | same output |")
+    print("|---|---|---|---|---|---|---|")
+    q_old, w0, c0 = best(lambda: previous_unit_to_16(normal), repeat)
+    q_new, w1, c1 = best(lambda: textures.unit_to_16(normal), repeat)
+    print(f"| quantize (unit_to_16) | {w0:.3f} | {c0:.3f} | {w1:.3f} | {c1:.3f} | {w0 / w1:.2f}x "
+          f"| {'yes' if np.array_equal(q_old, q_new) else 'NO'} |", flush=True)
+    f_old, w0, c0 = best(lambda: previous_up_filtered(q_old), repeat)
+    f_new, w1, c1 = best(lambda: up_filtered(q_old), repeat)
+    print(f"| Up filter (up_filtered) | {w0:.3f} | {c0:.3f} | {w1:.3f} | {c1:.3f} | {w0 / w1:.2f}x "
+          f"| {'yes' if np.array_equal(f_old, f_new) else 'NO'} |", flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        a, b = Path(tmp) / "a", Path(tmp) / "b"
+        a.mkdir(), b.mkdir()
+
+        def serial():
+            write_curvature_exr(a / "curvature.exr", image, coverage, (0.004, 0.0025, 0.0015))
+            (a / "curvature.png").write_bytes(encode_curvature_png(image, coverage)[0])
+            (a / "normal.png").write_bytes(encode_normal_png(normal))
+
+        def beside():  # the export stage's order (cdrf_bake.pipeline.run._export)
+            with ThreadPoolExecutor(1) as background:
+                done = [background.submit(write_curvature_exr, b / "curvature.exr", image, coverage,
+                                          (0.004, 0.0025, 0.0015)),
+                        background.submit(lambda: (b / "normal.png").write_bytes(encode_normal_png(normal)))]
+                (b / "curvature.png").write_bytes(encode_curvature_png(image, coverage)[0])
+                [f.result() for f in done]
+        _, w0, c0 = best(serial, repeat)
+        _, w1, c1 = best(beside, repeat)
+        same = all((a / n).read_bytes() == (b / n).read_bytes() for n in ("curvature.exr", "curvature.png", "normal.png"))
+        print(f"| curvature.exr + curvature.png + normal.png: one after the other, this code's encoders / "
+              f"EXR and normal.png on a thread beside | {w0:.3f} | {c0:.3f} | {w1:.3f} | {c1:.3f} | {w0 / w1:.2f}x "
+              f"| {'yes' if same else 'NO'} |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("outdir", nargs="?", help="a finished bake (default: bake the corpus dragon first)")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--skip-png", action="store_true", help="only the EXR and asset tables")
+    ap.add_argument("--skip-png", action="store_true", help="only the EXR, asset and preparation tables")
     a = ap.parse_args()
     print(describe())
     with tempfile.TemporaryDirectory() as tmp:
@@ -211,6 +279,7 @@ def main() -> None:
             png_table(outdir, a.repeat)
         exr_table(outdir, a.repeat)
         asset_table(outdir, a.repeat)
+        prepare_table(outdir, a.repeat)
     print(f"\n[{load()}]")
 
 

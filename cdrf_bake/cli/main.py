@@ -19,7 +19,6 @@ import sys
 from pathlib import Path
 
 from cdrf_bake import __version__
-from cdrf_bake.cli import bake, batch, curvature, fit, inspect, lut, materials, preview, shader, simplify, tradeoff, view
 from cdrf_bake.cli.common import EXIT_INTERNAL, EXIT_USAGE
 from cdrf_bake.cli.common import Parser as _Parser
 from cdrf_bake.core.errors import CdrfError
@@ -29,6 +28,10 @@ SUPERVISED = ("bake",)  # commands whose in-process native code (embree, OpenEXR
 # --- parser ------------------------------------------------------------------
 
 def build_parser() -> argparse.ArgumentParser:
+    # the command modules here, not at the top: the supervisor (entry) runs none of them, its bake child all
+    from cdrf_bake.cli import (bake, batch, curvature, fit, inspect, lut, materials, preview, shader, simplify, tradeoff,
+                               view)
+
     p = _Parser(prog="cdrf-bake", description="Curvature-dependent reflectance (Kubo et al. 2010) asset pipeline.")
     p.add_argument("--version", action="version", version=f"cdrf-bake {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
