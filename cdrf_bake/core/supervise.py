@@ -33,7 +33,8 @@ def entry(main: Callable[[list[str]], int], argv: list[str], supervised: Collect
     command = next((a for a in argv if not a.startswith("-")), None)
     if os.environ.get(SUPERVISED_ENV):
         die_with_parent()
-        return main(argv)
+        code = main(argv)
+        quick_exit(code)
     if command not in supervised:
         return main(argv)
     from cdrf_bake.core.isolate import ISOLATE_ENV, env_flag
@@ -95,6 +96,17 @@ def stage_recorder() -> Callable[[dict], None]:
             with contextlib.suppress(OSError):
                 Path(path).write_text(event["stage"])
     return record
+
+
+def quick_exit(code: int) -> None:
+    """End the supervised child now with ``code``, stdout and stderr flushed: its outputs are closed and
+    renamed into place, its workers joined, and nothing of ours runs at exit, so the interpreter's
+    teardown (freeing a bake's arrays, the libraries' finalizers: 0.1-0.2 s) is skipped -- the
+    supervisor is waiting for it."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code if isinstance(code, int) else 1)
 
 
 def die_with_parent() -> None:

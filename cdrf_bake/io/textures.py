@@ -158,7 +158,7 @@ def encode_png16(rgba: np.ndarray, text: dict[str, str] | None = None, workers: 
     h, w, c = a.shape
     if c not in _PNG_COLOUR_TYPE or h < 1 or w < 1:
         raise InputError(f"PNG: expected an (H, W, 4), (H, W, 3) or (H, W, 1) image (got {a.shape})")
-    body = up_filtered(a, workers)
+    body = up_filtered(a)
     out = [b"\x89PNG\r\n\x1a\n", _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, _PNG_COLOUR_TYPE[c], 0, 0, 0)),
            _chunk(b"gAMA", struct.pack(">I", GAMMA_LINEAR))]  # before IDAT, as the PNG spec requires
     for key, value in (text or {}).items():
@@ -297,7 +297,95 @@ def unit_to_16(x: np.ndarray, offset: float = 0.0, scale: float = 1.0, workers: 
     return out.reshape(x.shape)
 
 
-ROWS = 1 << 16  # elements per piece of unit_to_16 and up_filtered: a float64 piece fits in L2
+ROWS = 1 << 16  # elements per piece of unit_to_16: a float64 piece fits in L2
+
+
+def _each(fn, items, workers: int | None) -> None:
+    """fn(item) for every item, on ``workers`` threads (default every core) when there are several."""
+    items = list(items)
+    n = min(len(items), workers or os.cpu_count() or 1)
+    if n > 1:
+        with ThreadPoolExecutor(n) as pool:
+            list(pool.map(fn, items))
+    else:
+        for item in items:
+            fn(item)
+
+
+def up_filtered(a: np.ndarray) -> np.ndarray:
+    """(H, 1 + 2 W C) uint8: the PNG scanlines of 16-bit samples ``a`` (H, W, C) uint16, each behind
+    its filter byte 2 ("Up": each byte minus the byte above, mod 256; row 0 as is), big-endian samples.
+    (Whole-image numpy: two passes over the bytes, faster than pieces on threads; bench_export.py.)"""
+    h, w, c = a.shape
+    raw = a.astype(">u2").view(np.uint8).reshape(h, w * 2 * c)
+    body = np.empty((h, 1 + w * 2 * c), np.uint8)
+    body[:, 0] = 2
+    body[:, 1:] = raw
+    body[1:, 1:] -= raw[:-1]
+    return body
+
+
+# --- thickness (cdrf_bake.geometry.thickness) ----------------------------------
+
+THICKNESS_QUANTITY = "local thickness: distance to the opposite surface, metres"
+
+
+def write_thickness_exr(path: str | os.PathLike, image: np.ndarray, coverage: np.ndarray, mode: str,
+                        precision: str = "half") -> None:
+    """Write the thickness EXR atomically: R, G, B = thickness in metres (the same value: every loader
+    takes RGBA, and glTF reads thickness from G), A = coverage; ``cdrf:thickness_mode`` = ``mode``."""
+    if precision not in PRECISIONS:
+        raise InputError(f"--precision must be half or float (got {precision!r})")
+    img, cov = _check(image, coverage)
+    t = img[..., 0]
+    chans = {"R": t, "G": t, "B": t, "A": cov.astype(np.float32)}
+    attrs = {"cdrf:channels": "R=G=B=thickness A=coverage", "cdrf:quantity": THICKNESS_QUANTITY,
+             "cdrf:units": "m", "cdrf:thickness_mode": mode, "cdrf:v_origin": V_ORIGIN, "cdrf:three_js": THREE_EXR}
+    write_exr(path, chans, attrs, precision)
+
+
+def encode_thickness_png(image: np.ndarray, coverage: np.ndarray) -> tuple[bytes, float]:
+    """16-bit greyscale PNG of a thickness image (metres) and its full scale ``factor`` (metres):
+    grey = round(65535 t / factor) -- a reader's R = G = B -- so that glTF's thickness, G x
+    thicknessFactor with thicknessFactor = factor, is t (error <= factor / 131070).  factor = the
+    largest thickness in the image (1e-6 m for an all-zero image: a glTF factor of 0 would mean
+    thin-walled everywhere anyway).  Greyscale, a quarter of RGBA's samples: the glTF slot reads G only."""
+    img, _ = _check(image, coverage)
+    t = np.maximum(img[..., 0].astype(np.float64), 0.0)
+    factor = float(max(t.max(), 1e-6))
+    q = unit_to_16(t / factor)
+    text = {"cdrf:color_space": "linear data", "cdrf:decode": f"thickness = {factor!r} * grey/65535 (m)",
+            "cdrf:units": "m", "cdrf:v_origin": V_ORIGIN, "cdrf:three_js": THREE_PNG}
+    return encode_png16(q[..., None], text), factor
+
+
+def unit_to_16(x: np.ndarray, offset: float = 0.0, scale: float = 1.0, workers: int | None = None) -> np.ndarray:
+    """Values (x - offset) / scale in [0, 1] (clipped) as the 16-bit samples a PNG stores:
+    round(65535 (x - offset) / scale), uint16, x's shape; the arithmetic in float64 whatever x's dtype.
+
+    Computed in ROWS-sized pieces in a float64 buffer on ``workers`` threads (numpy's ufuncs release
+    the GIL; default every core): the same operations as ``np.rint(np.clip((x - offset) / scale, 0, 1)
+    * 65535)`` element by element, so the same samples, without the whole-image float64 temporaries."""
+    x = np.asarray(x)
+    src = x.reshape(-1) if x.flags.c_contiguous else np.ascontiguousarray(x).reshape(-1)
+    out = np.empty(src.shape, np.uint16)
+    identity = offset == 0.0 and scale == 1.0
+
+    def piece(s: int) -> None:
+        buf = src[s:s + ROWS].astype(np.float64)
+        if not identity:
+            buf -= offset
+            buf /= scale
+        np.maximum(buf, 0.0, out=buf)  # = np.clip(buf, 0, 1) for finite values
+        np.minimum(buf, 1.0, out=buf)
+        buf *= 65535.0
+        np.rint(buf, out=buf)
+        out[s:s + ROWS] = buf
+    _each(piece, range(0, len(src), ROWS), workers)
+    return out.reshape(x.shape)
+
+
+ROWS = 1 << 16  # elements per piece of unit_to_16: a float64 piece fits in L2
 
 
 def _each(fn, items, workers: int | None) -> None:
@@ -394,7 +482,7 @@ def unit_to_16(x: np.ndarray, offset: float = 0.0, scale: float = 1.0, workers: 
     return out.reshape(x.shape)
 
 
-ROWS = 1 << 16  # elements per piece of unit_to_16 and up_filtered: a float64 piece fits in L2
+ROWS = 1 << 16  # elements per piece of unit_to_16: a float64 piece fits in L2
 
 
 def _each(fn, items, workers: int | None) -> None:
