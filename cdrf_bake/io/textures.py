@@ -214,15 +214,17 @@ def encode_curvature_png(image: np.ndarray,
     img, cov = _check(image, coverage)
     h, w, s = img.shape
     rgba = np.zeros((h, w, 4), np.uint16)
-    decode = []
+    decode, any_covered = [], bool(cov.any())
     for c in range(min(s, 3)):
         x = img[..., c]
-        lo, hi = (float(x[cov].min()), float(x[cov].max())) if cov.any() else (0.0, 0.0)
+        covered = x[cov] if any_covered else None  # gathered once for both ends
+        lo, hi = (float(covered.min()), float(covered.max())) if any_covered else (0.0, 0.0)
         scale = hi - lo
         if scale > 0:
             rgba[..., c] = unit_to_16(x, lo, scale)
         decode.append((scale, lo))
-    rgba[..., 3] = np.where(cov, 65535, 0).astype(np.uint16)
+    rgba[..., 3] = cov
+    rgba[..., 3] *= 65535
     rule = "; ".join(f"{_RGB[c]}: H = {o!r} + {k!r} * value/65535" for c, (k, o) in enumerate(decode))
     text = {"cdrf:color_space": "linear data", "cdrf:decode": rule + "; A: coverage", "cdrf:units": "1/m",
             "cdrf:v_origin": V_ORIGIN, "cdrf:three_js": THREE_PNG}
