@@ -299,7 +299,8 @@ def unit_to_16(x: np.ndarray, offset: float = 0.0, scale: float = 1.0, workers: 
     return out.reshape(x.shape)
 
 
-ROWS = 1 << 16  # elements per piece of unit_to_16: a float64 piece fits in L2
+ROWS = 1 << 21  # elements per piece of unit_to_16 (16 MB of float64): few enough pieces that a thread
+# doing Python work beside it (the export's) costs each piece's numpy steps little waiting for the GIL
 
 
 def _each(fn, items, workers: int | None) -> None:
@@ -387,7 +388,8 @@ def unit_to_16(x: np.ndarray, offset: float = 0.0, scale: float = 1.0, workers: 
     return out.reshape(x.shape)
 
 
-ROWS = 1 << 16  # elements per piece of unit_to_16: a float64 piece fits in L2
+ROWS = 1 << 21  # elements per piece of unit_to_16 (16 MB of float64): few enough pieces that a thread
+# doing Python work beside it (the export's) costs each piece's numpy steps little waiting for the GIL
 
 
 def _each(fn, items, workers: int | None) -> None:
@@ -484,7 +486,8 @@ def unit_to_16(x: np.ndarray, offset: float = 0.0, scale: float = 1.0, workers: 
     return out.reshape(x.shape)
 
 
-ROWS = 1 << 16  # elements per piece of unit_to_16: a float64 piece fits in L2
+ROWS = 1 << 21  # elements per piece of unit_to_16 (16 MB of float64): few enough pieces that a thread
+# doing Python work beside it (the export's) costs each piece's numpy steps little waiting for the GIL
 
 
 def _each(fn, items, workers: int | None) -> None:

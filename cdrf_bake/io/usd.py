@@ -74,15 +74,6 @@ def _curvature_types():
     return types, {2: Vt.Vec2fArray, 3: Vt.Vec3fArray, 4: Vt.Vec4fArray}
 
 
-def import_usd() -> None:
-    """Import the usd-core modules write_usd uses (~0.2 s the first time), e.g. on a thread while the
-    textures encode; a missing usd-core is write_usd's own error, not this one's."""
-    try:
-        from pxr import Gf, Kind, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt  # noqa: F401
-    except ImportError:
-        pass
-
-
 def write_usd(path, asset: ExportAsset, curvature_png_name: str | None = None,
               basecolor: str | None = None) -> list[Path]:
     """Write ``asset`` to ``path``; the format comes from the suffix.  Returns the files written.

@@ -461,8 +461,9 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
     map's BakeResult, or None), normal.png (``normal``: the NormalMap, or None), and the assets (which need
     them as sidecars).
 
-    usd-core's import, the EXR writes and the normal map's PNG run on a thread beside the rest (OpenEXR
-    and zlib release the GIL): the files are the same bytes as written one after the other."""
+    The EXR writes and the normal map's PNG run on a thread beside the rest (OpenEXR and zlib release
+    the GIL; their numpy steps take it back a few dozen times only, so the main thread's Python work
+    does not starve them): the files are the same bytes as written one after the other."""
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(1, thread_name_prefix="cdrf-export") as background:
@@ -471,8 +472,7 @@ def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo:
 
 def _export_files(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo: dict, lut, info, run: _Run,
                   thick, normal, background):
-    """_export's body; ``background`` (a one-thread executor) imports usd-core, writes the EXRs and encodes
-    normal.png."""
+    """_export's body; ``background`` (a one-thread executor) writes the EXRs and encodes normal.png."""
     from cdrf_bake.io.gltf import write_gltf
     from cdrf_bake.io.textures import encode_curvature_png, write_curvature_exr
     from cdrf_bake.io.usd import basecolor_name, basecolor_names, write_usd
@@ -481,10 +481,6 @@ def _export_files(input_path: Path, out: Path, plan: Plan, layout: Layout, baked
 
     assets = "assets" in plan.outputs
     outputs, png, decode, exr_warnings, pending = {}, None, None, None, []
-    if assets and any(f.startswith("usd") for f in plan.formats):
-        from cdrf_bake.io.usd import import_usd
-
-        background.submit(import_usd)  # first on the thread: usd-core's import beside the curvature PNG
     if assets or "textures" in plan.outputs:
         outputs.update(curvature_exr="curvature.exr", curvature_png="curvature.png")
         exr_warnings = background.submit(write_curvature_exr, out / "curvature.exr", baked.image, baked.coverage,
