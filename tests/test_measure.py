@@ -105,3 +105,35 @@ def test_exact_fn_consistent_with_fetch_at_texel_centres():
     exact = exact_fn("sigma", lut.v_max, "line")
     want = [exact(np.array([(n + 1) / 2]), np.array([s / lut.v_max]))[0, 0, 0] for n, s in zip(ndl, sig)]
     assert np.allclose(fetch_lut(lut, ndl, sig), want, atol=1e-7)
+
+
+def test_fetch_of_stored_texels_equals_the_fetch_of_the_stored_image():
+    """fetch_texture's ``texel`` map (storage applied to the four texels a point reads) gives the numbers
+    of storing the whole image first, for the 16-bit normal map and the half-float EXR."""
+    from cdrf_bake.analysis.measure import storage, stored
+    from cdrf_bake.io.textures import stored_normal_map
+
+    rng = np.random.default_rng(4)
+    image = rng.uniform(0, 1, (29, 31, 3))
+    uv = rng.uniform(-0.05, 1.05, (500, 2))
+    assert np.array_equal(fetch_texture(image, uv, stored_normal_map), fetch_texture(stored_normal_map(image), uv))
+    curv = rng.normal(0, 300, (29, 31, 3)).astype(np.float32)
+    assert np.array_equal(fetch_texture(curv, uv, storage(curv, "half")), fetch_texture(stored(curv, "half"), uv))
+    assert not np.array_equal(stored(curv, "half"), curv.astype(np.float64))  # half storage does round here
+    curv[3, 4, 0] = -70000.0  # beyond half: the whole image is stored as float, as the EXR writer does
+    assert np.array_equal(stored(curv, "half"), curv.astype(np.float64))
+
+
+def test_remembered_reflectance_is_the_closed_form():
+    """The measure's memo returns what reflectance_ndl computes, for repeated and changed inputs alike."""
+    from cdrf_bake.analysis.measure import _reflectance
+    from cdrf_bake.model.cdrf import reflectance_ndl
+
+    rng = np.random.default_rng(5)
+    ndl, sig = rng.uniform(-1, 1, (200, 3)), rng.uniform(0, 1.5, (200, 3))
+    first = _reflectance(ndl, sig, "line")
+    assert np.array_equal(first, reflectance_ndl(ndl, sig, "line"))
+    assert _reflectance(ndl.copy(), sig.copy(), "line") is first  # the same inputs: remembered
+    sig[0, 0] += 0.25
+    assert np.array_equal(_reflectance(ndl, sig, "line"), reflectance_ndl(ndl, sig, "line"))
+    assert np.array_equal(_reflectance(ndl, sig, "circle"), reflectance_ndl(ndl, sig, "circle"))

@@ -68,3 +68,23 @@ def test_png_of_many_blocks_reads_back_exactly():
         assert np.array_equal(np.asarray(im, np.int64), grey.astype(np.int64))
     rgba = np.stack([grey, grey[::-1], 65535 - grey, np.full_like(grey, 65535)], axis=-1)
     assert np.array_equal(decode_png16(encode_png16(rgba))[0], rgba.astype(np.int64))
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_quantization_in_pieces_is_the_formula_element_by_element(monkeypatch, workers):
+    """unit_to_16 (pieces of ROWS elements on ``workers`` threads) = rint(clip((x - o) / s, 0, 1) * 65535),
+    float64 arithmetic for a float32 input too; the table-looked-up stored normal map = q / 65535."""
+    from cdrf_bake.io import textures
+
+    monkeypatch.setattr(textures, "ROWS", 997)  # many pieces, the last one short
+    rng = np.random.default_rng(3)
+    x = rng.normal(0.3, 2.0, (41, 37, 3)).astype(np.float32)
+    x[0, 0] = [0.0, -0.0, 1.0]
+    lo, scale = -1.7, 3.9
+    want = np.rint(np.clip((x.astype(np.float64) - lo) / scale, 0.0, 1.0) * 65535.0).astype(np.uint16)
+    assert np.array_equal(textures.unit_to_16(x, lo, scale, workers=workers), want)
+    assert np.array_equal(textures.unit_to_16(x[:, ::2, 1], lo, scale, workers=workers), want[:, ::2, 1])  # strided
+    unit = np.clip(x, 0, 1).astype(np.float64)
+    q = np.rint(unit * 65535.0).astype(np.uint16)
+    assert np.array_equal(textures.stored_normal_map(unit), q / 65535.0)
+    assert np.array_equal(textures.stored_normal_map(unit, np.float32), (q / 65535.0).astype(np.float32))

@@ -545,11 +545,11 @@ def _unit16_table(dtype: str) -> np.ndarray:
     return (np.arange(65536) / 65535.0).astype(dtype)
 
 
-def encode_normal_png(image: np.ndarray) -> bytes:
+def encode_normal_png(image: np.ndarray, path: str | os.PathLike | None = None) -> bytes:
     """16-bit RGB PNG of a tangent-space normal map (RGB = 0.5 c + 0.5 in [0, 1], linear, +Y = bitangent,
     glTF's convention).  16-bit, not 8: 0.5 is no byte, so 8 bits tilt even the unperturbed normal by
     ~0.3 degrees, which on an unsimplified mesh is the whole error (docs/design/normal-map-research.md:
-    the head's geometric p99 0 -> 0.0054 at 8 bits, 0 at 16)."""
+    the head's geometric p99 0 -> 0.0054 at 8 bits, 0 at 16).  ``path``: also written there, atomically."""
     img = np.asarray(image)
     if img.dtype not in (np.float32, np.float64):
         img = img.astype(np.float64)
@@ -559,4 +559,7 @@ def encode_normal_png(image: np.ndarray) -> bytes:
     text = {"cdrf:color_space": "linear data", "cdrf:decode": "tangent-space normal = 2 * RGB/65535 - 1, "
             "in the MikkTSpace frame (T, B = w N x T, N) of the asset's TANGENT and NORMAL; +Y = B (OpenGL)",
             "cdrf:v_origin": V_ORIGIN, "cdrf:three_js": THREE_PNG}
-    return encode_png16(q, text)
+    data = encode_png16(q, text)
+    if path is not None:
+        write_bytes(path, data)
+    return data

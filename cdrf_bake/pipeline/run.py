@@ -376,8 +376,11 @@ def _stages(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages",
         with run.stage("export"):
             def export():
                 nonlocal asset
-                written, asset = _export(input_path, out, tuned, layout, baked, geometry, lut, loaded.info, run, thick,
-                                         normal)
+                from concurrent.futures import ThreadPoolExecutor
+
+                with ThreadPoolExecutor(1, thread_name_prefix="cdrf-export") as background:
+                    written, asset = _export(input_path, out, tuned, layout, baked, geometry, lut, loaded.info, run,
+                                             thick, normal, background=background)
                 run.stats["export"] = {"vertices": int(len(asset.positions)), "faces": int(len(asset.faces))}
                 return written
             file_stage("export", export)
@@ -456,23 +459,11 @@ def _sub(run: _Run, stage: str):
 
 
 def _export(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo: dict, lut, info, run: _Run,
-            thick=None, normal=None):
+            thick=None, normal=None, *, background):
     """Write the requested files: textures (EXR + PNG), lut.exr, thickness.exr (``thick``: the thickness
     map's BakeResult, or None), normal.png (``normal``: the NormalMap, or None), and the assets (which need
-    them as sidecars).
-
-    The EXR writes and the normal map's PNG run on a thread beside the rest (OpenEXR and zlib release
-    the GIL; their numpy steps take it back a few dozen times only, so the main thread's Python work
-    does not starve them): the files are the same bytes as written one after the other."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(1, thread_name_prefix="cdrf-export") as background:
-        return _export_files(input_path, out, plan, layout, baked, geo, lut, info, run, thick, normal, background)
-
-
-def _export_files(input_path: Path, out: Path, plan: Plan, layout: Layout, baked, geo: dict, lut, info, run: _Run,
-                  thick, normal, background):
-    """_export's body; ``background`` (a one-thread executor) writes the EXRs and encodes normal.png."""
+    them as sidecars).  ``background`` (a one-thread executor) writes the EXRs and normal.png beside the rest
+    (OpenEXR and zlib release the GIL): the same bytes as written one after the other."""
     from cdrf_bake.io.gltf import write_gltf
     from cdrf_bake.io.textures import encode_curvature_png, write_curvature_exr
     from cdrf_bake.io.usd import basecolor_name, basecolor_names, write_usd
@@ -507,11 +498,7 @@ def _export_files(input_path: Path, out: Path, plan: Plan, layout: Layout, baked
     if normal is not None:
         from cdrf_bake.io.textures import encode_normal_png
 
-        def write_normal_png() -> bytes:
-            data = encode_normal_png(normal.image)
-            write_bytes(out / "normal.png", data)
-            return data
-        pending.append(background.submit(write_normal_png))  # last: GLB waits for its bytes
+        pending.append(background.submit(encode_normal_png, normal.image, out / "normal.png"))  # last: GLB needs it
         outputs["normal_png"] = "normal.png"
     asset = build_asset(input_path, plan, layout, geo, lut, info, dict(outputs), decode)
     if normal is not None:
@@ -540,10 +527,8 @@ def _export_files(input_path: Path, out: Path, plan: Plan, layout: Layout, baked
             if extra != name:
                 role = Path(extra).stem if extra in basecolors else f"{fmt}_{Path(extra).suffix[1:]}"
                 outputs[role] = extra  # basecolor, basecolor_1, ...: the input's images beside the USD
-    for f in pending:
-        f.result()  # raises what a background write raised
-    if exr_warnings is not None:
-        run.warn(exr_warnings.result())
+    [f.result() for f in pending]  # raises what a background write raised
+    run.warn(exr_warnings.result() if exr_warnings is not None else [])
     return outputs, asset
 
 
