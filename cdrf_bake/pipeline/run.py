@@ -316,6 +316,8 @@ def _after_load(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages"
             tuned = searched.plan
 
     with run.stage("unwrap", st):
+        if st.pending(tuned, "unwrap"):  # still running beside: meanwhile the bake's source gets ready here
+            st.warm(tuned)
         unw = st.unwrap(tuned, _sub(run, "unwrap"))
         run.warn(unw.stats.warnings)
         run.stats["unwrap"] = unw.stats.as_dict()

@@ -66,6 +66,7 @@ class Stages(Memo):
         self._shading: dict = {}
         self._texels = None  # the last bake's texel lookups (cdrf_bake.geometry.texels.Texels), for the maps after it
         self._texels_key = None  # ... and that bake's memo key
+        self._warm = None  # the bake's source (transfer.Source) with its ray scene and tree, built early (warm)
 
     CACHED = ("load", "curvature", "simplify", "unwrap", "bake", "lut", "samples", "error", "thickness",
               "thickness_bake", "normal_map")
@@ -208,8 +209,24 @@ class Stages(Memo):
             baked, geo, self._texels = _bake(self.unwrap(plan).mesh, self.shading_source(plan), self.values(plan),
                                              curv.normals, plan, self.cage(plan), progress, self.source_parts(plan))
             self._texels_key = self._k_bake(plan)
+            self._warm = None  # the bake's own Sources hold the structures now
             return baked, geo
         return self._get(self._k_bake(plan), compute)
+
+    def pending(self, plan, name: str) -> bool:
+        """Is stage ``name`` of ``plan`` still running in the background (Memo.ahead)?"""
+        fut = self._ahead.get(getattr(self, f"_k_{name}")(plan))
+        return fut is not None and not fut.done()
+
+    def warm(self, plan) -> None:
+        """Get the bake's source ready ahead of it (while the unwrap still runs beside): its shading
+        normals and embree scene, held until the bake's own Sources take it over (cdrf_bake.geometry.accel
+        shares it by the triangles' digest).  Changes no result."""
+        from cdrf_bake.geometry.transfer import Source
+
+        src = Source(self.shading_source(plan)[0], np.zeros((0, 1)))
+        src.scene  # a property: builds the scene
+        self._warm = src
 
     def release_texels(self) -> None:
         """Free the last bake's texel lookups (and with them the source's ray scene): no map reads them."""
