@@ -1,7 +1,8 @@
 """End-to-end `cdrf-bake bake` on the corpus dragon (100k faces -> 20k, 2048^2, three scales), per stage.
 
 Issue 19's target: <= 10 s on a 2-core machine (issue 4's was 30 s).  Prints the wall time of the
-real command and the per-stage breakdown from its manifest, each stage's share of the wall time,
+real command and the per-stage breakdown from its manifest, each stage's share of the wall time (the simplify and the unwrap run beside the curvature: their rows
+are the waits after it, their own seconds printed below),
 what is left over (interpreter start-up, imports, writing the manifest), and the child's peak RSS
 as KB per input face above the interpreter's baseline (cdrf_bake.pipeline.jobs models a batch's
 memory with it).
@@ -78,6 +79,9 @@ def main() -> None:
         rest = wall - sum(t.values())
         print(f"| other (start-up, imports, manifest) | {rest:.2f} | {100 * rest / wall:.1f} % |")
         print(f"| **wall** | {wall:.2f} | 100 % |\n")
+        beside = m["stats"].get("beside_curvature")
+        if beside:  # their timings above are the waits after the curvature
+            print("  beside the curvature (own seconds): " + ", ".join(f"{n} {s:.2f}" for n, s in beside["seconds"].items()))
         b = m["stats"]["bake"]
         print(f"  bake: {b['covered_texels']} covered texels, {b['texels_per_second'] / 1e6:.2f} M texels/s; "
               f"simplify {m['stats']['simplify']['faces_in']} -> {m['stats']['simplify']['faces_out']} faces; "
