@@ -17,9 +17,9 @@ sees the bake's real data.  Tables (markdown):
   curvature channels: MB, wall s, whether they read back bit for bit.
 * GLB and USD: write_gltf / write_usd of an asset rebuilt from the bake's GLB (its 20k faces,
   tangents and both PNGs), wall s, MB.
-* Texture preparation: the previous quantization and Up filter (whole-image float64 numpy, kept
-  here as the reference) against :func:`cdrf_bake.io.textures.unit_to_16` and ``up_filtered`` (L2-sized
-  pieces on every core), the samples and rows checked equal; and the three texture files written
+* Texture preparation: the previous quantization (whole-image float64 numpy, kept here as the
+  reference) against :func:`cdrf_bake.io.textures.unit_to_16` (L2-sized pieces on every core), the
+  samples checked equal (the Up filter went back to its whole-image form: pieces on threads cost more); and the three texture files written
   one after the other against the export stage's order (curvature.exr and normal.png on a thread
   beside curvature.png), the bytes checked equal.
 
@@ -204,22 +204,11 @@ def previous_unit_to_16(x: np.ndarray) -> np.ndarray:
     return np.rint(np.clip(np.asarray(x, np.float64), 0.0, 1.0) * 65535.0).astype(np.uint16)
 
 
-def previous_up_filtered(a: np.ndarray) -> np.ndarray:
-    """The Up filter before 2026-12-24 (round 2): the big-endian copy, then the rows minus the rows above."""
-    h, w, c = a.shape
-    raw = a.astype(">u2").view(np.uint8).reshape(h, w * 2 * c)
-    body = np.empty((h, 1 + w * 2 * c), np.uint8)
-    body[:, 0] = 2
-    body[:, 1:] = raw
-    body[1:, 1:] -= raw[:-1]
-    return body
-
-
 def prepare_table(outdir: Path, repeat: int) -> None:
     from concurrent.futures import ThreadPoolExecutor
 
     from cdrf_bake.io.exr import read_exr
-    from cdrf_bake.io.textures import encode_curvature_png, encode_normal_png, up_filtered, write_curvature_exr
+    from cdrf_bake.io.textures import encode_curvature_png, encode_normal_png, write_curvature_exr
 
     rows, ihdr = png_rows(outdir / "normal.png")
     normal = samples(rows, ihdr) / 65535.0  # (H, W, 3) float64 in [0, 1], as the bake's map
@@ -234,10 +223,6 @@ def prepare_table(outdir: Path, repeat: int) -> None:
     q_new, w1, c1 = best(lambda: textures.unit_to_16(normal), repeat)
     print(f"| quantize (unit_to_16) | {w0:.3f} | {c0:.3f} | {w1:.3f} | {c1:.3f} | {w0 / w1:.2f}x "
           f"| {'yes' if np.array_equal(q_old, q_new) else 'NO'} |", flush=True)
-    f_old, w0, c0 = best(lambda: previous_up_filtered(q_old), repeat)
-    f_new, w1, c1 = best(lambda: up_filtered(q_old), repeat)
-    print(f"| Up filter (up_filtered) | {w0:.3f} | {c0:.3f} | {w1:.3f} | {c1:.3f} | {w0 / w1:.2f}x "
-          f"| {'yes' if np.array_equal(f_old, f_new) else 'NO'} |", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         a, b = Path(tmp) / "a", Path(tmp) / "b"
         a.mkdir(), b.mkdir()
