@@ -96,7 +96,7 @@ if [ "$tests" = 1 ]; then
     echo "install.sh: npm ${missing[*]} into .tools/"
     npm install --prefix .tools --no-audit --no-fund --loglevel=error --save-exact "${NPM_TOOLS[@]}" >/dev/null
   fi
-  spec=".[test]"
+  spec=".[test,cluster]"  # the cluster extra too: tests/test_batch_cluster.py runs a real Dask cluster
 else
   spec="."
 fi

@@ -161,6 +161,11 @@ def _e301(tmp):
     return p
 
 
+def _e108(tmp):
+    (tmp / "b.toml").write_text(f'[[asset]]\ninput = "{SPOT}"\n')
+    return run("batch", tmp / "b.toml", "--scheduler", "udp://nowhere")
+
+
 def _e501(tmp):
     env = _site(tmp, """
         import signal
@@ -188,7 +193,7 @@ def _e900(tmp):
 
 
 CLI_ERRORS = {"E001": _e001, "E100": _e100, "E101": _e101, "E102": _e102, "E103": _e103, "E104": _e104,
-              "E105": _e105, "E106": _e106, "E107": _e107, "E200": _e200, "E201": _e201, "E300": _e300, "E301": _e301,
+              "E105": _e105, "E106": _e106, "E107": _e107, "E108": _e108, "E200": _e200, "E201": _e201, "E300": _e300, "E301": _e301,
               "E302": _e302, "E501": _e501, "E900": _e900}
 
 

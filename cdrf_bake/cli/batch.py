@@ -34,6 +34,17 @@ def add_parser(sub) -> None:
                       help="bake every asset whatever fails (the default)")
     mode.add_argument("--fail-fast", dest="fail_fast", action="store_true",
                       help="start no more assets after the first failure (they are reported skipped)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="bake on a Dask cluster, one task per asset: tcp://HOST:PORT of a running scheduler, or "
+                   "local:N to start N worker processes here; workers need no shared filesystem (each task "
+                   "carries its input and the files it refers to; the outputs are published here). Needs "
+                   "pip install 'cdrf-bake[cluster]' (default: the manifest's [batch] scheduler; else bake here "
+                   "with -j)")
+    p.add_argument("--retries", type=int, default=None, metavar="N",
+                   help="with --scheduler: times an asset's task runs again after its worker died or it raised "
+                   "there (default 2; a bake that fails or crashes is not run again)")
+    p.add_argument("--connect-timeout", type=float, default=None, metavar="S",
+                   help="with --scheduler: seconds to wait for the scheduler to answer (default 10)")
     p.add_argument("--json", action="store_true",
                    help="one JSON object per finished asset, then {\"event\": \"batch\", ...}")
     p.set_defaults(func=run, fail_fast=False)
@@ -48,6 +59,9 @@ def run(args) -> int:
     if args.jobs is not None and args.jobs < 1:
         raise InputError(f"-j/--jobs must be >= 1 (got {args.jobs})")
     assets = load_manifest(args.manifest, args.output_root)
+    scheduler = _scheduler(args)
+    if scheduler is not None:
+        return _run_cluster(args, assets, scheduler)
     sizes = asset_sizes(assets)
     choice = choose_jobs(sizes, default_jobs(), available_memory(), args.jobs)
     jobs = choice.jobs
@@ -105,6 +119,63 @@ def run(args) -> int:
                   f"shared LUT: not written ({record['skipped']})")
     if problem is not None:
         raise problem
+    return code
+
+
+def _scheduler(args) -> str | None:
+    """--scheduler, else the manifest's [batch] scheduler, checked; None: bake here."""
+    from cdrf_bake.pipeline.cluster import parse_scheduler
+
+    for name in ("retries", "connect_timeout"):
+        value = getattr(args, name)
+        if value is not None and not value >= (0 if name == "retries" else 0.1):
+            raise InputError(f"--{name.replace('_', '-')} must be >= {0 if name == 'retries' else 0.1} (got {value})")
+    if args.scheduler is not None:
+        return parse_scheduler(args.scheduler)
+    text = batch_options(args.manifest)["scheduler"]
+    if text is None:
+        if args.retries is not None or args.connect_timeout is not None:
+            raise InputError("--retries and --connect-timeout need --scheduler (or [batch] scheduler in the manifest)")
+        return None
+    return parse_scheduler(text, f"manifest {args.manifest}: [batch] scheduler")
+
+
+def _run_cluster(args, assets, scheduler: str) -> int:
+    """The batch on a Dask cluster (cdrf_bake.pipeline.cluster): the same table, line and JSON events."""
+    from cdrf_bake.core.progress import StageDisplay
+    from cdrf_bake.pipeline.batch import _log_folder
+    from cdrf_bake.pipeline.cluster import CONNECT_TIMEOUT_S, DEFAULT_RETRIES, connect, run_cluster
+    from cdrf_bake.pipeline.jobs import asset_sizes
+
+    if args.shared_lut or batch_options(args.manifest)["shared_lut"]:
+        raise InputError("--shared-lut is not built for --scheduler yet: run the batch here for a shared LUT")
+    retries = DEFAULT_RETRIES if args.retries is None else args.retries
+    timeout = CONNECT_TIMEOUT_S if args.connect_timeout is None else args.connect_timeout
+    logs = _log_folder(args.log_dir)
+    t0 = time.monotonic()
+    with connect(scheduler, retries, timeout) as client, StageDisplay(1) as display:
+        bar = _Progress(display, asset_sizes(assets))
+
+        def on_result(r: Result) -> None:
+            bar.finished(r.name)
+            if args.json:
+                print(json.dumps({"event": "asset", **r.as_dict()}, sort_keys=True), flush=True)
+        results = run_cluster(assets, client, retries, args.fail_fast, logs, on_result, bar)
+        workers = len(client.scheduler_info().get("workers", {}))
+        display.finish("batch", time.monotonic() - t0)
+    code = 0 if all(r.succeeded for r in results) else 1
+    seconds = round(time.monotonic() - t0, 3)
+    if args.json:
+        n = counts(results)
+        print(json.dumps({"event": "batch", "assets": [r.as_dict() for r in results], "scheduler": scheduler,
+                          "workers": workers, "retries": sum(r.retries or 0 for r in results),
+                          "seconds": seconds, "exit_code": code, "total": len(results),
+                          **{s.replace(" ", "_"): k for s, k in n.items()}}, sort_keys=True))
+    else:
+        print(summary_table(results))
+        print(f"cluster: {scheduler}, {workers} worker{'s' if workers != 1 else ''}, "
+              f"{sum(r.retries or 0 for r in results)} retries after a worker died")
+        print(summary_line(results, seconds))
     return code
 
 

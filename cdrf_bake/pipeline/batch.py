@@ -20,6 +20,7 @@ Manifest (TOML; paths are relative to the manifest's folder)::
 
     [batch]               # optional: the batch's own options
     shared_lut = "shared" # after the bakes: one LUT + snippets for every asset (cdrf_bake.pipeline.shared_lut)
+    scheduler = "tcp://farm:8786"  # bake on a Dask cluster (cdrf_bake.pipeline.cluster); ``--scheduler`` wins
 
 Each asset's options are [defaults] overlaid by its own keys.  Everything is checked before any
 child starts: TOML syntax, unknown keys, value types (``BakeConfig.from_toml``), values
@@ -71,7 +72,7 @@ from cdrf_bake.core.supervise import signal_group
 
 ASSET_KEYS = ("name", "input", "output")  # the batch's own keys in [[asset]]; every other key is a bake option
 MANIFEST_KEYS = ("defaults", "asset", "batch")
-BATCH_KEYS = ("shared_lut",)  # the [batch] table: options of the batch itself
+BATCH_KEYS = ("shared_lut", "scheduler")  # the [batch] table: options of the batch itself
 STATUSES = ("ok", "up to date", "failed", "crashed", "skipped")
 MAX_DEFAULT_JOBS = 4   # the default -j's cap (the free memory may lower it: cdrf_bake.pipeline.jobs)
 POLL_S = 0.05          # seconds between polls of the running children
@@ -116,6 +117,9 @@ class Result:
     outputs: dict = field(default_factory=dict)
     up_to_date: bool | None = None  # from the bake's done event, when it reports it
     cached: list | None = None      # stages the bake took from its cache, when it reports them
+    worker: str | None = None       # the Dask worker that baked it (batch --scheduler only)
+    waited: float | None = None     # seconds from submission to the task's start on its worker (idem)
+    retries: int | None = None      # times a worker died running it before this result (idem)
 
     @property
     def succeeded(self) -> bool:
@@ -128,9 +132,10 @@ class Result:
         return m[1] if m else ""
 
     def as_dict(self) -> dict:
-        """Every field and ``error_code``; up_to_date and cached only when the bake reported them."""
+        """Every field and ``error_code``; up_to_date, cached and the cluster's fields only when known."""
         d = {**asdict(self), "error_code": self.error_code}
-        return {k: v for k, v in d.items() if v is not None or k not in ("up_to_date", "cached")}
+        optional = ("up_to_date", "cached", "worker", "waited", "retries")
+        return {k: v for k, v in d.items() if v is not None or k not in optional}
 
 
 # --- the manifest ------------------------------------------------------------------
@@ -163,8 +168,9 @@ def load_manifest(path: str | os.PathLike, output_root: str | os.PathLike | None
 
 
 def batch_options(path: str | os.PathLike, data: dict | None = None) -> dict:
-    """The manifest's [batch] table checked: {"shared_lut": Path | None} (relative to the manifest's
-    folder); InputError (E105) naming the manifest."""
+    """The manifest's [batch] table checked: {"shared_lut": Path | None (relative to the manifest's
+    folder), "scheduler": str | None (checked by cdrf_bake.pipeline.cluster.parse_scheduler)};
+    InputError (E105) naming the manifest."""
     path = Path(path)
     data = _read_toml(path) if data is None else data
     table = data.get("batch", {})
@@ -177,7 +183,12 @@ def batch_options(path: str | os.PathLike, data: dict | None = None) -> dict:
     shared = table.get("shared_lut")
     if shared is not None and not (isinstance(shared, str) and shared.strip()):
         raise InputError(f"manifest {path}: [batch] shared_lut must be a folder name (got {shared!r})", code="E105")
-    return {"shared_lut": (path.parent / os.path.expanduser(shared.strip())).absolute() if shared else None}
+    scheduler = table.get("scheduler")
+    if scheduler is not None and not (isinstance(scheduler, str) and scheduler.strip()):
+        raise InputError(f"manifest {path}: [batch] scheduler must be \"tcp://HOST:PORT\" or \"local:N\" "
+                         f"(got {scheduler!r})", code="E105")
+    return {"shared_lut": (path.parent / os.path.expanduser(shared.strip())).absolute() if shared else None,
+            "scheduler": scheduler.strip() if scheduler else None}
 
 
 def _read_toml(path: Path) -> dict:
@@ -315,7 +326,7 @@ def run_batch(assets: list[Asset], jobs: int, fail_fast: bool = False, log_dir: 
     on_result = on_result or (lambda r: None)
     results: dict[str, Result] = {}
     with tempfile.TemporaryDirectory(prefix="cdrf-batch-") as tmp:
-        queue = [_with_config(a, Path(tmp)) for a in assets]
+        queue = [with_config(a, Path(tmp)) for a in assets]
         running: list[_Child] = []
         try:
             _schedule(queue, running, jobs, fail_fast, Path(tmp), logs, results, on_result, progress)
@@ -350,7 +361,8 @@ def _schedule(queue, running, jobs, fail_fast, tmp: Path, logs, results, on_resu
             time.sleep(POLL_S)
 
 
-def _with_config(asset: Asset, tmp: Path) -> Asset:
+def with_config(asset: Asset, tmp: Path) -> Asset:
+    """``asset`` with its options written to ``tmp``/NAME.toml, the config its child reads."""
     config = tmp / f"{asset.name}.toml"
     config.write_text(to_toml(asset.options, f"asset {asset.name}"))
     return replace(asset, config=config)
@@ -372,6 +384,24 @@ def _start(asset: Asset, tmp: Path) -> _Child:
             fe.write(f"cdrf-bake: error[E300]: cannot start the bake of {asset.name}: {e.strerror or e}\n".encode())
             proc = None
     return _Child(asset, proc, out, err, t0)
+
+
+def run_child(asset: Asset, tmp: Path) -> tuple[Result, bytes]:
+    """Bake ``asset`` (its config written) in one supervised child, waiting for it: (its Result, its
+    stderr).  What a Dask worker runs for each task (cdrf_bake.pipeline.cluster); an interrupt or a
+    cancelled task stops the child's process group as the batch does."""
+    child = _start(asset, tmp)
+    try:
+        if child.proc is not None:
+            child.proc.wait()
+    except BaseException:
+        _stop([child])
+        raise
+    try:
+        log = child.stderr.read_bytes()
+    except OSError:
+        log = b""
+    return _result(child), log
 
 
 def _stop(running: list[_Child]) -> None:
@@ -488,8 +518,13 @@ def summary_table(results: list[Result]) -> str:
     head = ("asset", "status", "exit", "seconds", "warnings", "message")
     rows = [(r.name, r.status, "-" if r.exit_code is None else str(r.exit_code), f"{r.seconds:.1f}",
              str(r.warnings), _message(r)) for r in results]
-    widths = [max(len(row[c]) for row in [head, *rows]) for c in range(len(head) - 1)]
     right = (False, False, True, True, True)
+    if any(r.worker is not None for r in results):  # batch --scheduler: where each asset ran, and its wait
+        head = (*head[:5], "worker", "waited", "retries", head[5])
+        rows = [(*row[:5], r.worker or "-", "-" if r.waited is None else f"{r.waited:.1f}",
+                 "-" if r.retries is None else str(r.retries), row[5]) for row, r in zip(rows, results)]
+        right = (*right, False, True, True)
+    widths = [max(len(row[c]) for row in [head, *rows]) for c in range(len(head) - 1)]
 
     def line(row) -> str:
         cells = [cell.rjust(w) if r else cell.ljust(w) for cell, w, r in zip(row, widths, right)]

@@ -1,0 +1,300 @@
+"""``cdrf-bake batch --scheduler``: the batch's assets baked on a Dask distributed cluster.
+
+One task per asset (``bake_task``), submitted to the scheduler at ``tcp://HOST:PORT`` or to a
+``LocalCluster`` of N worker processes on 127.0.0.1 (``local:N``).  Workers need no shared
+filesystem: a task carries the input file and the files it refers to (cdrf_bake.io.refs: an OBJ's
+.mtl and maps, a glTF's buffers and images, USD layers), each scattered once under its content's
+hash (``client.scatter(..., hash=True)``), so a file many assets share is sent to a worker once.
+The worker writes them into a scratch folder with the same layout relative to the input's folder,
+runs the same supervised ``cdrf-bake bake`` child a local batch runs (batch.run_child), and
+returns the output files' bytes with the Result.  The client publishes each OUTDIR as a local
+bake does (cdrf_bake.pipeline.outdir: lock, staging folder beside it, one atomic swap), so no
+OUTDIR is ever half-written, and files a user put there are carried over.
+
+Faults: a worker that dies running a task (SIGKILL, OOM) makes the scheduler run it again on
+another worker; after ``retries`` such deaths (the scheduler's ``allowed-failures``: set to
+``retries`` for ``local:N``; a remote scheduler keeps its own setting, default 3) the asset is
+``crashed``.  A bake that fails or crashes natively is a result like any other, never retried;
+``retries`` also bounds re-runs of a task that raised on its worker (scratch disk full).
+
+Conventions: the workers must import this cdrf_bake with the same libraries
+(scripts/constraints.txt) for the outputs to be byte-identical to a local bake's; the published
+manifest.json names the client's input and output paths (the worker's scratch paths replaced),
+but its cache key ``cache.run`` hashes the scratch input path, so a later local bake of that
+OUTDIR bakes again (its stage cache may still serve it).  Times are wall seconds; ``waited`` is
+the task's start on its worker minus its submission, two clocks (NTP-synchronised on a farm).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import shutil
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable, Iterator
+
+from cdrf_bake.core.errors import InputError
+from cdrf_bake.pipeline.batch import Asset, Result
+
+CONNECT_TIMEOUT_S = 10.0  # default seconds to wait for the scheduler to answer (--connect-timeout)
+DEFAULT_RETRIES = 2       # default times a task is run again after its worker died (--retries)
+MAX_LOCAL_WORKERS = 64
+_TCP = re.compile(r"^(tcp|tls)://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
+_LOCAL = re.compile(r"^local:(\d+)$")
+INSTALL_HINT = "install it with: pip install 'cdrf-bake[cluster]' (or pip install distributed)"
+
+
+def parse_scheduler(text: str, where: str = "--scheduler") -> str:
+    """``text`` checked as ``tcp://HOST:PORT`` (or tls://) or ``local:N``; InputError (E108) otherwise."""
+    text = text.strip()
+    m = _TCP.match(text)
+    if m and 0 < int(m[3]) < 65536:
+        return text
+    m = _LOCAL.match(text)
+    if m and 1 <= int(m[1]) <= MAX_LOCAL_WORKERS:
+        return text
+    raise InputError(f"{where} {text!r} is not a scheduler address: give tcp://HOST:PORT (a running Dask "
+                     f"scheduler) or local:N (N worker processes here, 1 to {MAX_LOCAL_WORKERS})", code="E108")
+
+
+def _distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise InputError(f"--scheduler needs the Python package distributed (Dask), which is not installed: "
+                         f"{INSTALL_HINT}; without --scheduler the batch bakes here", code="E108") from None
+    return distributed
+
+
+@contextlib.contextmanager
+def connect(scheduler: str, retries: int = DEFAULT_RETRIES,
+            timeout: float = CONNECT_TIMEOUT_S) -> Iterator[object]:
+    """A ``distributed.Client`` of ``scheduler`` (parse_scheduler's forms) for the block; ``local:N``
+    starts and stops a LocalCluster of N one-thread worker processes on 127.0.0.1.  InputError (E108)
+    when distributed is missing or the scheduler does not answer within ``timeout`` seconds."""
+    distributed = _distributed()
+    import dask
+    import logging
+
+    local = _LOCAL.match(scheduler)
+    with contextlib.ExitStack() as stack:
+        try:
+            if local:
+                stack.enter_context(dask.config.set({"distributed.scheduler.allowed-failures": retries}))
+                cluster = stack.enter_context(distributed.LocalCluster(
+                    n_workers=int(local[1]), threads_per_worker=1, processes=True, host="127.0.0.1",
+                    dashboard_address=None, silence_logs=logging.ERROR))
+                address = cluster.scheduler_address
+            else:
+                address = scheduler
+            client = stack.enter_context(distributed.Client(address, timeout=timeout))
+        except (OSError, TimeoutError, ValueError) as e:
+            raise InputError(f"--scheduler {scheduler}: no Dask scheduler answered within {timeout:g} s "
+                             f"({type(e).__name__}: {' '.join(str(e).split())[:200]}); start one with "
+                             "`dask scheduler` or check the address", code="E108") from None
+        yield client
+
+
+# --- the task ------------------------------------------------------------------------
+
+def payload(asset: Asset) -> tuple[dict, dict[str, bytes]]:
+    """(the task's spec, {sha256: bytes} of the files it carries).  spec: name, options, the client's
+    input and output paths, ``input`` (relative path of the input in the scratch folder) and
+    ``files`` [(relative path, sha256)], the input first.  References that resolve outside the
+    input's folder (--allow-refs folders) are not carried (the bake on the worker warns W105 or
+    fails E106 as a bake of a copy of the folder would)."""
+    from cdrf_bake.core.files import sha256
+    from cdrf_bake.io.refs import input_folder, references
+
+    folder = input_folder(asset.input)
+    paths = [Path(os.path.realpath(asset.input))]
+    paths += [r.path for r in references(asset.input, asset.options.get("allow_refs") or ()) if r.readable]
+    files, blobs, seen = [], {}, set()
+    for p in paths:
+        rel = p.name if p == paths[0] else p.relative_to(folder).as_posix() if p.is_relative_to(folder) else None
+        if rel is None or rel in seen:
+            continue
+        seen.add(rel)
+        digest = sha256(p)
+        blobs.setdefault(digest, p.read_bytes())
+        files.append((rel, digest))
+    spec = {"name": asset.name, "options": asset.options, "input": files[0][0], "files": files,
+            "client_input": str(asset.input), "client_output": str(asset.output)}
+    return spec, blobs
+
+
+def bake_task(spec: dict, *blobs: bytes) -> dict:
+    """Run on a worker: write the carried files into a scratch folder, bake there with
+    batch.run_child, return {"result": Result fields, "files": {relative path: bytes} of OUTDIR
+    (when it baked), "log": the child's stderr, "worker": address, "started": time.time()}."""
+    from cdrf_bake.pipeline.batch import run_child, with_config
+
+    started = time.time()
+    try:
+        from distributed import get_worker
+
+        worker = get_worker().address
+    except (ImportError, ValueError):
+        worker = "?"
+    with tempfile.TemporaryDirectory(prefix="cdrf-task-") as tmp:
+        tmp = Path(tmp)
+        src = tmp / "in"
+        for (rel, _), data in zip(spec["files"], blobs):
+            dest = src / rel
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            dest.write_bytes(data)
+        out = tmp / "out" / Path(spec["client_output"]).name
+        asset = with_config(Asset(spec["name"], src / spec["input"], out, dict(spec["options"])), tmp)
+        result, log = run_child(asset, tmp)
+        files = _collect(out, {str(asset.input): spec["client_input"], str(out): spec["client_output"]}) \
+            if result.succeeded else {}
+    return {"result": {**result.__dict__, "output": spec["client_output"]}, "files": files,
+            "log": log, "worker": worker, "started": started}
+
+
+def _collect(outdir: Path, paths: dict[str, str]) -> dict[str, bytes]:
+    """Every file under ``outdir`` by relative path; in manifest.json the scratch paths replaced by
+    the client's (``paths``: scratch -> client, as JSON spells them)."""
+    files = {}
+    for p in sorted(outdir.rglob("*")):
+        if p.is_file():
+            data = p.read_bytes()
+            if p.relative_to(outdir).as_posix() == "manifest.json":
+                text = data.decode("utf-8")
+                for old, new in sorted(paths.items(), key=lambda kv: -len(kv[0])):
+                    text = text.replace(json.dumps(old)[1:-1], json.dumps(new)[1:-1])
+                data = text.encode("utf-8")
+            files[p.relative_to(outdir).as_posix()] = data
+    return files
+
+
+# --- the client ----------------------------------------------------------------------
+
+def publish(outdir: Path, files: dict[str, bytes]) -> None:
+    """Make ``files`` (relative path -> bytes) the folder ``outdir``, as a local bake does: under its
+    lock, staged beside it, synced, swapped in at once; entries the previous bake did not write kept."""
+    from cdrf_bake.core.files import write_bytes
+    from cdrf_bake.pipeline import outdir as od
+    from cdrf_bake.pipeline.run import check_outdir
+
+    outdir = check_outdir(Path(outdir))
+    with od.locked(outdir):
+        od.clean_leftovers(outdir)
+        stage = od.new_stage(outdir)
+        try:
+            for rel, data in files.items():
+                (stage / rel).parent.mkdir(parents=True, exist_ok=True)
+                write_bytes(stage / rel, data)
+            od.carry_over(outdir, stage, _previous_files(outdir))
+            od.sync(stage)
+            od.swap_in(stage, outdir)
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)
+
+
+def _previous_files(outdir: Path) -> set[str]:
+    """The names in OUTDIR its previous bake wrote (from its manifest.json); the rest is carried over."""
+    try:
+        old = json.loads((outdir / "manifest.json").read_text())
+        return {"manifest.json"} | {o.get("file") for o in old["outputs"].values() if isinstance(o, dict)}
+    except (OSError, ValueError, KeyError, AttributeError, TypeError):
+        return set()
+
+
+def run_cluster(assets: list[Asset], client, retries: int = DEFAULT_RETRIES, fail_fast: bool = False,
+                log_dir: Path | None = None, on_result: Callable[[Result], None] | None = None,
+                progress=None) -> list[Result]:
+    """Bake every asset as one task on ``client``'s cluster and publish its OUTDIR here; the Results
+    in manifest order (as batch.run_batch, with worker, waited and retries filled in).
+
+    retries: times a task that raised on its worker runs again (Dask's ``retries=``).
+    fail_fast: after the first failure the tasks not finished are cancelled (``skipped``).
+    On KeyboardInterrupt every task of the batch is cancelled, then it is re-raised.
+    """
+    from distributed import as_completed
+
+    on_result = on_result or (lambda r: None)
+    futures, results = _submit(assets, client, retries), {}
+    failed = False
+    try:
+        for fut in as_completed(list(futures)):
+            a, submitted = futures[fut]
+            r = _finish(client, fut, a, submitted, log_dir)
+            failed = failed or not r.succeeded
+            _report(r, results, on_result, progress)
+            if fail_fast and failed:
+                break
+    finally:
+        client.cancel(list(futures))  # nothing of this batch keeps running on the cluster
+    for a in assets:  # --fail-fast: what had not finished is skipped
+        if a.name not in results:
+            _report(Result(a.name, "skipped", None, 0.0, output=str(a.output)), results, on_result, progress)
+    return [results[a.name] for a in assets]
+
+
+def _submit(assets: list[Asset], client, retries: int) -> dict:
+    """{future: (asset, submission time)}, one task per asset, its files scattered once by content."""
+    scattered: dict[str, object] = {}
+    futures = {}
+    for a in assets:
+        spec, blobs = payload(a)
+        new = [d for d in blobs if d not in scattered]
+        if new:  # hash=True: keyed by content, so a file is stored once (workers fetch it from a peer)
+            scattered.update(zip(new, client.scatter([blobs[d] for d in new], hash=True)))
+        fut = client.submit(bake_task, spec, *[scattered[d] for _, d in spec["files"]], pure=False,
+                            retries=retries, key=f"cdrf-bake-{a.name}-{os.urandom(4).hex()}")
+        futures[fut] = (a, time.time())
+    return futures
+
+
+def _finish(client, fut, asset: Asset, submitted: float, log_dir: Path | None) -> Result:
+    """The Result of a finished task; its OUTDIR published when it baked."""
+    from distributed import KilledWorker
+
+    retries = _deaths(client, fut.key)
+    try:
+        out = fut.result()
+    except KilledWorker as e:
+        return Result(asset.name, "crashed", None, 0.0, error=f"its worker died {retries or 'too many'} times "
+                      f"running it ({type(e).__name__}); not run again", output=str(asset.output), retries=retries)
+    except Exception as e:  # noqa: BLE001 - the task raised on its worker (after its retries)
+        return Result(asset.name, "failed", None, 0.0, error=f"the task failed on its worker: {type(e).__name__}: "
+                      f"{' '.join(str(e).split())[:200]}", output=str(asset.output), retries=retries)
+    r = replace(Result(**out["result"]), worker=out["worker"], retries=retries,
+                waited=round(max(0.0, out["started"] - submitted), 3))
+    if log_dir is not None:
+        from cdrf_bake.core.files import write_bytes
+
+        write_bytes(Path(log_dir) / f"{asset.name}.log", out["log"])
+    if r.succeeded:
+        try:
+            publish(asset.output, out["files"])
+        except InputError as e:
+            r = replace(r, status="failed", error=f"error[{e.code}]: {e}")
+        except Exception as e:  # noqa: BLE001 - a WriteError: that asset failed, the others go on
+            r = replace(r, status="failed", error=f"error[{getattr(e, 'code', 'E300')}]: {e}")
+    return r
+
+
+def _deaths(client, key: str) -> int | None:
+    """How many workers died running task ``key`` (the scheduler's count); None if it cannot say."""
+    def count(dask_scheduler, key=key):
+        ts = dask_scheduler.tasks.get(key)
+        return None if ts is None else ts.suspicious
+
+    try:
+        return client.run_on_scheduler(count)
+    except Exception:  # noqa: BLE001 - a scheduler refusing run_on_scheduler: the count is unknown
+        return None
+
+
+def _report(r: Result, results: dict, on_result, progress) -> None:
+    results[r.name] = r
+    on_result(r)
+    if progress is not None:
+        progress.step(f"{r.name} {r.status} on {r.worker or '-'}")
