@@ -1,0 +1,302 @@
+"""`cdrf-bake batch --scheduler`: the batch on a real Dask cluster (cdrf_bake.pipeline.cluster).
+
+A real ``dask scheduler`` and two real ``dask worker`` processes (one process, one thread each)
+on 127.0.0.1, real TCP; ``cdrf-bake batch`` runs as a program.  The oracle is a local batch of the
+same manifest: every output file byte-identical, the manifest.json too but for its timings, the
+stages it took from the cache and its cache key (which hashes the input's path: the worker's
+scratch copy).  Three small assets: Spot at the SPOT_SMALL options, Spot with another material,
+and a textured copy of Spot (OBJ + .mtl + .png) that must travel with its files.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+distributed = pytest.importorskip("distributed")
+
+from cdrf_bake.cli.main import main as cli_main  # noqa: E402
+from cdrf_bake.pipeline import batch as B  # noqa: E402
+from cdrf_bake.pipeline import cluster as C  # noqa: E402
+from helpers import ROOT, SPOT, assert_one_line_error  # noqa: E402
+
+SMALL = {"quality": "draft", "target_faces": 500, "texture_size": 64, "formats": "glb", "preview_size": "96x48"}
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+START_S = 30.0  # the cluster has this long to come up
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(10)
+
+
+def _start_worker(address: str, folder: Path) -> subprocess.Popen:
+    folder.mkdir(parents=True, exist_ok=True)
+    return subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nworkers", "1",
+                             "--nthreads", "1", "--host", "127.0.0.1", "--no-dashboard", "--local-directory",
+                             str(folder)], cwd=folder, env=ENV, stdout=subprocess.DEVNULL,
+                            stderr=open(folder / "worker.log", "wb"), start_new_session=True)
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """(scheduler address, a Client of it): a scheduler and two workers, killed at the end."""
+    tmp = tmp_path_factory.mktemp("cluster")
+    procs = []
+    client = None
+    try:
+        info = tmp / "scheduler.json"
+        procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                                       "--port", "0", "--no-dashboard", "--scheduler-file", str(info)], cwd=tmp,
+                                      env=ENV, stdout=subprocess.DEVNULL, stderr=open(tmp / "scheduler.log", "wb"),
+                                      start_new_session=True))
+        deadline = time.monotonic() + START_S
+        while not info.exists() or not info.read_text().strip():
+            assert time.monotonic() < deadline and procs[0].poll() is None, (tmp / "scheduler.log").read_text()
+            time.sleep(0.1)
+        address = json.loads(info.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        procs += [_start_worker(address, tmp / f"w{i}") for i in range(2)]
+        client = distributed.Client(address, timeout=START_S, set_as_default=False)
+        client.wait_for_workers(2, timeout=START_S)
+        yield address, client, procs
+    finally:
+        if client is not None:
+            client.close()
+        for p in reversed(procs):
+            _kill_group(p)
+
+
+def _textured(folder: Path) -> Path:
+    """Spot as OBJ + .mtl + a 4x4 .png map, in a folder of its own."""
+    from PIL import Image
+
+    folder.mkdir()
+    (folder / "spot_tex.obj").write_text("mtllib spot_tex.mtl\nusemtl skin\n" + SPOT.read_text())
+    (folder / "maps").mkdir()
+    (folder / "spot_tex.mtl").write_text("newmtl skin\nKd 1 1 1\nmap_Kd maps/albedo.png\n")
+    rgb = (np.arange(48, dtype=np.uint8).reshape(4, 4, 3) * 5)
+    Image.fromarray(rgb).save(folder / "maps" / "albedo.png")
+    return folder / "spot_tex.obj"
+
+
+def _manifest(folder: Path, scheduler: str | None = None) -> Path:
+    tex = _textured(folder / "textured")
+    text = "[defaults]\n" + B.to_toml(SMALL)
+    if scheduler:
+        text += "[batch]\n" + B.to_toml({"scheduler": scheduler})
+    for a in ({"input": str(SPOT), "name": "spot"}, {"input": str(SPOT), "name": "skin", "material": "skin1"},
+              {"input": str(tex.relative_to(folder)), "name": "textured"}):
+        text += "\n[[asset]]\n" + B.to_toml(a)
+    (folder / "batch.toml").write_text(text)
+    return folder / "batch.toml"
+
+
+def _batch(*args, timeout: float = 120) -> subprocess.CompletedProcess:
+    """``python -m cdrf_bake batch ARGS`` (this checkout's cdrf_bake) as a program."""
+    return subprocess.run([sys.executable, "-m", "cdrf_bake", "batch", *map(str, args)], capture_output=True,
+                          text=True, env=ENV, timeout=timeout)
+
+
+def _events(stdout: str) -> list[dict]:
+    return [json.loads(line) for line in stdout.splitlines() if line.startswith("{")]
+
+
+def _normalized(manifest: dict) -> dict:
+    """manifest.json without what two bakes of one input elsewhere may differ in: timings and rates,
+    the stages taken from the cache, and the cache keys of the run and its file stages (they hash
+    the input's path and its references' paths)."""
+    def strip(x):
+        if isinstance(x, dict):
+            return {k: strip(v) for k, v in x.items()
+                    if k not in ("timings", "cached") and not k.endswith(("seconds", "_per_second"))}
+        if isinstance(x, list):
+            return [strip(v) for v in x]
+        return x
+    out = strip(manifest)
+    out.get("cache", {}).pop("run", None)
+    for stage in out.get("cache", {}).get("files", {}).values():  # hash the input's refs' paths too
+        stage.pop("key", None)
+    return out
+
+
+def _same_outputs(local: Path, remote: Path) -> None:
+    names = sorted(p.relative_to(local).as_posix() for p in local.rglob("*") if p.is_file())
+    assert names == sorted(p.relative_to(remote).as_posix() for p in remote.rglob("*") if p.is_file())
+    assert "manifest.json" in names and any(n.endswith(".glb") for n in names)
+    for n in names:
+        if n == "manifest.json":
+            a, b = (json.loads((f / n).read_text()) for f in (local, remote))
+            assert a["input"]["path"] == b["input"]["path"]  # the client's path, not the worker's scratch copy
+            assert _normalized(a) == _normalized(b)
+        else:
+            assert (local / n).read_bytes() == (remote / n).read_bytes(), n
+
+
+@pytest.fixture(scope="module")
+def baked(cluster, tmp_path_factory):
+    """The manifest baked here (-j 2) and on the cluster (--scheduler): (folder, local run, cluster run)."""
+    address, _, _ = cluster
+    folder = tmp_path_factory.mktemp("baked")
+    manifest = _manifest(folder)
+    local = _batch(manifest, "-j", "2", "-o", folder / "local", "--json")
+    remote = _batch(manifest, "--scheduler", address, "-o", folder / "cluster", "--json")
+    return folder, local, remote
+
+
+def test_cluster_outputs_are_byte_identical_to_a_local_batch(baked):
+    folder, local, remote = baked
+    assert local.returncode == 0, local.stderr
+    assert remote.returncode == 0, remote.stderr
+    for name in ("spot", "skin", "textured"):
+        _same_outputs(folder / "local" / name, folder / "cluster" / name)
+    # the material changes the outputs: the comparison can fail
+    assert (folder / "cluster" / "spot" / "spot.glb").read_bytes() != (folder / "cluster" / "skin" / "spot.glb").read_bytes()
+    # nothing half-written or left beside the OUTDIRs but their locks
+    assert sorted(p.name for p in (folder / "cluster").iterdir()) == sorted(
+        [".skin.cdrf-lock", ".spot.cdrf-lock", ".textured.cdrf-lock", "skin", "spot", "textured"])
+
+
+def test_cluster_events_name_the_worker_and_the_wait(baked, cluster):
+    _, _, remote = baked
+    address, client, _ = cluster
+    events = _events(remote.stdout)
+    assets = [e for e in events if e["event"] == "asset"]
+    done = events[-1]
+    workers = set(client.scheduler_info()["workers"])
+    assert sorted(e["name"] for e in assets) == ["skin", "spot", "textured"]
+    for e in assets:
+        assert e["status"] == "ok" and e["exit_code"] == 0 and e["worker"] in workers, e
+        assert e["retries"] == 0 and 0 <= e["waited"] < 120 and e["seconds"] > 0
+    assert done["event"] == "batch" and done["ok"] == 3 and done["exit_code"] == 0
+    assert done["scheduler"] == address and done["workers"] == 2 and done["retries"] == 0
+
+
+def test_textured_asset_travels_with_its_mtl_and_png(baked):
+    folder, local, remote = baked
+    # the texture was read on the worker: no "not read" warning, and the same warnings as here
+    by_name = {e["name"]: e for e in _events(remote.stdout) if e["event"] == "asset"}
+    here = {e["name"]: e for e in _events(local.stdout) if e["event"] == "asset"}
+    assert by_name["textured"]["warnings"] == here["textured"]["warnings"]
+    m = json.loads((folder / "cluster" / "textured" / "manifest.json").read_text())
+    assert "W105" not in {w["code"] for w in m.get("warnings", [])}
+    assert m["input"]["path"] == str((folder / "textured" / "spot_tex.obj").absolute())
+
+
+def test_the_worker_bakes_its_own_copy_not_the_clients_files(cluster, tmp_path):
+    """No shared filesystem: the task's files are taken, then the client's copies are deleted before
+    the worker runs it; the bake still reads the .mtl and its map (from the worker's scratch folder)."""
+    _, client, _ = cluster
+    tex = _textured(tmp_path / "gone")
+    asset = B.Asset("gone", tex, tmp_path / "out" / "gone", options=dict(SMALL))
+    spec, blobs = C.payload(asset)
+    assert [rel for rel, _ in spec["files"]] == ["spot_tex.obj", "spot_tex.mtl", "maps/albedo.png"]
+    shutil.rmtree(tmp_path / "gone")
+    out = client.submit(C.bake_task, spec, *[blobs[d] for _, d in spec["files"]], pure=False).result(120)
+    assert out["result"]["status"] == "ok", out["result"]
+    manifest = json.loads(out["files"]["manifest.json"])
+    assert manifest["input"]["path"] == str(tex)  # the client's path, put back in place of the scratch one
+    assert "W105" not in {w["code"] for w in manifest.get("warnings", [])}
+    assert out["worker"] in client.scheduler_info()["workers"]
+
+
+def test_a_file_shared_by_assets_is_carried_once(tmp_path):
+    tex = _textured(tmp_path / "t")
+    shutil.copy(tex, tmp_path / "t" / "second.obj")  # same .mtl and map, another mesh file name
+    a = C.payload(B.Asset("a", tex, tmp_path / "a", options={}))
+    b = C.payload(B.Asset("b", tmp_path / "t" / "second.obj", tmp_path / "b", options={}))
+    assert a[1].keys() == b[1].keys() and len(a[1]) == 3  # content-addressed: the OBJs' bytes are equal too
+    assert [d for _, d in a[0]["files"]] == [d for _, d in b[0]["files"]]
+
+
+def test_manifest_scheduler_key_and_the_flag_wins(cluster, tmp_path):
+    """[batch] scheduler is used when no --scheduler is given; a bad one is E108 naming the manifest."""
+    address, _, _ = cluster
+    (tmp_path / "m").mkdir()
+    manifest = _manifest(tmp_path / "m", scheduler="tcp://127.0.0.1:1")
+    p = _batch(manifest, "--connect-timeout", "1")
+    assert_one_line_error(p, 2)
+    assert "error[E108]" in p.stderr and "127.0.0.1:1" in p.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text(manifest.read_text().replace("tcp://127.0.0.1:1", "nonsense"))
+    p = _batch(bad)
+    assert_one_line_error(p, 2)
+    assert "error[E108]" in p.stderr and "[batch] scheduler" in p.stderr
+
+
+def test_bad_scheduler_address_is_one_coded_line(tmp_path):
+    manifest = _manifest(tmp_path)
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    p = _batch(manifest, "--scheduler", f"tcp://127.0.0.1:{port}", "--connect-timeout", "1")
+    assert_one_line_error(p, 2)
+    assert "error[E108]" in p.stderr and "no Dask scheduler answered within 1 s" in p.stderr
+    assert not (tmp_path / "out").exists()
+    for text in ("udp://127.0.0.1:1", "tcp://127.0.0.1", "local:0", "local:x", "tcp://127.0.0.1:70000"):
+        with pytest.raises(B.InputError, match=r"is not a scheduler address") as e:
+            C.parse_scheduler(text)
+        assert e.value.code == "E108"
+
+
+def test_missing_distributed_is_one_coded_line(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
+    manifest = _manifest(tmp_path)
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli_main(["batch", str(manifest), "--scheduler", "local:2"])
+    p = subprocess.CompletedProcess([], code, out.getvalue(), err.getvalue())
+    assert_one_line_error(p, 2)
+    assert "error[E108]" in p.stderr and "cdrf-bake[cluster]" in p.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_killed_worker_retries_and_result_is_identical(cluster, baked, tmp_path):
+    """SIGKILL the worker (and its bake) running the one asset: the scheduler runs it again on a
+    worker, the retry is counted, the OUTDIR is byte-identical to the local bake's."""
+    import psutil
+
+    address, client, procs = cluster
+    folder, _, _ = baked
+    manifest = tmp_path / "one.toml"
+    manifest.write_text("[defaults]\n" + B.to_toml(SMALL) + "\n[[asset]]\n" + B.to_toml(
+        {"input": str(SPOT), "name": "spot"}))
+    run = subprocess.Popen([sys.executable, "-m", "cdrf_bake", "batch", str(manifest), "--scheduler", address,
+                            "-o", str(tmp_path / "out"), "--json"], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, env=ENV)
+    try:
+        deadline, victim = time.monotonic() + 60, None
+        while victim is None:
+            assert time.monotonic() < deadline and run.poll() is None, run.communicate()
+            busy = [w for w, keys in client.processing().items() if any("cdrf-bake-spot" in str(k) for k in keys)]
+            if busy:
+                victim = client.run(os.getpid, workers=busy[:1])[busy[0]]
+            time.sleep(0.05)
+        time.sleep(0.5)  # its bake child has started
+        worker = psutil.Process(victim)
+        for p in [*worker.children(recursive=True), worker]:  # the machine dies: the worker and its bake
+            with contextlib.suppress(psutil.NoSuchProcess):
+                p.send_signal(signal.SIGKILL)
+        stdout, stderr = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 0, stderr
+    events = _events(stdout)
+    asset = next(e for e in events if e["event"] == "asset")
+    assert asset["status"] == "ok" and asset["retries"] == 1, asset
+    assert events[-1]["retries"] == 1
+    _same_outputs(folder / "local" / "spot", tmp_path / "out" / "spot")
