@@ -294,7 +294,7 @@ def test_killed_worker_retries_and_result_is_identical(cluster, baked, tmp_path)
     finally:
         if run.poll() is None:
             run.kill()
-    assert run.returncode == 0, stderr
+    assert run.returncode == 0, (stdout, stderr)
     events = _events(stdout)
     asset = next(e for e in events if e["event"] == "asset")
     assert asset["status"] == "ok" and asset["retries"] == 1, asset

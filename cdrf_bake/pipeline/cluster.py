@@ -3,8 +3,8 @@
 One task per asset (``bake_task``), submitted to the scheduler at ``tcp://HOST:PORT`` or to a
 ``LocalCluster`` of N worker processes on 127.0.0.1 (``local:N``).  Workers need no shared
 filesystem: a task carries the input file and the files it refers to (cdrf_bake.io.refs: an OBJ's
-.mtl and maps, a glTF's buffers and images, USD layers), each scattered once under its content's
-hash (``client.scatter(..., hash=True)``), so a file many assets share is sent to a worker once.
+.mtl and maps, a glTF's buffers and images, USD layers), each a task of its own keyed by its content's
+sha256, so a file many assets share is sent to a worker once.
 The worker writes them into a scratch folder with the same layout relative to the input's folder,
 runs the same supervised ``cdrf-bake bake`` child a local batch runs (batch.run_child), and
 returns the output files' bytes with the Result.  The client publishes each OUTDIR as a local
@@ -238,18 +238,27 @@ def run_cluster(assets: list[Asset], client, retries: int = DEFAULT_RETRIES, fai
 
 
 def _submit(assets: list[Asset], client, retries: int) -> dict:
-    """{future: (asset, submission time)}, one task per asset, its files scattered once by content."""
-    scattered: dict[str, object] = {}
+    """{future: (asset, submission time)}, one task per asset.  Each file it carries is a task of its
+    own keyed by the file's sha256 (``cdrf-file-<sha256>``): a file many assets share is one task, so
+    it reaches each worker once (from the client, or a peer that holds it), and the scheduler holds
+    its bytes, so the file is sent again should the worker holding it die (scattered data would be
+    lost with it, and every task needing it cancelled)."""
+    files: dict[str, object] = {}
     futures = {}
     for a in assets:
         spec, blobs = payload(a)
-        new = [d for d in blobs if d not in scattered]
-        if new:  # hash=True: keyed by content, so a file is stored once (workers fetch it from a peer)
-            scattered.update(zip(new, client.scatter([blobs[d] for d in new], hash=True)))
-        fut = client.submit(bake_task, spec, *[scattered[d] for _, d in spec["files"]], pure=False,
+        for digest in blobs.keys() - files.keys():
+            files[digest] = client.submit(_file, blobs[digest], key=f"cdrf-file-{digest}", pure=False,
+                                          retries=retries)
+        fut = client.submit(bake_task, spec, *[files[d] for _, d in spec["files"]], pure=False,
                             retries=retries, key=f"cdrf-bake-{a.name}-{os.urandom(4).hex()}")
         futures[fut] = (a, time.time())
     return futures
+
+
+def _file(data: bytes) -> bytes:
+    """A carried file's task: its bytes (the scheduler keeps them to run it again elsewhere)."""
+    return data
 
 
 def _finish(client, fut, asset: Asset, submitted: float, log_dir: Path | None) -> Result:
