@@ -300,3 +300,18 @@ def test_killed_worker_retries_and_result_is_identical(cluster, baked, tmp_path)
     assert asset["status"] == "ok" and asset["retries"] == 1, asset
     assert events[-1]["retries"] == 1
     _same_outputs(folder / "local" / "spot", tmp_path / "out" / "spot")
+
+
+def test_local_cluster_and_a_failed_bake_is_not_retried(tmp_path):
+    """``local:1`` starts its own worker on 127.0.0.1; a bake that fails (NaN coordinates: E103) is
+    that asset's failed result with the bake's own error line, run once, and the batch exits 1."""
+    (tmp_path / "nan.obj").write_text("v 0 0 0\nv 1 0 0\nv nan 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\nf 1 2 4\nf 2 3 4\n")
+    manifest = tmp_path / "b.toml"
+    manifest.write_text("[defaults]\n" + B.to_toml(SMALL) + "\n[[asset]]\ninput = \"nan.obj\"\n")
+    p = _batch(manifest, "--scheduler", "local:1", "--json", "--log-dir", tmp_path / "logs")
+    assert p.returncode == 1, p.stderr
+    asset = next(e for e in _events(p.stdout) if e["event"] == "asset")
+    assert asset["status"] == "failed" and asset["exit_code"] == 2 and asset["error_code"] == "E103", asset
+    assert asset["retries"] == 0 and asset["worker"].startswith("tcp://127.0.0.1:")
+    assert "error[E103]" in (tmp_path / "logs" / "nan.log").read_text()  # the worker's bake log came back
+    assert not (tmp_path / "out" / "nan").exists()
