@@ -44,6 +44,10 @@ Exit code: 0 when every asset is ok or up to date, 1 otherwise; 2 for a bad mani
 ran); 130 when interrupted (each running child's process group gets SIGINT, so a bake removes
 its staging folder, then SIGKILL after ``STOP_GRACE_S``).
 
+With ``--scheduler`` (or [batch] scheduler) the assets bake on a Dask cluster instead, one task
+each, by the same child (``run_child``): cdrf_bake.pipeline.cluster; its Results also carry the
+worker, the task's wait and the retries after a worker died.
+
 Conventions: ``-j`` defaults to the CPUs available, at most MAX_DEFAULT_JOBS, and no more than
 the free memory holds at the largest input's predicted peak (cdrf_bake.pipeline.jobs; a -j given
 that is predicted not to fit is obeyed with one W200 warning).  A child runs with
