@@ -237,6 +237,16 @@ def test_manifest_scheduler_key_and_the_flag_wins(cluster, tmp_path):
     assert "error[E108]" in p.stderr and "[batch] scheduler" in p.stderr
 
 
+def test_an_unreadable_input_fails_its_asset_only(cluster, tmp_path):
+    address, _, _ = cluster
+    manifest = tmp_path / "b.toml"
+    manifest.write_text("[defaults]\n" + B.to_toml(SMALL) + "\n[[asset]]\ninput = \"missing.obj\"\n")
+    p = _batch(manifest, "--scheduler", address, "--json")
+    assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
+    asset = next(e for e in _events(p.stdout) if e["event"] == "asset")
+    assert asset["status"] == "failed" and asset["error_code"] == "E101" and "missing.obj" in asset["error"], asset
+
+
 def test_bad_scheduler_address_is_one_coded_line(tmp_path):
     manifest = _manifest(tmp_path)
     with socket.socket() as s:  # a port nobody listens on

@@ -107,16 +107,16 @@ def payload(asset: Asset) -> tuple[dict, dict[str, bytes]]:
     input and output paths, ``input`` (relative path of the input in the scratch folder) and
     ``files`` [(relative path, sha256)], the input first.  References that resolve outside the
     input's folder (--allow-refs folders) are not carried (the bake on the worker warns W105 or
-    fails E106 as a bake of a copy of the folder would)."""
+    fails E106 as a bake of a copy of the folder would).  OSError when the input cannot be read."""
     from cdrf_bake.core.files import sha256
     from cdrf_bake.io.refs import input_folder, references
 
     folder = input_folder(asset.input)
-    paths = [Path(os.path.realpath(asset.input))]
-    paths += [r.path for r in references(asset.input, asset.options.get("allow_refs") or ()) if r.readable]
+    refs = [r.path for r in references(asset.input, asset.options.get("allow_refs") or ()) if r.readable]
     files, blobs, seen = [], {}, set()
-    for p in paths:
-        rel = p.name if p == paths[0] else p.relative_to(folder).as_posix() if p.is_relative_to(folder) else None
+    for i, p in enumerate([Path(asset.input), *refs]):
+        # the input keeps its own name (its outputs are named by its stem), a symlink followed for its bytes
+        rel = p.name if i == 0 else p.relative_to(folder).as_posix() if p.is_relative_to(folder) else None
         if rel is None or rel in seen:
             continue
         seen.add(rel)
@@ -219,10 +219,13 @@ def run_cluster(assets: list[Asset], client, retries: int = DEFAULT_RETRIES, fai
     from distributed import as_completed
 
     on_result = on_result or (lambda r: None)
-    futures, results = _submit(assets, client, retries), {}
-    failed = False
+    futures, unread = _submit(assets, client, retries)
+    results: dict[str, Result] = {}
+    for r in unread:  # an input that cannot be read fails here, as its bake would (E101)
+        _report(r, results, on_result, progress)
+    failed = bool(unread)
     try:
-        for fut in as_completed(list(futures)):
+        for fut in as_completed(list(futures)) if not (fail_fast and failed) else ():
             a, submitted = futures[fut]
             r = _finish(client, fut, a, submitted, log_dir)
             failed = failed or not r.succeeded
@@ -237,23 +240,29 @@ def run_cluster(assets: list[Asset], client, retries: int = DEFAULT_RETRIES, fai
     return [results[a.name] for a in assets]
 
 
-def _submit(assets: list[Asset], client, retries: int) -> dict:
-    """{future: (asset, submission time)}, one task per asset.  Each file it carries is a task of its
+def _submit(assets: list[Asset], client, retries: int) -> tuple[dict, list[Result]]:
+    """({future: (asset, submission time)}, one task per asset; the failed Results of the assets whose
+    input cannot be read).  Each file it carries is a task of its
     own keyed by the file's sha256 (``cdrf-file-<sha256>``): a file many assets share is one task, so
     it reaches each worker once (from the client, or a peer that holds it), and the scheduler holds
     its bytes, so the file is sent again should the worker holding it die (scattered data would be
     lost with it, and every task needing it cancelled)."""
     files: dict[str, object] = {}
-    futures = {}
+    futures, unread = {}, []
     for a in assets:
-        spec, blobs = payload(a)
+        try:
+            spec, blobs = payload(a)
+        except OSError as e:
+            unread.append(Result(a.name, "failed", None, 0.0, error=f"error[E101]: cannot read {a.input}: "
+                                 f"{e.strerror or e}", output=str(a.output)))
+            continue
         for digest in blobs.keys() - files.keys():
             files[digest] = client.submit(_file, blobs[digest], key=f"cdrf-file-{digest}", pure=False,
                                           retries=retries)
         fut = client.submit(bake_task, spec, *[files[d] for _, d in spec["files"]], pure=False,
                             retries=retries, key=f"cdrf-bake-{a.name}-{os.urandom(4).hex()}")
         futures[fut] = (a, time.time())
-    return futures
+    return futures, unread
 
 
 def _file(data: bytes) -> bytes:
