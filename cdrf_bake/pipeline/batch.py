@@ -372,10 +372,10 @@ def with_config(asset: Asset, tmp: Path) -> Asset:
     return replace(asset, config=config)
 
 
-def _start(asset: Asset, tmp: Path) -> _Child:
+def _start(asset: Asset, tmp: Path, extra_env: dict[str, str] | None = None) -> _Child:
     """Start the child of ``asset`` in a session of its own (Ctrl-C reaches only the batch, which stops it)."""
     out, err = tmp / f"{asset.name}.stdout", tmp / f"{asset.name}.stderr"
-    env = dict(os.environ)
+    env = {**os.environ, **(extra_env or {})}
     # the child imports this very cdrf_bake, wherever the parent found it
     here = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join([here, *filter(None, [env.get("PYTHONPATH")])])
@@ -390,11 +390,12 @@ def _start(asset: Asset, tmp: Path) -> _Child:
     return _Child(asset, proc, out, err, t0)
 
 
-def run_child(asset: Asset, tmp: Path) -> tuple[Result, bytes]:
+def run_child(asset: Asset, tmp: Path, env: dict[str, str] | None = None) -> tuple[Result, bytes]:
     """Bake ``asset`` (its config written) in one supervised child, waiting for it: (its Result, its
     stderr).  What a Dask worker runs for each task (cdrf_bake.pipeline.cluster); an interrupt or a
-    cancelled task stops the child's process group as the batch does."""
-    child = _start(asset, tmp)
+    cancelled task stops the child's process group as the batch does.  env: more environment variables
+    for the child."""
+    child = _start(asset, tmp, env)
     try:
         if child.proc is not None:
             child.proc.wait()

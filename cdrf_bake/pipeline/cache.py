@@ -67,18 +67,23 @@ def key(*parts) -> str:
     return hashlib.sha256(repr(parts).encode("utf-8")).hexdigest()
 
 
-def input_fingerprint(path: Path, allow=()) -> str:
+def input_fingerprint(path: Path, allow=(), as_folder: str | None = None) -> str:
     """sha256 of the input's bytes and of every file it may refer to (cdrf_bake.io.refs: its own
     folder's and the ``allow`` folders'; a refused reference is never read, so never hashed): a
-    missing one counts as missing, so its appearing misses the cache."""
+    missing one counts as missing, so its appearing misses the cache.  as_folder: the references
+    inside the input's folder are hashed as if it were that folder (a copy of the folder elsewhere,
+    a cluster worker's scratch copy, keyed as the original)."""
     from cdrf_bake.core.files import sha256
-    from cdrf_bake.io.refs import references
+    from cdrf_bake.io.refs import input_folder, references
 
+    folder = input_folder(path) if as_folder else None
     h = hashlib.sha256(sha256(path).encode())
     for ref in references(path, allow):
         if ref.refused or ref.path is None:
             continue
-        h.update(str(ref.path).encode() + b"\0" + (sha256(ref.path).encode() if ref.path.is_file() else b"missing"))
+        inside = folder is not None and ref.path.is_relative_to(folder)
+        named = Path(as_folder, ref.path.relative_to(folder)) if inside else ref.path
+        h.update(str(named).encode() + b"\0" + (sha256(ref.path).encode() if ref.path.is_file() else b"missing"))
     return h.hexdigest()
 
 

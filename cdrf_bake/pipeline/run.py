@@ -27,7 +27,6 @@ shading channel c uses the curvature scale ``channel_scale[c]`` and
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import shutil
 import time
@@ -37,6 +36,7 @@ from typing import Callable
 
 from cdrf_bake.analysis.visibility import faint_warnings, visibility
 from cdrf_bake.core.errors import InputError, WriteError, code_of, warning
+from cdrf_bake.pipeline.current import intact as _intact, previous as _previous, run_key as _run_key, stages_of
 from cdrf_bake.pipeline.options import BakeConfig
 from cdrf_bake.pipeline.plan import ON_REQUEST, STAGES, Plan, stages_run
 from cdrf_bake.pipeline.stages import Layout, Stages, normal_warnings
@@ -115,7 +115,6 @@ def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Pla
     """
     from cdrf_bake.core.files import sha256
     from cdrf_bake.pipeline import outdir as od
-    from cdrf_bake.pipeline.cache import key as hash_key
     from cdrf_bake.pipeline.manifest import build_manifest
 
     input_path = Path(input_path)
@@ -129,14 +128,14 @@ def run_bake(input_path: str | os.PathLike, outdir: str | os.PathLike, plan: Pla
     given = Path(outdir)
     outdir = check_outdir(given)
     run = _Run(on_event, progress)
-    st = Stages(input_path, cache=cache, allow_refs=plan.load.allow_refs)
+    st = stages_of(input_path, plan, cache)
 
     def waiting(holder: str) -> None:
         run.on_event({"event": "waiting", "holder": holder})
 
     with od.locked(outdir, lock_timeout, waiting):
         od.clean_leftovers(outdir)
-        run_key = hash_key(*st.root(), "run", str(input_path), plan)
+        run_key = _run_key(st, input_path, plan)
         previous = _previous(outdir)
         old = previous if cache is not None else None  # no cache: compute and write everything
         if old is not None and old.get("cache", {}).get("run") == run_key and _intact(outdir, old):
@@ -181,26 +180,6 @@ def check_outdir(outdir: Path) -> Path:
     if outdir.is_dir() and not os.access(outdir, os.W_OK):
         raise WriteError(f"cannot write {outdir}: folder is not writable")
     return outdir
-
-
-def _previous(outdir: Path) -> dict | None:
-    """The manifest of the bake in OUTDIR, or None (no bake there, or not one of ours)."""
-    try:
-        m = json.loads((outdir / "manifest.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    return m if isinstance(m, dict) and m.get("tool") == "cdrf-bake" and isinstance(m.get("outputs"), dict) else None
-
-
-def _intact(outdir: Path, manifest: dict, roles=None) -> bool:
-    """Every output (of ``roles``, default all) is in OUTDIR with the sha256 the manifest lists."""
-    from cdrf_bake.core.files import sha256
-
-    try:
-        return all(sha256(outdir / o["file"]) == o["sha256"] for r, o in manifest["outputs"].items()
-                   if roles is None or r in roles)
-    except (OSError, KeyError, TypeError):
-        return False
 
 
 def _ours(manifest: dict | None) -> set[str]:
