@@ -2,10 +2,11 @@
 
 A real ``dask scheduler`` and two real ``dask worker`` processes (one process, one thread each)
 on 127.0.0.1, real TCP; ``cdrf-bake batch`` runs as a program.  The oracle is a local batch of the
-same manifest: every output file byte-identical, the manifest.json too but for its timings, the
-stages it took from the cache and its cache key (which hashes the input's path: the worker's
-scratch copy).  Three small assets: Spot at the SPOT_SMALL options, Spot with another material,
-and a textured copy of Spot (OBJ + .mtl + .png) that must travel with its files.
+same manifest: every output file byte-identical, the manifest.json too but for its timings and
+the stages it took from the cache (its cache keys included: the worker's bake is keyed as the
+client's input, so a local bake of the cluster's OUTDIRs finds them up to date).  Three small
+assets: Spot at the SPOT_SMALL options, Spot with another material, and a textured copy of Spot
+(OBJ + .mtl + .png) that must travel with its files.
 """
 
 from __future__ import annotations
@@ -51,6 +52,22 @@ def _start_worker(address: str, folder: Path) -> subprocess.Popen:
                             stderr=open(folder / "worker.log", "wb"), start_new_session=True)
 
 
+def _start_scheduler(tmp: Path, procs: list) -> str:
+    """Start a scheduler on 127.0.0.1 (appended to ``procs``); its address."""
+    info = tmp / "scheduler.json"
+    procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                                   "--port", "0", "--no-dashboard", "--scheduler-file", str(info)], cwd=tmp,
+                                  env=ENV, stdout=subprocess.DEVNULL, stderr=open(tmp / "scheduler.log", "wb"),
+                                  start_new_session=True))
+    deadline = time.monotonic() + START_S
+    while not info.exists() or not info.read_text().strip():
+        assert time.monotonic() < deadline and procs[-1].poll() is None, (tmp / "scheduler.log").read_text()
+        time.sleep(0.1)
+    address = json.loads(info.read_text())["address"]
+    assert address.startswith("tcp://127.0.0.1:")
+    return address
+
+
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """(scheduler address, a Client of it): a scheduler and two workers, killed at the end."""
@@ -58,17 +75,7 @@ def cluster(tmp_path_factory):
     procs = []
     client = None
     try:
-        info = tmp / "scheduler.json"
-        procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-                                       "--port", "0", "--no-dashboard", "--scheduler-file", str(info)], cwd=tmp,
-                                      env=ENV, stdout=subprocess.DEVNULL, stderr=open(tmp / "scheduler.log", "wb"),
-                                      start_new_session=True))
-        deadline = time.monotonic() + START_S
-        while not info.exists() or not info.read_text().strip():
-            assert time.monotonic() < deadline and procs[0].poll() is None, (tmp / "scheduler.log").read_text()
-            time.sleep(0.1)
-        address = json.loads(info.read_text())["address"]
-        assert address.startswith("tcp://127.0.0.1:")
+        address = _start_scheduler(tmp, procs)
         procs += [_start_worker(address, tmp / f"w{i}") for i in range(2)]
         client = distributed.Client(address, timeout=START_S, set_as_default=False)
         client.wait_for_workers(2, timeout=START_S)
@@ -105,7 +112,7 @@ def _manifest(folder: Path, scheduler: str | None = None) -> Path:
     return folder / "batch.toml"
 
 
-def _batch(*args, timeout: float = 120) -> subprocess.CompletedProcess:
+def _batch(*args, timeout: float = 300) -> subprocess.CompletedProcess:
     """``python -m cdrf_bake batch ARGS`` (this checkout's cdrf_bake) as a program."""
     return subprocess.run([sys.executable, "-m", "cdrf_bake", "batch", *map(str, args)], capture_output=True,
                           text=True, env=ENV, timeout=timeout)
@@ -116,9 +123,8 @@ def _events(stdout: str) -> list[dict]:
 
 
 def _normalized(manifest: dict) -> dict:
-    """manifest.json without what two bakes of one input elsewhere may differ in: timings and rates,
-    the stages taken from the cache, and the cache keys of the run and its file stages (they hash
-    the input's path and its references' paths)."""
+    """manifest.json without what two bakes of one input may differ in: timings and rates, and the
+    stages taken from the cache."""
     def strip(x):
         if isinstance(x, dict):
             return {k: strip(v) for k, v in x.items()
@@ -126,11 +132,7 @@ def _normalized(manifest: dict) -> dict:
         if isinstance(x, list):
             return [strip(v) for v in x]
         return x
-    out = strip(manifest)
-    out.get("cache", {}).pop("run", None)
-    for stage in out.get("cache", {}).get("files", {}).values():  # hash the input's refs' paths too
-        stage.pop("key", None)
-    return out
+    return strip(manifest)
 
 
 def _same_outputs(local: Path, remote: Path) -> None:
@@ -164,10 +166,61 @@ def test_cluster_outputs_are_byte_identical_to_a_local_batch(baked):
     for name in ("spot", "skin", "textured"):
         _same_outputs(folder / "local" / name, folder / "cluster" / name)
     # the material changes the outputs: the comparison can fail
-    assert (folder / "cluster" / "spot" / "spot.glb").read_bytes() != (folder / "cluster" / "skin" / "spot.glb").read_bytes()
+    assert (folder / "cluster" / "spot" / "spot.glb").read_bytes() != \
+        (folder / "cluster" / "skin" / "spot.glb").read_bytes()
     # nothing half-written or left beside the OUTDIRs but their locks
     assert sorted(p.name for p in (folder / "cluster").iterdir()) == sorted(
         [".skin.cdrf-lock", ".spot.cdrf-lock", ".textured.cdrf-lock", "skin", "spot", "textured"])
+
+
+def test_a_local_batch_of_the_cluster_outdirs_is_up_to_date(baked, tmp_path):
+    """The cluster's manifests carry the run key of the client's input (not the worker's scratch
+    copy): a local batch of the same manifest into the cluster's OUTDIRs does nothing, and a local
+    bake of one asset says up to date."""
+    folder, _, remote = baked
+    assert remote.returncode == 0, remote.stderr
+    def files():  # the OUTDIRs' files (not the locks beside them, which name their last holder)
+        return {p: p.read_bytes() for p in (folder / "cluster").glob("*/**/*") if p.is_file()}
+
+    before = files()
+    assert len(before) > 10
+    p = _batch(folder / "batch.toml", "-j", "2", "-o", folder / "cluster", "--json")
+    assert p.returncode == 0, p.stderr
+    assets = [e for e in _events(p.stdout) if e["event"] == "asset"]
+    assert sorted(e["name"] for e in assets) == ["skin", "spot", "textured"]
+    assert all(e["status"] == "up to date" for e in assets), assets
+    assert files() == before
+    config = tmp_path / "spot.toml"
+    config.write_text(B.to_toml(SMALL))
+    bake = subprocess.run([sys.executable, "-m", "cdrf_bake", "bake", str(SPOT), "-o", str(folder / "cluster" / "spot"),
+                           "--config", str(config), "--json"], capture_output=True, text=True, env=ENV, timeout=120)
+    assert bake.returncode == 0, bake.stderr
+    assert _events(bake.stdout)[-1].get("up_to_date") is True, bake.stdout[-500:]
+
+
+def _tasks_seen(client) -> set[str]:
+    """The keys of every cdrf task the scheduler has had (its transition log)."""
+    def keys(dask_scheduler):
+        return sorted({str(t[0]) for t in dask_scheduler.transition_log if str(t[0]).startswith("cdrf-")})
+    return set(client.run_on_scheduler(keys))
+
+
+def test_a_second_cluster_batch_is_up_to_date_without_a_task(baked, cluster):
+    """Nothing changed: every asset is up to date on the client, no task (bake or file) submitted."""
+    folder, _, remote = baked
+    _, client, _ = cluster
+    assert remote.returncode == 0, remote.stderr
+    seen = _tasks_seen(client)
+    assert any(k.startswith("cdrf-bake-textured-") for k in seen)  # the first run's tasks are in the log
+    p = _batch(folder / "batch.toml", "--scheduler", cluster[0], "-o", folder / "cluster", "--json")
+    assert p.returncode == 0, p.stderr
+    events = _events(p.stdout)
+    assets = [e for e in events if e["event"] == "asset"]
+    assert sorted(e["name"] for e in assets) == ["skin", "spot", "textured"]
+    for e in assets:
+        assert e["status"] == "up to date" and "worker" not in e and e["outputs"], e  # no worker baked it
+    assert events[-1]["up_to_date"] == 3 and events[-1]["exit_code"] == 0
+    assert _tasks_seen(client) == seen  # no task reached the scheduler
 
 
 def test_cluster_events_name_the_worker_and_the_wait(baked, cluster):
@@ -325,3 +378,46 @@ def test_local_cluster_and_a_failed_bake_is_not_retried(tmp_path):
     assert asset["retries"] == 0 and asset["worker"].startswith("tcp://127.0.0.1:")
     assert "error[E103]" in (tmp_path / "logs" / "nan.log").read_text()  # the worker's bake log came back
     assert not (tmp_path / "out" / "nan").exists()
+
+
+def test_scheduler_gone_mid_run_is_one_coded_line_and_keeps_what_was_published(tmp_path):
+    """A scheduler and one worker of its own; four assets, one at a time.  Once the first OUTDIR is
+    published the scheduler is SIGKILLed: the batch exits 2 with one E108 line naming the assets
+    published, whose OUTDIRs are kept whole, and no OUTDIR is half-written."""
+    procs = []
+    try:
+        address = _start_scheduler(tmp_path, procs)
+        procs.append(_start_worker(address, tmp_path / "w"))
+        manifest = tmp_path / "four.toml"
+        manifest.write_text("[defaults]\n" + B.to_toml(SMALL) + "".join(
+            "\n[[asset]]\n" + B.to_toml({"input": str(SPOT), "name": f"a{i}", "sigma0": f"{i + 2}mm"})
+            for i in range(4)))
+        run = subprocess.Popen([sys.executable, "-m", "cdrf_bake", "batch", str(manifest), "--scheduler", address,
+                                "-o", str(tmp_path / "out"), "--json", "--connect-timeout", "5"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
+                               start_new_session=True)
+        procs.append(run)
+        deadline = time.monotonic() + 90
+        while not list((tmp_path / "out").glob("a*/manifest.json")):
+            assert time.monotonic() < deadline and run.poll() is None, run.communicate()
+            time.sleep(0.05)
+        _kill_group(procs[0])  # the scheduler
+        stdout, stderr = run.communicate(timeout=60)
+    finally:
+        for p in reversed(procs):
+            _kill_group(p)
+    assert "Traceback" not in stderr, stderr
+    assert_one_line_error(subprocess.CompletedProcess([], run.returncode, stdout, stderr), 2)
+    assert "error[E108]" in stderr and "went away mid-run" in stderr and "run the batch again" in stderr
+    published = sorted(p.parent.name for p in (tmp_path / "out").glob("a*/manifest.json"))
+    ok = [e["name"] for e in _events(stdout) if e["event"] == "asset" and e["status"] == "ok"]
+    assert 1 <= len(published) < 4 and sorted(ok) == published, (published, stdout)
+    assert f"{len(published)} of 4 assets published and kept ({', '.join(ok)})" in stderr
+    from cdrf_bake.core.files import sha256
+
+    for name in published:  # kept whole: every output the manifest lists, with its sha256
+        m = json.loads((tmp_path / "out" / name / "manifest.json").read_text())
+        assert m["outputs"] and all(sha256(tmp_path / "out" / name / o["file"]) == o["sha256"]
+                                    for o in m["outputs"].values())
+    # nothing half-written: the published OUTDIRs and the locks beside them
+    assert sorted(p.name for p in (tmp_path / "out").iterdir() if not p.name.endswith(".cdrf-lock")) == published

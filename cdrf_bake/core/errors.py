@@ -21,7 +21,7 @@ ERRORS = {
     "E106": "the input refers to a file its geometry needs that is not read: absolute, outside its folder, "
             "or a URI (allow a folder with --allow-refs) (exit 2)",
     "E107": "not a bake: the folder has no manifest.json naming a glTF asset, or the file is not one (exit 2)",
-    "E108": "--scheduler cannot be used: the Python package distributed is not installed (pip install cdrf-bake[cluster]), the address is not tcp://HOST:PORT or local:N, or no scheduler answered in time (exit 2)",
+    "E108": "--scheduler cannot be used: the Python package distributed is not installed (pip install cdrf-bake[cluster]), the address is not tcp://HOST:PORT or local:N, no scheduler answered in time, or the scheduler went away mid-run (the assets published by then are kept and named; exit 2)",
     "E200": "a tool or library the requested work needs is missing or broken (exit 3)",
     "E201": "the browser did not render the viewer page: a page error, no WebGL2, or a timeout (exit 3)",
     "E300": "an output cannot be written: permissions, disk full, bad path (exit 4)",

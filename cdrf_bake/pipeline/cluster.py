@@ -20,9 +20,11 @@ another worker; after ``retries`` such deaths (the scheduler's ``allowed-failure
 Conventions: the workers must import this cdrf_bake with the same libraries
 (scripts/constraints.txt) for the outputs to be byte-identical to a local bake's; the published
 manifest.json names the client's input and output paths (the worker's scratch paths replaced),
-but its cache key ``cache.run`` hashes the scratch input path, so a later local bake of that
-OUTDIR bakes again (its stage cache may still serve it).  Times are wall seconds; ``waited`` is
-the task's start on its worker minus its submission, two clocks (NTP-synchronised on a farm).
+and its cache keys are those of the client's input (cdrf_bake.pipeline.current: the bake is told
+the client's path and folder), so a later local bake of that OUTDIR finds it up to date, and so
+does the client before it submits (an unchanged asset is sent to no worker).  Times are wall
+seconds; ``waited`` is the task's start on its worker minus its submission, two clocks
+(NTP-synchronised on a farm).
 """
 
 from __future__ import annotations
@@ -83,6 +85,11 @@ def connect(scheduler: str, retries: int = DEFAULT_RETRIES,
 
     local = _LOCAL.match(scheduler)
     with contextlib.ExitStack() as stack:
+        # the client's own log (a lost scheduler's tracebacks among it, also from its thread after the
+        # block) is no output of the CLI: its errors are coded lines
+        for name in ("distributed", "distributed.client", "distributed.core", "distributed.comm", "asyncio",
+                     "tornado", *[n for n in logging.root.manager.loggerDict if n.startswith("distributed.")]):
+            logging.getLogger(name).setLevel(logging.CRITICAL + 1)
         try:
             if local:
                 stack.enter_context(dask.config.set({"distributed.scheduler.allowed-failures": retries}))
@@ -124,7 +131,7 @@ def payload(asset: Asset) -> tuple[dict, dict[str, bytes]]:
         blobs.setdefault(digest, p.read_bytes())
         files.append((rel, digest))
     spec = {"name": asset.name, "options": asset.options, "input": files[0][0], "files": files,
-            "client_input": str(asset.input), "client_output": str(asset.output)}
+            "client_input": str(asset.input), "client_folder": str(folder), "client_output": str(asset.output)}
     return spec, blobs
 
 
@@ -133,6 +140,7 @@ def bake_task(spec: dict, *blobs: bytes) -> dict:
     batch.run_child, return {"result": Result fields, "files": {relative path: bytes} of OUTDIR
     (when it baked), "log": the child's stderr, "worker": address, "started": time.time()}."""
     from cdrf_bake.pipeline.batch import run_child, with_config
+    from cdrf_bake.pipeline.current import KEY_FOLDER_ENV, KEY_INPUT_ENV
 
     started = time.time()
     try:
@@ -150,7 +158,9 @@ def bake_task(spec: dict, *blobs: bytes) -> dict:
             dest.write_bytes(data)
         out = tmp / "out" / Path(spec["client_output"]).name
         asset = with_config(Asset(spec["name"], src / spec["input"], out, dict(spec["options"])), tmp)
-        result, log = run_child(asset, tmp)
+        # keyed as the client's input (manifest cache.run): a later bake there finds it up to date
+        result, log = run_child(asset, tmp, {KEY_INPUT_ENV: spec["client_input"],
+                                             KEY_FOLDER_ENV: spec["client_folder"]})
         files = _collect(out, {str(asset.input): spec["client_input"], str(out): spec["client_output"]}) \
             if result.succeeded else {}
     return {"result": {**result.__dict__, "output": spec["client_output"]}, "files": files,
@@ -210,7 +220,8 @@ def run_cluster(assets: list[Asset], client, retries: int = DEFAULT_RETRIES, fai
                 log_dir: Path | None = None, on_result: Callable[[Result], None] | None = None,
                 progress=None) -> list[Result]:
     """Bake every asset as one task on ``client``'s cluster and publish its OUTDIR here; the Results
-    in manifest order (as batch.run_batch, with worker, waited and retries filled in).
+    in manifest order (as batch.run_batch, with worker, waited and retries filled in).  An asset
+    whose OUTDIR already holds its bake is "up to date" at once, with no task (worker None).
 
     retries: times a task that raised on its worker runs again (Dask's ``retries=``).
     fail_fast: after the first failure the tasks not finished are cancelled (``skipped``).
@@ -219,25 +230,58 @@ def run_cluster(assets: list[Asset], client, retries: int = DEFAULT_RETRIES, fai
     from distributed import as_completed
 
     on_result = on_result or (lambda r: None)
-    futures, unread = _submit(assets, client, retries)
     results: dict[str, Result] = {}
+    current = [r for r in map(_up_to_date, assets) if r is not None]
+    for r in current:  # OUTDIR holds its bake already: no task
+        _report(r, results, on_result, progress)
+    futures, unread = _submit([a for a in assets if a.name not in results], client, retries)
     for r in unread:  # an input that cannot be read fails here, as its bake would (E101)
         _report(r, results, on_result, progress)
     failed = bool(unread)
     try:
         for fut in as_completed(list(futures)) if not (fail_fast and failed) else ():
             a, submitted = futures[fut]
+            if fut.status == "cancelled":  # only the client's losing its scheduler cancels a task here
+                _gone(client, assets, results)
             r = _finish(client, fut, a, submitted, log_dir)
             failed = failed or not r.succeeded
             _report(r, results, on_result, progress)
             if fail_fast and failed:
                 break
     finally:
-        client.cancel(list(futures))  # nothing of this batch keeps running on the cluster
+        if client.status == "running":
+            client.cancel(list(futures))  # nothing of this batch keeps running on the cluster
     for a in assets:  # --fail-fast: what had not finished is skipped
         if a.name not in results:
             _report(Result(a.name, "skipped", None, 0.0, output=str(a.output)), results, on_result, progress)
     return [results[a.name] for a in assets]
+
+
+def _gone(client, assets: list[Asset], results: dict[str, Result]) -> None:
+    """The scheduler went away mid-run: InputError (E108) naming the assets published (and kept)."""
+    done = [a.name for a in assets if a.name in results and results[a.name].succeeded]
+    left = [a.name for a in assets if a.name not in results]
+    raise InputError(f"the Dask scheduler {getattr(client.scheduler, 'address', '')} went away "
+                     f"mid-run: {len(done)} of {len(assets)} assets published and kept ({', '.join(done) or 'none'}), "
+                     f"{len(left)} not baked ({', '.join(left)}); run the batch again to bake the rest", code="E108")
+
+
+def _up_to_date(asset: Asset) -> Result | None:
+    """The "up to date" Result of an asset whose OUTDIR already holds its bake (same input bytes,
+    options and code: the check its bake would make, cdrf_bake.pipeline.current), else None."""
+    from cdrf_bake.pipeline.current import up_to_date
+    from cdrf_bake.pipeline.options import BakeConfig
+    from cdrf_bake.pipeline.plan import resolve
+
+    try:
+        old = up_to_date(asset.input, asset.output, resolve(BakeConfig().with_overrides(asset.options)))
+    except (InputError, OSError, ValueError):  # the task's bake says what is wrong
+        return None
+    if old is None:
+        return None
+    warned = len(dict.fromkeys(map(str, old.get("warnings", []))))
+    return Result(asset.name, "up to date", 0, 0.0, warnings=warned, output=str(asset.output),
+                  outputs=old["outputs"], up_to_date=True, cached=list(old.get("timings", {})))
 
 
 def _submit(assets: list[Asset], client, retries: int) -> tuple[dict, list[Result]]:
