@@ -105,9 +105,11 @@ def run_batch(manifest: Path, outroot: Path, extra: list[str], cache: Path) -> d
 def startup(scheduler: str, workers: int) -> float:
     """Seconds to a connected Client with its workers answering, as cluster.connect() gets there."""
     import logging
+    import warnings
 
     import distributed
 
+    warnings.filterwarnings("ignore", message="Port .* is already in use")  # the dashboard moves to a free port
     t0 = time.perf_counter()
     if scheduler.startswith("local:"):
         with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
