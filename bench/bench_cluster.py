@@ -10,16 +10,19 @@ whose .mtl and texture travel with it) with `quality = "draft"`, baked alternate
 into fresh OUTDIRs each time, each run with a fresh empty stage cache (a fresh XDG_CACHE_HOME, which
 the bake children of both paths inherit -- `no_cache` is not a manifest key), so both paths compute
 every stage and write its cache entries; its cdrf-bake/numba and cdrf-bake/scatter folders are
-links to the user's, so neither path pays numba's compilation (a farm worker pays it once).  With `--scheduler tcp://` the external workers keep
-their own environment and stage cache: point their XDG_CACHE_HOME at an empty folder, or expect
-cached stages from the second run on (the `cached` column says).  Printed: the wall of each run, the sum of the per-asset seconds
-(each bake child's own time), the cluster's start-up measured on its own (a LocalCluster of N
-workers started and a Client connected until N workers answer, as `connect()` does; for
-tcp:// only the Client's connect), the cluster's wall without that start-up (its steady state),
-the ratios cluster/local of all three, the steady-state overhead per asset in seconds, each task's
-wait (submission to start on its worker), the bytes per asset that travel (the input and the files
-it refers to, as cluster.payload() carries them; the OUTDIR's files that come back), and the load
-average around each run.  No assertions (speed goes here, not to tests/).
+links to the user's, so neither path pays numba's compilation (a farm worker pays it once).  With
+`--scheduler tcp://` the external workers keep their own environment and stage cache: point their
+XDG_CACHE_HOME at an empty folder, or expect cached stages from the second run on (the `cached`
+column says).
+
+Printed: the wall of each run; the sum of the per-asset seconds (each bake child's own time); the
+cluster's start-up measured on its own (a LocalCluster of N workers started and a Client connected
+until N workers answer, as `cluster.connect()` does; for tcp:// only the Client's connect); the
+cluster's wall without that start-up (its steady state); the ratios cluster/local of all three; the
+steady-state overhead per asset in seconds; each task's wait (submission to start on its worker);
+the bytes per asset that travel (the input and the files it refers to, as cluster.payload() carries
+them; the OUTDIR's files that come back); and the load average around each run.  No assertions
+(speed goes here, not to tests/).
 
     python bench/bench_cluster.py [--workers 2] [--repeat 1]
     python bench/bench_cluster.py --scheduler tcp://HOST:8786      # an external cluster
