@@ -190,6 +190,7 @@ def publish(outdir: Path, files: dict[str, bytes]) -> None:
     lock, staged beside it, synced, swapped in at once; entries the previous bake did not write kept."""
     from cdrf_bake.core.files import write_bytes
     from cdrf_bake.pipeline import outdir as od
+    from cdrf_bake.pipeline.current import ours, previous
     from cdrf_bake.pipeline.run import check_outdir
 
     outdir = check_outdir(Path(outdir))
@@ -200,20 +201,11 @@ def publish(outdir: Path, files: dict[str, bytes]) -> None:
             for rel, data in files.items():
                 (stage / rel).parent.mkdir(parents=True, exist_ok=True)
                 write_bytes(stage / rel, data)
-            od.carry_over(outdir, stage, _previous_files(outdir))
+            od.carry_over(outdir, stage, ours(previous(outdir)))
             od.sync(stage)
             od.swap_in(stage, outdir)
         finally:
             shutil.rmtree(stage, ignore_errors=True)
-
-
-def _previous_files(outdir: Path) -> set[str]:
-    """The names in OUTDIR its previous bake wrote (from its manifest.json); the rest is carried over."""
-    try:
-        old = json.loads((outdir / "manifest.json").read_text())
-        return {"manifest.json"} | {o.get("file") for o in old["outputs"].values() if isinstance(o, dict)}
-    except (OSError, ValueError, KeyError, AttributeError, TypeError):
-        return set()
 
 
 def run_cluster(assets: list[Asset], client, retries: int = DEFAULT_RETRIES, fail_fast: bool = False,

@@ -60,6 +60,13 @@ def previous(outdir: Path) -> dict | None:
     return m if isinstance(m, dict) and m.get("tool") == "cdrf-bake" and isinstance(m.get("outputs"), dict) else None
 
 
+def ours(manifest: dict | None) -> set[str]:
+    """The names in OUTDIR the bake of ``manifest`` wrote (the rest is carried over)."""
+    if manifest is None:
+        return set()
+    return {"manifest.json"} | {o.get("file") for o in manifest["outputs"].values() if isinstance(o, dict)}
+
+
 def intact(outdir: Path, manifest: dict, roles=None) -> bool:
     """Every output (of ``roles``, default all) is in OUTDIR with the sha256 the manifest lists."""
     from cdrf_bake.core.files import sha256

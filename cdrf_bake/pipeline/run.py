@@ -36,7 +36,7 @@ from typing import Callable
 
 from cdrf_bake.analysis.visibility import faint_warnings, visibility
 from cdrf_bake.core.errors import InputError, WriteError, code_of, warning
-from cdrf_bake.pipeline.current import intact as _intact, previous as _previous, run_key as _run_key, stages_of
+from cdrf_bake.pipeline.current import intact as _intact, ours as _ours, previous as _previous, run_key as _run_key, stages_of
 from cdrf_bake.pipeline.options import BakeConfig
 from cdrf_bake.pipeline.plan import ON_REQUEST, STAGES, Plan, stages_run
 from cdrf_bake.pipeline.stages import Layout, Stages, normal_warnings
@@ -182,13 +182,6 @@ def check_outdir(outdir: Path) -> Path:
     return outdir
 
 
-def _ours(manifest: dict | None) -> set[str]:
-    """The names in OUTDIR the bake of ``manifest`` wrote (the rest is carried over)."""
-    if manifest is None:
-        return set()
-    return {"manifest.json"} | {o.get("file") for o in manifest["outputs"].values() if isinstance(o, dict)}
-
-
 class _Reuse:
     """The file stages (export, shaders, preview) of the previous OUTDIR, for a stage whose key is
     unchanged: its files are hard-linked into the new folder instead of being written again."""
@@ -291,7 +284,7 @@ def _after_load(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages"
     if plan.error_budget is not None:
         with run.stage("search", st):
             searched = st.search(plan, _sub(run, "search"))
-            found = run.stats["search"] = searched.stats
+            run.stats["search"] = searched.stats
             tuned = searched.plan
 
     with run.stage("unwrap", st):
