@@ -29,6 +29,7 @@ import pytest
 distributed = pytest.importorskip("distributed")
 
 from cdrf_bake.cli.main import main as cli_main  # noqa: E402
+from cdrf_bake.core.mirror import MIRROR_PREFIX  # noqa: E402
 from cdrf_bake.pipeline import batch as B  # noqa: E402
 from cdrf_bake.pipeline import cluster as C  # noqa: E402
 from helpers import ROOT, SPOT, assert_one_line_error  # noqa: E402
@@ -256,7 +257,8 @@ def test_the_worker_bakes_its_own_copy_not_the_clients_files(cluster, tmp_path):
     tex = _textured(tmp_path / "gone")
     asset = B.Asset("gone", tex, tmp_path / "out" / "gone", options=dict(SMALL))
     spec, blobs = C.payload(asset)
-    assert [rel for rel, _ in spec["files"]] == ["spot_tex.obj", "spot_tex.mtl", "maps/albedo.png"]
+    folder = tex.parent.resolve()  # carried at the client's paths, mirrored on the worker
+    assert [p for p, _ in spec["files"]] == [str(folder / n) for n in ("spot_tex.obj", "spot_tex.mtl", "maps/albedo.png")]
     shutil.rmtree(tmp_path / "gone")
     out = client.submit(C.bake_task, spec, *[blobs[d] for _, d in spec["files"]], pure=False).result(120)
     assert out["result"]["status"] == "ok", out["result"]
@@ -421,3 +423,104 @@ def test_scheduler_gone_mid_run_is_one_coded_line_and_keeps_what_was_published(t
                                     for o in m["outputs"].values())
     # nothing half-written: the published OUTDIRs and the locks beside them
     assert sorted(p.name for p in (tmp_path / "out").iterdir() if not p.name.endswith(".cdrf-lock")) == published
+
+
+def _project(folder: Path) -> Path:
+    """A project whose mesh reads files outside its own folder: meshes/spot_ref.obj names
+    ../materials/spot.mtl (relative), whose map is an absolute path into textures/; the manifest
+    allows both folders and names a project LUT (luts/generic.exr, from ``cdrf-bake lut``)."""
+    from PIL import Image
+
+    for sub in ("meshes", "materials", "textures", "luts"):
+        (folder / sub).mkdir(parents=True)
+    (folder / "meshes" / "spot_ref.obj").write_text("mtllib ../materials/spot.mtl\nusemtl skin\n" + SPOT.read_text())
+    albedo = (folder / "textures" / "albedo.png").absolute()
+    (folder / "materials" / "spot.mtl").write_text(f"newmtl skin\nKd 1 1 1\nmap_Kd {albedo}\n")
+    Image.fromarray((np.arange(48, dtype=np.uint8).reshape(4, 4, 3) * 5)).save(albedo)
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert cli_main(["lut", "-o", str(folder / "luts" / "generic.exr"), "--size", "65x33", "--sigma-max", "2"]) == 0
+    manifest = folder / "meshes" / "batch.toml"  # the other folders named with ..
+    manifest.write_text("[defaults]\n" + B.to_toml({**SMALL, "lut": "../luts/generic.exr",
+                                                    "allow_refs": ["../materials", "../textures"]})
+                        + "\n[[asset]]\n" + B.to_toml({"input": "spot_ref.obj", "name": "ref"}))
+    return manifest
+
+
+def test_allow_refs_folders_and_a_project_lut_travel(cluster, tmp_path):
+    """Files outside the input's folder (an --allow-refs .mtl named relatively, its map named by an
+    absolute path) and the --lut table are carried and read on the worker from its mirror of the
+    client's paths: the outputs are byte-identical to a local batch's, no reference is refused or
+    missing, no scratch path is published, and a local batch of the cluster's OUTDIR is up to date
+    (the worker keyed the bake with the client's paths)."""
+    address, _, _ = cluster
+    manifest = _project(tmp_path / "proj")
+    spec, _ = C.payload(B.load_manifest(manifest)[0])
+    carried = {Path(p).relative_to((tmp_path / "proj").resolve()).as_posix() for p, _ in spec["files"]}
+    assert carried == {"meshes/spot_ref.obj", "materials/spot.mtl", "textures/albedo.png", "luts/generic.exr"}
+    local = _batch(manifest, "-o", tmp_path / "local", "--json")
+    remote = _batch(manifest, "--scheduler", address, "-o", tmp_path / "cluster", "--json")
+    assert local.returncode == 0 and remote.returncode == 0, (local.stderr, remote.stderr)
+    _same_outputs(tmp_path / "local" / "ref", tmp_path / "cluster" / "ref")
+    text = (tmp_path / "cluster" / "ref" / "manifest.json").read_text()
+    assert "W105" not in text and MIRROR_PREFIX not in text  # the map was read; the client's paths only
+    assert (tmp_path / "cluster" / "ref" / "lut.exr").read_bytes() == (tmp_path / "proj" / "luts" / "generic.exr").read_bytes()
+    again = _batch(manifest, "-o", tmp_path / "cluster", "--json")
+    assert [e["status"] for e in _events(again.stdout) if e["event"] == "asset"] == ["up to date"], again.stdout
+
+
+def test_a_cache_dir_on_shared_storage_serves_every_task(cluster, tmp_path):
+    """--cache-dir: every task's bake (each in a scratch mirror of its own, on either worker) uses
+    the one folder, keyed by the client's paths: a second batch that changes only the texture size
+    takes load, curvature and simplify from what the first batch's task stored."""
+    address, _, _ = cluster
+    shared = tmp_path / "shared-cache"
+    manifest = tmp_path / "b.toml"
+    for i, size in enumerate((64, 32)):
+        manifest.write_text("[defaults]\n" + B.to_toml({**SMALL, "texture_size": size}) + "\n[[asset]]\n"
+                            + B.to_toml({"input": str(SPOT), "name": "spot"}))
+        p = _batch(manifest, "--scheduler", address, "-o", tmp_path / f"out{i}", "--cache-dir", shared, "--json")
+        assert p.returncode == 0, p.stderr
+        asset = next(e for e in _events(p.stdout) if e["event"] == "asset")
+        if i == 0:
+            assert "curvature" not in (asset.get("cached") or []), asset  # a fresh folder: computed
+            assert len(list(shared.glob("*.pkl"))) >= 4
+        else:
+            assert {"load", "curvature", "simplify"} <= set(asset["cached"]), asset
+            assert "bake" not in asset["cached"]  # the texture size changed: baked again
+
+
+def test_shared_outdir_and_a_shared_lut_on_the_cluster(baked, cluster, tmp_path):
+    """--shared-outdir: the worker publishes the OUTDIR itself (nothing travels back) with the same
+    bytes; --shared-lut works with --scheduler as here: the same table and snippets a local batch
+    writes from the same OUTDIRs."""
+    from cdrf_bake.pipeline.shared_lut import SHARED_FILES, write_shared_lut
+
+    folder, _, _ = baked
+    address, client, _ = cluster
+    asset = B.Asset("spot", SPOT, tmp_path / "direct" / "spot", options=dict(SMALL))
+    spec, blobs = C.payload(asset, shared_outdir=True)
+    out = client.submit(C.bake_task, spec, *[blobs[d] for _, d in spec["files"]], pure=False).result(120)
+    assert out["result"]["status"] == "ok" and out["published"] and out["files"] == {}, out["result"]
+    _same_outputs(folder / "local" / "spot", tmp_path / "direct" / "spot")
+
+    manifest = folder / "batch.toml"
+    p = _batch(manifest, "--scheduler", address, "--shared-outdir", "-o", tmp_path / "out",
+               "--shared-lut", tmp_path / "lut", "--json")
+    assert p.returncode == 0, p.stderr
+    for name in ("spot", "skin", "textured"):
+        _same_outputs(folder / "local" / name, tmp_path / "out" / name)
+    assets = B.load_manifest(manifest, folder / "local")
+    write_shared_lut(assets, tmp_path / "here")  # what a local batch writes after its bakes
+    for f in SHARED_FILES.values():
+        assert (tmp_path / "lut" / f).read_bytes() == (tmp_path / "here" / f).read_bytes(), f
+    assert _events(p.stdout)[-1]["shared_lut"]["written"]
+
+
+def test_shared_outdir_without_a_scheduler_is_one_coded_line(tmp_path):
+    manifest = tmp_path / "b.toml"
+    manifest.write_text("[[asset]]\ninput = \"x.obj\"\n")
+    err = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        code = cli_main(["batch", str(manifest), "--shared-outdir"])
+    assert_one_line_error(subprocess.CompletedProcess([], code, "", err.getvalue()), 2)
+    assert "--shared-outdir needs --scheduler" in err.getvalue()

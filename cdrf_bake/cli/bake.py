@@ -58,7 +58,7 @@ def add_parser(sub):
     b.add_argument("--depfile", help="also write a Make/Ninja depfile here")
     b.add_argument("--no-cache", action="store_true", help="compute every stage (default: reuse stage results "
                    "cached by content hash, and the unchanged files of OUTDIR)")
-    b.add_argument("--cache-dir", help="stage cache folder (default $XDG_CACHE_HOME/cdrf-bake/stages)")
+    b.add_argument("--cache-dir", help="stage cache folder (default $CDRF_BAKE_CACHE_DIR, else $XDG_CACHE_HOME/cdrf-bake/stages)")
     b.add_argument("--lock-timeout", type=float, metavar="SECONDS",
                    help="give up (exit 4) if another cdrf-bake writing OUTDIR has not finished by then "
                    "(default: wait; 0: fail at once)")

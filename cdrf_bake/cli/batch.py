@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import time
 
 from cdrf_bake.core.errors import InputError
@@ -45,51 +47,39 @@ def add_parser(sub) -> None:
                    "there (default 2; a bake that fails or crashes is not run again)")
     p.add_argument("--connect-timeout", type=float, default=None, metavar="S",
                    help="with --scheduler: seconds to wait for the scheduler to answer (default 10)")
+    p.add_argument("--cache-dir", metavar="DIR",
+                   help="the bakes' stage cache folder (default: each bake's own, $CDRF_BAKE_CACHE_DIR or "
+                   "$XDG_CACHE_HOME/cdrf-bake/stages); with --scheduler a folder on storage every worker sees at "
+                   "this path, so a stage any worker computed is reused by the others")
+    p.add_argument("--shared-outdir", action="store_true",
+                   help="with --scheduler: the workers see the output folders at the same paths (shared "
+                   "storage) and publish them there themselves, with the same lock and atomic swap; no output "
+                   "travels back through this machine")
     p.add_argument("--json", action="store_true",
                    help="one JSON object per finished asset, then {\"event\": \"batch\", ...}")
     p.set_defaults(func=run, fail_fast=False)
 
 
 def run(args) -> int:
-    from cdrf_bake.cli.common import warn
-    from cdrf_bake.core.errors import code_of
-    from cdrf_bake.core.progress import StageDisplay
-    from cdrf_bake.pipeline.jobs import asset_sizes, available_memory, choose_jobs
-
     if args.jobs is not None and args.jobs < 1:
         raise InputError(f"-j/--jobs must be >= 1 (got {args.jobs})")
     assets = load_manifest(args.manifest, args.output_root)
     scheduler = _scheduler(args)
-    if scheduler is not None:
-        return _run_cluster(args, assets, scheduler)
-    sizes = asset_sizes(assets)
-    choice = choose_jobs(sizes, default_jobs(), available_memory(), args.jobs)
-    jobs = choice.jobs
-    if choice.warning:  # before anything runs: the user may stop it and pass a smaller -j
-        warn(args, [choice.warning])
-        if args.json:
-            print(json.dumps({"event": "warning", "code": code_of(choice.warning), "message": str(choice.warning)},
-                             sort_keys=True), flush=True)
+    if args.shared_outdir and scheduler is None:
+        raise InputError("--shared-outdir needs --scheduler (or [batch] scheduler in the manifest): a batch here "
+                         "publishes each OUTDIR itself")
     shared = args.shared_lut or batch_options(args.manifest)["shared_lut"]
     if shared is not None:
         from cdrf_bake.pipeline.shared_lut import check_shared_lut
 
         check_shared_lut(assets, shared)
-
     t0 = time.monotonic()
-    with StageDisplay(1) as display:
-        bar = _Progress(display, sizes)
-
-        def on_result(r: Result) -> None:
-            bar.finished(r.name)
-            if args.json:
-                print(json.dumps({"event": "asset", **r.as_dict()}, sort_keys=True), flush=True)
-        results = run_batch(assets, jobs, fail_fast=args.fail_fast, log_dir=args.log_dir, on_result=on_result,
-                            progress=bar)
-        display.finish("batch", time.monotonic() - t0)
+    with _cache_folder(args.cache_dir) as cache_dir:
+        results, extra, line = (_run_cluster(args, assets, scheduler, cache_dir) if scheduler is not None
+                                else _run_local(args, assets))
     code = 0 if all(r.succeeded for r in results) else 1
     record, problem = None, None
-    if shared is not None:  # one LUT for all: only from a batch whose every asset baked
+    if shared is not None:  # one LUT for all: only from a batch whose every asset baked (published here)
         failed = sum(not r.succeeded for r in results)
         if failed:
             record = {"folder": str(shared), "written": [], "skipped": f"{failed} of {len(results)} assets did not bake"}
@@ -103,14 +93,13 @@ def run(args) -> int:
     seconds = round(time.monotonic() - t0, 3)
     if args.json:
         n = counts(results)
-        extra = {"shared_lut": record} if shared is not None else {}
-        print(json.dumps({"event": "batch", "assets": [r.as_dict() for r in results], "jobs": jobs,
-                          "jobs_choice": choice.as_dict(),
+        extra = {**extra, "shared_lut": record} if shared is not None else extra
+        print(json.dumps({"event": "batch", "assets": [r.as_dict() for r in results],
                           "seconds": seconds, "exit_code": 2 if problem else code, "total": len(results),
                           **extra, **{s.replace(" ", "_"): k for s, k in n.items()}}, sort_keys=True))
     else:
         print(summary_table(results))
-        print(choice.line())
+        print(line)
         print(summary_line(results, seconds))
         if record is not None:
             from cdrf_bake.pipeline.shared_lut import shared_lut_line
@@ -120,6 +109,58 @@ def run(args) -> int:
     if problem is not None:
         raise problem
     return code
+
+
+@contextlib.contextmanager
+def _cache_folder(folder: str | None):
+    """--cache-dir for the bakes of the block (absolute; None: each bake's default): the local
+    children read it from the environment (cdrf_bake.pipeline.cache.CACHE_DIR_ENV), restored after."""
+    from cdrf_bake.pipeline.cache import CACHE_DIR_ENV
+
+    if folder is None:
+        yield None
+        return
+    folder = os.path.abspath(os.path.expanduser(folder))
+    old = os.environ.get(CACHE_DIR_ENV)
+    os.environ[CACHE_DIR_ENV] = folder
+    try:
+        yield folder
+    finally:
+        if old is None:
+            os.environ.pop(CACHE_DIR_ENV, None)
+        else:
+            os.environ[CACHE_DIR_ENV] = old
+
+
+def _run_local(args, assets) -> tuple[list[Result], dict, str]:
+    """The batch here (cdrf_bake.pipeline.batch): (its Results, its JSON fields, the -j line)."""
+    from cdrf_bake.cli.common import warn
+    from cdrf_bake.core.errors import code_of
+    from cdrf_bake.core.progress import StageDisplay
+    from cdrf_bake.pipeline.jobs import asset_sizes, available_memory, choose_jobs
+
+    sizes = asset_sizes(assets)
+    choice = choose_jobs(sizes, default_jobs(), available_memory(), args.jobs)
+    if choice.warning:  # before anything runs: the user may stop it and pass a smaller -j
+        warn(args, [choice.warning])
+        if args.json:
+            print(json.dumps({"event": "warning", "code": code_of(choice.warning), "message": str(choice.warning)},
+                             sort_keys=True), flush=True)
+    t0 = time.monotonic()
+    with StageDisplay(1) as display:
+        bar = _Progress(display, sizes)
+        results = run_batch(assets, choice.jobs, fail_fast=args.fail_fast, log_dir=args.log_dir,
+                            on_result=_on_result(args, bar), progress=bar)
+        display.finish("batch", time.monotonic() - t0)
+    return results, {"jobs": choice.jobs, "jobs_choice": choice.as_dict()}, choice.line()
+
+
+def _on_result(args, bar):
+    def on_result(r: Result) -> None:
+        bar.finished(r.name)
+        if args.json:
+            print(json.dumps({"event": "asset", **r.as_dict()}, sort_keys=True), flush=True)
+    return on_result
 
 
 def _scheduler(args) -> str | None:
@@ -140,43 +181,27 @@ def _scheduler(args) -> str | None:
     return parse_scheduler(text, f"manifest {args.manifest}: [batch] scheduler")
 
 
-def _run_cluster(args, assets, scheduler: str) -> int:
-    """The batch on a Dask cluster (cdrf_bake.pipeline.cluster): the same table, line and JSON events."""
+def _run_cluster(args, assets, scheduler: str, cache_dir: str | None) -> tuple[list[Result], dict, str]:
+    """The batch on a Dask cluster (cdrf_bake.pipeline.cluster): (its Results, its JSON fields, the
+    cluster's line)."""
     from cdrf_bake.core.progress import StageDisplay
     from cdrf_bake.pipeline.batch import _log_folder
     from cdrf_bake.pipeline.cluster import CONNECT_TIMEOUT_S, DEFAULT_RETRIES, connect, run_cluster
     from cdrf_bake.pipeline.jobs import asset_sizes
 
-    if args.shared_lut or batch_options(args.manifest)["shared_lut"]:
-        raise InputError("--shared-lut is not built for --scheduler yet: run the batch here for a shared LUT")
     retries = DEFAULT_RETRIES if args.retries is None else args.retries
     timeout = CONNECT_TIMEOUT_S if args.connect_timeout is None else args.connect_timeout
     logs = _log_folder(args.log_dir)
     t0 = time.monotonic()
     with connect(scheduler, retries, timeout) as client, StageDisplay(1) as display:
         bar = _Progress(display, asset_sizes(assets))
-
-        def on_result(r: Result) -> None:
-            bar.finished(r.name)
-            if args.json:
-                print(json.dumps({"event": "asset", **r.as_dict()}, sort_keys=True), flush=True)
-        results = run_cluster(assets, client, retries, args.fail_fast, logs, on_result, bar)
+        results = run_cluster(assets, client, retries, args.fail_fast, logs, _on_result(args, bar), bar,
+                              cache_dir=cache_dir, shared_outdir=args.shared_outdir)
         workers = len(client.scheduler_info().get("workers", {}))
         display.finish("batch", time.monotonic() - t0)
-    code = 0 if all(r.succeeded for r in results) else 1
-    seconds = round(time.monotonic() - t0, 3)
-    if args.json:
-        n = counts(results)
-        print(json.dumps({"event": "batch", "assets": [r.as_dict() for r in results], "scheduler": scheduler,
-                          "workers": workers, "retries": sum(r.retries or 0 for r in results),
-                          "seconds": seconds, "exit_code": code, "total": len(results),
-                          **{s.replace(" ", "_"): k for s, k in n.items()}}, sort_keys=True))
-    else:
-        print(summary_table(results))
-        print(f"cluster: {scheduler}, {workers} worker{'s' if workers != 1 else ''}, "
-              f"{sum(r.retries or 0 for r in results)} retries after a worker died")
-        print(summary_line(results, seconds))
-    return code
+    died = sum(r.retries or 0 for r in results)
+    line = f"cluster: {scheduler}, {workers} worker{'s' if workers != 1 else ''}, {died} retries after a worker died"
+    return results, {"scheduler": scheduler, "workers": workers, "retries": died}, line
 
 
 class _Progress:

@@ -10,6 +10,8 @@ URI never.  ``data:`` URIs carry their bytes and are no file.  A refused buffer 
 is an InputError (E106); a refused texture or material file is a warning (W105) naming it, and
 the bake goes on without it.  Nothing refused is read, embedded in an output, named in the
 depfile or hashed into the cache key (cdrf_bake.pipeline.cache.input_dependencies asks here).
+In a cluster task's bake of a mirror of the client's files, an absolute path or file: URI is read
+in the mirror (cdrf_bake.core.mirror.inside), so it is judged as on the client.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pathlib import Path
 from urllib.parse import unquote, urlparse
 
 from cdrf_bake.core.errors import InputError, warning
+from cdrf_bake.core.mirror import inside
 
 _SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.\-]*:")
 _DRIVE = re.compile(r"^[A-Za-z]:[\\/]")  # C:\x or C:/x: an absolute Windows path, not a scheme
@@ -100,14 +103,14 @@ def _check(input_path, name: str, kind: str, allow, base) -> Ref:
         url = urlparse(text)
         if url.scheme.lower() != "file":
             return Ref(name, kind, None, f"{url.scheme}: URIs are never read (only files, and data: URIs)")
-        path = Path(unquote(url.path)).resolve()
+        path = inside(Path(unquote(url.path))).resolve()
         if _inside(path, allowed):
             return Ref(name, kind, path)
         return Ref(name, kind, path, "a file: URI (outside every --allow-refs folder)")
     raw = Path(text.replace("\\", "/"))
     plain = Path(unquote(text).replace("\\", "/"))  # glTF URIs are percent-encoded
     if raw.is_absolute() or plain.is_absolute() or _DRIVE.match(text):
-        path = plain.resolve()
+        path = inside(plain).resolve()
         if _inside(path, allowed):
             return Ref(name, kind, path)
         return Ref(name, kind, path, "an absolute path")

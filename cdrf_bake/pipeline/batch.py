@@ -162,7 +162,7 @@ def load_manifest(path: str | os.PathLike, output_root: str | os.PathLike | None
         raise InputError(f"manifest {path}: each asset must be an [[asset]] table (double brackets)", code="E105")
     if not tables:
         raise InputError(f"manifest {path}: no assets: add an [[asset]] table with input = \"MESH\" per asset", code="E105")
-    folder = path.parent
+    folder = path.parent.absolute()  # every path of an asset is absolute, its options' too
     batch_options(path, data)
     root = Path(output_root) if output_root is not None else folder / "out"
     base = _bake_options(defaults, f"manifest {path}: [defaults]", folder=folder)

@@ -7,8 +7,9 @@ taken from the resolved option dataclasses (``repr``), never from the command li
 "4mm" and "0.4cm" share a key.  The same key always means the same result bytes: the stages
 are deterministic (tested), so a hit is exactly what recomputing would give.
 
-:class:`StageCache` keeps results in ``$XDG_CACHE_HOME/cdrf-bake/stages`` (default
-``~/.cache/cdrf-bake/stages``), one pickle per key, written atomically; least recently used
+:class:`StageCache` keeps results in ``$CDRF_BAKE_CACHE_DIR``, else ``$XDG_CACHE_HOME/cdrf-bake/stages``
+(default ``~/.cache/cdrf-bake/stages``), one pickle per key, written atomically (bakes on many
+machines may share one folder on shared storage: a key is its result whoever computed it); least recently used
 entries go beyond ``max_bytes``.  The folder is created private (0700) and an entry that is not
 the user's own, or does not load, is ignored: the cache is as trusted as the user's home.
 Measured (docs/design/robustness-research.md §3): a hit costs milliseconds where the dragon's
@@ -21,6 +22,8 @@ import hashlib
 import os
 import pickle
 from pathlib import Path
+
+from cdrf_bake.core.mirror import client_text
 
 LIBRARIES = ("numpy", "scipy", "trimesh", "libigl", "pymeshlab", "fast-simplification", "xatlas",
              "embreex", "numba", "OpenEXR", "usd-core", "moderngl", "pillow", "DracoPy")
@@ -63,27 +66,24 @@ def environment() -> str:
 
 
 def key(*parts) -> str:
-    """sha256 of ``repr(parts)``: parts are strings, numbers, tuples and option dataclasses."""
-    return hashlib.sha256(repr(parts).encode("utf-8")).hexdigest()
+    """sha256 of ``repr(parts)``: parts are strings, numbers, tuples and option dataclasses; paths in
+    a cluster task's mirror named as on the client (cdrf_bake.core.mirror.client_text)."""
+    return hashlib.sha256(client_text(repr(parts)).encode("utf-8")).hexdigest()
 
 
-def input_fingerprint(path: Path, allow=(), as_folder: str | None = None) -> str:
+def input_fingerprint(path: Path, allow=()) -> str:
     """sha256 of the input's bytes and of every file it may refer to (cdrf_bake.io.refs: its own
-    folder's and the ``allow`` folders'; a refused reference is never read, so never hashed): a
-    missing one counts as missing, so its appearing misses the cache.  as_folder: the references
-    inside the input's folder are hashed as if it were that folder (a copy of the folder elsewhere,
-    a cluster worker's scratch copy, keyed as the original)."""
+    folder's and the ``allow`` folders'; a refused reference is never read, so never hashed), each
+    named by its path (as on the client in a cluster task's mirror: cdrf_bake.core.mirror): a
+    missing one counts as missing, so its appearing misses the cache."""
     from cdrf_bake.core.files import sha256
-    from cdrf_bake.io.refs import input_folder, references
+    from cdrf_bake.io.refs import references
 
-    folder = input_folder(path) if as_folder else None
     h = hashlib.sha256(sha256(path).encode())
     for ref in references(path, allow):
         if ref.refused or ref.path is None:
             continue
-        inside = folder is not None and ref.path.is_relative_to(folder)
-        named = Path(as_folder, ref.path.relative_to(folder)) if inside else ref.path
-        h.update(str(named).encode() + b"\0" + (sha256(ref.path).encode() if ref.path.is_file() else b"missing"))
+        h.update(client_text(str(ref.path)).encode() + b"\0" + (sha256(ref.path).encode() if ref.path.is_file() else b"missing"))
     return h.hexdigest()
 
 
@@ -100,7 +100,13 @@ def input_dependencies(path: Path, allow=()) -> list[Path]:
     return list(seen)
 
 
+CACHE_DIR_ENV = "CDRF_BAKE_CACHE_DIR"  # the default folder, when set (batch --cache-dir sets it for its bakes)
+
+
 def default_folder() -> Path:
+    """``$CDRF_BAKE_CACHE_DIR``, else ``$XDG_CACHE_HOME/cdrf-bake/stages`` (``~/.cache`` without it)."""
+    if os.environ.get(CACHE_DIR_ENV):
+        return Path(os.environ[CACHE_DIR_ENV])
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "cdrf-bake" / "stages"
 

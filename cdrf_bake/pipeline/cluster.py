@@ -2,14 +2,18 @@
 
 One task per asset (``bake_task``), submitted to the scheduler at ``tcp://HOST:PORT`` or to a
 ``LocalCluster`` of N worker processes on 127.0.0.1 (``local:N``).  Workers need no shared
-filesystem: a task carries the input file and the files it refers to (cdrf_bake.io.refs: an OBJ's
-.mtl and maps, a glTF's buffers and images, USD layers), each a task of its own keyed by its content's
-sha256, so a file many assets share is sent to a worker once.
-The worker writes them into a scratch folder with the same layout relative to the input's folder,
-runs the same supervised ``cdrf-bake bake`` child a local batch runs (batch.run_child), and
-returns the output files' bytes with the Result.  The client publishes each OUTDIR as a local
-bake does (cdrf_bake.pipeline.outdir: lock, staging folder beside it, one atomic swap), so no
-OUTDIR is ever half-written, and files a user put there are carried over.
+filesystem: a task carries the input file and every file its bake may read (cdrf_bake.io.refs: an
+OBJ's .mtl and maps, a glTF's buffers and images, USD layers, inside the input's folder or an
+--allow-refs folder; a --lut table), each a task of its own keyed by its content's sha256, so a
+file many assets share is sent to a worker once.  The worker writes them into a mirror of the
+client's paths in a scratch folder (cdrf_bake.core.mirror), runs the same supervised ``cdrf-bake
+bake`` child a local batch runs (batch.run_child), and returns the output files' bytes with the
+Result.  The client publishes each OUTDIR as a local bake does (cdrf_bake.pipeline.outdir: lock,
+staging folder beside it, one atomic swap), so no OUTDIR is ever half-written, and files a user
+put there are carried over; with ``shared_outdir`` (OUTDIR on storage the workers see at the
+client's paths) the worker publishes it so, and no output travels.  Each worker's bakes use its
+own stage cache, or the ``cache_dir`` they share (a folder on shared storage): the keys are the
+client's, so a stage any worker computed is a hit for every other.
 
 Faults: a worker that dies running a task (SIGKILL, OOM) makes the scheduler run it again on
 another worker; after ``retries`` such deaths (the scheduler's ``allowed-failures``: set to
@@ -20,11 +24,11 @@ another worker; after ``retries`` such deaths (the scheduler's ``allowed-failure
 Conventions: the workers must import this cdrf_bake with the same libraries
 (scripts/constraints.txt) for the outputs to be byte-identical to a local bake's; the published
 manifest.json names the client's input and output paths (the worker's scratch paths replaced),
-and its cache keys are those of the client's input (cdrf_bake.pipeline.current: the bake is told
-the client's path and folder), so a later local bake of that OUTDIR finds it up to date, and so
+and its cache keys are those of the client's input (cdrf_bake.core.mirror; the input's path as
+given: cdrf_bake.pipeline.current), so a later local bake of that OUTDIR finds it up to date, and so
 does the client before it submits (an unchanged asset is sent to no worker).  Times are wall
 seconds; ``waited`` is the task's start on its worker minus its submission, two clocks
-(NTP-synchronised on a farm).
+(NTP-synchronised on a farm).  Paths on the client and the workers are POSIX.
 """
 
 from __future__ import annotations
@@ -109,38 +113,47 @@ def connect(scheduler: str, retries: int = DEFAULT_RETRIES,
 
 # --- the task ------------------------------------------------------------------------
 
-def payload(asset: Asset) -> tuple[dict, dict[str, bytes]]:
+def payload(asset: Asset, cache_dir: str | None = None, shared_outdir: bool = False) -> tuple[dict, dict[str, bytes]]:
     """(the task's spec, {sha256: bytes} of the files it carries).  spec: name, options, the client's
-    input and output paths, ``input`` (relative path of the input in the scratch folder) and
-    ``files`` [(relative path, sha256)], the input first.  References that resolve outside the
-    input's folder (--allow-refs folders) are not carried (the bake on the worker warns W105 or
-    fails E106 as a bake of a copy of the folder would).  OSError when the input cannot be read."""
+    input (as given) and output paths, ``files`` [(the client's absolute path, sha256)]: the input
+    (in its resolved folder, under its own name: its outputs are named by its stem), the files it
+    may read (cdrf_bake.io.refs: inside its folder or an --allow-refs folder) and a --lut table;
+    ``cache_dir``: the workers' stage cache (a folder on shared storage; None: each worker's own);
+    ``shared_outdir``: the worker publishes OUTDIR itself (the client's path is on storage both
+    see).  OSError when a file cannot be read."""
     from cdrf_bake.core.files import sha256
-    from cdrf_bake.io.refs import input_folder, references
+    from cdrf_bake.io.refs import allowed_folders, input_folder, references
 
-    folder = input_folder(asset.input)
-    refs = [r.path for r in references(asset.input, asset.options.get("allow_refs") or ()) if r.readable]
-    files, blobs, seen = [], {}, set()
-    for i, p in enumerate([Path(asset.input), *refs]):
-        # the input keeps its own name (its outputs are named by its stem), a symlink followed for its bytes
-        rel = p.name if i == 0 else p.relative_to(folder).as_posix() if p.is_relative_to(folder) else None
-        if rel is None or rel in seen:
-            continue
-        seen.add(rel)
+    options = dict(asset.options)
+    if options.get("allow_refs"):  # (as given, resolved): the worker mirrors both
+        given = options["allow_refs"].split(os.pathsep)
+        options["allow_refs"] = [(os.path.join(os.getcwd(), g), str(r)) for g, r in zip(given, allowed_folders(given))]
+    if options.get("lut"):
+        options["lut"] = os.path.join(os.getcwd(), options["lut"])  # a batch's are absolute already
+    paths = [input_folder(asset.input) / Path(asset.input).name]
+    paths += [r.path for r in references(asset.input, [r for _, r in options.get("allow_refs") or ()]) if r.readable]
+    if options.get("lut") and Path(options["lut"]).is_file():  # a missing one: the bake's E1xx, as here
+        paths.append(Path(os.path.abspath(options["lut"])))
+    files, blobs = [], {}
+    for p in dict.fromkeys(paths):
         digest = sha256(p)
         blobs.setdefault(digest, p.read_bytes())
-        files.append((rel, digest))
-    spec = {"name": asset.name, "options": asset.options, "input": files[0][0], "files": files,
-            "client_input": str(asset.input), "client_folder": str(folder), "client_output": str(asset.output)}
+        files.append((str(p), digest))
+    spec = {"name": asset.name, "options": options, "files": files, "client_input": str(asset.input),
+            "client_output": str(asset.output), "cache_dir": cache_dir, "shared_outdir": shared_outdir}
     return spec, blobs
 
 
 def bake_task(spec: dict, *blobs: bytes) -> dict:
-    """Run on a worker: write the carried files into a scratch folder, bake there with
-    batch.run_child, return {"result": Result fields, "files": {relative path: bytes} of OUTDIR
-    (when it baked), "log": the child's stderr, "worker": address, "started": time.time()}."""
+    """Run on a worker: write the carried files into a mirror of the client's paths in a scratch
+    folder (cdrf_bake.core.mirror), bake there with batch.run_child, return {"result": Result fields,
+    "files": {relative path: bytes} of OUTDIR (when it baked; empty when the worker published it,
+    ``shared_outdir``), "log": the child's stderr, "worker": address, "started": time.time()}; every
+    text names the client's paths."""
+    from cdrf_bake.core.mirror import MIRROR_PREFIX, ROOT_ENV, mirrored, unmirrored
     from cdrf_bake.pipeline.batch import run_child, with_config
-    from cdrf_bake.pipeline.current import KEY_FOLDER_ENV, KEY_INPUT_ENV
+    from cdrf_bake.pipeline.cache import CACHE_DIR_ENV
+    from cdrf_bake.pipeline.current import KEY_INPUT_ENV
 
     started = time.time()
     try:
@@ -149,36 +162,78 @@ def bake_task(spec: dict, *blobs: bytes) -> dict:
         worker = get_worker().address
     except (ImportError, ValueError):
         worker = "?"
-    with tempfile.TemporaryDirectory(prefix="cdrf-task-") as tmp:
-        tmp = Path(tmp)
-        src = tmp / "in"
-        for (rel, _), data in zip(spec["files"], blobs):
-            dest = src / rel
+    with tempfile.TemporaryDirectory(prefix=MIRROR_PREFIX) as tmp:
+        tmp = Path(tmp).resolve()
+        root = str(tmp / "root")
+        for (path, _), data in zip(spec["files"], blobs):
+            dest = mirrored(root, path)
             dest.parent.mkdir(parents=True, exist_ok=True)
             dest.write_bytes(data)
-        out = tmp / "out" / Path(spec["client_output"]).name
-        asset = with_config(Asset(spec["name"], src / spec["input"], out, dict(spec["options"])), tmp)
-        # keyed as the client's input (manifest cache.run): a later bake there finds it up to date
-        result, log = run_child(asset, tmp, {KEY_INPUT_ENV: spec["client_input"],
-                                             KEY_FOLDER_ENV: spec["client_folder"]})
-        files = _collect(out, {str(asset.input): spec["client_input"], str(out): spec["client_output"]}) \
-            if result.succeeded else {}
-    return {"result": {**result.__dict__, "output": spec["client_output"]}, "files": files,
-            "log": log, "worker": worker, "started": started}
+        source, out = mirrored(root, spec["files"][0][0]), mirrored(root, spec["client_output"])
+        asset = with_config(Asset(spec["name"], source, out, _mirrored_options(spec["options"], root)), tmp)
+        env = {KEY_INPUT_ENV: spec["client_input"], ROOT_ENV: root}  # keyed as the client's input
+        if spec.get("cache_dir"):
+            env[CACHE_DIR_ENV] = spec["cache_dir"]
+        result, log = run_child(asset, tmp, env)
+        names = {str(source): spec["client_input"]}  # the input as the client gave it, then any root
+        files = _collect(out, names, root) if result.succeeded else {}
+        result = Result(**json.loads(unmirrored(json.dumps({**result.__dict__, "output": spec["client_output"]}), root)))
+        published = bool(spec.get("shared_outdir") and result.succeeded)
+        if published:  # OUTDIR on storage the client sees: published here, nothing travels back
+            result, files = published_result(result, Path(spec["client_output"]), files), {}
+    return {"result": result.__dict__, "files": files, "published": published, "worker": worker,
+            "log": unmirrored(log.decode("utf-8", "replace"), root).encode(), "started": started}
 
 
-def _collect(outdir: Path, paths: dict[str, str]) -> dict[str, bytes]:
-    """Every file under ``outdir`` by relative path; in manifest.json the scratch paths replaced by
-    the client's (``paths``: scratch -> client, as JSON spells them)."""
+def _mirrored_options(options: dict, root: str) -> dict:
+    """The bake options with their paths (--lut, --allow-refs: absolute in a batch's assets) in the
+    mirror at ``root``, their text kept (``..`` and all: the manifest records it)."""
+    options = dict(options)
+    if options.get("lut"):
+        text = options["lut"]
+        options["lut"] = _reachable(root, os.path.dirname(text), os.path.dirname(os.path.abspath(text))) + \
+            text[len(os.path.dirname(text)):]
+    if options.get("allow_refs"):
+        options["allow_refs"] = os.pathsep.join(_reachable(root, given, real) for given, real in options["allow_refs"])
+    return options
+
+
+def _reachable(root: str, given: str, real: str) -> str:
+    """The client's --allow-refs folder ``given`` (its text) in the mirror at ``root``, made so it
+    resolves where its files are carried (``real``, its resolved path): the folders its text passes
+    through are made (a ``..`` needs the folder before it), and a folder the client reaches through
+    a symlink is a symlink there too (a symlink further up the client's path is not mirrored)."""
+    from cdrf_bake.core.mirror import mirrored
+
+    target = mirrored(root, real)
+    target.mkdir(parents=True, exist_ok=True)
+    here = Path(root)
+    for part in Path(given).parts[1:]:
+        here = here / part
+        if part not in (".", "..") and not os.path.lexists(here):
+            here.mkdir()
+    folder = Path(root + given)
+    if folder.resolve() != target and folder.is_dir() and not any(folder.iterdir()):
+        folder.rmdir()
+        folder.symlink_to(target, target_is_directory=True)
+    return root + given
+
+
+def _collect(outdir: Path, names: dict[str, str], root: str) -> dict[str, bytes]:
+    """Every file under ``outdir`` by relative path; in manifest.json the paths ``names`` maps
+    (mirror -> client) replaced, then the mirror ``root`` and any other removed
+    (cdrf_bake.core.mirror.unmirrored)."""
+    from cdrf_bake.core.mirror import unmirrored
+
     files = {}
     for p in sorted(outdir.rglob("*")):
         if p.is_file():
             data = p.read_bytes()
             if p.relative_to(outdir).as_posix() == "manifest.json":
                 text = data.decode("utf-8")
-                for old, new in sorted(paths.items(), key=lambda kv: -len(kv[0])):
+                for old, new in sorted(names.items(), key=lambda kv: -len(kv[0])):
                     text = text.replace(json.dumps(old)[1:-1], json.dumps(new)[1:-1])
-                data = text.encode("utf-8")
+                data = unmirrored(text, root).encode("utf-8")
             files[p.relative_to(outdir).as_posix()] = data
     return files
 
@@ -210,13 +265,14 @@ def publish(outdir: Path, files: dict[str, bytes]) -> None:
 
 def run_cluster(assets: list[Asset], client, retries: int = DEFAULT_RETRIES, fail_fast: bool = False,
                 log_dir: Path | None = None, on_result: Callable[[Result], None] | None = None,
-                progress=None) -> list[Result]:
+                progress=None, cache_dir: str | None = None, shared_outdir: bool = False) -> list[Result]:
     """Bake every asset as one task on ``client``'s cluster and publish its OUTDIR here; the Results
     in manifest order (as batch.run_batch, with worker, waited and retries filled in).  An asset
     whose OUTDIR already holds its bake is "up to date" at once, with no task (worker None).
 
     retries: times a task that raised on its worker runs again (Dask's ``retries=``).
     fail_fast: after the first failure the tasks not finished are cancelled (``skipped``).
+    cache_dir, shared_outdir: see payload.
     On KeyboardInterrupt every task of the batch is cancelled, then it is re-raised.
     """
     from distributed import as_completed
@@ -226,7 +282,8 @@ def run_cluster(assets: list[Asset], client, retries: int = DEFAULT_RETRIES, fai
     current = [r for r in map(_up_to_date, assets) if r is not None]
     for r in current:  # OUTDIR holds its bake already: no task
         _report(r, results, on_result, progress)
-    futures, unread = _submit([a for a in assets if a.name not in results], client, retries)
+    todo = [a for a in assets if a.name not in results]
+    futures, unread = _submit(todo, client, retries, lambda a: payload(a, cache_dir, shared_outdir))
     for r in unread:  # an input that cannot be read fails here, as its bake would (E101)
         _report(r, results, on_result, progress)
     failed = bool(unread)
@@ -276,7 +333,7 @@ def _up_to_date(asset: Asset) -> Result | None:
                   outputs=old["outputs"], up_to_date=True, cached=list(old.get("timings", {})))
 
 
-def _submit(assets: list[Asset], client, retries: int) -> tuple[dict, list[Result]]:
+def _submit(assets: list[Asset], client, retries: int, spec_of=payload) -> tuple[dict, list[Result]]:
     """({future: (asset, submission time)}, one task per asset; the failed Results of the assets whose
     input cannot be read).  Each file it carries is a task of its
     own keyed by the file's sha256 (``cdrf-file-<sha256>``): a file many assets share is one task, so
@@ -287,7 +344,7 @@ def _submit(assets: list[Asset], client, retries: int) -> tuple[dict, list[Resul
     futures, unread = {}, []
     for a in assets:
         try:
-            spec, blobs = payload(a)
+            spec, blobs = spec_of(a)
         except OSError as e:
             unread.append(Result(a.name, "failed", None, 0.0, error=f"error[E101]: cannot read {a.input}: "
                                  f"{e.strerror or e}", output=str(a.output)))
@@ -325,13 +382,18 @@ def _finish(client, fut, asset: Asset, submitted: float, log_dir: Path | None) -
         from cdrf_bake.core.files import write_bytes
 
         write_bytes(Path(log_dir) / f"{asset.name}.log", out["log"])
-    if r.succeeded:
-        try:
-            publish(asset.output, out["files"])
-        except InputError as e:
-            r = replace(r, status="failed", error=f"error[{e.code}]: {e}")
-        except Exception as e:  # noqa: BLE001 - a WriteError: that asset failed, the others go on
-            r = replace(r, status="failed", error=f"error[{getattr(e, 'code', 'E300')}]: {e}")
+    return published_result(r, asset.output, out["files"]) if r.succeeded and not out.get("published") else r
+
+
+def published_result(r: Result, outdir: Path, files: dict[str, bytes]) -> Result:
+    """``r`` once ``files`` are published as ``outdir`` (publish); ``failed`` with the error line
+    when they cannot be (an unwritable folder, a locked one): that asset failed, the others go on."""
+    try:
+        publish(outdir, files)
+    except InputError as e:
+        return replace(r, status="failed", error=f"error[{e.code}]: {e}")
+    except Exception as e:  # noqa: BLE001 - a WriteError
+        return replace(r, status="failed", error=f"error[{getattr(e, 'code', 'E300')}]: {e}")
     return r
 
 

@@ -6,11 +6,10 @@ without any worker computing it.
 
 The run key hashes the code and libraries, the input's content (its bytes and those of the files
 it refers to, by path: cdrf_bake.pipeline.cache.input_fingerprint), the input's path as given and
-the plan.  A copy of the input baked elsewhere (a cluster worker's scratch folder,
-cdrf_bake.pipeline.cluster) is keyed as the original when the environment names the original:
-``CDRF_BAKE_KEY_INPUT`` its path as given, ``CDRF_BAKE_KEY_FOLDER`` its folder (resolved, as
-cdrf_bake.io.refs.input_folder gives it).  Unset (every bake but a cluster task's), the keys are
-those of the input itself.
+the plan.  A cluster task bakes a mirror of the client's files (cdrf_bake.core.mirror), whose paths
+every key names as the client does; the input's path as the client gave it (which may differ from
+its mirrored, resolved one) is ``CDRF_BAKE_KEY_INPUT``.  Unset (every bake but a cluster task's),
+the keys are those of the input itself.
 """
 
 from __future__ import annotations
@@ -22,13 +21,12 @@ from pathlib import Path
 from cdrf_bake.pipeline.plan import Plan
 from cdrf_bake.pipeline.stages import Stages
 
-KEY_INPUT_ENV, KEY_FOLDER_ENV = "CDRF_BAKE_KEY_INPUT", "CDRF_BAKE_KEY_FOLDER"
+KEY_INPUT_ENV = "CDRF_BAKE_KEY_INPUT"
 
 
 def stages_of(input_path: Path, plan: Plan, cache=None) -> Stages:
-    """The Stages of a bake of ``input_path``, keyed as the environment says (see the module)."""
-    return Stages(input_path, cache=cache, allow_refs=plan.load.allow_refs,
-                  key_folder=os.environ.get(KEY_FOLDER_ENV) or None)
+    """The Stages of a bake of ``input_path``."""
+    return Stages(input_path, cache=cache, allow_refs=plan.load.allow_refs)
 
 
 def run_key(st: Stages, input_path: Path, plan: Plan) -> str:

@@ -55,10 +55,9 @@ class Stages(Memo):
     unwrap at one size, ...).  ``seconds[key]`` holds the time of the call that computed it.
     """
 
-    def __init__(self, input_path, cache=None, allow_refs=(), key_folder: str | None = None):
+    def __init__(self, input_path, cache=None, allow_refs=()):
         self.input_path = Path(input_path)
         self.allow_refs = tuple(allow_refs)  # LoadOptions.allow_refs: the referred files outside its folder it may hash
-        self.key_folder = key_folder  # the input's folder as the keys name it (None: its own; see input_fingerprint)
         super().__init__(cache)
         self._root = None
         self._layouts: dict = {}
@@ -77,7 +76,7 @@ class Stages(Memo):
         if self._root is None:
             from cdrf_bake.pipeline.cache import environment, input_fingerprint
 
-            self._root = (environment(), input_fingerprint(self.input_path, self.allow_refs, self.key_folder))
+            self._root = (environment(), input_fingerprint(self.input_path, self.allow_refs))
         return self._root
 
     def disk_key(self, key) -> str:
