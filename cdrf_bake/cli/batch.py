@@ -45,6 +45,15 @@ def add_parser(sub) -> None:
                    "there (default 2; a bake that fails or crashes is not run again)")
     p.add_argument("--connect-timeout", type=float, default=None, metavar="S",
                    help="with --scheduler: seconds to wait for the scheduler to answer (default 10)")
+    # the limits of each bake (cdrf_bake.pipeline.limits), here and on a cluster
+    p.add_argument("--threads-per-bake", type=int, default=None, metavar="T",
+                   help="threads of every thread pool of each bake (ours, BLAS/OpenMP, numba); outputs are the same "
+                   "for any T (default: the manifest's [batch] threads_per_bake; else here as a lone bake sizes its "
+                   "pools, on a Dask worker its threads / the bakes it runs at once)")
+    p.add_argument("--memory-per-bake", metavar="SIZE",
+                   help="e.g. 4GiB or 1500MB: a bake whose process tree holds more resident memory is killed, "
+                   "that asset crashed (E502) and not run again (default: the manifest's [batch] memory_per_bake; "
+                   "else no limit)")
     p.add_argument("--json", action="store_true",
                    help="one JSON object per finished asset, then {\"event\": \"batch\", ...}")
     p.set_defaults(func=run, fail_fast=False)
@@ -60,8 +69,9 @@ def run(args) -> int:
         raise InputError(f"-j/--jobs must be >= 1 (got {args.jobs})")
     assets = load_manifest(args.manifest, args.output_root)
     scheduler = _scheduler(args)
+    limits = _limits(args)
     if scheduler is not None:
-        return _run_cluster(args, assets, scheduler)
+        return _run_cluster(args, assets, scheduler, limits)
     sizes = asset_sizes(assets)
     choice = choose_jobs(sizes, default_jobs(), available_memory(), args.jobs)
     jobs = choice.jobs
@@ -85,7 +95,7 @@ def run(args) -> int:
             if args.json:
                 print(json.dumps({"event": "asset", **r.as_dict()}, sort_keys=True), flush=True)
         results = run_batch(assets, jobs, fail_fast=args.fail_fast, log_dir=args.log_dir, on_result=on_result,
-                            progress=bar)
+                            progress=bar, threads=limits["threads"], memory=limits["memory"])
         display.finish("batch", time.monotonic() - t0)
     code = 0 if all(r.succeeded for r in results) else 1
     record, problem = None, None
@@ -105,12 +115,15 @@ def run(args) -> int:
         n = counts(results)
         extra = {"shared_lut": record} if shared is not None else {}
         print(json.dumps({"event": "batch", "assets": [r.as_dict() for r in results], "jobs": jobs,
-                          "jobs_choice": choice.as_dict(),
+                          "jobs_choice": choice.as_dict(), "threads_per_bake": limits["threads"],
+                          "memory_per_bake": limits["memory"],
                           "seconds": seconds, "exit_code": 2 if problem else code, "total": len(results),
                           **extra, **{s.replace(" ", "_"): k for s, k in n.items()}}, sort_keys=True))
     else:
         print(summary_table(results))
         print(choice.line())
+        if limits["threads"] or limits["memory"]:
+            print(_limits_line(limits))
         print(summary_line(results, seconds))
         if record is not None:
             from cdrf_bake.pipeline.shared_lut import shared_lut_line
@@ -140,11 +153,46 @@ def _scheduler(args) -> str | None:
     return parse_scheduler(text, f"manifest {args.manifest}: [batch] scheduler")
 
 
-def _run_cluster(args, assets, scheduler: str) -> int:
+def _limits(args) -> dict:
+    """{"threads": --threads-per-bake | [batch] threads_per_bake | None, "memory": bytes of
+    --memory-per-bake | [batch] memory_per_bake | None}, checked."""
+    from cdrf_bake.pipeline.limits import check_memory_limit, parse_size
+
+    table = batch_options(args.manifest)
+    threads = args.threads_per_bake if args.threads_per_bake is not None else table["threads_per_bake"]
+    if threads is not None and threads < 1:
+        raise InputError(f"--threads-per-bake must be >= 1 (got {threads})")
+    if args.memory_per_bake is not None:
+        memory = parse_size(args.memory_per_bake)
+    else:
+        text = table["memory_per_bake"]
+        memory = None if text is None else parse_size(text, f"manifest {args.manifest}: [batch] memory_per_bake")
+    if memory is not None:
+        check_memory_limit()
+    return {"threads": threads, "memory": memory}
+
+
+def _limits_line(limits: dict, per_worker: str | None = None) -> str:
+    """'limits: 2 threads per bake, 4.00 GiB per bake' (the summary's line)."""
+    from cdrf_bake.pipeline.limits import human
+
+    threads = limits["threads"]
+    parts = [f"{threads} thread{'s' if threads != 1 else ''} per bake" if threads else
+             ("threads per bake: the worker's threads / its bakes at once" if per_worker else
+              "threads per bake: as a lone bake")]
+    parts.append(f"{human(limits['memory'])} of memory per bake" if limits["memory"] else "no memory limit")
+    if per_worker == "resource":
+        parts.append("one bake per worker (its resource cdrf-bake)")
+    elif per_worker == "threads":
+        parts.append("one bake per worker thread (no worker declares --resources cdrf-bake=1)")
+    return "limits: " + ", ".join(parts)
+
+
+def _run_cluster(args, assets, scheduler: str, limits: dict) -> int:
     """The batch on a Dask cluster (cdrf_bake.pipeline.cluster): the same table, line and JSON events."""
     from cdrf_bake.core.progress import StageDisplay
     from cdrf_bake.pipeline.batch import _log_folder
-    from cdrf_bake.pipeline.cluster import CONNECT_TIMEOUT_S, DEFAULT_RETRIES, connect, run_cluster
+    from cdrf_bake.pipeline.cluster import CONNECT_TIMEOUT_S, DEFAULT_RETRIES, bakes_per_worker, connect, run_cluster
     from cdrf_bake.pipeline.jobs import asset_sizes
 
     if args.shared_lut or batch_options(args.manifest)["shared_lut"]:
@@ -160,7 +208,8 @@ def _run_cluster(args, assets, scheduler: str) -> int:
             bar.finished(r.name)
             if args.json:
                 print(json.dumps({"event": "asset", **r.as_dict()}, sort_keys=True), flush=True)
-        results = run_cluster(assets, client, retries, args.fail_fast, logs, on_result, bar)
+        per_worker = bakes_per_worker(client)
+        results = run_cluster(assets, client, retries, args.fail_fast, logs, on_result, bar, limits)
         workers = len(client.scheduler_info().get("workers", {}))
         display.finish("batch", time.monotonic() - t0)
     code = 0 if all(r.succeeded for r in results) else 1
@@ -169,12 +218,15 @@ def _run_cluster(args, assets, scheduler: str) -> int:
         n = counts(results)
         print(json.dumps({"event": "batch", "assets": [r.as_dict() for r in results], "scheduler": scheduler,
                           "workers": workers, "retries": sum(r.retries or 0 for r in results),
+                          "bakes_per_worker": per_worker, "threads_per_bake": limits["threads"],
+                          "memory_per_bake": limits["memory"],
                           "seconds": seconds, "exit_code": code, "total": len(results),
                           **{s.replace(" ", "_"): k for s, k in n.items()}}, sort_keys=True))
     else:
         print(summary_table(results))
         print(f"cluster: {scheduler}, {workers} worker{'s' if workers != 1 else ''}, "
               f"{sum(r.retries or 0 for r in results)} retries after a worker died")
+        print(_limits_line(limits, per_worker))
         print(summary_line(results, seconds))
     return code
 

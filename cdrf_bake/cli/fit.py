@@ -82,8 +82,9 @@ def run(args) -> int:
     else:
         mat = _fit_material(args)
         radii = parse_lengths(args.radii, "--radii", count=len(args.radii.split(","))) if args.radii else None
-        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-        workers = args.workers or cpus
+        from cdrf_bake.core.threads import cpus, threads
+
+        workers = args.workers or threads(cpus())
         n_runs = 3 * (len(radii) if radii else len(F.RADII_FACTORS)) + 3  # spheres, then the flat Rd
         with Progress(f"simulate {mat.name}", n_runs) as bar:
             ref = F.simulate_reference(mat, radii, args.photons, args.seed, flat_photons=args.flat_photons,

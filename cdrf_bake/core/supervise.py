@@ -10,7 +10,8 @@ signal the supervisor calls the caller's clean-up, then reports E501 (exit 6) wi
 
 On Linux the child dies with its supervisor (``PR_SET_PDEATHSIG``), so killing the supervisor
 stops the work; other platforms have no such call and skip it (a killed supervisor there leaves
-the child running to its end).  CDRF_BAKE_ISOLATE=0 runs the command in-process.
+the child running to its end).  A batch's bake child (the supervisor) dies with the batch or the
+Dask worker that started it (``watch_parent``).  CDRF_BAKE_ISOLATE=0 runs the command in-process.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from typing import Callable, Collection
 
 SUPERVISED_ENV = "CDRF_BAKE_SUPERVISED"  # set in the child: the supervisor's pid
 STAGE_FILE_ENV = "CDRF_BAKE_STAGE_FILE"  # set in the child: where it records the running stage
+PARENT_ENV = "CDRF_BAKE_PARENT_PID"  # set by cdrf-bake batch in a bake child: the pid it must not outlive
+PARENT_POLL_S = 0.5  # seconds between checks of the parent where there is no pidfd
 
 
 def entry(main: Callable[[list[str]], int], argv: list[str], supervised: Collection[str],
@@ -35,6 +38,7 @@ def entry(main: Callable[[list[str]], int], argv: list[str], supervised: Collect
         die_with_parent()
         code = main(argv)
         quick_exit(code)
+    watch_parent()
     if command not in supervised:
         return main(argv)
     from cdrf_bake.core.isolate import ISOLATE_ENV, env_flag
@@ -120,6 +124,43 @@ def die_with_parent() -> None:
         libc.prctl(1, 9)  # PR_SET_PDEATHSIG, SIGKILL
         if str(os.getppid()) != os.environ.get(SUPERVISED_ENV):  # the supervisor died before prctl
             os._exit(6)
+
+
+def watch_parent() -> None:
+    """A bake child of a batch (PARENT_ENV: its parent's pid) ends with its process group when that
+    parent dies, so a Dask worker SIGKILLed mid-bake leaves no bake running.  (PR_SET_PDEATHSIG would
+    fire when the parent *thread* that started it ends: a Dask pool thread.)  A daemon thread waits for
+    the parent to end (a pidfd where there is one; else it polls os.getppid() every PARENT_POLL_S)."""
+    text = os.environ.pop(PARENT_ENV, "")
+    if not text.isdigit():
+        return
+    parent = int(text)
+
+    def orphaned() -> None:
+        import signal
+
+        if os.getpgrp() == os.getpid():  # our own group (batch._start): the supervised bake and its workers
+            with contextlib.suppress(OSError):
+                os.killpg(0, signal.SIGKILL)
+        os._exit(6)
+
+    def wait() -> None:
+        import select
+        import time
+
+        with contextlib.suppress(AttributeError, OSError):
+            fd = os.pidfd_open(parent)
+            if os.getppid() == parent:
+                select.select([fd], [], [])
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        orphaned()
+
+    if os.getppid() != parent:  # it died before we looked
+        orphaned()
+    import threading
+
+    threading.Thread(target=wait, name="cdrf-parent-watch", daemon=True).start()
 
 
 def signal_group(proc, sig: int) -> None:

@@ -56,7 +56,6 @@ fallback is counted in the stats, and reported in at most one W110 line.
 
 from __future__ import annotations
 
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
@@ -66,6 +65,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from cdrf_bake.core.errors import InputError, warning
+from cdrf_bake.core.threads import cpus, threads
 from cdrf_bake.geometry.curvature_fit import (CREASE_FEW, CREASE_FILTERED, GRADIENT, MIN_BALL_POINTS, grid,
                                              voxel_samples)
 
@@ -224,7 +224,7 @@ def _in_parts(n: int, run, progress=None, parts: int = 16) -> None:
     progress(fraction done) after each."""
     edges = np.unique(np.linspace(0, n, parts + 1).astype(np.int64))
     slices = [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
-    with ThreadPoolExecutor(max(1, min(len(os.sched_getaffinity(0)), len(slices)))) as pool:
+    with ThreadPoolExecutor(max(1, min(threads(cpus()), len(slices)))) as pool:
         for done, future in enumerate(as_completed([pool.submit(run, part) for part in slices])):
             future.result()
             if progress is not None:

@@ -29,6 +29,7 @@ import numpy as np
 
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.core.mesh import Mesh
+from cdrf_bake.core.threads import threads
 from cdrf_bake.geometry.bake import BakeOptions, BakeStats, bake
 from cdrf_bake.geometry.tangents import mikktspace
 from cdrf_bake.geometry.transfer import corner_source
@@ -105,7 +106,7 @@ def encode(c: np.ndarray) -> np.ndarray:
         encode_rows(flat[s], out[s])  # zero rows (padding left empty): the unperturbed normal
 
     blocks = [slice(a, a + _ENCODE_ROWS) for a in range(0, len(flat), _ENCODE_ROWS)]
-    with ThreadPoolExecutor(2) as ex:
+    with ThreadPoolExecutor(threads(2)) as ex:
         list(ex.map(run, blocks))
     return out.reshape(c.shape)
 

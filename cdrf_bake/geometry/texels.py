@@ -39,6 +39,7 @@ import numpy as np
 
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.core.mesh import Mesh
+from cdrf_bake.core.threads import threads
 from cdrf_bake.geometry.padding import pad, pad_map, ring
 from cdrf_bake.geometry.raster import SampleGrid, average_into, blocks_any, centres, groups, rasterize
 from cdrf_bake.geometry.transfer import LowTables, Source, cast, check_cage, check_mesh, hits, settle
@@ -151,7 +152,7 @@ class Texels:
         h, w = self.shape
         n = self.opts.supersample
         image = np.zeros((h * w, values.shape[1]), np.float32)
-        with ThreadPoolExecutor(_THREADS) as ex:
+        with ThreadPoolExecutor(threads(_THREADS)) as ex:
             for r0, r1, a, b in self.grid.bands():  # samples reduced to texels band by band
                 lin, low_face = self.grid.band(r0, r1)
                 vals = self._values(ex, faces, values, self.face[a:b], self.bary[a:b], low_face, lin,

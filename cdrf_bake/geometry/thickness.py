@@ -43,6 +43,7 @@ import numpy as np
 
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.core.mesh import Mesh
+from cdrf_bake.core.threads import threads
 
 MODES = ("normal", "cone")
 NORMAL_CONE = np.radians(4.0)   # "normal": the ring's half-angle around -n
@@ -174,7 +175,7 @@ def _ray_distances(scene, v, n, opts, offset, reach) -> np.ndarray:
         hit = np.asarray(r["primID"]) >= 0
         out[sl][hit] = np.asarray(r["tfar"], np.float64)[hit] + offset
 
-    with ThreadPoolExecutor(_THREADS) as pool:
+    with ThreadPoolExecutor(threads(_THREADS)) as pool:
         list(pool.map(run, [slice(s, s + _CHUNK) for s in range(0, len(dirs), _CHUNK)]))
     return out.reshape(len(v), opts.rays)
 

@@ -26,6 +26,7 @@ import numpy as np
 
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.core.mesh import Mesh
+from cdrf_bake.core.threads import threads
 from cdrf_bake.geometry.accel import PINNED, SCENES_LOCK, shared_scene, shared_tree, triangles_digest
 from cdrf_bake.geometry.repair import crease_normals, vertex_normals
 from cdrf_bake.geometry.raster import centres
@@ -371,7 +372,7 @@ def cast(lowt: LowTables, src: Source, faces, lin, grid: tuple[int, int], transf
     if len(slices) == 1:
         run(slices[0])
     else:
-        with ThreadPoolExecutor(_THREADS) as ex:
+        with ThreadPoolExecutor(threads(_THREADS)) as ex:
             list(ex.map(run, slices))
 
 

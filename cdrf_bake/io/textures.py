@@ -51,6 +51,7 @@ import numpy as np
 
 from cdrf_bake.core.errors import InputError, warning
 from cdrf_bake.core.files import write_bytes
+from cdrf_bake.core.threads import cpus, threads
 from cdrf_bake.io.exr import PRECISIONS, write_exr
 
 HALF_MAX = 65504.0
@@ -175,7 +176,7 @@ def deflate_blocks(data, level: int = PNG_LEVEL, block: int = PNG_BLOCK, workers
     stored block, byte-aligned), the last one by the final block; the zlib header and the Adler-32
     of the whole input frame them.  Any inflater reads it as one stream.  The pieces depend on
     ``block`` only, so the bytes are the same for any ``workers`` (threads; zlib releases the GIL;
-    default ``os.cpu_count()``).  The cuts cost 0.01-0.03 % of the size at 1 MiB pieces (the dragon's maps, against
+    default ``cdrf_bake.core.threads.threads(cpus())``).  The cuts cost 0.01-0.03 % of the size at 1 MiB pieces (the dragon's maps, against
     one zlib.compress stream).
     """
     view = memoryview(data).cast("B")
@@ -188,7 +189,7 @@ def deflate_blocks(data, level: int = PNG_LEVEL, block: int = PNG_BLOCK, workers
         last = k == len(starts) - 1
         return z.compress(view[s:s + block]) + z.flush(zlib.Z_FINISH if last else zlib.Z_SYNC_FLUSH)
 
-    n = min(len(starts), workers or os.cpu_count() or 1)
+    n = min(len(starts), workers or threads(cpus()))
     if n > 1:
         with ThreadPoolExecutor(n) as pool:
             parts = list(pool.map(piece, range(len(starts))))
@@ -306,7 +307,7 @@ ROWS = 1 << 21  # elements per piece of unit_to_16 (16 MB of float64): few enoug
 def _each(fn, items, workers: int | None) -> None:
     """fn(item) for every item, on ``workers`` threads (default every core) when there are several."""
     items = list(items)
-    n = min(len(items), workers or os.cpu_count() or 1)
+    n = min(len(items), workers or threads(cpus()))
     if n > 1:
         with ThreadPoolExecutor(n) as pool:
             list(pool.map(fn, items))

@@ -21,6 +21,8 @@ Manifest (TOML; paths are relative to the manifest's folder)::
     [batch]               # optional: the batch's own options
     shared_lut = "shared" # after the bakes: one LUT + snippets for every asset (cdrf_bake.pipeline.shared_lut)
     scheduler = "tcp://farm:8786"  # bake on a Dask cluster (cdrf_bake.pipeline.cluster); ``--scheduler`` wins
+    threads_per_bake = 2           # threads of every pool of each bake; ``--threads-per-bake`` wins
+    memory_per_bake = "4GiB"       # a bake above it is killed, crashed (cdrf_bake.pipeline.limits)
 
 Each asset's options are [defaults] overlaid by its own keys.  Everything is checked before any
 child starts: TOML syntax, unknown keys, value types (``BakeConfig.from_toml``), values
@@ -72,11 +74,13 @@ from pathlib import Path
 from typing import Callable
 
 from cdrf_bake.core.errors import InputError, WriteError
-from cdrf_bake.core.supervise import signal_group
+from cdrf_bake.core.supervise import PARENT_ENV, signal_group
+from cdrf_bake.core.threads import thread_env
+from cdrf_bake.pipeline.limits import MemoryWatch, over_message
 
 ASSET_KEYS = ("name", "input", "output")  # the batch's own keys in [[asset]]; every other key is a bake option
 MANIFEST_KEYS = ("defaults", "asset", "batch")
-BATCH_KEYS = ("shared_lut", "scheduler")  # the [batch] table: options of the batch itself
+BATCH_KEYS = ("shared_lut", "scheduler", "threads_per_bake", "memory_per_bake")  # the [batch] table: options of the batch itself
 STATUSES = ("ok", "up to date", "failed", "crashed", "skipped")
 MAX_DEFAULT_JOBS = 4   # the default -j's cap (the free memory may lower it: cdrf_bake.pipeline.jobs)
 POLL_S = 0.05          # seconds between polls of the running children
@@ -173,8 +177,9 @@ def load_manifest(path: str | os.PathLike, output_root: str | os.PathLike | None
 
 def batch_options(path: str | os.PathLike, data: dict | None = None) -> dict:
     """The manifest's [batch] table checked: {"shared_lut": Path | None (relative to the manifest's
-    folder), "scheduler": str | None (checked by cdrf_bake.pipeline.cluster.parse_scheduler)};
-    InputError (E105) naming the manifest."""
+    folder), "scheduler": str | None (checked by cdrf_bake.pipeline.cluster.parse_scheduler),
+    "threads_per_bake": int | None, "memory_per_bake": str | None (checked by
+    cdrf_bake.pipeline.limits.parse_size)}; InputError (E105) naming the manifest."""
     path = Path(path)
     data = _read_toml(path) if data is None else data
     table = data.get("batch", {})
@@ -191,8 +196,17 @@ def batch_options(path: str | os.PathLike, data: dict | None = None) -> dict:
     if scheduler is not None and not (isinstance(scheduler, str) and scheduler.strip()):
         raise InputError(f"manifest {path}: [batch] scheduler must be \"tcp://HOST:PORT\" or \"local:N\" "
                          f"(got {scheduler!r})", code="E105")
+    threads = table.get("threads_per_bake")
+    if threads is not None and not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
+        raise InputError(f"manifest {path}: [batch] threads_per_bake must be an integer >= 1 (got {threads!r})",
+                         code="E105")
+    memory = table.get("memory_per_bake")
+    if memory is not None and not (isinstance(memory, str) and memory.strip()):
+        raise InputError(f"manifest {path}: [batch] memory_per_bake must be a size like \"4GiB\" (got {memory!r})",
+                         code="E105")
     return {"shared_lut": (path.parent / os.path.expanduser(shared.strip())).absolute() if shared else None,
-            "scheduler": scheduler.strip() if scheduler else None}
+            "scheduler": scheduler.strip() if scheduler else None, "threads_per_bake": threads,
+            "memory_per_bake": memory.strip() if memory else None}
 
 
 def _read_toml(path: Path) -> dict:
@@ -312,16 +326,20 @@ class _Child:
     stdout: Path
     stderr: Path
     t0: float
+    over: tuple[int, int] | None = None  # (limit, peak) bytes: killed for its memory (cdrf_bake.pipeline.limits)
 
 
 def run_batch(assets: list[Asset], jobs: int, fail_fast: bool = False, log_dir: str | os.PathLike | None = None,
-              on_result: Callable[[Result], None] | None = None, progress=None) -> list[Result]:
+              on_result: Callable[[Result], None] | None = None, progress=None, threads: int | None = None,
+              memory: int | None = None) -> list[Result]:
     """Bake every asset in a child process, at most ``jobs`` at a time; their results in manifest order.
 
     fail_fast: after the first failure start no more assets (they are ``skipped``); running ones finish.
     log_dir: write each finished asset's stderr there as NAME.log (created if needed).
     on_result: called with each Result as its asset finishes (or is skipped).
     progress: a cdrf_bake.core.progress.Progress over the assets, or None.
+    threads: each bake's threads in every pool (cdrf_bake.core.threads), None: as a lone bake's.
+    memory: bytes a bake's process tree may hold; above, it is killed (crashed, E502), None: no limit.
     On KeyboardInterrupt every running child's process group is stopped, then it is re-raised.
     """
     if jobs < 1:
@@ -333,20 +351,24 @@ def run_batch(assets: list[Asset], jobs: int, fail_fast: bool = False, log_dir: 
         queue = [with_config(a, Path(tmp)) for a in assets]
         running: list[_Child] = []
         try:
-            _schedule(queue, running, jobs, fail_fast, Path(tmp), logs, results, on_result, progress)
+            _schedule(queue, running, jobs, fail_fast, Path(tmp), logs, results, on_result, progress,
+                      thread_env(threads) if threads else None, MemoryWatch(memory) if memory else None)
         except BaseException:
             _stop(running)
             raise
     return [results[a.name] for a in assets]
 
 
-def _schedule(queue, running, jobs, fail_fast, tmp: Path, logs, results, on_result, progress) -> None:
-    """Start children while slots are free, collect those that exit, until the queue is done."""
+def _schedule(queue, running, jobs, fail_fast, tmp: Path, logs, results, on_result, progress, env, watch) -> None:
+    """Start children while slots are free (with ``env`` added), collect those that exit, until the queue
+    is done; ``watch``: a MemoryWatch killing those above the memory limit, or None."""
     failed = False
     last_note = 0.0
     while queue or running:
         while queue and len(running) < jobs and not (fail_fast and failed):
-            running.append(_start(queue.pop(0), tmp))
+            running.append(_start(queue.pop(0), tmp, env))
+        if watch is not None:
+            watch.check(running)
         if fail_fast and failed:
             for a in queue:
                 _finish(Result(a.name, "skipped", None, 0.0, output=str(a.output)), results, on_result, progress)
@@ -373,9 +395,10 @@ def with_config(asset: Asset, tmp: Path) -> Asset:
 
 
 def _start(asset: Asset, tmp: Path, extra_env: dict[str, str] | None = None) -> _Child:
-    """Start the child of ``asset`` in a session of its own (Ctrl-C reaches only the batch, which stops it)."""
+    """Start the child of ``asset`` in a session of its own (Ctrl-C reaches only the batch, which stops it),
+    told to die with this process (PARENT_ENV: should this one be killed, no bake of it runs on)."""
     out, err = tmp / f"{asset.name}.stdout", tmp / f"{asset.name}.stderr"
-    env = {**os.environ, **(extra_env or {})}
+    env = {**os.environ, **(extra_env or {}), PARENT_ENV: str(os.getpid())}
     # the child imports this very cdrf_bake, wherever the parent found it
     here = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join([here, *filter(None, [env.get("PYTHONPATH")])])
@@ -390,13 +413,19 @@ def _start(asset: Asset, tmp: Path, extra_env: dict[str, str] | None = None) -> 
     return _Child(asset, proc, out, err, t0)
 
 
-def run_child(asset: Asset, tmp: Path, env: dict[str, str] | None = None) -> tuple[Result, bytes]:
+def run_child(asset: Asset, tmp: Path, env: dict[str, str] | None = None,
+              memory: int | None = None) -> tuple[Result, bytes]:
     """Bake ``asset`` (its config written) in one supervised child, waiting for it: (its Result, its
     stderr).  What a Dask worker runs for each task (cdrf_bake.pipeline.cluster); an interrupt or a
     cancelled task stops the child's process group as the batch does.  env: more environment variables
-    for the child."""
+    for the child (cdrf_bake.core.threads.thread_env).  memory: bytes its process tree may hold; above,
+    it is killed and the Result is crashed (E502); None: no limit."""
     child = _start(asset, tmp, env)
+    watch = MemoryWatch(memory) if memory else None
     try:
+        while child.proc is not None and watch is not None and child.proc.poll() is None:
+            watch.check([child])
+            time.sleep(POLL_S)
         if child.proc is not None:
             child.proc.wait()
     except BaseException:
@@ -436,7 +465,9 @@ def _result(child: _Child) -> Result:
     code = child.proc.returncode if child.proc is not None else None
     done, warned = _events(child.stdout)
     error = _last_line(child.stderr)
-    if code is not None and code < 0:
+    if child.over is not None:
+        status, error = "crashed", over_message(*child.over)
+    elif code is not None and code < 0:
         status, error = "crashed", f"killed by {_signal_name(-code)}"
     elif code == 0:
         status = "up to date" if done.get("up_to_date") else "ok"

@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 from cdrf_bake.core.errors import InputError
+from cdrf_bake.core.threads import cpus
 from cdrf_bake.pipeline.batch import Asset, Result
 
 CONNECT_TIMEOUT_S = 10.0  # default seconds to wait for the scheduler to answer (--connect-timeout)
@@ -48,6 +49,7 @@ DEFAULT_RETRIES = 2       # default times a task is run again after its worker d
 MAX_LOCAL_WORKERS = 64
 _TCP = re.compile(r"^(tcp|tls)://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
 _LOCAL = re.compile(r"^local:(\d+)$")
+RESOURCE = "cdrf-bake"    # the worker resource a bake task takes one of (`dask worker --resources cdrf-bake=1`)
 INSTALL_HINT = "install it with: pip install 'cdrf-bake[cluster]' (or pip install distributed)"
 
 
@@ -77,7 +79,8 @@ def _distributed():
 def connect(scheduler: str, retries: int = DEFAULT_RETRIES,
             timeout: float = CONNECT_TIMEOUT_S) -> Iterator[object]:
     """A ``distributed.Client`` of ``scheduler`` (parse_scheduler's forms) for the block; ``local:N``
-    starts and stops a LocalCluster of N one-thread worker processes on 127.0.0.1.  InputError (E108)
+    starts and stops a LocalCluster of N worker processes on 127.0.0.1, each with this machine's CPUs / N
+    threads and the resource RESOURCE=1 (one bake at a time, on all its threads).  InputError (E108)
     when distributed is missing or the scheduler does not answer within ``timeout`` seconds."""
     distributed = _distributed()
     import dask
@@ -94,8 +97,8 @@ def connect(scheduler: str, retries: int = DEFAULT_RETRIES,
             if local:
                 stack.enter_context(dask.config.set({"distributed.scheduler.allowed-failures": retries}))
                 cluster = stack.enter_context(distributed.LocalCluster(
-                    n_workers=int(local[1]), threads_per_worker=1, processes=True, host="127.0.0.1",
-                    dashboard_address=None, silence_logs=logging.ERROR))
+                    n_workers=int(local[1]), threads_per_worker=max(1, cpus() // int(local[1])), processes=True,
+                    host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR, resources={RESOURCE: 1}))
                 address = cluster.scheduler_address
             else:
                 address = scheduler
@@ -135,12 +138,13 @@ def payload(asset: Asset) -> tuple[dict, dict[str, bytes]]:
     return spec, blobs
 
 
-def bake_task(spec: dict, *blobs: bytes) -> dict:
+def bake_task(spec: dict, *blobs: bytes, limits: dict | None = None) -> dict:
     """Run on a worker: write the carried files into a scratch folder, bake there with
-    batch.run_child, return {"result": Result fields, "files": {relative path: bytes} of OUTDIR
+    batch.run_child (within ``limits``: cdrf_bake.pipeline.limits.task_limits), return {"result": Result fields, "files": {relative path: bytes} of OUTDIR
     (when it baked), "log": the child's stderr, "worker": address, "started": time.time()}."""
     from cdrf_bake.pipeline.batch import run_child, with_config
     from cdrf_bake.pipeline.current import KEY_FOLDER_ENV, KEY_INPUT_ENV
+    from cdrf_bake.pipeline.limits import task_limits
 
     started = time.time()
     try:
@@ -159,8 +163,9 @@ def bake_task(spec: dict, *blobs: bytes) -> dict:
         out = tmp / "out" / Path(spec["client_output"]).name
         asset = with_config(Asset(spec["name"], src / spec["input"], out, dict(spec["options"])), tmp)
         # keyed as the client's input (manifest cache.run): a later bake there finds it up to date
+        env, memory = task_limits(limits, RESOURCE)
         result, log = run_child(asset, tmp, {KEY_INPUT_ENV: spec["client_input"],
-                                             KEY_FOLDER_ENV: spec["client_folder"]})
+                                             KEY_FOLDER_ENV: spec["client_folder"], **env}, memory)
         files = _collect(out, {str(asset.input): spec["client_input"], str(out): spec["client_output"]}) \
             if result.succeeded else {}
     return {"result": {**result.__dict__, "output": spec["client_output"]}, "files": files,
@@ -210,13 +215,14 @@ def publish(outdir: Path, files: dict[str, bytes]) -> None:
 
 def run_cluster(assets: list[Asset], client, retries: int = DEFAULT_RETRIES, fail_fast: bool = False,
                 log_dir: Path | None = None, on_result: Callable[[Result], None] | None = None,
-                progress=None) -> list[Result]:
+                progress=None, limits: dict | None = None) -> list[Result]:
     """Bake every asset as one task on ``client``'s cluster and publish its OUTDIR here; the Results
     in manifest order (as batch.run_batch, with worker, waited and retries filled in).  An asset
     whose OUTDIR already holds its bake is "up to date" at once, with no task (worker None).
 
     retries: times a task that raised on its worker runs again (Dask's ``retries=``).
     fail_fast: after the first failure the tasks not finished are cancelled (``skipped``).
+    limits: {"threads": T | None, "memory": bytes | None} of each bake (cdrf_bake.pipeline.limits).
     On KeyboardInterrupt every task of the batch is cancelled, then it is re-raised.
     """
     from distributed import as_completed
@@ -226,7 +232,7 @@ def run_cluster(assets: list[Asset], client, retries: int = DEFAULT_RETRIES, fai
     current = [r for r in map(_up_to_date, assets) if r is not None]
     for r in current:  # OUTDIR holds its bake already: no task
         _report(r, results, on_result, progress)
-    futures, unread = _submit([a for a in assets if a.name not in results], client, retries)
+    futures, unread = _submit([a for a in assets if a.name not in results], client, retries, limits)
     for r in unread:  # an input that cannot be read fails here, as its bake would (E101)
         _report(r, results, on_result, progress)
     failed = bool(unread)
@@ -276,15 +282,18 @@ def _up_to_date(asset: Asset) -> Result | None:
                   outputs=old["outputs"], up_to_date=True, cached=list(old.get("timings", {})))
 
 
-def _submit(assets: list[Asset], client, retries: int) -> tuple[dict, list[Result]]:
+def _submit(assets: list[Asset], client, retries: int, limits: dict | None = None) -> tuple[dict, list[Result]]:
     """({future: (asset, submission time)}, one task per asset; the failed Results of the assets whose
     input cannot be read).  Each file it carries is a task of its
     own keyed by the file's sha256 (``cdrf-file-<sha256>``): a file many assets share is one task, so
     it reaches each worker once (from the client, or a peer that holds it), and the scheduler holds
     its bytes, so the file is sent again should the worker holding it die (scattered data would be
-    lost with it, and every task needing it cancelled)."""
+    lost with it, and every task needing it cancelled).  A bake task takes one RESOURCE of its worker
+    when every worker declares it (one bake per worker), else any worker thread (``bakes_per_worker``)."""
     files: dict[str, object] = {}
     futures, unread = {}, []
+    per_worker = bakes_per_worker(client) == "resource"
+    limits = {**(limits or {}), "resource": per_worker}
     for a in assets:
         try:
             spec, blobs = payload(a)
@@ -295,10 +304,22 @@ def _submit(assets: list[Asset], client, retries: int) -> tuple[dict, list[Resul
         for digest in blobs.keys() - files.keys():
             files[digest] = client.submit(_file, blobs[digest], key=f"cdrf-file-{digest}", pure=False,
                                           retries=retries)
-        fut = client.submit(bake_task, spec, *[files[d] for _, d in spec["files"]], pure=False,
-                            retries=retries, key=f"cdrf-bake-{a.name}-{os.urandom(4).hex()}")
+        fut = client.submit(bake_task, spec, *[files[d] for _, d in spec["files"]], pure=False, limits=limits,
+                            retries=retries, key=f"cdrf-bake-{a.name}-{os.urandom(4).hex()}",
+                            resources={RESOURCE: 1} if per_worker else None)
         futures[fut] = (a, time.time())
     return futures, unread
+
+
+def bakes_per_worker(client) -> str:
+    """"resource" when every worker of ``client``'s cluster declares RESOURCE (a bake takes one: one bake
+    at a time on a worker of RESOURCE=1), else "threads" (Dask runs a task on every worker thread)."""
+    try:
+        workers = client.scheduler_info(n_workers=-1).get("workers", {})  # distributed >= 2025: all, not 5
+    except TypeError:
+        workers = client.scheduler_info().get("workers", {})
+    declared = [RESOURCE in (w.get("resources") or {}) for w in workers.values()]
+    return "resource" if declared and all(declared) else "threads"
 
 
 def _file(data: bytes) -> bytes:
