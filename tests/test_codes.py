@@ -223,7 +223,7 @@ def test_e500_native_crash_in_a_worker():
 
 
 def test_every_error_code_has_a_trigger():
-    assert set(CLI_ERRORS) | {"E400", "E500"} == set(ERRORS)
+    assert set(CLI_ERRORS) | {"E400", "E500", "E502"} == set(ERRORS)  # E502: tests/test_batch_limits.py
 
 
 # --- warnings -----------------------------------------------------------------------------------

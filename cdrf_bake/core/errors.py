@@ -30,6 +30,7 @@ ERRORS = {
     "E400": "a generated shader failed to compile or link (exit 5)",
     "E500": "a native library crashed in an isolated worker; the message names the stage (exit 6)",
     "E501": "the bake process itself died by a signal; the message names the stage (exit 6)",
+    "E502": "cdrf-bake batch killed a bake whose process tree held more resident memory than --memory-per-bake; its asset is crashed and not run again (the batch exits 1)",
     "E900": "internal error: a bug in cdrf-bake (exit 70)",
 }
 
