@@ -350,13 +350,15 @@ def test_killed_worker_retries_and_result_is_identical(cluster, baked, tmp_path)
             time.sleep(0.05)
         time.sleep(0.5)  # its bake child has started
         worker = psutil.Process(victim)
-        for p in [*worker.children(recursive=True), worker]:  # the machine dies: the worker and its bake
-            with contextlib.suppress(psutil.NoSuchProcess):
-                p.send_signal(signal.SIGKILL)
+        bakes = worker.children(recursive=True)
+        assert bakes
+        worker.send_signal(signal.SIGKILL)  # the worker alone: its bake child must follow it (watch_parent)
         stdout, stderr = run.communicate(timeout=120)
     finally:
         if run.poll() is None:
             run.kill()
+    left = [p for p in bakes if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+    assert left == [], [p.cmdline() for p in left]  # no orphan bake of the dead worker
     assert run.returncode == 0, (stdout, stderr)
     events = _events(stdout)
     asset = next(e for e in events if e["event"] == "asset")

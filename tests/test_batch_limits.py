@@ -28,6 +28,7 @@ from cdrf_bake.cli.main import main as cli_main
 from cdrf_bake.core.errors import InputError
 from cdrf_bake.core import threads as T
 from cdrf_bake.pipeline import batch as B
+from cdrf_bake.pipeline import cluster as C
 from cdrf_bake.pipeline import limits as L
 from helpers import ROOT, SPOT
 
@@ -242,6 +243,7 @@ def test_a_bake_child_dies_with_its_sigkilled_parent(tmp_path):
         import sys, threading, time
         from pathlib import Path
         from cdrf_bake.pipeline import batch as B
+from cdrf_bake.pipeline import cluster as C
         asset = B.with_config(B.load_manifest({str(manifest)!r})[0], Path({str(tmp_path)!r}))
         threading.Thread(target=B.run_child, args=(asset, Path({str(tmp_path)!r})), daemon=True).start()
         time.sleep(120)
@@ -277,3 +279,48 @@ def _ppid(pid: int) -> int | None:
     except OSError:
         return None
     return int(text[text.rfind(")") + 2:].split()[1])
+
+
+# --- on a cluster ------------------------------------------------------------------------------
+
+class _Client:
+    def __init__(self, resources: list[dict | None]):
+        self.workers = {f"tcp://127.0.0.1:{i}": {"resources": r} for i, r in enumerate(resources)}
+
+    def scheduler_info(self, n_workers: int = 5):
+        assert n_workers == -1  # every worker, not the first five
+        return {"workers": self.workers}
+
+
+def test_one_bake_per_worker_only_when_every_worker_declares_the_resource():
+    assert C.bakes_per_worker(_Client([{"cdrf-bake": 1}] * 7)) == "resource"
+    assert C.bakes_per_worker(_Client([{"cdrf-bake": 1}] * 6 + [{}])) == "threads"
+    assert C.bakes_per_worker(_Client([None, {"GPU": 1}])) == "threads"
+    assert C.bakes_per_worker(_Client([])) == "threads"
+
+
+def test_a_task_shares_its_workers_threads_among_the_bakes_it_may_run(monkeypatch):
+    distributed = pytest.importorskip("distributed")
+
+    class Worker:
+        class state:
+            nthreads = 4
+            total_resources = {"cdrf-bake": 2}
+    monkeypatch.setattr(distributed, "get_worker", lambda: Worker)
+    assert L.task_limits({"resource": True}, "cdrf-bake") == (T.thread_env(2), None)    # 2 bakes at once
+    assert L.task_limits({"resource": False}, "cdrf-bake") == (T.thread_env(1), None)   # one per thread
+    assert L.task_limits({"threads": 3, "memory": 5 << 30}, "cdrf-bake") == (T.thread_env(3), 5 << 30)
+
+
+def test_on_a_local_cluster_a_bake_above_its_limit_is_crashed_not_retried(tmp_path):
+    """local:1 declares the resource (one bake per worker); the bake killed for its memory is the
+    task's result, not a dead worker: crashed, E502, 0 retries."""
+    pytest.importorskip("distributed")
+    p = subprocess.run([sys.executable, "-m", "cdrf_bake", "batch", str(_manifest(tmp_path)), "--scheduler", "local:1",
+                        "--memory-per-bake", "100MiB", "--json"], capture_output=True, text=True, env=ENV, timeout=300)
+    assert p.returncode == 1, p.stderr
+    summary = json.loads(p.stdout.splitlines()[-1])
+    r = summary["assets"][0]
+    assert summary["bakes_per_worker"] == "resource" and summary["memory_per_bake"] == 100 * 2**20
+    assert r["status"] == "crashed" and r["error_code"] == "E502" and r["retries"] == 0, r
+    assert not (tmp_path / "out" / "spot").exists()
