@@ -54,8 +54,11 @@ Conventions: ``-j`` defaults to the CPUs available, at most MAX_DEFAULT_JOBS, an
 the free memory holds at the largest input's predicted peak (cdrf_bake.pipeline.jobs; a -j given
 that is predicted not to fit is obeyed with one W200 warning).  A child runs with
 the batch's environment unchanged (its numeric libraries thread as a lone bake's would), except
-that this cdrf_bake comes first on PYTHONPATH; it starts in a session of its own, so a Ctrl-C
-at the terminal reaches only the batch, which stops the children itself.
+that this cdrf_bake comes first on PYTHONPATH, CDRF_BAKE_PARENT_PID names the batch (the child
+dies with it: cdrf_bake.core.supervise.watch_parent) and ``threads`` sets its pools' threads
+(cdrf_bake.core.threads); it starts in a session of its own, so a Ctrl-C at the terminal reaches
+only the batch, which stops the children itself.  ``memory``: a child whose process tree holds
+more is killed, ``crashed`` with E502 (cdrf_bake.pipeline.limits).
 """
 
 from __future__ import annotations
