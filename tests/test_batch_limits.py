@@ -324,3 +324,15 @@ def test_on_a_local_cluster_a_bake_above_its_limit_is_crashed_not_retried(tmp_pa
     assert summary["bakes_per_worker"] == "resource" and summary["memory_per_bake"] == 100 * 2**20
     assert r["status"] == "crashed" and r["error_code"] == "E502" and r["retries"] == 0, r
     assert not (tmp_path / "out" / "spot").exists()
+
+
+def test_the_default_jobs_count_each_bake_at_most_the_memory_limit():
+    """Four 10M-face scans (predicted 400 MiB + 1536 B x 1e7 = 14.7 GiB each) with 20 GiB available:
+    -j 1 unlimited (16 GiB / 14.7 GiB); with a 4 GiB limit each counts 4 GiB, so -j 4 (16 / 4)."""
+    from cdrf_bake.pipeline import jobs as J
+
+    sizes = [(f"scan{i}", 10_000_000, "header") for i in range(4)]
+    assert J.choose_jobs(sizes, 4, 20 * 2**30).jobs == 1
+    c = J.choose_jobs(sizes, 4, 20 * 2**30, limit=4 * 2**30)
+    assert c.jobs == 4 and c.needed_b == 4 * 4 * 2**30 and c.largest[2] == 4 * 2**30
+    assert J.choose_jobs(sizes, 4, 20 * 2**30, limit=6 * 2**30).jobs == 2  # floor(16 / 6)

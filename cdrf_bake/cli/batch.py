@@ -73,7 +73,7 @@ def run(args) -> int:
     if scheduler is not None:
         return _run_cluster(args, assets, scheduler, limits)
     sizes = asset_sizes(assets)
-    choice = choose_jobs(sizes, default_jobs(), available_memory(), args.jobs)
+    choice = choose_jobs(sizes, default_jobs(), available_memory(), args.jobs, limits["memory"])
     jobs = choice.jobs
     if choice.warning:  # before anything runs: the user may stop it and pass a smaller -j
         warn(args, [choice.warning])

@@ -8,7 +8,8 @@ default ``-j`` is ``min(cores, floor(MEMORY_SHARE * available / biggest predicte
 least 1; available: MemAvailable of /proc/meminfo (the kernel's estimate of what can be allocated
 without swapping), read once when the batch starts.  An explicit ``-j`` is obeyed; when its bakes
 at once (the ``-j`` largest assets) are predicted to need more than the available memory, one
-W200 warning says so.
+W200 warning says so.  With ``--memory-per-bake`` (``limit``) a bake counts at most the limit: one
+predicted above it is killed there (cdrf_bake.pipeline.limits), so it never holds more.
 """
 
 from __future__ import annotations
@@ -33,9 +34,11 @@ MEMORY_SHARE = 0.8  # of the available memory the batch plans to use (the rest: 
 MEMINFO = "/proc/meminfo"
 
 
-def predicted_peak(faces: int) -> int:
-    """Bytes a bake of ``faces`` input triangles is predicted to hold at its peak."""
-    return BASELINE_B + BYTES_PER_FACE * max(int(faces), 0)
+def predicted_peak(faces: int, limit: int | None = None) -> int:
+    """Bytes a bake of ``faces`` input triangles is predicted to hold at its peak; at most ``limit``
+    (--memory-per-bake: above it the bake is killed), when given."""
+    peak = BASELINE_B + BYTES_PER_FACE * max(int(faces), 0)
+    return peak if limit is None else min(peak, int(limit))
 
 
 def available_memory(meminfo: str | os.PathLike | None = None) -> int | None:
@@ -91,11 +94,12 @@ def _gb(b: int) -> str:
 
 
 def choose_jobs(sizes: list[tuple[str, int, str]], cores: int, available: int | None,
-                given: int | None = None) -> JobsChoice:
+                given: int | None = None, limit: int | None = None) -> JobsChoice:
     """The -j for assets of ``sizes`` (name, faces, how counted), ``cores`` CPUs and ``available``
-    bytes (None: unknown); ``given``: the user's -j, obeyed (warned about when predicted too big)."""
-    peaks = sorted(((predicted_peak(f), name, f, how) for name, f, how in sizes), reverse=True)
-    top = peaks[0] if peaks else (predicted_peak(0), "-", 0, "none")
+    bytes (None: unknown); ``given``: the user's -j, obeyed (warned about when predicted too big);
+    ``limit``: --memory-per-bake in bytes (each bake counted at most that), or None."""
+    peaks = sorted(((predicted_peak(f, limit), name, f, how) for name, f, how in sizes), reverse=True)
+    top = peaks[0] if peaks else (predicted_peak(0, limit), "-", 0, "none")
     largest = (top[1], top[2], top[0], top[3])
     slots = max(1, min(cores, len(sizes) or 1))
     by_memory = None if available is None else max(1, math.floor(MEMORY_SHARE * available / top[0]))
