@@ -351,14 +351,17 @@ def test_killed_worker_retries_and_result_is_identical(cluster, baked, tmp_path)
         time.sleep(0.5)  # its bake child has started
         worker = psutil.Process(victim)
         bakes = worker.children(recursive=True)
-        assert bakes
+        argv = bakes[0].cmdline()
+        scratch_out = Path(argv[argv.index("-o") + 1])  # where that bake, left running, would publish
         worker.send_signal(signal.SIGKILL)  # the worker alone: its bake child must follow it (watch_parent)
         stdout, stderr = run.communicate(timeout=120)
     finally:
         if run.poll() is None:
             run.kill()
     left = [p for p in bakes if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
-    assert left == [], [p.cmdline() for p in left]  # no orphan bake of the dead worker
+    assert left == [], [p.cmdline() for p in left]  # no orphan bake of the dead worker ...
+    assert not scratch_out.exists()  # ... and none ran to its end meanwhile (the retry takes longer)
+    shutil.rmtree(scratch_out.parents[1], ignore_errors=True)  # the dead worker's scratch folder
     assert run.returncode == 0, (stdout, stderr)
     events = _events(stdout)
     asset = next(e for e in events if e["event"] == "asset")
