@@ -84,7 +84,7 @@ def test_threads_come_from_the_variable_or_the_pools_default(monkeypatch):
     monkeypatch.setenv(T.THREADS_ENV, "zero")
     assert T.threads(5) == 5
     env = T.thread_env(4)
-    assert env[T.THREADS_ENV] == env["OMP_NUM_THREADS"] == env["OPENBLAS_NUM_THREADS"] == env["NUMBA_NUM_THREADS"] == "4"
+    assert {env[k] for k in (T.THREADS_ENV, "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")} == {"4"}
 
 
 @pytest.mark.parametrize("n", [1, 2])
@@ -112,8 +112,8 @@ def test_worker_default_shares_the_threads_among_its_bakes():
 def test_the_child_gets_the_thread_variables(tmp_path, monkeypatch):
     """The child's real environment (a stand-in child that dumps it): every variable T, and the parent pid."""
     dump = tmp_path / "env.json"
-    monkeypatch.setattr(B, "bake_argv", lambda a: [sys.executable, "-c",
-                                                   f"import json, os; open({str(dump)!r}, 'w').write(json.dumps(dict(os.environ)))"])
+    dump_env = f"import json, os; open({str(dump)!r}, 'w').write(json.dumps(dict(os.environ)))"
+    monkeypatch.setattr(B, "bake_argv", lambda a: [sys.executable, "-c", dump_env])
     code, out, _ = _batch(_manifest(tmp_path, {"threads_per_bake": 3}), "--json")
     env = json.loads(dump.read_text())
     assert {k: env[k] for k in T.thread_env(3)} == T.thread_env(3)
@@ -243,7 +243,6 @@ def test_a_bake_child_dies_with_its_sigkilled_parent(tmp_path):
         import sys, threading, time
         from pathlib import Path
         from cdrf_bake.pipeline import batch as B
-from cdrf_bake.pipeline import cluster as C
         asset = B.with_config(B.load_manifest({str(manifest)!r})[0], Path({str(tmp_path)!r}))
         threading.Thread(target=B.run_child, args=(asset, Path({str(tmp_path)!r})), daemon=True).start()
         time.sleep(120)

@@ -173,7 +173,8 @@ def _limits(args) -> dict:
 
 
 def _limits_line(limits: dict, per_worker: str | None = None) -> str:
-    """'limits: 2 threads per bake, 4.00 GiB per bake' (the summary's line)."""
+    """'limits: 2 threads per bake, 4.00 GiB of memory per bake[, one bake per worker ...]' (the summary's
+    line; per_worker: cluster.bakes_per_worker's answer on a cluster)."""
     from cdrf_bake.pipeline.limits import human
 
     threads = limits["threads"]

@@ -83,7 +83,8 @@ from cdrf_bake.pipeline.limits import MemoryWatch, over_message
 
 ASSET_KEYS = ("name", "input", "output")  # the batch's own keys in [[asset]]; every other key is a bake option
 MANIFEST_KEYS = ("defaults", "asset", "batch")
-BATCH_KEYS = ("shared_lut", "scheduler", "threads_per_bake", "memory_per_bake")  # the [batch] table: options of the batch itself
+# the [batch] table: options of the batch itself
+BATCH_KEYS = ("shared_lut", "scheduler", "threads_per_bake", "memory_per_bake")
 STATUSES = ("ok", "up to date", "failed", "crashed", "skipped")
 MAX_DEFAULT_JOBS = 4   # the default -j's cap (the free memory may lower it: cdrf_bake.pipeline.jobs)
 POLL_S = 0.05          # seconds between polls of the running children

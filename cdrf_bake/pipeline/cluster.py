@@ -140,8 +140,9 @@ def payload(asset: Asset) -> tuple[dict, dict[str, bytes]]:
 
 def bake_task(spec: dict, *blobs: bytes, limits: dict | None = None) -> dict:
     """Run on a worker: write the carried files into a scratch folder, bake there with
-    batch.run_child (within ``limits``: cdrf_bake.pipeline.limits.task_limits), return {"result": Result fields, "files": {relative path: bytes} of OUTDIR
-    (when it baked), "log": the child's stderr, "worker": address, "started": time.time()}."""
+    batch.run_child, return {"result": Result fields, "files": {relative path: bytes} of OUTDIR
+    (when it baked), "log": the child's stderr, "worker": address, "started": time.time()}.
+    limits: the bake's threads and memory (cdrf_bake.pipeline.limits.task_limits)."""
     from cdrf_bake.pipeline.batch import run_child, with_config
     from cdrf_bake.pipeline.current import KEY_FOLDER_ENV, KEY_INPUT_ENV
     from cdrf_bake.pipeline.limits import task_limits
