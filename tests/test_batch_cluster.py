@@ -236,6 +236,7 @@ def test_cluster_events_name_the_worker_and_the_wait(baked, cluster):
         assert e["retries"] == 0 and 0 <= e["waited"] < 120 and e["seconds"] > 0
     assert done["event"] == "batch" and done["ok"] == 3 and done["exit_code"] == 0
     assert done["scheduler"] == address and done["workers"] == 2 and done["retries"] == 0
+    assert done["bakes_per_worker"] == "threads"  # these workers declare no cdrf-bake resource
 
 
 def test_textured_asset_travels_with_its_mtl_and_png(baked):
