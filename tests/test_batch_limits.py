@@ -171,6 +171,9 @@ def test_outputs_are_byte_identical_for_one_and_two_threads(baked):
 def test_a_memory_limit_far_above_the_need_changes_nothing(baked):
     summary, files = baked["roomy"]
     assert summary["memory_per_bake"] == 16 * 2**30 and summary["assets"][0]["status"] == "ok"
+    # its tree's peak, sampled: above the interpreter with numpy alone, far below the limit; unsampled without one
+    assert 150 * 2**20 < summary["assets"][0]["memory_peak"] < 4 * 2**30
+    assert "memory_peak" not in baked["t1"][0]["assets"][0]
     ref = baked["t1"][1]
     assert sorted(files) == sorted(ref)
     assert all(files[n] == ref[n] for n in files if n != "manifest.json")
@@ -186,7 +189,7 @@ def test_a_bake_above_its_memory_limit_is_killed_and_crashed(tmp_path):
     assert r["status"] == "crashed" and r["error_code"] == "E502" and r["exit_code"] == -signal.SIGKILL, r
     assert "--memory-per-bake 100 MiB" in r["error"]
     peak = float(r["error"].split("the bake used ")[1].split(" MiB")[0])
-    assert peak > 100
+    assert peak > 100 and round(r["memory_peak"] / 2**20) == peak
     assert not (tmp_path / "out" / "spot").exists()
 
 

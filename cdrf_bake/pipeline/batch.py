@@ -132,6 +132,7 @@ class Result:
     worker: str | None = None       # the Dask worker that baked it (batch --scheduler only)
     waited: float | None = None     # seconds from submission to the task's start on its worker (idem)
     retries: int | None = None      # times a worker died running it before this result (idem)
+    memory_peak: int | None = None  # bytes: the largest sample of its process tree (--memory-per-bake only)
 
     @property
     def succeeded(self) -> bool:
@@ -146,7 +147,7 @@ class Result:
     def as_dict(self) -> dict:
         """Every field and ``error_code``; up_to_date, cached and the cluster's fields only when known."""
         d = {**asdict(self), "error_code": self.error_code}
-        optional = ("up_to_date", "cached", "worker", "waited", "retries")
+        optional = ("up_to_date", "cached", "worker", "waited", "retries", "memory_peak")
         return {k: v for k, v in d.items() if v is not None or k not in optional}
 
 
@@ -331,6 +332,7 @@ class _Child:
     stderr: Path
     t0: float
     over: tuple[int, int] | None = None  # (limit, peak) bytes: killed for its memory (cdrf_bake.pipeline.limits)
+    peak: int | None = None              # bytes: the largest sample of its tree (MemoryWatch), None: not sampled
 
 
 def run_batch(assets: list[Asset], jobs: int, fail_fast: bool = False, log_dir: str | os.PathLike | None = None,
@@ -482,7 +484,8 @@ def _result(child: _Child) -> Result:
     warnings = done.get("warnings", warned)
     return Result(child.asset.name, status, code, seconds, warnings=len(dict.fromkeys(map(str, warnings))),
                   error=error.removeprefix("cdrf-bake: "), output=str(child.asset.output),
-                  outputs=done.get("outputs", {}), up_to_date=done.get("up_to_date"), cached=done.get("cached"))
+                  outputs=done.get("outputs", {}), up_to_date=done.get("up_to_date"), cached=done.get("cached"),
+                  memory_peak=child.peak)
 
 
 def _events(stdout: Path) -> tuple[dict, list[str]]:

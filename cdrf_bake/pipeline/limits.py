@@ -114,13 +114,13 @@ def tree_pids(root: int) -> list[int]:
 class MemoryWatch:
     """Kills the bake children whose process tree holds more than ``limit`` bytes: ``check`` samples
     at most every MEMORY_POLL_S (one pass over /proc for all of them) and marks a killed child's
-    ``over`` = (limit, peak seen)."""
+    ``over`` = (limit, peak seen); each child's ``peak`` is its largest sample."""
 
     def __init__(self, limit: int):
         self.limit, self._next = int(limit), 0.0
 
     def check(self, children) -> None:
-        """``children``: objects with ``proc`` (a Popen or None) and ``over`` (batch._Child)."""
+        """``children``: objects with ``proc`` (a Popen or None), ``over`` and ``peak`` (batch._Child)."""
         now = time.monotonic()
         if now < self._next:
             return
@@ -130,6 +130,7 @@ class MemoryWatch:
             return
         rss = tree_rss([c.proc.pid for c in live])
         for c in live:
+            c.peak = max(c.peak or 0, rss[c.proc.pid])
             if rss[c.proc.pid] > self.limit:
                 c.over = (self.limit, rss[c.proc.pid])
                 kill_tree(c.proc.pid)
