@@ -41,7 +41,7 @@ Output: a table (asset, status, exit code, seconds, warnings, message), a line
 (cdrf_bake.pipeline.jobs.JobsChoice.line); with ``--json``, one ``{"event": "asset", ...}``
 line per asset as it finishes (``Result.as_dict``), then ``{"event": "batch", "assets": [...],
 "total", "ok", "up_to_date", "failed", "crashed", "skipped", "exit_code", "jobs", "jobs_choice",
-"seconds"}``.
+"threads_per_bake", "memory_per_bake", "seconds"}``.
 Exit code: 0 when every asset is ok or up to date, 1 otherwise; 2 for a bad manifest (nothing
 ran); 130 when interrupted (each running child's process group gets SIGINT, so a bake removes
 its staging folder, then SIGKILL after ``STOP_GRACE_S``).
