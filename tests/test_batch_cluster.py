@@ -237,6 +237,7 @@ def test_cluster_events_name_the_worker_and_the_wait(baked, cluster):
         assert e["retries"] == 0 and 0 <= e["waited"] < 120 and e["seconds"] > 0
     assert done["event"] == "batch" and done["ok"] == 3 and done["exit_code"] == 0
     assert done["scheduler"] == address and done["workers"] == 2 and done["retries"] == 0
+    assert done["bakes_per_worker"] == "threads"  # these workers declare no cdrf-bake resource
 
 
 def test_textured_asset_travels_with_its_mtl_and_png(baked):
@@ -352,13 +353,18 @@ def test_killed_worker_retries_and_result_is_identical(cluster, baked, tmp_path)
             time.sleep(0.05)
         time.sleep(0.5)  # its bake child has started
         worker = psutil.Process(victim)
-        for p in [*worker.children(recursive=True), worker]:  # the machine dies: the worker and its bake
-            with contextlib.suppress(psutil.NoSuchProcess):
-                p.send_signal(signal.SIGKILL)
+        bakes = worker.children(recursive=True)
+        argv = bakes[0].cmdline()
+        scratch_out = Path(argv[argv.index("-o") + 1])  # where that bake, left running, would publish
+        worker.send_signal(signal.SIGKILL)  # the worker alone: its bake child must follow it (watch_parent)
         stdout, stderr = run.communicate(timeout=120)
     finally:
         if run.poll() is None:
             run.kill()
+    left = [p for p in bakes if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+    assert left == [], [p.cmdline() for p in left]  # no orphan bake of the dead worker ...
+    assert not scratch_out.exists()  # ... and none ran to its end meanwhile (the retry takes longer)
+    shutil.rmtree(scratch_out.parents[1], ignore_errors=True)  # the dead worker's scratch folder
     assert run.returncode == 0, (stdout, stderr)
     events = _events(stdout)
     asset = next(e for e in events if e["event"] == "asset")

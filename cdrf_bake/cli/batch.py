@@ -55,6 +55,15 @@ def add_parser(sub) -> None:
                    help="with --scheduler: the workers see the output folders at the same paths (shared "
                    "storage) and publish them there themselves, with the same lock and atomic swap; no output "
                    "travels back through this machine")
+    # the limits of each bake (cdrf_bake.pipeline.limits), here and on a cluster
+    p.add_argument("--threads-per-bake", type=int, default=None, metavar="T",
+                   help="threads of every thread pool of each bake (ours, BLAS/OpenMP, numba); outputs are the same "
+                   "for any T (default: the manifest's [batch] threads_per_bake; else here as a lone bake sizes its "
+                   "pools, on a Dask worker its threads / the bakes it runs at once)")
+    p.add_argument("--memory-per-bake", metavar="SIZE",
+                   help="e.g. 4GiB or 1500MB: a bake whose process tree holds more resident memory is killed, "
+                   "that asset crashed (E502) and not run again (default: the manifest's [batch] memory_per_bake; "
+                   "else no limit)")
     p.add_argument("--json", action="store_true",
                    help="one JSON object per finished asset, then {\"event\": \"batch\", ...}")
     p.set_defaults(func=run, fail_fast=False)
@@ -65,6 +74,7 @@ def run(args) -> int:
         raise InputError(f"-j/--jobs must be >= 1 (got {args.jobs})")
     assets = load_manifest(args.manifest, args.output_root)
     scheduler = _scheduler(args)
+    limits = _limits(args)
     if args.shared_outdir and scheduler is None:
         raise InputError("--shared-outdir needs --scheduler (or [batch] scheduler in the manifest): a batch here "
                          "publishes each OUTDIR itself")
@@ -75,8 +85,8 @@ def run(args) -> int:
         check_shared_lut(assets, shared)
     t0 = time.monotonic()
     with _cache_folder(args.cache_dir) as cache_dir:
-        results, extra, line = (_run_cluster(args, assets, scheduler, cache_dir) if scheduler is not None
-                                else _run_local(args, assets))
+        results, extra, lines = (_run_cluster(args, assets, scheduler, cache_dir, limits) if scheduler is not None
+                                 else _run_local(args, assets, limits))
     code = 0 if all(r.succeeded for r in results) else 1
     record, problem = None, None
     if shared is not None:  # one LUT for all: only from a batch whose every asset baked (published here)
@@ -95,11 +105,11 @@ def run(args) -> int:
         n = counts(results)
         extra = {**extra, "shared_lut": record} if shared is not None else extra
         print(json.dumps({"event": "batch", "assets": [r.as_dict() for r in results],
-                          "seconds": seconds, "exit_code": 2 if problem else code, "total": len(results),
+                          "threads_per_bake": limits["threads"], "memory_per_bake": limits["memory"], "seconds": seconds, "exit_code": 2 if problem else code, "total": len(results),
                           **extra, **{s.replace(" ", "_"): k for s, k in n.items()}}, sort_keys=True))
     else:
         print(summary_table(results))
-        print(line)
+        print("\n".join(lines))
         print(summary_line(results, seconds))
         if record is not None:
             from cdrf_bake.pipeline.shared_lut import shared_lut_line
@@ -132,15 +142,16 @@ def _cache_folder(folder: str | None):
             os.environ[CACHE_DIR_ENV] = old
 
 
-def _run_local(args, assets) -> tuple[list[Result], dict, str]:
-    """The batch here (cdrf_bake.pipeline.batch): (its Results, its JSON fields, the -j line)."""
+def _run_local(args, assets, limits: dict) -> tuple[list[Result], dict, list[str]]:
+    """The batch here (cdrf_bake.pipeline.batch): (its Results, its JSON fields, the summary's lines:
+    the -j it ran with, the limits when there are)."""
     from cdrf_bake.cli.common import warn
     from cdrf_bake.core.errors import code_of
     from cdrf_bake.core.progress import StageDisplay
     from cdrf_bake.pipeline.jobs import asset_sizes, available_memory, choose_jobs
 
     sizes = asset_sizes(assets)
-    choice = choose_jobs(sizes, default_jobs(), available_memory(), args.jobs)
+    choice = choose_jobs(sizes, default_jobs(), available_memory(), args.jobs, limits["memory"])
     if choice.warning:  # before anything runs: the user may stop it and pass a smaller -j
         warn(args, [choice.warning])
         if args.json:
@@ -150,9 +161,11 @@ def _run_local(args, assets) -> tuple[list[Result], dict, str]:
     with StageDisplay(1) as display:
         bar = _Progress(display, sizes)
         results = run_batch(assets, choice.jobs, fail_fast=args.fail_fast, log_dir=args.log_dir,
-                            on_result=_on_result(args, bar), progress=bar)
+                            on_result=_on_result(args, bar), progress=bar, threads=limits["threads"],
+                            memory=limits["memory"])
         display.finish("batch", time.monotonic() - t0)
-    return results, {"jobs": choice.jobs, "jobs_choice": choice.as_dict()}, choice.line()
+    lines = [choice.line()] + ([_limits_line(limits)] if limits["threads"] or limits["memory"] else [])
+    return results, {"jobs": choice.jobs, "jobs_choice": choice.as_dict()}, lines
 
 
 def _on_result(args, bar):
@@ -181,12 +194,49 @@ def _scheduler(args) -> str | None:
     return parse_scheduler(text, f"manifest {args.manifest}: [batch] scheduler")
 
 
-def _run_cluster(args, assets, scheduler: str, cache_dir: str | None) -> tuple[list[Result], dict, str]:
+def _limits(args) -> dict:
+    """{"threads": --threads-per-bake | [batch] threads_per_bake | None, "memory": bytes of
+    --memory-per-bake | [batch] memory_per_bake | None}, checked."""
+    from cdrf_bake.pipeline.limits import check_memory_limit, parse_size
+
+    table = batch_options(args.manifest)
+    threads = args.threads_per_bake if args.threads_per_bake is not None else table["threads_per_bake"]
+    if threads is not None and threads < 1:
+        raise InputError(f"--threads-per-bake must be >= 1 (got {threads})")
+    if args.memory_per_bake is not None:
+        memory = parse_size(args.memory_per_bake)
+    else:
+        text = table["memory_per_bake"]
+        memory = None if text is None else parse_size(text, f"manifest {args.manifest}: [batch] memory_per_bake")
+    if memory is not None:
+        check_memory_limit()
+    return {"threads": threads, "memory": memory}
+
+
+def _limits_line(limits: dict, per_worker: str | None = None) -> str:
+    """'limits: 2 threads per bake, 4.00 GiB of memory per bake[, one bake per worker ...]' (the summary's
+    line; per_worker: cluster.bakes_per_worker's answer on a cluster)."""
+    from cdrf_bake.pipeline.limits import human
+
+    threads = limits["threads"]
+    parts = [f"{threads} thread{'s' if threads != 1 else ''} per bake" if threads else
+             ("threads per bake: the worker's threads / its bakes at once" if per_worker else
+              "threads per bake: as a lone bake")]
+    parts.append(f"{human(limits['memory'])} of memory per bake" if limits["memory"] else "no memory limit")
+    if per_worker == "resource":
+        parts.append("one bake per worker (its resource cdrf-bake)")
+    elif per_worker == "threads":
+        parts.append("one bake per worker thread (no worker declares --resources cdrf-bake=1)")
+    return "limits: " + ", ".join(parts)
+
+
+def _run_cluster(args, assets, scheduler: str, cache_dir: str | None,
+                 limits: dict) -> tuple[list[Result], dict, list[str]]:
     """The batch on a Dask cluster (cdrf_bake.pipeline.cluster): (its Results, its JSON fields, the
-    cluster's line)."""
+    summary's lines: the cluster's, the limits')."""
     from cdrf_bake.core.progress import StageDisplay
     from cdrf_bake.pipeline.batch import _log_folder
-    from cdrf_bake.pipeline.cluster import CONNECT_TIMEOUT_S, DEFAULT_RETRIES, connect, run_cluster
+    from cdrf_bake.pipeline.cluster import CONNECT_TIMEOUT_S, DEFAULT_RETRIES, bakes_per_worker, connect, run_cluster
     from cdrf_bake.pipeline.jobs import asset_sizes
 
     retries = DEFAULT_RETRIES if args.retries is None else args.retries
@@ -195,13 +245,15 @@ def _run_cluster(args, assets, scheduler: str, cache_dir: str | None) -> tuple[l
     t0 = time.monotonic()
     with connect(scheduler, retries, timeout) as client, StageDisplay(1) as display:
         bar = _Progress(display, asset_sizes(assets))
+        per_worker = bakes_per_worker(client)
         results = run_cluster(assets, client, retries, args.fail_fast, logs, _on_result(args, bar), bar,
-                              cache_dir=cache_dir, shared_outdir=args.shared_outdir)
-        workers = len(client.scheduler_info().get("workers", {}))
+                              limits=limits, cache_dir=cache_dir, shared_outdir=args.shared_outdir)
+        workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
         display.finish("batch", time.monotonic() - t0)
     died = sum(r.retries or 0 for r in results)
     line = f"cluster: {scheduler}, {workers} worker{'s' if workers != 1 else ''}, {died} retries after a worker died"
-    return results, {"scheduler": scheduler, "workers": workers, "retries": died}, line
+    extra = {"scheduler": scheduler, "workers": workers, "retries": died, "bakes_per_worker": per_worker}
+    return results, extra, [line, _limits_line(limits, per_worker)]
 
 
 class _Progress:

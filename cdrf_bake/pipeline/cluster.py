@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 from cdrf_bake.core.errors import InputError
+from cdrf_bake.core.threads import cpus
 from cdrf_bake.pipeline.batch import Asset, Result
 
 CONNECT_TIMEOUT_S = 10.0  # default seconds to wait for the scheduler to answer (--connect-timeout)
@@ -52,6 +53,7 @@ DEFAULT_RETRIES = 2       # default times a task is run again after its worker d
 MAX_LOCAL_WORKERS = 64
 _TCP = re.compile(r"^(tcp|tls)://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
 _LOCAL = re.compile(r"^local:(\d+)$")
+RESOURCE = "cdrf-bake"    # the worker resource a bake task takes one of (`dask worker --resources cdrf-bake=1`)
 INSTALL_HINT = "install it with: pip install 'cdrf-bake[cluster]' (or pip install distributed)"
 
 
@@ -81,7 +83,8 @@ def _distributed():
 def connect(scheduler: str, retries: int = DEFAULT_RETRIES,
             timeout: float = CONNECT_TIMEOUT_S) -> Iterator[object]:
     """A ``distributed.Client`` of ``scheduler`` (parse_scheduler's forms) for the block; ``local:N``
-    starts and stops a LocalCluster of N one-thread worker processes on 127.0.0.1.  InputError (E108)
+    starts and stops a LocalCluster of N worker processes on 127.0.0.1, each with this machine's CPUs / N
+    threads and the resource RESOURCE=1 (one bake at a time, on all its threads).  InputError (E108)
     when distributed is missing or the scheduler does not answer within ``timeout`` seconds."""
     distributed = _distributed()
     import dask
@@ -98,8 +101,8 @@ def connect(scheduler: str, retries: int = DEFAULT_RETRIES,
             if local:
                 stack.enter_context(dask.config.set({"distributed.scheduler.allowed-failures": retries}))
                 cluster = stack.enter_context(distributed.LocalCluster(
-                    n_workers=int(local[1]), threads_per_worker=1, processes=True, host="127.0.0.1",
-                    dashboard_address=None, silence_logs=logging.ERROR))
+                    n_workers=int(local[1]), threads_per_worker=max(1, cpus() // int(local[1])), processes=True,
+                    host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR, resources={RESOURCE: 1}))
                 address = cluster.scheduler_address
             else:
                 address = scheduler
@@ -144,16 +147,18 @@ def payload(asset: Asset, cache_dir: str | None = None, shared_outdir: bool = Fa
     return spec, blobs
 
 
-def bake_task(spec: dict, *blobs: bytes) -> dict:
+def bake_task(spec: dict, *blobs: bytes, limits: dict | None = None) -> dict:
     """Run on a worker: write the carried files into a mirror of the client's paths in a scratch
     folder (cdrf_bake.core.mirror), bake there with batch.run_child, return {"result": Result fields,
     "files": {relative path: bytes} of OUTDIR (when it baked; empty when the worker published it,
     ``shared_outdir``), "log": the child's stderr, "worker": address, "started": time.time()}; every
-    text names the client's paths."""
+    text names the client's paths.  limits: the bake's threads and memory
+    (cdrf_bake.pipeline.limits.task_limits)."""
     from cdrf_bake.core.mirror import MIRROR_PREFIX, ROOT_ENV, mirrored, unmirrored
     from cdrf_bake.pipeline.batch import run_child, with_config
     from cdrf_bake.pipeline.cache import CACHE_DIR_ENV
     from cdrf_bake.pipeline.current import KEY_INPUT_ENV
+    from cdrf_bake.pipeline.limits import task_limits
 
     started = time.time()
     try:
@@ -171,10 +176,11 @@ def bake_task(spec: dict, *blobs: bytes) -> dict:
             dest.write_bytes(data)
         source, out = mirrored(root, spec["files"][0][0]), mirrored(root, spec["client_output"])
         asset = with_config(Asset(spec["name"], source, out, _mirrored_options(spec["options"], root)), tmp)
-        env = {KEY_INPUT_ENV: spec["client_input"], ROOT_ENV: root}  # keyed as the client's input
+        limit_env, memory = task_limits(limits, RESOURCE)
+        env = {KEY_INPUT_ENV: spec["client_input"], ROOT_ENV: root, **limit_env}  # keyed as the client's input
         if spec.get("cache_dir"):
             env[CACHE_DIR_ENV] = spec["cache_dir"]
-        result, log = run_child(asset, tmp, env)
+        result, log = run_child(asset, tmp, env, memory)
         names = {str(source): spec["client_input"]}  # the input as the client gave it, then any root
         files = _collect(out, names, root) if result.succeeded else {}
         result = Result(**json.loads(unmirrored(json.dumps({**result.__dict__, "output": spec["client_output"]}), root)))
@@ -265,13 +271,15 @@ def publish(outdir: Path, files: dict[str, bytes]) -> None:
 
 def run_cluster(assets: list[Asset], client, retries: int = DEFAULT_RETRIES, fail_fast: bool = False,
                 log_dir: Path | None = None, on_result: Callable[[Result], None] | None = None,
-                progress=None, cache_dir: str | None = None, shared_outdir: bool = False) -> list[Result]:
+                progress=None, limits: dict | None = None, cache_dir: str | None = None,
+                shared_outdir: bool = False) -> list[Result]:
     """Bake every asset as one task on ``client``'s cluster and publish its OUTDIR here; the Results
     in manifest order (as batch.run_batch, with worker, waited and retries filled in).  An asset
     whose OUTDIR already holds its bake is "up to date" at once, with no task (worker None).
 
     retries: times a task that raised on its worker runs again (Dask's ``retries=``).
     fail_fast: after the first failure the tasks not finished are cancelled (``skipped``).
+    limits: {"threads": T | None, "memory": bytes | None} of each bake (cdrf_bake.pipeline.limits).
     cache_dir, shared_outdir: see payload.
     On KeyboardInterrupt every task of the batch is cancelled, then it is re-raised.
     """
@@ -283,7 +291,7 @@ def run_cluster(assets: list[Asset], client, retries: int = DEFAULT_RETRIES, fai
     for r in current:  # OUTDIR holds its bake already: no task
         _report(r, results, on_result, progress)
     todo = [a for a in assets if a.name not in results]
-    futures, unread = _submit(todo, client, retries, lambda a: payload(a, cache_dir, shared_outdir))
+    futures, unread = _submit(todo, client, retries, limits, lambda a: payload(a, cache_dir, shared_outdir))
     for r in unread:  # an input that cannot be read fails here, as its bake would (E101)
         _report(r, results, on_result, progress)
     failed = bool(unread)
@@ -333,15 +341,19 @@ def _up_to_date(asset: Asset) -> Result | None:
                   outputs=old["outputs"], up_to_date=True, cached=list(old.get("timings", {})))
 
 
-def _submit(assets: list[Asset], client, retries: int, spec_of=payload) -> tuple[dict, list[Result]]:
+def _submit(assets: list[Asset], client, retries: int, limits: dict | None = None,
+            spec_of=payload) -> tuple[dict, list[Result]]:
     """({future: (asset, submission time)}, one task per asset; the failed Results of the assets whose
     input cannot be read).  Each file it carries is a task of its
     own keyed by the file's sha256 (``cdrf-file-<sha256>``): a file many assets share is one task, so
     it reaches each worker once (from the client, or a peer that holds it), and the scheduler holds
     its bytes, so the file is sent again should the worker holding it die (scattered data would be
-    lost with it, and every task needing it cancelled)."""
+    lost with it, and every task needing it cancelled).  A bake task takes one RESOURCE of its worker
+    when every worker declares it (one bake per worker), else any worker thread (``bakes_per_worker``)."""
     files: dict[str, object] = {}
     futures, unread = {}, []
+    per_worker = bakes_per_worker(client) == "resource"
+    limits = {**(limits or {}), "resource": per_worker}
     for a in assets:
         try:
             spec, blobs = spec_of(a)
@@ -352,10 +364,22 @@ def _submit(assets: list[Asset], client, retries: int, spec_of=payload) -> tuple
         for digest in blobs.keys() - files.keys():
             files[digest] = client.submit(_file, blobs[digest], key=f"cdrf-file-{digest}", pure=False,
                                           retries=retries)
-        fut = client.submit(bake_task, spec, *[files[d] for _, d in spec["files"]], pure=False,
-                            retries=retries, key=f"cdrf-bake-{a.name}-{os.urandom(4).hex()}")
+        fut = client.submit(bake_task, spec, *[files[d] for _, d in spec["files"]], pure=False, limits=limits,
+                            retries=retries, key=f"cdrf-bake-{a.name}-{os.urandom(4).hex()}",
+                            resources={RESOURCE: 1} if per_worker else None)
         futures[fut] = (a, time.time())
     return futures, unread
+
+
+def bakes_per_worker(client) -> str:
+    """"resource" when every worker of ``client``'s cluster declares RESOURCE (a bake takes one: one bake
+    at a time on a worker of RESOURCE=1), else "threads" (Dask runs a task on every worker thread)."""
+    try:
+        workers = client.scheduler_info(n_workers=-1).get("workers", {})  # distributed >= 2025: all, not 5
+    except TypeError:
+        workers = client.scheduler_info().get("workers", {})
+    declared = [RESOURCE in (w.get("resources") or {}) for w in workers.values()]
+    return "resource" if declared and all(declared) else "threads"
 
 
 def _file(data: bytes) -> bytes:
