@@ -364,7 +364,8 @@ def test_killed_worker_retries_and_result_is_identical(cluster, baked, tmp_path)
     left = [p for p in bakes if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
     assert left == [], [p.cmdline() for p in left]  # no orphan bake of the dead worker ...
     assert not scratch_out.exists()  # ... and none ran to its end meanwhile (the retry takes longer)
-    shutil.rmtree(scratch_out.parents[1], ignore_errors=True)  # the dead worker's scratch folder
+    scratch = next(p for p in scratch_out.parents if p.name.startswith(MIRROR_PREFIX))
+    shutil.rmtree(scratch, ignore_errors=True)  # the dead worker's scratch folder
     assert run.returncode == 0, (stdout, stderr)
     events = _events(stdout)
     asset = next(e for e in events if e["event"] == "asset")
@@ -530,3 +531,38 @@ def test_shared_outdir_without_a_scheduler_is_one_coded_line(tmp_path):
         code = cli_main(["batch", str(manifest), "--shared-outdir"])
     assert_one_line_error(subprocess.CompletedProcess([], code, "", err.getvalue()), 2)
     assert "--shared-outdir needs --scheduler" in err.getvalue()
+
+
+def test_ctrl_c_stops_the_bakes_running_on_the_workers(cluster, tmp_path):
+    """Ctrl-C (SIGINT) during a cluster batch: exit 130, the batch's tasks are cancelled, and the
+    bake child already running on a worker is stopped there too (its task sees itself cancelled),
+    not left to bake to its end; nothing is published."""
+    import psutil
+
+    address, client, _ = cluster
+    manifest = tmp_path / "one.toml"
+    manifest.write_text("[defaults]\n" + B.to_toml({**SMALL, "texture_size": 2048, "supersample": 4}) + "\n[[asset]]\n" + B.to_toml(
+        {"input": str(SPOT), "name": "stopme"}))
+    run = subprocess.Popen([sys.executable, "-m", "cdrf_bake", "batch", str(manifest), "--scheduler", address,
+                            "-o", str(tmp_path / "out"), "--json"], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, env=ENV)
+    try:
+        deadline, bakes = time.monotonic() + 60, []
+        while not bakes:  # the bake child of this asset, running under a worker
+            assert time.monotonic() < deadline and run.poll() is None, run.communicate()
+            for p in psutil.process_iter(["cmdline"]):
+                argv = p.info["cmdline"] or []
+                if "bake" in argv and any(str(tmp_path / "out" / "stopme") in a for a in argv):
+                    bakes.append(p)
+            time.sleep(0.05)
+        run.send_signal(signal.SIGINT)
+        stdout, stderr = run.communicate(timeout=60)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 130 and "Traceback" not in stderr, (run.returncode, stderr)
+    gone_by = time.monotonic() + 8  # the bake alone takes longer
+    while any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE for p in bakes):
+        assert time.monotonic() < gone_by, [p.cmdline() for p in bakes]
+        time.sleep(0.1)
+    assert not (tmp_path / "out" / "stopme").exists()

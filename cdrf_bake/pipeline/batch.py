@@ -63,7 +63,6 @@ more is killed, ``crashed`` with E502 (cdrf_bake.pipeline.limits).
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
@@ -419,18 +418,23 @@ def _start(asset: Asset, tmp: Path, extra_env: dict[str, str] | None = None) -> 
     return _Child(asset, proc, out, err, t0)
 
 
-def run_child(asset: Asset, tmp: Path, env: dict[str, str] | None = None,
-              memory: int | None = None) -> tuple[Result, bytes]:
+def run_child(asset: Asset, tmp: Path, env: dict[str, str] | None = None, memory: int | None = None,
+              cancelled: Callable[[], bool] | None = None) -> tuple[Result, bytes]:
     """Bake ``asset`` (its config written) in one supervised child, waiting for it: (its Result, its
     stderr).  What a Dask worker runs for each task (cdrf_bake.pipeline.cluster); an interrupt or a
     cancelled task stops the child's process group as the batch does.  env: more environment variables
     for the child (cdrf_bake.core.threads.thread_env).  memory: bytes its process tree may hold; above,
-    it is killed and the Result is crashed (E502); None: no limit."""
+    it is killed and the Result is crashed (E502); None: no limit.  cancelled: asked every POLL_S;
+    True stops the child as an interrupt does (its Dask task was cancelled)."""
     child = _start(asset, tmp, env)
     watch = MemoryWatch(memory) if memory else None
     try:
-        while child.proc is not None and watch is not None and child.proc.poll() is None:
-            watch.check([child])
+        while child.proc is not None and (watch or cancelled) is not None and child.proc.poll() is None:
+            if watch is not None:
+                watch.check([child])
+            if cancelled is not None and cancelled():
+                _stop([child])
+                break
             time.sleep(POLL_S)
         if child.proc is not None:
             child.proc.wait()

@@ -161,12 +161,7 @@ def bake_task(spec: dict, *blobs: bytes, limits: dict | None = None) -> dict:
     from cdrf_bake.pipeline.limits import task_limits
 
     started = time.time()
-    try:
-        from distributed import get_worker
-
-        worker = get_worker().address
-    except (ImportError, ValueError):
-        worker = "?"
+    worker, cancelled = _this_task()
     with tempfile.TemporaryDirectory(prefix=MIRROR_PREFIX) as tmp:
         tmp = Path(tmp).resolve()
         root = str(tmp / "root")
@@ -180,7 +175,7 @@ def bake_task(spec: dict, *blobs: bytes, limits: dict | None = None) -> dict:
         env = {KEY_INPUT_ENV: spec["client_input"], ROOT_ENV: root, **limit_env}  # keyed as the client's input
         if spec.get("cache_dir"):
             env[CACHE_DIR_ENV] = spec["cache_dir"]
-        result, log = run_child(asset, tmp, env, memory)
+        result, log = run_child(asset, tmp, env, memory, cancelled)
         names = {str(source): spec["client_input"]}  # the input as the client gave it, then any root
         files = _collect(out, names, root) if result.succeeded else {}
         result = Result(**json.loads(unmirrored(json.dumps({**result.__dict__, "output": spec["client_output"]}), root)))
@@ -189,6 +184,23 @@ def bake_task(spec: dict, *blobs: bytes, limits: dict | None = None) -> dict:
             result, files = published_result(result, Path(spec["client_output"]), files), {}
     return {"result": result.__dict__, "files": files, "published": published, "worker": worker,
             "log": unmirrored(log.decode("utf-8", "replace"), root).encode(), "started": started}
+
+
+def _this_task() -> tuple[str, Callable[[], bool] | None]:
+    """(this worker's address, a test of whether the client cancelled the task running here: Ctrl-C,
+    --fail-fast), or ("?", None) outside a Dask worker."""
+    try:
+        from distributed import get_worker
+
+        w = get_worker()
+        key = w.get_current_task()
+    except (ImportError, ValueError):
+        return "?", None
+
+    def cancelled() -> bool:  # the worker's own state of the task: "executing" until cancelled
+        ts = w.state.tasks.get(key)
+        return ts is None or ts.state == "cancelled"
+    return w.address, cancelled
 
 
 def _mirrored_options(options: dict, root: str) -> dict:
