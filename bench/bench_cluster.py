@@ -106,22 +106,15 @@ def run_batch(manifest: Path, outroot: Path, extra: list[str], cache: Path) -> d
 
 
 def startup(scheduler: str, workers: int) -> float:
-    """Seconds to a connected Client with its workers answering, as cluster.connect() gets there."""
-    import logging
+    """Seconds to a connected Client with its workers answering, by cluster.connect() itself."""
     import warnings
 
-    import distributed
+    from cdrf_bake.pipeline.cluster import connect
 
     warnings.filterwarnings("ignore", message="Port .* is already in use")  # the dashboard moves to a free port
     t0 = time.perf_counter()
-    if scheduler.startswith("local:"):
-        with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                      dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
-                distributed.Client(cluster.scheduler_address) as client:
-            client.wait_for_workers(workers)
-            return time.perf_counter() - t0
-    with distributed.Client(scheduler, timeout=10) as client:
-        client.wait_for_workers(1)
+    with connect(scheduler) as client:
+        client.wait_for_workers(workers if scheduler.startswith("local:") else 1)
         return time.perf_counter() - t0
 
 
