@@ -566,3 +566,24 @@ def test_ctrl_c_stops_the_bakes_running_on_the_workers(cluster, tmp_path):
         assert time.monotonic() < gone_by, [p.cmdline() for p in bakes]
         time.sleep(0.1)
     assert not (tmp_path / "out" / "stopme").exists()
+
+
+def test_the_client_submits_a_bake_only_to_a_free_slot(cluster):
+    """List scheduling: the slots are the workers' threads (these two declare no cdrf-bake resource,
+    one thread each), or their cdrf-bake resources when every worker declares it."""
+    _, client, _ = cluster
+    tasks = C._Tasks(client, 0, None)
+    assert not tasks.per_worker and tasks.slots() == 2
+
+    class Fake:
+        def __init__(self, workers):
+            self.workers = workers
+
+        def scheduler_info(self, n_workers=5):
+            return {"workers": self.workers}
+    fake = Fake({"a": {"nthreads": 4, "resources": {C.RESOURCE: 1}}, "b": {"nthreads": 8, "resources": {C.RESOURCE: 2}}})
+    assert C._Tasks(fake, 0, None).slots() == 3
+    fake.workers = {"a": {"nthreads": 4, "resources": {C.RESOURCE: 1}}, "b": {"nthreads": 8}}
+    assert C._Tasks(fake, 0, None).slots() == 12  # one worker declares none: a bake per thread
+    fake.workers = {}
+    assert C._Tasks(fake, 0, None).slots() == 1  # no worker yet: one task waits for one

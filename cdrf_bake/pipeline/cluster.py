@@ -40,6 +40,7 @@ import re
 import shutil
 import tempfile
 import time
+from collections import deque
 from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Iterator
@@ -83,8 +84,9 @@ def _distributed():
 def connect(scheduler: str, retries: int = DEFAULT_RETRIES,
             timeout: float = CONNECT_TIMEOUT_S) -> Iterator[object]:
     """A ``distributed.Client`` of ``scheduler`` (parse_scheduler's forms) for the block; ``local:N``
-    starts and stops a LocalCluster of N worker processes on 127.0.0.1, each with this machine's CPUs / N
-    threads and the resource RESOURCE=1 (one bake at a time, on all its threads).  InputError (E108)
+    starts and stops a LocalCluster of N worker processes on 127.0.0.1, each with this machine's CPUs as
+    threads and the resource RESOURCE=1 (one bake at a time, on all its threads: as each child of a
+    local ``batch -j N`` sizes its pools).  InputError (E108)
     when distributed is missing or the scheduler does not answer within ``timeout`` seconds."""
     distributed = _distributed()
     import dask
@@ -101,7 +103,7 @@ def connect(scheduler: str, retries: int = DEFAULT_RETRIES,
             if local:
                 stack.enter_context(dask.config.set({"distributed.scheduler.allowed-failures": retries}))
                 cluster = stack.enter_context(distributed.LocalCluster(
-                    n_workers=int(local[1]), threads_per_worker=max(1, cpus() // int(local[1])), processes=True,
+                    n_workers=int(local[1]), threads_per_worker=max(1, cpus()), processes=True,
                     host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR, resources={RESOURCE: 1}))
                 address = cluster.scheduler_address
             else:
@@ -302,16 +304,31 @@ def run_cluster(assets: list[Asset], client, retries: int = DEFAULT_RETRIES, fai
     current = [r for r in map(_up_to_date, assets) if r is not None]
     for r in current:  # OUTDIR holds its bake already: no task
         _report(r, results, on_result, progress)
-    todo = [a for a in assets if a.name not in results]
-    futures, unread = _submit(todo, client, retries, limits, lambda a: payload(a, cache_dir, shared_outdir))
-    for r in unread:  # an input that cannot be read fails here, as its bake would (E101)
-        _report(r, results, on_result, progress)
-    failed = bool(unread)
+    queue = deque(a for a in assets if a.name not in results)
+    tasks = _Tasks(client, retries, limits, lambda a: payload(a, cache_dir, shared_outdir))
+    futures, running, done = {}, set(), as_completed()
+    failed = False
+
+    def fill() -> None:  # list scheduling: the next asset in manifest order to each free bake slot
+        nonlocal failed
+        while queue and not (fail_fast and failed) and len(running) < tasks.slots():
+            a = queue.popleft()
+            fut = tasks.submit(a)
+            if isinstance(fut, Result):  # an input that cannot be read fails here, as its bake would (E101)
+                failed = True
+                _report(fut, results, on_result, progress)
+                continue
+            futures[fut] = (a, time.time())
+            running.add(fut)
+            done.add(fut)
     try:
-        for fut in as_completed(list(futures)) if not (fail_fast and failed) else ():
+        fill()
+        for fut in done:
+            running.discard(fut)
             a, submitted = futures[fut]
             if fut.status == "cancelled":  # only the client's losing its scheduler cancels a task here
                 _gone(client, assets, results)
+            fill()  # the freed slot gets its next asset before this one is published
             r = _finish(client, fut, a, submitted, log_dir)
             failed = failed or not r.succeeded
             _report(r, results, on_result, progress)
@@ -353,34 +370,52 @@ def _up_to_date(asset: Asset) -> Result | None:
                   outputs=old["outputs"], up_to_date=True, cached=list(old.get("timings", {})))
 
 
-def _submit(assets: list[Asset], client, retries: int, limits: dict | None = None,
-            spec_of=payload) -> tuple[dict, list[Result]]:
-    """({future: (asset, submission time)}, one task per asset; the failed Results of the assets whose
-    input cannot be read).  Each file it carries is a task of its
-    own keyed by the file's sha256 (``cdrf-file-<sha256>``): a file many assets share is one task, so
-    it reaches each worker once (from the client, or a peer that holds it), and the scheduler holds
-    its bytes, so the file is sent again should the worker holding it die (scattered data would be
-    lost with it, and every task needing it cancelled).  A bake task takes one RESOURCE of its worker
-    when every worker declares it (one bake per worker), else any worker thread (``bakes_per_worker``)."""
-    files: dict[str, object] = {}
-    futures, unread = {}, []
-    per_worker = bakes_per_worker(client) == "resource"
-    limits = {**(limits or {}), "resource": per_worker}
-    for a in assets:
+class _Tasks:
+    """The batch's tasks on ``client``'s cluster.  Each file a task carries is a task of its own keyed
+    by the file's sha256 (``cdrf-file-<sha256>``): a file many assets share is one task, so it reaches
+    each worker once (from the client, or a peer that holds it), and the scheduler holds its bytes, so
+    the file is sent again should the worker holding it die (scattered data would be lost with it,
+    and every task needing it cancelled).  A bake task takes one RESOURCE of its worker when every
+    worker declares it (one bake per worker), else any worker thread (``bakes_per_worker``).
+
+    The client submits a bake only when a slot is free (``slots``: the workers' RESOURCE, or their
+    threads), so no asset waits in one worker's queue while another worker is idle: Dask places a
+    task when it is submitted, and it cannot know how long a bake takes."""
+
+    def __init__(self, client, retries: int, limits: dict | None, spec_of=payload):
+        self.client, self.retries, self.spec_of = client, retries, spec_of
+        self.files: dict[str, object] = {}
+        self.per_worker = bakes_per_worker(client) == "resource"
+        self.limits = {**(limits or {}), "resource": self.per_worker}
+        self._slots = 1
+
+    def slots(self) -> int:
+        """The bakes the cluster runs at once now (at least 1: with no worker yet, one task waits for one)."""
         try:
-            spec, blobs = spec_of(a)
+            workers = self.client.scheduler_info(n_workers=-1).get("workers", {}).values()
+        except Exception:  # noqa: BLE001 - the scheduler went away: the loop's next result says so
+            return self._slots
+        if self.per_worker:
+            self._slots = sum(int((w.get("resources") or {}).get(RESOURCE, 0)) for w in workers)
+        else:
+            self._slots = sum(int(w.get("nthreads", 1)) for w in workers)
+        self._slots = max(1, self._slots)
+        return self._slots
+
+    def submit(self, a: Asset):
+        """The bake task's future of asset ``a``, or its failed Result when its input cannot be read."""
+        try:
+            spec, blobs = self.spec_of(a)
         except OSError as e:
-            unread.append(Result(a.name, "failed", None, 0.0, error=f"error[E101]: cannot read {a.input}: "
-                                 f"{e.strerror or e}", output=str(a.output)))
-            continue
-        for digest in blobs.keys() - files.keys():
-            files[digest] = client.submit(_file, blobs[digest], key=f"cdrf-file-{digest}", pure=False,
-                                          retries=retries)
-        fut = client.submit(bake_task, spec, *[files[d] for _, d in spec["files"]], pure=False, limits=limits,
-                            retries=retries, key=f"cdrf-bake-{a.name}-{os.urandom(4).hex()}",
-                            resources={RESOURCE: 1} if per_worker else None)
-        futures[fut] = (a, time.time())
-    return futures, unread
+            return Result(a.name, "failed", None, 0.0, error=f"error[E101]: cannot read {a.input}: "
+                          f"{e.strerror or e}", output=str(a.output))
+        for digest in blobs.keys() - self.files.keys():
+            self.files[digest] = self.client.submit(_file, blobs[digest], key=f"cdrf-file-{digest}", pure=False,
+                                                    retries=self.retries)
+        return self.client.submit(bake_task, spec, *[self.files[d] for _, d in spec["files"]], pure=False,
+                                  limits=self.limits, retries=self.retries,
+                                  key=f"cdrf-bake-{a.name}-{os.urandom(4).hex()}",
+                                  resources={RESOURCE: 1} if self.per_worker else None)
 
 
 def bakes_per_worker(client) -> str:
