@@ -5,7 +5,9 @@ Spot (spot_bake)."""
 import json
 import os
 import shutil
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import tempfile
@@ -18,13 +20,31 @@ from helpers import BLENDER_PYTHON, ROOT, SPOT, SPOT_SMALL, run  # noqa: E402  (
 
 # The simulator caches results (and numba its compiled code) under $XDG_CACHE_HOME: tests use a
 # fresh one, inherited by the CLI subprocesses, so a user's cache can neither help nor hide a bug.
-os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="cdrf-test-cache-")
-# numba's compiled photon kernels (cdrf_bake.physics.scatter) are shared by the session's xdist
-# workers: still fresh for each run, but compiled once, not once per worker (a few seconds of CPU).
-# numba checks the source file's stamp, so a changed kernel is recompiled all the same.
-_RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID")
-os.environ["NUMBA_CACHE_DIR"] = (os.path.join(tempfile.gettempdir(), f"cdrf-test-numba-{_RUN}") if _RUN
-                                 else os.path.join(os.environ["XDG_CACHE_HOME"], "cdrf-bake", "numba"))
+os.environ["XDG_CACHE_HOME"] = _CACHE_HOME = tempfile.mkdtemp(prefix="cdrf-test-cache-")
+# numba's compiled kernels (curvature, texels, normal map, photons) are shared by the run: the
+# controller (or the lone pytest process) makes the folder and the xdist workers and every CLI child
+# inherit it, so each kernel compiles once per run, not once per process (the geometry kernels are
+# ~28 s of CPU).  Still fresh for each run: numba checks only the stamp of a kernel's own source
+# file, not of the kernels it inlines from other files.  See pytest_configure for the warm-up.
+NUMBA_RUN_ENV = "CDRF_TEST_NUMBA_CACHE"
+_OWNS_NUMBA_CACHE = NUMBA_RUN_ENV not in os.environ
+if _OWNS_NUMBA_CACHE:
+    os.environ[NUMBA_RUN_ENV] = tempfile.mkdtemp(prefix="cdrf-test-numba-")
+os.environ["NUMBA_CACHE_DIR"] = os.environ[NUMBA_RUN_ENV]
+WARM_DONE = Path(os.environ[NUMBA_RUN_ENV]) / "warm-up.done"
+WARM_UP_ENV = "CDRF_TEST_WARM_UP"
+# The warm-up: one small bake of Spot, which compiles every geometry kernel a bake uses, written to
+# the shared cache while the workers collect; the marker is written whatever the bake did (a test
+# that needs a kernel the bake did not compile compiles it itself, as before).
+WARM_UP = """
+import sys
+from pathlib import Path
+try:
+    from cdrf_bake.cli.main import main
+    main(sys.argv[2:])
+finally:
+    Path(sys.argv[1]).write_text("done")
+"""
 
 # Tests skip only where a tool is genuinely absent; CI installs every tool, so there a
 # missing one is an install bug and fails the run instead of skipping.  The npm tools are found
@@ -46,7 +66,41 @@ SLOW_FIRST = ("test_corpus_bake.py", "test_fit.py", "test_unchanged.py", "test_p
               "test_scatter_mitsuba.py", "test_bake.py", "test_interop.py", "test_simplify.py")
 
 
+def _warm_numba(config) -> None:
+    """On the controller of an xdist run: compile the bake's kernels in a child while the workers
+    start and collect (they wait for it before their first test, _wait_for_warm_up)."""
+    if hasattr(config, "workerinput") or not _OWNS_NUMBA_CACHE or not getattr(config.option, "numprocesses", None):
+        return
+    work = Path(tempfile.mkdtemp(prefix="cdrf-test-warm-"))
+    env = {**os.environ, "XDG_CACHE_HOME": str(work / "cache"), "CDRF_BAKE_ISOLATE": "0", "PYTHONPATH": str(ROOT)}
+    argv = ["bake", str(SPOT), "-o", str(work / "out"), *SPOT_SMALL, "--no-cache"]
+    os.environ[WARM_UP_ENV] = str(WARM_DONE)  # inherited by the workers, started after this hook
+    config._cdrf_warm = (subprocess.Popen([sys.executable, "-c", WARM_UP, str(WARM_DONE), *argv], cwd=work, env=env,
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL), work)
+
+
+def pytest_collection_finish(session):
+    """An xdist worker waits for the controller's warm-up (at most 5 min) before its first test."""
+    if os.environ.get(WARM_UP_ENV) and os.environ.get("PYTEST_XDIST_WORKER"):
+        deadline = time.monotonic() + 300
+        while not Path(os.environ[WARM_UP_ENV]).exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+
+
+def pytest_unconfigure(config):
+    shutil.rmtree(_CACHE_HOME, ignore_errors=True)
+    warm = getattr(config, "_cdrf_warm", None)
+    if warm is not None:
+        proc, work = warm
+        proc.kill()
+        proc.wait()
+        shutil.rmtree(work, ignore_errors=True)
+    if _OWNS_NUMBA_CACHE and not hasattr(config, "workerinput"):
+        shutil.rmtree(os.environ[NUMBA_RUN_ENV], ignore_errors=True)
+
+
 def pytest_configure(config):
+    _warm_numba(config)
     if os.environ.get("CI"):
         local = ROOT / ".tools" / "node_modules" / ".bin"
         missing = [t for t in REQUIRED_TOOLS if shutil.which(t) is None and not (local / t).is_file()]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import struct
 import subprocess
@@ -47,7 +48,8 @@ def test_ninja_rebuilds_when_the_obj_texture_changes(tmp_path):
 
     def ninja(*args):
         p = subprocess.run(["ninja", *args], cwd=tmp_path, capture_output=True, text=True,
-                           env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT)})
+                           env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT), **{k: os.environ[k] for k in
+                                ("XDG_CACHE_HOME", "NUMBA_CACHE_DIR") if k in os.environ}})
         assert p.returncode == 0, p.stdout + p.stderr
         return p.stdout
 
