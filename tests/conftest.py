@@ -73,7 +73,8 @@ def _warm_numba(config) -> None:
         return
     work = Path(tempfile.mkdtemp(prefix="cdrf-test-warm-"))
     env = {**os.environ, "XDG_CACHE_HOME": str(work / "cache"), "CDRF_BAKE_ISOLATE": "0", "PYTHONPATH": str(ROOT)}
-    argv = ["bake", str(SPOT), "-o", str(work / "out"), *SPOT_SMALL, "--no-cache"]
+    # 20 cm: balls of more than _CENTRES_FROM points, so the centres' kernels compile too (22 kernels, ~36 s)
+    argv = ["bake", str(SPOT), "-o", str(work / "out"), *SPOT_SMALL, "--sigma0", "20cm", "--no-cache"]
     os.environ[WARM_UP_ENV] = str(WARM_DONE)  # inherited by the workers, started after this hook
     config._cdrf_warm = (subprocess.Popen([sys.executable, "-c", WARM_UP, str(WARM_DONE), *argv], cwd=work, env=env,
                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL), work)
