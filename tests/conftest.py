@@ -18,6 +18,10 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from helpers import BLENDER_PYTHON, ROOT, SPOT, SPOT_SMALL, run  # noqa: E402  (tests/ is on sys.path from here on)
 
+# Every child (`cdrf-bake`, `python -m cdrf_bake`, a script in a temporary folder) imports this
+# checkout's cdrf_bake, not whichever one the venv's editable install points at (in a worktree that is
+# another checkout: its code would be tested, and its numba kernels compiled a second time).
+os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])
 # The simulator caches results (and numba its compiled code) under $XDG_CACHE_HOME: tests use a
 # fresh one, inherited by the CLI subprocesses, so a user's cache can neither help nor hide a bug.
 os.environ["XDG_CACHE_HOME"] = _CACHE_HOME = tempfile.mkdtemp(prefix="cdrf-test-cache-")
@@ -72,7 +76,7 @@ def _warm_numba(config) -> None:
     if hasattr(config, "workerinput") or not _OWNS_NUMBA_CACHE or not getattr(config.option, "numprocesses", None):
         return
     work = Path(tempfile.mkdtemp(prefix="cdrf-test-warm-"))
-    env = {**os.environ, "XDG_CACHE_HOME": str(work / "cache"), "CDRF_BAKE_ISOLATE": "0", "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "XDG_CACHE_HOME": str(work / "cache"), "CDRF_BAKE_ISOLATE": "0"}
     # 20 cm: balls of more than _CENTRES_FROM points, so the centres' kernels compile too (22 kernels, ~36 s)
     argv = ["bake", str(SPOT), "-o", str(work / "out"), *SPOT_SMALL, "--sigma0", "20cm", "--no-cache"]
     os.environ[WARM_UP_ENV] = str(WARM_DONE)  # inherited by the workers, started after this hook
