@@ -116,17 +116,27 @@ def test_every_corpus_mesh_bakes_or_fails_with_one_line(tmp_path):
 
     files = corpus_files()
     assert len(files) >= 20, f"{len(files)} meshes in {CORPUS}"
+
+    def bake_and_check(k: int, path: Path) -> dict:
+        """One bake and its checks, in the pool's thread: the validator's node process of one file
+        overlaps the other thread's bake (it mostly waits)."""
+        r = bake(path, tmp_path / f"{k:02d}")
+        try:
+            r["problems"] = problems(r)
+        except DependencyError as e:
+            r["missing"] = e
+        return r
+
     with ThreadPoolExecutor(2) as pool:
-        runs = list(pool.map(lambda ip: bake(ip[1], tmp_path / f"{ip[0]:02d}"), enumerate(files)))
+        runs = list(pool.map(lambda ip: bake_and_check(*ip), enumerate(files)))
 
     rows, failures = [], []
     for r in runs:
-        try:
-            bad = problems(r)
-        except DependencyError as e:  # no node / gltf-validator: CI installs them, so there it fails
+        if "missing" in r:  # no node / gltf-validator: CI installs them, so there it fails
             if os.environ.get("CI"):
-                pytest.fail(f"CI is missing the glTF validator ({e}): fix scripts/install.sh")
-            pytest.skip(str(e))
+                pytest.fail(f"CI is missing the glTF validator ({r['missing']}): fix scripts/install.sh")
+            pytest.skip(str(r["missing"]))
+        bad = r["problems"]
         warnings = sum(bool(WARNING_LINE.match(ln)) for ln in r["stderr"].splitlines())
         rows.append(f"{r['file']:<50} {r['seconds']:6.1f} s  exit {r['code']:<3} faces {faces(r):<14} "
                     f"warnings {warnings}" + (f"  PROBLEM: {'; '.join(bad)}" if bad else ""))
