@@ -1,6 +1,7 @@
-"""Suite-wide set-up: tests/ on sys.path (for helpers.py and the other helper modules), a fresh
-$XDG_CACHE_HOME, the CI tool check, the longest files first, and the session's shared bake of
-Spot (spot_bake)."""
+"""Suite-wide set-up: tests/ on sys.path (for helpers.py and the other helper modules), this checkout
+on every child's PYTHONPATH, a fresh $XDG_CACHE_HOME, one numba cache for the run (warmed by a small
+bake while the xdist workers collect), the CI tool check, the longest files first, and the session's
+shared bake of Spot (spot_bake)."""
 
 import json
 import os
