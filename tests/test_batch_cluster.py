@@ -587,3 +587,31 @@ def test_the_client_submits_a_bake_only_to_a_free_slot(cluster):
     assert C._Tasks(fake, 0, None).slots() == 12  # one worker declares none: a bake per thread
     fake.workers = {}
     assert C._Tasks(fake, 0, None).slots() == 1  # no worker yet: one task waits for one
+
+
+def test_the_bake_child_is_not_given_the_nannys_malloc_trim(cluster, tmp_path):
+    """A `dask worker` (with its nanny) runs with distributed.nanny.pre-spawn-environ set
+    (MALLOC_TRIM_THRESHOLD_=65536, which cost a draft bake ~1 s of system time); its bake child has
+    them unset, as a local bake has."""
+    def probe(folder: str) -> tuple[dict, dict]:  # nested: sent by value to the worker
+        """Run on a Dask worker: (the worker's environment, the one a bake child of it gets from the
+        cluster task's variables: a stand-in child dumps it)."""
+        import json as j
+        from pathlib import Path as P
+
+        from cdrf_bake.pipeline import batch as b, cluster as c
+
+        dump = P(folder) / "env.json"
+        old = b.bake_argv
+        b.bake_argv = lambda a: [sys.executable, "-c", f"import json, os; open({str(dump)!r}, 'w').write(json.dumps(dict(os.environ)))"]
+        try:
+            asset = b.with_config(b.Asset("probe", P(folder) / "x.obj", P(folder) / "out", {}), P(folder))
+            b.run_child(asset, P(folder), c._not_the_nannys())
+        finally:
+            b.bake_argv = old
+        return dict(os.environ), j.loads(dump.read_text())
+
+    _, client, _ = cluster
+    worker, child = client.submit(probe, str(tmp_path), pure=False).result(60)
+    assert worker.get("MALLOC_TRIM_THRESHOLD_") == "65536"  # the nanny's
+    assert "MALLOC_TRIM_THRESHOLD_" not in child and child["CDRF_BAKE_PARENT_PID"]

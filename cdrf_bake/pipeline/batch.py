@@ -403,7 +403,8 @@ def _start(asset: Asset, tmp: Path, extra_env: dict[str, str] | None = None) -> 
     """Start the child of ``asset`` in a session of its own (Ctrl-C reaches only the batch, which stops it),
     told to die with this process (PARENT_ENV: should this one be killed, no bake of it runs on)."""
     out, err = tmp / f"{asset.name}.stdout", tmp / f"{asset.name}.stderr"
-    env = {**os.environ, **(extra_env or {}), PARENT_ENV: str(os.getpid())}
+    env = {k: v for k, v in {**os.environ, **(extra_env or {}), PARENT_ENV: str(os.getpid())}.items()
+           if v is not None}  # an extra variable of None: unset
     # the child imports this very cdrf_bake, wherever the parent found it
     here = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join([here, *filter(None, [env.get("PYTHONPATH")])])
@@ -423,8 +424,8 @@ def run_child(asset: Asset, tmp: Path, env: dict[str, str] | None = None, memory
     """Bake ``asset`` (its config written) in one supervised child, waiting for it: (its Result, its
     stderr).  What a Dask worker runs for each task (cdrf_bake.pipeline.cluster); an interrupt or a
     cancelled task stops the child's process group as the batch does.  env: more environment variables
-    for the child (cdrf_bake.core.threads.thread_env).  memory: bytes its process tree may hold; above,
-    it is killed and the Result is crashed (E502); None: no limit.  cancelled: asked every POLL_S;
+    for the child (cdrf_bake.core.threads.thread_env; None unsets one).  memory: bytes its process tree
+    may hold; above, it is killed and the Result is crashed (E502); None: no limit.  cancelled: asked every POLL_S;
     True stops the child as an interrupt does (its Dask task was cancelled)."""
     child = _start(asset, tmp, env)
     watch = MemoryWatch(memory) if memory else None

@@ -174,7 +174,7 @@ def bake_task(spec: dict, *blobs: bytes, limits: dict | None = None) -> dict:
         source, out = mirrored(root, spec["files"][0][0]), mirrored(root, spec["client_output"])
         asset = with_config(Asset(spec["name"], source, out, _mirrored_options(spec["options"], root)), tmp)
         limit_env, memory = task_limits(limits, RESOURCE)
-        env = {KEY_INPUT_ENV: spec["client_input"], ROOT_ENV: root, **limit_env}  # keyed as the client's input
+        env = {**_not_the_nannys(), **limit_env, KEY_INPUT_ENV: spec["client_input"], ROOT_ENV: root}
         if spec.get("cache_dir"):
             env[CACHE_DIR_ENV] = spec["cache_dir"]
         result, log = run_child(asset, tmp, env, memory, cancelled)
@@ -186,6 +186,19 @@ def bake_task(spec: dict, *blobs: bytes, limits: dict | None = None) -> dict:
             result, files = published_result(result, Path(spec["client_output"]), files), {}
     return {"result": result.__dict__, "files": files, "published": published, "worker": worker,
             "log": unmirrored(log.decode("utf-8", "replace"), root).encode(), "started": started}
+
+
+def _not_the_nannys() -> dict[str, None]:
+    """The variables a Dask nanny set in its worker's environment (``distributed.nanny.pre-spawn-environ``,
+    e.g. MALLOC_TRIM_THRESHOLD_=65536), to unset for the bake child, which is no Dask worker: that trim
+    threshold cost a draft bake of cl_dragon 1 s of system time (7.9-8.5 s against 6.4-7.3 s alone)."""
+    try:
+        import dask
+
+        preset = dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {}
+    except ImportError:
+        return {}
+    return {k: None for k, v in preset.items() if os.environ.get(k) == str(v)}
 
 
 def _this_task() -> tuple[str, Callable[[], bool] | None]:
