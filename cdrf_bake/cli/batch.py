@@ -236,7 +236,7 @@ def _run_cluster(args, assets, scheduler: str, cache_dir: str | None,
     summary's lines: the cluster's, the limits')."""
     from cdrf_bake.core.progress import StageDisplay
     from cdrf_bake.pipeline.batch import _log_folder
-    from cdrf_bake.pipeline.cluster import CONNECT_TIMEOUT_S, DEFAULT_RETRIES, bakes_per_worker, connect, run_cluster
+    from cdrf_bake.pipeline.cluster import CONNECT_TIMEOUT_S, DEFAULT_RETRIES, bakes_per_worker, connect, run_cluster, workers
     from cdrf_bake.pipeline.jobs import asset_sizes
 
     retries = DEFAULT_RETRIES if args.retries is None else args.retries
@@ -248,11 +248,11 @@ def _run_cluster(args, assets, scheduler: str, cache_dir: str | None,
         per_worker = bakes_per_worker(client)
         results = run_cluster(assets, client, retries, args.fail_fast, logs, _on_result(args, bar), bar,
                               limits=limits, cache_dir=cache_dir, shared_outdir=args.shared_outdir)
-        workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+        count = len(workers(client))
         display.finish("batch", time.monotonic() - t0)
     died = sum(r.retries or 0 for r in results)
-    line = f"cluster: {scheduler}, {workers} worker{'s' if workers != 1 else ''}, {died} retries after a worker died"
-    extra = {"scheduler": scheduler, "workers": workers, "retries": died, "bakes_per_worker": per_worker}
+    line = f"cluster: {scheduler}, {count} worker{'s' if count != 1 else ''}, {died} retries after a worker died"
+    extra = {"scheduler": scheduler, "workers": count, "retries": died, "bakes_per_worker": per_worker}
     return results, extra, [line, _limits_line(limits, per_worker)]
 
 

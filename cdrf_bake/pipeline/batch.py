@@ -77,7 +77,7 @@ from typing import Callable
 
 from cdrf_bake.core.errors import InputError, WriteError
 from cdrf_bake.core.supervise import PARENT_ENV, signal_group
-from cdrf_bake.core.threads import thread_env
+from cdrf_bake.core.threads import cpus, thread_env
 from cdrf_bake.pipeline.limits import MemoryWatch, over_message
 
 ASSET_KEYS = ("name", "input", "output")  # the batch's own keys in [[asset]]; every other key is a bake option
@@ -94,8 +94,7 @@ EXIT_NATIVE_CRASH = 6  # cdrf_bake.core.errors.NativeCrash
 def default_jobs() -> int:
     """The CPUs this process may use, at most MAX_DEFAULT_JOBS (a bake is mostly one core): the default
     -j before the memory bound (cdrf_bake.pipeline.jobs.choose_jobs)."""
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, min(cpus, MAX_DEFAULT_JOBS))
+    return max(1, min(cpus(), MAX_DEFAULT_JOBS))
 
 
 @dataclass(frozen=True)
@@ -425,8 +424,8 @@ def run_child(asset: Asset, tmp: Path, env: dict[str, str] | None = None, memory
     stderr).  What a Dask worker runs for each task (cdrf_bake.pipeline.cluster); an interrupt or a
     cancelled task stops the child's process group as the batch does.  env: more environment variables
     for the child (cdrf_bake.core.threads.thread_env; None unsets one).  memory: bytes its process tree
-    may hold; above, it is killed and the Result is crashed (E502); None: no limit.  cancelled: asked every POLL_S;
-    True stops the child as an interrupt does (its Dask task was cancelled)."""
+    may hold; above, it is killed and the Result is crashed (E502); None: no limit.  cancelled: asked
+    every POLL_S; True stops the child as an interrupt does (its Dask task was cancelled)."""
     child = _start(asset, tmp, env)
     watch = MemoryWatch(memory) if memory else None
     try:

@@ -405,13 +405,13 @@ class _Tasks:
     def slots(self) -> int:
         """The bakes the cluster runs at once now (at least 1: with no worker yet, one task waits for one)."""
         try:
-            workers = self.client.scheduler_info(n_workers=-1).get("workers", {}).values()
+            now = workers(self.client).values()
         except Exception:  # noqa: BLE001 - the scheduler went away: the loop's next result says so
             return self._slots
         if self.per_worker:
-            self._slots = sum(int((w.get("resources") or {}).get(RESOURCE, 0)) for w in workers)
+            self._slots = sum(int((w.get("resources") or {}).get(RESOURCE, 0)) for w in now)
         else:
-            self._slots = sum(int(w.get("nthreads", 1)) for w in workers)
+            self._slots = sum(int(w.get("nthreads", 1)) for w in now)
         self._slots = max(1, self._slots)
         return self._slots
 
@@ -431,14 +431,19 @@ class _Tasks:
                                   resources={RESOURCE: 1} if self.per_worker else None)
 
 
+def workers(client) -> dict:
+    """{address: info} of every worker of ``client``'s cluster (the scheduler's answer, one round trip)."""
+    try:
+        info = client.scheduler_info(n_workers=-1)  # distributed >= 2025 lists 5 workers unless asked for all
+    except TypeError:
+        info = client.scheduler_info()
+    return info.get("workers", {})
+
+
 def bakes_per_worker(client) -> str:
     """"resource" when every worker of ``client``'s cluster declares RESOURCE (a bake takes one: one bake
     at a time on a worker of RESOURCE=1), else "threads" (Dask runs a task on every worker thread)."""
-    try:
-        workers = client.scheduler_info(n_workers=-1).get("workers", {})  # distributed >= 2025: all, not 5
-    except TypeError:
-        workers = client.scheduler_info().get("workers", {})
-    declared = [RESOURCE in (w.get("resources") or {}) for w in workers.values()]
+    declared = [RESOURCE in (w.get("resources") or {}) for w in workers(client).values()]
     return "resource" if declared and all(declared) else "threads"
 
 

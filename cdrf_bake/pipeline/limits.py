@@ -76,13 +76,19 @@ def _table() -> dict[int, tuple[int, int, int]]:
     return out
 
 
+def _children(table: dict[int, tuple[int, int, int]]) -> dict[int, list[int]]:
+    """{pid: its children's pids} of a _table()."""
+    children: dict[int, list[int]] = {}
+    for pid, (ppid, _, _) in table.items():
+        children.setdefault(ppid, []).append(pid)
+    return children
+
+
 def tree_rss(roots: list[int]) -> dict[int, int]:
     """{root: summed resident bytes of the root, its descendants and the processes of its process group}
     for each pid of ``roots`` (one pass over /proc); 0 for a root that is gone."""
     table = _table()
-    children: dict[int, list[int]] = {}
-    for pid, (ppid, _, _) in table.items():
-        children.setdefault(ppid, []).append(pid)
+    children = _children(table)
     out = {}
     for root in roots:
         # its group holds orphans of the tree reparented to init; its descendants may have left the group
@@ -99,10 +105,7 @@ def tree_rss(roots: list[int]) -> dict[int, int]:
 
 def tree_pids(root: int) -> list[int]:
     """The pids of ``root``'s descendants (for a SIGKILL of those outside its process group)."""
-    table = _table()
-    children: dict[int, list[int]] = {}
-    for pid, (ppid, _, _) in table.items():
-        children.setdefault(ppid, []).append(pid)
+    children = _children(_table())
     out, todo = [], list(children.get(root, []))
     while todo:
         pid = todo.pop()
