@@ -130,3 +130,22 @@ def _line(l_max: int, sigma: float) -> np.ndarray:
     f = reflectance(theta, sigma, "line") * np.sin(theta) * weight
     cos_t = np.cos(theta)
     return np.array([2 * np.pi * np.dot(f, legval(cos_t, np.eye(l + 1)[l])) for l in range(l_max + 1)])
+
+
+def shade_sh(coeffs, normals, sigma, domain: str = "line") -> np.ndarray:
+    """The CDRF under SH lighting, exact in the bands given: ``sum_lm A_l(sigma) L_lm Y_lm(n)``.
+
+    coeffs: (K, C) radiance coefficients (cdrf_bake.model.sh); normals: (..., 3) unit vectors;
+    sigma: radians, broadcast to ``normals.shape[:-1] + (C,)``.  Returns (..., C); at sigma = 0 it is
+    the irradiance of the truncated lighting (Lambert ambient times pi).  Each distinct sigma costs
+    one :func:`zonal` (4 ms in the line domain), so pass few distinct values.
+    """
+    from cdrf_bake.model import sh
+
+    c = np.asarray(coeffs, dtype=np.float64)
+    l_max = int(round(np.sqrt(c.shape[0]))) - 1
+    n = np.asarray(normals, dtype=np.float64)
+    s = np.broadcast_to(np.asarray(sigma, dtype=np.float64), n.shape[:-1] + (c.shape[1],))
+    values, inverse = np.unique(s, return_inverse=True)
+    weights = zonal(l_max, values, domain)[inverse.reshape(s.shape)]   # (..., C, l_max + 1)
+    return sh.evaluate(c, n, weights)
