@@ -12,8 +12,10 @@ Lambert / three-normal heuristics are measured against.
 Accuracy: ``f`` is tabulated per ``sigma`` on ``TABLE_NODES`` angles in [0, pi] (a node at pi / 2,
 where the clamped cosine turns over) from the closed form and interpolated linearly: below 1e-8
 away from the terminator at sigma = 0, and below 5e-5 within one node of it.  The map's own
-quadrature (one point per pixel) dominates: halving the pixel size changes E by about 1e-4 of the
-mean at 64 x 128 on the bundled sky (measured in tests/test_ambient_reference.py).
+quadrature (one point per pixel) dominates and is second order: on a band-limited sky the error is
+1.5e-4 of the mean at 64 x 128 and a quarter of that at 128 x 256 (tests/test_ambient_reference.py);
+on Blender's CC0 courtyard map (a small bright sun) 64 x 128 and 128 x 256 differ by 1.2e-3 of the
+mean at sigma = 0, 2e-4 at sigma = 1.
 
 Cost: one arccos and one interpolation per (normal, pixel) pair, in chunks of ``CHUNK`` pairs;
 4096 normals against a 64 x 128 map take about a second per distinct sigma.
@@ -75,4 +77,36 @@ def convolve(image, normals, sigma, domain: str = "line") -> np.ndarray:
             cos = np.clip(n[lo: lo + step] @ dirs.T, -1.0, 1.0)
             f = np.interp(np.arccos(cos), theta_t, f_t)
             out[lo: lo + step, channels] = f @ light[:, channels]
+    return out
+
+
+def convolve_per_point(image, normals, sigma, domain: str = "line", nodes: int = 4097) -> np.ndarray:
+    """:func:`convolve` with a sigma of its own for every normal and channel: (N, C) float64.
+
+    sigma: (N, C) radians.  Each (point, channel) gets its kernel tabulated on ``nodes`` angles
+    (linear interpolation: below 2e-5 at sigma >= 0.01, the clamped cosine's own kink at sigma = 0
+    below 1e-3 of it within one node of the terminator); for many equal sigmas use :func:`convolve`.
+    """
+    img = np.asarray(image, dtype=np.float64)
+    if img.ndim == 2:
+        img = img[..., None]
+    h, w, c = img.shape
+    dirs, omega = equirect_directions(h, w)
+    dirs = dirs.reshape(-1, 3)
+    light = img.reshape(-1, c) * omega.reshape(-1, 1)
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (n.shape[0], c))
+    theta = np.linspace(0.0, np.pi, nodes)
+    step_theta = np.pi / (nodes - 1)
+    out = np.zeros((n.shape[0], c))
+    block = max(1, CHUNK // (4 * dirs.shape[0]))
+    for lo in range(0, n.shape[0], block):
+        t = np.arccos(np.clip(n[lo: lo + block] @ dirs.T, -1.0, 1.0)) / step_theta   # (B, P) in nodes
+        i0 = np.minimum(t.astype(np.int64), nodes - 2)
+        frac = t - i0
+        rows = np.arange(i0.shape[0])[:, None]
+        for ch in range(c):
+            table = reflectance(theta[None, :], sig[lo: lo + block, ch, None], domain)      # (B, nodes)
+            f = table[rows, i0] * (1 - frac) + table[rows, i0 + 1] * frac
+            out[lo: lo + block, ch] = f @ light[:, ch]
     return out

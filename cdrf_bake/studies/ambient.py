@@ -1,0 +1,105 @@
+"""How close each way of shading ambient light comes to the CDRF integrated over the environment.
+
+The reference is brute force (cdrf_bake.model.ambient_reference): the CDRF's kernel at each point's
+own sigma (``sigma0 * |curvature|`` per channel) summed over every pixel of the environment map.
+Against it, at the same normals:
+
+``lambert``       what pre-integrated skin shading does for ambient light: the L2 SH irradiance at
+                  the normal, no blur (sigma = 0), the engines' usual diffuse probe;
+``lambert_exact`` the exact irradiance (brute force at sigma = 0): the best any Lambert ambient can do;
+``faceworks``     NVIDIA FaceWorks' three-normal heuristic (GFSDK_FaceWorks_CalculateNormalsForAmbientLight
+                  and ..._EvaluateSSSAmbientLight): red from the L2 irradiance at the blurred normal,
+                  green at normalize(lerp(shading, blurred, 0.3)), blue at the shading normal.  On a
+                  smooth surface without a normal map the three normals coincide and it is ``lambert``;
+``cdrf_shN``      the CDRF under SH light with bands 0..N (N = 1, 2, 3): sum A_l(sigma) L_lm Y_lm(n),
+                  A_l exact (cdrf_bake.model.ambient.zonal; the shaders' fit adds its stated error).
+
+Errors are per channel, relative to that channel's mean reference value over the points (so 0.01 is
+1 % of the average ambient): RMS and max over the points; a table row keeps the worst channel.
+Points on a sphere are a Fibonacci lattice (uniform in solid angle).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cdrf_bake.model import ambient, ambient_reference, sh
+
+METHODS = ("lambert", "lambert_exact", "faceworks", "cdrf_sh1", "cdrf_sh2", "cdrf_sh3")
+RADII_M = (0.001, 0.002, 0.004, 0.008, 0.016)
+SPHERE_POINTS = 1024
+
+
+def fibonacci_sphere(n: int) -> np.ndarray:
+    """(n, 3) unit vectors, uniform in solid angle."""
+    i = np.arange(n) + 0.5
+    z = 1 - 2 * i / n
+    phi = np.pi * (3 - np.sqrt(5)) * i
+    r = np.sqrt(1 - z * z)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def faceworks(coeffs, shade_normals, blurred_normals) -> np.ndarray:
+    """FaceWorks' SSS ambient from an L2 irradiance probe: (N, 3) RGB (see the module docstring)."""
+    lam = ambient.clamped_cosine(2)
+    mid = shade_normals + 0.3 * (blurred_normals - shade_normals)
+    mid = mid / np.linalg.norm(mid, axis=1, keepdims=True)
+    at = [sh.evaluate(coeffs, n, lam)[:, c] for c, n in enumerate((blurred_normals, mid, shade_normals))]
+    return np.stack(at, axis=1)
+
+
+def shade(method: str, env, coeffs3, normals, sigma, domain: str = "line", blurred=None) -> np.ndarray:
+    """``method``'s ambient at ``normals`` (N, 3) with per-channel ``sigma`` (N, C): (N, C).
+
+    coeffs3: the environment's radiance coefficients to band 3 (sh.project_equirect(env, 3)).
+    """
+    if method == "lambert":
+        return sh.evaluate(coeffs3[: sh.count(2)], normals, ambient.clamped_cosine(2))
+    if method == "lambert_exact":
+        return ambient_reference.convolve(env, normals, 0.0, domain)
+    if method == "faceworks":
+        return faceworks(coeffs3[: sh.count(2)], normals, normals if blurred is None else blurred)
+    if method.startswith("cdrf_sh"):
+        bands = int(method[len("cdrf_sh"):])
+        return ambient.shade_sh(coeffs3[: sh.count(bands)], normals, sigma, domain)
+    raise ValueError(f"unknown ambient method {method!r}")
+
+
+def errors(got, want) -> dict:
+    """RMS and max of |got - want| per channel over the mean of ``want``; the worst channel of each."""
+    scale = np.maximum(np.abs(want).mean(axis=0), 1e-300)
+    d = np.abs(got - want) / scale
+    return {"rms": float(np.sqrt((d ** 2).mean(axis=0)).max()), "max": float(d.max())}
+
+
+def sphere_table(env, sigma0_m, radii_m=RADII_M, domain: str = "line", points: int = SPHERE_POINTS,
+                 methods=METHODS) -> list[dict]:
+    """One row per sphere radius: sigma per channel and each method's error (:func:`errors`).
+
+    env: (H, W, 3) lat-long radiance (use a map of 64 x 128 or so: the reference's cost is linear in
+    its pixels); sigma0_m: (3,) metres.
+    """
+    img = np.asarray(env, dtype=np.float64)
+    normals = fibonacci_sphere(points)
+    coeffs3 = sh.project_equirect(img, 3)
+    rows = []
+    for r in radii_m:
+        sigma = np.asarray(sigma0_m, dtype=np.float64) / r
+        want = ambient_reference.convolve(img, normals, sigma, domain)
+        row = {"radius_m": r, "sigma": [round(float(s), 4) for s in sigma]}
+        for m in methods:
+            got = shade(m, img, coeffs3, normals, np.broadcast_to(sigma, (points, 3)), domain)
+            row[m] = errors(got, want)
+        rows.append(row)
+    return rows
+
+
+def table_markdown(rows, methods=METHODS, what: str = "rms") -> str:
+    """The rows as a Markdown table of ``what`` ("rms" or "max") in per cent."""
+    head = "| radius | sigma (R, G, B) | " + " | ".join(methods) + " |"
+    out = [head, "|" + "---|" * (len(methods) + 2)]
+    for row in rows:
+        cells = [f"{100 * row[m][what]:.2f} %" for m in methods]
+        out.append(f"| {row['radius_m'] * 1e3:g} mm | {', '.join(f'{s:.2f}' for s in row['sigma'])} | "
+                   + " | ".join(cells) + " |")
+    return "\n".join(out)
