@@ -63,3 +63,19 @@ def test_bad_arguments_are_input_errors():
             A.zonal(*args)
     with pytest.raises(InputError, match="domain"):
         A.zonal(2, 0.1, "sphere")
+
+
+@pytest.mark.parametrize("domain", ["line", "circle"])
+def test_the_spline_of_many_sigmas_follows_the_exact_bands(domain):
+    s = np.random.default_rng(0).uniform(0, 50, 200)
+    s[:2] = [0.0, 50.0]
+    assert np.abs(A.zonal_spline(3, 50.0, domain)(s) - A.zonal(3, s, domain)).max() < 1e-7
+    # shade_sh takes the spline beyond 64 distinct sigmas: the same numbers as the exact route
+    from cdrf_bake.model import sh
+
+    c = np.random.default_rng(1).normal(size=(16, 3))
+    n = np.random.default_rng(2).normal(size=(100, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    sig = np.random.default_rng(3).uniform(0, 3, size=(100, 3))
+    want = np.stack([sh.evaluate(c, n[i:i + 1], A.zonal(3, sig[i], domain))[0] for i in range(0, 100, 7)])
+    assert np.abs(A.shade_sh(c, n, sig, domain)[::7] - want).max() < 1e-6

@@ -138,7 +138,8 @@ def shade_sh(coeffs, normals, sigma, domain: str = "line") -> np.ndarray:
     coeffs: (K, C) radiance coefficients (cdrf_bake.model.sh); normals: (..., 3) unit vectors;
     sigma: radians, broadcast to ``normals.shape[:-1] + (C,)``.  Returns (..., C); at sigma = 0 it is
     the irradiance of the truncated lighting (Lambert ambient times pi).  Each distinct sigma costs
-    one :func:`zonal` (4 ms in the line domain), so pass few distinct values.
+    one :func:`zonal` (4 ms in the line domain) up to 64 of them; beyond, the bands come from
+    :func:`zonal_spline`.
     """
     from cdrf_bake.model import sh
 
@@ -147,5 +148,24 @@ def shade_sh(coeffs, normals, sigma, domain: str = "line") -> np.ndarray:
     n = np.asarray(normals, dtype=np.float64)
     s = np.broadcast_to(np.asarray(sigma, dtype=np.float64), n.shape[:-1] + (c.shape[1],))
     values, inverse = np.unique(s, return_inverse=True)
-    weights = zonal(l_max, values, domain)[inverse.reshape(s.shape)]   # (..., C, l_max + 1)
+    if values.size <= _EXACT_VALUES:
+        weights = zonal(l_max, values, domain)[inverse.reshape(s.shape)]   # (..., C, l_max + 1)
+    else:
+        weights = zonal_spline(l_max, float(values[-1]), domain)(s)
     return sh.evaluate(c, n, weights)
+
+
+_EXACT_VALUES = 64      # distinct sigmas shade_sh computes exactly; more: zonal_spline
+_SPLINE_NODES = 257
+
+
+def zonal_spline(l_max: int, sigma_max: float, domain: str = "line"):
+    """A callable ``sigma -> A_l(sigma)`` (shape ``sigma.shape + (l_max + 1,)``) for 0 <= sigma <=
+    sigma_max: a cubic spline through :func:`zonal` at _SPLINE_NODES sigmas uniform in asinh(sigma),
+    within 1e-7 of :func:`zonal` (6e-8 measured up to sigma_max = 50, tests/test_ambient.py); for many
+    distinct sigmas at once."""
+    from scipy.interpolate import CubicSpline
+
+    u = np.linspace(0.0, np.arcsinh(max(sigma_max, 1e-6)), _SPLINE_NODES)
+    spline = CubicSpline(u, zonal(l_max, np.sinh(u), domain), axis=0)
+    return lambda sigma: spline(np.arcsinh(np.asarray(sigma, dtype=np.float64)))

@@ -103,3 +103,22 @@ def table_markdown(rows, methods=METHODS, what: str = "rms") -> str:
         out.append(f"| {row['radius_m'] * 1e3:g} mm | {', '.join(f'{s:.2f}' for s in row['sigma'])} | "
                    + " | ".join(cells) + " |")
     return "\n".join(out)
+
+
+def surface_table(env, true_normals, true_sigma, shade_normals=None, blurred_normals=None, domain: str = "line",
+                  methods=METHODS) -> dict:
+    """Each method's error (:func:`errors`) at points of a real surface: {method: {"rms", "max"}}.
+
+    true_normals (N, 3) and true_sigma (N, 3): the source surface's normal and sigma0 * |curvature| per
+    channel (the reference's); shade_normals / blurred_normals: what the asset shades with (default the
+    true normals: the lighting model's own error, without the low poly's or the texture's).
+    """
+    img = np.asarray(env, dtype=np.float64)
+    coeffs3 = sh.project_equirect(img, 3)
+    want = ambient_reference.convolve_per_point(img, true_normals, true_sigma, domain)
+    at = true_normals if shade_normals is None else shade_normals
+    out = {}
+    for m in methods:
+        got = shade(m, img, coeffs3, at, true_sigma, domain, blurred=blurred_normals)
+        out[m] = errors(got, want)
+    return out
