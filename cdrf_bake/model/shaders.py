@@ -30,6 +30,16 @@ snippet and one table serve many assets whose values are uniforms or material pa
 
 All are branch-free.
 
+The CDRF under spherical-harmonic light, texture-free (``cdrf_bake.model.ambient_fit``: the fitted
+``A_l(sigma)``, their stated errors, the SH order and signs of ``cdrf_bake.model.sh``):
+
+* ``vec4 cdrf_sh_bands(float sigma)``: ``(A_0, A_1, A_2, A_3)`` at one sigma (radians)
+* ``vec3 cdrf_ambient_sh1(vec3 sh[4], vec3 n, vec3 sigma)``, ``vec3 cdrf_ambient_sh(vec3 sh[9], vec3 n,
+  vec3 sigma)``, ``vec3 cdrf_ambient_sh3(vec3 sh[16], vec3 n, vec3 sigma)``: per-channel ``E(n) =
+  sum_lm A_l(sigma) L_lm Y_lm(n)`` from L1, L2, L3 radiance coefficients (``sh[i]`` RGB, ``i = l (l +
+  1) + m``), unit normal ``n``, sigma per channel; shade with ``albedo / pi * E``.  Their helpers
+  ``vec3 cdrf_sh_a0(vec3 sigma)`` .. ``cdrf_sh_a3`` give one band for three sigmas.
+
 The tables' ranges and sizes are constants taken from the LUTs given
 (``--lut``), or from the LUT stage defaults; with ``uniforms=True`` they are
 uniforms (GLSL) or a cbuffer ``CdrfParams`` (HLSL) instead.
@@ -49,7 +59,9 @@ from cdrf_bake.model.lut import DEFAULT_KAPPA_MAX, Lut, LutOptions
 LANGS = ("glsl", "hlsl")
 #: the glue from an asset's values (extras.cdrf) to the table's sigma: decode, channel pick, sigma, all of it
 GLUE = ("cdrf_png_curvature", "cdrf_channel_curvature", "cdrf_sigma", "cdrf_shade_png")
-FUNCTIONS = ("cdrf_lut_uv", "cdrf_eval", "cdrf_eval_rgb", "cdrf_eval_profile", *GLUE, "cdrf_analytic")
+#: the CDRF under spherical-harmonic light, texture-free (cdrf_bake.model.ambient_fit fills their values)
+AMBIENT = ("cdrf_sh_bands", "cdrf_ambient_sh1", "cdrf_ambient_sh", "cdrf_ambient_sh3")
+FUNCTIONS = ("cdrf_lut_uv", "cdrf_eval", "cdrf_eval_rgb", "cdrf_eval_profile", *GLUE, "cdrf_analytic", *AMBIENT)
 
 _TOKENS = {
     "glsl": {"@vec2": "vec2", "@vec3": "vec3", "@vec4": "vec4", "@const": "const"},
@@ -150,7 +162,7 @@ def generate(opts: ShaderOptions = ShaderOptions(), luts: tuple[Lut, ...] = ()) 
     luts: at most one generic (sigma-indexed) and one material
     (curvature-indexed) table; their ranges become the constants.
     """
-    from cdrf_bake.model import analytic
+    from cdrf_bake.model import ambient_fit, analytic
 
     if opts.lang not in LANGS:
         raise InputError(f"--lang must be glsl or hlsl (got {opts.lang!r})")
@@ -172,7 +184,9 @@ def generate(opts: ShaderOptions = ShaderOptions(), luts: tuple[Lut, ...] = ()) 
                     else "HLSL shader model 5.0."}),
         ("constants", {"const_block": block}),
     ]
-    parts += [(name, {}) for name in FUNCTIONS if name != "cdrf_analytic"]
+    parts += [(name, {}) for name in FUNCTIONS if name != "cdrf_analytic" and name not in AMBIENT]
     out = [render_template((folder / f"{name}.in").read_text(), opts.lang, vals) for name, vals in parts]
     out.append(render_template(analytic.template(domain), opts.lang))
+    sh_values = ambient_fit.template_values(domain)
+    out += [render_template((folder / f"{name}.in").read_text(), opts.lang, sh_values) for name in AMBIENT]
     return "\n".join(s.rstrip() + "\n" for s in out)

@@ -129,3 +129,86 @@ float cdrf_analytic(float n_dot_l, float sigma)
     float sg = clamp(sigma, 0.0, 10000.0);
     return clamp(cdrf_line(x, sg), 0.0, 1.0);
 }
+
+// The CDRF under spherical-harmonic light (line domain): its kernel's zonal-harmonic coefficients
+// A_l(sigma), l = 0..3, sigma in radians (sigma0 * |curvature|), texture-free (cdrf_bake/model/ambient_fit.py).
+// Units: a uniform white sky gives E = A_0 (pi at sigma = 0: Ramamoorthi and Hanrahan's pi, 2 pi/3, pi/4, 0).
+// Max abs error of A_0..A_3 vs the exact model, every sigma >= 0: 0.001, 0.001, 0.001, 0.001.
+// A_0(sigma) per channel (line domain), max abs error 0.001.
+float3 cdrf_sh_a0(float3 sigma)
+{
+    float3 s = clamp(sigma, 0.0, 10000.0);
+    float3 r = 10000.0 / max(sigma, 10000.0);
+    return (3.14159265 + s * (6.19967072 + s * (8.18433028 + s * (8.75046077 + s * (7.50827871))))) / (1.0 + s * (1.97504242 + s * (2.06671132 + s * (2.07976711 + s * (0.8765272 + s * (0.74858481)))))) * (r);
+}
+
+// A_1(sigma) per channel (line domain), max abs error 0.001.
+float3 cdrf_sh_a1(float3 sigma)
+{
+    float3 s = clamp(sigma, 0.0, 10000.0);
+    float3 r = 10000.0 / max(sigma, 10000.0);
+    return (2.0943951 + s * ((-0.81944095) + s * (1.50228978 + s * (1.06436731)))) / (1.0 + s * ((-0.39127244) + s * (1.2166126 + s * (0.32123295 + s * (0.4557009 + s * (0.21700368 + s * (0.17363847))))))) * (r * r * r);
+}
+
+// A_2(sigma) per channel (line domain), max abs error 0.001.
+float3 cdrf_sh_a2(float3 sigma)
+{
+    float3 s = clamp(sigma, 0.0, 10000.0);
+    float3 r = 10000.0 / max(sigma, 10000.0);
+    return (0.785398163 + s * ((-0.94297639) + s * (0.64451493 + s * ((-0.2960937))))) / (1.0 + s * ((-1.19726162) + s * (3.24453216 + s * ((-2.81970455) + s * (2.37208898 + s * ((-0.71110242) + s * (0.28156312))))))) * (r * r * r);
+}
+
+// A_3(sigma) per channel (line domain), max abs error 0.001.
+float3 cdrf_sh_a3(float3 sigma)
+{
+    float3 s = clamp(sigma, 0.0, 10000.0);
+    float3 r = 10000.0 / max(sigma, 10000.0);
+    return (0.0 + s * (0.00033714802 + s * ((-0.00164513733) + s * (0.00190128551)))) / (1.0 + s * ((-2.54341103) + s * (2.81761674 + s * ((-1.58167584) + s * (0.498587754 + s * ((-0.0755578414) + s * (0.00905544904))))))) * (r * r * r);
+}
+
+// A_0..A_3 at one sigma (radians, >= 0).
+float4 cdrf_sh_bands(float sigma)
+{
+    float3 s = float3(sigma, sigma, sigma);
+    return float4(cdrf_sh_a0(s).x, cdrf_sh_a1(s).x, cdrf_sh_a2(s).x, cdrf_sh_a3(s).x);
+}
+
+// The CDRF under L1 spherical-harmonic light: E(n) = sum_lm A_l(sigma) L_lm Y_lm(n), per channel.
+// sh[i] = the RGB radiance coefficient L_lm, i = l (l + 1) + m: band 0 then band 1 (y, z, x), real orthonormal
+// Y_lm with positive constants (three.js SphericalHarmonics3's order and signs).  n: unit normal; sigma:
+// per channel, radians (cdrf_sigma).  Shade with albedo / pi * E, as albedo / pi * f * irradiance for a
+// directional light (E of a uniform white sky is pi at sigma = 0).
+float3 cdrf_ambient_sh1(float3 sh[4], float3 n, float3 sigma)
+{
+    float3 b0 = 0.282094792 * sh[0];
+    float3 b1 = 0.488602512 * (sh[1] * n.y + sh[2] * n.z + sh[3] * n.x);
+    return cdrf_sh_a0(sigma) * b0 + cdrf_sh_a1(sigma) * b1;
+}
+
+// The CDRF under L2 spherical-harmonic light (the usual 9-coefficient probe), as cdrf_ambient_sh1 with band 2:
+// sh[4..8] = L_2m for xy, yz, 3z^2 - 1, xz, x^2 - y^2 (times their positive constants).
+float3 cdrf_ambient_sh(float3 sh[9], float3 n, float3 sigma)
+{
+    float3 b0 = 0.282094792 * sh[0];
+    float3 b1 = 0.488602512 * (sh[1] * n.y + sh[2] * n.z + sh[3] * n.x);
+    float3 b2 = 1.09254843 * (sh[4] * (n.x * n.y) + sh[5] * (n.y * n.z) + sh[7] * (n.x * n.z))
+             + 0.315391565 * sh[6] * (3.0 * n.z * n.z - 1.0) + 0.546274215 * sh[8] * (n.x * n.x - n.y * n.y);
+    return cdrf_sh_a0(sigma) * b0 + cdrf_sh_a1(sigma) * b1 + cdrf_sh_a2(sigma) * b2;
+}
+
+// The CDRF under L3 spherical-harmonic light (16 coefficients), as cdrf_ambient_sh with band 3:
+// sh[9..15] = L_3m for y (3x^2 - y^2), xyz, y (5z^2 - 1), z (5z^2 - 3), x (5z^2 - 1), z (x^2 - y^2), x (x^2 - 3y^2).
+float3 cdrf_ambient_sh3(float3 sh[16], float3 n, float3 sigma)
+{
+    float3 b0 = 0.282094792 * sh[0];
+    float3 b1 = 0.488602512 * (sh[1] * n.y + sh[2] * n.z + sh[3] * n.x);
+    float3 b2 = 1.09254843 * (sh[4] * (n.x * n.y) + sh[5] * (n.y * n.z) + sh[7] * (n.x * n.z))
+             + 0.315391565 * sh[6] * (3.0 * n.z * n.z - 1.0) + 0.546274215 * sh[8] * (n.x * n.x - n.y * n.y);
+    float zz = 5.0 * n.z * n.z;
+    float3 b3 = 0.59004359 * (sh[9] * (n.y * (3.0 * n.x * n.x - n.y * n.y)) + sh[15] * (n.x * (n.x * n.x - 3.0 * n.y * n.y)))
+             + 2.89061144 * sh[10] * (n.x * n.y * n.z)
+             + 0.457045799 * (sh[11] * (n.y * (zz - 1.0)) + sh[13] * (n.x * (zz - 1.0)))
+             + 0.373176333 * sh[12] * (n.z * (zz - 3.0))
+             + 1.44530572 * sh[14] * (n.z * (n.x * n.x - n.y * n.y));
+    return cdrf_sh_a0(sigma) * b0 + cdrf_sh_a1(sigma) * b1 + cdrf_sh_a2(sigma) * b2 + cdrf_sh_a3(sigma) * b3;
+}
