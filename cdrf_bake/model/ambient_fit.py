@@ -9,22 +9,42 @@ sigma = 0, so an absolute error of ``A_0`` divided by pi is relative to the ambi
 Formulas (``s = min(sigma, SIGMA_CAP)``, radians):
 
 ``line``: one rational function of s per band, ``A_l = P_l(s) / Q_l(s) * r^k`` with ``P_l(0) = A_l(0)``
-(Ramamoorthi and Hanrahan's pi, 2 pi / 3, pi / 4, 0, printed exactly), ``Q_l(0) = 1``, deg Q = deg P + 1
-for l = 0 (``A_0 -> 8 pi / (sigma sqrt(2 pi))``) and deg P + 3 for l >= 1 (``A_l ~ sigma^-3``), every
-Q free of roots on s >= 0.  ``r = SIGMA_CAP / max(sigma, SIGMA_CAP)`` and k = 1 (l = 0), 3 (l >= 1)
-continue those tails exactly beyond the cap, where s^6 would leave float32.
+(Ramamoorthi and Hanrahan's pi, 2 pi / 3, pi / 4, 0, printed exactly), ``Q_l(0) = 1``, deg Q = deg P + k
+with k = 1 for l = 0 and 3 for l >= 1, and the leading ratio ``p_m / q_n`` set to the exact tail
+``lim sigma^k A_l``: ``8 pi / sqrt(2 pi)`` for A_0 (the lobe's 2 / (sigma sqrt(2 pi)) over the
+hemisphere), ``-sqrt(2 pi) int_0^pi theta^2 P_l(cos theta) sin theta dtheta`` = 6.18, -1.11, 0.387 for
+l = 1, 2, 3.  Every Q is free of roots on s >= 0.  ``r = SIGMA_CAP / max(sigma, SIGMA_CAP)`` continues
+the tails exactly beyond the cap, where s^6 would leave float32.  Degrees (P, Q): (4, 5), then (3, 6).
 
 ``circle``: closed forms where they exist.  Only the harmonic k = 1 of the kernel's Fourier series
 projects on ``P_1``, so ``A_1 = (2 pi / 3) exp(-sigma^2 / 2)`` exactly; only k = 1 projects on odd
 bands at all, so ``A_3 = 0`` exactly; ``A_0`` and ``A_2`` are series in ``q = exp(-2 sigma^2)``
-(harmonics 2j damp by ``q^(j^2)``) that converge slowly as q -> 1, approximated as
-``A_l(0) + (1 - q) (c_0 + c_1 q + ...)``: exact at sigma = 0 (q = 1) and at sigma -> inf
-(``A_0 -> 4``, f -> 1 / pi; ``A_2 -> 0``) by construction.
+(harmonic 2j damps by ``q^(j^2)``) that converge slowly as q -> 1, approximated as
+``A_l(0) + (1 - q) (c_0 + c_1 q + ... + c_5 q^5)``: exact at sigma = 0 (q = 1) and as sigma -> inf
+(``c_0 = A_l(inf) - A_l(0)``: ``A_0 -> 4``, f -> 1 / pi; ``A_2 -> 0``) by construction.
 
-Where the coefficients came from: :mod:`bench.fit_ambient` (minimax by Lawson-reweighted nonlinear
-least squares against ``zonal`` on 3600 sigma in [0, 60] plus 200 up to 1e5), rounded to 9
-significant digits (exact in float32).  Measured max abs error: module constant ``MAX_ERROR``
-(per domain and band) and the module's tests.
+Where the coefficients came from: ``bench/fit_ambient.py`` (line: a Sanathanan-Koerner start, then
+minimax by Lawson-reweighted nonlinear least squares, scipy ``least_squares``; circle: linear minimax
+by Lawson's algorithm; against ``zonal`` on 3630 sigma in [0, 60] and 200 up to 1e5), rounded to 9
+significant digits (exact in float32), the tail ratio re-imposed after rounding.
+
+Measured max abs error of the rounded coefficients, float64 and float32 evaluation of the printed
+statements (:func:`bands`), against ``zonal`` on 19 000 sigma: 0, 60 from 1e-9 to 1e-2, steps of
+5e-4 to 5 and 5e-3 to 50, and 400 from 50 to 1e9 (``bench/fit_ambient.py``, ``measure``):
+
+=======  ====================================  ===============================
+domain   sigma in [0, 50]: A_0, A_1, A_2, A_3  sigma > 50
+=======  ====================================  ===============================
+line     6.6e-5, 1.2e-5, 4.4e-5, 3.8e-5        1.6e-6, 3e-8, 1e-8, 1.1e-7
+circle   5.9e-6, 3.5e-7 (f32), 6.3e-6, 0       4e-9 (the 9-digit c_0), 0, 0, 0
+=======  ====================================  ===============================
+
+So the worst band error is 2.1e-5 of a uniform sky's ambient (6.6e-5 / pi), line domain, and the
+error of E(n) is at most ``sum_l MAX_ERROR[l] |sum_m L_lm Y_lm(n)|`` (:func:`error_bound`).  At
+sigma = 0 the float32 result is exactly the float32 of pi, 2 pi / 3, pi / 4, 0; every value is finite
+and bounded (|A_l| <= 4) for every float32 sigma >= 0, inf included.  Cost per band, for three sigmas
+at once (vec3): line 1 division and 9-10 multiply-adds; circle 1 exp and 6 multiply-adds (A_0 and A_2;
+A_1 is 1 exp and 1 multiply).  No branch, loop or table.
 
 One source of truth: each band is a statement list (:func:`_program`) that :func:`template_values`
 prints into ``shaders/cdrf_sh_bands.in`` and :func:`bands` executes with numpy in float32 or float64.
@@ -42,21 +62,24 @@ DOMAINS = ("line", "circle")
 
 # line: (P_1.., Q_1..) per band; P_0 = A_l(0) is printed from ambient.clamped_cosine
 LINE = (
-    ((6.19967072, 8.18433028, 8.75046077, 7.50827871), (1.97504242, 2.06671132, 2.07976711, 0.8765272, 0.74858481)),
-    ((-0.81944095, 1.50228978, 1.06436731), (-0.39127244, 1.2166126, 0.32123295, 0.4557009, 0.21700368, 0.17363847)),
-    ((-0.94297639, 0.64451493, -0.2960937), (-1.19726162, 3.24453216, -2.81970455, 2.37208898, -0.71110242,
-                                             0.28156312)),
-    ((3.37148020e-04, -1.64513733e-03, 1.90128551e-03), (-2.54341103, 2.81761674, -1.58167584, 0.498587754,
-                                                        -0.0755578414, 0.00905544904)),
+    ((6.59919084, 8.40214403, 9.23048957, 7.86250899),
+     (2.10227722, 2.13445097, 2.18072548, 0.920821289, 0.784171817)),
+    ((-0.751329771, 1.1129017, 1.16555265),
+     (-0.358968987, 1.03458255, 0.363089367, 0.421849998, 0.17243049, 0.188452633)),
+    ((-0.813396507, 0.636891474, -0.36713935),
+     (-1.03183832, 3.22648197, -2.4516994, 2.2654021, -0.588974037, 0.329551671)),
+    ((0.000459329707, -0.00223997332, 0.00257280163),
+     (-2.21953831, 2.12490703, -0.962811728, 0.240340713, -0.022700952, 0.00665574381)),
 )
-# circle: c_0.. of A_l = A_l(0) + (1 - q) (c_0 + c_1 q + ...) for l = 0 and 2
+# circle: c_0.. of A_l = A_l(0) + (1 - q) (c_0 + c_1 q + ...) for l = 0 and 2; c_0 = A_l(inf) - A_l(0)
 CIRCLE = {
-    0: (0.858407346, -0.0304950, -0.0337, -0.0458, 0.0084, -0.01252762),
-    2: (-0.785398163, 0.0739, 0.06, 0.03, 0.02, -0.02560206),
+    0: (0.858407346, -0.0307325759, -0.0271909666, -0.0424208475, 0.0169809691, 0.0107131945),
+    2: (-0.785398163, -0.0745406644, -0.0712450195, -0.0834984824, 0.00976774717, 0.0235688093),
 }
 
-#: measured max abs error of each band (float64 and float32), in the units of ``zonal``
-MAX_ERROR = {"line": (1e-3, 1e-3, 1e-3, 1e-3), "circle": (1e-3, 0.0, 1e-3, 0.0)}
+#: measured max abs error of each band over every sigma >= 0, float64 and float32 (module docstring),
+#: rounded up, in the units of ``zonal`` (a uniform white sky: E = A_0 = pi at sigma = 0)
+MAX_ERROR = {"line": (6.6e-5, 1.2e-5, 4.4e-5, 3.9e-5), "circle": (5.9e-6, 3.6e-7, 6.3e-6, 0.0)}
 
 
 def _check_domain(domain: str) -> None:
@@ -189,3 +212,20 @@ def ambient_sh(coeffs, normals, sigma, domain: str = "line", dtype=np.float64) -
     per_band = np.stack([y[..., sh.band_of(l_max) == l] @ c[sh.band_of(l_max) == l] for l in range(l_max + 1)],
                         axis=-1)                                        # (..., C, l_max + 1)
     return np.sum(a * per_band, axis=-1, dtype=dt)
+
+
+def error_bound(coeffs, normals, sigma, domain: str = "line") -> np.ndarray:
+    """The stated fit error of :func:`ambient_sh` at each point: ``sum_l MAX_ERROR[l] |sum_m L_lm Y_lm(n)|``.
+
+    Same arguments as :func:`ambient_sh`; (..., C) float64.  Float32 rounding is not included.
+    """
+    from cdrf_bake.model import sh
+
+    _check_domain(domain)
+    c = np.asarray(coeffs, dtype=np.float64)
+    l_max = int(round(np.sqrt(c.shape[0]))) - 1
+    n = np.asarray(normals, dtype=np.float64)
+    y, band = sh.basis(n, l_max), sh.band_of(l_max)
+    per_band = np.stack([np.abs(y[..., band == l] @ c[band == l]) for l in range(l_max + 1)], axis=-1)
+    out = per_band @ np.asarray(MAX_ERROR[domain][: l_max + 1])
+    return np.broadcast_to(out, np.broadcast_shapes(out.shape, np.shape(sigma))).copy()

@@ -133,37 +133,37 @@ float cdrf_analytic(float n_dot_l, float sigma)
 // The CDRF under spherical-harmonic light (line domain): its kernel's zonal-harmonic coefficients
 // A_l(sigma), l = 0..3, sigma in radians (sigma0 * |curvature|), texture-free (cdrf_bake/model/ambient_fit.py).
 // Units: a uniform white sky gives E = A_0 (pi at sigma = 0: Ramamoorthi and Hanrahan's pi, 2 pi/3, pi/4, 0).
-// Max abs error of A_0..A_3 vs the exact model, every sigma >= 0: 0.001, 0.001, 0.001, 0.001.
-// A_0(sigma) per channel (line domain), max abs error 0.001.
+// Max abs error of A_0..A_3 vs the exact model, every sigma >= 0: 6.6e-05, 1.2e-05, 4.4e-05, 3.9e-05.
+// A_0(sigma) per channel (line domain), max abs error 6.6e-05.
 float3 cdrf_sh_a0(float3 sigma)
 {
     float3 s = clamp(sigma, 0.0, 10000.0);
     float3 r = 10000.0 / max(sigma, 10000.0);
-    return (3.14159265 + s * (6.19967072 + s * (8.18433028 + s * (8.75046077 + s * (7.50827871))))) / (1.0 + s * (1.97504242 + s * (2.06671132 + s * (2.07976711 + s * (0.8765272 + s * (0.74858481)))))) * (r);
+    return (3.14159265 + s * (6.59919084 + s * (8.40214403 + s * (9.23048957 + s * (7.86250899))))) / (1.0 + s * (2.10227722 + s * (2.13445097 + s * (2.18072548 + s * (0.920821289 + s * (0.784171817)))))) * (r);
 }
 
-// A_1(sigma) per channel (line domain), max abs error 0.001.
+// A_1(sigma) per channel (line domain), max abs error 1.2e-05.
 float3 cdrf_sh_a1(float3 sigma)
 {
     float3 s = clamp(sigma, 0.0, 10000.0);
     float3 r = 10000.0 / max(sigma, 10000.0);
-    return (2.0943951 + s * ((-0.81944095) + s * (1.50228978 + s * (1.06436731)))) / (1.0 + s * ((-0.39127244) + s * (1.2166126 + s * (0.32123295 + s * (0.4557009 + s * (0.21700368 + s * (0.17363847))))))) * (r * r * r);
+    return (2.0943951 + s * ((-0.751329771) + s * (1.1129017 + s * (1.16555265)))) / (1.0 + s * ((-0.358968987) + s * (1.03458255 + s * (0.363089367 + s * (0.421849998 + s * (0.17243049 + s * (0.188452633))))))) * (r * r * r);
 }
 
-// A_2(sigma) per channel (line domain), max abs error 0.001.
+// A_2(sigma) per channel (line domain), max abs error 4.4e-05.
 float3 cdrf_sh_a2(float3 sigma)
 {
     float3 s = clamp(sigma, 0.0, 10000.0);
     float3 r = 10000.0 / max(sigma, 10000.0);
-    return (0.785398163 + s * ((-0.94297639) + s * (0.64451493 + s * ((-0.2960937))))) / (1.0 + s * ((-1.19726162) + s * (3.24453216 + s * ((-2.81970455) + s * (2.37208898 + s * ((-0.71110242) + s * (0.28156312))))))) * (r * r * r);
+    return (0.785398163 + s * ((-0.813396507) + s * (0.636891474 + s * ((-0.36713935))))) / (1.0 + s * ((-1.03183832) + s * (3.22648197 + s * ((-2.4516994) + s * (2.2654021 + s * ((-0.588974037) + s * (0.329551671))))))) * (r * r * r);
 }
 
-// A_3(sigma) per channel (line domain), max abs error 0.001.
+// A_3(sigma) per channel (line domain), max abs error 3.9e-05.
 float3 cdrf_sh_a3(float3 sigma)
 {
     float3 s = clamp(sigma, 0.0, 10000.0);
     float3 r = 10000.0 / max(sigma, 10000.0);
-    return (0.0 + s * (0.00033714802 + s * ((-0.00164513733) + s * (0.00190128551)))) / (1.0 + s * ((-2.54341103) + s * (2.81761674 + s * ((-1.58167584) + s * (0.498587754 + s * ((-0.0755578414) + s * (0.00905544904))))))) * (r * r * r);
+    return (0.0 + s * (0.000459329707 + s * ((-0.00223997332) + s * (0.00257280163)))) / (1.0 + s * ((-2.21953831) + s * (2.12490703 + s * ((-0.962811728) + s * (0.240340713 + s * ((-0.022700952) + s * (0.00665574381))))))) * (r * r * r);
 }
 
 // A_0..A_3 at one sigma (radians, >= 0).
