@@ -157,3 +157,20 @@ def test_bad_arguments():
         ambient_fit.bands(0.5, "line", np.float16)
     with pytest.raises(ValueError, match="coeffs"):
         ambient_fit.ambient_sh(np.zeros((5, 3)), np.array([0.0, 0.0, 1.0]), 0.1)
+
+
+@pytest.mark.parametrize("domain", ["line", "circle"])
+def test_sh_functions_are_branch_free_with_constant_indices(domain):
+    import re
+
+    from cdrf_bake.model import lut as L
+
+    luts = () if domain == "line" else (L.bake_generic(L.LutOptions(width=16, height=16, domain="circle"),
+                                                       measure=False),)
+    text = generate(ShaderOptions("glsl"), luts)
+    body = re.sub(r"//[^\n]*", "", text[text.index("vec3 cdrf_sh_a0("):])  # code, not comments
+    assert body.count("{") == body.count("}") == 8  # sh_a0..3, bands, ambient_sh1, sh, sh3: all of it
+    assert not re.search(r"\b(if|for|while|switch)\b|\?", body)
+    indices = re.findall(r"(?<!vec3 )\bsh\[([^\]]*)\]", body)  # uses, not the parameter declarations
+    assert indices and all(i.isdigit() for i in indices)
+    assert sorted({int(i) for i in indices}) == list(range(16))

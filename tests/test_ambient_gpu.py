@@ -127,3 +127,45 @@ def test_bands_on_the_gpu_match_zonal(lang, domain, snippets):
     assert np.all(np.isfinite(got)) and np.abs(got).max() <= 4.0
     tail = got[-1]
     assert np.allclose(tail, [0, 0, 0, 0] if domain == "line" else [4, 0, 0, 0], atol=1e-30)
+
+
+# --- the array parameters compile in every language the snippet promises ------------------
+
+_GLSL_MAIN = """
+uniform vec3 shu[16];
+uniform vec3 nn;
+uniform vec3 sg;
+uniform float s1;
+out vec4 frag;
+void main() {
+    vec3 a[4] = vec3[4](shu[0], shu[1], shu[2], shu[3]);
+    vec3 b[9] = vec3[9](shu[0], shu[1], shu[2], shu[3], shu[4], shu[5], shu[6], shu[7], shu[8]);
+    frag = vec4(cdrf_ambient_sh1(a, nn, sg) + cdrf_ambient_sh(b, nn, sg) + cdrf_ambient_sh3(shu, nn, sg), 1.0)
+         + cdrf_sh_bands(s1);
+}
+"""
+_HLSL_MAIN = """
+cbuffer Probe { float3 shu[16]; float3 nn; float3 sg; float s1; };
+float4 main(float4 p : SV_Position) : SV_Target
+{
+    float3 a[4] = { shu[0], shu[1], shu[2], shu[3] };
+    float3 b[9] = { shu[0], shu[1], shu[2], shu[3], shu[4], shu[5], shu[6], shu[7], shu[8] };
+    return float4(cdrf_ambient_sh1(a, nn, sg) + cdrf_ambient_sh(b, nn, sg) + cdrf_ambient_sh3(shu, nn, sg), 1.0)
+         + cdrf_sh_bands(s1);
+}
+"""
+
+
+@pytest.mark.skipif(shutil.which("glslangValidator") is None, reason="glslangValidator not installed")
+@pytest.mark.parametrize("domain", ["line", "circle"])
+def test_sh_functions_compile_in_glsl_330_es_300_and_hlsl(tmp_path, domain, snippets):
+    import subprocess
+
+    cases = [("a.frag", "#version 330\n" + snippets["glsl", domain] + _GLSL_MAIN, ["-S", "frag"]),
+             ("b.frag", "#version 300 es\nprecision highp float;\n" + snippets["glsl", domain] + _GLSL_MAIN,
+              ["-S", "frag"]),
+             ("c.hlsl", snippets["hlsl", domain] + _HLSL_MAIN, ["-D", "-V", "-e", "main", "-S", "frag", "-o", "c.spv"])]
+    for name, source, flags in cases:
+        (tmp_path / name).write_text(source)
+        proc = subprocess.run(["glslangValidator", *flags, name], capture_output=True, text=True, cwd=tmp_path)
+        assert proc.returncode == 0, name + proc.stdout + proc.stderr
