@@ -155,7 +155,7 @@ def test_bad_arguments():
         ambient_fit.bands(0.5, "sphere")
     with pytest.raises(ValueError, match="dtype"):
         ambient_fit.bands(0.5, "line", np.float16)
-    with pytest.raises(ValueError, match="coeffs"):
+    with pytest.raises(InputError, match="SH coefficients"):
         ambient_fit.ambient_sh(np.zeros((5, 3)), np.array([0.0, 0.0, 1.0]), 0.1)
 
 

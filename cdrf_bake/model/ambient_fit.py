@@ -196,14 +196,18 @@ def ambient_sh(coeffs, normals, sigma, domain: str = "line", dtype=np.float64) -
 
     coeffs: (K, C) radiance coefficients (cdrf_bake.model.sh order and signs); normals: (..., 3) unit;
     sigma: radians, broadcast to ``normals.shape[:-1] + (C,)``.  Returns (..., C) in ``dtype``: the
-    fitted :func:`bands` times the basis of :func:`cdrf_bake.model.sh.basis`, all in ``dtype``.
+    fitted :func:`bands` (the shader's own statements, executed in ``dtype``) times the basis
+    :func:`cdrf_bake.model.sh.basis` (computed in float64, rounded to ``dtype``: the shader's basis
+    polynomials differ from it only by float32 rounding), summed per band in ``dtype``.
     """
     from cdrf_bake.model import sh
 
     dt = np.dtype(dtype).type
     c = np.asarray(coeffs, dtype=dt)
     if c.ndim != 2 or c.shape[0] not in (4, 9, 16):
-        raise ValueError(f"coeffs must be (4|9|16, C) (got {c.shape})")
+        from cdrf_bake.core.errors import InputError
+
+        raise InputError(f"SH coefficients must be (4, 9 or 16, C): bands 0-1, 0-2 or 0-3 (got {c.shape})")
     l_max = int(round(np.sqrt(c.shape[0]))) - 1
     n = np.asarray(normals, dtype=dt)
     s = np.broadcast_to(np.asarray(sigma, dtype=dt), n.shape[:-1] + (c.shape[1],))
