@@ -31,6 +31,9 @@ hold each method against the other there and both against mpmath quadrature of t
 Conventions: ``sigma`` in radians (``sigma0 * |kappa|``), >= 0 and finite; ``l`` from 0; ``Y_lm``
 real and orthonormal, so at ``sigma = 0`` ``E(n)`` is the irradiance ``int L(omega) max(n . omega, 0)
 domega``.
+
+The shader's texture-free approximation of ``A_0..A_3``, with its stated error, is
+:mod:`cdrf_bake.model.ambient_fit`.
 """
 
 from __future__ import annotations
