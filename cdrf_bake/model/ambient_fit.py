@@ -13,8 +13,9 @@ Formulas (``s = min(sigma, SIGMA_CAP)``, radians):
 with k = 1 for l = 0 and 3 for l >= 1, and the leading ratio ``p_m / q_n`` set to the exact tail
 ``lim sigma^k A_l``: ``8 pi / sqrt(2 pi)`` for A_0 (the lobe's 2 / (sigma sqrt(2 pi)) over the
 hemisphere), ``-sqrt(2 pi) int_0^pi theta^2 P_l(cos theta) sin theta dtheta`` = 6.18, -1.11, 0.387 for
-l = 1, 2, 3.  Every Q is free of roots on s >= 0.  ``r = SIGMA_CAP / max(sigma, SIGMA_CAP)`` continues
-the tails exactly beyond the cap, where s^6 would leave float32.  Degrees (P, Q): (4, 5), then (3, 6).
+l = 1, 2, 3.  Every Q is free of roots on s >= 0.  ``r = min(SIGMA_CAP / max(sigma, 1e-30), 1)`` continues
+the tails exactly beyond the cap, where s^6 would leave float32; written so that r is exactly 1 below
+the cap on any GPU's division.  Degrees (P, Q): (4, 5), then (3, 6).
 
 ``circle``: closed forms where they exist.  Only the harmonic k = 1 of the kernel's Fourier series
 projects on ``P_1``, so ``A_1 = (2 pi / 3) exp(-sigma^2 / 2)`` exactly; only k = 1 projects on odd
@@ -58,6 +59,7 @@ from cdrf_bake.model.analytic import literal
 
 BANDS = 4                 # l = 0..3
 SIGMA_CAP = 1e4           # s^6 = 1e24 finite in float32; the tails continue exactly beyond
+SIGMA_FLOOR = 1e-30       # the tail factor's guard: cap / 1e-30 is finite in float32
 DOMAINS = ("line", "circle")
 
 # line: (P_1.., Q_1..) per band; P_0 = A_l(0) is printed from ambient.clamped_cosine
@@ -117,7 +119,8 @@ def _program(domain: str) -> list[tuple[int, list[tuple[str, str]], str]]:
         if domain == "line":
             num, den = LINE[l]
             tail = "r" if l == 0 else "r * r * r"
-            lets = [clamp, ("r", f"{cap} / max(sigma, {cap})")]
+            # 1 up to the cap (exactly, whatever the GPU's division), cap / sigma beyond; no division by 0
+            lets = [clamp, ("r", f"min({cap} / max(sigma, {literal(SIGMA_FLOOR)}), 1.0)")]
             res = f"({_horner((a_zero[l], *num), 's')}) / (1.0 + s * ({_horner(den, 's')})) * ({tail})"
         elif l == 1:
             lets, res = [clamp], f"{literal(a_zero[1])} * exp(-0.5 * s * s)"
@@ -182,7 +185,7 @@ def bands(sigma, domain: str = "line", dtype=np.float64) -> np.ndarray:
         raise ValueError(f"dtype must be float32 or float64 (got {np.dtype(dtype)})")
     s = np.asarray(sigma, dtype=dt)
     out = []
-    with np.errstate(over="ignore", under="ignore"):
+    with np.errstate(over="ignore", under="ignore"):  # exp underflow and the unused huge s^k
         for lets, res in _compiled(domain):
             env = {"sigma": s}
             for name, code in lets:

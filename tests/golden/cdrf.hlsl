@@ -138,7 +138,7 @@ float cdrf_analytic(float n_dot_l, float sigma)
 float3 cdrf_sh_a0(float3 sigma)
 {
     float3 s = clamp(sigma, 0.0, 10000.0);
-    float3 r = 10000.0 / max(sigma, 10000.0);
+    float3 r = min(10000.0 / max(sigma, 1e-30), 1.0);
     return (3.14159265 + s * (6.59919084 + s * (8.40214403 + s * (9.23048957 + s * (7.86250899))))) / (1.0 + s * (2.10227722 + s * (2.13445097 + s * (2.18072548 + s * (0.920821289 + s * (0.784171817)))))) * (r);
 }
 
@@ -146,7 +146,7 @@ float3 cdrf_sh_a0(float3 sigma)
 float3 cdrf_sh_a1(float3 sigma)
 {
     float3 s = clamp(sigma, 0.0, 10000.0);
-    float3 r = 10000.0 / max(sigma, 10000.0);
+    float3 r = min(10000.0 / max(sigma, 1e-30), 1.0);
     return (2.0943951 + s * ((-0.751329771) + s * (1.1129017 + s * (1.16555265)))) / (1.0 + s * ((-0.358968987) + s * (1.03458255 + s * (0.363089367 + s * (0.421849998 + s * (0.17243049 + s * (0.188452633))))))) * (r * r * r);
 }
 
@@ -154,7 +154,7 @@ float3 cdrf_sh_a1(float3 sigma)
 float3 cdrf_sh_a2(float3 sigma)
 {
     float3 s = clamp(sigma, 0.0, 10000.0);
-    float3 r = 10000.0 / max(sigma, 10000.0);
+    float3 r = min(10000.0 / max(sigma, 1e-30), 1.0);
     return (0.785398163 + s * ((-0.813396507) + s * (0.636891474 + s * ((-0.36713935))))) / (1.0 + s * ((-1.03183832) + s * (3.22648197 + s * ((-2.4516994) + s * (2.2654021 + s * ((-0.588974037) + s * (0.329551671))))))) * (r * r * r);
 }
 
@@ -162,7 +162,7 @@ float3 cdrf_sh_a2(float3 sigma)
 float3 cdrf_sh_a3(float3 sigma)
 {
     float3 s = clamp(sigma, 0.0, 10000.0);
-    float3 r = 10000.0 / max(sigma, 10000.0);
+    float3 r = min(10000.0 / max(sigma, 1e-30), 1.0);
     return (0.0 + s * (0.000459329707 + s * ((-0.00223997332) + s * (0.00257280163)))) / (1.0 + s * ((-2.21953831) + s * (2.12490703 + s * ((-0.962811728) + s * (0.240340713 + s * ((-0.022700952) + s * (0.00665574381))))))) * (r * r * r);
 }
 
