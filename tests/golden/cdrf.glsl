@@ -129,3 +129,86 @@ float cdrf_analytic(float n_dot_l, float sigma)
     float sg = clamp(sigma, 0.0, 10000.0);
     return clamp(cdrf_line(x, sg), 0.0, 1.0);
 }
+
+// The CDRF under spherical-harmonic light (line domain): its kernel's zonal-harmonic coefficients
+// A_l(sigma), l = 0..3, sigma in radians (sigma0 * |curvature|), texture-free (cdrf_bake/model/ambient_fit.py).
+// Units: a uniform white sky gives E = A_0 (pi at sigma = 0: Ramamoorthi and Hanrahan's pi, 2 pi/3, pi/4, 0).
+// Max abs error of A_0..A_3 vs the exact model, every sigma >= 0: 6.6e-05, 1.2e-05, 4.4e-05, 3.9e-05.
+// A_0(sigma) per channel (line domain), max abs error 6.6e-05.
+vec3 cdrf_sh_a0(vec3 sigma)
+{
+    vec3 s = clamp(sigma, 0.0, 10000.0);
+    vec3 r = min(10000.0 / max(sigma, 1e-30), 1.0);
+    return (3.14159265 + s * (6.59919084 + s * (8.40214403 + s * (9.23048957 + s * (7.86250899))))) / (1.0 + s * (2.10227722 + s * (2.13445097 + s * (2.18072548 + s * (0.920821289 + s * (0.784171817)))))) * (r);
+}
+
+// A_1(sigma) per channel (line domain), max abs error 1.2e-05.
+vec3 cdrf_sh_a1(vec3 sigma)
+{
+    vec3 s = clamp(sigma, 0.0, 10000.0);
+    vec3 r = min(10000.0 / max(sigma, 1e-30), 1.0);
+    return (2.0943951 + s * ((-0.751329771) + s * (1.1129017 + s * (1.16555265)))) / (1.0 + s * ((-0.358968987) + s * (1.03458255 + s * (0.363089367 + s * (0.421849998 + s * (0.17243049 + s * (0.188452633))))))) * (r * r * r);
+}
+
+// A_2(sigma) per channel (line domain), max abs error 4.4e-05.
+vec3 cdrf_sh_a2(vec3 sigma)
+{
+    vec3 s = clamp(sigma, 0.0, 10000.0);
+    vec3 r = min(10000.0 / max(sigma, 1e-30), 1.0);
+    return (0.785398163 + s * ((-0.813396507) + s * (0.636891474 + s * ((-0.36713935))))) / (1.0 + s * ((-1.03183832) + s * (3.22648197 + s * ((-2.4516994) + s * (2.2654021 + s * ((-0.588974037) + s * (0.329551671))))))) * (r * r * r);
+}
+
+// A_3(sigma) per channel (line domain), max abs error 3.9e-05.
+vec3 cdrf_sh_a3(vec3 sigma)
+{
+    vec3 s = clamp(sigma, 0.0, 10000.0);
+    vec3 r = min(10000.0 / max(sigma, 1e-30), 1.0);
+    return (0.0 + s * (0.000459329707 + s * ((-0.00223997332) + s * (0.00257280163)))) / (1.0 + s * ((-2.21953831) + s * (2.12490703 + s * ((-0.962811728) + s * (0.240340713 + s * ((-0.022700952) + s * (0.00665574381))))))) * (r * r * r);
+}
+
+// A_0..A_3 at one sigma (radians, >= 0).
+vec4 cdrf_sh_bands(float sigma)
+{
+    vec3 s = vec3(sigma, sigma, sigma);
+    return vec4(cdrf_sh_a0(s).x, cdrf_sh_a1(s).x, cdrf_sh_a2(s).x, cdrf_sh_a3(s).x);
+}
+
+// The CDRF under L1 spherical-harmonic light: E(n) = sum_lm A_l(sigma) L_lm Y_lm(n), per channel.
+// sh[i] = the RGB radiance coefficient L_lm, i = l (l + 1) + m: band 0 then band 1 (y, z, x), real orthonormal
+// Y_lm with positive constants (three.js SphericalHarmonics3's order and signs).  n: unit normal; sigma:
+// per channel, radians (cdrf_sigma).  Shade with albedo / pi * E, as albedo / pi * f * irradiance for a
+// directional light (E of a uniform white sky is pi at sigma = 0).
+vec3 cdrf_ambient_sh1(vec3 sh[4], vec3 n, vec3 sigma)
+{
+    vec3 b0 = 0.282094792 * sh[0];
+    vec3 b1 = 0.488602512 * (sh[1] * n.y + sh[2] * n.z + sh[3] * n.x);
+    return cdrf_sh_a0(sigma) * b0 + cdrf_sh_a1(sigma) * b1;
+}
+
+// The CDRF under L2 spherical-harmonic light (the usual 9-coefficient probe), as cdrf_ambient_sh1 with band 2:
+// sh[4..8] = L_2m for xy, yz, 3z^2 - 1, xz, x^2 - y^2 (times their positive constants).
+vec3 cdrf_ambient_sh(vec3 sh[9], vec3 n, vec3 sigma)
+{
+    vec3 b0 = 0.282094792 * sh[0];
+    vec3 b1 = 0.488602512 * (sh[1] * n.y + sh[2] * n.z + sh[3] * n.x);
+    vec3 b2 = 1.09254843 * (sh[4] * (n.x * n.y) + sh[5] * (n.y * n.z) + sh[7] * (n.x * n.z))
+             + 0.315391565 * sh[6] * (3.0 * n.z * n.z - 1.0) + 0.546274215 * sh[8] * (n.x * n.x - n.y * n.y);
+    return cdrf_sh_a0(sigma) * b0 + cdrf_sh_a1(sigma) * b1 + cdrf_sh_a2(sigma) * b2;
+}
+
+// The CDRF under L3 spherical-harmonic light (16 coefficients), as cdrf_ambient_sh with band 3:
+// sh[9..15] = L_3m for y (3x^2 - y^2), xyz, y (5z^2 - 1), z (5z^2 - 3), x (5z^2 - 1), z (x^2 - y^2), x (x^2 - 3y^2).
+vec3 cdrf_ambient_sh3(vec3 sh[16], vec3 n, vec3 sigma)
+{
+    vec3 b0 = 0.282094792 * sh[0];
+    vec3 b1 = 0.488602512 * (sh[1] * n.y + sh[2] * n.z + sh[3] * n.x);
+    vec3 b2 = 1.09254843 * (sh[4] * (n.x * n.y) + sh[5] * (n.y * n.z) + sh[7] * (n.x * n.z))
+             + 0.315391565 * sh[6] * (3.0 * n.z * n.z - 1.0) + 0.546274215 * sh[8] * (n.x * n.x - n.y * n.y);
+    float zz = 5.0 * n.z * n.z;
+    vec3 b3 = 0.59004359 * (sh[9] * (n.y * (3.0 * n.x * n.x - n.y * n.y)) + sh[15] * (n.x * (n.x * n.x - 3.0 * n.y * n.y)))
+             + 2.89061144 * sh[10] * (n.x * n.y * n.z)
+             + 0.457045799 * (sh[11] * (n.y * (zz - 1.0)) + sh[13] * (n.x * (zz - 1.0)))
+             + 0.373176333 * sh[12] * (n.z * (zz - 3.0))
+             + 1.44530572 * sh[14] * (n.z * (n.x * n.x - n.y * n.y));
+    return cdrf_sh_a0(sigma) * b0 + cdrf_sh_a1(sigma) * b1 + cdrf_sh_a2(sigma) * b2 + cdrf_sh_a3(sigma) * b3;
+}
