@@ -5,14 +5,34 @@
 // ASSET_ANALYTIC: cdrf_analytic per channel, so GL drops the unused lut sampler) and the
 // generated snippet; NORMAL_MAP: n from the tangent-space normal map in the frame (T, B, N) of the
 // interpolated attributes, each normalised (cdrf_bake.geometry.normalmap.decode), NORMAL_VERTEX: n
-// the interpolated vertex normal.
+// the interpolated vertex normal.  ENV_SH1/SH2/SH3: the environment light, the snippet's
+// cdrf_ambient_sh1/cdrf_ambient_sh/cdrf_ambient_sh3 on the L1/L2/L3 radiance SH env_sh (world frame),
+// at sigma for CDRF and at 0 for Lambert, over pi (albedo 1), added to light_scale times the
+// directional light; ENV_NONE: the directional light alone (light_scale 1).
 #define ASSET_{variant}
 #define NORMAL_{normal}
+#define ENV_{env}
+#if defined(ENV_SH1)
+#define ENV_K 4
+#define ENV_SHADE cdrf_ambient_sh1
+#elif defined(ENV_SH2)
+#define ENV_K 9
+#define ENV_SHADE cdrf_ambient_sh
+#elif defined(ENV_SH3)
+#define ENV_K 16
+#define ENV_SHADE cdrf_ambient_sh3
+#elif !defined(ENV_NONE)
+#error unknown environment variant
+#endif
 uniform sampler2D lut;
 uniform sampler2D normal_map;  // rgb = 0.5 c + 0.5, tangent-space, +Y = bitangent; t = v
 uniform sampler2D curvature;   // rgb: curvature (1/m) of the scale each shading channel uses; t = v
 uniform vec3 light_dir;        // unit, towards the light
 uniform vec3 sigma0;           // metres, per channel
+uniform float light_scale;     // 1: the directional light shines, 0: it does not (--env without --light-dir)
+#if defined(ENV_K)
+uniform vec3 env_sh[ENV_K];    // radiance SH L_lm of the environment, RGB, world frame, times --env-intensity
+#endif
 in vec3 v_pos;
 in vec3 v_normal;
 in vec2 v_uv;
@@ -44,14 +64,19 @@ void main() {
     vec3 kappa = texture(curvature, v_uv).rgb;
     vec3 sigma = sigma0 * abs(kappa);
 #if defined(ASSET_LUT)
-    out_cdrf = vec4(cdrf_eval_rgb(lut, n_dot_l, sigma), 1.0);
+    out_cdrf = vec4(light_scale * cdrf_eval_rgb(lut, n_dot_l, sigma), 1.0);
 #elif defined(ASSET_ANALYTIC)
-    out_cdrf = vec4(vec3(cdrf_analytic(n_dot_l, sigma.r), cdrf_analytic(n_dot_l, sigma.g),
-                         cdrf_analytic(n_dot_l, sigma.b)), 1.0);
+    out_cdrf = vec4(light_scale * vec3(cdrf_analytic(n_dot_l, sigma.r), cdrf_analytic(n_dot_l, sigma.g),
+                                       cdrf_analytic(n_dot_l, sigma.b)), 1.0);
 #else
 #error unknown asset shader
 #endif
-    out_lambert = vec4(vec3(max(n_dot_l, 0.0)), 1.0);
+    out_lambert = vec4(vec3(light_scale * max(n_dot_l, 0.0)), 1.0);
+#if defined(ENV_K)
+    const float INV_PI = 0.318309886183790672;
+    out_cdrf.rgb += ENV_SHADE(env_sh, n, sigma) * INV_PI;
+    out_lambert.rgb += ENV_SHADE(env_sh, n, vec3(0.0)) * INV_PI;
+#endif
     out_normal = vec4(n, n_dot_l);
     out_position = vec4(v_pos, 1.0);
     out_sigma = vec4(sigma, 1.0);

@@ -192,8 +192,35 @@ def _e900(tmp):
     return p
 
 
+def _env_map(tmp, name, rgb=None, raw=None):
+    """A --env map of the preview (E109-E112): checked before the asset is read, so none is needed."""
+    if raw is not None:
+        (tmp / name).write_bytes(raw)
+    else:
+        from cdrf_bake.io.exr import write_exr
+
+        write_exr(tmp / name, {c: rgb[..., i].astype(np.float32) for i, c in enumerate("RGB")}, {}, precision="float")
+    return run("preview", tmp / "no-asset", "-o", tmp / "p.png", "--env", tmp / name)
+
+
+def _e109(tmp):
+    return _env_map(tmp, "junk.hdr", raw=b"not a radiance file")
+
+
+def _e110(tmp):
+    return _env_map(tmp, "square.exr", np.ones((4, 4, 3)))
+
+
+def _e111(tmp):
+    return _env_map(tmp, "nan.exr", np.full((4, 8, 3), np.nan))
+
+
+def _e112(tmp):
+    return _env_map(tmp, "neg.exr", -np.ones((4, 8, 3)))
+
+
 CLI_ERRORS = {"E001": _e001, "E100": _e100, "E101": _e101, "E102": _e102, "E103": _e103, "E104": _e104,
-              "E105": _e105, "E106": _e106, "E107": _e107, "E108": _e108, "E200": _e200, "E201": _e201, "E300": _e300, "E301": _e301,
+              "E105": _e105, "E106": _e106, "E107": _e107, "E108": _e108, "E109": _e109, "E110": _e110, "E111": _e111, "E112": _e112, "E200": _e200, "E201": _e201, "E300": _e300, "E301": _e301,
               "E302": _e302, "E501": _e501, "E900": _e900}
 
 

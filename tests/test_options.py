@@ -100,7 +100,8 @@ SAME = {"sigma0": ("3mm", '"3mm"'), "units": ("cm", '"cm"'), "quality": ("draft"
         "preview_size": ("512x256", '"512x256"'), "light_dir": ("1,1,1", '"1,1,1"'), "view_dir": ("0,0,-1", '"0,0,-1"'),
         "material": ("jade", '"jade"'), "scale": ("0.01", "1e-2"), "allow_refs": ("/tmp", '["/tmp"]'),
         "lut": ("{tmp}/project.exr", '"project.exr"'), "thickness": ("cone", '"cone"'),
-        "normal_map_size": ("256", "256")}  # a TOML path is relative to the file
+        "normal_map_size": ("256", "256"), "env": ("sky", '"sky"'), "env_intensity": ("2", "2"),
+        "env_rotate": ("-45", "-45"), "env_bands": ("3", "3")}  # a TOML path is relative to the file
 
 
 @pytest.mark.parametrize("name", sorted(O.NAMES))
@@ -109,7 +110,7 @@ def test_a_toml_value_and_its_flag_resolve_to_the_same_plan(name, tmp_path):
 
     o = O.BY_NAME[name]
     if o.type is bool:
-        flag, toml = (list(o.flag.get("flags", (o.flag_name,))), "false" if name == "preview" else "true")
+        flag, toml = (list(o.flag.get("flags", (o.flag_name,))), "false" if o.flag.get("const") is False else "true")
     else:
         text, toml = SAME[name]
         flag = [o.flag_name, text.format(tmp=tmp_path)]

@@ -1,43 +1,66 @@
-"""``cdrf-bake preview``: render a baked asset (Lambert beside CDRF) to PNG."""
+"""``cdrf-bake preview``: render a baked asset (Lambert beside CDRF) to PNG, under a directional light
+or an environment (``--env``: the flags of the option table's preview entries)."""
 
 from __future__ import annotations
 
 from cdrf_bake.cli.common import add_camera_args, camera_options, emit
 
 
+def _env_arguments(v) -> None:
+    from cdrf_bake.cli.bake import add_option
+    from cdrf_bake.pipeline.options import BY_NAME
+    from cdrf_bake.render.preview import ENV_FLAGS
+
+    for name in ENV_FLAGS:
+        add_option(v, BY_NAME[name])
+    v.add_argument("--json", action="store_true", help="print one JSON object")
+
+
 def add_parser(sub) -> None:
+    from cdrf_bake.cli.bake import later
+
     v = sub.add_parser("preview", help="render a baked asset (Lambert beside CDRF) to PNG",
                        description="Headless moderngl render of a baked asset (OUTDIR or its .glb) with the "
-                       "emitted GLSL snippet, its LUT and curvature texture.")
+                       "emitted GLSL snippet, its LUT and curvature texture; under a directional light, or an "
+                       "environment's spherical harmonics (--env) through the snippet's cdrf_ambient_sh.")
     v.add_argument("input", metavar="ASSET", help="bake output folder or its .glb/.gltf")
     v.add_argument("-o", "--output", required=True, help="output .png (tonemapped)")
     add_camera_args(v, "figure1: Lambert beside CDRF (default)")
     v.add_argument("--exposure", type=float, help="multiplier before tonemapping (default 1)")
     v.add_argument("--linear", metavar="FILE.exr", help="also write linear radiance (RGB + A mask, float)")
-    v.add_argument("--json", action="store_true", help="print one JSON object")
+    later(v, _env_arguments)  # the option table imports the stages' modules
     v.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from cdrf_bake.io.exr import write_exr
     from cdrf_bake.core.files import check_output
-    from cdrf_bake.render.preview import PreviewOptions, render_asset, tonemap, write_png
-    from cdrf_bake.geometry.tangents import vertex_tangents
+    from cdrf_bake.io.envmap import load_env
     from cdrf_bake.io.gltf_read import load_asset
+    from cdrf_bake.io.exr import write_exr
+    from cdrf_bake.render.preview import ENV_FLAGS, PreviewOptions, env_fields, render_asset, tonemap, write_png
+    from cdrf_bake.geometry.tangents import vertex_tangents
 
-    opts = camera_options(args, exposure=PreviewOptions().exposure if args.exposure is None else args.exposure)
+    opts = camera_options(args, exposure=PreviewOptions().exposure if args.exposure is None else args.exposure,
+                          **env_fields({k: getattr(args, k) for k in ENV_FLAGS}))
     check_output(args.output, (".png",))
     if args.linear:
         check_output(args.linear, (".exr",))
+    env = load_env(opts.env) if opts.env is not None else None  # before the asset: a bad map fails fast
     asset, image, lut = load_asset(args.input, tangent_frame=vertex_tangents)
-    r = render_asset(asset, image, lut, opts)
+    r = render_asset(asset, image, lut, opts, environment=env)
     write_png(args.output, tonemap(r.image, opts.exposure))
     if args.linear:
+        attrs = {"cdrf:content": "linear radiance, no tonemap"}
+        if env is not None:
+            attrs["cdrf:environment"] = f"{env.name}, L{opts.env_bands} SH x {opts.env_intensity:g}, rotated " \
+                f"{opts.env_rotate:g} deg" + (", and the directional light" if r.stats["env"]["light"] else "")
         write_exr(args.linear, {"R": r.image[..., 0], "G": r.image[..., 1], "B": r.image[..., 2],
-                                "A": r.mask.astype("float32")}, {"cdrf:content": "linear radiance, no tonemap"},
-                  precision="float")
-    emit(args, f"wrote {args.output} ({opts.size[0]}x{opts.size[1]}, {opts.layout})"
+                                "A": r.mask.astype("float32")}, attrs, precision="float")
+    lit = "" if env is None else f", lit by {env.name} (L{opts.env_bands} SH" + \
+        (" and the light)" if r.stats["env"]["light"] else ")")
+    emit(args, f"wrote {args.output} ({opts.size[0]}x{opts.size[1]}, {opts.layout}{lit})"
           + (f" and {args.linear}" if args.linear else ""),
           {"output": str(args.output), "linear": args.linear, "size": list(opts.size), "layout": opts.layout,
-           "covered_pixels": int(r.mask.sum())})
+           "covered_pixels": int(r.mask.sum()), "env": r.stats.get("env"),
+           "env_sh": None if r.env_sh is None else r.env_sh.tolist()})
     return 0

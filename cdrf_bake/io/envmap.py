@@ -63,18 +63,30 @@ def data_dir() -> Path:
     return Path(__file__).resolve().parent.parent / "data"
 
 
-def load_env(spec: str | os.PathLike) -> Environment:
-    """A built-in environment by name (BUILTINS) or a .hdr / .exr file; InputError (E109-E112)."""
+def check_spec(spec: str | os.PathLike) -> Path | None:
+    """None for a built-in name, else the file's path if it may be an environment (.hdr/.pic/.exr, a
+    file); InputError E109 otherwise.  Cheap: what a bake checks before it runs."""
     s = str(spec)
-    if s == "sky":
-        return Environment(sky(), "sky")
-    if s == "courtyard":
-        return _checked(_read_exr_rgb(data_dir() / "courtyard.exr"), "courtyard")
+    if s in BUILTINS:
+        return None
     p = Path(os.path.expanduser(s))
     if p.suffix.lower() not in SUFFIXES:
         raise InputError(f"--env {s}: not a built-in environment ({', '.join(BUILTINS)}) nor a .hdr or .exr file",
                          code="E109")
-    return read_envmap(p)
+    if not p.is_file():
+        raise InputError(f"cannot read environment {p}: " + ("a folder" if p.is_dir() else "no such file"),
+                         code="E109")
+    return p
+
+
+def load_env(spec: str | os.PathLike) -> Environment:
+    """A built-in environment by name (BUILTINS) or a .hdr / .exr file; InputError (E109-E112)."""
+    p = check_spec(spec)
+    if p is not None:
+        return read_envmap(p)
+    if str(spec) == "sky":
+        return Environment(sky(), "sky")
+    return _checked(_read_exr_rgb(data_dir() / "courtyard.exr"), "courtyard")
 
 
 def read_envmap(path: str | os.PathLike) -> Environment:

@@ -42,7 +42,7 @@ from cdrf_bake.model.cdrf import DOMAINS
 from cdrf_bake.model.lut import LutOptions
 from cdrf_bake.model.materials import DEFAULT_MATERIAL
 from cdrf_bake.pipeline.budget import DEFAULT_QUALITY, PRESETS
-from cdrf_bake.render.preview import PreviewOptions
+from cdrf_bake.render.preview import ENV_BANDS, PreviewOptions
 
 FORMATS = ("glb", "gltf", "usda", "usdc", "usdz")
 FORMAT_ALIASES = {"usd": "usda"}
@@ -106,7 +106,7 @@ class AppendFolder(argparse.Action):
         setattr(namespace, self.dest, values if old is None else old + os.pathsep + values)
 
 
-_L, _B, _U = LutOptions(), BakeOptions(), UnwrapOptions()
+_L, _B, _U, _P = LutOptions(), BakeOptions(), UnwrapOptions(), PreviewOptions()
 
 OPTIONS: tuple[Option, ...] = (
     Option("material", str, f"material preset (default {DEFAULT_MATERIAL}; see docs)", "plan"),
@@ -176,6 +176,21 @@ OPTIONS: tuple[Option, ...] = (
            default=_size(*PreviewOptions().size), unit="pixels"),
     Option("light_dir", str, "preview light direction X,Y,Z (towards the light)", "preview"),
     Option("view_dir", str, "preview camera direction X,Y,Z (where it looks)", "preview"),
+    Option("env", str, "preview under environment light: a built-in (courtyard: CC0 Poly Haven HDRI; sky: "
+           "an analytic sky) or a lat-long FILE.hdr/.exr; its L2 SH lights Lambert and CDRF, the map is the "
+           "background; the directional light then shines only if --light-dir is given", "preview",
+           flag={"metavar": "NAME|FILE"}),
+    Option("env_intensity", str, "multiply the environment's radiance (default {default})", "preview",
+           default=repr(_P.env_intensity), text_numbers=True, flag={"metavar": "F"}),
+    Option("env_rotate", str, "turn the environment about the up axis: a light at longitude phi is seen at "
+           "phi + DEG, from +X towards the front (default {default})", "preview", default=f"{_P.env_rotate:g}",
+           unit="deg", text_numbers=True, flag={"metavar": "DEG"}),
+    Option("env_bands", int, "SH bands of the environment light: 1, 2 (L2, the usual 9-coefficient probe) or 3 "
+           "(default {default})", "preview", default=_P.env_bands, range=(ENV_BANDS[0], ENV_BANDS[-1]),
+           flag={"metavar": "N"}),
+    Option("env_background", bool, "uncovered pixels stay black instead of showing the environment", "preview",
+           default=_P.env_background, flag={"flags": ("--no-env-background",), "action": "store_const",
+                                            "const": False}),
     Option("units", str, "unit of OBJ/PLY/STL/OFF numbers (default {default})", "load",
            default=LoadOptions().units, choices=LOAD_UNITS),
     Option("scale", str, "multiply the input's coordinates by F after its unit conversion, any format "

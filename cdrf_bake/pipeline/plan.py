@@ -244,12 +244,17 @@ def resolve(cfg: BakeConfig) -> Plan:
     outputs = _outputs(",".join(DEFAULT_OUTPUTS) if cfg_q.outputs is None else cfg_q.outputs)
     preview = None
     if cfg_q.preview and "preview" in outputs:
-        from cdrf_bake.render.preview import PreviewOptions
+        from cdrf_bake.render.preview import ENV_FLAGS, PreviewOptions, env_fields
 
         pw, ph = parse_size(cfg_q.preview_size, "--preview-size")
         preview = PreviewOptions(light_dir=cfg_q.light_dir and parse_vector(cfg_q.light_dir, "--light-dir"),
                                  view_dir=cfg_q.view_dir and parse_vector(cfg_q.view_dir, "--view-dir"),
-                                 size=(pw, ph)).validate(size_flag="--preview-size")
+                                 size=(pw, ph), **env_fields({k: getattr(cfg_q, k) for k in ENV_FLAGS})
+                                 ).validate(size_flag="--preview-size")
+        if preview.env is not None:  # a missing map fails now, not after the bake's stages
+            from cdrf_bake.io.envmap import check_spec
+
+            check_spec(preview.env)
     budget = parse_budget(cfg_q.error_budget)
     # --outputs not given: the normal map where the measurement says the low poly's normals need it
     normal_bound = None if cfg_q.outputs is not None else NORMAL_MAP_P99[cfg_q.quality or DEFAULT_QUALITY]

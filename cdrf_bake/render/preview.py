@@ -41,6 +41,20 @@ Conventions
   a coverage mask.  No
   antialiasing: a pixel is covered or not, so every covered value is one
   fragment's, comparable with a CPU ray cast.
+* Environment light (``opts.env``: a built-in name or a lat-long .hdr/.exr,
+  cdrf_bake.io.envmap; placement, SH projection and background in
+  cdrf_bake.render.envlight): the map's radiance SH to band ``env_bands``
+  (L2 by default), times ``env_intensity``, world frame; per fragment the
+  snippet's ``cdrf_ambient_sh`` (``_sh1``, ``_sh3``) at the fragment's n and
+  per-channel sigma for CDRF, at sigma = 0 for Lambert, each divided by pi:
+  the radiance of an albedo-1 surface, so a white Lambert sphere in a uniform
+  sky of radiance L shows L, as a surface facing the unit directional light
+  shows 1.  Not clamped: SH ringing may dip below 0 opposite a strong light
+  (the PNG clamps).  With an environment the directional light shines only
+  when ``light_dir`` is given (an environment already lights the asset; a
+  default side light would double it), and adds to the ambient.  Uncovered
+  pixels show the environment along the camera ray (``env_background``;
+  still 0 in ``mask``).
 * UVs are the asset's, bottom-left origin (v = 1 at the top of the UV square).
   The curvature image (H, W, S) is an ordinary image (row 0 = top of the UV
   square, v = 1); it is flipped on upload so that texture t = v.
@@ -65,6 +79,8 @@ from cdrf_bake.model.lut import Lut
 from cdrf_bake.render.gl_helpers import linear_clamp, lut_texture, program, read_rgba32f, set_uniforms, shader_text
 
 LAYOUTS = ("figure1", "cdrf")
+ENV_BANDS = (1, 2, 3)  # the snippet's cdrf_ambient_sh1, cdrf_ambient_sh, cdrf_ambient_sh3
+_ENV_FUNCTION = {1: "SH1", 2: "SH2", 3: "SH3"}
 SHADERS = ("lut", "analytic")
 ASSET_MARGIN = 1.1  # the bounding sphere's radius times this fills the shorter axis
 MAX_PREVIEW_SIZE = 4096  # the render holds ~100 bytes per panel pixel (five RGBA32F targets + readback)
@@ -91,6 +107,12 @@ class PreviewOptions:
     layout: "figure1" (Lambert | CDRF side by side, same camera and light, as
         the paper's Figure 1) or "cdrf" (the CDRF panel alone).
     exposure: multiplies radiance before the PNG tonemap (not the linear image).
+    env: None, or the environment light: a built-in name (cdrf_bake.io.envmap.BUILTINS) or a
+        lat-long .hdr/.exr path; with it, the directional light only if light_dir is given.
+    env_intensity: multiplies the environment's radiance (>= 0).
+    env_rotate: degrees the map turns about the up axis (a light at longitude phi is seen at phi + this).
+    env_bands: SH bands of the projection, 1 to 3 (4, 9 or 16 coefficients).
+    env_background: uncovered pixels show the environment (else 0).
     """
 
     light_dir: tuple[float, float, float] | None = None
@@ -100,6 +122,11 @@ class PreviewOptions:
     size: tuple[int, int] = (1024, 512)
     layout: str = "figure1"
     exposure: float = 1.0
+    env: str | None = None
+    env_intensity: float = 1.0
+    env_rotate: float = 0.0
+    env_bands: int = 2
+    env_background: bool = True
 
     def validate(self, size_flag: str = "--size") -> "PreviewOptions":
         """InputError naming the flag; size_flag is how the caller spells the size option."""
@@ -124,7 +151,26 @@ class PreviewOptions:
             raise InputError(f"--exposure must be a positive number (got {self.exposure!r})")
         if not isinstance(self.ortho, bool):
             raise InputError(f"--ortho is a flag (got {self.ortho!r})")
+        self._validate_env()
         return self
+
+    def _validate_env(self) -> None:
+        if self.env is not None and not (isinstance(self.env, str) and self.env.strip()):
+            raise InputError(f"--env must be a built-in name or a file (got {self.env!r})")
+        if not (isinstance(self.env_intensity, (int, float)) and np.isfinite(self.env_intensity)
+                and self.env_intensity >= 0):
+            raise InputError(f"--env-intensity must be a number >= 0 (got {self.env_intensity!r})")
+        if not (isinstance(self.env_rotate, (int, float)) and np.isfinite(self.env_rotate)):
+            raise InputError(f"--env-rotate must be a finite number of degrees (got {self.env_rotate!r})")
+        if self.env_bands not in ENV_BANDS or isinstance(self.env_bands, bool):
+            raise InputError(f"--env-bands must be 1, 2 or 3 (got {self.env_bands!r})")
+        if not isinstance(self.env_background, bool):
+            raise InputError(f"--no-env-background is a flag (got {self.env_background!r})")
+
+    @property
+    def light_on(self) -> bool:
+        """The directional light shines: always without an environment, with one only if light_dir is given."""
+        return self.env is None or self.light_dir is not None
 
     @property
     def panels(self) -> tuple[str, ...]:
@@ -136,6 +182,26 @@ class PreviewOptions:
         """(width, height) of one panel, pixels."""
         w, h = self.size
         return w // len(self.panels), h
+
+
+ENV_FLAGS = ("env", "env_intensity", "env_rotate", "env_bands", "env_background")  # option names, as fields
+
+
+def env_fields(values: dict) -> dict:
+    """PreviewOptions fields from the option table's env values (flag text, None = not given), e.g.
+    ``{"env": "sky", "env_intensity": "2"}``; InputError naming the flag."""
+    out = {}
+    for name in ENV_FLAGS:
+        v = values.get(name)
+        if v is None:
+            continue
+        if name in ("env_intensity", "env_rotate") and isinstance(v, str):
+            try:
+                v = float(v)
+            except ValueError:
+                raise InputError(f"--{name.replace('_', '-')} must be a number (got {v!r})") from None
+        out[name] = v
+    return out
 
 
 class Camera(NamedTuple):
@@ -181,7 +247,10 @@ class PreviewRender(NamedTuple):
     position: (H, Wp, 3) float64 world position of the fragment, metres
     camera, light_dir (3,), view_dir (3,): what was used (unit, world)
     stats:   covered pixels, sigma range, pixels whose sigma passed the LUT's
-             v_max (the LUT clamps there), seconds
+             v_max (the LUT clamps there), seconds; with an environment "env":
+             its name, bands, intensity, rotation, whether the light shone
+    env_sh:  (count(bands), 3) float64 world-frame radiance SH the shader got
+             (times env_intensity), None without an environment
     """
 
     image: np.ndarray
@@ -195,6 +264,7 @@ class PreviewRender(NamedTuple):
     light_dir: np.ndarray
     view_dir: np.ndarray
     stats: dict
+    env_sh: np.ndarray | None = None
 
 
 def _unit(v, flag: str) -> np.ndarray:
@@ -301,7 +371,7 @@ def _check_asset(asset, curvature_image, lut: Lut | None) -> np.ndarray:
 
 def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
                  opts: PreviewOptions = PreviewOptions(), *, camera: Camera | None = None,
-                 shader: str = "lut") -> PreviewRender:
+                 shader: str = "lut", environment=None) -> PreviewRender:
     """Render ``asset`` (an ExportAsset) headless with the GLSL snippet, ``lut`` and its curvature texture.
 
     curvature_image: (H, W, S) float32 (or (H, W) for S = 1) curvature per
@@ -315,6 +385,8 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
     shader: "lut" (cdrf_eval_rgb on the table) or "analytic" (the
         texture-free cdrf_analytic per channel; nothing clamps, so
         stats["sigma_clamped_pixels"] is 0).
+    environment: a cdrf_bake.io.envmap.Environment lighting the asset
+        instead of loading ``opts.env`` (which may then be None).
     Conventions: see the module docstring.
     """
     import time
@@ -332,14 +404,29 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
     else:
         camera = _check_camera(camera, opts)
         light = light_for(camera, opts)
+    env = environment if environment is not None else _load_env(opts)
+    env_sh, world_from_map = None, None
+    if env is not None:
+        from cdrf_bake.render import envlight
+
+        world_from_map = envlight.frame(asset.up_axis, opts.env_rotate)
+        env_sh = envlight.project(env.image, world_from_map, opts.env_bands, opts.env_intensity)
+    light_on = env is None or opts.light_dir is not None
     snippet = _asset_snippet(asset, lut)
     source = shader_text("asset.frag", variant=shader.upper(), snippet=snippet,
-                         normal="VERTEX" if asset.normal_map is None else "MAP")
+                         normal="VERTEX" if asset.normal_map is None else "MAP",
+                         env="NONE" if env_sh is None else _ENV_FUNCTION[opts.env_bands])
     out = _draw_asset(source, asset, positions, texture, lut if shader == "lut" else None, camera, light,
-                      opts.panel_size)
+                      opts.panel_size, env_sh, 1.0 if light_on else 0.0)
     cdrf, lambert, normal, position, sigma = out
     mask = cdrf[..., 3] > 0.5
     panel = {"cdrf": cdrf[..., :3], "lambert": lambert[..., :3]}
+    if env is not None and opts.env_background:
+        from cdrf_bake.render import envlight
+
+        sky = (opts.env_intensity * envlight.lookup(env.image, envlight.camera_rays(camera, opts.panel_size),
+                                                    world_from_map)).astype(np.float32)
+        panel = {k: np.where(mask[..., None], v, sky) for k, v in panel.items()}
     image = np.concatenate([panel[p] for p in opts.panels], axis=1)
     pos = np.where(mask[..., None], position[..., :3].astype(np.float64) + camera.centre, 0.0)
     sig = sigma[..., :3]
@@ -351,8 +438,20 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
         "sigma_clamped_pixels": clamped,
         "seconds": time.perf_counter() - t0,
     }
+    if env is not None:
+        stats["env"] = {"name": env.name, "bands": opts.env_bands, "intensity": opts.env_intensity,
+                        "rotate_deg": opts.env_rotate, "light": light_on, "clamped_texels": env.clamped}
     return PreviewRender(image, np.concatenate([mask] * len(opts.panels), axis=1), opts.panels,
-                         normal[..., :3], normal[..., 3], sig, pos, camera, light, camera.forward, stats)
+                         normal[..., :3], normal[..., 3], sig, pos, camera, light, camera.forward, stats, env_sh)
+
+
+def _load_env(opts: PreviewOptions):
+    """The environment of ``opts.env`` (cdrf_bake.io.envmap.load_env), None without one."""
+    if opts.env is None:
+        return None
+    from cdrf_bake.io.envmap import load_env
+
+    return load_env(opts.env)
 
 
 def _asset_snippet(asset, lut: Lut | None) -> str:
@@ -373,8 +472,12 @@ def _asset_snippet(asset, lut: Lut | None) -> str:
 
 
 def _draw_asset(source: str, asset, positions: np.ndarray, texture: np.ndarray, lut: Lut | None,
-                camera: Camera, light: np.ndarray, size: tuple[int, int]) -> list[np.ndarray]:
+                camera: Camera, light: np.ndarray, size: tuple[int, int], env_sh: np.ndarray | None = None,
+                light_scale: float = 1.0) -> list[np.ndarray]:
     """Rasterize the asset with ``source``; the five (H, W, 4) float32 targets, row 0 at the top.
+
+    env_sh: (K, 3) radiance SH for the ``env_sh`` uniform array (a variant with ENV_SH*); light_scale:
+    1 with the directional light, 0 without.
 
     Uniforms and samplers are set only where the program has them: GL drops
     what a variant does not read (the lut sampler of the analytic shader).
@@ -389,8 +492,10 @@ def _draw_asset(source: str, asset, positions: np.ndarray, texture: np.ndarray, 
         # the vertices are uploaded relative to the camera's centre, so is the eye; GL reads column-major
         mvp = camera._replace(eye=camera.eye - camera.centre).matrix()
         prog["mvp"].write(mvp.T.astype("f4").tobytes())
-        set_uniforms(prog, {"light_dir": tuple(float(x) for x in light),
+        set_uniforms(prog, {"light_dir": tuple(float(x) for x in light), "light_scale": float(light_scale),
                             "sigma0": tuple(float(s) for s in asset.sigma0_m)})
+        if env_sh is not None:
+            prog["env_sh"].write(np.ascontiguousarray(env_sh, dtype="f4").tobytes())
         # positions relative to the centre keep float32 exact for assets far from the origin
         tangents = (np.tile([1.0, 0.0, 0.0, 1.0], (len(positions), 1)) if asset.tangents is None
                     else np.asarray(asset.tangents, np.float64))
