@@ -78,7 +78,7 @@ def test_gpu_ambient_is_shade_sh_at_its_normals_and_sigma(sphere, courtyard, ban
     assert len(n) > 8000 and np.allclose(sigma, SIGMA, rtol=1e-6)
     exact = shade_sh(r.env_sh, n, sigma) / np.pi
     scale = np.abs(exact).max()
-    # the snippet's fitted A_l: within its stated error of the exact model (measured 4.4e-5 max at L2)
+    # the snippet's fitted A_l: within its stated error of the exact model (measured 4.8e-5 max at L2)
     assert np.all(np.abs(cdrf - exact) <= fit_bound(r.env_sh, n) + 2e-6 * scale)
     # the fit as the CPU runs it in float32: only GPU rounding left (measured 3.6e-7, the range 1.95)
     cpu = ambient_fit.ambient_sh(r.env_sh, n, sigma, "line", np.float32) / np.pi
@@ -111,7 +111,8 @@ def test_lut_variant_shades_the_same_ambient(sphere, courtyard):
 # --- against the brute-force quadrature --------------------------------------------------------
 
 def l2_sky(h=64) -> np.ndarray:
-    """A positive environment exactly in bands 0..2: 1 + 0.5 y + 0.3 x + 0.4 x z - 0.2 (x^2 - y^2), per channel scaled."""
+    """A positive environment exactly in bands 0..2: 1 + 0.5 y + 0.3 x + 0.4 x z - 0.2 (x^2 - y^2), scaled per
+    channel."""
     d, _ = sh.equirect_directions(h, 2 * h)
     x, y, z = d[..., 0], d[..., 1], d[..., 2]
     f = 1 + 0.5 * y + 0.3 * x + 0.4 * x * z - 0.2 * (x * x - y * y)
@@ -129,7 +130,8 @@ def test_band_limited_environment_matches_brute_force(sphere):
     ref = convolve(env.image, n[pick], SIGMA) / np.pi
     ref0 = convolve(env.image, n[pick], 0.0) / np.pi
     err, err0 = np.abs(cdrf[pick] - ref).max(), np.abs(lam[pick] - ref0).max()
-    assert err <= 1e-3 and err0 <= 1e-3, (err, err0)  # measured 2.7e-5 (CDRF), 1.6e-4 (Lambert: the terminator's quadrature)
+    # measured 2.7e-5 (CDRF), 1.6e-4 (Lambert: the quadrature across its terminator)
+    assert err <= 1e-3 and err0 <= 1e-3, (err, err0)
     off = np.abs(shaded(r1)[3][pick] - ref).max()
     assert off > 20 * err, off  # L1 drops the band-2 light: measured 0.05
 
@@ -151,6 +153,32 @@ def test_courtyard_against_brute_force_is_the_sh_truncation(sphere, courtyard):
     assert abs(np.sqrt(np.mean((exact - ref) ** 2)) - rms) <= 0.1 * rms
     lambert_rms = np.sqrt(np.mean((lam[pick] - ref) ** 2))
     assert lambert_rms > 3 * rms, (lambert_rms, rms)
+
+
+def test_check_report_and_its_integral(sphere, courtyard):
+    """``preview --check`` (envlight.check): its per-pixel-sigma integral is ambient_reference.convolve's
+    (which takes one sigma per channel) where sigma is constant, and its report says what the tests above
+    measure."""
+    img = downsample(courtyard.image, 2)
+    n = np.random.default_rng(2).normal(size=(20, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    ours = envlight.integrate(img, n, np.broadcast_to(SIGMA, (20, 3)))
+    assert np.abs(ours - convolve(img, n, SIGMA)).max() <= 1e-4 * np.abs(ours).max()  # convolve's table: 5e-5
+    r = render(sphere, courtyard)
+    c = envlight.check(r, courtyard.image, samples=64)
+    assert c["samples"] == 64 and c["map"] == [128, 64] and c["pixels"] == int(r.mask[:, PANEL:].sum())
+    assert c["shade_sh_max"] <= 1e-4  # measured 4.8e-5
+    assert 0.005 <= c["brute_force_rms"] <= 0.025 and c["brute_force_max"] <= 0.08  # the SH truncation
+    assert c["lambert_rms"] > 3 * c["brute_force_rms"]
+    # a Z-up asset and a turned map: the check places the map as the shader's SH did (measured RMS 0.017;
+    # placed Y-up instead: 0.86, unrotated: 0.59)
+    from dataclasses import replace
+
+    z = envlight.check(render(replace(sphere, up_axis="Z"), courtyard, view_dir=(0.0, 1.0, 0.0), env_rotate=70.0),
+                       courtyard.image, samples=32)
+    assert z["shade_sh_max"] <= 1e-4 and z["brute_force_rms"] <= 0.03, z
+    with pytest.raises(ValueError, match="without the directional light"):
+        envlight.check(render(sphere, courtyard, light_dir=(1.0, 0.0, 0.0)), courtyard.image)
 
 
 # --- the light, the frame, the background ------------------------------------------------------
@@ -236,8 +264,14 @@ def test_cli_preview_with_env(spot_bake, tmp_path):
     plain = run("preview", out, "-o", tmp_path / "q.png", "--size", "96x48", "--env", "sky", "--light-dir", "1,0,0",
                 "--env-bands", "3", "--env-rotate", "45", "--env-intensity", "0.5", "--json")
     doc = json.loads(plain.stdout)
-    assert doc["env"] == {"name": "sky", "bands": 3, "intensity": 0.5, "rotate_deg": 45.0, "light": True,
-                          "clamped_texels": 0}
+    assert doc["env"] == {"name": "sky", "bands": 3, "intensity": 0.5, "rotate_deg": 45.0, "up_axis": "Y",
+                          "light": True, "clamped_texels": 0}
+    checked = run("preview", out, "-o", tmp_path / "c.png", "--size", "96x48", "--env", "courtyard", "--light-dir",
+                  "0,1,0", "--check", "--json")
+    assert checked.returncode == 0, checked.stderr
+    c = json.loads(checked.stdout)["check"]
+    assert c["bands"] == 2 and c["shade_sh_max"] <= 1e-4 and c["brute_force_rms"] <= 0.05, c
+    assert_one_line_error(run("preview", out, "-o", tmp_path / "c.png", "--check"), 2)
     write_exr(tmp_path / "square.exr", {c: np.ones((8, 8), np.float32) for c in "RGB"}, {}, precision="float")
     for env, code in ((tmp_path / "missing.hdr", "E109"), (tmp_path / "square.exr", "E110")):
         bad = run("preview", out, "-o", tmp_path / "x.png", "--env", env)

@@ -28,6 +28,9 @@ def add_parser(sub) -> None:
     add_camera_args(v, "figure1: Lambert beside CDRF (default)")
     v.add_argument("--exposure", type=float, help="multiplier before tonemapping (default 1)")
     v.add_argument("--linear", metavar="FILE.exr", help="also write linear radiance (RGB + A mask, float)")
+    v.add_argument("--check", action="store_true", help="with --env: compare the CDRF panel's ambient with the CPU: "
+                   "the exact SH shading (model.ambient.shade_sh) and the kernel integrated over every texel of the "
+                   "map (the SH truncation), at 128 covered pixels; printed (and in --json)")
     later(v, _env_arguments)  # the option table imports the stages' modules
     v.set_defaults(func=run)
 
@@ -42,6 +45,10 @@ def run(args) -> int:
 
     opts = camera_options(args, exposure=PreviewOptions().exposure if args.exposure is None else args.exposure,
                           **env_fields({k: getattr(args, k) for k in ENV_FLAGS}))
+    if args.check and opts.env is None:
+        from cdrf_bake.core.errors import InputError
+
+        raise InputError("--check compares the environment light with the CPU: give --env")
     check_output(args.output, (".png",))
     if args.linear:
         check_output(args.linear, (".exr",))
@@ -56,11 +63,39 @@ def run(args) -> int:
                 f"{opts.env_rotate:g} deg" + (", and the directional light" if r.stats["env"]["light"] else "")
         write_exr(args.linear, {"R": r.image[..., 0], "G": r.image[..., 1], "B": r.image[..., 2],
                                 "A": r.mask.astype("float32")}, attrs, precision="float")
+    check = _check(args, asset, image, lut, opts, env, r)
     lit = "" if env is None else f", lit by {env.name} (L{opts.env_bands} SH" + \
         (" and the light)" if r.stats["env"]["light"] else ")")
     emit(args, f"wrote {args.output} ({opts.size[0]}x{opts.size[1]}, {opts.layout}{lit})"
-          + (f" and {args.linear}" if args.linear else ""),
+          + (f" and {args.linear}" if args.linear else "") + ("" if check is None else "\n" + _check_text(check)),
           {"output": str(args.output), "linear": args.linear, "size": list(opts.size), "layout": opts.layout,
            "covered_pixels": int(r.mask.sum()), "env": r.stats.get("env"),
-           "env_sh": None if r.env_sh is None else r.env_sh.tolist()})
+           "env_sh": None if r.env_sh is None else r.env_sh.tolist(), "check": check})
     return 0
+
+
+def _check(args, asset, image, lut, opts, env, r) -> dict | None:
+    """``--check``: the ambient against the CPU (cdrf_bake.render.envlight.check), on a render without
+    the directional light (a second one if the light shone)."""
+    from dataclasses import replace
+
+    from cdrf_bake.render import envlight
+    from cdrf_bake.render.preview import render_asset
+
+    if not args.check:
+        return None
+    if r.stats["env"]["light"]:
+        r = render_asset(asset, image, lut, replace(opts, light_dir=None), environment=env)
+    domain = lut.domain if lut is not None else (asset.lut or {}).get("domain", "line")
+    return envlight.check(r, env.image, domain)
+
+
+def _check_text(c: dict) -> str:
+    if "shade_sh_max" not in c:
+        return "check: no covered pixel"
+    w, h = c["map"]
+    text = (f"check (CDRF ambient, {c['samples']} of {c['pixels']} pixels): vs shade_sh (exact A_l, same L{c['bands']} "
+            f"SH) max {c['shade_sh_max']:.2g}; vs the kernel over every texel ({w}x{h}) max "
+            f"{c['brute_force_max']:.3g}, RMS {c['brute_force_rms']:.3g} (SH truncation; mean "
+            f"{c['reference_mean']:.3g})")
+    return text + (f"; Lambert ambient vs that RMS {c['lambert_rms']:.3g}" if "lambert_rms" in c else "")

@@ -14,7 +14,8 @@ Readers
   standard orientation ``-Y H +X W`` only; scanlines flat or new-style run-length encoded (what
   Radiance, Blender, Photoshop and Poly Haven write).  A texel (r, g, b, e) decodes as OpenImageIO (so
   Blender), stb_image and Bruce Walter's rgbe.c do: 0 for e = 0, else ``c 2^(e - 136)`` (Radiance's
-  own colr_color adds 0.5 to c: half a quantisation step, at most 0.4 % of the texel's largest channel).  ``EXPOSURE=`` lines are ignored,
+  own colr_color adds 0.5 to c: half a quantisation step, at most 0.4 % of the texel's largest channel).
+  ``EXPOSURE=`` lines are ignored,
   as stb_image, Blender and three.js ignore them.  Checked against Blender's own writer and reader
   (tests/test_envmap.py, fixture from scripts/rgbe_reference.py).
 
@@ -268,5 +269,6 @@ def sky(height: int = SKY_SIZE[0]) -> np.ndarray:
     sun = np.asarray(SKY_SUN_DIR) / np.linalg.norm(SKY_SUN_DIR)
     g = np.arccos(np.clip(dirs @ sun, -1.0, 1.0))[..., None]
     zen, hor = np.asarray(SKY_ZENITH), np.asarray(SKY_HORIZON)
-    above = hor + (zen - hor) * (1 - (1 - np.clip(s, 0, 1)) ** 3) + np.asarray(SKY_SUN) * np.exp(-(g / SKY_SUN_WIDTH) ** 2)
+    sun_lobe = np.asarray(SKY_SUN) * np.exp(-(g / SKY_SUN_WIDTH) ** 2)
+    above = hor + (zen - hor) * (1 - (1 - np.clip(s, 0, 1)) ** 3) + sun_lobe
     return np.where(s >= 0, above, np.asarray(SKY_GROUND)).astype(np.float32)

@@ -80,3 +80,84 @@ def camera_rays(camera, size: tuple[int, int], ortho_fov_deg: float = 30.0) -> n
         tx, ty = camera.half_extent
     d = camera.forward + sx[..., None] * tx * camera.right + sy[..., None] * ty * camera.up
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+CHECK_SAMPLES = 128   # covered pixels the check integrates (about 20 ms each at 64 x 128)
+CHECK_HEIGHT = 64     # the brute force's map height: the map reduced by whole factors down to this
+
+
+def check(render, image: np.ndarray, domain: str = "line", samples: int = CHECK_SAMPLES) -> dict:
+    """``preview --check``: a preview's ambient pixels against two CPU references, at the normals and
+    sigma the GPU shaded with (render: a PreviewRender with env_sh and the light off).
+
+    Both at ``samples`` covered CDRF pixels evenly spaced in raster order:
+
+    * ``shade_sh``: cdrf_bake.model.ambient.shade_sh on the same SH (exact A_l(sigma)): what the
+      snippet's fitted functions approximate; max abs difference.
+    * ``brute_force``: the kernel integrated over every texel of the map (the map reduced by whole
+      factors, solid-angle weighted, to at most CHECK_HEIGHT rows; model.ambient_reference): max
+      and RMS, the SH truncation.
+      ``lambert_rms``: the Lambert panel (sigma = 0) against the same CDRF integral, for scale.
+    Values in the preview's units (radiance of an albedo-1 surface, times the intensity).
+    """
+    from cdrf_bake.model.ambient import shade_sh
+    from cdrf_bake.model.ambient_reference import downsample
+
+    stats = render.stats["env"]
+    if render.env_sh is None or stats["light"]:
+        raise ValueError("check needs an environment render without the directional light")
+    width = render.image.shape[1] // len(render.panels)
+    cdrf_at = render.panels.index("cdrf") * width
+    mask = render.mask[:, cdrf_at:cdrf_at + width]
+    normals = render.normal[mask].astype(np.float64)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    sigma = render.sigma[mask].astype(np.float64)
+    cdrf = render.image[:, cdrf_at:cdrf_at + width][mask].astype(np.float64)
+    out = {"pixels": int(mask.sum()), "bands": stats["bands"]}
+    if not mask.any():
+        return out
+    pick = np.unique(np.linspace(0, len(normals) - 1, min(samples, len(normals))).astype(np.int64))
+    exact = shade_sh(render.env_sh, normals[pick], sigma[pick], domain) / np.pi
+    out["shade_sh_max"] = float(np.abs(cdrf[pick] - exact).max())
+    h = image.shape[0]
+    factor = min(f for f in range(1, h + 1) if h % f == 0 and h // f <= CHECK_HEIGHT) if h > CHECK_HEIGHT else 1
+    small = downsample(image, factor) if factor > 1 else np.asarray(image, dtype=np.float64)
+    ref = integrate(small, normals[pick] @ frame_of(render), sigma[pick], domain) * (stats["intensity"] / np.pi)
+    diff = cdrf[pick] - ref
+    out.update(samples=len(pick), map=[small.shape[1], small.shape[0]], brute_force_max=float(np.abs(diff).max()),
+               brute_force_rms=float(np.sqrt(np.mean(diff ** 2))), reference_mean=float(ref.mean()))
+    if "lambert" in render.panels:
+        at = render.panels.index("lambert") * width
+        lam = render.image[:, at:at + width][mask].astype(np.float64)[pick]
+        out["lambert_rms"] = float(np.sqrt(np.mean((lam - ref) ** 2)))
+    return out
+
+
+def frame_of(render) -> np.ndarray:
+    """The map-to-world rotation a preview render used (its stats' up axis and rotation)."""
+    stats = render.stats["env"]
+    return frame(stats.get("up_axis", "Y"), stats["rotate_deg"])
+
+
+
+def integrate(image: np.ndarray, normals: np.ndarray, sigma: np.ndarray, domain: str = "line",
+              chunk: int = 1 << 21) -> np.ndarray:
+    """``int L(w) f(angle(n, w), sigma) dw`` per point and channel: (N, 3) float64, a sum over every texel.
+
+    image: (H, W, 3) lat-long radiance; normals: (N, 3) unit, in the MAP's frame; sigma: (N, 3) radians,
+    its own per point and channel (model.ambient_reference.convolve takes one per channel and tables f;
+    here f is the closed form at each texel, cdrf_bake.model.cdrf.reflectance).
+    """
+    from cdrf_bake.model.cdrf import reflectance
+
+    h, w, c = image.shape
+    dirs, omega = sh.equirect_directions(h, w)
+    light = np.asarray(image, dtype=np.float64).reshape(-1, c) * omega.reshape(-1, 1)      # (P, C)
+    dirs = dirs.reshape(-1, 3)
+    out = np.zeros((len(normals), c))
+    step = max(1, chunk // (len(dirs) * c))
+    for lo in range(0, len(normals), step):
+        theta = np.arccos(np.clip(normals[lo:lo + step] @ dirs.T, -1.0, 1.0))            # (n, P)
+        f = reflectance(theta[:, None, :], sigma[lo:lo + step, :, None], domain)          # (n, C, P)
+        out[lo:lo + step] = np.einsum("ncp,pc->nc", f, light)
+    return out

@@ -440,7 +440,8 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
     }
     if env is not None:
         stats["env"] = {"name": env.name, "bands": opts.env_bands, "intensity": opts.env_intensity,
-                        "rotate_deg": opts.env_rotate, "light": light_on, "clamped_texels": env.clamped}
+                        "rotate_deg": opts.env_rotate, "up_axis": asset.up_axis, "light": light_on,
+                        "clamped_texels": env.clamped}
     return PreviewRender(image, np.concatenate([mask] * len(opts.panels), axis=1), opts.panels,
                          normal[..., :3], normal[..., 3], sig, pos, camera, light, camera.forward, stats, env_sh)
 
