@@ -280,6 +280,13 @@ def test_cli_preview_with_env(spot_bake, tmp_path):
     assert not (tmp_path / "x.png").exists()
 
 
+def test_env_in_a_config_file_is_relative_to_it_unless_built_in(tmp_path):
+    from cdrf_bake.pipeline.options import from_mapping
+
+    assert from_mapping({"env": "maps/x.hdr"}, "here", folder=tmp_path)["env"] == str(tmp_path / "maps" / "x.hdr")
+    assert from_mapping({"env": "courtyard"}, "here", folder=tmp_path)["env"] == "courtyard"
+
+
 def test_bake_renders_its_preview_under_env(spot_bake, tmp_path):
     import shutil
 
@@ -291,6 +298,23 @@ def test_bake_renders_its_preview_under_env(spot_bake, tmp_path):
     manifest = json.loads((tmp_path / "o" / "manifest.json").read_text())
     assert manifest["options"]["config"]["env"] == "courtyard"
     assert (tmp_path / "o" / "preview.png").read_bytes() != (out / "preview.png").read_bytes()
+    assert "env_map" not in manifest["options"]  # a built-in: no file to key or depend on
+    # a file: its bytes key the preview (and the whole run) and it is a dependency in the depfile
+    sky = load_env("sky").image
+    path = tmp_path / "sky.exr"
+    write_exr(path, {c: sky[..., i] for i, c in enumerate("RGB")}, {}, precision="half")
+    args = ("bake", SPOT, "-o", tmp_path / "f", *SPOT_SMALL, "--cache-dir", tmp_path / "cache", "--env", path,
+            "--depfile", tmp_path / "f.d", "--json")
+    assert run(*args).returncode == 0
+    first = (tmp_path / "f" / "preview.png").read_bytes()
+    manifest = json.loads((tmp_path / "f" / "manifest.json").read_text())
+    assert manifest["options"]["env_map"]["path"] == str(path.resolve())
+    assert str(path) in (tmp_path / "f.d").read_text()
+    write_exr(path, {c: 2 * sky[..., i] for i, c in enumerate("RGB")}, {}, precision="half")  # same name, brighter
+    p = run(*args)
+    assert p.returncode == 0
+    done = json.loads(p.stdout.splitlines()[-1])
+    assert done["up_to_date"] is False and (tmp_path / "f" / "preview.png").read_bytes() != first
     bad = run("bake", SPOT, "-o", tmp_path / "b", *SPOT_SMALL, "--env", tmp_path / "none.exr")
     assert_one_line_error(bad, 2)
     assert "error[E109]" in bad.stderr and not (tmp_path / "b").exists()

@@ -37,6 +37,7 @@ from cdrf_bake.geometry.thickness import MODES as THICKNESS_MODES
 from cdrf_bake.geometry.thickness import ThicknessOptions
 from cdrf_bake.geometry.unwrap import METHODS, UnwrapOptions
 from cdrf_bake.geometry.uvcheck import MAX_RESOLUTION, MIN_RESOLUTION
+from cdrf_bake.io.envmap import BUILTINS as ENV_BUILTINS
 from cdrf_bake.io.meshes import LoadOptions
 from cdrf_bake.model.cdrf import DOMAINS
 from cdrf_bake.model.lut import LutOptions
@@ -251,7 +252,7 @@ def unknown_key(key: str, where: str, also: tuple[str, ...] = ()) -> InputError:
                       code="E105")
 
 
-PATH_OPTIONS = ("allow_refs", "lut")  # folders and files: in a file, relative to that file's folder
+PATH_OPTIONS = ("allow_refs", "lut", "env")  # folders and files: in a file, relative to that file's folder
 
 
 def from_mapping(data: dict, where: str, also: tuple[str, ...] = (), folder: Path | None = None) -> dict:
@@ -275,7 +276,7 @@ def from_mapping(data: dict, where: str, also: tuple[str, ...] = (), folder: Pat
             want = {bool: "true or false", int: "an integer", str: "a string"}[o.type]
             raise InputError(f"{where}: {k} must be {want} (got {v!r})", code="E105")
     for k in PATH_OPTIONS:
-        if folder is not None and k in data:
+        if folder is not None and k in data and not (k == "env" and data[k] in ENV_BUILTINS):  # a name, no file
             o = BY_NAME[k]
             parts = [p for p in data[k].split(o.separator) if p.strip()] if o.lists else [data[k]]
             data[k] = BY_NAME[k].separator.join(str(Path(folder) / os.path.expanduser(p.strip())) for p in parts)

@@ -56,6 +56,7 @@ class Plan:
     # --outputs not given: the geometric p99 over which the run adds the normal map (the preset's, or the
     # --error-budget; cdrf_bake.pipeline.budget.decide_normal_map); None: --outputs says
     normal_map_bound: float | None = None
+    env_map: tuple[str, str] | None = None  # --env FILE: (absolute path, sha256 of its bytes); None: built in or none
 
     @property
     def sigma0_source(self) -> str:
@@ -90,7 +91,8 @@ class Plan:
                 "outputs": list(self.outputs), "normal_map_bound": self.normal_map_bound,
                 "normal_map_size": self.normal_map_size, "requested_channel_scale": list(self.channel_scale),
                 "stages": {name: opts(getattr(self, name)) for name in
-                           ("load", "simplify", "curvature", "unwrap", "bake", "lut", "preview", "thickness")}}
+                           ("load", "simplify", "curvature", "unwrap", "bake", "lut", "preview", "thickness")},
+                **({"env_map": {"path": self.env_map[0], "sha256": self.env_map[1]}} if self.env_map else {})}
 
 
 def _jsonable(v):
@@ -242,7 +244,7 @@ def resolve(cfg: BakeConfig) -> Plan:
                        transfer=cfg_q.transfer, normals=cfg_q.normals,
                        crease_angle=crease_angle(cfg_q.crease_angle)).validate()  # first: it names --texture-size
     outputs = _outputs(",".join(DEFAULT_OUTPUTS) if cfg_q.outputs is None else cfg_q.outputs)
-    preview = None
+    preview, env_map = None, None
     if cfg_q.preview and "preview" in outputs:
         from cdrf_bake.render.preview import ENV_FLAGS, PreviewOptions, env_fields
 
@@ -251,10 +253,7 @@ def resolve(cfg: BakeConfig) -> Plan:
                                  view_dir=cfg_q.view_dir and parse_vector(cfg_q.view_dir, "--view-dir"),
                                  size=(pw, ph), **env_fields({k: getattr(cfg_q, k) for k in ENV_FLAGS})
                                  ).validate(size_flag="--preview-size")
-        if preview.env is not None:  # a missing map fails now, not after the bake's stages
-            from cdrf_bake.io.envmap import check_spec
-
-            check_spec(preview.env)
+        env_map = _env_map(preview.env)
     budget = parse_budget(cfg_q.error_budget)
     # --outputs not given: the normal map where the measurement says the low poly's normals need it
     normal_bound = None if cfg_q.outputs is not None else NORMAL_MAP_P99[cfg_q.quality or DEFAULT_QUALITY]
@@ -285,7 +284,7 @@ def resolve(cfg: BakeConfig) -> Plan:
                              texels_per_unit=_positive(cfg_q.texels_per_unit, "--texels-per-unit"),
                              brute_force=cfg_q.brute_force).validate(),
         lut=lut, preview=preview, quality=cfg_q.quality or "balanced", error_budget=budget,
-        lut_clamp=lut_clamp, outputs=outputs, project_lut=project, normal_map_size=cfg_q.normal_map_size,
+        lut_clamp=lut_clamp, outputs=outputs, project_lut=project, env_map=env_map, normal_map_size=cfg_q.normal_map_size,
         normal_map_bound=normal_bound, thickness=_thickness(cfg_q.thickness) if "thickness" in outputs else None,
     )
 
@@ -294,6 +293,18 @@ def _thickness(mode):
     from cdrf_bake.geometry.thickness import ThicknessOptions
 
     return ThicknessOptions(mode=mode or ThicknessOptions().mode).validate()
+
+
+def _env_map(spec: str | None) -> tuple[str, str] | None:
+    """--env: (absolute path, sha256) of a map file (its bytes key the preview, as --lut's do), None for a
+    built-in or none; a missing or misnamed file fails now (E109), not after the bake's stages."""
+    if spec is None:
+        return None
+    from cdrf_bake.core.files import sha256
+    from cdrf_bake.io.envmap import check_spec
+
+    path = check_spec(spec)
+    return None if path is None else (str(path.resolve()), sha256(path))
 
 
 def project_lut(path_text: str, given: BakeConfig):

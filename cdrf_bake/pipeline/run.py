@@ -212,9 +212,10 @@ def _depfile(path, outdir: Path, manifest: dict, input_path: Path, extra_deps, a
     from cdrf_bake.pipeline.cache import input_dependencies
 
     targets = [outdir / o["file"] for o in manifest["outputs"].values()] + [outdir / "manifest.json"]
-    project = (manifest.get("options") or {}).get("project_lut")  # --lut: its file too
+    options = manifest.get("options") or {}
+    files = [Path(options[k]["path"]) for k in ("project_lut", "env_map") if options.get(k)]  # --lut, --env FILE
     deps = [input_path, *input_dependencies(input_path, allow), *map(Path, extra_deps)]
-    write_depfile(path, sorted(targets), deps + ([Path(project["path"])] if project else []))
+    write_depfile(path, sorted(targets), deps + files)
 
 
 def write_depfile(path, targets: list[Path], deps: list[Path]) -> None:
@@ -347,10 +348,11 @@ def _after_load(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages"
     # the file stages: each keyed on what its files depend on; unchanged ones reuse the previous files
     root = (*st.root(), _safe_stem(input_path))
     keys = {"export": hash_key(*root, "export", _plan_key(tuned, drop=("preview", "light_dir", "view_dir",
-                                                                       "preview_size", *ENV_FLAGS)), layout),
+                                                                       "preview_size", "env_map", *ENV_FLAGS)),
+                               layout),
             "shaders": hash_key(*root, "shaders", st._k_lut(tuned)),
             "preview": hash_key(*root, "preview", _plan_key(tuned, drop=("formats", "outputs")), layout,
-                                *(("normal_map",) if normal is not None else ()), *_env_digest(plan))}
+                                *(("normal_map",) if normal is not None else ()))}
     outputs, files, asset = {}, {}, None
 
     def file_stage(name, write):
@@ -401,15 +403,6 @@ def _welded_named(stats: dict) -> dict:
     """The simplify stats with its vertex counts named for what they are: of the welded mesh (one vertex
     per position), not of the exported asset (split at UV seams: ``stats.export``, ``use``)."""
     return {("welded_" + k if k in ("vertices_in", "vertices_out") else k): v for k, v in stats.items()}
-
-
-def _env_digest(plan: Plan) -> tuple[str, ...]:
-    """The --env file's content hash (a key part of the preview): a changed map renders anew."""
-    from cdrf_bake.core.files import sha256
-    from cdrf_bake.io.envmap import check_spec
-
-    path = check_spec(plan.preview.env) if plan.preview is not None and plan.preview.env is not None else None
-    return () if path is None else (sha256(path),)
 
 
 def _plan_key(plan: Plan, drop: tuple[str, ...]) -> tuple:
