@@ -118,16 +118,21 @@ def test_bad_maps_are_one_coded_line(tmp_path):
     nan[4, 4, 0] = np.inf
     fails(_exr(tmp_path / "nan.exr", nan), "E111", "2 of 128 texels hold NaN")
     neg = good.copy()
-    neg[1, 1] = -0.01
-    fails(_exr(tmp_path / "neg.exr", neg), "E112", "1 of 128 texels are negative")
+    neg[3:5, 1] = -0.1  # 2.5e-3 of the map's light (solid-angle weighted): more than codec noise
+    fails(_exr(tmp_path / "neg.exr", neg), "E112", "2 of 128 texels are negative")
     fails(_exr(tmp_path / "allneg.exr", -good), "E112", "negative")
 
 
 def test_codec_noise_is_clamped_not_refused(tmp_path):
     noisy = np.ones((8, 16, 3))
-    noisy[1, 1, 2] = -5e-4  # within 1e-3 of the mean: what DWAB leaves in the dark
+    noisy[3, 1, 2] = -0.05  # 2e-4 of the map's light: noise, as DWAB leaves in the dark
     env = envmap.load_env(_exr(tmp_path / "noisy.exr", noisy))
-    assert env.clamped == 1 and env.image[1, 1, 2] == 0 and env.image.min() == 0
+    assert env.clamped == 1 and env.image[3, 1, 2] == 0 and env.image.min() == 0
+    if not BLENDER_COURTYARD.is_file():
+        pytest.skip("Blender's studio lights are not installed (.tools/blender)")
+    for name in ("forest", "night", "sunrise"):  # Blender's own DWAB maps: 826, 250, 358 noisy texels
+        env = envmap.load_env(BLENDER_COURTYARD.with_name(f"{name}.exr"))
+        assert env.clamped > 100 and env.image.min() == 0
 
 
 def test_builtin_courtyard_is_the_blender_map_reduced():

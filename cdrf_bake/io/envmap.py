@@ -22,8 +22,10 @@ Readers
 Validation (one coded InputError line each): E109 cannot read or not an environment (unreadable,
 empty, truncated, unknown format, no RGB/Y channels); E110 not 2:1; E111 NaN or inf; E112 negative
 radiance.  Lossy EXR codecs (DWAA/DWAB) leave small negative values where the map is dark (Blender's
-own studio lights reach -1.6e-4): values above ``-NEGATIVE_TOLERANCE x`` the map's mean are that
-noise and become 0 (counted in ``Environment.clamped``); anything more negative is E112.
+own studio lights: down to -0.0022 in forest.exr, -0.014 of the mean in night.exr, 826 texels): when
+the negative texels' light (solid-angle weighted) is at most ``NEGATIVE_TOLERANCE`` of the positive
+light they are that noise and become 0 (counted in ``Environment.clamped``; Blender's maps: at most
+3e-7); more is E112.
 
 Built-in environments (:data:`BUILTINS`, named instead of a file):
 * ``courtyard``: Poly Haven's "courtyard" by Greg Zaal (CC0), from Blender's studio lights, reduced
@@ -45,7 +47,7 @@ from cdrf_bake.core.errors import InputError
 
 BUILTINS = ("courtyard", "sky")
 SUFFIXES = (".hdr", ".pic", ".exr")
-NEGATIVE_TOLERANCE = 1e-3  # of the map's mean radiance: below it a negative value is codec noise
+NEGATIVE_TOLERANCE = 1e-3  # negative light / positive light (solid-angle weighted) that is still codec noise
 MAX_TEXELS = 16384 * 8192  # 2 GB of float32 RGB: a larger map is surely a mistake
 _MAGIC = (b"#?RADIANCE", b"#?RGBE")
 
@@ -134,12 +136,18 @@ def _checked(rgb: np.ndarray, name: str) -> Environment:
     if bad.any():
         raise InputError(f"environment {name}: {int(bad.any(axis=-1).sum())} of {h * w} texels hold NaN or "
                          "inf", code="E111")
-    floor = -NEGATIVE_TOLERANCE * max(float(np.mean(rgb, dtype=np.float64)), 0.0)
     neg = rgb < 0
-    if np.any(rgb < floor) or (neg.any() and floor == 0.0):
-        raise InputError(f"environment {name}: {int(neg.any(axis=-1).sum())} of {h * w} texels are negative "
-                         f"(down to {float(rgb.min()):.3g}); radiance is >= 0", code="E112")
     clamped = int(neg.sum())
+    if clamped:
+        from cdrf_bake.model.sh import equirect_directions
+
+        omega = equirect_directions(h, w)[1][..., None]
+        lost = float(np.sum(np.maximum(-rgb, 0) * omega))
+        light = float(np.sum(np.maximum(rgb, 0) * omega))
+        if not lost <= NEGATIVE_TOLERANCE * light:
+            raise InputError(f"environment {name}: {int(neg.any(axis=-1).sum())} of {h * w} texels are negative "
+                             f"(down to {float(rgb.min()):.3g}, {lost / light if light > 0 else np.inf:.2g} of the "
+                             "map's light); radiance is >= 0", code="E112")
     if clamped:
         rgb = np.maximum(rgb, 0.0)
     return Environment(np.ascontiguousarray(rgb, dtype=np.float32), name, clamped)
