@@ -40,6 +40,7 @@ from cdrf_bake.pipeline.current import intact as _intact, ours as _ours, previou
 from cdrf_bake.pipeline.options import BakeConfig
 from cdrf_bake.pipeline.plan import ON_REQUEST, STAGES, Plan, stages_run
 from cdrf_bake.pipeline.stages import Layout, Stages, normal_warnings
+from cdrf_bake.render.preview import ENV_FLAGS
 
 # --- running -------------------------------------------------------------------
 
@@ -211,9 +212,10 @@ def _depfile(path, outdir: Path, manifest: dict, input_path: Path, extra_deps, a
     from cdrf_bake.pipeline.cache import input_dependencies
 
     targets = [outdir / o["file"] for o in manifest["outputs"].values()] + [outdir / "manifest.json"]
-    project = (manifest.get("options") or {}).get("project_lut")  # --lut: its file too
+    options = manifest.get("options") or {}
+    files = [Path(options[k]["path"]) for k in ("project_lut", "env_map") if options.get(k)]  # --lut, --env FILE
     deps = [input_path, *input_dependencies(input_path, allow), *map(Path, extra_deps)]
-    write_depfile(path, sorted(targets), deps + ([Path(project["path"])] if project else []))
+    write_depfile(path, sorted(targets), deps + files)
 
 
 def write_depfile(path, targets: list[Path], deps: list[Path]) -> None:
@@ -346,7 +348,8 @@ def _after_load(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages"
     # the file stages: each keyed on what its files depend on; unchanged ones reuse the previous files
     root = (*st.root(), _safe_stem(input_path))
     keys = {"export": hash_key(*root, "export", _plan_key(tuned, drop=("preview", "light_dir", "view_dir",
-                                                                       "preview_size")), layout),
+                                                                       "preview_size", "env_map", *ENV_FLAGS)),
+                               layout),
             "shaders": hash_key(*root, "shaders", st._k_lut(tuned)),
             "preview": hash_key(*root, "preview", _plan_key(tuned, drop=("formats", "outputs")), layout,
                                 *(("normal_map",) if normal is not None else ()))}
