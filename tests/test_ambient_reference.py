@@ -96,3 +96,35 @@ def test_faceworks_picks_one_normal_per_channel():
     mid = np.array([0.3, 0, 0.7]) / np.linalg.norm([0.3, 0, 0.7])
     y1 = sh.CONSTANTS[2]
     assert got == pytest.approx([0.0, 2 * np.pi / 3 * y1 * mid[2], 2 * np.pi / 3 * y1], abs=1e-12)
+
+
+def test_the_ambient_command_measures_the_spheres(capsys):
+    import json
+
+    from cdrf_bake.cli.main import main
+
+    assert main(["ambient", "--env", "sky", "--env-height", "16", "--points", "128", "--radii", "1mm,16mm",
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    small, big = out["rows"]
+    assert small["radius_m"] == 0.001 and small["sigma"][0] == pytest.approx(2.165, abs=0.01)  # marble's red
+    # the curvature-aware ambient beats Lambert and FaceWorks where the blur is wide; they are far off there
+    assert small["cdrf_sh2"]["rms"] < 0.2 * small["lambert"]["rms"] and small["lambert"]["rms"] > 0.2
+    assert small["faceworks"] == small["lambert"]
+    assert big["cdrf_sh2"]["rms"] <= big["lambert"]["rms"] + 1e-3
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--radii", "0mm"], "--radii must be > 0"),
+    (["--radii", "2"], "needs a unit"),
+    (["--points", "3"], "--points"),
+    (["--env-height", "5"], "--env-height"),
+    (["--env", "nowhere.hdr"], "nowhere.hdr"),
+    (["--material", "unobtainium"], "unknown material"),
+])
+def test_bad_ambient_flags_are_one_line(argv, message, capsys):
+    from cdrf_bake.cli.main import main
+
+    assert main(["ambient", "--env-height", "16", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err

@@ -21,7 +21,7 @@ def report(tmp_path_factory):
     trimesh.Trimesh(v, f, process=False).export(src)
     out = tmp_path_factory.mktemp("report") / "r"
     p = run("tradeoff", src, "-o", out, "--sigma0", "20mm", "--target-faces", "1500",
-            "--knobs", "texture,lut,shader", "--render-size", "192", "--json")
+            "--knobs", "texture,lut,shader,ambient", "--render-size", "192", "--json")
     assert p.returncode == 0, p.stderr
     events = [json.loads(line) for line in p.stdout.splitlines()]
     rows = {r["setting"]: r for r in json.loads((out / "tradeoff.json").read_text())["rows"]}
@@ -30,7 +30,7 @@ def report(tmp_path_factory):
 
 def test_report_files_hold_one_row_per_setting(report):
     out, events, rows = report
-    assert events[-1]["event"] == "done" and events[-1]["settings"] == len(rows) == 9
+    assert events[-1]["event"] == "done" and events[-1]["settings"] == len(rows) == 14
     assert events[-1]["peak_rss_mb"] > 0  # the run's peak memory, as the text output prints it
     assert [e["setting"] for e in events[:-1]] == list(rows)
     with open(out / "tradeoff.csv") as fh:
@@ -43,6 +43,22 @@ def test_report_files_hold_one_row_per_setting(report):
 
     with Image.open(out / "pareto.png") as im:
         assert im.format == "PNG" and im.size[0] > 800
+
+
+def test_the_ambient_rows_measure_each_way_of_shading_the_environment(report):
+    """sigma0 20 mm on a 15 mm tube: sigma ~ 1, where Lambert ambient is far from the CDRF integral."""
+    out, _, rows = report
+    amb = {m: rows[f"ambient_{m}"] for m in ("lambert", "faceworks", "cdrf_sh1", "cdrf_sh2", "cdrf_sh3")}
+    assert amb["lambert"]["ambient_rms"] > 0.15 and amb["cdrf_sh2"]["ambient_rms"] < 0.3 * amb["lambert"]["ambient_rms"]
+    assert amb["faceworks"]["ambient_rms"] == amb["lambert"]["ambient_rms"]       # no normal map: one normal
+    assert amb["cdrf_sh3"]["ambient_rms"] <= amb["cdrf_sh2"]["ambient_rms"] < amb["cdrf_sh1"]["ambient_rms"]
+    cost = [amb[m]["ambient_instructions"] for m in ("cdrf_sh1", "cdrf_sh2", "cdrf_sh3")]
+    assert 0 < cost[0] < cost[1] < cost[2] and amb["faceworks"]["ambient_instructions"] == \
+        3 * amb["lambert"]["ambient_instructions"]
+    for m, row in amb.items():  # the reference's bake: its own errors, and no place on the Pareto front
+        assert row["surface_cdrf_p99"] == rows["reference"]["surface_cdrf_p99"], m
+    assert "ambient_" not in (out / "tradeoff.md").read_text().split("Pareto front")[1]
+    assert rows["reference"]["ambient_rms"] is None
 
 
 def test_reference_is_exactly_zero_against_itself_and_knobs_order_by_error(report):

@@ -67,9 +67,14 @@ def run(args) -> int:
     print(f"measured {len(report['rows'])} settings of {args.input} -> {out}"
           + ("" if peak is None else f" (peak memory {peak / 1e3:.2f} GB RSS)"))
     for r in report["rows"]:
+        if r["knob"] == "ambient":  # the reference's bake shaded another way: its own numbers
+            print(f"  {r['setting']:<18} ambient RMS {r['ambient_rms']:.2g}  max {r['ambient_max']:.2g}  "
+                  f"{r['ambient_instructions']} SPIR-V instructions")
+            continue
         print(f"  {r['setting']:<18} {r['wall_s']:6.1f} s  surface CDRF p99 {r['surface_cdrf_p99']:.2g}  "
               f"geometric p99 {r['surface_geometric_p99']:.2g}  render RMS {r['render_total_rms']:.2g}")
-    print("  Pareto front (time vs CDRF p99): " + ", ".join(pareto_front(report["rows"], "surface_cdrf_p99")))
+    bakes = [r for r in report["rows"] if r["knob"] != "ambient"]
+    print("  Pareto front (time vs CDRF p99): " + ", ".join(pareto_front(bakes, "surface_cdrf_p99")))
     print("  " + "\n  ".join(files))
     return 0
 

@@ -11,8 +11,9 @@ Against it, at the same normals:
                   and ..._EvaluateSSSAmbientLight): red from the L2 irradiance at the blurred normal,
                   green at normalize(lerp(shading, blurred, 0.3)), blue at the shading normal.  On a
                   smooth surface without a normal map the three normals coincide and it is ``lambert``;
-``cdrf_shN``      the CDRF under SH light with bands 0..N (N = 1, 2, 3): sum A_l(sigma) L_lm Y_lm(n),
-                  A_l exact (cdrf_bake.model.ambient.zonal; the shaders' fit adds its stated error).
+``cdrf_shN``      the CDRF under SH light with bands 0..N (N = 1, 2, 3): sum A_l(sigma) L_lm Y_lm(n) as
+                  the snippet's cdrf_ambient_sh1 / _sh / _sh3 compute it (cdrf_bake.model.ambient_fit, in
+                  float64: the fitted A_l, within 2.1e-5 of a uniform sky of the exact ones).
 
 Errors are per channel, relative to that channel's mean reference value over the points (so 0.01 is
 1 % of the average ambient): RMS and max over the points; a table row keeps the worst channel.
@@ -21,9 +22,11 @@ Points on a sphere are a Fibonacci lattice (uniform in solid angle).
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
-from cdrf_bake.model import ambient, ambient_reference, sh
+from cdrf_bake.model import ambient, ambient_fit, ambient_reference, sh
 
 METHODS = ("lambert", "lambert_exact", "faceworks", "cdrf_sh1", "cdrf_sh2", "cdrf_sh3")
 RADII_M = (0.001, 0.002, 0.004, 0.008, 0.016)
@@ -61,7 +64,7 @@ def shade(method: str, env, coeffs3, normals, sigma, domain: str = "line", blurr
         return faceworks(coeffs3[: sh.count(2)], normals, normals if blurred is None else blurred)
     if method.startswith("cdrf_sh"):
         bands = int(method[len("cdrf_sh"):])
-        return ambient.shade_sh(coeffs3[: sh.count(bands)], normals, sigma, domain)
+        return ambient_fit.ambient_sh(coeffs3[: sh.count(bands)], normals, sigma, domain)
     raise ValueError(f"unknown ambient method {method!r}")
 
 
@@ -122,3 +125,38 @@ def surface_table(env, true_normals, true_sigma, shade_normals=None, blurred_nor
         got = shade(m, img, coeffs3, at, true_sigma, domain, blurred=blurred_normals)
         out[m] = errors(got, want)
     return out
+
+
+def environment(spec: str = "courtyard", height: int = 64) -> np.ndarray:
+    """The lat-long map ``spec`` (a built-in name or a .hdr/.exr file, cdrf_bake.io.envmap), reduced to
+    ``height`` rows by solid-angle weighted blocks (the reference's cost is linear in its pixels):
+    (height, 2 height, 3) float64."""
+    from cdrf_bake.core.errors import InputError
+    from cdrf_bake.io.envmap import load_env
+
+    img = load_env(spec).image
+    rows = img.shape[0]
+    if height < 4 or rows % height:
+        raise InputError(f"--env-height {height}: give a divisor of the map's {rows} rows, at least 4")
+    return ambient_reference.downsample(img, rows // height)
+
+
+_SHADER_OF = {"lambert": "lambert_sh", "faceworks": "lambert_sh", "cdrf_sh1": "cdrf_ambient_sh1",
+              "cdrf_sh2": "cdrf_ambient_sh", "cdrf_sh3": "cdrf_ambient_sh3"}
+
+
+@lru_cache(maxsize=None)
+def instructions(method: str, domain: str = "line") -> int:
+    """SPIR-V instructions ``method`` adds to a fragment shader (cdrf_bake.render.shader_cost, the
+    wrapper's own subtracted); FaceWorks evaluates the L2 irradiance at its three normals."""
+    from cdrf_bake.render.shader_cost import instruction_count
+
+    own = instruction_count(_SHADER_OF[method], domain).total - _wrapper(domain)
+    return 3 * own if method == "faceworks" else own
+
+
+@lru_cache(maxsize=None)
+def _wrapper(domain: str) -> int:
+    from cdrf_bake.render.shader_cost import instruction_count
+
+    return instruction_count("none", domain).total

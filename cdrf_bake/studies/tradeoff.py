@@ -25,6 +25,11 @@ For every setting:
   reference's texture size, 512^2 and 1024^2 on the same atlas): its bake seconds (added to ``wall``)
   and the bytes of its 16-bit PNG, and the errors with the shading normal the map's (the surface and
   render errors of the asset as a glTF renderer shades it).
+* ambient light (knob ``ambient``, cdrf_bake.studies.ambient): one row per way of shading the built-in
+  environment -- Lambert (the SH irradiance), FaceWorks' three normals, the CDRF under L1, L2 and L3 SH
+  -- with its error against the CDRF integrated over every pixel of the environment at AMBIENT_POINTS of
+  the measure's points (the source's normal and sigma: the lighting model's own error) and the SPIR-V
+  instructions of its shader function; the bake is the reference's, so its other errors are too.
 
 Outputs in REPORT_DIR: ``tradeoff.csv`` (one row per setting), ``tradeoff.md``
 (the same table and the presets), ``pareto.png`` (wall time against error, the
@@ -53,7 +58,9 @@ LIGHTS = (None, (-0.8, 0.3, -0.6))  # the preview's default light, and one from 
 REFERENCE = {**{k: QUALITY["final"][k] for k in ("simplifier", "texture_size", "supersample", "lut_size", "precision")},
              "lut_clamp": "max"}
 KNOBS = ("faces", "simplifier", "curvature", "texture", "supersample", "lut", "precision", "clamp", "shader",
-         "transfer", "thickness", "normal", "presets")
+         "transfer", "thickness", "normal", "ambient", "presets")
+AMBIENT_METHODS = ("lambert", "faceworks", "cdrf_sh1", "cdrf_sh2", "cdrf_sh3")
+AMBIENT_POINTS = 1500
 COLUMNS = ("setting", "knob", "value", "faces", "wall_s", "load_s", "curvature_s", "simplify_s", "unwrap_s",
            "bake_s", "lut_s", "hausdorff_max_rel", "hausdorff_mean_rel",
            "surface_total_p99", "surface_geometric_p99", "surface_cdrf_p99", "surface_curvature_p99",
@@ -61,7 +68,7 @@ COLUMNS = ("setting", "knob", "value", "faces", "wall_s", "load_s", "curvature_s
            "render_total_rms", "render_total_p99", "render_total_max", "render_geometric_rms",
            "render_geometric_p99", "render_cdrf_rms", "render_cdrf_p99", "render_cdrf_max",
            "render_excluded_fraction", "lut_v_max", "lut_clamped_fraction", "thickness_s", "thickness_bytes",
-           "normal_map_s", "normal_map_bytes")
+           "normal_map_s", "normal_map_bytes", "ambient_rms", "ambient_max", "ambient_instructions")
 
 
 def settings(cfg, knobs=KNOBS) -> list[tuple[str, str, str, object, str]]:
@@ -110,6 +117,8 @@ def settings(cfg, knobs=KNOBS) -> list[tuple[str, str, str, object, str]]:
     for n in (512, 1024):
         if n != ref.bake.size:
             add(f"normal_{n}", "normal", f"on, {n}^2", replace(with_map, normal_map_size=n))
+    for m in AMBIENT_METHODS:
+        add(f"ambient_{m}", "ambient", m, ref)
     for q in ("draft", "balanced", "final"):
         add(f"preset_{q}", "presets", q, resolve(replace(cfg, quality=q, error_budget=None)))
     return out
@@ -151,15 +160,18 @@ def sweep(st, todo, render_size: int = RENDER_SIZE, progress=None, on_row=None, 
     that settings share are still computed once, so the rows are the same either way."""
     from cdrf_bake.analysis.compare import compare_renders
 
-    rows, ref_renders, ref_plan = [], None, todo[0][3]
+    rows, ref_renders, ref_plan, ambient = [], None, todo[0][3], {}
     for i, (name, knob, value, plan, shader) in enumerate(todo):
         if progress is not None:
             progress.note(name)
         plan, decided = st.decide_normal_map(plan)  # a preset's row: its normal map as its bake decides it
         if decided is not None and decided["normal_map"]:
             value += f", normal map {plan.normal_map_size or plan.bake.size}^2"
-        renders = _renders(st, plan, shader, render_size, None if ref_renders is None else
-                           [r.camera for r in ref_renders])
+        if knob == "ambient" and ref_renders is not None:  # the reference's bake and shader: its renders
+            renders = ref_renders
+        else:
+            renders = _renders(st, plan, shader, render_size, None if ref_renders is None else
+                               [r.camera for r in ref_renders])
         if ref_renders is None:
             ref_renders = renders
         tol = _tolerance(st, plan, ref_plan)
@@ -169,6 +181,8 @@ def sweep(st, todo, render_size: int = RENDER_SIZE, progress=None, on_row=None, 
             if worst is None or _nan_max(c["total_rms"], c["cdrf_rms"]) > _nan_max(worst["total_rms"], worst["cdrf_rms"]):
                 worst = c
         row = _row(st, name, knob, value, plan, shader, worst, ref_plan)
+        if knob == "ambient":
+            row.update(_ambient(st, ref_plan, value, ambient))
         del renders, worst
         rows.append(row)
         if evict:
@@ -247,6 +261,20 @@ def _row(st, name, knob, value, plan, shader, c, ref_plan) -> dict:
     return {k: row.get(k) for k in COLUMNS}
 
 
+def _ambient(st, ref_plan, method: str, cache: dict) -> dict:
+    """The ambient columns of ``method``'s row; every method's errors computed at the first of them."""
+    from cdrf_bake.studies import ambient
+
+    if "errors" not in cache:
+        smp = st.shaded_samples(ref_plan, ref_plan)
+        k = min(AMBIENT_POINTS, len(smp.true_normals))
+        sigma = np.asarray(ref_plan.sigma0_m)[None, :] * np.abs(smp.true_h[:k, list(ref_plan.channel_scale)])
+        cache["errors"] = ambient.surface_table(ambient.environment(), smp.true_normals[:k], sigma,
+                                                domain=ref_plan.lut.domain, methods=AMBIENT_METHODS)
+    e = cache["errors"][method]
+    return {"ambient_rms": e["rms"], "ambient_max": e["max"], "ambient_instructions": ambient.instructions(method)}
+
+
 def _thickness_cost(st, plan) -> tuple[float, int]:
     """(seconds of the thickness rays and their bake, bytes of thickness.exr + the embedded PNG)."""
     import tempfile
@@ -292,7 +320,12 @@ def write_report(outdir: Path, report: dict) -> None:
     write_text(outdir / "tradeoff.csv", buf.getvalue())
     write_text(outdir / "tradeoff.md", report_markdown(report))
     write_text(outdir / "tradeoff.json", json.dumps(report, indent=2, sort_keys=True, default=_json) + "\n")
-    plot_pareto(rows, outdir / "pareto.png", title=Path(report["input"]).name)
+    plot_pareto(_bakes(rows), outdir / "pareto.png", title=Path(report["input"]).name)
+
+
+def _bakes(rows: list[dict]) -> list[dict]:
+    """The rows that are bakes of their own (the ambient rows shade the reference's bake)."""
+    return [r for r in rows if r["knob"] != "ambient"]
 
 
 def _json(v):
@@ -308,7 +341,9 @@ _MD_COLUMNS = (("setting", "setting"), ("faces", "faces"), ("wall_s", "wall s"),
                ("render_total_p99", "render p99"), ("render_cdrf_p99", "render CDRF p99"),
                ("render_geometric_rms", "render geometric RMS"), ("lut_v_max", "LUT σ max"),
                ("thickness_s", "thickness s"), ("thickness_bytes", "thickness bytes"),
-               ("normal_map_s", "normal map s"), ("normal_map_bytes", "normal map bytes"))
+               ("normal_map_s", "normal map s"), ("normal_map_bytes", "normal map bytes"),
+               ("ambient_rms", "ambient RMS"), ("ambient_max", "ambient max"),
+               ("ambient_instructions", "ambient SPIR-V instr."))
 
 
 def report_markdown(report: dict) -> str:
@@ -328,6 +363,6 @@ def report_markdown(report: dict) -> str:
         lines.append("| " + " | ".join(_fmt(r[k]) for k, _ in _MD_COLUMNS) + " |")
     from cdrf_bake.studies.plots import pareto_front
 
-    front = pareto_front(rows, "surface_cdrf_p99")
+    front = pareto_front(_bakes(rows), "surface_cdrf_p99")
     lines += ["", "Pareto front (wall time against surface CDRF p99): " + ", ".join(front) + ".", ""]
     return "\n".join(lines)
