@@ -69,7 +69,7 @@ def run(args) -> int:
     for r in report["rows"]:
         if r["knob"] == "ambient":  # the reference's bake shaded another way: its own numbers
             print(f"  {r['setting']:<18} ambient RMS {r['ambient_rms']:.2g}  max {r['ambient_max']:.2g}  "
-                  f"{r['ambient_instructions']} SPIR-V instructions")
+                  f"{r['ambient_instructions']} scalar ALU instructions")
             continue
         print(f"  {r['setting']:<18} {r['wall_s']:6.1f} s  surface CDRF p99 {r['surface_cdrf_p99']:.2g}  "
               f"geometric p99 {r['surface_geometric_p99']:.2g}  render RMS {r['render_total_rms']:.2g}")

@@ -147,16 +147,10 @@ _SHADER_OF = {"lambert": "lambert_sh", "faceworks": "lambert_sh", "cdrf_sh1": "c
 
 @lru_cache(maxsize=None)
 def instructions(method: str, domain: str = "line") -> int:
-    """SPIR-V instructions ``method`` adds to a fragment shader (cdrf_bake.render.shader_cost, the
-    wrapper's own subtracted); FaceWorks evaluates the L2 irradiance at its three normals."""
+    """Scalar ALU instructions of ``method``'s shader function (cdrf_bake.render.shader_cost ``alu_scalar``:
+    SPIR-V arithmetic after inlining and optimisation, a vec3 operation counted 3 times, the slots it
+    takes on a scalar GPU); FaceWorks evaluates the L2 irradiance at its three normals."""
     from cdrf_bake.render.shader_cost import instruction_count
 
-    own = instruction_count(_SHADER_OF[method], domain).total - _wrapper(domain)
+    own = instruction_count(_SHADER_OF[method], domain).alu_scalar
     return 3 * own if method == "faceworks" else own
-
-
-@lru_cache(maxsize=None)
-def _wrapper(domain: str) -> int:
-    from cdrf_bake.render.shader_cost import instruction_count
-
-    return instruction_count("none", domain).total

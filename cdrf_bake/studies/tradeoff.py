@@ -28,8 +28,9 @@ For every setting:
 * ambient light (knob ``ambient``, cdrf_bake.studies.ambient): one row per way of shading the built-in
   environment -- Lambert (the SH irradiance), FaceWorks' three normals, the CDRF under L1, L2 and L3 SH
   -- with its error against the CDRF integrated over every pixel of the environment at AMBIENT_POINTS of
-  the measure's points (the source's normal and sigma: the lighting model's own error) and the SPIR-V
-  instructions of its shader function; the bake is the reference's, so its other errors are too.
+  the measure's points (the source's normal and sigma: the lighting model's own error) and the scalar
+  ALU instructions of its shader function (SPIR-V, cdrf_bake.render.shader_cost); the bake is the
+  reference's, so its other errors are too.
 
 Outputs in REPORT_DIR: ``tradeoff.csv`` (one row per setting), ``tradeoff.md``
 (the same table and the presets), ``pareto.png`` (wall time against error, the
@@ -343,7 +344,7 @@ _MD_COLUMNS = (("setting", "setting"), ("faces", "faces"), ("wall_s", "wall s"),
                ("thickness_s", "thickness s"), ("thickness_bytes", "thickness bytes"),
                ("normal_map_s", "normal map s"), ("normal_map_bytes", "normal map bytes"),
                ("ambient_rms", "ambient RMS"), ("ambient_max", "ambient max"),
-               ("ambient_instructions", "ambient SPIR-V instr."))
+               ("ambient_instructions", "ambient ALU (scalar SPIR-V)"))
 
 
 def report_markdown(report: dict) -> str:
