@@ -2,10 +2,12 @@
 //
 // Kubo, Dobashi and Morishima 2010: the diffuse term of every direct light is
 // f(n.l, sigma) = integral max(cos t, 0) N(n.l angle - t; sigma) dt, sigma = sigma0 |curvature|,
-// per colour channel, in place of max(n.l, 0).  The material's other inputs (base colour, its
-// texture, metalness, roughness, normal map, emissive, the specular lobe, ambient and environment
-// light) are three's own: the module patches MeshStandardMaterial / MeshPhysicalMaterial through
-// onBeforeCompile, so any three.js light (directional, point, spot) works.
+// per colour channel, in place of max(n.l, 0).  A THREE.LightProbe's SH ambient (L2, radiance
+// coefficients) goes through the CDRF too: sum_lm A_l(sigma) L_lm Y_lm(n) (Funk-Hecke: the kernel is
+// zonal) in place of three's irradiance.  The material's other inputs (base colour, its texture,
+// metalness, roughness, normal map, emissive, the specular lobe, AmbientLight, HemisphereLight and
+// the environment map) are three's own: the module patches MeshStandardMaterial /
+// MeshPhysicalMaterial through onBeforeCompile, so any three.js light (directional, point, spot) works.
 //
 //   import { applyCdrf } from './cdrf.js';
 //   const gltf = await new GLTFLoader().loadAsync('spot/spot.glb');
@@ -48,6 +50,9 @@ import { CDRF_GLSL, CDRF_GLSL_CIRCLE } from './cdrf_snippet.js';
 
 export const SCHEMA = 'cdrf-bake/2';
 const DIFFUSE_LINE = 'reflectedLight.directDiffuse += irradiance * diffuseBRDF * ( 1.0 - F );';
+// three r187's lights_fragment_begin: a THREE.LightProbe's L2 SH irradiance (uniform lightProbe[ 9 ],
+// radiance coefficients; getLightProbeIrradiance turns the view-space normal to world space)
+const PROBE_LINE = 'irradiance += getLightProbeIrradiance( lightProbe, geometryNormal );';
 const UV_ATTRIBUTES = ['uv', 'uv1', 'uv2', 'uv3'];  // GLTFLoader's names for TEXCOORD_0..3
 
 /**
@@ -190,10 +195,12 @@ export function patchMaterial(material, uniforms, defines) {
       .replace('#include <uv_vertex>', '#include <uv_vertex>\n\tvCdrfUv = ( cdrfUvTransform * vec3( CDRF_UV, 1.0 ) ).xy;');
     const lights = ShaderChunk.lights_physical_pars_fragment;
     if (!lights.includes(DIFFUSE_LINE)) throw new Error('this three.js version has another lights_physical_pars_fragment');
+    const begin = ShaderChunk.lights_fragment_begin;
+    if (!begin.includes(PROBE_LINE)) throw new Error('this three.js version has another lights_fragment_begin');
     shader.fragmentShader = shader.fragmentShader
       .replace('#include <common>', `#include <common>\n${'CDRF_CIRCLE' in defines ? CDRF_GLSL_CIRCLE : CDRF_GLSL}\n${FRAGMENT_PARS}`)
-      .replace('#include <lights_physical_pars_fragment>', lights.replace(DIFFUSE_LINE, DIFFUSE_CDRF))
-      .replace('#include <lights_fragment_begin>', `${SIGMA_FRAGMENT}\n#include <lights_fragment_begin>`);
+      .replace('#include <lights_physical_pars_fragment>', `${lights.replace(DIFFUSE_LINE, DIFFUSE_CDRF)}\n${PROBE_PARS}`)
+      .replace('#include <lights_fragment_begin>', `${SIGMA_FRAGMENT}\n${begin.replace(PROBE_LINE, PROBE_CDRF)}`);
   };
   material.customProgramCacheKey = () => `cdrf:${key}`;
   material.needsUpdate = true;
@@ -242,6 +249,20 @@ const SIGMA_FRAGMENT = /* glsl */`
 
 // n.l unclamped in, f per channel out: the CDRF replaces max(n.l, 0) of the diffuse term only
 const DIFFUSE_CDRF = /* glsl */`reflectedLight.directDiffuse += cdrfDiffuse( dot( geometryNormal, directLight.direction ) ) * directLight.color * diffuseBRDF * ( 1.0 - F );`;
+
+// The light probe's irradiance through the CDRF: sum_lm A_l(sigma) L_lm Y_lm(n) per channel (the snippet's
+// cdrf_ambient_sh, fitted A_l), n the shading normal in world space (as three's getLightProbeIrradiance),
+// sigma the direct term's; at sigma = 0 it is three's shGetIrradianceAt (whose constants are A_l(0) Y_lm).
+// Lambert (cdrfOn 0): three's own.
+const PROBE_PARS = /* glsl */`
+#if defined( USE_LIGHT_PROBES )
+vec3 cdrfProbeIrradiance( const in vec3 probe[ 9 ], const in vec3 normal ) {
+	if ( cdrfOn < 0.5 ) return getLightProbeIrradiance( probe, normal );
+	return cdrf_ambient_sh( probe, transformNormalByInverseViewMatrix( normal, viewMatrix ), cdrfSigma );
+}
+#endif`;
+
+const PROBE_CDRF = 'irradiance += cdrfProbeIrradiance( lightProbe, geometryNormal );';
 
 /** [{material, index}] of the meshes' materials with extras.cdrf (index: the glTF material). */
 function cdrfMaterials(gltf) {
