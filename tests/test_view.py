@@ -235,6 +235,70 @@ def test_a_gltfpack_asset_renders_through_its_texture_transform(browser, spot, t
     assert _compare(shot, ref) >= COVERED_FRACTION
 
 
+# --- environment light (issue 21) ----------------------------------------------------------------
+
+def _env_reference(path, size, env: str, **kw) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The CPU's figure1 image under ``env``'s L2 SH at the preview's pixels (its normals, sigma, mask):
+    Lambert = sh.evaluate with ambient.clamped_cosine(2) (three's shGetIrradianceAt), CDRF =
+    ambient.shade_sh (exact bands), both / pi (albedo 1), plus the preview's own direct light when
+    ``light_dir`` is given.  Returns (image uint8, the CDRF panel's linear ambient, its Lambert's)."""
+    from cdrf_bake.io.envmap import load_env
+    from cdrf_bake.io.gltf_read import load_asset
+    from cdrf_bake.model import ambient, sh
+    from cdrf_bake.render.preview import PreviewOptions, render_asset, tonemap
+
+    asset, image, lut = load_asset(path)
+    r = render_asset(asset, image, lut, PreviewOptions(size=size, **kw))
+    w = size[0] // 2
+    mask = r.mask[:, :w]
+    coeffs = sh.project_equirect(load_env(env).image, 2)
+    normal = np.where(mask[..., None], r.normal, (0.0, 0.0, 1.0))
+    cdrf = np.where(mask[..., None], ambient.shade_sh(coeffs, normal, r.sigma) / np.pi, 0.0)
+    lambert = np.where(mask[..., None], sh.evaluate(coeffs, normal, ambient.clamped_cosine(2)) / np.pi, 0.0)
+    direct = r.image if "light_dir" in kw else np.zeros_like(r.image)
+    total = np.concatenate([lambert, cdrf], axis=1) + direct
+    return tonemap(total), cdrf, lambert
+
+
+@pytest.mark.parametrize("camera", [(), ("--ortho", "--light-dir=-1,0.4,0.3", "--view-dir=0.3,-0.2,-1")],
+                         ids=["environment alone", "with the directional light"])
+def test_the_page_under_an_environment_matches_the_cpu(browser, spot, tmp_path, camera):
+    """view --env sky: three's LightProbe of the map's L2 SH.  Each half against the CPU at the preview's
+    pixels: Lambert = three's own irradiance (clamped-cosine A_l), CDRF = ambient.shade_sh (cdrf.js's
+    cdrf_ambient_sh, fitted A_l within 1e-3); measured 99.89 % / 99.87 % within 2/255, at most 3/255
+    where both renders cover the pixel.  Without --light-dir the directional light is off."""
+    shot, _ = _screenshot(spot, tmp_path, "--env", "sky", "--size", "320x160", *camera)
+    kw = {"ortho": True, "light_dir": (-1, 0.4, 0.3), "view_dir": (0.3, -0.2, -1)} if camera else {}
+    ref, cdrf, lambert = _env_reference(spot / "spot.glb", (320, 160), "sky", **kw)
+    assert _compare(shot[:, :160], ref[:, :160]) >= COVERED_FRACTION
+    assert _compare(shot[:, 160:], ref[:, 160:]) >= COVERED_FRACTION
+
+
+def test_the_cdrf_blurs_the_probe_where_sigma_is_large(browser, spot, tmp_path):
+    """The patch is applied: where the CPU's CDRF ambient differs from its Lambert by >= 5/255 (large
+    sigma: the bands 1 and 2 shrink; 173 pixels at 320 x 160, up to 52/255), the page's CDRF half
+    differs from its Lambert half by that much less 2/255 (measured: every one of them), and matches
+    the CPU's CDRF.  A page with three's own probe irradiance in both halves fails this (its halves
+    are equal)."""
+    from cdrf_bake.render.preview import tonemap
+
+    shot, _ = _screenshot(spot, tmp_path, "--env", "sky", "--size", "320x160")
+    _, cdrf, lambert = _env_reference(spot / "spot.glb", (320, 160), "sky")
+    want = np.abs(tonemap(cdrf).astype(int) - tonemap(lambert).astype(int)).max(-1)
+    big = want >= 5
+    assert big.sum() >= 100, big.sum()
+    page = np.abs(shot[:, 160:].astype(int) - shot[:, :160].astype(int)).max(-1)
+    assert (page[big] >= want[big] - WITHIN).mean() >= COVERED_FRACTION
+    assert (np.abs(shot[:, 160:].astype(int) - tonemap(cdrf).astype(int)).max(-1)[big] <= WITHIN).mean() >= 0.98
+
+
+def test_a_bad_environment_is_one_coded_line(spot, tmp_path):
+    _coded(run("view", spot, "--env", "nowhere", "--screenshot", tmp_path / "a.png"), 2, "E109")
+    (tmp_path / "flat.hdr").write_bytes(b"not an hdr")
+    _coded(run("view", spot, "--env", tmp_path / "flat.hdr", "--screenshot", tmp_path / "a.png"), 2, "E109")
+    assert not (tmp_path / "a.png").exists()
+
+
 # --- the normal map --------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
@@ -413,6 +477,37 @@ def test_the_viewer_page_tunes_sigma0_live(browser, node_tools, served, tmp_path
     assert got["flags"].startswith("--sigma0 800mm,25mm,15mm\n--light-dir=")
     a, b = (np.asarray(Image.open(tmp_path / f).convert("RGB")).astype(int) for f in ("a.png", "b.png"))
     assert (np.abs(a - b).max(-1) > 10).sum() > 500
+
+
+def test_the_viewer_page_under_an_environment(browser, node_tools, spot, tmp_path):
+    """view --env sky, interactive: the probe lights the asset, the map is the background (its corners
+    are the sky's colour, black once the checkbox is off), the status and the flags name the environment,
+    and the directional light starts off (no --light-dir)."""
+    from PIL import Image
+
+    from cdrf_bake.io.envmap import SKY_GROUND, load_env
+    from cdrf_bake.render import view
+    from cdrf_bake.render.preview import PreviewOptions, tonemap
+
+    asset, env = view.find_asset(spot), load_env("sky")
+    server = view.serve(asset, view.page_config(asset, PreviewOptions(), screenshot=False, env=env), 0, env)
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}/"
+        off = ("(() => { const b = document.getElementById('background'); b.checked = false;"
+               " b.dispatchEvent(new Event('input', { bubbles: true }));"
+               " return document.getElementById('direct').checked; })()")
+        got = _page(url, "--shot-before", tmp_path / "a.png", "--shot", tmp_path / "b.png", "--eval", off)
+    finally:
+        server.shutdown()
+        server.server_close()
+    assert got["errors"] == []
+    assert got["status"] == "16-bit PNG as 32-bit float; LUT 512x128; env sky"
+    assert got["flags"].endswith(" --env sky") and "--light-dir" not in got["flags"] and got["eval"] is False
+    a, b = (np.asarray(Image.open(tmp_path / f).convert("RGB")).astype(int) for f in ("a.png", "b.png"))
+    corner = (slice(440, 480), slice(0, 40))  # bottom left: below the horizon, the sky's uniform ground
+    ground = tonemap(np.asarray([[SKY_GROUND]])).astype(int)[0, 0]
+    assert np.abs(a[corner] - ground).max() <= WITHIN and b[corner].max() == 0
+    assert (np.abs(a - b).max(-1) > 0).sum() > 0.5 * a.shape[0] * a.shape[1]
 
 
 def test_the_minimal_example_page_loads(browser, node_tools, served):

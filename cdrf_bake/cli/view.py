@@ -19,6 +19,9 @@ def add_parser(sub) -> None:
     v.add_argument("--curvature", choices=("png", "exr"), default="png",
                    help="curvature texture the page reads: png = the GLB's embedded 16-bit PNG (default), "
                    "exr = the curvature.exr sidecar (EXRLoader)")
+    v.add_argument("--env", metavar="NAME|FILE", help="light with an environment's L2 SH (a three.js LightProbe "
+                   "shaded through the CDRF): courtyard, sky or a lat-long .hdr/.exr; the directional light is "
+                   "then off unless --light-dir is given")
     add_camera_args(v, "screenshot layout: figure1 = Lambert beside CDRF (default), cdrf = CDRF alone")
     v.add_argument("--json", action="store_true", help="print one JSON object")
     v.set_defaults(func=run)
@@ -34,16 +37,22 @@ def run(args) -> int:
     if args.port is not None and not 0 <= args.port <= 65535:
         raise InputError(f"--port must be from 0 to 65535 (got {args.port})")
     asset = view.find_asset(args.input, args.lut)
+    env = None
+    if args.env:
+        from cdrf_bake.io.envmap import load_env
+
+        env = load_env(args.env)
     if args.screenshot:
         check_output(args.screenshot, (".png",))
-        image, info = view.screenshot(asset, opts, port=args.port or 0, curvature=args.curvature)
+        image, info = view.screenshot(asset, opts, port=args.port or 0, curvature=args.curvature, env=env)
         write_png(args.screenshot, image)
         emit(args, f"wrote {args.screenshot} ({opts.size[0]}x{opts.size[1]}, {opts.layout}, headless Chromium; "
-             f"curvature {info.get('curvature')}, {info.get('lut')})",
-             {"output": str(args.screenshot), "size": list(opts.size), "layout": opts.layout, "page": info})
+             f"curvature {info.get('curvature')}, {info.get('lut')}{f'; env {env.name}' if env else ''})",
+             {"output": str(args.screenshot), "size": list(opts.size), "layout": opts.layout, "page": info,
+              "env": str(env.name) if env else None})
         return 0
-    server = view.serve(asset, view.page_config(asset, opts, screenshot=False, curvature=args.curvature),
-                        view.DEFAULT_PORT if args.port is None else args.port)
+    server = view.serve(asset, view.page_config(asset, opts, screenshot=False, curvature=args.curvature, env=env),
+                        view.DEFAULT_PORT if args.port is None else args.port, env)
     url = f"http://127.0.0.1:{server.server_address[1]}/"
     emit(args, f"serving {asset.folder / asset.gltf} at {url} (Ctrl-C stops)", {"url": url})
     try:

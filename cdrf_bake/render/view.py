@@ -16,6 +16,14 @@ three.js's world: the GLB's Y-up world, i.e. a Z-up asset's frame turned by the 
 (x, y, z) -> (x, z, -y).  The screenshot renders the preview's look: white, no specular, a unit
 directional light (intensity pi: three's Lambert BRDF is albedo / pi), no ambient, no tonemap,
 sRGB output, back faces shaded with the flipped normal; "figure1" is Lambert | CDRF side by side.
+
+Environment light (``--env``, issue 21): the map's L2 SH radiance coefficients
+(:func:`cdrf_bake.model.sh.project_equirect`, three.js's ``SphericalHarmonics3`` order and signs) go
+in the config as ``env.sh`` (9 x RGB) and the page lights the asset with a ``THREE.LightProbe`` of
+them, intensity 1, which cdrf.js shades through the CDRF (``cdrf_ambient_sh``).  The lat-long map's
+up (+Y) is three's world +Y, i.e. the asset's up axis (a Z-up asset's +Z).  ``/env.bin`` serves
+the map for the interactive page's background: RGBA float32, rows bottom-up (three's equirect v = 0
+at the bottom), at most ENV_BACKGROUND_WIDTH texels wide.
 """
 
 from __future__ import annotations
@@ -45,6 +53,7 @@ THREE_DIR = WEB_DIR / "vendor" / "three"
 DEFAULT_PORT = 8765
 SCREENSHOT_TIMEOUT_S = 120.0
 CURVATURE_SOURCES = ("png", "exr")
+ENV_BACKGROUND_WIDTH = 1024  # texels: the background is for the eye; the lighting uses the whole map's SH
 _ZUP_TO_GLTF = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # the glTF root rotation of a Z-up asset
 CHROMIUM_FLAGS = ("--headless=new", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                   "--no-sandbox", "--no-first-run", "--no-default-browser-check", "--disable-extensions",
@@ -104,9 +113,11 @@ def three_dir() -> Path:
     return THREE_DIR
 
 
-def page_config(asset: ViewAsset, opts, screenshot: bool, curvature: str = "png") -> dict:
+def page_config(asset: ViewAsset, opts, screenshot: bool, curvature: str = "png", env=None) -> dict:
     """The page's /config.json: asset URLs, the preview's camera and light in three's world, mode.
-    curvature: "png" (the GLB's embedded 16-bit PNG) or "exr" (the curvature.exr sidecar)."""
+    curvature: "png" (the GLB's embedded 16-bit PNG) or "exr" (the curvature.exr sidecar).
+    env: a cdrf_bake.io.envmap.Environment to light with (its L2 SH as a LightProbe), or None; with
+    it the directional light is off unless opts.light_dir is given (as ``preview --env``)."""
     from cdrf_bake.io.gltf_read import load_asset
     from cdrf_bake.render.preview import make_camera
 
@@ -133,14 +144,41 @@ def page_config(asset: ViewAsset, opts, screenshot: bool, curvature: str = "png"
         "light_dir": world(light), "up_axis": exported.up_axis,
         "to_asset_frame": [list(map(float, r)) for r in turn.T],
         "sigma0_m": [float(s) for s in exported.sigma0_m],
+        "direct_light": env is None or opts.light_dir is not None,
+        "env": env_config(env),
     }
+
+
+def env_config(env) -> dict | None:
+    """The page's ``env``: name, ``sh`` (9, 3) radiance coefficients in three's order, the map's size."""
+    if env is None:
+        return None
+    from cdrf_bake.model.sh import project_equirect
+
+    coeffs = project_equirect(env.image, 2)
+    h, w = env.image.shape[:2]
+    return {"name": str(env.name), "sh": [[float(x) for x in row] for row in coeffs], "size": [w, h],
+            "background": "/env.bin", "background_size": list(_background(env.image).shape[1::-1])}
+
+
+def _background(image: np.ndarray) -> np.ndarray:
+    """The map for the page's background: every k-th texel (k = ceil(W / ENV_BACKGROUND_WIDTH))."""
+    k = max(1, -(-image.shape[1] // ENV_BACKGROUND_WIDTH))
+    return image[::k, ::k] if k > 1 else image
+
+
+def env_background(image: np.ndarray) -> bytes:
+    """``/env.bin``: the background as RGBA float32, rows bottom-up (a DataTexture, flipY false)."""
+    rgb = _background(np.asarray(image, dtype=np.float32))[::-1]
+    rgba = np.concatenate([rgb, np.ones(rgb.shape[:2] + (1,), np.float32)], axis=-1)
+    return np.ascontiguousarray(rgba, dtype="<f4").tobytes()
 
 
 class _Server(ThreadingHTTPServer):
     daemon_threads = True
 
-    def __init__(self, port: int, asset: ViewAsset, config: dict):
-        self.asset, self.config = asset, config
+    def __init__(self, port: int, asset: ViewAsset, config: dict, env=None):
+        self.asset, self.config, self.env = asset, config, env
         self.result: tuple[str, bytes] | None = None
         self.info: dict = {}  # what the page reports of itself (cdrf.js's info: curvature, LUT)
         self.done = threading.Event()
@@ -161,6 +199,8 @@ class _Handler(BaseHTTPRequestHandler):
             return self._send(204, b"", "image/x-icon")
         if path == "/lut.exr" and self.server.asset.lut is not None:
             return self._file(self.server.asset.lut)
+        if path == "/env.bin" and self.server.env is not None:
+            return self._send(200, env_background(self.server.env.image), "application/octet-stream")
         if path == "/config.json":
             return self._send(200, json.dumps(self.server.config).encode(), "application/json")
         for prefix, root in (("/web/", WEB_DIR), ("/three/", THREE_DIR), ("/asset/", self.server.asset.folder)):
@@ -203,11 +243,12 @@ def _inside(root: Path, rel: str) -> Path | None:
     return target if target == root.resolve() or root.resolve() in target.parents else None
 
 
-def serve(asset: ViewAsset, config: dict, port: int) -> _Server:
-    """A started server (a daemon thread) on 127.0.0.1:port (0: any free port); WriteError E302 if taken."""
+def serve(asset: ViewAsset, config: dict, port: int, env=None) -> _Server:
+    """A started server (a daemon thread) on 127.0.0.1:port (0: any free port); WriteError E302 if taken.
+    env: the Environment whose map ``/env.bin`` serves (the config's env), or None."""
     three_dir()
     try:
-        server = _Server(port, asset, config)
+        server = _Server(port, asset, config, env)
     except OSError as e:
         raise WriteError(f"cannot serve on 127.0.0.1:{port}: {e.strerror or e} (choose another --port)",
                          code="E302") from None
@@ -225,15 +266,16 @@ def find_chromium() -> str:
 
 
 def screenshot(asset: ViewAsset, opts, port: int = 0, timeout: float = SCREENSHOT_TIMEOUT_S,
-               curvature: str = "png") -> tuple[np.ndarray, dict]:
+               curvature: str = "png", env=None) -> tuple[np.ndarray, dict]:
     """Render the page headless in Chromium: the (H, W, 3) uint8 sRGB image the page's canvas held, and
-    what the page reported (cdrf.js's ``info``: how it read the curvature and which shader it used)."""
+    what the page reported (cdrf.js's ``info``: how it read the curvature and which shader it used).
+    env: light with this Environment's SH (no background: the preview's black)."""
     import io
 
     from PIL import Image
 
     browser = find_chromium()
-    server = serve(asset, page_config(asset, opts, screenshot=True, curvature=curvature), port)
+    server = serve(asset, page_config(asset, opts, screenshot=True, curvature=curvature, env=env), port, env)
     url = f"http://127.0.0.1:{server.server_address[1]}/"
     w, h = opts.size
     # stderr to a file, not a pipe: the browser's own children hold it too, and a pipe's reader would wait

@@ -1,7 +1,10 @@
 // The page of `cdrf-bake view` (cdrf_bake/render/view.py serves it with /config.json).
 // Interactive: orbit controls, CDRF/Lambert toggle, a movable light, live sigma0 sliders per
-// channel and the flags that reproduce the view (--sigma0, --light-dir, --view-dir).
-// Screenshot mode: one frame with the camera and light of `cdrf-bake preview`, posted to the server.
+// channel, the ambient light (a THREE.LightProbe: the environment's L2 SH with --env, else a dim
+// white-over-grey hemisphere; cdrf.js shades it through the CDRF) and the flags that reproduce the
+// view (--sigma0, --light-dir, --view-dir, --env).
+// Screenshot mode: one frame with the camera and light of `cdrf-bake preview` (and the environment's
+// probe at intensity 1 with --env), posted to the server.
 import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
@@ -48,19 +51,53 @@ async function main() {
   const looks = previewLook(originals, cdrf);
   const light = new THREE.DirectionalLight(0xffffff, Math.PI);  // three's Lambert is albedo / pi: a unit light
   scene.add(light);
+  const probe = ambientProbe(config.env);
+  scene.add(probe);
 
   const panels = shot && config.layout === 'figure1' ? ['lambert', 'cdrf'] : ['cdrf'];
   const camera = makeCamera(config.camera, w / panels.length / h);
   if (shot) {
     looks.apply(true);
     light.position.fromArray(config.light_dir);
+    light.intensity = config.direct_light ? Math.PI : 0;
+    probe.intensity = config.env ? 1 : 0;
     drawPanels(renderer, scene, camera, cdrf, panels, w, h);
     await report('/info', JSON.stringify(cdrf.info));
     const blob = await new Promise((done) => renderer.domElement.toBlob(done, 'image/png'));
     await report('/screenshot', blob);
     return;
   }
-  interactive(renderer, scene, camera, cdrf, looks, light);
+  await interactive(renderer, scene, camera, cdrf, looks, light, probe);
+}
+
+// The ambient light as a LightProbe (radiance SH, three's SphericalHarmonics3 order): the environment's
+// L2 coefficients (config.env.sh, from cdrf_bake.model.sh.project_equirect), or without one the SH of a
+// hemisphere light, white sky over 0x444444 ground: irradiance mix(ground, sky, (1 + n.y) / 2) is bands
+// 0 and 1 exactly, L_00 = (sky + ground) / 2 / (pi Y_00), L_1-1 = (sky - ground) / 2 / (2 pi / 3 Y_1).
+function ambientProbe(env) {
+  const sh = new THREE.SphericalHarmonics3();
+  if (env) {
+    sh.fromArray(env.sh.flat());
+  } else {
+    const sky = new THREE.Color(0xffffff), ground = new THREE.Color(0x444444);  // linear, as HemisphereLight's
+    const y00 = 0.282095, y1 = 0.488603;
+    sh.coefficients[0].set(sky.r + ground.r, sky.g + ground.g, sky.b + ground.b).multiplyScalar(0.5 / (Math.PI * y00));
+    sh.coefficients[1].set(sky.r - ground.r, sky.g - ground.g, sky.b - ground.b).multiplyScalar(0.5 / (2 * Math.PI / 3 * y1));
+  }
+  return new THREE.LightProbe(sh, 0);
+}
+
+// The environment map as the background (the page's checkbox; not in screenshots): /env.bin, RGBA float32
+// rows bottom-up, three's equirect mapping (u = 0.5 along +X, towards +Z; v = 1 up), as the SH were projected.
+async function envBackground(env) {
+  const [w, h] = env.background_size;
+  const data = new Float32Array(await (await fetch(env.background)).arrayBuffer());
+  const texture = new THREE.DataTexture(data, w, h, THREE.RGBAFormat, THREE.FloatType);
+  texture.mapping = THREE.EquirectangularReflectionMapping;
+  texture.colorSpace = THREE.LinearSRGBColorSpace;
+  texture.magFilter = texture.minFilter = THREE.LinearFilter;
+  texture.needsUpdate = true;
+  return texture;
 }
 
 function makeCamera(c, aspect) {
@@ -115,7 +152,7 @@ function previewLook(originals, cdrf) {
   };
 }
 
-function interactive(renderer, scene, camera, cdrf, looks, light) {
+async function interactive(renderer, scene, camera, cdrf, looks, light, probe) {
   const controls = new OrbitControls(camera, renderer.domElement);
   controls.target.fromArray(config.camera.target);
   controls.update();
@@ -125,10 +162,16 @@ function interactive(renderer, scene, camera, cdrf, looks, light) {
   $('azimuth').value = start[0];
   $('elevation').value = start[1];
   const sigma = sliders($('sigmas'), cdrf);
-  const ambient = new THREE.HemisphereLight(0xffffff, 0x444444, 0);
-  scene.add(ambient);
+  const env = config.env;
+  $('ambient').value = env ? 1 : 0.1;
+  $('direct').checked = config.direct_light;
+  const background = env ? await envBackground(env) : null;
+  $('background-row').hidden = !env;
   const draw = () => {
-    ambient.intensity = Math.PI * +$('ambient').value;
+    // the environment at its own radiance x the slider; the hemisphere as three's HemisphereLight(pi x slider)
+    probe.intensity = (env ? 1 : Math.PI) * +$('ambient').value;
+    light.intensity = $('direct').checked ? Math.PI : 0;
+    scene.background = background && $('background').checked ? background : null;
     const dir = lightFrom(camera, +$('azimuth').value, +$('elevation').value, $('follow').checked, light);
     cdrf.setEnabled($('cdrf').checked);
     looks.apply($('look').checked);
@@ -137,11 +180,13 @@ function interactive(renderer, scene, camera, cdrf, looks, light) {
     const view = new THREE.Vector3();
     camera.getWorldDirection(view);
     $('flags').textContent = `--sigma0 ${sigma().map((s) => `${+(s * 1000).toPrecision(4)}mm`).join(',')}\n`
-      + `--light-dir=${asset(dir)} --view-dir=${asset(view)}`;
+      + `${$('direct').checked ? `--light-dir=${asset(dir)} ` : ''}--view-dir=${asset(view)}${env ? ` --env ${env.name}` : ''}`;
   };
-  $('status').textContent = `${cdrf.info.curvature}; ${cdrf.info.lut}`;
+  $('status').textContent = `${cdrf.info.curvature}; ${cdrf.info.lut}${env ? `; env ${env.name}` : ''}`;
   $('copy').addEventListener('click', () => navigator.clipboard.writeText($('flags').textContent.replace('\n', ' ')));
-  for (const id of ['cdrf', 'look', 'azimuth', 'elevation', 'follow', 'ambient']) $(id).addEventListener('input', draw);
+  for (const id of ['cdrf', 'look', 'azimuth', 'elevation', 'follow', 'ambient', 'direct', 'background']) {
+    $(id).addEventListener('input', draw);
+  }
   $('sigmas').addEventListener('input', draw);
   controls.addEventListener('change', draw);
   addEventListener('resize', () => {
