@@ -14,7 +14,8 @@ Readers
   standard orientation ``-Y H +X W`` only; scanlines flat or new-style run-length encoded (what
   Radiance, Blender, Photoshop and Poly Haven write).  A texel (r, g, b, e) decodes as OpenImageIO (so
   Blender), stb_image and Bruce Walter's rgbe.c do: 0 for e = 0, else ``c 2^(e - 136)`` (Radiance's
-  own colr_color adds 0.5 to c: half a quantisation step, at most 0.4 % of the texel's largest channel).  ``EXPOSURE=`` lines are ignored,
+  own colr_color adds 0.5 to c: half a quantisation step, at most 0.4 % of the texel's largest channel).
+  ``EXPOSURE=`` lines are ignored,
   as stb_image, Blender and three.js ignore them.  Checked against Blender's own writer and reader
   (tests/test_envmap.py, fixture from scripts/rgbe_reference.py).
 
@@ -63,18 +64,30 @@ def data_dir() -> Path:
     return Path(__file__).resolve().parent.parent / "data"
 
 
-def load_env(spec: str | os.PathLike) -> Environment:
-    """A built-in environment by name (BUILTINS) or a .hdr / .exr file; InputError (E109-E112)."""
+def check_spec(spec: str | os.PathLike) -> Path | None:
+    """None for a built-in name, else the file's path if it may be an environment (.hdr/.pic/.exr, a
+    file); InputError E109 otherwise.  Cheap: what a bake checks before it runs."""
     s = str(spec)
-    if s == "sky":
-        return Environment(sky(), "sky")
-    if s == "courtyard":
-        return _checked(_read_exr_rgb(data_dir() / "courtyard.exr"), "courtyard")
+    if s in BUILTINS:
+        return None
     p = Path(os.path.expanduser(s))
     if p.suffix.lower() not in SUFFIXES:
         raise InputError(f"--env {s}: not a built-in environment ({', '.join(BUILTINS)}) nor a .hdr or .exr file",
                          code="E109")
-    return read_envmap(p)
+    if not p.is_file():
+        raise InputError(f"cannot read environment {p}: " + ("a folder" if p.is_dir() else "no such file"),
+                         code="E109")
+    return p
+
+
+def load_env(spec: str | os.PathLike) -> Environment:
+    """A built-in environment by name (BUILTINS) or a .hdr / .exr file; InputError (E109-E112)."""
+    p = check_spec(spec)
+    if p is not None:
+        return read_envmap(p)
+    if str(spec) == "sky":
+        return Environment(sky(), "sky")
+    return _checked(_read_exr_rgb(data_dir() / "courtyard.exr"), "courtyard")
 
 
 def read_envmap(path: str | os.PathLike) -> Environment:
@@ -256,5 +269,6 @@ def sky(height: int = SKY_SIZE[0]) -> np.ndarray:
     sun = np.asarray(SKY_SUN_DIR) / np.linalg.norm(SKY_SUN_DIR)
     g = np.arccos(np.clip(dirs @ sun, -1.0, 1.0))[..., None]
     zen, hor = np.asarray(SKY_ZENITH), np.asarray(SKY_HORIZON)
-    above = hor + (zen - hor) * (1 - (1 - np.clip(s, 0, 1)) ** 3) + np.asarray(SKY_SUN) * np.exp(-(g / SKY_SUN_WIDTH) ** 2)
+    sun_lobe = np.asarray(SKY_SUN) * np.exp(-(g / SKY_SUN_WIDTH) ** 2)
+    above = hor + (zen - hor) * (1 - (1 - np.clip(s, 0, 1)) ** 3) + sun_lobe
     return np.where(s >= 0, above, np.asarray(SKY_GROUND)).astype(np.float32)
