@@ -139,6 +139,11 @@ def test_a_z_up_asset_is_seen_as_the_preview_sees_it(browser, tmp_path):
     shot, _ = _screenshot(tmp_path / "out", tmp_path, "--size", "320x160", "--light-dir=0.2,-1,0.5")
     ref = _preview(tmp_path / "out" / "spot_z.glb", (320, 160), light_dir=(0.2, -1, 0.5))
     assert _compare(shot, ref) >= COVERED_FRACTION
+    # the environment's up on the asset's +Z, turned about it, as the preview places it
+    env = ("--env", "sky", "--env-rotate", "30")
+    shot, _ = _screenshot(tmp_path / "out", tmp_path, "--size", "320x160", *env)
+    ref = _preview(tmp_path / "out" / "spot_z.glb", (320, 160), env="sky", env_rotate=30.0)
+    assert (np.abs(shot.astype(int) - ref.astype(int)).max(-1) <= WITHIN).mean() >= COVERED_FRACTION
 
 
 def test_the_comparison_fails_for_a_wrong_sigma0(browser, spot, tmp_path):
@@ -267,7 +272,7 @@ def test_the_page_under_an_environment_matches_the_cpu(browser, spot, tmp_path, 
     pixels: Lambert = three's own irradiance (clamped-cosine A_l), CDRF = ambient.shade_sh (cdrf.js's
     cdrf_ambient_sh, fitted A_l within 1e-3); measured 99.89 % / 99.87 % within 2/255, at most 3/255
     where both renders cover the pixel.  Without --light-dir the directional light is off."""
-    shot, _ = _screenshot(spot, tmp_path, "--env", "sky", "--size", "320x160", *camera)
+    shot, _ = _screenshot(spot, tmp_path, "--env", "sky", "--no-env-background", "--size", "320x160", *camera)
     kw = {"ortho": True, "light_dir": (-1, 0.4, 0.3), "view_dir": (0.3, -0.2, -1)} if camera else {}
     ref, cdrf, lambert = _env_reference(spot / "spot.glb", (320, 160), "sky", **kw)
     assert _compare(shot[:, :160], ref[:, :160]) >= COVERED_FRACTION
@@ -282,7 +287,7 @@ def test_the_cdrf_blurs_the_probe_where_sigma_is_large(browser, spot, tmp_path):
     are equal)."""
     from cdrf_bake.render.preview import tonemap
 
-    shot, _ = _screenshot(spot, tmp_path, "--env", "sky", "--size", "320x160")
+    shot, _ = _screenshot(spot, tmp_path, "--env", "sky", "--no-env-background", "--size", "320x160")
     _, cdrf, lambert = _env_reference(spot / "spot.glb", (320, 160), "sky")
     want = np.abs(tonemap(cdrf).astype(int) - tonemap(lambert).astype(int)).max(-1)
     big = want >= 5
@@ -292,10 +297,32 @@ def test_the_cdrf_blurs_the_probe_where_sigma_is_large(browser, spot, tmp_path):
     assert (np.abs(shot[:, 160:].astype(int) - tonemap(cdrf).astype(int)).max(-1)[big] <= WITHIN).mean() >= 0.98
 
 
+@pytest.mark.parametrize("flags", [("--env", "courtyard"),
+                                   ("--env", "sky", "--ortho", "--light-dir=-1,0.4,0.3", "--view-dir=0.3,-0.2,-1",
+                                    "--env-rotate", "90", "--env-intensity", "0.6"),
+                                   ("--env", "courtyard", "--env-bands", "1", "--layout", "cdrf")],
+                         ids=["courtyard", "sky turned, dimmed, ortho, with the light", "L1"])
+def test_the_page_under_an_environment_renders_what_the_preview_renders(browser, spot, tmp_path, flags):
+    """view and preview with the same --env flags (the option table's): the same SH placement, intensity
+    and bands, the directional light only with --light-dir, and the same background (the map along each
+    camera ray, bilinear; an orthographic camera's through a 30 degree perspective).  Every pixel counts
+    (the background covers the image); measured 99.93-99.97 % within 2/255 at 320 x 160."""
+    from PIL import Image
+
+    shot, _ = _screenshot(spot, tmp_path, "--size", "320x160", *flags)
+    p = run("preview", spot, "-o", tmp_path / "preview.png", "--size", "320x160", *flags)
+    assert p.returncode == 0, p.stderr
+    ref = np.asarray(Image.open(tmp_path / "preview.png").convert("RGB"))
+    assert (ref.max(-1) > 0).all()  # the background is drawn
+    diff = np.abs(shot.astype(int) - ref.astype(int)).max(-1)
+    assert (diff <= WITHIN).mean() >= COVERED_FRACTION
+
+
 def test_a_bad_environment_is_one_coded_line(spot, tmp_path):
     _coded(run("view", spot, "--env", "nowhere", "--screenshot", tmp_path / "a.png"), 2, "E109")
     (tmp_path / "flat.hdr").write_bytes(b"not an hdr")
     _coded(run("view", spot, "--env", tmp_path / "flat.hdr", "--screenshot", tmp_path / "a.png"), 2, "E109")
+    _coded(run("view", spot, "--env", "sky", "--env-bands", "3", "--screenshot", tmp_path / "a.png"), 2, "E100")
     assert not (tmp_path / "a.png").exists()
 
 
@@ -490,7 +517,8 @@ def test_the_viewer_page_under_an_environment(browser, node_tools, spot, tmp_pat
     from cdrf_bake.render.preview import PreviewOptions, tonemap
 
     asset, env = view.find_asset(spot), load_env("sky")
-    server = view.serve(asset, view.page_config(asset, PreviewOptions(), screenshot=False, env=env), 0, env)
+    config = view.page_config(asset, PreviewOptions(env="sky"), screenshot=False, env=env)
+    server = view.serve(asset, config, 0, env)
     try:
         url = f"http://127.0.0.1:{server.server_address[1]}/"
         off = ("(() => { const b = document.getElementById('background'); b.checked = false;"

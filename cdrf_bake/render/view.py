@@ -17,13 +17,16 @@ three.js's world: the GLB's Y-up world, i.e. a Z-up asset's frame turned by the 
 directional light (intensity pi: three's Lambert BRDF is albedo / pi), no ambient, no tonemap,
 sRGB output, back faces shaded with the flipped normal; "figure1" is Lambert | CDRF side by side.
 
-Environment light (``--env``, issue 21): the map's L2 SH radiance coefficients
-(:func:`cdrf_bake.model.sh.project_equirect`, three.js's ``SphericalHarmonics3`` order and signs) go
-in the config as ``env.sh`` (9 x RGB) and the page lights the asset with a ``THREE.LightProbe`` of
-them, intensity 1, which cdrf.js shades through the CDRF (``cdrf_ambient_sh``).  The lat-long map's
-up (+Y) is three's world +Y, i.e. the asset's up axis (a Z-up asset's +Z).  ``/env.bin`` serves
-the map for the interactive page's background: RGBA float32, rows bottom-up (three's equirect v = 0
-at the bottom), at most ENV_BACKGROUND_WIDTH texels wide.
+Environment light (``--env`` and the option table's ``env_*`` flags, as ``preview --env``; issue 21):
+the map's SH radiance coefficients (:func:`cdrf_bake.render.envlight.project`: placed as the preview
+places it, the map's up on the asset's up axis, turned by ``--env-rotate``, times
+``--env-intensity``), turned into three's world (for a Z-up asset the map's frame is three's world
+exactly), go in the config as ``env.sh`` (9 x RGB, three.js's ``SphericalHarmonics3`` order and
+signs) and the page lights the asset with a ``THREE.LightProbe`` of them, intensity 1, which cdrf.js
+shades through the CDRF (``cdrf_ambient_sh``).  ``/env.bin`` serves the map for the background (the
+preview's: the map itself along each camera ray, bilinear, times the intensity; an orthographic
+camera's through a 30 degree perspective): RGBA float32, rows bottom-up, at most
+ENV_BACKGROUND_WIDTH texels wide.
 """
 
 from __future__ import annotations
@@ -53,7 +56,8 @@ THREE_DIR = WEB_DIR / "vendor" / "three"
 DEFAULT_PORT = 8765
 SCREENSHOT_TIMEOUT_S = 120.0
 CURVATURE_SOURCES = ("png", "exr")
-ENV_BACKGROUND_WIDTH = 1024  # texels: the background is for the eye; the lighting uses the whole map's SH
+ENV_BACKGROUND_WIDTH = 4096  # texels: a wider map's background is subsampled (its SH use every texel)
+ENV_BANDS = (1, 2)           # three's LightProbe: 9 coefficients
 _ZUP_TO_GLTF = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # the glTF root rotation of a Z-up asset
 CHROMIUM_FLAGS = ("--headless=new", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                   "--no-sandbox", "--no-first-run", "--no-default-browser-check", "--disable-extensions",
@@ -116,14 +120,17 @@ def three_dir() -> Path:
 def page_config(asset: ViewAsset, opts, screenshot: bool, curvature: str = "png", env=None) -> dict:
     """The page's /config.json: asset URLs, the preview's camera and light in three's world, mode.
     curvature: "png" (the GLB's embedded 16-bit PNG) or "exr" (the curvature.exr sidecar).
-    env: a cdrf_bake.io.envmap.Environment to light with (its L2 SH as a LightProbe), or None; with
-    it the directional light is off unless opts.light_dir is given (as ``preview --env``)."""
+    env: the cdrf_bake.io.envmap.Environment of ``opts.env`` (loaded by the caller), or None; with it
+    the directional light shines only if opts.light_dir is given (``opts.light_on``, as ``preview --env``)."""
     from cdrf_bake.io.gltf_read import load_asset
     from cdrf_bake.render.preview import make_camera
 
     opts.validate()
     if curvature not in CURVATURE_SOURCES:
         raise InputError(f"--curvature must be {' or '.join(CURVATURE_SOURCES)} (got {curvature!r})")
+    if env is not None and opts.env_bands not in ENV_BANDS:
+        raise InputError(f"--env-bands {opts.env_bands}: three.js's LightProbe holds L2 (9 coefficients): "
+                         f"the viewer takes {' or '.join(map(str, ENV_BANDS))}")
     exported, _, _ = load_asset(asset.folder / asset.gltf)
     if curvature == "exr" and not (asset.folder / exported.textures.get("curvature_exr", "curvature.exr")).is_file():
         raise InputError(f"--curvature exr: {asset.folder} has no curvature EXR beside {asset.gltf}")
@@ -144,25 +151,36 @@ def page_config(asset: ViewAsset, opts, screenshot: bool, curvature: str = "png"
         "light_dir": world(light), "up_axis": exported.up_axis,
         "to_asset_frame": [list(map(float, r)) for r in turn.T],
         "sigma0_m": [float(s) for s in exported.sigma0_m],
-        "direct_light": env is None or opts.light_dir is not None,
-        "env": env_config(env),
+        "direct_light": bool(opts.light_on),
+        "env": env_config(env, opts, turn @ _map_frame(exported.up_axis, opts.env_rotate)),
     }
 
 
-def env_config(env) -> dict | None:
-    """The page's ``env``: name, ``sh`` (9, 3) radiance coefficients in three's order, the map's size."""
+def _map_frame(up_axis: str, rotate_deg: float) -> np.ndarray:
+    from cdrf_bake.render.envlight import frame
+
+    return frame(up_axis, rotate_deg)
+
+
+def env_config(env, opts, world_from_map: np.ndarray) -> dict | None:
+    """The page's ``env``: ``sh`` (9, 3) radiance coefficients in three's world and SphericalHarmonics3
+    order (cdrf_bake.render.envlight.project, times --env-intensity; band 2 zero for --env-bands 1),
+    ``map_from_world`` (3, 3) for the background's lookup, its intensity, size and whether it shows."""
     if env is None:
         return None
-    from cdrf_bake.model.sh import project_equirect
+    from cdrf_bake.render.envlight import project
 
-    coeffs = project_equirect(env.image, 2)
-    h, w = env.image.shape[:2]
-    return {"name": str(env.name), "sh": [[float(x) for x in row] for row in coeffs], "size": [w, h],
+    coeffs = np.zeros((9, 3))
+    coeffs[:(opts.env_bands + 1) ** 2] = project(env.image, world_from_map, opts.env_bands, opts.env_intensity)
+    return {"name": str(env.name), "sh": coeffs.tolist(), "bands": opts.env_bands,
+            "intensity": float(opts.env_intensity), "rotate_deg": float(opts.env_rotate),
+            "map_from_world": world_from_map.T.tolist(), "show_background": bool(opts.env_background),
             "background": "/env.bin", "background_size": list(_background(env.image).shape[1::-1])}
 
 
 def _background(image: np.ndarray) -> np.ndarray:
-    """The map for the page's background: every k-th texel (k = ceil(W / ENV_BACKGROUND_WIDTH))."""
+    """The map the page's background samples: the whole map up to ENV_BACKGROUND_WIDTH texels wide, else
+    every k-th texel (k = ceil(W / ENV_BACKGROUND_WIDTH)); the lighting's SH always use the whole map."""
     k = max(1, -(-image.shape[1] // ENV_BACKGROUND_WIDTH))
     return image[::k, ::k] if k > 1 else image
 

@@ -61,6 +61,11 @@ async function main() {
     light.position.fromArray(config.light_dir);
     light.intensity = config.direct_light ? Math.PI : 0;
     probe.intensity = config.env ? 1 : 0;
+    if (config.env && config.env.show_background) {
+      const background = await envBackground(config.env);
+      background.update(camera, w / panels.length / h, 1);
+      scene.add(background.mesh);
+    }
     drawPanels(renderer, scene, camera, cdrf, panels, w, h);
     await report('/info', JSON.stringify(cdrf.info));
     const blob = await new Promise((done) => renderer.domElement.toBlob(done, 'image/png'));
@@ -87,17 +92,68 @@ function ambientProbe(env) {
   return new THREE.LightProbe(sh, 0);
 }
 
-// The environment map as the background (the page's checkbox; not in screenshots): /env.bin, RGBA float32
-// rows bottom-up, three's equirect mapping (u = 0.5 along +X, towards +Z; v = 1 up), as the SH were projected.
+// The environment as the background, as the preview draws it: the map itself (not its SH) along each
+// pixel's camera ray, bilinear from /env.bin (RGBA float32 rows bottom-up: three's equirectUv, u = 0.5
+// along the map's +X, towards +Z; v = 1 up), times the intensity; an orthographic camera's rays through a
+// 30 degree perspective.  A full-screen triangle drawn first, no depth; { mesh, update(camera, aspect, scale) }.
 async function envBackground(env) {
   const [w, h] = env.background_size;
   const data = new Float32Array(await (await fetch(env.background)).arrayBuffer());
   const texture = new THREE.DataTexture(data, w, h, THREE.RGBAFormat, THREE.FloatType);
-  texture.mapping = THREE.EquirectangularReflectionMapping;
-  texture.colorSpace = THREE.LinearSRGBColorSpace;
+  texture.colorSpace = THREE.NoColorSpace;
   texture.magFilter = texture.minFilter = THREE.LinearFilter;
+  texture.wrapS = THREE.RepeatWrapping;
+  texture.wrapT = THREE.ClampToEdgeWrapping;
+  texture.generateMipmaps = false;
   texture.needsUpdate = true;
-  return texture;
+  const uniforms = {
+    envMap: { value: texture }, envScale: { value: env.intensity },
+    mapFromWorld: { value: new THREE.Matrix3().set(...env.map_from_world.flat()) },
+    rayRight: { value: new THREE.Vector3() }, rayUp: { value: new THREE.Vector3() }, rayForward: { value: new THREE.Vector3() },
+  };
+  const material = new THREE.ShaderMaterial({
+    uniforms, depthTest: false, depthWrite: false,
+    vertexShader: /* glsl */`
+      varying vec2 vNdc;
+      void main() { vNdc = position.xy; gl_Position = vec4( position.xy, 0.0, 1.0 ); }`,
+    fragmentShader: /* glsl */`
+      #include <common>
+      uniform sampler2D envMap;
+      uniform float envScale;
+      uniform mat3 mapFromWorld;
+      uniform vec3 rayRight, rayUp, rayForward;   // tangents folded in: d = forward + x right + y up
+      varying vec2 vNdc;
+      void main() {
+        vec3 d = normalize( mapFromWorld * normalize( rayForward + vNdc.x * rayRight + vNdc.y * rayUp ) );
+        vec2 uv = vec2( atan( d.z, d.x ) * RECIPROCAL_PI2 + 0.5, asin( clamp( d.y, - 1.0, 1.0 ) ) * RECIPROCAL_PI + 0.5 );
+        gl_FragColor = vec4( envScale * texture2D( envMap, uv ).rgb, 1.0 );
+        #include <colorspace_fragment>
+      }`,
+  });
+  const geometry = new THREE.BufferGeometry();
+  geometry.setAttribute('position', new THREE.Float32BufferAttribute([-1, -1, 0, 3, -1, 0, -1, 3, 0], 3));
+  const mesh = new THREE.Mesh(geometry, material);
+  mesh.frustumCulled = false;
+  mesh.renderOrder = -1;
+  const axes = [new THREE.Vector3(), new THREE.Vector3(), new THREE.Vector3()];
+  return {
+    mesh,
+    update(camera, aspect, scale) {  // aspect: the panel's width / height
+      let tx, ty;
+      if (camera.isPerspectiveCamera) {
+        ty = Math.tan(THREE.MathUtils.degToRad(camera.fov) / 2);
+        tx = ty * aspect;
+      } else {
+        const t = Math.tan(THREE.MathUtils.degToRad(30) / 2);
+        [tx, ty] = aspect >= 1 ? [t * aspect, t] : [t, t / aspect];
+      }
+      camera.matrixWorld.extractBasis(...axes);
+      uniforms.rayRight.value.copy(axes[0]).multiplyScalar(tx);
+      uniforms.rayUp.value.copy(axes[1]).multiplyScalar(ty);
+      uniforms.rayForward.value.copy(axes[2]).negate();
+      uniforms.envScale.value = env.intensity * scale;
+    },
+  };
 }
 
 function makeCamera(c, aspect) {
@@ -167,11 +223,18 @@ async function interactive(renderer, scene, camera, cdrf, looks, light, probe) {
   $('direct').checked = config.direct_light;
   const background = env ? await envBackground(env) : null;
   $('background-row').hidden = !env;
+  if (background) {
+    $('background').checked = env.show_background;
+    scene.add(background.mesh);
+  }
   const draw = () => {
     // the environment at its own radiance x the slider; the hemisphere as three's HemisphereLight(pi x slider)
     probe.intensity = (env ? 1 : Math.PI) * +$('ambient').value;
     light.intensity = $('direct').checked ? Math.PI : 0;
-    scene.background = background && $('background').checked ? background : null;
+    if (background) {
+      background.mesh.visible = $('background').checked;
+      background.update(camera, renderer.domElement.width / renderer.domElement.height, +$('ambient').value);
+    }
     const dir = lightFrom(camera, +$('azimuth').value, +$('elevation').value, $('follow').checked, light);
     cdrf.setEnabled($('cdrf').checked);
     looks.apply($('look').checked);
