@@ -3,6 +3,10 @@ preview's moderngl render of the same asset and camera (the oracle: cdrf_bake.re
 checked against the CDRF math in test_preview_asset / test_gpu), its 16-bit PNG decoder against
 cdrf_bake.io.image_read, and `cdrf-bake view`'s server, page and errors.
 
+Under environment light (issue 21, `view --env`): each half of the page against the CPU at the preview's
+pixels (Lambert: three's clamped-cosine SH irradiance; CDRF: cdrf_bake.model.ambient.shade_sh, exact
+bands) and the whole image against `preview --env` with the same flags.
+
 The screenshot bound is the issue's: covered pixels (either render's) within 2/255 in every channel
 for at least 99 %.  Measured (the bundled Spot, multi-scale, channel_scale [1, 0, 0], 16-bit PNG
 read as 32-bit float): 99.8-99.9 % (640x320, 320x160), the rest on silhouette pixels that one rasterizer covers and the other

@@ -14,8 +14,9 @@ Camera and light: ``page_config`` frames the asset exactly as ``cdrf-bake previe
 (orthographic half extents or perspective tangents, near, far) and the light direction, all in
 three.js's world: the GLB's Y-up world, i.e. a Z-up asset's frame turned by the glTF root rotation
 (x, y, z) -> (x, z, -y).  The screenshot renders the preview's look: white, no specular, a unit
-directional light (intensity pi: three's Lambert BRDF is albedo / pi), no ambient, no tonemap,
-sRGB output, back faces shaded with the flipped normal; "figure1" is Lambert | CDRF side by side.
+directional light (intensity pi: three's Lambert BRDF is albedo / pi), no ambient (with ``--env``:
+the environment's probe and background, the directional light only with ``--light-dir``), no
+tonemap, sRGB output, back faces shaded with the flipped normal; "figure1" is Lambert | CDRF side by side.
 
 Environment light (``--env`` and the option table's ``env_*`` flags, as ``preview --env``; issue 21):
 the map's SH radiance coefficients (:func:`cdrf_bake.render.envlight.project`: placed as the preview
