@@ -299,6 +299,9 @@ def test_the_cdrf_blurs_the_probe_where_sigma_is_large(browser, spot, tmp_path):
     page = np.abs(shot[:, 160:].astype(int) - shot[:, :160].astype(int)).max(-1)
     assert (page[big] >= want[big] - WITHIN).mean() >= COVERED_FRACTION
     assert (np.abs(shot[:, 160:].astype(int) - tonemap(cdrf).astype(int)).max(-1)[big] <= WITHIN).mean() >= 0.98
+    first = (tmp_path / "shot.png").read_bytes()
+    _screenshot(spot, tmp_path, "--env", "sky", "--no-env-background", "--size", "320x160")
+    assert (tmp_path / "shot.png").read_bytes() == first  # the same input and flags, the same bytes
 
 
 @pytest.mark.parametrize("flags", [("--env", "courtyard"),
