@@ -3,6 +3,10 @@ preview's moderngl render of the same asset and camera (the oracle: cdrf_bake.re
 checked against the CDRF math in test_preview_asset / test_gpu), its 16-bit PNG decoder against
 cdrf_bake.io.image_read, and `cdrf-bake view`'s server, page and errors.
 
+Under environment light (issue 21, `view --env`): each half of the page against the CPU at the preview's
+pixels (Lambert: three's clamped-cosine SH irradiance; CDRF: cdrf_bake.model.ambient.shade_sh, exact
+bands) and the whole image against `preview --env` with the same flags.
+
 The screenshot bound is the issue's: covered pixels (either render's) within 2/255 in every channel
 for at least 99 %.  Measured (the bundled Spot, multi-scale, channel_scale [1, 0, 0], 16-bit PNG
 read as 32-bit float): 99.8-99.9 % (640x320, 320x160), the rest on silhouette pixels that one rasterizer covers and the other
@@ -139,6 +143,11 @@ def test_a_z_up_asset_is_seen_as_the_preview_sees_it(browser, tmp_path):
     shot, _ = _screenshot(tmp_path / "out", tmp_path, "--size", "320x160", "--light-dir=0.2,-1,0.5")
     ref = _preview(tmp_path / "out" / "spot_z.glb", (320, 160), light_dir=(0.2, -1, 0.5))
     assert _compare(shot, ref) >= COVERED_FRACTION
+    # the environment's up on the asset's +Z, turned about it, as the preview places it
+    env = ("--env", "sky", "--env-rotate", "30")
+    shot, _ = _screenshot(tmp_path / "out", tmp_path, "--size", "320x160", *env)
+    ref = _preview(tmp_path / "out" / "spot_z.glb", (320, 160), env="sky", env_rotate=30.0)
+    assert (np.abs(shot.astype(int) - ref.astype(int)).max(-1) <= WITHIN).mean() >= COVERED_FRACTION
 
 
 def test_the_comparison_fails_for_a_wrong_sigma0(browser, spot, tmp_path):
@@ -233,6 +242,95 @@ def test_a_gltfpack_asset_renders_through_its_texture_transform(browser, spot, t
     assert page["curvature"] == "16-bit PNG as 32-bit float"
     ref = _preview(packed, (160, 160), shader="analytic", layout="cdrf")
     assert _compare(shot, ref) >= COVERED_FRACTION
+
+
+# --- environment light (issue 21) ----------------------------------------------------------------
+
+def _env_reference(path, size, env: str, **kw) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The CPU's figure1 image under ``env``'s L2 SH at the preview's pixels (its normals, sigma, mask):
+    Lambert = sh.evaluate with ambient.clamped_cosine(2) (three's shGetIrradianceAt), CDRF =
+    ambient.shade_sh (exact bands), both / pi (albedo 1), plus the preview's own direct light when
+    ``light_dir`` is given.  Returns (image uint8, the CDRF panel's linear ambient, its Lambert's)."""
+    from cdrf_bake.io.envmap import load_env
+    from cdrf_bake.io.gltf_read import load_asset
+    from cdrf_bake.model import ambient, sh
+    from cdrf_bake.render.preview import PreviewOptions, render_asset, tonemap
+
+    asset, image, lut = load_asset(path)
+    r = render_asset(asset, image, lut, PreviewOptions(size=size, **kw))
+    w = size[0] // 2
+    mask = r.mask[:, :w]
+    coeffs = sh.project_equirect(load_env(env).image, 2)
+    normal = np.where(mask[..., None], r.normal, (0.0, 0.0, 1.0))
+    cdrf = np.where(mask[..., None], ambient.shade_sh(coeffs, normal, r.sigma) / np.pi, 0.0)
+    lambert = np.where(mask[..., None], sh.evaluate(coeffs, normal, ambient.clamped_cosine(2)) / np.pi, 0.0)
+    direct = r.image if "light_dir" in kw else np.zeros_like(r.image)
+    total = np.concatenate([lambert, cdrf], axis=1) + direct
+    return tonemap(total), cdrf, lambert
+
+
+@pytest.mark.parametrize("camera", [(), ("--ortho", "--light-dir=-1,0.4,0.3", "--view-dir=0.3,-0.2,-1")],
+                         ids=["environment alone", "with the directional light"])
+def test_the_page_under_an_environment_matches_the_cpu(browser, spot, tmp_path, camera):
+    """view --env sky: three's LightProbe of the map's L2 SH.  Each half against the CPU at the preview's
+    pixels: Lambert = three's own irradiance (clamped-cosine A_l), CDRF = ambient.shade_sh (cdrf.js's
+    cdrf_ambient_sh, fitted A_l within 1e-3); measured 99.89 % / 99.87 % within 2/255, at most 3/255
+    where both renders cover the pixel.  Without --light-dir the directional light is off."""
+    shot, _ = _screenshot(spot, tmp_path, "--env", "sky", "--no-env-background", "--size", "320x160", *camera)
+    kw = {"ortho": True, "light_dir": (-1, 0.4, 0.3), "view_dir": (0.3, -0.2, -1)} if camera else {}
+    ref, cdrf, lambert = _env_reference(spot / "spot.glb", (320, 160), "sky", **kw)
+    assert _compare(shot[:, :160], ref[:, :160]) >= COVERED_FRACTION
+    assert _compare(shot[:, 160:], ref[:, 160:]) >= COVERED_FRACTION
+
+
+def test_the_cdrf_blurs_the_probe_where_sigma_is_large(browser, spot, tmp_path):
+    """The patch is applied: where the CPU's CDRF ambient differs from its Lambert by >= 5/255 (large
+    sigma: the bands 1 and 2 shrink; 173 pixels at 320 x 160, up to 52/255), the page's CDRF half
+    differs from its Lambert half by that much less 2/255 (measured: every one of them), and matches
+    the CPU's CDRF.  A page with three's own probe irradiance in both halves fails this (its halves
+    are equal)."""
+    from cdrf_bake.render.preview import tonemap
+
+    shot, _ = _screenshot(spot, tmp_path, "--env", "sky", "--no-env-background", "--size", "320x160")
+    _, cdrf, lambert = _env_reference(spot / "spot.glb", (320, 160), "sky")
+    want = np.abs(tonemap(cdrf).astype(int) - tonemap(lambert).astype(int)).max(-1)
+    big = want >= 5
+    assert big.sum() >= 100, big.sum()
+    page = np.abs(shot[:, 160:].astype(int) - shot[:, :160].astype(int)).max(-1)
+    assert (page[big] >= want[big] - WITHIN).mean() >= COVERED_FRACTION
+    assert (np.abs(shot[:, 160:].astype(int) - tonemap(cdrf).astype(int)).max(-1)[big] <= WITHIN).mean() >= 0.98
+    first = (tmp_path / "shot.png").read_bytes()
+    _screenshot(spot, tmp_path, "--env", "sky", "--no-env-background", "--size", "320x160")
+    assert (tmp_path / "shot.png").read_bytes() == first  # the same input and flags, the same bytes
+
+
+@pytest.mark.parametrize("flags", [("--env", "courtyard"),
+                                   ("--env", "sky", "--ortho", "--light-dir=-1,0.4,0.3", "--view-dir=0.3,-0.2,-1",
+                                    "--env-rotate", "90", "--env-intensity", "0.6"),
+                                   ("--env", "courtyard", "--env-bands", "1", "--layout", "cdrf")],
+                         ids=["courtyard", "sky turned, dimmed, ortho, with the light", "L1"])
+def test_the_page_under_an_environment_renders_what_the_preview_renders(browser, spot, tmp_path, flags):
+    """view and preview with the same --env flags (the option table's): the same SH placement, intensity
+    and bands, the directional light only with --light-dir, and the same background (the map along each
+    camera ray, bilinear; an orthographic camera's through a 30 degree perspective).  Every pixel counts
+    (the background covers the image); measured 99.93-99.97 % within 2/255 at 320 x 160."""
+    from PIL import Image
+
+    shot, _ = _screenshot(spot, tmp_path, "--size", "320x160", *flags)
+    p = run("preview", spot, "-o", tmp_path / "preview.png", "--size", "320x160", *flags)
+    assert p.returncode == 0, p.stderr
+    ref = np.asarray(Image.open(tmp_path / "preview.png").convert("RGB"))
+    assert (ref.max(-1) > 0).all()  # the background is drawn
+    diff = np.abs(shot.astype(int) - ref.astype(int)).max(-1)
+    assert (diff <= WITHIN).mean() >= COVERED_FRACTION
+
+
+def test_a_bad_environment_is_one_coded_line(spot, tmp_path):
+    _coded(run("view", spot, "--env", "nowhere", "--screenshot", tmp_path / "a.png"), 2, "E109")
+    (tmp_path / "flat.hdr").write_bytes(b"not an hdr")
+    _coded(run("view", spot, "--env", tmp_path / "flat.hdr", "--screenshot", tmp_path / "a.png"), 2, "E109")
+    _coded(run("view", spot, "--env", "sky", "--env-bands", "3", "--screenshot", tmp_path / "a.png"), 2, "E100")
+    assert not (tmp_path / "a.png").exists()
 
 
 # --- the normal map --------------------------------------------------------------------------------
@@ -413,6 +511,38 @@ def test_the_viewer_page_tunes_sigma0_live(browser, node_tools, served, tmp_path
     assert got["flags"].startswith("--sigma0 800mm,25mm,15mm\n--light-dir=")
     a, b = (np.asarray(Image.open(tmp_path / f).convert("RGB")).astype(int) for f in ("a.png", "b.png"))
     assert (np.abs(a - b).max(-1) > 10).sum() > 500
+
+
+def test_the_viewer_page_under_an_environment(browser, node_tools, spot, tmp_path):
+    """view --env sky, interactive: the probe lights the asset, the map is the background (its corners
+    are the sky's colour, black once the checkbox is off), the status and the flags name the environment,
+    and the directional light starts off (no --light-dir)."""
+    from PIL import Image
+
+    from cdrf_bake.io.envmap import SKY_GROUND, load_env
+    from cdrf_bake.render import view
+    from cdrf_bake.render.preview import PreviewOptions, tonemap
+
+    asset, env = view.find_asset(spot), load_env("sky")
+    config = view.page_config(asset, PreviewOptions(env="sky"), screenshot=False, env=env)
+    server = view.serve(asset, config, 0, env)
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}/"
+        off = ("(() => { const b = document.getElementById('background'); b.checked = false;"
+               " b.dispatchEvent(new Event('input', { bubbles: true }));"
+               " return document.getElementById('direct').checked; })()")
+        got = _page(url, "--shot-before", tmp_path / "a.png", "--shot", tmp_path / "b.png", "--eval", off)
+    finally:
+        server.shutdown()
+        server.server_close()
+    assert got["errors"] == []
+    assert got["status"] == "16-bit PNG as 32-bit float; LUT 512x128; env sky"
+    assert got["flags"].endswith(" --env sky") and "--light-dir" not in got["flags"] and got["eval"] is False
+    a, b = (np.asarray(Image.open(tmp_path / f).convert("RGB")).astype(int) for f in ("a.png", "b.png"))
+    corner = (slice(440, 480), slice(0, 40))  # bottom left: below the horizon, the sky's uniform ground
+    ground = tonemap(np.asarray([[SKY_GROUND]])).astype(int)[0, 0]
+    assert np.abs(a[corner] - ground).max() <= WITHIN and b[corner].max() == 0
+    assert (np.abs(a - b).max(-1) > 0).sum() > 0.5 * a.shape[0] * a.shape[1]
 
 
 def test_the_minimal_example_page_loads(browser, node_tools, served):

@@ -14,8 +14,20 @@ Camera and light: ``page_config`` frames the asset exactly as ``cdrf-bake previe
 (orthographic half extents or perspective tangents, near, far) and the light direction, all in
 three.js's world: the GLB's Y-up world, i.e. a Z-up asset's frame turned by the glTF root rotation
 (x, y, z) -> (x, z, -y).  The screenshot renders the preview's look: white, no specular, a unit
-directional light (intensity pi: three's Lambert BRDF is albedo / pi), no ambient, no tonemap,
-sRGB output, back faces shaded with the flipped normal; "figure1" is Lambert | CDRF side by side.
+directional light (intensity pi: three's Lambert BRDF is albedo / pi), no ambient (with ``--env``:
+the environment's probe and background, the directional light only with ``--light-dir``), no
+tonemap, sRGB output, back faces shaded with the flipped normal; "figure1" is Lambert | CDRF side by side.
+
+Environment light (``--env`` and the option table's ``env_*`` flags, as ``preview --env``; issue 21):
+the map's SH radiance coefficients (:func:`cdrf_bake.render.envlight.project`: placed as the preview
+places it, the map's up on the asset's up axis, turned by ``--env-rotate``, times
+``--env-intensity``), turned into three's world (for a Z-up asset the map's frame is three's world
+exactly), go in the config as ``env.sh`` (9 x RGB, three.js's ``SphericalHarmonics3`` order and
+signs) and the page lights the asset with a ``THREE.LightProbe`` of them, intensity 1, which cdrf.js
+shades through the CDRF (``cdrf_ambient_sh``).  ``/env.bin`` serves the map for the background (the
+preview's: the map itself along each camera ray, bilinear, times the intensity; an orthographic
+camera's through a 30 degree perspective): RGBA float32, rows bottom-up, at most
+ENV_BACKGROUND_WIDTH texels wide.
 """
 
 from __future__ import annotations
@@ -45,6 +57,8 @@ THREE_DIR = WEB_DIR / "vendor" / "three"
 DEFAULT_PORT = 8765
 SCREENSHOT_TIMEOUT_S = 120.0
 CURVATURE_SOURCES = ("png", "exr")
+ENV_BACKGROUND_WIDTH = 4096  # texels: a wider map's background is subsampled (its SH use every texel)
+ENV_BANDS = (1, 2)           # three's LightProbe: 9 coefficients
 _ZUP_TO_GLTF = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # the glTF root rotation of a Z-up asset
 CHROMIUM_FLAGS = ("--headless=new", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                   "--no-sandbox", "--no-first-run", "--no-default-browser-check", "--disable-extensions",
@@ -104,15 +118,20 @@ def three_dir() -> Path:
     return THREE_DIR
 
 
-def page_config(asset: ViewAsset, opts, screenshot: bool, curvature: str = "png") -> dict:
+def page_config(asset: ViewAsset, opts, screenshot: bool, curvature: str = "png", env=None) -> dict:
     """The page's /config.json: asset URLs, the preview's camera and light in three's world, mode.
-    curvature: "png" (the GLB's embedded 16-bit PNG) or "exr" (the curvature.exr sidecar)."""
+    curvature: "png" (the GLB's embedded 16-bit PNG) or "exr" (the curvature.exr sidecar).
+    env: the cdrf_bake.io.envmap.Environment of ``opts.env`` (loaded by the caller), or None; with it
+    the directional light shines only if opts.light_dir is given (``opts.light_on``, as ``preview --env``)."""
     from cdrf_bake.io.gltf_read import load_asset
     from cdrf_bake.render.preview import make_camera
 
     opts.validate()
     if curvature not in CURVATURE_SOURCES:
         raise InputError(f"--curvature must be {' or '.join(CURVATURE_SOURCES)} (got {curvature!r})")
+    if env is not None and opts.env_bands not in ENV_BANDS:
+        raise InputError(f"--env-bands {opts.env_bands}: three.js's LightProbe holds L2 (9 coefficients): "
+                         f"the viewer takes {' or '.join(map(str, ENV_BANDS))}")
     exported, _, _ = load_asset(asset.folder / asset.gltf)
     if curvature == "exr" and not (asset.folder / exported.textures.get("curvature_exr", "curvature.exr")).is_file():
         raise InputError(f"--curvature exr: {asset.folder} has no curvature EXR beside {asset.gltf}")
@@ -133,14 +152,52 @@ def page_config(asset: ViewAsset, opts, screenshot: bool, curvature: str = "png"
         "light_dir": world(light), "up_axis": exported.up_axis,
         "to_asset_frame": [list(map(float, r)) for r in turn.T],
         "sigma0_m": [float(s) for s in exported.sigma0_m],
+        "direct_light": bool(opts.light_on),
+        "env": env_config(env, opts, turn @ _map_frame(exported.up_axis, opts.env_rotate)),
     }
+
+
+def _map_frame(up_axis: str, rotate_deg: float) -> np.ndarray:
+    from cdrf_bake.render.envlight import frame
+
+    return frame(up_axis, rotate_deg)
+
+
+def env_config(env, opts, world_from_map: np.ndarray) -> dict | None:
+    """The page's ``env``: ``sh`` (9, 3) radiance coefficients in three's world and SphericalHarmonics3
+    order (cdrf_bake.render.envlight.project, times --env-intensity; band 2 zero for --env-bands 1),
+    ``map_from_world`` (3, 3) for the background's lookup, its intensity, size and whether it shows."""
+    if env is None:
+        return None
+    from cdrf_bake.render.envlight import project
+
+    coeffs = np.zeros((9, 3))
+    coeffs[:(opts.env_bands + 1) ** 2] = project(env.image, world_from_map, opts.env_bands, opts.env_intensity)
+    return {"name": str(env.name), "sh": coeffs.tolist(), "bands": opts.env_bands,
+            "intensity": float(opts.env_intensity), "rotate_deg": float(opts.env_rotate),
+            "map_from_world": world_from_map.T.tolist(), "show_background": bool(opts.env_background),
+            "background": "/env.bin", "background_size": list(_background(env.image).shape[1::-1])}
+
+
+def _background(image: np.ndarray) -> np.ndarray:
+    """The map the page's background samples: the whole map up to ENV_BACKGROUND_WIDTH texels wide, else
+    every k-th texel (k = ceil(W / ENV_BACKGROUND_WIDTH)); the lighting's SH always use the whole map."""
+    k = max(1, -(-image.shape[1] // ENV_BACKGROUND_WIDTH))
+    return image[::k, ::k] if k > 1 else image
+
+
+def env_background(image: np.ndarray) -> bytes:
+    """``/env.bin``: the background as RGBA float32, rows bottom-up (a DataTexture, flipY false)."""
+    rgb = _background(np.asarray(image, dtype=np.float32))[::-1]
+    rgba = np.concatenate([rgb, np.ones(rgb.shape[:2] + (1,), np.float32)], axis=-1)
+    return np.ascontiguousarray(rgba, dtype="<f4").tobytes()
 
 
 class _Server(ThreadingHTTPServer):
     daemon_threads = True
 
-    def __init__(self, port: int, asset: ViewAsset, config: dict):
-        self.asset, self.config = asset, config
+    def __init__(self, port: int, asset: ViewAsset, config: dict, env=None):
+        self.asset, self.config, self.env = asset, config, env
         self.result: tuple[str, bytes] | None = None
         self.info: dict = {}  # what the page reports of itself (cdrf.js's info: curvature, LUT)
         self.done = threading.Event()
@@ -161,6 +218,8 @@ class _Handler(BaseHTTPRequestHandler):
             return self._send(204, b"", "image/x-icon")
         if path == "/lut.exr" and self.server.asset.lut is not None:
             return self._file(self.server.asset.lut)
+        if path == "/env.bin" and self.server.env is not None:
+            return self._send(200, env_background(self.server.env.image), "application/octet-stream")
         if path == "/config.json":
             return self._send(200, json.dumps(self.server.config).encode(), "application/json")
         for prefix, root in (("/web/", WEB_DIR), ("/three/", THREE_DIR), ("/asset/", self.server.asset.folder)):
@@ -203,11 +262,12 @@ def _inside(root: Path, rel: str) -> Path | None:
     return target if target == root.resolve() or root.resolve() in target.parents else None
 
 
-def serve(asset: ViewAsset, config: dict, port: int) -> _Server:
-    """A started server (a daemon thread) on 127.0.0.1:port (0: any free port); WriteError E302 if taken."""
+def serve(asset: ViewAsset, config: dict, port: int, env=None) -> _Server:
+    """A started server (a daemon thread) on 127.0.0.1:port (0: any free port); WriteError E302 if taken.
+    env: the Environment whose map ``/env.bin`` serves (the config's env), or None."""
     three_dir()
     try:
-        server = _Server(port, asset, config)
+        server = _Server(port, asset, config, env)
     except OSError as e:
         raise WriteError(f"cannot serve on 127.0.0.1:{port}: {e.strerror or e} (choose another --port)",
                          code="E302") from None
@@ -225,15 +285,16 @@ def find_chromium() -> str:
 
 
 def screenshot(asset: ViewAsset, opts, port: int = 0, timeout: float = SCREENSHOT_TIMEOUT_S,
-               curvature: str = "png") -> tuple[np.ndarray, dict]:
+               curvature: str = "png", env=None) -> tuple[np.ndarray, dict]:
     """Render the page headless in Chromium: the (H, W, 3) uint8 sRGB image the page's canvas held, and
-    what the page reported (cdrf.js's ``info``: how it read the curvature and which shader it used)."""
+    what the page reported (cdrf.js's ``info``: how it read the curvature and which shader it used).
+    env: light with this Environment's SH (no background: the preview's black)."""
     import io
 
     from PIL import Image
 
     browser = find_chromium()
-    server = serve(asset, page_config(asset, opts, screenshot=True, curvature=curvature), port)
+    server = serve(asset, page_config(asset, opts, screenshot=True, curvature=curvature, env=env), port, env)
     url = f"http://127.0.0.1:{server.server_address[1]}/"
     w, h = opts.size
     # stderr to a file, not a pipe: the browser's own children hold it too, and a pipe's reader would wait

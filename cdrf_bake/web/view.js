@@ -1,7 +1,10 @@
 // The page of `cdrf-bake view` (cdrf_bake/render/view.py serves it with /config.json).
 // Interactive: orbit controls, CDRF/Lambert toggle, a movable light, live sigma0 sliders per
-// channel and the flags that reproduce the view (--sigma0, --light-dir, --view-dir).
-// Screenshot mode: one frame with the camera and light of `cdrf-bake preview`, posted to the server.
+// channel, the ambient light (a THREE.LightProbe: the environment's L2 SH with --env, else a dim
+// white-over-grey hemisphere; cdrf.js shades it through the CDRF) and the flags that reproduce the
+// view (--sigma0, --light-dir, --view-dir, --env).
+// Screenshot mode: one frame with the camera and light of `cdrf-bake preview` (and the environment's
+// probe at intensity 1 with --env), posted to the server.
 import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
@@ -48,19 +51,109 @@ async function main() {
   const looks = previewLook(originals, cdrf);
   const light = new THREE.DirectionalLight(0xffffff, Math.PI);  // three's Lambert is albedo / pi: a unit light
   scene.add(light);
+  const probe = ambientProbe(config.env);
+  scene.add(probe);
 
   const panels = shot && config.layout === 'figure1' ? ['lambert', 'cdrf'] : ['cdrf'];
   const camera = makeCamera(config.camera, w / panels.length / h);
   if (shot) {
     looks.apply(true);
     light.position.fromArray(config.light_dir);
+    light.intensity = config.direct_light ? Math.PI : 0;
+    probe.intensity = config.env ? 1 : 0;
+    if (config.env && config.env.show_background) {
+      const background = await envBackground(config.env);
+      background.update(camera, w / panels.length / h, 1);
+      scene.add(background.mesh);
+    }
     drawPanels(renderer, scene, camera, cdrf, panels, w, h);
     await report('/info', JSON.stringify(cdrf.info));
     const blob = await new Promise((done) => renderer.domElement.toBlob(done, 'image/png'));
     await report('/screenshot', blob);
     return;
   }
-  interactive(renderer, scene, camera, cdrf, looks, light);
+  await interactive(renderer, scene, camera, cdrf, looks, light, probe);
+}
+
+// The ambient light as a LightProbe (radiance SH, three's SphericalHarmonics3 order): the environment's
+// L2 coefficients (config.env.sh, from cdrf_bake.model.sh.project_equirect), or without one the SH of a
+// hemisphere light, white sky over 0x444444 ground: irradiance mix(ground, sky, (1 + n.y) / 2) is bands
+// 0 and 1 exactly, L_00 = (sky + ground) / 2 / (pi Y_00), L_1-1 = (sky - ground) / 2 / (2 pi / 3 Y_1).
+function ambientProbe(env) {
+  const sh = new THREE.SphericalHarmonics3();
+  if (env) {
+    sh.fromArray(env.sh.flat());
+  } else {
+    const sky = new THREE.Color(0xffffff), ground = new THREE.Color(0x444444);  // linear, as HemisphereLight's
+    const y00 = 0.282095, y1 = 0.488603;
+    sh.coefficients[0].set(sky.r + ground.r, sky.g + ground.g, sky.b + ground.b).multiplyScalar(0.5 / (Math.PI * y00));
+    sh.coefficients[1].set(sky.r - ground.r, sky.g - ground.g, sky.b - ground.b).multiplyScalar(0.5 / (2 * Math.PI / 3 * y1));
+  }
+  return new THREE.LightProbe(sh, 0);
+}
+
+// The environment as the background, as the preview draws it: the map itself (not its SH) along each
+// pixel's camera ray, bilinear from /env.bin (RGBA float32 rows bottom-up: three's equirectUv, u = 0.5
+// along the map's +X, towards +Z; v = 1 up), times the intensity; an orthographic camera's rays through a
+// 30 degree perspective.  A full-screen triangle drawn first, no depth; { mesh, update(camera, aspect, scale) }.
+async function envBackground(env) {
+  const [w, h] = env.background_size;
+  const data = new Float32Array(await (await fetch(env.background)).arrayBuffer());
+  const texture = new THREE.DataTexture(data, w, h, THREE.RGBAFormat, THREE.FloatType);
+  texture.colorSpace = THREE.NoColorSpace;
+  texture.magFilter = texture.minFilter = THREE.LinearFilter;
+  texture.wrapS = THREE.RepeatWrapping;
+  texture.wrapT = THREE.ClampToEdgeWrapping;
+  texture.generateMipmaps = false;
+  texture.needsUpdate = true;
+  const uniforms = {
+    envMap: { value: texture }, envScale: { value: env.intensity },
+    mapFromWorld: { value: new THREE.Matrix3().set(...env.map_from_world.flat()) },
+    rayRight: { value: new THREE.Vector3() }, rayUp: { value: new THREE.Vector3() }, rayForward: { value: new THREE.Vector3() },
+  };
+  const material = new THREE.ShaderMaterial({
+    uniforms, depthTest: false, depthWrite: false,
+    vertexShader: /* glsl */`
+      varying vec2 vNdc;
+      void main() { vNdc = position.xy; gl_Position = vec4( position.xy, 0.0, 1.0 ); }`,
+    fragmentShader: /* glsl */`
+      #include <common>
+      uniform sampler2D envMap;
+      uniform float envScale;
+      uniform mat3 mapFromWorld;
+      uniform vec3 rayRight, rayUp, rayForward;   // tangents folded in: d = forward + x right + y up
+      varying vec2 vNdc;
+      void main() {
+        vec3 d = normalize( mapFromWorld * normalize( rayForward + vNdc.x * rayRight + vNdc.y * rayUp ) );
+        vec2 uv = vec2( atan( d.z, d.x ) * RECIPROCAL_PI2 + 0.5, asin( clamp( d.y, - 1.0, 1.0 ) ) * RECIPROCAL_PI + 0.5 );
+        gl_FragColor = vec4( envScale * texture2D( envMap, uv ).rgb, 1.0 );
+        #include <colorspace_fragment>
+      }`,
+  });
+  const geometry = new THREE.BufferGeometry();
+  geometry.setAttribute('position', new THREE.Float32BufferAttribute([-1, -1, 0, 3, -1, 0, -1, 3, 0], 3));
+  const mesh = new THREE.Mesh(geometry, material);
+  mesh.frustumCulled = false;
+  mesh.renderOrder = -1;
+  const axes = [new THREE.Vector3(), new THREE.Vector3(), new THREE.Vector3()];
+  return {
+    mesh,
+    update(camera, aspect, scale) {  // aspect: the panel's width / height
+      let tx, ty;
+      if (camera.isPerspectiveCamera) {
+        ty = Math.tan(THREE.MathUtils.degToRad(camera.fov) / 2);
+        tx = ty * aspect;
+      } else {
+        const t = Math.tan(THREE.MathUtils.degToRad(30) / 2);
+        [tx, ty] = aspect >= 1 ? [t * aspect, t] : [t, t / aspect];
+      }
+      camera.matrixWorld.extractBasis(...axes);
+      uniforms.rayRight.value.copy(axes[0]).multiplyScalar(tx);
+      uniforms.rayUp.value.copy(axes[1]).multiplyScalar(ty);
+      uniforms.rayForward.value.copy(axes[2]).negate();
+      uniforms.envScale.value = env.intensity * scale;
+    },
+  };
 }
 
 function makeCamera(c, aspect) {
@@ -115,7 +208,7 @@ function previewLook(originals, cdrf) {
   };
 }
 
-function interactive(renderer, scene, camera, cdrf, looks, light) {
+async function interactive(renderer, scene, camera, cdrf, looks, light, probe) {
   const controls = new OrbitControls(camera, renderer.domElement);
   controls.target.fromArray(config.camera.target);
   controls.update();
@@ -125,10 +218,23 @@ function interactive(renderer, scene, camera, cdrf, looks, light) {
   $('azimuth').value = start[0];
   $('elevation').value = start[1];
   const sigma = sliders($('sigmas'), cdrf);
-  const ambient = new THREE.HemisphereLight(0xffffff, 0x444444, 0);
-  scene.add(ambient);
+  const env = config.env;
+  $('ambient').value = env ? 1 : 0.1;
+  $('direct').checked = config.direct_light;
+  const background = env ? await envBackground(env) : null;
+  $('background-row').hidden = !env;
+  if (background) {
+    $('background').checked = env.show_background;
+    scene.add(background.mesh);
+  }
   const draw = () => {
-    ambient.intensity = Math.PI * +$('ambient').value;
+    // the environment at its own radiance x the slider; the hemisphere as three's HemisphereLight(pi x slider)
+    probe.intensity = (env ? 1 : Math.PI) * +$('ambient').value;
+    light.intensity = $('direct').checked ? Math.PI : 0;
+    if (background) {
+      background.mesh.visible = $('background').checked;
+      background.update(camera, renderer.domElement.width / renderer.domElement.height, +$('ambient').value);
+    }
     const dir = lightFrom(camera, +$('azimuth').value, +$('elevation').value, $('follow').checked, light);
     cdrf.setEnabled($('cdrf').checked);
     looks.apply($('look').checked);
@@ -137,11 +243,13 @@ function interactive(renderer, scene, camera, cdrf, looks, light) {
     const view = new THREE.Vector3();
     camera.getWorldDirection(view);
     $('flags').textContent = `--sigma0 ${sigma().map((s) => `${+(s * 1000).toPrecision(4)}mm`).join(',')}\n`
-      + `--light-dir=${asset(dir)} --view-dir=${asset(view)}`;
+      + `${$('direct').checked ? `--light-dir=${asset(dir)} ` : ''}--view-dir=${asset(view)}${env ? ` --env ${env.name}` : ''}`;
   };
-  $('status').textContent = `${cdrf.info.curvature}; ${cdrf.info.lut}`;
+  $('status').textContent = `${cdrf.info.curvature}; ${cdrf.info.lut}${env ? `; env ${env.name}` : ''}`;
   $('copy').addEventListener('click', () => navigator.clipboard.writeText($('flags').textContent.replace('\n', ' ')));
-  for (const id of ['cdrf', 'look', 'azimuth', 'elevation', 'follow', 'ambient']) $(id).addEventListener('input', draw);
+  for (const id of ['cdrf', 'look', 'azimuth', 'elevation', 'follow', 'ambient', 'direct', 'background']) {
+    $(id).addEventListener('input', draw);
+  }
   $('sigmas').addEventListener('input', draw);
   controls.addEventListener('change', draw);
   addEventListener('resize', () => {
