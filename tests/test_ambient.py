@@ -32,7 +32,7 @@ def test_sigma_zero_is_the_clamped_cosine():
         assert np.allclose(A.zonal(6, 0.0, domain), want, atol=1e-12, rtol=0), domain
 
 
-@pytest.mark.parametrize("domain, sigma", [("line", 0.3), ("line", 0.7), ("line", 3.0), ("line", 40.0),
+@pytest.mark.parametrize("domain, sigma", [("line", 0.3), ("line", 0.7), ("line", 3.0), ("line", 50.0),
                                            ("circle", 1.0), ("circle", 1.5), ("circle", 6.0)])
 def test_against_mpmath_quadrature_of_the_definition(domain, sigma):
     got = A.zonal(3, sigma, domain)
@@ -54,6 +54,9 @@ def test_limits_and_monotone_bands():
     s = np.linspace(0, 3, 31)
     a = A.zonal(2, s, "circle")
     assert np.all(np.diff(a[:, 1]) < 0) and np.all(np.diff(a[:, 2]) < 0)  # the bands shrink as sigma grows
+    # a uniform sky: the circle's A_0 rises monotonically from pi to 4 (it conserves int f dtheta, not int f domega)
+    a0 = A.zonal(0, np.linspace(0, 50, 251), "circle")[:, 0]
+    assert np.all(np.diff(a0) >= -1e-12) and a0[0] == pytest.approx(np.pi) and a0[-1] == pytest.approx(4.0)
     assert a.shape == (31, 3) and A.zonal(2, np.zeros((2, 3))).shape == (2, 3, 3)
 
 
