@@ -28,6 +28,12 @@ snippet and one table serve many assets whose values are uniforms or material pa
 * ``vec3 cdrf_shade_png(sampler2D lut, float n_dot_l, vec4 texel, vec3 sigma0_m, vec3
   channel_scale, vec3 png_scale, vec3 png_offset)``: the four above, then ``cdrf_eval_rgb``
 
+and ambient light from a prefiltered environment (cdrf_bake.model.ambient_env's chain texture,
+whose layout constants are those of its defaults):
+
+* ``vec3 cdrf_ambient_env(sampler2D env, vec3 n, vec3 sigma)``: the CDRF integrated over the
+  environment per channel, two fetches and a blend between the levels around each sigma
+
 All are branch-free.
 
 The tables' ranges and sizes are constants taken from the LUTs given
@@ -49,7 +55,9 @@ from cdrf_bake.model.lut import DEFAULT_KAPPA_MAX, Lut, LutOptions
 LANGS = ("glsl", "hlsl")
 #: the glue from an asset's values (extras.cdrf) to the table's sigma: decode, channel pick, sigma, all of it
 GLUE = ("cdrf_png_curvature", "cdrf_channel_curvature", "cdrf_sigma", "cdrf_shade_png")
-FUNCTIONS = ("cdrf_lut_uv", "cdrf_eval", "cdrf_eval_rgb", "cdrf_eval_profile", *GLUE, "cdrf_analytic")
+#: ambient light from the prefiltered environment chain (cdrf_bake.model.ambient_env)
+ENV = ("cdrf_ambient_env",)
+FUNCTIONS = ("cdrf_lut_uv", "cdrf_eval", "cdrf_eval_rgb", "cdrf_eval_profile", *GLUE, *ENV, "cdrf_analytic")
 
 _TOKENS = {
     "glsl": {"@vec2": "vec2", "@vec3": "vec3", "@vec4": "vec4", "@const": "const"},
@@ -144,6 +152,13 @@ def _constants(generic: Lut | None, material: Lut | None, opts: ShaderOptions) -
     return block
 
 
+def _env_values(domain: str) -> dict:
+    """The environment chain's layout constants and tail rule (cdrf_bake.model.ambient_env)."""
+    from cdrf_bake.model import ambient_env
+
+    return ambient_env.template_values(domain)
+
+
 def generate(opts: ShaderOptions = ShaderOptions(), luts: tuple[Lut, ...] = ()) -> str:
     """The snippet text for ``opts.lang`` with ranges from ``luts``.
 
@@ -172,7 +187,7 @@ def generate(opts: ShaderOptions = ShaderOptions(), luts: tuple[Lut, ...] = ()) 
                     else "HLSL shader model 5.0."}),
         ("constants", {"const_block": block}),
     ]
-    parts += [(name, {}) for name in FUNCTIONS if name != "cdrf_analytic"]
+    parts += [(name, _env_values(domain) if name in ENV else {}) for name in FUNCTIONS if name != "cdrf_analytic"]
     out = [render_template((folder / f"{name}.in").read_text(), opts.lang, vals) for name, vals in parts]
     out.append(render_template(analytic.template(domain), opts.lang))
     return "\n".join(s.rstrip() + "\n" for s in out)
