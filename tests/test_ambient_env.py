@@ -338,3 +338,33 @@ def test_snippet_signatures_and_tail_per_domain(snippets):
     circle = generate(ShaderOptions("glsl"), (lut.bake_generic(lut.LutOptions(16, 16, domain="circle"), measure=False),))
     body = circle[circle.index("vec3 cdrf_ambient_env"):]
     assert "return e * 1.0;" in body and "50.0 / max(sigma" in snippets["glsl"]
+
+
+# --- the file ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("precision, rtol", [("float", 0.0), ("half", 2.0 ** -11)])
+def test_chain_file_round_trip(tmp_path, small, precision, rtol):
+    from cdrf_bake.io.envchain import read_chain, write_chain
+
+    path = tmp_path / "env.exr"
+    write_chain(path, small, precision)
+    back = read_chain(path)
+    assert back.options == env.EnvChainOptions(3, 4, 2.0, "line", back.options.source_height)
+    assert np.allclose(back.sigmas, small.sigmas, rtol=1e-7, atol=0)      # float32 attributes
+    assert np.allclose(back.texture, small.texture, rtol=rtol, atol=0)
+    assert back.source_shape == (16, 32)
+
+
+def test_chain_file_refuses_what_it_cannot_hold(tmp_path, small):
+    from cdrf_bake.io.envchain import read_chain, write_chain
+    from cdrf_bake.io.exr import write_exr
+
+    hot = env.EnvChain(small.texture * 1e5, small.sigmas, small.options, (16, 32))
+    with pytest.raises(InputError, match="past half precision"):
+        write_chain(tmp_path / "hot.exr", hot)
+    assert not (tmp_path / "hot.exr").exists()
+    write_chain(tmp_path / "hot.exr", hot, "float")
+    assert read_chain(tmp_path / "hot.exr").texture.max() == pytest.approx(hot.texture.max(), rel=1e-7)
+    write_exr(tmp_path / "other.exr", {"R": np.zeros((2, 2))}, {"cdrf:kind": "lut"})
+    with pytest.raises(InputError, match="not a cdrf-bake environment chain"):
+        read_chain(tmp_path / "other.exr")
