@@ -368,3 +368,14 @@ def test_chain_file_refuses_what_it_cannot_hold(tmp_path, small):
     write_exr(tmp_path / "other.exr", {"R": np.zeros((2, 2))}, {"cdrf:kind": "lut"})
     with pytest.raises(InputError, match="not a cdrf-bake environment chain"):
         read_chain(tmp_path / "other.exr")
+
+
+def test_bake_chain_file_is_build_then_write(tmp_path, small):
+    from cdrf_bake.io.envchain import bake_chain_file, read_chain
+
+    chain = bake_chain_file(sky(16), tmp_path / "sky.exr", small.options, "float")
+    assert np.array_equal(chain.texture, small.texture)
+    assert np.array_equal(read_chain(tmp_path / "sky.exr").texture, small.texture)
+    with pytest.raises(InputError, match="twice as wide"):
+        bake_chain_file(np.ones((4, 4)), tmp_path / "bad.exr")
+    assert not (tmp_path / "bad.exr").exists()

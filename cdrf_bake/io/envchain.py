@@ -41,3 +41,13 @@ def read_chain(path) -> EnvChain:
                          f"{opts.height} rows (want {layout(opts.levels, opts.height)[::-1]})")
     size = tuple(int(s) for s in header.get("cdrf:source_size", (0, 0)))
     return EnvChain(tex, np.asarray(header["cdrf:sigma"], np.float64), opts, size)
+
+
+def bake_chain_file(image, path, opts: EnvChainOptions = EnvChainOptions(), precision: str = "half") -> EnvChain:
+    """Build the chain of a lat-long map (cdrf_bake.model.ambient_env.build_chain) and write it to
+    ``path``: the one call a command needs (the map as (H, 2H, C) linear radiance, >= 0)."""
+    from cdrf_bake.model.ambient_env import build_chain
+
+    chain = build_chain(image, opts)
+    write_chain(path, chain, precision)
+    return chain
