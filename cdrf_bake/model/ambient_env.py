@@ -287,8 +287,9 @@ def tail(sigma, sigma_max: float = SIGMA_MAX, domain: str = "line") -> np.ndarra
 #: the stated errors of the chain's lookup against ambient_reference.convolve at full resolution
 #: (scripts/env_chain_error.py; docs/model.md): max and RMS over normals and sigma in [0, SIGMA_MAX],
 #: relative to the mean of the reference over the normals at each sigma and channel
-STATED_ERROR = {"max": 0.05, "rms": 0.01}
-STATED_ERROR_TEXT = "see docs/model.md"
+STATED_ERROR = {"max": 0.011, "rms": 0.0021}
+STATED_ERROR_TEXT = ("max 1.1 %, RMS 0.21 % of the mean over 8 studio HDRIs, random normals, sigma in [0, 50] "
+                     "(0.2 % past it)")
 
 
 def template_values(domain: str = "line") -> dict:
