@@ -379,3 +379,12 @@ def test_bake_chain_file_is_build_then_write(tmp_path, small):
     with pytest.raises(InputError, match="twice as wide"):
         bake_chain_file(np.ones((4, 4)), tmp_path / "bad.exr")
     assert not (tmp_path / "bad.exr").exists()
+
+
+def test_same_map_same_bytes(tmp_path):
+    from cdrf_bake.io.envchain import bake_chain_file
+
+    opts = env.EnvChainOptions(levels=3, height=4, sigma_max=2.0)
+    for name in ("a.exr", "b.exr"):
+        bake_chain_file(sky(16), tmp_path / name, opts)
+    assert (tmp_path / "a.exr").read_bytes() == (tmp_path / "b.exr").read_bytes()

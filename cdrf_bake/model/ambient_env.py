@@ -12,9 +12,10 @@ Levels (:func:`level_sigmas`): uniform in ``log(1 + sigma / KNEE)``, ``sigma_0 =
 ``(LEVELS - 1) log(1 + min(sigma, SIGMA_MAX) / KNEE) / log(1 + SIGMA_MAX / KNEE)``
 (:func:`level_of`), which the shader computes too.  The spacing was chosen by measurement
 (docs/model.md): ``E`` bends fastest in sigma below about 2 (a light near the terminator, and the
-line kernel's loss past pi), and as ``1 / sigma`` beyond; with 32 levels and KNEE = 0.2 the blend
-between neighbouring levels errs by at most 0.7 % of the mean (RMS 0.2 %) on sun-lit studio maps,
-against 3.5 % for levels uniform in ``sqrt(sigma)``.
+line kernel's loss past pi), and as ``1 / sigma`` beyond; with 31 levels and KNEE = 0.2 the blend
+between neighbouring levels errs by at most 0.73 % of the mean (RMS 0.23 %) on sun-lit studio maps,
+against 3.9 % for levels uniform in ``sqrt(sigma)``.  The whole lookup against the brute force at
+full resolution: :data:`STATED_ERROR` (docs/model.md has the table).
 Beyond SIGMA_MAX the last level is used; in the line domain it is scaled by ``SIGMA_MAX / sigma``
 (there ``f -> 2 / (sigma sqrt(2 pi))``, so ``E sigma`` has converged), in the circle domain it is
 the converged value itself.
@@ -36,7 +37,7 @@ the same formulas and the same bilinear weights, so a GPU render can be checked 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -73,7 +74,6 @@ class EnvChain:
     options: EnvChainOptions
     source_shape: tuple[int, int]
     factor: int = 1
-    diagnostics: dict = field(default_factory=dict)
 
     def level(self, i: int) -> np.ndarray:
         """Level ``i`` without its guards: (h, 2 h, C)."""
