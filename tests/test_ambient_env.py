@@ -134,9 +134,10 @@ def test_line_tail_matches_the_brute_force():
 
 
 def test_convolve_level_equals_convolve():
-    """The FFT along longitude is the same sum as the brute force, and the fallback is the brute force."""
-    img = sky(16)
-    for h, s in ((4, 0.0), (8, 0.7), (16, 20.0), (5, 0.3)):   # 5: 10 columns do not divide 32
+    """The FFT along longitude is the same sum as the brute force, whether or not the level's width
+    divides the map's (one sub-pixel offset, or several)."""
+    for rows, h, s in ((16, 4, 0.0), (16, 8, 0.7), (16, 16, 20.0), (16, 5, 0.3), (15, 4, 0.2), (15, 3, 1.1)):
+        img = sky(rows)              # 10 columns of 32, 8 of 30, 6 of 30: 5, 4 and 1 offsets
         dirs = sh.equirect_directions(h, 2 * h)[0].reshape(-1, 3)
         want = ambient_reference.convolve(img, dirs, s).reshape(h, 2 * h, 3)
         assert np.abs(env.convolve_level(img, h, s) - want).max() <= 1e-12 * want.mean(), (h, s)

@@ -189,12 +189,13 @@ def convolve_level(image, height: int, sigma: float, domain: str = "line") -> np
     """``ambient_reference.convolve`` of a lat-long ``image`` (H, W, C) at the texel directions of
     an (height, 2 height) lat-long level: (height, 2 height, C) float64.
 
-    When the level's width divides W the same sum is taken along longitude as a circular
-    correlation: the angle between a level texel and a pixel depends on their rows and the
-    difference of their longitudes only, and one level column is W / w pixel columns, so the kernel
-    is tabulated for the level's first column alone (height x H x W values instead of
-    height x 2 height x H x W) and the sum over pixel columns is an FFT.  It equals convolve to
-    rounding (tests/test_ambient_env.py); otherwise convolve itself is called.
+    The same sum, taken along longitude as a circular correlation: the angle between a level texel
+    and a pixel depends on their rows and the difference of their longitudes only.  Level column j
+    sits ``j W / w = m_j + q_j / w`` pixel columns from column 0, so for each distinct remainder
+    q_j (one when w divides W, ``w / gcd(w, W)`` in general) the kernel is tabulated once for a
+    level column at that sub-pixel offset (height x H x W values instead of height x w x H x W) and
+    the sum over pixel columns is an FFT; column j is the correlation's entry m_j.  It equals
+    convolve to rounding (tests/test_ambient_env.py).
     """
     from cdrf_bake.model import ambient_reference
     from cdrf_bake.model.sh import equirect_directions
@@ -202,17 +203,23 @@ def convolve_level(image, height: int, sigma: float, domain: str = "line") -> np
     img = np.asarray(image, dtype=np.float64)
     big_h, big_w, c = img.shape
     w = 2 * height
-    dirs = equirect_directions(height, w)[0]
-    if big_w % w:
-        return ambient_reference.convolve(img, dirs.reshape(-1, 3), sigma, domain).reshape(height, w, c)
+    first = equirect_directions(height, w)[0][:, 0]                          # (height, 3), column 0
     theta, f = ambient_reference.kernel_table(sigma, domain)
     src, omega = equirect_directions(big_h, big_w)
     light = np.fft.rfft(img * omega[..., None], axis=1)                      # (H, K, C)
-    spectrum = np.zeros((height, light.shape[1], c), complex)
-    for r in range(height):                                                  # one level row at a time
-        k = np.interp(np.arccos(np.clip(src @ dirs[r, 0], -1.0, 1.0)), theta, f)   # (H, W)
-        spectrum[r] = np.einsum("hk,hkc->kc", np.conj(np.fft.rfft(k, axis=1)), light)
-    return np.fft.irfft(spectrum, n=big_w, axis=1)[:, :: big_w // w]
+    shift, rem = np.divmod(np.arange(w) * big_w, w)
+    out = np.zeros((height, w, c))
+    for q in np.unique(rem):
+        cols = np.flatnonzero(rem == q)
+        a = 2 * np.pi * q / (w * big_w)                                      # longitude offset, +X towards +Z
+        dirs = np.stack([first[:, 0] * np.cos(a) - first[:, 2] * np.sin(a), first[:, 1],
+                         first[:, 0] * np.sin(a) + first[:, 2] * np.cos(a)], axis=-1)
+        spectrum = np.zeros((height, light.shape[1], c), complex)
+        for r in range(height):                                              # one level row at a time
+            k = np.interp(np.arccos(np.clip(src @ dirs[r], -1.0, 1.0)), theta, f)   # (H, W)
+            spectrum[r] = np.einsum("hk,hkc->kc", np.conj(np.fft.rfft(k, axis=1)), light)
+        out[:, cols] = np.fft.irfft(spectrum, n=big_w, axis=1)[:, shift[cols]]
+    return out
 
 
 def _guarded(level: np.ndarray) -> np.ndarray:
