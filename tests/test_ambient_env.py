@@ -234,8 +234,10 @@ def sphere_inputs() -> tuple[np.ndarray, np.ndarray]:
     return (np.concatenate([n, pad], -1).astype(np.float32), np.concatenate([sigma, pad], -1).astype(np.float32))
 
 
-def render_env(snippet: str, lang: str, texture: np.ndarray, normals: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
-    """cdrf_ambient_env at every pixel, the chain as an RGB32F LINEAR clamp-to-edge texture: (H, W, 3)."""
+def render_env(snippet: str, lang: str, texture: np.ndarray, normals: np.ndarray, sigmas: np.ndarray,
+               dtype: str = "f4", repeat: bool = False) -> np.ndarray:
+    """cdrf_ambient_env at every pixel, the chain as an RGB LINEAR texture (dtype "f4" or "f2"),
+    clamp-to-edge or repeating: (H, W, 3)."""
     import moderngl
 
     from cdrf_bake.core.files import shader_source
@@ -253,8 +255,9 @@ def render_env(snippet: str, lang: str, texture: np.ndarray, normals: np.ndarray
     prog = program(ctx, shader_source("fullscreen.vert"), source)
     h, w = normals.shape[:2]
     rows, cols = texture.shape[:2]
-    res = [linear_clamp(ctx.texture((cols, rows), 3, np.ascontiguousarray(texture, np.float32).tobytes(),
-                                    dtype="f4", alignment=1))]
+    data = np.ascontiguousarray(texture, np.float32 if dtype == "f4" else np.float16)
+    res = [linear_clamp(ctx.texture((cols, rows), 3, data.tobytes(), dtype=dtype, alignment=1))]
+    res[0].repeat_x = res[0].repeat_y = repeat
     res += [ctx.texture((w, h), 4, np.ascontiguousarray(a).tobytes(), dtype="f4", alignment=1)
             for a in (normals, sigmas)]
     try:
@@ -277,6 +280,15 @@ def render_env(snippet: str, lang: str, texture: np.ndarray, normals: np.ndarray
         prog.release()
 
 
+def gpu_tolerance(texture: np.ndarray) -> np.ndarray:
+    """Per channel: ACOS_ERROR in each angle moves a fetch by ACOS_ERROR h / pi texels per axis, times
+    the largest step between neighbouring texels within a level; plus float32 rounding."""
+    h = env.LEVEL_HEIGHT
+    steps = np.stack([np.abs(np.diff(texture[i * (h + 2): (i + 1) * (h + 2)], axis=a)).max(axis=(0, 1))
+                      for i in range(env.LEVELS) for a in (0, 1)]).max(axis=0)
+    return 2 * ACOS_ERROR * h / np.pi * steps + 1e-5 * texture.reshape(-1, 3).mean(axis=0)
+
+
 @pytest.fixture(scope="module")
 def snippets():
     from cdrf_bake.model.shaders import ShaderOptions, generate
@@ -296,9 +308,7 @@ def test_gpu_lookup_matches_the_cpu_mirror(lang, chain, snippets):
     # step between neighbouring texels of a level.  A fetch half a texel off, or from another level,
     # errs by a hundred times more where the environment varies.
     h = env.LEVEL_HEIGHT
-    steps = np.stack([np.abs(np.diff(chain.texture[i * (h + 2): (i + 1) * (h + 2)], axis=a)).max(axis=(0, 1))
-                      for i in range(env.LEVELS) for a in (0, 1)]).max(axis=0)
-    tol = 2 * ACOS_ERROR * h / np.pi * steps + 1e-5 * chain.texture.reshape(-1, 3).mean(axis=0)
+    tol = gpu_tolerance(chain.texture)
     err = np.abs(got - want)
     assert np.all(err.max(axis=(0, 1)) <= tol), (err.max(axis=(0, 1)), tol)
     assert np.isfinite(got).all() and got.min() >= 0
@@ -306,6 +316,22 @@ def test_gpu_lookup_matches_the_cpu_mirror(lang, chain, snippets):
     shifted = env.sample(chain, _rotate_y(normals[..., :3].reshape(-1, 3).astype(np.float64), np.pi / (2 * h)),
                          sigmas[..., :3].reshape(-1, 3).astype(np.float64)).reshape(got.shape)
     assert np.any(np.abs(shifted - want).max(axis=(0, 1)) > 10 * tol)
+
+
+def test_gpu_half_texture_and_repeat_sampler(chain, snippets):
+    """The chain as engines store it (half floats) and with a repeating sampler: the same lookup as
+    the mirror of the half values, to the same bound (the guards make the wrap mode irrelevant)."""
+    normals, sigmas = sphere_inputs()
+    half = chain.texture.astype(np.float16).astype(np.float32)
+    got = render_env(snippets["glsl"], "glsl", chain.texture, normals, sigmas, dtype="f2", repeat=True)
+    mirror = env.EnvChain(half, chain.sigmas, chain.options, chain.source_shape)
+    want = env.sample(mirror, normals[..., :3].reshape(-1, 3).astype(np.float64),
+                      sigmas[..., :3].reshape(-1, 3).astype(np.float64)).reshape(got.shape)
+    tol = gpu_tolerance(half)
+    assert np.all(np.abs(got - want).max(axis=(0, 1)) <= tol)
+    full = env.sample(chain, normals[..., :3].reshape(-1, 3).astype(np.float64),
+                      sigmas[..., :3].reshape(-1, 3).astype(np.float64)).reshape(got.shape)
+    assert np.abs(want - full).max() <= 2.0 ** -11 * np.abs(full).max()   # half's rounding, far below the stated error
 
 
 def _rotate_y(n: np.ndarray, angle: float) -> np.ndarray:
