@@ -128,3 +128,29 @@ def test_bad_ambient_flags_are_one_line(argv, message, capsys):
     assert main(["ambient", "--env-height", "16", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
+
+
+def test_env_chain_writes_what_cdrf_ambient_env_samples(tmp_path, capsys):
+    """The command's EXR, read back and looked up as the shader does, against the brute force."""
+    import json
+
+    from cdrf_bake.cli.main import main
+    from cdrf_bake.io.envchain import read_chain
+    from cdrf_bake.io.envmap import load_env
+    from cdrf_bake.model import ambient_env
+
+    out = tmp_path / "chain.exr"
+    assert main(["env-chain", "sky", "-o", str(out), "--precision", "float", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["levels"] == 31 and info["texels"] == [130, 2046] and info["sigmas"][0] == 0.0
+    chain = read_chain(out)
+    env = R.downsample(load_env("sky").image, 2)                          # 64 x 128: the reference's cost
+    n = _normals(60, seed=5)
+    for sigma in ((0.0, 0.0, 0.0), (0.05, 0.4, 1.3), (3.0, 10.0, 45.0)):
+        want = R.convolve(env, n, sigma)
+        got = ambient_env.sample(chain, n, np.broadcast_to(sigma, (60, 3)))
+        assert (np.abs(got - want).max(axis=0) / want.mean(axis=0)).max() < ambient_env.STATED_ERROR["max"]
+    assert main(["env-chain", "sky", "-o", str(tmp_path / "again.exr"), "--precision", "float"]) == 0
+    assert (tmp_path / "again.exr").read_bytes() == out.read_bytes()
+    assert main(["env-chain", "nowhere.exr", "-o", str(tmp_path / "x.exr")]) == 2
+    assert not (tmp_path / "x.exr").exists()

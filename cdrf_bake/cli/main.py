@@ -29,14 +29,14 @@ SUPERVISED = ("bake",)  # commands whose in-process native code (embree, OpenEXR
 
 def build_parser() -> argparse.ArgumentParser:
     # the command modules here, not at the top: the supervisor (entry) runs none of them, its bake child all
-    from cdrf_bake.cli import (ambient, bake, batch, curvature, fit, inspect, lut, materials, preview, shader, simplify,
-                               tradeoff, view)
+    from cdrf_bake.cli import (ambient, bake, batch, curvature, envchain, fit, inspect, lut, materials, preview, shader,
+                               simplify, tradeoff, view)
 
     p = _Parser(prog="cdrf-bake", description="Curvature-dependent reflectance (Kubo et al. 2010) asset pipeline.")
     p.add_argument("--version", action="version", version=f"cdrf-bake {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for command in (lut, shader, inspect, simplify, curvature, bake, tradeoff, preview, view, fit, materials, ambient,
-                    batch):
+                    envchain, batch):
         command.add_parser(sub)
     return p
 

@@ -67,6 +67,7 @@ CALLS = {
     "cdrf_ambient_sh": "vec4(cdrf_ambient_sh(c9, n, sg.xyz), 1.0)",
     "cdrf_ambient_sh3": "vec4(cdrf_ambient_sh3(c16, n, sg.xyz), 1.0)",
     "lambert_sh": "vec4(lambert_sh(c9, n), 1.0)",
+    "cdrf_ambient_env": "vec4(cdrf_ambient_env(lut, n, sg.xyz), 1.0)",
 }
 _ALU = re.compile(r"^Op(F(Add|Sub|Mul|Div|Negate|Mod|Rem|Ord\w+|Unord\w+)|Dot|VectorTimesScalar|"
                   r"MatrixTimes\w+|Select|ExtInst)$")

@@ -13,7 +13,9 @@ Against it, at the same normals:
                   smooth surface without a normal map the three normals coincide and it is ``lambert``;
 ``cdrf_shN``      the CDRF under SH light with bands 0..N (N = 1, 2, 3): sum A_l(sigma) L_lm Y_lm(n) as
                   the snippet's cdrf_ambient_sh1 / _sh / _sh3 compute it (cdrf_bake.model.ambient_fit, in
-                  float64: the fitted A_l, within 2.1e-5 of a uniform sky of the exact ones).
+                  float64: the fitted A_l, within 2.1e-5 of a uniform sky of the exact ones);
+``cdrf_env``      the CDRF-prefiltered environment chain (cdrf_bake.model.ambient_env: 31 blurred levels
+                  of the same map, 64 x 128 each) looked up as the snippet's cdrf_ambient_env does.
 
 Errors are per channel, relative to that channel's mean reference value over the points (so 0.01 is
 1 % of the average ambient): RMS and max over the points; a table row keeps the worst channel.
@@ -28,7 +30,7 @@ import numpy as np
 
 from cdrf_bake.model import ambient, ambient_fit, ambient_reference, sh
 
-METHODS = ("lambert", "lambert_exact", "faceworks", "cdrf_sh1", "cdrf_sh2", "cdrf_sh3")
+METHODS = ("lambert", "lambert_exact", "faceworks", "cdrf_sh1", "cdrf_sh2", "cdrf_sh3", "cdrf_env")
 RADII_M = (0.001, 0.002, 0.004, 0.008, 0.016)
 SPHERE_POINTS = 1024
 
@@ -65,7 +67,25 @@ def shade(method: str, env, coeffs3, normals, sigma, domain: str = "line", blurr
     if method.startswith("cdrf_sh"):
         bands = int(method[len("cdrf_sh"):])
         return ambient_fit.ambient_sh(coeffs3[: sh.count(bands)], normals, sigma, domain)
+    if method == "cdrf_env":
+        from cdrf_bake.model import ambient_env
+
+        return ambient_env.sample(_chain(env, domain), normals, sigma)
     raise ValueError(f"unknown ambient method {method!r}")
+
+
+_CHAINS: dict = {}
+
+
+def _chain(env, domain: str):
+    """The environment chain of ``env`` (the last one built is kept: a table's rows share it)."""
+    from cdrf_bake.model import ambient_env
+
+    key = (np.asarray(env).tobytes(), np.asarray(env).shape, domain)
+    if key not in _CHAINS:
+        _CHAINS.clear()
+        _CHAINS[key] = ambient_env.build_chain(env, ambient_env.EnvChainOptions(domain=domain))
+    return _CHAINS[key]
 
 
 def errors(got, want) -> dict:
@@ -142,7 +162,7 @@ def environment(spec: str = "courtyard", height: int = 64) -> np.ndarray:
 
 
 _SHADER_OF = {"lambert": "lambert_sh", "faceworks": "lambert_sh", "cdrf_sh1": "cdrf_ambient_sh1",
-              "cdrf_sh2": "cdrf_ambient_sh", "cdrf_sh3": "cdrf_ambient_sh3"}
+              "cdrf_sh2": "cdrf_ambient_sh", "cdrf_sh3": "cdrf_ambient_sh3", "cdrf_env": "cdrf_ambient_env"}
 
 
 @lru_cache(maxsize=None)

@@ -26,8 +26,8 @@ For every setting:
   and the bytes of its 16-bit PNG, and the errors with the shading normal the map's (the surface and
   render errors of the asset as a glTF renderer shades it).
 * ambient light (knob ``ambient``, cdrf_bake.studies.ambient): one row per way of shading the built-in
-  environment -- Lambert (the SH irradiance), FaceWorks' three normals, the CDRF under L1, L2 and L3 SH
-  -- with its error against the CDRF integrated over every pixel of the environment at AMBIENT_POINTS of
+  environment -- Lambert (the SH irradiance), FaceWorks' three normals, the CDRF under L1, L2 and L3 SH,
+  the CDRF-prefiltered environment chain -- with its error against the CDRF integrated over every pixel of the environment at AMBIENT_POINTS of
   the measure's points (the source's normal and sigma: the lighting model's own error) and the scalar
   ALU instructions of its shader function (SPIR-V, cdrf_bake.render.shader_cost); the bake is the
   reference's, so its other errors are too.
@@ -60,7 +60,7 @@ REFERENCE = {**{k: QUALITY["final"][k] for k in ("simplifier", "texture_size", "
              "lut_clamp": "max"}
 KNOBS = ("faces", "simplifier", "curvature", "texture", "supersample", "lut", "precision", "clamp", "shader",
          "transfer", "thickness", "normal", "ambient", "presets")
-AMBIENT_METHODS = ("lambert", "faceworks", "cdrf_sh1", "cdrf_sh2", "cdrf_sh3")
+AMBIENT_METHODS = ("lambert", "faceworks", "cdrf_sh1", "cdrf_sh2", "cdrf_sh3", "cdrf_env")
 AMBIENT_POINTS = 1500
 COLUMNS = ("setting", "knob", "value", "faces", "wall_s", "load_s", "curvature_s", "simplify_s", "unwrap_s",
            "bake_s", "lut_s", "hausdorff_max_rel", "hausdorff_mean_rel",
