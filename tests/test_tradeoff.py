@@ -30,7 +30,7 @@ def report(tmp_path_factory):
 
 def test_report_files_hold_one_row_per_setting(report):
     out, events, rows = report
-    assert events[-1]["event"] == "done" and events[-1]["settings"] == len(rows) == 14
+    assert events[-1]["event"] == "done" and events[-1]["settings"] == len(rows) == 15
     assert events[-1]["peak_rss_mb"] > 0  # the run's peak memory, as the text output prints it
     assert [e["setting"] for e in events[:-1]] == list(rows)
     with open(out / "tradeoff.csv") as fh:
@@ -48,10 +48,11 @@ def test_report_files_hold_one_row_per_setting(report):
 def test_the_ambient_rows_measure_each_way_of_shading_the_environment(report):
     """sigma0 20 mm on a 15 mm tube: sigma ~ 1, where Lambert ambient is far from the CDRF integral."""
     out, _, rows = report
-    amb = {m: rows[f"ambient_{m}"] for m in ("lambert", "faceworks", "cdrf_sh1", "cdrf_sh2", "cdrf_sh3")}
+    amb = {m: rows[f"ambient_{m}"] for m in ("lambert", "faceworks", "cdrf_sh1", "cdrf_sh2", "cdrf_sh3", "cdrf_env")}
     assert amb["lambert"]["ambient_rms"] > 0.15 and amb["cdrf_sh2"]["ambient_rms"] < 0.3 * amb["lambert"]["ambient_rms"]
     assert amb["faceworks"]["ambient_rms"] == amb["lambert"]["ambient_rms"]       # no normal map: one normal
     assert amb["cdrf_sh3"]["ambient_rms"] <= amb["cdrf_sh2"]["ambient_rms"] < amb["cdrf_sh1"]["ambient_rms"]
+    assert amb["cdrf_env"]["ambient_max"] < 0.011                                  # the chain's stated error
     cost = [amb[m]["ambient_instructions"] for m in ("cdrf_sh1", "cdrf_sh2", "cdrf_sh3")]
     assert 0 < cost[0] < cost[1] < cost[2] and amb["faceworks"]["ambient_instructions"] == \
         3 * amb["lambert"]["ambient_instructions"]

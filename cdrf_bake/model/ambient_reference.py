@@ -53,20 +53,25 @@ def downsample(image, factor: int) -> np.ndarray:
     return weighted / area[..., None]
 
 
+def _pixels(image, normals) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(pixel directions (P, 3), radiance times solid angle (P, C), normals (N, 3)) of a lat-long map."""
+    img = np.asarray(image, dtype=np.float64)
+    if img.ndim == 2:
+        img = img[..., None]
+    h, w, c = img.shape
+    dirs, omega = equirect_directions(h, w)
+    light = img.reshape(-1, c) * omega.reshape(-1, 1)
+    return dirs.reshape(-1, 3), light, np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+
+
 def convolve(image, normals, sigma, domain: str = "line") -> np.ndarray:
     """``E(n)`` for every normal: (N, C) float64.
 
     image: (H, W, C) or (H, W) lat-long radiance; normals: (N, 3) unit vectors; sigma: radians,
     a scalar or one per channel (C,).
     """
-    img = np.asarray(image, dtype=np.float64)
-    if img.ndim == 2:
-        img = img[..., None]
-    h, w, c = img.shape
-    dirs, omega = equirect_directions(h, w)
-    dirs = dirs.reshape(-1, 3)
-    light = img.reshape(-1, c) * omega.reshape(-1, 1)            # (P, C)
-    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    dirs, light, n = _pixels(image, normals)
+    c = light.shape[1]
     sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (c,))
     out = np.zeros((n.shape[0], c))
     step = max(1, CHUNK // dirs.shape[0])
@@ -87,14 +92,8 @@ def convolve_per_point(image, normals, sigma, domain: str = "line", nodes: int =
     (linear interpolation: below 2e-5 at sigma >= 0.01, the clamped cosine's own kink at sigma = 0
     below 1e-3 of it within one node of the terminator); for many equal sigmas use :func:`convolve`.
     """
-    img = np.asarray(image, dtype=np.float64)
-    if img.ndim == 2:
-        img = img[..., None]
-    h, w, c = img.shape
-    dirs, omega = equirect_directions(h, w)
-    dirs = dirs.reshape(-1, 3)
-    light = img.reshape(-1, c) * omega.reshape(-1, 1)
-    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    dirs, light, n = _pixels(image, normals)
+    c = light.shape[1]
     sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (n.shape[0], c))
     theta = np.linspace(0.0, np.pi, nodes)
     step_theta = np.pi / (nodes - 1)
