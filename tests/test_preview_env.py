@@ -25,7 +25,7 @@ from cdrf_bake.io.envmap import Environment, load_env
 from cdrf_bake.io.exr import write_exr
 from cdrf_bake.model import ambient_fit, sh
 from cdrf_bake.model.ambient import shade_sh
-from cdrf_bake.model.ambient_reference import convolve, downsample
+from cdrf_bake.model.ambient_reference import convolve, convolve_per_point, downsample
 from cdrf_bake.render import envlight, preview
 from helpers import SPOT, SPOT_SMALL, assert_one_line_error, run
 from uvsphere import R, SIGMA0, constant_texture, sphere_asset
@@ -156,13 +156,13 @@ def test_courtyard_against_brute_force_is_the_sh_truncation(sphere, courtyard):
 
 
 def test_check_report_and_its_integral(sphere, courtyard):
-    """``preview --check`` (envlight.check): its per-pixel-sigma integral is ambient_reference.convolve's
-    (which takes one sigma per channel) where sigma is constant, and its report says what the tests above
-    measure."""
+    """``preview --check`` (envlight.check): its per-pixel-sigma integral (convolve_per_point) is
+    ambient_reference.convolve's (which takes one sigma per channel) where sigma is constant, and its
+    report says what the tests above measure."""
     img = downsample(courtyard.image, 2)
     n = np.random.default_rng(2).normal(size=(20, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
-    ours = envlight.integrate(img, n, np.broadcast_to(SIGMA, (20, 3)))
+    ours = convolve_per_point(img, n, np.broadcast_to(SIGMA, (20, 3)))
     assert np.abs(ours - convolve(img, n, SIGMA)).max() <= 1e-4 * np.abs(ours).max()  # convolve's table: 5e-5
     r = render(sphere, courtyard)
     c = envlight.check(r, courtyard.image, samples=64)

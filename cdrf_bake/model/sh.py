@@ -85,15 +85,19 @@ def equirect_directions(height: int, width: int) -> tuple[np.ndarray, np.ndarray
     return dirs, np.broadcast_to(omega[:, None], (height, width)).copy()
 
 
-def project_equirect(image, l_max: int = 2) -> np.ndarray:
+def project_equirect(image, l_max: int = 2, world_from_map=None) -> np.ndarray:
     """Radiance coefficients ``L_lm`` of a latitude-longitude map: (count(l_max), C) float64.
 
-    image: (H, W) or (H, W, C) radiance, linear, finite and >= 0 (checked by the readers).
+    image: (H, W) or (H, W, C) radiance, linear, finite and >= 0 (checked by the readers);
+    world_from_map: None, or a (3, 3) rotation placing the map in another frame (world = R @ map):
+    the coefficients are then the world's (each pixel's direction rotated, the map not resampled).
     """
     img = np.asarray(image, dtype=np.float64)
     if img.ndim == 2:
         img = img[..., None]
     dirs, omega = equirect_directions(img.shape[0], img.shape[1])
+    if world_from_map is not None:
+        dirs = dirs @ np.asarray(world_from_map, dtype=np.float64).T
     y = basis(dirs, l_max) * omega[..., None]
     return np.einsum("hwk,hwc->kc", y, img)
 

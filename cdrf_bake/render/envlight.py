@@ -38,10 +38,7 @@ def frame(up_axis: str = "Y", rotate_deg: float = 0.0) -> np.ndarray:
 
 def project(image: np.ndarray, world_from_map: np.ndarray, bands: int = 2, intensity: float = 1.0) -> np.ndarray:
     """(count(bands), 3) float64 radiance SH of the lat-long ``image`` (H, W, 3) in the world frame."""
-    h, w, _ = image.shape
-    dirs, omega = sh.equirect_directions(h, w)
-    y = sh.basis(dirs @ world_from_map.T, bands) * omega[..., None]
-    return intensity * np.einsum("hwk,hwc->kc", y, np.asarray(image, dtype=np.float64))
+    return intensity * sh.project_equirect(image, bands, world_from_map)
 
 
 def lookup(image: np.ndarray, world_dirs: np.ndarray, world_from_map: np.ndarray) -> np.ndarray:
@@ -95,13 +92,13 @@ def check(render, image: np.ndarray, domain: str = "line", samples: int = CHECK_
     * ``shade_sh``: cdrf_bake.model.ambient.shade_sh on the same SH (exact A_l(sigma)): what the
       snippet's fitted functions approximate; max abs difference.
     * ``brute_force``: the kernel integrated over every texel of the map (the map reduced by whole
-      factors, solid-angle weighted, to at most CHECK_HEIGHT rows; model.ambient_reference): max
+      factors, solid-angle weighted, to at most CHECK_HEIGHT rows; model.ambient_reference.convolve_per_point): max
       and RMS, the SH truncation.
       ``lambert_rms``: the Lambert panel (sigma = 0) against the same CDRF integral, for scale.
     Values in the preview's units (radiance of an albedo-1 surface, times the intensity).
     """
     from cdrf_bake.model.ambient import shade_sh
-    from cdrf_bake.model.ambient_reference import downsample
+    from cdrf_bake.model.ambient_reference import convolve_per_point, downsample
 
     stats = render.stats["env"]
     if render.env_sh is None or stats["light"]:
@@ -122,7 +119,8 @@ def check(render, image: np.ndarray, domain: str = "line", samples: int = CHECK_
     h = image.shape[0]
     factor = min(f for f in range(1, h + 1) if h % f == 0 and h // f <= CHECK_HEIGHT) if h > CHECK_HEIGHT else 1
     small = downsample(image, factor) if factor > 1 else np.asarray(image, dtype=np.float64)
-    ref = integrate(small, normals[pick] @ frame_of(render), sigma[pick], domain) * (stats["intensity"] / np.pi)
+    ref = convolve_per_point(small, normals[pick] @ frame_of(render), sigma[pick], domain)
+    ref *= stats["intensity"] / np.pi
     diff = cdrf[pick] - ref
     out.update(samples=len(pick), map=[small.shape[1], small.shape[0]], brute_force_max=float(np.abs(diff).max()),
                brute_force_rms=float(np.sqrt(np.mean(diff ** 2))), reference_mean=float(ref.mean()))
@@ -137,27 +135,3 @@ def frame_of(render) -> np.ndarray:
     """The map-to-world rotation a preview render used (its stats' up axis and rotation)."""
     stats = render.stats["env"]
     return frame(stats.get("up_axis", "Y"), stats["rotate_deg"])
-
-
-
-def integrate(image: np.ndarray, normals: np.ndarray, sigma: np.ndarray, domain: str = "line",
-              chunk: int = 1 << 21) -> np.ndarray:
-    """``int L(w) f(angle(n, w), sigma) dw`` per point and channel: (N, 3) float64, a sum over every texel.
-
-    image: (H, W, 3) lat-long radiance; normals: (N, 3) unit, in the MAP's frame; sigma: (N, 3) radians,
-    its own per point and channel (model.ambient_reference.convolve takes one per channel and tables f;
-    here f is the closed form at each texel, cdrf_bake.model.cdrf.reflectance).
-    """
-    from cdrf_bake.model.cdrf import reflectance
-
-    h, w, c = image.shape
-    dirs, omega = sh.equirect_directions(h, w)
-    light = np.asarray(image, dtype=np.float64).reshape(-1, c) * omega.reshape(-1, 1)      # (P, C)
-    dirs = dirs.reshape(-1, 3)
-    out = np.zeros((len(normals), c))
-    step = max(1, chunk // (len(dirs) * c))
-    for lo in range(0, len(normals), step):
-        theta = np.arccos(np.clip(normals[lo:lo + step] @ dirs.T, -1.0, 1.0))            # (n, P)
-        f = reflectance(theta[:, None, :], sigma[lo:lo + step, :, None], domain)          # (n, C, P)
-        out[lo:lo + step] = np.einsum("ncp,pc->nc", f, light)
-    return out
