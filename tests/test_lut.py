@@ -161,3 +161,22 @@ def test_report_rows():
     assert by[("64x64", "float")]["max_error"] < by[("32x32", "float")]["max_error"]
     assert by[("64x64", "unorm8")]["rms_error"] > by[("64x64", "half")]["rms_error"] > by[("64x64", "float")]["rms_error"]
     assert by[("64x64", "half")]["file_bytes"] < by[("64x64", "float")]["file_bytes"]
+
+
+def test_profile_with_albedo_factor_round_trips_and_scales_the_table(tmp_path):
+    """The albedo factor multiplies the profile's reflectance, interpolated linearly in |kappa|, and the
+    table's header carries it back."""
+    base = Profile.single((2e-3, 1.5e-3, 1e-3))
+    prof = Profile("fitted", base.sigmas_m, base.weights, albedo_kappa=(0.0, 500.0, 1000.0),
+                   albedo=((1.0, 1.2, 1.5), (1.0, 1.0, 1.0), (1.0, 0.9, 0.8)))
+    assert not prof.is_single and base.is_single
+    theta, kappa = np.array([0.3, 1.2, 2.0]), np.array([250.0, 750.0, 2000.0])
+    want = base.reflectance(theta, kappa) * np.array([[1.1, 1.0, 0.95], [1.35, 1.0, 0.85], [1.5, 1.0, 0.8]])
+    np.testing.assert_allclose(prof.reflectance(theta, kappa), want, rtol=1e-14)
+    t = L.bake_material(prof, 1000.0, L.LutOptions(width=16, height=8))
+    assert t.sigma0_m is None
+    lutfile.write_lut(tmp_path / "p.exr", t)
+    back = lutfile.read_lut(tmp_path / "p.exr").profile
+    assert Profile.from_dict(prof.to_dict()) == prof
+    np.testing.assert_allclose(back.albedo, prof.albedo, rtol=1e-6)  # the header stores float32
+    np.testing.assert_allclose(back.albedo_kappa, prof.albedo_kappa, rtol=1e-6)

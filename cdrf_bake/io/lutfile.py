@@ -81,7 +81,10 @@ def read_lut(path) -> Lut:
     if "cdrf:profile_sigmas_m" in header:
         profile = Profile(str(header.get("cdrf:profile", "")),
                           tuple(float(x) for x in header["cdrf:profile_sigmas_m"]),
-                          tuple(tuple(float(x) for x in header[f"cdrf:profile_weights_{c}"]) for c in "rgb"))
+                          tuple(tuple(float(x) for x in header[f"cdrf:profile_weights_{c}"]) for c in "rgb"),
+                          albedo_kappa=tuple(float(x) for x in header.get("cdrf:profile_albedo_kappa_per_m", ())),
+                          albedo=tuple(tuple(float(x) for x in header[f"cdrf:profile_albedo_{c}"]) for c in "rgb")
+                          if "cdrf:profile_albedo_kappa_per_m" in header else ())
     return Lut(
         table,
         str(header["cdrf:v_axis"]),

@@ -174,11 +174,16 @@ def reflectance_ndl(n_dot_l, sigma, domain: str = "line") -> np.ndarray:
 
 @dataclass(frozen=True)
 class Profile:
-    """A diffusion profile: per RGB channel, a weighted sum of Gaussians.
+    """A diffusion profile: per RGB channel, a weighted sum of Gaussians, optionally times a
+    curvature-dependent albedo factor.
 
     sigmas_m: (K,) float, standard deviation of each Gaussian, metres.
     weights: (3, K) float, weight of each Gaussian per channel (R, G, B);
         each row sums to 1 for an energy-neutral profile.
+    albedo_kappa: (n,) ascending |curvature| knots, 1/m, of the albedo factor (empty: none).
+    albedo: (3, n) factor per channel at each knot: the reflectance is multiplied by a(|kappa|),
+        linear between knots and constant beyond the ends (a sphere brighter or darker than the
+        flat surface as it gets smaller, which no blur of the cosine represents).
     name, source: description and citation.
     """
 
@@ -186,20 +191,53 @@ class Profile:
     sigmas_m: tuple[float, ...]
     weights: tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]
     source: str = ""
+    albedo_kappa: tuple[float, ...] = ()
+    albedo: tuple[tuple[float, ...], ...] = ()
 
     def __post_init__(self) -> None:
         w = np.asarray(self.weights, dtype=float)
         s = np.asarray(self.sigmas_m, dtype=float)
         if w.shape != (3, s.size):
             raise InputError(f"profile {self.name}: weights must be 3 x {s.size}")
-        if np.any(s < 0) or np.any(~np.isfinite(s)):
-            raise InputError(f"profile {self.name}: sigmas must be finite and >= 0")
+        if np.any(s < 0) or np.any(~np.isfinite(s)) or np.any(~np.isfinite(w)):
+            raise InputError(f"profile {self.name}: sigmas and weights must be finite, sigmas >= 0")
+        k = np.asarray(self.albedo_kappa, dtype=float)
+        a = np.asarray(self.albedo, dtype=float)
+        if k.size or a.size:
+            if a.shape != (3, k.size) or np.any(~np.isfinite(k)) or np.any(~np.isfinite(a)) or np.any(k < 0) \
+                    or np.any(np.diff(k) <= 0) or np.any(a < 0):
+                raise InputError(f"profile {self.name}: albedo must be 3 x {k.size} finite factors >= 0 at "
+                                 "ascending curvatures >= 0")
 
     @classmethod
     def single(cls, sigma0_m, name: str = "cdrf") -> "Profile":
         """The seed's CDRF: one Gaussian per channel, sigma0 per channel (metres)."""
         s = np.broadcast_to(np.asarray(sigma0_m, dtype=float), (3,))
         return cls(name, tuple(map(float, s)), tuple(tuple(float(i == c) for i in range(3)) for c in range(3)))
+
+    @property
+    def is_single(self) -> bool:
+        """One Gaussian per channel and no albedo factor: the generic table serves it (sigma0_m)."""
+        w = np.asarray(self.weights, dtype=float)
+        return not self.albedo_kappa and bool(np.all(np.count_nonzero(w, axis=1) <= 1)) \
+            and bool(np.allclose(w.sum(axis=1), 1.0, rtol=0, atol=1e-12))
+
+    @property
+    def sigma0_m(self) -> tuple[float, float, float]:
+        """Per channel the weight-averaged Gaussian width, metres: the single Gaussian's sigma0, and for
+        a profile the length its curvature is measured at (the channel's curvature scale)."""
+        w = np.abs(np.asarray(self.weights, dtype=float))
+        s = np.asarray(self.sigmas_m, dtype=float)
+        tot = w.sum(axis=1)
+        return tuple(float(v) for v in np.where(tot > 0, (w * s).sum(axis=1) / np.where(tot > 0, tot, 1), 0.0))
+
+    def albedo_factor(self, kappa) -> np.ndarray:
+        """(..., 3) factor a(|kappa|) per channel (1 without an albedo factor)."""
+        kappa = np.abs(np.asarray(kappa, dtype=float))
+        if not self.albedo_kappa:
+            return np.ones(kappa.shape + (3,))
+        k = np.asarray(self.albedo_kappa, dtype=float)
+        return np.stack([np.interp(kappa, k, np.asarray(row, dtype=float)) for row in self.albedo], axis=-1)
 
     def reflectance(self, theta, kappa, domain: str = "line") -> np.ndarray:
         """(..., 3) RGB reflectance at angle theta and curvature kappa (1/m)."""
@@ -210,7 +248,8 @@ class Profile:
         for i, s in enumerate(self.sigmas_m):
             if np.any(w[:, i] != 0):
                 out = out + w[:, i] * reflectance(theta, s * kappa, domain)
-        return np.broadcast_to(out, np.broadcast(theta, kappa).shape[:-1] + (3,)).copy()
+        out = np.broadcast_to(out, np.broadcast(theta, kappa).shape[:-1] + (3,))
+        return out * self.albedo_factor(kappa[..., 0]) if self.albedo_kappa else out.copy()
 
     @property
     def max_sigma_m(self) -> float:
@@ -218,6 +257,25 @@ class Profile:
         w = np.asarray(self.weights, dtype=float)
         used = np.any(w != 0, axis=0)
         return float(np.max(np.asarray(self.sigmas_m)[used])) if used.any() else 0.0
+
+    def to_dict(self) -> dict:
+        """JSON-ready (what a manifest, a FIT.json's ``profile`` and a LUT header hold)."""
+        out = {"name": self.name, "kind": "gaussians", "sigmas_m": list(self.sigmas_m),
+               "weights": [list(r) for r in self.weights], "source": self.source}
+        if self.albedo_kappa:
+            out |= {"albedo_kappa_per_m": list(self.albedo_kappa), "albedo": [list(r) for r in self.albedo]}
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "profile") -> "Profile":
+        """Inverse of :meth:`to_dict`; InputError naming ``where`` for anything malformed."""
+        try:
+            return cls(str(d.get("name", "profile")), tuple(float(x) for x in d["sigmas_m"]),
+                       tuple(tuple(float(x) for x in r) for r in d["weights"]), str(d.get("source", "")),
+                       tuple(float(x) for x in d.get("albedo_kappa_per_m", ())),
+                       tuple(tuple(float(x) for x in r) for r in d.get("albedo", ())))
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise InputError(f"{where}: not a diffusion profile (need sigmas_m and a 3-row weights; {e})") from None
 
 
 # d'Eon and Luebke, "Advanced Techniques for Realistic Real-Time Skin

@@ -146,6 +146,10 @@ class Lut:
             attrs["cdrf:profile_sigmas_m"] = list(self.profile.sigmas_m)
             for c, row in zip("rgb", self.profile.weights):
                 attrs[f"cdrf:profile_weights_{c}"] = list(row)
+            if self.profile.albedo_kappa:
+                attrs["cdrf:profile_albedo_kappa_per_m"] = list(self.profile.albedo_kappa)
+                for c, row in zip("rgb", self.profile.albedo):
+                    attrs[f"cdrf:profile_albedo_{c}"] = list(row)
         return attrs
 
 
@@ -240,7 +244,7 @@ def _bake(opts: LutOptions, v_axis: str, v_max: float, profile: Profile | None, 
         stats.update(search.pop("measured"), tolerance=opts.tolerance, size_search=search)
     elif measure:
         stats.update(measure_error(table, exact, opts.precision))
-    single = profile is not None and np.array_equal(profile.weights, np.eye(3))
+    single = profile is not None and np.array_equal(profile.weights, np.eye(3)) and not profile.albedo_kappa
     return Lut(table, v_axis, v_max, opts.domain, opts.precision,
                tuple(profile.sigmas_m) if single else None, profile, stats)
 
