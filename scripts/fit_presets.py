@@ -23,6 +23,13 @@ from cdrf_bake.model import materials  # noqa: E402
 from cdrf_bake.core.files import write_text  # noqa: E402
 
 
+# Photons per sphere where 1 000 000 leave a channel's Monte Carlo noise above 0.02 of the flat reflectance:
+# ketchup's blue and green (albedo 0.02 and 0.07: nearly every photon is absorbed at once, so the few that
+# leave carry noise 0.055 and 0.017 RMS in units of Rd, a floor under any model's RMS).  Such photons are
+# cheap: 16 M for ketchup take about as long as 1 M for marble.
+PHOTONS = {"ketchup": 16_000_000}
+
+
 def fit_one(name: str, photons: int, seed: int, folder: Path) -> dict:
     out = folder / f"{name}.json"
     cmd = [sys.executable, "-m", "cdrf_bake", "fit", "--material", name, "--simulate", "--photons", str(photons),
@@ -42,6 +49,13 @@ def fit_one(name: str, photons: int, seed: int, folder: Path) -> dict:
         "free_sigma0_m": [m["params_m"][0] for m in doc["free_scale"]],
         "free_brightness": [m["scale_over_flat"] for m in doc["free_scale"]],
         "warnings": doc["warnings"],
+        # the models a bake can use (cdrf_bake.physics.fit_profile): each as a material model, its RMS and
+        # dark-side model / data per channel, and the one the fit recommends
+        "best": doc["best"], "profiles": doc["profiles"], "noise_rms": doc["noise_rms"],
+        "dark_counts": doc["dark_counts"],
+        "models_rms": {k: [m["rms"] for m in doc["models"][k]] for k in doc["profiles"]},
+        "models_rms_lit": {k: [m["rms_lit"] for m in doc["models"][k]] for k in doc["profiles"]},
+        "models_dark": {k: [m["dark_model_over_data"] for m in doc["models"][k]] for k in doc["profiles"]},
     }
 
 
@@ -58,7 +72,7 @@ def main() -> int:
         for name in names:
             materials.get(name)
             print(f"fitting {name} ...", file=sys.stderr, flush=True)
-            doc["materials"][name] = fit_one(name, args.photons, args.seed, Path(tmp))
+            doc["materials"][name] = fit_one(name, max(args.photons, PHOTONS.get(name, 0)), args.seed, Path(tmp))
     doc["generated_by"] = "scripts/fit_presets.py (cdrf-bake fit --material NAME --simulate)"
     doc["version"] = __version__
     doc["materials"] = dict(sorted(doc["materials"].items()))

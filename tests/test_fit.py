@@ -10,6 +10,7 @@ import pytest
 from PIL import Image
 
 from cdrf_bake.physics import fit as F
+from cdrf_bake.physics.fit_profile import PROFILE_MODELS
 from cdrf_bake.model import materials
 from cdrf_bake.core.errors import InputError
 from helpers import assert_one_line_error, run, run_on_terminal
@@ -77,11 +78,14 @@ def test_fit_command_on_a_reference_csv(tmp_path):
     doc = json.loads(out.read_text())
     assert np.allclose(doc["sigma0_m"], truth, rtol=1e-4)
     assert max(doc["rms"]) < 1e-5 and len(doc["rms_per_radius"][0]) == 5
-    assert set(doc["models"]) == {"cdrf", "circle", "lambert", "two_gaussian"}
+    assert set(doc["models"]) == {"cdrf", "circle", "lambert", "two_gaussian", *PROFILE_MODELS}
     assert doc["models"]["lambert"][0]["rms"] > 0.1
-    assert "2.2" in p.stdout and "RMS" in p.stdout
-    img = Image.open(png)
-    assert img.format == "PNG" and img.size[0] > 2 * img.size[1] > 0
+    # data one Gaussian describes get one Gaussian: the cheapest model within the targets
+    assert doc["best"] == "cdrf" and doc["profiles"]["cdrf"]["sigmas_m"] == pytest.approx(doc["sigma0_m"])
+    assert "2.2" in p.stdout and "RMS" in p.stdout and "best model (*): cdrf" in p.stdout
+    img = Image.open(png)  # one column per radius; the two CDRF rows, then one per profile model
+    assert img.format == "PNG" and img.size[0] / img.size[1] == pytest.approx(3.0 * 5 / (2.8 * (2 + len(PROFILE_MODELS))),
+                                                                              rel=0.01)
     # the same input gives the same bytes
     p2 = run("fit", "--reference", tmp_path / "ref.csv", "--flat", ",".join(map(str, FLAT)),
              "-o", tmp_path / "b.json", "--plot", tmp_path / "b.png")
@@ -178,6 +182,25 @@ def test_marble_fit_shows_what_each_model_buys(marble_fit):
         assert m["cdrf"][c]["dark_model_over_data"][r4] < 0.5
         assert m["two_gaussian"][c]["dark_model_over_data"][r4] > 0.7
     assert m["two_gaussian"][0]["rms"] < m["cdrf"][0]["rms"]
+
+
+def test_marble_dark_side_is_within_the_target_with_the_transmission(marble_fit):
+    """Issue 20's target on the simulated marble spheres r = 1-16 mm: the dark side's light (theta > 120 deg)
+    model / data within 0.8-1.25 wherever it holds over 1 % of the peak, the lit side no worse than the one
+    Gaussian's.  The one Gaussian misses it (0.41 at 4 mm, 0.03 at 8 mm)."""
+    doc, text = marble_fit
+    m, counts = doc["models"], doc["dark_counts"]
+    r8 = doc["radii_m"].index(pytest.approx(8e-3))
+    assert counts[0][r8] and not counts[0][-1]  # red's dark side holds > 1 % of the peak up to 8 mm, not at 16
+    for c in range(3):
+        for kind in ("cdrf+albedo+transmission", "two+albedo+transmission"):
+            t = m[kind][c]
+            dark = [v for v, n in zip(t["dark_model_over_data"], counts[c]) if n]
+            assert all(0.8 <= v <= 1.25 for v in dark), (kind, c, t["dark_model_over_data"])
+            assert t["rms_lit"] <= m["cdrf"][c]["rms_lit"] and t["rms"] < m["cdrf"][c]["rms"]
+        assert not all(0.8 <= v <= 1.25 for v, n in zip(m["cdrf"][c]["dark_model_over_data"], counts[c]) if n)
+    assert doc["best"] in doc["profiles"] and "best model (*)" in text
+    assert doc["profiles"]["cdrf+albedo+transmission"]["transmission"]["ell_m"][0] > 0
 
 
 def test_materials_command_lists_the_fitted_presets():

@@ -100,6 +100,13 @@ def run(args) -> int:
     if args.save_reference:
         write_text(args.save_reference, F.reference_csv(ref))
     res = F.fit(ref, args.normalize, args.domain)
+    if args.normalize == "flat":
+        from cdrf_bake.physics.fit_profile import add_profiles
+
+        with Progress("fit profile models", 1) as bar:
+            bar.note("the albedo factor, two Gaussians and the transmission, per channel")
+            add_profiles(res, name)
+            bar.step("done")
     warnings = info.pop("warnings_input", []) + res.warnings
     payload = info | res.as_dict() | {"warnings": warnings, "name": name}
     if args.output:
@@ -152,20 +159,42 @@ def _fit_text(name, ref, res, args) -> str:
         lines.append(f"{'RGB'[c]:<8} {mm(m.params[0]):>11} {m.rms:>7.4f}   " + " ".join(f"{v:.4f}" for v in m.rms_per_radius))
     lines.append("models (RMS R/G/B; dark = model/data of the light beyond 120 deg, per radius, R):")
     labels = {"cdrf": "CDRF, one Gaussian", "circle": "circle domain", "lambert": "Lambert (no blur)",
-              "two_gaussian": "two Gaussians"}
+              "two_gaussian": "two Gaussians", "cdrf+albedo": "one G. x albedo", "two+albedo": "two G. x albedo",
+              "cdrf+albedo+transmission": "one G. x alb. + trans.", "two+albedo+transmission": "two G. x alb. + trans."}
     for kind, label in labels.items():
+        if kind not in res.fits[0]:
+            continue
         ms = [f[kind] for f in res.fits]
-        if kind == "two_gaussian":
+        if kind in res.profiles and kind not in ("cdrf", "two_gaussian"):
+            par = _profile_text(ms)
+        elif kind == "two_gaussian":
             par = "; ".join(f"{mm(m.params[0])} mm x {m.params[2]:.2f} + {mm(m.params[1])} mm" for m in ms)
         elif kind == "lambert":
             par = ""
         else:
             par = "sigma0 " + "/".join(mm(m.params[0]) for m in ms) + " mm"
         dark = " ".join(f"{v:.2f}" if math.isfinite(v) else "-" for v in ms[0].dark_ratio)
-        lines.append(f"  {label:<20} {'/'.join(f'{m.rms:.4f}' for m in ms)}  dark {dark}  {par}")
+        mark = "*" if kind == res.best else " "
+        lines.append(f"{mark} {label:<20} {'/'.join(f'{m.rms:.4f}' for m in ms)}  dark {dark}  {par}")
     fr = res.free
     lines.append(f"  {'free scale (diag.)':<20} {'/'.join(f'{m.rms:.4f}' for m in fr)}  sigma0 "
                  + "/".join(mm(m.params[0]) for m in fr) + " mm, brightness / Rd "
                  + f"{min(min(m.scale) for m in fr):.2f}..{max(max(m.scale) for m in fr):.2f}")
+    if res.best:
+        lines.append(f"best model (*): {res.best}, the cheapest with RMS <= 0.05 per channel, the lit side no worse "
+                     "than one Gaussian's and the dark side within 0.8-1.25 wherever it holds 1 % of the peak; "
+                     "noise floor RMS " + "/".join(f"{v:.4f}" for v in res.noise) + "; bake it with --profile FIT.json")
     lines += [f"wrote {p}" for p in (args.output, args.plot, args.save_reference) if p]
     return "\n".join(lines)
+
+
+def _profile_text(ms) -> str:
+    """A profile model's terms, per channel: widths (mm) x weights, the albedo range, the transmission."""
+    out = []
+    for m in ms:
+        t = m.extra
+        g = " + ".join(f"{s * 1e3:.3g}x{w:.2f}" for s, w in zip(t["sigmas_m"], t["weights"]))
+        a = f" a {min(t['albedo']):.2f}..{max(t['albedo']):.2f}"
+        tr = t.get("transmission")
+        out.append(g + a + (f" T {tr['tau']:.3g} e^-d/{tr['ell_m'] * 1e3:.3g}mm ^{tr['power']:.2f}" if tr else ""))
+    return "; ".join(out)

@@ -25,19 +25,24 @@ def run(args) -> int:
         if rms is None:
             rows.append(f"{m.name:<10} {'-':>18}")
             continue
-        two = f.get("two_gaussian_rms")
+        best = f.get("best")
+        best_rms = (f.get("models_rms") or {}).get(best)
+        payload[-1] |= {"best_model": best, "best_rms": best_rms,
+                        "best_quality": _quality(max(best_rms)) if best_rms else None}
         rows.append(f"{m.name:<10} {'/'.join(f'{s * 1e3:.3g}' for s in f['sigma0_m']):>18} "
-                    f"{'/'.join(f'{v:.3f}' for v in rms):>18} "
-                    f"{'/'.join(f'{v:.3f}' for v in two) if two else '-':>18} "
-                    f"{'/'.join(f'{v:.2f}' for v in f['flat_reflectance']):>15}  {quality:<5} "
+                    f"{'/'.join(f'{v:.3f}' for v in rms):>18} {quality:<5} "
+                    f"{best or '-':<25} {'/'.join(f'{v:.3f}' for v in best_rms) if best_rms else '-':>18} "
+                    f"{_quality(max(best_rms)) if best_rms else '-':<5} "
+                    f"{'/'.join(f'{v:.2f}' for v in f['flat_reflectance']):>15}  "
                     f"{'/'.join(f'{r * 1e3:.3g}' for r in (f['radii_m'][0], f['radii_m'][-1]))} mm"
                     + ("  (assumed coefficients)" if m.source.startswith("assumed") else ""))
-    head = (f"{'material':<10} {'sigma0 R/G/B mm':>18} {'fit RMS R/G/B':>18} {'two-Gauss. RMS':>18} "
-            f"{'flat Rd':>15}  quality radii")
+    head = (f"{'material':<10} {'sigma0 R/G/B mm':>18} {'one-Gauss. RMS':>18} {'qual.':<5} {'best model':<25} "
+            f"{'its RMS R/G/B':>18} {'qual.':<5} {'flat Rd':>15}  radii")
     notes = ["RMS in units of the flat reflectance over every radius (cdrf-bake fit --material NAME --simulate, "
-             "flat normalization);",
-             "quality: good <= 0.05, fair <= 0.1, poor > 0.1 (one Gaussian does not describe that material: use "
-             "--sigma0 by eye or a profile).",
+             "flat normalization), of the seed's one Gaussian and of the best model the fit found (the cheapest with",
+             "RMS <= 0.05 per channel, the lit side no worse and the dark side within 0.8-1.25; bake it with "
+             "--profile NAME; cdrf-bake fit --material NAME shows every model);",
+             "quality: good <= 0.05, fair <= 0.1, poor > 0.1.",
              "Coefficients: Jensen et al. 2001 table 1 (g = 0, reduced form); jade: " + materials.get("jade").source]
     emit(args, "\n".join([head, *rows, *notes]), {"materials": payload})
     return 0

@@ -65,6 +65,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cdrf_bake.core.errors import InputError
+from cdrf_bake.model.transmission import Transmission
 
 DOMAINS = ("line", "circle")
 
@@ -184,6 +185,8 @@ class Profile:
     albedo: (3, n) factor per channel at each knot: the reflectance is multiplied by a(|kappa|),
         linear between knots and constant beyond the ends (a sphere brighter or darker than the
         flat surface as it gets smaller, which no blur of the cosine represents).
+    transmission: the light-through-the-body term a thickness map drives
+        (cdrf_bake.model.transmission), or None; not part of :meth:`reflectance` (the table).
     name, source: description and citation.
     """
 
@@ -193,6 +196,7 @@ class Profile:
     source: str = ""
     albedo_kappa: tuple[float, ...] = ()
     albedo: tuple[tuple[float, ...], ...] = ()
+    transmission: Transmission | None = None
 
     def __post_init__(self) -> None:
         w = np.asarray(self.weights, dtype=float)
@@ -264,6 +268,8 @@ class Profile:
                "weights": [list(r) for r in self.weights], "source": self.source}
         if self.albedo_kappa:
             out |= {"albedo_kappa_per_m": list(self.albedo_kappa), "albedo": [list(r) for r in self.albedo]}
+        if self.transmission is not None:
+            out["transmission"] = self.transmission.to_dict()
         return out
 
     @classmethod
@@ -273,7 +279,9 @@ class Profile:
             return cls(str(d.get("name", "profile")), tuple(float(x) for x in d["sigmas_m"]),
                        tuple(tuple(float(x) for x in r) for r in d["weights"]), str(d.get("source", "")),
                        tuple(float(x) for x in d.get("albedo_kappa_per_m", ())),
-                       tuple(tuple(float(x) for x in r) for r in d.get("albedo", ())))
+                       tuple(tuple(float(x) for x in r) for r in d.get("albedo", ())),
+                       Transmission.from_dict(d["transmission"], f"{where}: transmission")
+                       if d.get("transmission") is not None else None)
         except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise InputError(f"{where}: not a diffusion profile (need sigmas_m and a 3-row weights; {e})") from None
 

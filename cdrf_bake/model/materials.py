@@ -69,6 +69,23 @@ class Material:
         return tuple(float(r) for r in f["flat_reflectance"])
 
     @property
+    def best_model(self) -> str | None:
+        """The model the preset's fit recommends (cdrf_bake.physics.fit_profile.choose), or None."""
+        f = self.fitted
+        return f.get("best") if f else None
+
+    def profile(self, kind: str | None = None):
+        """The preset's fitted material model ``kind`` (default: its best) as a cdrf.Profile."""
+        from cdrf_bake.model.cdrf import Profile
+
+        profiles = (self.fitted or {}).get("profiles") or {}
+        kind = kind or self.best_model
+        if kind not in profiles:
+            known = ", ".join(profiles) or "none: run scripts/fit_presets.py"
+            raise InputError(f"material {self.name} has no fitted model {kind!r} (fitted: {known})")
+        return Profile.from_dict(profiles[kind], f"material {self.name} model {kind}")
+
+    @property
     def sigma0_source(self) -> str:
         f = self.fitted
         return (f"fitted: cdrf-bake fit --material {self.name} --simulate ({f['photons']} photons per sphere, "

@@ -278,7 +278,9 @@ class ModelFit:
     rms_per_radius: tuple[float, ...]
     rms_dark: tuple[float, ...]
     dark_ratio: tuple[float, ...]       # model / data of the exitance over theta > 120 deg
-    scale: tuple[float, ...]            # a_r / Rd per radius (1 for flat)
+    scale: tuple[float, ...]            # a_r / Rd per radius (1 for flat; the albedo factor of a profile)
+    rms_lit: float = 0.0                # RMS over theta < 90 deg (the lit side)
+    extra: dict = field(default_factory=dict)  # a profile model's terms (fit_profile)
 
     def as_dict(self) -> dict:
         """JSON-ready; a figure without data (no light beyond 120 degrees) is None, not NaN."""
@@ -286,7 +288,8 @@ class ModelFit:
             return [None if not math.isfinite(x) else x for x in v]
         return {"params_m" if self.kind != "two_gaussian" else "params": list(self.params), "rms": self.rms,
                 "rms_per_radius": list(self.rms_per_radius), "rms_dark": clean(self.rms_dark),
-                "dark_model_over_data": clean(self.dark_ratio), "scale_over_flat": list(self.scale)}
+                "dark_model_over_data": clean(self.dark_ratio), "scale_over_flat": list(self.scale),
+                "rms_lit": self.rms_lit} | self.extra
 
 
 class _Channel:
@@ -377,14 +380,24 @@ def _fit_model(ch: _Channel, kind: str, domain: str) -> ModelFit:
     else:
         p = _fit_single(ch, fn, r_min)
     res, a, mods = ch.residuals(fn, p)
+    return figures(ch, kind, p, [s * m for s, m in zip(a, mods)], a)
+
+
+def figures(ch: _Channel, kind: str, params, fitted: list[np.ndarray], scale, extra: dict | None = None) -> ModelFit:
+    """The ModelFit of ``fitted`` (per radius, the model's exitance in the data's units) against ch's data:
+    RMS overall and per radius, on the dark side, the dark side's model / data, and ``scale`` (per radius,
+    the brightness the model applies, in data units: Rd for the flat normalization)."""
+    res = [(d - m) / ch.rd for d, m in zip(ch.data, fitted)]
     dark_ratio = []
-    for d, s, m, dk, area in zip(ch.data, a, mods, ch.dark, ch.area):
+    for d, m, dk, area in zip(ch.data, fitted, ch.dark, ch.area):
         den = float(np.sum(d[dk] * area[dk]))
-        dark_ratio.append(float(np.sum(s * m[dk] * area[dk]) / den) if den > 0 else float("nan"))
+        dark_ratio.append(float(np.sum(m[dk] * area[dk]) / den) if den > 0 else float("nan"))
     rms_dark = [float(np.sqrt(np.mean(r[dk] ** 2))) if dk.any() else float("nan") for r, dk in zip(res, ch.dark)]
-    return ModelFit(kind, tuple(float(x) for x in p), float(np.sqrt(np.mean(np.concatenate(res) ** 2))),
+    lit = np.concatenate([r[t < 0.5 * math.pi] for r, t in zip(res, ch.ref.theta)])
+    return ModelFit(kind, tuple(float(x) for x in params), float(np.sqrt(np.mean(np.concatenate(res) ** 2))),
                     tuple(float(np.sqrt(np.mean(r**2))) for r in res), tuple(rms_dark), tuple(dark_ratio),
-                    tuple(float(s / ch.rd) for s in a))
+                    tuple(float(s / ch.rd) for s in scale), float(np.sqrt(np.mean(lit**2))) if lit.size else 0.0,
+                    dict(extra or {}))
 
 
 # --------------------------------------------------------------------------- the fit
@@ -401,6 +414,10 @@ class FitResult:
     free: list[ModelFit]         # per channel: the cdrf model with a free scale (diagnostic)
     warnings: list[str]
     reference: Reference
+    profiles: dict = field(default_factory=dict)   # model kind -> material model (Profile) the bake can use
+    best: str | None = None                        # the kind the fit recommends (fit_profile.choose)
+    noise: tuple[float, ...] = ()                  # per channel, the data's RMS standard error / Rd
+    dark_counts: list = field(default_factory=list)  # per channel and radius: is the dark side above 1 % of peak
 
     @property
     def sigma0_m(self) -> tuple[float, float, float]:
@@ -420,7 +437,9 @@ class FitResult:
             "free_scale": [m.as_dict() for m in self.free],
             "warnings": list(self.warnings), "reference": self.reference.source,
             "reference_info": self.reference.extra,
-        }
+        } | ({"profiles": {k: p.to_dict() for k, p in self.profiles.items()}, "best": self.best}
+             if self.profiles else {}) | ({"noise_rms": list(self.noise)} if self.noise else {}) \
+            | ({"dark_counts": self.dark_counts} if self.dark_counts else {})
 
 
 def fit(ref: Reference, normalize: str = "flat", domain: str = "line", models=MODELS) -> FitResult:

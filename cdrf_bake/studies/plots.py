@@ -40,48 +40,66 @@ def _save(fig, path) -> None:
 
 
 def plot_fit(result, path, title: str = "") -> None:
-    """Write ``result`` (a fit.FitResult) as a PNG to ``path`` (atomically)."""
+    """Write ``result`` (a fit.FitResult) as a PNG to ``path`` (atomically): one column per radius; the data
+    against the one Gaussian and the two-Gaussian shape (linear, then log), then, when the fit has profile
+    models (cdrf_bake.physics.fit_profile), one log row per profile model."""
     plt = _pyplot()
-    from cdrf_bake.physics.fit import _model_fn
-
     ref = result.reference
     nr = len(ref.radii_m)
-    fig, axes = plt.subplots(2, nr, figsize=(3.0 * nr, 5.6), squeeze=False, sharex=True)
+    extra = [k for k in result.profiles if k not in ("cdrf", "two_gaussian")]
+    rows = [("cdrf", "two_gaussian", False), ("cdrf", "two_gaussian", True)] + [(k, None, True) for k in extra]
+    fig, axes = plt.subplots(len(rows), nr, figsize=(3.0 * nr, 2.8 * len(rows)), squeeze=False, sharex=True)
     dense = np.linspace(0.0, np.pi, 361)
     for i, r in enumerate(ref.radii_m):
-        deg = np.degrees(ref.theta[i])
-        for row, log in enumerate((False, True)):
+        curves = {k: _curves(result, k, dense, i) for k in ("cdrf", "two_gaussian", *extra)}
+        for row, (solid, dashed, log) in enumerate(rows):
             ax = axes[row, i]
             for c in range(3):
-                rd = ref.flat[c]
-                data = ref.values[i][:, c] / rd
-                ax.plot(deg, np.maximum(data, 1e-6) if log else data, ".", ms=2.5, color=_COLOURS[c])
-                for kind, style in (("cdrf", "-"), ("two_gaussian", "--")):
-                    m = result.fits[c].get(kind)
-                    if m is None:
-                        continue
-                    scale = m.scale[i]
-                    y = scale * _model_fn(kind, result.domain)(dense, r, m.params)
-                    ax.plot(np.degrees(dense), np.maximum(y, 1e-6) if log else y, style, lw=1.0, color=_COLOURS[c])
+                data = ref.values[i][:, c] / ref.flat[c]
+                ax.plot(np.degrees(ref.theta[i]), np.maximum(data, 1e-6) if log else data, ".", ms=2.5,
+                        color=_COLOURS[c])
+                for kind, style in ((solid, "-"), (dashed, "--")):
+                    y = curves.get(kind)
+                    if y is not None:
+                        ax.plot(np.degrees(dense), np.maximum(y[:, c], 1e-6) if log else y[:, c], style, lw=1.0,
+                                color=_COLOURS[c])
             ax.plot(np.degrees(dense), np.maximum(np.cos(dense), 1e-6 if log else 0.0), ":", lw=0.8, color="0.3")
             if log:
                 ax.set_yscale("log")
                 ax.set_ylim(1e-4, 2.0)
-                ax.set_xlabel("theta (deg)")
             else:
                 ax.set_ylim(-0.02, max(1.1, float(np.max([v.max() / f for v, f in zip(ref.values[i].T, ref.flat)]))))
+            if row == 0:
                 ax.set_title(f"r = {r * 1e3:.3g} mm", fontsize=9)
+            if i == 0:
+                ax.set_ylabel(solid if dashed is None else "M / Rd" + (" (log)" if log else ""), fontsize=8)
             ax.set_xlim(0, 180)
             ax.set_xticks([0, 45, 90, 135, 180])
             ax.tick_params(labelsize=7)
             ax.grid(alpha=0.25, lw=0.5)
-    axes[0, 0].set_ylabel("exitance / flat reflectance", fontsize=8)
-    axes[1, 0].set_ylabel("(log)", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("theta (deg)")
     s0 = ", ".join(f"{s * 1e3:.3g}" for s in result.sigma0_m)
-    fig.suptitle(f"{title + ': ' if title else ''}sigma0 R,G,B = {s0} mm ({result.normalize} normalization); "
-                 "dots data, solid CDRF, dashed two-Gaussian, dotted Lambert", fontsize=9)
-    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    best = f"; best model {result.best}" if result.best else ""
+    fig.suptitle(f"{title + ': ' if title else ''}sigma0 R,G,B = {s0} mm ({result.normalize} normalization{best}); "
+                 "dots data, solid CDRF (rows 1-2) or the row's model, dashed two-Gaussian, dotted Lambert", fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.05 * 2 / len(rows)))
     _save(fig, path)
+
+
+def _curves(result, kind: str, theta: np.ndarray, i: int) -> np.ndarray | None:
+    """(N, 3) model ``kind`` at radius i in units of Rd, or None when the fit lacks it."""
+    r = result.reference.radii_m[i]
+    if kind in result.profiles:
+        from cdrf_bake.physics.fit_profile import on_sphere
+
+        return on_sphere(result.profiles[kind], theta, r, result.domain)
+    if kind not in result.fits[0]:
+        return None
+    from cdrf_bake.physics.fit import _model_fn
+
+    fn = _model_fn(kind, result.domain)
+    return np.stack([m.scale[i] * fn(theta, r, m.params) for m in (f[kind] for f in result.fits)], axis=1)
 
 
 _MARKERS = "osD^v<>phX*P"
