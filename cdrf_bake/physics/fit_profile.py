@@ -33,7 +33,7 @@ import numpy as np
 
 from cdrf_bake.model.cdrf import Profile, reflectance
 from cdrf_bake.model.transmission import P_MAX, P_MIN, Transmission
-from cdrf_bake.physics.fit import CHANNELS, FitResult, ModelFit, _Channel, figures
+from cdrf_bake.physics.fit import FitResult, ModelFit, _Channel, figures
 
 #: kind -> (Gaussians, albedo factor, transmission); in order of cost (the table's terms are free in the shader,
 #: the transmission costs a thickness fetch and a few instructions)
