@@ -9,7 +9,7 @@ from cdrf_bake.core.errors import InputError
 
 def add_parser(sub) -> None:
     q = sub.add_parser("lut", help="bake the (n.l, sigma) or (n.l, curvature) lookup table as OpenEXR",
-                       description="Bake the CDRF lookup table. Without --sigma0/--profile: the generic "
+                       description="Bake the CDRF lookup table. Without --sigma0/--profile/--burley: the generic "
                        "table Y(n.l, sigma). With them: an RGB material table indexed by (n.l, |curvature|).")
     q.set_defaults(func=run)
     q.arguments(_arguments)  # the defaults are LutOptions' (cdrf_bake.model.lut imports numpy)
@@ -27,6 +27,9 @@ def _arguments(q) -> None:
     q.add_argument("--tolerance", type=float, help="choose the smallest size whose max error is <= this")
     q.add_argument("--sigma0", help="material: sigma0 per channel with units, e.g. 2.2mm,1.8mm,1.5mm (one value: grey)")
     q.add_argument("--profile", help="material: a multi-Gaussian diffusion profile (deon-skin)")
+    q.add_argument("--burley", metavar="SPEC", help="material: Burley's normalized diffusion (Unity HDRP / Unreal "
+                   "profiles): d per channel with units (1.2mm,0.6mm,0.3mm), a Unity diffusion profile .asset[#NAME] "
+                   "or Unreal's copied SubsurfaceProfile Settings text")
     q.add_argument("--kappa-max", type=float, help="material: largest |curvature| covered, 1/m (default 1000)")
     q.add_argument("--min-radius", help="material: smallest radius covered, e.g. 1mm (sets --kappa-max)")
     q.add_argument("--report", metavar="DIR", help="measure size x storage -> error, file size, time; write CSV and markdown")
@@ -45,7 +48,7 @@ def run(args) -> int:
     if not args.output:
         raise InputError("lut needs -o FILE.exr or FILE.png (or --report DIR)")
     lut_format(args.output)  # refuse an unknown extension before the work
-    table = L.bake_generic(opts) if profile is None else L.bake_material(profile, kappa_max, opts)
+    table = L.bake_generic(opts) if profile is None else _bake_material(profile, kappa_max, opts)
     write_lut(args.output, table)
     s = table.stats
     payload = {"output": str(args.output), "width": table.width, "height": table.height,
@@ -78,14 +81,23 @@ def _material(args):
     from cdrf_bake.model.cdrf import DEON_SKIN, Profile
     from cdrf_bake.core.units import parse_length, parse_lengths
 
-    if args.sigma0 and args.profile:
-        raise InputError("give --sigma0 or --profile, not both")
-    if not (args.sigma0 or args.profile):
+    given = [flag for flag, v in (("--sigma0", args.sigma0), ("--profile", args.profile), ("--burley", args.burley))
+             if v is not None]
+    if len(given) > 1:
+        raise InputError(f"give one of --sigma0, --profile and --burley (got {' and '.join(given)})")
+    if not given:
         if args.kappa_max is not None or args.min_radius is not None:
-            raise InputError("--kappa-max/--min-radius index a material table: add --sigma0 or --profile")
+            raise InputError("--kappa-max/--min-radius index a material table: add --sigma0, --profile or --burley")
         return None, None
     profiles = {DEON_SKIN.name: DEON_SKIN}
-    if args.profile:
+    if args.burley is not None:
+        from cdrf_bake.model.burley import parse_spec
+
+        profile = parse_spec(args.burley)
+        if args.report:
+            raise InputError("--report measures Gaussian tables only; bake the --burley table with -o (its error is "
+                             "measured and printed)")
+    elif args.profile:
         if args.profile not in profiles:
             raise InputError(f"unknown --profile {args.profile!r} (known: {', '.join(profiles)})")
         profile = profiles[args.profile]
@@ -102,6 +114,37 @@ def _material(args):
         from cdrf_bake.model.lut import DEFAULT_KAPPA_MAX
         kappa_max = DEFAULT_KAPPA_MAX if args.kappa_max is None else args.kappa_max
     return profile, kappa_max
+
+
+def _bake_material(model, kappa_max, opts):
+    """The material table of ``model``: lut.bake_material for a cdrf.Profile; any other material model
+    (Burley) evaluated, sized and measured the same way (lut.bake_material reads a Profile's Gaussians for
+    the EXR header: this table's header names no profile)."""
+    import time
+    from dataclasses import replace
+
+    import numpy as np
+
+    from cdrf_bake.model import lut as L
+    from cdrf_bake.model.cdrf import Profile
+
+    if isinstance(model, Profile):
+        return L.bake_material(model, kappa_max, opts)
+    if not (np.isfinite(kappa_max) and kappa_max > 0):
+        raise InputError(f"kappa_max must be a positive curvature in 1/m (got {kappa_max})")
+    v_max = float(np.float32(kappa_max))
+    exact = L.exact_fn("curvature", v_max, opts.domain, model)
+    stats: dict = {}
+    if opts.tolerance is not None:
+        w, h, search = L.choose_size(exact, opts.tolerance, opts.precision)
+        opts = replace(opts, width=w, height=h)
+        stats.update(search.pop("measured"), tolerance=opts.tolerance, size_search=search)
+    t0 = time.perf_counter()
+    table = exact(L.nodes(opts.width), L.nodes(opts.height))
+    stats["bake_seconds"] = time.perf_counter() - t0
+    if opts.tolerance is None:
+        stats.update(L.measure_error(table, exact, opts.precision))
+    return L.Lut(table, "curvature", v_max, opts.domain, opts.precision, None, None, stats)
 
 
 def _lut_report(args, opts, profile, kappa_max) -> int:
