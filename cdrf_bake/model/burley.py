@@ -346,7 +346,8 @@ def parse_spec(text: str, what: str = "--burley") -> BurleyProfile:
 
     spec = str(text).strip()
     if not spec:
-        raise InputError(f"{what}: give d per channel (1.2mm,0.6mm,0.3mm), a Unity .asset[#NAME] or Unreal Settings text")
+        raise InputError(f"{what}: give d per channel (1.2mm,0.6mm,0.3mm), a Unity .asset[#NAME] or Unreal "
+                         "Settings text")
     if "MeanFreePathColor" in spec:
         return unreal_from_text(spec, what)
     path_text, _, name = spec.partition("#")
