@@ -81,7 +81,10 @@ def test_kernel_has_unit_mass_and_variance_7_d2():
                   for lo, hi in pieces)
     assert mass == pytest.approx(1.0, abs=1e-12)
     assert var == pytest.approx(7 * d * d, rel=1e-10)
-    assert B.BurleyProfile("p", (d, d, 2 * d)).sigma0_m == pytest.approx((math.sqrt(7) * d,) * 2 + (2 * math.sqrt(7) * d,))
+    # sigma0: the mean sigma of the Gaussian scale mixture, by quadrature over the mixing density of sigma
+    mean_sigma = sum(w * quad(lambda t: c * d * math.sqrt(2 * t) * t**-0.5 * math.exp(-t) / math.sqrt(math.pi),
+                              0, np.inf)[0] for w, c in ((0.25, 1), (0.75, 3)))
+    assert B.BurleyProfile("p", (d, d, 2 * d)).sigma0_m == pytest.approx((mean_sigma, mean_sigma, 2 * mean_sigma))
     # the mixture weights the evaluation uses carry the kernel's whole mass where the grid covers it (below
     # SIGMA_FLOOR, f(sigma) - f(0) < 1e-10, so smaller b lose mass that carries no light)
     b = np.array([0.1, 1.0, 1e3])

@@ -28,7 +28,8 @@ kernel of scale c a Gaussian scale mixture: sigma = c sqrt(2 t), t ~ Gamma(1/2).
 average of Gaussian CDRFs (cdrf.reflectance, closed form) over sigma, and the mixing density of
 sigma is smooth in log sigma and bounded in the strip |Im log sigma| < pi/4, where f is analytic
 too: the trapezoid rule on a uniform log-sigma grid converges geometrically (step H_LOG_SIGMA,
-measured 3e-11 against a grid 2.5x finer, 1e-8 against mpmath, see tests/test_burley.py).  The grid is shared by every
+measured 3e-11 against a grid 2.5x finer, 2e-11 (line) and 5e-11 (circle) against quadrature of R,
+docs/model.md).  The grid is shared by every
 curvature and channel: one Gaussian CDRF per (theta, grid sigma), then a matrix product with the
 per-curvature weights.  The log singularity of K0 at 0 and its long tail never appear: the
 integrand is f(sigma) - f(0), which vanishes like sigma at sigma -> 0, and the mixing density
@@ -52,7 +53,9 @@ from cdrf_bake.model.cdrf import DOMAINS, reflectance as gaussian_reflectance
 H_LOG_SIGMA = 0.2    # trapezoid step in ln(sigma); max error against h = 0.08: 3e-11 (0.2), 5e-9 (0.25), 1e-5 (0.4)
 SIGMA_FLOOR = 1e-10  # radians: below it f(sigma) - f(0) < 4e-11, so the grid starts here
 T_MAX = 50.0         # Gamma(1/2) tail beyond t = 50 holds erfc(sqrt 50) ~ 2e-23 of the mass
-SIGMA0_PER_D = math.sqrt(7.0)  # the marginal's standard deviation in units of d
+# sigma0 / d: the mean width E[sigma] of the Gaussians the kernel is a mixture of (module docstring),
+# 1/4 c sqrt(2/pi) + 3/4 (3c) sqrt(2/pi) at c = d, the same weight-averaged width as cdrf.Profile.sigma0_m
+SIGMA0_PER_D = 2.5 * math.sqrt(2.0 / math.pi)
 _MAX_PAIRS = 1 << 22  # (unique theta) x (unique b) products computed as one matrix
 
 
@@ -146,8 +149,10 @@ class BurleyProfile:
 
     @property
     def sigma0_m(self) -> tuple[float, float, float]:
-        """Per channel the marginal's standard deviation sqrt(7) d, metres: what sigma0 is for a Gaussian
-        (and the length the bake measures curvature at)."""
+        """Per channel the weight-averaged width of the Gaussians the kernel mixes, 5 d / sqrt(2 pi) = 1.995 d,
+        metres: cdrf.Profile.sigma0_m's definition, and the length the bake measures curvature at.  (The best
+        single Gaussian for a skin table is 1.6 d to 2.1 d; the marginal's standard deviation, sqrt(7) d, is
+        inflated by the exp(-r / 3d) tail.)"""
         return tuple(SIGMA0_PER_D * v for v in self.d_m)
 
     def reflectance(self, theta, kappa, domain: str = "line") -> np.ndarray:
