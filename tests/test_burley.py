@@ -147,6 +147,13 @@ def test_scattered_points_equal_the_grid():
     assert np.array_equal(p.reflectance(tt.ravel(), kk.ravel()).reshape(grid.shape), grid)
     with pytest.raises(InputError):
         p.reflectance(np.nan, 1.0)
+    # points too many and too different for one product: the line domain integrates the K0 kernel directly
+    # (tanh-sinh), the circle the mixture per chunk; both against the product of the same values
+    rng = np.random.default_rng(3)
+    t, b = rng.uniform(0, np.pi, 300), 10 ** rng.uniform(-4, 3, 300)
+    t[:3] = (np.pi / 2, np.pi / 2 + 1e-9, np.pi)
+    for domain in ("line", "circle"):
+        assert np.abs(B._scattered(t, b, domain) - np.diag(B._on_grid(t, b, domain))).max() < 1e-10
 
 
 def test_to_dict_round_trip_and_bad_dicts():

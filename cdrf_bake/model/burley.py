@@ -33,7 +33,9 @@ docs/model.md).  The grid is shared by every
 curvature and channel: one Gaussian CDRF per (theta, grid sigma), then a matrix product with the
 per-curvature weights.  The log singularity of K0 at 0 and its long tail never appear: the
 integrand is f(sigma) - f(0), which vanishes like sigma at sigma -> 0, and the mixing density
-decays like exp(-sigma^2 / (2 c^2)).
+decays like exp(-sigma^2 / (2 c^2)).  Scattered points (theta and kappa all different, too many for one
+product) share nothing: there the line domain integrates the K0 kernel directly by tanh-sinh quadrature on
+each side of its log singularity (:func:`_line_direct`, agreeing to 3e-11), the circle the mixture.
 
 Conventions: lengths in metres, curvature in 1/m (|kappa| is used), theta in radians.
 """
@@ -57,6 +59,7 @@ T_MAX = 50.0         # Gamma(1/2) tail beyond t = 50 holds erfc(sqrt 50) ~ 2e-23
 # 1/4 c sqrt(2/pi) + 3/4 (3c) sqrt(2/pi) at c = d, the same weight-averaged width as cdrf.Profile.sigma0_m
 SIGMA0_PER_D = 2.5 * math.sqrt(2.0 / math.pi)
 _MAX_PAIRS = 1 << 22  # (unique theta) x (unique b) products computed as one matrix
+_CHUNK = 4096         # scattered points evaluated together
 
 
 def marginal(x, d) -> np.ndarray:
@@ -68,14 +71,20 @@ def marginal(x, d) -> np.ndarray:
         return (k0(a) + k0(a / 3.0)) / (4.0 * np.pi * np.asarray(d, dtype=float))
 
 
-def _sigma_grid(b_max: float) -> np.ndarray:
-    """Log-uniform sigma nodes exp(j H) covering every component of scale <= 3 b_max (fixed origin:
-    the same nodes whatever the input, so the same kappa gives the same bits)."""
+def _sigma_grid(b_max: float, lo: float = SIGMA_FLOOR) -> np.ndarray:
+    """Log-uniform sigma nodes exp(j H) from ``lo`` up past every component of scale <= 3 b_max (fixed
+    origin: the same nodes whatever the input, so the same kappa gives the same bits)."""
     hi = 3.0 * b_max * math.sqrt(2.0 * T_MAX)
-    if hi <= SIGMA_FLOOR:
+    if hi <= lo:
         return np.empty(0)
-    j = np.arange(math.floor(math.log(SIGMA_FLOOR) / H_LOG_SIGMA), math.ceil(math.log(hi) / H_LOG_SIGMA) + 1)
+    j = np.arange(math.floor(math.log(lo) / H_LOG_SIGMA), math.ceil(math.log(hi) / H_LOG_SIGMA) + 1)
     return np.exp(j * H_LOG_SIGMA)
+
+
+def _sigma_low(b_min: float) -> float:
+    """Lowest node a set of points with b >= b_min needs: below sigma_lo the mixture (density ~ 0.8 sigma / c
+    per unit ln sigma) times |f(sigma) - f(0)| <= 0.4 sigma leaves at most 0.08 sigma_lo^2 / b_min = 1.6e-11."""
+    return max(SIGMA_FLOOR, b_min * min(1e-3, math.sqrt(2e-10 / b_min)))
 
 
 def _weights(b: np.ndarray, sigma: np.ndarray) -> np.ndarray:
@@ -108,20 +117,78 @@ def reflectance_scaled(theta, b, domain: str = "line") -> np.ndarray:
     th, bb = (a.ravel() for a in np.broadcast_arrays(theta, b))
     tu, ti = np.unique(th, return_inverse=True)
     bu, bi = np.unique(bb, return_inverse=True)
+    if tu.size * bu.size <= max(_MAX_PAIRS, 4 * th.size):
+        out = _on_grid(tu, bu, domain)[ti, bi]
+    else:
+        out = _scattered(th, bb, domain)
+    return np.maximum(out, 0.0).reshape(shape)
+
+
+def _on_grid(tu: np.ndarray, bu: np.ndarray, domain: str) -> np.ndarray:
+    """(len(tu), len(bu)) f on the product of the values: one Gaussian CDRF per (theta, node), one matrix product."""
     f0 = gaussian_reflectance(tu, 0.0, domain)
     sigma = _sigma_grid(float(bu.max()) if bu.size else 0.0)
     if sigma.size == 0:
-        return f0[ti].reshape(shape)
+        return np.repeat(f0[:, None], bu.size, axis=1)
     df = gaussian_reflectance(tu[:, None], sigma[None, :], domain) - f0[:, None]   # (nt, ns)
-    w = _weights(bu, sigma)                                                          # (nb, ns)
-    if tu.size * bu.size <= max(_MAX_PAIRS, 4 * th.size):
-        out = f0[ti] + (df @ w.T)[ti, bi]
-    else:  # scattered points: one dot product per point, in chunks
-        out = np.empty(th.size)
-        for s in range(0, th.size, 65536):
-            i, k = ti[s:s + 65536], bi[s:s + 65536]
-            out[s:s + 65536] = f0[i] + np.einsum("ij,ij->i", df[i], w[k])
-    return np.maximum(out, 0.0).reshape(shape)
+    return f0[:, None] + df @ _weights(bu, sigma).T
+
+
+def _scattered(th: np.ndarray, bb: np.ndarray, domain: str) -> np.ndarray:
+    """f at points whose theta and b are all different.  Line domain: the kernel integrated directly
+    (:func:`_line_direct`, 19 us a point); circle: the mixture, sorted by b, in chunks whose nodes span
+    only what their b need (about 95 Gaussian CDRFs a point instead of the grid's 180)."""
+    out = gaussian_reflectance(th, 0.0, domain)
+    order = np.argsort(bb, kind="stable")
+    order = order[bb[order] > 0]
+    for s in range(0, order.size, _CHUNK):
+        idx = order[s:s + _CHUNK]
+        b = bb[idx]
+        if domain == "line":
+            out[idx] = _line_direct(th[idx], b)
+            continue
+        sigma = _sigma_grid(float(b[-1]), _sigma_low(float(b[0])))
+        if sigma.size:
+            df = gaussian_reflectance(th[idx, None], sigma[None, :], domain) - out[idx, None]
+            out[idx] += np.einsum("ij,ij->i", df, _weights(b, sigma))
+    return out
+
+
+def _tanh_sinh(n: int, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tanh-sinh rule on [-1, 1]: each node's distance from the left and the right end (without the
+    cancellation of 1 -+ x) and its weight."""
+    k = np.arange(-n, n + 1) * h
+    u = 0.5 * np.pi * np.sinh(k)
+    edge = 1.0 / (np.exp(np.abs(u)) * np.cosh(u))   # 1 - |x|
+    x = np.tanh(u)
+    return np.where(k < 0, edge, 1.0 + x), np.where(k > 0, edge, 1.0 - x), 0.5 * np.pi * np.cosh(k) / np.cosh(u) ** 2 * h
+
+
+_TS_LEFT, _TS_RIGHT, _TS_WEIGHT = _tanh_sinh(30, 0.1)  # 61 nodes: 3e-11 against the mixture (docs/model.md)
+_KERNEL_REACH = 120.0  # |u| / b beyond which K0(|u| / 3b) < 1e-17: the kernel is cut there
+
+
+def _line_direct(theta: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Line-domain f = int_{-pi/2}^{pi/2} cos t M_b(theta - t) dt, M_b the marginal in angle (d = 1, kappa = b),
+    by tanh-sinh quadrature on each side of the kernel's log singularity at t = theta (the endpoints, where
+    the rule's nodes cluster), the kernel cut at |u| = 120 b.  b > 0."""
+    from scipy.special import k0
+
+    theta = np.abs(theta)
+    hp = 0.5 * np.pi
+    bb = b[:, None]
+    out = np.zeros(theta.shape)
+    for sign in (1.0, -1.0):  # u = theta - t = sign * v, v >= 0
+        v0 = np.maximum(0.0, theta - hp) if sign > 0 else np.zeros_like(theta)
+        v1 = np.minimum(theta + hp if sign > 0 else np.maximum(0.0, hp - theta), _KERNEL_REACH * b)
+        half = 0.5 * np.maximum(v1 - v0, 0.0)
+        near_left = _TS_LEFT <= _TS_RIGHT
+        v = np.where(near_left, v0[:, None] + half[:, None] * _TS_LEFT, v1[:, None] - half[:, None] * _TS_RIGHT)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            g = np.cos(theta[:, None] - sign * v) * (k0(v / bb) + k0(v / (3.0 * bb))) / (4.0 * np.pi * bb)
+        g = np.where(v > 0, g, 0.0)
+        out += half * (g @ _TS_WEIGHT)
+    return out
 
 
 @dataclass(frozen=True)
