@@ -221,5 +221,8 @@ def test_lut_burley_bakes_the_material_table(tmp_path):
     # docs/lut.md: a 512 x 128 half Burley table of this skin errs by 9.8e-4 max, 5.4e-5 RMS
     assert measured["max_error"] == pytest.approx(9.8e-4, rel=0.02)
     assert measured["rms_error"] == pytest.approx(5.4e-5, rel=0.02)
+    again = tmp_path / "again.exr"  # the same spec writes the same bytes
+    assert run("lut", "-o", str(again), "--burley", str(DATA / "hdrp_skin.asset"), "--size", "512x128").returncode == 0
+    assert again.read_bytes() == out.read_bytes()
     bad = run("lut", "-o", str(out), "--burley", "1mm", "--sigma0", "1mm")
     assert_one_line_error(bad, 2)
