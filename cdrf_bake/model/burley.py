@@ -29,9 +29,8 @@ average of Gaussian CDRFs (cdrf.reflectance, closed form) over sigma, and the mi
 sigma is smooth in log sigma and bounded in the strip |Im log sigma| < pi/4, where f is analytic
 too: the trapezoid rule on a uniform log-sigma grid converges geometrically (step H_LOG_SIGMA,
 measured 3e-11 against a grid 2.5x finer, 2e-11 (line) and 5e-11 (circle) against quadrature of R,
-docs/model.md).  The grid is shared by every
-curvature and channel: one Gaussian CDRF per (theta, grid sigma), then a matrix product with the
-per-curvature weights.  The log singularity of K0 at 0 and its long tail never appear: the
+docs/model.md).  The grid is shared by every curvature and channel: one Gaussian CDRF per (theta, grid
+sigma), then a matrix product with the per-curvature weights.  The log singularity of K0 at 0 and its long tail never appear: the
 integrand is f(sigma) - f(0), which vanishes like sigma at sigma -> 0, and the mixing density
 decays like exp(-sigma^2 / (2 c^2)).  Scattered points (theta and kappa all different, too many for one
 product) share nothing: there the line domain integrates the K0 kernel directly by tanh-sinh quadrature on
