@@ -215,6 +215,7 @@ def test_lut_burley_bakes_the_material_table(tmp_path):
     lut = read_lut(out)
     assert lut.v_axis == "curvature" and lut.v_max == 1000.0 and lut.channels == ("R", "G", "B")
     model = B.parse_spec(str(DATA / "hdrp_skin.asset"))
+    assert lut.profile == model  # the header carries the whole model (cdrf:profile_model)
     exact = exact_fn("curvature", lut.v_max, "line", model)
     assert np.abs(lut.table - exact(nodes(512), nodes(128))).max() <= 2.0**-11   # half rounding of [0, 1]
     measured = measure_error(lut.table, exact, "half")

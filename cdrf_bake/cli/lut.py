@@ -48,7 +48,7 @@ def run(args) -> int:
     if not args.output:
         raise InputError("lut needs -o FILE.exr or FILE.png (or --report DIR)")
     lut_format(args.output)  # refuse an unknown extension before the work
-    table = L.bake_generic(opts) if profile is None else _bake_material(profile, kappa_max, opts)
+    table = L.bake_generic(opts) if profile is None else L.bake_material(profile, kappa_max, opts)
     write_lut(args.output, table)
     s = table.stats
     payload = {"output": str(args.output), "width": table.width, "height": table.height,
@@ -94,9 +94,6 @@ def _material(args):
         from cdrf_bake.model.burley import parse_spec
 
         profile = parse_spec(args.burley)
-        if args.report:
-            raise InputError("--report measures Gaussian tables only; bake the --burley table with -o (its error is "
-                             "measured and printed)")
     elif args.profile:
         if args.profile not in profiles:
             raise InputError(f"unknown --profile {args.profile!r} (known: {', '.join(profiles)})")
@@ -115,36 +112,6 @@ def _material(args):
         kappa_max = DEFAULT_KAPPA_MAX if args.kappa_max is None else args.kappa_max
     return profile, kappa_max
 
-
-def _bake_material(model, kappa_max, opts):
-    """The material table of ``model``: lut.bake_material for a cdrf.Profile; any other material model
-    (Burley) evaluated, sized and measured the same way (lut.bake_material reads a Profile's Gaussians for
-    the EXR header: this table's header names no profile)."""
-    import time
-    from dataclasses import replace
-
-    import numpy as np
-
-    from cdrf_bake.model import lut as L
-    from cdrf_bake.model.cdrf import Profile
-
-    if isinstance(model, Profile):
-        return L.bake_material(model, kappa_max, opts)
-    if not (np.isfinite(kappa_max) and kappa_max > 0):
-        raise InputError(f"kappa_max must be a positive curvature in 1/m (got {kappa_max})")
-    v_max = float(np.float32(kappa_max))
-    exact = L.exact_fn("curvature", v_max, opts.domain, model)
-    stats: dict = {}
-    if opts.tolerance is not None:
-        w, h, search = L.choose_size(exact, opts.tolerance, opts.precision)
-        opts = replace(opts, width=w, height=h)
-        stats.update(search.pop("measured"), tolerance=opts.tolerance, size_search=search)
-    t0 = time.perf_counter()
-    table = exact(L.nodes(opts.width), L.nodes(opts.height))
-    stats["bake_seconds"] = time.perf_counter() - t0
-    if opts.tolerance is None:
-        stats.update(L.measure_error(table, exact, opts.precision))
-    return L.Lut(table, "curvature", v_max, opts.domain, opts.precision, None, None, stats)
 
 
 def _lut_report(args, opts, profile, kappa_max) -> int:

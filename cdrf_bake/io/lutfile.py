@@ -78,7 +78,9 @@ def read_lut(path) -> Lut:
     precision = "half" if channels[names[0]].dtype == np.float16 else "float"
     sigma0 = header.get("cdrf:sigma0_m")
     profile = None
-    if "cdrf:profile_sigmas_m" in header:
+    if "cdrf:profile_model" in header:
+        profile = _model_from_header(str(header["cdrf:profile_model"]), path)
+    elif "cdrf:profile_sigmas_m" in header:
         profile = Profile(str(header.get("cdrf:profile", "")),
                           tuple(float(x) for x in header["cdrf:profile_sigmas_m"]),
                           tuple(tuple(float(x) for x in header[f"cdrf:profile_weights_{c}"]) for c in "rgb"),
@@ -96,3 +98,14 @@ def read_lut(path) -> Lut:
     )
 
 
+def _model_from_header(text: str, path):
+    """The material model a table's ``cdrf:profile_model`` JSON describes."""
+    try:
+        d = json.loads(text)
+    except ValueError:
+        raise InputError(f"{path}: cdrf:profile_model is not JSON") from None
+    if isinstance(d, dict) and d.get("kind") == "burley":
+        from cdrf_bake.model.burley import BurleyProfile
+
+        return BurleyProfile.from_dict(d)
+    return Profile.from_dict(d if isinstance(d, dict) else {}, f"{path}: cdrf:profile_model")

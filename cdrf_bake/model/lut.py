@@ -28,6 +28,7 @@ The error left by interpolation and storage rounding is measured by
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field, replace
 from typing import Callable
@@ -100,7 +101,8 @@ class Lut:
     v_max: top of the v axis (sigma_max in radians, or kappa_max in 1/m),
         rounded to float32 so the file, the shader constants and the table agree.
     sigma0_m: per-channel sigma0 in metres (single-Gaussian material), or None.
-    profile: the diffusion profile of a material table, or None.
+    profile: the material model of a material table (a cdrf.Profile, a burley.BurleyProfile: anything with
+        reflectance(theta, kappa, domain) and to_dict()), or None.
     stats: measured errors and timings.
     """
 
@@ -143,6 +145,9 @@ class Lut:
             attrs["cdrf:sigma0_m"] = list(self.sigma0_m)
         if self.profile is not None:
             attrs["cdrf:profile"] = self.profile.name
+            # the whole material model (any kind: Gaussians, Burley), read back by io.lutfile.read_lut
+            attrs["cdrf:profile_model"] = json.dumps(self.profile.to_dict(), sort_keys=True)
+        if isinstance(self.profile, Profile):  # its Gaussians also as numbers, for clients without JSON
             attrs["cdrf:profile_sigmas_m"] = list(self.profile.sigmas_m)
             for c, row in zip("rgb", self.profile.weights):
                 attrs[f"cdrf:profile_weights_{c}"] = list(row)
@@ -244,7 +249,7 @@ def _bake(opts: LutOptions, v_axis: str, v_max: float, profile: Profile | None, 
         stats.update(search.pop("measured"), tolerance=opts.tolerance, size_search=search)
     elif measure:
         stats.update(measure_error(table, exact, opts.precision))
-    single = profile is not None and np.array_equal(profile.weights, np.eye(3)) and not profile.albedo_kappa
+    single = isinstance(profile, Profile) and profile.is_single and np.array_equal(profile.weights, np.eye(3))
     return Lut(table, v_axis, v_max, opts.domain, opts.precision,
                tuple(profile.sigmas_m) if single else None, profile, stats)
 
