@@ -2,6 +2,7 @@
 // Asset preview (cdrf_bake.render.preview): five RGBA32F targets per fragment, CDRF and
 // Lambert radiance (linear, unit light, no tonemap) and what they were shaded with.
 // Python fills the brace tokens: the variant (ASSET_LUT: cdrf_eval_rgb on the generic table;
+// ASSET_PROFILE: cdrf_eval_profile_rgb on a material model's table at each channel's |curvature|;
 // ASSET_ANALYTIC: cdrf_analytic per channel, so GL drops the unused lut sampler) and the
 // generated snippet; NORMAL_MAP: n from the tangent-space normal map in the frame (T, B, N) of the
 // interpolated attributes, each normalised (cdrf_bake.geometry.normalmap.decode), NORMAL_VERTEX: n
@@ -65,6 +66,8 @@ void main() {
     vec3 sigma = sigma0 * abs(kappa);
 #if defined(ASSET_LUT)
     out_cdrf = vec4(light_scale * cdrf_eval_rgb(lut, n_dot_l, sigma), 1.0);
+#elif defined(ASSET_PROFILE)
+    out_cdrf = vec4(light_scale * cdrf_eval_profile_rgb(lut, n_dot_l, kappa), 1.0);
 #elif defined(ASSET_ANALYTIC)
     out_cdrf = vec4(light_scale * vec3(cdrf_analytic(n_dot_l, sigma.r), cdrf_analytic(n_dot_l, sigma.g),
                                        cdrf_analytic(n_dot_l, sigma.b)), 1.0);

@@ -169,10 +169,25 @@ def fetch_lut(lut, n_dot_l: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     """The generic LUT as the shader reads it (cdrf_lut_uv, stored precision, clamp to edge), shape of n_dot_l."""
     from cdrf_bake.model.lut import quantize
 
-    table = quantize(lut.table, lut.precision)[..., 0]
+    return _table_fetch(quantize(lut.table, lut.precision)[..., 0], n_dot_l, sigma, lut.v_max)
+
+
+def fetch_material_lut(lut, n_dot_l: np.ndarray, kappa: np.ndarray) -> np.ndarray:
+    """The material table (v axis |curvature|, channels R, G, B) as the snippet's cdrf_eval_profile_rgb reads it:
+    channel c of a fetch at (n_dot_l[:, c], |kappa[:, c]| / kappa_max), stored precision, clamp to edge.
+    n_dot_l, kappa: (n, 3); returns (n, 3)."""
+    from cdrf_bake.model.lut import quantize
+
+    table = quantize(lut.table, lut.precision)
+    ndl, kap = np.asarray(n_dot_l, np.float64), np.abs(np.asarray(kappa, np.float64))
+    return np.stack([_table_fetch(table[..., c], ndl[:, c], kap[:, c], lut.v_max) for c in range(3)], axis=1)
+
+
+def _table_fetch(table: np.ndarray, n_dot_l, v, v_max: float) -> np.ndarray:
+    """Bilinear clamp-to-edge fetch of one (H, W) channel at axis values (n.l, v / v_max) (lut.to_texcoord)."""
     h, w = table.shape
     au = np.clip(np.asarray(n_dot_l, np.float64) * 0.5 + 0.5, 0, 1)
-    av = np.clip(np.asarray(sigma, np.float64) / lut.v_max, 0, 1)
+    av = np.clip(np.asarray(v, np.float64) / v_max, 0, 1)
     # texel coordinate of axis value a on n texels is a (n - 1): the end texels' centres hold the range ends
     x, y = au * (w - 1), av * (h - 1)
     x0 = np.minimum(np.floor(x).astype(np.int64), w - 2)
@@ -199,7 +214,7 @@ def storage(image: np.ndarray, precision: str):
 
 
 def shading_error(smp: Samples, image: np.ndarray, precision: str, sigma0_m, channel_scale, true_scale,
-                  lut=None, domain: str = "line", also_analytic: bool = False) -> dict:
+                  lut=None, domain: str = "line", also_analytic: bool = False, model=None) -> dict:
     """The error split of the module docstring, as a flat dict of floats.
 
     image (H, W, S): the baked curvature (1/m) per scale; channel_scale[c]: the image column channel c
@@ -208,6 +223,10 @@ def shading_error(smp: Samples, image: np.ndarray, precision: str, sigma0_m, cha
     Keys ``<part>_p50|p95|p99|max|rms`` for PARTS, ``dsigma_p50|p95|p99`` (radians), ``dh_p50|p95|p99``
     (|H_texture - H_true|, 1/m, worst channel), ``samples``; with
     also_analytic (and a LUT) the analytic shader's ``cdrf`` and ``lut`` parts too, as ``analytic_*``.
+    model: a material model (cdrf_bake.model.profiles) that is the truth instead of the single Gaussian:
+    channel c is ``model.reflectance(theta, |kappa_c|)[c]`` at that channel's curvature, ``lut`` its material
+    table (channel c of a fetch at |kappa_c|, :func:`fetch_material_lut`) or None: the exact model is the
+    shader (its lut part 0; no analytic shader); sigma0_m is then the model's widths (dsigma only).
     """
     from cdrf_bake.model.analytic import analytic
     from cdrf_bake.model.cdrf import reflectance_ndl
@@ -215,9 +234,15 @@ def shading_error(smp: Samples, image: np.ndarray, precision: str, sigma0_m, cha
     s0 = np.asarray(sigma0_m, np.float64)
     tex = fetch_texture(image, smp.uv, storage(image, precision))  # as stored, at the texels read only
     sig_tex = s0[None, :] * np.abs(tex[:, list(channel_scale)])
-    ndl_low, sig_true, f_true, f_geo = _geometric(smp, s0, true_scale, domain)
-    f_tex = reflectance_ndl(ndl_low, sig_tex, domain)
-    shaded = analytic(ndl_low, sig_tex, domain) if lut is None else fetch_lut(lut, ndl_low, sig_tex)
+    ndl_low, sig_true, f_true, f_geo = _geometric(smp, s0, true_scale, domain, model)
+    if model is not None:
+        kappa_tex = np.abs(tex[:, list(channel_scale)])
+        f_tex = model_rgb(model, ndl_low, kappa_tex, domain)
+        shaded = f_tex if lut is None else fetch_material_lut(lut, ndl_low, kappa_tex)
+        also_analytic = False
+    else:
+        f_tex = reflectance_ndl(ndl_low, sig_tex, domain)
+        shaded = analytic(ndl_low, sig_tex, domain) if lut is None else fetch_lut(lut, ndl_low, sig_tex)
     out = {"samples": int(len(smp.points))}
     out.update(_stats({"total": shaded - f_true, "geometric": f_geo - f_true, "curvature": f_tex - f_geo,
                        "lut": shaded - f_tex, "cdrf": shaded - f_geo}))
@@ -231,20 +256,40 @@ def shading_error(smp: Samples, image: np.ndarray, precision: str, sigma0_m, cha
     return out
 
 
-def geometric_p99(smp: Samples, sigma0_m, true_scale, domain: str = "line") -> float:
+def geometric_p99(smp: Samples, sigma0_m, true_scale, domain: str = "line", model=None) -> float:
     """shading_error's ``geometric_p99`` alone (the shading normal's share: no texture or LUT read), as
-    the normal map's decision needs it before the LUT exists."""
-    *_, f_true, f_geo = _geometric(smp, np.asarray(sigma0_m, np.float64), true_scale, domain)
+    the normal map's decision needs it before the LUT exists (model: shading_error's)."""
+    *_, f_true, f_geo = _geometric(smp, np.asarray(sigma0_m, np.float64), true_scale, domain, model)
     return _stats({"geometric": f_geo - f_true})["geometric_p99"]
 
 
-def _geometric(smp: Samples, s0: np.ndarray, true_scale, domain: str) -> tuple:
+def _geometric(smp: Samples, s0: np.ndarray, true_scale, domain: str, model=None) -> tuple:
     """(n.l of the shading normal (n, 3), the true sigma (n, 3), f_true, f_geo): the true sigma shaded with
-    the true normal and with the shading normal (the module docstring's geometric part is f_geo - f_true)."""
+    the true normal and with the shading normal (the module docstring's geometric part is f_geo - f_true);
+    with a material ``model``, f is the model at the true curvature (:func:`model_rgb`)."""
     sig_true = s0[None, :] * np.abs(smp.true_h[:, list(true_scale)])
     ndl_low = np.einsum("nd,nd->n", smp.normals, smp.light)[:, None] * np.ones((1, 3))
     ndl_true = np.einsum("nd,nd->n", smp.true_normals, smp.light)[:, None] * np.ones((1, 3))
+    if model is not None:
+        kappa = np.abs(smp.true_h[:, list(true_scale)])
+        return ndl_low, sig_true, model_rgb(model, ndl_true, kappa, domain), model_rgb(model, ndl_low, kappa, domain)
     return ndl_low, sig_true, _reflectance(ndl_true, sig_true, domain), _reflectance(ndl_low, sig_true, domain)
+
+
+def model_rgb(model, n_dot_l: np.ndarray, kappa: np.ndarray, domain: str = "line") -> np.ndarray:
+    """(n, 3) channel c of ``model.reflectance(arccos n_dot_l[:, c], kappa[:, c])``: each channel at its own
+    curvature (its own scale), the model evaluated once per distinct (n.l, curvature) column."""
+    ndl, kap = np.asarray(n_dot_l, np.float64), np.abs(np.asarray(kappa, np.float64))
+    out = np.empty(ndl.shape)
+    done: list[tuple[int, np.ndarray]] = []
+    for c in range(3):
+        same = next((f for j, f in done if np.array_equal(ndl[:, j], ndl[:, c]) and np.array_equal(kap[:, j], kap[:, c])),
+                    None)
+        f = same if same is not None else np.asarray(
+            model.reflectance(np.arccos(np.clip(ndl[:, c], -1.0, 1.0)), kap[:, c], domain), np.float64)
+        done.append((c, f))
+        out[:, c] = f[:, c]
+    return out
 
 
 #: reflectance_ndl results by the digest of their inputs: a bake measures the same truth (f_true, and f_geo

@@ -13,7 +13,9 @@ Conventions (the contract between bake, export and preview; see docs/bake.md):
   ``v = 1 - (i + 0.5) / H`` and column ``j`` at ``u = (j + 0.5) / W``.
 * Shading channel c (R, G, B) uses curvature scale ``channel_scale[c]``:
   ``sigma_c = sigma0_m[c] * |curvature[..., channel_scale[c]]|`` and
-  ``f_c = cdrf_eval(lut, n.l, sigma_c)`` (the generic LUT, v axis sigma).
+  ``f_c = cdrf_eval(lut, n.l, sigma_c)`` (the generic LUT, v axis sigma); with a material
+  model's table (``profile``, v axis curvature) ``f_c`` is channel c of
+  ``cdrf_eval_profile(lut, n.l, |curvature[..., channel_scale[c]]|)``.
 """
 
 from __future__ import annotations
@@ -145,6 +147,8 @@ class ExportAsset:
     normal_map:  (H, W, 3) float32 or None, with ``tangents``: the tangent-space normal map, RGB = 0.5 c + 0.5
                  in [0, 1], row 0 = top of the UV square, read with the curvature UVs
                  (cdrf_bake.geometry.normalmap; glTF ``normalTexture``)
+    profile:     the material model's ``to_dict()`` (cdrf_bake.model.profiles) whose material table the LUT
+                 is (``lut["v_axis"] == "curvature"``), or None: one Gaussian per channel (sigma0_m)
     """
 
     positions: np.ndarray
@@ -171,6 +175,7 @@ class ExportAsset:
     thickness_mode: str = ""
     tangents: np.ndarray | None = None
     normal_map: np.ndarray | None = None
+    profile: dict | None = None
 
     def with_vertices(self, index, faces, **changes) -> "ExportAsset":
         """This asset on its vertices ``index`` (k',) with ``faces`` over them: every per-vertex array
@@ -203,6 +208,8 @@ class ExportAsset:
             "lut": {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in sorted(self.lut.items())},
             "curvature_texcoord": self.curvature_texcoord,
         }
+        if self.profile is not None:  # only then: a single-Gaussian asset keeps its bytes
+            params["profile"] = self.profile
         if self.thickness_m is not None:  # only then: an asset without a thickness map keeps its bytes
             params["thickness"] = {"units": "m", "factor_m": float(self.thickness_m), "mode": self.thickness_mode,
                                    "channel": "G"}

@@ -386,6 +386,7 @@ def _asset_from_gltf(doc: dict, data: GltfData) -> tuple[ExportAsset, int | None
                                        roughness=float(pbr.get("roughnessFactor", 1.0))),
         color=tuple(float(c) for c in cdrf.get("color", base[:3])),
         tangents=None if any(p["tangents"] is None for p in parts) else np.concatenate([p["tangents"] for p in parts]),
+        profile=cdrf.get("profile") if isinstance(cdrf.get("profile"), dict) else None,
     )
     return asset, parts[0]["texture"]
 
@@ -541,16 +542,17 @@ def _lut(glb: Path, asset: ExportAsset):
 
         return read_lut(path)
     try:
-        return rebuild_lut(asset.lut)
+        return rebuild_lut(asset.lut, asset.profile)
     except InputError as e:
         missing = f"{path} (the LUT sidecar) is missing" if path is not None else "extras.cdrf.textures names no lut"
         raise InputError(f"{missing} and {e}") from None
 
 
-def rebuild_lut(mapping: dict):
+def rebuild_lut(mapping: dict, profile: dict | None = None):
     """The generic Lut (cdrf_bake.model.lut) that ``mapping`` describes (extras.cdrf.lut: v_axis "sigma",
     width, height, v_max, domain; precision "half" unless given), its values rounded as the EXR
-    sidecar stores them, so it equals the sidecar read back."""
+    sidecar stores them, so it equals the sidecar read back; a material table (v_axis "curvature")
+    from the material model ``profile`` (extras.cdrf.profile) the same way."""
     from dataclasses import replace
 
     from cdrf_bake.model.lut import LutOptions, bake_generic, quantize
@@ -558,10 +560,17 @@ def rebuild_lut(mapping: dict):
     missing = [k for k in ("v_axis", "width", "height", "v_max", "domain") if k not in (mapping or {})]
     if missing:
         raise InputError(f"extras.cdrf.lut lacks {', '.join(missing)} to rebuild the LUT from")
-    if mapping["v_axis"] != "sigma":
-        raise InputError(f"extras.cdrf.lut is a {mapping['v_axis']!r} table: only the generic (sigma) table is "
-                         "rebuilt from its mapping")
     precision = str(mapping.get("precision", "half"))
+    if mapping["v_axis"] == "curvature" and profile is not None:
+        from cdrf_bake.model.profiles import from_dict, material_table
+
+        opts = LutOptions(width=int(mapping["width"]), height=int(mapping["height"]), domain=str(mapping["domain"]),
+                          precision=precision)
+        lut = material_table(from_dict(profile, "extras.cdrf.profile"), float(mapping["v_max"]), opts)
+        return replace(lut, table=quantize(lut.table, precision), stats={})
+    if mapping["v_axis"] != "sigma":
+        raise InputError(f"extras.cdrf.lut is a {mapping['v_axis']!r} table: only the generic (sigma) table, or a "
+                         "material table with its extras.cdrf.profile, is rebuilt from its mapping")
     opts = LutOptions(width=int(mapping["width"]), height=int(mapping["height"]), sigma_max=float(mapping["v_max"]),
                       domain=str(mapping["domain"]), precision=precision)
     lut = bake_generic(opts, measure=False)

@@ -427,9 +427,13 @@ def _value_type(key: str, value):
 
 
 def _flatten(params: dict, prefix: str = "") -> list[tuple[str, object]]:
+    import json
+
     out = []
     for key, value in params.items():
-        if isinstance(value, dict):
+        if not prefix and key == "profile":  # the material model: its to_dict as JSON text (any kind, nested lists)
+            out.append((key, json.dumps(value, sort_keys=True)))
+        elif isinstance(value, dict):
             out += _flatten(value, f"{prefix}{key}:")
         else:
             out.append((prefix + key, value))
@@ -460,6 +464,10 @@ def read_cdrf_params(prim) -> dict:
             value = value.path.removeprefix("./")
         elif hasattr(value, "__len__") and not isinstance(value, str):
             value = [list(v) if hasattr(v, "__len__") else v for v in value]
+        if name == "cdrf:profile" and isinstance(value, str):
+            import json
+
+            value = json.loads(value)
         node = params
         *parents, leaf = name.split(":")[1:]
         for p in parents:

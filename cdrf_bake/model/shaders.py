@@ -28,6 +28,14 @@ snippet and one table serve many assets whose values are uniforms or material pa
 * ``vec3 cdrf_shade_png(sampler2D lut, float n_dot_l, vec4 texel, vec3 sigma0_m, vec3
   channel_scale, vec3 png_scale, vec3 png_offset)``: the four above, then ``cdrf_eval_rgb``
 
+and, with the material table of a material model (a ``--profile`` / ``--burley`` bake; PROFILE_GLUE,
+emitted only then):
+
+* ``vec3 cdrf_eval_profile_rgb(sampler2D lut_rgb, float n_dot_l, vec3 curvature)``: channel c of
+  ``cdrf_eval_profile`` at ``curvature[c]`` (three fetches)
+* ``vec3 cdrf_shade_profile_png(sampler2D lut_rgb, float n_dot_l, vec4 texel, vec3 channel_scale,
+  vec3 png_scale, vec3 png_offset)``: decode, channel pick, then ``cdrf_eval_profile_rgb``
+
 and ambient light from a prefiltered environment (cdrf_bake.model.ambient_env's chain texture,
 whose layout constants are those of its defaults):
 
@@ -70,6 +78,9 @@ ENV = ("cdrf_ambient_env",)
 #: the CDRF under spherical-harmonic light, texture-free (cdrf_bake.model.ambient_fit fills their values)
 AMBIENT = ("cdrf_sh_bands", "cdrf_ambient_sh1", "cdrf_ambient_sh", "cdrf_ambient_sh3")
 FUNCTIONS = ("cdrf_lut_uv", "cdrf_eval", "cdrf_eval_rgb", "cdrf_eval_profile", *GLUE, *ENV, "cdrf_analytic", *AMBIENT)
+#: the glue of a material model's table (a --profile / --burley bake), after GLUE: emitted with a material table
+#: that no single Gaussian per channel describes (profile_glue), so every other snippet keeps its text
+PROFILE_GLUE = ("cdrf_eval_profile_rgb", "cdrf_shade_profile_png")
 
 _TOKENS = {
     "glsl": {"@vec2": "vec2", "@vec3": "vec3", "@vec4": "vec4", "@const": "const"},
@@ -171,6 +182,12 @@ def _env_values(domain: str) -> dict:
     return ambient_env.template_values(domain)
 
 
+def profile_glue(material: Lut | None) -> bool:
+    """Does the snippet of this material table carry PROFILE_GLUE: a table of a material model, not of one
+    Gaussian per channel (``sigma0_m`` set: ``cdrf-bake lut --sigma0``, whose snippet keeps its text)."""
+    return material is not None and material.sigma0_m is None
+
+
 def generate(opts: ShaderOptions = ShaderOptions(), luts: tuple[Lut, ...] = ()) -> str:
     """The snippet text for ``opts.lang`` with ranges from ``luts``.
 
@@ -201,6 +218,9 @@ def generate(opts: ShaderOptions = ShaderOptions(), luts: tuple[Lut, ...] = ()) 
     ]
     parts += [(name, _env_values(domain) if name in ENV else {}) for name in FUNCTIONS
               if name != "cdrf_analytic" and name not in AMBIENT]
+    if profile_glue(material_lut):
+        at = [p[0] for p in parts].index(GLUE[-1]) + 1
+        parts[at:at] = [(name, {}) for name in PROFILE_GLUE]
     out = [render_template((folder / f"{name}.in").read_text(), opts.lang, vals) for name, vals in parts]
     out.append(render_template(analytic.template(domain), opts.lang))
     sh_values = ambient_fit.template_values(domain)

@@ -118,8 +118,10 @@ def summary(manifest: dict, input_path, output) -> str:
     if manifest.get("up_to_date"):
         return f"up to date: {output} (input, options and outputs unchanged; no stage ran)"
     t, o = manifest["timings"], manifest["options"]
+    model = (o.get("profile") or {}).get("model")
+    blur = (f"profile {model['name']} ({o['profile']['lut']} table), channel widths " if model else "sigma0 ")
     lines = [f"baked {input_path} -> {output} in {sum(t.values()):.1f} s "
-             f"(material {o['material']}, sigma0 {'/'.join(f'{s * 1e3:.3g}' for s in o['sigma0_m'])} mm)"]
+             f"(material {o['material']}, {blur}{'/'.join(f'{s * 1e3:.3g}' for s in o['sigma0_m'])} mm)"]
     st = manifest["stats"]
     sim, unw, bk, me = st["simplify"], st["unwrap"], st["bake"], st["measure"]
     lines += [f"  simplify       {sim['faces_in']} -> {sim['faces_out']} faces, Hausdorff max "
@@ -128,7 +130,12 @@ def summary(manifest: dict, input_path, output) -> str:
               f"L2 stretch {unw['stretch_l2']:.3f}, {unw['flipped_faces']} flipped, {unw['overlap_texels']} overlapping texels",
               f"  bake           {bk['size']}^2 x{bk['supersample']}, {bk['covered_texels']} covered texels, "
               f"{bk['texels_per_second'] / 1e6:.2f} M texels/s"]
-    if "lut" in st:
+    if "lut" in st and st["lut"].get("v_axis") == "curvature":
+        lu = st["lut"]
+        lines.append(f"  LUT            {lu['width']}x{lu['height']} {lu['precision']} RGB material table, |curvature| "
+                     f"up to {lu['v_max']:.4g} 1/m ({_range_words(lu['clamp'])}; scene max {lu['kappa_scene_max']:.4g}, "
+                     f"{100 * lu['clamped_texel_fraction']:.2g} % clamped, costing at most {lu['clamp_error_max']:.2g})")
+    elif "lut" in st:
         lu = st["lut"]
         lines.append(f"  LUT            {lu['width']}x{lu['height']} {lu['precision']}, sigma up to {lu['v_max']:.3g} rad "
                      f"({_range_words(lu['clamp'])}; scene max {lu['sigma_scene_max']:.3g}, "

@@ -42,6 +42,7 @@ from cdrf_bake.io.meshes import LoadOptions
 from cdrf_bake.model.cdrf import DOMAINS
 from cdrf_bake.model.lut import LutOptions
 from cdrf_bake.model.materials import DEFAULT_MATERIAL
+from cdrf_bake.model.profiles import is_builtin
 from cdrf_bake.pipeline.budget import DEFAULT_QUALITY, PRESETS
 from cdrf_bake.render.preview import ENV_BANDS, PreviewOptions
 
@@ -113,6 +114,13 @@ OPTIONS: tuple[Option, ...] = (
     Option("material", str, f"material preset (default {DEFAULT_MATERIAL}; see docs)", "plan"),
     Option("sigma0", str, "sigma0 per channel with units, e.g. 2.2mm,1.8mm,1.5mm (one value: grey)", "plan",
            unit="m", lists=True),
+    Option("profile", str, "a material model instead of one Gaussian per channel: a built-in (deon-skin: d'Eon and "
+           "Luebke's six-Gaussian skin), a FIT.json of cdrf-bake fit -o (its best model) or FIT.json#MODEL; the "
+           "bake's LUT is then the material table f(n.l, |curvature|) (not with --sigma0)", "plan",
+           flag={"metavar": "NAME|FIT.json[#MODEL]"}),
+    Option("burley", str, "a Burley normalized-diffusion profile (Unity HDRP, Unreal) by its scattering distance per "
+           "channel with units, e.g. 1.2mm,0.5mm,0.3mm, baked as the material table (not with --sigma0, --profile)",
+           "plan", unit="m", lists=True, flag={"metavar": "R,G,B"}),
     Option("quality", str, f"preset for the knobs marked (q) (default {DEFAULT_QUALITY}); explicit flags win",
            "plan", choices=tuple(PRESETS), fill=False),
     Option("error_budget", str, "cheapest texture/LUT settings whose shading error measured on this scene "
@@ -163,7 +171,7 @@ OPTIONS: tuple[Option, ...] = (
     Option("lut_size", str, "(q) LUT WxH (default {default})", "lut", default=_size(_L.width, _L.height),
            unit="texels", quality=True),
     Option("lut_clamp", str, "LUT sigma range: a percentile of the covered texels' sigma (default p99.9), "
-           "max, or radians", "lut", unit="rad", text_numbers=True),
+           "max, or radians (a material table, --profile: a percentile of their |curvature|, or max)", "lut", unit="rad", text_numbers=True),
     Option("lut_tolerance", str, "instead: the smallest LUT whose measured max error is <= this, e.g. 2e-3",
            "lut", text_numbers=True),
     Option("lut", str, "a project LUT: this generic table (.exr, e.g. from cdrf-bake lut) is the bake's LUT "
@@ -252,7 +260,7 @@ def unknown_key(key: str, where: str, also: tuple[str, ...] = ()) -> InputError:
                       code="E105")
 
 
-PATH_OPTIONS = ("allow_refs", "lut", "env")  # folders and files: in a file, relative to that file's folder
+PATH_OPTIONS = ("allow_refs", "lut", "env", "profile")  # folders and files: in a file, relative to that file's folder
 
 
 def from_mapping(data: dict, where: str, also: tuple[str, ...] = (), folder: Path | None = None) -> dict:
@@ -276,7 +284,8 @@ def from_mapping(data: dict, where: str, also: tuple[str, ...] = (), folder: Pat
             want = {bool: "true or false", int: "an integer", str: "a string"}[o.type]
             raise InputError(f"{where}: {k} must be {want} (got {v!r})", code="E105")
     for k in PATH_OPTIONS:
-        if folder is not None and k in data and not (k == "env" and data[k] in ENV_BUILTINS):  # a name, no file
+        if folder is not None and k in data and not (k == "env" and data[k] in ENV_BUILTINS) \
+                and not (k == "profile" and is_builtin(data[k])):  # a name, no file
             o = BY_NAME[k]
             parts = [p for p in data[k].split(o.separator) if p.strip()] if o.lists else [data[k]]
             data[k] = BY_NAME[k].separator.join(str(Path(folder) / os.path.expanduser(p.strip())) for p in parts)

@@ -57,12 +57,24 @@ class Plan:
     # --error-budget; cdrf_bake.pipeline.budget.decide_normal_map); None: --outputs says
     normal_map_bound: float | None = None
     env_map: tuple[str, str] | None = None  # --env FILE: (absolute path, sha256 of its bytes); None: built in or none
+    # --profile / --burley: the material model (cdrf_bake.model.profiles) and the flag's text; None: one Gaussian
+    # per channel (sigma0_m).  The model's own values key the stages, never the file's path
+    profile: object | None = None
+    profile_spec: str | None = None
+
+    @property
+    def material_table(self) -> bool:
+        """The LUT is the material table f(n.l, |kappa|) of ``profile``: a model one Gaussian per channel cannot
+        hold (a model that ``is_single`` bakes exactly as --sigma0 with its sigma0_m)."""
+        return self.profile is not None and not self.profile.is_single
 
     @property
     def sigma0_source(self) -> str:
         """Where sigma0 came from: --sigma0, or the preset's fit (photons, normalization)."""
         if self.config.sigma0:
             return "--sigma0"
+        if self.profile_spec is not None:
+            return self.profile_spec
         from cdrf_bake.model import materials
 
         return materials.get(self.material).sigma0_source
@@ -70,7 +82,7 @@ class Plan:
     @property
     def material_warnings(self) -> list[str]:
         """A preset whose fit is poor (RMS > 0.1 of the flat reflectance in a channel) says so."""
-        if self.config.sigma0:
+        if self.config.sigma0 or self.profile is not None:
             return []
         from cdrf_bake.model import materials
 
@@ -92,7 +104,22 @@ class Plan:
                 "normal_map_size": self.normal_map_size, "requested_channel_scale": list(self.channel_scale),
                 "stages": {name: opts(getattr(self, name)) for name in
                            ("load", "simplify", "curvature", "unwrap", "bake", "lut", "preview", "thickness")},
-                **({"env_map": {"path": self.env_map[0], "sha256": self.env_map[1]}} if self.env_map else {})}
+                **({"env_map": {"path": self.env_map[0], "sha256": self.env_map[1]}} if self.env_map else {}),
+                **({"profile": self.profile_record()} if self.profile is not None else {})}
+
+    def profile_record(self) -> dict:
+        """The manifest's ``options.profile``: where the model came from (the flag's text; the file's absolute
+        path and sha256 for a FIT.json) and the model itself (its to_dict), and which LUT serves it."""
+        from cdrf_bake.model.profiles import spec_path
+
+        path = spec_path(self.profile_spec) if self.config.profile is not None else None
+        rec = {"spec": self.profile_spec, "model": self.profile.to_dict(), "is_single": bool(self.profile.is_single),
+               "lut": "material" if self.material_table else "generic"}
+        if path is not None:
+            from cdrf_bake.core.files import sha256
+
+            rec.update(path=str(path), sha256=sha256(path) if path.is_file() else None)
+        return rec
 
 
 def _jsonable(v):
@@ -103,10 +130,35 @@ def _jsonable(v):
     return v
 
 
-def _sigma0(cfg: BakeConfig) -> tuple[str, tuple[float, float, float]]:
+def _profile(cfg: BakeConfig):
+    """(material model, the flag's text) of --profile or --burley, or (None, None); InputError where they
+    clash with each other or with --sigma0."""
+    given = [f for f, v in (("--profile", cfg.profile), ("--burley", cfg.burley), ("--sigma0", cfg.sigma0)) if v]
+    if cfg.profile is None and cfg.burley is None:
+        return None, None
+    if len(given) > 1:
+        raise InputError(f"{' and '.join(given)} each give the material's blur: pass one of them")
+    if cfg.profile is not None:
+        from cdrf_bake.model.profiles import load
+
+        return load(cfg.profile), f"--profile {cfg.profile}"
+    try:
+        from cdrf_bake.model.burley import parse_spec
+    except ImportError:
+        raise InputError("--burley needs cdrf_bake.model.burley, which this cdrf-bake does not have") from None
+    return parse_spec(str(cfg.burley)), f"--burley {cfg.burley}"
+
+
+def _sigma0(cfg: BakeConfig, model=None) -> tuple[str, tuple[float, float, float]]:
     from cdrf_bake.model import materials
     from cdrf_bake.core.units import parse_lengths
 
+    if model is not None:  # --material still names it (its flat colour); the model's widths are its scales
+        s = tuple(float(x) for x in model.sigma0_m)
+        if not (len(s) == 3 and all(np.isfinite(x) and x >= 0 for x in s) and any(x > 0 for x in s)):
+            raise InputError(f"material model {model.name}: its per-channel widths sigma0_m must be finite, >= 0 "
+                             f"and not all 0 (got {s})")
+        return (cfg.material or model.name), s
     if cfg.sigma0:
         _not_negative(cfg.sigma0, "--sigma0")
         s = parse_lengths(cfg.sigma0, "--sigma0")
@@ -237,7 +289,8 @@ def resolve(cfg: BakeConfig) -> Plan:
 
     knobs = preset(cfg.quality)
     cfg_q = filled(cfg, knobs)
-    material, sigma0 = _sigma0(cfg_q)
+    model, model_spec = _profile(cfg_q)
+    material, sigma0 = _sigma0(cfg_q, model)
     scales, channel_scale = _channel_scales(sigma0, cfg_q.scales)
     lw, lh = parse_size(cfg_q.lut_size, "--lut-size")
     bake = BakeOptions(size=cfg_q.texture_size, supersample=cfg_q.supersample, padding=_padding(cfg_q.padding),
@@ -263,6 +316,13 @@ def resolve(cfg: BakeConfig) -> Plan:
     lut = LutOptions(width=lw, height=lh, precision=cfg_q.precision, domain=cfg_q.domain,
                      tolerance=_positive(cfg_q.lut_tolerance, "--lut-tolerance")).validate()
     lut_clamp, project = _lut_clamp(cfg_q.lut_clamp), None
+    if model is not None and not model.is_single:  # the material table, indexed by |curvature|
+        if cfg_q.lut is not None:
+            raise InputError(f"--lut is a generic (sigma) table; {model_spec} needs the material table the bake "
+                             "sizes to the scene: drop --lut")
+        if lut_clamp is not None and lut_clamp[0] == "sigma":
+            raise InputError(f"--lut-clamp {cfg_q.lut_clamp}: a material table ({model_spec}) is indexed by "
+                             "|curvature|, not sigma: give a percentile of the texels' (e.g. p99.9) or max")
     if cfg_q.lut is not None:
         project, lut = project_lut(cfg_q.lut, cfg)
         lut_clamp = ("sigma", lut.sigma_max)
@@ -286,6 +346,7 @@ def resolve(cfg: BakeConfig) -> Plan:
         lut=lut, preview=preview, quality=cfg_q.quality or "balanced", error_budget=budget,
         lut_clamp=lut_clamp, outputs=outputs, project_lut=project, env_map=env_map, normal_map_size=cfg_q.normal_map_size,
         normal_map_bound=normal_bound, thickness=_thickness(cfg_q.thickness) if "thickness" in outputs else None,
+        profile=model, profile_spec=model_spec,
     )
 
 

@@ -213,7 +213,8 @@ def _depfile(path, outdir: Path, manifest: dict, input_path: Path, extra_deps, a
 
     targets = [outdir / o["file"] for o in manifest["outputs"].values()] + [outdir / "manifest.json"]
     options = manifest.get("options") or {}
-    files = [Path(options[k]["path"]) for k in ("project_lut", "env_map") if options.get(k)]  # --lut, --env FILE
+    files = [Path(options[k]["path"]) for k in ("project_lut", "env_map", "profile")  # --lut, --env FILE, --profile
+             if (options.get(k) or {}).get("path")]
     deps = [input_path, *input_dependencies(input_path, allow), *map(Path, extra_deps)]
     write_depfile(path, sorted(targets), deps + files)
 
@@ -518,7 +519,8 @@ def build_asset(input_path: Path, plan: Plan, layout: Layout, geo: dict, lut, in
         textures=textures, png_decode=decode or (), lut=_lut_mapping(lut) if lut is not None else {},
         name=_safe_stem(input_path), uv_material=geo.get("uv_material"), source_material=source, color=color,
         scene=scene, face_part=geo.get("face_part"),
-        part_materials=tuple(sampled(m) for m in info.part_materials) if scene is not None else ())
+        part_materials=tuple(sampled(m) for m in info.part_materials) if scene is not None else (),
+        profile=plan.profile.to_dict() if plan.material_table and lut is not None else None)
 
 
 def with_normal_map(asset, normal):

@@ -104,7 +104,7 @@ class Stages(Memo):
     def _k_lut(self, plan):
         # a project LUT by its bytes' sha256 (not its path): the same table anywhere is the same result
         project = plan.project_lut[1] if plan.project_lut else None
-        return ("lut", *self._k_bake(plan)[1:], plan.sigma0_m, plan.lut, plan.lut_clamp, project)
+        return ("lut", *self._k_bake(plan)[1:], plan.sigma0_m, plan.lut, plan.lut_clamp, project, _model(plan))
 
     def retain(self, plans=(), truths=()) -> int:
         """Free every memoised result that no plan of ``plans`` reads, nor the truth side of ``truths``
@@ -310,7 +310,8 @@ class Stages(Memo):
         alone: cdrf_bake.analysis.measure.geometric_p99 on the same samples."""
         from cdrf_bake.analysis.measure import geometric_p99
 
-        return geometric_p99(self.shaded_samples(plan), plan.sigma0_m, plan.channel_scale, plan.lut.domain)
+        return geometric_p99(self.shaded_samples(plan), plan.sigma0_m, plan.channel_scale, plan.lut.domain,
+                             _model(plan))
 
     def shaded_samples(self, plan, truth=None):
         """Stages.samples with the normals the asset shades with: its normal map's where it has one
@@ -357,10 +358,26 @@ class Stages(Memo):
             self._sigmas[k] = texel_sigma(plan.sigma0_m, self.layout(plan).channel_scale, self.bake(plan)[0])
         return self._sigmas[k]
 
+    def texel_kappa(self, plan) -> np.ndarray:
+        """(k,) max_c |H| at each channel's scale over the covered texels of the plan's bake (what a material
+        table's rows must hold: cdrf_bake.pipeline.material_lut.texel_kappa), kept per bake."""
+        from cdrf_bake.pipeline.material_lut import texel_kappa
+
+        k = (self._k_bake(plan), "kappa")
+        if k not in self._sigmas:
+            self._sigmas[k] = texel_kappa(self.layout(plan).channel_scale, self.bake(plan)[0])
+        return self._sigmas[k]
+
     def lut(self, plan):
-        """(Lut, stats) sized to the scene: sigma up to the clamp (cdrf_bake.pipeline.budget.clamped_lut)."""
+        """(Lut, stats) sized to the scene: sigma up to the clamp (cdrf_bake.pipeline.budget.clamped_lut), or
+        a material model's table, |curvature| up to the clamp (cdrf_bake.pipeline.material_lut)."""
         from cdrf_bake.pipeline.budget import clamped_lut
 
+        if plan.material_table:
+            from cdrf_bake.pipeline.material_lut import clamped_material_lut
+
+            return self._get(self._k_lut(plan), lambda: clamped_material_lut(plan.lut, plan.lut_clamp,
+                                                                             self.texel_kappa(plan), plan.profile))
         if plan.project_lut is not None:
             return self._get(self._k_lut(plan), lambda: _project_lut(plan.project_lut, self.texel_sigma(plan)))
         return self._get(self._k_lut(plan), lambda: clamped_lut(plan.lut, plan.lut_clamp, self.texel_sigma(plan)))
@@ -391,12 +408,15 @@ class Stages(Memo):
         def compute():
             baked = self.bake(plan)[0]
             lut = self.lut(plan)[0] if shader == "lut" else None
-            return {"shader": shader, **({"normal_map": True} if mapped else {}), **shading_error(
+            # a material model without its table is measured as the exact model (there is no analytic shader)
+            name = "exact model" if plan.material_table and shader != "lut" else shader
+            return {"shader": name, **({"normal_map": True} if mapped else {}), **shading_error(
                 self.shaded_samples(plan, truth), baked.image, plan.config.precision, plan.sigma0_m,
-                self.layout(plan).channel_scale, truth.channel_scale, lut, plan.lut.domain, also_analytic)}
+                self.layout(plan).channel_scale, truth.channel_scale, lut, plan.lut.domain, also_analytic,
+                _model(plan))}
         key = ("error", shader, also_analytic, *(self._k_lut(plan)[1:] if shader == "lut" else self._k_bake(plan)[1:]),
                plan.config.precision, truth.curvature, truth.bake.transfer, truth.bake.crease_angle,
-               truth.channel_scale, *(("normal_map", normal_map_options(plan)) if mapped else ()))
+               truth.channel_scale, *(("normal_map", normal_map_options(plan)) if mapped else ()), _model(plan))
         return self._get(key, compute)
 
     def search(self, plan, step=lambda label: None) -> Searched:
@@ -406,7 +426,12 @@ class Stages(Memo):
         if plan in self._searched:
             return self._searched[plan]
         budget, start, base = plan.error_budget, (plan.bake.size, plan.bake.supersample), plan
-        if plan.lut_clamp is None:
+        if plan.lut_clamp is None and plan.material_table:
+            from cdrf_bake.pipeline.material_lut import choose_clamp as choose_kappa_clamp
+
+            base = replace(plan, lut_clamp=("percentile", choose_kappa_clamp(plan.profile, self.texel_kappa(plan),
+                                                                             budget, plan.lut.domain)))
+        elif plan.lut_clamp is None:
             base = replace(plan, lut_clamp=("percentile", choose_clamp(self.texel_sigma(plan), budget, plan.lut.domain)))
         shader = "lut" if "lut" in stages_run(plan) else "analytic"  # the error the written outputs will have
 
@@ -426,6 +451,12 @@ class Stages(Memo):
         return self._searched[plan]
 
 
+
+
+def _model(plan: Plan):
+    """The material model the plan's LUT and measurement use instead of one Gaussian per channel, or None
+    (no --profile, or one that is_single: then it is exactly a --sigma0 bake, keys included)."""
+    return plan.profile if plan.material_table else None
 
 
 def normal_map_options(plan: Plan):

@@ -34,7 +34,8 @@ Conventions
   unit ``light_dir`` (from the surface towards the light); the curvature
   texture sampled bilinearly at the fragment's UV; per channel c
   sigma_c = sigma0_m[c] |curvature[channel_scale[c]]| and
-  f = cdrf_eval_rgb(lut, n.l, sigma) (shader "lut"), or per channel the
+  f = cdrf_eval_rgb(lut, n.l, sigma) (shader "lut"; a material model's table, v axis curvature:
+  cdrf_eval_profile_rgb(lut, n.l, |curvature|)), or per channel the
   texture-free f_c = cdrf_analytic(n.l, sigma_c) (shader "analytic"; its
   domain is the LUT's, else asset.lut["domain"], else "line").  Lambert is
   max(n.l, 0).  Radiance is linear, unit light, no tonemap; background 0 with
@@ -364,8 +365,9 @@ def _check_asset(asset, curvature_image, lut: Lut | None) -> np.ndarray:
     s0 = np.asarray(asset.sigma0_m, dtype=np.float64)
     if s0.shape != (3,) or not np.all(np.isfinite(s0)) or np.any(s0 < 0):
         raise InputError(f"sigma0_m must be three finite lengths >= 0 (got {asset.sigma0_m})")
-    if lut is not None and lut.v_axis != "sigma":
-        raise InputError("the preview needs the generic LUT (v axis sigma), not a material table")
+    if lut is not None and lut.v_axis != "sigma" and lut.sigma0_m is not None:
+        raise InputError("the preview reads a material table of a material model (an asset's extras.cdrf.profile), "
+                         "not one of a single sigma0: give the generic LUT (v axis sigma)")
     return texture
 
 
@@ -413,7 +415,9 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
         env_sh = envlight.project(env.image, world_from_map, opts.env_bands, opts.env_intensity)
     light_on = env is None or opts.light_dir is not None
     snippet = _asset_snippet(asset, lut)
-    source = shader_text("asset.frag", variant=shader.upper(), snippet=snippet,
+    # a material model's table (v axis curvature): cdrf_eval_profile_rgb at each channel's |curvature|
+    variant = "PROFILE" if shader == "lut" and lut.v_axis == "curvature" else shader.upper()
+    source = shader_text("asset.frag", variant=variant, snippet=snippet,
                          normal="VERTEX" if asset.normal_map is None else "MAP",
                          env="NONE" if env_sh is None else _ENV_FUNCTION[opts.env_bands])
     out = _draw_asset(source, asset, positions, texture, lut if shader == "lut" else None, camera, light,
@@ -430,7 +434,9 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
     image = np.concatenate([panel[p] for p in opts.panels], axis=1)
     pos = np.where(mask[..., None], position[..., :3].astype(np.float64) + camera.centre, 0.0)
     sig = sigma[..., :3]
-    clamped = int(np.any(sig > lut.v_max, axis=-1)[mask].sum()) if shader == "lut" else 0
+    s0 = np.asarray(asset.sigma0_m, np.float64)  # a material table's v axis is |kappa| = sigma / sigma0
+    over = sig if variant != "PROFILE" else np.where(s0 > 0, sig / np.maximum(s0, 1e-300), 0.0)
+    clamped = int(np.any(over > lut.v_max, axis=-1)[mask].sum()) if shader == "lut" else 0
     stats = {
         "covered_pixels": int(mask.sum()),
         "sigma_min": float(sig[mask].min()) if mask.any() else 0.0,
