@@ -3,11 +3,12 @@
 // texelFetch (no filtering): `texel` (the curvature PNG's texel, a 16-bit normalised texture) and
 // `params` (RGBA32F: channel_scale in rgb, n_dot_l in a), evaluates one glue function of the snippet
 // and writes its vec3.  Python fills the brace tokens: the function (GLUE_PNG, GLUE_CHANNEL,
-// GLUE_SIGMA or GLUE_SHADE), the snippet, and png_scale, png_offset, sigma0_m (token sigma_zero) as vec3 literals.
+// GLUE_SIGMA, GLUE_SHADE or GLUE_PROFILE:
+// cdrf_shade_profile_png on a material table), the snippet, and png_scale, png_offset, sigma0_m (token sigma_zero) as vec3 literals.
 #define GLUE_{func}
 uniform sampler2D texel;
 uniform sampler2D params;
-#ifdef GLUE_SHADE
+#if defined(GLUE_SHADE) || defined(GLUE_PROFILE)
 uniform sampler2D lut;
 #endif
 layout(location = 0) out vec4 frag;
@@ -27,6 +28,8 @@ void main() {
     frag = vec4(cdrf_sigma(sigma0_m, t.rgb), 1.0);
 #elif defined(GLUE_SHADE)
     frag = vec4(cdrf_shade_png(lut, q.a, t, sigma0_m, q.rgb, png_scale, png_offset), 1.0);
+#elif defined(GLUE_PROFILE)
+    frag = vec4(cdrf_shade_profile_png(lut, q.a, t, q.rgb, png_scale, png_offset), 1.0);
 #else
 #error unknown glue function
 #endif

@@ -112,7 +112,7 @@ class Plan:
         path and sha256 for a FIT.json) and the model itself (its to_dict), and which LUT serves it."""
         from cdrf_bake.model.profiles import spec_path
 
-        path = spec_path(self.profile_spec) if self.config.profile is not None else None
+        path = spec_path(self.config.profile) if self.config.profile is not None else None
         rec = {"spec": self.profile_spec, "model": self.profile.to_dict(), "is_single": bool(self.profile.is_single),
                "lut": "material" if self.material_table else "generic"}
         if path is not None:

@@ -59,7 +59,7 @@ from cdrf_bake.render.gl_helpers import lut_texture, program, read_rgba32f, set_
 
 
 FUNCS = ("eval", "analytic", "profile")
-GLUE_FUNCS = ("png", "channel", "sigma", "shade")
+GLUE_FUNCS = ("png", "channel", "sigma", "shade", "profile")
 SPHERE_FUNCS = ("eval", "analytic", "lambert")
 SPHERE_MARGIN = 1.1  # image half-extent in sphere radii
 
@@ -121,7 +121,8 @@ def render_glue(snippet: str, func: str, png: np.ndarray, params: np.ndarray, pn
     """Evaluate one glue function of the ``lang`` snippet per pixel (see the module docstring).
 
     func: "png" (cdrf_png_curvature), "channel" (cdrf_channel_curvature of texel.rgb),
-    "sigma" (cdrf_sigma of texel.rgb) or "shade" (cdrf_shade_png; needs the generic ``lut``).
+    "sigma" (cdrf_sigma of texel.rgb), "shade" (cdrf_shade_png; needs the generic ``lut``) or "profile"
+    (cdrf_shade_profile_png; needs a material model's table as ``lut``, and a snippet that has it).
     png: (H, W, 4) uint16, the curvature PNG's texels; params: (H, W, 4) float, channel_scale
     (rgb) and n_dot_l (a); png_scale, png_offset, sigma0_m: 3 floats each.
     Returns (H, W, 3) float32, row y = params row y.
@@ -130,8 +131,8 @@ def render_glue(snippet: str, func: str, png: np.ndarray, params: np.ndarray, pn
         raise InputError(f"func must be one of {', '.join(GLUE_FUNCS)} (got {func!r})")
     if lang not in ("glsl", "hlsl"):
         raise InputError(f"lang must be glsl or hlsl (got {lang!r})")
-    if func == "shade" and lut is None:
-        raise InputError("func='shade' needs a LUT")
+    if func in ("shade", "profile") and lut is None:
+        raise InputError(f"func={func!r} needs a LUT")
     png, params = np.asarray(png), np.asarray(params, np.float32)
     if png.dtype != np.uint16 or png.ndim != 3 or png.shape[2] != 4 or params.shape != png.shape:
         raise InputError(f"png must be (H, W, 4) uint16 and params of the same shape (got {png.dtype} "
@@ -154,7 +155,7 @@ def render_glue(snippet: str, func: str, png: np.ndarray, params: np.ndarray, pn
         a = ctx.texture((w, h), 4, np.ascontiguousarray(png).tobytes(), dtype="nu2", alignment=1)
         b = ctx.texture((w, h), 4, np.ascontiguousarray(params).tobytes(), dtype="f4", alignment=1)
         return {1: a, 2: b}
-    out = _draw(source, (w, h), lut if func == "shade" else None, [], extra=(inputs, units))
+    out = _draw(source, (w, h), lut if func in ("shade", "profile") else None, [], extra=(inputs, units))
     return out[..., :3]
 
 
