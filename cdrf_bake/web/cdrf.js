@@ -28,7 +28,10 @@
 // * each shading channel reads the scale extras.cdrf.channel_scale names;
 // * the LUT (extras.cdrf.textures.lut, an EXR sidecar beside the asset) is loaded with three's
 //   EXRLoader and its rows put back in file order (EXRLoader returns them bottom-up); without it
-//   (options.lut = null, or the file is not there) the texture-free cdrf_analytic is used.
+//   (options.lut = null, or the file is not there) the texture-free cdrf_analytic is used.  A material
+//   model's table (a --profile / --burley bake: extras.cdrf.profile, lut.v_axis "curvature") is read as
+//   the snippet's cdrf_eval_profile_rgb reads it: channel c at |curvature_c| (setSigma0 then moves only
+//   the ambient probe's blur; without the table the analytic shader approximates it by sigma0_m).
 // * the normal map (normalTexture; GLTFLoader makes it material.normalMap, with the vertex tangents of
 //   TANGENT; a mesh without TANGENT, e.g. from Blender's default export, gets MikkTSpace tangents of the
 //   map's UV set, as glTF asks of a client, not three's derivative frame) is re-read from its 16-bit PNG
@@ -80,6 +83,7 @@ export async function applyCdrf(gltf, options = {}) {
   const uniforms = sharedUniforms(params, slot, curvature, lut);
   const defines = { CDRF: '', CDRF_UV: UV_ATTRIBUTES[slot.texCoord] || 'uv' };
   if (lut.texture) defines.CDRF_LUT = '';
+  if (lut.texture && lut.meta.v_axis === 'curvature') defines.CDRF_PROFILE = '';  // a material model's table
   if (lut.meta.domain === 'circle') defines.CDRF_CIRCLE = '';  // cdrf_analytic's domain
   const normal = await normalMaps(gltf, targets, options.renderer);
   const materials = [];
@@ -231,9 +235,14 @@ uniform sampler2D cdrfLut;
 #endif
 varying vec2 vCdrfUv;
 vec3 cdrfSigma;                    // per channel, radians: set before the lights
+vec3 cdrfKappa;                    // per channel |curvature|, 1/m: a material table's axis
 vec3 cdrfDiffuse( float n_dot_l ) {
 	if ( cdrfOn < 0.5 ) return vec3( saturate( n_dot_l ) );
-#ifdef CDRF_LUT
+#if defined( CDRF_PROFILE )
+	// cdrf_eval_profile_rgb: channel c of the material table at that channel's |curvature|
+	return vec3( cdrf_eval_profile( cdrfLut, n_dot_l, cdrfKappa.x ).r, cdrf_eval_profile( cdrfLut, n_dot_l, cdrfKappa.y ).g,
+	             cdrf_eval_profile( cdrfLut, n_dot_l, cdrfKappa.z ).b );
+#elif defined( CDRF_LUT )
 	return cdrf_eval_rgb( cdrfLut, n_dot_l, cdrfSigma );
 #else
 	return vec3( cdrf_analytic( n_dot_l, cdrfSigma.x ), cdrf_analytic( n_dot_l, cdrfSigma.y ),
@@ -244,7 +253,8 @@ vec3 cdrfDiffuse( float n_dot_l ) {
 const SIGMA_FRAGMENT = /* glsl */`
 	{
 		vec3 cdrfByScale = cdrf_png_curvature( texture2D( cdrfCurvature, vCdrfUv ), cdrfDecodeScale, cdrfDecodeOffset );
-		cdrfSigma = cdrf_sigma( cdrfSigma0, cdrf_channel_curvature( cdrfByScale, cdrfChannelScale ) );
+		cdrfKappa = abs( cdrf_channel_curvature( cdrfByScale, cdrfChannelScale ) );
+		cdrfSigma = cdrf_sigma( cdrfSigma0, cdrfKappa );
 	}`;
 
 // n.l unclamped in, f per channel out: the CDRF replaces max(n.l, 0) of the diffuse term only
@@ -399,7 +409,8 @@ function resolve(uri, parser) {
   return new URL(uri, new URL(parser.options.path || './', page));
 }
 
-/** { texture, kind, owned, meta }: the generic LUT, or { texture: null } for the analytic shader.
+/** { texture, kind, owned, meta }: the generic LUT (or a material model's table, v_axis "curvature", when the
+ * asset's extras.cdrf.profile says it is one), or { texture: null } for the analytic shader.
  * A LUT loaded by URL brings its own range (its EXR header's cdrf:v_max, cdrf:v_axis, cdrf:domain:
  * a batch's shared table or a project table serves any asset); a DataTexture given uses
  * extras.cdrf.lut's, unless its userData.cdrf holds { v_axis, v_max, domain }. */
@@ -427,12 +438,14 @@ async function loadLut(options, params, parser) {
   } else if (texture.userData && texture.userData.cdrf) {
     meta = texture.userData.cdrf;
   }
-  if (meta.v_axis !== 'sigma') {
+  const profile = meta.v_axis === 'curvature' && params.profile;  // a material model's table (channels R, G, B)
+  if (meta.v_axis !== 'sigma' && !profile) {
     if (owned) texture.dispose();
     return { texture: null, kind: 'analytic (the LUT is a material table, not the generic one)', meta: params.lut || {} };
   }
   asData(texture);
-  return { texture, kind: `LUT ${texture.image.width}x${texture.image.height}`, owned, meta };
+  const what = profile ? `material table (${params.profile.name}) ` : 'LUT ';
+  return { texture, kind: `${what}${texture.image.width}x${texture.image.height}`, owned, meta };
 }
 
 /** [texture, header]: three's EXRLoader, keeping the header it parses (loadAsync drops it). */
@@ -468,8 +481,8 @@ function sharedUniforms(params, slot, curvature, lut) {
     CDRF_SIGMA_MAX: { value: meta.v_max || 1 },
     CDRF_LUT_W: { value: size[0] },
     CDRF_LUT_H: { value: size[1] },
-    CDRF_KAPPA_MAX: { value: 1 },
-    CDRF_PROFILE_W: { value: 2 },
-    CDRF_PROFILE_H: { value: 2 },
+    CDRF_KAPPA_MAX: { value: meta.v_axis === 'curvature' ? meta.v_max : 1 },
+    CDRF_PROFILE_W: { value: meta.v_axis === 'curvature' ? size[0] : 2 },
+    CDRF_PROFILE_H: { value: meta.v_axis === 'curvature' ? size[1] : 2 },
   };
 }
