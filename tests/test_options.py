@@ -101,7 +101,8 @@ SAME = {"sigma0": ("3mm", '"3mm"'), "units": ("cm", '"cm"'), "quality": ("draft"
         "material": ("jade", '"jade"'), "scale": ("0.01", "1e-2"), "allow_refs": ("/tmp", '["/tmp"]'),
         "lut": ("{tmp}/project.exr", '"project.exr"'), "thickness": ("cone", '"cone"'),
         "normal_map_size": ("256", "256"), "env": ("sky", '"sky"'), "env_intensity": ("2", "2"),
-        "env_rotate": ("-45", "-45"), "env_bands": ("3", "3")}  # a TOML path is relative to the file
+        "env_rotate": ("-45", "-45"), "env_bands": ("3", "3"), "profile": ("deon-skin", '"deon-skin"'),
+        "burley": ("1mm,0.5mm,0.3mm", '["1mm", "0.5mm", "0.3mm"]')}  # a TOML path is relative to the file
 
 
 @pytest.mark.parametrize("name", sorted(O.NAMES))
@@ -126,6 +127,8 @@ def test_a_toml_value_and_its_flag_resolve_to_the_same_plan(name, tmp_path):
     if name == "lut":  # the file's relative path is the flag's absolute one
         assert by_toml.lut == str(tmp_path / "project.exr")
     assert by_flag == by_toml and getattr(by_flag, name) is not None
+    if name == "burley":  # --burley's model is cdrf_bake.model.burley's (merged separately)
+        pytest.importorskip("cdrf_bake.model.burley")
     assert resolve(by_flag) == resolve(by_toml)
 
 

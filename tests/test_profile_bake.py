@@ -63,7 +63,8 @@ def skin(sphere_ply, tmp_path_factory):
     assert p.returncode == 0, p.stderr
     fit = _fit_json(folder, {"one": Profile.single(1e-3), "skin": DEON_SKIN}, "one")
     again = folder / "from_fit"
-    p = run("bake", sphere_ply, "-o", again, "--units", "m", "--profile", f"{fit}#skin", "--no-cache", *SMALL)
+    p = run("bake", sphere_ply, "-o", again, "--units", "m", "--profile", f"{fit}#skin", "--no-cache",
+            "--depfile", folder / "again.d", *SMALL)
     assert p.returncode == 0, p.stderr
     return out, again, fit
 
@@ -268,6 +269,8 @@ def test_same_input_is_byte_identical_and_a_fit_json_model_is_the_builtin(skin):
     m = _manifest(again)["options"]["profile"]
     assert m["spec"] == f"--profile {fit}#skin" and m["path"] == str(fit)
     assert m["sha256"] == hashlib.sha256(fit.read_bytes()).hexdigest()
+    deps = (again.parent / "again.d").read_text().split(":", 1)[1].split()
+    assert str(fit) in deps  # a build system reruns the bake when the fit changes
 
 
 def test_single_gaussian_profile_bakes_exactly_as_sigma0(sphere_ply, tmp_path):

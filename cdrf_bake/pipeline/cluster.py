@@ -135,10 +135,16 @@ def payload(asset: Asset, cache_dir: str | None = None, shared_outdir: bool = Fa
         options["allow_refs"] = [(os.path.join(os.getcwd(), g), str(r)) for g, r in zip(given, allowed_folders(given))]
     if options.get("lut"):
         options["lut"] = os.path.join(os.getcwd(), options["lut"])  # a batch's are absolute already
+    fit = _profile_file(options.get("profile"))
+    if fit is not None:  # --profile FIT.json[#MODEL]: the file travels as a --lut table does
+        options["profile"] = os.path.join(os.getcwd(), options["profile"])
+        fit = Path(os.path.abspath(_profile_file(options["profile"])))
     paths = [input_folder(asset.input) / Path(asset.input).name]
     paths += [r.path for r in references(asset.input, [r for _, r in options.get("allow_refs") or ()]) if r.readable]
     if options.get("lut") and Path(options["lut"]).is_file():  # a missing one: the bake's E1xx, as here
         paths.append(Path(os.path.abspath(options["lut"])))
+    if fit is not None and fit.is_file():  # a missing one: the bake's error, as here
+        paths.append(fit)
     files, blobs = [], {}
     for p in dict.fromkeys(paths):
         digest = sha256(p)
@@ -228,7 +234,21 @@ def _mirrored_options(options: dict, root: str) -> dict:
             text[len(os.path.dirname(text)):]
     if options.get("allow_refs"):
         options["allow_refs"] = os.pathsep.join(_reachable(root, given, real) for given, real in options["allow_refs"])
+    fit = _profile_file(options.get("profile"))
+    if fit is not None:  # FIT.json#MODEL: the file's path mirrored, the model's name kept
+        text = options["profile"]
+        options["profile"] = _reachable(root, os.path.dirname(fit), os.path.dirname(os.path.abspath(fit))) + \
+            text[len(os.path.dirname(fit)):]
     return options
+
+
+def _profile_file(spec) -> str | None:
+    """The FIT.json a --profile value names (its text before ``#MODEL``), None for a built-in name or none."""
+    from cdrf_bake.model.profiles import is_builtin, split_spec
+
+    if not spec or is_builtin(spec):
+        return None
+    return split_spec(spec)[0]
 
 
 def _reachable(root: str, given: str, real: str) -> str:
