@@ -288,3 +288,31 @@ def test_single_gaussian_profile_bakes_exactly_as_sigma0(sphere_ply, tmp_path):
     assert _hashes(outs[0]) == _hashes(outs[1])
     m = _manifest(outs[0])
     assert m["stats"]["lut"].get("v_axis", "sigma") == "sigma" and m["options"]["profile"]["lut"] == "generic"
+
+
+def test_lut_tolerance_and_error_budget_size_the_material_table(sphere_ply, tmp_path):
+    """--lut-tolerance: the smallest material table whose measured max error (against the exact model) is
+    within it; --error-budget: the search measures the written table against the model."""
+    from cdrf_bake.io.lutfile import read_lut
+    from cdrf_bake.model.lut import exact_fn, measure_error
+
+    out = tmp_path / "tol"
+    p = run("bake", sphere_ply, "-o", out, "--units", "m", "--profile", "deon-skin", "--quality", "draft",
+            "--lut-tolerance", "2e-3", "--precision", "float", "--outputs", "lut", "--no-cache", *SMALL)
+    assert p.returncode == 0, p.stderr
+    lu = _manifest(out)["stats"]["lut"]
+    lut = read_lut(out / "lut.exr")
+    again = measure_error(lut.table, exact_fn("curvature", lut.v_max, lut.domain, DEON_SKIN), lut.precision)
+    assert lu["tolerance"] == 2e-3 and again["max_error"] <= 2e-3
+    assert again["max_error"] == pytest.approx(lu["max_error"], rel=1e-6)
+    assert (lut.width, lut.height) != (512, 128)  # sized, not the default
+    out = tmp_path / "budget"
+    p = run("bake", sphere_ply, "-o", out, "--units", "m", "--profile", "deon-skin", "--quality", "draft",
+            "--error-budget", "1e-3", "--no-cache", *SMALL)
+    assert p.returncode == 0, p.stderr
+    m = _manifest(out)
+    assert m["stats"]["search"]["met"] and m["stats"]["lut"]["v_axis"] == "curvature"
+    assert m["stats"]["measure"]["cdrf_p99"] <= 1e-3
+    # the preview command reads the asset's material table back
+    p = run("preview", out, "-o", tmp_path / "p.png", "--size", "96x48")
+    assert p.returncode == 0 and (tmp_path / "p.png").is_file(), p.stderr
