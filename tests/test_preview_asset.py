@@ -348,8 +348,8 @@ def test_odd_width_is_fine_for_one_panel():
 
 def test_bad_render_inputs_raise_input_error(sphere, lut):
     tex = constant_texture(1 / R)
-    with pytest.raises(InputError, match="generic LUT"):
-        material = bake_material(DEON_SKIN, opts=LutOptions(width=16, height=16), measure=False)
+    with pytest.raises(InputError, match="generic LUT"):  # a material model's table renders (test_profile_bake)
+        material = bake_material(DEON_SKIN.single(2e-3), opts=LutOptions(width=16, height=16), measure=False)
         preview.render_asset(sphere, tex, material, options())
     with pytest.raises(InputError, match="channel_scale"):
         preview.render_asset(replace(sphere, channel_scale=(0, 1, 1)), tex, lut, options())

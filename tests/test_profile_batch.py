@@ -31,8 +31,9 @@ def test_a_relative_fit_is_relative_to_its_file_and_a_name_is_no_path(tmp_path):
 def test_a_batch_bakes_the_manifests_fit(tmp_path):
     fit = _fit(tmp_path / "fits")
     manifest = tmp_path / "batch.toml"
-    manifest.write_text(f'[defaults]\nquality = "draft"\ntexture_size = 64\ntarget_faces = 500\nformats = "glb"\n'
-                        f'preview = false\n\n[[asset]]\nname = "cow"\ninput = "{SPOT}"\nprofile = "fits/fit.json#two"\n')
+    manifest.write_text('[defaults]\nquality = "draft"\ntexture_size = 64\ntarget_faces = 500\nformats = "glb"\n'
+                        f'preview = false\n\n[[asset]]\nname = "cow"\ninput = "{SPOT}"\n'
+                        'profile = "fits/fit.json#two"\n')
     p = run("batch", manifest, "-o", tmp_path / "out", "-j", "1", "--json")
     assert p.returncode == 0, p.stderr
     m = json.loads((tmp_path / "out" / "cow" / "manifest.json").read_text())

@@ -283,8 +283,8 @@ def model_rgb(model, n_dot_l: np.ndarray, kappa: np.ndarray, domain: str = "line
     out = np.empty(ndl.shape)
     done: list[tuple[int, np.ndarray]] = []
     for c in range(3):
-        same = next((f for j, f in done if np.array_equal(ndl[:, j], ndl[:, c]) and np.array_equal(kap[:, j], kap[:, c])),
-                    None)
+        same = next((f for j, f in done
+                     if np.array_equal(ndl[:, j], ndl[:, c]) and np.array_equal(kap[:, j], kap[:, c])), None)
         f = same if same is not None else np.asarray(
             model.reflectance(np.arccos(np.clip(ndl[:, c], -1.0, 1.0)), kap[:, c], domain), np.float64)
         done.append((c, f))

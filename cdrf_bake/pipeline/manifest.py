@@ -132,9 +132,10 @@ def summary(manifest: dict, input_path, output) -> str:
               f"{bk['texels_per_second'] / 1e6:.2f} M texels/s"]
     if "lut" in st and st["lut"].get("v_axis") == "curvature":
         lu = st["lut"]
-        lines.append(f"  LUT            {lu['width']}x{lu['height']} {lu['precision']} RGB material table, |curvature| "
-                     f"up to {lu['v_max']:.4g} 1/m ({_range_words(lu['clamp'])}; scene max {lu['kappa_scene_max']:.4g}, "
-                     f"{100 * lu['clamped_texel_fraction']:.2g} % clamped, costing at most {lu['clamp_error_max']:.2g})")
+        lines.append(f"  LUT            {lu['width']}x{lu['height']} {lu['precision']} RGB material table, "
+                     f"|curvature| up to {lu['v_max']:.4g} 1/m ({_range_words(lu['clamp'])}; scene max "
+                     f"{lu['kappa_scene_max']:.4g}, {100 * lu['clamped_texel_fraction']:.2g} % clamped, costing at "
+                     f"most {lu['clamp_error_max']:.2g})")
     elif "lut" in st:
         lu = st["lut"]
         lines.append(f"  LUT            {lu['width']}x{lu['height']} {lu['precision']}, sigma up to {lu['v_max']:.3g} rad "

@@ -171,7 +171,8 @@ OPTIONS: tuple[Option, ...] = (
     Option("lut_size", str, "(q) LUT WxH (default {default})", "lut", default=_size(_L.width, _L.height),
            unit="texels", quality=True),
     Option("lut_clamp", str, "LUT sigma range: a percentile of the covered texels' sigma (default p99.9), "
-           "max, or radians (a material table, --profile: a percentile of their |curvature|, or max)", "lut", unit="rad", text_numbers=True),
+           "max, or radians (a material table, --profile: a percentile of their |curvature|, or max)", "lut",
+           unit="rad", text_numbers=True),
     Option("lut_tolerance", str, "instead: the smallest LUT whose measured max error is <= this, e.g. 2e-3",
            "lut", text_numbers=True),
     Option("lut", str, "a project LUT: this generic table (.exr, e.g. from cdrf-bake lut) is the bake's LUT "
