@@ -243,7 +243,9 @@ def _build_kernels(njit):
             tot[4] += k
         return acc, tot
 
-    return {"sphere": sphere, "half_space": half_space}
+    # the helpers too: physics/slab.py builds its loop on the same Fresnel, phase function and collision
+    return {"sphere": sphere, "half_space": half_space, "fresnel": fresnel, "scatter_dir": scatter_dir,
+            "collide": collide}
 
 
 # --------------------------------------------------------------------------- results
@@ -339,21 +341,23 @@ def _chunks(photons: int, seed: int) -> list[tuple[int, int]]:
     return out
 
 
-def _run_job(job):
-    """(kernel result, seconds spent in it): run times add up across workers."""
+def _run_job(job, kernels=None):
+    """(kernel result, seconds spent in it): run times add up across workers.  ``kernels``: the
+    module-level function that returns the kernel table (default :func:`_kernels`)."""
     kind, args = job
     t0 = time.perf_counter()
-    out = _kernels()[kind](*args)
+    out = (kernels or _kernels)()[kind](*args)
     return out, time.perf_counter() - t0
 
 
-def _imap(jobs: list, workers: int):
+def _imap(jobs: list, workers: int, kernels=None):
     """Results of kernel jobs in job order; with workers > 1 from forked processes (spawned where
-    fork is unavailable: they load the kernels from numba's cache)."""
+    fork is unavailable: they load the kernels from numba's cache).  ``kernels`` as in :func:`_run_job`."""
     if workers <= 1 or len(jobs) <= 1:
         for j in jobs:
-            yield _run_job(j)
+            yield _run_job(j, kernels)
         return
+    import functools
     import multiprocessing
 
     from cdrf_bake.core.isolate import pool_start_method
@@ -362,12 +366,12 @@ def _imap(jobs: list, workers: int):
     # compiles lazily, at a kernel's first call; without this each child compiled or loaded it from
     # the cache itself, ~1-3 s of CPU apiece).  Spawned children find it in numba's cache.  The call
     # runs no photons (the count is every kernel's fifth argument) and each run reseeds the generator.
-    kernels = _kernels()
+    table = (kernels or _kernels)()
     for kind in dict.fromkeys(k for k, _ in jobs):
         args = next(a for k, a in jobs if k == kind)
-        kernels[kind](*args[:4], 0, *args[5:])
+        table[kind](*args[:4], 0, *args[5:])
     with multiprocessing.get_context(pool_start_method()).Pool(min(workers, len(jobs))) as pool:
-        yield from pool.imap(_run_job, jobs, chunksize=1)
+        yield from pool.imap(functools.partial(_run_job, kernels=kernels), jobs, chunksize=1)
 
 
 def _key(kind: str, **kw) -> str:
