@@ -233,6 +233,7 @@ def transport_slab(tau: float, albedo: float, eta: float = 1.0, *, cells: int | 
     r, t = float(ex["reflected_bins"].sum()), float(ex["transmitted_bins"].sum())
     err = max(abs(r - fine["reflected_bins"].sum()), abs(t - fine["transmitted_bins"].sum()))
     return {"reflectance": r, "transmittance": t, "reflectance_unscattered": r_u, "transmittance_unscattered": t_u,
-            "radiance_reflected": ex["reflected_bins"] * per_sr, "radiance_transmitted": ex["transmitted_bins"] * per_sr,
+            "radiance_reflected": ex["reflected_bins"] * per_sr,
+            "radiance_transmitted": ex["transmitted_bins"] * per_sr,
             "radiance_normal_reflected": float(ex["radiance_normal_reflected"]),
             "radiance_normal_transmitted": float(ex["radiance_normal_transmitted"]), "error": float(err)}
