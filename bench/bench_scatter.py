@@ -13,7 +13,12 @@
     ours / time Mitsuba at equal noise, and the agreement (rms z, max |z|) of our run against the
     pilot.
 
-    python bench/bench_scatter.py [--photons 200000] [--peer-photons 16000000] [--threads 1]
+(c) ``--cross-checks``: instead of (a) and (b), the table of docs/fit-and-materials.md "Cross-checks
+    of the simulator": every check of tests/test_slab.py and the issue-20 checks of
+    tests/test_scatter_mitsuba.py at the tests' own photon and sample counts and seeds (so the
+    same numbers), with the time each took.
+
+    python bench/bench_scatter.py [--photons 200000] [--peer-photons 16000000] [--threads 1] [--cross-checks]
 
 The machine is shared: the load average before and after each measurement is printed.
 """
@@ -95,7 +100,7 @@ def peer(material, photons: int, threads: int) -> None:
     t_ours = time.perf_counter() - t0
     ours = {v: T.ours_rings(tally, front, edges) for v, front, edges in views}
 
-    pilot_spp, seeds = 32, (11, 12, 13, 14)
+    pilot_spp, seeds = 32, tuple(11 + k * T.SEED_STEP for k in range(4))  # independent seeds (see the test)
     print("\n| view | theta (deg) | ours L | ours se | Mitsuba pilot L | pilot se | z | Mitsuba spp for ours' se |")
     print("|---|---|---|---|---|---|---|---|")
     z_all, t_pilot, need, t_view = [], 0.0, {}, {}
@@ -124,7 +129,7 @@ def peer(material, photons: int, threads: int) -> None:
     t_meas, t_eq = 0.0, 0.0
     for v, front, edges in views:
         t0 = time.perf_counter()
-        Lm, sm = T.mitsuba_rings(r, ss, sa, front, edges, spp=1, seeds=(21, 22))
+        Lm, sm = T.mitsuba_rings(r, ss, sa, front, edges, spp=1, seeds=(21, 21 + T.SEED_STEP))
         dt = time.perf_counter() - t0
         q = sm / ours[v][1]
         t_meas += dt
@@ -143,15 +148,130 @@ def peer(material, photons: int, threads: int) -> None:
           f"{t_ours / t_scaled:.0f}x)", flush=True)
 
 
+def _row(what, ours, ours_se, ref, ref_se, seconds):
+    """A table row: difference relative to the reference, z in the combined standard error."""
+    se = math.hypot(ours_se, ref_se)
+    z = f"{(ours - ref) / se:+.2f}" if se > 0 else "-"
+    ref_txt = f"{ref:.5f}" + (f" ± {ref_se:.5f}" if ref_se else "")
+    print(f"| {what} | {ours:.5f} ± {ours_se:.5f} | {ref_txt} | {(ours / ref - 1) * 100:+.2f} % | {z} | "
+          f"{seconds:.1f} |", flush=True)
+
+
+def cross_checks() -> None:
+    import tempfile
+
+    import test_scatter_mitsuba as T
+    import test_slab as TS
+    from cdrf_bake.physics import slab_exact as X
+    from cdrf_bake.physics.scatter import dipole_reflectance, flat_reflectance
+    from cdrf_bake.physics.slab import simulate_slab
+
+    print(f"[{load()}] cross-checks (differences in %, z = difference / combined standard error)\n")
+    print("| check | simulator | reference | difference | z | s |")
+    print("|---|---|---|---|---|---|")
+    TS.run(1.0, 0.5, 1.3, 1000)  # compile outside the timings
+    for tau, eta in ((1.0, 1.3), (0.5, 2.5)):
+        t0 = time.perf_counter()
+        t = simulate_slab(1e-3, 0.0, tau * 1e3, eta=eta, photons=200_000, cache=False)
+        r_x, t_x = X.absorbing_slab(tau, eta)
+        dt = time.perf_counter() - t0
+        _row(f"absorbing slab tau {tau}, eta {eta}: T (series)", t.transmittance_unscattered,
+             t.transmittance_unscattered_se, t_x, 0, dt)
+        _row(f"absorbing slab tau {tau}, eta {eta}: R inside (series)", t.reflectance_unscattered,
+             t.reflectance_unscattered_se, r_x, 0, dt)
+    for tau, albedo, eta in ((1.0, 1.0, 1.0), (1.0, 0.9, 1.3), (0.3, 0.99, 1.5)):
+        t0 = time.perf_counter()
+        t = TS.run(tau, albedo, eta, 200_000)
+        ex = X.transport_slab(tau, albedo, eta)
+        dt = time.perf_counter() - t0
+        for k in ("reflectance", "transmittance"):
+            _row(f"slab tau {tau}, albedo {albedo}, eta {eta}: {k} scattered (exact transport, "
+                 f"error {ex['error']:.0e})", getattr(t, k), getattr(t, k + "_se"), ex[k], 0, dt)
+        if albedo == 1.0:
+            print(f"| ... R + T + specular | {t.total_reflectance + t.total_transmittance + t.specular:.12f} | 1 | | | |")
+    for tau in (1.0, 4.0, 20.0):
+        ex = X.transport_slab(tau, 1.0, 1.0)
+        _, td = X.diffusion_slab(1.0, 0.0, tau, 1.0)
+        tot = ex["transmittance"] + ex["transmittance_unscattered"]
+        print(f"| diffusion, conservative slab eta 1, tau {tau}: T (z0 + zb) / (d + 2 zb) vs exact total T | "
+              f"{td:.5f} (diffusion) | {tot:.5f} | {(td / tot - 1) * 100:+.2f} % | | |")
+    t0 = time.perf_counter()
+    t = TS.run(20.0, 0.9, 1.3, 100_000)
+    f = flat_reflectance(0.9, 0.1, eta=1.3, photons=100_000, cache=False)
+    dt = time.perf_counter() - t0
+    _row("slab 20 mfp, albedo 0.9, eta 1.3: R vs the half-space (both simulated)", t.total_reflectance,
+         t.total_reflectance_se, f.reflectance, f.reflectance_se, dt)
+    _row("... R vs exact transport", t.total_reflectance, t.total_reflectance_se,
+         X.transport_slab(20.0, 0.9, 1.3)["reflectance"], 0, 0)
+    _row("... R vs the dipole (diffusion)", t.total_reflectance, t.total_reflectance_se,
+         dipole_reflectance(0.9, 0.1, 1.3), 0, 0)
+    for albedo, ds, photons in ((0.99, (8.0, 16.0), 60_000), (0.9, (3.0, 6.0), 100_000)):
+        t0 = time.perf_counter()
+        ts = [TS.run(d, albedo, 1.3, photons) for d in ds]
+        dt = time.perf_counter() - t0
+        for d, t in zip(ds, ts):
+            _row(f"slab {d:g} mfp, albedo {albedo}, eta 1.3: T vs diffusion", t.total_transmittance,
+                 t.total_transmittance_se, X.diffusion_slab(albedo, 1 - albedo, d, 1.3)[1], 0, dt / 2)
+            ex = X.transport_slab(d, albedo, 1.3)
+            _row("... T vs exact transport", t.total_transmittance, t.total_transmittance_se,
+                 ex["transmittance"] + ex["transmittance_unscattered"], 0, 0)
+        k, k_se = TS._slope(ts, ds[1] - ds[0])
+        _row(f"decay constant {ds[0]:g}-{ds[1]:g} mfp, albedo {albedo}: vs sigma_tr = sqrt(3 sigma_a sigma_t')", k,
+             k_se, math.sqrt(3 * (1 - albedo)), 0, 0)
+        _row("... vs transport theory's exact asymptotic constant", k, k_se, X.transport_decay(albedo), 0, 0)
+    thin = TS.run(1.0, 0.9, 1.3, 20_000)
+    _row("slab 1 mfp, albedo 0.9: T scattered vs diffusion", thin.transmittance, thin.transmittance_se,
+         X.diffusion_slab(0.9, 0.1, 1.0, 1.3)[1], 0, 0)
+
+    ss, sa = T.MARBLE_RED
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in (1.0, 1.5, 2.0):
+            t0 = time.perf_counter()
+            tally = simulate_sphere(r * 1e-3, ss * 1e3, sa * 1e3, g=0.0, eta=1.0, photons=T.DARK_PHOTONS, cache=False)
+            o, o_se = T.ours_dark_exitance(tally)
+            m, m_se = T.mitsuba_dark_exitance(r, ss, sa, Path(tmp))
+            _row(f"Mitsuba: marble (red) sphere r {r:g} mm, eta 1, exitance theta >= 120 deg", o, o_se, m, m_se,
+                 time.perf_counter() - t0)
+    for d, ss_, sa_ in T.SLABS:
+        t0 = time.perf_counter()
+        t = simulate_slab(d * 1e-3, ss_ * 1e3, sa_ * 1e3, eta=1.0, photons=T.SLAB_PHOTONS, bins=T.SLAB_BINS,
+                          cache=False)
+        (tm, tm_se), below, above = T.mitsuba_slab(d, ss_, sa_)
+        ex = X.transport_slab(d * (ss_ + sa_), ss_ / (ss_ + sa_), 1.0, bins=T.SLAB_BINS)
+        dt = time.perf_counter() - t0
+        what = f"Mitsuba: slab tau {d * (ss_ + sa_):g}, albedo {ss_ / (ss_ + sa_):.3f}, eta 1"
+        _row(f"{what}: T scattered (meter)", t.transmittance, t.transmittance_se, tm, tm_se, dt)
+        _row("... Mitsuba's T vs exact transport", tm, tm_se, ex["transmittance"], 0, 0)
+        _row("... radiance along the normal, transmitted (ours: sin^2 < 0.02)", t.radiance_transmitted[0],
+             t.radiance_transmitted_se[0], below[0], below[1], 0)
+        _row("... reflected", t.radiance_reflected[0], t.radiance_reflected_se[0], above[0], above[1], 0)
+        _row("... Mitsuba's normal radiance transmitted vs exact", below[0], below[1],
+             ex["radiance_normal_transmitted"], 0, 0)
+        _row("... reflected", above[0], above[1], ex["radiance_normal_reflected"], 0, 0)
+    t0 = time.perf_counter()
+    rows = T.compare()
+    z = np.array([row[-1] for row in rows])
+    print(f"\nsphere radiance rings (tests/test_scatter_mitsuba.py, seeds {T.SEED_STEP} apart): rms z "
+          f"{math.sqrt(np.mean(z ** 2)):.2f}, max |z| {np.abs(z).max():.2f} over {len(z)} rings "
+          f"({time.perf_counter() - t0:.0f} s)")
+    for v, a, b, lo, so, lm, sm, zz in rows:
+        print(f"  {v:5s} {a:5.0f}-{b:3.0f}  ours {lo:.5f} ± {so:.5f}  mitsuba {lm:.5f} ± {sm:.5f}  z {zz:+.2f}")
+    print(f"[{load()}] done", flush=True)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--photons", type=int, default=200_000, help="per marble sphere (a)")
     ap.add_argument("--peer-photons", type=int, default=16_000_000, help="ours on the peer sphere (b)")
     ap.add_argument("--peer-material", default="2,1,0.1", help="radius mm, sigma_s, sigma_a 1/mm")
     ap.add_argument("--threads", type=int, default=1, help="Mitsuba threads (0: all cores)")
+    ap.add_argument("--cross-checks", action="store_true", help="only the cross-check table (c)")
     args = ap.parse_args(argv)
     print(describe())
     print(f"[{load()}] {os.cpu_count()} cores", flush=True)
+    if args.cross_checks:
+        cross_checks()
+        return
     throughput(args.photons)
     peer(tuple(float(x) for x in args.peer_material.split(",")), args.peer_photons, args.threads)
 

@@ -184,7 +184,7 @@ MARBLE_RED = (2.19, 0.0021)  # sigma_s', sigma_a (1/mm), Jensen et al. 2001
 DARK_DEG = 120.0
 DARK_RADII_MM = (1.0, 2.0)
 DARK_PHOTONS = 400_000
-METER_SPP, METER_SEEDS = 16384, tuple(1 + k * SEED_STEP for k in range(8))
+METER_SPP, METER_SEEDS = 16384, tuple(1 + k * SEED_STEP for k in range(16))  # 15 dof for the error: heavy tails
 SLABS = ((1.0, 0.9, 0.1), (0.5, 1.8, 0.02))  # thickness (mm), sigma_s, sigma_a (1/mm): tau 1 and 0.91
 SLAB_PHOTONS, SLAB_BINS = 400_000, 50
 CAM_RES, CAM_SPP = 32, 64
@@ -243,14 +243,15 @@ def _meter_mean(make_scene, spp=METER_SPP, seeds=METER_SEEDS):
     return float(v.mean()), float(v.std(ddof=1) / math.sqrt(len(v)))
 
 
-def mitsuba_dark_exitance(radius_mm, sigma_s, sigma_a, folder):
+def mitsuba_dark_exitance(radius_mm, sigma_s, sigma_a, folder, seeds=METER_SEEDS):
     """Mean exitance over theta >= DARK_DEG and its standard error, per unit area of the sphere."""
     mi.set_variant("scalar_rgb")
     path = folder / f"cap_{radius_mm}.ply"
     area = cap_mesh(path, radius_mm, DARK_DEG)
     ball = {"type": "sphere", "radius": radius_mm, "bsdf": {"type": "null"}, "interior": _medium(sigma_s, sigma_a)}
     m, se = _meter_mean(lambda seed: _lit_scene({"ball": ball, "cap": {
-        "type": "ply", "filename": str(path), "bsdf": {"type": "null"}, "sensor": _meter(METER_SPP, seed)}}))
+        "type": "ply", "filename": str(path), "bsdf": {"type": "null"}, "sensor": _meter(METER_SPP, seed)}}),
+        seeds=seeds)
     # the meter averages over its own area; the same power over the sphere's cap
     k = area / (2 * math.pi * radius_mm**2 * (1 - math.cos(math.radians(180 - DARK_DEG))))
     return m * k, se * k
