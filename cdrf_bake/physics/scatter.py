@@ -71,8 +71,13 @@ _K = None
 
 
 def _build_kernels(njit):
+    # the helpers are module globals, not closure cells: numba keys its cache on a pickle of a kernel's
+    # closure, and a dispatcher pickles with a per-process uuid, so kernels that closed over them were
+    # compiled again in every process (one cache entry more each time)
+    global _fresnel, _scatter_dir, _collide
+
     @njit(cache=True)
-    def fresnel(cos_i, n1, n2):
+    def _fresnel(cos_i, n1, n2):
         # unpolarised Fresnel reflectance from n1 into n2 and the refracted cosine
         e = n1 / n2
         sin_t2 = e * e * (1.0 - cos_i * cos_i)
@@ -84,7 +89,7 @@ def _build_kernels(njit):
         return 0.5 * (rs * rs + rp * rp), cos_t
 
     @njit(cache=True)
-    def scatter_dir(dx, dy, dz, g):
+    def _scatter_dir(dx, dy, dz, g):
         # new direction from Henyey-Greenstein (g = 0: uniform) about the old one
         u = np.random.random()
         if abs(g) < 1e-6:
@@ -106,7 +111,7 @@ def _build_kernels(njit):
         return nx * inv, ny * inv, nz * inv
 
     @njit(cache=True)
-    def collide(w, alb, w_min, k, tot):
+    def _collide(w, alb, w_min, k, tot):
         """A collision's weight: implicit capture (the loss booked to tot[3], absorbed), Russian
         roulette below w_min (1 in 10 survives x10, gain and loss booked to tot[3] too, so
         entered = exited + absorbed per photon), the collision cap (tot[5]).  0 = photon gone."""
@@ -145,7 +150,7 @@ def _build_kernels(njit):
                     break
             z = math.sqrt(max(0.0, 1.0 - x * x - y * y))
             cos_i = z
-            F, cos_t = fresnel(cos_i, 1.0, eta)
+            F, cos_t = _fresnel(cos_i, 1.0, eta)
             tot[0] += F
             w = 1.0 - F
             w_min = _ROULETTE * w
@@ -165,8 +170,8 @@ def _build_kernels(njit):
                     py += s * dy
                     pz += s * dz
                     k += 1
-                    dx, dy, dz = scatter_dir(dx, dy, dz, g)
-                    w = collide(w, alb, w_min, k, tot)
+                    dx, dy, dz = _scatter_dir(dx, dy, dz, g)
+                    w = _collide(w, alb, w_min, k, tot)
                     if w == 0.0:
                         break
                 else:
@@ -176,7 +181,7 @@ def _build_kernels(njit):
                     inv = 1.0 / math.sqrt(px * px + py * py + pz * pz)
                     nx, ny, nz = px * inv, py * inv, pz * inv
                     ci = dx * nx + dy * ny + dz * nz
-                    F, ct = fresnel(ci, eta, 1.0)
+                    F, ct = _fresnel(ci, eta, 1.0)
                     if np.random.random() < F:  # internal reflection: stays inside
                         dx -= 2.0 * ci * nx
                         dy -= 2.0 * ci * ny
@@ -211,7 +216,7 @@ def _build_kernels(njit):
         np.random.seed(seed)
         sig_t = sig_s + sig_a
         alb = sig_s / sig_t
-        F0, _ = fresnel(1.0, 1.0, eta)
+        F0, _ = _fresnel(1.0, 1.0, eta)
         acc = np.zeros(2)
         tot = np.zeros(6)
         for _ in range(n):
@@ -225,7 +230,7 @@ def _build_kernels(njit):
                 s = -math.log(1.0 - np.random.random()) / sig_t
                 if dz > 0.0 and pz + s * dz >= 0.0:  # reaches the surface
                     ci = dz
-                    F, _ = fresnel(ci, eta, 1.0)
+                    F, _ = _fresnel(ci, eta, 1.0)
                     pz = 0.0
                     if np.random.random() < F:
                         dz = -dz
@@ -236,16 +241,16 @@ def _build_kernels(njit):
                     break
                 pz += s * dz
                 k += 1
-                dx, dy, dz = scatter_dir(dx, dy, dz, g)
-                w = collide(w, alb, w_min, k, tot)
+                dx, dy, dz = _scatter_dir(dx, dy, dz, g)
+                w = _collide(w, alb, w_min, k, tot)
                 if w == 0.0:
                     break
             tot[4] += k
         return acc, tot
 
     # the helpers too: physics/slab.py builds its loop on the same Fresnel, phase function and collision
-    return {"sphere": sphere, "half_space": half_space, "fresnel": fresnel, "scatter_dir": scatter_dir,
-            "collide": collide}
+    return {"sphere": sphere, "half_space": half_space, "fresnel": _fresnel, "scatter_dir": _scatter_dir,
+            "collide": _collide}
 
 
 # --------------------------------------------------------------------------- results

@@ -64,7 +64,10 @@ def _build_slab(njit, base):
     fresnel, scatter_dir, collide = base["fresnel"], base["scatter_dir"], base["collide"]
     roulette = scatter._ROULETTE
 
-    @njit(cache=True)
+    # not cached on disk: it closes over the sphere's helper dispatchers, and numba keys its cache on a
+    # pickle of the closure, which differs in every process (bound as globals here instead, a change
+    # to the helpers in scatter.py would not invalidate it); compiled once per process, ~3 s
+    @njit(cache=False)
     def slab(sig_s, sig_a, g, eta, n, seed, nbins, rho_max):
         """Layer -1 < z < 0 lit at normal incidence; returns per-category sums (rows: reflected
         scattered, reflected unscattered, transmitted scattered, transmitted unscattered; columns:
