@@ -131,3 +131,11 @@ def test_henyey_greenstein_direction_and_symmetry():
     se = np.hypot(fwd.exitance_se, bwd.exitance_se[::-1])
     diff = fwd.exitance - bwd.exitance[::-1]
     assert np.all(np.abs(diff) < 4 * se + 0.03 * fwd.exitance), diff / fwd.exitance
+
+
+def test_kernels_close_over_nothing_so_numba_caches_them():
+    """numba keys its disk cache on a pickle of a kernel's closure, and a dispatcher pickles with a
+    per-process uuid: a kernel closing over another was compiled again in every process (2-3 s)."""
+    k = S._kernels()
+    for name in ("sphere", "half_space", "fresnel", "scatter_dir", "collide"):
+        assert k[name].py_func.__closure__ is None, name
