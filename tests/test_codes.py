@@ -372,6 +372,13 @@ def _w160(tmp):
     return resolve(BakeConfig(material="chicken1")).material_warnings
 
 
+def _w165(tmp):
+    from cdrf_bake.pipeline.options import BakeConfig
+    from cdrf_bake.pipeline.plan import resolve
+
+    return resolve(BakeConfig(profile="skin1", outputs="assets,textures,lut,shaders")).material_warnings
+
+
 def _w170(tmp, monkeypatch):
     import cdrf_bake.pipeline.budget as Q
     from cdrf_bake.pipeline.options import BakeConfig
@@ -432,7 +439,7 @@ def _w200(tmp):
 
 
 WARNING_TRIGGERS = {"W100": _w100, "W101": _w101, "W102": _w102, "W103": _w103, "W104": _w104, "W105": _w105, "W106": _w106, "W107": _w107, "W110": _w110,
-                    "W120": _w120, "W130": _w130, "W140": _w140, "W150": _w150, "W160": _w160, "W170": _w170,
+                    "W120": _w120, "W130": _w130, "W140": _w140, "W150": _w150, "W160": _w160, "W165": _w165, "W170": _w170,
                     "W175": _w175, "W180": _w180, "W190": _w190, "W200": _w200}
 
 

@@ -11,7 +11,9 @@ SPEC is one of
 * a built-in name (:data:`BUILTINS`): ``deon-skin`` = d'Eon and Luebke's six-Gaussian skin
   (cdrf_bake.model.cdrf.DEON_SKIN);
 * a path to a FIT.json written by ``cdrf-bake fit -o``: its ``"profiles"[doc["best"]]``;
-* ``PATH#MODEL``: the model called MODEL in that file's ``"profiles"``.
+* ``PATH#MODEL``: the model called MODEL in that file's ``"profiles"``;
+* a material preset's name (``skin1``; cdrf-bake materials): the best model its fit found, or
+  ``NAME#MODEL`` another of its fitted models (scripts/fit_presets.py stores them in presets.json).
 
 Every problem (a missing, unreadable or malformed file, an unknown name or model) is one
 InputError naming it and, where it helps, the names known.
@@ -73,7 +75,18 @@ def split_spec(spec: str) -> tuple[str, str | None]:
 
 
 def is_builtin(spec: str) -> bool:
-    return str(spec).strip() in BUILTINS
+    """A name, not a file: a built-in model or a material preset's fitted model (``skin1``, ``skin1#MODEL``)."""
+    return str(spec).strip() in BUILTINS or _preset(spec) is not None
+
+
+def _preset(spec: str):
+    """The material preset a spec names (``NAME`` or ``NAME#MODEL``, no such file beside), or None."""
+    import os
+
+    from cdrf_bake.model import materials
+
+    name, _ = split_spec(spec)
+    return materials.MATERIALS.get(name) if name in materials.MATERIALS and not os.path.exists(name) else None
 
 
 def spec_path(spec: str) -> Path | None:
@@ -90,10 +103,14 @@ def load(spec: str):
     """The material model of ``spec`` (module docstring); InputError for anything wrong with it."""
     text = str(spec).strip()
     if not text:
-        raise InputError(f"--profile: give a built-in name ({', '.join(BUILTINS)}), FIT.json or FIT.json#MODEL")
+        raise InputError(f"--profile: give a built-in name ({', '.join(BUILTINS)}), a material preset, FIT.json "
+                         "or FIT.json#MODEL")
     if text in BUILTINS:
         return BUILTINS[text]
     path, model = split_spec(text)
+    preset = _preset(text)
+    if preset is not None:
+        return preset.profile(model)
     p = spec_path(text)
     if not p.is_file():
         what = "a folder" if p.is_dir() else "no such file"
@@ -122,29 +139,7 @@ def load(spec: str):
 
 def material_table(model, kappa_max: float, options):
     """cdrf_bake.model.lut.bake_material of ``model`` (without measuring the whole table: a bake measures what
-    its scene reads), sized to options.tolerance if set.  A model that is no cdrf.Profile gets a table
-    without the profile's EXR header attributes (Lut.attributes reads a Profile's Gaussians): the asset's
-    extras.cdrf.profile carries it."""
-    import time
-    from dataclasses import replace
+    its scene reads), sized to options.tolerance if set."""
+    from cdrf_bake.model.lut import bake_material
 
-    import numpy as np
-
-    from cdrf_bake.model.lut import Lut, bake_material, choose_size, exact_fn, nodes
-
-    if isinstance(model, Profile):
-        return bake_material(model, kappa_max, options, measure=False)
-    opts = options.validate()
-    if not (np.isfinite(kappa_max) and kappa_max > 0):
-        raise InputError(f"kappa_max must be a positive curvature in 1/m (got {kappa_max})")
-    v_max = float(np.float32(kappa_max))
-    exact = exact_fn("curvature", v_max, opts.domain, model)
-    stats: dict = {}
-    if opts.tolerance is not None:
-        w, h, search = choose_size(exact, opts.tolerance, opts.precision)
-        opts = replace(opts, width=w, height=h)
-        stats.update(search.pop("measured"), tolerance=opts.tolerance, size_search=search)
-    t0 = time.perf_counter()
-    table = exact(nodes(opts.width), nodes(opts.height))
-    stats["bake_seconds"] = time.perf_counter() - t0
-    return Lut(table, "curvature", v_max, opts.domain, opts.precision, None, None, stats)
+    return bake_material(model, kappa_max, options, measure=False)

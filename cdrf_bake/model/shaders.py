@@ -81,6 +81,9 @@ FUNCTIONS = ("cdrf_lut_uv", "cdrf_eval", "cdrf_eval_rgb", "cdrf_eval_profile", *
 #: the glue of a material model's table (a --profile / --burley bake), after GLUE: emitted with a material table
 #: that no single Gaussian per channel describes (profile_glue), so every other snippet keeps its text
 PROFILE_GLUE = ("cdrf_eval_profile_rgb", "cdrf_shade_profile_png")
+#: the transmission term of a material model that has one (cdrf_bake.model.transmission), after PROFILE_GLUE,
+#: with its values as CDRF_TRANSMISSION_TAU / _ELL_M / _POWER constants: emitted only for such a model
+TRANSMISSION = ("cdrf_transmission",)
 
 _TOKENS = {
     "glsl": {"@vec2": "vec2", "@vec3": "vec3", "@vec4": "vec4", "@const": "const"},
@@ -188,6 +191,11 @@ def profile_glue(material: Lut | None) -> bool:
     return material is not None and material.sigma0_m is None
 
 
+def transmission_of(material: Lut | None):
+    """The transmission term of a material table's model (cdrf_bake.model.transmission), or None."""
+    return getattr(material.profile, "transmission", None) if profile_glue(material) else None
+
+
 def generate(opts: ShaderOptions = ShaderOptions(), luts: tuple[Lut, ...] = ()) -> str:
     """The snippet text for ``opts.lang`` with ranges from ``luts``.
 
@@ -221,6 +229,13 @@ def generate(opts: ShaderOptions = ShaderOptions(), luts: tuple[Lut, ...] = ()) 
     if profile_glue(material_lut):
         at = [p[0] for p in parts].index(GLUE[-1]) + 1
         parts[at:at] = [(name, {}) for name in PROFILE_GLUE]
+    trans = transmission_of(material_lut)
+    if trans is not None:
+        at = [p[0] for p in parts].index(PROFILE_GLUE[-1]) + 1
+        vec = lambda v: f"@vec3({', '.join(literal(float(x)) for x in v)})"  # noqa: E731
+        consts = "\n".join(f"@const @vec3 CDRF_TRANSMISSION_{k.upper()} = {vec(getattr(trans, k))};"
+                            for k in ("tau", "ell_m", "power"))
+        parts[at:at] = [("cdrf_transmission", {"const_block": consts})]
     out = [render_template((folder / f"{name}.in").read_text(), opts.lang, vals) for name, vals in parts]
     out.append(render_template(analytic.template(domain), opts.lang))
     sh_values = ambient_fit.template_values(domain)

@@ -50,7 +50,8 @@ FORMATS = ("glb", "gltf", "usda", "usdc", "usdz")
 FORMAT_ALIASES = {"usd": "usda"}
 DEFAULT_FORMATS = ("glb", "usda")
 OUTPUTS = ("assets", "textures", "lut", "shaders", "preview", "thickness", "normal")
-# what a bake writes unless --outputs says: the thickness map only when asked (no shading term reads it yet);
+# what a bake writes unless --outputs says: the thickness map only when asked or when the material model's
+# transmission term reads it (cdrf_bake.pipeline.plan);
 # the normal map where the run measures that the scene needs it (cdrf_bake.pipeline.budget.decide_normal_map)
 DEFAULT_OUTPUTS = ("assets", "textures", "lut", "shaders", "preview")
 

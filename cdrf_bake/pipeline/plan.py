@@ -81,15 +81,25 @@ class Plan:
 
     @property
     def material_warnings(self) -> list[str]:
-        """A preset whose fit is poor (RMS > 0.1 of the flat reflectance in a channel) says so."""
-        if self.config.sigma0 or self.profile is not None:
+        """A preset whose fit is poor (RMS > 0.1 of the flat reflectance in a channel) says so and names its
+        fitted model; a model with a transmission term but no thickness map among the outputs says that."""
+        if self.profile is not None:
+            if getattr(self.profile, "transmission", None) is not None and "thickness" not in self.outputs:
+                return [warning("W165", f"{self.profile_spec}: the model's transmission term reads the thickness "
+                                "map, which --outputs leaves out: add thickness (the snippet's cdrf_transmission "
+                                "then has it)")]
+            return []
+        if self.config.sigma0:
             return []
         from cdrf_bake.model import materials
 
         fitted = materials.get(self.material).fitted or {}
         bad = [f"{'RGB'[c]} {r:.2f}" for c, r in enumerate(fitted.get("rms", ())) if r > 0.1]
+        best = materials.get(self.material).best_model
+        fix = f"; --profile {self.material} bakes its fitted {best}" if best and best != "cdrf" else ""
         return [warning("W160", f"material {self.material}: one Gaussian fits it poorly (fit RMS {', '.join(bad)} "
-                        "of the flat reflectance; see cdrf-bake materials): expect the blur to be approximate")] if bad else []
+                        f"of the flat reflectance; see cdrf-bake materials): expect the blur to be approximate{fix}")
+                ] if bad else []
 
     def as_dict(self) -> dict:
         def opts(o):
@@ -297,6 +307,8 @@ def resolve(cfg: BakeConfig) -> Plan:
                        transfer=cfg_q.transfer, normals=cfg_q.normals,
                        crease_angle=crease_angle(cfg_q.crease_angle)).validate()  # first: it names --texture-size
     outputs = _outputs(",".join(DEFAULT_OUTPUTS) if cfg_q.outputs is None else cfg_q.outputs)
+    if cfg_q.outputs is None and getattr(model, "transmission", None) is not None:
+        outputs += ("thickness",)  # the model's transmission term reads it (cdrf_bake.model.transmission)
     preview, env_map = None, None
     if cfg_q.preview and "preview" in outputs:
         from cdrf_bake.render.preview import ENV_FLAGS, PreviewOptions, env_fields

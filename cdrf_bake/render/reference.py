@@ -58,14 +58,14 @@ from cdrf_bake.model.lut import Lut
 from cdrf_bake.render.gl_helpers import lut_texture, program, read_rgba32f, set_uniforms, shader_text
 
 
-FUNCS = ("eval", "analytic", "profile")
+FUNCS = ("eval", "analytic", "profile", "transmission")
 GLUE_FUNCS = ("png", "channel", "sigma", "shade", "profile")
 SPHERE_FUNCS = ("eval", "analytic", "lambert")
 SPHERE_MARGIN = 1.1  # image half-extent in sphere radii
 
 
 class GridRender(NamedTuple):
-    """image: (H, W) float32, or (H, W, 3) for func="profile"; n_dot_l: (W,), v: (H,) float64."""
+    """image: (H, W) float32, or (H, W, 3) for func="profile"/"transmission"; n_dot_l: (W,), v: (H,) float64."""
 
     image: np.ndarray
     n_dot_l: np.ndarray
@@ -92,19 +92,22 @@ def render_grid(snippet: str, lut: Lut | None, func: str = "eval", size: tuple[i
     """Evaluate ``func`` of the ``lang`` snippet at every pixel of a grid (see the module docstring).
 
     func: "eval" (cdrf_eval on a generic LUT), "analytic" (cdrf_analytic, no
-    LUT needed) or "profile" (cdrf_eval_profile on a material LUT).
+    LUT needed), "profile" (cdrf_eval_profile on a material LUT) or "transmission"
+    (cdrf_transmission at thickness v with the snippet's CDRF_TRANSMISSION_* values, no LUT).
     v_max: top of the v axis; defaults to ``lut.v_max``.
     """
     if func not in FUNCS:
         raise InputError(f"func must be one of {', '.join(FUNCS)} (got {func!r})")
     if lang not in ("glsl", "hlsl"):
         raise InputError(f"lang must be glsl or hlsl (got {lang!r})")
-    if func != "analytic" and lut is None:
+    textured = func not in ("analytic", "transmission")
+    if textured and lut is None:
         raise InputError(f"func={func!r} needs a LUT")
+    if lut is None and v_max is None:
+        raise InputError(f"func={func!r} without a LUT needs v_max")
     v_max = float(lut.v_max if v_max is None else v_max)
     w, h = size
     fields = dict(func=func.upper(), snippet=snippet, w=literal(w), h=literal(h), v_max=literal(v_max))
-    textured = func != "analytic"
     if lang == "glsl":
         source = shader_text("reference_grid.frag", **fields)
         samplers = ["lut"] if textured else []
@@ -112,7 +115,7 @@ def render_grid(snippet: str, lut: Lut | None, func: str = "eval", size: tuple[i
         source = hlsl_to_glsl(shader_text("reference_grid.hlsl", **fields))
         samplers = combined_samplers(source)
     out = _draw(source, size, lut if textured else None, samplers)
-    image = out[..., :3] if func == "profile" else out[..., 0]
+    image = out[..., :3] if func in ("profile", "transmission") else out[..., 0]
     return GridRender(image, *grid_coords(v_max, size))
 
 
