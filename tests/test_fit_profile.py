@@ -86,11 +86,12 @@ def test_the_written_profile_shades_the_spheres_as_the_fit_says(recovered):
 
 def test_the_choice_follows_the_targets(recovered):
     res, _ = recovered
-    # the cheapest model within the targets, not the most accurate one: one Gaussian with the albedo factor
-    # and the transmission is within RMS 0.05 of this two-Gaussian truth; the one Gaussian alone is not
-    assert res.best == "cdrf+albedo+transmission"
+    # the cheapest tier within the targets, and in it the most accurate: with the transmission (no model
+    # without it reaches this dark side), one Gaussian is within RMS 0.05 of this two-Gaussian truth too, but
+    # two cost the shader the same
+    assert FP.meets(res, "cdrf+albedo+transmission", res.dark_counts)
+    assert res.best == "two+albedo+transmission"
     assert max(f[res.best].rms for f in res.fits) <= FP.TARGET_RMS
-    assert FP.meets(res, "two+albedo+transmission", res.dark_counts)
     assert not FP.meets(res, "cdrf", res.dark_counts) and not FP.meets(res, "two_gaussian", res.dark_counts)
     # a channel's dark side counts where it holds over 1 % of its peak
     assert all(any(c) for c in res.dark_counts)

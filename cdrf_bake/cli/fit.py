@@ -181,8 +181,9 @@ def _fit_text(name, ref, res, args) -> str:
                  + "/".join(mm(m.params[0]) for m in fr) + " mm, brightness / Rd "
                  + f"{min(min(m.scale) for m in fr):.2f}..{max(max(m.scale) for m in fr):.2f}")
     if res.best:
-        lines.append(f"best model (*): {res.best}, the cheapest with RMS <= 0.05 per channel, the lit side no worse "
-                     "than one Gaussian's and the dark side within 0.8-1.25 wherever it holds 1 % of the peak; "
+        lines.append(f"best model (*): {res.best}, in the cheapest shader tier (generic table; material table; "
+                     "+ transmission) with a model of RMS <= 0.05 per channel, the lit side no worse than one "
+                     "Gaussian's and the dark side within 0.8-1.25 wherever it holds 1 % of the peak, the most accurate; "
                      "noise floor RMS " + "/".join(f"{v:.4f}" for v in res.noise) + "; bake it with --profile FIT.json")
     lines += [f"wrote {p}" for p in (args.output, args.plot, args.save_reference) if p]
     return "\n".join(lines)

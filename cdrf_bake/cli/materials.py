@@ -39,9 +39,10 @@ def run(args) -> int:
     head = (f"{'material':<10} {'sigma0 R/G/B mm':>18} {'one-Gauss. RMS':>18} {'qual.':<5} {'best model':<25} "
             f"{'its RMS R/G/B':>18} {'qual.':<5} {'flat Rd':>15}  radii")
     notes = ["RMS in units of the flat reflectance over every radius (cdrf-bake fit --material NAME --simulate, "
-             "flat normalization), of the seed's one Gaussian and of the best model the fit found (the cheapest with",
-             "RMS <= 0.05 per channel, the lit side no worse and the dark side within 0.8-1.25; bake it with "
-             "--profile NAME; cdrf-bake fit --material NAME shows every model);",
+             "flat normalization), of the seed's one Gaussian and of the best model the fit found (in the cheapest",
+             "shader tier with a model of RMS <= 0.05 per channel, the lit side no worse and the dark side within "
+             "0.8-1.25, the most accurate; bake it with --profile NAME; cdrf-bake fit --material NAME shows every "
+             "model);",
              "quality: good <= 0.05, fair <= 0.1, poor > 0.1.",
              "Coefficients: Jensen et al. 2001 table 1 (g = 0, reduced form); jade: " + materials.get("jade").source]
     emit(args, "\n".join([head, *rows, *notes]), {"materials": payload})

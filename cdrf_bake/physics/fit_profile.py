@@ -43,9 +43,12 @@ PROFILE_MODELS = {
     "cdrf+albedo+transmission": (1, True, True),
     "two+albedo+transmission": (2, True, True),
 }
-#: every model a bake can use, cheapest first (what :func:`choose` walks)
-BAKEABLE = ("cdrf", "cdrf+albedo", "two_gaussian", "two+albedo", "cdrf+albedo+transmission",
-            "two+albedo+transmission")
+#: every model a bake can use, by what it costs the shader (what :func:`choose` walks): the generic table (one
+#: Gaussian, shared by every material); a material table (one fetch per channel, whatever it holds); the
+#: material table and the transmission (a thickness fetch and a dozen instructions more)
+TIERS = (("cdrf",), ("cdrf+albedo", "two_gaussian", "two+albedo"),
+         ("cdrf+albedo+transmission", "two+albedo+transmission"))
+BAKEABLE = tuple(k for tier in TIERS for k in tier)
 TARGET_RMS = 0.05                # per channel, units of Rd: "good"
 DARK_RANGE = (0.8, 1.25)         # dark-side model / data a model must reach ...
 LIT_SLACK = 0.02                 # lit side (theta < 90 deg) RMS at most 2 % above the one Gaussian's
@@ -248,13 +251,17 @@ def meets(result: FitResult, kind: str, counts: list[list[bool]]) -> bool:
 
 
 def choose(result: FitResult, counts: list[list[bool]]) -> str:
-    """The cheapest bakeable model that meets the targets (:func:`meets`); if none does, the one whose worst
-    channel RMS is lowest."""
-    kinds = [k for k in BAKEABLE if k in result.fits[0]]
-    for k in kinds:
-        if meets(result, k, counts):
-            return k
-    return min(kinds, key=lambda k: max(f[k].rms for f in result.fits))
+    """In the cheapest tier (TIERS) with a model that meets the targets (:func:`meets`), the one of those whose
+    worst channel RMS is lowest (the models of a tier cost the shader the same); if none does, the lowest of
+    all."""
+    def worst(k):
+        return max(f[k].rms for f in result.fits)
+
+    for tier in TIERS:
+        ok = [k for k in tier if k in result.fits[0] and meets(result, k, counts)]
+        if ok:
+            return min(ok, key=worst)
+    return min((k for k in BAKEABLE if k in result.fits[0]), key=worst)
 
 
 def add_profiles(result: FitResult, name: str = "fit", kinds=tuple(PROFILE_MODELS)) -> FitResult:
