@@ -7,6 +7,15 @@ every file they write (manifests and the fit's JSON excepted: they carry timings
 tests/test_unchanged.py runs the same check in the suite.  The hashes depend on the libraries that
 compute them (numpy, OpenEXR, Mesa ...), so the golden file records their versions beside the hashes;
 the check names any version that differs before it compares.
+
+They also depend on the machine: with the same libraries, an AMD EPYC with AVX-512 writes other curvature
+bytes (and so other GLB, USD, normal-map and preview bytes) than the machine of the first recordings --
+31 of the 60 files, measured on 2026-12-24; the other 29 match.  The golden file therefore holds one
+recording per machine (``recordings``: ``machine``, a description from :func:`machine`, and ``files``);
+a tree's outputs must equal one recording's, every file.  ``--record`` replaces this machine's recording
+(or adds it) and keeps the others: record on a tree whose outputs you trust, and where a change
+legitimately moves a file that does not depend on the machine, carry it into the other recordings
+(``--carry FILE ...``: their value becomes this machine's).
 """
 
 from __future__ import annotations
@@ -57,6 +66,43 @@ def versions() -> dict[str, str]:
     return out
 
 
+def machine() -> str:
+    """What tells the machines' bytes apart: the CPU's model name and whether numpy dispatches AVX-512."""
+    name = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                name = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as f
+        avx512 = bool(f.get("AVX512F"))
+    except ImportError:
+        avx512 = False
+    return f"{name}, {'AVX-512' if avx512 else 'no AVX-512'}"
+
+
+def recordings(golden: dict) -> list[dict]:
+    """The golden file's recordings (a file of one recording, ``files`` at the top, reads as one)."""
+    if "recordings" in golden:
+        return golden["recordings"]
+    return [{"machine": "the machine of the recordings before 2026-12-24 (not named)", "files": golden["files"]}]
+
+
+def compare(golden: dict, got: dict[str, str]) -> tuple[str, list[str]]:
+    """(the machine of the recording ``got`` is closest to, the files that differ from it): an empty list
+    when ``got`` equals one recording in every file."""
+    best = None
+    for rec in recordings(golden):
+        want = rec["files"]
+        bad = sorted(k for k in set(want) | set(got) if want.get(k) != got.get(k))
+        if best is None or len(bad) < len(best[1]):
+            best = (rec["machine"], bad)
+    return best
+
+
 def argv_of(args: list[str], out: Path) -> list[str]:
     return [a.replace("{out}", str(out)) for a in args]
 
@@ -94,12 +140,20 @@ def main() -> int:
         os.environ["XDG_CACHE_HOME"] = str(Path(tmp) / "cache")
         got = run(Path(tmp) / "out")
     if record:
-        GOLDEN.write_text(json.dumps({"versions": versions(), "files": got}, indent=1, sort_keys=True) + "\n")
-        print(f"recorded {len(got)} files in {GOLDEN}")
+        old = json.loads(GOLDEN.read_text()) if GOLDEN.exists() else {"recordings": []}
+        here = machine()
+        carry = sys.argv[sys.argv.index("--carry") + 1:] if "--carry" in sys.argv else []
+        others = [r for r in recordings(old) if r["machine"] != here]
+        for r in others:
+            for k in carry:
+                r["files"][k] = got[k]
+        doc = {"versions": versions(), "recordings": [*others, {"machine": here, "files": got}]}
+        GOLDEN.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
+        print(f"recorded {len(got)} files for {here} in {GOLDEN} ({len(others)} other recordings kept"
+              + (f", {len(carry)} files carried into them)" if carry else ")"))
         return 0
-    want = json.loads(GOLDEN.read_text())
-    bad = sorted(k for k in set(want["files"]) | set(got) if want["files"].get(k) != got.get(k))
-    print(f"{len(got)} files, {len(bad)} differ" + "".join(f"\n  {k}" for k in bad))
+    name, bad = compare(json.loads(GOLDEN.read_text()), got)
+    print(f"{len(got)} files, {len(bad)} differ from the recording of {name}" + "".join(f"\n  {k}" for k in bad))
     return 1 if bad else 0
 
 
