@@ -303,6 +303,7 @@ def on_sphere(profile: Profile, theta, radius_m: float, domain: str = "line") ->
     the table's f at |kappa| = 1/r plus the transmission at thickness 2r."""
     theta = np.asarray(theta, dtype=float)
     out = profile.reflectance(theta, 1.0 / radius_m, domain)
-    if profile.transmission is not None:
-        out = out + profile.transmission.evaluate(2.0 * radius_m, np.cos(theta))
+    trans = getattr(profile, "transmission", None)  # a material model without the term (Burley) has none
+    if trans is not None:
+        out = out + trans.evaluate(2.0 * radius_m, np.cos(theta))
     return out
