@@ -220,6 +220,29 @@ def test_materials_command_lists_the_fitted_presets():
     assert text.returncode == 0 and "marble" in text.stdout and "assumed" in text.stdout
 
 
+def test_materials_shows_what_each_model_of_a_preset_costs_and_buys():
+    """Every preset's best model is within RMS 0.05 per channel (issue 20's target; the one Gaussian is not for
+    five of them), and `materials NAME` lists each model with its shader cost and its figures."""
+    p = run("materials", "--json")
+    rows = {m["name"]: m for m in json.loads(p.stdout)["materials"]}
+    assert all(max(r["best_rms"]) <= 0.05 for r in rows.values()), {k: r["best_rms"] for k, r in rows.items()}
+    assert sum(r["quality"] == "poor" for r in rows.values()) >= 4
+    p = run("materials", "skin1", "--json")
+    assert p.returncode == 0, p.stderr
+    models = {r["model"]: r for r in json.loads(p.stdout)["models"]}
+    fitted = materials.get("skin1").fitted
+    assert set(models) == set(fitted["models_rms"]) and models[fitted["best"]]["best"]
+    assert models["cdrf"]["rms"] == fitted["rms"]
+    fetches = {k: r["shader"]["fetches"] for k, r in models.items()}
+    assert fetches["cdrf"] == fetches["two+albedo"] == 3 and fetches["two+albedo+transmission"] == 4
+    alu = {k: r["shader"]["alu_scalar"] for k, r in models.items()}
+    assert alu["two+albedo+transmission"] > alu["two+albedo"] + 10  # exp, pow and a division per channel
+    assert models["cdrf"]["table_texels"] * 3 == models["two+albedo"]["table_texels"]
+    lo, hi = models[fitted["best"]]["dark_held"]
+    assert 0.8 <= lo <= hi <= 1.25
+    assert_one_line_error(run("materials", "nosuch"), 2)
+
+
 def test_simulated_data_round_trips_through_the_csv(tmp_path):
     # --save-reference writes what --reference reads: the fit of the saved points (at bin centres)
     # agrees with the fit of the bins themselves

@@ -64,3 +64,20 @@ def test_bad_function_or_domain():
         shader_cost.instruction_count("cdrf_nothing")
     with pytest.raises(InputError):
         shader_cost.instruction_count("cdrf_eval", "sphere")
+
+
+@needs_tools
+def test_material_model_terms_cost_what_their_structure_says():
+    """A material model's table costs the shader what one Gaussian per channel does (three fetches, no sigma
+    to form); the transmission adds one exp, one pow and one division per channel and the thickness fetch."""
+    t = shader_cost.cost_table(("cdrf_shade_png", "cdrf_shade_profile_png", "cdrf_transmission",
+                                "profile+transmission", "none"))
+    fetch = "ImageSampleExplicitLod"
+    assert t["cdrf_shade_png"].ops[fetch] == t["cdrf_shade_profile_png"].ops[fetch] == 3
+    assert t["cdrf_shade_profile_png"].alu_scalar <= t["cdrf_shade_png"].alu_scalar
+    tr = t["cdrf_transmission"]
+    assert fetch not in tr.ops and tr.ops["exp"] == tr.ops["pow"] == tr.ops["FDiv"] == 1
+    both = t["profile+transmission"]
+    assert both.ops[fetch] == 4
+    # the sum of its parts and the vec3 addition that joins them (the thickness fetch is no ALU)
+    assert both.alu_scalar == t["cdrf_shade_profile_png"].alu_scalar + tr.alu_scalar + 3

@@ -7,12 +7,17 @@ from cdrf_bake.cli.common import emit
 
 def add_parser(sub) -> None:
     a = sub.add_parser("materials", help="list the material presets with their fitted sigma0 and fit error")
+    a.add_argument("name", nargs="?", help="one preset: every model its fit has, what each costs the shader "
+                   "(fetches, scalar ALU) and buys (RMS, lit side, dark side)")
     a.add_argument("--json", action="store_true", help="print one JSON object")
     a.set_defaults(func=run)
 
 
 def run(args) -> int:
     from cdrf_bake.model import materials
+
+    if args.name:
+        return _models(args, materials.get(args.name))
 
     rows, payload = [], []
     for m in materials.MATERIALS.values():
@@ -51,3 +56,31 @@ def run(args) -> int:
 
 def _quality(worst_rms: float) -> str:
     return "good" if worst_rms <= 0.05 else "fair" if worst_rms <= 0.1 else "poor"
+
+
+def _models(args, material) -> int:
+    from cdrf_bake.studies.model_costs import rows
+
+    table = rows(material)
+    if not table:
+        from cdrf_bake.core.errors import InputError
+
+        raise InputError(f"material {material.name} has no fitted models (run scripts/fit_presets.py)")
+    lines = [f"{material.name}: every model its fit has (cdrf-bake fit --material {material.name} --simulate); "
+             "* = the best, bake it with --profile " + material.name,
+             f"  {'model':<26} {'shader tier':<30} {'fetches':>7} {'ALU':>5} {'texels':>7} "
+             f"{'RMS R/G/B':>18} {'lit RMS R/G/B':>18}  dark held"]
+    for r in table:
+        sh = r["shader"]
+        dark = "-" if r["dark_held"] is None else f"{r['dark_held'][0]:.2f}..{r['dark_held'][1]:.2f}"
+        lines.append(f"{'*' if r['best'] else ' '} {r['model']:<26} {r['tier']:<30} "
+                     f"{sh['fetches'] if sh else '-':>7} {sh['alu_scalar'] if sh else '-':>5} {r['table_texels']:>7} "
+                     f"{'/'.join(f'{v:.3f}' for v in r['rms']):>18} {'/'.join(f'{v:.3f}' for v in r['rms_lit']):>18}  "
+                     f"{dark}")
+    lines.append("fetches and scalar ALU: the direct light from one curvature texel, SPIR-V after spirv-opt -O "
+                 "(cdrf_bake.render.shader_cost; the transmission's includes its thickness fetch); texels: the "
+                 "default 512x128 table (the generic one is shared by every material); RMS in units of the flat "
+                 "reflectance; dark held: model/data of the dark side's light over the radii where it holds 1 % "
+                 "of the peak")
+    emit(args, "\n".join(lines), {"material": material.name, "models": table})
+    return 0

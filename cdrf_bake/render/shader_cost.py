@@ -68,7 +68,18 @@ CALLS = {
     "cdrf_ambient_sh3": "vec4(cdrf_ambient_sh3(c16, n, sg.xyz), 1.0)",
     "lambert_sh": "vec4(lambert_sh(c9, n), 1.0)",
     "cdrf_ambient_env": "vec4(cdrf_ambient_env(lut, n, sg.xyz), 1.0)",
+    # a bake's direct light, from the curvature PNG's texel: one Gaussian per channel (the generic table), a
+    # material model's table, the transmission term, and the table with the term and its thickness fetch
+    "cdrf_shade_png": "vec4(cdrf_shade_png(lut, ndl, shu[9], sg.xyz, shu[10].xyz, shu[11].xyz, shu[12].xyz), 1.0)",
+    "cdrf_shade_profile_png": "vec4(cdrf_shade_profile_png(lut_rgb, ndl, shu[9], shu[10].xyz, shu[11].xyz, "
+                              "shu[12].xyz), 1.0)",
+    "cdrf_transmission": "vec4(cdrf_transmission(s1, ndl, shu[13].xyz, shu[14].xyz, shu[15].xyz), 1.0)",
+    "profile+transmission": "vec4(cdrf_shade_profile_png(lut_rgb, ndl, shu[9], shu[10].xyz, shu[11].xyz, shu[12].xyz)"
+                            " + cdrf_transmission(textureLod(lut, sg.xy, 0.0).g, ndl, shu[13].xyz, shu[14].xyz, "
+                            "shu[15].xyz), 1.0)",
 }
+#: the CALLS that need the snippet of a material model's table with a transmission term
+_PROFILE_CALLS = ("cdrf_shade_profile_png", "cdrf_transmission", "profile+transmission")
 _ALU = re.compile(r"^Op(F(Add|Sub|Mul|Div|Negate|Mod|Rem|Ord\w+|Unord\w+)|Dot|VectorTimesScalar|"
                   r"MatrixTimes\w+|Select|ExtInst)$")
 _NAMED = ("FDiv", "Select", "ImageSampleExplicitLod", "ImageSampleImplicitLod")
@@ -149,6 +160,8 @@ def instruction_count(function: str, domain: str = "line") -> Cost:
         luts = (bake_generic(LutOptions(width=16, height=16, domain="circle"), measure=False),)
     elif domain != "line":
         raise InputError(f"domain must be line or circle (got {domain!r})")
+    if function in _PROFILE_CALLS:
+        luts = luts + (_profile_table(domain),)
     source = _WRAPPER.format(snippet=generate(ShaderOptions("glsl"), luts),
                              extra=_LAMBERT_SH if function == "lambert_sh" else "", call=CALLS[function])
     tools = _tools()
@@ -163,3 +176,16 @@ def instruction_count(function: str, domain: str = "line") -> Cost:
 def cost_table(functions=tuple(CALLS), domain: str = "line") -> dict[str, Cost]:
     """``{function: Cost}`` for ``functions`` (default: every :data:`CALLS` entry)."""
     return {f: instruction_count(f, domain) for f in functions}
+
+
+def _profile_table(domain: str):
+    """A small material table of a model with a transmission term: its snippet has the profile glue and
+    cdrf_transmission (the wrapper passes their inputs as uniforms, so the values do not fold)."""
+    from dataclasses import replace
+
+    from cdrf_bake.model.cdrf import DEON_SKIN
+    from cdrf_bake.model.lut import LutOptions, bake_material
+    from cdrf_bake.model.transmission import Transmission
+
+    model = replace(DEON_SKIN, transmission=Transmission((0.3, 1.0, 5.0), (8e-3, 3e-3, 1e-3), (1.5, 1.2, 0.6)))
+    return bake_material(model, 500.0, LutOptions(width=16, height=8, domain=domain), measure=False)
