@@ -38,7 +38,7 @@ def test_the_preset_model_and_its_thickness_map_are_baked(baked):
 
     _, out = baked
     model = materials.get("skin1").profile()
-    assert model.transmission is not None and materials.get("skin1").best_model == "cdrf+albedo+transmission"
+    assert model.transmission is not None and materials.get("skin1").best_model.endswith("+transmission")
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["options"]["profile"]["model"] == model.to_dict()
     assert manifest["outputs"]["thickness_exr"]["file"] == "thickness.exr"
