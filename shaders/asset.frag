@@ -34,6 +34,11 @@ uniform float light_scale;     // 1: the directional light shines, 0: it does no
 #if defined(ENV_K)
 uniform vec3 env_sh[ENV_K];    // radiance SH L_lm of the environment, RGB, world frame, times --env-intensity
 #endif
+#if defined(ASSET_PROFILE_TRANSMISSION)
+// ASSET_PROFILE_TRANSMISSION (cdrf_bake.render.preview_thickness): ASSET_PROFILE's table plus the snippet's
+// cdrf_transmission (emitted for a model with the term, with its CDRF_TRANSMISSION_* values) at this texel
+uniform sampler2D thickness;   // r: local thickness (m), the transmission term's d; t = v
+#endif
 in vec3 v_pos;
 in vec3 v_normal;
 in vec2 v_uv;
@@ -68,6 +73,11 @@ void main() {
     out_cdrf = vec4(light_scale * cdrf_eval_rgb(lut, n_dot_l, sigma), 1.0);
 #elif defined(ASSET_PROFILE)
     out_cdrf = vec4(light_scale * cdrf_eval_profile_rgb(lut, n_dot_l, kappa), 1.0);
+#elif defined(ASSET_PROFILE_TRANSMISSION)
+    // the model's T (cdrf_bake.model.transmission) at the baked values, added to the table: f_table + T
+    out_cdrf = vec4(light_scale * (cdrf_eval_profile_rgb(lut, n_dot_l, kappa)
+                                   + cdrf_transmission(texture(thickness, v_uv).r, n_dot_l, CDRF_TRANSMISSION_TAU,
+                                                       CDRF_TRANSMISSION_ELL_M, CDRF_TRANSMISSION_POWER)), 1.0);
 #elif defined(ASSET_ANALYTIC)
     out_cdrf = vec4(light_scale * vec3(cdrf_analytic(n_dot_l, sigma.r), cdrf_analytic(n_dot_l, sigma.g),
                                        cdrf_analytic(n_dot_l, sigma.b)), 1.0);

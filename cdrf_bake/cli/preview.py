@@ -54,7 +54,11 @@ def run(args) -> int:
         check_output(args.linear, (".exr",))
     env = load_env(opts.env) if opts.env is not None else None  # before the asset: a bad map fails fast
     asset, image, lut = load_asset(args.input, tangent_frame=vertex_tangents)
-    r = render_asset(asset, image, lut, opts, environment=env)
+    thickness, thickness_from = _thickness(args.input, asset, lut)
+    r = render_asset(asset, image, lut, opts, environment=env, thickness=thickness)
+    trans = r.stats.get("transmission")
+    if trans is not None and thickness_from is not None:
+        trans = {**trans, "thickness_from": thickness_from}
     write_png(args.output, tonemap(r.image, opts.exposure))
     if args.linear:
         attrs = {"cdrf:content": "linear radiance, no tonemap"}
@@ -67,11 +71,24 @@ def run(args) -> int:
     lit = "" if env is None else f", lit by {env.name} (L{opts.env_bands} SH" + \
         (" and the light)" if r.stats["env"]["light"] else ")")
     emit(args, f"wrote {args.output} ({opts.size[0]}x{opts.size[1]}, {opts.layout}{lit})"
-          + (f" and {args.linear}" if args.linear else "") + ("" if check is None else "\n" + _check_text(check)),
+          + (f" and {args.linear}" if args.linear else "") + ("" if check is None else "\n" + _check_text(check))
+          + ("" if trans is None else f"\ntransmission: {trans['note']}"
+             + (f" (thickness from {thickness_from})" if thickness_from else "")),
           {"output": str(args.output), "linear": args.linear, "size": list(opts.size), "layout": opts.layout,
            "covered_pixels": int(r.mask.sum()), "env": r.stats.get("env"),
-           "env_sh": None if r.env_sh is None else r.env_sh.tolist(), "check": check})
+           "env_sh": None if r.env_sh is None else r.env_sh.tolist(), "check": check, "transmission": trans})
     return 0
+
+
+def _thickness(path, asset, lut):
+    """(thickness map, where from) when the asset's material model has a transmission term, else (None, None):
+    only then is the map read (cdrf_bake.render.preview_thickness.load_thickness)."""
+    from cdrf_bake.model.shaders import transmission_of
+    from cdrf_bake.render.preview_thickness import load_thickness
+
+    if lut is None or lut.v_axis != "curvature" or transmission_of(lut) is None:
+        return None, None
+    return load_thickness(path, asset)
 
 
 def _check(args, asset, image, lut, opts, env, r) -> dict | None:

@@ -36,6 +36,7 @@ from typing import Callable
 
 from cdrf_bake.analysis.visibility import faint_warnings, visibility
 from cdrf_bake.core.errors import InputError, WriteError, code_of, warning
+from cdrf_bake.model.shaders import transmission_of
 from cdrf_bake.pipeline.current import intact as _intact, ours as _ours, previous as _previous, run_key as _run_key, stages_of
 from cdrf_bake.pipeline.options import BakeConfig
 from cdrf_bake.pipeline.plan import ON_REQUEST, STAGES, Plan, stages_run
@@ -353,7 +354,8 @@ def _after_load(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages"
                                layout),
             "shaders": hash_key(*root, "shaders", st._k_lut(tuned)),
             "preview": hash_key(*root, "preview", _plan_key(tuned, drop=("formats", "outputs")), layout,
-                                *(("normal_map",) if normal is not None else ()))}
+                                *(("normal_map",) if normal is not None else ()),
+                                *(("thickness",) if thick is not None and transmission_of(lut) is not None else ()))}
     outputs, files, asset = {}, {}, None
 
     def file_stage(name, write):
@@ -395,7 +397,7 @@ def _after_load(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages"
                                                                 loaded.info, {})
                 if normal is not None and a.normal_map is None:  # the preview shades with the map too
                     a = with_normal_map(a, normal)
-                return _preview(out, tuned, a, baked.image, lut, run)
+                return _preview(out, tuned, a, baked.image, lut, run, thick)
             file_stage("preview", preview)
     return outputs, options_record(tuned, layout), files
 
@@ -553,10 +555,13 @@ def _shaders(out: Path, lut) -> dict[str, str]:
     return {"glsl": "cdrf.glsl", "hlsl": "cdrf.hlsl"}
 
 
-def _preview(out: Path, plan: Plan, asset, image, lut, run: _Run) -> dict[str, str]:
+def _preview(out: Path, plan: Plan, asset, image, lut, run: _Run, thick=None) -> dict[str, str]:
+    """preview.png; ``thick`` (the thickness map's BakeResult, or None) feeds a material model's transmission term."""
     from cdrf_bake.render.preview import render_asset, tonemap, write_png
 
-    r = render_asset(asset, image, lut, plan.preview)
+    r = render_asset(asset, image, lut, plan.preview, thickness=None if thick is None else thick.image)
     write_png(out / "preview.png", tonemap(r.image, plan.preview.exposure))
     run.stats["preview"] = {"size": list(plan.preview.size), "covered_pixels": int(r.mask.sum())}
+    if "transmission" in r.stats:  # a material model with a transmission term: shaded, or why not
+        run.stats["preview"]["transmission"] = {k: r.stats["transmission"][k] for k in ("shaded", "note")}
     return {"preview": "preview.png"}

@@ -37,7 +37,8 @@ Conventions
   f = cdrf_eval_rgb(lut, n.l, sigma) (shader "lut"; a material model's table, v axis curvature:
   cdrf_eval_profile_rgb(lut, n.l, |curvature|)), or per channel the
   texture-free f_c = cdrf_analytic(n.l, sigma_c) (shader "analytic"; its
-  domain is the LUT's, else asset.lut["domain"], else "line").  Lambert is
+  domain is the LUT's, else asset.lut["domain"], else "line"); a model with a transmission term and a
+  ``thickness`` map adds its T (cdrf_bake.render.preview_thickness).  Lambert is
   max(n.l, 0).  Radiance is linear, unit light, no tonemap; background 0 with
   a coverage mask.  No
   antialiasing: a pixel is covered or not, so every covered value is one
@@ -78,6 +79,7 @@ from cdrf_bake.core.errors import InputError
 from cdrf_bake.core.gl import gl_context
 from cdrf_bake.model.lut import Lut
 from cdrf_bake.render.gl_helpers import linear_clamp, lut_texture, program, read_rgba32f, set_uniforms, shader_text
+from cdrf_bake.render.preview_thickness import VARIANT as _TRANSMISSION, bind_thickness, transmission_shading
 
 LAYOUTS = ("figure1", "cdrf")
 ENV_BANDS = (1, 2, 3)  # the snippet's cdrf_ambient_sh1, cdrf_ambient_sh, cdrf_ambient_sh3
@@ -373,7 +375,7 @@ def _check_asset(asset, curvature_image, lut: Lut | None) -> np.ndarray:
 
 def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
                  opts: PreviewOptions = PreviewOptions(), *, camera: Camera | None = None,
-                 shader: str = "lut", environment=None) -> PreviewRender:
+                 shader: str = "lut", environment=None, thickness=None) -> PreviewRender:
     """Render ``asset`` (an ExportAsset) headless with the GLSL snippet, ``lut`` and its curvature texture.
 
     curvature_image: (H, W, S) float32 (or (H, W) for S = 1) curvature per
@@ -389,6 +391,8 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
         stats["sigma_clamped_pixels"] is 0).
     environment: a cdrf_bake.io.envmap.Environment lighting the asset
         instead of loading ``opts.env`` (which may then be None).
+    thickness: (H, W) metres on the curvature's UVs, row 0 = top: the CDRF panel adds the transmission
+        term of the table's model, if it has one (stats["transmission"] says what was shaded).
     Conventions: see the module docstring.
     """
     import time
@@ -417,11 +421,12 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
     snippet = _asset_snippet(asset, lut)
     # a material model's table (v axis curvature): cdrf_eval_profile_rgb at each channel's |curvature|
     variant = "PROFILE" if shader == "lut" and lut.v_axis == "curvature" else shader.upper()
-    source = shader_text("asset.frag", variant=variant, snippet=snippet,
+    trans = transmission_shading(lut if variant == "PROFILE" else None, thickness)
+    source = shader_text("asset.frag", variant=_TRANSMISSION if trans.shaded else variant, snippet=snippet,
                          normal="VERTEX" if asset.normal_map is None else "MAP",
                          env="NONE" if env_sh is None else _ENV_FUNCTION[opts.env_bands])
     out = _draw_asset(source, asset, positions, texture, lut if shader == "lut" else None, camera, light,
-                      opts.panel_size, env_sh, 1.0 if light_on else 0.0)
+                      opts.panel_size, env_sh, 1.0 if light_on else 0.0, thickness if trans.shaded else None)
     cdrf, lambert, normal, position, sigma = out
     mask = cdrf[..., 3] > 0.5
     panel = {"cdrf": cdrf[..., :3], "lambert": lambert[..., :3]}
@@ -448,6 +453,8 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
         stats["env"] = {"name": env.name, "bands": opts.env_bands, "intensity": opts.env_intensity,
                         "rotate_deg": opts.env_rotate, "up_axis": asset.up_axis, "light": light_on,
                         "clamped_texels": env.clamped}
+    if trans.stats is not None:  # a model with a transmission term: what the CDRF panel shaded
+        stats["transmission"] = trans.stats
     return PreviewRender(image, np.concatenate([mask] * len(opts.panels), axis=1), opts.panels,
                          normal[..., :3], normal[..., 3], sig, pos, camera, light, camera.forward, stats, env_sh)
 
@@ -480,11 +487,11 @@ def _asset_snippet(asset, lut: Lut | None) -> str:
 
 def _draw_asset(source: str, asset, positions: np.ndarray, texture: np.ndarray, lut: Lut | None,
                 camera: Camera, light: np.ndarray, size: tuple[int, int], env_sh: np.ndarray | None = None,
-                light_scale: float = 1.0) -> list[np.ndarray]:
+                light_scale: float = 1.0, thickness: np.ndarray | None = None) -> list[np.ndarray]:
     """Rasterize the asset with ``source``; the five (H, W, 4) float32 targets, row 0 at the top.
 
     env_sh: (K, 3) radiance SH for the ``env_sh`` uniform array (a variant with ENV_SH*); light_scale:
-    1 with the directional light, 0 without.
+    1 with the directional light, 0 without; thickness: (H, W) metres for the transmission variant.
 
     Uniforms and samplers are set only where the program has them: GL drops
     what a variant does not read (the lut sampler of the analytic shader).
@@ -535,6 +542,8 @@ def _draw_asset(source: str, asset, positions: np.ndarray, texture: np.ndarray, 
             res.append(normal_tex)
             normal_tex.use(2)
             set_uniforms(prog, {"normal_map": 2})
+        if thickness is not None:
+            res.append(bind_thickness(ctx, prog, thickness))
         colors = [ctx.renderbuffer((pw, ph), 4, dtype="f4") for _ in range(5)]
         depth = ctx.depth_renderbuffer((pw, ph))
         fbo = ctx.framebuffer(color_attachments=colors, depth_attachment=depth)
