@@ -120,7 +120,7 @@ def test_the_glb_alone_reads_its_embedded_thickness(baked, tmp_path):
 
 
 def test_the_cli_reports_what_it_shaded(baked, tmp_path):
-    out, bare = baked
+    out, _ = baked
     p = run("preview", out, "-o", tmp_path / "t.png", "--size", "96x48", "--json")
     assert p.returncode == 0, p.stderr
     doc = json.loads(p.stdout)["transmission"]

@@ -73,7 +73,7 @@ def run(args) -> int:
     emit(args, f"wrote {args.output} ({opts.size[0]}x{opts.size[1]}, {opts.layout}{lit})"
           + (f" and {args.linear}" if args.linear else "") + ("" if check is None else "\n" + _check_text(check))
           + ("" if trans is None else f"\ntransmission: {trans['note']}"
-             + (f" (thickness from {thickness_from})" if thickness_from else "")),
+             + (f" (thickness map: {thickness_from})" if thickness_from else "")),
           {"output": str(args.output), "linear": args.linear, "size": list(opts.size), "layout": opts.layout,
            "covered_pixels": int(r.mask.sum()), "env": r.stats.get("env"),
            "env_sh": None if r.env_sh is None else r.env_sh.tolist(), "check": check, "transmission": trans})

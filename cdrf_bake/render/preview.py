@@ -251,7 +251,8 @@ class PreviewRender(NamedTuple):
     camera, light_dir (3,), view_dir (3,): what was used (unit, world)
     stats:   covered pixels, sigma range, pixels whose sigma passed the LUT's
              v_max (the LUT clamps there), seconds; with an environment "env":
-             its name, bands, intensity, rotation, whether the light shone
+             its name, bands, intensity, rotation, whether the light shone; for a
+             model with a transmission term "transmission" (preview_thickness)
     env_sh:  (count(bands), 3) float64 world-frame radiance SH the shader got
              (times env_intensity), None without an environment
     """
