@@ -24,23 +24,24 @@ from cdrf_bake.core.errors import InputError
 from cdrf_bake.model import materials
 
 R = 0.01  # m: skin1's spheres were 2.6-41 mm
-SMALL = ("--target-faces", "1500", "--texture-size", "128", "--preview-size", "128x64", "--formats", "glb",
-         "--no-cache")
+SMALL = ("--target-faces", "1500", "--texture-size", "128", "--preview-size", "128x64", "--formats", "glb")
 SIDE = (1.0, 0.0, 0.0)  # the camera's right (Y-up front view looks along -z): half the disc faces away
 D_REL = 0.01  # the thickness map reads 2R within 1 % (asserted below)
 
 
 @pytest.fixture(scope="module")
 def baked(tmp_path_factory):
-    """The sphere baked with skin1 (thickness map by default), and with --outputs lacking the map."""
+    """The sphere baked with skin1 (thickness map by default; into a fresh stage cache, which
+    test_the_bakes_preview_follows_the_map reuses), and with --outputs lacking the map."""
     v, f, *_ = S.sphere(r=R, faces=3000)
     folder = tmp_path_factory.mktemp("ptrans")
     path = folder / "ball.ply"
     trimesh.Trimesh(v, f, process=False).export(path)
     out, bare = folder / "out", folder / "bare"
-    p = run("bake", path, "-o", out, "--units", "m", "--profile", "skin1", *SMALL)
+    p = run("bake", path, "-o", out, "--units", "m", "--profile", "skin1", "--cache-dir", folder / "cache", *SMALL)
     assert p.returncode == 0, p.stderr
-    p = run("bake", path, "-o", bare, "--units", "m", "--profile", "skin1", "--outputs", "assets,lut,shaders", *SMALL)
+    p = run("bake", path, "-o", bare, "--units", "m", "--profile", "skin1", "--outputs", "assets,lut,shaders",
+            "--no-cache", *SMALL)
     assert p.returncode == 0 and "W165" in p.stderr, p.stderr
     return out, bare
 
@@ -169,3 +170,22 @@ def test_other_models_say_nothing_and_a_bad_map_is_an_input_error(baked):
     for bad in (np.full((4, 4), np.nan), -np.ones((4, 4)), np.ones(4)):
         with pytest.raises(InputError, match="thickness map"):
             checked_thickness(bad)
+
+
+def test_the_bakes_preview_follows_the_map(baked, tmp_path):
+    """The bake's preview.png shades T with its map, and a rebake of the same OUTDIR without the map renders
+    it again (the preview's stage key holds the plan's thickness options), saying why the table is alone."""
+    out, _ = baked
+    cache = out.parent / "cache"
+    path = out.parent / "ball.ply"
+    again = tmp_path / "again"
+    args = ("bake", path, "-o", again, "--units", "m", "--profile", "skin1", "--cache-dir", cache, *SMALL)
+    assert run(*args).returncode == 0
+    stats = json.loads((again / "manifest.json").read_text())["stats"]["preview"]
+    assert stats["transmission"]["shaded"] is True
+    with_t = (again / "preview.png").read_bytes()
+    p = run(*args, "--outputs", "assets,lut,shaders,preview")
+    assert p.returncode == 0 and "W165" in p.stderr, p.stderr
+    m = json.loads((again / "manifest.json").read_text())
+    assert "preview" not in m["cached"] and m["stats"]["preview"]["transmission"]["shaded"] is False
+    assert (again / "preview.png").read_bytes() != with_t

@@ -36,7 +36,6 @@ from typing import Callable
 
 from cdrf_bake.analysis.visibility import faint_warnings, visibility
 from cdrf_bake.core.errors import InputError, WriteError, code_of, warning
-from cdrf_bake.model.shaders import transmission_of
 from cdrf_bake.pipeline.current import intact as _intact, ours as _ours, previous as _previous, run_key as _run_key, stages_of
 from cdrf_bake.pipeline.options import BakeConfig
 from cdrf_bake.pipeline.plan import ON_REQUEST, STAGES, Plan, stages_run
@@ -354,8 +353,7 @@ def _after_load(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages"
                                layout),
             "shaders": hash_key(*root, "shaders", st._k_lut(tuned)),
             "preview": hash_key(*root, "preview", _plan_key(tuned, drop=("formats", "outputs")), layout,
-                                *(("normal_map",) if normal is not None else ()),
-                                *(("thickness",) if thick is not None and transmission_of(lut) is not None else ()))}
+                                *(("normal_map",) if normal is not None else ()))}
     outputs, files, asset = {}, {}, None
 
     def file_stage(name, write):
