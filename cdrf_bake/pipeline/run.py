@@ -395,7 +395,7 @@ def _after_load(input_path: Path, out: Path, plan: Plan, run: _Run, st: "Stages"
                                                                 loaded.info, {})
                 if normal is not None and a.normal_map is None:  # the preview shades with the map too
                     a = with_normal_map(a, normal)
-                return _preview(out, tuned, a, baked.image, lut, run)
+                return _preview(out, tuned, a, baked.image, lut, run, thick)
             file_stage("preview", preview)
     return outputs, options_record(tuned, layout), files
 
@@ -553,10 +553,13 @@ def _shaders(out: Path, lut) -> dict[str, str]:
     return {"glsl": "cdrf.glsl", "hlsl": "cdrf.hlsl"}
 
 
-def _preview(out: Path, plan: Plan, asset, image, lut, run: _Run) -> dict[str, str]:
+def _preview(out: Path, plan: Plan, asset, image, lut, run: _Run, thick=None) -> dict[str, str]:
+    """preview.png; ``thick`` (the thickness map's BakeResult, or None) feeds a material model's transmission term."""
     from cdrf_bake.render.preview import render_asset, tonemap, write_png
 
-    r = render_asset(asset, image, lut, plan.preview)
+    r = render_asset(asset, image, lut, plan.preview, thickness=None if thick is None else thick.image)
     write_png(out / "preview.png", tonemap(r.image, plan.preview.exposure))
     run.stats["preview"] = {"size": list(plan.preview.size), "covered_pixels": int(r.mask.sum())}
+    if "transmission" in r.stats:  # a material model with a transmission term: shaded, or why not
+        run.stats["preview"]["transmission"] = {k: r.stats["transmission"][k] for k in ("shaded", "note")}
     return {"preview": "preview.png"}
