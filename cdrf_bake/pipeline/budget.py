@@ -26,8 +26,8 @@ adds the tangent-space normal map when the low poly's own normals shade further 
 the preset's NORMAL_MAP_P99 (the measured geometric p99, linear radiance under a unit light), and keeps
 it only if the measurement with the map is lower.  Under ``--error-budget E`` the bound is E and the map's
 size is the smallest of NORMAL_MAP_LADDER that brings the geometric p99 within E.  The thickness map is
-never added by a preset or the budget: no shading term reads it yet, so its measured effect on the
-error is nil (``--outputs ...,thickness`` asks for it).
+never added by a preset or the budget: the one-Gaussian CDRF does not read it, so its measured effect on
+that error is nil (``--outputs ...,thickness`` asks for it; a model's transmission term gets it from the plan).
 
 The LUT's sigma range is sized here too (``clamped_lut``): up to a percentile of the covered
 texels' sigma (``texel_sigma``; p99.9 unless ``--lut-clamp`` or the budget says otherwise).

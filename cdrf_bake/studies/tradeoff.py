@@ -19,8 +19,8 @@ For every setting:
 * geometric error: the simplification's Hausdorff distance (max and mean over the
   diagonal);
 * the thickness map's cost (knob ``thickness``, cdrf_bake.geometry.thickness): its seconds (rays and
-  bake, added to ``wall``) and the bytes of thickness.exr and the embedded PNG; no shading term reads
-  it yet, so its errors are the reference's;
+  bake, added to ``wall``) and the bytes of thickness.exr and the embedded PNG; the one-Gaussian CDRF
+  does not read it, so its errors are the reference's;
 * the normal map's cost and effect (knob ``normal``, cdrf_bake.geometry.normalmap; on at the
   reference's texture size, 512^2 and 1024^2 on the same atlas): its bake seconds (added to ``wall``)
   and the bytes of its 16-bit PNG, and the errors with the shading normal the map's (the surface and
