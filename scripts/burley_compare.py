@@ -55,8 +55,9 @@ def run_penner(d: float) -> None:
     for radius in (1e-3, 2e-3, 5e-3, 2e-2):
         kappa = 1 / radius
         ours = reflectance_scaled(theta, kappa * d, "circle")
-        cols = [np.abs(penner(_burley_R, d, kappa, theta, n) - ours).max() for n in (64, 1024, 16384, 262144)]
-        far = np.abs(penner(_burley_R, d, kappa, theta, 262144) - lam).max()
+        tables = {n: penner(_burley_R, d, kappa, theta, n) for n in (64, 1024, 16384, 262144)}
+        cols = [np.abs(t - ours).max() for t in tables.values()]
+        far = np.abs(tables[262144] - lam).max()
         print(f"| {radius * 1e3:g} mm | {kappa * d:.3g} | {np.abs(ours - lam).max():.3g} | "
               + " | ".join(f"{c:.3g}" for c in cols) + f" | {far:.3g} |")
     s = np.sqrt(7) * d

@@ -154,6 +154,16 @@ def decode_png16(data: bytes) -> tuple[np.ndarray, dict]:
     return (out[:, 0::2] * 256 + out[:, 1::2]).reshape(h, w, ch), text
 
 
+def need(ok: bool, what: str) -> None:
+    """Skip a test whose tool is absent, except under CI, which must have every tool (a failure there)."""
+    import pytest
+
+    if not ok:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI is missing {what}: fix scripts/install.sh")
+        pytest.skip(f"{what} is not installed (scripts/install.sh --test installs it)")
+
+
 def validated(path) -> dict:
     """The Khronos glTF-Validator's issues for ``path``; skip without node / gltf-validator, except in CI."""
     import pytest

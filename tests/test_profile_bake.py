@@ -118,7 +118,7 @@ def test_burley_flag_goes_through_parse_spec(monkeypatch):
     """--burley R,G,B is cdrf_bake.model.burley.parse_spec's model (a stand-in here: the real module is
     another change's); a model that is no cdrf.Profile bakes its table through its reflectance, and a
     "burley" dict goes to its class's from_dict."""
-    from cdrf_bake.model.lut import LutOptions, exact_fn, nodes
+    from cdrf_bake.model.lut import LutOptions, bake_material, exact_fn, nodes
     from cdrf_bake.pipeline.options import BakeConfig
     from cdrf_bake.pipeline.plan import resolve
 
@@ -147,7 +147,7 @@ def test_burley_flag_goes_through_parse_spec(monkeypatch):
     assert plan.sigma0_m == pytest.approx((1.8e-3,) * 3) and plan.material == "fake-burley"
     back = profiles.from_dict(plan.profile.to_dict())
     assert isinstance(back, Fake) and back.inner == plan.profile.inner
-    lut = profiles.material_table(plan.profile, 300.0, LutOptions(width=32, height=16))
+    lut = bake_material(plan.profile, 300.0, LutOptions(width=32, height=16), measure=False)
     exact = exact_fn("curvature", lut.v_max, "line", plan.profile.inner)(nodes(32), nodes(16))
     assert lut.v_axis == "curvature" and lut.sigma0_m is None and np.array_equal(lut.table, exact)
     with pytest.raises(InputError, match="--burley and --sigma0"):

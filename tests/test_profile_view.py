@@ -12,7 +12,7 @@ import shutil
 import numpy as np
 import pytest
 
-from helpers import SPOT, run
+from helpers import SPOT, need, run
 from cdrf_bake.model.cdrf import Profile
 
 WITHIN = 2  # /255, per channel
@@ -21,19 +21,12 @@ COVERED_FRACTION = 0.99
 MODEL = Profile("wide-two", (0.02, 0.08), ((0.3, 0.7), (0.6, 0.4), (0.95, 0.05)), "test")
 
 
-def _need(ok: bool, what: str):
-    if not ok:
-        if os.environ.get("CI"):
-            pytest.fail(f"CI is missing {what}: fix scripts/install.sh")
-        pytest.skip(f"{what} is not installed (scripts/install.sh --test installs it)")
-
-
 @pytest.fixture(scope="module")
 def baked(tmp_path_factory):
     from cdrf_bake.render import view
 
-    _need(shutil.which("chromium") is not None or bool(os.environ.get("CDRF_BAKE_CHROMIUM")), "chromium")
-    _need((view.THREE_DIR / "build" / "three.module.js").is_file(), "three.js (scripts/vendor_three.py)")
+    need(shutil.which("chromium") is not None or bool(os.environ.get("CDRF_BAKE_CHROMIUM")), "chromium")
+    need((view.THREE_DIR / "build" / "three.module.js").is_file(), "three.js (scripts/vendor_three.py)")
     folder = tmp_path_factory.mktemp("spot_profile")
     fit = folder / "fit.json"
     fit.write_text(json.dumps({"profiles": {"two": MODEL.to_dict()}, "best": "two"}))

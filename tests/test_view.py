@@ -31,7 +31,7 @@ import zlib
 import numpy as np
 import pytest
 
-from helpers import ROOT, SPOT, assert_one_line_error, run
+from helpers import ROOT, SPOT, assert_one_line_error, need, run
 
 WITHIN = 2  # /255, per channel
 COVERED_FRACTION = 0.99
@@ -39,25 +39,18 @@ BAKE = ("--sigma0", "4cm,2.5cm,1.5cm", "--scales", "0,5cm,10cm", "--target-faces
         "--texture-size", "256", "--formats", "glb", "--no-preview")
 
 
-def _need(ok: bool, what: str):
-    if not ok:
-        if os.environ.get("CI"):
-            pytest.fail(f"CI is missing {what}: fix scripts/install.sh")
-        pytest.skip(f"{what} is not installed (scripts/install.sh --test installs it)")
-
-
 @pytest.fixture(scope="module")
 def browser():
     from cdrf_bake.render import view
 
-    _need(shutil.which("chromium") is not None or bool(os.environ.get("CDRF_BAKE_CHROMIUM")), "chromium")
-    _need((view.THREE_DIR / "build" / "three.module.js").is_file(), "three.js (scripts/vendor_three.py)")
+    need(shutil.which("chromium") is not None or bool(os.environ.get("CDRF_BAKE_CHROMIUM")), "chromium")
+    need((view.THREE_DIR / "build" / "three.module.js").is_file(), "three.js (scripts/vendor_three.py)")
 
 
 @pytest.fixture(scope="module")
 def node_tools():
-    _need(shutil.which("node") is not None, "node")
-    _need((ROOT / ".tools" / "node_modules" / "playwright-core").is_dir(), "playwright-core in .tools/")
+    need(shutil.which("node") is not None, "node")
+    need((ROOT / ".tools" / "node_modules" / "playwright-core").is_dir(), "playwright-core in .tools/")
 
 
 @pytest.fixture(scope="module")
@@ -231,7 +224,7 @@ def test_a_gltfpack_asset_renders_through_its_texture_transform(browser, spot, t
     from cdrf_bake.io.gltf_data import read_container
 
     tool = ROOT / ".tools" / "node_modules" / ".bin" / "gltfpack"
-    _need(tool.exists(), "gltfpack")
+    need(tool.exists(), "gltfpack")
     packed = tmp_path / "packed.glb"
     p = subprocess.run([str(tool), "-i", str(spot / "spot.glb"), "-o", str(packed), "-ke"], capture_output=True)
     assert p.returncode == 0, p.stderr
@@ -369,7 +362,7 @@ def test_a_gltfpack_normal_map_keeps_its_texture_transform(browser, spot_normal,
     """gltfpack -ke puts its UV dequantisation on the normalTexture too: cdrf.js's 16-bit texture takes
     three's UV channel and transform over (measured 99.57 % within 2/255 of the preview of the packed file)."""
     tool = ROOT / ".tools" / "node_modules" / ".bin" / "gltfpack"
-    _need(tool.exists(), "gltfpack")
+    need(tool.exists(), "gltfpack")
     packed = tmp_path / "packed.glb"
     p = subprocess.run([str(tool), "-i", str(spot_normal / "spot.glb"), "-o", str(packed), "-ke"], capture_output=True)
     assert p.returncode == 0, p.stderr

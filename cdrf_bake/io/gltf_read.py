@@ -562,11 +562,12 @@ def rebuild_lut(mapping: dict, profile: dict | None = None):
         raise InputError(f"extras.cdrf.lut lacks {', '.join(missing)} to rebuild the LUT from")
     precision = str(mapping.get("precision", "half"))
     if mapping["v_axis"] == "curvature" and profile is not None:
-        from cdrf_bake.model.profiles import from_dict, material_table
+        from cdrf_bake.model.lut import bake_material
+        from cdrf_bake.model.profiles import from_dict
 
         opts = LutOptions(width=int(mapping["width"]), height=int(mapping["height"]), domain=str(mapping["domain"]),
                           precision=precision)
-        lut = material_table(from_dict(profile, "extras.cdrf.profile"), float(mapping["v_max"]), opts)
+        lut = bake_material(from_dict(profile, "extras.cdrf.profile"), float(mapping["v_max"]), opts, measure=False)
         return replace(lut, table=quantize(lut.table, precision), stats={})
     if mapping["v_axis"] != "sigma":
         raise InputError(f"extras.cdrf.lut is a {mapping['v_axis']!r} table: only the generic (sigma) table, or a "

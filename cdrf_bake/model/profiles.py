@@ -135,11 +135,3 @@ def load(spec: str):
     elif model not in profiles:
         raise InputError(f"--profile {p}: no model {model!r} in it (known: {known})")
     return from_dict(profiles[model], f"--profile {p}#{model}")
-
-
-def material_table(model, kappa_max: float, options):
-    """cdrf_bake.model.lut.bake_material of ``model`` (without measuring the whole table: a bake measures what
-    its scene reads), sized to options.tolerance if set."""
-    from cdrf_bake.model.lut import bake_material
-
-    return bake_material(model, kappa_max, options, measure=False)

@@ -207,21 +207,23 @@ def fit_channel(ch: _Channel, kind: str, domain: str, seed_sigma_m: float, done:
 
 def profile_of(kind: str, per_channel: list[dict], radii_m, name: str) -> Profile:
     """The Profile of a fitted model: each channel's Gaussians (zero weight in the others), the albedo factor
-    at |kappa| = 0 (1) and 1/r for each radius, and the transmission."""
+    at |kappa| = 0 (1) and 1/r for each radius (when the model has one), and the transmission (when it has)."""
     sigmas, weights_ = [], [[], [], []]
     for c, t in enumerate(per_channel):
         for s, w in zip(t["sigmas_m"], t["weights"]):
             sigmas.append(s)
             for cc in range(3):
                 weights_[cc].append(w if cc == c else 0.0)
-    kappa = [0.0] + [1.0 / r for r in sorted(radii_m, reverse=True)]
-    by_r = np.argsort(-np.asarray(radii_m), kind="stable")  # ascending kappa
-    albedo = tuple(tuple([1.0] + [t["albedo"][i] for i in by_r]) for t in per_channel)
+    kappa, albedo = (), ()
+    if per_channel[0]["albedo"]:  # none: a model without the factor (two_gaussian)
+        kappa = tuple([0.0] + [1.0 / r for r in sorted(radii_m, reverse=True)])
+        by_r = np.argsort(-np.asarray(radii_m), kind="stable")  # ascending kappa
+        albedo = tuple(tuple([1.0] + [t["albedo"][i] for i in by_r]) for t in per_channel)
     trans = None
     if per_channel[0]["transmission"] is not None:
         trans = Transmission(*(tuple(t["transmission"][k] for t in per_channel) for k in ("tau", "ell_m", "power")))
     return Profile(f"{name}:{kind}", tuple(sigmas), tuple(tuple(w) for w in weights_),
-                   f"cdrf-bake fit ({kind}, flat normalization)", tuple(kappa), albedo, trans)
+                   f"cdrf-bake fit ({kind}, flat normalization)", kappa, albedo, trans)
 
 
 def _gaussian_profile(result: FitResult, kind: str, name: str) -> Profile:
@@ -231,10 +233,7 @@ def _gaussian_profile(result: FitResult, kind: str, name: str) -> Profile:
     for f in result.fits:
         s1, s2, w = f["two_gaussian"].params
         per.append({"sigmas_m": [s1, s2], "weights": [w, 1.0 - w], "albedo": [], "transmission": None})
-    sig = [s for t in per for s in t["sigmas_m"]]
-    wts = tuple(tuple(t["weights"][j] if c == i else 0.0 for i, t in enumerate(per) for j in range(2))
-                for c in range(3))
-    return Profile(f"{name}:two_gaussian", tuple(sig), wts, "cdrf-bake fit (two_gaussian, flat normalization)")
+    return profile_of("two_gaussian", per, result.radii_m, name)
 
 
 def meets(result: FitResult, kind: str, counts: list[list[bool]]) -> bool:

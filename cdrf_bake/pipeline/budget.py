@@ -79,9 +79,14 @@ def parse_budget(text) -> float | None:
     return value
 
 
-def clamp_error(sigma: np.ndarray, sigma_clamp: float, domain: str = "line") -> float:
-    """Worst error of reading sigma_clamp's row for the given true sigmas: max over them and theta."""
+def clamp_error(sigma: np.ndarray, sigma_clamp: float, domain: str = "line", model=None) -> float:
+    """Worst error of reading sigma_clamp's row for the given true sigmas: max over them (64 quantiles at
+    most) and theta.  model: a material model whose table is indexed by |curvature| (the values then in
+    1/m; its reflectance, every channel); None: the generic table's one Gaussian (sigma in radians)."""
     from cdrf_bake.model.cdrf import reflectance
+
+    def f(theta, v):
+        return reflectance(theta, v, domain) if model is None else model.reflectance(theta, v, domain)
 
     sigma = np.asarray(sigma, np.float64)
     sigma = sigma[sigma > sigma_clamp]
@@ -89,15 +94,17 @@ def clamp_error(sigma: np.ndarray, sigma_clamp: float, domain: str = "line") -> 
         return 0.0
     sigma = np.unique(np.quantile(sigma, np.linspace(0, 1, min(sigma.size, 64))))
     theta = np.linspace(0, np.pi, 181)[None, :]
-    f = reflectance(theta, sigma[:, None], domain)
-    return float(np.abs(f - reflectance(theta, np.full((1, 1), sigma_clamp), domain)).max())
+    return float(np.abs(f(theta, sigma[:, None]) - f(theta, np.full((1, 1), sigma_clamp))).max())
 
 
-def choose_clamp(sigma_texels: np.ndarray, budget: float, domain: str) -> float:
-    """The lowest CLAMP_LADDER percentile whose clamp error at the p99.99 texel is within budget."""
+def choose_clamp(sigma_texels: np.ndarray, budget: float, domain: str, model=None) -> float:
+    """The lowest CLAMP_LADDER percentile whose clamp error at the p99.99 texel is within budget
+    (model: a material table's, its texels' |curvature|; see :func:`clamp_error`)."""
+    if model is not None and not sigma_texels.size:
+        return CLAMP_LADDER[0]
     probe = np.percentile(sigma_texels, 99.99)
     for p in CLAMP_LADDER:
-        if clamp_error(np.array([probe]), float(np.percentile(sigma_texels, p)), domain) <= budget:
+        if clamp_error(np.array([probe]), float(np.percentile(sigma_texels, p)), domain, model) <= budget:
             return p
     return CLAMP_LADDER[-1]
 

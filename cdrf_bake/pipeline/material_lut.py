@@ -8,12 +8,15 @@ width sigma0_m[c], or ``--scales``), so its rows must cover max_c |H_c| over the
 (:func:`texel_kappa`).  As the generic table's sigma range (cdrf_bake.pipeline.budget.clamped_lut),
 kappa_max is clamped at a percentile of those (p99.9 unless ``--lut-clamp`` or the error budget
 says otherwise): the few crease and noise texels above it read the top row, and ``stats.lut`` says
-how many and the worst error that costs against the exact model (:func:`clamp_error`).
+how many and the worst error that costs against the exact model (cdrf_bake.pipeline.budget.clamp_error
+with the model).
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from cdrf_bake.pipeline.budget import clamp_error
 
 #: the table's curvature range where the scene has no measurable curvature: the generic table's sigma
 #: floor (cdrf_bake.pipeline.budget.LUT_SIGMA_FLOOR) at the widest channel
@@ -25,34 +28,6 @@ def texel_kappa(channel_scale, baked) -> np.ndarray:
     from cdrf_bake.pipeline.budget import texel_sigma
 
     return texel_sigma((1.0, 1.0, 1.0), channel_scale, baked)
-
-
-def clamp_error(model, kappa: np.ndarray, kappa_clamp: float, domain: str = "line") -> float:
-    """Worst error of reading kappa_clamp's row for the given true curvatures: max over them (64 quantiles
-    at most), theta and the channels, against ``model.reflectance``."""
-    kappa = np.asarray(kappa, np.float64)
-    kappa = kappa[kappa > kappa_clamp]
-    if not kappa.size:
-        return 0.0
-    kappa = np.unique(np.quantile(kappa, np.linspace(0, 1, min(kappa.size, 64))))
-    theta = np.linspace(0, np.pi, 181)[None, :]
-    f = model.reflectance(theta, kappa[:, None], domain)
-    top = model.reflectance(theta, np.full((1, 1), kappa_clamp), domain)
-    return float(np.abs(f - top).max())
-
-
-def choose_clamp(model, kappa_texels: np.ndarray, budget: float, domain: str) -> float:
-    """The lowest CLAMP_LADDER percentile whose clamp error at the p99.99 texel is within budget
-    (cdrf_bake.pipeline.budget.choose_clamp, on the material table)."""
-    from cdrf_bake.pipeline.budget import CLAMP_LADDER
-
-    if not kappa_texels.size:
-        return CLAMP_LADDER[0]
-    probe = np.percentile(kappa_texels, 99.99)
-    for p in CLAMP_LADDER:
-        if clamp_error(model, np.array([probe]), float(np.percentile(kappa_texels, p)), domain) <= budget:
-            return p
-    return CLAMP_LADDER[-1]
 
 
 def kappa_floor(model) -> float:
@@ -68,9 +43,10 @@ def clamped_material_lut(options, lut_clamp, kappa: np.ndarray, model):
     kind, value = lut_clamp or ("percentile", 99.9)
     assert kind == "percentile", "the plan refuses a sigma clamp for a material table"
     clamp = float(np.percentile(kappa, value)) if kappa.size else 0.0
-    from cdrf_bake.model.profiles import material_table
+    from cdrf_bake.model.lut import bake_material
 
-    lut = material_table(model, float(max(clamp, kappa_floor(model))), options)
+    # the whole table is not measured: a bake measures what its scene reads
+    lut = bake_material(model, float(max(clamp, kappa_floor(model))), options, measure=False)
     return lut, lut_stats(lut, f"p{value:g}", kappa, model)
 
 
@@ -81,6 +57,6 @@ def lut_stats(lut, clamp: str, kappa: np.ndarray, model) -> dict:
     return {"v_axis": "curvature", "v_max": lut.v_max, "v_units": "1/m", "width": lut.width, "height": lut.height,
             "precision": lut.precision, "clamp": clamp, "kappa_scene_max": float(kappa.max(initial=0.0)),
             "clamped_texel_fraction": float(over.mean()) if kappa.size else 0.0,
-            "clamp_error_max": clamp_error(model, kappa[over], lut.v_max, lut.domain),
+            "clamp_error_max": clamp_error(kappa[over], lut.v_max, lut.domain, model),
             "max_error": lut.stats.get("max_error"), "rms_error": lut.stats.get("rms_error"),
             "tolerance": lut.stats.get("tolerance"), "profile": model.name}

@@ -427,10 +427,8 @@ class Stages(Memo):
             return self._searched[plan]
         budget, start, base = plan.error_budget, (plan.bake.size, plan.bake.supersample), plan
         if plan.lut_clamp is None and plan.material_table:
-            from cdrf_bake.pipeline.material_lut import choose_clamp as choose_kappa_clamp
-
-            base = replace(plan, lut_clamp=("percentile", choose_kappa_clamp(plan.profile, self.texel_kappa(plan),
-                                                                             budget, plan.lut.domain)))
+            base = replace(plan, lut_clamp=("percentile", choose_clamp(self.texel_kappa(plan), budget, plan.lut.domain,
+                                                                       plan.profile)))
         elif plan.lut_clamp is None:
             base = replace(plan, lut_clamp=("percentile", choose_clamp(self.texel_sigma(plan), budget, plan.lut.domain)))
         shader = "lut" if "lut" in stages_run(plan) else "analytic"  # the error the written outputs will have
