@@ -59,7 +59,10 @@ LIGHTS = (None, (-0.8, 0.3, -0.6))  # the preview's default light, and one from 
 REFERENCE = {**{k: QUALITY["final"][k] for k in ("simplifier", "texture_size", "supersample", "lut_size", "precision")},
              "lut_clamp": "max"}
 KNOBS = ("faces", "simplifier", "curvature", "texture", "supersample", "lut", "precision", "clamp", "shader",
-         "transfer", "thickness", "normal", "ambient", "presets")
+         "transfer", "thickness", "normal", "ambient", "model", "presets")
+# photons per simulated sphere and channel of the model knob's reference: a quarter of the presets' fit (whose
+# noise floor is 0.007-0.010 of Rd for skin1 at 1 M), so an uncached marble reference takes minutes, not ten
+MODEL_PHOTONS = 250_000
 AMBIENT_METHODS = ("lambert", "faceworks", "cdrf_sh1", "cdrf_sh2", "cdrf_sh3", "cdrf_env")
 AMBIENT_POINTS = 1500
 COLUMNS = ("setting", "knob", "value", "faces", "wall_s", "load_s", "curvature_s", "simplify_s", "unwrap_s",
@@ -69,7 +72,9 @@ COLUMNS = ("setting", "knob", "value", "faces", "wall_s", "load_s", "curvature_s
            "render_total_rms", "render_total_p99", "render_total_max", "render_geometric_rms",
            "render_geometric_p99", "render_cdrf_rms", "render_cdrf_p99", "render_cdrf_max",
            "render_excluded_fraction", "lut_v_max", "lut_clamped_fraction", "thickness_s", "thickness_bytes",
-           "normal_map_s", "normal_map_bytes", "ambient_rms", "ambient_max", "ambient_instructions")
+           "normal_map_s", "normal_map_bytes", "ambient_rms", "ambient_max", "ambient_instructions",
+           "lut_texels", "shader_fetches", "shader_alu", "sphere_rms", "scene_rms", "scene_p99", "scene_rms_lit",
+           "scene_rms_curved", "scene_curved", "scene_dark_ratio", "scene_noise_rms", "scene_covered")
 
 
 def settings(cfg, knobs=KNOBS) -> list[tuple[str, str, str, object, str]]:
@@ -120,13 +125,59 @@ def settings(cfg, knobs=KNOBS) -> list[tuple[str, str, str, object, str]]:
             add(f"normal_{n}", "normal", f"on, {n}^2", replace(with_map, normal_map_size=n))
     for m in AMBIENT_METHODS:
         add(f"ambient_{m}", "ambient", m, ref)
+    if "model" in knobs:  # each with what its bake needs: a transmission's thickness map
+        from cdrf_bake.model import materials
+
+        name = model_material(cfg)
+        for kind in material_models(name):
+            extra = ("thickness",) if materials.get(name).profile(kind).transmission is not None \
+                and "thickness" not in ref.outputs else ()
+            add(f"model_{kind}", "model", kind, resolve(replace(ref_cfg, profile=f"{name}#{kind}",
+                                                                outputs=",".join((*ref.outputs, *extra)))))
     for q in ("draft", "balanced", "final"):
         add(f"preset_{q}", "presets", q, resolve(replace(cfg, quality=q, error_budget=None)))
     return out
 
 
+def model_material(cfg) -> str:
+    """The material preset whose fitted models the ``model`` knob bakes: --profile's preset (``skin1``,
+    ``skin1#MODEL``), else --material's (its default); InputError where the scene's blur is not a preset's
+    (--sigma0, --burley, a FIT.json or a built-in profile: no material to simulate the reference of)."""
+    from cdrf_bake.model import materials
+    from cdrf_bake.model.profiles import split_spec
+
+    if cfg.sigma0 or cfg.burley:
+        raise InputError("--knobs model: compares a material preset's fitted models against its simulated spheres; "
+                         "--sigma0 and --burley name no material (use --material NAME or --profile NAME)")
+    if cfg.profile is not None:
+        name = split_spec(cfg.profile)[0]
+        if name not in materials.MATERIALS:
+            raise InputError(f"--knobs model: --profile {cfg.profile} is not a material preset's (a FIT.json or a "
+                             "built-in profile has no material to simulate); use --material NAME or --profile NAME")
+        return name
+    return cfg.material or materials.DEFAULT_MATERIAL
+
+
+def default_knobs(cfg) -> tuple[str, ...]:
+    """Every knob, but ``model`` where the scene's blur is not a material preset's (model_material)."""
+    try:
+        model_material(cfg)
+    except InputError:
+        return tuple(k for k in KNOBS if k != "model")
+    return KNOBS
+
+
+def material_models(name: str) -> list[str]:
+    """The preset's fitted models a bake can use, in order of shader cost (fit_profile.TIERS)."""
+    from cdrf_bake.model import materials
+    from cdrf_bake.physics.fit_profile import BAKEABLE
+
+    fitted = (materials.get(name).fitted or {}).get("profiles") or {}
+    return [k for k in BAKEABLE if k in fitted]
+
+
 def run_tradeoff(input_path, outdir, cfg, knobs=KNOBS, render_size: int = RENDER_SIZE, progress=None,
-                 on_row=None) -> dict:
+                 on_row=None, photons: int = MODEL_PHOTONS) -> dict:
     """Bake, measure and render every setting; write the report files; return the report dict."""
     from cdrf_bake.pipeline.run import check_outdir
     from cdrf_bake.pipeline.stages import Stages
@@ -144,21 +195,32 @@ def run_tradeoff(input_path, outdir, cfg, knobs=KNOBS, render_size: int = RENDER
     except OSError as e:
         raise WriteError(f"cannot create {outdir}: {e.strerror or e}") from None
     st = Stages(input_path, allow_refs=todo[0][3].load.allow_refs)
-    rows = sweep(st, todo, render_size, progress, on_row)
+    models = {"material": model_material(cfg), "photons": int(photons)} if "model" in knobs else None
+    rows = sweep(st, todo, render_size, progress, on_row, models=models)
+    if models is not None:
+        from cdrf_bake.studies.model_error import pick
+
+        models.pop("spheres", None)
+        models.pop("costs", None)
+        models["pick"] = pick([r for r in rows if r["knob"] == "model"])
     report = {"input": str(input_path), "reference": {k: v for k, v in REFERENCE.items()},
-              "render_size": render_size, "rows": rows}
+              "render_size": render_size, "rows": rows, **({"models": models} if models else {})}
     write_report(outdir, report)
     return report
 
 
-def sweep(st, todo, render_size: int = RENDER_SIZE, progress=None, on_row=None, evict: bool = True) -> list[dict]:
+def sweep(st, todo, render_size: int = RENDER_SIZE, progress=None, on_row=None, evict: bool = True,
+          models: dict | None = None) -> list[dict]:
     """The row of each setting of ``todo`` (:func:`settings`), measured on the stages ``st``, in order.
 
     What the rows compare against is kept: the reference's renders, and its load, curvature and
     simplify (the truth and the occlusion tolerance of every row).  With ``evict``, each row's
     results are freed once it is measured unless a later setting reads them (Stages.retain: a bake
     shared by later rows stays until the last of them); the memo is empty after the sweep.  Stages
-    that settings share are still computed once, so the rows are the same either way."""
+    that settings share are still computed once, so the rows are the same either way.  models: the
+    ``model`` rows' material and photons (:func:`run_tradeoff`); the first model row adds the simulated
+    spheres (``spheres``, a model_error.SphereData), their radii (``radii_m``, ``fit_radii_m``) and the shader
+    tiers' costs (``costs``)."""
     from cdrf_bake.analysis.compare import compare_renders
 
     rows, ref_renders, ref_plan, ambient = [], None, todo[0][3], {}
@@ -170,6 +232,8 @@ def sweep(st, todo, render_size: int = RENDER_SIZE, progress=None, on_row=None, 
             value += f", normal map {plan.normal_map_size or plan.bake.size}^2"
         if knob == "ambient" and ref_renders is not None:  # the reference's bake and shader: its renders
             renders = ref_renders
+        elif knob == "model":  # measured against the simulated spheres, not against the reference's render
+            renders = []
         else:
             renders = _renders(st, plan, shader, render_size, None if ref_renders is None else
                                [r.camera for r in ref_renders])
@@ -184,6 +248,8 @@ def sweep(st, todo, render_size: int = RENDER_SIZE, progress=None, on_row=None, 
         row = _row(st, name, knob, value, plan, shader, worst, ref_plan)
         if knob == "ambient":
             row.update(_ambient(st, ref_plan, value, ambient))
+        if knob == "model":
+            row.update(_model_figures(st, ref_plan, plan, models, progress))
         del renders, worst
         rows.append(row)
         if evict:
@@ -247,8 +313,8 @@ def _row(st, name, knob, value, plan, shader, c, ref_plan) -> dict:
         row[f"surface_{part}_p99"] = err[f"{part}_p99"]
     for part in ("total", "geometric", "cdrf"):
         for q in ("rms", "p99", "max"):
-            row[f"render_{part}_{q}"] = c[f"{part}_{q}"]
-    row["render_excluded_fraction"] = c["excluded_fraction"]
+            row[f"render_{part}_{q}"] = None if c is None else c[f"{part}_{q}"]
+    row["render_excluded_fraction"] = None if c is None else c["excluded_fraction"]
     if plan.thickness is not None:
         row["thickness_s"], row["thickness_bytes"] = _thickness_cost(st, plan)
         row["wall_s"] = round(row["wall_s"] + row["thickness_s"], 3)
@@ -274,6 +340,51 @@ def _ambient(st, ref_plan, method: str, cache: dict) -> dict:
                                                 domain=ref_plan.lut.domain, methods=AMBIENT_METHODS)
     e = cache["errors"][method]
     return {"ambient_rms": e["rms"], "ambient_max": e["max"], "ambient_instructions": ambient.instructions(method)}
+
+
+def _model_figures(st, ref_plan, plan, models: dict, progress=None) -> dict:
+    """The model columns of a ``model`` row (cdrf_bake.studies.model_error): its shader's cost and table's
+    texels, its worst channel's error on the simulated spheres and on this scene.  The spheres are simulated
+    at the first model row (the fit's radii and those the scene's flat parts need) and kept in ``models``."""
+    from cdrf_bake.model import materials
+    from cdrf_bake.core.threads import cpus, threads
+    from cdrf_bake.physics.fit import default_radii, simulate_reference
+    from cdrf_bake.studies import model_error
+    from cdrf_bake.studies.model_costs import TIER_CALLS, costs
+
+    smp = st.shaded_samples(ref_plan, ref_plan)
+    theta = np.arccos(np.clip(np.einsum("nd,nd->n", smp.true_normals, smp.light), -1.0, 1.0))
+    kappa = smp.true_h[:, list(ref_plan.channel_scale)]
+    if "spheres" not in models:
+        material = materials.get(models["material"])
+        fit_radii = list((material.fitted or {}).get("radii_m") or default_radii(material))
+        convex = kappa[np.all(kappa > 0, axis=1)]
+        radii = model_error.scene_radii(fit_radii, convex.min(axis=1) if len(convex) else np.zeros(0))
+        if progress is not None:
+            progress.note(f"simulating {material.name} spheres ({len(radii)} radii)")
+        models["spheres"] = model_error.SphereData.of(simulate_reference(material, radii, models["photons"],
+                                                                         workers=threads(cpus())))
+        models["radii_m"], models["fit_radii_m"] = list(radii), fit_radii
+        models["curved_m"] = float(np.median(fit_radii))  # "curved": the parts smaller than the fit's middle sphere
+    spheres = models["spheres"]
+    model = plan.profile
+    if "costs" not in models:
+        models["costs"] = costs() or {}
+    shader = models["costs"].get(TIER_CALLS[model_error.tier_of(plan.config.profile.rsplit("#", 1)[1])])
+    scene = model_error.scene_error(model, spheres, theta, kappa, plan.lut.domain, models["curved_m"])
+    worst = int(np.nanargmax(scene["rms"])) if scene["points"] else 0
+
+    def high(v):  # the worst channel's, NaN where no point has the figure
+        v = [x for x in v if math.isfinite(x)]
+        return max(v) if v else float("nan")
+    return {"lut_texels": plan.lut.width * plan.lut.height * (3 if plan.material_table else 1),
+            "shader_fetches": None if shader is None else shader["fetches"],
+            "shader_alu": None if shader is None else shader["alu_scalar"],
+            "sphere_rms": max(model_error.sphere_error(model, spheres, models["fit_radii_m"], plan.lut.domain)),
+            "scene_rms": scene["rms"][worst], "scene_p99": high(scene["p99"]), "scene_rms_lit": high(scene["rms_lit"]),
+            "scene_rms_curved": high(scene["rms_curved"]), "scene_curved": scene["curved"],
+            "scene_dark_ratio": scene["dark_ratio"][worst], "scene_noise_rms": high(scene["noise_rms"]),
+            "scene_covered": scene["covered"]}
 
 
 def _thickness_cost(st, plan) -> tuple[float, int]:
@@ -325,8 +436,9 @@ def write_report(outdir: Path, report: dict) -> None:
 
 
 def _bakes(rows: list[dict]) -> list[dict]:
-    """The rows that are bakes of their own (the ambient rows shade the reference's bake)."""
-    return [r for r in rows if r["knob"] != "ambient"]
+    """The rows whose errors are against the reference's truth (the ambient rows shade the reference's bake;
+    a model row's truth is its own model, its figures against the simulated spheres are a table of their own)."""
+    return [r for r in rows if r["knob"] not in ("ambient", "model")]
 
 
 def _json(v):
@@ -361,9 +473,14 @@ def report_markdown(report: dict) -> str:
              "| " + " | ".join(h for _, h in _MD_COLUMNS) + " |",
              "|" + "---|" * len(_MD_COLUMNS)]
     for r in rows:
-        lines.append("| " + " | ".join(_fmt(r[k]) for k, _ in _MD_COLUMNS) + " |")
+        if r["knob"] != "model":
+            lines.append("| " + " | ".join(_fmt(r[k]) for k, _ in _MD_COLUMNS) + " |")
     from cdrf_bake.studies.plots import pareto_front
 
     front = pareto_front(_bakes(rows), "surface_cdrf_p99")
     lines += ["", "Pareto front (wall time against surface CDRF p99): " + ", ".join(front) + ".", ""]
+    if report.get("models"):
+        from cdrf_bake.studies.model_error import markdown
+
+        lines += markdown([r for r in rows if r["knob"] == "model"], report["models"], _fmt)
     return "\n".join(lines)
