@@ -9,10 +9,13 @@
 // the interpolated vertex normal.  ENV_SH1/SH2/SH3: the environment light, the snippet's
 // cdrf_ambient_sh1/cdrf_ambient_sh/cdrf_ambient_sh3 on the L1/L2/L3 radiance SH env_sh (world frame),
 // at sigma for CDRF and at 0 for Lambert, over pi (albedo 1), added to light_scale times the
-// directional light; ENV_NONE: the directional light alone (light_scale 1).
+// directional light; ENV_NONE: the directional light alone (light_scale 1).  ENV_PROFILE (a material model
+// that is a sum of Gaussians, cdrf_bake.model.ambient_profile): the environment through the model -- its
+// Gaussians' ambient at their widths, weighted, times its albedo factor -- instead of at sigma.
 #define ASSET_{variant}
 #define NORMAL_{normal}
 #define ENV_{env}
+{env_profile}
 #if defined(ENV_SH1)
 #define ENV_K 4
 #define ENV_SHADE cdrf_ambient_sh1
@@ -87,7 +90,17 @@ void main() {
     out_lambert = vec4(vec3(light_scale * max(n_dot_l, 0.0)), 1.0);
 #if defined(ENV_K)
     const float INV_PI = 0.318309886183790672;
+#if defined(ENV_PROFILE) && defined(ENV_SH2)
+    out_cdrf.rgb += cdrf_ambient_sh_profile(env_sh, n, kappa) * INV_PI;
+#elif defined(ENV_PROFILE)
+    // a material model that is a sum of Gaussians: cdrf_ambient_sh_profile's sum at the other SH orders
+    vec3 e = vec3(0.0);
+    for (int i = 0; i < CDRF_PROFILE_K; ++i)
+        e += CDRF_PROFILE_WEIGHTS[i] * ENV_SHADE(env_sh, n, CDRF_PROFILE_SIGMAS_M[i] * abs(kappa));
+    out_cdrf.rgb += e * cdrf_profile_albedo(kappa) * INV_PI;
+#else
     out_cdrf.rgb += ENV_SHADE(env_sh, n, sigma) * INV_PI;
+#endif
     out_lambert.rgb += ENV_SHADE(env_sh, n, vec3(0.0)) * INV_PI;
 #endif
     out_normal = vec4(n, n_dot_l);

@@ -104,7 +104,7 @@ def _check(args, asset, image, lut, opts, env, r) -> dict | None:
     if r.stats["env"]["light"]:
         r = render_asset(asset, image, lut, replace(opts, light_dir=None), environment=env)
     domain = lut.domain if lut is not None else (asset.lut or {}).get("domain", "line")
-    return envlight.check(r, env.image, domain)
+    return envlight.check(r, env.image, domain, model=envlight.mixture(lut), sigma0_m=asset.sigma0_m)
 
 
 def _check_text(c: dict) -> str:

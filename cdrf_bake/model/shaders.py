@@ -36,6 +36,16 @@ emitted only then):
 * ``vec3 cdrf_shade_profile_png(sampler2D lut_rgb, float n_dot_l, vec4 texel, vec3 channel_scale,
   vec3 png_scale, vec3 png_offset)``: decode, channel pick, then ``cdrf_eval_profile_rgb``
 
+and, for a model that is a sum of Gaussians (a fitted model, d'Eon's skin; not Burley's continuum), its
+ambient light (cdrf_bake.model.ambient_profile: the one-Gaussian ambient at each of its widths, weighted, times
+its albedo factor; the model's values as CDRF_PROFILE_* / CDRF_ALBEDO_* constants):
+
+* ``vec3 cdrf_profile_albedo(vec3 curvature)``: the albedo factor a(|curvature|) per channel
+* ``vec3 cdrf_ambient_sh_profile(vec3 sh[9], vec3 n, vec3 curvature)``: under L2 SH light (K calls of
+  ``cdrf_ambient_sh``)
+* ``vec3 cdrf_ambient_env_profile(sampler2D env, vec3 n, vec3 curvature)``: under the prefiltered environment
+  (K calls of ``cdrf_ambient_env``)
+
 and ambient light from a prefiltered environment (cdrf_bake.model.ambient_env's chain texture,
 whose layout constants are those of its defaults):
 
@@ -84,6 +94,10 @@ PROFILE_GLUE = ("cdrf_eval_profile_rgb", "cdrf_shade_profile_png")
 #: the transmission term of a material model that has one (cdrf_bake.model.transmission), after PROFILE_GLUE,
 #: with its values as CDRF_TRANSMISSION_TAU / _ELL_M / _POWER constants: emitted only for such a model
 TRANSMISSION = ("cdrf_transmission",)
+#: ambient light of a material model that is a sum of Gaussians (cdrf_bake.model.ambient_profile), after AMBIENT,
+#: with the model as CDRF_PROFILE_* / CDRF_ALBEDO_* constants: cdrf_profile_albedo, cdrf_ambient_sh_profile,
+#: cdrf_ambient_env_profile (the template's name is the first)
+PROFILE_AMBIENT = ("cdrf_ambient_profile",)
 
 _TOKENS = {
     "glsl": {"@vec2": "vec2", "@vec3": "vec3", "@vec4": "vec4", "@const": "const"},
@@ -202,7 +216,7 @@ def generate(opts: ShaderOptions = ShaderOptions(), luts: tuple[Lut, ...] = ()) 
     luts: at most one generic (sigma-indexed) and one material
     (curvature-indexed) table; their ranges become the constants.
     """
-    from cdrf_bake.model import ambient_fit, analytic
+    from cdrf_bake.model import ambient_fit, ambient_profile, analytic
 
     if opts.lang not in LANGS:
         raise InputError(f"--lang must be glsl or hlsl (got {opts.lang!r})")
@@ -240,4 +254,8 @@ def generate(opts: ShaderOptions = ShaderOptions(), luts: tuple[Lut, ...] = ()) 
     out.append(render_template(analytic.template(domain), opts.lang))
     sh_values = ambient_fit.template_values(domain)
     out += [render_template((folder / f"{name}.in").read_text(), opts.lang, sh_values) for name in AMBIENT]
+    consts = ambient_profile.const_block(material_lut.profile, opts.lang) if profile_glue(material_lut) else None
+    if consts is not None:  # after the one-Gaussian ambient functions it calls
+        out.append(render_template((folder / f"{PROFILE_AMBIENT[0]}.in").read_text(), opts.lang,
+                                   {"const_block": consts}))
     return "\n".join(s.rstrip() + "\n" for s in out)

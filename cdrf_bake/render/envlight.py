@@ -28,6 +28,24 @@ from cdrf_bake.model import sh
 _Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # map (x, y, z) -> world (x, -z, y)
 
 
+def load(spec: str | None):
+    """The environment ``spec`` names (cdrf_bake.io.envmap.load_env), None without one."""
+    if spec is None:
+        return None
+    from cdrf_bake.io.envmap import load_env
+
+    return load_env(spec)
+
+
+def mixture(lut):
+    """The material model of a material table (v axis curvature) whose ambient goes through its Gaussians
+    (cdrf_bake.model.ambient_profile.mixture is not None), or None: a generic table, Burley's continuum."""
+    from cdrf_bake.model.ambient_profile import mixture as gaussians
+
+    model = getattr(lut, "profile", None) if lut is not None and lut.v_axis == "curvature" else None
+    return model if model is not None and gaussians(model) is not None else None
+
+
 def frame(up_axis: str = "Y", rotate_deg: float = 0.0) -> np.ndarray:
     """(3, 3) map-to-world rotation: world = frame @ map (see the module docstring)."""
     a = np.radians(float(rotate_deg))
@@ -83,9 +101,13 @@ CHECK_SAMPLES = 128   # covered pixels the check integrates (about 20 ms each at
 CHECK_HEIGHT = 64     # the brute force's map height: the map reduced by whole factors down to this
 
 
-def check(render, image: np.ndarray, domain: str = "line", samples: int = CHECK_SAMPLES) -> dict:
+def check(render, image: np.ndarray, domain: str = "line", samples: int = CHECK_SAMPLES, model=None,
+          sigma0_m=None) -> dict:
     """``preview --check``: a preview's ambient pixels against two CPU references, at the normals and
-    sigma the GPU shaded with (render: a PreviewRender with env_sh and the light off).
+    sigma the GPU shaded with (render: a PreviewRender with env_sh and the light off).  model: the material
+    model a ``stats["env"]["model"] == "gaussians"`` render shaded the ambient through (:func:`mixture`), with
+    the asset's ``sigma0_m`` (the render's sigma is sigma0 |kappa|): the references are then the model's
+    (cdrf_bake.model.ambient_profile.ambient over each).
 
     Both at ``samples`` covered CDRF pixels evenly spaced in raster order:
 
@@ -114,12 +136,23 @@ def check(render, image: np.ndarray, domain: str = "line", samples: int = CHECK_
     if not mask.any():
         return out
     pick = np.unique(np.linspace(0, len(normals) - 1, min(samples, len(normals))).astype(np.int64))
-    exact = shade_sh(render.env_sh, normals[pick], sigma[pick], domain) / np.pi
+    if stats.get("model") == "gaussians":
+        from cdrf_bake.model.ambient_profile import ambient
+
+        s0 = np.asarray(sigma0_m, dtype=np.float64)
+        kappa = np.where(s0 > 0, sigma[pick] / np.where(s0 > 0, s0, 1.0), 0.0)
+
+        def through(one):  # the model's ambient from a one-Gaussian reference at the picked points
+            return ambient(model, kappa, one)
+    else:
+        def through(one):
+            return one(sigma[pick])
+    exact = through(lambda s: shade_sh(render.env_sh, normals[pick], s, domain)) / np.pi
     out["shade_sh_max"] = float(np.abs(cdrf[pick] - exact).max())
     h = image.shape[0]
     factor = min(f for f in range(1, h + 1) if h % f == 0 and h // f <= CHECK_HEIGHT) if h > CHECK_HEIGHT else 1
     small = downsample(image, factor) if factor > 1 else np.asarray(image, dtype=np.float64)
-    ref = convolve_per_point(small, normals[pick] @ frame_of(render), sigma[pick], domain)
+    ref = through(lambda s: convolve_per_point(small, normals[pick] @ frame_of(render), s, domain))
     ref *= stats["intensity"] / np.pi
     diff = cdrf[pick] - ref
     out.update(samples=len(pick), map=[small.shape[1], small.shape[0]], brute_force_max=float(np.abs(diff).max()),

@@ -403,6 +403,8 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
         raise InputError(f"shader must be {' or '.join(SHADERS)} (got {shader!r})")
     if shader == "lut" and lut is None:
         raise InputError('shader="lut" needs a LUT (pass the generic table, or shader="analytic")')
+    from cdrf_bake.render import envlight
+
     t0 = time.perf_counter()
     texture = _check_asset(asset, curvature_image, lut)
     positions = np.asarray(asset.positions, dtype=np.float64)
@@ -411,11 +413,9 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
     else:
         camera = _check_camera(camera, opts)
         light = light_for(camera, opts)
-    env = environment if environment is not None else _load_env(opts)
+    env = environment if environment is not None else envlight.load(opts.env)
     env_sh, world_from_map = None, None
     if env is not None:
-        from cdrf_bake.render import envlight
-
         world_from_map = envlight.frame(asset.up_axis, opts.env_rotate)
         env_sh = envlight.project(env.image, world_from_map, opts.env_bands, opts.env_intensity)
     light_on = env is None or opts.light_dir is not None
@@ -423,17 +423,17 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
     # a material model's table (v axis curvature): cdrf_eval_profile_rgb at each channel's |curvature|
     variant = "PROFILE" if shader == "lut" and lut.v_axis == "curvature" else shader.upper()
     trans = transmission_shading(lut if variant == "PROFILE" else None, thickness)
+    # under an environment, a Gaussian-sum model's ambient through its Gaussians and albedo factor
+    mixed = env_sh is not None and variant == "PROFILE" and envlight.mixture(lut) is not None
     source = shader_text("asset.frag", variant=_TRANSMISSION if trans.shaded else variant, snippet=snippet,
-                         normal="VERTEX" if asset.normal_map is None else "MAP",
-                         env="NONE" if env_sh is None else _ENV_FUNCTION[opts.env_bands])
+                         normal="VERTEX" if asset.normal_map is None else "MAP", env_profile="#define ENV_PROFILE"
+                         if mixed else "", env="NONE" if env_sh is None else _ENV_FUNCTION[opts.env_bands])
     out = _draw_asset(source, asset, positions, texture, lut if shader == "lut" else None, camera, light,
                       opts.panel_size, env_sh, 1.0 if light_on else 0.0, thickness if trans.shaded else None)
     cdrf, lambert, normal, position, sigma = out
     mask = cdrf[..., 3] > 0.5
     panel = {"cdrf": cdrf[..., :3], "lambert": lambert[..., :3]}
     if env is not None and opts.env_background:
-        from cdrf_bake.render import envlight
-
         sky = (opts.env_intensity * envlight.lookup(env.image, envlight.camera_rays(camera, opts.panel_size),
                                                     world_from_map)).astype(np.float32)
         panel = {k: np.where(mask[..., None], v, sky) for k, v in panel.items()}
@@ -453,20 +453,11 @@ def render_asset(asset, curvature_image: np.ndarray, lut: Lut | None,
     if env is not None:
         stats["env"] = {"name": env.name, "bands": opts.env_bands, "intensity": opts.env_intensity,
                         "rotate_deg": opts.env_rotate, "up_axis": asset.up_axis, "light": light_on,
-                        "clamped_texels": env.clamped}
+                        "clamped_texels": env.clamped, **({"model": "gaussians"} if mixed else {})}
     if trans.stats is not None:  # a model with a transmission term: what the CDRF panel shaded
         stats["transmission"] = trans.stats
     return PreviewRender(image, np.concatenate([mask] * len(opts.panels), axis=1), opts.panels,
                          normal[..., :3], normal[..., 3], sig, pos, camera, light, camera.forward, stats, env_sh)
-
-
-def _load_env(opts: PreviewOptions):
-    """The environment of ``opts.env`` (cdrf_bake.io.envmap.load_env), None without one."""
-    if opts.env is None:
-        return None
-    from cdrf_bake.io.envmap import load_env
-
-    return load_env(opts.env)
 
 
 def _asset_snippet(asset, lut: Lut | None) -> str:
