@@ -34,6 +34,8 @@ What it reads:
   texture must read the curvature's UVs (the same set and KHR_texture_transform, else an InputError).
   Without TANGENT (a tool dropped it) the caller's ``tangent_frame`` rebuilds MikkTSpace tangents, as
   glTF's clients must; without that, or without normalTexture, the file reads as without a normal map.
+* :func:`embedded_thickness`: the thickness map behind ``KHR_materials_volume.thicknessTexture`` when
+  ``extras.cdrf.thickness`` is there (G x its factor_m, metres), for the preview's transmission term.
 * the LUT: the sidecar when it is beside the file, else rebuilt from ``extras.cdrf.lut`` (the generic
   table's size, v_max and domain; stored precision "half" unless the mapping names another), equal
   to the sidecar's values.
@@ -88,7 +90,7 @@ def load_asset(path, tangent_frame=None) -> tuple:
     glTF tells clients to: cdrf_bake.geometry.tangents.vertex_tangents (io cannot import geometry, so the
     caller hands it in; ``cdrf-bake preview`` does).  None: such a file reads as without a normal map.
     """
-    glb = _asset_file(Path(path))
+    glb = asset_file(Path(path))
     try:
         doc, blobs = read_container(glb)
         data = GltfData(doc, blobs)
@@ -106,7 +108,7 @@ def load_asset(path, tangent_frame=None) -> tuple:
 
 # --- files -----------------------------------------------------------------------
 
-def _asset_file(p: Path) -> Path:
+def asset_file(p: Path) -> Path:
     """The .glb / .gltf behind ``p`` (a file, or a folder with manifest.json)."""
     if p.is_dir():
         manifest = p / "manifest.json"
@@ -483,6 +485,23 @@ def _curvature_image(glb: Path, doc: dict, data: GltfData, asset: ExportAsset, t
         raise InputError(f"the curvature texture holds {image.shape[2]} scales but channel_scale "
                          f"{tuple(asset.channel_scale)} needs {max(asset.channel_scale) + 1} (the EXR sidecar has them)")
     return image.astype(np.float32)
+
+
+def embedded_thickness(glb: Path) -> np.ndarray | None:
+    """The thickness map embedded in the .glb / .gltf ``glb``: (H, W) float64 metres, row 0 = top, the image behind
+    the first extras.cdrf material's ``KHR_materials_volume.thicknessTexture``, its G x extras.cdrf.thickness.factor_m
+    (asset-schema.md#thickness-map); None without extras.cdrf.thickness or that slot (the volume slot is then the
+    curvature's).  Unchecked values; InputError, KeyError, IndexError, TypeError or ValueError on a bad file."""
+    doc, blobs = read_container(glb)
+    _, _, _, material, cdrf = _cdrf_primitives(doc)[0]
+    info = cdrf.get("thickness")
+    slot = ((material.get("extensions") or {}).get("KHR_materials_volume") or {}).get("thicknessTexture")
+    if not isinstance(info, dict) or not isinstance(slot, dict):
+        return None
+    from cdrf_bake.io.image_read import decode_image
+
+    rgba = decode_image(*_image_bytes(doc, GltfData(doc, blobs), glb.parent, int(slot["index"])))
+    return rgba[..., 1] * float(info["factor_m"])
 
 
 def _image_bytes(doc: dict, data: GltfData, folder: Path, index: int) -> tuple[bytes, str]:

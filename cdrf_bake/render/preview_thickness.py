@@ -82,10 +82,10 @@ def load_thickness(path, asset) -> tuple[np.ndarray | None, str | None]:
     file name or "embedded") of the baked asset at ``path`` (its folder or .glb/.gltf; ``asset`` as
     cdrf_bake.io.gltf_read.load_asset read it).  None when the bake wrote no thickness map.  Any problem
     is one InputError naming the file."""
-    from cdrf_bake.io import gltf_read
-    from cdrf_bake.io.gltf_data import GltfData, local_file, read_container
+    from cdrf_bake.io.gltf_data import local_file
+    from cdrf_bake.io.gltf_read import asset_file, embedded_thickness
 
-    glb = gltf_read._asset_file(Path(path))
+    glb = asset_file(Path(path))
     try:
         name = asset.textures.get("thickness_exr")
         exr = local_file(glb.parent, name, "extras.cdrf.textures thickness_exr") if name else None
@@ -96,16 +96,10 @@ def load_thickness(path, asset) -> tuple[np.ndarray | None, str | None]:
             if "G" not in channels or header.get("cdrf:units", "m") != "m":
                 raise InputError(f"{exr}: not a thickness EXR in metres (G, cdrf:units m)")
             return checked_thickness(channels["G"]), exr.name
-        doc, blobs = read_container(glb)
-        _, _, _, material, cdrf = gltf_read._cdrf_primitives(doc)[0]
-        info = cdrf.get("thickness")
-        slot = ((material.get("extensions") or {}).get("KHR_materials_volume") or {}).get("thicknessTexture")
-        if not isinstance(info, dict) or not isinstance(slot, dict):
+        embedded = embedded_thickness(glb)
+        if embedded is None:
             return None, None  # no thickness map: the volume slot, if any, is the curvature's
-        from cdrf_bake.io.image_read import decode_image
-
-        rgba = decode_image(*gltf_read._image_bytes(doc, GltfData(doc, blobs), glb.parent, int(slot["index"])))
-        return checked_thickness(rgba[..., 1] * float(info["factor_m"])), "embedded"
+        return checked_thickness(embedded), "embedded"
     except InputError as e:
         raise InputError(f"{glb}: {e}", code=e.code) from None
     except (KeyError, IndexError, TypeError, ValueError) as e:
