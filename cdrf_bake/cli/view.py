@@ -61,7 +61,8 @@ def run(args) -> int:
         image, info = view.screenshot(asset, opts, port=args.port or 0, curvature=args.curvature, env=env)
         write_png(args.screenshot, image)
         emit(args, f"wrote {args.screenshot} ({opts.size[0]}x{opts.size[1]}, {opts.layout}, headless Chromium; "
-             f"curvature {info.get('curvature')}, {info.get('lut')}{f'; env {env.name}' if env else ''})",
+             f"curvature {info.get('curvature')}, {info.get('lut')}{f'; env {env.name}' if env else ''})"
+             + (f"\ntransmission: {info['transmission']['note']}" if info.get("transmission") else ""),
              {"output": str(args.screenshot), "size": list(opts.size), "layout": opts.layout, "page": info,
               "env": str(env.name) if env else None})
         return 0

@@ -32,6 +32,12 @@
 //   model's table (a --profile / --burley bake: extras.cdrf.profile, lut.v_axis "curvature") is read as
 //   the snippet's cdrf_eval_profile_rgb reads it: channel c at |curvature_c| (setSigma0 then moves only
 //   the ambient probe's blur; without the table the analytic shader approximates it by sigma0_m).
+// * a material model with a transmission term (extras.cdrf.profile.transmission: tau, ell_m, power) adds
+//   the snippet's cdrf_transmission, T_c = tau_c exp(-d / ell_c) max(-n.l, 0)^p_c, to the table's f of each
+//   direct light, as the preview does (cdrf_bake.render.preview_thickness): d the thickness map behind the
+//   KHR_materials_volume slot that extras.cdrf.thickness flags (its 16-bit PNG decoded here, G x
+//   thickness.factor_m metres), fetched bilinearly on the curvature's UVs.  Without the map (a bake whose
+//   --outputs left it out) the table alone, and info.transmission.note says so (one console warning).
 // * the normal map (normalTexture; GLTFLoader makes it material.normalMap, with the vertex tangents of
 //   TANGENT; a mesh without TANGENT, e.g. from Blender's default export, gets MikkTSpace tangents of the
 //   map's UV set, as glTF asks of a client, not three's derivative frame) is re-read from its 16-bit PNG
@@ -49,7 +55,7 @@ import { EXRLoader } from 'three/addons/loaders/EXRLoader.js';
 import * as MikkTSpace from 'three/addons/libs/mikktspace.module.js';
 import { computeMikkTSpaceTangents } from 'three/addons/utils/BufferGeometryUtils.js';
 import { decodePng } from './png16.js';
-import { CDRF_GLSL, CDRF_GLSL_CIRCLE } from './cdrf_snippet.js';
+import { CDRF_GLSL, CDRF_GLSL_CIRCLE, CDRF_GLSL_TRANSMISSION } from './cdrf_snippet.js';
 
 export const SCHEMA = 'cdrf-bake/2';
 const DIFFUSE_LINE = 'reflectedLight.directDiffuse += irradiance * diffuseBRDF * ( 1.0 - F );';
@@ -67,6 +73,7 @@ const UV_ATTRIBUTES = ['uv', 'uv1', 'uv2', 'uv3'];  // GLTFLoader's names for TE
  *   sidecar, extras.cdrf.textures.curvature_exr) or the URL of a curvature EXR.
  * Returns a controller: { params, materials, uniforms, defines, info, setSigma0, sigma0, setEnabled,
  *   dispose }; patchMaterial(m, controller.uniforms, controller.defines) makes another material share it.
+ * info.transmission (only for a material model with a transmission term): { shaded, note[, thickness] }.
  */
 export async function applyCdrf(gltf, options = {}) {
   const parser = gltf.parser;
@@ -85,6 +92,12 @@ export async function applyCdrf(gltf, options = {}) {
   if (lut.texture) defines.CDRF_LUT = '';
   if (lut.texture && lut.meta.v_axis === 'curvature') defines.CDRF_PROFILE = '';  // a material model's table
   if (lut.meta.domain === 'circle') defines.CDRF_CIRCLE = '';  // cdrf_analytic's domain
+  const thickness = 'CDRF_PROFILE' in defines ? await thicknessMap(parser, json, targets[0].index, params, options.renderer)
+    : { texture: null, info: null };
+  if (thickness.texture) {
+    defines.CDRF_TRANSMISSION = '';
+    Object.assign(uniforms, transmissionUniforms(params.profile.transmission, thickness));
+  }
   const normal = await normalMaps(gltf, targets, options.renderer);
   const materials = [];
   for (const { material } of targets) {
@@ -93,11 +106,15 @@ export async function applyCdrf(gltf, options = {}) {
   }
   return {
     params, materials, uniforms, defines,
-    info: { curvature: curvature.kind, lut: lut.kind, texCoord: slot.texCoord, slot: slot.name, normal_map: normal.kind },
+    info: { curvature: curvature.kind, lut: lut.kind, texCoord: slot.texCoord, slot: slot.name, normal_map: normal.kind,
+            ...(thickness.info ? { transmission: thickness.info } : {}) },
     setSigma0(s) { uniforms.cdrfSigma0.value.fromArray(s); },
     get sigma0() { return uniforms.cdrfSigma0.value.toArray(); },
     setEnabled(on) { uniforms.cdrfOn.value = on ? 1 : 0; },
-    dispose() { curvature.texture.dispose(); if (lut.owned) lut.texture.dispose(); normal.dispose(); },
+    dispose() {
+      curvature.texture.dispose(); if (lut.owned) lut.texture.dispose(); normal.dispose();
+      if (thickness.owned) thickness.texture.dispose();
+    },
   };
 }
 
@@ -202,7 +219,8 @@ export function patchMaterial(material, uniforms, defines) {
     const begin = ShaderChunk.lights_fragment_begin;
     if (!begin.includes(PROBE_LINE)) throw new Error('this three.js version has another lights_fragment_begin');
     shader.fragmentShader = shader.fragmentShader
-      .replace('#include <common>', `#include <common>\n${'CDRF_CIRCLE' in defines ? CDRF_GLSL_CIRCLE : CDRF_GLSL}\n${FRAGMENT_PARS}`)
+      .replace('#include <common>', `#include <common>\n${'CDRF_CIRCLE' in defines ? CDRF_GLSL_CIRCLE : CDRF_GLSL}\n`
+               + `${'CDRF_TRANSMISSION' in defines ? `${CDRF_GLSL_TRANSMISSION}\n${TRANSMISSION_PARS}\n` : ''}${FRAGMENT_PARS}`)
       .replace('#include <lights_physical_pars_fragment>', `${lights.replace(DIFFUSE_LINE, DIFFUSE_CDRF)}\n${PROBE_PARS}`)
       .replace('#include <lights_fragment_begin>', `${SIGMA_FRAGMENT}\n${begin.replace(PROBE_LINE, PROBE_CDRF)}`);
   };
@@ -240,8 +258,13 @@ vec3 cdrfDiffuse( float n_dot_l ) {
 	if ( cdrfOn < 0.5 ) return vec3( saturate( n_dot_l ) );
 #if defined( CDRF_PROFILE )
 	// cdrf_eval_profile_rgb: channel c of the material table at that channel's |curvature|
-	return vec3( cdrf_eval_profile( cdrfLut, n_dot_l, cdrfKappa.x ).r, cdrf_eval_profile( cdrfLut, n_dot_l, cdrfKappa.y ).g,
-	             cdrf_eval_profile( cdrfLut, n_dot_l, cdrfKappa.z ).b );
+	vec3 f = vec3( cdrf_eval_profile( cdrfLut, n_dot_l, cdrfKappa.x ).r, cdrf_eval_profile( cdrfLut, n_dot_l, cdrfKappa.y ).g,
+	               cdrf_eval_profile( cdrfLut, n_dot_l, cdrfKappa.z ).b );
+#if defined( CDRF_TRANSMISSION )
+	// the preview's ASSET_PROFILE_TRANSMISSION: f_table + T at this fragment's thickness
+	f += cdrf_transmission( cdrfThicknessM, n_dot_l, cdrfTransmissionTau, cdrfTransmissionEll, cdrfTransmissionPower );
+#endif
+	return f;
 #elif defined( CDRF_LUT )
 	return cdrf_eval_rgb( cdrfLut, n_dot_l, cdrfSigma );
 #else
@@ -255,7 +278,20 @@ const SIGMA_FRAGMENT = /* glsl */`
 		vec3 cdrfByScale = cdrf_png_curvature( texture2D( cdrfCurvature, vCdrfUv ), cdrfDecodeScale, cdrfDecodeOffset );
 		cdrfKappa = abs( cdrf_channel_curvature( cdrfByScale, cdrfChannelScale ) );
 		cdrfSigma = cdrf_sigma( cdrfSigma0, cdrfKappa );
+#if defined( CDRF_TRANSMISSION )
+		cdrfThicknessM = cdrfThicknessScale * texture2D( cdrfThickness, vCdrfUv ).g;
+#endif
 	}`;
+
+// with CDRF_TRANSMISSION (a material model's transmission term and the asset's thickness map): what
+// cdrf_transmission reads, the thickness in metres at this fragment (set before the lights) and the term's values
+const TRANSMISSION_PARS = /* glsl */`
+uniform sampler2D cdrfThickness;     // G: thickness (m) x cdrfThicknessScale (1 for a decoded texture)
+uniform float cdrfThicknessScale;
+uniform vec3 cdrfTransmissionTau;    // extras.cdrf.profile.transmission: tau (fraction of the albedo), ell_m, power
+uniform vec3 cdrfTransmissionEll;
+uniform vec3 cdrfTransmissionPower;
+float cdrfThicknessM;`;
 
 // n.l unclamped in, f per channel out: the CDRF replaces max(n.l, 0) of the diffuse term only
 const DIFFUSE_CDRF = /* glsl */`reflectedLight.directDiffuse += cdrfDiffuse( dot( geometryNormal, directLight.direction ) ) * directLight.color * diffuseBRDF * ( 1.0 - F );`;
@@ -350,6 +386,70 @@ async function curvatureTexture(parser, json, slot, params, renderer) {
   asData(texture);
   return { texture, kind: float ? '16-bit PNG as 32-bit float' : '16-bit PNG as half float',
            scale: [1, 1, 1], offset: [0, 0, 0] };
+}
+
+const NO_THICKNESS = 'the material model has a transmission term but the asset has no thickness map (bake with '
+  + '--outputs ...,thickness): the table alone is shaded';
+
+/** The thickness map of a material model's transmission term (extras.cdrf.profile.transmission), read as the
+ * preview reads it from the GLB (cdrf_bake.io.gltf_read.embedded_thickness): the image behind
+ * KHR_materials_volume.thicknessTexture when extras.cdrf.thickness flags that slot as the thickness's, G x
+ * thickness.factor_m metres.  { texture, owned, scale (texel G -> metres), info }: texture null without the
+ * term (info null) or without the map (info.note says the table is shaded alone, once on the console). */
+async function thicknessMap(parser, json, materialIndex, params, renderer) {
+  const term = params.profile && params.profile.transmission;
+  if (!term) return { texture: null, info: null };
+  for (const k of ['tau', 'ell_m', 'power']) {
+    if (!Array.isArray(term[k]) || term[k].length !== 3 || !term[k].every(Number.isFinite)) {
+      throw new Error(`extras.cdrf.profile.transmission.${k} is not 3 numbers`);
+    }
+  }
+  const defs = json.materials || [];
+  const def = defs[materialIndex] || defs.find((m) => m.extras && m.extras.cdrf) || {};
+  const volume = (def.extensions || {}).KHR_materials_volume;
+  const slot = volume && volume.thicknessTexture;
+  if (!params.thickness || typeof params.thickness !== 'object' || !slot || typeof slot !== 'object') {
+    console.warn(`cdrf.js: ${NO_THICKNESS}`);
+    return { texture: null, info: { shaded: false, note: NO_THICKNESS } };
+  }
+  const factor = params.thickness.factor_m;
+  if (!(Number.isFinite(factor) && factor >= 0)) throw new Error(`extras.cdrf.thickness.factor_m is ${factor}, not metres >= 0`);
+  const info = { shaded: true, note: 'the direct light shades f_table + T(thickness, n.l)' };
+  const bytes = await imageBytes(parser, json, slot.index);
+  const png = bytes ? await decodePng(bytes).catch(() => null) : null;
+  if (!png) {  // not a PNG this decodes any more (a tool re-encoded it): three's texture, G at 8 bits
+    const texture = await parser.getDependency('texture', slot.index);
+    texture.colorSpace = NoColorSpace;
+    return { texture, owned: false, scale: factor, info: { ...info, thickness: '8-bit (three\'s own decode)' } };
+  }
+  // decode_image's G: grey (1, 2 channels) or G, over the sample maximum, times factor_m
+  const n = png.width * png.height, c = png.channels, g = c >= 3 ? 1 : 0;
+  const s = factor / (png.depth === 16 ? 65535 : 255);
+  const values = new Float32Array(4 * n);
+  for (let i = 0; i < n; i++) {
+    const d = s * png.data[c * i + g];
+    values[4 * i] = values[4 * i + 1] = values[4 * i + 2] = d;
+    values[4 * i + 3] = 1;
+  }
+  const float = floatLinear(renderer);
+  const texture = float
+    ? new DataTexture(values, png.width, png.height, RGBAFormat, FloatType)
+    : new DataTexture(halves(values), png.width, png.height, RGBAFormat, HalfFloatType);
+  texture.flipY = false;  // row 0 = glTF v = 0, as the curvature's
+  asData(texture);
+  const kind = `${png.depth}-bit PNG as ${float ? '32-bit float' : 'half float'}`;
+  return { texture, owned: true, scale: 1, info: { ...info, thickness: kind } };
+}
+
+/** The uniforms of CDRF_TRANSMISSION: the thickness map and the term's tau, ell_m, power (per channel). */
+function transmissionUniforms(term, thickness) {
+  return {
+    cdrfThickness: { value: thickness.texture },
+    cdrfThicknessScale: { value: thickness.scale },
+    cdrfTransmissionTau: { value: new Vector3(...term.tau) },
+    cdrfTransmissionEll: { value: new Vector3(...term.ell_m) },
+    cdrfTransmissionPower: { value: new Vector3(...term.power) },
+  };
 }
 
 function exrName(params, parser) {

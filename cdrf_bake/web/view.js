@@ -245,7 +245,11 @@ async function interactive(renderer, scene, camera, cdrf, looks, light, probe) {
     $('flags').textContent = `--sigma0 ${sigma().map((s) => `${+(s * 1000).toPrecision(4)}mm`).join(',')}\n`
       + `${$('direct').checked ? `--light-dir=${asset(dir)} ` : ''}--view-dir=${asset(view)}${env ? ` --env ${env.name}` : ''}`;
   };
-  $('status').textContent = `${cdrf.info.curvature}; ${cdrf.info.lut}${env ? `; env ${env.name}` : ''}`;
+  // a material model's transmission term: shaded with the thickness map, else the table alone (cdrf.js's note)
+  const trans = cdrf.info.transmission;
+  const transText = !trans ? '' : trans.shaded ? '; transmission f + T' : '; transmission not shaded (no thickness map)';
+  $('status').textContent = `${cdrf.info.curvature}; ${cdrf.info.lut}${transText}${env ? `; env ${env.name}` : ''}`;
+  if (trans) $('status').title = trans.note;
   $('copy').addEventListener('click', () => navigator.clipboard.writeText($('flags').textContent.replace('\n', ' ')));
   for (const id of ['cdrf', 'look', 'azimuth', 'elevation', 'follow', 'ambient', 'direct', 'background']) {
     $(id).addEventListener('input', draw);
