@@ -9,6 +9,8 @@ Oracles: the environment integrated brute force over every pixel against the mod
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import trimesh
@@ -76,6 +78,8 @@ def sphere_bake(tmp_path_factory):
     p = run("bake", src, "-o", out, "--units", "m", "--profile", "skin1", "--target-faces", "1500",
             "--texture-size", "128", "--formats", "glb", "--no-preview", "--no-cache")
     assert p.returncode == 0, p.stderr
+    fit = json.loads((out / "manifest.json").read_text())["options"]["profile"]["fit"]  # the model's own error
+    assert fit["rms"] == materials.get("skin1").fitted["models_rms"][fit["model"]] and "model  " in p.stdout
     return out
 
 

@@ -166,3 +166,25 @@ def test_every_knob_by_default_but_model_without_a_preset():
 
     assert default_knobs(BakeConfig(material="skin1")) == KNOBS
     assert default_knobs(BakeConfig(sigma0="2mm")) == tuple(k for k in KNOBS if k != "model")
+
+
+def test_a_bakes_model_records_its_own_error(tmp_path):
+    """options.profile.fit (cdrf_bake.model.profiles.figures): the preset's or the FIT.json's figures of the model
+    baked, none for a published profile."""
+    from cdrf_bake.model import materials
+    from cdrf_bake.model.profiles import figures
+
+    f = materials.get("skin1").fitted
+    got = figures("skin1")
+    assert got["model"] == f["best"] and got["rms"] == f["models_rms"][f["best"]]
+    assert got["rms_lit"] == f["models_rms_lit"][f["best"]] and got["photons"] == int(f["photons"])
+    assert figures("skin1#cdrf")["rms"] == f["models_rms"]["cdrf"]
+    assert figures("deon-skin") is None
+    doc = {"best": "cdrf", "radii_m": [0.001, 0.002], "reference_info": {"photons": 5000},
+           "models": {"cdrf": [{"rms": 0.1 * (c + 1), "rms_lit": 0.2} for c in range(3)]},
+           "profiles": {"cdrf": Profile.single(SIGMA0).to_dict()}}
+    path = tmp_path / "fit.json"
+    path.write_text(json.dumps(doc))
+    assert figures(str(path)) == {"model": "cdrf", "rms": [0.1, 0.2, pytest.approx(0.3)], "rms_lit": [0.2] * 3,
+                                  "radii_m": [0.001, 0.002], "photons": 5000}
+    assert figures(str(path) + "#two_gaussian") is None  # not in it: load() says so, figures has none

@@ -135,3 +135,33 @@ def load(spec: str):
     elif model not in profiles:
         raise InputError(f"--profile {p}: no model {model!r} in it (known: {known})")
     return from_dict(profiles[model], f"--profile {p}#{model}")
+
+
+def figures(spec: str) -> dict | None:
+    """The model's own error against the simulated spheres it was fitted to, where ``spec`` carries it: a
+    preset's fit (scripts/fit_presets.py) or a FIT.json's; None for a built-in profile (published, not fitted
+    here) or anything unreadable (:func:`load` has reported that already).  {"model", "rms" (3,), "rms_lit"
+    (3,), "radii_m", "photons"}: per channel, units of the flat reflectance (cdrf_bake.physics.fit)."""
+    text = str(spec).strip()
+    if text in BUILTINS:
+        return None
+    _, model = split_spec(text)
+    preset = _preset(text)
+    if preset is not None:
+        f = preset.fitted or {}
+        kind = model or f.get("best")
+        rms, lit = (f.get("models_rms") or {}).get(kind), (f.get("models_rms_lit") or {}).get(kind)
+        radii, photons = f.get("radii_m"), f.get("photons")
+    else:
+        try:
+            doc = json.loads(spec_path(text).read_text(encoding="utf-8"))
+            kind = model or doc.get("best")
+            per = doc["models"][kind]
+            rms, lit = [c["rms"] for c in per], [c["rms_lit"] for c in per]
+            radii, photons = doc.get("radii_m"), (doc.get("reference_info") or {}).get("photons")
+        except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError):
+            return None
+    if rms is None or lit is None:
+        return None
+    return {"model": kind, "rms": [float(x) for x in rms], "rms_lit": [float(x) for x in lit],
+            "radii_m": [float(r) for r in radii or ()], "photons": None if photons is None else int(photons)}

@@ -141,6 +141,11 @@ def summary(manifest: dict, input_path, output) -> str:
         lines.append(f"  LUT            {lu['width']}x{lu['height']} {lu['precision']}, sigma up to {lu['v_max']:.3g} rad "
                      f"({_range_words(lu['clamp'])}; scene max {lu['sigma_scene_max']:.3g}, "
                      f"{100 * lu['clamped_texel_fraction']:.2g} % clamped, costing at most {lu['clamp_error_max']:.2g})")
+    fit = (o.get("profile") or {}).get("fit")
+    if fit is not None:  # the model's own error, beside which the bake's (against the model) is to be read
+        lines.append(f"  model          {fit['model']}: RMS {'/'.join(f'{x:.2g}' for x in fit['rms'])} (lit side "
+                     f"{'/'.join(f'{x:.2g}' for x in fit['rms_lit'])}) of the flat reflectance against the "
+                     "simulated spheres it was fitted to; the shading error below is against the model")
     lines.append(f"  error (p99)    shading {me['cdrf_p99']:.2g} ({me['shader']} shader: curvature "
                  f"{me['curvature_p99']:.2g}, LUT {me['lut_p99']:.2g}), geometric {me['geometric_p99']:.2g}"
                  + (f"; analytic shader {me['analytic_cdrf_p99']:.2g}" if "analytic_cdrf_p99" in me else ""))

@@ -119,12 +119,16 @@ class Plan:
 
     def profile_record(self) -> dict:
         """The manifest's ``options.profile``: where the model came from (the flag's text; the file's absolute
-        path and sha256 for a FIT.json) and the model itself (its to_dict), and which LUT serves it."""
-        from cdrf_bake.model.profiles import spec_path
+        path and sha256 for a FIT.json) and the model itself (its to_dict), which LUT serves it, and (``fit``,
+        where the spec carries it: cdrf_bake.model.profiles.figures) its own error on the simulated spheres."""
+        from cdrf_bake.model.profiles import figures, spec_path
 
         path = spec_path(self.config.profile) if self.config.profile is not None else None
         rec = {"spec": self.profile_spec, "model": self.profile.to_dict(), "is_single": bool(self.profile.is_single),
                "lut": "material" if self.material_table else "generic"}
+        fit = figures(self.config.profile) if self.config.profile is not None else None
+        if fit is not None:  # what the model itself errs against the spheres it was fitted to
+            rec["fit"] = fit
         if path is not None:
             from cdrf_bake.core.files import sha256
 
