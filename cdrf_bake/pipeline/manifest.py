@@ -151,7 +151,7 @@ def summary(manifest: dict, input_path, output) -> str:
                  + (f"; analytic shader {me['analytic_cdrf_p99']:.2g}" if "analytic_cdrf_p99" in me else ""))
     if "normal_map_decision" in st:
         d = st["normal_map_decision"]
-        lines.append(f"  normal map     " + (f"{d['size']}^2: geometric p99 {d['geometric_p99_without']:.2g} -> "
+        lines.append("  normal map     " + (f"{d['size']}^2: geometric p99 {d['geometric_p99_without']:.2g} -> "
                                              f"{d['geometric_p99']:.2g} (over the bound {d['bound']:g} without it)"
                                              if d["normal_map"] else
                                              f"none: geometric p99 {d['geometric_p99_without']:.2g} "
