@@ -64,6 +64,11 @@ def write_csv(path, ref, std=False, rd=(1.0, 1.0, 1.0)):
                 w.writerow([repr(r), repr(float(t)), *(repr(float(x)) for x in row)] + ([0.01, 0.01, 0.01] if std else []))
 
 
+#: the CSV test's models: every classic one, and of the profile models the one with the most terms but the
+#: fewest parameters (albedo, transmission); the default (all of them) is the marble fit's
+CSV_MODELS = ("cdrf", "circle", "lambert", "two_gaussian", "cdrf+albedo+transmission")
+
+
 def test_fit_command_on_a_reference_csv(tmp_path):
     # point samples (no bins): the model at the points, data in absolute units with --flat
     truth = (2.2e-3, 1.8e-3, 1.5e-3)
@@ -73,21 +78,24 @@ def test_fit_command_on_a_reference_csv(tmp_path):
                       FLAT)
     write_csv(tmp_path / "ref.csv", ref, std=True)
     out, png = tmp_path / "fit.json", tmp_path / "fit.png"
-    p = run("fit", "--reference", tmp_path / "ref.csv", "--flat", ",".join(map(str, FLAT)), "-o", out, "--plot", png)
+    models = ("--models", ",".join(CSV_MODELS))
+    p = run("fit", "--reference", tmp_path / "ref.csv", "--flat", ",".join(map(str, FLAT)), *models, "-o", out,
+            "--plot", png)
     assert p.returncode == 0, p.stderr
     doc = json.loads(out.read_text())
     assert np.allclose(doc["sigma0_m"], truth, rtol=1e-4)
     assert max(doc["rms"]) < 1e-5 and len(doc["rms_per_radius"][0]) == 5
-    assert set(doc["models"]) == {"cdrf", "circle", "lambert", "two_gaussian", *PROFILE_MODELS}
+    assert set(doc["models"]) == set(CSV_MODELS)
     assert doc["models"]["lambert"][0]["rms"] > 0.1
-    # data one Gaussian describes get one Gaussian: the cheapest model within the targets
+    # data one Gaussian describes get one Gaussian: the cheapest model within the targets (two_gaussian and the
+    # transmission model fit them as well)
+    assert max(m["rms"] for m in doc["models"]["cdrf+albedo+transmission"]) < 1e-3
     assert doc["best"] == "cdrf" and doc["profiles"]["cdrf"]["sigmas_m"] == pytest.approx(doc["sigma0_m"])
     assert "2.2" in p.stdout and "RMS" in p.stdout and "best model (*): cdrf" in p.stdout
     img = Image.open(png)  # one column per radius; the two CDRF rows, then one per profile model
-    assert img.format == "PNG" and img.size[0] / img.size[1] == pytest.approx(3.0 * 5 / (2.8 * (2 + len(PROFILE_MODELS))),
-                                                                              rel=0.01)
+    assert img.format == "PNG" and img.size[0] / img.size[1] == pytest.approx(3.0 * 5 / (2.8 * (2 + 1)), rel=0.01)
     # the same input gives the same bytes
-    p2 = run("fit", "--reference", tmp_path / "ref.csv", "--flat", ",".join(map(str, FLAT)),
+    p2 = run("fit", "--reference", tmp_path / "ref.csv", "--flat", ",".join(map(str, FLAT)), *models,
              "-o", tmp_path / "b.json", "--plot", tmp_path / "b.png")
     assert p2.returncode == 0
     assert (tmp_path / "b.png").read_bytes() == png.read_bytes()
@@ -133,6 +141,65 @@ def test_bad_fit_flags_are_one_line_errors(tmp_path, args, code):
     assert_one_line_error(run("fit", *args, cwd=tmp_path), code)
 
 
+def _brighter_when_curved(path):
+    """A reference CSV of one Gaussian per channel times a brightness per radius (1.5 at 1 mm .. 1.0 at 8 mm):
+    what one Gaussian cannot fit (it misses the brightness) and an albedo factor fits exactly."""
+    radii, alb = RADII[:4], (1.5, 1.3, 1.1, 1.0)
+    theta = np.linspace(0, math.pi, 46)
+    values = tuple(np.stack([a * F.reflectance(theta, s / r) for s in (2e-3, 1.5e-3, 1e-3)], 1)
+                   for r, a in zip(radii, alb))
+    write_csv(path, F.Reference(radii, tuple(theta for _ in radii), values, (1.0,) * 3))
+    return path
+
+
+def test_models_flag_fits_those_models_and_chooses_among_them(tmp_path):
+    """--models: only the models listed (and cdrf) are fitted, shown and written, and best is the cheapest
+    fitted one within the targets: here the transmission model (exact: tau = 0), as cdrf+albedo, which the
+    full fit would choose (a tier cheaper, also exact), is not fitted."""
+    from cdrf_bake.model.profiles import load
+
+    csv_path, out = _brighter_when_curved(tmp_path / "ref.csv"), tmp_path / "fit.json"
+    p = run("fit", "--reference", csv_path, "--models", "lambert, cdrf+albedo+transmission", "-o", out)
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(out.read_text())
+    assert set(doc["models"]) == {"cdrf", "lambert", "cdrf+albedo+transmission"}
+    assert set(doc["profiles"]) == {"cdrf", "cdrf+albedo+transmission"}
+    assert min(m["rms"] for m in doc["models"]["cdrf"]) > 0.05  # one Gaussian misses the brightness
+    assert max(m["rms"] for m in doc["models"]["cdrf+albedo+transmission"]) < 1e-3
+    assert doc["models"]["cdrf+albedo+transmission"][0]["scale_over_flat"] == pytest.approx([1.5, 1.3, 1.1, 1.0],
+                                                                                          rel=1e-3)
+    assert doc["best"] == "cdrf+albedo+transmission"
+    assert "best model (*): cdrf+albedo+transmission among the models fitted (cdrf, lambert, " in p.stdout
+    assert "one G. x alb. + trans." in p.stdout and "Lambert" in p.stdout
+    assert "two Gaussians" not in p.stdout and "circle domain" not in p.stdout and "one G. x albedo" not in p.stdout
+    assert load(f"{out}#cdrf+albedo+transmission").transmission is not None
+    # a model the fit left out is one error line when a bake asks for it
+    p = run("bake", tmp_path / "none.obj", "-o", tmp_path / "o", "--profile", f"{out}#cdrf+albedo")
+    assert_one_line_error(p, 2)
+    assert "no model 'cdrf+albedo'" in p.stderr and "known: cdrf, cdrf+albedo+transmission" in p.stderr
+    # no bakeable model but cdrf: it is best, within the targets or not
+    p = run("fit", "--reference", csv_path, "--models", "circle", "--json")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert set(doc["models"]) == {"cdrf", "circle"} and set(doc["profiles"]) == {"cdrf"} and doc["best"] == "cdrf"
+
+
+@pytest.mark.parametrize("models, message", [
+    ("cdrf,two", "unknown model(s) two;"),
+    ("CDRF", "unknown model(s) CDRF;"),
+    (",", "no model named"),
+])
+def test_unknown_models_are_one_error_naming_the_valid_ones(tmp_path, models, message):
+    p = run("fit", "--simulate", "--material", "marble", "--models", models, "-o", tmp_path / "fit.json")
+    assert_one_line_error(p, 2)
+    assert message in p.stderr and "cdrf, circle, lambert, two_gaussian, cdrf+albedo, two+albedo, " \
+        "cdrf+albedo+transmission, two+albedo+transmission (cdrf is always fitted)" in p.stderr
+    assert not (tmp_path / "fit.json").exists()
+    p = run("fit", "--simulate", "--material", "marble", "--models", "two+albedo", "--normalize", "free")
+    assert_one_line_error(p, 2)
+    assert "need --normalize flat" in p.stderr
+
+
 def test_unwritable_output_is_a_write_error(tmp_path):
     ref = F.synthetic_reference((2e-3,) * 3, RADII[:2], bins=30)
     write_csv(tmp_path / "ref.csv", ref)
@@ -143,7 +210,7 @@ def test_unwritable_output_is_a_write_error(tmp_path):
 def test_thin_spheres_are_flagged(tmp_path):
     # skin1 red: 1/sigma_t' = 1.3 mm, so a 1 mm sphere passes light straight through
     p = run("fit", "--simulate", "--material", "skin1", "--radii", "1mm,2mm,4mm", "--photons", "2000",
-            "--flat-photons", "2000", "--json", "--no-cache")
+            "--flat-photons", "2000", "--json", "--no-cache", "--models", "cdrf")
     assert p.returncode == 0, p.stderr
     doc = json.loads(p.stdout)
     assert any("transport lengths" in w and "r = 1 mm" in w for w in doc["warnings"]), doc["warnings"]
@@ -154,13 +221,23 @@ def test_thin_spheres_are_flagged(tmp_path):
 def marble_fit(tmp_path_factory):
     """The shipped marble preset, re-derived with 10x fewer photons than scripts/fit_presets.py."""
     out = tmp_path_factory.mktemp("fit") / "marble.json"
-    p = run("fit", "--material", "marble", "--simulate", "--photons", "100000", "-o", out)
+    p = run("fit", "--material", "marble", "--simulate", "--photons", "100000", "-o", out, "--plot",
+            out.with_suffix(".png"))
     assert p.returncode == 0, p.stderr
-    return json.loads(out.read_text()), p.stdout
+    return json.loads(out.read_text()), p.stdout, Image.open(out.with_suffix(".png"))
+
+
+def test_the_default_fit_fits_and_plots_every_model(marble_fit):
+    doc, _, img = marble_fit
+    assert set(doc["models"]) == {"cdrf", "circle", "lambert", "two_gaussian", *PROFILE_MODELS}
+    assert set(doc["profiles"]) == {"cdrf", "two_gaussian", *PROFILE_MODELS}
+    # one column per radius; the two CDRF rows, then one per profile model
+    rows = 2 + len(PROFILE_MODELS)
+    assert img.format == "PNG" and img.size[0] / img.size[1] == pytest.approx(3.0 * 5 / (2.8 * rows), rel=0.01)
 
 
 def test_marble_preset_is_rederived(marble_fit):
-    doc, text = marble_fit
+    doc, text, _ = marble_fit
     shipped = materials.get("marble").sigma0_m
     assert materials.get("marble").fitted["photons"] >= 10 * 100_000
     # 100k photons per sphere: sigma0 noise ~0.7 % (docs/design/fit-research.md)
@@ -170,7 +247,7 @@ def test_marble_preset_is_rederived(marble_fit):
 
 
 def test_marble_fit_shows_what_each_model_buys(marble_fit):
-    doc, _ = marble_fit
+    doc, _, _ = marble_fit
     m = doc["models"]
     r4 = doc["radii_m"].index(pytest.approx(4e-3))
     for c in range(3):
@@ -188,7 +265,7 @@ def test_marble_dark_side_is_within_the_target_with_the_transmission(marble_fit)
     """Issue 20's target on the simulated marble spheres r = 1-16 mm: the dark side's light (theta > 120 deg)
     model / data within 0.8-1.25 wherever it holds over 1 % of the peak, the lit side no worse than the one
     Gaussian's.  The one Gaussian misses it (0.41 at 4 mm, 0.03 at 8 mm)."""
-    doc, text = marble_fit
+    doc, text, _ = marble_fit
     m, counts = doc["models"], doc["dark_counts"]
     r8 = doc["radii_m"].index(pytest.approx(8e-3))
     assert counts[0][r8] and not counts[0][-1]  # red's dark side holds > 1 % of the peak up to 8 mm, not at 16
@@ -248,7 +325,7 @@ def test_simulated_data_round_trips_through_the_csv(tmp_path):
     # agrees with the fit of the bins themselves
     csv_path = tmp_path / "sim.csv"
     p = run("fit", "--material", "cream", "--simulate", "--photons", "5000", "--flat-photons", "5000",
-            "--radii", "1mm,3mm", "--save-reference", csv_path, "--json", "--no-cache")
+            "--radii", "1mm,3mm", "--save-reference", csv_path, "--json", "--no-cache", "--models", "cdrf")
     assert p.returncode == 0, p.stderr
     sim = json.loads(p.stdout)
     first = csv_path.read_text().splitlines()[0]
@@ -256,7 +333,7 @@ def test_simulated_data_round_trips_through_the_csv(tmp_path):
     flat = first.split("=")[1].split(";")[0]
     ref = F.read_reference(csv_path, [float(v) for v in flat.split(",")])
     assert ref.radii_m == pytest.approx((1e-3, 3e-3)) and ref.std is not None and len(ref.theta[0]) == 90
-    q = run("fit", "--reference", csv_path, "--flat", flat, "--json")
+    q = run("fit", "--reference", csv_path, "--flat", flat, "--json", "--models", "cdrf")
     assert q.returncode == 0, q.stderr
     again = json.loads(q.stdout)
     assert np.allclose(again["sigma0_m"], sim["sigma0_m"], rtol=0.01), (again["sigma0_m"], sim["sigma0_m"])
@@ -264,7 +341,7 @@ def test_simulated_data_round_trips_through_the_csv(tmp_path):
 
 def test_simulation_progress_shows_on_a_terminal_only():
     args = ["fit", "--material", "cream", "--simulate", "--photons", "2000", "--flat-photons", "2000", "--radii", "1mm",
-            "--no-cache"]
+            "--no-cache", "--models", "cdrf"]
     text = run_on_terminal(*args)
     assert "simulate cream: 1/6 R r = 1 mm done" in text and "6/6 B flat reflectance done" in text
     piped = run(*args)

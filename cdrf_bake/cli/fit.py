@@ -37,6 +37,11 @@ def add_parser(sub) -> None:
     f.add_argument("--normalize", choices=("flat", "free", "theta0"), default="flat",
                    help="flat: divide by the flat reflectance (default); free: a scale per radius; theta0: match at 0")
     f.add_argument("--domain", choices=("line", "circle"), default="line", help="CDRF blur domain (default line)")
+    f.add_argument("--models", metavar="LIST",
+                   help="comma-separated models to fit (default: all): cdrf, circle, lambert, two_gaussian, "
+                   "cdrf+albedo, two+albedo, cdrf+albedo+transmission, two+albedo+transmission (the last four, "
+                   "the profile models, add most of the time and need --normalize flat); cdrf is always fitted "
+                   "(it is the shipped sigma0); best is chosen among the fitted")
     f.add_argument("-o", "--output", metavar="FIT.json", help="write the fit as JSON (sigma0_m in metres)")
     f.add_argument("--plot", metavar="FIG.png", help="plot data against the fitted curves, linear and log")
     f.add_argument("--save-reference", metavar="DATA.csv", help="also write the simulated exitance (and its "
@@ -62,6 +67,12 @@ def run(args) -> int:
         raise InputError(f"--photons and --flat-photons must be >= 1000 (got {args.photons}, {args.flat_photons})")
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers must be >= 1 (got {args.workers})")
+    from cdrf_bake.physics.fit_profile import select_models
+
+    models, kinds = select_models(args.models)
+    if kinds and args.models is not None and args.normalize != "flat":
+        raise InputError(f"--models {', '.join(kinds)}: the profile models fit the brightness themselves and "
+                         f"need --normalize flat (got {args.normalize})")
     if args.output:
         check_output(args.output, (".json",))
     if args.plot:
@@ -99,14 +110,17 @@ def run(args) -> int:
                                   if r * (s + a) < 2.0]
     if args.save_reference:
         write_text(args.save_reference, F.reference_csv(ref))
-    res = F.fit(ref, args.normalize, args.domain)
+    res = F.fit(ref, args.normalize, args.domain, models)
     if args.normalize == "flat":
         from cdrf_bake.physics.fit_profile import add_profiles
 
-        with Progress("fit profile models", 1) as bar:
-            bar.note("the albedo factor, two Gaussians and the transmission, per channel")
-            add_profiles(res, name)
-            bar.step("done")
+        if kinds:
+            with Progress("fit profile models", 1) as bar:
+                bar.note("the albedo factor, two Gaussians and the transmission, per channel")
+                add_profiles(res, name, kinds)
+                bar.step("done")
+        else:  # only the Gaussians' profiles and the best of them: no fitting
+            add_profiles(res, name, kinds)
     warnings = info.pop("warnings_input", []) + res.warnings
     payload = info | res.as_dict() | {"warnings": warnings, "name": name}
     if args.output:
@@ -181,8 +195,9 @@ def _fit_text(name, ref, res, args) -> str:
                  + "/".join(mm(m.params[0]) for m in fr) + " mm, brightness / Rd "
                  + f"{min(min(m.scale) for m in fr):.2f}..{max(max(m.scale) for m in fr):.2f}")
     if res.best:
-        lines.append(f"best model (*): {res.best}, in the cheapest shader tier (generic table; material table; "
-                     "+ transmission) with a model of RMS <= 0.05 per channel, the lit side no worse than one "
+        among = f" among the models fitted ({', '.join(res.fits[0])})" if args.models is not None else ""
+        lines.append(f"best model (*): {res.best}{among}, in the cheapest shader tier (generic table; material "
+                     "table; + transmission) with a model of RMS <= 0.05 per channel, the lit side no worse than one "
                      "Gaussian's and the dark side within 0.8-1.25 wherever it holds 1 % of the peak, the most accurate; "
                      "noise floor RMS " + "/".join(f"{v:.4f}" for v in res.noise) + "; bake it with --profile FIT.json")
     lines += [f"wrote {p}" for p in (args.output, args.plot, args.save_reference) if p]

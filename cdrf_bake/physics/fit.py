@@ -446,8 +446,12 @@ def fit(ref: Reference, normalize: str = "flat", domain: str = "line", models=MO
     """Least-RMS sigma0 per channel over every radius of ``ref``, plus the comparison models.
 
     normalize: flat | free | theta0 (module docstring).  domain: the CDRF's (``cdrf`` and the
-    two-Gaussian profile); ``circle`` is always also reported.
+    two-Gaussian profile); ``circle`` is the model of that name.  models: which of MODELS to fit, ``cdrf``
+    among them (sigma0_m and the diagnostics are its).
     """
+    unknown = [k for k in models if k not in MODELS]
+    if unknown or "cdrf" not in models:
+        raise InputError(f"fit models must be among {', '.join(MODELS)} and include cdrf (got {', '.join(models)})")
     if normalize not in NORMALIZATIONS:
         raise InputError(f"--normalize must be one of {', '.join(NORMALIZATIONS)} (got {normalize!r})")
     if domain not in ("line", "circle"):

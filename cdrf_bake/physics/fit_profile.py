@@ -31,9 +31,10 @@ import math
 
 import numpy as np
 
+from cdrf_bake.core.errors import InputError
 from cdrf_bake.model.cdrf import Profile, reflectance
 from cdrf_bake.model.transmission import P_MAX, P_MIN, Transmission
-from cdrf_bake.physics.fit import FitResult, ModelFit, _Channel, figures
+from cdrf_bake.physics.fit import MODELS, FitResult, ModelFit, _Channel, figures
 
 #: kind -> (Gaussians, albedo factor, transmission); in order of cost (the table's terms are free in the shader,
 #: the transmission costs a thickness fetch and a few instructions)
@@ -49,6 +50,8 @@ PROFILE_MODELS = {
 TIERS = (("cdrf",), ("cdrf+albedo", "two_gaussian", "two+albedo"),
          ("cdrf+albedo+transmission", "two+albedo+transmission"))
 BAKEABLE = tuple(k for tier in TIERS for k in tier)
+#: every model ``cdrf-bake fit`` can fit, in the order it fits them (``--models``)
+FIT_MODELS = MODELS + tuple(PROFILE_MODELS)
 TARGET_RMS = 0.05                # per channel, units of Rd: "good"
 DARK_RANGE = (0.8, 1.25)         # dark-side model / data a model must reach ...
 LIT_SLACK = 0.02                 # lit side (theta < 90 deg) RMS at most 2 % above the one Gaussian's
@@ -236,9 +239,28 @@ def _gaussian_profile(result: FitResult, kind: str, name: str) -> Profile:
     return profile_of("two_gaussian", per, result.radii_m, name)
 
 
+def select_models(text: str | None) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(classic models for :func:`cdrf_bake.physics.fit.fit`, profile models for :func:`add_profiles`) of a
+    ``--models`` list ("cdrf,two+albedo"), each in FIT_MODELS order; None: every model.  ``cdrf`` is always
+    fitted (it is the shipped sigma0 and the lit side every model is held to).  InputError naming the valid
+    names for an unknown one or an empty list."""
+    if text is None:
+        return MODELS, tuple(PROFILE_MODELS)
+    names = {n.strip() for n in str(text).split(",") if n.strip()}
+    unknown = sorted(names - set(FIT_MODELS))
+    if unknown or not names:
+        what = f"unknown model(s) {', '.join(unknown)}" if unknown else "no model named"
+        raise InputError(f"--models: {what}; give a comma-separated list of {', '.join(FIT_MODELS)} "
+                         "(cdrf is always fitted)")
+    names.add("cdrf")
+    return (tuple(k for k in MODELS if k in names), tuple(k for k in PROFILE_MODELS if k in names))
+
+
 def meets(result: FitResult, kind: str, counts: list[list[bool]]) -> bool:
     """Every channel within TARGET_RMS, its lit side no worse than the one Gaussian's (within LIT_SLACK) and,
-    at every radius whose dark side counts, within DARK_RANGE."""
+    at every radius whose dark side counts, within DARK_RANGE.  False for a model the fit did not fit."""
+    if kind not in result.fits[0]:
+        return False
     lo, hi = DARK_RANGE
     for c, f in enumerate(result.fits):
         m = f[kind]
@@ -252,12 +274,12 @@ def meets(result: FitResult, kind: str, counts: list[list[bool]]) -> bool:
 def choose(result: FitResult, counts: list[list[bool]]) -> str:
     """In the cheapest tier (TIERS) with a model that meets the targets (:func:`meets`), the one of those whose
     worst channel RMS is lowest (the models of a tier cost the shader the same); if none does, the lowest of
-    all."""
+    all.  Only the models ``result`` holds are candidates (``fit --models``); ``cdrf`` is always one."""
     def worst(k):
         return max(f[k].rms for f in result.fits)
 
     for tier in TIERS:
-        ok = [k for k in tier if k in result.fits[0] and meets(result, k, counts)]
+        ok = [k for k in tier if meets(result, k, counts)]
         if ok:
             return min(ok, key=worst)
     return min((k for k in BAKEABLE if k in result.fits[0]), key=worst)
