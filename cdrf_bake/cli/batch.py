@@ -29,8 +29,9 @@ def add_parser(sub) -> None:
     p.add_argument("--log-dir", metavar="DIR", help="save each asset's stderr as DIR/NAME.log")
     p.add_argument("--shared-lut", metavar="DIR",
                    help="after the assets bake, write one LUT for all of them and its snippets: DIR/cdrf_lut.exr "
-                   "(sigma up to the widest asset's range), cdrf.glsl, cdrf.hlsl (default: the manifest's "
-                   "[batch] shared_lut, relative to it; else none)")
+                   "(sigma up to the widest asset's range; when every asset bakes one material model, --profile or "
+                   "--burley, that model's table, |kappa| up to the widest's), cdrf.glsl, cdrf.hlsl (default: the "
+                   "manifest's [batch] shared_lut, relative to it; else none)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--keep-going", dest="fail_fast", action="store_false",
                       help="bake every asset whatever fails (the default)")
