@@ -40,7 +40,7 @@ def add_parser(sub) -> None:
     f.add_argument("--models", metavar="LIST",
                    help="comma-separated models to fit (default: all): cdrf, circle, lambert, two_gaussian, "
                    "cdrf+albedo, two+albedo, cdrf+albedo+transmission, two+albedo+transmission (the last four, "
-                   "the profile models, add most of the time and need --normalize flat); cdrf is always fitted "
+                   "the profile models, take most of the time and need --normalize flat); cdrf is always fitted "
                    "(it is the shipped sigma0); best is chosen among the fitted")
     f.add_argument("-o", "--output", metavar="FIT.json", help="write the fit as JSON (sigma0_m in metres)")
     f.add_argument("--plot", metavar="FIG.png", help="plot data against the fitted curves, linear and log")
