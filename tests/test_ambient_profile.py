@@ -107,3 +107,26 @@ def test_preview_shades_the_models_ambient(sphere_bake, bands):
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     widths = shade_sh(r.env_sh, nrm, r.sigma[mask].astype(np.float64)) / np.pi
     assert np.mean(r.image[mask] / widths) > 1.15
+
+
+def test_the_tradeoffs_ambient_rows_shade_through_the_model(courtyard):
+    """studies.ambient.surface_table with a model (the tradeoff's ambient knob on a --profile reference): the truth
+    is the model's integral and the CDRF methods shade through it, so they stay within their own error (the
+    prefiltered chain ~1 %, L3 SH its truncation), while the widths alone miss by a fifth."""
+    from cdrf_bake.studies.ambient import fibonacci_sphere, surface_table
+
+    model = materials.get("skin1").profile()
+    n = fibonacci_sphere(200)
+    kappa = np.full((200, 3), 1 / R)
+    sigma = np.asarray(model.sigma0_m) * kappa
+    got = surface_table(courtyard, n, sigma, methods=("cdrf_env", "cdrf_sh3", "lambert"), model=model, kappa=kappa)
+    widths = surface_table(courtyard, n, sigma, methods=("cdrf_env",))  # its own truth: the widths'
+    assert got["cdrf_env"]["rms"] <= 0.02 and widths["cdrf_env"]["rms"] <= 0.02, (got, widths)
+    assert got["cdrf_sh3"]["rms"] <= 0.05 and got["lambert"]["rms"] > got["cdrf_sh3"]["rms"]
+    from cdrf_bake.model import sh
+    from cdrf_bake.model.ambient_reference import convolve_per_point
+    from cdrf_bake.studies.ambient import errors, shade
+
+    truth = AP.ambient(model, kappa, lambda s: convolve_per_point(courtyard, n, s))
+    env_widths = shade("cdrf_env", courtyard, sh.project_equirect(courtyard, 3), n, sigma)
+    assert errors(env_widths, truth)["rms"] > 0.15  # what the rows measured before: the widths against the model

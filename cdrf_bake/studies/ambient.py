@@ -129,20 +129,32 @@ def table_markdown(rows, methods=METHODS, what: str = "rms") -> str:
 
 
 def surface_table(env, true_normals, true_sigma, shade_normals=None, blurred_normals=None, domain: str = "line",
-                  methods=METHODS) -> dict:
+                  methods=METHODS, model=None, kappa=None) -> dict:
     """Each method's error (:func:`errors`) at points of a real surface: {method: {"rms", "max"}}.
 
     true_normals (N, 3) and true_sigma (N, 3): the source surface's normal and sigma0 * |curvature| per
     channel (the reference's); shade_normals / blurred_normals: what the asset shades with (default the
-    true normals: the lighting model's own error, without the low poly's or the texture's).
+    true normals: the lighting model's own error, without the low poly's or the texture's).  model, kappa
+    (N, 3) 1/m: a material model that is a sum of Gaussians (cdrf_bake.model.ambient_profile.mixture) is the
+    truth instead, and the CDRF methods shade through it (each Gaussian's ambient, weighted, times the
+    albedo factor: the snippet's cdrf_ambient_sh_profile / cdrf_ambient_env_profile).
     """
+    from cdrf_bake.model import ambient_profile
+
     img = np.asarray(env, dtype=np.float64)
     coeffs3 = sh.project_equirect(img, 3)
-    want = ambient_reference.convolve_per_point(img, true_normals, true_sigma, domain)
+    mixed = model is not None and ambient_profile.mixture(model) is not None
+
+    def through(one):  # one(sigma (N, 3)) -> (N, 3): the one-Gaussian ambient; the model's where it is the truth
+        return ambient_profile.ambient(model, kappa, one) if mixed else one(true_sigma)
+    want = through(lambda s: ambient_reference.convolve_per_point(img, true_normals, s, domain))
     at = true_normals if shade_normals is None else shade_normals
     out = {}
     for m in methods:
-        got = shade(m, img, coeffs3, at, true_sigma, domain, blurred=blurred_normals)
+        if m.startswith("cdrf"):
+            got = through(lambda s: shade(m, img, coeffs3, at, s, domain, blurred=blurred_normals))
+        else:
+            got = shade(m, img, coeffs3, at, true_sigma, domain, blurred=blurred_normals)
         out[m] = errors(got, want)
     return out
 

@@ -335,9 +335,12 @@ def _ambient(st, ref_plan, method: str, cache: dict) -> dict:
     if "errors" not in cache:
         smp = st.shaded_samples(ref_plan, ref_plan)
         k = min(AMBIENT_POINTS, len(smp.true_normals))
-        sigma = np.asarray(ref_plan.sigma0_m)[None, :] * np.abs(smp.true_h[:k, list(ref_plan.channel_scale)])
+        kappa = np.abs(smp.true_h[:k, list(ref_plan.channel_scale)])
+        sigma = np.asarray(ref_plan.sigma0_m)[None, :] * kappa
         cache["errors"] = ambient.surface_table(ambient.environment(), smp.true_normals[:k], sigma,
-                                                domain=ref_plan.lut.domain, methods=AMBIENT_METHODS)
+                                                domain=ref_plan.lut.domain, methods=AMBIENT_METHODS,
+                                                model=ref_plan.profile if ref_plan.material_table else None,
+                                                kappa=kappa)
     e = cache["errors"][method]
     return {"ambient_rms": e["rms"], "ambient_max": e["max"], "ambient_instructions": ambient.instructions(method)}
 
