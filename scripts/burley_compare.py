@@ -8,8 +8,11 @@
    on a geometric ladder), come to the Burley material table: RMS and max over the table.
 3. ``table``: bake time and measured error of the Burley material table beside the d'Eon skin table of
    the same size, in the same run.
+4. ``mixture``: the six Gaussians (width / d, weight) whose CDRFs sum to the Burley marginal's f(theta, b),
+   b = |kappa| d, least squares over b <= MIXTURE_B_MAX: cdrf_bake.model.burley.GAUSSIANS_PER_D, the form its
+   ambient light takes (cdrf_bake.model.ambient_profile); prints them and their error.
 
-    python scripts/burley_compare.py [penner|fit|table|all] [--d 0.757mm,0.325mm,0.202mm]
+    python scripts/burley_compare.py [penner|fit|table|mixture|all] [--d 0.757mm,0.325mm,0.202mm]
 
 The default d is HDRP's built-in skin (SkinDiffusionProfile.asset: scatteringDistance (0.749, 0.322, 0.2)
 x multiplier 1.0105, in mm).
@@ -131,9 +134,45 @@ def run_table(d_m, kappa_max: float) -> None:
         print(f"| {name} | {dt * 1e3:.0f} ms | {err['max_error']:.2e} | {err['rms_error']:.2e} |")
 
 
+MIXTURE_B_MAX = 3.0  # b = |kappa| d: a 1 mm sphere of d = 3 mm; the fit's error grows slowly beyond
+MIXTURE_K = 6
+
+
+def run_mixture() -> None:
+    """Fit MIXTURE_K Gaussians (log widths and softmax weights, Levenberg-Marquardt from a geometric ladder) to
+    the Burley f on 91 theta x 36 b nodes; print the constants and the max error up to b = 3 and 10."""
+    from scipy.optimize import least_squares
+
+    theta = np.linspace(0.0, np.pi, 91)[:, None]
+    b = np.concatenate([np.linspace(0.0, 0.2, 11), np.geomspace(0.2, MIXTURE_B_MAX, 25)])[None, :]
+    y = reflectance_scaled(theta, b).ravel()
+    k = MIXTURE_K
+
+    def split(q):
+        w = np.exp(q[k:] - q[k:].max())
+        return np.exp(q[:k]), w / w.sum()
+
+    def res(q):
+        s, w = split(q)
+        return np.stack([reflectance(theta, si * b).ravel() for si in s], 1) @ w - y
+
+    best = None
+    for lo in (0.05, 0.1, 0.2):
+        for hi in (4.0, 6.0, 8.0):
+            r = least_squares(res, np.r_[np.log(np.geomspace(lo, hi, k)), np.zeros(k)], method="lm", max_nfev=2000)
+            if best is None or np.abs(r.fun).max() < np.abs(best.fun).max():
+                best = r
+    s, w = split(best.x)
+    print("GAUSSIANS_PER_D = (" + ", ".join(f"({float(a)!r}, {float(c)!r})" for a, c in zip(s, w)) + ")")
+    for top in (MIXTURE_B_MAX, 10.0):
+        bb = np.geomspace(1e-3, top, 60)[None, :]
+        err = sum(wi * reflectance(theta, si * bb) for si, wi in zip(s, w)) - reflectance_scaled(theta, bb)
+        print(f"max |error| over theta, b <= {top:g}: {np.abs(err).max():.2e}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("what", nargs="?", default="all", choices=("penner", "fit", "table", "all"))
+    ap.add_argument("what", nargs="?", default="all", choices=("penner", "fit", "table", "mixture", "all"))
     ap.add_argument("--d", default=HDRP_SKIN_MM, help="Burley d per channel with units")
     ap.add_argument("--kappa-max", type=float, default=1000.0, help="1/m (default: radius 1 mm)")
     ap.add_argument("--domain", default="line", choices=("line", "circle"))
@@ -145,6 +184,8 @@ def main() -> None:
         run_fit(d_m, a.kappa_max, a.domain)
     if a.what in ("table", "all"):
         run_table(d_m, a.kappa_max)
+    if a.what in ("mixture", "all"):
+        run_mixture()
 
 
 if __name__ == "__main__":

@@ -63,42 +63,80 @@ def test_constants_and_what_has_none():
     assert knots >= 5 and "const int CDRF_PROFILE_K = 2;" in block and f"vec3[{knots}](" in block  # 2 a channel
     assert f"static const float3 CDRF_ALBEDO[{knots}] = {{float3(" in AP.const_block(skin, "hlsl")
     burley = BurleyProfile("b", (0.001, 0.0005, 0.0002))
-    assert AP.mixture(burley) is None and AP.const_block(burley, "glsl") is None
-    # without a mixture, the widths: the one-Gaussian ambient at sigma0_m |kappa|
-    got = AP.ambient(burley, np.full((1, 3), 100.0), lambda s: s)
-    np.testing.assert_allclose(got[0], np.asarray(burley.sigma0_m) * 100.0)
+    sig, w, _, _ = AP.mixture(burley)  # its marginal's six Gaussians at each channel's d
+    assert sig.shape == w.shape == (6, 3) and np.allclose(w.sum(axis=0), 1.0) and np.allclose(sig[:, 0] / sig[:, 1], 2)
+    assert "const int CDRF_PROFILE_K = 6;" in AP.const_block(burley, "glsl")
+
+    class Widths:  # a model with neither form: the widths, the one-Gaussian ambient at sigma0_m |kappa|
+        sigma0_m = (0.001, 0.002, 0.003)
+    assert AP.mixture(Widths()) is None and AP.const_block(Widths(), "glsl") is None
+    got = AP.ambient(Widths(), np.full((1, 3), 100.0), lambda s: s)
+    np.testing.assert_allclose(got[0], np.asarray(Widths.sigma0_m) * 100.0)
+
+
+def test_burleys_six_gaussians_are_its_table_and_its_ambient(courtyard):
+    """The six-Gaussian form against Burley's exact f (model.burley.reflectance_scaled, itself within 2e-11 of
+    quadrature of R: test_burley) over theta and b = |kappa| d <= 3, and its ambient against the exact kernel
+    over every pixel of the map (HDRP's default skin, r = 2 and 5 mm): the widths alone miss by up to a fifth."""
+    from cdrf_bake.model.burley import GAUSSIANS_PER_D, reflectance_scaled
+    from cdrf_bake.model.cdrf import reflectance
+
+    theta = np.linspace(0.0, np.pi, 73)[:, None]
+    b = np.geomspace(1e-3, 3.0, 50)[None, :]
+    six = sum(w * reflectance(theta, c * b) for c, w in GAUSSIANS_PER_D)
+    assert np.abs(six - reflectance_scaled(theta, b)).max() <= 2.5e-4
+    model = BurleyProfile("hdrp-skin", (0.000757, 0.000325, 0.000202))
+    n = np.random.default_rng(4).normal(size=(30, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    dirs, light, nn = _pixels(courtyard, n)
+    theta_p = np.arccos(np.clip(nn @ dirs.T, -1.0, 1.0))
+    for r in (0.002, 0.005):
+        kappa = np.full((30, 3), 1 / r)
+        brute = np.einsum("npc,pc->nc", model.reflectance(theta_p, 1 / r), light)
+        ours = AP.ambient(model, kappa, lambda s: np.stack([convolve(courtyard, n[i:i + 1], s[i])[0]
+                                                             for i in range(len(n))]))
+        np.testing.assert_allclose(ours, brute, rtol=1e-3)
+    widths = convolve(courtyard, n, np.asarray(model.sigma0_m) / 0.002)
+    assert np.abs(widths / np.einsum("npc,pc->nc", model.reflectance(theta_p, 500.0), light) - 1).max() > 0.1
 
 
 @pytest.fixture(scope="module")
 def sphere_bake(tmp_path_factory):
+    """A 5 mm sphere baked --profile skin1 and --burley (HDRP's default skin)."""
     folder = tmp_path_factory.mktemp("ambprof")
     src = folder / "ball.ply"
     trimesh.creation.icosphere(4, radius=R).export(src)
-    out = folder / "out"
-    p = run("bake", src, "-o", out, "--units", "m", "--profile", "skin1", "--target-faces", "1500",
-            "--texture-size", "128", "--formats", "glb", "--no-preview", "--no-cache")
-    assert p.returncode == 0, p.stderr
-    fit = json.loads((out / "manifest.json").read_text())["options"]["profile"]["fit"]  # the model's own error
-    assert fit["rms"] == materials.get("skin1").fitted["models_rms"][fit["model"]] and "model  " in p.stdout
-    return out
+    outs, printed = {}, {}
+    for name, flag in (("skin1", ("--profile", "skin1")), ("burley", ("--burley", "0.757mm,0.325mm,0.202mm"))):
+        out = outs[name] = folder / name
+        p = run("bake", src, "-o", out, "--units", "m", *flag, "--target-faces", "1500", "--texture-size", "128",
+                "--formats", "glb", "--no-preview", "--no-cache")
+        assert p.returncode == 0, p.stderr
+        printed[name] = p.stdout
+    fit = json.loads((outs["skin1"] / "manifest.json").read_text())["options"]["profile"]["fit"]  # its own error
+    assert fit["rms"] == materials.get("skin1").fitted["models_rms"][fit["model"]]
+    assert "\n  model  " in printed["skin1"] and "\n  model  " not in printed["burley"]  # Burley: not fitted here
+    return outs
 
 
-@pytest.mark.parametrize("bands", [2, 3])
-def test_preview_shades_the_models_ambient(sphere_bake, bands):
+@pytest.mark.parametrize("bands,name", [(2, "skin1"), (3, "skin1"), (2, "burley")])
+def test_preview_shades_the_models_ambient(sphere_bake, bands, name):
     """The GPU (the snippet's cdrf_ambient_sh_profile at L2, its sum at L3) against the exact SH bands of each
     Gaussian, weighted, times the albedo factor; and the report says which ambient it shaded."""
     from cdrf_bake.io.gltf_read import load_asset
     from cdrf_bake.render import envlight
     from cdrf_bake.render.preview import PreviewOptions, render_asset
 
-    asset, image, lut = load_asset(sphere_bake)
+    asset, image, lut = load_asset(sphere_bake[name])
     env = envlight.load("courtyard")
     r = render_asset(asset, image, lut, PreviewOptions(size=(96, 96), layout="cdrf", env="courtyard",
                                                        env_bands=bands).validate(), environment=env)
     assert r.stats["env"]["model"] == "gaussians"
     c = envlight.check(r, env.image, samples=64, model=envlight.mixture(lut), sigma0_m=asset.sigma0_m)
     assert c["shade_sh_max"] <= 2e-4, c   # the fitted bands' error (measured 4.4e-5 at L2, 6.6e-5 at L3)
-    assert c["brute_force_rms"] <= 0.025, c  # the SH truncation, as for one Gaussian (test_preview_env)
+    # the SH truncation, as for one Gaussian (test_preview_env); Burley's K0 peak keeps more of the map's higher bands
+    # than L2 holds (measured 0.027 against skin1's 0.012)
+    assert c["brute_force_rms"] <= (0.03 if name == "burley" else 0.02), c
     # the model's ambient, not the widths': at 1/R skin1 is 20-30 % brighter than its widths' ambient
     from cdrf_bake.model.ambient import shade_sh
 
@@ -106,7 +144,10 @@ def test_preview_shades_the_models_ambient(sphere_bake, bands):
     nrm = r.normal[mask].astype(np.float64)
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     widths = shade_sh(r.env_sh, nrm, r.sigma[mask].astype(np.float64)) / np.pi
-    assert np.mean(r.image[mask] / widths) > 1.15
+    if name == "skin1":  # its albedo factor: the widths' ambient is a fifth too dark
+        assert np.mean(r.image[mask] / widths) > 1.15
+    else:  # Burley at r = 5 mm: the widths are off by up to 5 % (docs/ambient.md), the six Gaussians by < 1e-3
+        assert np.abs(r.image[mask] / widths - 1).max() > 0.02
 
 
 def test_the_tradeoffs_ambient_rows_shade_through_the_model(courtyard):

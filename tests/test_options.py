@@ -73,7 +73,7 @@ def test_the_bake_and_tradeoff_parsers_are_the_table():
     tradeoff = _flags(_subparser("tradeoff"))
     from cdrf_bake.cli.tradeoff import OPTIONS as SCENE
 
-    assert set(tradeoff) - NOT_OPTIONS - {"knobs", "render_size"} == set(SCENE) <= set(O.NAMES)
+    assert set(tradeoff) - NOT_OPTIONS - {"knobs", "render_size", "photons"} == set(SCENE) <= set(O.NAMES)
     args = build_parser().parse_args(["bake", "in.obj", "-o", "out"])
     assert all(getattr(args, n) is None for n in O.NAMES)  # a flag not given leaves the TOML's or the default
 

@@ -13,8 +13,9 @@ cdrf_ambient_sh*), the prefiltered environment chain (cdrf_ambient_env), or brut
 and ``cdrf_ambient_sh_profile`` / ``cdrf_ambient_env_profile`` (shaders/cdrf_ambient_profile.in): K calls of
 the one-Gaussian function.
 
-A model that is not a finite sum of Gaussians (Burley's normalized diffusion, a continuum of widths) has no
-such form here: :func:`mixture` returns None and its ambient is shaded with its ``sigma0_m`` widths, the
+Burley's normalized diffusion is a continuum of widths; its ambient takes the six-Gaussian form of its marginal
+(cdrf_bake.model.burley.GAUSSIANS_PER_D: f within 2.4e-4 for |kappa| d <= 3), while its table stays exact.  A
+model with neither form: :func:`mixture` returns None and its ambient is shaded with its ``sigma0_m`` widths, the
 one-Gaussian ambient of the same width (what every bake did before this module).
 """
 
@@ -31,6 +32,9 @@ def mixture(model):
     fewer gets width 0 and weight 0 in the rest), so a fit's two Gaussians per channel take two slots however
     many widths the channels have between them; the albedo factor 1 (one knot at 0) without one.  None for a
     model that is not a sum of Gaussians."""
+    if hasattr(model, "gaussians"):  # Burley: its marginal's six-Gaussian form (model.burley.GAUSSIANS_PER_D)
+        sig, w = model.gaussians()
+        return sig, w, np.zeros(1), np.ones((1, 3))
     if not hasattr(model, "sigmas_m") or not hasattr(model, "weights"):
         return None
     w_all = np.asarray(model.weights, dtype=float)          # (3, K_all)

@@ -57,6 +57,12 @@ T_MAX = 50.0         # Gamma(1/2) tail beyond t = 50 holds erfc(sqrt 50) ~ 2e-23
 # sigma0 / d: the mean width E[sigma] of the Gaussians the kernel is a mixture of (module docstring),
 # 1/4 c sqrt(2/pi) + 3/4 (3c) sqrt(2/pi) at c = d, the same weight-averaged width as cdrf.Profile.sigma0_m
 SIGMA0_PER_D = 2.5 * math.sqrt(2.0 / math.pi)
+# the marginal as six Gaussians (sigma / d, weight): least squares on f(theta, b) over b = |kappa| d <= 3, max error
+# 2.4e-4 there and 1.0e-3 up to b = 10 (python scripts/burley_compare.py mixture).  Not the table, which is exact:
+# the form its ambient light takes (cdrf_bake.model.ambient_profile), K calls of the one-Gaussian ambient
+GAUSSIANS_PER_D = ((0.0682843283564632, 0.060434423634349164), (0.28773589588958814, 0.11955651331891408),
+                   (0.7235905298517928, 0.20716999876085643), (1.580526154256543, 0.2759798791922204),
+                   (3.3073400676700953, 0.25295769076053337), (6.342601111911504, 0.08390149433312658))
 _MAX_PAIRS = 1 << 22  # (unique theta) x (unique b) products computed as one matrix
 _CHUNK = 4096         # scattered points evaluated together
 
@@ -226,6 +232,12 @@ class BurleyProfile:
         theta = np.asarray(theta, dtype=float)[..., None]
         kappa = np.abs(np.asarray(kappa, dtype=float))[..., None]
         return reflectance_scaled(theta, kappa * np.asarray(self.d_m), domain)
+
+    def gaussians(self) -> tuple[np.ndarray, np.ndarray]:
+        """(sigmas (6, 3) metres, weights (6, 3)): GAUSSIANS_PER_D at each channel's d, the six-Gaussian form of
+        the profile its ambient light is shaded with (cdrf_bake.model.ambient_profile.mixture)."""
+        c = np.asarray(GAUSSIANS_PER_D, dtype=float)
+        return c[:, :1] * np.asarray(self.d_m)[None, :], np.repeat(c[:, 1:], 3, axis=1)
 
     def kernel(self, x) -> np.ndarray:
         """(..., 3) marginal kernel M(x) per channel, 1/m, at distance x (metres); d = 0 channels: nan."""
