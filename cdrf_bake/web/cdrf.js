@@ -30,8 +30,13 @@
 //   EXRLoader and its rows put back in file order (EXRLoader returns them bottom-up); without it
 //   (options.lut = null, or the file is not there) the texture-free cdrf_analytic is used.  A material
 //   model's table (a --profile / --burley bake: extras.cdrf.profile, lut.v_axis "curvature") is read as
-//   the snippet's cdrf_eval_profile_rgb reads it: channel c at |curvature_c| (setSigma0 then moves only
-//   the ambient probe's blur; without the table the analytic shader approximates it by sigma0_m).
+//   the snippet's cdrf_eval_profile_rgb reads it: channel c at |curvature_c| (without the table the analytic
+//   shader approximates it by sigma0_m).  A LightProbe's ambient of such a model that is a sum of Gaussians
+//   (extras.cdrf.profile, kind "gaussians") is the model's own, a(|kappa|) sum_k w_k E_cdrf(n, sigma_k |kappa|),
+//   as the preview shades it: the snippet's cdrf_ambient_sh_profile over the CDRF_PROFILE_* / CDRF_ALBEDO_*
+//   constants ambient_profile.js builds from the profile (compiled in as the define CDRF_AMBIENT_PROFILE, so
+//   three's program cache tells two models apart); setSigma0 then moves nothing of it.  Any other model (Burley's)
+//   keeps the one-Gaussian ambient at its sigma0_m widths, which setSigma0 moves.
 // * a material model with a transmission term (extras.cdrf.profile.transmission: tau, ell_m, power) adds
 //   the snippet's cdrf_transmission, T_c = tau_c exp(-d / ell_c) max(-n.l, 0)^p_c, to the table's f of each
 //   direct light, as the preview does (cdrf_bake.render.preview_thickness): d the thickness map behind the
@@ -55,7 +60,8 @@ import { EXRLoader } from 'three/addons/loaders/EXRLoader.js';
 import * as MikkTSpace from 'three/addons/libs/mikktspace.module.js';
 import { computeMikkTSpaceTangents } from 'three/addons/utils/BufferGeometryUtils.js';
 import { decodePng } from './png16.js';
-import { CDRF_GLSL, CDRF_GLSL_CIRCLE, CDRF_GLSL_TRANSMISSION } from './cdrf_snippet.js';
+import { constBlock } from './ambient_profile.js';
+import { CDRF_GLSL, CDRF_GLSL_AMBIENT_PROFILE, CDRF_GLSL_CIRCLE, CDRF_GLSL_TRANSMISSION } from './cdrf_snippet.js';
 
 export const SCHEMA = 'cdrf-bake/2';
 const DIFFUSE_LINE = 'reflectedLight.directDiffuse += irradiance * diffuseBRDF * ( 1.0 - F );';
@@ -74,6 +80,8 @@ const UV_ATTRIBUTES = ['uv', 'uv1', 'uv2', 'uv3'];  // GLTFLoader's names for TE
  * Returns a controller: { params, materials, uniforms, defines, info, setSigma0, sigma0, setEnabled,
  *   dispose }; patchMaterial(m, controller.uniforms, controller.defines) makes another material share it.
  * info.transmission (only for a material model with a transmission term): { shaded, note[, thickness] }.
+ * info.ambient (only for a material table of a sum of Gaussians): 'gaussians', a LightProbe's ambient goes through
+ *   the model's Gaussians and albedo factor (the preview's stats env.model).
  */
 export async function applyCdrf(gltf, options = {}) {
   const parser = gltf.parser;
@@ -92,6 +100,9 @@ export async function applyCdrf(gltf, options = {}) {
   if (lut.texture) defines.CDRF_LUT = '';
   if (lut.texture && lut.meta.v_axis === 'curvature') defines.CDRF_PROFILE = '';  // a material model's table
   if (lut.meta.domain === 'circle') defines.CDRF_CIRCLE = '';  // cdrf_analytic's domain
+  // a material table of a sum of Gaussians: the probe's ambient through the model (the preview's ENV_PROFILE)
+  const ambient = 'CDRF_PROFILE' in defines ? constBlock(params.profile) : null;
+  if (ambient) defines.CDRF_AMBIENT_PROFILE = ambient.replaceAll('\n', ' ');
   const thickness = 'CDRF_PROFILE' in defines ? await thicknessMap(parser, json, targets[0].index, params, options.renderer)
     : { texture: null, info: null };
   if (thickness.texture) {
@@ -107,7 +118,8 @@ export async function applyCdrf(gltf, options = {}) {
   return {
     params, materials, uniforms, defines,
     info: { curvature: curvature.kind, lut: lut.kind, texCoord: slot.texCoord, slot: slot.name, normal_map: normal.kind,
-            ...(thickness.info ? { transmission: thickness.info } : {}) },
+            ...(thickness.info ? { transmission: thickness.info } : {}),
+            ...(ambient ? { ambient: 'gaussians' } : {}) },
     setSigma0(s) { uniforms.cdrfSigma0.value.fromArray(s); },
     get sigma0() { return uniforms.cdrfSigma0.value.toArray(); },
     setEnabled(on) { uniforms.cdrfOn.value = on ? 1 : 0; },
@@ -220,6 +232,7 @@ export function patchMaterial(material, uniforms, defines) {
     if (!begin.includes(PROBE_LINE)) throw new Error('this three.js version has another lights_fragment_begin');
     shader.fragmentShader = shader.fragmentShader
       .replace('#include <common>', `#include <common>\n${'CDRF_CIRCLE' in defines ? CDRF_GLSL_CIRCLE : CDRF_GLSL}\n`
+               + `${'CDRF_AMBIENT_PROFILE' in defines ? `${CDRF_GLSL_AMBIENT_PROFILE}\n` : ''}`
                + `${'CDRF_TRANSMISSION' in defines ? `${CDRF_GLSL_TRANSMISSION}\n${TRANSMISSION_PARS}\n` : ''}${FRAGMENT_PARS}`)
       .replace('#include <lights_physical_pars_fragment>', `${lights.replace(DIFFUSE_LINE, DIFFUSE_CDRF)}\n${PROBE_PARS}`)
       .replace('#include <lights_fragment_begin>', `${SIGMA_FRAGMENT}\n${begin.replace(PROBE_LINE, PROBE_CDRF)}`);
@@ -299,12 +312,18 @@ const DIFFUSE_CDRF = /* glsl */`reflectedLight.directDiffuse += cdrfDiffuse( dot
 // The light probe's irradiance through the CDRF: sum_lm A_l(sigma) L_lm Y_lm(n) per channel (the snippet's
 // cdrf_ambient_sh, fitted A_l), n the shading normal in world space (as three's getLightProbeIrradiance),
 // sigma the direct term's; at sigma = 0 it is three's shGetIrradianceAt (whose constants are A_l(0) Y_lm).
-// Lambert (cdrfOn 0): three's own.
+// With CDRF_AMBIENT_PROFILE (a material model that is a sum of Gaussians) the model's own ambient instead, as the
+// preview's ENV_PROFILE: cdrf_ambient_sh_profile at each channel's |curvature| (its Gaussians' cdrf_ambient_sh,
+// weighted, times its albedo factor).  Lambert (cdrfOn 0): three's own.
 const PROBE_PARS = /* glsl */`
 #if defined( USE_LIGHT_PROBES )
 vec3 cdrfProbeIrradiance( const in vec3 probe[ 9 ], const in vec3 normal ) {
 	if ( cdrfOn < 0.5 ) return getLightProbeIrradiance( probe, normal );
+#if defined( CDRF_AMBIENT_PROFILE )
+	return cdrf_ambient_sh_profile( probe, transformNormalByInverseViewMatrix( normal, viewMatrix ), cdrfKappa );
+#else
 	return cdrf_ambient_sh( probe, transformNormalByInverseViewMatrix( normal, viewMatrix ), cdrfSigma );
+#endif
 }
 #endif`;
 
