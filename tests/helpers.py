@@ -154,6 +154,12 @@ def decode_png16(data: bytes) -> tuple[np.ndarray, dict]:
     return (out[:, 0::2] * 256 + out[:, 1::2]).reshape(h, w, ch), text
 
 
+def srgb_to_linear(srgb) -> np.ndarray:
+    """8-bit sRGB codes -> linear radiance, float64 (IEC 61966-2-1): what a screenshot's pixels shade."""
+    s = np.asarray(srgb, dtype=np.float64) / 255
+    return np.where(s <= 0.04045, s / 12.92, ((s + 0.055) / 1.055) ** 2.4)
+
+
 def need(ok: bool, what: str) -> None:
     """Skip a test whose tool is absent, except under CI, which must have every tool (a failure there)."""
     import pytest

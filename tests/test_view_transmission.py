@@ -20,7 +20,7 @@ import pytest
 import trimesh
 
 import surfaces as S
-from helpers import need, run
+from helpers import need, run, srgb_to_linear
 from cdrf_bake.model import materials
 
 R = 0.01  # m: skin1's spheres were 2.6-41 mm
@@ -84,12 +84,6 @@ def _agree(shot, ref) -> float:
     return float((np.abs(shot - ref).max(-1)[covered] <= WITHIN).mean())
 
 
-def _linear(srgb):
-    """8-bit sRGB codes -> linear (IEC 61966-2-1)."""
-    s = np.asarray(srgb, dtype=np.float64) / 255
-    return np.where(s <= 0.04045, s / 12.92, ((s + 0.055) / 1.055) ** 2.4)
-
-
 def test_the_page_adds_the_transmission_as_the_preview(baked, tmp_path):
     from scipy import ndimage
 
@@ -115,13 +109,13 @@ def test_the_page_adds_the_transmission_as_the_preview(baked, tmp_path):
     inside = ndimage.binary_erosion(full.mask, iterations=2) & (shot.max(-1) > 0)
     dark = inside & (ndl < -0.1)
     assert dark.sum() > 0.7 * full.mask.sum()
-    term = _linear(shot)[dark] - _preview(out, thickness=False).image[dark].astype(np.float64)
+    term = srgb_to_linear(shot)[dark] - _preview(out, thickness=False).image[dark].astype(np.float64)
     truth = model.transmission.evaluate(2 * R, ndl[dark])
     # tolerance: one sRGB code at the page's value (its 8 bits and sRGB encode) + d within D_REL of 2R through
     # exp(-d / ell)
     code = shot[dark]
-    lin = _linear(code)
-    step = np.maximum(_linear(np.minimum(code + 1, 255)) - lin, lin - _linear(np.maximum(code - 1, 0)))
+    lin = srgb_to_linear(code)
+    step = np.maximum(srgb_to_linear(np.minimum(code + 1, 255)) - lin, lin - srgb_to_linear(np.maximum(code - 1, 0)))
     bound = step + truth * (np.exp(D_REL * 2 * R / np.asarray(model.transmission.ell_m)) - 1)
     assert (np.abs(term - truth) <= bound).all()
     # and T is there: red's T exceeds the bound on most of the dark side (a page without T fails there)
