@@ -190,3 +190,28 @@ def test_a_malformed_model_is_an_error(bad, message):
     got = _node("try { A.constBlock(JSON.parse(process.argv[1])); console.log('null'); } "
                 "catch (e) { console.log(JSON.stringify(e.message)); }", json.dumps(bad))
     assert got is not None and message in got, got
+
+
+def test_the_viewer_page_says_which_ambient_it_shades(baked):
+    """view --env, interactive: the page loads the model's constants without an error and its status says so."""
+    from cdrf_bake.io.envmap import load_env
+    from cdrf_bake.render import view
+    from cdrf_bake.render.preview import PreviewOptions
+
+    need(shutil.which("node") is not None, "node")
+    need((ROOT / ".tools" / "node_modules" / "playwright-core").is_dir(), "playwright-core in .tools/")
+    asset, env = view.find_asset(baked), load_env("courtyard")
+    server = view.serve(asset, view.page_config(asset, PreviewOptions(env="courtyard"), screenshot=False, env=env),
+                        0, env)
+    try:
+        p = subprocess.run(["node", str(ROOT / "scripts" / "browser_page.mjs"),
+                            f"http://127.0.0.1:{server.server_address[1]}/", "--wait-status"],
+                           capture_output=True, text=True, timeout=120)
+    finally:
+        server.shutdown()
+        server.server_close()
+    assert p.returncode == 0, p.stderr[-2000:]
+    got = json.loads(p.stdout.splitlines()[-1])
+    assert got["errors"] == []
+    assert got["status"].startswith("16-bit PNG as 32-bit float; material table (skin1")
+    assert got["status"].endswith("; env courtyard (ambient through the model's Gaussians)"), got["status"]

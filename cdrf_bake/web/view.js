@@ -248,7 +248,7 @@ async function interactive(renderer, scene, camera, cdrf, looks, light, probe) {
   // a material model's transmission term: shaded with the thickness map, else the table alone (cdrf.js's note)
   const trans = cdrf.info.transmission;
   const transText = !trans ? '' : trans.shaded ? '; transmission f + T' : '; transmission not shaded (no thickness map)';
-  const ambientText = env && cdrf.info.ambient ? ' through the model\'s Gaussians' : '';
+  const ambientText = env && cdrf.info.ambient ? ' (ambient through the model\'s Gaussians)' : '';
   $('status').textContent = `${cdrf.info.curvature}; ${cdrf.info.lut}${transText}${env ? `; env ${env.name}` : ''}`
     + ambientText;
   if (trans) $('status').title = trans.note;
