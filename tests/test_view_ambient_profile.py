@@ -1,8 +1,7 @@
 """``cdrf-bake view --env`` of a material model that is a sum of Gaussians (``bake --profile skin1``): cdrf.js shades
 the THREE.LightProbe's ambient through the model, a(|kappa|) sum_k w_k E_cdrf(n, sigma_k |kappa|) per channel (the
 snippet's cdrf_ambient_sh_profile over the CDRF_PROFILE_* / CDRF_ALBEDO_* constants ambient_profile.js builds from
-extras.cdrf.profile), as ``cdrf-bake preview --env`` does; Burley's model (no Gaussians) keeps the one-Gaussian
-ambient at its sigma0_m widths.
+extras.cdrf.profile), as ``cdrf-bake preview --env`` does; Burley's model through its marginal's six-Gaussian form.
 
 Oracles: the preview's moderngl render of the same asset, camera and environment with the light off (checked
 against the model in tests/test_ambient_profile.py), within the web tests' bound (covered pixels within 2/255 for
@@ -78,10 +77,11 @@ def _agree(shot, ref) -> float:
     return float((np.abs(shot - ref).max(-1)[covered] <= WITHIN).mean())
 
 
-def _cpu(folder):
+def _cpu(folder, profile=None):
     """(the model's ambient, the widths' ambient) (SIZE, SIZE, 3) linear, over pi (albedo 1), 0 off the sphere: the
     exact SH bands at the preview's normals, sigma = sigma0_m |kappa| and env_sh, the model's as envlight.check
-    takes it (ambient_profile.ambient with kappa = sigma / sigma0_m), the widths' at sigma itself."""
+    takes it (ambient_profile.ambient with kappa = sigma / sigma0_m; of ``profile``, default the table's model),
+    the widths' at sigma itself."""
     from cdrf_bake.io.gltf_read import load_asset
     from cdrf_bake.model.ambient import shade_sh
     from cdrf_bake.model.ambient_profile import ambient
@@ -98,7 +98,7 @@ def _cpu(folder):
     sigma = r.sigma[mask].astype(np.float64)
     kappa = sigma / np.asarray(asset.sigma0_m, dtype=np.float64)
     model, widths = np.zeros((SIZE, SIZE, 3)), np.zeros((SIZE, SIZE, 3))
-    model[mask] = ambient(lut.profile, kappa, lambda s: shade_sh(r.env_sh, n, s)) / np.pi
+    model[mask] = ambient(profile or lut.profile, kappa, lambda s: shade_sh(r.env_sh, n, s)) / np.pi
     widths[mask] = shade_sh(r.env_sh, n, sigma) / np.pi
     return model, widths
 
@@ -127,24 +127,26 @@ def test_the_page_shades_the_models_ambient_as_the_preview(baked, tmp_path):
     assert off_model < 0.1 * np.abs(page_linear - widths[inside]).mean()
 
 
-def test_a_model_that_is_no_sum_of_gaussians_keeps_the_widths_ambient(baked, tmp_path):
-    """The same GLB with a Burley model in extras.cdrf.profile (kind "burley": no Gaussians, so no constants):
-    the page shades the probe with cdrf_ambient_sh at sigma0_m |kappa|, the CPU's widths, as before.  (A real
-    --burley bake's screenshots are byte-identical to the page's before the profile ambient: docs/web.md.)"""
+def test_burleys_model_shades_through_its_six_gaussians(baked, tmp_path):
+    """The same GLB with a Burley model in extras.cdrf.profile (kind "burley"): the page shades the probe through
+    its marginal's six-Gaussian form (model.burley.GAUSSIANS_PER_D at each channel's d), as the CPU's
+    ambient_profile.ambient of that model at the same points does."""
     from cdrf_bake.io.gltf import glb_bytes
     from cdrf_bake.io.gltf_data import read_container
     from cdrf_bake.model.burley import BurleyProfile
     from cdrf_bake.render.preview import tonemap
 
+    burley = BurleyProfile("b", (0.0012, 0.0005, 0.0003))
     doc, blobs = read_container(baked / "ball.glb")
-    doc["materials"][0]["extras"]["cdrf"]["profile"] = BurleyProfile("b", (0.0012, 0.0005, 0.0003)).to_dict()
+    doc["materials"][0]["extras"]["cdrf"]["profile"] = burley.to_dict()
     folder = tmp_path / "burley"
     shutil.copytree(baked, folder)
     (folder / "ball.glb").write_bytes(glb_bytes(doc, blobs[0]))
     shot, page = _shot(folder, tmp_path)
-    assert "ambient" not in page and page["lut"].startswith("material table (b) ")
-    _, widths = _cpu(baked)
-    assert _agree(shot, tonemap(widths).astype(int)) >= COVERED_FRACTION
+    assert page["ambient"] == "gaussians" and page["lut"].startswith("material table (b) ")
+    model, widths = _cpu(baked, burley)
+    assert _agree(shot, tonemap(model).astype(int)) >= COVERED_FRACTION
+    assert _agree(shot, tonemap(widths).astype(int)) < COVERED_FRACTION  # the widths alone: what it shaded before
 
 
 def _node(script: str, *args) -> list:
@@ -171,7 +173,7 @@ def test_the_javascript_constants_are_the_snippets():
     got = _node("console.log(JSON.stringify(JSON.parse(process.argv[1]).map(A.constBlock)));",
                 json.dumps([m.to_dict() for m in models]))
     assert got == [AP.const_block(m, "glsl") for m in models]
-    assert got[-1] is None and "const int CDRF_PROFILE_K = 4;" in got[2]
+    assert "const int CDRF_PROFILE_K = 6;" in got[-1] and "const int CDRF_PROFILE_K = 4;" in got[2]  # Burley: six
     rng = np.random.default_rng(3)
     xs = [0.0, -0.0, 1.0, -2.5, 1e-4, 9.99999999e-5, 123456789.0, 1e9, 0.1 + 0.2, *rng.normal(size=40)
           * 10.0 ** rng.integers(-12, 12, size=40)]

@@ -345,8 +345,11 @@ def snippet_module() -> str:
     snippet's cdrf_transmission for a material model with that term (its values: uniforms in cdrf.js), and its
     cdrf_ambient_sh_profile / cdrf_ambient_env_profile / cdrf_profile_albedo for a model that is a sum of
     Gaussians (its CDRF_PROFILE_* / CDRF_ALBEDO_* constants: cdrf.js's define CDRF_AMBIENT_PROFILE, the text
-    ambient_profile.js builds from extras.cdrf.profile as cdrf_bake.model.ambient_profile.const_block does)."""
+    ambient_profile.js builds from extras.cdrf.profile as cdrf_bake.model.ambient_profile.const_block does), and
+    Burley's six-Gaussian form (cdrf_bake.model.burley.GAUSSIANS_PER_D) that ambient_profile.js takes for kind
+    burley."""
     from cdrf_bake.core.files import shader_dir
+    from cdrf_bake.model.burley import GAUSSIANS_PER_D
     from cdrf_bake.model.lut import LutOptions, bake_generic
     from cdrf_bake.model.shaders import PROFILE_AMBIENT, ShaderOptions, generate, render_template
 
@@ -363,4 +366,6 @@ def snippet_module() -> str:
             f"export const CDRF_GLSL = {json.dumps(line)};\n"
             f"export const CDRF_GLSL_CIRCLE = {json.dumps(generate(opts, (circle,)))};\n"
             f"export const CDRF_GLSL_TRANSMISSION = {json.dumps(transmission)};\n"
-            f"export const CDRF_GLSL_AMBIENT_PROFILE = {json.dumps(ambient)};\n")
+            f"export const CDRF_GLSL_AMBIENT_PROFILE = {json.dumps(ambient)};\n"
+            "// Burley's marginal as six Gaussians (sigma / d, weight): cdrf_bake.model.burley.GAUSSIANS_PER_D\n"
+            f"export const CDRF_BURLEY_GAUSSIANS_PER_D = {json.dumps([list(g) for g in GAUSSIANS_PER_D])};\n")

@@ -5,8 +5,11 @@
 // channel, so its ambient is a(|kappa|) sum_k w_k E_cdrf(n, sigma_k |kappa|): the snippet's
 // cdrf_ambient_sh_profile over the CDRF_PROFILE_* / CDRF_ALBEDO_* constants built here (the GLSL text of
 // cdrf_bake.model.ambient_profile.const_block(model, "glsl"), character for character; tests compare them).
-// A model that is not a sum of Gaussians (Burley's, kind "burley") has none: null.
+// Burley's model (kind "burley") takes its marginal's six-Gaussian form, CDRF_BURLEY_GAUSSIANS_PER_D at each
+// channel's d (cdrf_bake.model.burley.GAUSSIANS_PER_D, BurleyProfile.gaussians); any other kind has none: null.
 // Lengths in metres, curvatures in 1/m.  No three.js: node runs this module as the browser does.
+
+import { CDRF_BURLEY_GAUSSIANS_PER_D } from './cdrf_snippet.js';
 
 /**
  * The model's Gaussians slot by slot, as ambient_profile.mixture: slot k holds each channel's k-th Gaussian of
@@ -16,6 +19,12 @@
  * or null for a model that is not a sum of Gaussians.  Throws on a malformed Gaussian model.
  */
 export function mixture(profile) {
+  if (profile && typeof profile === 'object' && profile.kind === 'burley') {
+    const d = numbers(profile.d_m, 'd_m', 3);
+    if (d.some((x) => x < 0)) throw new Error('extras.cdrf.profile.d_m has a length < 0');
+    return { sigmas: CDRF_BURLEY_GAUSSIANS_PER_D.map(([c]) => d.map((x) => c * x)),
+             weights: CDRF_BURLEY_GAUSSIANS_PER_D.map(([, w]) => [w, w, w]), albedoKappa: [0], albedo: [[1, 1, 1]] };
+  }
   if (!profile || typeof profile !== 'object' || (profile.kind ?? 'gaussians') !== 'gaussians') return null;
   const s = numbers(profile.sigmas_m, 'sigmas_m');
   const rows = profile.weights;
