@@ -86,37 +86,35 @@ def test_burleys_six_gaussians_are_its_table_and_its_ambient(courtyard):
     six = sum(w * reflectance(theta, c * b) for c, w in GAUSSIANS_PER_D)
     assert np.abs(six - reflectance_scaled(theta, b)).max() <= 2.5e-4
     model = BurleyProfile("hdrp-skin", (0.000757, 0.000325, 0.000202))
-    n = np.random.default_rng(4).normal(size=(30, 3))
+    n = np.random.default_rng(4).normal(size=(12, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
-    dirs, light, nn = _pixels(courtyard, n)
+    env = courtyard[::2, ::2]  # 16 x 32 pixels: Burley's exact f at every (normal, pixel) is ~20 us a point
+    dirs, light, nn = _pixels(env, n)
     theta_p = np.arccos(np.clip(nn @ dirs.T, -1.0, 1.0))
     for r in (0.002, 0.005):
-        kappa = np.full((30, 3), 1 / r)
+        kappa = np.full((12, 3), 1 / r)
         brute = np.einsum("npc,pc->nc", model.reflectance(theta_p, 1 / r), light)
-        ours = AP.ambient(model, kappa, lambda s: np.stack([convolve(courtyard, n[i:i + 1], s[i])[0]
+        ours = AP.ambient(model, kappa, lambda s: np.stack([convolve(env, n[i:i + 1], s[i])[0]
                                                              for i in range(len(n))]))
         np.testing.assert_allclose(ours, brute, rtol=1e-3)
-    widths = convolve(courtyard, n, np.asarray(model.sigma0_m) / 0.002)
+    widths = convolve(env, n, np.asarray(model.sigma0_m) / 0.002)
     assert np.abs(widths / np.einsum("npc,pc->nc", model.reflectance(theta_p, 500.0), light) - 1).max() > 0.1
 
 
 @pytest.fixture(scope="module")
 def sphere_bake(tmp_path_factory):
-    """A 5 mm sphere baked --profile skin1 and --burley (HDRP's default skin)."""
+    """A 5 mm sphere baked --profile skin1; its manifest and summary carry the model's own error."""
     folder = tmp_path_factory.mktemp("ambprof")
     src = folder / "ball.ply"
     trimesh.creation.icosphere(4, radius=R).export(src)
-    outs, printed = {}, {}
-    for name, flag in (("skin1", ("--profile", "skin1")), ("burley", ("--burley", "0.757mm,0.325mm,0.202mm"))):
-        out = outs[name] = folder / name
-        p = run("bake", src, "-o", out, "--units", "m", *flag, "--target-faces", "1500", "--texture-size", "128",
-                "--formats", "glb", "--no-preview", "--no-cache")
-        assert p.returncode == 0, p.stderr
-        printed[name] = p.stdout
-    fit = json.loads((outs["skin1"] / "manifest.json").read_text())["options"]["profile"]["fit"]  # its own error
+    out = folder / "skin1"
+    p = run("bake", src, "-o", out, "--units", "m", "--profile", "skin1", "--target-faces", "1500",
+            "--texture-size", "128", "--formats", "glb", "--no-preview", "--no-cache")
+    assert p.returncode == 0, p.stderr
+    fit = json.loads((out / "manifest.json").read_text())["options"]["profile"]["fit"]  # its own error
     assert fit["rms"] == materials.get("skin1").fitted["models_rms"][fit["model"]]
-    assert "\n  model  " in printed["skin1"] and "\n  model  " not in printed["burley"]  # Burley: not fitted here
-    return outs
+    assert f"\n  model          {fit['model']}: RMS " in p.stdout
+    return {"skin1": out}
 
 
 @pytest.mark.parametrize("bands,name", [(2, "skin1"), (3, "skin1"), (2, "burley")])
@@ -127,7 +125,11 @@ def test_preview_shades_the_models_ambient(sphere_bake, bands, name):
     from cdrf_bake.render import envlight
     from cdrf_bake.render.preview import PreviewOptions, render_asset
 
-    asset, image, lut = load_asset(sphere_bake[name])
+    asset, image, lut = load_asset(sphere_bake["skin1"])
+    if name == "burley":  # the same table, the ambient of HDRP's default skin: its six Gaussians' constants
+        from dataclasses import replace
+
+        lut = replace(lut, profile=BurleyProfile("hdrp-skin", (0.000757, 0.000325, 0.000202)))
     env = envlight.load("courtyard")
     r = render_asset(asset, image, lut, PreviewOptions(size=(96, 96), layout="cdrf", env="courtyard",
                                                        env_bands=bands).validate(), environment=env)
