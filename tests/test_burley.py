@@ -227,3 +227,24 @@ def test_lut_burley_bakes_the_material_table(tmp_path):
     assert again.read_bytes() == out.read_bytes()
     bad = run("lut", "-o", str(out), "--burley", "1mm", "--sigma0", "1mm")
     assert_one_line_error(bad, 2)
+
+
+def test_one_channel_is_that_channel_of_the_three():
+    """BurleyProfile.reflectance_channel (what the measure stage evaluates, a third of the cost) is channel c of
+    reflectance: bit for bit at scattered points; on a grid (few distinct curvatures) within 1e-13, the grid's
+    nodes following the largest b asked for (both within 3e-11 of quadrature); measure.model_rgb through it."""
+    from cdrf_bake.analysis.measure import model_rgb
+
+    model = B.BurleyProfile("b", (0.0012, 0.0005, 0.0))
+    rng = np.random.default_rng(7)
+    theta, kappa = rng.uniform(0, np.pi, 3000), rng.uniform(0, 800, 3000)
+    full = model.reflectance(theta, kappa)
+    for c in range(3):
+        assert np.array_equal(model.reflectance_channel(theta, kappa, c), full[:, c])
+    grid = model.reflectance(theta, np.full(3000, 250.0))
+    assert np.abs(model.reflectance_channel(theta, np.full(3000, 250.0), 1) - grid[:, 1]).max() <= 1e-13
+    kap3 = np.stack([kappa, kappa[::-1], kappa], axis=1)
+    ndl = np.cos(theta)[:, None] * np.ones((1, 3))
+    got = model_rgb(model, ndl, kap3)
+    want = np.stack([model.reflectance(np.arccos(np.clip(ndl[:, c], -1, 1)), kap3[:, c])[:, c] for c in range(3)], 1)
+    assert np.array_equal(got, want) and model_rgb(model, ndl, kap3) is got  # remembered

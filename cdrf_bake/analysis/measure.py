@@ -278,18 +278,45 @@ def _geometric(smp: Samples, s0: np.ndarray, true_scale, domain: str, model=None
 
 def model_rgb(model, n_dot_l: np.ndarray, kappa: np.ndarray, domain: str = "line") -> np.ndarray:
     """(n, 3) channel c of ``model.reflectance(arccos n_dot_l[:, c], kappa[:, c])``: each channel at its own
-    curvature (its own scale), the model evaluated once per distinct (n.l, curvature) column."""
-    ndl, kap = np.asarray(n_dot_l, np.float64), np.abs(np.asarray(kappa, np.float64))
+    curvature (its own scale), the model evaluated once per distinct (n.l, curvature) column -- or, for a model
+    with ``reflectance_channel`` (Burley's, whose exact kernel at scattered points is ~20 us a point), channel c
+    alone; remembered as :func:`_reflectance` is (a bake measures the same truth in the normal map's decision and
+    in the measure stage)."""
+    import json
+
+    ndl, kap = np.ascontiguousarray(n_dot_l, np.float64), np.ascontiguousarray(np.abs(kappa), np.float64)
+    key = (_digest(ndl, kap), domain, json.dumps(model.to_dict(), sort_keys=True))
+    with _MEMO_LOCK:
+        if key in _MEMO:
+            _MEMO.move_to_end(key)
+            return _MEMO[key]
     out = np.empty(ndl.shape)
     done: list[tuple[int, np.ndarray]] = []
+    one = getattr(model, "reflectance_channel", None)
     for c in range(3):
+        theta = np.arccos(np.clip(ndl[:, c], -1.0, 1.0))
+        if one is not None:
+            out[:, c] = one(theta, kap[:, c], c, domain)
+            continue
         same = next((f for j, f in done
                      if np.array_equal(ndl[:, j], ndl[:, c]) and np.array_equal(kap[:, j], kap[:, c])), None)
-        f = same if same is not None else np.asarray(
-            model.reflectance(np.arccos(np.clip(ndl[:, c], -1.0, 1.0)), kap[:, c], domain), np.float64)
+        f = same if same is not None else np.asarray(model.reflectance(theta, kap[:, c], domain), np.float64)
         done.append((c, f))
         out[:, c] = f[:, c]
+    out.flags.writeable = False
+    with _MEMO_LOCK:
+        _MEMO[key] = out
+        while len(_MEMO) > _MEMO_SIZE:
+            _MEMO.popitem(last=False)
     return out
+
+
+def _digest(*arrays: np.ndarray) -> bytes:
+    h = hashlib.blake2b(digest_size=20)
+    for x in arrays:
+        h.update(repr(x.shape).encode())
+        h.update(memoryview(x).cast("B"))
+    return h.digest()
 
 
 #: reflectance_ndl results by the digest of their inputs: a bake measures the same truth (f_true, and f_geo
@@ -306,11 +333,7 @@ def _reflectance(n_dot_l: np.ndarray, sigma: np.ndarray, domain: str) -> np.ndar
     from cdrf_bake.model.cdrf import reflectance_ndl
 
     a, b = np.ascontiguousarray(n_dot_l, np.float64), np.ascontiguousarray(sigma, np.float64)
-    h = hashlib.blake2b(digest_size=20)
-    for x in (a, b):
-        h.update(repr(x.shape).encode())
-        h.update(memoryview(x).cast("B"))
-    key = (h.digest(), domain)
+    key = (_digest(a, b), domain)
     with _MEMO_LOCK:
         if key in _MEMO:
             _MEMO.move_to_end(key)

@@ -6,12 +6,13 @@ import json
 from pathlib import Path
 
 # the bake options that describe the scene; every other knob is what the report varies
-OPTIONS = ("material", "sigma0", "profile", "burley", "units", "scale", "allow_refs", "target_faces", "uv", "scales", "domain")
+OPTIONS = ("material", "sigma0", "profile", "burley", "units", "scale", "allow_refs", "target_faces", "uv", "scales",
+           "domain")
 DESCRIPTION = ("Bake the highest-quality setting and each knob alone changed from it (faces, simplifier, curvature, "
                "texture size, supersample, LUT size and storage, LUT clamp, analytic shader, transfer, the --quality "
-               "presets, the material preset's fitted models); measure per-stage time, the surface shading error against the source, the render error "
-               "against the reference and the Hausdorff error; write tradeoff.md, tradeoff.csv, tradeoff.json and "
-               "pareto.png.")
+               "presets, the material preset's fitted models); measure per-stage time, the surface shading error "
+               "against the source, the render error against the reference and the Hausdorff error; write "
+               "tradeoff.md, tradeoff.csv, tradeoff.json and pareto.png.")
 
 
 def _arguments(t) -> None:
@@ -21,7 +22,8 @@ def _arguments(t) -> None:
 
     for name in OPTIONS:
         add_option(t, BY_NAME[name])
-    t.add_argument("--knobs", help=f"comma-separated subset of: {', '.join(KNOBS)} (default all; model only for a material preset: --material or --profile NAME)")
+    t.add_argument("--knobs", help=f"comma-separated subset of: {', '.join(KNOBS)} (default all; model only for a "
+                   "material preset: --material or --profile NAME)")
     t.add_argument("--render-size", type=int, default=RENDER_SIZE, help="render size in pixels (default %(default)s)")
     t.add_argument("--photons", type=int, default=MODEL_PHOTONS,
                    help="knob model: photons per simulated sphere and channel of the reference (default %(default)s, "

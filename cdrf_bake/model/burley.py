@@ -233,6 +233,12 @@ class BurleyProfile:
         kappa = np.abs(np.asarray(kappa, dtype=float))[..., None]
         return reflectance_scaled(theta, kappa * np.asarray(self.d_m), domain)
 
+    def reflectance_channel(self, theta, kappa, c: int, domain: str = "line") -> np.ndarray:
+        """Channel c of :meth:`reflectance` alone (the kernel at |kappa| d_c), a third of its cost: the same bits at
+        scattered points, within 1e-13 on a grid (whose nodes follow the largest b asked for)."""
+        return reflectance_scaled(np.asarray(theta, dtype=float), np.abs(np.asarray(kappa, dtype=float)) * self.d_m[c],
+                                  domain)
+
     def gaussians(self) -> tuple[np.ndarray, np.ndarray]:
         """(sigmas (6, 3) metres, weights (6, 3)): GAUSSIANS_PER_D at each channel's d, the six-Gaussian form of
         the profile its ambient light is shaded with (cdrf_bake.model.ambient_profile.mixture)."""
