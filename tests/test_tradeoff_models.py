@@ -113,8 +113,6 @@ def sphere_report(tmp_path_factory):
             for n, k, v, p, s in settings(config(args, OPTIONS), ("model",))]
     models = {"material": "skin1", "photons": 30_000}
     rows = sweep(Stages(src), todo, render_size=32, models=models)
-    models.pop("spheres"), models.pop("costs")
-    models["pick"] = ME.pick([r for r in rows if r["knob"] == "model"])
     write_report(out, {"input": str(src), "reference": {}, "render_size": 32, "rows": rows, "models": models})
     return json.loads((out / "tradeoff.json").read_text()), (out / "tradeoff.md").read_text()
 

@@ -285,24 +285,32 @@ def model_rgb(model, n_dot_l: np.ndarray, kappa: np.ndarray, domain: str = "line
     import json
 
     ndl, kap = np.ascontiguousarray(n_dot_l, np.float64), np.ascontiguousarray(np.abs(kappa), np.float64)
-    key = (_digest(ndl, kap), domain, json.dumps(model.to_dict(), sort_keys=True))
+
+    def compute():
+        out = np.empty(ndl.shape)
+        done: list[tuple[int, np.ndarray]] = []
+        one = getattr(model, "reflectance_channel", None)
+        for c in range(3):
+            theta = np.arccos(np.clip(ndl[:, c], -1.0, 1.0))
+            if one is not None:
+                out[:, c] = one(theta, kap[:, c], c, domain)
+                continue
+            same = next((f for j, f in done
+                         if np.array_equal(ndl[:, j], ndl[:, c]) and np.array_equal(kap[:, j], kap[:, c])), None)
+            f = same if same is not None else np.asarray(model.reflectance(theta, kap[:, c], domain), np.float64)
+            done.append((c, f))
+            out[:, c] = f[:, c]
+        return out
+    return _remembered((_digest(ndl, kap), domain, json.dumps(model.to_dict(), sort_keys=True)), compute)
+
+
+def _remembered(key, compute) -> np.ndarray:
+    """compute()'s array under ``key`` in _MEMO (the last _MEMO_SIZE), read-only: what recomputing would give."""
     with _MEMO_LOCK:
         if key in _MEMO:
             _MEMO.move_to_end(key)
             return _MEMO[key]
-    out = np.empty(ndl.shape)
-    done: list[tuple[int, np.ndarray]] = []
-    one = getattr(model, "reflectance_channel", None)
-    for c in range(3):
-        theta = np.arccos(np.clip(ndl[:, c], -1.0, 1.0))
-        if one is not None:
-            out[:, c] = one(theta, kap[:, c], c, domain)
-            continue
-        same = next((f for j, f in done
-                     if np.array_equal(ndl[:, j], ndl[:, c]) and np.array_equal(kap[:, j], kap[:, c])), None)
-        f = same if same is not None else np.asarray(model.reflectance(theta, kap[:, c], domain), np.float64)
-        done.append((c, f))
-        out[:, c] = f[:, c]
+    out = compute()
     out.flags.writeable = False
     with _MEMO_LOCK:
         _MEMO[key] = out
@@ -333,18 +341,7 @@ def _reflectance(n_dot_l: np.ndarray, sigma: np.ndarray, domain: str) -> np.ndar
     from cdrf_bake.model.cdrf import reflectance_ndl
 
     a, b = np.ascontiguousarray(n_dot_l, np.float64), np.ascontiguousarray(sigma, np.float64)
-    key = (_digest(a, b), domain)
-    with _MEMO_LOCK:
-        if key in _MEMO:
-            _MEMO.move_to_end(key)
-            return _MEMO[key]
-    f = reflectance_ndl(a, b, domain)
-    f.flags.writeable = False
-    with _MEMO_LOCK:
-        _MEMO[key] = f
-        while len(_MEMO) > _MEMO_SIZE:
-            _MEMO.popitem(last=False)
-    return f
+    return _remembered((_digest(a, b), domain), lambda: reflectance_ndl(a, b, domain))
 
 
 def _stats(parts: dict) -> dict:

@@ -197,12 +197,6 @@ def run_tradeoff(input_path, outdir, cfg, knobs=KNOBS, render_size: int = RENDER
     st = Stages(input_path, allow_refs=todo[0][3].load.allow_refs)
     models = {"material": model_material(cfg), "photons": int(photons)} if "model" in knobs else None
     rows = sweep(st, todo, render_size, progress, on_row, models=models)
-    if models is not None:
-        from cdrf_bake.studies.model_error import pick
-
-        models.pop("spheres", None)
-        models.pop("costs", None)
-        models["pick"] = pick([r for r in rows if r["knob"] == "model"])
     report = {"input": str(input_path), "reference": {k: v for k, v in REFERENCE.items()},
               "render_size": render_size, "rows": rows, **({"models": models} if models else {})}
     write_report(outdir, report)
@@ -219,8 +213,8 @@ def sweep(st, todo, render_size: int = RENDER_SIZE, progress=None, on_row=None, 
     shared by later rows stays until the last of them); the memo is empty after the sweep.  Stages
     that settings share are still computed once, so the rows are the same either way.  models: the
     ``model`` rows' material and photons (:func:`run_tradeoff`); the first model row adds the simulated
-    spheres (``spheres``, a model_error.SphereData), their radii (``radii_m``, ``fit_radii_m``) and the shader
-    tiers' costs (``costs``)."""
+    spheres and the shader tiers' costs (kept while the rows need them) and their radii (``radii_m``,
+    ``fit_radii_m``, ``curved_m``); the sweep ends by adding the ``pick`` (model_error.pick)."""
     from cdrf_bake.analysis.compare import compare_renders
 
     rows, ref_renders, ref_plan, ambient = [], None, todo[0][3], {}
@@ -259,6 +253,12 @@ def sweep(st, todo, render_size: int = RENDER_SIZE, progress=None, on_row=None, 
             on_row(row)
         if progress is not None:
             progress.step(name)
+    if models is not None:  # what the rows compared against is done with; the pick is what they say
+        from cdrf_bake.studies.model_error import pick
+
+        models.pop("spheres", None)
+        models.pop("costs", None)
+        models["pick"] = pick([r for r in rows if r["knob"] == "model"])
     return rows
 
 
